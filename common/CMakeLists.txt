@@ -1,0 +1,25 @@
+# Libraries with no gRPC and no GL; both server and client link them.
+
+add_library(voxcast_base INTERFACE)
+target_include_directories(voxcast_base INTERFACE ${PROJECT_SOURCE_DIR})
+target_link_libraries(voxcast_base INTERFACE absl::status absl::statusor absl::strings)
+
+add_library(voxcast_volume
+  volume/study.cc
+  volume/nrrd.cc
+  volume/metaimage.cc
+  volume/nifti.cc
+  volume/dicom.cc
+  volume/volume_io.cc
+  volume/study_json.cc
+  volume/internal/raw_samples.cc
+  volume/internal/text_header.cc
+  volume/internal/siemens_csa.cc
+)
+target_link_libraries(voxcast_volume
+  PUBLIC voxcast_base
+  PRIVATE DCMTK::dcmdata DCMTK::dcmjpeg DCMTK::dcmjpls DCMTK::oflog DCMTK::ofstd
+          voxcast_nifticlib ZLIB::ZLIB nlohmann_json::nlohmann_json absl::str_format)
+
+add_library(voxcast_metrics metrics/metrics.cc)
+target_link_libraries(voxcast_metrics PUBLIC voxcast_volume)

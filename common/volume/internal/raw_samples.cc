@@ -1,0 +1,224 @@
+#include "common/volume/internal/raw_samples.h"
+
+#include <zlib.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <fstream>
+#include <limits>
+
+#include "absl/strings/str_cat.h"
+
+namespace voxcast::internal {
+
+size_t SampleSize(SampleType type) {
+  switch (type) {
+    case SampleType::kI8:
+    case SampleType::kU8: return 1;
+    case SampleType::kI16:
+    case SampleType::kU16: return 2;
+    case SampleType::kI32:
+    case SampleType::kU32:
+    case SampleType::kF32: return 4;
+    case SampleType::kI64:
+    case SampleType::kU64:
+    case SampleType::kF64: return 8;
+  }
+  return 1;
+}
+
+absl::string_view SampleTypeName(SampleType type) {
+  switch (type) {
+    case SampleType::kI8: return "int8";
+    case SampleType::kU8: return "uint8";
+    case SampleType::kI16: return "int16";
+    case SampleType::kU16: return "uint16";
+    case SampleType::kI32: return "int32";
+    case SampleType::kU32: return "uint32";
+    case SampleType::kI64: return "int64";
+    case SampleType::kU64: return "uint64";
+    case SampleType::kF32: return "float32";
+    case SampleType::kF64: return "float64";
+  }
+  return "?";
+}
+
+namespace {
+
+template <typename T>
+T Load(const std::byte* p) {
+  T v;
+  std::memcpy(&v, p, sizeof(T));
+  return v;
+}
+
+template <typename T>
+void MinMax(std::span<const std::byte> data, double& lo, double& hi, bool& all_integral) {
+  lo = std::numeric_limits<double>::infinity();
+  hi = -lo;
+  all_integral = true;
+  const size_t n = data.size() / sizeof(T);
+  for (size_t i = 0; i < n; ++i) {
+    const double v = static_cast<double>(Load<T>(data.data() + i * sizeof(T)));
+    if (std::isnan(v)) continue;
+    lo = std::min(lo, v);
+    hi = std::max(hi, v);
+    if constexpr (std::is_floating_point_v<T>) {
+      if (all_integral && v != std::floor(v)) all_integral = false;
+    }
+  }
+  if (lo > hi) lo = hi = 0;
+}
+
+template <typename S, typename D>
+void Copy(const std::byte* src, size_t count, std::byte* dst) {
+  for (size_t i = 0; i < count; ++i) {
+    const D v = static_cast<D>(Load<S>(src + i * sizeof(S)));
+    std::memcpy(dst + i * sizeof(D), &v, sizeof(D));
+  }
+}
+
+template <typename S>
+void CopyTo(const std::byte* src, size_t count, VoxelType out, std::byte* dst) {
+  switch (out) {
+    case VoxelType::kU8: Copy<S, uint8_t>(src, count, dst); break;
+    case VoxelType::kI16: Copy<S, int16_t>(src, count, dst); break;
+    case VoxelType::kU16: Copy<S, uint16_t>(src, count, dst); break;
+    case VoxelType::kF32: Copy<S, float>(src, count, dst); break;
+  }
+}
+
+}  // namespace
+
+absl::StatusOr<VoxelType> ChooseVoxelType(SampleType type, std::span<const std::byte> data,
+                                          absl::string_view what) {
+  switch (type) {
+    case SampleType::kU8: return VoxelType::kU8;
+    case SampleType::kI8:
+    case SampleType::kI16: return VoxelType::kI16;
+    case SampleType::kU16: return VoxelType::kU16;
+    case SampleType::kF32:
+    case SampleType::kF64: return VoxelType::kF32;
+    default: break;
+  }
+  double lo, hi;
+  bool integral;
+  switch (type) {
+    case SampleType::kI32: MinMax<int32_t>(data, lo, hi, integral); break;
+    case SampleType::kU32: MinMax<uint32_t>(data, lo, hi, integral); break;
+    case SampleType::kI64: MinMax<int64_t>(data, lo, hi, integral); break;
+    default: MinMax<uint64_t>(data, lo, hi, integral); break;
+  }
+  if (lo >= 0 && hi <= 255) return VoxelType::kU8;
+  if (lo >= -32768 && hi <= 32767) return VoxelType::kI16;
+  if (lo >= 0 && hi <= 65535) return VoxelType::kU16;
+  constexpr double kF32Exact = 16777216.0;  // 2^24: every integer up to here is exact in f32
+  if (lo >= -kF32Exact && hi <= kF32Exact) return VoxelType::kF32;
+  return absl::UnimplementedError(absl::StrCat(what, ": ", SampleTypeName(type), " values ",
+                                               lo, "..", hi,
+                                               " cannot be held exactly by any voxel type"));
+}
+
+void ConvertSamples(SampleType type, const std::byte* src, size_t count, VoxelType out,
+                    std::byte* dst) {
+  switch (type) {
+    case SampleType::kI8: CopyTo<int8_t>(src, count, out, dst); break;
+    case SampleType::kU8: CopyTo<uint8_t>(src, count, out, dst); break;
+    case SampleType::kI16: CopyTo<int16_t>(src, count, out, dst); break;
+    case SampleType::kU16: CopyTo<uint16_t>(src, count, out, dst); break;
+    case SampleType::kI32: CopyTo<int32_t>(src, count, out, dst); break;
+    case SampleType::kU32: CopyTo<uint32_t>(src, count, out, dst); break;
+    case SampleType::kI64: CopyTo<int64_t>(src, count, out, dst); break;
+    case SampleType::kU64: CopyTo<uint64_t>(src, count, out, dst); break;
+    case SampleType::kF32: CopyTo<float>(src, count, out, dst); break;
+    case SampleType::kF64: CopyTo<double>(src, count, out, dst); break;
+  }
+}
+
+absl::StatusOr<Study> StudyFromSamples(Dims dims, SampleType type, std::span<const std::byte> data,
+                                       absl::string_view what) {
+  const size_t per_frame = static_cast<size_t>(dims.VoxelsPerFrame());
+  const size_t need = per_frame * static_cast<size_t>(dims.t) * SampleSize(type);
+  if (data.size() < need) {
+    return absl::DataLossError(absl::StrCat(what, ": voxel data holds ", data.size(),
+                                            " bytes, the header needs ", need));
+  }
+  auto voxel_type = ChooseVoxelType(type, data.first(need), what);
+  if (!voxel_type.ok()) return voxel_type.status();
+  auto study = Study::Create(dims, *voxel_type);
+  if (!study.ok()) return study.status();
+  for (int64_t t = 0; t < dims.t; ++t) {
+    ConvertSamples(type, data.data() + t * per_frame * SampleSize(type), per_frame, *voxel_type,
+                   study->FrameBytesMutable(t).data());
+  }
+  if (type == SampleType::kU8 || type == SampleType::kI8) study->bits_stored = 8;
+  return study;
+}
+
+void SwapSampleBytes(SampleType type, std::span<std::byte> data) {
+  const size_t w = SampleSize(type);
+  if (w == 1) return;
+  for (size_t i = 0; i + w <= data.size(); i += w) std::reverse(data.begin() + i, data.begin() + i + w);
+}
+
+absl::Status Inflate(std::span<const std::byte> in, std::span<std::byte> out,
+                     absl::string_view what) {
+  z_stream zs{};
+  if (inflateInit2(&zs, 15 + 32) != Z_OK) {
+    return absl::InternalError(absl::StrCat(what, ": zlib init failed"));
+  }
+  zs.next_in = reinterpret_cast<Bytef*>(const_cast<std::byte*>(in.data()));
+  zs.next_out = reinterpret_cast<Bytef*>(out.data());
+  size_t in_left = in.size(), out_left = out.size();
+  int rc = Z_OK;
+  // zlib counts in uInt; feed in chunks so inputs over 4 GiB work.
+  constexpr size_t kChunk = size_t{1} << 30;
+  while (rc == Z_OK) {
+    if (zs.avail_in == 0 && in_left > 0) {
+      zs.avail_in = static_cast<uInt>(std::min(in_left, kChunk));
+      in_left -= zs.avail_in;
+    }
+    if (zs.avail_out == 0 && out_left > 0) {
+      zs.avail_out = static_cast<uInt>(std::min(out_left, kChunk));
+      out_left -= zs.avail_out;
+    }
+    if (zs.avail_out == 0) break;  // output full
+    rc = inflate(&zs, Z_NO_FLUSH);
+    if (rc == Z_BUF_ERROR && zs.avail_in == 0 && in_left == 0) break;  // input ended
+  }
+  const size_t produced = zs.total_out;
+  inflateEnd(&zs);
+  if (rc != Z_OK && rc != Z_STREAM_END && rc != Z_BUF_ERROR) {
+    return absl::DataLossError(absl::StrCat(what, ": compressed data is corrupt (zlib error ",
+                                            rc, ")"));
+  }
+  if (produced != out.size()) {
+    return absl::DataLossError(absl::StrCat(what, ": compressed data holds ", produced,
+                                            " bytes, expected ", out.size()));
+  }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<std::string> ReadFileBytes(const std::string& path, int64_t offset,
+                                          int64_t length) {
+  std::ifstream f(path, std::ios::binary);
+  if (!f) return absl::NotFoundError(absl::StrCat(path, ": cannot open"));
+  f.seekg(0, std::ios::end);
+  const int64_t size = f.tellg();
+  if (offset < 0 || offset > size) {
+    return absl::DataLossError(absl::StrCat(path, ": offset ", offset, " beyond file size ", size));
+  }
+  if (length < 0) length = size - offset;
+  if (offset + length > size) {
+    return absl::DataLossError(absl::StrCat(path, ": file is truncated: needs ", offset + length,
+                                            " bytes, has ", size));
+  }
+  std::string out(static_cast<size_t>(length), '\0');
+  f.seekg(offset);
+  f.read(out.data(), length);
+  if (!f) return absl::DataLossError(absl::StrCat(path, ": read failed"));
+  return out;
+}
+
+}  // namespace voxcast::internal

@@ -1,0 +1,53 @@
+// Shared by the NRRD, MetaImage and NIfTI readers: the sample types those formats may carry,
+// and an exact conversion of a decoded sample buffer into a Study frame.
+#ifndef VOXCAST_COMMON_VOLUME_INTERNAL_RAW_SAMPLES_H_
+#define VOXCAST_COMMON_VOLUME_INTERNAL_RAW_SAMPLES_H_
+
+#include <cstddef>
+#include <cstdint>
+#include <span>
+#include <string>
+#include "absl/strings/string_view.h"
+
+#include "absl/status/statusor.h"
+#include "common/volume/study.h"
+
+namespace voxcast::internal {
+
+enum class SampleType : uint8_t { kI8, kU8, kI16, kU16, kI32, kU32, kI64, kU64, kF32, kF64 };
+
+size_t SampleSize(SampleType type);
+absl::string_view SampleTypeName(SampleType type);
+
+// Chooses the Study voxel type that holds every sample of `data` exactly: i8 -> i16,
+// i32/u32/i64/u64 -> the narrowest of u8/i16/u16 the values fit, else f32 where every value
+// is an integer below 2^24 in magnitude. f64 -> f32 (rounded to nearest; the only lossy
+// case, as f32 is the widest voxel type). `data` is in native byte order.
+// Fails with Unimplemented for integers that f32 cannot hold exactly; `what` names the file.
+absl::StatusOr<VoxelType> ChooseVoxelType(SampleType type, std::span<const std::byte> data,
+                                          absl::string_view what);
+
+// Copies `count` samples from `src` (native byte order) into `dst` of type `out`.
+void ConvertSamples(SampleType type, const std::byte* src, size_t count, VoxelType out,
+                    std::byte* dst);
+
+// Builds a Study of `dims` from samples in native byte order, x fastest then y, z, t,
+// choosing the voxel type by ChooseVoxelType. DataLoss when `data` is too short.
+absl::StatusOr<Study> StudyFromSamples(Dims dims, SampleType type, std::span<const std::byte> data,
+                                       absl::string_view what);
+
+// Swaps the bytes of every sample in place (for big-endian files).
+void SwapSampleBytes(SampleType type, std::span<std::byte> data);
+
+// Inflates gzip or zlib data (auto-detected) into exactly `expected` bytes. DataLoss when the
+// stream is corrupt or ends early.
+absl::Status Inflate(std::span<const std::byte> in, std::span<std::byte> out,
+                     absl::string_view what);
+
+// Reads a whole file, or `length` bytes from `offset` (length < 0: to the end).
+absl::StatusOr<std::string> ReadFileBytes(const std::string& path, int64_t offset = 0,
+                                          int64_t length = -1);
+
+}  // namespace voxcast::internal
+
+#endif  // VOXCAST_COMMON_VOLUME_INTERNAL_RAW_SAMPLES_H_

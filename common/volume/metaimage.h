@@ -1,0 +1,17 @@
+// MetaImage (ITK's .mhd header + raw file, or single-file .mha) reader: 2-4 dimensional
+// scalar images, raw or zlib-compressed (CompressedData), either byte order.
+#ifndef VOXCAST_COMMON_VOLUME_METAIMAGE_H_
+#define VOXCAST_COMMON_VOLUME_METAIMAGE_H_
+
+#include <string>
+
+#include "absl/status/statusor.h"
+#include "common/volume/study.h"
+
+namespace voxcast {
+
+absl::StatusOr<Study> ReadMetaImage(const std::string& path);
+
+}  // namespace voxcast
+
+#endif  // VOXCAST_COMMON_VOLUME_METAIMAGE_H_

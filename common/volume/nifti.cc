@@ -1,0 +1,122 @@
+#include "common/volume/nifti.h"
+
+#include <nifti2_io.h>
+#include <sys/stat.h>
+
+#include <cmath>
+#include <memory>
+#include <mutex>
+
+#include "absl/strings/str_cat.h"
+#include "common/base/status_macros.h"
+#include "common/volume/internal/raw_samples.h"
+
+namespace voxcast {
+namespace {
+
+using internal::SampleType;
+
+absl::StatusOr<SampleType> FromNiftiType(int datatype, const std::string& path) {
+  switch (datatype) {
+    case NIFTI_TYPE_UINT8: return SampleType::kU8;
+    case NIFTI_TYPE_INT8: return SampleType::kI8;
+    case NIFTI_TYPE_INT16: return SampleType::kI16;
+    case NIFTI_TYPE_UINT16: return SampleType::kU16;
+    case NIFTI_TYPE_INT32: return SampleType::kI32;
+    case NIFTI_TYPE_UINT32: return SampleType::kU32;
+    case NIFTI_TYPE_INT64: return SampleType::kI64;
+    case NIFTI_TYPE_UINT64: return SampleType::kU64;
+    case NIFTI_TYPE_FLOAT32: return SampleType::kF32;
+    case NIFTI_TYPE_FLOAT64: return SampleType::kF64;
+    default:
+      return absl::UnimplementedError(absl::StrCat(path, ": NIfTI datatype ", datatype,
+                                                   " (", nifti_datatype_string(datatype),
+                                                   ") is not a supported scalar type"));
+  }
+}
+
+struct NiftiFree {
+  void operator()(nifti_image* nim) const { nifti_image_free(nim); }
+};
+
+// nifticlib keeps global state (debug level, error printing); serialise calls into it.
+std::mutex& NiftiMutex() {
+  static std::mutex m;
+  return m;
+}
+
+}  // namespace
+
+absl::StatusOr<Study> ReadNifti(const std::string& path) {
+  std::lock_guard<std::mutex> lock(NiftiMutex());
+  nifti_set_debug_level(0);
+  std::unique_ptr<nifti_image, NiftiFree> nim(nifti_image_read(path.c_str(), /*read_data=*/0));
+  if (!nim) {
+    return absl::InvalidArgumentError(absl::StrCat(path, ": not a readable NIfTI-1/2 header"));
+  }
+  if (nim->ndim < 1 || nim->ndim > 4 || nim->nu > 1 || nim->nv > 1 || nim->nw > 1) {
+    return absl::UnimplementedError(absl::StrCat(path, ": NIfTI with ", nim->ndim,
+                                                 " dimensions (more than x, y, z, t) is not supported"));
+  }
+  const Dims dims{std::max<int64_t>(nim->nx, 1), std::max<int64_t>(nim->ny, 1),
+                  std::max<int64_t>(nim->nz, 1), std::max<int64_t>(nim->nt, 1)};
+  if (dims.x > (int64_t{1} << 31) || dims.y > (int64_t{1} << 31) || dims.z > (int64_t{1} << 31) ||
+      dims.t > (int64_t{1} << 31)) {
+    return absl::InvalidArgumentError(absl::StrCat(path, ": NIfTI dims out of range"));
+  }
+  VOXCAST_ASSIGN_OR_RETURN(const SampleType type, FromNiftiType(nim->datatype, path));
+  const double bytes = static_cast<double>(dims.VoxelsPerFrame()) * dims.t * internal::SampleSize(type);
+  if (bytes > static_cast<double>(int64_t{1} << 36)) {
+    return absl::ResourceExhaustedError(absl::StrCat(path, ": NIfTI image of ", bytes,
+                                                     " bytes is too large"));
+  }
+  // For an uncompressed file the size must cover the voxels before anything is allocated.
+  if (nim->iname && !nifti_is_gzfile(nim->iname)) {
+    struct stat st{};
+    if (stat(nim->iname, &st) != 0) {
+      return absl::NotFoundError(absl::StrCat(nim->iname, ": cannot open NIfTI image file"));
+    }
+    const double need = static_cast<double>(nim->iname_offset) + bytes;
+    if (static_cast<double>(st.st_size) < need) {
+      return absl::DataLossError(absl::StrCat(nim->iname, ": file is truncated: ", st.st_size,
+                                              " bytes, the header needs ", need));
+    }
+  }
+  if (nifti_image_load(nim.get()) != 0 || nim->data == nullptr) {
+    return absl::DataLossError(absl::StrCat(path, ": NIfTI voxel data could not be read "
+                                                  "(truncated or corrupt)"));
+  }
+  std::span<const std::byte> data(static_cast<const std::byte*>(nim->data),
+                                  static_cast<size_t>(bytes));
+  VOXCAST_ASSIGN_OR_RETURN(Study study, internal::StudyFromSamples(dims, type, data, path));
+  study.source_format = "nifti";
+  if (std::isfinite(nim->scl_slope) && nim->scl_slope != 0) {
+    study.rescale_slope = nim->scl_slope;
+    study.rescale_intercept = std::isfinite(nim->scl_inter) ? nim->scl_inter : 0.0;
+  }
+  // NIfTI maps (i, j, k) to RAS+; the Study model is LPS, so x and y change sign.
+  std::array<std::array<double, 3>, 3> axes{};
+  const nifti_dmat44* m = nim->sform_code > 0 ? &nim->sto_xyz
+                          : nim->qform_code > 0 ? &nim->qto_xyz
+                                                : nullptr;
+  if (m) {
+    for (int i = 0; i < 3; ++i) {
+      axes[i] = {-m->m[0][i], -m->m[1][i], m->m[2][i]};
+    }
+    study.origin = {-m->m[0][3], -m->m[1][3], m->m[2][3]};
+  } else {
+    const double d[3] = {nim->dx, nim->dy, nim->dz};
+    for (int i = 0; i < 3; ++i) axes[i][i] = (std::isfinite(d[i]) && d[i] != 0) ? std::abs(d[i]) : 1.0;
+  }
+  VOXCAST_RETURN_IF_ERROR(SetGridAxes(study, axes, path));
+  double dt = std::isfinite(nim->dt) ? nim->dt : 0.0;
+  double toffset = std::isfinite(nim->toffset) ? nim->toffset : 0.0;
+  if (nim->time_units == NIFTI_UNITS_MSEC) { dt *= 1e-3; toffset *= 1e-3; }
+  if (nim->time_units == NIFTI_UNITS_USEC) { dt *= 1e-6; toffset *= 1e-6; }
+  for (int64_t t = 0; t < dims.t; ++t) study.frame_times_s[t] = dt * static_cast<double>(t);
+  (void)toffset;
+  if (nim->descrip[0]) study.series_description = std::string(nim->descrip, strnlen(nim->descrip, 80));
+  return study;
+}
+
+}  // namespace voxcast

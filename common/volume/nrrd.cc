@@ -1,0 +1,461 @@
+#include "common/volume/nrrd.h"
+
+#include <algorithm>
+#include <bit>
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <fstream>
+#include <map>
+#include <sstream>
+#include <zlib.h>
+
+#include "absl/strings/ascii.h"
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
+#include "absl/strings/str_join.h"
+#include "absl/strings/str_split.h"
+#include "absl/strings/strip.h"
+#include "common/base/status_macros.h"
+#include "common/volume/internal/raw_samples.h"
+#include "common/volume/internal/text_header.h"
+
+namespace voxcast {
+namespace {
+
+using internal::SampleType;
+
+absl::StatusOr<SampleType> ParseNrrdType(std::string type, const std::string& path) {
+  type = absl::AsciiStrToLower(type);
+  static const std::map<std::string, SampleType> kTypes = {
+      {"signed char", SampleType::kI8},  {"int8", SampleType::kI8},
+      {"int8_t", SampleType::kI8},       {"uchar", SampleType::kU8},
+      {"unsigned char", SampleType::kU8}, {"uint8", SampleType::kU8},
+      {"uint8_t", SampleType::kU8},      {"short", SampleType::kI16},
+      {"short int", SampleType::kI16},   {"signed short", SampleType::kI16},
+      {"signed short int", SampleType::kI16}, {"int16", SampleType::kI16},
+      {"int16_t", SampleType::kI16},     {"ushort", SampleType::kU16},
+      {"unsigned short", SampleType::kU16}, {"unsigned short int", SampleType::kU16},
+      {"uint16", SampleType::kU16},      {"uint16_t", SampleType::kU16},
+      {"int", SampleType::kI32},         {"signed int", SampleType::kI32},
+      {"int32", SampleType::kI32},       {"int32_t", SampleType::kI32},
+      {"uint", SampleType::kU32},        {"unsigned int", SampleType::kU32},
+      {"uint32", SampleType::kU32},      {"uint32_t", SampleType::kU32},
+      {"longlong", SampleType::kI64},    {"long long", SampleType::kI64},
+      {"long long int", SampleType::kI64}, {"signed long long", SampleType::kI64},
+      {"signed long long int", SampleType::kI64}, {"int64", SampleType::kI64},
+      {"int64_t", SampleType::kI64},     {"ulonglong", SampleType::kU64},
+      {"unsigned long long", SampleType::kU64}, {"unsigned long long int", SampleType::kU64},
+      {"uint64", SampleType::kU64},      {"uint64_t", SampleType::kU64},
+      {"float", SampleType::kF32},       {"double", SampleType::kF64},
+  };
+  auto it = kTypes.find(type);
+  if (it == kTypes.end()) {
+    return absl::UnimplementedError(absl::StrCat(path, ": NRRD type '", type, "' is not supported"));
+  }
+  return it->second;
+}
+
+// "(1,0,0) (0,1,0) none" -> vectors; "none" -> empty vector.
+absl::StatusOr<std::vector<std::vector<double>>> ParseVectors(absl::string_view text,
+                                                              const std::string& path) {
+  std::vector<std::vector<double>> out;
+  size_t i = 0;
+  while (i < text.size()) {
+    if (absl::ascii_isspace(text[i])) { ++i; continue; }
+    if (text.substr(i, 4) == "none") { out.emplace_back(); i += 4; continue; }
+    if (text[i] != '(') {
+      return absl::InvalidArgumentError(absl::StrCat(path, ": malformed vector list '", text, "'"));
+    }
+    const size_t close = text.find(')', i);
+    if (close == absl::string_view::npos) {
+      return absl::InvalidArgumentError(absl::StrCat(path, ": unterminated vector in '", text, "'"));
+    }
+    std::vector<double> v;
+    for (absl::string_view c : absl::StrSplit(text.substr(i + 1, close - i - 1), ',')) {
+      double x;
+      if (!absl::SimpleAtod(absl::StripAsciiWhitespace(c), &x) || !std::isfinite(x)) {
+        return absl::InvalidArgumentError(absl::StrCat(path, ": bad vector component '", c, "'"));
+      }
+      v.push_back(x);
+    }
+    out.push_back(std::move(v));
+    i = close + 1;
+  }
+  return out;
+}
+
+bool IsSpatialKind(const std::string& kind) {
+  return kind == "domain" || kind == "space" || kind == "???" || kind == "none" || kind.empty();
+}
+
+}  // namespace
+
+absl::StatusOr<Study> ReadNrrd(const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  if (!f) return absl::NotFoundError(absl::StrCat(path, ": cannot open"));
+  std::string line;
+  if (!std::getline(f, line) || !absl::StartsWith(line, "NRRD000")) {
+    return absl::InvalidArgumentError(absl::StrCat(path, ": not a NRRD file (no NRRD000x magic)"));
+  }
+  if (line.size() < 8 || line[7] < '1' || line[7] > '5') {
+    return absl::UnimplementedError(absl::StrCat(path, ": NRRD version '", line, "' is not supported"));
+  }
+  std::map<std::string, std::string> fields, keyvalues;
+  int64_t header_end = 0;
+  bool blank_line = false;
+  while (std::getline(f, line)) {
+    if (!line.empty() && line.back() == '\r') line.pop_back();
+    if (line.empty()) { blank_line = true; break; }
+    if (line[0] == '#') continue;
+    const size_t kv = line.find(":=");
+    const size_t colon = line.find(": ");
+    if (kv != std::string::npos && (colon == std::string::npos || kv < colon)) {
+      keyvalues[line.substr(0, kv)] = line.substr(kv + 2);
+      continue;
+    }
+    if (colon == std::string::npos) {
+      return absl::InvalidArgumentError(absl::StrCat(path, ": malformed NRRD header line '", line, "'"));
+    }
+    fields[absl::AsciiStrToLower(line.substr(0, colon))] =
+        std::string(absl::StripAsciiWhitespace(line.substr(colon + 2)));
+  }
+  header_end = blank_line ? static_cast<int64_t>(f.tellg()) : -1;
+  auto field = [&](const std::string& a, const std::string& b = "") -> const std::string* {
+    auto it = fields.find(a);
+    if (it == fields.end() && !b.empty()) it = fields.find(b);
+    return it == fields.end() ? nullptr : &it->second;
+  };
+  for (const char* required : {"type", "dimension", "sizes", "encoding"}) {
+    if (!field(required)) {
+      return absl::InvalidArgumentError(absl::StrCat(path, ": NRRD header lacks '", required, "'"));
+    }
+  }
+  VOXCAST_ASSIGN_OR_RETURN(const SampleType type, ParseNrrdType(*field("type"), path));
+  int64_t dimension = 0;
+  if (!absl::SimpleAtoi(*field("dimension"), &dimension) || dimension < 1 || dimension > 4) {
+    return absl::UnimplementedError(absl::StrCat(path, ": NRRD dimension '", *field("dimension"),
+                                                 "' is not 1-4"));
+  }
+  VOXCAST_ASSIGN_OR_RETURN(auto sizes, internal::ParseIntegers(*field("sizes"), "sizes"));
+  if (static_cast<int64_t>(sizes.size()) != dimension) {
+    return absl::InvalidArgumentError(absl::StrCat(path, ": 'sizes' has ", sizes.size(),
+                                                   " entries for dimension ", dimension));
+  }
+  for (int64_t s : sizes) {
+    if (s < 1 || s > (int64_t{1} << 31)) {
+      return absl::InvalidArgumentError(absl::StrCat(path, ": size ", s, " out of range"));
+    }
+  }
+  std::vector<std::string> kinds(dimension);
+  if (const std::string* k = field("kinds")) {
+    std::vector<std::string> parts = absl::StrSplit(*k, ' ', absl::SkipEmpty());
+    for (size_t i = 0; i < parts.size() && i < kinds.size(); ++i) kinds[i] = absl::AsciiStrToLower(parts[i]);
+  }
+  // The non-spatial axis of a 4-D image (time, list, vector) becomes t; it may come first
+  // (DWI-style "list domain domain domain") or last.
+  int time_axis = -1;
+  for (int i = 0; i < dimension; ++i) {
+    if (!IsSpatialKind(kinds[i])) {
+      if (time_axis >= 0) {
+        return absl::UnimplementedError(absl::StrCat(path, ": more than one non-spatial axis"));
+      }
+      time_axis = i;
+    }
+  }
+  if (dimension == 4 && time_axis < 0) time_axis = 3;
+  if (time_axis >= 0 && time_axis != 0 && time_axis != dimension - 1) {
+    return absl::UnimplementedError(absl::StrCat(path, ": non-spatial axis ", time_axis,
+                                                 " must be the first or last"));
+  }
+  std::vector<int> spatial;
+  for (int i = 0; i < dimension; ++i) if (i != time_axis) spatial.push_back(i);
+  if (spatial.size() > 3) {
+    return absl::UnimplementedError(absl::StrCat(path, ": more than three spatial axes"));
+  }
+  Dims dims{1, 1, 1, time_axis >= 0 ? sizes[time_axis] : 1};
+  int64_t* dim_ptr[3] = {&dims.x, &dims.y, &dims.z};
+  for (size_t i = 0; i < spatial.size(); ++i) *dim_ptr[i] = sizes[spatial[i]];
+
+  // Encoding and data location.
+  const std::string encoding = absl::AsciiStrToLower(*field("encoding"));
+  const bool gzip = encoding == "gzip" || encoding == "gz";
+  if (!gzip && encoding != "raw") {
+    return absl::UnimplementedError(absl::StrCat(path, ": NRRD encoding '", encoding,
+                                                 "' is not supported (raw, gzip)"));
+  }
+  std::string data_path = path;
+  int64_t data_offset = header_end;
+  if (const std::string* df = field("data file", "datafile")) {
+    if (absl::StartsWith(*df, "LIST") || df->find('%') != std::string::npos ||
+        df->find(' ') != std::string::npos) {
+      return absl::UnimplementedError(absl::StrCat(path, ": multi-file NRRD data ('", *df,
+                                                   "') is not supported"));
+    }
+    data_path = (*df)[0] == '/' ? *df : internal::DirectoryOf(path) + *df;
+    data_offset = 0;
+  } else if (header_end < 0) {
+    return absl::DataLossError(absl::StrCat(path, ": NRRD header has no data (no blank line)"));
+  }
+  int64_t byte_skip = 0, line_skip = 0;
+  if (const std::string* bs = field("byte skip", "byteskip")) {
+    if (!absl::SimpleAtoi(*bs, &byte_skip) || byte_skip < -1) {
+      return absl::InvalidArgumentError(absl::StrCat(path, ": bad byte skip '", *bs, "'"));
+    }
+  }
+  if (const std::string* ls = field("line skip", "lineskip")) {
+    if (!absl::SimpleAtoi(*ls, &line_skip) || line_skip < 0) {
+      return absl::InvalidArgumentError(absl::StrCat(path, ": bad line skip '", *ls, "'"));
+    }
+  }
+  const size_t voxels = static_cast<size_t>(dims.VoxelsPerFrame() * dims.t);
+  const size_t need = voxels * internal::SampleSize(type);
+  std::string payload;
+  if (line_skip > 0) {
+    std::ifstream d(data_path, std::ios::binary);
+    if (!d) return absl::NotFoundError(absl::StrCat(data_path, ": cannot open NRRD data file"));
+    d.seekg(data_offset);
+    for (int64_t i = 0; i < line_skip; ++i) {
+      if (!std::getline(d, line)) return absl::DataLossError(absl::StrCat(data_path, ": line skip past end"));
+    }
+    data_offset = d.tellg();
+  }
+  if (byte_skip == -1) {
+    if (gzip) return absl::InvalidArgumentError(absl::StrCat(path, ": byte skip -1 with gzip"));
+    std::ifstream d(data_path, std::ios::binary | std::ios::ate);
+    if (!d) return absl::NotFoundError(absl::StrCat(data_path, ": cannot open NRRD data file"));
+    const int64_t size = d.tellg();
+    if (size < static_cast<int64_t>(need)) {
+      return absl::DataLossError(absl::StrCat(data_path, ": file is truncated: ", size,
+                                              " bytes, the header needs ", need));
+    }
+    data_offset = size - static_cast<int64_t>(need);
+  } else {
+    data_offset += gzip ? 0 : byte_skip;
+  }
+  VOXCAST_ASSIGN_OR_RETURN(std::string raw, internal::ReadFileBytes(data_path, data_offset,
+                                                                    gzip ? -1 : static_cast<int64_t>(need)));
+  std::vector<std::byte> inflated;
+  std::span<std::byte> samples(reinterpret_cast<std::byte*>(raw.data()), raw.size());
+  if (gzip) {
+    inflated.resize(need + static_cast<size_t>(byte_skip));
+    VOXCAST_RETURN_IF_ERROR(internal::Inflate(samples, inflated, data_path));
+    samples = std::span<std::byte>(inflated).subspan(static_cast<size_t>(byte_skip));
+  }
+  if (internal::SampleSize(type) > 1) {
+    const std::string* endian = field("endian");
+    if (!endian) {
+      return absl::InvalidArgumentError(absl::StrCat(path, ": NRRD header lacks 'endian'"));
+    }
+    const bool big = absl::AsciiStrToLower(*endian) == "big";
+    if (big != (std::endian::native == std::endian::big)) internal::SwapSampleBytes(type, samples);
+  }
+  // A leading non-spatial axis is interleaved with the voxels: move it outermost.
+  std::vector<std::byte> transposed;
+  if (time_axis == 0 && dims.t > 1) {
+    const size_t w = internal::SampleSize(type);
+    const size_t n = static_cast<size_t>(dims.VoxelsPerFrame()), T = static_cast<size_t>(dims.t);
+    transposed.resize(need);
+    for (size_t v = 0; v < n; ++v)
+      for (size_t t = 0; t < T; ++t)
+        std::memcpy(&transposed[(t * n + v) * w], &samples[(v * T + t) * w], w);
+    samples = transposed;
+  }
+  VOXCAST_ASSIGN_OR_RETURN(Study study, internal::StudyFromSamples(dims, type, samples, path));
+  study.source_format = "nrrd";
+
+  // Geometry.
+  std::array<double, 3> flip = {1, 1, 1};  // to LPS
+  if (const std::string* space = field("space")) {
+    const std::string s = absl::AsciiStrToLower(*space);
+    if (s == "right-anterior-superior" || s == "ras" || s == "right-anterior-superior-time" ||
+        s == "ras-time") {
+      flip = {-1, -1, 1};
+    } else if (s == "left-anterior-superior" || s == "las" || s == "left-anterior-superior-time" ||
+               s == "las-time") {
+      flip = {1, -1, 1};
+    }
+  }
+  std::array<std::array<double, 3>, 3> axes{};
+  bool have_axes = false;
+  if (const std::string* sd = field("space directions")) {
+    VOXCAST_ASSIGN_OR_RETURN(auto vecs, ParseVectors(*sd, path));
+    if (static_cast<int64_t>(vecs.size()) != dimension) {
+      return absl::InvalidArgumentError(absl::StrCat(path, ": 'space directions' has ", vecs.size(),
+                                                     " entries for dimension ", dimension));
+    }
+    for (size_t i = 0; i < spatial.size(); ++i) {
+      const auto& v = vecs[spatial[i]];
+      if (v.empty()) continue;
+      if (v.size() != 3) {
+        return absl::UnimplementedError(absl::StrCat(path, ": only 3-D spaces are supported"));
+      }
+      for (int k = 0; k < 3; ++k) axes[i][k] = v[k] * flip[k];
+      have_axes = true;
+    }
+  }
+  if (!have_axes) {
+    std::vector<double> sp(dimension, 1.0);
+    if (const std::string* s = field("spacings")) {
+      std::vector<std::string> parts = absl::StrSplit(*s, ' ', absl::SkipEmpty());
+      for (size_t i = 0; i < parts.size() && i < sp.size(); ++i) {
+        double v;
+        if (absl::SimpleAtod(parts[i], &v) && std::isfinite(v) && v != 0) sp[i] = std::abs(v);
+      }
+    }
+    for (size_t i = 0; i < spatial.size(); ++i) axes[i][i] = sp[spatial[i]];
+    for (size_t i = spatial.size(); i < 3; ++i) axes[i][i] = 1.0;
+  }
+  VOXCAST_RETURN_IF_ERROR(SetGridAxes(study, axes, path));
+  if (const std::string* so = field("space origin")) {
+    VOXCAST_ASSIGN_OR_RETURN(auto vecs, ParseVectors(*so, path));
+    if (vecs.size() == 1 && vecs[0].size() == 3) {
+      for (int k = 0; k < 3; ++k) study.origin[k] = vecs[0][k] * flip[k];
+    }
+  }
+  // voxcast's own key/value pairs.
+  auto kv = [&](const char* key) -> const std::string* {
+    auto it = keyvalues.find(key);
+    return it == keyvalues.end() ? nullptr : &it->second;
+  };
+  if (auto* v = kv("voxcast_rescale_slope")) (void)absl::SimpleAtod(*v, &study.rescale_slope);
+  if (auto* v = kv("voxcast_rescale_intercept")) (void)absl::SimpleAtod(*v, &study.rescale_intercept);
+  if (auto* v = kv("voxcast_bits_stored")) {
+    int b;
+    if (absl::SimpleAtoi(*v, &b) && b > 0 && b <= static_cast<int>(8 * VoxelSize(study.type()))) {
+      study.bits_stored = b;
+    }
+  }
+  if (auto* v = kv("voxcast_modality")) study.modality = *v;
+  if (auto* v = kv("voxcast_patient_id")) study.patient_id = *v;
+  if (auto* v = kv("voxcast_study_uid")) study.study_uid = *v;
+  if (auto* v = kv("voxcast_series_uid")) study.series_uid = *v;
+  if (auto* v = kv("voxcast_frame_times_s")) {
+    auto times = internal::ParseNumbers(*v, "voxcast_frame_times_s");
+    if (times.ok() && static_cast<int64_t>(times->size()) == dims.t) study.frame_times_s = *times;
+  }
+  return study;
+}
+
+namespace {
+
+std::string NrrdTypeName(VoxelType t) {
+  switch (t) {
+    case VoxelType::kU8: return "uint8";
+    case VoxelType::kI16: return "int16";
+    case VoxelType::kU16: return "uint16";
+    case VoxelType::kF32: return "float";
+  }
+  return "";
+}
+
+// Writes `data` to `path` through a temporary file renamed into place, so a reader never
+// sees half a file.
+absl::Status WriteAtomically(const std::string& path, const std::string& header,
+                             std::span<const std::byte> data) {
+  const std::string tmp = path + ".tmp";
+  {
+    std::ofstream o(tmp, std::ios::binary | std::ios::trunc);
+    if (!o) return absl::PermissionDeniedError(absl::StrCat(path, ": cannot create"));
+    o.write(header.data(), header.size());
+    o.write(reinterpret_cast<const char*>(data.data()), data.size());
+    o.flush();
+    if (!o) return absl::DataLossError(absl::StrCat(path, ": write failed (disk full?)"));
+  }
+  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
+    std::remove(tmp.c_str());
+    return absl::PermissionDeniedError(absl::StrCat(path, ": cannot rename into place"));
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace
+
+absl::Status WriteNrrd(const Study& study, const std::string& path, const NrrdWriteOptions& options) {
+  if (study.dims().VoxelsPerFrame() <= 0 || study.dims().t <= 0) {
+    return absl::InvalidArgumentError(absl::StrCat(path, ": cannot write an empty study"));
+  }
+  const Dims& d = study.dims();
+  const bool four_d = d.t > 1;
+  std::string h = "NRRD0005\n# written by voxcast\n";
+  absl::StrAppend(&h, "type: ", NrrdTypeName(study.type()), "\n");
+  absl::StrAppend(&h, "dimension: ", four_d ? 4 : 3, "\n");
+  absl::StrAppend(&h, "space: left-posterior-superior\n");
+  absl::StrAppend(&h, "sizes: ", d.x, " ", d.y, " ", d.z, four_d ? absl::StrCat(" ", d.t) : "", "\n");
+  std::string dirs;
+  for (int i = 0; i < 3; ++i) {
+    absl::StrAppendFormat(&dirs, "%s(%.17g,%.17g,%.17g)", i ? " " : "",
+                          study.direction[3 * i] * study.spacing[i],
+                          study.direction[3 * i + 1] * study.spacing[i],
+                          study.direction[3 * i + 2] * study.spacing[i]);
+  }
+  absl::StrAppend(&h, "space directions: ", dirs, four_d ? " none" : "", "\n");
+  absl::StrAppend(&h, "kinds: domain domain domain", four_d ? " time" : "", "\n");
+  absl::StrAppend(&h, "endian: little\n");
+  absl::StrAppend(&h, "encoding: ", options.gzip ? "gzip" : "raw", "\n");
+  absl::StrAppendFormat(&h, "space origin: (%.17g,%.17g,%.17g)\n", study.origin[0], study.origin[1],
+                        study.origin[2]);
+  absl::StrAppendFormat(&h, "voxcast_rescale_slope:=%.17g\nvoxcast_rescale_intercept:=%.17g\n",
+                        study.rescale_slope, study.rescale_intercept);
+  absl::StrAppend(&h, "voxcast_bits_stored:=", study.bits_stored, "\n");
+  auto clean = [](const std::string& s) {  // key/values end at a newline
+    std::string o = s;
+    std::replace(o.begin(), o.end(), '\n', ' ');
+    return o;
+  };
+  if (!study.modality.empty()) absl::StrAppend(&h, "voxcast_modality:=", clean(study.modality), "\n");
+  if (!study.patient_id.empty()) absl::StrAppend(&h, "voxcast_patient_id:=", clean(study.patient_id), "\n");
+  if (!study.study_uid.empty()) absl::StrAppend(&h, "voxcast_study_uid:=", clean(study.study_uid), "\n");
+  if (!study.series_uid.empty()) absl::StrAppend(&h, "voxcast_series_uid:=", clean(study.series_uid), "\n");
+  if (four_d && static_cast<int64_t>(study.frame_times_s.size()) == d.t) {
+    std::string times;
+    for (double t : study.frame_times_s) absl::StrAppendFormat(&times, "%s%.9g", times.empty() ? "" : " ", t);
+    absl::StrAppend(&h, "voxcast_frame_times_s:=", times, "\n");
+  }
+
+  // Voxels, little-endian.
+  std::vector<std::byte> data(study.TotalBytes());
+  for (int64_t t = 0; t < d.t; ++t) {
+    auto f = study.FrameBytesView(t);
+    std::memcpy(data.data() + t * study.FrameBytes(), f.data(), f.size());
+  }
+  if constexpr (std::endian::native == std::endian::big) {
+    internal::SampleType st = study.type() == VoxelType::kF32 ? internal::SampleType::kF32
+                                                              : internal::SampleType::kU16;
+    if (VoxelSize(study.type()) > 1) internal::SwapSampleBytes(st, data);
+  }
+  std::vector<std::byte> packed;
+  std::span<const std::byte> payload = data;
+  if (options.gzip) {
+    z_stream zs{};
+    if (deflateInit2(&zs, 6, Z_DEFLATED, 15 + 16, 8, Z_DEFAULT_STRATEGY) != Z_OK) {
+      return absl::InternalError("zlib deflateInit2 failed");
+    }
+    packed.resize(deflateBound(&zs, data.size()) + 64);
+    zs.next_in = reinterpret_cast<Bytef*>(data.data());
+    zs.avail_in = static_cast<uInt>(data.size());
+    zs.next_out = reinterpret_cast<Bytef*>(packed.data());
+    zs.avail_out = static_cast<uInt>(packed.size());
+    const int rc = deflate(&zs, Z_FINISH);
+    packed.resize(zs.total_out);
+    deflateEnd(&zs);
+    if (rc != Z_STREAM_END) return absl::InternalError(absl::StrCat(path, ": gzip failed"));
+    payload = packed;
+  }
+  if (options.detached) {
+    std::string data_path = path;
+    const size_t dot = data_path.find_last_of('.');
+    const size_t slash = data_path.find_last_of('/');
+    if (dot != std::string::npos && (slash == std::string::npos || dot > slash)) data_path.resize(dot);
+    data_path += options.gzip ? ".raw.gz" : ".raw";
+    const size_t s2 = data_path.find_last_of('/');
+    absl::StrAppend(&h, "data file: ", s2 == std::string::npos ? data_path : data_path.substr(s2 + 1), "\n");
+    VOXCAST_RETURN_IF_ERROR(WriteAtomically(data_path, "", payload));
+    return WriteAtomically(path, h, {});
+  }
+  h += "\n";
+  return WriteAtomically(path, h, payload);
+}
+
+}  // namespace voxcast

@@ -1,0 +1,171 @@
+#include "common/volume/study.h"
+
+#include <cmath>
+#include <limits>
+
+#include "absl/strings/str_cat.h"
+
+namespace voxcast {
+
+size_t VoxelSize(VoxelType type) {
+  switch (type) {
+    case VoxelType::kU8: return 1;
+    case VoxelType::kI16: return 2;
+    case VoxelType::kU16: return 2;
+    case VoxelType::kF32: return 4;
+  }
+  return 1;
+}
+
+absl::string_view VoxelTypeName(VoxelType type) {
+  switch (type) {
+    case VoxelType::kU8: return "u8";
+    case VoxelType::kI16: return "i16";
+    case VoxelType::kU16: return "u16";
+    case VoxelType::kF32: return "f32";
+  }
+  return "?";
+}
+
+absl::StatusOr<VoxelType> ParseVoxelType(absl::string_view name) {
+  if (name == "u8") return VoxelType::kU8;
+  if (name == "i16") return VoxelType::kI16;
+  if (name == "u16") return VoxelType::kU16;
+  if (name == "f32") return VoxelType::kF32;
+  return absl::InvalidArgumentError(absl::StrCat("unknown voxel type '", name, "'"));
+}
+
+absl::StatusOr<Study> Study::Create(Dims dims, VoxelType type) {
+  if (dims.x <= 0 || dims.y <= 0 || dims.z <= 0 || dims.t <= 0) {
+    return absl::InvalidArgumentError(absl::StrCat("study dims must be positive, got ", dims.x,
+                                                   "x", dims.y, "x", dims.z, "x", dims.t));
+  }
+  // 2^40 bytes is far beyond any scan; it keeps the products below from overflowing.
+  constexpr int64_t kMaxBytes = int64_t{1} << 40;
+  const double bytes = static_cast<double>(dims.x) * dims.y * dims.z * dims.t * VoxelSize(type);
+  if (bytes > static_cast<double>(kMaxBytes)) {
+    return absl::ResourceExhaustedError(absl::StrCat("study of ", dims.x, "x", dims.y, "x",
+                                                     dims.z, "x", dims.t, " voxels is too large"));
+  }
+  Study s;
+  s.dims_ = dims;
+  s.type_ = type;
+  s.bits_stored = static_cast<int>(VoxelSize(type) * 8);
+  s.frames_.resize(dims.t);
+  for (auto& f : s.frames_) f.resize(s.FrameBytes());
+  s.frame_times_s.assign(dims.t, 0.0);
+  return s;
+}
+
+double Study::StoredValue(int64_t x, int64_t y, int64_t z, int64_t t) const {
+  const int64_t i = Index(x, y, z);
+  switch (type_) {
+    case VoxelType::kU8: return Frame<uint8_t>(t)[i];
+    case VoxelType::kI16: return Frame<int16_t>(t)[i];
+    case VoxelType::kU16: return Frame<uint16_t>(t)[i];
+    case VoxelType::kF32: return Frame<float>(t)[i];
+  }
+  return 0;
+}
+
+namespace {
+template <typename T>
+void Extend(std::span<const T> v, double& lo, double& hi) {
+  if constexpr (std::is_floating_point_v<T>) {
+    for (T x : v) {
+      if (std::isnan(x)) continue;
+      lo = std::min<double>(lo, x);
+      hi = std::max<double>(hi, x);
+    }
+  } else {
+    T a = std::numeric_limits<T>::max(), b = std::numeric_limits<T>::lowest();
+    for (T x : v) {
+      a = x < a ? x : a;
+      b = x > b ? x : b;
+    }
+    if (!v.empty()) {
+      lo = std::min<double>(lo, a);
+      hi = std::max<double>(hi, b);
+    }
+  }
+}
+}  // namespace
+
+std::pair<double, double> Study::StoredRange(int64_t t) const {
+  double lo = std::numeric_limits<double>::infinity(), hi = -lo;
+  switch (type_) {
+    case VoxelType::kU8: Extend(Frame<uint8_t>(t), lo, hi); break;
+    case VoxelType::kI16: Extend(Frame<int16_t>(t), lo, hi); break;
+    case VoxelType::kU16: Extend(Frame<uint16_t>(t), lo, hi); break;
+    case VoxelType::kF32: Extend(Frame<float>(t), lo, hi); break;
+  }
+  if (lo > hi) return {0.0, 0.0};  // all NaN
+  return {lo, hi};
+}
+
+std::pair<double, double> Study::StoredRange() const {
+  double lo = std::numeric_limits<double>::infinity(), hi = -lo;
+  for (int64_t t = 0; t < dims_.t; ++t) {
+    auto [a, b] = StoredRange(t);
+    lo = std::min(lo, a);
+    hi = std::max(hi, b);
+  }
+  if (lo > hi) return {0.0, 0.0};
+  return {lo, hi};
+}
+
+absl::Status SetGridAxes(Study& study, const std::array<std::array<double, 3>, 3>& axes,
+                         absl::string_view what) {
+  std::array<std::array<double, 3>, 3> a = axes;
+  auto norm = [](const std::array<double, 3>& v) {
+    return std::sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2]);
+  };
+  for (const auto& v : a) {
+    for (double c : v) {
+      if (!std::isfinite(c)) {
+        return absl::InvalidArgumentError(absl::StrCat(what, ": axis vector is not finite"));
+      }
+    }
+  }
+  if (norm(a[2]) == 0 && norm(a[0]) > 0 && norm(a[1]) > 0) {
+    const auto& u = a[0];
+    const auto& v = a[1];
+    std::array<double, 3> n = {u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2],
+                               u[0] * v[1] - u[1] * v[0]};
+    const double l = norm(n);
+    if (l > 0) a[2] = {n[0] / l, n[1] / l, n[2] / l};
+  }
+  for (int i = 0; i < 3; ++i) {
+    const double l = norm(a[i]);
+    if (l <= 0) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(what, ": axis ", i, " has zero length (degenerate geometry)"));
+    }
+    study.spacing[i] = l;
+    for (int k = 0; k < 3; ++k) study.direction[3 * i + k] = a[i][k] / l;
+  }
+  const auto& d = study.direction;
+  const double det = d[0] * (d[4] * d[8] - d[5] * d[7]) - d[1] * (d[3] * d[8] - d[5] * d[6]) +
+                     d[2] * (d[3] * d[7] - d[4] * d[6]);
+  if (std::abs(det) < 1e-6) {
+    return absl::InvalidArgumentError(
+        absl::StrCat(what, ": axis vectors are parallel (degenerate geometry)"));
+  }
+  return absl::OkStatus();
+}
+
+std::vector<double> FrameAsDouble(const Study& study, int64_t t) {
+  std::vector<double> out(study.dims().VoxelsPerFrame());
+  auto copy = [&](auto span) {
+    for (size_t i = 0; i < out.size(); ++i) out[i] = static_cast<double>(span[i]);
+  };
+  switch (study.type()) {
+    case VoxelType::kU8: copy(study.Frame<uint8_t>(t)); break;
+    case VoxelType::kI16: copy(study.Frame<int16_t>(t)); break;
+    case VoxelType::kU16: copy(study.Frame<uint16_t>(t)); break;
+    case VoxelType::kF32: copy(study.Frame<float>(t)); break;
+  }
+  return out;
+}
+
+}  // namespace voxcast

@@ -1,0 +1,123 @@
+// The study model every reader produces and every codec, renderer and analysis consumes:
+// T frames of X*Y*Z voxels on one regular grid, with the geometry and the DICOM identity
+// of the series they came from.
+#ifndef VOXCAST_COMMON_VOLUME_STUDY_H_
+#define VOXCAST_COMMON_VOLUME_STUDY_H_
+
+#include <array>
+#include <cstddef>
+#include <cstdint>
+#include <span>
+#include <string>
+#include "absl/strings/string_view.h"
+#include <vector>
+
+#include "absl/status/status.h"
+#include "absl/status/statusor.h"
+
+namespace voxcast {
+
+enum class VoxelType : uint8_t { kU8, kI16, kU16, kF32 };
+
+// Bytes per voxel of `type`.
+size_t VoxelSize(VoxelType type);
+// "u8", "i16", "u16", "f32".
+absl::string_view VoxelTypeName(VoxelType type);
+absl::StatusOr<VoxelType> ParseVoxelType(absl::string_view name);
+
+// Voxel counts along x (fastest), y, z and time.
+struct Dims {
+  int64_t x = 0, y = 0, z = 0, t = 0;
+  int64_t VoxelsPerFrame() const { return x * y * z; }
+  bool operator==(const Dims&) const = default;
+};
+
+// How the slices were laid out when acquired, before any resampling. Readers fill it so a
+// caller can tell a regular stack from one that was (or would need to be) resampled.
+struct AcquisitionGeometry {
+  int64_t slices = 0;            // distinct slice positions as acquired
+  double min_gap_mm = 0;         // smallest distance between consecutive slice positions
+  double max_gap_mm = 0;         // largest distance between consecutive slice positions
+  double gantry_tilt_deg = 0;    // angle between slice normal and stacking direction
+  bool regular = true;           // gaps equal (within tolerance) and no tilt
+  bool resampled = false;        // the voxels were resampled onto the regular grid below
+};
+
+// One study: `dims.t` frames of `dims.x*dims.y*dims.z` voxels, x fastest. Frame storage is
+// one contiguous buffer per frame so a frame can be handed to a codec without copying.
+class Study {
+ public:
+  Study() = default;
+  // Allocates zeroed frames. Fails with InvalidArgument for non-positive dims and
+  // ResourceExhausted for a size that does not fit in memory arithmetic.
+  static absl::StatusOr<Study> Create(Dims dims, VoxelType type);
+
+  const Dims& dims() const { return dims_; }
+  VoxelType type() const { return type_; }
+  size_t FrameBytes() const { return static_cast<size_t>(dims_.VoxelsPerFrame()) * VoxelSize(type_); }
+  size_t TotalBytes() const { return FrameBytes() * static_cast<size_t>(dims_.t); }
+
+  std::span<std::byte> FrameBytesMutable(int64_t t) { return frames_[t]; }
+  std::span<const std::byte> FrameBytesView(int64_t t) const { return frames_[t]; }
+  template <typename T>
+  std::span<T> Frame(int64_t t) {
+    return {reinterpret_cast<T*>(frames_[t].data()), frames_[t].size() / sizeof(T)};
+  }
+  template <typename T>
+  std::span<const T> Frame(int64_t t) const {
+    return {reinterpret_cast<const T*>(frames_[t].data()), frames_[t].size() / sizeof(T)};
+  }
+
+  // Voxel value at (x, y, z, t) as stored, converted to double. No bounds check.
+  double StoredValue(int64_t x, int64_t y, int64_t z, int64_t t) const;
+  // Index of (x, y, z) inside a frame.
+  int64_t Index(int64_t x, int64_t y, int64_t z) const { return (z * dims_.y + y) * dims_.x + x; }
+
+  // Minimum and maximum stored value over all frames (NaN-free for f32: NaNs are skipped).
+  std::pair<double, double> StoredRange() const;
+  std::pair<double, double> StoredRange(int64_t t) const;
+
+  // --- Value semantics -------------------------------------------------------------------
+  // Bits that carry the value (12 for most CT); equals 8 * VoxelSize for data without one.
+  int bits_stored = 0;
+  // Real value = stored * rescale_slope + rescale_intercept (Hounsfield units for CT).
+  double rescale_slope = 1.0;
+  double rescale_intercept = 0.0;
+
+  // --- Geometry (DICOM patient coordinates, LPS, millimetres) ---------------------------
+  std::array<double, 3> spacing = {1, 1, 1};
+  // Position of the centre of voxel (0, 0, 0).
+  std::array<double, 3> origin = {0, 0, 0};
+  // Columns of a 3x3 matrix, row-major in memory: direction[0..2] is the unit vector of +x
+  // (row direction), [3..5] of +y (column direction), [6..8] of +z (slice direction).
+  std::array<double, 9> direction = {1, 0, 0, 0, 1, 0, 0, 0, 1};
+  AcquisitionGeometry acquisition;
+
+  // --- Identity --------------------------------------------------------------------------
+  std::string modality;  // DICOM Modality ("CT", "MR"); empty where the format has none
+  std::string patient_id;
+  std::string study_uid;
+  std::string series_uid;
+  std::string series_description;
+  std::string source_format;  // "dicom", "nifti", "nrrd", "metaimage"
+  // Acquisition time of each frame in seconds, relative to frame 0 (size dims.t).
+  std::vector<double> frame_times_s;
+
+ private:
+  Dims dims_;
+  VoxelType type_ = VoxelType::kU8;
+  std::vector<std::vector<std::byte>> frames_;
+};
+
+// Sets spacing and direction from three axis vectors (patient LPS, mm per voxel step) whose
+// lengths are the spacings. A missing third axis (zero vector) becomes the unit normal of
+// the first two. InvalidArgument, naming `what`, for non-finite, zero or parallel axes.
+absl::Status SetGridAxes(Study& study, const std::array<std::array<double, 3>, 3>& axes,
+                         absl::string_view what);
+
+// Converts stored values of `frame` to double, in index order.
+std::vector<double> FrameAsDouble(const Study& study, int64_t t);
+
+}  // namespace voxcast
+
+#endif  // VOXCAST_COMMON_VOLUME_STUDY_H_

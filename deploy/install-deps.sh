@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# Installs the Debian 12 packages voxcast builds and tests with. Idempotent: a second run
+# with everything present does no network work.
+set -euo pipefail
+
+PACKAGES=(
+  # toolchain
+  build-essential cmake ninja-build pkg-config git time
+  # RPC
+  libgrpc++-dev protobuf-compiler-grpc libprotobuf-dev protobuf-compiler libabsl-dev
+  # medical formats and images
+  libdcmtk-dev dcmtk libnifti2-dev libopenexr-dev libpng-dev libjpeg62-turbo-dev zlib1g-dev
+  # lossless entropy and peers measured in benchmarks
+  libzstd-dev libcharls-dev libopenjp2-7-dev libzfp-dev
+  # headless rendering
+  libegl-dev libgl-dev libgles-dev libosmesa6-dev libegl-mesa0 libgl1-mesa-dri
+  # misc
+  nlohmann-json3-dev libsqlite3-dev
+  # tests and benchmarks
+  libgtest-dev libgmock-dev libbenchmark-dev
+)
+
+missing=()
+for p in "${PACKAGES[@]}"; do
+  if ! dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed"; then
+    missing+=("$p")
+  fi
+done
+
+if [ ${#missing[@]} -eq 0 ]; then
+  echo "install-deps: all ${#PACKAGES[@]} packages present"
+  exit 0
+fi
+
+if [ "$(id -u)" -ne 0 ]; then
+  echo "install-deps: missing packages (${missing[*]}); run as root" >&2
+  exit 1
+fi
+echo "install-deps: installing ${missing[*]}"
+export DEBIAN_FRONTEND=noninteractive
+apt-get update -qq
+apt-get install -y -qq --no-install-recommends "${missing[@]}"

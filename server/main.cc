@@ -1,0 +1,155 @@
+// voxcast-server: the service and its offline tools. Thin: each command lives in a library.
+#include <sys/resource.h>
+
+#include <chrono>
+#include <csignal>
+#include <cstdio>
+#include <exception>
+#include <iostream>
+#include <memory>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include <grpcpp/health_check_service_interface.h>
+#include <grpcpp/grpcpp.h>
+#include <nlohmann/json.hpp>
+
+#include "absl/strings/str_cat.h"
+#include "common/base/cli_args.h"
+#include "common/base/version.h"
+#include "common/volume/nrrd.h"
+#include "common/volume/study_json.h"
+#include "common/volume/volume_io.h"
+#include "server/service/server_info_service.h"
+
+namespace voxcast {
+namespace {
+
+constexpr char kUsage[] =
+    "usage: voxcast-server <command> [options]\n"
+    "  serve --listen 127.0.0.1:PORT [--store DIR]   run the gRPC service (PORT 0: any free port)\n"
+    "  ingest INPUT [--out FILE.nrrd] [--series UID] [--geometry resample|acquired|refuse]\n"
+    "                                                 load a study, print its summary, write it\n"
+    "  bench ingest [--input PATH] --json             time and peak memory of loading\n"
+    "  version\n";
+
+int Fail(const absl::Status& s) {
+  std::cerr << "voxcast-server: " << s.message() << "\n";
+  return 1;
+}
+
+absl::StatusOr<LoadOptions> LoadOptionsFrom(const CliArgs& args, IrregularGeometry fallback) {
+  LoadOptions o;
+  o.dicom.series_uid = args.Get("series");
+  o.dicom.irregular = fallback;
+  const std::string g = args.Get("geometry");
+  if (g == "resample") o.dicom.irregular = IrregularGeometry::kResample;
+  else if (g == "acquired") o.dicom.irregular = IrregularGeometry::kAcquired;
+  else if (g == "refuse") o.dicom.irregular = IrregularGeometry::kRefuse;
+  else if (!g.empty()) return absl::InvalidArgumentError(absl::StrCat("--geometry '", g, "': use resample, acquired or refuse"));
+  return o;
+}
+
+volatile std::sig_atomic_t g_stop = 0;
+void OnSignal(int) { g_stop = 1; }
+
+int Serve(const CliArgs& args) {
+  const std::string listen = args.Get("listen", "127.0.0.1:0");
+  ServerInfoServiceImpl info;
+  grpc::EnableDefaultHealthCheckService(true);
+  grpc::ServerBuilder builder;
+  int port = 0;
+  builder.AddListeningPort(listen, grpc::InsecureServerCredentials(), &port);
+  builder.RegisterService(&info);
+  // Frames and brick streams exceed gRPC's 4 MB default; 256 MiB bounds one message.
+  builder.SetMaxReceiveMessageSize(256 << 20);
+  builder.SetMaxSendMessageSize(256 << 20);
+  std::unique_ptr<grpc::Server> server = builder.BuildAndStart();
+  if (!server || port == 0) return Fail(absl::UnavailableError(absl::StrCat("cannot listen on ", listen)));
+  const std::string host = listen.substr(0, listen.rfind(':'));
+  std::cout << nlohmann::json{{"listening", absl::StrCat(host, ":", port)}, {"port", port}}.dump() << std::endl;
+  std::signal(SIGINT, OnSignal);
+  std::signal(SIGTERM, OnSignal);
+  while (!g_stop) std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(2));
+  return 0;
+}
+
+int Ingest(const CliArgs& args) {
+  if (args.positional.size() < 2) return Fail(absl::InvalidArgumentError("ingest needs an INPUT"));
+  auto options = LoadOptionsFrom(args, IrregularGeometry::kResample);
+  if (!options.ok()) return Fail(options.status());
+  std::vector<std::string> inputs(args.positional.begin() + 1, args.positional.end());
+  auto study = LoadStudy(inputs, *options);
+  if (!study.ok()) return Fail(study.status());
+  std::cout << StudySummaryJson(*study, inputs[0]) << std::endl;
+  if (args.Has("out")) {
+    if (auto s = WriteNrrd(*study, args.Get("out"), {.gzip = args.Get("out").ends_with(".gz")}); !s.ok()) return Fail(s);
+  }
+  return 0;
+}
+
+long MaxRssBytes() {
+  rusage r{};
+  getrusage(RUSAGE_SELF, &r);
+  return r.ru_maxrss * 1024L;
+}
+
+int BenchIngest(const CliArgs& args) {
+  const std::string input = args.Get("input", "../shared/data/ct_chest_lidc0314/dicom");
+  const long baseline = MaxRssBytes();
+  const auto t0 = std::chrono::steady_clock::now();
+  auto study = LoadStudy(input);
+  const double load_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  if (!study.ok()) return Fail(study.status());
+  const long peak = MaxRssBytes();
+  nlohmann::json j = {{"kind", "ingest"},
+                      {"dataset", input},
+                      {"format", study->source_format},
+                      {"dims", {study->dims().x, study->dims().y, study->dims().z, study->dims().t}},
+                      {"decoded_bytes", study->TotalBytes()},
+                      {"load_s", load_s},
+                      {"mb_per_s", study->TotalBytes() / 1e6 / load_s},
+                      {"baseline_rss_bytes", baseline},
+                      {"peak_rss_bytes", peak},
+                      {"peak_over_decoded", static_cast<double>(peak) / study->TotalBytes()},
+                      {"added_rss_over_decoded", static_cast<double>(peak - baseline) / study->TotalBytes()}};
+  std::cout << j.dump() << std::endl;
+  return 0;
+}
+
+int Main(int argc, char** argv) {
+  std::vector<std::string> raw(argv + 1, argv + argc);
+  auto args = ParseCliArgs(raw, {"listen", "store", "out", "series", "geometry", "input"}, {"json", "help"});
+  if (!args.ok()) {
+    std::cerr << "voxcast-server: " << args.status().message() << "\n" << kUsage;
+    return 2;
+  }
+  if (args->positional.empty() || args->Has("help")) {
+    std::cerr << kUsage;
+    return args->Has("help") ? 0 : 2;
+  }
+  const std::string& cmd = args->positional[0];
+  if (cmd == "serve") return Serve(*args);
+  if (cmd == "ingest") return Ingest(*args);
+  if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "ingest") return BenchIngest(*args);
+  if (cmd == "version") {
+    std::cout << kVoxcastVersion << "\n";
+    return 0;
+  }
+  std::cerr << "voxcast-server: unknown command '" << cmd << "'\n" << kUsage;
+  return 2;
+}
+
+}  // namespace
+}  // namespace voxcast
+
+int main(int argc, char** argv) {
+  try {
+    return voxcast::Main(argc, argv);
+  } catch (const std::exception& e) {
+    std::cerr << "voxcast-server: internal error: " << e.what() << "\n";
+    return 1;
+  }
+}
