@@ -10,6 +10,7 @@ add_library(voxcast_volume
   volume/metaimage.cc
   volume/nifti.cc
   volume/dicom.cc
+  volume/numpy.cc
   volume/volume_io.cc
   volume/study_json.cc
   volume/internal/raw_samples.cc
@@ -19,7 +20,7 @@ add_library(voxcast_volume
 target_link_libraries(voxcast_volume
   PUBLIC voxcast_base
   PRIVATE DCMTK::dcmdata DCMTK::dcmjpeg DCMTK::dcmjpls DCMTK::oflog DCMTK::ofstd
-          voxcast_nifticlib ZLIB::ZLIB nlohmann_json::nlohmann_json absl::str_format)
+          voxcast_nifticlib PkgConfig::LIBZIP ZLIB::ZLIB nlohmann_json::nlohmann_json absl::str_format)
 
 add_library(voxcast_metrics metrics/metrics.cc)
 target_link_libraries(voxcast_metrics PUBLIC voxcast_volume)

@@ -9,13 +9,13 @@ PACKAGES=(
   # RPC
   libgrpc++-dev protobuf-compiler-grpc libprotobuf-dev protobuf-compiler libabsl-dev
   # medical formats and images
-  libdcmtk-dev dcmtk libnifti2-dev libopenexr-dev libpng-dev libjpeg62-turbo-dev zlib1g-dev
+  libdcmtk-dev dcmtk libnifti2-dev libniftiio-dev libopenexr-dev libpng-dev libjpeg62-turbo-dev zlib1g-dev
   # lossless entropy and peers measured in benchmarks
   libzstd-dev libcharls-dev libopenjp2-7-dev libzfp-dev
   # headless rendering
   libegl-dev libgl-dev libgles-dev libosmesa6-dev libegl-mesa0 libgl1-mesa-dri
   # misc
-  nlohmann-json3-dev libsqlite3-dev
+  nlohmann-json3-dev libsqlite3-dev libzip-dev
   # tests and benchmarks
   libgtest-dev libgmock-dev libbenchmark-dev
 )

@@ -1,1 +1,31 @@
+include(GoogleTest)
 
+# Test helpers: locating ../shared/data, writing synthetic DICOM series.
+add_library(voxcast_testing testing/test_data.cc testing/dicom_writer.cc)
+target_include_directories(voxcast_testing PUBLIC ${PROJECT_SOURCE_DIR})
+target_compile_definitions(voxcast_testing PUBLIC
+  VOXCAST_SOURCE_DIR="${PROJECT_SOURCE_DIR}" VOXCAST_BINARY_DIR="${PROJECT_BINARY_DIR}")
+target_link_libraries(voxcast_testing PUBLIC voxcast_volume GTest::gtest
+  PRIVATE DCMTK::dcmdata DCMTK::dcmjpeg DCMTK::dcmjpls DCMTK::oflog DCMTK::ofstd)
+
+# One GoogleTest binary per library.
+add_executable(voxcast_volume_test
+  unit/study_test.cc
+  unit/nrrd_test.cc
+  unit/nifti_test.cc
+  unit/metaimage_test.cc
+  unit/dicom_test.cc
+  unit/shared_data_test.cc)
+target_link_libraries(voxcast_volume_test PRIVATE voxcast_volume voxcast_testing voxcast_nifticlib
+  ZLIB::ZLIB GTest::gtest_main)
+gtest_discover_tests(voxcast_volume_test DISCOVERY_TIMEOUT 60)
+
+add_executable(voxcast_metrics_test unit/metrics_test.cc)
+target_link_libraries(voxcast_metrics_test PRIVATE voxcast_metrics voxcast_testing GTest::gtest_main)
+gtest_discover_tests(voxcast_metrics_test DISCOVERY_TIMEOUT 60)
+
+# Integration: the real binaries, the real server on 127.0.0.1.
+add_executable(voxcast_cli_test integration/cli_test.cc)
+target_link_libraries(voxcast_cli_test PRIVATE voxcast_testing nlohmann_json::nlohmann_json GTest::gtest_main)
+add_dependencies(voxcast_cli_test voxcast voxcast-server)
+gtest_discover_tests(voxcast_cli_test DISCOVERY_TIMEOUT 60)

@@ -89,6 +89,7 @@ struct SliceRecord {
   std::array<double, kNumTimeKeys> keys;
   std::string label;  // Philips (2005,1429) CONTROL / LABEL
   double time_s = std::nan("");  // acquisition time of day, seconds
+  double repetition_time_ms = std::nan("");
   SliceRecord() { keys.fill(std::nan("")); }
 };
 
@@ -222,6 +223,7 @@ absl::Status ScanFile(const std::string& path, int file_index, std::vector<Slice
   if (auto v = Num(ds, DCM_RescaleIntercept)) base.intercept = *v;
   if (base.slope == 0) base.slope = 1;
   if (auto v = Num(ds, DCM_GantryDetectorTilt)) base.gantry_tilt = *v;
+  if (auto v = Num(ds, DCM_RepetitionTime)) base.repetition_time_ms = *v;
   if (auto v = Num(ds, DCM_SpacingBetweenSlices)) base.slice_spacing_hint = std::abs(*v);
   else if (auto t = Num(ds, DCM_SliceThickness)) base.slice_spacing_hint = std::abs(*t);
   using K = SliceRecord;
@@ -782,6 +784,13 @@ absl::StatusOr<Study> Assemble(std::vector<std::string> files, std::vector<Slice
     }
   }
   for (int64_t t = 0; t < a.nt; ++t) study.frame_times_s[t] = std::isnan(t0[t]) || std::isnan(t0[0]) ? 0.0 : t0[t] - t0[0];
+  // Where the images carry no usable time (GE writes one AcquisitionTime for the whole
+  // run), time points are one RepetitionTime apart.
+  const bool times_flat = std::all_of(study.frame_times_s.begin(), study.frame_times_s.end(),
+                                      [](double x) { return x == 0.0; });
+  if (a.nt > 1 && times_flat && std::isfinite(s0.repetition_time_ms) && s0.repetition_time_ms > 0) {
+    for (int64_t t = 0; t < a.nt; ++t) study.frame_times_s[t] = t * s0.repetition_time_ms / 1000.0;
+  }
 
   // 5. Pixels, file by file.
   std::map<int, std::vector<std::pair<size_t, size_t>>> by_file;  // file -> (slice, cell)

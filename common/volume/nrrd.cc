@@ -138,7 +138,11 @@ absl::StatusOr<Study> ReadNrrd(const std::string& path) {
     return absl::UnimplementedError(absl::StrCat(path, ": NRRD dimension '", *field("dimension"),
                                                  "' is not 1-4"));
   }
-  VOXCAST_ASSIGN_OR_RETURN(auto sizes, internal::ParseIntegers(*field("sizes"), "sizes"));
+  auto parsed_sizes = internal::ParseIntegers(*field("sizes"), "sizes");
+  if (!parsed_sizes.ok()) {
+    return absl::InvalidArgumentError(absl::StrCat(path, ": ", parsed_sizes.status().message()));
+  }
+  const std::vector<int64_t> sizes = *std::move(parsed_sizes);
   if (static_cast<int64_t>(sizes.size()) != dimension) {
     return absl::InvalidArgumentError(absl::StrCat(path, ": 'sizes' has ", sizes.size(),
                                                    " entries for dimension ", dimension));
@@ -188,8 +192,7 @@ absl::StatusOr<Study> ReadNrrd(const std::string& path) {
   std::string data_path = path;
   int64_t data_offset = header_end;
   if (const std::string* df = field("data file", "datafile")) {
-    if (absl::StartsWith(*df, "LIST") || df->find('%') != std::string::npos ||
-        df->find(' ') != std::string::npos) {
+    if (df->empty() || absl::StartsWith(*df, "LIST") || df->find('%') != std::string::npos) {
       return absl::UnimplementedError(absl::StrCat(path, ": multi-file NRRD data ('", *df,
                                                    "') is not supported"));
     }
@@ -208,6 +211,11 @@ absl::StatusOr<Study> ReadNrrd(const std::string& path) {
     if (!absl::SimpleAtoi(*ls, &line_skip) || line_skip < 0) {
       return absl::InvalidArgumentError(absl::StrCat(path, ": bad line skip '", *ls, "'"));
     }
+  }
+  if (static_cast<double>(dims.x) * dims.y * dims.z * dims.t * internal::SampleSize(type) >
+      internal::kMaxImageBytes) {
+    return absl::ResourceExhaustedError(absl::StrCat(path, ": NRRD sizes '", *field("sizes"),
+                                                     "' describe an image too large to load"));
   }
   const size_t voxels = static_cast<size_t>(dims.VoxelsPerFrame() * dims.t);
   const size_t need = voxels * internal::SampleSize(type);
@@ -239,6 +247,14 @@ absl::StatusOr<Study> ReadNrrd(const std::string& path) {
   std::vector<std::byte> inflated;
   std::span<std::byte> samples(reinterpret_cast<std::byte*>(raw.data()), raw.size());
   if (gzip) {
+    // Deflate expands at most 1032:1, so a header asking for more than that is corrupt;
+    // refuse it before allocating.
+    if (static_cast<double>(need) + static_cast<double>(byte_skip) >
+        static_cast<double>(raw.size()) * internal::kMaxDeflateRatio) {
+      return absl::DataLossError(absl::StrCat(data_path, ": ", raw.size(),
+                                              " compressed bytes cannot hold the ", need,
+                                              " bytes the header needs"));
+    }
     inflated.resize(need + static_cast<size_t>(byte_skip));
     VOXCAST_RETURN_IF_ERROR(internal::Inflate(samples, inflated, data_path));
     samples = std::span<std::byte>(inflated).subspan(static_cast<size_t>(byte_skip));
@@ -410,7 +426,7 @@ absl::Status WriteNrrd(const Study& study, const std::string& path, const NrrdWr
   if (!study.series_uid.empty()) absl::StrAppend(&h, "voxcast_series_uid:=", clean(study.series_uid), "\n");
   if (four_d && static_cast<int64_t>(study.frame_times_s.size()) == d.t) {
     std::string times;
-    for (double t : study.frame_times_s) absl::StrAppendFormat(&times, "%s%.9g", times.empty() ? "" : " ", t);
+    for (double t : study.frame_times_s) absl::StrAppendFormat(&times, "%s%.17g", times.empty() ? "" : " ", t);
     absl::StrAppend(&h, "voxcast_frame_times_s:=", times, "\n");
   }
 

@@ -10,6 +10,7 @@
 #include "common/volume/metaimage.h"
 #include "common/volume/nifti.h"
 #include "common/volume/nrrd.h"
+#include "common/volume/numpy.h"
 
 namespace voxcast {
 
@@ -27,6 +28,7 @@ absl::StatusOr<std::string> DetectFormat(const std::string& path) {
   const std::streamsize n = f.gcount();
   if (n >= 132 && std::memcmp(head + 128, "DICM", 4) == 0) return std::string("dicom");
   if (n >= 7 && std::memcmp(head, "NRRD000", 7) == 0) return std::string("nrrd");
+  if (n >= 6 && std::memcmp(head, "\x93NUMPY", 6) == 0) return std::string("numpy");
   // NIfTI-1: sizeof_hdr 348 and magic "n+1"/"ni1" at 344; NIfTI-2: 540 and "n+2"/"ni2" at 4.
   int32_t sizeof_hdr = 0;
   std::memcpy(&sizeof_hdr, head, 4);
@@ -43,10 +45,11 @@ absl::StatusOr<std::string> DetectFormat(const std::string& path) {
   }
   if (absl::EndsWith(ext, ".mhd") || absl::EndsWith(ext, ".mha")) return std::string("metaimage");
   if (absl::EndsWith(ext, ".nrrd") || absl::EndsWith(ext, ".nhdr")) return std::string("nrrd");
+  if (absl::EndsWith(ext, ".npz") || absl::EndsWith(ext, ".npy")) return std::string("numpy");
   if (absl::EndsWith(ext, ".dcm") || absl::EndsWith(ext, ".ima")) return std::string("dicom");
   const std::string text(head, static_cast<size_t>(n));
   if (absl::StrContains(text, "NDims") && absl::StrContains(text, "DimSize")) return std::string("metaimage");
-  return absl::InvalidArgumentError(absl::StrCat(path, ": unknown format (not DICOM, NIfTI, NRRD or MetaImage)"));
+  return absl::InvalidArgumentError(absl::StrCat(path, ": unknown format (not DICOM, NIfTI, NRRD, MetaImage or NumPy)"));
 }
 
 absl::StatusOr<Study> LoadStudy(const std::vector<std::string>& paths, const LoadOptions& options) {
@@ -61,6 +64,7 @@ absl::StatusOr<Study> LoadStudy(const std::vector<std::string>& paths, const Loa
   }
   if (*format == "nifti") return ReadNifti(path);
   if (*format == "nrrd") return ReadNrrd(path);
+  if (*format == "numpy") return ReadNumpy(path);
   return ReadMetaImage(path);
 }
 

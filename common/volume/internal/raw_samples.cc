@@ -147,7 +147,9 @@ absl::StatusOr<Study> StudyFromSamples(Dims dims, SampleType type, std::span<con
   auto voxel_type = ChooseVoxelType(type, data.first(need), what);
   if (!voxel_type.ok()) return voxel_type.status();
   auto study = Study::Create(dims, *voxel_type);
-  if (!study.ok()) return study.status();
+  if (!study.ok()) {
+    return absl::Status(study.status().code(), absl::StrCat(what, ": ", study.status().message()));
+  }
   for (int64_t t = 0; t < dims.t; ++t) {
     ConvertSamples(type, data.data() + t * per_frame * SampleSize(type), per_frame, *voxel_type,
                    study->FrameBytesMutable(t).data());

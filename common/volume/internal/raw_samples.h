@@ -39,6 +39,14 @@ absl::StatusOr<Study> StudyFromSamples(Dims dims, SampleType type, std::span<con
 // Swaps the bytes of every sample in place (for big-endian files).
 void SwapSampleBytes(SampleType type, std::span<std::byte> data);
 
+// The largest image a reader accepts (Study::Create's limit); checked on the header's sizes
+// so that byte counts computed from them cannot overflow.
+inline constexpr double kMaxImageBytes = 1099511627776.0;  // 2^40
+
+// Deflate's largest expansion (decompressed : compressed bytes); a reader refuses a header
+// that asks for more than this many bytes per compressed byte before allocating.
+inline constexpr double kMaxDeflateRatio = 1032;
+
 // Inflates gzip or zlib data (auto-detected) into exactly `expected` bytes. DataLoss when the
 // stream is corrupt or ends early.
 absl::Status Inflate(std::span<const std::byte> in, std::span<std::byte> out,

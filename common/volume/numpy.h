@@ -1,0 +1,21 @@
+// NumPy arrays: .npy files and .npz archives (zip, stored or deflated, through libzip).
+// C-order shapes (z, y, x) / (t, z, y, x) and Fortran-order (x, y, z[, t]) both map to
+// x fastest. NumPy carries no geometry: spacing is 1 mm and the grid axis-aligned.
+#ifndef VOXCAST_COMMON_VOLUME_NUMPY_H_
+#define VOXCAST_COMMON_VOLUME_NUMPY_H_
+
+#include <string>
+
+#include "absl/status/statusor.h"
+#include "common/volume/study.h"
+
+namespace voxcast {
+
+absl::StatusOr<Study> ReadNumpy(const std::string& path);
+
+// Parses the bytes of one .npy file; `what` names it in errors.
+absl::StatusOr<Study> ParseNpy(const std::string& bytes, const std::string& what);
+
+}  // namespace voxcast
+
+#endif  // VOXCAST_COMMON_VOLUME_NUMPY_H_

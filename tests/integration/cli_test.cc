@@ -1,0 +1,214 @@
+// The real binaries: `voxcast info`'s JSON and error contract, `voxcast-server ingest`, and
+// the gRPC server on 127.0.0.1 answering the client.
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <random>
+#include <sstream>
+#include <thread>
+
+#include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
+
+#include "absl/strings/match.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
+#include "tests/testing/dicom_writer.h"
+#include "tests/testing/test_data.h"
+
+namespace voxcast {
+namespace {
+
+using testing::BinaryPath;
+using testing::MakeTempDir;
+
+struct RunResult {
+  int exit_code = -1;
+  std::string out, err;
+};
+
+std::string Slurp(const std::string& path) {
+  std::ifstream f(path);
+  std::stringstream ss;
+  ss << f.rdbuf();
+  return ss.str();
+}
+
+std::string Quote(const std::string& s) { return "'" + s + "'"; }
+
+RunResult RunCommand(const std::string& args) {
+  const std::string dir = MakeTempDir("run");
+  const std::string cmd = absl::StrCat(args, " >", dir, "/out 2>", dir, "/err");
+  const int rc = std::system(cmd.c_str());
+  RunResult r;
+  r.exit_code = WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
+  r.out = Slurp(dir + "/out");
+  r.err = Slurp(dir + "/err");
+  return r;
+}
+
+int Lines(const std::string& s) {
+  int n = 0;
+  for (char c : s) n += c == '\n';
+  return n;
+}
+
+void ExpectOneLineError(const RunResult& r, const std::string& mention) {
+  EXPECT_EQ(r.exit_code, 1) << r.err;
+  EXPECT_EQ(Lines(r.err), 1) << r.err;
+  EXPECT_TRUE(absl::StrContains(r.err, mention)) << r.err;
+  EXPECT_TRUE(r.out.empty()) << r.out;
+}
+
+TEST(VoxcastInfo, ChestCtJsonMatchesTheContract) {
+  VOXCAST_REQUIRE_SHARED_DATA(data);
+  RunResult r = RunCommand(Quote(BinaryPath("voxcast")) + " info " + Quote(data + "/ct_chest_lidc0314/dicom"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  auto j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["dims"], nlohmann::json({512, 512, 128, 1}));
+  EXPECT_NEAR(j["spacing"][0].get<double>(), 0.78125, 1e-9);
+  EXPECT_NEAR(j["spacing"][2].get<double>(), 1.0, 1e-6);
+  EXPECT_EQ(j["dtype"], "u16");
+  EXPECT_EQ(j["bits_stored"], 12);
+  EXPECT_EQ(j["min"], 0);
+  EXPECT_EQ(j["max"], 2766);
+  EXPECT_EQ(j["modality"], "CT");
+  EXPECT_EQ(j["rescaled_min"], -1000);
+}
+
+TEST(VoxcastInfo, FourDSeriesReportsT) {
+  VOXCAST_REQUIRE_SHARED_DATA(data);
+  RunResult r = RunCommand(Quote(BinaryPath("voxcast")) + " info " + Quote(data + "/mr_fmri4d_ge_epi/dicom"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_EQ(nlohmann::json::parse(r.out)["dims"], nlohmann::json({64, 64, 8, 16}));
+}
+
+TEST(VoxcastInfo, MissingPathIsOneLineNamingIt) {
+  ExpectOneLineError(RunCommand(Quote(BinaryPath("voxcast")) + " info /nonexistent/scan.nii"), "/nonexistent/scan.nii");
+}
+
+TEST(VoxcastInfo, RandomBytesAreOneLineNamingTheFile) {
+  const std::string path = MakeTempDir("cli") + "/noise.bin";
+  std::mt19937 rng(3);
+  std::string junk(5000, '\0');
+  for (char& c : junk) c = static_cast<char>(rng());
+  std::ofstream(path, std::ios::binary) << junk;
+  ExpectOneLineError(RunCommand(Quote(BinaryPath("voxcast")) + " info " + Quote(path)), "noise.bin");
+}
+
+TEST(VoxcastInfo, TruncatedNrrdIsOneLineNamingTheFile) {
+  const std::string path = MakeTempDir("cli") + "/cut.nrrd";
+  std::ofstream(path, std::ios::binary) << "NRRD0004\ntype: short\ndimension: 3\nsizes: 64 64 64\n"
+                                           "endian: little\nencoding: raw\n\n"
+                                        << std::string(1000, 'x');
+  ExpectOneLineError(RunCommand(Quote(BinaryPath("voxcast")) + " info " + Quote(path)), "cut.nrrd");
+}
+
+TEST(VoxcastInfo, SeriesWithAMissingSliceIsOneLine) {
+  const std::string dir = MakeTempDir("cli");
+  for (int k = 0; k < 5; ++k) {
+    if (k == 2) continue;
+    testing::SyntheticSlice s;
+    s.pixels.assign(16, k);
+    s.position = {0, 0, 1.0 * k};
+    ASSERT_TRUE(testing::WriteDicomSlice(s, absl::StrCat(dir, "/", k, ".dcm")).ok());
+  }
+  ExpectOneLineError(RunCommand(Quote(BinaryPath("voxcast")) + " info " + Quote(dir)), "missing slice");
+}
+
+TEST(VoxcastInfo, UnknownOptionIsAUsageError) {
+  RunResult r = RunCommand(Quote(BinaryPath("voxcast")) + " info --bogus x");
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_TRUE(absl::StrContains(r.err, "--bogus"));
+}
+
+TEST(VoxcastServerIngest, WritesNrrdThatInfoReadsBack) {
+  VOXCAST_REQUIRE_SHARED_DATA(data);
+  const std::string out = MakeTempDir("cli") + "/epi.nrrd";
+  RunResult r = RunCommand(Quote(BinaryPath("voxcast-server")) + " ingest " + Quote(data + "/mr_epi4d_ge_brain/dicom") +
+                    " --out " + Quote(out));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  auto ingest = nlohmann::json::parse(r.out);
+  RunResult info = RunCommand(Quote(BinaryPath("voxcast")) + " info " + Quote(out));
+  ASSERT_EQ(info.exit_code, 0) << info.err;
+  auto j = nlohmann::json::parse(info.out);
+  for (const char* key : {"dims", "spacing", "dtype", "min", "max", "modality", "bits_stored", "frame_times_s"}) {
+    EXPECT_EQ(j[key], ingest[key]) << key;
+  }
+}
+
+// Starts `voxcast-server serve` on 127.0.0.1:0 and reads the port it chose.
+class ServerProcess {
+ public:
+  ServerProcess() {
+    dir_ = MakeTempDir("server");
+    const std::string out = dir_ + "/stdout";
+    pid_ = fork();
+    if (pid_ == 0) {
+      freopen(out.c_str(), "w", stdout);
+      freopen((dir_ + "/stderr").c_str(), "w", stderr);
+      const std::string bin = BinaryPath("voxcast-server");
+      execl(bin.c_str(), bin.c_str(), "serve", "--listen", "127.0.0.1:0", "--store", dir_.c_str(), nullptr);
+      _exit(127);
+    }
+    for (int i = 0; i < 200 && port_ == 0; ++i) {
+      std::this_thread::sleep_for(std::chrono::milliseconds(25));
+      const std::string text = Slurp(out);
+      if (text.find('\n') == std::string::npos) continue;
+      port_ = nlohmann::json::parse(text.substr(0, text.find('\n')))["port"].get<int>();
+    }
+  }
+  ~ServerProcess() {
+    if (pid_ > 0 && !stopped_) {
+      kill(pid_, SIGKILL);
+      waitpid(pid_, nullptr, 0);
+    }
+  }
+  int port() const { return port_; }
+  // SIGTERM, then the exit status (or -1 if it did not exit within 5 s).
+  int Stop() {
+    kill(pid_, SIGTERM);
+    for (int i = 0; i < 100; ++i) {
+      int status = 0;
+      if (waitpid(pid_, &status, WNOHANG) == pid_) {
+        stopped_ = true;
+        return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    }
+    return -1;
+  }
+
+ private:
+  std::string dir_;
+  pid_t pid_ = -1;
+  int port_ = 0;
+  bool stopped_ = false;
+};
+
+TEST(VoxcastServer, ServesServerInfoOnLoopbackAndStopsCleanly) {
+  ServerProcess server;
+  ASSERT_GT(server.port(), 0);
+  RunResult r = RunCommand(Quote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(server.port()) +
+                    " server-info");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  auto j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["version"], "0.1.0");
+  EXPECT_NE(std::find(j["input_formats"].begin(), j["input_formats"].end(), "dicom"), j["input_formats"].end());
+  EXPECT_EQ(server.Stop(), 0);
+}
+
+TEST(VoxcastServer, UnreachableServerIsOneLineError) {
+  // Port 1 on loopback: nothing listens there.
+  RunResult r = RunCommand(Quote(BinaryPath("voxcast")) + " --server 127.0.0.1:1 server-info");
+  EXPECT_EQ(r.exit_code, 1);
+  EXPECT_EQ(Lines(r.err), 1) << r.err;
+}
+
+}  // namespace
+}  // namespace voxcast

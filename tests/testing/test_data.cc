@@ -1,0 +1,38 @@
+#include "tests/testing/test_data.h"
+
+#include <unistd.h>
+
+#include <cstdlib>
+#include <filesystem>
+
+#include <gtest/gtest.h>
+
+namespace voxcast::testing {
+
+std::optional<std::string> SharedDataDir() {
+  if (const char* env = std::getenv("VOXCAST_SHARED_DATA"); env && *env) {
+    if (std::filesystem::is_directory(env)) return std::string(env);
+    return std::nullopt;
+  }
+  const std::filesystem::path p = std::filesystem::path(VOXCAST_SOURCE_DIR) / ".." / "shared" / "data";
+  if (std::filesystem::is_directory(p)) return std::filesystem::canonical(p).string();
+  return std::nullopt;
+}
+
+std::string MakeTempDir(const std::string& tag) {
+  const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
+  std::string name = tag;
+  if (info) name += std::string("_") + info->test_suite_name() + "_" + info->name();
+  for (char& c : name) if (c == '/') c = '_';
+  const std::filesystem::path dir = std::filesystem::temp_directory_path() /
+                                    ("voxcast_test_" + std::to_string(getpid())) / name;
+  std::filesystem::remove_all(dir);
+  std::filesystem::create_directories(dir);
+  return dir.string();
+}
+
+std::string BinaryPath(const std::string& name) {
+  return (std::filesystem::path(VOXCAST_BINARY_DIR) / name).string();
+}
+
+}  // namespace voxcast::testing
