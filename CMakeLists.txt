@@ -38,6 +38,7 @@ find_package(Threads REQUIRED)
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(ZSTD REQUIRED IMPORTED_TARGET libzstd)
 pkg_check_modules(LIBZIP REQUIRED IMPORTED_TARGET libzip)
+pkg_check_modules(OPENJP2 REQUIRED IMPORTED_TARGET libopenjp2)
 
 add_compile_options(-Wall -Wextra -Wno-unused-parameter -Wno-sign-compare)
 

@@ -16,11 +16,12 @@ add_library(voxcast_volume
   volume/internal/raw_samples.cc
   volume/internal/text_header.cc
   volume/internal/siemens_csa.cc
+  volume/internal/jpeg2000.cc
 )
 target_link_libraries(voxcast_volume
   PUBLIC voxcast_base
   PRIVATE DCMTK::dcmdata DCMTK::dcmjpeg DCMTK::dcmjpls DCMTK::oflog DCMTK::ofstd
-          voxcast_nifticlib PkgConfig::LIBZIP ZLIB::ZLIB nlohmann_json::nlohmann_json absl::str_format)
+          voxcast_nifticlib PkgConfig::LIBZIP PkgConfig::OPENJP2 ZLIB::ZLIB nlohmann_json::nlohmann_json absl::str_format)
 
 add_library(voxcast_metrics metrics/metrics.cc)
 target_link_libraries(voxcast_metrics PUBLIC voxcast_volume)

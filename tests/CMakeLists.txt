@@ -6,7 +6,7 @@ target_include_directories(voxcast_testing PUBLIC ${PROJECT_SOURCE_DIR})
 target_compile_definitions(voxcast_testing PUBLIC
   VOXCAST_SOURCE_DIR="${PROJECT_SOURCE_DIR}" VOXCAST_BINARY_DIR="${PROJECT_BINARY_DIR}")
 target_link_libraries(voxcast_testing PUBLIC voxcast_volume GTest::gtest
-  PRIVATE DCMTK::dcmdata DCMTK::dcmjpeg DCMTK::dcmjpls DCMTK::oflog DCMTK::ofstd)
+  PRIVATE DCMTK::dcmdata DCMTK::dcmjpeg DCMTK::dcmjpls DCMTK::oflog DCMTK::ofstd PkgConfig::OPENJP2)
 
 # One GoogleTest binary per library.
 add_executable(voxcast_volume_test

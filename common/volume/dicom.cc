@@ -19,11 +19,15 @@
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "common/base/status_macros.h"
+#include "common/volume/internal/jpeg2000.h"
 #include "common/volume/internal/siemens_csa.h"
 #include "dcmtk/config/osconfig.h"
 #include "dcmtk/dcmdata/dcdeftag.h"
 #include "dcmtk/dcmdata/dcfilefo.h"
 #include "dcmtk/dcmdata/dcitem.h"
+#include "dcmtk/dcmdata/dcpixel.h"
+#include "dcmtk/dcmdata/dcpixseq.h"
+#include "dcmtk/dcmdata/dcpxitem.h"
 #include "dcmtk/dcmdata/dcrledrg.h"
 #include "dcmtk/dcmdata/dcsequen.h"
 #include "dcmtk/dcmdata/dcxfer.h"
@@ -382,6 +386,47 @@ std::string FileOf(const Assembly& a, const SliceRecord& s) {
   return f;
 }
 
+// Decodes the first `frames` JPEG 2000 frames of the encapsulated pixel data into words.
+// Fragments are grouped into frames at each start of a codestream (SOC marker) or JP2 file.
+absl::Status DecodeJpeg2000Frames(DcmDataset* ds, const PixelLayout& l, int64_t frames, const std::string& path,
+                                  std::vector<uint8_t>& out) {
+  DcmElement* e = nullptr;
+  if (ds->findAndGetElement(DCM_PixelData, e).bad() || e == nullptr) {
+    return absl::DataLossError(absl::StrCat(path, ": no pixel data"));
+  }
+  auto* pd = static_cast<DcmPixelData*>(e);
+  E_TransferSyntax type;
+  const DcmRepresentationParameter* param = nullptr;
+  pd->getOriginalRepresentationKey(type, param);
+  DcmPixelSequence* seq = nullptr;
+  if (pd->getEncapsulatedRepresentation(type, param, seq).bad() || seq == nullptr) {
+    return absl::DataLossError(absl::StrCat(path, ": encapsulated pixel data unreadable"));
+  }
+  std::vector<std::vector<uint8_t>> streams;
+  for (unsigned long i = 1; i < seq->card(); ++i) {  // item 0: the basic offset table
+    DcmPixelItem* item = nullptr;
+    Uint8* bytes = nullptr;
+    if (seq->getItem(item, i).bad() || item == nullptr) break;
+    const Uint32 len = item->getLength();
+    if (len == 0) continue;
+    if (item->getUint8Array(bytes).bad() || bytes == nullptr) {
+      return absl::DataLossError(absl::StrCat(path, ": pixel data fragment ", i, " unreadable"));
+    }
+    const bool starts = (len >= 2 && bytes[0] == 0xFF && bytes[1] == 0x4F) ||
+                        (len >= 12 && bytes[0] == 0 && bytes[1] == 0 && bytes[2] == 0 && bytes[3] == 0x0c);
+    if (starts || streams.empty()) streams.emplace_back();
+    streams.back().insert(streams.back().end(), bytes, bytes + len);
+  }
+  if (static_cast<int64_t>(streams.size()) < frames) {
+    return absl::DataLossError(absl::StrCat(path, ": ", streams.size(), " JPEG 2000 frames, ", frames, " needed"));
+  }
+  for (int64_t f = 0; f < frames; ++f) {
+    VOXCAST_RETURN_IF_ERROR(internal::DecodeJpeg2000(streams[f].data(), streams[f].size(), l.rows, l.cols,
+                                                     l.bits_allocated, out, absl::StrCat(path, " frame ", f)));
+  }
+  return absl::OkStatus();
+}
+
 // Copies the pixel data of every slice held by file `fi` into `study`.
 absl::Status ReadFilePixels(const Assembly& a, int fi, const std::vector<std::pair<size_t, size_t>>& targets,
                             Study& study) {
@@ -390,39 +435,47 @@ absl::Status ReadFilePixels(const Assembly& a, int fi, const std::vector<std::pa
   OFCondition c = ff.loadFile(path.c_str(), EXS_Unknown, EGL_noChange, DCM_MaxReadLength, ERM_autoDetect);
   if (c.bad()) return absl::DataLossError(absl::StrCat(path, ": cannot read pixel data (", c.text(), ")"));
   DcmDataset* ds = ff.getDataset();
-  const E_TransferSyntax xfer = ds->getOriginalXfer();
-  DcmXfer x(xfer);
-  if (x.isEncapsulated()) {
-    c = ds->chooseRepresentation(EXS_LittleEndianExplicit, nullptr);
-    if (c.bad() || !ds->canWriteXfer(EXS_LittleEndianExplicit)) {
-      return absl::UnimplementedError(absl::StrCat(path, ": cannot decode transfer syntax ",
-                                                   x.getXferName(), " (", c.text(), ")"));
-    }
-  }
   const SliceRecord& first = a.slices[targets.front().first];
-  const PixelLayout& fl = first.file_layout;
+  PixelLayout fl = first.file_layout;
   const size_t frame_pixels = static_cast<size_t>(fl.rows) * fl.cols;
-  const void* words = nullptr;
-  unsigned long count = 0;
-  OFCondition g;
-  if (fl.bits_allocated == 8) {
-    const Uint8* p = nullptr;
-    g = ds->findAndGetUint8Array(DCM_PixelData, p, &count);
-    words = p;
-  } else if (fl.bits_allocated == 16) {
-    const Uint16* p = nullptr;
-    g = ds->findAndGetUint16Array(DCM_PixelData, p, &count);
-    words = p;
-  } else {
-    const Uint32* p = nullptr;
-    g = ds->findAndGetUint32Array(DCM_PixelData, p, &count);
-    words = p;
-  }
-  if (g.bad() || words == nullptr) {
-    return absl::DataLossError(absl::StrCat(path, ": pixel data unreadable (", g.text(), ")"));
-  }
   int64_t max_frame = 0;
   for (auto [si, _] : targets) max_frame = std::max<int64_t>(max_frame, a.slices[si].frame);
+  const E_TransferSyntax xfer = ds->getOriginalXfer();
+  DcmXfer x(xfer);
+  const void* words = nullptr;
+  unsigned long count = 0;
+  std::vector<uint8_t> decoded;  // frames decoded outside DCMTK
+  if (xfer == EXS_JPEG2000LosslessOnly || xfer == EXS_JPEG2000) {
+    VOXCAST_RETURN_IF_ERROR(DecodeJpeg2000Frames(ds, fl, max_frame + 1, path, decoded));
+    words = decoded.data();
+    count = decoded.size() / (fl.bits_allocated / 8);
+    fl.high_bit = fl.bits_stored - 1;  // decoded samples sit in the low bits
+  } else {
+    if (x.isEncapsulated()) {
+      c = ds->chooseRepresentation(EXS_LittleEndianExplicit, nullptr);
+      if (c.bad() || !ds->canWriteXfer(EXS_LittleEndianExplicit)) {
+        return absl::UnimplementedError(absl::StrCat(path, ": cannot decode transfer syntax ",
+                                                     x.getXferName(), " (", c.text(), ")"));
+      }
+    }
+    OFCondition g;
+    if (fl.bits_allocated == 8) {
+      const Uint8* p = nullptr;
+      g = ds->findAndGetUint8Array(DCM_PixelData, p, &count);
+      words = p;
+    } else if (fl.bits_allocated == 16) {
+      const Uint16* p = nullptr;
+      g = ds->findAndGetUint16Array(DCM_PixelData, p, &count);
+      words = p;
+    } else {
+      const Uint32* p = nullptr;
+      g = ds->findAndGetUint32Array(DCM_PixelData, p, &count);
+      words = p;
+    }
+    if (g.bad() || words == nullptr) {
+      return absl::DataLossError(absl::StrCat(path, ": pixel data unreadable (", g.text(), ")"));
+    }
+  }
   if (count < frame_pixels * static_cast<size_t>(max_frame + 1)) {
     return absl::DataLossError(absl::StrCat(path, ": pixel data truncated: ", count, " pixels, ",
                                             frame_pixels * (max_frame + 1), " expected"));

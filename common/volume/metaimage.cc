@@ -34,6 +34,13 @@ absl::StatusOr<SampleType> ParseElementType(const std::string& t, const std::str
   return it->second;
 }
 
+// Parse errors from the shared helpers do not know the file; prefix it.
+template <typename T>
+absl::StatusOr<T> NamingPath(absl::StatusOr<T> v, const std::string& path) {
+  if (v.ok()) return v;
+  return absl::Status(v.status().code(), absl::StrCat(path, ": ", v.status().message()));
+}
+
 bool IsTrue(const std::string& v) {
   const std::string l = absl::AsciiStrToLower(v);
   return l == "true" || l == "1" || l == "yes";
@@ -72,7 +79,8 @@ absl::StatusOr<Study> ReadMetaImage(const std::string& path) {
   if (fields.count("elementnumberofchannels") && fields["elementnumberofchannels"] != "1") {
     return absl::UnimplementedError(absl::StrCat(path, ": multi-channel MetaImage is not supported"));
   }
-  VOXCAST_ASSIGN_OR_RETURN(auto sizes, internal::ParseIntegers(fields["dimsize"], "DimSize"));
+  VOXCAST_ASSIGN_OR_RETURN(auto sizes,
+                           NamingPath(internal::ParseIntegers(fields["dimsize"], "DimSize"), path));
   if (static_cast<int64_t>(sizes.size()) != ndims) {
     return absl::InvalidArgumentError(absl::StrCat(path, ": DimSize has ", sizes.size(),
                                                    " entries for NDims ", ndims));
@@ -84,9 +92,17 @@ absl::StatusOr<Study> ReadMetaImage(const std::string& path) {
   }
   Dims dims{sizes[0], sizes[1], ndims > 2 ? sizes[2] : 1, ndims > 3 ? sizes[3] : 1};
   VOXCAST_ASSIGN_OR_RETURN(const SampleType type, ParseElementType(fields["elementtype"], path));
+  if (static_cast<double>(dims.x) * dims.y * dims.z * dims.t * internal::SampleSize(type) >
+      internal::kMaxImageBytes) {
+    return absl::ResourceExhaustedError(absl::StrCat(path, ": MetaImage DimSize '", fields["dimsize"],
+                                                     "' describes an image too large to load"));
+  }
   const size_t need = static_cast<size_t>(dims.VoxelsPerFrame() * dims.t) * internal::SampleSize(type);
 
   const std::string& data_file = fields["elementdatafile"];
+  if (data_file.empty()) {
+    return absl::InvalidArgumentError(absl::StrCat(path, ": MetaImage ElementDataFile is empty"));
+  }
   if (data_file == "LIST" || data_file.find('%') != std::string::npos) {
     return absl::UnimplementedError(absl::StrCat(path, ": multi-file MetaImage data is not supported"));
   }
@@ -116,6 +132,12 @@ absl::StatusOr<Study> ReadMetaImage(const std::string& path) {
   std::vector<std::byte> inflated;
   std::span<std::byte> samples(reinterpret_cast<std::byte*>(raw.data()), raw.size());
   if (compressed) {
+    // Deflate expands at most 1032:1; refuse a DimSize the data cannot hold before allocating.
+    if (static_cast<double>(need) > static_cast<double>(raw.size()) * internal::kMaxDeflateRatio) {
+      return absl::DataLossError(absl::StrCat(data_path, ": ", raw.size(),
+                                              " compressed bytes cannot hold the ", need,
+                                              " bytes DimSize needs"));
+    }
     inflated.resize(need);
     VOXCAST_RETURN_IF_ERROR(internal::Inflate(samples, inflated, data_path));
     samples = inflated;
@@ -130,13 +152,13 @@ absl::StatusOr<Study> ReadMetaImage(const std::string& path) {
   std::vector<double> spacing = {1, 1, 1};
   for (const char* key : {"elementsize", "elementspacing"}) {  // ElementSpacing wins
     if (!fields.count(key)) continue;
-    VOXCAST_ASSIGN_OR_RETURN(auto v, internal::ParseNumbers(fields[key], key));
+    VOXCAST_ASSIGN_OR_RETURN(auto v, NamingPath(internal::ParseNumbers(fields[key], key), path));
     for (size_t i = 0; i < v.size() && i < 3; ++i) if (v[i] != 0) spacing[i] = std::abs(v[i]);
   }
   std::vector<double> matrix = {1, 0, 0, 0, 1, 0, 0, 0, 1};
   for (const char* key : {"transformmatrix", "rotation", "orientation"}) {
     if (!fields.count(key)) continue;
-    VOXCAST_ASSIGN_OR_RETURN(auto v, internal::ParseNumbers(fields[key], key));
+    VOXCAST_ASSIGN_OR_RETURN(auto v, NamingPath(internal::ParseNumbers(fields[key], key), path));
     if (static_cast<int64_t>(v.size()) == ndims * ndims && ndims >= 3) {
       for (int i = 0; i < 3; ++i)
         for (int k = 0; k < 3; ++k) matrix[3 * i + k] = v[i * ndims + k];
@@ -151,7 +173,7 @@ absl::StatusOr<Study> ReadMetaImage(const std::string& path) {
   VOXCAST_RETURN_IF_ERROR(SetGridAxes(study, axes, path));
   for (const char* key : {"offset", "origin", "position"}) {
     if (!fields.count(key)) continue;
-    VOXCAST_ASSIGN_OR_RETURN(auto v, internal::ParseNumbers(fields[key], key));
+    VOXCAST_ASSIGN_OR_RETURN(auto v, NamingPath(internal::ParseNumbers(fields[key], key), path));
     for (size_t i = 0; i < v.size() && i < 3; ++i) study.origin[i] = v[i];
     break;
   }

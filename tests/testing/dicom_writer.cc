@@ -1,13 +1,22 @@
 #include "tests/testing/dicom_writer.h"
 
+#include <openjpeg.h>
+
+#include <algorithm>
 #include <cmath>
+#include <cstring>
+#include <memory>
 #include <mutex>
 
+#include "absl/status/statusor.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
 #include "dcmtk/config/osconfig.h"
 #include "dcmtk/dcmdata/dcdeftag.h"
 #include "dcmtk/dcmdata/dcfilefo.h"
+#include "dcmtk/dcmdata/dcpixel.h"
+#include "dcmtk/dcmdata/dcpixseq.h"
+#include "dcmtk/dcmdata/dcpxitem.h"
 #include "dcmtk/dcmdata/dcrleerg.h"
 #include "dcmtk/dcmdata/dcrlerp.h"
 #include "dcmtk/dcmdata/dcuid.h"
@@ -106,6 +115,66 @@ absl::Status PutPixels(DcmDataset* ds, const SyntheticSlice& s, const std::vecto
   return Check(ds->putAndInsertUint16Array(DCM_PixelData, w.data(), w.size()), "pixel data");
 }
 
+// --- JPEG 2000 (lossless 5/3) through OpenJPEG, into memory ---------------------------
+struct OutStream {
+  std::vector<uint8_t> bytes;
+  size_t pos = 0;
+};
+OPJ_SIZE_T WriteFn(void* buf, OPJ_SIZE_T n, void* user) {
+  auto* o = static_cast<OutStream*>(user);
+  if (o->pos + n > o->bytes.size()) o->bytes.resize(o->pos + n);
+  std::memcpy(o->bytes.data() + o->pos, buf, n);
+  o->pos += n;
+  return n;
+}
+OPJ_OFF_T SkipFn(OPJ_OFF_T n, void* user) {
+  auto* o = static_cast<OutStream*>(user);
+  o->pos += n;
+  if (o->pos > o->bytes.size()) o->bytes.resize(o->pos);
+  return n;
+}
+OPJ_BOOL SeekFn(OPJ_OFF_T to, void* user) {
+  static_cast<OutStream*>(user)->pos = static_cast<size_t>(to);
+  return OPJ_TRUE;
+}
+
+absl::StatusOr<std::vector<uint8_t>> EncodeJ2k(const SyntheticSlice& s) {
+  opj_image_cmptparm_t cp{};
+  cp.dx = cp.dy = 1;
+  cp.w = s.cols;
+  cp.h = s.rows;
+  cp.prec = s.bits_stored;
+  cp.sgnd = s.is_signed ? 1 : 0;
+  std::unique_ptr<opj_image_t, void (*)(opj_image_t*)> image(opj_image_create(1, &cp, OPJ_CLRSPC_GRAY),
+                                                            opj_image_destroy);
+  image->x0 = image->y0 = 0;
+  image->x1 = s.cols;
+  image->y1 = s.rows;
+  for (size_t i = 0; i < s.pixels.size(); ++i) image->comps[0].data[i] = s.pixels[i];
+  opj_cparameters_t p;
+  opj_set_default_encoder_parameters(&p);
+  p.tcp_numlayers = 1;
+  p.tcp_rates[0] = 0;  // lossless
+  p.cp_disto_alloc = 1;
+  p.irreversible = 0;
+  int levels = 1;
+  while ((2 << levels) <= std::min(s.rows, s.cols) && levels < 6) ++levels;
+  p.numresolution = levels;
+  std::unique_ptr<opj_codec_t, void (*)(opj_codec_t*)> codec(opj_create_compress(OPJ_CODEC_J2K), opj_destroy_codec);
+  if (!opj_setup_encoder(codec.get(), &p, image.get())) return absl::InternalError("opj_setup_encoder");
+  OutStream out;
+  std::unique_ptr<opj_stream_t, void (*)(opj_stream_t*)> stream(opj_stream_create(1 << 16, OPJ_FALSE), opj_stream_destroy);
+  opj_stream_set_user_data(stream.get(), &out, nullptr);
+  opj_stream_set_write_function(stream.get(), WriteFn);
+  opj_stream_set_skip_function(stream.get(), SkipFn);
+  opj_stream_set_seek_function(stream.get(), SeekFn);
+  if (!opj_start_compress(codec.get(), image.get(), stream.get()) || !opj_encode(codec.get(), stream.get()) ||
+      !opj_end_compress(codec.get(), stream.get())) {
+    return absl::InternalError("JPEG 2000 encoding failed");
+  }
+  return out.bytes;
+}
+
 absl::Status Save(DcmFileFormat& ff, TransferSyntax syntax, const std::string& path) {
   InitEncodersOnce();
   DcmDataset* ds = ff.getDataset();
@@ -127,6 +196,9 @@ absl::Status Save(DcmFileFormat& ff, TransferSyntax syntax, const std::string& p
       c = ds->chooseRepresentation(xfer, &p);
       break;
     }
+    case TransferSyntax::kJpeg2000Lossless:
+      xfer = EXS_JPEG2000LosslessOnly;  // pixel data already encapsulated by the caller
+      break;
     case TransferSyntax::kJpegLossless: {
       xfer = EXS_JPEGProcess14SV1;
       DJ_RPLossless p(1, 0);
@@ -150,7 +222,26 @@ absl::Status WriteDicomSlice(const SyntheticSlice& s, const std::string& path) {
   ds->putAndInsertString(DCM_ImageOrientationPatient, Ds(s.orientation.data(), 6).c_str());
   const double ps[2] = {s.row_spacing, s.col_spacing};
   ds->putAndInsertString(DCM_PixelSpacing, Ds(ps, 2).c_str());
-  if (auto st = PutPixels(ds, s, s.pixels); !st.ok()) return st;
+  if (s.syntax == TransferSyntax::kJpeg2000Lossless) {
+    auto j2k = EncodeJ2k(s);
+    if (!j2k.ok()) return j2k.status();
+    if (j2k->size() % 2) j2k->push_back(0);  // fragments have even length
+    auto* seq = new DcmPixelSequence(DCM_PixelSequenceTag);
+    seq->insert(new DcmPixelItem(DCM_PixelItemTag));  // empty basic offset table
+    // Two fragments for one frame, as some encoders write: the reader must join them.
+    const size_t half = (j2k->size() / 4) * 2;
+    const std::pair<size_t, size_t> parts[] = {{0, half}, {half, j2k->size()}};
+    for (auto [from, to] : parts) {
+      auto* item = new DcmPixelItem(DCM_PixelItemTag);
+      item->putUint8Array(j2k->data() + from, static_cast<Uint32>(to - from));
+      seq->insert(item);
+    }
+    auto* pd = new DcmPixelData(DCM_PixelData);
+    pd->putOriginalRepresentation(EXS_JPEG2000LosslessOnly, nullptr, seq);
+    ds->insert(pd, OFTrue);
+  } else if (auto st = PutPixels(ds, s, s.pixels); !st.ok()) {
+    return st;
+  }
   return Save(ff, s.syntax, path);
 }
 

@@ -193,6 +193,7 @@ const char* SyntaxUid(TransferSyntax t) {
     case TransferSyntax::kJpegLsLossless: return "1.2.840.10008.1.2.4.80";
     case TransferSyntax::kRle: return "1.2.840.10008.1.2.5";
     case TransferSyntax::kJpegLossless: return "1.2.840.10008.1.2.4.70";
+    case TransferSyntax::kJpeg2000Lossless: return "1.2.840.10008.1.2.4.90";
   }
   return "";
 }
@@ -216,7 +217,22 @@ TEST_P(DicomTransferSyntax, DecodesExactly) {
 INSTANTIATE_TEST_SUITE_P(AllDecodable, DicomTransferSyntax,
                          ::testing::Values(TransferSyntax::kExplicitLE, TransferSyntax::kImplicitLE,
                                            TransferSyntax::kExplicitBE, TransferSyntax::kJpegLsLossless,
-                                           TransferSyntax::kRle, TransferSyntax::kJpegLossless));
+                                           TransferSyntax::kRle, TransferSyntax::kJpegLossless,
+                                           TransferSyntax::kJpeg2000Lossless));
+
+TEST(DicomSeries, CorruptJpeg2000IsDataLossNamingTheFile) {
+  const std::string dir = WriteStack(MakeTempDir("dicom"), 16, 16, 2, 1.0, TransferSyntax::kJpeg2000Lossless);
+  const std::string victim = dir + "/IM1000.dcm";
+  // Overwrite the middle of the codestream (the file ends with the pixel data).
+  std::fstream f(victim, std::ios::in | std::ios::out | std::ios::binary);
+  f.seekp(-60, std::ios::end);
+  f << std::string(40, '\xff');
+  f.close();
+  auto s = ReadDicomFolder(dir);
+  ASSERT_FALSE(s.ok());
+  EXPECT_TRUE(absl::IsDataLoss(s.status())) << s.status();
+  EXPECT_TRUE(absl::StrContains(s.status().message(), "IM1000.dcm")) << s.status();
+}
 
 TEST(DicomSeries, FourDByTemporalPositionIdentifier) {
   const std::string dir = MakeTempDir("dicom");

@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <filesystem>
 #include <fstream>
 #include <limits>
 
@@ -206,6 +207,11 @@ absl::StatusOr<std::string> ReadFileBytes(const std::string& path, int64_t offse
                                           int64_t length) {
   std::ifstream f(path, std::ios::binary);
   if (!f) return absl::NotFoundError(absl::StrCat(path, ": cannot open"));
+  // A directory opens, but its "size" is meaningless (ext4 reports 2^63 - 1).
+  std::error_code ec;
+  if (!std::filesystem::is_regular_file(path, ec)) {
+    return absl::InvalidArgumentError(absl::StrCat(path, ": not a regular file"));
+  }
   f.seekg(0, std::ios::end);
   const int64_t size = f.tellg();
   if (offset < 0 || offset > size) {
