@@ -92,6 +92,7 @@ struct SliceRecord {
                  kContentTime, kInstanceNumber, kFrameIndex, kNumTimeKeys };
   std::array<double, kNumTimeKeys> keys;
   std::string label;  // Philips (2005,1429) CONTROL / LABEL
+  bool localizer = false;  // ImageType says LOCALIZER (a scout filed with the series)
   double time_s = std::nan("");  // acquisition time of day, seconds
   double repetition_time_ms = std::nan("");
   SliceRecord() { keys.fill(std::nan("")); }
@@ -249,6 +250,7 @@ absl::Status ScanFile(const std::string& path, int file_index, std::vector<Slice
 
   // Siemens mosaic: one stored frame holds N tiles on a ceil(sqrt(N)) grid.
   const std::string image_type = absl::AsciiStrToUpper(Str(ds, DCM_ImageType));
+  base.localizer = absl::StrContains(image_type, "LOCALIZER");
   std::optional<double> mosaic_n = Num(ds, DcmTagKey(0x0019, 0x100a));
   SiemensCsa csa;
   {
@@ -625,9 +627,14 @@ absl::StatusOr<Study> Assemble(std::vector<std::string> files, std::vector<Slice
   } else {
     chosen = by_series.begin()->second;
   }
+  // Scouts filed inside the series they planned are not part of the volume.
+  const bool all_localizers = std::all_of(chosen.begin(), chosen.end(), [&](size_t i) { return all[i].localizer; });
   Assembly a;
   a.files = std::move(files);
-  for (size_t i : chosen) a.slices.push_back(std::move(all[i]));
+  for (size_t i : chosen) {
+    if (all[i].localizer && !all_localizers) continue;
+    a.slices.push_back(std::move(all[i]));
+  }
   std::vector<SliceRecord>& S = a.slices;
 
   // Sizes and orientation agree.

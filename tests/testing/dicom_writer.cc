@@ -79,6 +79,7 @@ absl::Status PutCommon(DcmDataset* ds, const SyntheticSlice& s, const char* sop_
   ds->putAndInsertString(DCM_Modality, s.modality.c_str());
   ds->putAndInsertString(DCM_PatientID, "SYNTHETIC");
   ds->putAndInsertString(DCM_SeriesDescription, "voxcast synthetic phantom");
+  ds->putAndInsertString(DCM_ImageType, s.image_type.c_str());
   ds->putAndInsertUint16(DCM_Rows, static_cast<Uint16>(s.rows));
   ds->putAndInsertUint16(DCM_Columns, static_cast<Uint16>(s.cols));
   ds->putAndInsertUint16(DCM_SamplesPerPixel, static_cast<Uint16>(s.samples_per_pixel));

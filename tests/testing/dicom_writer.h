@@ -39,6 +39,7 @@ struct SyntheticSlice {
   std::optional<double> gantry_tilt;
   std::optional<double> repetition_time_ms;
   int samples_per_pixel = 1;
+  std::string image_type = "ORIGINAL\\PRIMARY\\AXIAL";
   std::string series_uid = "1.2.826.0.1.3680043.10.1072.1";
   std::string study_uid = "1.2.826.0.1.3680043.10.1072.2";
   std::string modality = "CT";

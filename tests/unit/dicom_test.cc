@@ -460,6 +460,18 @@ TEST(DicomSeries, UnrelatedFilesInTheFolderAreSkipped) {
   ExpectPhantom(*s);
 }
 
+TEST(DicomSeries, LocalizerInTheSeriesIsLeftOut) {
+  const std::string dir = WriteStack(MakeTempDir("dicom"), 4, 4, 3, 1.0);
+  SyntheticSlice scout = PhantomSlice(8, 8, 0, 0.0);
+  scout.orientation = {1, 0, 0, 0, 0, -1};  // coronal
+  scout.image_type = "ORIGINAL\\PRIMARY\\LOCALIZER";
+  ASSERT_TRUE(WriteDicomSlice(scout, dir + "/scout.dcm").ok());
+  auto s = ReadDicomFolder(dir);
+  ASSERT_TRUE(s.ok()) << s.status();
+  EXPECT_EQ(s->dims(), (Dims{4, 4, 3, 1}));
+  ExpectPhantom(*s);
+}
+
 TEST(DicomSeries, EmptyFolderIsAnError) {
   auto s = ReadDicomFolder(MakeTempDir("dicom"));
   ASSERT_FALSE(s.ok());
