@@ -8,7 +8,10 @@
 #include <fstream>
 #include <map>
 #include <sstream>
+#include <unistd.h>
 #include <zlib.h>
+
+#include <memory>
 
 #include "absl/strings/ascii.h"
 #include "absl/strings/numbers.h"
@@ -88,6 +91,42 @@ absl::StatusOr<std::vector<std::vector<double>>> ParseVectors(absl::string_view 
 
 bool IsSpatialKind(const std::string& kind) {
   return kind == "domain" || kind == "space" || kind == "???" || kind == "none" || kind.empty();
+}
+
+// Samples whose type needs converting (int8, 32/64-bit integers, double) or a leading
+// non-spatial axis to transpose: read whole, then converted into a Study.
+absl::StatusOr<Study> ReadConverted(const std::string& data_path, int64_t data_offset, bool gzip, int64_t byte_skip,
+                                    Dims dims, SampleType type, bool swap, bool leading_time, size_t need) {
+  VOXCAST_ASSIGN_OR_RETURN(std::string raw, internal::ReadFileBytes(data_path, data_offset,
+                                                                    gzip ? -1 : static_cast<int64_t>(need)));
+  std::vector<std::byte> inflated;
+  std::span<std::byte> samples(reinterpret_cast<std::byte*>(raw.data()), raw.size());
+  if (gzip) {
+    // Deflate expands at most 1032:1, so a header asking for more than that is corrupt;
+    // refuse it before allocating.
+    if (static_cast<double>(need) + static_cast<double>(byte_skip) >
+        static_cast<double>(raw.size()) * internal::kMaxDeflateRatio) {
+      return absl::DataLossError(absl::StrCat(data_path, ": ", raw.size(),
+                                              " compressed bytes cannot hold the ", need,
+                                              " bytes the header needs"));
+    }
+    inflated.resize(need + static_cast<size_t>(byte_skip));
+    VOXCAST_RETURN_IF_ERROR(internal::Inflate(samples, inflated, data_path));
+    samples = std::span<std::byte>(inflated).subspan(static_cast<size_t>(byte_skip));
+  }
+  if (swap) internal::SwapSampleBytes(type, samples);
+  // A leading non-spatial axis is interleaved with the voxels: move it outermost.
+  std::vector<std::byte> transposed;
+  if (leading_time && dims.t > 1) {
+    const size_t w = internal::SampleSize(type);
+    const size_t n = static_cast<size_t>(dims.VoxelsPerFrame()), T = static_cast<size_t>(dims.t);
+    transposed.resize(need);
+    for (size_t v = 0; v < n; ++v)
+      for (size_t t = 0; t < T; ++t)
+        std::memcpy(&transposed[(t * n + v) * w], &samples[(v * T + t) * w], w);
+    samples = transposed;
+  }
+  return internal::StudyFromSamples(dims, type, samples, data_path);
 }
 
 }  // namespace
@@ -242,43 +281,24 @@ absl::StatusOr<Study> ReadNrrd(const std::string& path) {
   } else {
     data_offset += gzip ? 0 : byte_skip;
   }
-  VOXCAST_ASSIGN_OR_RETURN(std::string raw, internal::ReadFileBytes(data_path, data_offset,
-                                                                    gzip ? -1 : static_cast<int64_t>(need)));
-  std::vector<std::byte> inflated;
-  std::span<std::byte> samples(reinterpret_cast<std::byte*>(raw.data()), raw.size());
-  if (gzip) {
-    // Deflate expands at most 1032:1, so a header asking for more than that is corrupt;
-    // refuse it before allocating.
-    if (static_cast<double>(need) + static_cast<double>(byte_skip) >
-        static_cast<double>(raw.size()) * internal::kMaxDeflateRatio) {
-      return absl::DataLossError(absl::StrCat(data_path, ": ", raw.size(),
-                                              " compressed bytes cannot hold the ", need,
-                                              " bytes the header needs"));
-    }
-    inflated.resize(need + static_cast<size_t>(byte_skip));
-    VOXCAST_RETURN_IF_ERROR(internal::Inflate(samples, inflated, data_path));
-    samples = std::span<std::byte>(inflated).subspan(static_cast<size_t>(byte_skip));
-  }
+  bool swap = false;
   if (internal::SampleSize(type) > 1) {
     const std::string* endian = field("endian");
     if (!endian) {
       return absl::InvalidArgumentError(absl::StrCat(path, ": NRRD header lacks 'endian'"));
     }
     const bool big = absl::AsciiStrToLower(*endian) == "big";
-    if (big != (std::endian::native == std::endian::big)) internal::SwapSampleBytes(type, samples);
+    swap = big != (std::endian::native == std::endian::big);
   }
-  // A leading non-spatial axis is interleaved with the voxels: move it outermost.
-  std::vector<std::byte> transposed;
-  if (time_axis == 0 && dims.t > 1) {
-    const size_t w = internal::SampleSize(type);
-    const size_t n = static_cast<size_t>(dims.VoxelsPerFrame()), T = static_cast<size_t>(dims.t);
-    transposed.resize(need);
-    for (size_t v = 0; v < n; ++v)
-      for (size_t t = 0; t < T; ++t)
-        std::memcpy(&transposed[(t * n + v) * w], &samples[(v * T + t) * w], w);
-    samples = transposed;
+  Study study;
+  if (internal::DirectVoxelType(type) && (time_axis != 0 || dims.t == 1)) {
+    // The common case: samples go straight from the file into the frames.
+    VOXCAST_ASSIGN_OR_RETURN(study, internal::ReadFramesDirect(data_path, data_offset, gzip,
+                                                               gzip ? byte_skip : 0, dims, type, swap));
+  } else {
+    VOXCAST_ASSIGN_OR_RETURN(study, ReadConverted(data_path, data_offset, gzip, byte_skip, dims, type, swap,
+                                                  time_axis == 0, need));
   }
-  VOXCAST_ASSIGN_OR_RETURN(Study study, internal::StudyFromSamples(dims, type, samples, path));
   study.source_format = "nrrd";
 
   // Geometry.
@@ -366,19 +386,53 @@ std::string NrrdTypeName(VoxelType t) {
   return "";
 }
 
-// Writes `data` to `path` through a temporary file renamed into place, so a reader never
-// sees half a file.
-absl::Status WriteAtomically(const std::string& path, const std::string& header,
-                             std::span<const std::byte> data) {
+// Writes `header` and then, when `study` is given, every frame (little-endian, gzip when
+// asked) to `path` through a temporary file that is fsync'ed and renamed into place, so a
+// reader never sees half a file. Frames are streamed: no copy of the whole study is made.
+absl::Status WriteAtomically(const std::string& path, const std::string& header, const Study* study, bool gzip) {
   const std::string tmp = path + ".tmp";
-  {
-    std::ofstream o(tmp, std::ios::binary | std::ios::trunc);
-    if (!o) return absl::PermissionDeniedError(absl::StrCat(path, ": cannot create"));
-    o.write(header.data(), header.size());
-    o.write(reinterpret_cast<const char*>(data.data()), data.size());
-    o.flush();
-    if (!o) return absl::DataLossError(absl::StrCat(path, ": write failed (disk full?)"));
+  std::unique_ptr<FILE, int (*)(FILE*)> f(std::fopen(tmp.c_str(), "wb"), std::fclose);
+  if (!f) return absl::PermissionDeniedError(absl::StrCat(path, ": cannot create"));
+  auto fail = [&](absl::string_view why) {
+    f.reset();
+    std::remove(tmp.c_str());
+    return absl::DataLossError(absl::StrCat(path, ": ", why));
+  };
+  if (std::fwrite(header.data(), 1, header.size(), f.get()) != header.size()) return fail("write failed (disk full?)");
+  if (study) {
+    z_stream zs{};
+    if (gzip && deflateInit2(&zs, 6, Z_DEFLATED, 15 + 16, 8, Z_DEFAULT_STRATEGY) != Z_OK) return fail("zlib init failed");
+    std::unique_ptr<z_stream, int (*)(z_stream*)> guard(gzip ? &zs : nullptr, deflateEnd);
+    std::vector<unsigned char> out(1 << 20);
+    std::vector<std::byte> swapped;
+    for (int64_t t = 0; t < study->dims().t; ++t) {
+      std::span<const std::byte> frame = study->FrameBytesView(t);
+      if constexpr (std::endian::native == std::endian::big) {
+        swapped.assign(frame.begin(), frame.end());
+        internal::SwapSampleBytes(study->type() == VoxelType::kF32 ? internal::SampleType::kF32
+                                                                   : internal::SampleType::kU16,
+                                  swapped);
+        frame = swapped;
+      }
+      if (!gzip) {
+        if (std::fwrite(frame.data(), 1, frame.size(), f.get()) != frame.size()) return fail("write failed (disk full?)");
+        continue;
+      }
+      zs.next_in = reinterpret_cast<Bytef*>(const_cast<std::byte*>(frame.data()));
+      zs.avail_in = static_cast<uInt>(frame.size());
+      const int flush = t + 1 == study->dims().t ? Z_FINISH : Z_NO_FLUSH;
+      int rc;
+      do {
+        zs.next_out = out.data();
+        zs.avail_out = static_cast<uInt>(out.size());
+        rc = deflate(&zs, flush);
+        const size_t n = out.size() - zs.avail_out;
+        if (std::fwrite(out.data(), 1, n, f.get()) != n) return fail("write failed (disk full?)");
+      } while (zs.avail_out == 0 || (flush == Z_FINISH && rc != Z_STREAM_END));
+    }
   }
+  if (std::fflush(f.get()) != 0 || fsync(fileno(f.get())) != 0) return fail("flush failed (disk full?)");
+  f.reset();
   if (std::rename(tmp.c_str(), path.c_str()) != 0) {
     std::remove(tmp.c_str());
     return absl::PermissionDeniedError(absl::StrCat(path, ": cannot rename into place"));
@@ -430,35 +484,6 @@ absl::Status WriteNrrd(const Study& study, const std::string& path, const NrrdWr
     absl::StrAppend(&h, "voxcast_frame_times_s:=", times, "\n");
   }
 
-  // Voxels, little-endian.
-  std::vector<std::byte> data(study.TotalBytes());
-  for (int64_t t = 0; t < d.t; ++t) {
-    auto f = study.FrameBytesView(t);
-    std::memcpy(data.data() + t * study.FrameBytes(), f.data(), f.size());
-  }
-  if constexpr (std::endian::native == std::endian::big) {
-    internal::SampleType st = study.type() == VoxelType::kF32 ? internal::SampleType::kF32
-                                                              : internal::SampleType::kU16;
-    if (VoxelSize(study.type()) > 1) internal::SwapSampleBytes(st, data);
-  }
-  std::vector<std::byte> packed;
-  std::span<const std::byte> payload = data;
-  if (options.gzip) {
-    z_stream zs{};
-    if (deflateInit2(&zs, 6, Z_DEFLATED, 15 + 16, 8, Z_DEFAULT_STRATEGY) != Z_OK) {
-      return absl::InternalError("zlib deflateInit2 failed");
-    }
-    packed.resize(deflateBound(&zs, data.size()) + 64);
-    zs.next_in = reinterpret_cast<Bytef*>(data.data());
-    zs.avail_in = static_cast<uInt>(data.size());
-    zs.next_out = reinterpret_cast<Bytef*>(packed.data());
-    zs.avail_out = static_cast<uInt>(packed.size());
-    const int rc = deflate(&zs, Z_FINISH);
-    packed.resize(zs.total_out);
-    deflateEnd(&zs);
-    if (rc != Z_STREAM_END) return absl::InternalError(absl::StrCat(path, ": gzip failed"));
-    payload = packed;
-  }
   if (options.detached) {
     std::string data_path = path;
     const size_t dot = data_path.find_last_of('.');
@@ -467,11 +492,11 @@ absl::Status WriteNrrd(const Study& study, const std::string& path, const NrrdWr
     data_path += options.gzip ? ".raw.gz" : ".raw";
     const size_t s2 = data_path.find_last_of('/');
     absl::StrAppend(&h, "data file: ", s2 == std::string::npos ? data_path : data_path.substr(s2 + 1), "\n");
-    VOXCAST_RETURN_IF_ERROR(WriteAtomically(data_path, "", payload));
-    return WriteAtomically(path, h, {});
+    VOXCAST_RETURN_IF_ERROR(WriteAtomically(data_path, "", &study, options.gzip));
+    return WriteAtomically(path, h, nullptr, false);
   }
   h += "\n";
-  return WriteAtomically(path, h, payload);
+  return WriteAtomically(path, h, &study, options.gzip);
 }
 
 }  // namespace voxcast

@@ -6,7 +6,9 @@
 #include <cmath>
 #include <cstring>
 #include <filesystem>
+#include <filesystem>
 #include <fstream>
+#include <memory>
 #include <limits>
 
 #include "absl/strings/str_cat.h"
@@ -156,6 +158,100 @@ absl::StatusOr<Study> StudyFromSamples(Dims dims, SampleType type, std::span<con
                    study->FrameBytesMutable(t).data());
   }
   if (type == SampleType::kU8 || type == SampleType::kI8) study->bits_stored = 8;
+  return study;
+}
+
+std::optional<VoxelType> DirectVoxelType(SampleType type) {
+  switch (type) {
+    case SampleType::kU8: return VoxelType::kU8;
+    case SampleType::kI16: return VoxelType::kI16;
+    case SampleType::kU16: return VoxelType::kU16;
+    case SampleType::kF32: return VoxelType::kF32;
+    default: return std::nullopt;
+  }
+}
+
+absl::StatusOr<Study> ReadFramesDirect(const std::string& path, int64_t offset, bool compressed, int64_t skip,
+                                       Dims dims, SampleType type, bool swap) {
+  const std::optional<VoxelType> vt = DirectVoxelType(type);
+  if (!vt) return absl::InternalError(absl::StrCat(path, ": ", SampleTypeName(type), " has no direct voxel type"));
+  const size_t need = static_cast<size_t>(dims.VoxelsPerFrame() * dims.t) * SampleSize(type);
+  if (!compressed) {
+    std::error_code ec;
+    if (!std::filesystem::is_regular_file(path, ec)) {
+      return absl::NotFoundError(absl::StrCat(path, ": not a readable file"));
+    }
+    const uintmax_t size = std::filesystem::file_size(path, ec);
+    if (ec || offset < 0 || size < static_cast<uintmax_t>(offset) + need) {
+      return absl::DataLossError(absl::StrCat(path, ": file is truncated: needs ", offset + need,
+                                              " bytes, has ", ec ? 0 : size));
+    }
+    std::ifstream f(path, std::ios::binary);
+    if (!f) return absl::NotFoundError(absl::StrCat(path, ": cannot open"));
+    f.seekg(offset);
+    auto study = Study::Create(dims, *vt);
+    if (!study.ok()) return absl::Status(study.status().code(), absl::StrCat(path, ": ", study.status().message()));
+    for (int64_t t = 0; t < dims.t; ++t) {
+      auto frame = study->FrameBytesMutable(t);
+      f.read(reinterpret_cast<char*>(frame.data()), static_cast<std::streamsize>(frame.size()));
+      if (!f) return absl::DataLossError(absl::StrCat(path, ": read failed in frame ", t));
+      if (swap) SwapSampleBytes(type, frame);
+    }
+    if (type == SampleType::kU8) study->bits_stored = 8;
+    return study;
+  }
+  auto packed = ReadFileBytes(path, offset, -1);
+  if (!packed.ok()) return packed.status();
+  // Deflate expands at most 1032:1: refuse a header asking for more before allocating.
+  if (static_cast<double>(need) + static_cast<double>(skip) > static_cast<double>(packed->size()) * kMaxDeflateRatio) {
+    return absl::DataLossError(absl::StrCat(path, ": ", packed->size(), " compressed bytes cannot hold the ", need,
+                                            " bytes the header needs"));
+  }
+  z_stream zs{};
+  if (inflateInit2(&zs, 15 + 32) != Z_OK) return absl::InternalError(absl::StrCat(path, ": zlib init failed"));
+  std::unique_ptr<z_stream, int (*)(z_stream*)> guard(&zs, inflateEnd);
+  zs.next_in = reinterpret_cast<Bytef*>(packed->data());
+  size_t in_left = packed->size();
+  constexpr size_t kChunk = size_t{1} << 30;  // zlib counts in uInt
+  // Inflates exactly out.size() bytes into `out`.
+  auto fill = [&](std::span<std::byte> out, absl::string_view where) -> absl::Status {
+    size_t done = 0;
+    while (done < out.size()) {
+      if (zs.avail_in == 0 && in_left > 0) {
+        zs.avail_in = static_cast<uInt>(std::min(in_left, kChunk));
+        in_left -= zs.avail_in;
+      }
+      zs.next_out = reinterpret_cast<Bytef*>(out.data() + done);
+      zs.avail_out = static_cast<uInt>(std::min(out.size() - done, kChunk));
+      const uInt before = zs.avail_out;
+      const int rc = inflate(&zs, Z_NO_FLUSH);
+      done += before - zs.avail_out;
+      if (rc == Z_STREAM_END && done < out.size()) {
+        return absl::DataLossError(absl::StrCat(path, ": compressed data ends early, in ", where));
+      }
+      if (rc != Z_OK && rc != Z_STREAM_END) {
+        if (rc == Z_BUF_ERROR && zs.avail_in == 0 && in_left == 0) {
+          return absl::DataLossError(absl::StrCat(path, ": compressed data ends early, in ", where));
+        }
+        return absl::DataLossError(absl::StrCat(path, ": compressed data is corrupt (zlib error ", rc, ") in ", where));
+      }
+    }
+    return absl::OkStatus();
+  };
+  std::vector<std::byte> scratch(static_cast<size_t>(std::min<int64_t>(skip, 1 << 16)));
+  for (int64_t left = skip; left > 0;) {
+    const size_t n = static_cast<size_t>(std::min<int64_t>(left, static_cast<int64_t>(scratch.size())));
+    if (auto st = fill(std::span<std::byte>(scratch).first(n), "the skipped bytes"); !st.ok()) return st;
+    left -= static_cast<int64_t>(n);
+  }
+  auto study = Study::Create(dims, *vt);
+  if (!study.ok()) return absl::Status(study.status().code(), absl::StrCat(path, ": ", study.status().message()));
+  for (int64_t t = 0; t < dims.t; ++t) {
+    auto frame = study->FrameBytesMutable(t);
+    if (auto st = fill(frame, absl::StrCat("frame ", t)); !st.ok()) return st;
+    if (swap) SwapSampleBytes(type, frame);
+  }
+  if (type == SampleType::kU8) study->bits_stored = 8;
   return study;
 }
 

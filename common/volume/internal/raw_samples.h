@@ -5,6 +5,7 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <optional>
 #include <span>
 #include <string>
 #include "absl/strings/string_view.h"
@@ -35,6 +36,18 @@ void ConvertSamples(SampleType type, const std::byte* src, size_t count, VoxelTy
 // choosing the voxel type by ChooseVoxelType. DataLoss when `data` is too short.
 absl::StatusOr<Study> StudyFromSamples(Dims dims, SampleType type, std::span<const std::byte> data,
                                        absl::string_view what);
+
+// The voxel type that holds `type` as it is (u8, i16, u16, f32), if there is one.
+std::optional<VoxelType> DirectVoxelType(SampleType type);
+
+// Reads `dims` samples of `type` (which must have a DirectVoxelType) from `path` at
+// `offset`, raw or zlib/gzip-compressed (then `skip` decompressed bytes come first),
+// straight into the frames of a new Study: no intermediate copy, so peak memory is the
+// study plus the compressed bytes. `swap`: the file's byte order is not native. DataLoss
+// for truncated or corrupt data, checked before the study is allocated where the sizes
+// tell.
+absl::StatusOr<Study> ReadFramesDirect(const std::string& path, int64_t offset, bool compressed, int64_t skip,
+                                       Dims dims, SampleType type, bool swap);
 
 // Swaps the bytes of every sample in place (for big-endian files).
 void SwapSampleBytes(SampleType type, std::span<std::byte> data);
