@@ -32,11 +32,10 @@ int Info(const CliArgs& args) {
   o.dicom.series_uid = args.Get("series");
   // info describes the study as acquired; `acquisition` says whether it is regular.
   o.dicom.irregular = IrregularGeometry::kAcquired;
-  const std::string g = args.Get("geometry");
-  if (g == "resample") o.dicom.irregular = IrregularGeometry::kResample;
-  else if (g == "refuse") o.dicom.irregular = IrregularGeometry::kRefuse;
-  else if (!g.empty() && g != "acquired") {
-    return Fail(absl::InvalidArgumentError(absl::StrCat("--geometry '", g, "': use acquired, resample or refuse")));
+  if (args.Has("geometry")) {
+    auto g = ParseIrregularGeometry(args.Get("geometry"));
+    if (!g.ok()) return Fail(g.status());
+    o.dicom.irregular = *g;
   }
   std::vector<std::string> inputs(args.positional.begin() + 1, args.positional.end());
   auto study = LoadStudy(inputs, o);

@@ -39,15 +39,14 @@ int Fail(const absl::Status& s) {
   return 1;
 }
 
-absl::StatusOr<LoadOptions> LoadOptionsFrom(const CliArgs& args, IrregularGeometry fallback) {
+absl::StatusOr<LoadOptions> LoadOptionsFrom(const CliArgs& args) {
   LoadOptions o;
   o.dicom.series_uid = args.Get("series");
-  o.dicom.irregular = fallback;
-  const std::string g = args.Get("geometry");
-  if (g == "resample") o.dicom.irregular = IrregularGeometry::kResample;
-  else if (g == "acquired") o.dicom.irregular = IrregularGeometry::kAcquired;
-  else if (g == "refuse") o.dicom.irregular = IrregularGeometry::kRefuse;
-  else if (!g.empty()) return absl::InvalidArgumentError(absl::StrCat("--geometry '", g, "': use resample, acquired or refuse"));
+  if (args.Has("geometry")) {
+    auto g = ParseIrregularGeometry(args.Get("geometry"));
+    if (!g.ok()) return g.status();
+    o.dicom.irregular = *g;
+  }
   return o;
 }
 
@@ -78,7 +77,7 @@ int Serve(const CliArgs& args) {
 
 int Ingest(const CliArgs& args) {
   if (args.positional.size() < 2) return Fail(absl::InvalidArgumentError("ingest needs an INPUT"));
-  auto options = LoadOptionsFrom(args, IrregularGeometry::kResample);
+  auto options = LoadOptionsFrom(args);
   if (!options.ok()) return Fail(options.status());
   std::vector<std::string> inputs(args.positional.begin() + 1, args.positional.end());
   auto study = LoadStudy(inputs, *options);

@@ -882,6 +882,13 @@ bool IsDicomdir(const std::string& path) {
 
 }  // namespace
 
+absl::StatusOr<IrregularGeometry> ParseIrregularGeometry(absl::string_view name) {
+  if (name == "resample") return IrregularGeometry::kResample;
+  if (name == "acquired") return IrregularGeometry::kAcquired;
+  if (name == "refuse") return IrregularGeometry::kRefuse;
+  return absl::InvalidArgumentError(absl::StrCat("--geometry '", name, "': use resample, acquired or refuse"));
+}
+
 bool LooksLikeDicomFile(const std::string& path) {
   std::ifstream f(path, std::ios::binary);
   char buf[132];

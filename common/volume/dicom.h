@@ -24,6 +24,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
 #include "common/volume/study.h"
 
 namespace voxcast {
@@ -35,6 +36,9 @@ enum class IrregularGeometry {
   kAcquired,  // keep the slices as acquired; `acquisition` says how they lie
   kRefuse,    // fail with InvalidArgument saying why
 };
+
+// "resample", "acquired", "refuse" (the CLI's --geometry values).
+absl::StatusOr<IrregularGeometry> ParseIrregularGeometry(absl::string_view name);
 
 struct DicomReadOptions {
   IrregularGeometry irregular = IrregularGeometry::kResample;

@@ -4,6 +4,10 @@
 
 #include <optional>
 #include <string>
+#include <vector>
+
+#include "absl/strings/match.h"
+#include "common/volume/study.h"
 
 namespace voxcast::testing {
 
@@ -26,6 +30,23 @@ std::string MakeTempDir(const std::string& tag);
 
 // Path of a binary built by this project (build/voxcast, build/voxcast-server).
 std::string BinaryPath(const std::string& name);
+
+// Writes `bytes` to `path` (replacing it); a failure fails the current test.
+void WriteBytes(const std::string& path, const std::string& bytes);
+// The whole file, or "" when it cannot be read.
+std::string ReadBytes(const std::string& path);
+
+// The stored values of frame `t`, copied out for comparison with EXPECT_EQ.
+template <typename T>
+std::vector<T> FrameValues(const Study& s, int64_t t = 0) {
+  auto f = s.Frame<T>(t);
+  return std::vector<T>(f.begin(), f.end());
+}
+
+// The status message names `needle` (usually the path the reader was given).
+#define EXPECT_MENTIONS(status, needle)                                  \
+  EXPECT_TRUE(absl::StrContains((status).message(), (needle)))           \
+      << "message '" << (status).message() << "' does not name '" << (needle) << "'"
 
 }  // namespace voxcast::testing
 

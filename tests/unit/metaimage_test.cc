@@ -21,14 +21,10 @@
 namespace voxcast {
 namespace {
 
-namespace fs = std::filesystem;
+using testing::WriteBytes;
+using testing::FrameValues;
 
-void WriteBytes(const std::string& path, const std::string& bytes) {
-  std::ofstream o(path, std::ios::binary | std::ios::trunc);
-  ASSERT_TRUE(o) << path;
-  o.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
-  ASSERT_TRUE(o) << path;
-}
+namespace fs = std::filesystem;
 
 template <typename T>
 std::string Bytes(const std::vector<T>& v, bool big_endian = false) {
@@ -49,16 +45,6 @@ std::string Compress(const std::string& in) {
             Z_OK);
   out.resize(size);
   return out;
-}
-
-#define EXPECT_MENTIONS(status, needle)                                             \
-  EXPECT_TRUE(absl::StrContains((status).message(), (needle)))                      \
-      << "message '" << (status).message() << "' does not name '" << (needle) << "'"
-
-template <typename T>
-std::vector<T> FrameValues(const Study& s, int64_t t = 0) {
-  auto f = s.Frame<T>(t);
-  return std::vector<T>(f.begin(), f.end());
 }
 
 TEST(MetaImageRead, MhdWithRawShortNegativeAndGeometry) {

@@ -22,11 +22,11 @@
 namespace voxcast {
 namespace {
 
-namespace fs = std::filesystem;
+using testing::WriteBytes;
+using testing::ReadBytes;
+using testing::FrameValues;
 
-#define EXPECT_MENTIONS(status, needle)                                             \
-  EXPECT_TRUE(absl::StrContains((status).message(), (needle)))                      \
-      << "message '" << (status).message() << "' does not name '" << (needle) << "'"
+namespace fs = std::filesystem;
 
 struct NimFree {
   void operator()(nifti_image* nim) const { nifti_image_free(nim); }
@@ -69,23 +69,6 @@ void Write(nifti_image* nim, const std::string& path) {
   ASSERT_STREQ(nim->iname, path.c_str());
   nifti_image_write(nim);
   ASSERT_TRUE(fs::exists(path)) << path;
-}
-
-template <typename T>
-std::vector<T> FrameValues(const Study& s, int64_t t = 0) {
-  auto f = s.Frame<T>(t);
-  return std::vector<T>(f.begin(), f.end());
-}
-
-void WriteBytes(const std::string& path, const std::string& bytes) {
-  std::ofstream o(path, std::ios::binary | std::ios::trunc);
-  o.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
-  ASSERT_TRUE(o) << path;
-}
-
-std::string ReadBytes(const std::string& path) {
-  std::ifstream f(path, std::ios::binary);
-  return std::string(std::istreambuf_iterator<char>(f), {});
 }
 
 TEST(NiftiRead, Int16NiiWithPixdimAndRescale) {

@@ -24,21 +24,12 @@
 namespace voxcast {
 namespace {
 
+using testing::WriteBytes;
+using testing::ReadBytes;
+
 namespace fs = std::filesystem;
 
 // --- Helpers ---------------------------------------------------------------------------
-
-void WriteBytes(const std::string& path, const std::string& bytes) {
-  std::ofstream o(path, std::ios::binary | std::ios::trunc);
-  ASSERT_TRUE(o) << path;
-  o.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
-  ASSERT_TRUE(o) << path;
-}
-
-std::string ReadBytes(const std::string& path) {
-  std::ifstream f(path, std::ios::binary);
-  return std::string(std::istreambuf_iterator<char>(f), {});
-}
 
 // Samples as bytes, little- or big-endian.
 template <typename T>
@@ -69,11 +60,6 @@ std::string Gzip(const std::string& in) {
 std::string Attached(const std::string& fields, const std::string& data) {
   return absl::StrCat("NRRD0004\n", fields, "\n", data);
 }
-
-// The message names the file (`needle`, usually the path given to ReadNrrd).
-#define EXPECT_MENTIONS(status, needle)                                             \
-  EXPECT_TRUE(absl::StrContains((status).message(), (needle)))                      \
-      << "message '" << (status).message() << "' does not name '" << (needle) << "'"
 
 // A rotation about an oblique axis, so every direction component is non-trivial.
 std::array<double, 9> ObliqueDirection() {
