@@ -12,6 +12,7 @@ endif()
 
 option(VOXCAST_BUILD_TESTS "Build the GoogleTest suites" ON)
 option(VOXCAST_BUILD_BENCH "Build the benchmarks" ON)
+option(VOXCAST_BUILD_FUZZERS "Build libFuzzer targets (needs clang)" OFF)
 
 # Binaries land directly in build/ (DESIGN.md contracts: build/voxcast, build/voxcast-server).
 set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR})

@@ -29,3 +29,20 @@ add_executable(voxcast_cli_test integration/cli_test.cc)
 target_link_libraries(voxcast_cli_test PRIVATE voxcast_testing nlohmann_json::nlohmann_json GTest::gtest_main)
 add_dependencies(voxcast_cli_test voxcast voxcast-server)
 gtest_discover_tests(voxcast_cli_test DISCOVERY_TIMEOUT 60)
+
+# Fuzzing (tests/fuzz): one target per decoding API. The corpus replay runs in every test
+# run; libFuzzer builds need clang: cmake --preset fuzz.
+add_library(voxcast_volume_fuzz_body OBJECT fuzz/volume_fuzzer.cc)
+target_link_libraries(voxcast_volume_fuzz_body PUBLIC voxcast_volume)
+add_executable(voxcast_fuzz_replay fuzz/replay_main.cc)
+target_link_libraries(voxcast_fuzz_replay PRIVATE voxcast_volume_fuzz_body voxcast_volume)
+add_test(NAME VolumeFuzzCorpusReplay
+         COMMAND voxcast_fuzz_replay ${CMAKE_CURRENT_SOURCE_DIR}/fuzz/corpus/volume)
+add_executable(make_volume_seeds fuzz/make_volume_seeds.cc)
+target_link_libraries(make_volume_seeds PRIVATE voxcast_testing voxcast_volume ZLIB::ZLIB)
+if(VOXCAST_BUILD_FUZZERS)
+  add_executable(voxcast_volume_fuzzer fuzz/volume_fuzzer.cc)
+  target_compile_options(voxcast_volume_fuzzer PRIVATE -fsanitize=fuzzer)
+  target_link_options(voxcast_volume_fuzzer PRIVATE -fsanitize=fuzzer)
+  target_link_libraries(voxcast_volume_fuzzer PRIVATE voxcast_volume)
+endif()

@@ -200,16 +200,20 @@ absl::StatusOr<PixelLayout> ReadLayout(DcmItem* ds, const std::string& file) {
 }
 
 // Reads the non-pixel attributes of one file into slice records (one per 2-D image).
-absl::Status ScanFile(const std::string& path, int file_index, std::vector<SliceRecord>& out) {
+// `parsed` (when given) tells whether DCMTK read the file as DICOM at all.
+absl::Status ScanFile(const std::string& path, int file_index, std::vector<SliceRecord>& out,
+                      bool* parsed = nullptr) {
   DcmFileFormat ff;
   // Elements longer than 4 KiB (pixel data) are left on disk.
   OFCondition c = ff.loadFile(path.c_str(), EXS_Unknown, EGL_noChange, 4096, ERM_autoDetect);
+  if (parsed) *parsed = c.good();
   if (c.bad()) {
     return absl::DataLossError(absl::StrCat(path, ": not a readable DICOM file (", c.text(), ")"));
   }
   DcmDataset* ds = ff.getDataset();
   if (!ds->tagExists(DCM_PixelData)) {
-    return absl::InvalidArgumentError(absl::StrCat(path, ": DICOM file has no pixel data"));
+    // NotFound marks DICOM objects that are not images (SR, PR, KO): a folder skips them.
+    return absl::NotFoundError(absl::StrCat(path, ": DICOM file has no pixel data"));
   }
   VOXCAST_ASSIGN_OR_RETURN(PixelLayout layout, ReadLayout(ds, path));
   SliceRecord base;
@@ -224,6 +228,10 @@ absl::Status ScanFile(const std::string& path, int file_index, std::vector<Slice
   base.have_orientation = Orientation(ds, base.orientation);
   if (auto v = Num(ds, DCM_PixelSpacing, 0)) base.row_spacing = *v;
   if (auto v = Num(ds, DCM_PixelSpacing, 1)) base.col_spacing = *v;
+  if (!(base.row_spacing > 0) || !(base.col_spacing > 0)) {
+    return absl::InvalidArgumentError(absl::StrCat(path, ": PixelSpacing ", base.row_spacing, "\\",
+                                                   base.col_spacing, " is not positive"));
+  }
   if (auto v = Num(ds, DCM_RescaleSlope)) base.slope = *v;
   if (auto v = Num(ds, DCM_RescaleIntercept)) base.intercept = *v;
   if (base.slope == 0) base.slope = 1;
@@ -336,6 +344,9 @@ absl::Status ScanFile(const std::string& path, int file_index, std::vector<Slice
     if (DcmItem* pm = pick(DCM_PixelMeasuresSequence)) {
       if (auto v = Num(pm, DCM_PixelSpacing, 0)) s.row_spacing = *v;
       if (auto v = Num(pm, DCM_PixelSpacing, 1)) s.col_spacing = *v;
+      if (!(s.row_spacing > 0) || !(s.col_spacing > 0)) {
+        return absl::InvalidArgumentError(absl::StrCat(path, ": frame ", f, " PixelSpacing is not positive"));
+      }
       if (auto v = Num(pm, DCM_SpacingBetweenSlices)) s.slice_spacing_hint = std::abs(*v);
       else if (auto v = Num(pm, DCM_SliceThickness)) s.slice_spacing_hint = std::abs(*v);
     }
@@ -923,11 +934,14 @@ absl::StatusOr<Study> ReadDicomFolder(const std::string& folder, const DicomRead
     const bool dicm = LooksLikeDicomFile(path);
     const bool dcm_name = absl::EndsWithIgnoreCase(path, ".dcm") || absl::EndsWithIgnoreCase(path, ".ima");
     std::vector<SliceRecord> found;
-    absl::Status s = ScanFile(path, static_cast<int>(files.size()), found);
+    bool parsed = false;
+    absl::Status s = ScanFile(path, static_cast<int>(files.size()), found, &parsed);
     if (!s.ok()) {
-      // A file that claims to be DICOM but cannot be read is an error; anything else in the
-      // folder (a README, a licence) is skipped. So are DICOM objects without pixels (SR, PR).
-      if ((dicm || dcm_name) && !absl::IsInvalidArgument(s)) return s;
+      // Skipped: files that are not DICOM at all (a README, a licence) and DICOM objects
+      // without pixels (SR, PR, KO). Any other failure of a DICOM image is an error: leaving
+      // it out would silently drop a slice.
+      const bool not_dicom = !dicm && !dcm_name && !parsed;
+      if (!not_dicom && !absl::IsNotFound(s)) return s;
       if (first_skip.empty()) first_skip = std::string(s.message());
       continue;
     }

@@ -2,11 +2,15 @@
 
 #include <nifti2_io.h>
 #include <sys/stat.h>
+#include <zlib.h>
+
+#include <cstring>
 
 #include <cmath>
 #include <memory>
 #include <mutex>
 
+#include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "common/base/status_macros.h"
 #include "common/volume/internal/raw_samples.h"
@@ -35,6 +39,59 @@ absl::StatusOr<SampleType> FromNiftiType(int datatype, const std::string& path) 
   }
 }
 
+// nifticlib prints its own complaints about a bad header to stderr before returning NULL,
+// which would break the one-line error contract; the checks it makes are repeated here
+// first, with messages of our own.
+absl::Status PrevalidateHeader(const std::string& path) {
+  if (absl::EndsWithIgnoreCase(path, ".img") || absl::EndsWithIgnoreCase(path, ".img.gz")) return absl::OkStatus();
+  gzFile g = gzopen(path.c_str(), "rb");
+  if (!g) return absl::NotFoundError(absl::StrCat(path, ": cannot open"));
+  unsigned char h[540] = {};
+  const int n = gzread(g, h, sizeof(h));
+  gzclose(g);
+  if (n < 348) return absl::DataLossError(absl::StrCat(path, ": NIfTI header truncated (", n < 0 ? 0 : n, " bytes)"));
+  auto i32 = [&](int at, bool swap) {
+    uint32_t v;
+    std::memcpy(&v, h + at, 4);
+    return static_cast<int32_t>(swap ? __builtin_bswap32(v) : v);
+  };
+  auto i16 = [&](int at, bool swap) {
+    uint16_t v;
+    std::memcpy(&v, h + at, 2);
+    return static_cast<int16_t>(swap ? __builtin_bswap16(v) : v);
+  };
+  auto i64 = [&](int at, bool swap) {
+    uint64_t v;
+    std::memcpy(&v, h + at, 8);
+    return static_cast<int64_t>(swap ? __builtin_bswap64(v) : v);
+  };
+  const int32_t raw = i32(0, false);
+  const bool swap = raw != 348 && raw != 540;
+  const int32_t size = i32(0, swap);
+  int64_t dim[8];
+  int datatype;
+  if (size == 348) {
+    for (int i = 0; i < 8; ++i) dim[i] = i16(40 + 2 * i, swap);
+    datatype = i16(70, swap);
+  } else if (size == 540) {
+    if (n < 540) return absl::DataLossError(absl::StrCat(path, ": NIfTI-2 header truncated (", n, " bytes)"));
+    for (int i = 0; i < 8; ++i) dim[i] = i64(16 + 8 * i, swap);
+    datatype = i16(12, swap);
+  } else {
+    return absl::InvalidArgumentError(absl::StrCat(path, ": not a NIfTI file (header size ", raw, ")"));
+  }
+  if (dim[0] < 1 || dim[0] > 7) {
+    return absl::InvalidArgumentError(absl::StrCat(path, ": NIfTI dim[0] = ", dim[0], " (must be 1..7)"));
+  }
+  for (int i = 1; i <= dim[0]; ++i) {
+    if (dim[i] < 1) return absl::InvalidArgumentError(absl::StrCat(path, ": NIfTI dim[", i, "] = ", dim[i]));
+  }
+  if (!nifti_datatype_is_valid(datatype, 1)) {
+    return absl::InvalidArgumentError(absl::StrCat(path, ": NIfTI datatype ", datatype, " is not valid"));
+  }
+  return absl::OkStatus();
+}
+
 struct NiftiFree {
   void operator()(nifti_image* nim) const { nifti_image_free(nim); }
 };
@@ -50,6 +107,7 @@ std::mutex& NiftiMutex() {
 absl::StatusOr<Study> ReadNifti(const std::string& path) {
   std::lock_guard<std::mutex> lock(NiftiMutex());
   nifti_set_debug_level(0);
+  VOXCAST_RETURN_IF_ERROR(PrevalidateHeader(path));
   std::unique_ptr<nifti_image, NiftiFree> nim(nifti_image_read(path.c_str(), /*read_data=*/0));
   if (!nim) {
     return absl::InvalidArgumentError(absl::StrCat(path, ": not a readable NIfTI-1/2 header"));

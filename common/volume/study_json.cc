@@ -22,7 +22,10 @@ std::string StudySummaryJson(const Study& study, const std::string& path) {
   j["rescaled_max"] = hi * study.rescale_slope + study.rescale_intercept;
   j["modality"] = study.modality;
   j["origin"] = {study.origin[0], study.origin[1], study.origin[2]};
-  j["direction"] = study.direction;
+  // + 0.0 turns -0.0 (from negated zero components) into 0.0 for readers of the JSON.
+  std::array<double, 9> direction;
+  for (int i = 0; i < 9; ++i) direction[i] = study.direction[i] + 0.0;
+  j["direction"] = direction;
   j["frame_times_s"] = study.frame_times_s;
   j["bytes"] = study.TotalBytes();
   if (!study.patient_id.empty()) j["patient_id"] = study.patient_id;

@@ -246,6 +246,16 @@ absl::Status WriteDicomSlice(const SyntheticSlice& s, const std::string& path) {
   return Save(ff, s.syntax, path);
 }
 
+absl::Status WriteDicomWithoutPixels(const std::string& path) {
+  DcmFileFormat ff;
+  DcmDataset* ds = ff.getDataset();
+  ds->putAndInsertString(DCM_SOPClassUID, UID_BasicTextSRStorage);
+  ds->putAndInsertString(DCM_SOPInstanceUID, NewUid().c_str());
+  ds->putAndInsertString(DCM_Modality, "SR");
+  ds->putAndInsertString(DCM_SeriesInstanceUID, SyntheticSlice().series_uid.c_str());
+  return Check(ff.saveFile(path.c_str(), EXS_LittleEndianExplicit), path);
+}
+
 absl::Status WriteEnhancedMultiFrame(const std::vector<SyntheticSlice>& frames, const std::string& path) {
   if (frames.empty()) return absl::InvalidArgumentError("no frames");
   const SyntheticSlice& f0 = frames[0];

@@ -59,6 +59,9 @@ absl::Status WriteEnhancedMultiFrame(const std::vector<SyntheticSlice>& frames, 
 // Siemens does: for the top-left corner of the whole mosaic.
 absl::Status WriteMosaic(const std::vector<SyntheticSlice>& tiles, double slice_spacing, const std::string& path);
 
+// A DICOM object with no pixel data (as a structured report or presentation state is).
+absl::Status WriteDicomWithoutPixels(const std::string& path);
+
 }  // namespace voxcast::testing
 
 #endif  // VOXCAST_TESTS_TESTING_DICOM_WRITER_H_

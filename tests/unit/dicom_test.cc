@@ -472,6 +472,27 @@ TEST(DicomSeries, LocalizerInTheSeriesIsLeftOut) {
   ExpectPhantom(*s);
 }
 
+TEST(DicomSeries, ObjectsWithoutPixelsAreSkipped) {
+  const std::string dir = WriteStack(MakeTempDir("dicom"), 4, 4, 3, 1.0);
+  ASSERT_TRUE(testing::WriteDicomWithoutPixels(dir + "/report.dcm").ok());
+  auto s = ReadDicomFolder(dir);
+  ASSERT_TRUE(s.ok()) << s.status();
+  ExpectPhantom(*s);
+}
+
+TEST(DicomSeries, AnUnreadableImageIsNeverSilentlyLeftOut) {
+  // A slice at the end of the stack with a corrupt PixelSpacing: dropping it would leave a
+  // regular, plausible, wrong stack.
+  const std::string dir = WriteStack(MakeTempDir("dicom"), 4, 4, 3, 1.0);
+  SyntheticSlice bad = PhantomSlice(4, 4, 3, 8.0);
+  bad.row_spacing = 0;
+  ASSERT_TRUE(WriteDicomSlice(bad, dir + "/IM997.dcm").ok());
+  auto s = ReadDicomFolder(dir);
+  ASSERT_FALSE(s.ok());
+  EXPECT_TRUE(absl::StrContains(s.status().message(), "IM997.dcm")) << s.status();
+  EXPECT_TRUE(absl::StrContains(s.status().message(), "PixelSpacing")) << s.status();
+}
+
 TEST(DicomSeries, EmptyFolderIsAnError) {
   auto s = ReadDicomFolder(MakeTempDir("dicom"));
   ASSERT_FALSE(s.ok());
