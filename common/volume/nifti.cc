@@ -70,7 +70,9 @@ absl::Status PrevalidateHeader(const std::string& path) {
   const int32_t size = i32(0, swap);
   int64_t dim[8];
   int datatype;
+  bool is_nifti = true;  // false: an Analyze 7.5 header, which allows fewer datatypes
   if (size == 348) {
+    is_nifti = (std::memcmp(h + 344, "n+1", 4) == 0 || std::memcmp(h + 344, "ni1", 4) == 0);
     for (int i = 0; i < 8; ++i) dim[i] = i16(40 + 2 * i, swap);
     datatype = i16(70, swap);
   } else if (size == 540) {
@@ -86,7 +88,7 @@ absl::Status PrevalidateHeader(const std::string& path) {
   for (int i = 1; i <= dim[0]; ++i) {
     if (dim[i] < 1) return absl::InvalidArgumentError(absl::StrCat(path, ": NIfTI dim[", i, "] = ", dim[i]));
   }
-  if (!nifti_datatype_is_valid(datatype, 1)) {
+  if (datatype == DT_UNKNOWN || !nifti_datatype_is_valid(datatype, is_nifti ? 1 : 0)) {
     return absl::InvalidArgumentError(absl::StrCat(path, ": NIfTI datatype ", datatype, " is not valid"));
   }
   return absl::OkStatus();
