@@ -14,9 +14,10 @@ add_executable(voxcast_volume_test
   unit/nrrd_test.cc
   unit/nifti_test.cc
   unit/metaimage_test.cc
+  unit/numpy_test.cc
   unit/dicom_test.cc
   unit/shared_data_test.cc)
-target_link_libraries(voxcast_volume_test PRIVATE voxcast_volume voxcast_testing voxcast_nifticlib
+target_link_libraries(voxcast_volume_test PRIVATE voxcast_volume voxcast_testing voxcast_nifticlib PkgConfig::LIBZIP
   ZLIB::ZLIB GTest::gtest_main)
 gtest_discover_tests(voxcast_volume_test DISCOVERY_TIMEOUT 60)
 

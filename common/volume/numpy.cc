@@ -101,10 +101,23 @@ absl::StatusOr<Study> ParseNpy(const std::string& bytes, const std::string& what
     return absl::DataLossError(absl::StrCat(what, ": array data truncated: ", bytes.size() - data_at,
                                             " bytes, shape needs ", need));
   }
-  std::string data = bytes.substr(data_at, need);
-  std::span<std::byte> samples(reinterpret_cast<std::byte*>(data.data()), data.size());
-  if (descr.second != (std::endian::native == std::endian::big)) internal::SwapSampleBytes(descr.first, samples);
-  VOXCAST_ASSIGN_OR_RETURN(Study study, internal::StudyFromSamples(dims, descr.first, samples, what));
+  const bool swap = descr.second != (std::endian::native == std::endian::big);
+  Study study;
+  if (const auto direct = internal::DirectVoxelType(descr.first)) {
+    // Straight from the archive bytes into the frames: the only copy.
+    VOXCAST_ASSIGN_OR_RETURN(study, Study::Create(dims, *direct));
+    for (int64_t t = 0; t < dims.t; ++t) {
+      auto frame = study.FrameBytesMutable(t);
+      std::memcpy(frame.data(), bytes.data() + data_at + t * frame.size(), frame.size());
+      if (swap) internal::SwapSampleBytes(descr.first, frame);
+    }
+    if (descr.first == SampleType::kU8) study.bits_stored = 8;
+  } else {
+    std::string data = bytes.substr(data_at, need);
+    std::span<std::byte> samples(reinterpret_cast<std::byte*>(data.data()), data.size());
+    if (swap) internal::SwapSampleBytes(descr.first, samples);
+    VOXCAST_ASSIGN_OR_RETURN(study, internal::StudyFromSamples(dims, descr.first, samples, what));
+  }
   study.source_format = "numpy";
   return study;
 }
