@@ -839,8 +839,13 @@ absl::StatusOr<Study> Assemble(std::vector<std::string> files, std::vector<Slice
   study.series_description = s0.series_description;
   study.source_format = "dicom";
   study.origin = origins.front();
+  // Distances computed from positions carry the DS strings' rounding (0.99999999999994 for
+  // 1 mm); a micrometre is far below any scanner's precision.
+  auto micrometres = [](double mm) { return std::round(mm * 1e6) / 1e6; };
   study.spacing = {s0.col_spacing, s0.row_spacing,
-                   a.nz > 1 ? (a.d.back() - a.d.front()) / static_cast<double>(a.nz - 1) : median_gap};
+                   a.nz > 1 ? micrometres((a.d.back() - a.d.front()) / static_cast<double>(a.nz - 1)) : median_gap};
+  geo.min_gap_mm = micrometres(geo.min_gap_mm);
+  geo.max_gap_mm = micrometres(geo.max_gap_mm);
   for (int k = 0; k < 3; ++k) {
     study.direction[k] = a.row[k];
     study.direction[3 + k] = a.col[k];
