@@ -185,6 +185,7 @@ absl::Status Save(DcmFileFormat& ff, TransferSyntax syntax, const std::string& p
     case TransferSyntax::kExplicitLE: break;
     case TransferSyntax::kImplicitLE: xfer = EXS_LittleEndianImplicit; break;
     case TransferSyntax::kExplicitBE: xfer = EXS_BigEndianExplicit; break;
+    case TransferSyntax::kDeflatedLE: xfer = EXS_DeflatedLittleEndianExplicit; break;
     case TransferSyntax::kJpegLsLossless: {
       xfer = EXS_JPEGLSLossless;
       DJLSRepresentationParameter p(0, OFTrue);

@@ -16,7 +16,9 @@ namespace voxcast::testing {
 
 // kJpeg2000Lossless is encoded here with OpenJPEG (DCMTK's free toolkit has no JPEG 2000
 // codec) and stored encapsulated; single-slice files only.
-enum class TransferSyntax { kExplicitLE, kImplicitLE, kExplicitBE, kJpegLsLossless, kRle, kJpegLossless, kJpeg2000Lossless };
+enum class TransferSyntax {
+  kExplicitLE, kImplicitLE, kExplicitBE, kDeflatedLE, kJpegLsLossless, kRle, kJpegLossless, kJpeg2000Lossless
+};
 
 struct SyntheticSlice {
   int rows = 4, cols = 4;

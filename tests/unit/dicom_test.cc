@@ -190,6 +190,7 @@ const char* SyntaxUid(TransferSyntax t) {
     case TransferSyntax::kExplicitLE: return "1.2.840.10008.1.2.1";
     case TransferSyntax::kImplicitLE: return "1.2.840.10008.1.2";
     case TransferSyntax::kExplicitBE: return "1.2.840.10008.1.2.2";
+    case TransferSyntax::kDeflatedLE: return "1.2.840.10008.1.2.1.99";
     case TransferSyntax::kJpegLsLossless: return "1.2.840.10008.1.2.4.80";
     case TransferSyntax::kRle: return "1.2.840.10008.1.2.5";
     case TransferSyntax::kJpegLossless: return "1.2.840.10008.1.2.4.70";
@@ -216,7 +217,8 @@ TEST_P(DicomTransferSyntax, DecodesExactly) {
 
 INSTANTIATE_TEST_SUITE_P(AllDecodable, DicomTransferSyntax,
                          ::testing::Values(TransferSyntax::kExplicitLE, TransferSyntax::kImplicitLE,
-                                           TransferSyntax::kExplicitBE, TransferSyntax::kJpegLsLossless,
+                                           TransferSyntax::kExplicitBE, TransferSyntax::kDeflatedLE,
+                                           TransferSyntax::kJpegLsLossless,
                                            TransferSyntax::kRle, TransferSyntax::kJpegLossless,
                                            TransferSyntax::kJpeg2000Lossless));
 
