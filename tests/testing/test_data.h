@@ -2,6 +2,8 @@
 #ifndef VOXCAST_TESTS_TESTING_TEST_DATA_H_
 #define VOXCAST_TESTS_TESTING_TEST_DATA_H_
 
+#include <algorithm>
+#include <cstring>
 #include <optional>
 #include <string>
 #include <vector>
@@ -35,6 +37,17 @@ std::string BinaryPath(const std::string& name);
 void WriteBytes(const std::string& path, const std::string& bytes);
 // The whole file, or "" when it cannot be read.
 std::string ReadBytes(const std::string& path);
+
+// Samples as raw bytes, little-endian (the host's order) or big-endian.
+template <typename T>
+std::string SampleBytes(const std::vector<T>& v, bool big_endian = false) {
+  std::string out(v.size() * sizeof(T), '\0');
+  std::memcpy(out.data(), v.data(), out.size());
+  if (big_endian) {
+    for (size_t i = 0; i < out.size(); i += sizeof(T)) std::reverse(out.begin() + i, out.begin() + i + sizeof(T));
+  }
+  return out;
+}
 
 // The stored values of frame `t`, copied out for comparison with EXPECT_EQ.
 template <typename T>

@@ -21,20 +21,11 @@
 namespace voxcast {
 namespace {
 
+using testing::SampleBytes;
 using testing::WriteBytes;
 using testing::FrameValues;
 
 namespace fs = std::filesystem;
-
-template <typename T>
-std::string Bytes(const std::vector<T>& v, bool big_endian = false) {
-  std::string out(v.size() * sizeof(T), '\0');
-  std::memcpy(out.data(), v.data(), out.size());
-  if (big_endian) {
-    for (size_t i = 0; i < out.size(); i += sizeof(T)) std::reverse(out.begin() + i, out.begin() + i + sizeof(T));
-  }
-  return out;
-}
 
 // zlib format, as ITK writes CompressedData.
 std::string Compress(const std::string& in) {
@@ -50,7 +41,7 @@ std::string Compress(const std::string& in) {
 TEST(MetaImageRead, MhdWithRawShortNegativeAndGeometry) {
   const std::string dir = testing::MakeTempDir("mha_short");
   const std::vector<int16_t> v = {-32768, -1024, -1, 0, 1, 32767, -5, 7, 100, -200, 300, -400};
-  WriteBytes(dir + "/vol.raw", Bytes(v));
+  WriteBytes(dir + "/vol.raw", SampleBytes(v));
   WriteBytes(dir + "/vol.mhd",
              "ObjectType = Image\nNDims = 3\nBinaryData = True\nBinaryDataByteOrderMSB = False\n"
              "CompressedData = False\nTransformMatrix = 0 1 0 -1 0 0 0 0 1\n"
@@ -74,7 +65,7 @@ TEST(MetaImageRead, MhaLocalUshortFullRange) {
   const std::string path = testing::MakeTempDir("mha_ushort") + "/vol.mha";
   const std::vector<uint16_t> v = {0, 65535, 1, 40000, 256, 65534};
   WriteBytes(path, "ObjectType = Image\nNDims = 3\nDimSize = 2 3 1\nElementType = MET_USHORT\n"
-                   "ElementSpacing = 1 1 1\nElementDataFile = LOCAL\n" + Bytes(v));
+                   "ElementSpacing = 1 1 1\nElementDataFile = LOCAL\n" + SampleBytes(v));
   auto s = ReadMetaImage(path);
   ASSERT_TRUE(s.ok()) << s.status();
   ASSERT_EQ(s->type(), VoxelType::kU16);
@@ -86,7 +77,7 @@ TEST(MetaImageRead, FloatBigEndian) {
   const std::string path = testing::MakeTempDir("mha_msb") + "/f.mha";
   const std::vector<float> v = {-1.5f, 3.25e10f, 0.1f, -0.0f};
   WriteBytes(path, "NDims = 3\nDimSize = 2 2 1\nElementType = MET_FLOAT\n"
-                   "BinaryDataByteOrderMSB = True\nElementDataFile = LOCAL\n" + Bytes(v, true));
+                   "BinaryDataByteOrderMSB = True\nElementDataFile = LOCAL\n" + SampleBytes(v, true));
   auto s = ReadMetaImage(path);
   ASSERT_TRUE(s.ok()) << s.status();
   ASSERT_EQ(s->type(), VoxelType::kF32);
@@ -99,7 +90,7 @@ TEST(MetaImageRead, ShortBigEndianViaElementByteOrderMSB) {
   const std::string path = testing::MakeTempDir("mha_msb2") + "/s.mha";
   const std::vector<int16_t> v = {-2, 258, -32768, 32767};
   WriteBytes(path, "NDims = 3\nDimSize = 4 1 1\nElementType = MET_SHORT\n"
-                   "ElementByteOrderMSB = True\nElementDataFile = LOCAL\n" + Bytes(v, true));
+                   "ElementByteOrderMSB = True\nElementDataFile = LOCAL\n" + SampleBytes(v, true));
   auto s = ReadMetaImage(path);
   ASSERT_TRUE(s.ok()) << s.status();
   EXPECT_EQ(FrameValues<int16_t>(*s), v);
@@ -110,7 +101,7 @@ TEST(MetaImageRead, CompressedLocalAndDetached) {
   std::vector<int16_t> v(5 * 7 * 3);
   std::mt19937 rng(3);
   for (auto& x : v) x = static_cast<int16_t>(static_cast<int32_t>(rng() % 4001) - 2000);
-  const std::string z = Compress(Bytes(v));
+  const std::string z = Compress(SampleBytes(v));
   WriteBytes(dir + "/c.mha", absl::StrCat("NDims = 3\nDimSize = 5 7 3\nElementType = MET_SHORT\n"
                                           "CompressedData = True\nCompressedDataSize = ", z.size(),
                                           "\nElementDataFile = LOCAL\n", z));
@@ -133,7 +124,7 @@ TEST(MetaImageRead, FourDimensional) {
   WriteBytes(path, "NDims = 4\nDimSize = 2 2 1 3\nElementType = MET_UCHAR\n"
                    "ElementSpacing = 0.5 0.5 3 1.5\nOffset = 1 2 3 0\n"
                    "TransformMatrix = 1 0 0 0 0 1 0 0 0 0 1 0 0 0 0 1\n"
-                   "ElementDataFile = LOCAL\n" + Bytes(v));
+                   "ElementDataFile = LOCAL\n" + SampleBytes(v));
   auto s = ReadMetaImage(path);
   ASSERT_TRUE(s.ok()) << s.status();
   ASSERT_EQ(s->dims(), (Dims{2, 2, 1, 3}));
@@ -158,7 +149,7 @@ TEST(MetaImageRead, IntNarrowsToI16) {
   const std::string path = testing::MakeTempDir("mha_int") + "/v.mha";
   const std::vector<int32_t> v = {-3000, 3000, 0, 1};
   WriteBytes(path, "NDims = 3\nDimSize = 2 2 1\nElementType = MET_INT\nElementDataFile = LOCAL\n" +
-                       Bytes(v));
+                       SampleBytes(v));
   auto s = ReadMetaImage(path);
   ASSERT_TRUE(s.ok()) << s.status();
   ASSERT_EQ(s->type(), VoxelType::kI16);
@@ -169,7 +160,7 @@ TEST(MetaImageRead, IntNarrowsToI16) {
 TEST(MetaImageRead, HeaderSizeMinusOneReadsTheLastBytes) {
   const std::string dir = testing::MakeTempDir("mha_hs");
   const std::vector<uint16_t> v = {9, 8, 7};
-  WriteBytes(dir + "/d.raw", "leading junk" + Bytes(v));
+  WriteBytes(dir + "/d.raw", "leading junk" + SampleBytes(v));
   WriteBytes(dir + "/d.mhd", "NDims = 3\nDimSize = 3 1 1\nElementType = MET_USHORT\nHeaderSize = -1\n"
                              "ElementDataFile = d.raw\n");
   auto s = ReadMetaImage(dir + "/d.mhd");
@@ -201,7 +192,7 @@ TEST(MetaImageBadInput, TruncatedOrCorruptCompressedIsDataLoss) {
   const std::string dir = testing::MakeTempDir("mha_truncz");
   std::vector<uint16_t> v(1000);
   for (size_t i = 0; i < v.size(); ++i) v[i] = static_cast<uint16_t>(i * 37);
-  const std::string z = Compress(Bytes(v));
+  const std::string z = Compress(SampleBytes(v));
   const std::string hdr = "NDims = 3\nDimSize = 10 10 10\nElementType = MET_USHORT\n"
                           "CompressedData = True\nElementDataFile = LOCAL\n";
   WriteBytes(dir + "/short.mha", hdr + z.substr(0, z.size() / 2));
@@ -336,7 +327,7 @@ TEST(MetaImageBadInput, MutatedHeadersDoNotCrash) {
         "NDims = 3\nDimSize = 4 3 2\nElementType = MET_SHORT\nElementSpacing = 0.5 0.5 1\n"
         "Offset = 1 2 3\nTransformMatrix = 1 0 0 0 1 0 0 0 1\nCompressedData = ",
         compressed ? "True" : "False", "\nElementDataFile = LOCAL\n");
-    const std::string data = compressed ? Compress(Bytes(v)) : Bytes(v);
+    const std::string data = compressed ? Compress(SampleBytes(v)) : SampleBytes(v);
     std::mt19937 rng(compressed ? 5 : 6);
     const std::string alphabet = "0123456789-+.e =\nabcxLOCAL_";
     for (int i = 0; i < 300; ++i) {

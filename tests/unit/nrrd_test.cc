@@ -24,23 +24,13 @@
 namespace voxcast {
 namespace {
 
+using testing::SampleBytes;
 using testing::WriteBytes;
 using testing::ReadBytes;
 
 namespace fs = std::filesystem;
 
 // --- Helpers ---------------------------------------------------------------------------
-
-// Samples as bytes, little- or big-endian.
-template <typename T>
-std::string Bytes(const std::vector<T>& v, bool big_endian = false) {
-  std::string out(v.size() * sizeof(T), '\0');
-  std::memcpy(out.data(), v.data(), out.size());
-  if (big_endian) {
-    for (size_t i = 0; i < out.size(); i += sizeof(T)) std::reverse(out.begin() + i, out.begin() + i + sizeof(T));
-  }
-  return out;
-}
 
 std::string Gzip(const std::string& in) {
   z_stream zs{};
@@ -256,7 +246,7 @@ TEST(NrrdRead, BigEndianInt16IsSwapped) {
   const std::string path = testing::MakeTempDir("nrrd_be") + "/be.nrrd";
   const std::vector<int16_t> v = {-32768, -1, 0, 1, 255, 256, 32767, 12345};
   WriteBytes(path, Attached("type: short\ndimension: 3\nsizes: 2 2 2\nendian: big\nencoding: raw\n",
-                            Bytes(v, /*big_endian=*/true)));
+                            SampleBytes(v, /*big_endian=*/true)));
   auto s = ReadNrrd(path);
   ASSERT_TRUE(s.ok()) << s.status();
   ASSERT_EQ(s->type(), VoxelType::kI16);
@@ -270,7 +260,7 @@ TEST(NrrdRead, BigEndianFloatAndUint16GzipAreSwapped) {
   const std::vector<float> fv = {-1.5f, 3.25e10f, 0.1f, -0.0f, 7.0f, 1e-30f};
   WriteBytes(dir + "/f.nrrd", Attached("type: float\ndimension: 3\nsizes: 3 2 1\nendian: big\n"
                                        "encoding: raw\n",
-                                       Bytes(fv, true)));
+                                       SampleBytes(fv, true)));
   auto f = ReadNrrd(dir + "/f.nrrd");
   ASSERT_TRUE(f.ok()) << f.status();
   ASSERT_EQ(f->type(), VoxelType::kF32);
@@ -281,7 +271,7 @@ TEST(NrrdRead, BigEndianFloatAndUint16GzipAreSwapped) {
   const std::vector<uint16_t> uv = {0, 1, 256, 65535, 40000, 513};
   WriteBytes(dir + "/u.nrrd", Attached("type: unsigned short\ndimension: 3\nsizes: 1 2 3\n"
                                        "endian: big\nencoding: gzip\n",
-                                       Gzip(Bytes(uv, true))));
+                                       Gzip(SampleBytes(uv, true))));
   auto u = ReadNrrd(dir + "/u.nrrd");
   ASSERT_TRUE(u.ok()) << u.status();
   ASSERT_EQ(u->type(), VoxelType::kU16);
@@ -344,7 +334,7 @@ TEST(NrrdRead, ListAxisFirstIsTransposedToTimeLast) {
                             "encoding: raw\nkinds: list domain domain domain\n"
                             "space: left-posterior-superior\n"
                             "space directions: none (1,0,0) (0,2,0) (0,0,3)\n",
-                            Bytes(v)));
+                            SampleBytes(v)));
   auto s = ReadNrrd(path);
   ASSERT_TRUE(s.ok()) << s.status();
   ASSERT_EQ(s->dims(), (Dims{X, Y, Z, T}));
@@ -366,7 +356,7 @@ TEST(NrrdRead, TimeAxisLastFromHandWrittenHeader) {
   for (size_t i = 0; i < v.size(); ++i) v[i] = static_cast<uint8_t>(i * 11);
   WriteBytes(path, Attached("type: uchar\ndimension: 4\nsizes: 2 1 1 3\nencoding: raw\n"
                             "kinds: domain domain domain time\n",
-                            Bytes(v)));
+                            SampleBytes(v)));
   auto s = ReadNrrd(path);
   ASSERT_TRUE(s.ok()) << s.status();
   ASSERT_EQ(s->dims(), (Dims{2, 1, 1, 3}));
@@ -378,7 +368,7 @@ TEST(NrrdRead, Int32FittingI16BecomesI16) {
   const std::string path = testing::MakeTempDir("nrrd_i32") + "/i.nrrd";
   const std::vector<int32_t> v = {-1000, 0, 1000, -32768, 32767, 5};
   WriteBytes(path, Attached("type: int\ndimension: 3\nsizes: 3 2 1\nendian: little\nencoding: raw\n",
-                            Bytes(v)));
+                            SampleBytes(v)));
   auto s = ReadNrrd(path);
   ASSERT_TRUE(s.ok()) << s.status();
   ASSERT_EQ(s->type(), VoxelType::kI16);
@@ -389,20 +379,20 @@ TEST(NrrdRead, Int32FittingI16BecomesI16) {
 TEST(NrrdRead, Int32NarrowsToU8U16OrExactF32) {
   const std::string dir = testing::MakeTempDir("nrrd_i32b");
   const std::string hdr = "type: int32\ndimension: 3\nsizes: 3 1 1\nendian: little\nencoding: raw\n";
-  WriteBytes(dir + "/u8.nrrd", Attached(hdr, Bytes(std::vector<int32_t>{0, 200, 255})));
+  WriteBytes(dir + "/u8.nrrd", Attached(hdr, SampleBytes(std::vector<int32_t>{0, 200, 255})));
   auto a = ReadNrrd(dir + "/u8.nrrd");
   ASSERT_TRUE(a.ok()) << a.status();
   EXPECT_EQ(a->type(), VoxelType::kU8);
   EXPECT_EQ(a->StoredValue(1, 0, 0, 0), 200);
 
-  WriteBytes(dir + "/u16.nrrd", Attached(hdr, Bytes(std::vector<int32_t>{0, 40000, 65535})));
+  WriteBytes(dir + "/u16.nrrd", Attached(hdr, SampleBytes(std::vector<int32_t>{0, 40000, 65535})));
   auto b = ReadNrrd(dir + "/u16.nrrd");
   ASSERT_TRUE(b.ok()) << b.status();
   EXPECT_EQ(b->type(), VoxelType::kU16);
   EXPECT_EQ(b->StoredValue(2, 0, 0, 0), 65535);
 
   const int32_t two24 = 1 << 24;
-  WriteBytes(dir + "/f32.nrrd", Attached(hdr, Bytes(std::vector<int32_t>{-two24, 100001, two24})));
+  WriteBytes(dir + "/f32.nrrd", Attached(hdr, SampleBytes(std::vector<int32_t>{-two24, 100001, two24})));
   auto c = ReadNrrd(dir + "/f32.nrrd");
   ASSERT_TRUE(c.ok()) << c.status();
   EXPECT_EQ(c->type(), VoxelType::kF32);
@@ -414,7 +404,7 @@ TEST(NrrdRead, Int32NarrowsToU8U16OrExactF32) {
 TEST(NrrdRead, Int32Beyond2To24IsUnimplemented) {
   const std::string path = testing::MakeTempDir("nrrd_i32big") + "/big.nrrd";
   WriteBytes(path, Attached("type: int\ndimension: 3\nsizes: 2 1 1\nendian: little\nencoding: raw\n",
-                            Bytes(std::vector<int32_t>{0, (1 << 24) + 1})));
+                            SampleBytes(std::vector<int32_t>{0, (1 << 24) + 1})));
   auto s = ReadNrrd(path);
   EXPECT_TRUE(absl::IsUnimplemented(s.status())) << s.status();
   EXPECT_MENTIONS(s.status(), path);
@@ -425,7 +415,7 @@ TEST(NrrdRead, ByteSkipRaw) {
   const std::vector<int16_t> v = {-7, 8, -9, 10};
   WriteBytes(path, Attached("type: short\ndimension: 3\nsizes: 2 2 1\nendian: little\nencoding: raw\n"
                             "byte skip: 7\n",
-                            "JUNKJUN" + Bytes(v)));
+                            "JUNKJUN" + SampleBytes(v)));
   auto s = ReadNrrd(path);
   ASSERT_TRUE(s.ok()) << s.status();
   auto f = s->Frame<int16_t>(0);
@@ -437,7 +427,7 @@ TEST(NrrdRead, ByteSkipGzipSkipsDecompressedBytes) {
   const std::vector<int16_t> v = {-7, 8, -9, 10};
   WriteBytes(path, Attached("type: short\ndimension: 3\nsizes: 2 2 1\nendian: little\nencoding: gzip\n"
                             "byte skip: 5\n",
-                            Gzip("ABCDE" + Bytes(v))));
+                            Gzip("ABCDE" + SampleBytes(v))));
   auto s = ReadNrrd(path);
   ASSERT_TRUE(s.ok()) << s.status();
   auto f = s->Frame<int16_t>(0);
@@ -447,7 +437,7 @@ TEST(NrrdRead, ByteSkipGzipSkipsDecompressedBytes) {
 TEST(NrrdRead, ByteSkipMinusOneReadsTheLastBytes) {
   const std::string dir = testing::MakeTempDir("nrrd_skipm1");
   const std::vector<uint16_t> v = {1, 2, 65535};
-  WriteBytes(dir + "/d.raw", "some leading header bytes" + Bytes(v));
+  WriteBytes(dir + "/d.raw", "some leading header bytes" + SampleBytes(v));
   WriteBytes(dir + "/d.nhdr", "NRRD0004\ntype: ushort\ndimension: 3\nsizes: 3 1 1\nendian: little\n"
                               "encoding: raw\nbyte skip: -1\ndata file: d.raw\n");
   auto s = ReadNrrd(dir + "/d.nhdr");
@@ -461,7 +451,7 @@ TEST(NrrdRead, TwoDimensionalImageHasOneSlice) {
   std::vector<uint8_t> v(12);
   for (size_t i = 0; i < v.size(); ++i) v[i] = static_cast<uint8_t>(i + 100);
   WriteBytes(path, Attached("type: uchar\ndimension: 2\nsizes: 4 3\nencoding: raw\nspacings: 0.5 0.25\n",
-                            Bytes(v)));
+                            SampleBytes(v)));
   auto s = ReadNrrd(path);
   ASSERT_TRUE(s.ok()) << s.status();
   ASSERT_EQ(s->dims(), (Dims{4, 3, 1, 1}));

@@ -14,6 +14,7 @@
 namespace voxcast {
 namespace {
 
+using testing::SampleBytes;
 using testing::FrameValues;
 using testing::MakeTempDir;
 using testing::WriteBytes;
@@ -29,16 +30,6 @@ std::string Npy(const std::string& descr, const std::string& shape, const std::s
   out += static_cast<char>(header.size() & 0xff);
   out += static_cast<char>(header.size() >> 8);
   return out + header + data;
-}
-
-template <typename T>
-std::string Raw(const std::vector<T>& v, bool swap = false) {
-  std::string out(v.size() * sizeof(T), '\0');
-  std::memcpy(out.data(), v.data(), out.size());
-  if (swap) {
-    for (size_t i = 0; i < out.size(); i += sizeof(T)) std::reverse(out.begin() + i, out.begin() + i + sizeof(T));
-  }
-  return out;
 }
 
 // An .npz with the given entries, stored or deflated.
@@ -62,7 +53,7 @@ TEST(NumpyRead, COrderInt16IsXFastest) {
   const std::string path = MakeTempDir("npy") + "/a.npy";
   std::vector<int16_t> v(2 * 3 * 4);
   for (size_t i = 0; i < v.size(); ++i) v[i] = static_cast<int16_t>(static_cast<int>(i) * 1000 - 12000);
-  WriteBytes(path, Npy("<i2", "(2, 3, 4)", Raw(v)));  // z=2, y=3, x=4
+  WriteBytes(path, Npy("<i2", "(2, 3, 4)", SampleBytes(v)));  // z=2, y=3, x=4
   auto s = ReadNumpy(path);
   ASSERT_TRUE(s.ok()) << s.status();
   EXPECT_EQ(s->dims(), (Dims{4, 3, 2, 1}));
@@ -75,7 +66,7 @@ TEST(NumpyRead, FortranOrderAndFourD) {
   const std::string path = MakeTempDir("npy") + "/f.npy";
   std::vector<uint16_t> v(2 * 2 * 1 * 3);
   for (size_t i = 0; i < v.size(); ++i) v[i] = static_cast<uint16_t>(65535 - i);
-  WriteBytes(path, Npy("<u2", "(2, 2, 1, 3)", Raw(v), /*fortran=*/true));  // x, y, z, t
+  WriteBytes(path, Npy("<u2", "(2, 2, 1, 3)", SampleBytes(v), /*fortran=*/true));  // x, y, z, t
   auto s = ReadNumpy(path);
   ASSERT_TRUE(s.ok()) << s.status();
   EXPECT_EQ(s->dims(), (Dims{2, 2, 1, 3}));
@@ -84,25 +75,25 @@ TEST(NumpyRead, FortranOrderAndFourD) {
 
 TEST(NumpyRead, BigEndianAndConvertedTypes) {
   const std::string dir = MakeTempDir("npy");
-  WriteBytes(dir + "/be.npy", Npy(">i2", "(1, 2, 2)", Raw(std::vector<int16_t>{-2, 300, -32768, 32767}, true)));
+  WriteBytes(dir + "/be.npy", Npy(">i2", "(1, 2, 2)", SampleBytes(std::vector<int16_t>{-2, 300, -32768, 32767}, true)));
   auto be = ReadNumpy(dir + "/be.npy");
   ASSERT_TRUE(be.ok()) << be.status();
   EXPECT_EQ(FrameValues<int16_t>(*be), (std::vector<int16_t>{-2, 300, -32768, 32767}));
 
-  WriteBytes(dir + "/i8.npy", Npy("<i8", "(2, 2)", Raw(std::vector<int64_t>{0, 40000, 65535, 7})));
+  WriteBytes(dir + "/i8.npy", Npy("<i8", "(2, 2)", SampleBytes(std::vector<int64_t>{0, 40000, 65535, 7})));
   auto i8 = ReadNumpy(dir + "/i8.npy");
   ASSERT_TRUE(i8.ok()) << i8.status();
   EXPECT_EQ(i8->dims(), (Dims{2, 2, 1, 1}));
   EXPECT_EQ(i8->type(), VoxelType::kU16);  // the narrowest type holding 0..65535 exactly
   EXPECT_EQ(i8->StoredValue(1, 0, 0, 0), 40000);
 
-  WriteBytes(dir + "/f8.npy", Npy("<f8", "(1, 1, 2)", Raw(std::vector<double>{0.5, -1e3})));
+  WriteBytes(dir + "/f8.npy", Npy("<f8", "(1, 1, 2)", SampleBytes(std::vector<double>{0.5, -1e3})));
   auto f8 = ReadNumpy(dir + "/f8.npy");
   ASSERT_TRUE(f8.ok()) << f8.status();
   EXPECT_EQ(f8->type(), VoxelType::kF32);
   EXPECT_FLOAT_EQ(f8->StoredValue(1, 0, 0, 0), -1000.0f);
 
-  WriteBytes(dir + "/big.npy", Npy("<i4", "(2,)", Raw(std::vector<int32_t>{0, 1 << 30})));
+  WriteBytes(dir + "/big.npy", Npy("<i4", "(2,)", SampleBytes(std::vector<int32_t>{0, 1 << 30})));
   auto big = ReadNumpy(dir + "/big.npy");
   EXPECT_FALSE(big.ok());  // 1-D is not an image; and 2^30 is not exact in f32 either
   EXPECT_MENTIONS(big.status(), dir + "/big.npy");
@@ -111,7 +102,7 @@ TEST(NumpyRead, BigEndianAndConvertedTypes) {
 TEST(NumpyRead, NpzStoredAndDeflatedPickArr0) {
   const std::string dir = MakeTempDir("npz");
   std::vector<uint8_t> v = {1, 2, 3, 4, 5, 6};
-  const std::string arr = Npy("|u1", "(1, 2, 3)", Raw(v));
+  const std::string arr = Npy("|u1", "(1, 2, 3)", SampleBytes(v));
   const std::string other = Npy("|u1", "(1, 1, 1)", std::string(1, '\x09'));
   for (bool deflate : {false, true}) {
     const std::string path = absl::StrCat(dir, "/a", deflate, ".npz");
@@ -126,15 +117,15 @@ TEST(NumpyRead, NpzStoredAndDeflatedPickArr0) {
 TEST(NumpyBadInput, TruncatedCorruptAndNotNumpy) {
   const std::string dir = MakeTempDir("npy_bad");
   std::vector<int16_t> v(24, 7);
-  const std::string good = Npy("<i2", "(2, 3, 4)", Raw(v));
+  const std::string good = Npy("<i2", "(2, 3, 4)", SampleBytes(v));
   WriteBytes(dir + "/cut.npy", good.substr(0, good.size() - 3));
   auto cut = ReadNumpy(dir + "/cut.npy");
   EXPECT_TRUE(absl::IsDataLoss(cut.status())) << cut.status();
   EXPECT_MENTIONS(cut.status(), dir + "/cut.npy");
 
-  WriteBytes(dir + "/shape.npy", Npy("<i2", "(2, -3, 4)", Raw(v)));
+  WriteBytes(dir + "/shape.npy", Npy("<i2", "(2, -3, 4)", SampleBytes(v)));
   EXPECT_TRUE(absl::IsInvalidArgument(ReadNumpy(dir + "/shape.npy").status()));
-  WriteBytes(dir + "/obj.npy", Npy("|O", "(2, 3, 4)", Raw(v)));
+  WriteBytes(dir + "/obj.npy", Npy("|O", "(2, 3, 4)", SampleBytes(v)));
   EXPECT_FALSE(ReadNumpy(dir + "/obj.npy").ok());
   WriteBytes(dir + "/text.npy", "just text, not an array");
   auto text = ReadNumpy(dir + "/text.npy");
@@ -142,7 +133,7 @@ TEST(NumpyBadInput, TruncatedCorruptAndNotNumpy) {
 
   // A deflated entry whose compressed bytes are damaged fails its CRC or inflate.
   const std::string npz = dir + "/bad.npz";
-  WriteNpz(npz, {{"arr_0.npy", Npy("<i2", "(8, 8, 8)", Raw(std::vector<int16_t>(512, 3)))}}, true);
+  WriteNpz(npz, {{"arr_0.npy", Npy("<i2", "(8, 8, 8)", SampleBytes(std::vector<int16_t>(512, 3)))}}, true);
   std::string bytes = testing::ReadBytes(npz);
   bytes[bytes.size() / 3] ^= 0x55;
   WriteBytes(npz, bytes);
