@@ -25,3 +25,6 @@ target_link_libraries(voxcast_volume
 
 add_library(voxcast_metrics metrics/metrics.cc)
 target_link_libraries(voxcast_metrics PUBLIC voxcast_volume)
+
+add_library(voxcast_tf tf/transfer_function.cc)
+target_link_libraries(voxcast_tf PUBLIC voxcast_volume PRIVATE nlohmann_json::nlohmann_json)

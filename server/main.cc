@@ -21,6 +21,9 @@
 #include "common/volume/nrrd.h"
 #include "common/volume/study_json.h"
 #include "common/volume/volume_io.h"
+#include "server/render/bricks.h"
+#include "server/render/image_io.h"
+#include "server/render/render_cli.h"
 #include "server/service/server_info_service.h"
 
 namespace voxcast {
@@ -31,6 +34,10 @@ constexpr char kUsage[] =
     "  serve --listen 127.0.0.1:PORT [--store DIR]   run the gRPC service (PORT 0: any free port)\n"
     "  ingest INPUT [--out FILE.nrrd] [--series UID] [--geometry resample|acquired|refuse]\n"
     "                                                 load a study, print its summary, write it\n"
+    "  render INPUT --out FILE.png|.jpg|.exr [--mode dvr|mip|minip|avg] [--size WxH]\n"
+    "         [--azimuth DEG --elevation DEG --zoom Z] [--perspective [--fov DEG]] [--tf PRESET|FILE]\n"
+    "         [--backend cpu|egl|osmesa] [--frame T] [--crop x0,y0,z0,x1,y1,z1] [--window W --level L]\n"
+    "         [--step S] [--ert A] [--no-shading] [--no-skip] [--depth]\n"
     "  bench ingest [--input PATH] --json             time and peak memory of loading\n"
     "  version\n";
 
@@ -89,6 +96,39 @@ int Ingest(const CliArgs& args) {
   return 0;
 }
 
+int Render(const CliArgs& args) {
+  if (args.positional.size() < 2) return Fail(absl::InvalidArgumentError("render needs an INPUT"));
+  if (!args.Has("out")) return Fail(absl::InvalidArgumentError("render needs --out FILE.png|.jpg|.exr"));
+  auto options = LoadOptionsFrom(args);
+  if (!options.ok()) return Fail(options.status());
+  std::vector<std::string> inputs(args.positional.begin() + 1, args.positional.end());
+  auto study = LoadStudy(inputs, *options);
+  if (!study.ok()) return Fail(study.status());
+  auto request = RenderRequestFromArgs(args, *study);
+  if (!request.ok()) return Fail(request.status());
+  std::string why;
+  auto backend = MakeRenderBackend(args.Get("backend"), &why);
+  if (!backend.ok()) return Fail(backend.status());
+  if (!why.empty()) std::cerr << "voxcast-server: render backend " << (*backend)->name() << " (" << why << ")\n";
+  StudyBrickSource bricks(*study);
+  auto image = (*backend)->Render(*study, bricks, *request);
+  if (!image.ok()) return Fail(image.status());
+  if (auto s = WriteImage(*image, args.Get("out")); !s.ok()) return Fail(s);
+  const RenderStats& st = image->stats;
+  std::cout << nlohmann::json{{"backend", st.backend},
+                              {"mode", std::string(RenderModeName(request->mode))},
+                              {"width", image->width},
+                              {"height", image->height},
+                              {"ms", st.ms},
+                              {"bricks_total", st.bricks_total},
+                              {"bricks_skipped", st.bricks_skipped},
+                              {"samples", st.samples},
+                              {"out", args.Get("out")}}
+                   .dump()
+            << std::endl;
+  return 0;
+}
+
 long MaxRssBytes() {
   rusage r{};
   getrusage(RUSAGE_SELF, &r);
@@ -120,7 +160,11 @@ int BenchIngest(const CliArgs& args) {
 
 int Main(int argc, char** argv) {
   std::vector<std::string> raw(argv + 1, argv + argc);
-  auto args = ParseCliArgs(raw, {"listen", "store", "out", "series", "geometry", "input"}, {"json", "help"});
+  std::set<std::string> valued = {"listen", "store", "out", "series", "geometry", "input"};
+  std::set<std::string> flags = {"json", "help"};
+  valued.insert(RenderValuedOptions().begin(), RenderValuedOptions().end());
+  flags.insert(RenderFlagOptions().begin(), RenderFlagOptions().end());
+  auto args = ParseCliArgs(raw, valued, flags);
   if (!args.ok()) {
     std::cerr << "voxcast-server: " << args.status().message() << "\n" << kUsage;
     return 2;
@@ -132,6 +176,7 @@ int Main(int argc, char** argv) {
   const std::string& cmd = args->positional[0];
   if (cmd == "serve") return Serve(*args);
   if (cmd == "ingest") return Ingest(*args);
+  if (cmd == "render") return Render(*args);
   if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "ingest") return BenchIngest(*args);
   if (cmd == "version") {
     std::cout << kVoxcastVersion << "\n";

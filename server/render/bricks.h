@@ -1,0 +1,69 @@
+// Bricks: the unit in which volumes are decoded, uploaded and skipped. A volume is cut into
+// kBrickSize^3 bricks; each brick's samples come with an apron of kApron voxels on every
+// side (replicated at the volume's edges), so trilinear samples and central-difference
+// gradients anywhere inside a brick read that brick alone. Bricks come through a
+// BrickSource, so a codec can decode them on demand instead of loading whole volumes.
+#ifndef VOXCAST_SERVER_RENDER_BRICKS_H_
+#define VOXCAST_SERVER_RENDER_BRICKS_H_
+
+#include <array>
+#include <cstdint>
+#include <memory>
+#include <mutex>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "common/volume/study.h"
+
+namespace voxcast {
+
+inline constexpr int kBrickSize = 32;
+inline constexpr int kApron = 2;
+inline constexpr int kBrickStride = kBrickSize + 2 * kApron;  // samples per brick edge
+
+struct BrickLayout {
+  Dims dims;
+  std::array<int64_t, 3> bricks = {0, 0, 0};  // per axis
+  explicit BrickLayout(Dims d = {});
+  int64_t count() const { return bricks[0] * bricks[1] * bricks[2]; }
+  int64_t Index(int64_t bx, int64_t by, int64_t bz) const { return (bz * bricks[1] + by) * bricks[0] + bx; }
+};
+
+// Stored-value range a brick's trilinear samples can take: over its voxels and one voxel
+// beyond on the upper side (the footprint of samples inside it).
+struct BrickRange {
+  float min = 0, max = 0;
+};
+
+class BrickSource {
+ public:
+  virtual ~BrickSource() = default;
+  virtual const BrickLayout& layout() const = 0;
+  // Ranges of every brick of frame `t` (cheap; computed once per frame and kept).
+  virtual absl::StatusOr<std::vector<BrickRange>> Ranges(int64_t t) = 0;
+  // kBrickStride^3 stored values (x fastest), apron included. Thread-safe.
+  virtual absl::StatusOr<std::shared_ptr<const std::vector<float>>> Load(int64_t t, int64_t brick) = 0;
+  // Bricks handed out by Load since construction.
+  virtual int64_t loads() const = 0;
+};
+
+// Bricks cut from a Study in memory.
+class StudyBrickSource final : public BrickSource {
+ public:
+  explicit StudyBrickSource(const Study& study);
+  const BrickLayout& layout() const override { return layout_; }
+  absl::StatusOr<std::vector<BrickRange>> Ranges(int64_t t) override;
+  absl::StatusOr<std::shared_ptr<const std::vector<float>>> Load(int64_t t, int64_t brick) override;
+  int64_t loads() const override;
+
+ private:
+  const Study& study_;
+  BrickLayout layout_;
+  mutable std::mutex mu_;
+  std::vector<std::vector<BrickRange>> ranges_;  // per frame, empty until asked
+  int64_t loads_ = 0;
+};
+
+}  // namespace voxcast
+
+#endif  // VOXCAST_SERVER_RENDER_BRICKS_H_

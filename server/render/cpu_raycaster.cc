@@ -1,0 +1,256 @@
+#include "server/render/cpu_raycaster.h"
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cmath>
+#include <limits>
+#include <thread>
+
+#include "absl/strings/str_cat.h"
+#include "common/base/status_macros.h"
+#include "server/render/view.h"
+
+namespace voxcast {
+namespace {
+
+// The bricks of one frame as the rays see them.
+struct BrickStore {
+  const BrickLayout* layout;
+  std::vector<const float*> data;  // null: not loaded (skipped)
+  std::vector<BrickRange> ranges;
+  int64_t nb[3];
+
+  int64_t BrickOf(const double p[3], int64_t b[3]) const {
+    for (int a = 0; a < 3; ++a) {
+      b[a] = std::clamp<int64_t>(static_cast<int64_t>(std::floor(p[a] / kBrickSize)), 0, nb[a] - 1);
+    }
+    return (b[2] * nb[1] + b[1]) * nb[0] + b[0];
+  }
+
+  // Trilinear sample at index-space point `p` (plus `off` along one axis) inside brick `b`.
+  static float Trilinear(const float* brick, const int64_t b[3], double x, double y, double z) {
+    const double lx = x - b[0] * kBrickSize + kApron, ly = y - b[1] * kBrickSize + kApron,
+                 lz = z - b[2] * kBrickSize + kApron;
+    const int ix = std::clamp(static_cast<int>(lx), 0, kBrickStride - 2);
+    const int iy = std::clamp(static_cast<int>(ly), 0, kBrickStride - 2);
+    const int iz = std::clamp(static_cast<int>(lz), 0, kBrickStride - 2);
+    const float fx = static_cast<float>(lx - ix), fy = static_cast<float>(ly - iy), fz = static_cast<float>(lz - iz);
+    const float* c = brick + (static_cast<size_t>(iz) * kBrickStride + iy) * kBrickStride + ix;
+    constexpr size_t sy = kBrickStride, sz = static_cast<size_t>(kBrickStride) * kBrickStride;
+    const float c00 = c[0] + fx * (c[1] - c[0]);
+    const float c10 = c[sy] + fx * (c[sy + 1] - c[sy]);
+    const float c01 = c[sz] + fx * (c[sz + 1] - c[sz]);
+    const float c11 = c[sz + sy] + fx * (c[sz + sy + 1] - c[sz + sy]);
+    const float c0 = c00 + fy * (c10 - c00);
+    const float c1 = c01 + fy * (c11 - c01);
+    return c0 + fz * (c1 - c0);
+  }
+};
+
+// Parameter (mm along the ray) where the ray leaves brick `b`.
+double BrickExit(const double o[3], const double d[3], const int64_t b[3]) {
+  double t = std::numeric_limits<double>::infinity();
+  for (int a = 0; a < 3; ++a) {
+    if (d[a] > 1e-300) t = std::min(t, ((b[a] + 1) * kBrickSize - o[a]) / d[a]);
+    else if (d[a] < -1e-300) t = std::min(t, (b[a] * kBrickSize - o[a]) / d[a]);
+  }
+  return t;
+}
+
+struct Caster {
+  const ViewSetup& view;
+  const RenderRequest& req;
+  const BrickStore& store;
+  const TransferLut& lut;
+  double wlo, whi;  // window in stored units
+  int width, height;
+  RenderImage& out;
+  std::atomic<int64_t> samples{0};
+
+  void Row(int py) {
+    int64_t row_samples = 0;
+    for (int px = 0; px < width; ++px) row_samples += Pixel(px, py);
+    samples += row_samples;
+  }
+
+  // Returns the number of samples taken.
+  int64_t Pixel(int px, int py) {
+    Vec3d o3, d3, light;
+    view.Ray(px, py, width, height, o3, d3, &light);
+    float* rgba = &out.rgba[(static_cast<size_t>(py) * width + px) * 4];
+    double t0, t1;
+    if (!IntersectBox(o3, d3, view.box_lo, view.box_hi, t0, t1) || t1 < 0) return 0;
+    t0 = std::max(t0, 0.0);
+    const double o[3] = {o3[0], o3[1], o3[2]}, d[3] = {d3[0], d3[1], d3[2]};
+    const double step = view.step_mm;
+    const int64_t count = static_cast<int64_t>(std::floor((t1 - t0) / step)) + 1;
+    const bool dvr = req.mode == RenderMode::kDvr;
+    float acc_r = 0, acc_g = 0, acc_b = 0, acc_a = 0;
+    double extreme = req.mode == RenderMode::kMinIp ? std::numeric_limits<double>::infinity()
+                                                    : -std::numeric_limits<double>::infinity();
+    double sum = 0;
+    int64_t taken = 0, hits = 0;
+    float depth = std::numeric_limits<float>::infinity();
+    // Light from the eye (headlight): L = V = -ray direction, in world space (two-sided
+    // shading makes the sign irrelevant).
+    for (int64_t k = 0; k < count;) {
+      const double t = t0 + k * step;
+      double p[3] = {o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]};
+      int64_t b[3];
+      const int64_t bi = store.BrickOf(p, b);
+      const float* brick = store.data[bi];
+      bool skip = brick == nullptr;
+      if (!skip && req.skip_bricks) {
+        // A brick cannot change a MIP whose maximum it does not exceed (MinIP likewise).
+        if (req.mode == RenderMode::kMip && store.ranges[bi].max <= extreme) skip = true;
+        if (req.mode == RenderMode::kMinIp && store.ranges[bi].min >= extreme) skip = true;
+      }
+      if (skip) {
+        const double exit = BrickExit(o, d, b);
+        k = std::max(k + 1, static_cast<int64_t>(std::ceil((exit - t0) / step - 1e-9)));
+        continue;
+      }
+      ++taken;
+      const float v = BrickStore::Trilinear(brick, b, p[0], p[1], p[2]);
+      if (!dvr) {
+        ++hits;
+        if (req.mode == RenderMode::kMip) extreme = std::max<double>(extreme, v);
+        else if (req.mode == RenderMode::kMinIp) extreme = std::min<double>(extreme, v);
+        else sum += v;
+        ++k;
+        continue;
+      }
+      const Rgba c = lut.Lookup(v);
+      if (c.a > 0) {
+        float r = c.r, g = c.g, bl = c.b;
+        if (req.shading) {
+          // Central differences in index space, then to world space (inv_axes^T).
+          const float gx = (BrickStore::Trilinear(brick, b, p[0] + 1, p[1], p[2]) -
+                            BrickStore::Trilinear(brick, b, p[0] - 1, p[1], p[2])) * 0.5f;
+          const float gy = (BrickStore::Trilinear(brick, b, p[0], p[1] + 1, p[2]) -
+                            BrickStore::Trilinear(brick, b, p[0], p[1] - 1, p[2])) * 0.5f;
+          const float gz = (BrickStore::Trilinear(brick, b, p[0], p[1], p[2] + 1) -
+                            BrickStore::Trilinear(brick, b, p[0], p[1], p[2] - 1)) * 0.5f;
+          const auto& m = view.inv_axes;
+          const double wx = m[0] * gx + m[3] * gy + m[6] * gz;
+          const double wy = m[1] * gx + m[4] * gy + m[7] * gz;
+          const double wz = m[2] * gx + m[5] * gy + m[8] * gz;
+          const double len = std::sqrt(wx * wx + wy * wy + wz * wz);
+          float lit = kAmbient + kDiffuse, spec = 0;
+          if (len > 1e-6) {
+            const float ndl = static_cast<float>(std::abs((wx * light[0] + wy * light[1] + wz * light[2]) / len));
+            lit = kAmbient + kDiffuse * ndl;
+            spec = kSpecular * std::pow(ndl, kShininess);
+          }
+          r = std::min(1.0f, r * lit + spec);
+          g = std::min(1.0f, g * lit + spec);
+          bl = std::min(1.0f, bl * lit + spec);
+        }
+        const float w = (1 - acc_a) * c.a;
+        acc_r += w * r;
+        acc_g += w * g;
+        acc_b += w * bl;
+        acc_a += w;
+        if (req.want_depth && acc_a >= 0.5f && !std::isfinite(depth)) depth = static_cast<float>(t);
+        if (acc_a >= req.early_termination) break;
+      }
+      ++k;
+    }
+    if (dvr) {
+      rgba[0] = acc_r;
+      rgba[1] = acc_g;
+      rgba[2] = acc_b;
+      rgba[3] = acc_a;
+    } else if (hits > 0 || req.mode != RenderMode::kAverage) {
+      double value = extreme;
+      if (req.mode == RenderMode::kAverage) value = sum / static_cast<double>(hits);
+      if (!std::isfinite(value)) return taken;  // every sample skipped: nothing to show
+      const double gray = whi > wlo ? std::clamp((value - wlo) / (whi - wlo), 0.0, 1.0) : (value >= whi ? 1.0 : 0.0);
+      rgba[0] = rgba[1] = rgba[2] = static_cast<float>(gray);
+      rgba[3] = 1;
+    }
+    if (req.want_depth) out.depth[static_cast<size_t>(py) * width + px] = depth;
+    return taken;
+  }
+};
+
+}  // namespace
+
+absl::StatusOr<RenderImage> CpuRayCaster::Render(const Study& study, BrickSource& source, const RenderRequest& req) {
+  const auto start = std::chrono::steady_clock::now();
+  if (req.frame < 0 || req.frame >= study.dims().t) {
+    return absl::OutOfRangeError(absl::StrCat("frame ", req.frame, " outside 0..", study.dims().t - 1));
+  }
+  if (!(req.early_termination > 0) || req.early_termination > 1) {
+    return absl::InvalidArgumentError(absl::StrCat("early termination ", req.early_termination, " outside (0, 1]"));
+  }
+  VOXCAST_ASSIGN_OR_RETURN(const ViewSetup view, MakeView(study, req));
+  const BrickLayout& layout = source.layout();
+  if (!(layout.dims == study.dims())) return absl::InvalidArgumentError("brick source does not match the study");
+  VOXCAST_ASSIGN_OR_RETURN(std::vector<BrickRange> ranges, source.Ranges(req.frame));
+  const TransferLut lut = BakeForRendering(req, study);
+  const std::vector<uint8_t> needed = NeededBricks(req, study, layout, ranges, lut);
+
+  BrickStore store;
+  store.layout = &layout;
+  store.ranges = std::move(ranges);
+  for (int a = 0; a < 3; ++a) store.nb[a] = layout.bricks[a];
+  store.data.assign(layout.count(), nullptr);
+  std::vector<std::shared_ptr<const std::vector<float>>> keep(layout.count());
+  const int threads = threads_ > 0 ? threads_ : std::max(1u, std::thread::hardware_concurrency());
+  {
+    std::atomic<int64_t> next{0};
+    std::vector<absl::Status> errors(threads);
+    std::vector<std::thread> pool;
+    for (int w = 0; w < threads; ++w) {
+      pool.emplace_back([&, w] {
+        for (int64_t i = next++; i < layout.count(); i = next++) {
+          if (!needed[i]) continue;
+          auto brick = source.Load(req.frame, i);
+          if (!brick.ok()) {
+            errors[w] = brick.status();
+            return;
+          }
+          keep[i] = *std::move(brick);
+        }
+      });
+    }
+    for (auto& t : pool) t.join();
+    for (const auto& e : errors) VOXCAST_RETURN_IF_ERROR(e);
+  }
+  int64_t loaded = 0;
+  for (int64_t i = 0; i < layout.count(); ++i) {
+    if (keep[i]) {
+      store.data[i] = keep[i]->data();
+      ++loaded;
+    }
+  }
+
+  RenderImage out;
+  out.width = req.width;
+  out.height = req.height;
+  out.rgba.assign(static_cast<size_t>(req.width) * req.height * 4, 0.0f);
+  if (req.want_depth) out.depth.assign(static_cast<size_t>(req.width) * req.height, std::numeric_limits<float>::infinity());
+  double wlo, whi;
+  StoredWindow(req, study, wlo, whi);
+  Caster caster{view, req, store, lut, wlo, whi, req.width, req.height, out};
+  {
+    std::atomic<int> next_row{0};
+    std::vector<std::thread> pool;
+    for (int w = 0; w < threads; ++w) {
+      pool.emplace_back([&] {
+        for (int y = next_row++; y < req.height; y = next_row++) caster.Row(y);
+      });
+    }
+    for (auto& t : pool) t.join();
+  }
+  out.stats.backend = name();
+  out.stats.bricks_total = layout.count();
+  out.stats.bricks_skipped = layout.count() - loaded;
+  out.stats.samples = caster.samples;
+  out.stats.ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+  return out;
+}
+
+}  // namespace voxcast

@@ -1,0 +1,33 @@
+// The reference renderer: a plain CPU ray caster, kept simple on purpose (OpenVDB keeps its
+// reference tracer the same way). Every GL image is checked against it.
+//
+// Per pixel one ray, samples every `step` * (smallest spacing) mm from where the ray enters
+// the crop box; trilinear interpolation; DVR: classification through the corrected
+// transfer table, Blinn-Phong shading with a headlight from central-difference gradients,
+// front-to-back "over" compositing, early termination; MIP / MinIP / average with
+// window and level. Bricks the scene does not need are neither loaded nor sampled: a ray
+// jumps over them to its next sample beyond, so skipping changes no sample.
+#ifndef VOXCAST_SERVER_RENDER_CPU_RAYCASTER_H_
+#define VOXCAST_SERVER_RENDER_CPU_RAYCASTER_H_
+
+#include "server/render/render_backend.h"
+
+namespace voxcast {
+
+class CpuRayCaster final : public RenderBackend {
+ public:
+  // threads <= 0: one per hardware thread.
+  explicit CpuRayCaster(int threads = 0) : threads_(threads) {}
+  std::string name() const override { return "cpu"; }
+  absl::StatusOr<RenderImage> Render(const Study& study, BrickSource& bricks, const RenderRequest& request) override;
+
+ private:
+  int threads_;
+};
+
+// Shading constants shared by every backend.
+inline constexpr float kAmbient = 0.3f, kDiffuse = 0.7f, kSpecular = 0.25f, kShininess = 24.0f;
+
+}  // namespace voxcast
+
+#endif  // VOXCAST_SERVER_RENDER_CPU_RAYCASTER_H_

@@ -1,0 +1,83 @@
+#include "server/render/render_backend.h"
+
+#include <algorithm>
+#include <cmath>
+
+#include "absl/strings/str_cat.h"
+#include "server/render/view.h"
+
+namespace voxcast {
+
+absl::StatusOr<RenderMode> ParseRenderMode(absl::string_view name) {
+  if (name == "dvr") return RenderMode::kDvr;
+  if (name == "mip") return RenderMode::kMip;
+  if (name == "minip") return RenderMode::kMinIp;
+  if (name == "avg" || name == "average") return RenderMode::kAverage;
+  return absl::InvalidArgumentError(absl::StrCat("render mode '", name, "': use dvr, mip, minip or avg"));
+}
+
+absl::string_view RenderModeName(RenderMode mode) {
+  switch (mode) {
+    case RenderMode::kDvr: return "dvr";
+    case RenderMode::kMip: return "mip";
+    case RenderMode::kMinIp: return "minip";
+    case RenderMode::kAverage: return "avg";
+  }
+  return "?";
+}
+
+std::vector<uint8_t> RenderImage::ToRgba8() const {
+  std::vector<uint8_t> out(rgba.size());
+  for (size_t i = 0; i < rgba.size(); ++i) {
+    const float v = rgba[i];
+    out[i] = static_cast<uint8_t>(std::lround(std::clamp(std::isfinite(v) ? v : 0.0f, 0.0f, 1.0f) * 255.0f));
+  }
+  return out;
+}
+
+TransferLut BakeForRendering(const RenderRequest& request, const Study& study) {
+  // Opacity is given per smallest-spacing step; samples lie `step` of those apart.
+  return TransferLut(request.tf, study, 4096, request.step);
+}
+
+std::vector<uint8_t> NeededBricks(const RenderRequest& r, const Study& study, const BrickLayout& layout,
+                                  const std::vector<BrickRange>& ranges, const TransferLut& lut) {
+  std::vector<uint8_t> needed(layout.count(), 1);
+  if (!r.skip_bricks) return needed;
+  const Dims& d = study.dims();
+  const int64_t n[3] = {d.x, d.y, d.z};
+  for (int64_t bz = 0; bz < layout.bricks[2]; ++bz)
+    for (int64_t by = 0; by < layout.bricks[1]; ++by)
+      for (int64_t bx = 0; bx < layout.bricks[0]; ++bx) {
+        const int64_t b[3] = {bx, by, bz};
+        const int64_t i = layout.Index(bx, by, bz);
+        bool inside = true;
+        if (r.crop) {
+          for (int a = 0; a < 3; ++a) {
+            // Samples in the brick lie in [b*B, (b+1)*B) (the last brick ends at n-1).
+            const int64_t lo = b[a] * kBrickSize, hi = std::min<int64_t>((b[a] + 1) * kBrickSize, n[a] - 1);
+            if (hi < r.crop->lo[a] || lo > r.crop->hi[a]) inside = false;
+          }
+        }
+        if (!inside) {
+          needed[i] = 0;
+          continue;
+        }
+        if (r.mode == RenderMode::kDvr && lut.MaxOpacity(ranges[i].min, ranges[i].max) <= 0.0f) needed[i] = 0;
+      }
+  return needed;
+}
+
+void StoredWindow(const RenderRequest& r, const Study& study, double& lo, double& hi) {
+  const auto [smin, smax] = study.StoredRange();
+  lo = smin;
+  hi = smax;
+  if (r.window && r.level && study.rescale_slope != 0) {
+    const double wlo = *r.level - *r.window / 2, whi = *r.level + *r.window / 2;
+    lo = (wlo - study.rescale_intercept) / study.rescale_slope;
+    hi = (whi - study.rescale_intercept) / study.rescale_slope;
+    if (lo > hi) std::swap(lo, hi);
+  }
+}
+
+}  // namespace voxcast

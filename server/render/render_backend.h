@@ -1,0 +1,43 @@
+// One interface for every renderer. The CPU ray caster is the reference (simple, exact,
+// no GL); the GL backends (EGL, OSMesa) are the fast paths and are checked against it.
+#ifndef VOXCAST_SERVER_RENDER_RENDER_BACKEND_H_
+#define VOXCAST_SERVER_RENDER_RENDER_BACKEND_H_
+
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "common/tf/transfer_function.h"
+#include "common/volume/study.h"
+#include "server/render/bricks.h"
+#include "server/render/render_types.h"
+
+namespace voxcast {
+
+class RenderBackend {
+ public:
+  virtual ~RenderBackend() = default;
+  virtual std::string name() const = 0;
+  // `study` gives geometry and value range; voxels are read through `bricks` only, and only
+  // for the bricks the scene needs.
+  virtual absl::StatusOr<RenderImage> Render(const Study& study, BrickSource& bricks,
+                                             const RenderRequest& request) = 0;
+};
+
+// The transfer function table a DVR backend samples: the request's function baked over the
+// study's stored range, its opacities corrected for the sampling distance
+// (alpha' = 1 - (1 - alpha)^(step / reference)), so every backend classifies identically.
+TransferLut BakeForRendering(const RenderRequest& request, const Study& study);
+
+// Which bricks a request needs: inside the crop box and, for DVR with skipping on, not
+// transparent under the transfer function. One flag per brick.
+std::vector<uint8_t> NeededBricks(const RenderRequest& request, const Study& study, const BrickLayout& layout,
+                                  const std::vector<BrickRange>& ranges, const TransferLut& lut);
+
+// Window and level in stored units: from the request (rescaled units) or the data range.
+void StoredWindow(const RenderRequest& request, const Study& study, double& lo, double& hi);
+
+}  // namespace voxcast
+
+#endif  // VOXCAST_SERVER_RENDER_RENDER_BACKEND_H_

@@ -1,0 +1,83 @@
+// What a render request says and what a backend returns, shared by every backend (CPU
+// reference, GL through EGL, GL through OSMesa).
+#ifndef VOXCAST_SERVER_RENDER_RENDER_TYPES_H_
+#define VOXCAST_SERVER_RENDER_RENDER_TYPES_H_
+
+#include <array>
+#include <cstdint>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
+#include "common/tf/transfer_function.h"
+
+namespace voxcast {
+
+enum class RenderMode { kDvr, kMip, kMinIp, kAverage };
+absl::StatusOr<RenderMode> ParseRenderMode(absl::string_view name);
+absl::string_view RenderModeName(RenderMode mode);
+
+// An orbit camera around the centre of the volume (or of the crop box). Azimuth 0 and
+// elevation 0 look from the patient's front (anterior) towards the back with superior up,
+// so the patient's left is on the image's right, as radiologists read.
+struct Camera {
+  double azimuth_deg = 0;    // about the patient's superior axis
+  double elevation_deg = 0;  // positive: from above
+  double zoom = 1;           // 1: the volume's bounding sphere fills the image height
+  bool perspective = false;
+  double fov_deg = 30;       // vertical field of view, perspective only
+};
+
+// Crop box in voxel indices, inclusive; empty optional: the whole volume.
+struct CropBox {
+  std::array<int64_t, 3> lo = {0, 0, 0};
+  std::array<int64_t, 3> hi = {0, 0, 0};
+};
+
+struct RenderRequest {
+  RenderMode mode = RenderMode::kDvr;
+  int width = 512;
+  int height = 512;
+  Camera camera;
+  int64_t frame = 0;
+  std::optional<CropBox> crop;
+  TransferFunction tf;  // DVR
+  // Window and level (rescaled units) for MIP, MinIP and average; unset: the data range.
+  std::optional<double> window, level;
+  // Distance between samples along a ray, in units of the smallest voxel spacing.
+  double step = 0.5;
+  // DVR stops a ray once its accumulated opacity reaches this.
+  double early_termination = 0.99;
+  bool shading = true;
+  // Skip bricks the scene does not need (transparent, cropped, or unable to change a MIP).
+  bool skip_bricks = true;
+  // Also produce the depth (distance from the image plane, mm) where accumulated opacity
+  // first reaches 0.5; +infinity where it never does.
+  bool want_depth = false;
+};
+
+struct RenderStats {
+  int64_t bricks_total = 0;
+  int64_t bricks_skipped = 0;  // neither decoded nor sampled
+  int64_t samples = 0;         // volume samples taken
+  double ms = 0;
+  std::string backend;
+};
+
+// Premultiplied RGBA in 0..1, row-major from the top-left, composited over black.
+struct RenderImage {
+  int width = 0;
+  int height = 0;
+  std::vector<float> rgba;   // 4 per pixel
+  std::vector<float> depth;  // 1 per pixel when asked for
+  RenderStats stats;
+
+  // 8-bit RGBA (colour premultiplied, i.e. over black; alpha = coverage).
+  std::vector<uint8_t> ToRgba8() const;
+};
+
+}  // namespace voxcast
+
+#endif  // VOXCAST_SERVER_RENDER_RENDER_TYPES_H_

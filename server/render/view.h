@@ -1,0 +1,48 @@
+// The geometry every backend shares: where each pixel's ray starts and goes, in the
+// volume's continuous voxel-index space (voxel centres at integers), and how far apart
+// samples lie. Backends that sample the same rays at the same distances agree to within
+// interpolation precision; that is what the accuracy tests check.
+#ifndef VOXCAST_SERVER_RENDER_VIEW_H_
+#define VOXCAST_SERVER_RENDER_VIEW_H_
+
+#include <array>
+
+#include "absl/status/statusor.h"
+#include "common/volume/study.h"
+#include "server/render/render_types.h"
+
+namespace voxcast {
+
+using Vec3d = std::array<double, 3>;
+
+struct ViewSetup {
+  // Patient (world, mm) frame of the camera.
+  Vec3d eye, forward, right, up;
+  double half_width = 1, half_height = 1;  // orthographic: of the image plane, mm
+  double tan_half_fov = 0;                 // perspective: tan(fov / 2); 0 for orthographic
+  bool perspective = false;
+  // World (mm) -> voxel index: index = inv_axes * (p - origin).
+  std::array<double, 9> inv_axes;
+  // Index -> world for gradients: world gradient = inv_axes^T * index gradient.
+  Vec3d origin;
+  double step_mm = 0.5;  // sample spacing along a ray
+  double reference_mm = 1;  // opacity is given per this distance (the smallest spacing)
+  std::array<double, 3> box_lo, box_hi;  // crop box in voxel index space (voxel centres)
+
+  // The ray of pixel (px, py): start and direction in index space, the direction scaled so
+  // that a parameter step of 1 is 1 mm in the world.
+  // `dir_world` (optional) receives the unit direction in the world frame.
+  void Ray(int px, int py, int width, int height, Vec3d& origin_index, Vec3d& dir_index,
+           Vec3d* dir_world = nullptr) const;
+};
+
+// InvalidArgument for a crop box outside the volume or a degenerate camera.
+absl::StatusOr<ViewSetup> MakeView(const Study& study, const RenderRequest& request);
+
+// Ray against the box [lo, hi] (slab method); false when it misses.
+bool IntersectBox(const Vec3d& o, const Vec3d& d, const std::array<double, 3>& lo, const std::array<double, 3>& hi,
+                  double& t_near, double& t_far);
+
+}  // namespace voxcast
+
+#endif  // VOXCAST_SERVER_RENDER_VIEW_H_
