@@ -14,6 +14,18 @@ add_library(voxcast_render
 target_link_libraries(voxcast_render PUBLIC voxcast_tf voxcast_volume
   PRIVATE PNG::PNG JPEG::JPEG OpenEXR::OpenEXR Threads::Threads ${CMAKE_DL_LIBS})
 
-add_executable(voxcast-server main.cc)
-target_link_libraries(voxcast-server PRIVATE voxcast_service voxcast_volume voxcast_render
+add_executable(voxcast-server main.cc bench/render_bench.cc)
+target_link_libraries(voxcast-server PRIVATE voxcast_service voxcast_volume voxcast_render voxcast_metrics
   nlohmann_json::nlohmann_json gRPC::grpc++)
+
+# GL backends as plugins, one per GL provider (see render/gl_backend_loader.h). Each links
+# the CPU-side render library statically and exports one C entry point.
+add_library(voxcast_gl_egl MODULE render/gl/gl_raycaster.cc render/gl/egl_context.cc)
+target_link_libraries(voxcast_gl_egl PRIVATE voxcast_render OpenGL::EGL OpenGL::OpenGL)
+add_library(voxcast_gl_osmesa MODULE render/gl/gl_raycaster.cc render/gl/osmesa_context.cc)
+target_link_libraries(voxcast_gl_osmesa PRIVATE voxcast_render PkgConfig::OSMESA)
+foreach(plugin voxcast_gl_egl voxcast_gl_osmesa)
+  set_target_properties(${plugin} PROPERTIES LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}
+    CXX_VISIBILITY_PRESET hidden VISIBILITY_INLINES_HIDDEN ON)
+endforeach()
+add_dependencies(voxcast-server voxcast_gl_egl voxcast_gl_osmesa)

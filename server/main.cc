@@ -21,6 +21,7 @@
 #include "common/volume/nrrd.h"
 #include "common/volume/study_json.h"
 #include "common/volume/volume_io.h"
+#include "server/bench/render_bench.h"
 #include "server/render/bricks.h"
 #include "server/render/image_io.h"
 #include "server/render/render_cli.h"
@@ -39,6 +40,8 @@ constexpr char kUsage[] =
     "         [--backend cpu|egl|osmesa] [--frame T] [--crop x0,y0,z0,x1,y1,z1] [--window W --level L]\n"
     "         [--step S] [--ert A] [--no-shading] [--no-skip] [--depth]\n"
     "  bench ingest [--input PATH] --json             time and peak memory of loading\n"
+    "  bench render [--input PATH] --json [--backends cpu,egl,osmesa] [--sizes 256,512,1024]\n"
+    "         [--modes dvr,mip] [--frames 5] [render flags]  frame times and error against the CPU\n"
     "  version\n";
 
 int Fail(const absl::Status& s) {
@@ -160,7 +163,8 @@ int BenchIngest(const CliArgs& args) {
 
 int Main(int argc, char** argv) {
   std::vector<std::string> raw(argv + 1, argv + argc);
-  std::set<std::string> valued = {"listen", "store", "out", "series", "geometry", "input"};
+  std::set<std::string> valued = {"listen", "store", "out", "series", "geometry", "input", "backends", "sizes",
+                                  "modes", "frames"};
   std::set<std::string> flags = {"json", "help"};
   valued.insert(RenderValuedOptions().begin(), RenderValuedOptions().end());
   flags.insert(RenderFlagOptions().begin(), RenderFlagOptions().end());
@@ -178,6 +182,7 @@ int Main(int argc, char** argv) {
   if (cmd == "ingest") return Ingest(*args);
   if (cmd == "render") return Render(*args);
   if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "ingest") return BenchIngest(*args);
+  if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "render") return RunRenderBench(*args);
   if (cmd == "version") {
     std::cout << kVoxcastVersion << "\n";
     return 0;

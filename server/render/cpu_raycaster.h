@@ -25,9 +25,6 @@ class CpuRayCaster final : public RenderBackend {
   int threads_;
 };
 
-// Shading constants shared by every backend.
-inline constexpr float kAmbient = 0.3f, kDiffuse = 0.7f, kSpecular = 0.25f, kShininess = 24.0f;
-
 }  // namespace voxcast
 
 #endif  // VOXCAST_SERVER_RENDER_CPU_RAYCASTER_H_

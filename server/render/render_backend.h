@@ -15,6 +15,10 @@
 
 namespace voxcast {
 
+// Blinn-Phong with a headlight, two-sided: colour * (ambient + diffuse * |N.L|) +
+// specular * |N.L|^shininess. Shared by every backend.
+inline constexpr float kAmbient = 0.3f, kDiffuse = 0.7f, kSpecular = 0.25f, kShininess = 24.0f;
+
 class RenderBackend {
  public:
   virtual ~RenderBackend() = default;

@@ -1,0 +1,535 @@
+#include "server/render/gl/gl_raycaster.h"
+
+#define GL_GLEXT_PROTOTYPES 1
+#include <GL/glcorearb.h>
+
+#include <chrono>
+#include <cmath>
+#include <cstring>
+#include <limits>
+#include <vector>
+
+#include "absl/strings/str_cat.h"
+#include "common/base/status_macros.h"
+#include "server/render/view.h"
+
+namespace voxcast {
+namespace {
+
+constexpr char kVertexShader[] = R"(#version 330 core
+void main() {
+  // One triangle covering the viewport.
+  vec2 p = vec2((gl_VertexID << 1) & 2, gl_VertexID & 2);
+  gl_Position = vec4(p * 2.0 - 1.0, 0.0, 1.0);
+}
+)";
+
+// Mirrors CpuRayCaster::Pixel step for step; see cpu_raycaster.cc for the why of each line.
+constexpr char kFragmentShader[] = R"(#version 330 core
+uniform sampler3D u_volume;
+uniform usampler3D u_needed;
+uniform sampler3D u_brick_min;
+uniform sampler3D u_brick_max;
+uniform sampler2D u_lut;
+uniform vec3 u_dims;
+uniform ivec3 u_nbricks;
+uniform float u_value_scale;
+uniform float u_value_offset;
+uniform float u_lut_lo;
+uniform float u_lut_scale;
+uniform float u_lut_last;
+uniform vec3 u_eye;
+uniform vec3 u_forward;
+uniform vec3 u_right;
+uniform vec3 u_up;
+uniform float u_half_w;
+uniform float u_half_h;
+uniform float u_tan_half_fov;
+uniform int u_perspective;
+uniform mat3 u_inv_axes;
+uniform vec3 u_origin;
+uniform vec3 u_box_lo;
+uniform vec3 u_box_hi;
+uniform float u_step;
+uniform int u_mode;      // 0 dvr, 1 mip, 2 minip, 3 average
+uniform int u_shading;
+uniform int u_skip;
+uniform float u_ert;
+uniform float u_wlo;
+uniform float u_whi;
+uniform vec2 u_size;
+uniform float u_ambient;
+uniform float u_diffuse;
+uniform float u_specular;
+uniform float u_shininess;
+layout(location = 0) out vec4 o_color;
+layout(location = 1) out float o_depth;
+
+const float B = 32.0;
+
+float S(vec3 p) { return texture(u_volume, (p + 0.5) / u_dims).r * u_value_scale + u_value_offset; }
+
+vec4 Lut(float v) {
+  float x = clamp((v - u_lut_lo) * u_lut_scale, 0.0, u_lut_last);
+  return texture(u_lut, vec2((x + 0.5) / (u_lut_last + 1.0), 0.5));
+}
+
+bool Box(vec3 o, vec3 d, out float t0, out float t1) {
+  t0 = -1e30; t1 = 1e30;
+  for (int a = 0; a < 3; ++a) {
+    if (abs(d[a]) < 1e-30) {
+      if (o[a] < u_box_lo[a] || o[a] > u_box_hi[a]) return false;
+      continue;
+    }
+    float n = (u_box_lo[a] - o[a]) / d[a], f = (u_box_hi[a] - o[a]) / d[a];
+    t0 = max(t0, min(n, f));
+    t1 = min(t1, max(n, f));
+  }
+  return t0 <= t1;
+}
+
+float BrickExit(vec3 o, vec3 d, ivec3 b) {
+  float t = 1e30;
+  for (int a = 0; a < 3; ++a) {
+    if (d[a] > 1e-30) t = min(t, (float(b[a] + 1) * B - o[a]) / d[a]);
+    else if (d[a] < -1e-30) t = min(t, (float(b[a]) * B - o[a]) / d[a]);
+  }
+  return t;
+}
+
+void main() {
+  float sx = (gl_FragCoord.x / u_size.x) * 2.0 - 1.0;
+  float sy = (gl_FragCoord.y / u_size.y) * 2.0 - 1.0;
+  vec3 ow, dw;
+  if (u_perspective != 0) {
+    float aspect = u_size.x / u_size.y;
+    ow = u_eye;
+    dw = normalize(u_forward + (sx * aspect * u_right + sy * u_up) * u_tan_half_fov);
+  } else {
+    ow = u_eye + sx * u_half_w * u_right + sy * u_half_h * u_up;
+    dw = u_forward;
+  }
+  vec3 o = u_inv_axes * (ow - u_origin);
+  vec3 d = u_inv_axes * dw;
+  o_color = vec4(0.0);
+  o_depth = 1e30;
+  float t0, t1;
+  if (!Box(o, d, t0, t1) || t1 < 0.0) return;
+  t0 = max(t0, 0.0);
+  int count = int(floor((t1 - t0) / u_step)) + 1;
+  vec4 acc = vec4(0.0);
+  float extreme = u_mode == 2 ? 1e30 : -1e30;
+  float sum = 0.0;
+  int hits = 0;
+  for (int k = 0; k < count;) {
+    float t = t0 + float(k) * u_step;
+    vec3 p = o + t * d;
+    ivec3 b = clamp(ivec3(floor(p / B)), ivec3(0), u_nbricks - 1);
+    bool skip = texelFetch(u_needed, b, 0).r == 0u;
+    if (!skip && u_skip != 0) {
+      if (u_mode == 1 && texelFetch(u_brick_max, b, 0).r <= extreme) skip = true;
+      if (u_mode == 2 && texelFetch(u_brick_min, b, 0).r >= extreme) skip = true;
+    }
+    if (skip) {
+      float e = BrickExit(o, d, b);
+      k = max(k + 1, int(ceil((e - t0) / u_step - 1e-6)));
+      continue;
+    }
+    float v = S(p);
+    if (u_mode != 0) {
+      ++hits;
+      if (u_mode == 1) extreme = max(extreme, v);
+      else if (u_mode == 2) extreme = min(extreme, v);
+      else sum += v;
+      ++k;
+      continue;
+    }
+    vec4 c = Lut(v);
+    if (c.a > 0.0) {
+      vec3 rgb = c.rgb;
+      if (u_shading != 0) {
+        vec3 gi = 0.5 * vec3(S(p + vec3(1, 0, 0)) - S(p - vec3(1, 0, 0)),
+                             S(p + vec3(0, 1, 0)) - S(p - vec3(0, 1, 0)),
+                             S(p + vec3(0, 0, 1)) - S(p - vec3(0, 0, 1)));
+        vec3 gw = transpose(u_inv_axes) * gi;
+        float len = length(gw);
+        float lit = u_ambient + u_diffuse, spec = 0.0;
+        if (len > 1e-6) {
+          float ndl = abs(dot(gw, dw)) / len;
+          lit = u_ambient + u_diffuse * ndl;
+          spec = u_specular * pow(ndl, u_shininess);
+        }
+        rgb = min(vec3(1.0), rgb * lit + spec);
+      }
+      float w = (1.0 - acc.a) * c.a;
+      acc += vec4(w * rgb, w);
+      if (acc.a >= 0.5 && o_depth > 1e29) o_depth = t;
+      if (acc.a >= u_ert) break;
+    }
+    ++k;
+  }
+  if (u_mode == 0) {
+    o_color = acc;
+  } else if (hits > 0) {
+    float value = u_mode == 3 ? sum / float(hits) : extreme;
+    float g = u_whi > u_wlo ? clamp((value - u_wlo) / (u_whi - u_wlo), 0.0, 1.0) : (value >= u_whi ? 1.0 : 0.0);
+    o_color = vec4(g, g, g, 1.0);
+  }
+}
+)";
+
+GLuint Compile(GLenum kind, const char* src, std::string* error) {
+  GLuint s = glCreateShader(kind);
+  glShaderSource(s, 1, &src, nullptr);
+  glCompileShader(s);
+  GLint ok = 0;
+  glGetShaderiv(s, GL_COMPILE_STATUS, &ok);
+  if (!ok) {
+    char log[2048] = {};
+    glGetShaderInfoLog(s, sizeof(log) - 1, nullptr, log);
+    *error = absl::StrCat("shader compile failed: ", log);
+    glDeleteShader(s);
+    return 0;
+  }
+  return s;
+}
+
+class GlRayCaster final : public RenderBackend {
+ public:
+  explicit GlRayCaster(std::unique_ptr<GlContext> context) : context_(std::move(context)) {}
+  ~GlRayCaster() override {
+    if (context_->MakeCurrent()) {
+      DropVolume();
+      if (program_) glDeleteProgram(program_);
+      if (vao_) glDeleteVertexArrays(1, &vao_);
+      if (lut_tex_) glDeleteTextures(1, &lut_tex_);
+      DropTarget();
+    }
+  }
+
+  bool Init(std::string* error) {
+    if (!context_->MakeCurrent()) {
+      *error = "cannot make the GL context current";
+      return false;
+    }
+    GLuint vs = Compile(GL_VERTEX_SHADER, kVertexShader, error);
+    if (!vs) return false;
+    GLuint fs = Compile(GL_FRAGMENT_SHADER, kFragmentShader, error);
+    if (!fs) return false;
+    program_ = glCreateProgram();
+    glAttachShader(program_, vs);
+    glAttachShader(program_, fs);
+    glLinkProgram(program_);
+    glDeleteShader(vs);
+    glDeleteShader(fs);
+    GLint ok = 0;
+    glGetProgramiv(program_, GL_LINK_STATUS, &ok);
+    if (!ok) {
+      char log[2048] = {};
+      glGetProgramInfoLog(program_, sizeof(log) - 1, nullptr, log);
+      *error = absl::StrCat("shader link failed: ", log);
+      return false;
+    }
+    glGenVertexArrays(1, &vao_);
+    glGenTextures(1, &lut_tex_);
+    return glGetError() == GL_NO_ERROR;
+  }
+
+  std::string name() const override { return context_->name(); }
+
+  absl::StatusOr<RenderImage> Render(const Study& study, BrickSource& source, const RenderRequest& req) override {
+    const auto start = std::chrono::steady_clock::now();
+    if (!context_->MakeCurrent()) return absl::UnavailableError(absl::StrCat(name(), ": cannot make context current"));
+    if (req.frame < 0 || req.frame >= study.dims().t) {
+      return absl::OutOfRangeError(absl::StrCat("frame ", req.frame, " outside 0..", study.dims().t - 1));
+    }
+    if (!(req.early_termination > 0) || req.early_termination > 1) {
+      return absl::InvalidArgumentError(absl::StrCat("early termination ", req.early_termination, " outside (0, 1]"));
+    }
+    VOXCAST_ASSIGN_OR_RETURN(const ViewSetup view, MakeView(study, req));
+    const BrickLayout& layout = source.layout();
+    if (!(layout.dims == study.dims())) return absl::InvalidArgumentError("brick source does not match the study");
+    VOXCAST_ASSIGN_OR_RETURN(std::vector<BrickRange> ranges, source.Ranges(req.frame));
+    const TransferLut lut = BakeForRendering(req, study);
+    const std::vector<uint8_t> needed = NeededBricks(req, study, layout, ranges, lut);
+    VOXCAST_RETURN_IF_ERROR(PrepareVolume(study, source, req.frame, layout, ranges, needed));
+    VOXCAST_RETURN_IF_ERROR(PrepareTarget(req.width, req.height));
+
+    // Transfer table.
+    glActiveTexture(GL_TEXTURE4);
+    glBindTexture(GL_TEXTURE_2D, lut_tex_);
+    glTexImage2D(GL_TEXTURE_2D, 0, GL_RGBA32F, static_cast<GLsizei>(lut.table().size()), 1, 0, GL_RGBA, GL_FLOAT,
+                 lut.table().data());
+    glTexParameteri(GL_TEXTURE_2D, GL_TEXTURE_MIN_FILTER, GL_LINEAR);
+    glTexParameteri(GL_TEXTURE_2D, GL_TEXTURE_MAG_FILTER, GL_LINEAR);
+    glTexParameteri(GL_TEXTURE_2D, GL_TEXTURE_WRAP_S, GL_CLAMP_TO_EDGE);
+    glTexParameteri(GL_TEXTURE_2D, GL_TEXTURE_WRAP_T, GL_CLAMP_TO_EDGE);
+
+    glUseProgram(program_);
+    auto loc = [&](const char* n) { return glGetUniformLocation(program_, n); };
+    glUniform1i(loc("u_volume"), 0);
+    glUniform1i(loc("u_needed"), 1);
+    glUniform1i(loc("u_brick_min"), 2);
+    glUniform1i(loc("u_brick_max"), 3);
+    glUniform1i(loc("u_lut"), 4);
+    const Dims& d = study.dims();
+    glUniform3f(loc("u_dims"), static_cast<float>(d.x), static_cast<float>(d.y), static_cast<float>(d.z));
+    glUniform3i(loc("u_nbricks"), static_cast<GLint>(layout.bricks[0]), static_cast<GLint>(layout.bricks[1]),
+                static_cast<GLint>(layout.bricks[2]));
+    glUniform1f(loc("u_value_scale"), value_scale_);
+    glUniform1f(loc("u_value_offset"), value_offset_);
+    const double lut_scale = lut.stored_max() > lut.stored_min()
+                                 ? (lut.table().size() - 1) / (lut.stored_max() - lut.stored_min())
+                                 : 0.0;
+    glUniform1f(loc("u_lut_lo"), static_cast<float>(lut.stored_min()));
+    glUniform1f(loc("u_lut_scale"), static_cast<float>(lut_scale));
+    glUniform1f(loc("u_lut_last"), static_cast<float>(lut.table().size() - 1));
+    auto v3 = [&](const char* n, const Vec3d& v) {
+      glUniform3f(loc(n), static_cast<float>(v[0]), static_cast<float>(v[1]), static_cast<float>(v[2]));
+    };
+    v3("u_eye", view.eye);
+    v3("u_forward", view.forward);
+    v3("u_right", view.right);
+    v3("u_up", view.up);
+    v3("u_origin", view.origin);
+    v3("u_box_lo", view.box_lo);
+    v3("u_box_hi", view.box_hi);
+    glUniform1f(loc("u_half_w"), static_cast<float>(view.half_width));
+    glUniform1f(loc("u_half_h"), static_cast<float>(view.half_height));
+    glUniform1f(loc("u_tan_half_fov"), static_cast<float>(view.tan_half_fov));
+    glUniform1i(loc("u_perspective"), view.perspective ? 1 : 0);
+    float m[9];
+    for (int i = 0; i < 9; ++i) m[i] = static_cast<float>(view.inv_axes[i]);
+    glUniformMatrix3fv(loc("u_inv_axes"), 1, GL_TRUE, m);  // row-major on our side
+    glUniform1f(loc("u_step"), static_cast<float>(view.step_mm));
+    glUniform1i(loc("u_mode"), static_cast<int>(req.mode));
+    glUniform1i(loc("u_shading"), req.shading ? 1 : 0);
+    glUniform1i(loc("u_skip"), req.skip_bricks ? 1 : 0);
+    glUniform1f(loc("u_ert"), static_cast<float>(req.early_termination));
+    double wlo, whi;
+    StoredWindow(req, study, wlo, whi);
+    glUniform1f(loc("u_wlo"), static_cast<float>(wlo));
+    glUniform1f(loc("u_whi"), static_cast<float>(whi));
+    glUniform2f(loc("u_size"), static_cast<float>(req.width), static_cast<float>(req.height));
+    glUniform1f(loc("u_ambient"), kAmbient);
+    glUniform1f(loc("u_diffuse"), kDiffuse);
+    glUniform1f(loc("u_specular"), kSpecular);
+    glUniform1f(loc("u_shininess"), kShininess);
+
+    glBindFramebuffer(GL_FRAMEBUFFER, fbo_);
+    const GLenum bufs[2] = {GL_COLOR_ATTACHMENT0, GL_COLOR_ATTACHMENT1};
+    glDrawBuffers(2, bufs);
+    glViewport(0, 0, req.width, req.height);
+    glDisable(GL_BLEND);
+    glDisable(GL_DEPTH_TEST);
+    glBindVertexArray(vao_);
+    glDrawArrays(GL_TRIANGLES, 0, 3);
+
+    RenderImage out;
+    out.width = req.width;
+    out.height = req.height;
+    std::vector<float> rows(static_cast<size_t>(req.width) * req.height * 4);
+    glReadBuffer(GL_COLOR_ATTACHMENT0);
+    glPixelStorei(GL_PACK_ALIGNMENT, 1);
+    glReadPixels(0, 0, req.width, req.height, GL_RGBA, GL_FLOAT, rows.data());
+    out.rgba.resize(rows.size());
+    const size_t row_floats = static_cast<size_t>(req.width) * 4;
+    for (int y = 0; y < req.height; ++y) {  // GL rows run bottom-up
+      std::memcpy(&out.rgba[y * row_floats], &rows[(req.height - 1 - y) * row_floats], row_floats * sizeof(float));
+    }
+    if (req.want_depth) {
+      std::vector<float> depth(static_cast<size_t>(req.width) * req.height);
+      glReadBuffer(GL_COLOR_ATTACHMENT1);
+      glReadPixels(0, 0, req.width, req.height, GL_RED, GL_FLOAT, depth.data());
+      out.depth.resize(depth.size());
+      for (int y = 0; y < req.height; ++y) {
+        for (int x = 0; x < req.width; ++x) {
+          const float z = depth[(req.height - 1 - y) * static_cast<size_t>(req.width) + x];
+          out.depth[y * static_cast<size_t>(req.width) + x] = z > 1e29f ? std::numeric_limits<float>::infinity() : z;
+        }
+      }
+    }
+    glBindFramebuffer(GL_FRAMEBUFFER, 0);
+    if (GLenum e = glGetError(); e != GL_NO_ERROR) {
+      return absl::InternalError(absl::StrCat(name(), ": GL error 0x", absl::Hex(e)));
+    }
+    int64_t uploaded = 0;
+    for (uint8_t u : uploaded_) uploaded += u;
+    out.stats.backend = name();
+    out.stats.bricks_total = layout.count();
+    out.stats.bricks_skipped = layout.count() - uploaded;
+    out.stats.ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+    return out;
+  }
+
+ private:
+  void DropVolume() {
+    GLuint t[4] = {volume_tex_, needed_tex_, min_tex_, max_tex_};
+    glDeleteTextures(4, t);
+    volume_tex_ = needed_tex_ = min_tex_ = max_tex_ = 0;
+    volume_study_ = nullptr;
+    uploaded_.clear();
+  }
+  void DropTarget() {
+    if (fbo_) glDeleteFramebuffers(1, &fbo_);
+    GLuint t[2] = {color_tex_, depth_tex_};
+    glDeleteTextures(2, t);
+    fbo_ = color_tex_ = depth_tex_ = 0;
+    target_w_ = target_h_ = 0;
+  }
+
+  absl::Status PrepareTarget(int w, int h) {
+    if (fbo_ && w == target_w_ && h == target_h_) return absl::OkStatus();
+    DropTarget();
+    glGenFramebuffers(1, &fbo_);
+    glBindFramebuffer(GL_FRAMEBUFFER, fbo_);
+    auto make = [&](GLuint& tex, GLenum internal, GLenum format, GLenum attachment) {
+      glGenTextures(1, &tex);
+      glBindTexture(GL_TEXTURE_2D, tex);
+      glTexImage2D(GL_TEXTURE_2D, 0, internal, w, h, 0, format, GL_FLOAT, nullptr);
+      glTexParameteri(GL_TEXTURE_2D, GL_TEXTURE_MIN_FILTER, GL_NEAREST);
+      glTexParameteri(GL_TEXTURE_2D, GL_TEXTURE_MAG_FILTER, GL_NEAREST);
+      glFramebufferTexture2D(GL_FRAMEBUFFER, attachment, GL_TEXTURE_2D, tex, 0);
+    };
+    make(color_tex_, GL_RGBA32F, GL_RGBA, GL_COLOR_ATTACHMENT0);
+    make(depth_tex_, GL_R32F, GL_RED, GL_COLOR_ATTACHMENT1);
+    const GLenum status = glCheckFramebufferStatus(GL_FRAMEBUFFER);
+    glBindFramebuffer(GL_FRAMEBUFFER, 0);
+    if (status != GL_FRAMEBUFFER_COMPLETE) {
+      DropTarget();
+      return absl::InternalError(absl::StrCat(name(), ": float framebuffer incomplete (0x", absl::Hex(status), ")"));
+    }
+    target_w_ = w;
+    target_h_ = h;
+    return absl::OkStatus();
+  }
+
+  // Uploads the bricks `needed` asks for that are not on the GPU yet.
+  absl::Status PrepareVolume(const Study& study, BrickSource& source, int64_t frame, const BrickLayout& layout,
+                             const std::vector<BrickRange>& ranges, const std::vector<uint8_t>& needed) {
+    const Dims& d = study.dims();
+    if (volume_study_ != &study || volume_frame_ != frame || !(volume_dims_ == d)) {
+      DropVolume();
+      GLint max3d = 0;
+      glGetIntegerv(GL_MAX_3D_TEXTURE_SIZE, &max3d);
+      if (d.x > max3d || d.y > max3d || d.z > max3d) {
+        return absl::ResourceExhaustedError(absl::StrCat(name(), ": volume ", d.x, "x", d.y, "x", d.z,
+                                                         " exceeds GL_MAX_3D_TEXTURE_SIZE ", max3d));
+      }
+      const auto [lo, hi] = study.StoredRange();
+      integer_ = study.type() != VoxelType::kF32 && hi - lo <= 65535;
+      value_offset_ = integer_ ? static_cast<float>(lo) : 0.0f;
+      value_scale_ = integer_ ? 65535.0f : 1.0f;
+      stored_lo_ = lo;
+      glGenTextures(1, &volume_tex_);
+      glActiveTexture(GL_TEXTURE0);
+      glBindTexture(GL_TEXTURE_3D, volume_tex_);
+      glTexImage3D(GL_TEXTURE_3D, 0, integer_ ? GL_R16 : GL_R32F, static_cast<GLsizei>(d.x), static_cast<GLsizei>(d.y),
+                   static_cast<GLsizei>(d.z), 0, GL_RED, integer_ ? GL_UNSIGNED_SHORT : GL_FLOAT, nullptr);
+      glTexParameteri(GL_TEXTURE_3D, GL_TEXTURE_MIN_FILTER, GL_LINEAR);
+      glTexParameteri(GL_TEXTURE_3D, GL_TEXTURE_MAG_FILTER, GL_LINEAR);
+      for (GLenum w : {GL_TEXTURE_WRAP_S, GL_TEXTURE_WRAP_T, GL_TEXTURE_WRAP_R}) {
+        glTexParameteri(GL_TEXTURE_3D, w, GL_CLAMP_TO_EDGE);
+      }
+      std::vector<float> mins(layout.count()), maxs(layout.count());
+      for (int64_t i = 0; i < layout.count(); ++i) {
+        mins[i] = ranges[i].min;
+        maxs[i] = ranges[i].max;
+      }
+      auto brick_tex = [&](GLuint& tex, GLenum unit, const std::vector<float>& v) {
+        glGenTextures(1, &tex);
+        glActiveTexture(unit);
+        glBindTexture(GL_TEXTURE_3D, tex);
+        glTexImage3D(GL_TEXTURE_3D, 0, GL_R32F, static_cast<GLsizei>(layout.bricks[0]),
+                     static_cast<GLsizei>(layout.bricks[1]), static_cast<GLsizei>(layout.bricks[2]), 0, GL_RED,
+                     GL_FLOAT, v.data());
+        glTexParameteri(GL_TEXTURE_3D, GL_TEXTURE_MIN_FILTER, GL_NEAREST);
+        glTexParameteri(GL_TEXTURE_3D, GL_TEXTURE_MAG_FILTER, GL_NEAREST);
+      };
+      brick_tex(min_tex_, GL_TEXTURE2, mins);
+      brick_tex(max_tex_, GL_TEXTURE3, maxs);
+      glGenTextures(1, &needed_tex_);
+      volume_study_ = &study;
+      volume_frame_ = frame;
+      volume_dims_ = d;
+      uploaded_.assign(layout.count(), 0);
+    }
+    // Upload what is newly needed.
+    glActiveTexture(GL_TEXTURE0);
+    glBindTexture(GL_TEXTURE_3D, volume_tex_);
+    glPixelStorei(GL_UNPACK_ALIGNMENT, 1);
+    std::vector<uint16_t> u16;
+    std::vector<float> f32;
+    for (int64_t i = 0; i < layout.count(); ++i) {
+      if (!needed[i] || uploaded_[i]) continue;
+      VOXCAST_ASSIGN_OR_RETURN(auto brick, source.Load(frame, i));
+      const int64_t b[3] = {i % layout.bricks[0], (i / layout.bricks[0]) % layout.bricks[1],
+                            i / (layout.bricks[0] * layout.bricks[1])};
+      // The brick's samples plus the apron they read, clipped to the volume.
+      int64_t lo[3], hi[3];
+      const int64_t n[3] = {d.x, d.y, d.z};
+      for (int a = 0; a < 3; ++a) {
+        lo[a] = std::max<int64_t>(0, b[a] * kBrickSize - kApron);
+        hi[a] = std::min<int64_t>(n[a], (b[a] + 1) * kBrickSize + kApron);  // exclusive
+      }
+      const int64_t ex = hi[0] - lo[0], ey = hi[1] - lo[1], ez = hi[2] - lo[2];
+      const size_t count = static_cast<size_t>(ex * ey * ez);
+      if (integer_) u16.resize(count); else f32.resize(count);
+      size_t o = 0;
+      for (int64_t z = lo[2]; z < hi[2]; ++z)
+        for (int64_t y = lo[1]; y < hi[1]; ++y)
+          for (int64_t x = lo[0]; x < hi[0]; ++x, ++o) {
+            const size_t src = (static_cast<size_t>(z - b[2] * kBrickSize + kApron) * kBrickStride +
+                                static_cast<size_t>(y - b[1] * kBrickSize + kApron)) * kBrickStride +
+                               static_cast<size_t>(x - b[0] * kBrickSize + kApron);
+            const float v = (*brick)[src];
+            if (integer_) u16[o] = static_cast<uint16_t>(std::lround(v - stored_lo_));
+            else f32[o] = v;
+          }
+      glTexSubImage3D(GL_TEXTURE_3D, 0, static_cast<GLint>(lo[0]), static_cast<GLint>(lo[1]), static_cast<GLint>(lo[2]),
+                      static_cast<GLsizei>(ex), static_cast<GLsizei>(ey), static_cast<GLsizei>(ez), GL_RED,
+                      integer_ ? GL_UNSIGNED_SHORT : GL_FLOAT, integer_ ? static_cast<const void*>(u16.data()) : f32.data());
+      uploaded_[i] = 1;
+    }
+    // Occupancy for this request: what the rays may sample.
+    glActiveTexture(GL_TEXTURE1);
+    glBindTexture(GL_TEXTURE_3D, needed_tex_);
+    glTexImage3D(GL_TEXTURE_3D, 0, GL_R8UI, static_cast<GLsizei>(layout.bricks[0]), static_cast<GLsizei>(layout.bricks[1]),
+                 static_cast<GLsizei>(layout.bricks[2]), 0, GL_RED_INTEGER, GL_UNSIGNED_BYTE, needed.data());
+    glTexParameteri(GL_TEXTURE_3D, GL_TEXTURE_MIN_FILTER, GL_NEAREST);
+    glTexParameteri(GL_TEXTURE_3D, GL_TEXTURE_MAG_FILTER, GL_NEAREST);
+    glActiveTexture(GL_TEXTURE0);
+    glBindTexture(GL_TEXTURE_3D, volume_tex_);
+    glActiveTexture(GL_TEXTURE2);
+    glBindTexture(GL_TEXTURE_3D, min_tex_);
+    glActiveTexture(GL_TEXTURE3);
+    glBindTexture(GL_TEXTURE_3D, max_tex_);
+    if (GLenum e = glGetError(); e != GL_NO_ERROR) {
+      return absl::ResourceExhaustedError(absl::StrCat(name(), ": volume upload failed (GL error 0x", absl::Hex(e), ")"));
+    }
+    return absl::OkStatus();
+  }
+
+  std::unique_ptr<GlContext> context_;
+  GLuint program_ = 0, vao_ = 0, lut_tex_ = 0;
+  GLuint volume_tex_ = 0, needed_tex_ = 0, min_tex_ = 0, max_tex_ = 0;
+  GLuint fbo_ = 0, color_tex_ = 0, depth_tex_ = 0;
+  int target_w_ = 0, target_h_ = 0;
+  const Study* volume_study_ = nullptr;
+  int64_t volume_frame_ = -1;
+  Dims volume_dims_;
+  bool integer_ = true;
+  float value_scale_ = 1, value_offset_ = 0;
+  double stored_lo_ = 0;
+  std::vector<uint8_t> uploaded_;
+};
+
+}  // namespace
+
+RenderBackend* CreateGlRayCaster(std::unique_ptr<GlContext> context, std::string* error) {
+  auto backend = std::make_unique<GlRayCaster>(std::move(context));
+  if (!backend->Init(error)) return nullptr;
+  return backend.release();
+}
+
+}  // namespace voxcast
