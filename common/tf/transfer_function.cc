@@ -188,6 +188,14 @@ TransferLut::TransferLut(const TransferFunction& tf, double stored_min, double s
     }
   }
   scale_ = hi_ > lo_ ? (entries - 1) / (hi_ - lo_) : 0.0;
+  max_levels_.emplace_back(entries);
+  for (int i = 0; i < entries; ++i) max_levels_[0][i] = table_[i].a;
+  for (int k = 1; (1 << k) <= entries; ++k) {
+    const std::vector<float>& prev = max_levels_[k - 1];
+    std::vector<float> level(entries - (1 << k) + 1);
+    for (size_t i = 0; i < level.size(); ++i) level[i] = std::max(prev[i], prev[i + (1 << (k - 1))]);
+    max_levels_.push_back(std::move(level));
+  }
 }
 
 float TransferLut::MaxOpacity(double stored_lo, double stored_hi) const {
@@ -195,12 +203,17 @@ float TransferLut::MaxOpacity(double stored_lo, double stored_hi) const {
   // so a brick is skipped exactly when every sample in it would be transparent.
   if (stored_lo > stored_hi) std::swap(stored_lo, stored_hi);
   const double last = static_cast<double>(table_.size() - 1);
-  const double x0 = std::clamp((stored_lo - lo_) * scale_, 0.0, last);
-  const double x1 = std::clamp((stored_hi - lo_) * scale_, 0.0, last);
-  const size_t i0 = static_cast<size_t>(std::floor(x0)), i1 = static_cast<size_t>(std::ceil(x1));
-  float m = 0;
-  for (size_t i = i0; i <= i1 && i < table_.size(); ++i) m = std::max(m, table_[i].a);
-  return m;
+  double x0 = std::clamp((stored_lo - lo_) * scale_, 0.0, last);
+  double x1 = std::clamp((stored_hi - lo_) * scale_, 0.0, last);
+  if (std::isnan(x0) || std::isnan(x1)) {  // a NaN range (float volumes): assume anything
+    x0 = 0;
+    x1 = last;
+  }
+  const size_t i0 = static_cast<size_t>(std::floor(x0));
+  const size_t i1 = std::min(static_cast<size_t>(std::ceil(x1)), table_.size() - 1);
+  const size_t len = i1 - i0 + 1;
+  const int k = 63 - __builtin_clzll(len);  // floor(log2(len))
+  return std::max(max_levels_[k][i0], max_levels_[k][i1 + 1 - (size_t{1} << k)]);
 }
 
 }  // namespace voxcast

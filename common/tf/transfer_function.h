@@ -102,6 +102,9 @@ class TransferLut {
   double lo_, hi_, scale_;
   double slope_, intercept_;  // stored -> the function's space
   std::vector<Rgba> table_;
+  // Sparse table of opacity maxima: max_levels_[k][i] = max alpha over entries [i, i + 2^k),
+  // so MaxOpacity is O(1) however wide the interval (it runs per brick and per cell).
+  std::vector<std::vector<float>> max_levels_;
   double ToSpace(double stored) const { return stored * slope_ + intercept_; }
 };
 

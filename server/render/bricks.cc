@@ -1,6 +1,7 @@
 #include "server/render/bricks.h"
 
 #include <algorithm>
+#include <atomic>
 #include <limits>
 
 #include "absl/strings/str_cat.h"
@@ -64,6 +65,42 @@ void FrameRanges(const T* frame, const BrickLayout& l, std::vector<BrickRange>& 
 }
 
 }  // namespace
+
+BrickSource::BrickSource() {
+  static std::atomic<uint64_t> next{1};
+  id_ = next++;
+}
+
+std::array<BrickRange, kCellsPerBrick3> CellRanges(const std::vector<float>& brick, const BrickLayout& layout,
+                                                   int64_t brick_index) {
+  const int64_t b[3] = {brick_index % layout.bricks[0], (brick_index / layout.bricks[0]) % layout.bricks[1],
+                        brick_index / (layout.bricks[0] * layout.bricks[1])};
+  const int64_t n[3] = {layout.dims.x, layout.dims.y, layout.dims.z};
+  std::array<BrickRange, kCellsPerBrick3> out;
+  for (int cz = 0; cz < kCellsPerBrick; ++cz)
+    for (int cy = 0; cy < kCellsPerBrick; ++cy)
+      for (int cx = 0; cx < kCellsPerBrick; ++cx) {
+        const int c[3] = {cx, cy, cz};
+        int lo[3], hi[3];  // local sample indices (apron included), inclusive
+        for (int a = 0; a < 3; ++a) {
+          const int64_t g0 = b[a] * kBrickSize + c[a] * kCellSize;
+          const int64_t g1 = std::min<int64_t>(g0 + kCellSize, n[a] - 1);  // one voxel beyond, clipped
+          lo[a] = static_cast<int>(std::min<int64_t>(g0, n[a] - 1) - b[a] * kBrickSize + kApron);
+          hi[a] = static_cast<int>(g1 - b[a] * kBrickSize + kApron);
+        }
+        float mn = std::numeric_limits<float>::infinity(), mx = -mn;
+        for (int z = lo[2]; z <= hi[2]; ++z)
+          for (int y = lo[1]; y <= hi[1]; ++y) {
+            const float* row = &brick[(static_cast<size_t>(z) * kBrickStride + y) * kBrickStride];
+            for (int x = lo[0]; x <= hi[0]; ++x) {
+              mn = std::min(mn, row[x]);
+              mx = std::max(mx, row[x]);
+            }
+          }
+        out[(cz * kCellsPerBrick + cy) * kCellsPerBrick + cx] = {mn, mx};
+      }
+  return out;
+}
 
 BrickLayout::BrickLayout(Dims d) : dims(d) {
   bricks = {(d.x + kBrickSize - 1) / kBrickSize, (d.y + kBrickSize - 1) / kBrickSize,

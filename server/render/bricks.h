@@ -20,6 +20,11 @@ namespace voxcast {
 inline constexpr int kBrickSize = 32;
 inline constexpr int kApron = 2;
 inline constexpr int kBrickStride = kBrickSize + 2 * kApron;  // samples per brick edge
+// Rays skip empty space in cells finer than bricks: a brick is the unit of decoding and
+// upload, a cell the unit of skipping samples.
+inline constexpr int kCellSize = 8;
+inline constexpr int kCellsPerBrick = kBrickSize / kCellSize;  // per axis
+inline constexpr int kCellsPerBrick3 = kCellsPerBrick * kCellsPerBrick * kCellsPerBrick;
 
 struct BrickLayout {
   Dims dims;
@@ -35,9 +40,19 @@ struct BrickRange {
   float min = 0, max = 0;
 };
 
+// The ranges of the kCellsPerBrick^3 cells of one loaded brick (same footprint rule: a
+// cell's voxels and one beyond on the upper side), cell (cx, cy, cz) at
+// (cz * kCellsPerBrick + cy) * kCellsPerBrick + cx. `brick` is Load's output.
+std::array<BrickRange, kCellsPerBrick3> CellRanges(const std::vector<float>& brick, const BrickLayout& layout,
+                                                   int64_t brick_index);
+
 class BrickSource {
  public:
+  BrickSource();
   virtual ~BrickSource() = default;
+  // Unique per source object for the life of the process (caches key on it, not on an
+  // address that a later source may reuse).
+  uint64_t id() const { return id_; }
   virtual const BrickLayout& layout() const = 0;
   // Ranges of every brick of frame `t` (cheap; computed once per frame and kept).
   virtual absl::StatusOr<std::vector<BrickRange>> Ranges(int64_t t) = 0;
@@ -45,6 +60,9 @@ class BrickSource {
   virtual absl::StatusOr<std::shared_ptr<const std::vector<float>>> Load(int64_t t, int64_t brick) = 0;
   // Bricks handed out by Load since construction.
   virtual int64_t loads() const = 0;
+
+ private:
+  uint64_t id_;
 };
 
 // Bricks cut from a Study in memory.

@@ -19,6 +19,8 @@ struct BrickStore {
   const BrickLayout* layout;
   std::vector<const float*> data;  // null: not loaded (skipped)
   std::vector<BrickRange> ranges;
+  std::vector<const BrickRange*> cells;  // kCellsPerBrick3 per loaded brick
+  std::vector<uint8_t> cell_needed;      // DVR: per brick * kCellsPerBrick3, 0 = transparent
   int64_t nb[3];
 
   int64_t BrickOf(const double p[3], int64_t b[3]) const {
@@ -48,12 +50,13 @@ struct BrickStore {
   }
 };
 
-// Parameter (mm along the ray) where the ray leaves brick `b`.
-double BrickExit(const double o[3], const double d[3], const int64_t b[3]) {
+// Parameter (mm along the ray) where the ray leaves the axis-aligned cube of edge `size`
+// whose lower corner is `c` * size.
+double CubeExit(const double o[3], const double d[3], const int64_t c[3], int size) {
   double t = std::numeric_limits<double>::infinity();
   for (int a = 0; a < 3; ++a) {
-    if (d[a] > 1e-300) t = std::min(t, ((b[a] + 1) * kBrickSize - o[a]) / d[a]);
-    else if (d[a] < -1e-300) t = std::min(t, (b[a] * kBrickSize - o[a]) / d[a]);
+    if (d[a] > 1e-300) t = std::min(t, ((c[a] + 1) * size - o[a]) / d[a]);
+    else if (d[a] < -1e-300) t = std::min(t, (c[a] * size - o[a]) / d[a]);
   }
   return t;
 }
@@ -94,12 +97,20 @@ struct Caster {
     float depth = std::numeric_limits<float>::infinity();
     // Light from the eye (headlight): L = V = -ray direction, in world space (two-sided
     // shading makes the sign irrelevant).
-    for (int64_t k = 0; k < count;) {
+    // First sample index at or beyond parameter `exit`, and always past k: skipped
+    // regions jump there, sampled regions run up to it. The same formula either way, so
+    // skipping changes no sample.
+    auto next_k = [&](int64_t k, double exit) {
+      return std::min(count, std::max(k + 1, static_cast<int64_t>(std::ceil((exit - t0) / step - 1e-9))));
+    };
+    bool done = false;
+    for (int64_t k = 0; k < count && !done;) {
       const double t = t0 + k * step;
-      double p[3] = {o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]};
+      const double p[3] = {o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]};
       int64_t b[3];
       const int64_t bi = store.BrickOf(p, b);
       const float* brick = store.data[bi];
+      const int64_t k_brick = next_k(k, CubeExit(o, d, b, kBrickSize));
       bool skip = brick == nullptr;
       if (!skip && req.skip_bricks) {
         // A brick cannot change a MIP whose maximum it does not exceed (MinIP likewise).
@@ -107,55 +118,81 @@ struct Caster {
         if (req.mode == RenderMode::kMinIp && store.ranges[bi].min >= extreme) skip = true;
       }
       if (skip) {
-        const double exit = BrickExit(o, d, b);
-        k = std::max(k + 1, static_cast<int64_t>(std::ceil((exit - t0) / step - 1e-9)));
+        k = k_brick;
         continue;
       }
-      ++taken;
-      const float v = BrickStore::Trilinear(brick, b, p[0], p[1], p[2]);
-      if (!dvr) {
-        ++hits;
-        if (req.mode == RenderMode::kMip) extreme = std::max<double>(extreme, v);
-        else if (req.mode == RenderMode::kMinIp) extreme = std::min<double>(extreme, v);
-        else sum += v;
-        ++k;
-        continue;
-      }
-      const Rgba c = lut.Lookup(v);
-      if (c.a > 0) {
-        float r = c.r, g = c.g, bl = c.b;
-        if (req.shading) {
-          // Central differences in index space, then to world space (inv_axes^T).
-          const float gx = (BrickStore::Trilinear(brick, b, p[0] + 1, p[1], p[2]) -
-                            BrickStore::Trilinear(brick, b, p[0] - 1, p[1], p[2])) * 0.5f;
-          const float gy = (BrickStore::Trilinear(brick, b, p[0], p[1] + 1, p[2]) -
-                            BrickStore::Trilinear(brick, b, p[0], p[1] - 1, p[2])) * 0.5f;
-          const float gz = (BrickStore::Trilinear(brick, b, p[0], p[1], p[2] + 1) -
-                            BrickStore::Trilinear(brick, b, p[0], p[1], p[2] - 1)) * 0.5f;
-          const auto& m = view.inv_axes;
-          const double wx = m[0] * gx + m[3] * gy + m[6] * gz;
-          const double wy = m[1] * gx + m[4] * gy + m[7] * gz;
-          const double wz = m[2] * gx + m[5] * gy + m[8] * gz;
-          const double len = std::sqrt(wx * wx + wy * wy + wz * wz);
-          float lit = kAmbient + kDiffuse, spec = 0;
-          if (len > 1e-6) {
-            const float ndl = static_cast<float>(std::abs((wx * light[0] + wy * light[1] + wz * light[2]) / len));
-            lit = kAmbient + kDiffuse * ndl;
-            spec = kSpecular * std::pow(ndl, kShininess);
-          }
-          r = std::min(1.0f, r * lit + spec);
-          g = std::min(1.0f, g * lit + spec);
-          bl = std::min(1.0f, bl * lit + spec);
+      const BrickRange* cells = store.cells[bi];
+      const uint8_t* cell_needed = dvr && req.skip_bricks ? &store.cell_needed[bi * kCellsPerBrick3] : nullptr;
+      while (k < k_brick && !done) {
+        // Cells: the same skipping, at a finer grain, inside a brick.
+        const double tc = t0 + k * step;
+        int64_t c[3], ci = 0;
+        for (int a = 0; a < 3; ++a) {
+          const double q = o[a] + tc * d[a];
+          c[a] = std::clamp<int64_t>(static_cast<int64_t>(std::floor(q / kCellSize)), b[a] * kCellsPerBrick,
+                                     b[a] * kCellsPerBrick + kCellsPerBrick - 1);
         }
-        const float w = (1 - acc_a) * c.a;
-        acc_r += w * r;
-        acc_g += w * g;
-        acc_b += w * bl;
-        acc_a += w;
-        if (req.want_depth && acc_a >= 0.5f && !std::isfinite(depth)) depth = static_cast<float>(t);
-        if (acc_a >= req.early_termination) break;
+        ci = ((c[2] - b[2] * kCellsPerBrick) * kCellsPerBrick + (c[1] - b[1] * kCellsPerBrick)) * kCellsPerBrick +
+             (c[0] - b[0] * kCellsPerBrick);
+        const int64_t k_cell = std::min(k_brick, next_k(k, CubeExit(o, d, c, kCellSize)));
+        bool skip_cell = false;
+        if (req.skip_bricks) {
+          if (cell_needed) skip_cell = cell_needed[ci] == 0;
+          else if (req.mode == RenderMode::kMip) skip_cell = cells[ci].max <= extreme;
+          else if (req.mode == RenderMode::kMinIp) skip_cell = cells[ci].min >= extreme;
+        }
+        if (skip_cell) {
+          k = k_cell;
+          continue;
+        }
+        for (; k < k_cell; ++k) {
+          const double ts = t0 + k * step;
+          const double x = o[0] + ts * d[0], y = o[1] + ts * d[1], z = o[2] + ts * d[2];
+          ++taken;
+          const float v = BrickStore::Trilinear(brick, b, x, y, z);
+          if (!dvr) {
+            ++hits;
+            if (req.mode == RenderMode::kMip) extreme = std::max<double>(extreme, v);
+            else if (req.mode == RenderMode::kMinIp) extreme = std::min<double>(extreme, v);
+            else sum += v;
+            continue;
+          }
+          const Rgba col = lut.Lookup(v);
+          if (!(col.a > 0)) continue;
+          float r = col.r, g = col.g, bl = col.b;
+          if (req.shading) {
+            // Central differences in index space, then to world space (inv_axes^T).
+            const float gx = (BrickStore::Trilinear(brick, b, x + 1, y, z) - BrickStore::Trilinear(brick, b, x - 1, y, z)) * 0.5f;
+            const float gy = (BrickStore::Trilinear(brick, b, x, y + 1, z) - BrickStore::Trilinear(brick, b, x, y - 1, z)) * 0.5f;
+            const float gz = (BrickStore::Trilinear(brick, b, x, y, z + 1) - BrickStore::Trilinear(brick, b, x, y, z - 1)) * 0.5f;
+            const auto& m = view.inv_axes;
+            const double wx = m[0] * gx + m[3] * gy + m[6] * gz;
+            const double wy = m[1] * gx + m[4] * gy + m[7] * gz;
+            const double wz = m[2] * gx + m[5] * gy + m[8] * gz;
+            const double len = std::sqrt(wx * wx + wy * wy + wz * wz);
+            float lit = kAmbient + kDiffuse, spec = 0;
+            if (len > 1e-6) {
+              const float ndl = static_cast<float>(std::abs((wx * light[0] + wy * light[1] + wz * light[2]) / len));
+              lit = kAmbient + kDiffuse * ndl;
+              const float n2 = ndl * ndl, n4 = n2 * n2, n8 = n4 * n4;
+              spec = kSpecular * n8 * n8 * n8;  // ndl^kShininess, kShininess = 24
+            }
+            r = std::min(1.0f, r * lit + spec);
+            g = std::min(1.0f, g * lit + spec);
+            bl = std::min(1.0f, bl * lit + spec);
+          }
+          const float w = (1 - acc_a) * col.a;
+          acc_r += w * r;
+          acc_g += w * g;
+          acc_b += w * bl;
+          acc_a += w;
+          if (req.want_depth && acc_a >= 0.5f && !std::isfinite(depth)) depth = static_cast<float>(ts);
+          if (acc_a >= req.early_termination) {
+            done = true;
+            break;
+          }
+        }
       }
-      ++k;
     }
     if (dvr) {
       rgba[0] = acc_r;
@@ -197,7 +234,13 @@ absl::StatusOr<RenderImage> CpuRayCaster::Render(const Study& study, BrickSource
   store.ranges = std::move(ranges);
   for (int a = 0; a < 3; ++a) store.nb[a] = layout.bricks[a];
   store.data.assign(layout.count(), nullptr);
-  std::vector<std::shared_ptr<const std::vector<float>>> keep(layout.count());
+  if (cached_source_ != source.id() || cached_frame_ != req.frame ||
+      static_cast<int64_t>(cache_.size()) != layout.count()) {
+    cache_.clear();
+    cache_.resize(layout.count());
+    cached_source_ = source.id();
+    cached_frame_ = req.frame;
+  }
   const int threads = threads_ > 0 ? threads_ : std::max(1u, std::thread::hardware_concurrency());
   {
     std::atomic<int64_t> next{0};
@@ -206,13 +249,16 @@ absl::StatusOr<RenderImage> CpuRayCaster::Render(const Study& study, BrickSource
     for (int w = 0; w < threads; ++w) {
       pool.emplace_back([&, w] {
         for (int64_t i = next++; i < layout.count(); i = next++) {
-          if (!needed[i]) continue;
+          if (!needed[i] || cache_[i]) continue;
           auto brick = source.Load(req.frame, i);
           if (!brick.ok()) {
             errors[w] = brick.status();
             return;
           }
-          keep[i] = *std::move(brick);
+          auto entry = std::make_unique<CachedBrick>();
+          entry->cells = CellRanges(**brick, layout, i);
+          entry->samples = *std::move(brick);
+          cache_[i] = std::move(entry);
         }
       });
     }
@@ -220,11 +266,19 @@ absl::StatusOr<RenderImage> CpuRayCaster::Render(const Study& study, BrickSource
     for (const auto& e : errors) VOXCAST_RETURN_IF_ERROR(e);
   }
   int64_t loaded = 0;
+  store.cells.assign(layout.count(), nullptr);
+  if (req.mode == RenderMode::kDvr) store.cell_needed.assign(layout.count() * kCellsPerBrick3, 0);
   for (int64_t i = 0; i < layout.count(); ++i) {
-    if (keep[i]) {
-      store.data[i] = keep[i]->data();
-      ++loaded;
+    if (!cache_[i] || !needed[i]) continue;  // cached bricks this request does not need stay unsampled
+    store.data[i] = cache_[i]->samples->data();
+    store.cells[i] = cache_[i]->cells.data();
+    if (req.mode == RenderMode::kDvr) {
+      for (int c = 0; c < kCellsPerBrick3; ++c) {
+        const BrickRange& r = cache_[i]->cells[c];
+        store.cell_needed[i * kCellsPerBrick3 + c] = lut.MaxOpacity(r.min, r.max) > 0.0f;
+      }
     }
+    ++loaded;
   }
 
   RenderImage out;

@@ -10,6 +10,10 @@
 #ifndef VOXCAST_SERVER_RENDER_CPU_RAYCASTER_H_
 #define VOXCAST_SERVER_RENDER_CPU_RAYCASTER_H_
 
+#include <array>
+#include <memory>
+#include <vector>
+
 #include "server/render/render_backend.h"
 
 namespace voxcast {
@@ -23,6 +27,15 @@ class CpuRayCaster final : public RenderBackend {
 
  private:
   int threads_;
+  // Bricks loaded by earlier renders of the same source and frame (a new transfer function
+  // loads only the bricks it newly needs). One render at a time per instance.
+  struct CachedBrick {
+    std::shared_ptr<const std::vector<float>> samples;
+    std::array<BrickRange, kCellsPerBrick3> cells;
+  };
+  uint64_t cached_source_ = 0;
+  int64_t cached_frame_ = -1;
+  std::vector<std::unique_ptr<CachedBrick>> cache_;
 };
 
 }  // namespace voxcast

@@ -54,9 +54,11 @@ std::vector<uint8_t> NeededBricks(const RenderRequest& r, const Study& study, co
         bool inside = true;
         if (r.crop) {
           for (int a = 0; a < 3; ++a) {
-            // Samples in the brick lie in [b*B, (b+1)*B) (the last brick ends at n-1).
-            const int64_t lo = b[a] * kBrickSize, hi = std::min<int64_t>((b[a] + 1) * kBrickSize, n[a] - 1);
-            if (hi < r.crop->lo[a] || lo > r.crop->hi[a]) inside = false;
+            // Samples in the brick lie in [b*B, (b+1)*B) (the first brick from -0.5, the
+            // last to n - 0.5); the crop box spans [lo - 0.5, hi + 0.5].
+            const double lo = b[a] == 0 ? -0.5 : static_cast<double>(b[a] * kBrickSize);
+            const double hi = std::min<double>((b[a] + 1) * kBrickSize, n[a] - 0.5);
+            if (hi < r.crop->lo[a] - 0.5 || lo > r.crop->hi[a] + 0.5) inside = false;
           }
         }
         if (!inside) {

@@ -18,6 +18,7 @@ namespace voxcast {
 // Blinn-Phong with a headlight, two-sided: colour * (ambient + diffuse * |N.L|) +
 // specular * |N.L|^shininess. Shared by every backend.
 inline constexpr float kAmbient = 0.3f, kDiffuse = 0.7f, kSpecular = 0.25f, kShininess = 24.0f;
+static_assert(kShininess == 24.0f, "the backends raise N.L to the 24th power by squaring");
 
 class RenderBackend {
  public:

@@ -69,8 +69,11 @@ absl::StatusOr<ViewSetup> MakeView(const Study& study, const RenderRequest& r) {
   }
   const Dims& d = study.dims();
   ViewSetup v;
-  v.box_lo = {0, 0, 0};
-  v.box_hi = {static_cast<double>(d.x - 1), static_cast<double>(d.y - 1), static_cast<double>(d.z - 1)};
+  // The box reaches the outer faces of the boundary voxels (half a voxel beyond their
+  // centres; samples there clamp to the edge), so a one-voxel crop box has thickness and no
+  // ray grazes the box exactly where the voxel centres lie.
+  v.box_lo = {-0.5, -0.5, -0.5};
+  v.box_hi = {d.x - 0.5, d.y - 0.5, d.z - 0.5};
   if (r.crop) {
     const int64_t n[3] = {d.x, d.y, d.z};
     for (int a = 0; a < 3; ++a) {
@@ -78,8 +81,8 @@ absl::StatusOr<ViewSetup> MakeView(const Study& study, const RenderRequest& r) {
         return absl::InvalidArgumentError(absl::StrCat("crop box axis ", a, " [", r.crop->lo[a], ", ", r.crop->hi[a],
                                                        "] outside the volume 0..", n[a] - 1));
       }
-      v.box_lo[a] = static_cast<double>(r.crop->lo[a]);
-      v.box_hi[a] = static_cast<double>(r.crop->hi[a]);
+      v.box_lo[a] = r.crop->lo[a] - 0.5;
+      v.box_hi[a] = r.crop->hi[a] + 0.5;
     }
   }
   // Index -> world: p = origin + axes * i, axes = direction columns scaled by spacing.
@@ -98,8 +101,8 @@ absl::StatusOr<ViewSetup> MakeView(const Study& study, const RenderRequest& r) {
   // Bounding-sphere radius of the (cropped) box, at least half a voxel.
   double radius = 0;
   for (int corner = 0; corner < 8; ++corner) {
-    const Vec3d ci = {corner & 1 ? v.box_hi[0] + 0.5 : v.box_lo[0] - 0.5, corner & 2 ? v.box_hi[1] + 0.5 : v.box_lo[1] - 0.5,
-                      corner & 4 ? v.box_hi[2] + 0.5 : v.box_lo[2] - 0.5};
+    const Vec3d ci = {corner & 1 ? v.box_hi[0] : v.box_lo[0], corner & 2 ? v.box_hi[1] : v.box_lo[1],
+                      corner & 4 ? v.box_hi[2] : v.box_lo[2]};
     const Vec3d w = to_world(ci);
     radius = std::max(radius, std::sqrt(Dot({w[0] - center[0], w[1] - center[1], w[2] - center[2]},
                                             {w[0] - center[0], w[1] - center[1], w[2] - center[2]})));

@@ -27,7 +27,9 @@ struct ViewSetup {
   Vec3d origin;
   double step_mm = 0.5;  // sample spacing along a ray
   double reference_mm = 1;  // opacity is given per this distance (the smallest spacing)
-  std::array<double, 3> box_lo, box_hi;  // crop box in voxel index space (voxel centres)
+  // Crop box in voxel index space: from the lower face of the first voxel to the upper face
+  // of the last (centre -/+ 0.5).
+  std::array<double, 3> box_lo, box_hi;
 
   // The ray of pixel (px, py): start and direction in index space, the direction scaled so
   // that a parameter step of 1 is 1 mm in the world.

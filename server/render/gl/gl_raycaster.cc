@@ -5,6 +5,7 @@
 
 #include <chrono>
 #include <cmath>
+#include <cstdlib>
 #include <cstring>
 #include <limits>
 #include <vector>
@@ -31,6 +32,9 @@ uniform usampler3D u_needed;
 uniform sampler3D u_brick_min;
 uniform sampler3D u_brick_max;
 uniform sampler2D u_lut;
+uniform usampler3D u_cell_needed;  // DVR: per cell, 0 = transparent
+uniform sampler3D u_cell_min;
+uniform sampler3D u_cell_max;
 uniform vec3 u_dims;
 uniform ivec3 u_nbricks;
 uniform float u_value_scale;
@@ -61,13 +65,27 @@ uniform vec2 u_size;
 uniform float u_ambient;
 uniform float u_diffuse;
 uniform float u_specular;
-uniform float u_shininess;
 layout(location = 0) out vec4 o_color;
 layout(location = 1) out float o_depth;
 
 const float B = 32.0;
+const float C = 8.0;
+const int CPB = 4;  // cells per brick edge
 
-float S(vec3 p) { return texture(u_volume, (p + 0.5) / u_dims).r * u_value_scale + u_value_offset; }
+uniform int u_exact;  // 1: trilinear in float from texelFetch (as the CPU does), 0: the texture unit's
+float S(vec3 p) {
+  if (u_exact == 0) return texture(u_volume, (p + 0.5) / u_dims).r * u_value_scale + u_value_offset;
+  vec3 q = clamp(p, vec3(0.0), u_dims - 1.0);
+  ivec3 i0 = ivec3(floor(q));
+  ivec3 i1 = min(i0 + 1, ivec3(u_dims) - 1);
+  vec3 f = q - vec3(i0);
+  float c000 = texelFetch(u_volume, i0, 0).r, c100 = texelFetch(u_volume, ivec3(i1.x, i0.y, i0.z), 0).r;
+  float c010 = texelFetch(u_volume, ivec3(i0.x, i1.y, i0.z), 0).r, c110 = texelFetch(u_volume, ivec3(i1.x, i1.y, i0.z), 0).r;
+  float c001 = texelFetch(u_volume, ivec3(i0.x, i0.y, i1.z), 0).r, c101 = texelFetch(u_volume, ivec3(i1.x, i0.y, i1.z), 0).r;
+  float c011 = texelFetch(u_volume, ivec3(i0.x, i1.y, i1.z), 0).r, c111 = texelFetch(u_volume, i1, 0).r;
+  float c00 = mix(c000, c100, f.x), c10 = mix(c010, c110, f.x), c01 = mix(c001, c101, f.x), c11 = mix(c011, c111, f.x);
+  return mix(mix(c00, c10, f.y), mix(c01, c11, f.y), f.z) * u_value_scale + u_value_offset;
+}
 
 vec4 Lut(float v) {
   float x = clamp((v - u_lut_lo) * u_lut_scale, 0.0, u_lut_last);
@@ -88,11 +106,11 @@ bool Box(vec3 o, vec3 d, out float t0, out float t1) {
   return t0 <= t1;
 }
 
-float BrickExit(vec3 o, vec3 d, ivec3 b) {
+float CubeExit(vec3 o, vec3 d, ivec3 c, float size) {
   float t = 1e30;
   for (int a = 0; a < 3; ++a) {
-    if (d[a] > 1e-30) t = min(t, (float(b[a] + 1) * B - o[a]) / d[a]);
-    else if (d[a] < -1e-30) t = min(t, (float(b[a]) * B - o[a]) / d[a]);
+    if (d[a] > 1e-30) t = min(t, (float(c[a] + 1) * size - o[a]) / d[a]);
+    else if (d[a] < -1e-30) t = min(t, (float(c[a]) * size - o[a]) / d[a]);
   }
   return t;
 }
@@ -121,52 +139,64 @@ void main() {
   float extreme = u_mode == 2 ? 1e30 : -1e30;
   float sum = 0.0;
   int hits = 0;
-  for (int k = 0; k < count;) {
+  bool done = false;
+  for (int k = 0; k < count && !done;) {
     float t = t0 + float(k) * u_step;
     vec3 p = o + t * d;
     ivec3 b = clamp(ivec3(floor(p / B)), ivec3(0), u_nbricks - 1);
+    int k_brick = min(count, max(k + 1, int(ceil((CubeExit(o, d, b, B) - t0) / u_step - 1e-6))));
     bool skip = texelFetch(u_needed, b, 0).r == 0u;
     if (!skip && u_skip != 0) {
       if (u_mode == 1 && texelFetch(u_brick_max, b, 0).r <= extreme) skip = true;
       if (u_mode == 2 && texelFetch(u_brick_min, b, 0).r >= extreme) skip = true;
     }
-    if (skip) {
-      float e = BrickExit(o, d, b);
-      k = max(k + 1, int(ceil((e - t0) / u_step - 1e-6)));
-      continue;
-    }
-    float v = S(p);
-    if (u_mode != 0) {
-      ++hits;
-      if (u_mode == 1) extreme = max(extreme, v);
-      else if (u_mode == 2) extreme = min(extreme, v);
-      else sum += v;
-      ++k;
-      continue;
-    }
-    vec4 c = Lut(v);
-    if (c.a > 0.0) {
-      vec3 rgb = c.rgb;
-      if (u_shading != 0) {
-        vec3 gi = 0.5 * vec3(S(p + vec3(1, 0, 0)) - S(p - vec3(1, 0, 0)),
-                             S(p + vec3(0, 1, 0)) - S(p - vec3(0, 1, 0)),
-                             S(p + vec3(0, 0, 1)) - S(p - vec3(0, 0, 1)));
-        vec3 gw = transpose(u_inv_axes) * gi;
-        float len = length(gw);
-        float lit = u_ambient + u_diffuse, spec = 0.0;
-        if (len > 1e-6) {
-          float ndl = abs(dot(gw, dw)) / len;
-          lit = u_ambient + u_diffuse * ndl;
-          spec = u_specular * pow(ndl, u_shininess);
-        }
-        rgb = min(vec3(1.0), rgb * lit + spec);
+    if (skip) { k = k_brick; continue; }
+    while (k < k_brick && !done) {
+      float tc = t0 + float(k) * u_step;
+      ivec3 c = clamp(ivec3(floor((o + tc * d) / C)), b * CPB, b * CPB + CPB - 1);
+      int k_cell = min(k_brick, max(k + 1, int(ceil((CubeExit(o, d, c, C) - t0) / u_step - 1e-6))));
+      bool skip_cell = false;
+      if (u_skip != 0) {
+        if (u_mode == 0) skip_cell = texelFetch(u_cell_needed, c, 0).r == 0u;
+        else if (u_mode == 1) skip_cell = texelFetch(u_cell_max, c, 0).r <= extreme;
+        else if (u_mode == 2) skip_cell = texelFetch(u_cell_min, c, 0).r >= extreme;
       }
-      float w = (1.0 - acc.a) * c.a;
-      acc += vec4(w * rgb, w);
-      if (acc.a >= 0.5 && o_depth > 1e29) o_depth = t;
-      if (acc.a >= u_ert) break;
+      if (skip_cell) { k = k_cell; continue; }
+      for (; k < k_cell; ++k) {
+        float ts = t0 + float(k) * u_step;
+        vec3 q = o + ts * d;
+        float v = S(q);
+        if (u_mode != 0) {
+          ++hits;
+          if (u_mode == 1) extreme = max(extreme, v);
+          else if (u_mode == 2) extreme = min(extreme, v);
+          else sum += v;
+          continue;
+        }
+        vec4 col = Lut(v);
+        if (!(col.a > 0.0)) continue;
+        vec3 rgb = col.rgb;
+        if (u_shading != 0) {
+          vec3 gi = 0.5 * vec3(S(q + vec3(1, 0, 0)) - S(q - vec3(1, 0, 0)),
+                               S(q + vec3(0, 1, 0)) - S(q - vec3(0, 1, 0)),
+                               S(q + vec3(0, 0, 1)) - S(q - vec3(0, 0, 1)));
+          vec3 gw = transpose(u_inv_axes) * gi;
+          float len = length(gw);
+          float lit = u_ambient + u_diffuse, spec = 0.0;
+          if (len > 1e-6) {
+            float ndl = abs(dot(gw, dw)) / len;
+            lit = u_ambient + u_diffuse * ndl;
+            float n2 = ndl * ndl, n4 = n2 * n2, n8 = n4 * n4;
+            spec = u_specular * n8 * n8 * n8;
+          }
+          rgb = min(vec3(1.0), rgb * lit + spec);
+        }
+        float w = (1.0 - acc.a) * col.a;
+        acc += vec4(w * rgb, w);
+        if (acc.a >= 0.5 && o_depth > 1e29) o_depth = ts;
+        if (acc.a >= u_ert) { done = true; break; }
+      }
     }
-    ++k;
   }
   if (u_mode == 0) {
     o_color = acc;
@@ -232,6 +262,8 @@ class GlRayCaster final : public RenderBackend {
     }
     glGenVertexArrays(1, &vao_);
     glGenTextures(1, &lut_tex_);
+    const std::string renderer = context_->renderer();
+    if (const char* f = std::getenv("VOXCAST_GL_FILTER")) exact_ = std::string(f) != "hardware";
     return glGetError() == GL_NO_ERROR;
   }
 
@@ -252,7 +284,8 @@ class GlRayCaster final : public RenderBackend {
     VOXCAST_ASSIGN_OR_RETURN(std::vector<BrickRange> ranges, source.Ranges(req.frame));
     const TransferLut lut = BakeForRendering(req, study);
     const std::vector<uint8_t> needed = NeededBricks(req, study, layout, ranges, lut);
-    VOXCAST_RETURN_IF_ERROR(PrepareVolume(study, source, req.frame, layout, ranges, needed));
+    VOXCAST_RETURN_IF_ERROR(PrepareVolume(study, source, req.frame, layout, ranges, needed,
+                                          req.mode == RenderMode::kDvr ? &lut : nullptr));
     VOXCAST_RETURN_IF_ERROR(PrepareTarget(req.width, req.height));
 
     // Transfer table.
@@ -272,6 +305,10 @@ class GlRayCaster final : public RenderBackend {
     glUniform1i(loc("u_brick_min"), 2);
     glUniform1i(loc("u_brick_max"), 3);
     glUniform1i(loc("u_lut"), 4);
+    glUniform1i(loc("u_exact"), exact_ ? 1 : 0);
+    glUniform1i(loc("u_cell_needed"), 5);
+    glUniform1i(loc("u_cell_min"), 6);
+    glUniform1i(loc("u_cell_max"), 7);
     const Dims& d = study.dims();
     glUniform3f(loc("u_dims"), static_cast<float>(d.x), static_cast<float>(d.y), static_cast<float>(d.z));
     glUniform3i(loc("u_nbricks"), static_cast<GLint>(layout.bricks[0]), static_cast<GLint>(layout.bricks[1]),
@@ -314,7 +351,6 @@ class GlRayCaster final : public RenderBackend {
     glUniform1f(loc("u_ambient"), kAmbient);
     glUniform1f(loc("u_diffuse"), kDiffuse);
     glUniform1f(loc("u_specular"), kSpecular);
-    glUniform1f(loc("u_shininess"), kShininess);
 
     glBindFramebuffer(GL_FRAMEBUFFER, fbo_);
     const GLenum bufs[2] = {GL_COLOR_ATTACHMENT0, GL_COLOR_ATTACHMENT1};
@@ -364,11 +400,12 @@ class GlRayCaster final : public RenderBackend {
 
  private:
   void DropVolume() {
-    GLuint t[4] = {volume_tex_, needed_tex_, min_tex_, max_tex_};
-    glDeleteTextures(4, t);
-    volume_tex_ = needed_tex_ = min_tex_ = max_tex_ = 0;
-    volume_study_ = nullptr;
+    GLuint t[7] = {volume_tex_, needed_tex_, min_tex_, max_tex_, cell_needed_tex_, cell_min_tex_, cell_max_tex_};
+    glDeleteTextures(7, t);
+    volume_tex_ = needed_tex_ = min_tex_ = max_tex_ = cell_needed_tex_ = cell_min_tex_ = cell_max_tex_ = 0;
+    volume_source_ = 0;
     uploaded_.clear();
+    cell_ranges_.clear();
   }
   void DropTarget() {
     if (fbo_) glDeleteFramebuffers(1, &fbo_);
@@ -405,10 +442,12 @@ class GlRayCaster final : public RenderBackend {
   }
 
   // Uploads the bricks `needed` asks for that are not on the GPU yet.
+  // `lut`: the DVR classification (null for the projection modes).
   absl::Status PrepareVolume(const Study& study, BrickSource& source, int64_t frame, const BrickLayout& layout,
-                             const std::vector<BrickRange>& ranges, const std::vector<uint8_t>& needed) {
+                             const std::vector<BrickRange>& ranges, const std::vector<uint8_t>& needed,
+                             const TransferLut* lut) {
     const Dims& d = study.dims();
-    if (volume_study_ != &study || volume_frame_ != frame || !(volume_dims_ == d)) {
+    if (volume_source_ != source.id() || volume_frame_ != frame || !(volume_dims_ == d)) {
       DropVolume();
       GLint max3d = 0;
       glGetIntegerv(GL_MAX_3D_TEXTURE_SIZE, &max3d);
@@ -448,8 +487,23 @@ class GlRayCaster final : public RenderBackend {
       };
       brick_tex(min_tex_, GL_TEXTURE2, mins);
       brick_tex(max_tex_, GL_TEXTURE3, maxs);
+      for (int a = 0; a < 3; ++a) cells_[a] = layout.bricks[a] * kCellsPerBrick;
+      const std::vector<float> zeros(static_cast<size_t>(cells_[0] * cells_[1] * cells_[2]), 0.0f);
+      auto cell_tex = [&](GLuint& tex, GLenum unit) {
+        glGenTextures(1, &tex);
+        glActiveTexture(unit);
+        glBindTexture(GL_TEXTURE_3D, tex);
+        glTexImage3D(GL_TEXTURE_3D, 0, GL_R32F, static_cast<GLsizei>(cells_[0]), static_cast<GLsizei>(cells_[1]),
+                     static_cast<GLsizei>(cells_[2]), 0, GL_RED, GL_FLOAT, zeros.data());
+        glTexParameteri(GL_TEXTURE_3D, GL_TEXTURE_MIN_FILTER, GL_NEAREST);
+        glTexParameteri(GL_TEXTURE_3D, GL_TEXTURE_MAG_FILTER, GL_NEAREST);
+      };
+      cell_tex(cell_min_tex_, GL_TEXTURE6);
+      cell_tex(cell_max_tex_, GL_TEXTURE7);
+      glGenTextures(1, &cell_needed_tex_);
+      cell_ranges_.assign(layout.count() * kCellsPerBrick3, BrickRange{});
       glGenTextures(1, &needed_tex_);
-      volume_study_ = &study;
+      volume_source_ = source.id();
       volume_frame_ = frame;
       volume_dims_ = d;
       uploaded_.assign(layout.count(), 0);
@@ -465,6 +519,22 @@ class GlRayCaster final : public RenderBackend {
       VOXCAST_ASSIGN_OR_RETURN(auto brick, source.Load(frame, i));
       const int64_t b[3] = {i % layout.bricks[0], (i / layout.bricks[0]) % layout.bricks[1],
                             i / (layout.bricks[0] * layout.bricks[1])};
+      {
+        const auto cells = CellRanges(*brick, layout, i);
+        std::copy(cells.begin(), cells.end(), cell_ranges_.begin() + i * kCellsPerBrick3);
+        float cmin[kCellsPerBrick3], cmax[kCellsPerBrick3];
+        for (int c = 0; c < kCellsPerBrick3; ++c) {
+          cmin[c] = cells[c].min;
+          cmax[c] = cells[c].max;
+        }
+        for (auto [tex, data] : {std::pair<GLuint, const float*>{cell_min_tex_, cmin}, {cell_max_tex_, cmax}}) {
+          glBindTexture(GL_TEXTURE_3D, tex);
+          glTexSubImage3D(GL_TEXTURE_3D, 0, static_cast<GLint>(b[0] * kCellsPerBrick), static_cast<GLint>(b[1] * kCellsPerBrick),
+                          static_cast<GLint>(b[2] * kCellsPerBrick), kCellsPerBrick, kCellsPerBrick, kCellsPerBrick,
+                          GL_RED, GL_FLOAT, data);
+        }
+        glBindTexture(GL_TEXTURE_3D, volume_tex_);
+      }
       // The brick's samples plus the apron they read, clipped to the volume.
       int64_t lo[3], hi[3];
       const int64_t n[3] = {d.x, d.y, d.z};
@@ -491,6 +561,32 @@ class GlRayCaster final : public RenderBackend {
                       integer_ ? GL_UNSIGNED_SHORT : GL_FLOAT, integer_ ? static_cast<const void*>(u16.data()) : f32.data());
       uploaded_[i] = 1;
     }
+    // Cells a DVR request may sample: in a needed, uploaded brick and not transparent.
+    std::vector<uint8_t> cell_needed(static_cast<size_t>(cells_[0] * cells_[1] * cells_[2]), 0);
+    if (lut) {
+      for (int64_t i = 0; i < layout.count(); ++i) {
+        if (!needed[i] || !uploaded_[i]) continue;
+        const int64_t b[3] = {i % layout.bricks[0], (i / layout.bricks[0]) % layout.bricks[1],
+                              i / (layout.bricks[0] * layout.bricks[1])};
+        for (int c = 0; c < kCellsPerBrick3; ++c) {
+          const BrickRange& r = cell_ranges_[i * kCellsPerBrick3 + c];
+          const int64_t cx = b[0] * kCellsPerBrick + c % kCellsPerBrick;
+          const int64_t cy = b[1] * kCellsPerBrick + (c / kCellsPerBrick) % kCellsPerBrick;
+          const int64_t cz = b[2] * kCellsPerBrick + c / (kCellsPerBrick * kCellsPerBrick);
+          cell_needed[(cz * cells_[1] + cy) * cells_[0] + cx] = lut->MaxOpacity(r.min, r.max) > 0.0f;
+        }
+      }
+    }
+    glActiveTexture(GL_TEXTURE5);
+    glBindTexture(GL_TEXTURE_3D, cell_needed_tex_);
+    glTexImage3D(GL_TEXTURE_3D, 0, GL_R8UI, static_cast<GLsizei>(cells_[0]), static_cast<GLsizei>(cells_[1]),
+                 static_cast<GLsizei>(cells_[2]), 0, GL_RED_INTEGER, GL_UNSIGNED_BYTE, cell_needed.data());
+    glTexParameteri(GL_TEXTURE_3D, GL_TEXTURE_MIN_FILTER, GL_NEAREST);
+    glTexParameteri(GL_TEXTURE_3D, GL_TEXTURE_MAG_FILTER, GL_NEAREST);
+    glActiveTexture(GL_TEXTURE6);
+    glBindTexture(GL_TEXTURE_3D, cell_min_tex_);
+    glActiveTexture(GL_TEXTURE7);
+    glBindTexture(GL_TEXTURE_3D, cell_max_tex_);
     // Occupancy for this request: what the rays may sample.
     glActiveTexture(GL_TEXTURE1);
     glBindTexture(GL_TEXTURE_3D, needed_tex_);
@@ -513,12 +609,18 @@ class GlRayCaster final : public RenderBackend {
   std::unique_ptr<GlContext> context_;
   GLuint program_ = 0, vao_ = 0, lut_tex_ = 0;
   GLuint volume_tex_ = 0, needed_tex_ = 0, min_tex_ = 0, max_tex_ = 0;
+  GLuint cell_needed_tex_ = 0, cell_min_tex_ = 0, cell_max_tex_ = 0;
+  int64_t cells_[3] = {0, 0, 0};
+  std::vector<BrickRange> cell_ranges_;  // kCellsPerBrick3 per uploaded brick
   GLuint fbo_ = 0, color_tex_ = 0, depth_tex_ = 0;
   int target_w_ = 0, target_h_ = 0;
-  const Study* volume_study_ = nullptr;
+  uint64_t volume_source_ = 0;  // BrickSource::id() of the uploaded volume
   int64_t volume_frame_ = -1;
   Dims volume_dims_;
   bool integer_ = true;
+  // Trilinear by the texture unit (default) or in float from texelFetch, as the CPU does
+  // (VOXCAST_GL_FILTER=exact; measured no more accurate on llvmpipe, and 3x slower).
+  bool exact_ = false;
   float value_scale_ = 1, value_offset_ = 0;
   double stored_lo_ = 0;
   std::vector<uint8_t> uploaded_;
