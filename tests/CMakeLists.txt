@@ -47,3 +47,8 @@ if(VOXCAST_BUILD_FUZZERS)
   target_link_options(voxcast_volume_fuzzer PRIVATE -fsanitize=fuzzer)
   target_link_libraries(voxcast_volume_fuzzer PRIVATE voxcast_volume)
 endif()
+
+add_executable(voxcast_render_test unit/render_test.cc)
+target_link_libraries(voxcast_render_test PRIVATE voxcast_render voxcast_metrics voxcast_testing GTest::gtest_main)
+add_dependencies(voxcast_render_test voxcast_gl_egl voxcast_gl_osmesa)
+gtest_discover_tests(voxcast_render_test DISCOVERY_TIMEOUT 60)

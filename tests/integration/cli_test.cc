@@ -142,6 +142,34 @@ TEST(VoxcastServerIngest, WritesNrrdThatInfoReadsBack) {
   }
 }
 
+TEST(VoxcastServerRender, WritesAnImageAndReportsBricks) {
+  VOXCAST_REQUIRE_SHARED_DATA(data);
+  const std::string out = MakeTempDir("cli") + "/stent.png";
+  RunResult r = RunCommand(Quote(BinaryPath("voxcast-server")) + " render " + Quote(data + "/cta_aorta_stent/stent.nhdr") +
+                           " --backend cpu --mode mip --size 96x128 --out " + Quote(out));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  auto j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["backend"], "cpu");
+  EXPECT_EQ(j["width"], 96);
+  EXPECT_EQ(j["bricks_total"], 4 * 4 * 8);
+  const std::string png = Slurp(out);
+  ASSERT_GT(png.size(), 8u);
+  EXPECT_EQ(png.substr(1, 3), "PNG");
+}
+
+TEST(VoxcastServerRender, BadFlagsAreOneLineErrors) {
+  VOXCAST_REQUIRE_SHARED_DATA(data);
+  const std::string bin = Quote(BinaryPath("voxcast-server")) + " render ";
+  const std::string out = " --out " + Quote(MakeTempDir("cli") + "/x.png");
+  ExpectOneLineError(RunCommand(bin + Quote(data + "/cta_aorta_stent/stent.nhdr") + " --tf no-such-preset" + out),
+                     "no-such-preset");
+  ExpectOneLineError(RunCommand(bin + Quote(data + "/mr_epi4d_ge_brain/dicom") + " --frame 3" + out), "--frame 3");
+  ExpectOneLineError(RunCommand(bin + Quote(data + "/cta_aorta_stent/stent.nhdr") + " --crop 0,0,0,500,5,5" + out),
+                     "crop box");
+  ExpectOneLineError(RunCommand(bin + Quote(data + "/cta_aorta_stent/stent.nhdr") + " --backend vulkan" + out),
+                     "vulkan");
+}
+
 // Starts `voxcast-server serve` on 127.0.0.1:0 and reads the port it chose.
 class ServerProcess {
  public:

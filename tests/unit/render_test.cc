@@ -1,0 +1,416 @@
+// Renderer: transfer functions, bricks, the CPU reference on phantoms with known answers,
+// stability cases, and the GL backends against the CPU reference on the real chest CT.
+#include <cmath>
+#include <random>
+
+#include <gtest/gtest.h>
+
+#include "absl/strings/match.h"
+#include "common/metrics/metrics.h"
+#include "common/tf/transfer_function.h"
+#include "common/volume/volume_io.h"
+#include "server/render/bricks.h"
+#include "server/render/cpu_raycaster.h"
+#include "server/render/gl_backend_loader.h"
+#include "server/render/image_io.h"
+#include "tests/testing/test_data.h"
+
+namespace voxcast {
+namespace {
+
+Study Phantom(Dims d, VoxelType type = VoxelType::kI16) {
+  auto s = Study::Create(d, type);
+  EXPECT_TRUE(s.ok());
+  return *std::move(s);
+}
+
+// A ball of `value` (radius r voxels, centre c) in a background of `background`.
+Study Ball(Dims d, std::array<double, 3> c, double r, int16_t value, int16_t background = 0) {
+  Study s = Phantom(d);
+  auto f = s.Frame<int16_t>(0);
+  for (int64_t z = 0; z < d.z; ++z)
+    for (int64_t y = 0; y < d.y; ++y)
+      for (int64_t x = 0; x < d.x; ++x) {
+        const double dx = x - c[0], dy = y - c[1], dz = z - c[2];
+        f[s.Index(x, y, z)] = dx * dx + dy * dy + dz * dz <= r * r ? value : background;
+      }
+  return s;
+}
+
+TransferFunction Ramp(double lo, double hi, float alpha = 0.8f) {
+  return *TransferFunction::Create(TfSpace::kStored, {{lo, {1, 1, 1, 0}}, {hi, {1, 1, 1, alpha}}});
+}
+
+RenderRequest Request(int size, RenderMode mode, const TransferFunction& tf) {
+  RenderRequest r;
+  r.width = r.height = size;
+  r.mode = mode;
+  r.tf = tf;
+  return r;
+}
+
+absl::StatusOr<RenderImage> RenderCpu(const Study& s, const RenderRequest& r) {
+  StudyBrickSource bricks(s);
+  CpuRayCaster cpu;
+  return cpu.Render(s, bricks, r);
+}
+
+bool AllFinite(const RenderImage& img) {
+  for (float v : img.rgba) {
+    if (!std::isfinite(v)) return false;
+  }
+  return true;
+}
+
+// --- Transfer functions ----------------------------------------------------------------
+
+TEST(TransferFunction, EvaluatesPiecewiseLinearWithClampedEnds) {
+  auto tf = TransferFunction::Create(TfSpace::kStored, {{100, {0, 0, 0, 0}}, {0, {1, 0, 0, 0.5f}}, {200, {0, 0, 1, 1}}});
+  ASSERT_TRUE(tf.ok());
+  EXPECT_FLOAT_EQ(tf->Evaluate(-50).a, 0.5f);  // below the first point
+  EXPECT_FLOAT_EQ(tf->Evaluate(50).a, 0.25f);
+  EXPECT_FLOAT_EQ(tf->Evaluate(50).r, 0.5f);
+  EXPECT_FLOAT_EQ(tf->Evaluate(150).b, 0.5f);
+  EXPECT_FLOAT_EQ(tf->Evaluate(1e9).a, 1.0f);
+  EXPECT_FLOAT_EQ(tf->Evaluate(std::nan("")).a, 0.5f);  // NaN reads as the lowest point
+}
+
+TEST(TransferFunction, JsonRoundTripAndGarbage) {
+  auto tf = TransferFunction::FromJson(R"({"space": "hu", "points": [[-1000, 0, 0, 0, 0], [500, 1, 0.5, 0.25, 0.75]]})");
+  ASSERT_TRUE(tf.ok()) << tf.status();
+  EXPECT_EQ(tf->space(), TfSpace::kRescaled);
+  auto back = TransferFunction::FromJson(tf->ToJson());
+  ASSERT_TRUE(back.ok());
+  EXPECT_FLOAT_EQ(back->Evaluate(500).g, 0.5f);
+  for (const char* bad : {"", "[]", "{", R"({"points": 3})", R"({"points": [[1, 2, 3]]})",
+                          R"({"points": [[0, 2, 0, 0, 0]]})", R"({"space": "xyz", "points": [[0, 0, 0, 0, 0]]})",
+                          R"({"points": []})", R"({"points": [["a", 0, 0, 0, 0]]})"}) {
+    auto r = TransferFunction::FromJson(bad);
+    EXPECT_TRUE(absl::IsInvalidArgument(r.status())) << bad << " -> " << r.status();
+  }
+}
+
+TEST(TransferFunction, PresetsLoadAndUnknownNamesAreNotFound) {
+  for (const std::string& name : TransferFunction::PresetNames()) {
+    EXPECT_TRUE(TransferFunction::Preset(name).ok()) << name;
+  }
+  EXPECT_EQ(TransferFunction::PresetNames().size(), 5u);
+  EXPECT_TRUE(absl::IsNotFound(TransferFunction::Preset("ct-nothing").status()));
+  EXPECT_FALSE(TransferFunction::Load("/nonexistent/tf.json").ok());
+}
+
+TEST(TransferLut, MaxOpacityBoundsEveryLookupInTheInterval) {
+  auto tf = TransferFunction::Create(TfSpace::kRescaled,
+                                     {{-1000, {0, 0, 0, 0}}, {200, {1, 1, 1, 0}}, {210, {1, 1, 1, 0.6f}}, {400, {1, 1, 1, 0}}});
+  const TransferLut lut(*tf, 0, 3000, 1, -1000, 4096);
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<double> u(0, 3000);
+  for (int i = 0; i < 2000; ++i) {
+    double a = u(rng), b = u(rng);
+    if (a > b) std::swap(a, b);
+    const float m = lut.MaxOpacity(a, b);
+    float seen = 0;
+    for (int k = 0; k <= 64; ++k) seen = std::max(seen, lut.Lookup(a + (b - a) * k / 64).a);
+    EXPECT_GE(m + 1e-6f, seen) << a << ".." << b;
+  }
+  // Entirely below the ramp (stored 1150 = 150 HU): exactly transparent.
+  EXPECT_EQ(lut.MaxOpacity(0, 1150), 0.0f);
+  EXPECT_GT(lut.MaxOpacity(1150, 1250), 0.5f);
+}
+
+TEST(TransferLut, OpacityCorrectionFollowsTheSamplingDistance) {
+  auto tf = TransferFunction::Create(TfSpace::kStored, {{0, {1, 1, 1, 0.5f}}, {10, {1, 1, 1, 0.5f}}});
+  const TransferLut half(*tf, 0, 10, 1, 0, 16, 0.5);
+  EXPECT_NEAR(half.Lookup(5).a, 1 - std::sqrt(0.5), 1e-6);  // two half steps compose to one
+}
+
+// --- Bricks ----------------------------------------------------------------------------
+
+TEST(Bricks, RangesAndCellsMatchBruteForceOnOddSizes) {
+  const Dims d{45, 33, 70, 1};
+  Study s = Phantom(d);
+  std::mt19937 rng(9);
+  for (auto& v : s.Frame<int16_t>(0)) v = static_cast<int16_t>(static_cast<int>(rng() % 4000) - 2000);
+  StudyBrickSource src(s);
+  const BrickLayout& l = src.layout();
+  EXPECT_EQ(l.bricks, (std::array<int64_t, 3>{2, 2, 3}));
+  auto ranges = src.Ranges(0);
+  ASSERT_TRUE(ranges.ok());
+  for (int64_t i = 0; i < l.count(); ++i) {
+    const int64_t b[3] = {i % 2, (i / 2) % 2, i / 4};
+    float mn = 1e9f, mx = -1e9f;
+    for (int64_t z = b[2] * 32; z <= std::min<int64_t>(b[2] * 32 + 32, d.z - 1); ++z)
+      for (int64_t y = b[1] * 32; y <= std::min<int64_t>(b[1] * 32 + 32, d.y - 1); ++y)
+        for (int64_t x = b[0] * 32; x <= std::min<int64_t>(b[0] * 32 + 32, d.x - 1); ++x) {
+          mn = std::min<float>(mn, s.StoredValue(x, y, z, 0));
+          mx = std::max<float>(mx, s.StoredValue(x, y, z, 0));
+        }
+    EXPECT_EQ((*ranges)[i].min, mn) << i;
+    EXPECT_EQ((*ranges)[i].max, mx) << i;
+    auto brick = src.Load(0, i);
+    ASSERT_TRUE(brick.ok());
+    // Apron replicates the edge: sample (-2, -2, -2) of brick 0 is voxel (0, 0, 0).
+    if (i == 0) EXPECT_EQ((**brick)[0], s.StoredValue(0, 0, 0, 0));
+    const auto cells = CellRanges(**brick, l, i);
+    for (int c = 0; c < kCellsPerBrick3; ++c) {
+      EXPECT_GE(cells[c].min, mn);
+      EXPECT_LE(cells[c].max, mx);
+    }
+  }
+  EXPECT_TRUE(absl::IsOutOfRange(src.Load(0, l.count()).status()));
+  EXPECT_TRUE(absl::IsOutOfRange(src.Ranges(1).status()));
+}
+
+// --- CPU reference ---------------------------------------------------------------------
+
+TEST(CpuRayCaster, MipOfABallIsItsValueWithinItsSilhouette) {
+  const Study s = Ball({40, 40, 40, 1}, {19.5, 19.5, 19.5}, 10, 1000);
+  RenderRequest r = Request(64, RenderMode::kMip, Ramp(0, 1));
+  r.window = 1000;
+  r.level = 500;
+  auto img = RenderCpu(s, r);
+  ASSERT_TRUE(img.ok()) << img.status();
+  auto at = [&](int x, int y, int c) { return img->rgba[(y * 64 + x) * 4 + c]; };
+  EXPECT_FLOAT_EQ(at(32, 32, 0), 1.0f);  // through the centre
+  // The volume's bounding sphere (radius ~34.6 voxels) fills the height; the ball's
+  // silhouette has radius 10 / 34.6 * 32 px ~ 9 px.
+  EXPECT_FLOAT_EQ(at(32, 32 + 15, 0), 0.0f);
+  EXPECT_FLOAT_EQ(at(32 + 15, 32, 0), 0.0f);
+  EXPECT_FLOAT_EQ(at(1, 1, 3), 0.0f);  // rays that miss the volume stay empty
+}
+
+TEST(CpuRayCaster, SkippingChangesNoPixel) {
+  Study s = Ball({70, 50, 45, 1}, {30, 20, 22}, 12, 900, 10);
+  std::mt19937 rng(2);
+  for (auto& v : s.Frame<int16_t>(0)) v = static_cast<int16_t>(v + rng() % 50);
+  for (RenderMode mode : {RenderMode::kDvr, RenderMode::kMip, RenderMode::kMinIp, RenderMode::kAverage}) {
+    RenderRequest r = Request(48, mode, Ramp(400, 900));
+    r.camera.azimuth_deg = 33;
+    r.camera.elevation_deg = -21;
+    auto on = RenderCpu(s, r);
+    r.skip_bricks = false;
+    auto off = RenderCpu(s, r);
+    ASSERT_TRUE(on.ok() && off.ok());
+    EXPECT_EQ(on->rgba, off->rgba) << RenderModeName(mode);
+    if (mode == RenderMode::kDvr) {
+      EXPECT_GT(on->stats.bricks_skipped, 0);
+      EXPECT_LT(on->stats.samples, off->stats.samples);
+    }
+  }
+}
+
+TEST(CpuRayCaster, PatientLeftIsOnTheRightAndSuperiorOnTop) {
+  // A bright block at high x (patient left, LPS) and high z (superior).
+  Study s = Phantom({32, 32, 32, 1});
+  auto f = s.Frame<int16_t>(0);
+  for (int z = 24; z < 30; ++z)
+    for (int y = 10; y < 20; ++y)
+      for (int x = 24; x < 30; ++x) f[s.Index(x, y, z)] = 1000;
+  auto img = RenderCpu(s, Request(64, RenderMode::kMip, Ramp(0, 1)));
+  ASSERT_TRUE(img.ok());
+  double cx = 0, cy = 0, w = 0;
+  for (int y = 0; y < 64; ++y)
+    for (int x = 0; x < 64; ++x) {
+      const float v = img->rgba[(y * 64 + x) * 4];
+      cx += v * x;
+      cy += v * y;
+      w += v;
+    }
+  ASSERT_GT(w, 0);
+  EXPECT_GT(cx / w, 32);  // right half
+  EXPECT_LT(cy / w, 32);  // top half
+}
+
+TEST(CpuRayCaster, AnisotropicSpacingIsDrawnToScale) {
+  // 20 x 20 x 10 voxels of 1 x 1 x 2 mm: a 20 mm cube, so a square in the frontal view.
+  Study s = Phantom({20, 20, 10, 1});
+  for (auto& v : s.Frame<int16_t>(0)) v = 1000;
+  s.spacing = {1, 1, 2};
+  auto img = RenderCpu(s, Request(101, RenderMode::kMip, Ramp(0, 1)));
+  ASSERT_TRUE(img.ok());
+  int w = 0, h = 0;
+  for (int i = 0; i < 101; ++i) {
+    w += img->rgba[(50 * 101 + i) * 4 + 3] > 0;
+    h += img->rgba[(i * 101 + 50) * 4 + 3] > 0;
+  }
+  EXPECT_GT(w, 20);
+  EXPECT_NEAR(w, h, 1);
+}
+
+TEST(CpuRayCaster, ConstantVolumeAndZeroGradientsGiveNoNaN) {
+  Study s = Phantom({33, 17, 9, 1});
+  for (auto& v : s.Frame<int16_t>(0)) v = 500;
+  for (bool perspective : {false, true}) {
+    RenderRequest r = Request(40, RenderMode::kDvr, Ramp(0, 1000, 0.2f));
+    r.camera.perspective = perspective;
+    r.camera.azimuth_deg = 20;
+    r.want_depth = true;
+    auto img = RenderCpu(s, r);
+    ASSERT_TRUE(img.ok()) << img.status();
+    EXPECT_TRUE(AllFinite(*img));
+    // Zero gradients shade as facing the light: colour = ambient + diffuse = 1 per unit.
+    const float* centre = &img->rgba[(20 * 40 + 20) * 4];
+    EXPECT_GT(centre[3], 0.5f);
+    EXPECT_NEAR(centre[0], centre[3], 1e-5);  // white, premultiplied
+    EXPECT_TRUE(std::isfinite(img->depth[20 * 40 + 20]));
+  }
+}
+
+TEST(CpuRayCaster, TransparentTransferFunctionSamplesNothing) {
+  const Study s = Ball({64, 64, 64, 1}, {32, 32, 32}, 20, 800);
+  auto tf = *TransferFunction::Create(TfSpace::kStored, {{0, {1, 1, 1, 0}}, {1000, {1, 1, 1, 0}}});
+  auto img = RenderCpu(s, Request(32, RenderMode::kDvr, tf));
+  ASSERT_TRUE(img.ok());
+  EXPECT_EQ(img->stats.bricks_skipped, img->stats.bricks_total);
+  EXPECT_EQ(img->stats.samples, 0);
+  for (float v : img->rgba) ASSERT_EQ(v, 0.0f);
+}
+
+TEST(CpuRayCaster, OneSliceVolumeRenders) {
+  Study s = Phantom({16, 16, 1, 1});
+  auto f = s.Frame<int16_t>(0);
+  for (size_t i = 0; i < f.size(); ++i) f[i] = static_cast<int16_t>(i * 4);
+  for (RenderMode mode : {RenderMode::kDvr, RenderMode::kMip}) {
+    RenderRequest r = Request(32, mode, Ramp(0, 1024));
+    r.camera.elevation_deg = 60;
+    auto img = RenderCpu(s, r);
+    ASSERT_TRUE(img.ok()) << img.status();
+    EXPECT_TRUE(AllFinite(*img));
+    float total = 0;
+    for (size_t i = 3; i < img->rgba.size(); i += 4) total += img->rgba[i];
+    EXPECT_GT(total, 0) << RenderModeName(mode);
+  }
+}
+
+TEST(CpuRayCaster, OneVoxelCropBoxSamplesOneBrick) {
+  const Study s = Ball({96, 96, 96, 1}, {48, 48, 48}, 40, 1000);
+  RenderRequest r = Request(64, RenderMode::kMip, Ramp(0, 1));
+  r.crop = CropBox{{48, 48, 48}, {48, 48, 48}};
+  auto img = RenderCpu(s, r);
+  ASSERT_TRUE(img.ok()) << img.status();
+  EXPECT_EQ(img->stats.bricks_skipped, img->stats.bricks_total - 1);
+  // The camera frames the crop box: its bounding sphere (radius sqrt(3)/2 voxel) fills the
+  // height, so the voxel's square face spans 64 / sqrt(3) ~ 37 pixels a side, every one of
+  // them the voxel's value (1000, the top of the default window).
+  int lit = 0;
+  for (size_t i = 0; i < img->rgba.size(); i += 4) {
+    if (img->rgba[i + 3] == 0) continue;
+    ++lit;
+    ASSERT_FLOAT_EQ(img->rgba[i], 1.0f);
+  }
+  const double side = 64 / std::sqrt(3.0);
+  EXPECT_NEAR(lit, side * side, 0.15 * side * side);
+}
+
+TEST(CpuRayCaster, BadRequestsAreRefused) {
+  const Study s = Ball({16, 16, 16, 1}, {8, 8, 8}, 4, 100);
+  RenderRequest r = Request(0, RenderMode::kDvr, Ramp(0, 100));
+  EXPECT_TRUE(absl::IsInvalidArgument(RenderCpu(s, r).status()));
+  r = Request(16, RenderMode::kDvr, Ramp(0, 100));
+  r.crop = CropBox{{0, 0, 0}, {16, 3, 3}};
+  EXPECT_TRUE(absl::IsInvalidArgument(RenderCpu(s, r).status()));
+  r.crop.reset();
+  r.frame = 1;
+  EXPECT_TRUE(absl::IsOutOfRange(RenderCpu(s, r).status()));
+  r.frame = 0;
+  r.step = 0;
+  EXPECT_TRUE(absl::IsInvalidArgument(RenderCpu(s, r).status()));
+  r.step = 0.5;
+  r.camera.zoom = -1;
+  EXPECT_TRUE(absl::IsInvalidArgument(RenderCpu(s, r).status()));
+}
+
+// --- Image files -----------------------------------------------------------------------
+
+TEST(ImageIo, PngRoundTripsAndExrCarriesDepth) {
+  const Study s = Ball({24, 24, 24, 1}, {12, 12, 12}, 8, 900);
+  RenderRequest r = Request(20, RenderMode::kDvr, Ramp(100, 900));
+  r.want_depth = true;
+  auto img = RenderCpu(s, r);
+  ASSERT_TRUE(img.ok());
+  const std::string dir = testing::MakeTempDir("img");
+  ASSERT_TRUE(WriteImage(*img, dir + "/a.png").ok());
+  auto back = ReadPng(dir + "/a.png");
+  ASSERT_TRUE(back.ok()) << back.status();
+  EXPECT_EQ(back->rgba, img->ToRgba8());
+  ASSERT_TRUE(WriteImage(*img, dir + "/a.exr").ok());
+  const std::string exr = testing::ReadBytes(dir + "/a.exr");
+  ASSERT_GT(exr.size(), 100u);
+  EXPECT_EQ(static_cast<unsigned char>(exr[0]), 0x76);  // EXR magic 76 2f 31 01
+  EXPECT_NE(exr.find("Z"), std::string::npos);
+  ASSERT_TRUE(WriteImage(*img, dir + "/a.jpg").ok());
+  const std::string jpg = testing::ReadBytes(dir + "/a.jpg");
+  EXPECT_EQ(static_cast<unsigned char>(jpg[0]), 0xFF);
+  EXPECT_EQ(static_cast<unsigned char>(jpg[1]), 0xD8);
+  EXPECT_TRUE(absl::IsInvalidArgument(WriteImage(*img, dir + "/a.bmp")));
+}
+
+// --- GL backends against the CPU reference ---------------------------------------------
+
+class GlBackend : public ::testing::TestWithParam<const char*> {
+ protected:
+  void SetUp() override {
+    auto b = LoadGlBackend(GetParam());
+    if (!b.ok()) GTEST_SKIP() << GetParam() << " unavailable here: " << b.status().message();
+    backend_ = *std::move(b);
+  }
+  std::unique_ptr<RenderBackend> backend_;
+};
+
+ImageError Compare(const RenderImage& ref, const RenderImage& test) {
+  const auto a = ref.ToRgba8(), b = test.ToRgba8();
+  return *CompareImages({ref.width, ref.height, 4, a}, {test.width, test.height, 4, b});
+}
+
+TEST_P(GlBackend, PhantomMatchesTheCpuReference) {
+  Study s = Ball({70, 50, 45, 1}, {30, 20, 22}, 12, 900, 10);
+  for (RenderMode mode : {RenderMode::kDvr, RenderMode::kMip}) {
+    RenderRequest r = Request(96, mode, Ramp(400, 900));
+    r.camera.azimuth_deg = 33;
+    r.camera.elevation_deg = -21;
+    auto ref = RenderCpu(s, r);
+    StudyBrickSource bricks(s);
+    auto gl = backend_->Render(s, bricks, r);
+    ASSERT_TRUE(ref.ok() && gl.ok()) << gl.status();
+    const ImageError e = Compare(*ref, *gl);
+    EXPECT_GE(e.psnr_db, 40) << RenderModeName(mode);
+    EXPECT_LE(e.e_t, 1.0) << RenderModeName(mode);
+  }
+}
+
+TEST_P(GlBackend, TransparentTransferFunctionUploadsNothing) {
+  const Study s = Ball({64, 64, 64, 1}, {32, 32, 32}, 20, 800);
+  auto tf = *TransferFunction::Create(TfSpace::kStored, {{0, {1, 1, 1, 0}}, {1000, {1, 1, 1, 0}}});
+  StudyBrickSource bricks(s);
+  auto img = backend_->Render(s, bricks, Request(32, RenderMode::kDvr, tf));
+  ASSERT_TRUE(img.ok()) << img.status();
+  EXPECT_EQ(img->stats.bricks_skipped, img->stats.bricks_total);
+  EXPECT_EQ(bricks.loads(), 0);
+  for (float v : img->rgba) ASSERT_EQ(v, 0.0f);
+}
+
+TEST_P(GlBackend, ChestCtAgreesWithTheCpuReference) {
+  VOXCAST_REQUIRE_SHARED_DATA(data);
+  auto study = LoadStudy(data + "/ct_chest_lidc0314/dicom");
+  ASSERT_TRUE(study.ok()) << study.status();
+  for (RenderMode mode : {RenderMode::kDvr, RenderMode::kMip}) {
+    RenderRequest r = Request(512, mode, *TransferFunction::Preset("ct-bone"));
+    // An oblique view: exactly grid-aligned rays are where float (GL) and double (CPU)
+    // positions can land on different sides of a voxel, which is not what this checks.
+    r.camera.azimuth_deg = 30;
+    r.camera.elevation_deg = 15;
+    auto ref = RenderCpu(*study, r);
+    StudyBrickSource bricks(*study);
+    auto gl = backend_->Render(*study, bricks, r);
+    ASSERT_TRUE(ref.ok() && gl.ok()) << gl.status();
+    const ImageError e = Compare(*ref, *gl);
+    EXPECT_GE(e.psnr_db, 40) << RenderModeName(mode);
+    EXPECT_LE(e.e_t, 1.0) << RenderModeName(mode);
+    EXPECT_EQ(gl->stats.bricks_skipped, ref->stats.bricks_skipped);
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(Plugins, GlBackend, ::testing::Values("egl", "osmesa"));
+
+}  // namespace
+}  // namespace voxcast
