@@ -216,22 +216,15 @@ struct Caster {
 
 absl::StatusOr<RenderImage> CpuRayCaster::Render(const Study& study, BrickSource& source, const RenderRequest& req) {
   const auto start = std::chrono::steady_clock::now();
-  if (req.frame < 0 || req.frame >= study.dims().t) {
-    return absl::OutOfRangeError(absl::StrCat("frame ", req.frame, " outside 0..", study.dims().t - 1));
-  }
-  if (!(req.early_termination > 0) || req.early_termination > 1) {
-    return absl::InvalidArgumentError(absl::StrCat("early termination ", req.early_termination, " outside (0, 1]"));
-  }
-  VOXCAST_ASSIGN_OR_RETURN(const ViewSetup view, MakeView(study, req));
+  VOXCAST_ASSIGN_OR_RETURN(RenderPlan plan, PlanRender(study, source, req));
+  const ViewSetup& view = plan.view;
+  const TransferLut& lut = plan.lut;
+  const std::vector<uint8_t>& needed = plan.needed;
   const BrickLayout& layout = source.layout();
-  if (!(layout.dims == study.dims())) return absl::InvalidArgumentError("brick source does not match the study");
-  VOXCAST_ASSIGN_OR_RETURN(std::vector<BrickRange> ranges, source.Ranges(req.frame));
-  const TransferLut lut = BakeForRendering(req, study);
-  const std::vector<uint8_t> needed = NeededBricks(req, study, layout, ranges, lut);
 
   BrickStore store;
   store.layout = &layout;
-  store.ranges = std::move(ranges);
+  store.ranges = std::move(plan.ranges);
   for (int a = 0; a < 3; ++a) store.nb[a] = layout.bricks[a];
   store.data.assign(layout.count(), nullptr);
   if (cached_source_ != source.id() || cached_frame_ != req.frame ||

@@ -70,6 +70,24 @@ std::vector<uint8_t> NeededBricks(const RenderRequest& r, const Study& study, co
   return needed;
 }
 
+absl::StatusOr<RenderPlan> PlanRender(const Study& study, BrickSource& source, const RenderRequest& req) {
+  if (req.frame < 0 || req.frame >= study.dims().t) {
+    return absl::OutOfRangeError(absl::StrCat("frame ", req.frame, " outside 0..", study.dims().t - 1));
+  }
+  if (!(req.early_termination > 0) || req.early_termination > 1) {
+    return absl::InvalidArgumentError(absl::StrCat("early termination ", req.early_termination, " outside (0, 1]"));
+  }
+  auto view = MakeView(study, req);
+  if (!view.ok()) return view.status();
+  const BrickLayout& layout = source.layout();
+  if (!(layout.dims == study.dims())) return absl::InvalidArgumentError("brick source does not match the study");
+  auto ranges = source.Ranges(req.frame);
+  if (!ranges.ok()) return ranges.status();
+  TransferLut lut = BakeForRendering(req, study);
+  std::vector<uint8_t> needed = NeededBricks(req, study, layout, *ranges, lut);
+  return RenderPlan{*std::move(view), *std::move(ranges), std::move(lut), std::move(needed)};
+}
+
 void StoredWindow(const RenderRequest& r, const Study& study, double& lo, double& hi) {
   const auto [smin, smax] = study.StoredRange();
   lo = smin;

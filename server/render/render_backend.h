@@ -12,6 +12,7 @@
 #include "common/volume/study.h"
 #include "server/render/bricks.h"
 #include "server/render/render_types.h"
+#include "server/render/view.h"
 
 namespace voxcast {
 
@@ -39,6 +40,16 @@ TransferLut BakeForRendering(const RenderRequest& request, const Study& study);
 // transparent under the transfer function. One flag per brick.
 std::vector<uint8_t> NeededBricks(const RenderRequest& request, const Study& study, const BrickLayout& layout,
                                   const std::vector<BrickRange>& ranges, const TransferLut& lut);
+
+// What every backend works out before casting a ray: validated request, view, brick
+// ranges of the frame, the classification table and the bricks the scene needs.
+struct RenderPlan {
+  ViewSetup view;
+  std::vector<BrickRange> ranges;
+  TransferLut lut;
+  std::vector<uint8_t> needed;
+};
+absl::StatusOr<RenderPlan> PlanRender(const Study& study, BrickSource& bricks, const RenderRequest& request);
 
 // Window and level in stored units: from the request (rescaled units) or the data range.
 void StoredWindow(const RenderRequest& request, const Study& study, double& lo, double& hi);

@@ -72,20 +72,7 @@ const float B = 32.0;
 const float C = 8.0;
 const int CPB = 4;  // cells per brick edge
 
-uniform int u_exact;  // 1: trilinear in float from texelFetch (as the CPU does), 0: the texture unit's
-float S(vec3 p) {
-  if (u_exact == 0) return texture(u_volume, (p + 0.5) / u_dims).r * u_value_scale + u_value_offset;
-  vec3 q = clamp(p, vec3(0.0), u_dims - 1.0);
-  ivec3 i0 = ivec3(floor(q));
-  ivec3 i1 = min(i0 + 1, ivec3(u_dims) - 1);
-  vec3 f = q - vec3(i0);
-  float c000 = texelFetch(u_volume, i0, 0).r, c100 = texelFetch(u_volume, ivec3(i1.x, i0.y, i0.z), 0).r;
-  float c010 = texelFetch(u_volume, ivec3(i0.x, i1.y, i0.z), 0).r, c110 = texelFetch(u_volume, ivec3(i1.x, i1.y, i0.z), 0).r;
-  float c001 = texelFetch(u_volume, ivec3(i0.x, i0.y, i1.z), 0).r, c101 = texelFetch(u_volume, ivec3(i1.x, i0.y, i1.z), 0).r;
-  float c011 = texelFetch(u_volume, ivec3(i0.x, i1.y, i1.z), 0).r, c111 = texelFetch(u_volume, i1, 0).r;
-  float c00 = mix(c000, c100, f.x), c10 = mix(c010, c110, f.x), c01 = mix(c001, c101, f.x), c11 = mix(c011, c111, f.x);
-  return mix(mix(c00, c10, f.y), mix(c01, c11, f.y), f.z) * u_value_scale + u_value_offset;
-}
+float S(vec3 p) { return texture(u_volume, (p + 0.5) / u_dims).r * u_value_scale + u_value_offset; }
 
 vec4 Lut(float v) {
   float x = clamp((v - u_lut_lo) * u_lut_scale, 0.0, u_lut_last);
@@ -262,8 +249,6 @@ class GlRayCaster final : public RenderBackend {
     }
     glGenVertexArrays(1, &vao_);
     glGenTextures(1, &lut_tex_);
-    const std::string renderer = context_->renderer();
-    if (const char* f = std::getenv("VOXCAST_GL_FILTER")) exact_ = std::string(f) != "hardware";
     return glGetError() == GL_NO_ERROR;
   }
 
@@ -272,19 +257,11 @@ class GlRayCaster final : public RenderBackend {
   absl::StatusOr<RenderImage> Render(const Study& study, BrickSource& source, const RenderRequest& req) override {
     const auto start = std::chrono::steady_clock::now();
     if (!context_->MakeCurrent()) return absl::UnavailableError(absl::StrCat(name(), ": cannot make context current"));
-    if (req.frame < 0 || req.frame >= study.dims().t) {
-      return absl::OutOfRangeError(absl::StrCat("frame ", req.frame, " outside 0..", study.dims().t - 1));
-    }
-    if (!(req.early_termination > 0) || req.early_termination > 1) {
-      return absl::InvalidArgumentError(absl::StrCat("early termination ", req.early_termination, " outside (0, 1]"));
-    }
-    VOXCAST_ASSIGN_OR_RETURN(const ViewSetup view, MakeView(study, req));
+    VOXCAST_ASSIGN_OR_RETURN(const RenderPlan plan, PlanRender(study, source, req));
+    const ViewSetup& view = plan.view;
+    const TransferLut& lut = plan.lut;
     const BrickLayout& layout = source.layout();
-    if (!(layout.dims == study.dims())) return absl::InvalidArgumentError("brick source does not match the study");
-    VOXCAST_ASSIGN_OR_RETURN(std::vector<BrickRange> ranges, source.Ranges(req.frame));
-    const TransferLut lut = BakeForRendering(req, study);
-    const std::vector<uint8_t> needed = NeededBricks(req, study, layout, ranges, lut);
-    VOXCAST_RETURN_IF_ERROR(PrepareVolume(study, source, req.frame, layout, ranges, needed,
+    VOXCAST_RETURN_IF_ERROR(PrepareVolume(study, source, req.frame, layout, plan.ranges, plan.needed,
                                           req.mode == RenderMode::kDvr ? &lut : nullptr));
     VOXCAST_RETURN_IF_ERROR(PrepareTarget(req.width, req.height));
 
@@ -305,7 +282,6 @@ class GlRayCaster final : public RenderBackend {
     glUniform1i(loc("u_brick_min"), 2);
     glUniform1i(loc("u_brick_max"), 3);
     glUniform1i(loc("u_lut"), 4);
-    glUniform1i(loc("u_exact"), exact_ ? 1 : 0);
     glUniform1i(loc("u_cell_needed"), 5);
     glUniform1i(loc("u_cell_min"), 6);
     glUniform1i(loc("u_cell_max"), 7);
@@ -618,9 +594,6 @@ class GlRayCaster final : public RenderBackend {
   int64_t volume_frame_ = -1;
   Dims volume_dims_;
   bool integer_ = true;
-  // Trilinear by the texture unit (default) or in float from texelFetch, as the CPU does
-  // (VOXCAST_GL_FILTER=exact; measured no more accurate on llvmpipe, and 3x slower).
-  bool exact_ = false;
   float value_scale_ = 1, value_offset_ = 0;
   double stored_lo_ = 0;
   std::vector<uint8_t> uploaded_;

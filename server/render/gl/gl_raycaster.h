@@ -11,6 +11,7 @@
 #ifndef VOXCAST_SERVER_RENDER_GL_GL_RAYCASTER_H_
 #define VOXCAST_SERVER_RENDER_GL_GL_RAYCASTER_H_
 
+#include <algorithm>
 #include <memory>
 #include <string>
 
@@ -29,6 +30,22 @@ class GlContext {
 
 // Creates the backend over `context` (compiles shaders); null with `error` set on failure.
 RenderBackend* CreateGlRayCaster(std::unique_ptr<GlContext> context, std::string* error);
+
+// The body of each plugin's voxcast_create_gl_backend: initialises a `Context` (which has
+// `bool Init(std::string*)`) and the ray caster over it, or copies the reason into `error`.
+template <typename Context>
+RenderBackend* CreatePluginBackend(char* error, int error_size) {
+  std::string why;
+  auto context = std::make_unique<Context>();
+  RenderBackend* backend = nullptr;
+  if (context->Init(&why)) backend = CreateGlRayCaster(std::move(context), &why);
+  if (!backend && error && error_size > 0) {
+    const size_t n = std::min(why.size(), static_cast<size_t>(error_size) - 1);
+    why.copy(error, n);
+    error[n] = '\0';
+  }
+  return backend;
+}
 
 }  // namespace voxcast
 

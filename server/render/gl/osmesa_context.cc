@@ -56,13 +56,5 @@ class OsMesaContext final : public GlContext {
 
 extern "C" __attribute__((visibility("default"))) voxcast::RenderBackend* voxcast_create_gl_backend(char* error,
                                                                                                    int error_size) {
-  std::string why;
-  auto context = std::make_unique<voxcast::OsMesaContext>();
-  voxcast::RenderBackend* backend = nullptr;
-  if (context->Init(&why)) backend = voxcast::CreateGlRayCaster(std::move(context), &why);
-  if (!backend && error && error_size > 0) {
-    std::strncpy(error, why.c_str(), static_cast<size_t>(error_size) - 1);
-    error[error_size - 1] = '\0';
-  }
-  return backend;
+  return voxcast::CreatePluginBackend<voxcast::OsMesaContext>(error, error_size);
 }
