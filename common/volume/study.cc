@@ -104,16 +104,14 @@ std::pair<double, double> Study::StoredRange(int64_t t) const {
 }
 
 std::pair<double, double> Study::StoredRange() const {
-  if (range_valid_) return range_;
   double lo = std::numeric_limits<double>::infinity(), hi = -lo;
   for (int64_t t = 0; t < dims_.t; ++t) {
     auto [a, b] = StoredRange(t);
     lo = std::min(lo, a);
     hi = std::max(hi, b);
   }
-  range_ = lo > hi ? std::pair<double, double>{0.0, 0.0} : std::pair<double, double>{lo, hi};
-  range_valid_ = true;
-  return range_;
+  if (lo > hi) return {0.0, 0.0};
+  return {lo, hi};
 }
 
 absl::Status SetGridAxes(Study& study, const std::array<std::array<double, 3>, 3>& axes,

@@ -57,16 +57,10 @@ class Study {
   size_t FrameBytes() const { return static_cast<size_t>(dims_.VoxelsPerFrame()) * VoxelSize(type_); }
   size_t TotalBytes() const { return FrameBytes() * static_cast<size_t>(dims_.t); }
 
-  // Mutable access forgets the cached StoredRange (write through the span before asking
-  // for the range again).
-  std::span<std::byte> FrameBytesMutable(int64_t t) {
-    range_valid_ = false;
-    return frames_[t];
-  }
+  std::span<std::byte> FrameBytesMutable(int64_t t) { return frames_[t]; }
   std::span<const std::byte> FrameBytesView(int64_t t) const { return frames_[t]; }
   template <typename T>
   std::span<T> Frame(int64_t t) {
-    range_valid_ = false;
     return {reinterpret_cast<T*>(frames_[t].data()), frames_[t].size() / sizeof(T)};
   }
   template <typename T>
@@ -80,7 +74,6 @@ class Study {
   int64_t Index(int64_t x, int64_t y, int64_t z) const { return (z * dims_.y + y) * dims_.x + x; }
 
   // Minimum and maximum stored value over all frames (NaN-free for f32: NaNs are skipped).
-  // Cached after the first call until a frame is accessed mutably.
   std::pair<double, double> StoredRange() const;
   std::pair<double, double> StoredRange(int64_t t) const;
 
@@ -111,8 +104,6 @@ class Study {
   std::vector<double> frame_times_s;
 
  private:
-  mutable bool range_valid_ = false;
-  mutable std::pair<double, double> range_ = {0, 0};
   Dims dims_;
   VoxelType type_ = VoxelType::kU8;
   std::vector<std::vector<std::byte>> frames_;

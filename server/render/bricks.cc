@@ -110,6 +110,12 @@ BrickLayout::BrickLayout(Dims d) : dims(d) {
 StudyBrickSource::StudyBrickSource(const Study& study)
     : study_(study), layout_(study.dims()), ranges_(study.dims().t) {}
 
+std::pair<double, double> StudyBrickSource::StudyRange() {
+  std::lock_guard<std::mutex> lock(mu_);
+  if (!study_range_) study_range_ = study_.StoredRange();
+  return *study_range_;
+}
+
 absl::StatusOr<std::vector<BrickRange>> StudyBrickSource::Ranges(int64_t t) {
   if (t < 0 || t >= study_.dims().t) {
     return absl::OutOfRangeError(absl::StrCat("frame ", t, " outside 0..", study_.dims().t - 1));

@@ -10,6 +10,8 @@
 #include <cstdint>
 #include <memory>
 #include <mutex>
+#include <optional>
+#include <utility>
 #include <vector>
 
 #include "absl/status/statusor.h"
@@ -54,6 +56,9 @@ class BrickSource {
   // address that a later source may reuse).
   uint64_t id() const { return id_; }
   virtual const BrickLayout& layout() const = 0;
+  // Stored range over every frame of the study (what transfer functions in normalized
+  // space and default windows refer to, so 4-D playback does not flicker). Kept.
+  virtual std::pair<double, double> StudyRange() = 0;
   // Ranges of every brick of frame `t` (cheap; computed once per frame and kept).
   virtual absl::StatusOr<std::vector<BrickRange>> Ranges(int64_t t) = 0;
   // kBrickStride^3 stored values (x fastest), apron included. Thread-safe.
@@ -65,16 +70,19 @@ class BrickSource {
   uint64_t id_;
 };
 
-// Bricks cut from a Study in memory.
+// Bricks cut from a Study in memory. The study must not change while the source exists
+// (ranges are computed once).
 class StudyBrickSource final : public BrickSource {
  public:
   explicit StudyBrickSource(const Study& study);
   const BrickLayout& layout() const override { return layout_; }
+  std::pair<double, double> StudyRange() override;
   absl::StatusOr<std::vector<BrickRange>> Ranges(int64_t t) override;
   absl::StatusOr<std::shared_ptr<const std::vector<float>>> Load(int64_t t, int64_t brick) override;
   int64_t loads() const override;
 
  private:
+  std::optional<std::pair<double, double>> study_range_;
   const Study& study_;
   BrickLayout layout_;
   mutable std::mutex mu_;

@@ -279,9 +279,7 @@ absl::StatusOr<RenderImage> CpuRayCaster::Render(const Study& study, BrickSource
   out.height = req.height;
   out.rgba.assign(static_cast<size_t>(req.width) * req.height * 4, 0.0f);
   if (req.want_depth) out.depth.assign(static_cast<size_t>(req.width) * req.height, std::numeric_limits<float>::infinity());
-  double wlo, whi;
-  StoredWindow(req, study, wlo, whi);
-  Caster caster{view, req, store, lut, wlo, whi, req.width, req.height, out};
+  Caster caster{view, req, store, lut, plan.window_lo, plan.window_hi, req.width, req.height, out};
   {
     std::atomic<int> next_row{0};
     std::vector<std::thread> pool;

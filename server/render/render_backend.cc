@@ -35,9 +35,10 @@ std::vector<uint8_t> RenderImage::ToRgba8() const {
   return out;
 }
 
-TransferLut BakeForRendering(const RenderRequest& request, const Study& study) {
+TransferLut BakeForRendering(const RenderRequest& request, const Study& study, std::pair<double, double> range) {
   // Opacity is given per smallest-spacing step; samples lie `step` of those apart.
-  return TransferLut(request.tf, study, 4096, request.step);
+  return TransferLut(request.tf, range.first, range.second, study.rescale_slope, study.rescale_intercept, 4096,
+                     request.step);
 }
 
 std::vector<uint8_t> NeededBricks(const RenderRequest& r, const Study& study, const BrickLayout& layout,
@@ -83,13 +84,17 @@ absl::StatusOr<RenderPlan> PlanRender(const Study& study, BrickSource& source, c
   if (!(layout.dims == study.dims())) return absl::InvalidArgumentError("brick source does not match the study");
   auto ranges = source.Ranges(req.frame);
   if (!ranges.ok()) return ranges.status();
-  TransferLut lut = BakeForRendering(req, study);
+  const std::pair<double, double> range = source.StudyRange();
+  TransferLut lut = BakeForRendering(req, study, range);
   std::vector<uint8_t> needed = NeededBricks(req, study, layout, *ranges, lut);
-  return RenderPlan{*std::move(view), *std::move(ranges), std::move(lut), std::move(needed)};
+  double wlo, whi;
+  StoredWindow(req, study, range, wlo, whi);
+  return RenderPlan{*std::move(view), range, wlo, whi, *std::move(ranges), std::move(lut), std::move(needed)};
 }
 
-void StoredWindow(const RenderRequest& r, const Study& study, double& lo, double& hi) {
-  const auto [smin, smax] = study.StoredRange();
+void StoredWindow(const RenderRequest& r, const Study& study, std::pair<double, double> range, double& lo,
+                  double& hi) {
+  const auto [smin, smax] = range;
   lo = smin;
   hi = smax;
   if (r.window && r.level && study.rescale_slope != 0) {

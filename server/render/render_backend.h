@@ -34,7 +34,8 @@ class RenderBackend {
 // The transfer function table a DVR backend samples: the request's function baked over the
 // study's stored range, its opacities corrected for the sampling distance
 // (alpha' = 1 - (1 - alpha)^(step / reference)), so every backend classifies identically.
-TransferLut BakeForRendering(const RenderRequest& request, const Study& study);
+// `range`: the study's stored range (BrickSource::StudyRange).
+TransferLut BakeForRendering(const RenderRequest& request, const Study& study, std::pair<double, double> range);
 
 // Which bricks a request needs: inside the crop box and, for DVR with skipping on, not
 // transparent under the transfer function. One flag per brick.
@@ -45,6 +46,8 @@ std::vector<uint8_t> NeededBricks(const RenderRequest& request, const Study& stu
 // ranges of the frame, the classification table and the bricks the scene needs.
 struct RenderPlan {
   ViewSetup view;
+  std::pair<double, double> range;  // the study's stored range
+  double window_lo, window_hi;      // MIP/MinIP/average window, stored units
   std::vector<BrickRange> ranges;
   TransferLut lut;
   std::vector<uint8_t> needed;
@@ -52,7 +55,8 @@ struct RenderPlan {
 absl::StatusOr<RenderPlan> PlanRender(const Study& study, BrickSource& bricks, const RenderRequest& request);
 
 // Window and level in stored units: from the request (rescaled units) or the data range.
-void StoredWindow(const RenderRequest& request, const Study& study, double& lo, double& hi);
+void StoredWindow(const RenderRequest& request, const Study& study, std::pair<double, double> range, double& lo,
+                  double& hi);
 
 }  // namespace voxcast
 

@@ -319,10 +319,8 @@ class GlRayCaster final : public RenderBackend {
     glUniform1i(loc("u_shading"), req.shading ? 1 : 0);
     glUniform1i(loc("u_skip"), req.skip_bricks ? 1 : 0);
     glUniform1f(loc("u_ert"), static_cast<float>(req.early_termination));
-    double wlo, whi;
-    StoredWindow(req, study, wlo, whi);
-    glUniform1f(loc("u_wlo"), static_cast<float>(wlo));
-    glUniform1f(loc("u_whi"), static_cast<float>(whi));
+    glUniform1f(loc("u_wlo"), static_cast<float>(plan.window_lo));
+    glUniform1f(loc("u_whi"), static_cast<float>(plan.window_hi));
     glUniform2f(loc("u_size"), static_cast<float>(req.width), static_cast<float>(req.height));
     glUniform1f(loc("u_ambient"), kAmbient);
     glUniform1f(loc("u_diffuse"), kDiffuse);
@@ -431,7 +429,7 @@ class GlRayCaster final : public RenderBackend {
         return absl::ResourceExhaustedError(absl::StrCat(name(), ": volume ", d.x, "x", d.y, "x", d.z,
                                                          " exceeds GL_MAX_3D_TEXTURE_SIZE ", max3d));
       }
-      const auto [lo, hi] = study.StoredRange();
+      const auto [lo, hi] = source.StudyRange();
       integer_ = study.type() != VoxelType::kF32 && hi - lo <= 65535;
       value_offset_ = integer_ ? static_cast<float>(lo) : 0.0f;
       value_scale_ = integer_ ? 65535.0f : 1.0f;
