@@ -112,11 +112,14 @@ int Render(const CliArgs& args) {
   std::string why;
   auto backend = MakeRenderBackend(args.Get("backend"), &why);
   if (!backend.ok()) return Fail(backend.status());
-  if (!why.empty()) std::cerr << "voxcast-server: render backend " << (*backend)->name() << " (" << why << ")\n";
   StudyBrickSource bricks(*study);
   auto image = (*backend)->Render(*study, bricks, *request);
   if (!image.ok()) return Fail(image.status());
   if (auto s = WriteImage(*image, args.Get("out")); !s.ok()) return Fail(s);
+  // Which backend drew the image, and why any before it in the EGL -> OSMesa -> CPU order
+  // were passed over (after success, so an error stays one line).
+  std::cerr << "voxcast-server: render backend " << (*backend)->name()
+            << (why.empty() ? std::string() : " (" + why + ")") << "\n";
   const RenderStats& st = image->stats;
   std::cout << nlohmann::json{{"backend", st.backend},
                               {"mode", std::string(RenderModeName(request->mode))},

@@ -24,8 +24,9 @@ struct BrickStore {
   int64_t nb[3];
 
   int64_t BrickOf(const double p[3], int64_t b[3]) const {
+    // Samples lie in [-0.5, n - 0.5]: truncation equals floor after the clamp.
     for (int a = 0; a < 3; ++a) {
-      b[a] = std::clamp<int64_t>(static_cast<int64_t>(std::floor(p[a] / kBrickSize)), 0, nb[a] - 1);
+      b[a] = std::clamp<int64_t>(static_cast<int64_t>(p[a] * (1.0 / kBrickSize)), 0, nb[a] - 1);
     }
     return (b[2] * nb[1] + b[1]) * nb[0] + b[0];
   }
@@ -51,12 +52,13 @@ struct BrickStore {
 };
 
 // Parameter (mm along the ray) where the ray leaves the axis-aligned cube of edge `size`
-// whose lower corner is `c` * size.
-double CubeExit(const double o[3], const double d[3], const int64_t c[3], int size) {
+// whose lower corner is `c` * size. `inv_d` = 1 / d (infinite for d = 0: that axis never
+// bounds the exit).
+double CubeExit(const double o[3], const double d[3], const double inv_d[3], const int64_t c[3], int size) {
   double t = std::numeric_limits<double>::infinity();
   for (int a = 0; a < 3; ++a) {
-    if (d[a] > 1e-300) t = std::min(t, ((c[a] + 1) * size - o[a]) / d[a]);
-    else if (d[a] < -1e-300) t = std::min(t, (c[a] * size - o[a]) / d[a]);
+    if (d[a] > 1e-300) t = std::min(t, ((c[a] + 1) * size - o[a]) * inv_d[a]);
+    else if (d[a] < -1e-300) t = std::min(t, (c[a] * size - o[a]) * inv_d[a]);
   }
   return t;
 }
@@ -86,6 +88,7 @@ struct Caster {
     if (!IntersectBox(o3, d3, view.box_lo, view.box_hi, t0, t1) || t1 < 0) return 0;
     t0 = std::max(t0, 0.0);
     const double o[3] = {o3[0], o3[1], o3[2]}, d[3] = {d3[0], d3[1], d3[2]};
+    const double inv_d[3] = {1 / d[0], 1 / d[1], 1 / d[2]};
     const double step = view.step_mm;
     const int64_t count = static_cast<int64_t>(std::floor((t1 - t0) / step)) + 1;
     const bool dvr = req.mode == RenderMode::kDvr;
@@ -110,7 +113,7 @@ struct Caster {
       int64_t b[3];
       const int64_t bi = store.BrickOf(p, b);
       const float* brick = store.data[bi];
-      const int64_t k_brick = next_k(k, CubeExit(o, d, b, kBrickSize));
+      const int64_t k_brick = next_k(k, CubeExit(o, d, inv_d, b, kBrickSize));
       bool skip = brick == nullptr;
       if (!skip && req.skip_bricks) {
         // A brick cannot change a MIP whose maximum it does not exceed (MinIP likewise).
@@ -129,12 +132,12 @@ struct Caster {
         int64_t c[3], ci = 0;
         for (int a = 0; a < 3; ++a) {
           const double q = o[a] + tc * d[a];
-          c[a] = std::clamp<int64_t>(static_cast<int64_t>(std::floor(q / kCellSize)), b[a] * kCellsPerBrick,
+          c[a] = std::clamp<int64_t>(static_cast<int64_t>(q * (1.0 / kCellSize)), b[a] * kCellsPerBrick,
                                      b[a] * kCellsPerBrick + kCellsPerBrick - 1);
         }
         ci = ((c[2] - b[2] * kCellsPerBrick) * kCellsPerBrick + (c[1] - b[1] * kCellsPerBrick)) * kCellsPerBrick +
              (c[0] - b[0] * kCellsPerBrick);
-        const int64_t k_cell = std::min(k_brick, next_k(k, CubeExit(o, d, c, kCellSize)));
+        const int64_t k_cell = std::min(k_brick, next_k(k, CubeExit(o, d, inv_d, c, kCellSize)));
         bool skip_cell = false;
         if (req.skip_bricks) {
           if (cell_needed) skip_cell = cell_needed[ci] == 0;
