@@ -364,10 +364,15 @@ ImageError Compare(const RenderImage& ref, const RenderImage& test) {
 
 TEST_P(GlBackend, PhantomMatchesTheCpuReference) {
   Study s = Ball({70, 50, 45, 1}, {30, 20, 22}, 12, 900, 10);
-  for (RenderMode mode : {RenderMode::kDvr, RenderMode::kMip}) {
+  s.spacing = {0.8, 0.8, 1.5};  // anisotropic, as CT is
+  for (bool perspective : {false, true})
+  for (RenderMode mode : {RenderMode::kDvr, RenderMode::kMip, RenderMode::kMinIp, RenderMode::kAverage}) {
+    SCOPED_TRACE(perspective ? "perspective" : "orthographic");
     RenderRequest r = Request(96, mode, Ramp(400, 900));
     r.camera.azimuth_deg = 33;
     r.camera.elevation_deg = -21;
+    r.camera.perspective = perspective;
+    r.camera.zoom = perspective ? 1.3 : 1.0;
     auto ref = RenderCpu(s, r);
     StudyBrickSource bricks(s);
     auto gl = backend_->Render(s, bricks, r);
@@ -375,6 +380,25 @@ TEST_P(GlBackend, PhantomMatchesTheCpuReference) {
     const ImageError e = Compare(*ref, *gl);
     EXPECT_GE(e.psnr_db, 40) << RenderModeName(mode);
     EXPECT_LE(e.e_t, 1.0) << RenderModeName(mode);
+  }
+}
+
+TEST_P(GlBackend, CropBoxMatchesTheCpuReference) {
+  Study s = Ball({80, 70, 66, 1}, {40, 35, 33}, 25, 900, 10);
+  for (RenderMode mode : {RenderMode::kDvr, RenderMode::kMip}) {
+    RenderRequest r = Request(64, mode, Ramp(400, 900));
+    r.camera.azimuth_deg = 50;
+    r.camera.elevation_deg = 25;
+    r.crop = CropBox{{10, 5, 30}, {45, 60, 40}};
+    auto ref = RenderCpu(s, r);
+    StudyBrickSource bricks(s);
+    auto gl = backend_->Render(s, bricks, r);
+    ASSERT_TRUE(ref.ok() && gl.ok()) << gl.status();
+    const ImageError e = Compare(*ref, *gl);
+    EXPECT_GE(e.psnr_db, 40) << RenderModeName(mode);
+    EXPECT_LE(e.e_t, 1.0) << RenderModeName(mode);
+    EXPECT_EQ(gl->stats.bricks_skipped, ref->stats.bricks_skipped);
+    EXPECT_GT(ref->stats.bricks_skipped, 0);
   }
 }
 
