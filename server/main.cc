@@ -128,7 +128,7 @@ int Render(const CliArgs& args) {
                               {"ms", st.ms},
                               {"bricks_total", st.bricks_total},
                               {"bricks_skipped", st.bricks_skipped},
-                              {"samples", st.samples},
+                              {"samples", st.samples >= 0 ? nlohmann::json(st.samples) : nlohmann::json(nullptr)},
                               {"out", args.Get("out")}}
                    .dump()
             << std::endl;

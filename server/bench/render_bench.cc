@@ -72,7 +72,7 @@ absl::Status BenchOne(RenderBackend& backend, const Study& study, const std::str
                       {"first_frame_ms", warm.stats.ms},
                       {"bricks_total", last.stats.bricks_total},
                       {"bricks_skipped", last.stats.bricks_skipped},
-                      {"samples", last.stats.samples},
+                      {"samples", last.stats.samples >= 0 ? nlohmann::json(last.stats.samples) : nlohmann::json(nullptr)},
                       {"psnr_vs_reference_db", std::isfinite(err.psnr_db) ? nlohmann::json(err.psnr_db) : nlohmann::json("inf")},
                       {"e_a", err.e_a},
                       {"e_t", err.e_t},

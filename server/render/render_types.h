@@ -61,7 +61,7 @@ struct RenderRequest {
 struct RenderStats {
   int64_t bricks_total = 0;
   int64_t bricks_skipped = 0;  // neither decoded nor sampled
-  int64_t samples = 0;         // volume samples taken
+  int64_t samples = -1;        // volume samples taken; -1 where the backend does not count (GL)
   double ms = 0;
   std::string backend;
 };
