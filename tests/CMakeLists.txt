@@ -55,3 +55,7 @@ add_executable(voxcast_render_test unit/render_test.cc)
 target_link_libraries(voxcast_render_test PRIVATE voxcast_render voxcast_metrics voxcast_testing GTest::gtest_main)
 add_dependencies(voxcast_render_test voxcast_gl_egl voxcast_gl_osmesa)
 gtest_discover_tests(voxcast_render_test DISCOVERY_TIMEOUT 60)
+
+add_executable(voxcast_esw_test unit/esw_test.cc)
+target_link_libraries(voxcast_esw_test PRIVATE voxcast_esw_cube GTest::gtest_main)
+gtest_discover_tests(voxcast_esw_test DISCOVERY_TIMEOUT 60)

@@ -1,0 +1,117 @@
+#include "common/codec/esw/cube.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+namespace voxcast::esw {
+
+MeanPyramid Decompose(const Cube& cube) {
+  MeanPyramid p;
+  std::array<double, kLevel2Size> octant_sum{};
+  for (int i = 0; i < kCubeVoxels; ++i) octant_sum[OctantOf(i)] += cube[i];
+  double total = 0;
+  std::array<float, kLevel2Size> octant_mean;
+  for (int o = 0; o < kLevel2Size; ++o) {
+    octant_mean[o] = static_cast<float>(octant_sum[o] / 8.0);  // 2x2x2 average: the down-sampled cube
+    total += octant_sum[o];
+  }
+  p.mean = static_cast<float>(total / kCubeVoxels);  // level 3
+  for (int o = 0; o < kLevel2Size; ++o) p.level2[o] = octant_mean[o] - p.mean;
+  for (int i = 0; i < kCubeVoxels; ++i) p.level1[i] = cube[i] - octant_mean[OctantOf(i)];
+  return p;
+}
+
+Cube Reconstruct(const MeanPyramid& p) {
+  Cube c;
+  for (int i = 0; i < kCubeVoxels; ++i) c[i] = p.mean + p.level2[OctantOf(i)] + p.level1[i];
+  return c;
+}
+
+double Variance(const Cube& cube) {
+  double s = 0, s2 = 0;
+  for (float v : cube) {
+    s += v;
+    s2 += static_cast<double>(v) * v;
+  }
+  const double mean = s / kCubeVoxels;
+  return std::max(0.0, s2 / kCubeVoxels - mean * mean);
+}
+
+double ResidualMean(const Cube& p, const Cube& q) {
+  double s = 0;
+  for (int i = 0; i < kCubeVoxels; ++i) s += static_cast<double>(p[i]) - q[i];
+  return s / kCubeVoxels;
+}
+
+double Vor(const Cube& p, const Cube& q) {
+  const double mu = ResidualMean(p, q);  // eq. 3.2
+  return std::max(0.0, Mse(p, q) - mu * mu);  // eq. 3.1
+}
+
+double Mse(const Cube& p, const Cube& q) {
+  double s = 0;
+  for (int i = 0; i < kCubeVoxels; ++i) {
+    const double d = static_cast<double>(p[i]) - q[i];
+    s += d * d;
+  }
+  return s / kCubeVoxels;
+}
+
+Cube ExtractCube(const Study& study, int64_t t, int64_t cx, int64_t cy, int64_t cz) {
+  const Dims& d = study.dims();
+  Cube c;
+  for (int k = 0; k < kCubeEdge; ++k) {
+    const int64_t z = std::min(cz * kCubeEdge + k, d.z - 1);
+    for (int j = 0; j < kCubeEdge; ++j) {
+      const int64_t y = std::min(cy * kCubeEdge + j, d.y - 1);
+      for (int i = 0; i < kCubeEdge; ++i) {
+        const int64_t x = std::min(cx * kCubeEdge + i, d.x - 1);
+        c[(k * kCubeEdge + j) * kCubeEdge + i] = static_cast<float>(study.StoredValue(x, y, z, t));
+      }
+    }
+  }
+  return c;
+}
+
+namespace {
+template <typename T>
+T Quantize(float v) {
+  if constexpr (std::is_floating_point_v<T>) {
+    return static_cast<T>(v);
+  } else {
+    const double r = std::nearbyint(static_cast<double>(v));
+    return static_cast<T>(std::clamp<double>(r, std::numeric_limits<T>::lowest(), std::numeric_limits<T>::max()));
+  }
+}
+
+template <typename T>
+void Store(const Cube& cube, int64_t cx, int64_t cy, int64_t cz, int64_t t, Study& study) {
+  const Dims& d = study.dims();
+  auto frame = study.Frame<T>(t);
+  for (int k = 0; k < kCubeEdge; ++k) {
+    const int64_t z = cz * kCubeEdge + k;
+    if (z >= d.z) break;
+    for (int j = 0; j < kCubeEdge; ++j) {
+      const int64_t y = cy * kCubeEdge + j;
+      if (y >= d.y) break;
+      for (int i = 0; i < kCubeEdge; ++i) {
+        const int64_t x = cx * kCubeEdge + i;
+        if (x >= d.x) break;
+        frame[study.Index(x, y, z)] = Quantize<T>(cube[(k * kCubeEdge + j) * kCubeEdge + i]);
+      }
+    }
+  }
+}
+}  // namespace
+
+void StoreCube(const Cube& cube, int64_t cx, int64_t cy, int64_t cz, int64_t t, Study& study) {
+  switch (study.type()) {
+    case VoxelType::kU8: Store<uint8_t>(cube, cx, cy, cz, t, study); break;
+    case VoxelType::kI16: Store<int16_t>(cube, cx, cy, cz, t, study); break;
+    case VoxelType::kU16: Store<uint16_t>(cube, cx, cy, cz, t, study); break;
+    case VoxelType::kF32: Store<float>(cube, cx, cy, cz, t, study); break;
+  }
+}
+
+}  // namespace voxcast::esw
