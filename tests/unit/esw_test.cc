@@ -1,5 +1,6 @@
-// ESW codec (thesis ch. 3): cube arithmetic against known answers.
+// ESW codec (thesis ch. 3): cube arithmetic and codebook training against known answers.
 #include "common/codec/esw/cube.h"
+#include "common/codec/esw/codebook.h"
 
 #include <numeric>
 #include <random>
@@ -114,6 +115,84 @@ TEST(CubeGrid, StoreClampsToTheVoxelTypeRange) {
   EXPECT_EQ(s->StoredValue(0, 0, 0, 0), 32767);
   EXPECT_EQ(s->StoredValue(1, 0, 0, 0), -32768);
   EXPECT_EQ(s->StoredValue(2, 0, 0, 0), 12);
+}
+
+}  // namespace
+}  // namespace voxcast::esw
+
+// --- Codebooks -------------------------------------------------------------------------
+
+
+namespace voxcast::esw {
+namespace {
+
+std::vector<float> Clustered(int clusters, int per_cluster, int d, float spread, uint32_t seed) {
+  std::mt19937 rng(seed);
+  std::normal_distribution<float> noise(0, spread);
+  std::uniform_real_distribution<float> centre(-500, 500);
+  std::vector<float> v;
+  for (int c = 0; c < clusters; ++c) {
+    std::vector<float> mu(d);
+    for (float& x : mu) x = centre(rng);
+    for (int p = 0; p < per_cluster; ++p)
+      for (int i = 0; i < d; ++i) v.push_back(mu[i] + noise(rng));
+  }
+  return v;
+}
+
+TEST(Codebook, AtMostSizeDistinctVectorsAreRepresentedExactly) {
+  const std::vector<float> distinct = Clustered(10, 1, 8, 0, 3);
+  std::vector<float> v;
+  for (int rep = 0; rep < 7; ++rep) v.insert(v.end(), distinct.begin(), distinct.end());
+  auto r = TrainCodebook(v, 8, {.size = 16, .lbg_iterations = 2});
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_EQ(r->codebook.size(), 10);  // identical vectors cannot be split further
+  for (double m : r->mse) EXPECT_EQ(m, 0.0);
+  for (size_t m = 0; m < v.size() / 8; ++m)
+    for (int i = 0; i < 8; ++i) ASSERT_EQ(r->codebook[r->assignment[m]][i], v[m * 8 + i]);
+}
+
+TEST(Codebook, LbgNeverIncreasesTheError) {
+  const std::vector<float> v = Clustered(40, 50, 64, 30, 4);
+  auto r = TrainCodebook(v, 64, {.size = 32, .lbg_iterations = 5, .neighbours = 4});
+  ASSERT_TRUE(r.ok());
+  ASSERT_EQ(r->mse.size(), 6u);
+  for (size_t i = 1; i < r->mse.size(); ++i) EXPECT_LE(r->mse[i], r->mse[i - 1] * (1 + 1e-12)) << i;
+  EXPECT_LT(r->mse.back(), r->mse.front());  // 40 clusters into 32 codewords: LBG helps
+  // The assignment is each vector's codeword; the stored MSE is what it says.
+  double sse = 0;
+  for (size_t m = 0; m < v.size() / 64; ++m)
+    for (int i = 0; i < 64; ++i) {
+      const double x = v[m * 64 + i] - r->codebook[r->assignment[m]][i];
+      sse += x * x;
+    }
+  EXPECT_NEAR(sse / v.size(), r->mse.back(), 1e-6 * r->mse.back());
+}
+
+TEST(Codebook, EmptyCellsKeepFiniteCodewords) {
+  // Two tight, far-apart clusters and more codewords than the data can fill well: LBG moves
+  // vectors between cells and can leave some empty.
+  const std::vector<float> v = Clustered(2, 30, 8, 0.5f, 5);
+  auto r = TrainCodebook(v, 8, {.size = 40, .lbg_iterations = 5});
+  ASSERT_TRUE(r.ok());
+  for (float x : r->codebook.codewords) ASSERT_TRUE(std::isfinite(x));
+  EXPECT_LE(r->codebook.size(), 40);
+  for (size_t i = 1; i < r->mse.size(); ++i) EXPECT_LE(r->mse[i], r->mse[i - 1] * (1 + 1e-12));
+}
+
+TEST(Codebook, NearestCodewordAgreesWithTraining) {
+  const std::vector<float> v = Clustered(16, 20, 8, 1, 6);
+  auto r = TrainCodebook(v, 8, {.size = 16, .lbg_iterations = 3});
+  ASSERT_TRUE(r.ok());
+  int agree = 0;
+  for (size_t m = 0; m < v.size() / 8; ++m) agree += NearestCodeword(r->codebook, &v[m * 8]) == static_cast<int>(r->assignment[m]);
+  EXPECT_EQ(agree, static_cast<int>(v.size() / 8));  // well-separated clusters: the restricted search finds the optimum
+}
+
+TEST(Codebook, BadInputIsRefused) {
+  EXPECT_TRUE(absl::IsInvalidArgument(TrainCodebook({}, 8, {}).status()));
+  EXPECT_TRUE(absl::IsInvalidArgument(TrainCodebook(std::vector<float>(10), 8, {}).status()));
+  EXPECT_TRUE(absl::IsInvalidArgument(TrainCodebook(std::vector<float>(16), 8, {.size = 0}).status()));
 }
 
 }  // namespace
