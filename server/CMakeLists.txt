@@ -15,7 +15,7 @@ target_link_libraries(voxcast_render PUBLIC voxcast_tf voxcast_volume
   PRIVATE PNG::PNG JPEG::JPEG OpenEXR::OpenEXR Threads::Threads ${CMAKE_DL_LIBS})
 
 add_executable(voxcast-server main.cc bench/render_bench.cc)
-target_link_libraries(voxcast-server PRIVATE voxcast_service voxcast_volume voxcast_render voxcast_metrics
+target_link_libraries(voxcast-server PRIVATE voxcast_service voxcast_volume voxcast_render voxcast_metrics voxcast_esw_cube
   nlohmann_json::nlohmann_json gRPC::grpc++)
 
 # GL backends as plugins, one per GL provider (see render/gl_backend_loader.h). Each links

@@ -57,5 +57,5 @@ add_dependencies(voxcast_render_test voxcast_gl_egl voxcast_gl_osmesa)
 gtest_discover_tests(voxcast_render_test DISCOVERY_TIMEOUT 60)
 
 add_executable(voxcast_esw_test unit/esw_test.cc)
-target_link_libraries(voxcast_esw_test PRIVATE voxcast_esw_cube GTest::gtest_main)
+target_link_libraries(voxcast_esw_test PRIVATE voxcast_esw_cube voxcast_metrics GTest::gtest_main)
 gtest_discover_tests(voxcast_esw_test DISCOVERY_TIMEOUT 60)
