@@ -30,5 +30,5 @@ add_library(voxcast_tf tf/transfer_function.cc)
 target_link_libraries(voxcast_tf PUBLIC voxcast_volume PRIVATE nlohmann_json::nlohmann_json)
 
 # ESW codec (thesis ch. 3). Shared cube arithmetic now; encoder and decoder libraries follow.
-add_library(voxcast_esw_cube codec/esw/cube.cc codec/esw/codebook.cc codec/esw/hvq.cc)
+add_library(voxcast_esw_cube codec/esw/cube.cc codec/esw/codebook.cc codec/esw/hvq.cc codec/esw/motion.cc)
 target_link_libraries(voxcast_esw_cube PUBLIC voxcast_volume)

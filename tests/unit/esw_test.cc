@@ -2,6 +2,7 @@
 #include "common/codec/esw/cube.h"
 #include "common/codec/esw/codebook.h"
 #include "common/codec/esw/hvq.h"
+#include "common/codec/esw/motion.h"
 #include "common/metrics/metrics.h"
 
 #include <numeric>
@@ -277,6 +278,71 @@ TEST(Hvq, CorruptIndicesAreDataLoss) {
   bad.index1.pop_back();
   bad.index2.pop_back();
   EXPECT_TRUE(absl::IsDataLoss(DecodeHvqFrame(bad, *out, 0)));
+}
+
+}  // namespace
+}  // namespace voxcast::esw
+
+// --- Motion estimation -----------------------------------------------------------------
+
+namespace voxcast::esw {
+namespace {
+
+// Two frames: frame 1 is frame 0 with its content moved by `shift` (frame1(x) =
+// frame0(x - shift)), over a smooth random texture so every block is distinctive.
+Study ShiftedPair(std::array<int, 3> shift) {
+  const Dims d{40, 36, 32, 2};
+  auto s = Study::Create(d, VoxelType::kI16);
+  std::mt19937 rng(12);
+  std::uniform_real_distribution<double> u(0, 1);
+  struct Blob { double x, y, z, r, a; };
+  std::vector<Blob> blobs;
+  for (int i = 0; i < 60; ++i) blobs.push_back({u(rng) * 40, u(rng) * 36, u(rng) * 32, 1.5 + 3 * u(rng), 200 + 800 * u(rng)});
+  auto value = [&](double x, double y, double z) {
+    double v = 0;
+    for (const Blob& b : blobs) {
+      const double r2 = ((x - b.x) * (x - b.x) + (y - b.y) * (y - b.y) + (z - b.z) * (z - b.z)) / (b.r * b.r);
+      v += b.a * std::exp(-r2);
+    }
+    return v;
+  };
+  for (int t = 0; t < 2; ++t) {
+    auto f = s->Frame<int16_t>(t);
+    for (int64_t z = 0; z < d.z; ++z)
+      for (int64_t y = 0; y < d.y; ++y)
+        for (int64_t x = 0; x < d.x; ++x) {
+          const double sx = t ? shift[0] : 0, sy = t ? shift[1] : 0, sz = t ? shift[2] : 0;
+          f[s->Index(x, y, z)] = static_cast<int16_t>(std::lround(value(x - sx, y - sy, z - sz)));
+        }
+  }
+  return *std::move(s);
+}
+
+TEST(MotionEstimation, FullSearchFindsTheKnownShift) {
+  const std::array<int, 3> shift = {2, -3, 1};
+  const Study s = ShiftedPair(shift);
+  for (DistortionMeasure m : {DistortionMeasure::kMse, DistortionMeasure::kVor}) {
+    int found = 0, tested = 0;
+    for (int64_t cz = 2; cz < 6; ++cz)
+      for (int64_t cy = 2; cy < 7; ++cy)
+        for (int64_t cx = 2; cx < 8; ++cx) {
+          const Cube current = ExtractCube(s, 1, cx, cy, cz);
+          if (Variance(current) < 50) continue;  // featureless blocks have no unique match
+          const MotionVector mv = FullSearch(s, 0, current, cx * 4, cy * 4, cz * 4, 7, m);
+          ++tested;
+          EXPECT_EQ(mv.search_points, 15 * 15 * 15);
+          found += mv.d == std::array<int, 3>{-shift[0], -shift[1], -shift[2]} && mv.distortion == 0;
+        }
+    ASSERT_GT(tested, 30);
+    EXPECT_EQ(found, tested) << (m == DistortionMeasure::kVor ? "VOR" : "MSE");
+  }
+}
+
+TEST(MotionEstimation, StaticBlocksKeepTheZeroVector) {
+  const Study s = ShiftedPair({0, 0, 0});
+  const MotionVector mv = FullSearch(s, 0, ExtractCube(s, 1, 3, 3, 3), 12, 12, 12, 7, DistortionMeasure::kVor);
+  EXPECT_EQ(mv.d, (std::array<int, 3>{0, 0, 0}));
+  EXPECT_EQ(mv.distortion, 0.0);
 }
 
 }  // namespace
