@@ -1,5 +1,10 @@
 #include "common/codec/esw/hvq.h"
 
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <limits>
+
 #include "absl/strings/str_cat.h"
 
 namespace voxcast::esw {
@@ -46,6 +51,74 @@ absl::StatusOr<HvqFrame> EncodeHvqFrame(const Study& study, int64_t t, const Hvq
   return f;
 }
 
+namespace {
+
+constexpr std::array<uint8_t, kCubeVoxels> kOctant = [] {
+  std::array<uint8_t, kCubeVoxels> o{};
+  for (int v = 0; v < kCubeVoxels; ++v) o[v] = static_cast<uint8_t>(OctantOf(v));
+  return o;
+}();
+
+// Writes cube (cx, cy, cz) = mean + level2[octant] + level1 (level1/level2 null: Type 1)
+// straight into the frame, cropped at the volume's edge.
+template <typename T>
+void WriteCube(T* frame, const Dims& d, int64_t cx, int64_t cy, int64_t cz, float mean, const float* r1,
+               const float* r2) {
+  const int nx = static_cast<int>(std::min<int64_t>(kCubeEdge, d.x - cx * kCubeEdge));
+  const int ny = static_cast<int>(std::min<int64_t>(kCubeEdge, d.y - cy * kCubeEdge));
+  const int nz = static_cast<int>(std::min<int64_t>(kCubeEdge, d.z - cz * kCubeEdge));
+  auto quantize = [](float v) -> T {
+    if constexpr (std::is_floating_point_v<T>) {
+      return v;
+    } else {
+      // Clamp first (NaN to the low end), then round to nearest.
+      constexpr float kLo = static_cast<float>(std::numeric_limits<T>::lowest());
+      constexpr float kHi = static_cast<float>(std::numeric_limits<T>::max());
+      if (!(v > kLo)) return std::numeric_limits<T>::lowest();
+      if (v >= kHi) return std::numeric_limits<T>::max();
+      return static_cast<T>(std::lrint(v));
+    }
+  };
+  T values[kCubeVoxels];
+  if (r1) {
+    for (int v = 0; v < kCubeVoxels; ++v) values[v] = quantize(mean + r2[kOctant[v]] + r1[v]);
+  } else {
+    std::fill(values, values + kCubeVoxels, quantize(mean));
+  }
+  for (int k = 0; k < nz; ++k)
+    for (int j = 0; j < ny; ++j) {
+      T* row = frame + ((cz * kCubeEdge + k) * d.y + cy * kCubeEdge + j) * d.x + cx * kCubeEdge;
+      std::copy(values + (k * kCubeEdge + j) * kCubeEdge, values + (k * kCubeEdge + j) * kCubeEdge + nx, row);
+    }
+}
+
+template <typename T>
+absl::Status DecodeInto(const HvqFrame& f, T* frame) {
+  const CubeGrid grid(f.dims);
+  size_t next = 0;
+  int64_t i = 0;
+  for (int64_t cz = 0; cz < grid.nz; ++cz)
+    for (int64_t cy = 0; cy < grid.ny; ++cy)
+      for (int64_t cx = 0; cx < grid.nx; ++cx, ++i) {
+        if (!f.type2[i]) {
+          WriteCube<T>(frame, f.dims, cx, cy, cz, f.means[i], nullptr, nullptr);
+          continue;
+        }
+        if (next >= f.index1.size() || f.index1[next] >= static_cast<uint32_t>(f.level1.size()) ||
+            f.index2[next] >= static_cast<uint32_t>(f.level2.size())) {
+          return absl::DataLossError(absl::StrCat("HVQ frame: cube ", i, " has an index outside its codebook"));
+        }
+        // Decoding is a sum of table lookups per cube (§3.3).
+        WriteCube<T>(frame, f.dims, cx, cy, cz, f.means[i], f.level1[static_cast<int>(f.index1[next])],
+                     f.level2[static_cast<int>(f.index2[next])]);
+        ++next;
+      }
+  if (next != f.index1.size()) return absl::DataLossError("HVQ frame: more indices than Type 2 cubes");
+  return absl::OkStatus();
+}
+
+}  // namespace
+
 absl::Status DecodeHvqFrame(const HvqFrame& f, Study& out, int64_t t) {
   const CubeGrid grid(f.dims);
   if (out.dims().x != f.dims.x || out.dims().y != f.dims.y || out.dims().z != f.dims.z || t < 0 ||
@@ -56,29 +129,13 @@ absl::Status DecodeHvqFrame(const HvqFrame& f, Study& out, int64_t t) {
       f.index1.size() != f.index2.size()) {
     return absl::DataLossError("HVQ frame: cube tables do not match the frame size");
   }
-  size_t next = 0;
-  int64_t i = 0;
-  for (int64_t cz = 0; cz < grid.nz; ++cz)
-    for (int64_t cy = 0; cy < grid.ny; ++cy)
-      for (int64_t cx = 0; cx < grid.nx; ++cx, ++i) {
-        Cube c;
-        if (!f.type2[i]) {
-          c.fill(f.means[i]);
-        } else {
-          if (next >= f.index1.size() || f.index1[next] >= static_cast<uint32_t>(f.level1.size()) ||
-              f.index2[next] >= static_cast<uint32_t>(f.level2.size())) {
-            return absl::DataLossError(absl::StrCat("HVQ frame: cube ", i, " has an index outside its codebook"));
-          }
-          // Decoding is a sum of table lookups per cube (§3.3).
-          const float* r1 = f.level1[static_cast<int>(f.index1[next])];
-          const float* r2 = f.level2[static_cast<int>(f.index2[next])];
-          for (int v = 0; v < kCubeVoxels; ++v) c[v] = f.means[i] + r2[OctantOf(v)] + r1[v];
-          ++next;
-        }
-        StoreCube(c, cx, cy, cz, t, out);
-      }
-  if (next != f.index1.size()) return absl::DataLossError("HVQ frame: more indices than Type 2 cubes");
-  return absl::OkStatus();
+  switch (out.type()) {
+    case VoxelType::kU8: return DecodeInto(f, out.Frame<uint8_t>(t).data());
+    case VoxelType::kI16: return DecodeInto(f, out.Frame<int16_t>(t).data());
+    case VoxelType::kU16: return DecodeInto(f, out.Frame<uint16_t>(t).data());
+    case VoxelType::kF32: return DecodeInto(f, out.Frame<float>(t).data());
+  }
+  return absl::InternalError("unknown voxel type");
 }
 
 }  // namespace voxcast::esw
