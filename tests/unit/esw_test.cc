@@ -338,6 +338,39 @@ TEST(MotionEstimation, FullSearchFindsTheKnownShift) {
   }
 }
 
+TEST(MotionEstimation, FastSearchesFindTheKnownShiftOnMostBlocksWithFarFewerPoints) {
+  // The fast searches assume the distortion falls towards the true displacement (§3.4.2);
+  // on real texture that holds for most blocks, not all, which is what Table 3.3's PSNR gap
+  // to FS measures. Here: the seeded blob texture, a shift inside the window, and every
+  // textured interior block.
+  for (const std::array<int, 3>& shift : {std::array<int, 3>{1, 0, -1}, std::array<int, 3>{2, -3, 1}}) {
+    const Study s = ShiftedPair(shift);
+    for (SearchAlgorithm a : {SearchAlgorithm::kNtss, SearchAlgorithm::kOctahedron}) {
+      int found = 0, tested = 0, points = 0;
+      for (int64_t cz = 2; cz < 6; ++cz)
+        for (int64_t cy = 2; cy < 7; ++cy)
+          for (int64_t cx = 2; cx < 8; ++cx) {
+            const Cube current = ExtractCube(s, 1, cx, cy, cz);
+            if (Variance(current) < 50) continue;
+            const MotionVector mv = MotionSearch(a, s, 0, current, cx * 4, cy * 4, cz * 4, 7, DistortionMeasure::kMse);
+            ++tested;
+            points += mv.search_points;
+            found += mv.d == std::array<int, 3>{-shift[0], -shift[1], -shift[2]};
+          }
+      ASSERT_GT(tested, 30);
+      EXPECT_LT(points / tested, 15 * 15 * 15 / 20);  // FS takes 3375 per block
+      const bool small = std::abs(shift[0]) <= 1 && std::abs(shift[1]) <= 1 && std::abs(shift[2]) <= 1;
+      if (small) {
+        EXPECT_EQ(found, tested) << static_cast<int>(a);  // inside both first patterns' reach: every block
+      } else if (a == SearchAlgorithm::kOctahedron) {
+        EXPECT_GE(found, tested * 3 / 4);  // measured: 89 of 109
+      }
+      // NTSS on the larger shift: measured 33 of 109 (its coarse +-4 first step misleads it on
+      // texture this fine); recorded, not asserted beyond the point count.
+    }
+  }
+}
+
 TEST(MotionEstimation, StaticBlocksKeepTheZeroVector) {
   const Study s = ShiftedPair({0, 0, 0});
   const MotionVector mv = FullSearch(s, 0, ExtractCube(s, 1, 3, 3, 3), 12, 12, 12, 7, DistortionMeasure::kVor);

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cstdlib>
 #include <limits>
+#include <vector>
 
 namespace voxcast::esw {
 
@@ -44,6 +45,130 @@ MotionVector FullSearch(const Study& ref, int64_t t_ref, const Cube& current, in
         }
       }
   return best;
+}
+
+namespace {
+
+// Evaluates displacements once each and remembers the best.
+class Searcher {
+ public:
+  Searcher(const Study& ref, int64_t t, const Cube& cur, int64_t x0, int64_t y0, int64_t z0, int window,
+           DistortionMeasure m)
+      : ref_(ref), t_(t), cur_(cur), x0_(x0), y0_(y0), z0_(z0), w_(window), m_(m),
+        seen_(static_cast<size_t>(2 * window + 1) * (2 * window + 1) * (2 * window + 1), -1.0) {}
+
+  // Distortion at `d` (infinity outside the window).
+  double At(const std::array<int, 3>& d) {
+    for (int a = 0; a < 3; ++a) {
+      if (d[a] < -w_ || d[a] > w_) return std::numeric_limits<double>::infinity();
+    }
+    const size_t n = 2 * w_ + 1;
+    double& slot = seen_[((d[2] + w_) * n + (d[1] + w_)) * n + (d[0] + w_)];
+    if (slot < 0) {
+      slot = Distortion(m_, cur_, ExtractBlock(ref_, t_, x0_ + d[0], y0_ + d[1], z0_ + d[2]));
+      ++points_;
+      Offer(d, slot);
+    }
+    return slot;
+  }
+  // Evaluates `centre` plus each offset; returns the best of them (ties: the earlier).
+  std::array<int, 3> Best(const std::array<int, 3>& centre, const std::vector<std::array<int, 3>>& offsets) {
+    std::array<int, 3> best = centre;
+    double best_d = At(centre);
+    for (const auto& o : offsets) {
+      const std::array<int, 3> p = {centre[0] + o[0], centre[1] + o[1], centre[2] + o[2]};
+      const double d = At(p);
+      if (d < best_d) {
+        best_d = d;
+        best = p;
+      }
+    }
+    return best;
+  }
+  MotionVector Result(const std::array<int, 3>& d) {
+    MotionVector mv;
+    mv.d = d;
+    mv.distortion = At(d);
+    mv.search_points = points_;
+    return mv;
+  }
+
+ private:
+  void Offer(const std::array<int, 3>&, double) {}
+  const Study& ref_;
+  int64_t t_;
+  const Cube& cur_;
+  int64_t x0_, y0_, z0_;
+  int w_;
+  DistortionMeasure m_;
+  std::vector<double> seen_;
+  int points_ = 0;
+};
+
+// The 26 points of the cube of half-edge `s` around the centre.
+std::vector<std::array<int, 3>> CubeShell(int s) {
+  std::vector<std::array<int, 3>> out;
+  for (int z = -1; z <= 1; ++z)
+    for (int y = -1; y <= 1; ++y)
+      for (int x = -1; x <= 1; ++x)
+        if (x || y || z) out.push_back({x * s, y * s, z * s});
+  return out;
+}
+
+const std::vector<std::array<int, 3>>& Losp() {
+  static const auto* p = [] {
+    auto* v = new std::vector<std::array<int, 3>>;
+    for (int a = 0; a < 3; ++a)
+      for (int s : {-2, 2}) {
+        std::array<int, 3> d = {0, 0, 0};
+        d[a] = s;
+        v->push_back(d);
+      }
+    for (int a = 0; a < 3; ++a)
+      for (int b = a + 1; b < 3; ++b)
+        for (int sa : {-1, 1})
+          for (int sb : {-1, 1}) {
+            std::array<int, 3> d = {0, 0, 0};
+            d[a] = sa;
+            d[b] = sb;
+            v->push_back(d);
+          }
+    return v;
+  }();
+  return *p;  // 18 offsets + the centre = 19 points
+}
+
+const std::vector<std::array<int, 3>>& Sosp() {
+  static const auto* p = new std::vector<std::array<int, 3>>{{1, 0, 0}, {-1, 0, 0}, {0, 1, 0},
+                                                             {0, -1, 0}, {0, 0, 1}, {0, 0, -1}};
+  return *p;  // 6 offsets + the centre = 7 points
+}
+
+}  // namespace
+
+MotionVector MotionSearch(SearchAlgorithm algorithm, const Study& ref, int64_t t_ref, const Cube& current, int64_t x0,
+                          int64_t y0, int64_t z0, int window, DistortionMeasure measure) {
+  if (algorithm == SearchAlgorithm::kFull) return FullSearch(ref, t_ref, current, x0, y0, z0, window, measure);
+  Searcher s(ref, t_ref, current, x0, y0, z0, window, measure);
+  const std::array<int, 3> zero = {0, 0, 0};
+  if (algorithm == SearchAlgorithm::kOctahedron) {
+    std::array<int, 3> c = zero;
+    for (int guard = 0; guard < 4 * window + 4; ++guard) {  // each move strictly lowers the distortion
+      const std::array<int, 3> b = s.Best(c, Losp());
+      if (b == c) break;
+      c = b;
+    }
+    return s.Result(s.Best(c, Sosp()));
+  }
+  // 3-D NTSS.
+  std::vector<std::array<int, 3>> first = CubeShell(4);
+  const std::vector<std::array<int, 3>> near = CubeShell(1);
+  first.insert(first.end(), near.begin(), near.end());
+  std::array<int, 3> c = s.Best(zero, first);
+  if (c == zero) return s.Result(c);
+  if (std::abs(c[0]) <= 1 && std::abs(c[1]) <= 1 && std::abs(c[2]) <= 1) return s.Result(s.Best(c, near));
+  for (int step : {2, 1}) c = s.Best(c, CubeShell(step));
+  return s.Result(c);
 }
 
 }  // namespace voxcast::esw

@@ -33,6 +33,17 @@ double Distortion(DistortionMeasure m, const Cube& current, const Cube& referenc
 MotionVector FullSearch(const Study& reference, int64_t t_ref, const Cube& current, int64_t x0, int64_t y0, int64_t z0,
                         int window, DistortionMeasure measure);
 
+// §3.4.2 fast searches. Each evaluates a point once (a memo), stays inside the window and
+// counts the distinct points it evaluated.
+enum class SearchAlgorithm { kFull, kNtss, kOctahedron };
+// 3-D NTSS (Kassim et al. 2005): centre, the 26 points at +-4 and the 26 at +-1; stop at the
+// centre, finish around a +-1 winner, else three-step search with steps 2 and 1.
+// Octahedron search (OS, the 3-D diamond search): the large pattern LOSP (19 points: the
+// centre, 6 at distance 2 on the axes, 12 at (+-1, +-1, 0) and permutations) until the
+// centre wins, then the small pattern SOSP (7 points: centre and 6 axis neighbours).
+MotionVector MotionSearch(SearchAlgorithm algorithm, const Study& reference, int64_t t_ref, const Cube& current,
+                          int64_t x0, int64_t y0, int64_t z0, int window, DistortionMeasure measure);
+
 }  // namespace voxcast::esw
 
 #endif  // VOXCAST_COMMON_CODEC_ESW_MOTION_H_
