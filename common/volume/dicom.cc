@@ -85,7 +85,6 @@ struct SliceRecord {
   double col_spacing = 1.0;  // PixelSpacing[1]: between columns (x)
   double slope = 1.0, intercept = 0.0;
   std::string series_uid, study_uid, patient_id, modality, series_description;
-  double gantry_tilt = 0;
   double slice_spacing_hint = 0;  // SpacingBetweenSlices or SliceThickness
   // Candidate keys that order time points sharing a position (NaN where absent).
   enum TimeKey { kTemporalPosition, kLabel, kAcquisitionNumber, kTriggerTime, kAcquisitionTime,
@@ -235,7 +234,6 @@ absl::Status ScanFile(const std::string& path, int file_index, std::vector<Slice
   if (auto v = Num(ds, DCM_RescaleSlope)) base.slope = *v;
   if (auto v = Num(ds, DCM_RescaleIntercept)) base.intercept = *v;
   if (base.slope == 0) base.slope = 1;
-  if (auto v = Num(ds, DCM_GantryDetectorTilt)) base.gantry_tilt = *v;
   if (auto v = Num(ds, DCM_RepetitionTime)) base.repetition_time_ms = *v;
   if (auto v = Num(ds, DCM_SpacingBetweenSlices)) base.slice_spacing_hint = std::abs(*v);
   else if (auto t = Num(ds, DCM_SliceThickness)) base.slice_spacing_hint = std::abs(*t);

@@ -131,29 +131,8 @@ absl::StatusOr<Study> ReadMetaImage(const std::string& path) {
   if (fields.count("binarydatabyteordermsb")) msb = IsTrue(fields["binarydatabyteordermsb"]);
   if (fields.count("elementbyteordermsb")) msb = IsTrue(fields["elementbyteordermsb"]);
   const bool swap = msb != (std::endian::native == std::endian::big);
-  Study study;
-  if (internal::DirectVoxelType(type)) {
-    VOXCAST_ASSIGN_OR_RETURN(study, internal::ReadFramesDirect(data_path, offset, compressed, 0, dims, type, swap));
-  } else {
-    VOXCAST_ASSIGN_OR_RETURN(std::string raw, internal::ReadFileBytes(data_path, offset,
-                                                                      compressed ? -1 : static_cast<int64_t>(need)));
-    std::vector<std::byte> inflated;
-    std::span<std::byte> samples(reinterpret_cast<std::byte*>(raw.data()), raw.size());
-    if (compressed) {
-      // Deflate expands at most 1032:1; refuse a DimSize the data cannot hold before allocating.
-      if (static_cast<double>(need) > static_cast<double>(raw.size()) * internal::kMaxDeflateRatio) {
-        return absl::DataLossError(absl::StrCat(data_path, ": ", raw.size(),
-                                                " compressed bytes cannot hold the ", need,
-                                                " bytes DimSize needs"));
-      }
-      inflated.resize(need);
-      VOXCAST_RETURN_IF_ERROR(internal::Inflate(samples, inflated, data_path));
-      samples = inflated;
-    }
-    if (swap) internal::SwapSampleBytes(type, samples);
-
-  VOXCAST_ASSIGN_OR_RETURN(study, internal::StudyFromSamples(dims, type, samples, path));
-  }
+  VOXCAST_ASSIGN_OR_RETURN(Study study,
+                           internal::ReadStudySamples(data_path, offset, compressed, 0, dims, type, swap));
   study.source_format = "metaimage";
   std::vector<double> spacing = {1, 1, 1};
   for (const char* key : {"elementsize", "elementspacing"}) {  // ElementSpacing wins

@@ -93,40 +93,18 @@ bool IsSpatialKind(const std::string& kind) {
   return kind == "domain" || kind == "space" || kind == "???" || kind == "none" || kind.empty();
 }
 
-// Samples whose type needs converting (int8, 32/64-bit integers, double) or a leading
-// non-spatial axis to transpose: read whole, then converted into a Study.
-absl::StatusOr<Study> ReadConverted(const std::string& data_path, int64_t data_offset, bool gzip, int64_t byte_skip,
-                                    Dims dims, SampleType type, bool swap, bool leading_time, size_t need) {
-  VOXCAST_ASSIGN_OR_RETURN(std::string raw, internal::ReadFileBytes(data_path, data_offset,
-                                                                    gzip ? -1 : static_cast<int64_t>(need)));
-  std::vector<std::byte> inflated;
-  std::span<std::byte> samples(reinterpret_cast<std::byte*>(raw.data()), raw.size());
-  if (gzip) {
-    // Deflate expands at most 1032:1, so a header asking for more than that is corrupt;
-    // refuse it before allocating.
-    if (static_cast<double>(need) + static_cast<double>(byte_skip) >
-        static_cast<double>(raw.size()) * internal::kMaxDeflateRatio) {
-      return absl::DataLossError(absl::StrCat(data_path, ": ", raw.size(),
-                                              " compressed bytes cannot hold the ", need,
-                                              " bytes the header needs"));
-    }
-    inflated.resize(need + static_cast<size_t>(byte_skip));
-    VOXCAST_RETURN_IF_ERROR(internal::Inflate(samples, inflated, data_path));
-    samples = std::span<std::byte>(inflated).subspan(static_cast<size_t>(byte_skip));
-  }
-  if (swap) internal::SwapSampleBytes(type, samples);
-  // A leading non-spatial axis is interleaved with the voxels: move it outermost.
-  std::vector<std::byte> transposed;
-  if (leading_time && dims.t > 1) {
-    const size_t w = internal::SampleSize(type);
-    const size_t n = static_cast<size_t>(dims.VoxelsPerFrame()), T = static_cast<size_t>(dims.t);
-    transposed.resize(need);
-    for (size_t v = 0; v < n; ++v)
-      for (size_t t = 0; t < T; ++t)
-        std::memcpy(&transposed[(t * n + v) * w], &samples[(v * T + t) * w], w);
-    samples = transposed;
-  }
-  return internal::StudyFromSamples(dims, type, samples, data_path);
+// A leading non-spatial axis (DWI-style "list domain domain domain") is interleaved with
+// the voxels: read whole and move it outermost.
+absl::StatusOr<Study> ReadLeadingTime(const std::string& data_path, int64_t data_offset, bool gzip, int64_t byte_skip,
+                                      Dims dims, SampleType type, bool swap, size_t need) {
+  VOXCAST_ASSIGN_OR_RETURN(std::vector<std::byte> samples,
+                           internal::ReadSampleBytes(data_path, data_offset, gzip, byte_skip, need, type, swap));
+  const size_t w = internal::SampleSize(type);
+  const size_t n = static_cast<size_t>(dims.VoxelsPerFrame()), T = static_cast<size_t>(dims.t);
+  std::vector<std::byte> transposed(need);
+  for (size_t v = 0; v < n; ++v)
+    for (size_t t = 0; t < T; ++t) std::memcpy(&transposed[(t * n + v) * w], &samples[(v * T + t) * w], w);
+  return internal::StudyFromSamples(dims, type, transposed, data_path);
 }
 
 }  // namespace
@@ -291,13 +269,11 @@ absl::StatusOr<Study> ReadNrrd(const std::string& path) {
     swap = big != (std::endian::native == std::endian::big);
   }
   Study study;
-  if (internal::DirectVoxelType(type) && (time_axis != 0 || dims.t == 1)) {
-    // The common case: samples go straight from the file into the frames.
-    VOXCAST_ASSIGN_OR_RETURN(study, internal::ReadFramesDirect(data_path, data_offset, gzip,
-                                                               gzip ? byte_skip : 0, dims, type, swap));
+  const int64_t skip = gzip ? byte_skip : 0;  // raw files had it added to the offset
+  if (time_axis == 0 && dims.t > 1) {
+    VOXCAST_ASSIGN_OR_RETURN(study, ReadLeadingTime(data_path, data_offset, gzip, skip, dims, type, swap, need));
   } else {
-    VOXCAST_ASSIGN_OR_RETURN(study, ReadConverted(data_path, data_offset, gzip, byte_skip, dims, type, swap,
-                                                  time_axis == 0, need));
+    VOXCAST_ASSIGN_OR_RETURN(study, internal::ReadStudySamples(data_path, data_offset, gzip, skip, dims, type, swap));
   }
   study.source_format = "nrrd";
 

@@ -362,6 +362,25 @@ ImageError Compare(const RenderImage& ref, const RenderImage& test) {
   return *CompareImages({ref.width, ref.height, 4, a}, {test.width, test.height, 4, b});
 }
 
+// Renders `r` on the backend under test and on the CPU reference; the GL image must match
+// (PSNR >= 40 dB, E_T <= 1) and skip the same bricks. Returns the reference's statistics
+// (bricks_total -1 when a render failed).
+RenderStats ExpectMatchesCpu(RenderBackend& backend, const Study& s, const RenderRequest& r) {
+  auto ref = RenderCpu(s, r);
+  StudyBrickSource bricks(s);
+  auto gl = backend.Render(s, bricks, r);
+  RenderStats failed;
+  failed.bricks_total = -1;
+  EXPECT_TRUE(ref.ok()) << ref.status();
+  EXPECT_TRUE(gl.ok()) << gl.status();
+  if (!ref.ok() || !gl.ok()) return failed;
+  const ImageError e = Compare(*ref, *gl);
+  EXPECT_GE(e.psnr_db, 40) << RenderModeName(r.mode);
+  EXPECT_LE(e.e_t, 1.0) << RenderModeName(r.mode);
+  EXPECT_EQ(gl->stats.bricks_skipped, ref->stats.bricks_skipped) << RenderModeName(r.mode);
+  return ref->stats;
+}
+
 TEST_P(GlBackend, PhantomMatchesTheCpuReference) {
   Study s = Ball({70, 50, 45, 1}, {30, 20, 22}, 12, 900, 10);
   s.spacing = {0.8, 0.8, 1.5};  // anisotropic, as CT is
@@ -373,13 +392,7 @@ TEST_P(GlBackend, PhantomMatchesTheCpuReference) {
     r.camera.elevation_deg = -21;
     r.camera.perspective = perspective;
     r.camera.zoom = perspective ? 1.3 : 1.0;
-    auto ref = RenderCpu(s, r);
-    StudyBrickSource bricks(s);
-    auto gl = backend_->Render(s, bricks, r);
-    ASSERT_TRUE(ref.ok() && gl.ok()) << gl.status();
-    const ImageError e = Compare(*ref, *gl);
-    EXPECT_GE(e.psnr_db, 40) << RenderModeName(mode);
-    EXPECT_LE(e.e_t, 1.0) << RenderModeName(mode);
+    ExpectMatchesCpu(*backend_, s, r);
   }
 }
 
@@ -390,15 +403,7 @@ TEST_P(GlBackend, CropBoxMatchesTheCpuReference) {
     r.camera.azimuth_deg = 50;
     r.camera.elevation_deg = 25;
     r.crop = CropBox{{10, 5, 30}, {45, 60, 40}};
-    auto ref = RenderCpu(s, r);
-    StudyBrickSource bricks(s);
-    auto gl = backend_->Render(s, bricks, r);
-    ASSERT_TRUE(ref.ok() && gl.ok()) << gl.status();
-    const ImageError e = Compare(*ref, *gl);
-    EXPECT_GE(e.psnr_db, 40) << RenderModeName(mode);
-    EXPECT_LE(e.e_t, 1.0) << RenderModeName(mode);
-    EXPECT_EQ(gl->stats.bricks_skipped, ref->stats.bricks_skipped);
-    EXPECT_GT(ref->stats.bricks_skipped, 0);
+    EXPECT_GT(ExpectMatchesCpu(*backend_, s, r).bricks_skipped, 0);
   }
 }
 
@@ -423,14 +428,7 @@ TEST_P(GlBackend, ChestCtAgreesWithTheCpuReference) {
     // positions can land on different sides of a voxel, which is not what this checks.
     r.camera.azimuth_deg = 30;
     r.camera.elevation_deg = 15;
-    auto ref = RenderCpu(*study, r);
-    StudyBrickSource bricks(*study);
-    auto gl = backend_->Render(*study, bricks, r);
-    ASSERT_TRUE(ref.ok() && gl.ok()) << gl.status();
-    const ImageError e = Compare(*ref, *gl);
-    EXPECT_GE(e.psnr_db, 40) << RenderModeName(mode);
-    EXPECT_LE(e.e_t, 1.0) << RenderModeName(mode);
-    EXPECT_EQ(gl->stats.bricks_skipped, ref->stats.bricks_skipped);
+    ExpectMatchesCpu(*backend_, *study, r);
   }
 }
 

@@ -49,7 +49,7 @@ MotionVector FullSearch(const Study& ref, int64_t t_ref, const Cube& current, in
 
 namespace {
 
-// Evaluates displacements once each and remembers the best.
+// Evaluates each displacement once and counts the distinct points evaluated.
 class Searcher {
  public:
   Searcher(const Study& ref, int64_t t, const Cube& cur, int64_t x0, int64_t y0, int64_t z0, int window,
@@ -67,7 +67,6 @@ class Searcher {
     if (slot < 0) {
       slot = Distortion(m_, cur_, ExtractBlock(ref_, t_, x0_ + d[0], y0_ + d[1], z0_ + d[2]));
       ++points_;
-      Offer(d, slot);
     }
     return slot;
   }
@@ -94,7 +93,6 @@ class Searcher {
   }
 
  private:
-  void Offer(const std::array<int, 3>&, double) {}
   const Study& ref_;
   int64_t t_;
   const Cube& cur_;

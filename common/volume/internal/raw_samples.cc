@@ -255,6 +255,38 @@ absl::StatusOr<Study> ReadFramesDirect(const std::string& path, int64_t offset, 
   return study;
 }
 
+absl::StatusOr<std::vector<std::byte>> ReadSampleBytes(const std::string& path, int64_t offset, bool compressed,
+                                                       int64_t skip, size_t need, SampleType type, bool swap) {
+  auto raw = ReadFileBytes(path, offset, compressed ? -1 : static_cast<int64_t>(need));
+  if (!raw.ok()) return raw.status();
+  std::vector<std::byte> out;
+  if (compressed) {
+    // Deflate expands at most 1032:1: refuse a header asking for more before allocating.
+    if (static_cast<double>(need) + static_cast<double>(skip) > static_cast<double>(raw->size()) * kMaxDeflateRatio) {
+      return absl::DataLossError(absl::StrCat(path, ": ", raw->size(), " compressed bytes cannot hold the ", need,
+                                              " bytes the header needs"));
+    }
+    out.resize(need + static_cast<size_t>(skip));
+    auto st = Inflate({reinterpret_cast<const std::byte*>(raw->data()), raw->size()}, out, path);
+    if (!st.ok()) return st;
+    out.erase(out.begin(), out.begin() + skip);
+  } else {
+    out.resize(need);
+    std::memcpy(out.data(), raw->data(), need);
+  }
+  if (swap) SwapSampleBytes(type, out);
+  return out;
+}
+
+absl::StatusOr<Study> ReadStudySamples(const std::string& path, int64_t offset, bool compressed, int64_t skip,
+                                       Dims dims, SampleType type, bool swap) {
+  if (DirectVoxelType(type)) return ReadFramesDirect(path, offset, compressed, skip, dims, type, swap);
+  const size_t need = static_cast<size_t>(dims.VoxelsPerFrame() * dims.t) * SampleSize(type);
+  auto samples = ReadSampleBytes(path, offset, compressed, skip, need, type, swap);
+  if (!samples.ok()) return samples.status();
+  return StudyFromSamples(dims, type, *samples, path);
+}
+
 void SwapSampleBytes(SampleType type, std::span<std::byte> data) {
   const size_t w = SampleSize(type);
   if (w == 1) return;

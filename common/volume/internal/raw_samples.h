@@ -8,6 +8,7 @@
 #include <optional>
 #include <span>
 #include <string>
+#include <vector>
 #include "absl/strings/string_view.h"
 
 #include "absl/status/statusor.h"
@@ -47,6 +48,19 @@ std::optional<VoxelType> DirectVoxelType(SampleType type);
 // for truncated or corrupt data, checked before the study is allocated where the sizes
 // tell.
 absl::StatusOr<Study> ReadFramesDirect(const std::string& path, int64_t offset, bool compressed, int64_t skip,
+                                       Dims dims, SampleType type, bool swap);
+
+// The samples of `need` bytes at `offset` of `path` (raw, or zlib/gzip-inflated after
+// skipping `skip` decompressed bytes), byte-swapped to native order when `swap`. DataLoss
+// when truncated or corrupt; a compressed size that cannot hold `need` is refused before
+// allocating.
+absl::StatusOr<std::vector<std::byte>> ReadSampleBytes(const std::string& path, int64_t offset, bool compressed,
+                                                       int64_t skip, size_t need, SampleType type, bool swap);
+
+// A Study of `dims` from the samples at `offset` of `path`: straight into the frames where
+// the sample type is a voxel type (ReadFramesDirect), else read whole and converted
+// (ReadSampleBytes, StudyFromSamples).
+absl::StatusOr<Study> ReadStudySamples(const std::string& path, int64_t offset, bool compressed, int64_t skip,
                                        Dims dims, SampleType type, bool swap);
 
 // Swaps the bytes of every sample in place (for big-endian files).

@@ -232,7 +232,10 @@ class GlRayCaster final : public RenderBackend {
     GLuint vs = Compile(GL_VERTEX_SHADER, kVertexShader, error);
     if (!vs) return false;
     GLuint fs = Compile(GL_FRAGMENT_SHADER, kFragmentShader, error);
-    if (!fs) return false;
+    if (!fs) {
+      glDeleteShader(vs);
+      return false;
+    }
     program_ = glCreateProgram();
     glAttachShader(program_, vs);
     glAttachShader(program_, fs);
