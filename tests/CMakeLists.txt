@@ -59,3 +59,7 @@ gtest_discover_tests(voxcast_render_test DISCOVERY_TIMEOUT 60)
 add_executable(voxcast_esw_test unit/esw_test.cc)
 target_link_libraries(voxcast_esw_test PRIVATE voxcast_esw_cube voxcast_metrics GTest::gtest_main)
 gtest_discover_tests(voxcast_esw_test DISCOVERY_TIMEOUT 60)
+
+add_executable(voxcast_esw_motion_test unit/esw_motion_test.cc)
+target_link_libraries(voxcast_esw_motion_test PRIVATE voxcast_esw_cube GTest::gtest_main)
+gtest_discover_tests(voxcast_esw_motion_test DISCOVERY_TIMEOUT 60)

@@ -3,7 +3,13 @@
 #include <algorithm>
 #include <cstdlib>
 #include <limits>
+#include <string>
+#include <utility>
 #include <vector>
+
+#include "absl/status/status.h"
+#include "absl/strings/ascii.h"
+#include "absl/strings/str_cat.h"
 
 namespace voxcast::esw {
 
@@ -142,6 +148,26 @@ const std::vector<std::array<int, 3>>& Sosp() {
   return *p;  // 6 offsets + the centre = 7 points
 }
 
+// 3-D HEXBS LSP: two 2-D hexagons sharing the x axis (see motion.h).
+const std::vector<std::array<int, 3>>& HexLsp() {
+  static const auto* p = new std::vector<std::array<int, 3>>{
+      {2, 0, 0}, {-2, 0, 0}, {1, 2, 0}, {-1, 2, 0}, {1, -2, 0}, {-1, -2, 0}, {1, 0, 2}, {-1, 0, 2}, {1, 0, -2}, {-1, 0, -2}};
+  return *p;  // 10 offsets + the centre = 11 points
+}
+
+// Re-centres `pattern` on its MMDP until the centre wins; returns that centre.
+std::array<int, 3> RepeatUntilCentre(Searcher& s, std::array<int, 3> c, const std::vector<std::array<int, 3>>& pattern,
+                                     int window) {
+  // Each move strictly lowers the distortion, so no point is visited twice as a centre.
+  const int limit = (2 * window + 1) * (2 * window + 1) * (2 * window + 1);
+  for (int guard = 0; guard < limit; ++guard) {
+    const std::array<int, 3> b = s.Best(c, pattern);
+    if (b == c) break;
+    c = b;
+  }
+  return c;
+}
+
 }  // namespace
 
 MotionVector MotionSearch(SearchAlgorithm algorithm, const Study& ref, int64_t t_ref, const Cube& current, int64_t x0,
@@ -158,6 +184,20 @@ MotionVector MotionSearch(SearchAlgorithm algorithm, const Study& ref, int64_t t
     }
     return s.Result(s.Best(c, Sosp()));
   }
+  if (algorithm == SearchAlgorithm::kHexbs) {
+    return s.Result(s.Best(RepeatUntilCentre(s, zero, HexLsp(), window), Sosp()));
+  }
+  if (algorithm == SearchAlgorithm::kCcs) {
+    // Step 1: centre + LCSP (step 4) + CSP.
+    std::vector<std::array<int, 3>> first = CubeShell(4);
+    first.insert(first.end(), Sosp().begin(), Sosp().end());
+    std::array<int, 3> c = s.Best(zero, first);
+    if (c == zero) return s.Result(c);
+    const bool in_lcsp = std::max({std::abs(c[0]), std::abs(c[1]), std::abs(c[2])}) == 4;
+    if (!in_lcsp) return s.Result(RepeatUntilCentre(s, c, Sosp(), window));  // step 2b
+    c = s.Best(c, CubeShell(2));                                              // step 2a: MCSP
+    return s.Result(s.Best(c, CubeShell(1)));                                 // step 3: SCSP
+  }
   // 3-D NTSS.
   std::vector<std::array<int, 3>> first = CubeShell(4);
   const std::vector<std::array<int, 3>> near = CubeShell(1);
@@ -167,6 +207,43 @@ MotionVector MotionSearch(SearchAlgorithm algorithm, const Study& ref, int64_t t
   if (std::abs(c[0]) <= 1 && std::abs(c[1]) <= 1 && std::abs(c[2]) <= 1) return s.Result(s.Best(c, near));
   for (int step : {2, 1}) c = s.Best(c, CubeShell(step));
   return s.Result(c);
+}
+
+namespace {
+constexpr std::array<std::pair<SearchAlgorithm, absl::string_view>, 5> kSearchNames = {{
+    {SearchAlgorithm::kFull, "fs"},
+    {SearchAlgorithm::kNtss, "ntss"},
+    {SearchAlgorithm::kHexbs, "hexbs"},
+    {SearchAlgorithm::kOctahedron, "os"},
+    {SearchAlgorithm::kCcs, "ccs"},
+}};
+}  // namespace
+
+absl::StatusOr<SearchAlgorithm> ParseSearchAlgorithm(absl::string_view name) {
+  const std::string lower = absl::AsciiStrToLower(name);
+  for (const auto& [a, n] : kSearchNames) {
+    if (lower == n) return a;
+  }
+  return absl::InvalidArgumentError(
+      absl::StrCat("unknown motion search \"", name, "\" (expected fs, ntss, hexbs, os or ccs)"));
+}
+
+absl::string_view SearchAlgorithmName(SearchAlgorithm algorithm) {
+  for (const auto& [a, n] : kSearchNames) {
+    if (a == algorithm) return n;
+  }
+  return "unknown";
+}
+
+absl::StatusOr<DistortionMeasure> ParseDistortionMeasure(absl::string_view name) {
+  const std::string lower = absl::AsciiStrToLower(name);
+  if (lower == "vor") return DistortionMeasure::kVor;
+  if (lower == "mse") return DistortionMeasure::kMse;
+  return absl::InvalidArgumentError(absl::StrCat("unknown distortion measure \"", name, "\" (expected vor or mse)"));
+}
+
+absl::string_view DistortionMeasureName(DistortionMeasure measure) {
+  return measure == DistortionMeasure::kVor ? "vor" : "mse";
 }
 
 }  // namespace voxcast::esw

@@ -2,12 +2,15 @@
 // of the current frame, the displacement d within a +-window search volume whose block in
 // the reference frame minimises the block distortion (VOR, eqs. 3.1-3.2, or MSE). Full
 // search (FS) here; the fast searches of §3.4.2 (NTSS, HEXBS, OS, CCS) are measured against
-// it and come next.
+// it (MotionSearch below).
 #ifndef VOXCAST_COMMON_CODEC_ESW_MOTION_H_
 #define VOXCAST_COMMON_CODEC_ESW_MOTION_H_
 
 #include <array>
 #include <cstdint>
+
+#include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
 
 #include "common/codec/esw/cube.h"
 #include "common/volume/study.h"
@@ -33,16 +36,49 @@ double Distortion(DistortionMeasure m, const Cube& current, const Cube& referenc
 MotionVector FullSearch(const Study& reference, int64_t t_ref, const Cube& current, int64_t x0, int64_t y0, int64_t z0,
                         int window, DistortionMeasure measure);
 
-// §3.4.2 fast searches. Each evaluates a point once (a memo), stays inside the window and
-// counts the distinct points it evaluated.
-enum class SearchAlgorithm { kFull, kNtss, kOctahedron };
+// §3.4.2 fast searches. Each evaluates a point once (a memo), stays inside the window (a
+// point outside it is skipped, never evaluated or counted) and counts the distinct points it
+// evaluated. Ties keep the pattern centre, else the earlier point of the pattern.
+//
+// The thesis's pattern figures (3.5-3.7) are missing from the text we have; NTSS and OS are
+// fully given by their point counts, HEXBS and CCS are reconstructed from the §3.4.2 step
+// descriptions and checked against Table 3.3's average search points per block (FS ~3190,
+// NTSS ~60, HEXBS ~19, OS ~30, CCS ~42: AORTA/ABDOMEN/THORAX/HEART, VOR, window 7).
+// Enumerator values are stable (appended only).
+enum class SearchAlgorithm { kFull, kNtss, kOctahedron, kHexbs, kCcs };
 // 3-D NTSS (Kassim et al. 2005): centre, the 26 points at +-4 and the 26 at +-1; stop at the
 // centre, finish around a +-1 winner, else three-step search with steps 2 and 1.
+// Static block: 53 points.
 // Octahedron search (OS, the 3-D diamond search): the large pattern LOSP (19 points: the
 // centre, 6 at distance 2 on the axes, 12 at (+-1, +-1, 0) and permutations) until the
 // centre wins, then the small pattern SOSP (7 points: centre and 6 axis neighbours).
+// Static block: 19 + 6 = 25 points.
+// 3-D HEXBS (3-D extension of Zhu et al. 2002): the large pattern LSP has 11 check points
+// (§3.4.2). Reconstruction: the 2-D hexagon (+-2, 0), (+-1, +-2) laid in the xy and the xz
+// planes, sharing the x axis: centre, (+-2, 0, 0), (+-1, +-2, 0), (+-1, 0, +-2) = 1 + 10.
+// LSP is re-centred on its MMDP until the centre wins, then the small pattern SSP = SOSP
+// (centre + 6 axis neighbours) is applied once; its MMDP is the vector. Static block:
+// 11 + 6 = 17 points; each LSP move adds 5-7 new points; consistent with Table 3.3's ~19.
+// Caveat of this reconstruction: LSP moves keep dy and dz even (their lattice has index 8,
+// which SSP's 7 points cannot cover), so a vector with dy and dz both odd is never returned.
+// CCS, cross cube search (the thesis's own method): LCSP = the 26 points of the 3x3x3 cube
+// with step 4 around the centre, MCSP = the same with step 2, SCSP = step 1, CSP = the cross
+// of the 6 axis neighbours at distance 1. Step 1: centre + LCSP + CSP (33 points); the centre
+// wins -> vector 0. MMDP in LCSP -> step 2a: MCSP centred on it, then step 3: SCSP centred
+// on MCSP's MMDP; SCSP's MMDP (centre included) is the vector (33 + 26 + 26 points at most).
+// MMDP in CSP -> step 2b: CSP re-centred on the MMDP until its centre wins; that is the
+// vector (each move adds at most 5 points). Static block: 33 points; the centre-biased
+// vectors of §3.4.2 (Fig. 3.4) mostly stop at step 1 or go through the short 2b path, which
+// is how the table's ~42 average (~1.4x fewer than NTSS's ~60) comes about.
 MotionVector MotionSearch(SearchAlgorithm algorithm, const Study& reference, int64_t t_ref, const Cube& current,
                           int64_t x0, int64_t y0, int64_t z0, int window, DistortionMeasure measure);
+
+// The CLI's names: "fs", "ntss", "hexbs", "os", "ccs" (and "vor", "mse"). Parsing ignores
+// ASCII case; anything else is InvalidArgument.
+absl::StatusOr<SearchAlgorithm> ParseSearchAlgorithm(absl::string_view name);
+absl::string_view SearchAlgorithmName(SearchAlgorithm algorithm);
+absl::StatusOr<DistortionMeasure> ParseDistortionMeasure(absl::string_view name);
+absl::string_view DistortionMeasureName(DistortionMeasure measure);
 
 }  // namespace voxcast::esw
 
