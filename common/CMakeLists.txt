@@ -29,6 +29,10 @@ target_link_libraries(voxcast_metrics PUBLIC voxcast_volume)
 add_library(voxcast_tf tf/transfer_function.cc)
 target_link_libraries(voxcast_tf PUBLIC voxcast_volume PRIVATE nlohmann_json::nlohmann_json)
 
-# ESW codec (thesis ch. 3). Shared cube arithmetic now; encoder and decoder libraries follow.
-add_library(voxcast_esw_cube codec/esw/cube.cc codec/esw/codebook.cc codec/esw/hvq.cc codec/esw/motion.cc)
-target_link_libraries(voxcast_esw_cube PUBLIC voxcast_volume)
+# ESW codec (thesis ch. 3). The decoder is what the thin client links; the encoder adds
+# codebook training and motion estimation on top of it.
+add_library(voxcast_esw_decoder codec/esw/cube.cc codec/esw/crc32c.cc codec/esw/format.cc
+  codec/esw/brick_codec.cc codec/esw/decoder.cc)
+target_link_libraries(voxcast_esw_decoder PUBLIC voxcast_volume PRIVATE PkgConfig::ZSTD nlohmann_json::nlohmann_json)
+add_library(voxcast_esw_encoder codec/esw/codebook.cc codec/esw/hvq.cc codec/esw/motion.cc codec/esw/encoder.cc)
+target_link_libraries(voxcast_esw_encoder PUBLIC voxcast_esw_decoder PRIVATE PkgConfig::ZSTD)

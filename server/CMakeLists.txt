@@ -14,8 +14,14 @@ add_library(voxcast_render
 target_link_libraries(voxcast_render PUBLIC voxcast_tf voxcast_volume
   PRIVATE PNG::PNG JPEG::JPEG OpenEXR::OpenEXR Threads::Threads ${CMAKE_DL_LIBS})
 
+# The codecs the codec benchmark measures ESW against (JPEG 2000, JPEG-LS, zfp, zstd).
+# Only the benchmark links this.
+add_library(voxcast_codec_peers STATIC bench/codec_peers.cc)
+target_link_libraries(voxcast_codec_peers PUBLIC voxcast_volume nlohmann_json::nlohmann_json
+  PRIVATE PkgConfig::OPENJP2 charls zfp::zfp PkgConfig::ZSTD)
+
 add_executable(voxcast-server main.cc bench/render_bench.cc)
-target_link_libraries(voxcast-server PRIVATE voxcast_service voxcast_volume voxcast_render voxcast_metrics voxcast_esw_cube
+target_link_libraries(voxcast-server PRIVATE voxcast_service voxcast_volume voxcast_render voxcast_metrics voxcast_esw_encoder
   nlohmann_json::nlohmann_json gRPC::grpc++)
 
 # GL backends as plugins, one per GL provider (see render/gl_backend_loader.h). Each links

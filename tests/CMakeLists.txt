@@ -57,9 +57,17 @@ add_dependencies(voxcast_render_test voxcast_gl_egl voxcast_gl_osmesa)
 gtest_discover_tests(voxcast_render_test DISCOVERY_TIMEOUT 60)
 
 add_executable(voxcast_esw_test unit/esw_test.cc)
-target_link_libraries(voxcast_esw_test PRIVATE voxcast_esw_cube voxcast_metrics GTest::gtest_main)
+target_link_libraries(voxcast_esw_test PRIVATE voxcast_esw_encoder voxcast_metrics GTest::gtest_main)
 gtest_discover_tests(voxcast_esw_test DISCOVERY_TIMEOUT 60)
 
 add_executable(voxcast_esw_motion_test unit/esw_motion_test.cc)
-target_link_libraries(voxcast_esw_motion_test PRIVATE voxcast_esw_cube GTest::gtest_main)
+target_link_libraries(voxcast_esw_motion_test PRIVATE voxcast_esw_encoder GTest::gtest_main)
 gtest_discover_tests(voxcast_esw_motion_test DISCOVERY_TIMEOUT 60)
+
+add_executable(voxcast_codec_peers_test unit/codec_peers_test.cc)
+target_link_libraries(voxcast_codec_peers_test PRIVATE voxcast_codec_peers voxcast_testing GTest::gtest_main)
+gtest_discover_tests(voxcast_codec_peers_test DISCOVERY_TIMEOUT 60)
+
+add_executable(voxcast_esw_format_test unit/esw_format_test.cc)
+target_link_libraries(voxcast_esw_format_test PRIVATE voxcast_esw_encoder voxcast_metrics GTest::gtest_main)
+gtest_discover_tests(voxcast_esw_format_test DISCOVERY_TIMEOUT 60)

@@ -148,10 +148,11 @@ const std::vector<std::array<int, 3>>& Sosp() {
   return *p;  // 6 offsets + the centre = 7 points
 }
 
-// 3-D HEXBS LSP: two 2-D hexagons sharing the x axis (see motion.h).
+// 3-D HEXBS LSP: the two long vertices (+-2, 0, 0) and the eight (+-1, +-1, +-1) (see motion.h).
 const std::vector<std::array<int, 3>>& HexLsp() {
   static const auto* p = new std::vector<std::array<int, 3>>{
-      {2, 0, 0}, {-2, 0, 0}, {1, 2, 0}, {-1, 2, 0}, {1, -2, 0}, {-1, -2, 0}, {1, 0, 2}, {-1, 0, 2}, {1, 0, -2}, {-1, 0, -2}};
+      {2, 0, 0},   {-2, 0, 0},  {1, 1, 1},  {-1, 1, 1},  {1, -1, 1},
+      {-1, -1, 1}, {1, 1, -1},  {-1, 1, -1}, {1, -1, -1}, {-1, -1, -1}};
   return *p;  // 10 offsets + the centre = 11 points
 }
 

@@ -54,13 +54,13 @@ enum class SearchAlgorithm { kFull, kNtss, kOctahedron, kHexbs, kCcs };
 // centre wins, then the small pattern SOSP (7 points: centre and 6 axis neighbours).
 // Static block: 19 + 6 = 25 points.
 // 3-D HEXBS (3-D extension of Zhu et al. 2002): the large pattern LSP has 11 check points
-// (§3.4.2). Reconstruction: the 2-D hexagon (+-2, 0), (+-1, +-2) laid in the xy and the xz
-// planes, sharing the x axis: centre, (+-2, 0, 0), (+-1, +-2, 0), (+-1, 0, +-2) = 1 + 10.
-// LSP is re-centred on its MMDP until the centre wins, then the small pattern SSP = SOSP
-// (centre + 6 axis neighbours) is applied once; its MMDP is the vector. Static block:
-// 11 + 6 = 17 points; each LSP move adds 5-7 new points; consistent with Table 3.3's ~19.
-// Caveat of this reconstruction: LSP moves keep dy and dz even (their lattice has index 8,
-// which SSP's 7 points cannot cover), so a vector with dy and dz both odd is never returned.
+// (§3.4.2). Reconstruction: the 2-D hexagon (+-2, 0), (+-1, +-2) is elongated along x with
+// its other vertices off the axis; in 3-D: the centre, the two long vertices (+-2, 0, 0) and
+// the eight (+-1, +-1, +-1) = 1 + 10. LSP moves span the body-centred lattice (all components
+// even or all odd), and the final SSP = SOSP (centre + 6 axis neighbours, applied once; its
+// MMDP is the vector) reaches every displacement from it. (A first reconstruction, two
+// hexagons in the xy and xz planes, could never return a vector with dy and dz both odd.)
+// Static block: 11 + 6 = 17 points; consistent with Table 3.3's ~19.
 // CCS, cross cube search (the thesis's own method): LCSP = the 26 points of the 3x3x3 cube
 // with step 4 around the centre, MCSP = the same with step 2, SCSP = step 1, CSP = the cross
 // of the 6 axis neighbours at distance 1. Step 1: centre + LCSP + CSP (33 points); the centre

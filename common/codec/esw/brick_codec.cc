@@ -1,0 +1,214 @@
+#include "common/codec/esw/brick_codec.h"
+
+#include <algorithm>
+
+#include "absl/strings/str_cat.h"
+
+namespace voxcast::esw {
+namespace {
+
+constexpr std::array<uint8_t, kCubeVoxels> kOctant = [] {
+  std::array<uint8_t, kCubeVoxels> o{};
+  for (int v = 0; v < kCubeVoxels; ++v) o[v] = static_cast<uint8_t>(OctantOf(v));
+  return o;
+}();
+
+int8_t SignExtend4(uint32_t nibble) { return static_cast<int8_t>((nibble & 8) ? static_cast<int>(nibble) - 16 : nibble); }
+
+}  // namespace
+
+Box Intersect(const Box& a, const Box& b) {
+  Box r;
+  for (int i = 0; i < 3; ++i) {
+    r.lo[i] = std::max(a.lo[i], b.lo[i]);
+    r.hi[i] = std::max(r.lo[i], std::min(a.hi[i], b.hi[i]));
+  }
+  return r;
+}
+
+Box WholeFrame(const Dims& d) { return Box{{0, 0, 0}, {d.x, d.y, d.z}}; }
+
+Box ReferenceBox(const Box& cubes, const Dims& dims, int window) {
+  const std::array<int64_t, 3> n = {dims.x, dims.y, dims.z};
+  Box r;
+  for (int a = 0; a < 3; ++a) {
+    r.lo[a] = std::clamp<int64_t>(cubes.lo[a] - window, 0, n[a] - 1);
+    r.hi[a] = std::clamp<int64_t>(cubes.hi[a] + window, r.lo[a] + 1, n[a]);
+  }
+  return r;
+}
+
+absl::StatusOr<ParsedBrick> ParseBrick(const FrameCoding& f, const Dims& dims, int64_t bx, int64_t by, int64_t bz,
+                                       std::string payload, absl::string_view what) {
+  ParsedBrick b;
+  b.cubes = CubesOfBrick(dims, bx, by, bz);
+  const int n = b.cubes.count();
+  if (n <= 0) return absl::DataLossError(absl::StrCat(what, ": brick lies outside the frame"));
+  const size_t size = payload.size();
+  b.bytes.assign(payload.begin(), payload.end());
+  b.bytes.resize(size + kPayloadSlack, 0);
+  const bool predicted = f.kind == FrameKind::kPredicted;
+  const size_t head = KindBytes(n) + (predicted ? VectorBytes(n) : 0);
+  if (size < head) {
+    return absl::DataLossError(absl::StrCat(what, ": payload of ", size, " bytes is shorter than its ", head,
+                                            "-byte cube table"));
+  }
+  const uint8_t* p = b.bytes.data();
+  b.kinds.resize(n);
+  for (int i = 0; i < n; ++i) {
+    const uint8_t k = (p[i / 4] >> (2 * (i % 4))) & 3;
+    if (k > static_cast<uint8_t>(CubeKind::kRaw)) {
+      return absl::DataLossError(absl::StrCat(what, ": cube ", i, " has unknown kind ", k));
+    }
+    b.kinds[i] = k;
+  }
+  if (predicted) {
+    b.vectors.resize(n);
+    const uint64_t base = KindBytes(n) * 8;
+    for (int i = 0; i < n; ++i) {
+      const uint32_t v = GetBits(p, base + 12ull * i, 12);
+      const std::array<int8_t, 3> d = {SignExtend4(v & 15), SignExtend4((v >> 4) & 15), SignExtend4(v >> 8)};
+      for (int a = 0; a < 3; ++a) {
+        if (std::abs(d[a]) > f.window) {
+          return absl::DataLossError(absl::StrCat(what, ": cube ", i, " has a motion vector outside the +-",
+                                                  static_cast<int>(f.window), " window"));
+        }
+      }
+      b.vectors[i] = d;
+    }
+  }
+  b.record_bit.resize(n);
+  uint64_t bit = head * 8;
+  const uint64_t total_bits = static_cast<uint64_t>(size) * 8;
+  for (int i = 0; i < n; ++i) {
+    const CubeKind kind = static_cast<CubeKind>(b.kinds[i]);
+    const int bits = RecordBits(f, kind);
+    if (bit + bits > total_bits) {
+      return absl::DataLossError(absl::StrCat(what, ": payload ends inside the record of cube ", i));
+    }
+    b.record_bit[i] = static_cast<uint32_t>(bit);
+    if (kind == CubeKind::kVq) {
+      uint64_t q = bit + f.mean_bits;
+      const uint32_t i2 = GetBits(p, q, f.index_bits);
+      if (i2 >= f.level2_size) {
+        return absl::DataLossError(absl::StrCat(what, ": cube ", i, " level-2 index ", i2, " outside its ",
+                                                f.level2_size, "-entry codebook"));
+      }
+      for (int s = 0; s < f.stages; ++s) {
+        q += f.index_bits;
+        const uint32_t i1 = GetBits(p, q, f.index_bits);
+        if (i1 >= f.level1_size[s]) {
+          return absl::DataLossError(absl::StrCat(what, ": cube ", i, " level-1 index ", i1, " outside its ",
+                                                  f.level1_size[s], "-entry codebook"));
+        }
+      }
+      ++b.type2;
+    } else if (kind == CubeKind::kMean) {
+      ++b.type1;
+    } else {
+      ++b.raw;
+    }
+    bit += bits;
+  }
+  if ((bit + 7) / 8 != size) {
+    return absl::DataLossError(absl::StrCat(what, ": payload has ", size, " bytes, its records need ", (bit + 7) / 8));
+  }
+  return b;
+}
+
+void DecodeCube(const DecodeContext& ctx, const ParsedBrick& b, int i, int32_t* out) {
+  const FrameCoding& f = *ctx.coding;
+  const uint8_t* data = b.bytes.data();
+  uint64_t pos = b.record_bit[i];
+  const CubeKind kind = static_cast<CubeKind>(b.kinds[i]);
+  const int32_t lo = ctx.lo, hi = ctx.hi;
+  const int32_t mean = static_cast<int32_t>(GetBits(data, pos, f.mean_bits)) + f.mean_offset;
+  pos += f.mean_bits;
+  if (kind == CubeKind::kRaw) {  // 64 voxels verbatim, the first in the mean's place
+    for (int v = 0; v < kCubeVoxels; ++v) {
+      out[v] = std::clamp(static_cast<int32_t>(GetBits(data, b.record_bit[i] + uint64_t{f.mean_bits} * v, f.mean_bits)) +
+                              f.mean_offset,
+                          lo, hi);
+    }
+    return;
+  }
+  const int fb = f.frac_bits;
+  const int32_t half = fb ? (1 << (fb - 1)) : 0;
+  alignas(16) int32_t acc[kCubeVoxels];
+  if (f.kind == FrameKind::kPredicted) {
+    // §3.4, Fig. 3.1: the prediction is the 4x4x4 block of the reconstructed previous frame
+    // at the cube's origin plus its motion vector (edges replicated). The stored mean is the
+    // cube's own; the residual's mean is that minus the prediction's.
+    const int bx = i % b.cubes.nx, by = (i / b.cubes.nx) % b.cubes.ny, bz = i / (b.cubes.nx * b.cubes.ny);
+    const std::array<int8_t, 3>& d = b.vectors[i];
+    const int64_t ox = (b.cubes.cx0 + bx) * kCubeEdge + d[0];
+    const int64_t oy = (b.cubes.cy0 + by) * kCubeEdge + d[1];
+    const int64_t oz = (b.cubes.cz0 + bz) * kCubeEdge + d[2];
+    const Region& ref = *ctx.reference;
+    int64_t sum = 0;
+    for (int k = 0; k < kCubeEdge; ++k) {
+      const int64_t z = std::clamp<int64_t>(oz + k, 0, ctx.dims.z - 1);
+      for (int j = 0; j < kCubeEdge; ++j) {
+        const int64_t y = std::clamp<int64_t>(oy + j, 0, ctx.dims.y - 1);
+        for (int q = 0; q < kCubeEdge; ++q) {
+          const int64_t x = std::clamp<int64_t>(ox + q, 0, ctx.dims.x - 1);
+          const int32_t p = ref.at(x, y, z);
+          acc[(k * kCubeEdge + j) * kCubeEdge + q] = p;
+          sum += p;
+        }
+      }
+    }
+    const int32_t base =
+        static_cast<int32_t>((static_cast<int64_t>(mean) << fb) - ((sum * (int64_t{1} << fb)) >> 6));
+    for (int v = 0; v < kCubeVoxels; ++v) acc[v] = acc[v] * (1 << fb) + base;
+  } else {
+    const int32_t base = mean * (1 << fb);
+    for (int v = 0; v < kCubeVoxels; ++v) acc[v] = base;
+  }
+  if (kind == CubeKind::kVq) {
+    // §3.3, Fig. 3.3: mean + level-2 codeword (one value per octant) + level-1 codeword (one
+    // per voxel); residual stages add further level-1 codewords.
+    const int32_t* l2 = &ctx.codebooks->level2[static_cast<size_t>(GetBits(data, pos, f.index_bits)) * kLevel2Size];
+    pos += f.index_bits;
+    for (int v = 0; v < kCubeVoxels; ++v) acc[v] += l2[kOctant[v]];
+    for (int s = 0; s < f.stages; ++s) {
+      const int32_t* l1 =
+          &ctx.codebooks->level1[s][static_cast<size_t>(GetBits(data, pos, f.index_bits)) * kCubeVoxels];
+      pos += f.index_bits;
+      for (int v = 0; v < kCubeVoxels; ++v) acc[v] += l1[v];
+    }
+  }
+  for (int v = 0; v < kCubeVoxels; ++v) out[v] = std::clamp((acc[v] + half) >> fb, lo, hi);
+}
+
+template <typename T>
+void DecodeBrickInto(const DecodeContext& ctx, const ParsedBrick& b, const Box& clip, T* dst, const Box& dst_box) {
+  const Box want = Intersect(Intersect(clip, WholeFrame(ctx.dims)), dst_box);
+  if (want.empty()) return;
+  const int64_t sy = dst_box.size(0), sz = dst_box.size(0) * dst_box.size(1);
+  alignas(16) int32_t cube[kCubeVoxels];
+  int i = 0;
+  for (int k = 0; k < b.cubes.nz; ++k)
+    for (int j = 0; j < b.cubes.ny; ++j)
+      for (int q = 0; q < b.cubes.nx; ++q, ++i) {
+        const Box cb{{(b.cubes.cx0 + q) * kCubeEdge, (b.cubes.cy0 + j) * kCubeEdge, (b.cubes.cz0 + k) * kCubeEdge},
+                     {(b.cubes.cx0 + q + 1) * kCubeEdge, (b.cubes.cy0 + j + 1) * kCubeEdge,
+                      (b.cubes.cz0 + k + 1) * kCubeEdge}};
+        const Box w = Intersect(cb, want);
+        if (w.empty()) continue;  // not requested: not decoded
+        DecodeCube(ctx, b, i, cube);
+        for (int64_t z = w.lo[2]; z < w.hi[2]; ++z)
+          for (int64_t y = w.lo[1]; y < w.hi[1]; ++y) {
+            T* row = dst + (z - dst_box.lo[2]) * sz + (y - dst_box.lo[1]) * sy - dst_box.lo[0];
+            const int32_t* src = cube + ((z - cb.lo[2]) * kCubeEdge + (y - cb.lo[1])) * kCubeEdge - cb.lo[0];
+            for (int64_t x = w.lo[0]; x < w.hi[0]; ++x) row[x] = static_cast<T>(src[x]);
+          }
+      }
+}
+
+template void DecodeBrickInto<uint8_t>(const DecodeContext&, const ParsedBrick&, const Box&, uint8_t*, const Box&);
+template void DecodeBrickInto<int16_t>(const DecodeContext&, const ParsedBrick&, const Box&, int16_t*, const Box&);
+template void DecodeBrickInto<uint16_t>(const DecodeContext&, const ParsedBrick&, const Box&, uint16_t*, const Box&);
+template void DecodeBrickInto<int32_t>(const DecodeContext&, const ParsedBrick&, const Box&, int32_t*, const Box&);
+
+}  // namespace voxcast::esw

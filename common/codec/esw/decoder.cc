@@ -1,0 +1,386 @@
+#include "common/codec/esw/decoder.h"
+
+#include <zstd.h>
+
+#include <algorithm>
+
+#include "absl/strings/str_cat.h"
+#include "common/base/status_macros.h"
+#include "common/codec/esw/crc32c.h"
+
+namespace voxcast::esw {
+namespace {
+
+template <typename T>
+void CopyRegion(const Region& r, Study& out) {
+  auto f = out.Frame<T>(0);
+  for (size_t i = 0; i < r.voxels.size(); ++i) f[i] = static_cast<T>(r.voxels[i]);
+}
+
+// The study's metadata on an output whose first voxel is `lo` of the original grid.
+void CopyMetadata(const Study& meta, const std::array<int64_t, 3>& lo, int64_t t0, int64_t frames, Study& out) {
+  out.bits_stored = meta.bits_stored;
+  out.rescale_slope = meta.rescale_slope;
+  out.rescale_intercept = meta.rescale_intercept;
+  out.spacing = meta.spacing;
+  out.direction = meta.direction;
+  out.origin = meta.origin;
+  for (int r = 0; r < 3; ++r)
+    for (int a = 0; a < 3; ++a) out.origin[r] += meta.direction[3 * a + r] * meta.spacing[a] * static_cast<double>(lo[a]);
+  out.acquisition = meta.acquisition;
+  out.modality = meta.modality;
+  out.patient_id = meta.patient_id;
+  out.study_uid = meta.study_uid;
+  out.series_uid = meta.series_uid;
+  out.series_description = meta.series_description;
+  out.source_format = meta.source_format;
+  out.frame_times_s.clear();
+  for (int64_t t = t0; t < t0 + frames && t < static_cast<int64_t>(meta.frame_times_s.size()); ++t) {
+    out.frame_times_s.push_back(meta.frame_times_s[t]);
+  }
+}
+
+}  // namespace
+
+absl::StatusOr<std::unique_ptr<EswReader>> EswReader::OpenFile(const std::string& path, EswReaderOptions options) {
+  VOXCAST_ASSIGN_OR_RETURN(auto source, OpenFileSource(path));
+  return Open(std::move(source), options);
+}
+
+absl::StatusOr<std::unique_ptr<EswReader>> EswReader::Open(std::unique_ptr<ByteSource> source,
+                                                           EswReaderOptions options) {
+  std::unique_ptr<EswReader> r(new EswReader());
+  r->name_ = source->name();
+  r->options_ = options;
+  const uint64_t size = source->size();
+  const std::string& name = r->name_;
+  if (size < kHeaderBytes + kFooterBytes) {
+    return absl::DataLossError(absl::StrCat(name, ": ", size, " bytes is too short for an ESW file"));
+  }
+  uint8_t header[kHeaderBytes];
+  VOXCAST_RETURN_IF_ERROR(source->Read(0, kHeaderBytes, header));
+  if (!std::equal(kMagic.begin(), kMagic.end(), header)) {
+    return absl::DataLossError(absl::StrCat(name, ": not an ESW file (bad magic)"));
+  }
+  uint16_t major, minor;
+  uint32_t flags;
+  std::memcpy(&major, header + 8, 2);
+  std::memcpy(&minor, header + 10, 2);
+  std::memcpy(&flags, header + 12, 4);
+  if (major != kVersionMajor) {
+    return absl::UnimplementedError(absl::StrCat(name, ": ESW format version ", major, ".", minor,
+                                                 " (this decoder reads version ", kVersionMajor, ")"));
+  }
+  uint8_t footer[kFooterBytes];
+  VOXCAST_RETURN_IF_ERROR(source->Read(size - kFooterBytes, kFooterBytes, footer));
+  if (!std::equal(kFooterMagic.begin(), kFooterMagic.end(), footer + 16)) {
+    return absl::DataLossError(absl::StrCat(name, ": footer missing (file truncated?)"));
+  }
+  uint64_t index_offset;
+  uint32_t index_bytes, index_crc;
+  std::memcpy(&index_offset, footer, 8);
+  std::memcpy(&index_bytes, footer + 8, 4);
+  std::memcpy(&index_crc, footer + 12, 4);
+  if (index_offset < kHeaderBytes || index_offset > size - kFooterBytes ||
+      index_bytes != size - kFooterBytes - index_offset) {
+    return absl::DataLossError(absl::StrCat(name, ": footer points at an index outside the file"));
+  }
+  std::string index(index_bytes, '\0');
+  VOXCAST_RETURN_IF_ERROR(source->Read(index_offset, index_bytes, index.data()));
+  r->stats_.bytes_read += kHeaderBytes + kFooterBytes + index_bytes;
+  if (Crc32c(index.data(), index.size()) != index_crc) {
+    return absl::DataLossError(absl::StrCat(name, ": index CRC32C mismatch"));
+  }
+  auto parsed = ParseIndex(index, index_offset + kFooterBytes);
+  if (!parsed.ok()) return absl::DataLossError(absl::StrCat(name, ": ", parsed.status().message()));
+  r->index_ = std::move(*parsed);
+  if (r->index_.flags != flags) return absl::DataLossError(absl::StrCat(name, ": header and index flags disagree"));
+  r->source_ = std::move(source);
+  VOXCAST_ASSIGN_OR_RETURN(std::string meta, r->ReadUnit(r->index_.metadata, "metadata"));
+  VOXCAST_ASSIGN_OR_RETURN(r->meta_, Study::Create({1, 1, 1, 1}, r->index_.type));
+  VOXCAST_RETURN_IF_ERROR(ApplyMetadataJson(meta, r->meta_));
+  r->meta_.bits_stored = r->index_.bits_stored;
+  r->codebooks_.resize(r->index_.dims.t);
+  return r;
+}
+
+absl::StatusOr<std::string> EswReader::ReadUnit(const UnitRef& ref, absl::string_view what) {
+  std::string stored(ref.stored_bytes, '\0');
+  VOXCAST_RETURN_IF_ERROR(source_->Read(ref.offset, ref.stored_bytes, stored.data()));
+  stats_.bytes_read += ref.stored_bytes;
+  ++stats_.units_read;
+  const uint32_t crc = Crc32c(stored.data(), stored.size());
+  if (crc != ref.crc32c) {
+    return absl::DataLossError(absl::StrCat(name_, ": ", what, ": CRC32C mismatch (stored ", ref.crc32c,
+                                            ", computed ", crc, ")"));
+  }
+  if ((index_.flags & kFlagZstd) == 0) return stored;
+  const unsigned long long content = ZSTD_getFrameContentSize(stored.data(), stored.size());
+  if (content != ref.raw_bytes) {
+    return absl::DataLossError(absl::StrCat(name_, ": ", what, ": zstd frame holds ", content, " bytes, the index says ",
+                                            ref.raw_bytes));
+  }
+  std::string raw(ref.raw_bytes, '\0');
+  const size_t got = ZSTD_decompress(raw.data(), raw.size(), stored.data(), stored.size());
+  if (ZSTD_isError(got) || got != ref.raw_bytes) {
+    return absl::DataLossError(absl::StrCat(name_, ": ", what, ": zstd: ",
+                                            ZSTD_isError(got) ? ZSTD_getErrorName(got) : "short frame"));
+  }
+  return raw;
+}
+
+std::string EswReader::Where(int64_t t, int64_t b) const {
+  const BrickGrid g(index_.dims);
+  return absl::StrCat("frame ", t, " brick ", b, " (", b % g.nx, ",", (b / g.nx) % g.ny, ",", b / (g.nx * g.ny), ")");
+}
+
+absl::StatusOr<const FrameCodebooks*> EswReader::Codebooks(int64_t t) {
+  if (!codebooks_[t]) {
+    const std::string what = absl::StrCat("frame ", t, " codebooks");
+    VOXCAST_ASSIGN_OR_RETURN(std::string raw, ReadUnit(index_.frames[t].codebooks, what));
+    auto cb = ParseCodebooks(index_.frames[t], raw, what);
+    if (!cb.ok()) return absl::DataLossError(absl::StrCat(name_, ": ", cb.status().message()));
+    codebooks_[t] = std::make_unique<FrameCodebooks>(std::move(*cb));
+  }
+  return codebooks_[t].get();
+}
+
+absl::StatusOr<std::shared_ptr<const ParsedBrick>> EswReader::Brick(int64_t t, int64_t b) {
+  const auto key = std::make_pair(t, b);
+  for (auto it = bricks_.begin(); it != bricks_.end(); ++it) {
+    if (it->first == key) {
+      ++stats_.brick_cache_hits;
+      bricks_.splice(bricks_.begin(), bricks_, it);
+      return bricks_.front().second;
+    }
+  }
+  const std::string what = Where(t, b);
+  VOXCAST_ASSIGN_OR_RETURN(std::string raw, ReadUnit(index_.frames[t].bricks[b], what));
+  const BrickGrid g(index_.dims);
+  auto parsed = ParseBrick(index_.frames[t], index_.dims, b % g.nx, (b / g.nx) % g.ny, b / (g.nx * g.ny),
+                           std::move(raw), what);
+  if (!parsed.ok()) return absl::DataLossError(absl::StrCat(name_, ": ", parsed.status().message()));
+  ++stats_.bricks_parsed;
+  auto ptr = std::make_shared<const ParsedBrick>(std::move(*parsed));
+  const size_t bytes = ptr->bytes.size() + ptr->kinds.size() * 8;
+  if (bytes <= options_.brick_cache_bytes) {
+    bricks_.emplace_front(key, ptr);
+    brick_bytes_ += bytes;
+    while (brick_bytes_ > options_.brick_cache_bytes && !bricks_.empty()) {
+      brick_bytes_ -= bricks_.back().second->bytes.size() + bricks_.back().second->kinds.size() * 8;
+      bricks_.pop_back();
+    }
+  }
+  return ptr;
+}
+
+DecodeContext EswReader::Context(int64_t t, const Region* reference) {
+  DecodeContext c;
+  c.coding = &index_.frames[t];
+  c.codebooks = codebooks_[t].get();
+  c.reference = reference;
+  c.dims = index_.dims;
+  c.lo = index_.clamp_lo;
+  c.hi = index_.clamp_hi;
+  return c;
+}
+
+namespace {
+// Bricks overlapping `box`.
+void BricksOf(const Box& box, const BrickGrid& g, std::vector<std::array<int64_t, 3>>& out) {
+  out.clear();
+  for (int64_t bz = box.lo[2] / kBrickEdge; bz <= (box.hi[2] - 1) / kBrickEdge; ++bz)
+    for (int64_t by = box.lo[1] / kBrickEdge; by <= (box.hi[1] - 1) / kBrickEdge; ++by)
+      for (int64_t bx = box.lo[0] / kBrickEdge; bx <= (box.hi[0] - 1) / kBrickEdge; ++bx) out.push_back({bx, by, bz});
+}
+}  // namespace
+
+template <typename T>
+absl::Status EswReader::DecodeKeyInto(int64_t t, const Box& box, T* dst) {
+  VOXCAST_RETURN_IF_ERROR(Codebooks(t).status());
+  const BrickGrid g(index_.dims);
+  std::vector<std::array<int64_t, 3>> bricks;
+  BricksOf(box, g, bricks);
+  const DecodeContext ctx = Context(t, nullptr);
+  for (const auto& b : bricks) {
+    VOXCAST_ASSIGN_OR_RETURN(auto brick, Brick(t, (b[2] * g.ny + b[1]) * g.nx + b[0]));
+    DecodeBrickInto<T>(ctx, *brick, box, dst, box);
+    stats_.cubes_decoded += brick->cubes.count();
+  }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<std::shared_ptr<const Region>> EswReader::Values(int64_t t, const Box& box) {
+  for (auto it = regions_.begin(); it != regions_.end(); ++it) {
+    if (it->first == t && it->second->box.Contains(box)) {
+      ++stats_.region_cache_hits;
+      regions_.splice(regions_.begin(), regions_, it);
+      return regions_.front().second;
+    }
+  }
+  auto region = std::make_shared<Region>();
+  region->box = box;
+  region->voxels.assign(static_cast<size_t>(box.voxels()), 0);
+  const FrameCoding& f = index_.frames[t];
+  if (f.kind == FrameKind::kKey) {
+    VOXCAST_RETURN_IF_ERROR(DecodeKeyInto<int32_t>(t, box, region->voxels.data()));
+  } else {
+    // The cubes covering the box, then the part of frame t - 1 their vectors can reach.
+    Box cubes = box;
+    for (int a = 0; a < 3; ++a) {
+      cubes.lo[a] = box.lo[a] / kCubeEdge * kCubeEdge;
+      cubes.hi[a] = (box.hi[a] + kCubeEdge - 1) / kCubeEdge * kCubeEdge;
+    }
+    VOXCAST_ASSIGN_OR_RETURN(auto ref, Values(f.reference, ReferenceBox(cubes, index_.dims, f.window)));
+    VOXCAST_RETURN_IF_ERROR(Codebooks(t).status());
+    const BrickGrid g(index_.dims);
+    std::vector<std::array<int64_t, 3>> bricks;
+    BricksOf(box, g, bricks);
+    const DecodeContext ctx = Context(t, ref.get());
+    for (const auto& b : bricks) {
+      VOXCAST_ASSIGN_OR_RETURN(auto brick, Brick(t, (b[2] * g.ny + b[1]) * g.nx + b[0]));
+      DecodeBrickInto<int32_t>(ctx, *brick, box, region->voxels.data(), box);
+      stats_.cubes_decoded += brick->cubes.count();
+    }
+  }
+  const size_t bytes = region->voxels.size() * sizeof(int32_t);
+  if (bytes <= options_.region_cache_bytes) {
+    regions_.emplace_front(t, region);
+    region_bytes_ += bytes;
+    while (region_bytes_ > options_.region_cache_bytes && !regions_.empty()) {
+      region_bytes_ -= regions_.back().second->voxels.size() * sizeof(int32_t);
+      regions_.pop_back();
+    }
+  }
+  return std::shared_ptr<const Region>(std::move(region));
+}
+
+absl::StatusOr<Study> EswReader::DecodeRegion(int64_t t, const Box& box) {
+  std::lock_guard<std::mutex> lock(mu_);
+  const Dims& d = index_.dims;
+  if (t < 0 || t >= d.t) return absl::OutOfRangeError(absl::StrCat(name_, ": frame ", t, " outside 0..", d.t - 1));
+  if (box.empty() || !WholeFrame(d).Contains(box)) {
+    return absl::OutOfRangeError(absl::StrCat(name_, ": region ", box.lo[0], ",", box.lo[1], ",", box.lo[2], " - ",
+                                              box.hi[0], ",", box.hi[1], ",", box.hi[2], " is empty or outside the ",
+                                              d.x, "x", d.y, "x", d.z, " frame"));
+  }
+  VOXCAST_ASSIGN_OR_RETURN(Study out, Study::Create({box.size(0), box.size(1), box.size(2), 1}, index_.type));
+  CopyMetadata(meta_, box.lo, t, 1, out);
+  if (index_.frames[t].kind == FrameKind::kKey) {
+    switch (index_.type) {
+      case VoxelType::kU8: VOXCAST_RETURN_IF_ERROR(DecodeKeyInto(t, box, out.Frame<uint8_t>(0).data())); break;
+      case VoxelType::kI16: VOXCAST_RETURN_IF_ERROR(DecodeKeyInto(t, box, out.Frame<int16_t>(0).data())); break;
+      case VoxelType::kU16: VOXCAST_RETURN_IF_ERROR(DecodeKeyInto(t, box, out.Frame<uint16_t>(0).data())); break;
+      case VoxelType::kF32: return absl::InternalError("ESW holds no float data");
+    }
+    return out;
+  }
+  VOXCAST_ASSIGN_OR_RETURN(auto region, Values(t, box));
+  Region view;  // the cached region may be larger than the request
+  const Region* src = region.get();
+  if (!(region->box == box)) {
+    view.box = box;
+    view.voxels.resize(static_cast<size_t>(box.voxels()));
+    size_t i = 0;
+    for (int64_t z = box.lo[2]; z < box.hi[2]; ++z)
+      for (int64_t y = box.lo[1]; y < box.hi[1]; ++y)
+        for (int64_t x = box.lo[0]; x < box.hi[0]; ++x) view.voxels[i++] = region->at(x, y, z);
+    src = &view;
+  }
+  switch (index_.type) {
+    case VoxelType::kU8: CopyRegion<uint8_t>(*src, out); break;
+    case VoxelType::kI16: CopyRegion<int16_t>(*src, out); break;
+    case VoxelType::kU16: CopyRegion<uint16_t>(*src, out); break;
+    case VoxelType::kF32: return absl::InternalError("ESW holds no float data");
+  }
+  return out;
+}
+
+absl::StatusOr<Study> EswReader::DecodeFrame(int64_t t) { return DecodeRegion(t, WholeFrame(index_.dims)); }
+
+absl::StatusOr<Study> EswReader::DecodeAll() {
+  VOXCAST_ASSIGN_OR_RETURN(Study out, Study::Create(index_.dims, index_.type));
+  CopyMetadata(meta_, {0, 0, 0}, 0, index_.dims.t, out);
+  for (int64_t t = 0; t < index_.dims.t; ++t) {
+    VOXCAST_ASSIGN_OR_RETURN(Study f, DecodeFrame(t));
+    const auto src = f.FrameBytesView(0);
+    std::copy(src.begin(), src.end(), out.FrameBytesMutable(t).begin());
+  }
+  return out;
+}
+
+absl::StatusOr<Region> EswReader::DecodeRegionValues(int64_t t, const Box& box) {
+  std::lock_guard<std::mutex> lock(mu_);
+  const Dims& d = index_.dims;
+  if (t < 0 || t >= d.t || box.empty() || !WholeFrame(d).Contains(box)) {
+    return absl::OutOfRangeError(absl::StrCat(name_, ": frame ", t, " region outside the study"));
+  }
+  if (index_.frames[t].kind == FrameKind::kKey) {
+    Region r;
+    r.box = box;
+    r.voxels.assign(static_cast<size_t>(box.voxels()), 0);
+    VOXCAST_RETURN_IF_ERROR(DecodeKeyInto<int32_t>(t, box, r.voxels.data()));
+    return r;
+  }
+  VOXCAST_ASSIGN_OR_RETURN(auto region, Values(t, box));
+  if (region->box == box) return *region;
+  Region r;
+  r.box = box;
+  r.voxels.resize(static_cast<size_t>(box.voxels()));
+  size_t i = 0;
+  for (int64_t z = box.lo[2]; z < box.hi[2]; ++z)
+    for (int64_t y = box.lo[1]; y < box.hi[1]; ++y)
+      for (int64_t x = box.lo[0]; x < box.hi[0]; ++x) r.voxels[i++] = region->at(x, y, z);
+  return r;
+}
+
+absl::StatusOr<Region> EswReader::DecodeBrick(int64_t t, int64_t bx, int64_t by, int64_t bz) {
+  const BrickGrid g(index_.dims);
+  if (bx < 0 || by < 0 || bz < 0 || bx >= g.nx || by >= g.ny || bz >= g.nz) {
+    return absl::OutOfRangeError(absl::StrCat(name_, ": brick (", bx, ",", by, ",", bz, ") outside the ", g.nx, "x",
+                                              g.ny, "x", g.nz, " brick grid"));
+  }
+  const Dims& d = index_.dims;
+  const Box box{{bx * kBrickEdge, by * kBrickEdge, bz * kBrickEdge},
+                {std::min(d.x, (bx + 1) * kBrickEdge), std::min(d.y, (by + 1) * kBrickEdge),
+                 std::min(d.z, (bz + 1) * kBrickEdge)}};
+  return DecodeRegionValues(t, box);
+}
+
+absl::Status EswReader::DecodeCubeValues(int64_t t, int64_t cx, int64_t cy, int64_t cz, int32_t out[kCubeVoxels]) {
+  std::lock_guard<std::mutex> lock(mu_);
+  const Dims& d = index_.dims;
+  const CubeGrid cg(d);
+  if (t < 0 || t >= d.t || cx < 0 || cy < 0 || cz < 0 || cx >= cg.nx || cy >= cg.ny || cz >= cg.nz) {
+    return absl::OutOfRangeError(absl::StrCat(name_, ": cube (", cx, ",", cy, ",", cz, ") of frame ", t,
+                                              " outside the study"));
+  }
+  const FrameCoding& f = index_.frames[t];
+  std::shared_ptr<const Region> ref;
+  if (f.kind == FrameKind::kPredicted) {
+    const Box cube{{cx * kCubeEdge, cy * kCubeEdge, cz * kCubeEdge},
+                   {(cx + 1) * kCubeEdge, (cy + 1) * kCubeEdge, (cz + 1) * kCubeEdge}};
+    VOXCAST_ASSIGN_OR_RETURN(ref, Values(f.reference, ReferenceBox(cube, d, f.window)));
+  }
+  VOXCAST_RETURN_IF_ERROR(Codebooks(t).status());
+  const BrickGrid g(d);
+  const int64_t bx = cx / kBrickCubes, by = cy / kBrickCubes, bz = cz / kBrickCubes;
+  VOXCAST_ASSIGN_OR_RETURN(auto brick, Brick(t, (bz * g.ny + by) * g.nx + bx));
+  const int i = static_cast<int>(((cz - brick->cubes.cz0) * brick->cubes.ny + (cy - brick->cubes.cy0)) * brick->cubes.nx +
+                                 (cx - brick->cubes.cx0));
+  DecodeCube(Context(t, ref.get()), *brick, i, out);
+  ++stats_.cubes_decoded;
+  return absl::OkStatus();
+}
+
+EswReaderStats EswReader::stats() const { return stats_; }
+
+void EswReader::DropCaches() {
+  std::lock_guard<std::mutex> lock(mu_);
+  bricks_.clear();
+  brick_bytes_ = 0;
+  regions_.clear();
+  region_bytes_ = 0;
+}
+
+}  // namespace voxcast::esw

@@ -1,0 +1,81 @@
+// The ESW encoder (thesis ch. 3): 3-D hierarchical vector quantization of 4x4x4 cubes
+// (§3.3) with 3-D block motion compensation between frames (§3.2, §3.4), written in the
+// format of docs/formats/esw.md.
+//
+// Frames are coded in order. A key frame every `gop` frames is coded alone; the frames
+// between are predicted, closed loop (Fig. 3.1), from the previous frame as the decoder will
+// reconstruct it: every frame is decoded back through brick_codec.h before the next one is
+// predicted from it.
+//
+// The faithful scheme is the default. Two named modes go beyond the thesis and are measured
+// against it: residual stages (`stages` > 1, with `compact` means) and a maximum-error bound
+// (`max_error`).
+#ifndef VOXCAST_COMMON_CODEC_ESW_ENCODER_H_
+#define VOXCAST_COMMON_CODEC_ESW_ENCODER_H_
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "common/codec/esw/format.h"
+#include "common/codec/esw/motion.h"
+#include "common/volume/study.h"
+
+namespace voxcast::esw {
+
+struct EswOptions {
+  // Level-1 and level-2 codebooks of up to 2^codebook_bits entries (8..12 in the thesis; up
+  // to 16 accepted), capped at one codeword per `cubes_per_codeword` Type 2 cubes so a small
+  // frame does not carry a codebook larger than itself.
+  int codebook_bits = 12;
+  double cubes_per_codeword = 8;
+  // Type 1 thresholds on cube variance (§3.3): θ1 in key frames, θ2 (on the residual's
+  // variance) in predicted frames. The thesis's experiment 5 settings.
+  double theta1 = 100;
+  double theta2 = 300;
+  // Motion compensation (§3.4) for studies with more than one frame.
+  bool motion = true;
+  int gop = 8;  // key-frame interval; 1 codes every frame alone
+  SearchAlgorithm search = SearchAlgorithm::kCcs;
+  DistortionMeasure measure = DistortionMeasure::kVor;
+  int window = kMaxWindow;
+  int refine = 1;  // LBG iterations after PCA splitting (§3.3; experiment 5: one is the sweet spot)
+  // Lossless stage over every unit (in place of the thesis's arithmetic coder).
+  bool zstd = true;
+  int zstd_level = 9;
+  // Beyond the thesis. `stages` level-1 codebooks, each quantizing what the previous left.
+  int stages = 1;
+  // Means and raw voxels at the width of the data's actual range, records not padded to a
+  // byte (the thesis stores them at 8, 12 or 16 bits by the data's bit depth, byte-aligned).
+  bool compact = false;
+  // When >= 0: cubes whose reconstruction is further than this from the source anywhere are
+  // re-coded (Type 1 -> Type 2 -> raw) until every voxel is within the bound.
+  double max_error = -1;
+};
+
+struct EswFrameStats {
+  FrameKind kind = FrameKind::kKey;
+  int64_t type1 = 0, type2 = 0, raw = 0;
+  int64_t recoded = 0;            // cubes the max-error bound re-coded
+  double search_points = 0;       // mean per cube (predicted frames)
+  uint32_t level1_size = 0, level2_size = 0;
+  uint64_t bytes = 0, raw_bytes = 0;  // units of the frame as stored / before zstd
+  uint64_t codebook_bytes = 0;
+  double search_s = 0, train_s = 0, total_s = 0;
+};
+
+struct EswEncodeStats {
+  uint64_t bytes = 0;      // the whole file
+  uint64_t raw_bytes = 0;  // the whole file had every unit been stored without zstd
+  std::vector<EswFrameStats> frames;
+  double encode_s = 0;
+};
+
+// Encodes every frame of `study` (8- to 16-bit integer voxels) into `out`.
+absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& options, std::string& out);
+absl::StatusOr<EswEncodeStats> EncodeEswFile(const Study& study, const EswOptions& options, const std::string& path);
+
+}  // namespace voxcast::esw
+
+#endif  // VOXCAST_COMMON_CODEC_ESW_ENCODER_H_

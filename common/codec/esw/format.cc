@@ -1,0 +1,433 @@
+#include "common/codec/esw/format.h"
+
+#include <fcntl.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <cerrno>
+#include <cstring>
+#include <limits>
+
+#include "absl/strings/str_cat.h"
+#include "nlohmann/json.hpp"
+
+namespace voxcast::esw {
+
+BrickCubes CubesOfBrick(const Dims& dims, int64_t bx, int64_t by, int64_t bz) {
+  const CubeGrid g(dims);
+  BrickCubes b;
+  b.cx0 = bx * kBrickCubes;
+  b.cy0 = by * kBrickCubes;
+  b.cz0 = bz * kBrickCubes;
+  b.nx = static_cast<int>(std::clamp<int64_t>(g.nx - b.cx0, 0, kBrickCubes));
+  b.ny = static_cast<int>(std::clamp<int64_t>(g.ny - b.cy0, 0, kBrickCubes));
+  b.nz = static_cast<int>(std::clamp<int64_t>(g.nz - b.cz0, 0, kBrickCubes));
+  return b;
+}
+
+size_t KindBytes(int count) { return (static_cast<size_t>(count) * 2 + 7) / 8; }
+size_t VectorBytes(int count) { return (static_cast<size_t>(count) * 12 + 7) / 8; }
+
+int RecordBits(const FrameCoding& f, CubeKind kind) {
+  int bits = f.mean_bits;
+  if (kind == CubeKind::kVq) bits += f.index_bits * (1 + f.stages);
+  if (kind == CubeKind::kRaw) bits = f.mean_bits * kCubeVoxels;
+  if (f.byte_aligned) bits = (bits + 7) / 8 * 8;
+  return bits;
+}
+
+// ---- Little-endian helpers ------------------------------------------------------------
+
+namespace {
+
+class Writer {
+ public:
+  template <typename T>
+  void Put(T v) {
+    static_assert(std::is_trivially_copyable_v<T>);
+    char b[sizeof(T)];
+    std::memcpy(b, &v, sizeof(T));  // x86-64 and aarch64 are little-endian
+    out_.append(b, sizeof(T));
+  }
+  void PutRef(const UnitRef& r) {
+    Put<uint64_t>(r.offset);
+    Put<uint32_t>(r.stored_bytes);
+    Put<uint32_t>(r.raw_bytes);
+    Put<uint32_t>(r.crc32c);
+  }
+  void PutBytes(const void* p, size_t n) { out_.append(static_cast<const char*>(p), n); }
+  std::string& str() { return out_; }
+
+ private:
+  std::string out_;
+};
+
+class Reader {
+ public:
+  Reader(absl::string_view b, absl::string_view what) : b_(b), what_(what) {}
+  template <typename T>
+  bool Get(T& v) {
+    if (b_.size() - pos_ < sizeof(T)) return false;
+    std::memcpy(&v, b_.data() + pos_, sizeof(T));
+    pos_ += sizeof(T);
+    return true;
+  }
+  bool GetRef(UnitRef& r) {
+    return Get(r.offset) && Get(r.stored_bytes) && Get(r.raw_bytes) && Get(r.crc32c);
+  }
+  size_t remaining() const { return b_.size() - pos_; }
+  absl::Status Truncated() const { return absl::DataLossError(absl::StrCat(what_, ": truncated")); }
+
+ private:
+  absl::string_view b_;
+  absl::string_view what_;
+  size_t pos_ = 0;
+};
+
+bool IsWidth(int bits) { return bits == 8 || bits == 12 || bits == 16; }
+
+}  // namespace
+
+// ---- Codebooks ----------------------------------------------------------------------
+
+std::string SerializeCodebooks(const FrameCoding& f, const FrameCodebooks& cb) {
+  int32_t lo = 0, hi = 0;
+  auto scan = [&](const std::vector<int32_t>& v) {
+    for (int32_t x : v) lo = std::min(lo, x), hi = std::max(hi, x);
+  };
+  scan(cb.level2);
+  for (int s = 0; s < f.stages; ++s) scan(cb.level1[s]);
+  const uint8_t width = (lo >= INT16_MIN && hi <= INT16_MAX) ? 2 : 4;
+  Writer w;
+  w.Put<uint8_t>(width);
+  auto put = [&](const std::vector<int32_t>& v) {
+    for (int32_t x : v) width == 2 ? w.Put<int16_t>(static_cast<int16_t>(x)) : w.Put<int32_t>(x);
+  };
+  put(cb.level2);
+  for (int s = 0; s < f.stages; ++s) put(cb.level1[s]);
+  return std::move(w.str());
+}
+
+absl::StatusOr<FrameCodebooks> ParseCodebooks(const FrameCoding& f, absl::string_view raw, absl::string_view what) {
+  if (raw.empty()) return absl::DataLossError(absl::StrCat(what, ": empty codebook unit"));
+  const uint8_t width = static_cast<uint8_t>(raw[0]);
+  if (width != 2 && width != 4) {
+    return absl::DataLossError(absl::StrCat(what, ": codeword width ", width, " is neither 2 nor 4 bytes"));
+  }
+  uint64_t components = static_cast<uint64_t>(f.level2_size) * kLevel2Size;
+  for (int s = 0; s < f.stages; ++s) components += static_cast<uint64_t>(f.level1_size[s]) * kCubeVoxels;
+  if (raw.size() != 1 + components * width) {
+    return absl::DataLossError(absl::StrCat(what, ": codebook unit holds ", raw.size(), " bytes, its sizes need ",
+                                            1 + components * width));
+  }
+  FrameCodebooks cb;
+  cb.frac_bits = f.frac_bits;
+  const char* p = raw.data() + 1;
+  auto get = [&](std::vector<int32_t>& v, size_t n) {
+    v.resize(n);
+    for (size_t i = 0; i < n; ++i, p += width) {
+      if (width == 2) {
+        int16_t x;
+        std::memcpy(&x, p, 2);
+        v[i] = x;
+      } else {
+        std::memcpy(&v[i], p, 4);
+      }
+    }
+  };
+  get(cb.level2, static_cast<size_t>(f.level2_size) * kLevel2Size);
+  for (int s = 0; s < f.stages; ++s) get(cb.level1[s], static_cast<size_t>(f.level1_size[s]) * kCubeVoxels);
+  // Bound the codewords so that decoding cannot overflow 32-bit arithmetic: |codeword| and
+  // every mean are below 2^(17 + frac_bits) by construction of a valid encoder.
+  const int64_t bound = int64_t{1} << (18 + f.frac_bits);
+  auto check = [&](const std::vector<int32_t>& v) {
+    for (int32_t x : v)
+      if (x >= bound || x <= -bound) return false;
+    return true;
+  };
+  bool ok = check(cb.level2);
+  for (int s = 0; s < f.stages; ++s) ok = ok && check(cb.level1[s]);
+  if (!ok) return absl::DataLossError(absl::StrCat(what, ": a codeword is out of range"));
+  return cb;
+}
+
+// ---- Header, index, footer ----------------------------------------------------------
+
+std::string SerializeHeader(uint32_t flags) {
+  Writer w;
+  w.PutBytes(kMagic.data(), kMagic.size());
+  w.Put<uint16_t>(kVersionMajor);
+  w.Put<uint16_t>(kVersionMinor);
+  w.Put<uint32_t>(flags);
+  return std::move(w.str());
+}
+
+std::string SerializeFooter(uint64_t index_offset, uint32_t index_bytes, uint32_t index_crc) {
+  Writer w;
+  w.Put<uint64_t>(index_offset);
+  w.Put<uint32_t>(index_bytes);
+  w.Put<uint32_t>(index_crc);
+  w.PutBytes(kFooterMagic.data(), kFooterMagic.size());
+  return std::move(w.str());
+}
+
+std::string SerializeIndex(const EswIndex& x) {
+  Writer w;
+  w.Put<uint32_t>(x.flags);
+  w.Put<uint64_t>(x.dims.x);
+  w.Put<uint64_t>(x.dims.y);
+  w.Put<uint64_t>(x.dims.z);
+  w.Put<uint64_t>(x.dims.t);
+  w.Put<uint8_t>(static_cast<uint8_t>(x.type));
+  w.Put<uint8_t>(x.bits_stored);
+  w.Put<uint16_t>(0);
+  w.Put<int32_t>(x.clamp_lo);
+  w.Put<int32_t>(x.clamp_hi);
+  w.PutRef(x.metadata);
+  w.Put<uint32_t>(static_cast<uint32_t>(x.frames.size()));
+  w.Put<uint32_t>(x.frames.empty() ? 0 : static_cast<uint32_t>(x.frames[0].bricks.size()));
+  for (const FrameCoding& f : x.frames) {
+    w.Put<uint8_t>(static_cast<uint8_t>(f.kind));
+    w.Put<int32_t>(f.reference);
+    w.Put<uint8_t>(f.mean_bits);
+    w.Put<int32_t>(f.mean_offset);
+    w.Put<uint8_t>(f.index_bits);
+    w.Put<uint8_t>(f.stages);
+    w.Put<uint8_t>(f.byte_aligned);
+    w.Put<uint8_t>(f.frac_bits);
+    w.Put<uint8_t>(f.window);
+    w.Put<uint32_t>(f.level2_size);
+    for (uint32_t s : f.level1_size) w.Put<uint32_t>(s);
+    w.Put<float>(f.theta);
+    w.Put<uint8_t>(f.search);
+    w.Put<uint8_t>(f.measure);
+    w.PutRef(f.codebooks);
+    for (const UnitRef& r : f.bricks) w.PutRef(r);
+  }
+  return std::move(w.str());
+}
+
+absl::StatusOr<EswIndex> ParseIndex(absl::string_view bytes, uint64_t file_size) {
+  Reader r(bytes, "ESW index");
+  EswIndex x;
+  uint64_t dx, dy, dz, dt;
+  uint8_t type, bits;
+  uint16_t reserved;
+  uint32_t frames, bricks;
+  if (!(r.Get(x.flags) && r.Get(dx) && r.Get(dy) && r.Get(dz) && r.Get(dt) && r.Get(type) && r.Get(bits) &&
+        r.Get(reserved) && r.Get(x.clamp_lo) && r.Get(x.clamp_hi) && r.GetRef(x.metadata) && r.Get(frames) &&
+        r.Get(bricks))) {
+    return r.Truncated();
+  }
+  if ((x.flags & ~kFlagZstd) != 0) return absl::DataLossError(absl::StrCat("ESW index: unknown flags ", x.flags));
+  constexpr uint64_t kMaxAxis = 1 << 20;
+  if (dx == 0 || dy == 0 || dz == 0 || dt == 0 || dx > kMaxAxis || dy > kMaxAxis || dz > kMaxAxis || dt > 65536 ||
+      dx * dy * dz > (uint64_t{1} << 36)) {
+    return absl::DataLossError(absl::StrCat("ESW index: implausible dimensions ", dx, "x", dy, "x", dz, "x", dt));
+  }
+  x.dims = {static_cast<int64_t>(dx), static_cast<int64_t>(dy), static_cast<int64_t>(dz), static_cast<int64_t>(dt)};
+  if (type > static_cast<uint8_t>(VoxelType::kU16)) {
+    return absl::DataLossError(absl::StrCat("ESW index: voxel type ", type, " is not an integer type ESW codes"));
+  }
+  x.type = static_cast<VoxelType>(type);
+  if (bits == 0 || bits > 8 * VoxelSize(x.type)) {
+    return absl::DataLossError(absl::StrCat("ESW index: bits_stored ", bits, " does not fit the voxel type"));
+  }
+  x.bits_stored = bits;
+  if (x.clamp_lo > x.clamp_hi) return absl::DataLossError("ESW index: value range is empty");
+  const BrickGrid grid(x.dims);
+  if (frames != dt || bricks != static_cast<uint64_t>(grid.count())) {
+    return absl::DataLossError(absl::StrCat("ESW index: ", frames, " frames of ", bricks, " bricks, the dimensions need ",
+                                            dt, " of ", grid.count()));
+  }
+  const uint64_t data_end = file_size - std::min<uint64_t>(file_size, kFooterBytes);
+  const bool zstd = (x.flags & kFlagZstd) != 0;
+  auto check_ref = [&](const UnitRef& u, uint64_t max_raw, const std::string& what) -> absl::Status {
+    if (u.offset < kHeaderBytes || u.offset > data_end || u.stored_bytes > data_end - u.offset) {
+      return absl::DataLossError(absl::StrCat("ESW index: ", what, " lies outside the file"));
+    }
+    if (u.raw_bytes > max_raw) {
+      return absl::DataLossError(absl::StrCat("ESW index: ", what, " claims ", u.raw_bytes, " bytes, more than ", max_raw));
+    }
+    if (!zstd && u.raw_bytes != u.stored_bytes) {
+      return absl::DataLossError(absl::StrCat("ESW index: ", what, " sizes disagree in a file without zstd"));
+    }
+    return absl::OkStatus();
+  };
+  if (auto s = check_ref(x.metadata, 1 << 24, "metadata unit"); !s.ok()) return s;
+  x.frames.resize(frames);
+  for (uint32_t t = 0; t < frames; ++t) {
+    FrameCoding& f = x.frames[t];
+    uint8_t kind;
+    if (!(r.Get(kind) && r.Get(f.reference) && r.Get(f.mean_bits) && r.Get(f.mean_offset) && r.Get(f.index_bits) &&
+          r.Get(f.stages) && r.Get(f.byte_aligned) && r.Get(f.frac_bits) && r.Get(f.window) && r.Get(f.level2_size) &&
+          r.Get(f.level1_size[0]) && r.Get(f.level1_size[1]) && r.Get(f.level1_size[2]) && r.Get(f.theta) &&
+          r.Get(f.search) && r.Get(f.measure) && r.GetRef(f.codebooks))) {
+      return r.Truncated();
+    }
+    const std::string fw = absl::StrCat("frame ", t);
+    if (kind > 1) return absl::DataLossError(absl::StrCat("ESW index: ", fw, " has unknown kind ", kind));
+    f.kind = static_cast<FrameKind>(kind);
+    if (f.kind == FrameKind::kKey ? f.reference != -1 : f.reference != static_cast<int32_t>(t) - 1) {
+      return absl::DataLossError(absl::StrCat("ESW index: ", fw, " refers to frame ", f.reference));
+    }
+    if (!IsWidth(f.mean_bits) || !IsWidth(f.index_bits) || f.stages < 1 || f.stages > kMaxStages ||
+        f.byte_aligned > 1 || f.frac_bits > 8 || f.window > kMaxWindow) {
+      return absl::DataLossError(absl::StrCat("ESW index: ", fw, " has invalid coding parameters"));
+    }
+    // Every voxel value and every mean must fit the field: mean_offset + 2^mean_bits covers
+    // the clamp range.
+    if (static_cast<int64_t>(x.clamp_lo) < f.mean_offset ||
+        static_cast<int64_t>(x.clamp_hi) > f.mean_offset + (int64_t{1} << f.mean_bits) - 1) {
+      return absl::DataLossError(absl::StrCat("ESW index: ", fw, " mean field cannot hold the value range"));
+    }
+    const uint64_t max_entries = uint64_t{1} << f.index_bits;
+    if (f.level2_size > max_entries) return absl::DataLossError(absl::StrCat("ESW index: ", fw, " level-2 codebook too large"));
+    uint64_t components = static_cast<uint64_t>(f.level2_size) * kLevel2Size;
+    for (int s = 0; s < kMaxStages; ++s) {
+      if (f.level1_size[s] > max_entries || (s >= f.stages && f.level1_size[s] != 0)) {
+        return absl::DataLossError(absl::StrCat("ESW index: ", fw, " level-1 codebook ", s, " has a bad size"));
+      }
+      components += static_cast<uint64_t>(f.level1_size[s]) * kCubeVoxels;
+    }
+    if (auto s = check_ref(f.codebooks, 1 + 4 * components, fw + " codebooks"); !s.ok()) return s;
+    f.bricks.resize(bricks);
+    const uint64_t max_brick = KindBytes(kMaxBrickCubes) + VectorBytes(kMaxBrickCubes) +
+                               static_cast<uint64_t>(kMaxBrickCubes) * 16 * kCubeVoxels / 8 + 16;
+    for (uint32_t b = 0; b < bricks; ++b) {
+      if (!r.GetRef(f.bricks[b])) return r.Truncated();
+      if (auto s = check_ref(f.bricks[b], max_brick, absl::StrCat(fw, " brick ", b)); !s.ok()) return s;
+    }
+  }
+  if (r.remaining() != 0) return absl::DataLossError("ESW index: trailing bytes");
+  return x;
+}
+
+// ---- Metadata -----------------------------------------------------------------------
+
+std::string MetadataJson(const Study& s) {
+  nlohmann::json j;
+  j["bits_stored"] = s.bits_stored;
+  j["rescale_slope"] = s.rescale_slope;
+  j["rescale_intercept"] = s.rescale_intercept;
+  j["spacing"] = s.spacing;
+  j["origin"] = s.origin;
+  j["direction"] = s.direction;
+  j["acquisition"] = {{"slices", s.acquisition.slices},
+                      {"min_gap_mm", s.acquisition.min_gap_mm},
+                      {"max_gap_mm", s.acquisition.max_gap_mm},
+                      {"gantry_tilt_deg", s.acquisition.gantry_tilt_deg},
+                      {"regular", s.acquisition.regular},
+                      {"resampled", s.acquisition.resampled}};
+  j["modality"] = s.modality;
+  j["patient_id"] = s.patient_id;
+  j["study_uid"] = s.study_uid;
+  j["series_uid"] = s.series_uid;
+  j["series_description"] = s.series_description;
+  j["source_format"] = s.source_format;
+  j["frame_times_s"] = s.frame_times_s;
+  return j.dump();
+}
+
+absl::Status ApplyMetadataJson(absl::string_view text, Study& s) {
+  const nlohmann::json j = nlohmann::json::parse(text.begin(), text.end(), nullptr, /*allow_exceptions=*/false);
+  if (!j.is_object()) return absl::DataLossError("ESW metadata: not a JSON object");
+  try {
+    s.bits_stored = j.at("bits_stored").get<int>();
+    s.rescale_slope = j.at("rescale_slope").get<double>();
+    s.rescale_intercept = j.at("rescale_intercept").get<double>();
+    s.spacing = j.at("spacing").get<std::array<double, 3>>();
+    s.origin = j.at("origin").get<std::array<double, 3>>();
+    s.direction = j.at("direction").get<std::array<double, 9>>();
+    const auto& a = j.at("acquisition");
+    s.acquisition.slices = a.at("slices").get<int64_t>();
+    s.acquisition.min_gap_mm = a.at("min_gap_mm").get<double>();
+    s.acquisition.max_gap_mm = a.at("max_gap_mm").get<double>();
+    s.acquisition.gantry_tilt_deg = a.at("gantry_tilt_deg").get<double>();
+    s.acquisition.regular = a.at("regular").get<bool>();
+    s.acquisition.resampled = a.at("resampled").get<bool>();
+    s.modality = j.at("modality").get<std::string>();
+    s.patient_id = j.at("patient_id").get<std::string>();
+    s.study_uid = j.at("study_uid").get<std::string>();
+    s.series_uid = j.at("series_uid").get<std::string>();
+    s.series_description = j.at("series_description").get<std::string>();
+    s.source_format = j.at("source_format").get<std::string>();
+    s.frame_times_s = j.at("frame_times_s").get<std::vector<double>>();
+  } catch (const nlohmann::json::exception& e) {
+    return absl::DataLossError(absl::StrCat("ESW metadata: ", e.what()));
+  }
+  return absl::OkStatus();
+}
+
+// ---- Byte sources -------------------------------------------------------------------
+
+namespace {
+
+class FileSource final : public ByteSource {
+ public:
+  FileSource(int fd, uint64_t size, std::string path) : fd_(fd), size_(size), path_(std::move(path)) {}
+  ~FileSource() override { ::close(fd_); }
+  uint64_t size() const override { return size_; }
+  std::string name() const override { return path_; }
+  absl::Status Read(uint64_t offset, size_t n, void* dst) const override {
+    if (offset > size_ || n > size_ - offset) {
+      return absl::DataLossError(absl::StrCat(path_, ": read of ", n, " bytes at ", offset, " past the end"));
+    }
+    auto* p = static_cast<char*>(dst);
+    while (n > 0) {
+      const ssize_t got = ::pread(fd_, p, n, static_cast<off_t>(offset));
+      if (got < 0 && errno == EINTR) continue;
+      if (got <= 0) {
+        return absl::DataLossError(absl::StrCat(path_, ": short read at ", offset, ": ",
+                                                got < 0 ? std::strerror(errno) : "end of file"));
+      }
+      p += got;
+      n -= static_cast<size_t>(got);
+      offset += static_cast<uint64_t>(got);
+    }
+    return absl::OkStatus();
+  }
+
+ private:
+  int fd_;
+  uint64_t size_;
+  std::string path_;
+};
+
+class MemoryBytes final : public ByteSource {
+ public:
+  MemoryBytes(std::string bytes, std::string name) : bytes_(std::move(bytes)), name_(std::move(name)) {}
+  uint64_t size() const override { return bytes_.size(); }
+  std::string name() const override { return name_; }
+  absl::Status Read(uint64_t offset, size_t n, void* dst) const override {
+    if (offset > bytes_.size() || n > bytes_.size() - offset) {
+      return absl::DataLossError(absl::StrCat(name_, ": read of ", n, " bytes at ", offset, " past the end"));
+    }
+    std::memcpy(dst, bytes_.data() + offset, n);
+    return absl::OkStatus();
+  }
+
+ private:
+  std::string bytes_;
+  std::string name_;
+};
+
+}  // namespace
+
+absl::StatusOr<std::unique_ptr<ByteSource>> OpenFileSource(const std::string& path) {
+  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
+  if (fd < 0) return absl::NotFoundError(absl::StrCat(path, ": ", std::strerror(errno)));
+  struct stat st;
+  if (::fstat(fd, &st) != 0 || !S_ISREG(st.st_mode)) {
+    ::close(fd);
+    return absl::InvalidArgumentError(absl::StrCat(path, ": not a regular file"));
+  }
+  return std::unique_ptr<ByteSource>(new FileSource(fd, static_cast<uint64_t>(st.st_size), path));
+}
+
+std::unique_ptr<ByteSource> MemorySource(std::string bytes, std::string name) {
+  return std::make_unique<MemoryBytes>(std::move(bytes), std::move(name));
+}
+
+}  // namespace voxcast::esw

@@ -1,0 +1,364 @@
+// ESW file format and random-access decoder (docs/formats/esw.md) against known answers:
+// exact round trips where the codebooks can represent the data, bounded error elsewhere,
+// regions, bricks and cubes equal to the whole frame, motion-compensated 4-D series, and
+// corruption that must come back as DataLoss naming the frame and brick.
+#include <cmath>
+#include <random>
+#include <string>
+
+#include <gtest/gtest.h>
+
+#include "common/codec/esw/crc32c.h"
+#include "common/codec/esw/decoder.h"
+#include "common/codec/esw/encoder.h"
+#include "common/metrics/metrics.h"
+
+namespace voxcast::esw {
+namespace {
+
+// Smooth blobs plus seeded noise, `frames` frames moving by `step` voxels per frame.
+template <typename T>
+Study Phantom(Dims d, VoxelType type, int bits, double lo, double hi, uint32_t seed,
+              std::array<int, 3> step = {0, 0, 0}, double noise = 8) {
+  Study s = Study::Create(d, type).value();
+  s.bits_stored = bits;
+  std::mt19937 rng(seed);
+  std::normal_distribution<double> n(0, noise);
+  for (int64_t t = 0; t < d.t; ++t) {
+    auto f = s.Frame<T>(t);
+    for (int64_t z = 0; z < d.z; ++z)
+      for (int64_t y = 0; y < d.y; ++y)
+        for (int64_t x = 0; x < d.x; ++x) {
+          const double px = x - step[0] * t, py = y - step[1] * t, pz = z - step[2] * t;
+          const double b1 = std::exp(-((px - d.x * 0.4) * (px - d.x * 0.4) + (py - d.y * 0.5) * (py - d.y * 0.5) +
+                                       (pz - d.z * 0.5) * (pz - d.z * 0.5)) /
+                                     (0.05 * d.x * d.x));
+          const double b2 = 0.5 + 0.5 * std::sin(px * 0.35) * std::cos(py * 0.27 + pz * 0.2);
+          const double v = lo + (hi - lo) * (0.7 * b1 + 0.3 * b2) + n(rng);
+          f[s.Index(x, y, z)] = static_cast<T>(std::clamp(std::round(v), lo, hi));
+        }
+  }
+  return s;
+}
+
+Study Chestlike(Dims d, uint32_t seed = 1, std::array<int, 3> step = {0, 0, 0}) {
+  return Phantom<uint16_t>(d, VoxelType::kU16, 12, 0, 4095, seed, step);
+}
+
+std::unique_ptr<EswReader> Encode(const Study& s, const EswOptions& o, std::string* bytes_out = nullptr,
+                                  EswEncodeStats* stats = nullptr) {
+  std::string bytes;
+  auto st = EncodeEsw(s, o, bytes);
+  EXPECT_TRUE(st.ok()) << st.status();
+  if (stats && st.ok()) *stats = *st;
+  if (bytes_out) *bytes_out = bytes;
+  auto r = EswReader::Open(MemorySource(bytes, "test.esw"));
+  EXPECT_TRUE(r.ok()) << r.status();
+  return r.ok() ? std::move(*r) : nullptr;
+}
+
+VolumeError FrameError(const Study& a, const Study& decoded_frame, int64_t t) {
+  Study one = Study::Create({a.dims().x, a.dims().y, a.dims().z, 1}, a.type()).value();
+  one.bits_stored = a.bits_stored;
+  const auto src = a.FrameBytesView(t);
+  std::copy(src.begin(), src.end(), one.FrameBytesMutable(0).begin());
+  return CompareFrames(one, decoded_frame, 0).value();
+}
+
+TEST(Crc32c, KnownValues) {
+  EXPECT_EQ(Crc32c("123456789", 9), 0xE3069283u);
+  EXPECT_EQ(Crc32c("", 0), 0u);
+  const std::string a(1000, 'x');
+  EXPECT_EQ(Crc32c(a.data() + 500, 500, Crc32c(a.data(), 500)), Crc32c(a.data(), a.size()));
+}
+
+TEST(EswFormat, RoundTripOfANonBlockMultipleVolumeWithRandomAccess) {
+  const Study s = Chestlike({45, 38, 23, 1});
+  EswOptions o;
+  o.codebook_bits = 8;
+  o.theta1 = 50;
+  std::string bytes;
+  auto r = Encode(s, o, &bytes);
+  ASSERT_TRUE(r);
+  EXPECT_EQ(r->dims(), s.dims());
+  auto frame = r->DecodeFrame(0);
+  ASSERT_TRUE(frame.ok()) << frame.status();
+  const VolumeError e = FrameError(s, *frame, 0);
+  EXPECT_GT(e.psnr_range_db, 30);
+  EXPECT_LT(e.max_abs_err, 400);
+  // A region, a brick and a cube decode to the same voxels as the whole frame.
+  const Box box{{7, 3, 5}, {40, 37, 22}};
+  auto region = r->DecodeRegion(0, box);
+  ASSERT_TRUE(region.ok()) << region.status();
+  for (int64_t z = box.lo[2]; z < box.hi[2]; ++z)
+    for (int64_t y = box.lo[1]; y < box.hi[1]; ++y)
+      for (int64_t x = box.lo[0]; x < box.hi[0]; ++x)
+        ASSERT_EQ(region->Frame<uint16_t>(0)[region->Index(x - 7, y - 3, z - 5)], frame->Frame<uint16_t>(0)[s.Index(x, y, z)]);
+  auto brick = r->DecodeBrick(0, 1, 0, 0);
+  ASSERT_TRUE(brick.ok()) << brick.status();
+  EXPECT_EQ(brick->box, (Box{{32, 0, 0}, {45, 32, 23}}));
+  EXPECT_EQ(brick->at(40, 20, 10), frame->Frame<uint16_t>(0)[s.Index(40, 20, 10)]);
+  int32_t cube[kCubeVoxels];
+  ASSERT_TRUE(r->DecodeCubeValues(0, 11, 9, 5, cube).ok());
+  EXPECT_EQ(cube[(1 * 4 + 1) * 4 + 0], frame->Frame<uint16_t>(0)[s.Index(44, 37, 21)]);
+  // Metadata survives; the region's origin moves to its first voxel.
+  EXPECT_EQ(region->bits_stored, 12);
+  EXPECT_DOUBLE_EQ(region->origin[0], s.origin[0] + 7 * s.spacing[0]);
+  EXPECT_FALSE(r->DecodeRegion(0, Box{{0, 0, 0}, {46, 1, 1}}).ok());
+  EXPECT_FALSE(r->DecodeFrame(1).ok());
+}
+
+TEST(EswFormat, VolumeTheCodebooksRepresentExactlyDecodesExactly) {
+  // Four distinct integer cube patterns tiled, all Type 2 (θ1 = 0... the constant one too).
+  Study s = Study::Create({32, 32, 16, 1}, VoxelType::kI16).value();
+  s.bits_stored = 16;
+  std::mt19937 rng(5);
+  std::uniform_int_distribution<int> u(-1500, 1500);
+  std::array<std::array<int, 64>, 4> pat;
+  for (auto& p : pat) {
+    int sum = 0;
+    for (int& v : p) sum += v = u(rng);
+    p[0] -= sum % 64;  // integer mean
+  }
+  for (int64_t z = 0; z < 16; ++z)
+    for (int64_t y = 0; y < 32; ++y)
+      for (int64_t x = 0; x < 32; ++x) {
+        const int which = static_cast<int>((x / 4 + 3 * (y / 4) + 5 * (z / 4)) % 4);
+        s.Frame<int16_t>(0)[s.Index(x, y, z)] = static_cast<int16_t>(pat[which][(z % 4 * 4 + y % 4) * 4 + x % 4]);
+      }
+  EswOptions o;
+  o.theta1 = 0;
+  o.refine = 2;
+  o.cubes_per_codeword = 1;
+  auto r = Encode(s, o);
+  ASSERT_TRUE(r);
+  auto f = r->DecodeFrame(0);
+  ASSERT_TRUE(f.ok()) << f.status();
+  EXPECT_EQ(FrameError(s, *f, 0).max_abs_err, 0);
+}
+
+TEST(EswFormat, ConstantAndAllTypeOneVolumes) {
+  Study c = Study::Create({17, 9, 5, 1}, VoxelType::kI16).value();
+  c.bits_stored = 16;
+  for (auto& v : c.Frame<int16_t>(0)) v = -1024;
+  EswEncodeStats st;
+  auto r = Encode(c, EswOptions{}, nullptr, &st);
+  ASSERT_TRUE(r);
+  EXPECT_EQ(st.frames[0].type2, 0);
+  EXPECT_EQ(FrameError(c, r->DecodeFrame(0).value(), 0).max_abs_err, 0);
+  // θ1 above every cube's variance: each cube decodes to its rounded mean.
+  const Study s = Chestlike({20, 12, 8, 1});
+  EswOptions o;
+  o.theta1 = 1e12;
+  r = Encode(s, o, nullptr, &st);
+  ASSERT_TRUE(r);
+  EXPECT_EQ(st.frames[0].type2, 0);
+  EXPECT_EQ(st.frames[0].type1, 5 * 3 * 2);
+  auto f = r->DecodeFrame(0).value();
+  double sum = 0;
+  for (int z = 0; z < 4; ++z)
+    for (int y = 0; y < 4; ++y)
+      for (int x = 0; x < 4; ++x) sum += s.Frame<uint16_t>(0)[s.Index(4 + x, 4 + y, 4 + z)];
+  EXPECT_EQ(f.Frame<uint16_t>(0)[s.Index(5, 6, 7)], static_cast<uint16_t>(std::lrint(sum / 64)));
+}
+
+TEST(EswFormat, OneSliceAndFullSixteenBitRange) {
+  const Study one = Phantom<uint16_t>({40, 33, 1, 1}, VoxelType::kU16, 16, 0, 65535, 3, {0, 0, 0}, 3000);
+  auto r = Encode(one, EswOptions{});
+  ASSERT_TRUE(r);
+  const VolumeError e = FrameError(one, r->DecodeFrame(0).value(), 0);
+  EXPECT_GT(e.psnr_range_db, 20);
+  EXPECT_LE(e.max_abs_err, 65535);
+  // Negative CT values in int16.
+  const Study ct = Phantom<int16_t>({33, 30, 14, 1}, VoxelType::kI16, 12, -1024, 2000, 4);
+  r = Encode(ct, EswOptions{});
+  ASSERT_TRUE(r);
+  EXPECT_GT(FrameError(ct, r->DecodeFrame(0).value(), 0).psnr_range_db, 30);
+}
+
+TEST(EswFormat, ZstdStageIsLosslessOverTheCubeStream) {
+  const Study s = Chestlike({40, 40, 20, 1});
+  EswOptions o;
+  o.zstd = false;
+  std::string plain, packed;
+  auto a = Encode(s, o, &plain);
+  o.zstd = true;
+  EswEncodeStats st;
+  auto b = Encode(s, o, &packed, &st);
+  ASSERT_TRUE(a && b);
+  EXPECT_LT(packed.size(), plain.size());
+  EXPECT_EQ(st.raw_bytes, plain.size());
+  const Study fa = a->DecodeFrame(0).value(), fb = b->DecodeFrame(0).value();
+  EXPECT_TRUE(std::equal(fa.Frame<uint16_t>(0).begin(), fa.Frame<uint16_t>(0).end(), fb.Frame<uint16_t>(0).begin()));
+}
+
+TEST(EswFormat, MaxErrorBoundHoldsEverywhereAndZeroIsLossless) {
+  const Study s = Phantom<uint16_t>({64, 64, 24, 2}, VoxelType::kU16, 12, 0, 4095, 9, {1, 0, 0}, 2);
+  for (double bound : {0.0, 20.0, 41.0}) {
+    EswOptions o;
+    o.max_error = bound;
+    o.theta1 = 300;
+    EswEncodeStats st;
+    auto r = Encode(s, o, nullptr, &st);
+    ASSERT_TRUE(r);
+    for (int64_t t = 0; t < 2; ++t) {
+      const VolumeError e = FrameError(s, r->DecodeFrame(t).value(), t);
+      EXPECT_LE(e.max_abs_err, bound) << "bound " << bound << " frame " << t;
+    }
+    const auto& f0 = st.frames[0];
+    if (bound == 0) {
+      EXPECT_GT(f0.raw, 0);
+    } else {
+      EXPECT_LT(f0.raw, f0.type1 + f0.type2 + f0.raw) << "every cube went raw";
+    }
+  }
+}
+
+TEST(EswFormat, ResidualStagesLowerTheError) {
+  const Study s = Chestlike({48, 48, 24, 1}, 2);
+  double psnr[3];
+  for (int stages = 1; stages <= 3; ++stages) {
+    EswOptions o;
+    o.stages = stages;
+    o.compact = stages > 1;
+    o.codebook_bits = 8;
+    o.theta1 = 0;
+    auto r = Encode(s, o);
+    ASSERT_TRUE(r);
+    psnr[stages - 1] = FrameError(s, r->DecodeFrame(0).value(), 0).psnr_range_db;
+  }
+  EXPECT_GT(psnr[1], psnr[0] + 0.5);
+  EXPECT_GT(psnr[2], psnr[1]);
+}
+
+TEST(EswFormat, MotionCompensatedSeriesDecodesAnyFrameAndRegion) {
+  const Study s = Chestlike({40, 36, 20, 5}, 6, {1, -1, 0});
+  EswOptions o;
+  o.gop = 4;
+  o.codebook_bits = 8;
+  EswEncodeStats st;
+  std::string bytes;
+  auto r = Encode(s, o, &bytes, &st);
+  ASSERT_TRUE(r);
+  ASSERT_EQ(st.frames.size(), 5u);
+  EXPECT_EQ(st.frames[0].kind, FrameKind::kKey);
+  EXPECT_EQ(st.frames[1].kind, FrameKind::kPredicted);
+  EXPECT_EQ(st.frames[4].kind, FrameKind::kKey);
+  EXPECT_GT(st.frames[2].search_points, 1);
+  std::vector<Study> frames;
+  for (int64_t t = 0; t < 5; ++t) {
+    frames.push_back(r->DecodeFrame(t).value());
+    EXPECT_GT(FrameError(s, frames.back(), t).psnr_range_db, 28) << t;
+  }
+  // A region of predicted frame 3 from a fresh reader: same voxels, fewer bytes read.
+  auto fresh = EswReader::Open(MemorySource(bytes)).value();
+  const Box box{{2, 3, 1}, {14, 15, 9}};
+  auto region = fresh->DecodeRegion(3, box);
+  ASSERT_TRUE(region.ok()) << region.status();
+  for (int64_t z = box.lo[2]; z < box.hi[2]; ++z)
+    for (int64_t y = box.lo[1]; y < box.hi[1]; ++y)
+      for (int64_t x = box.lo[0]; x < box.hi[0]; ++x)
+        ASSERT_EQ(region->Frame<uint16_t>(0)[region->Index(x - 2, y - 3, z - 1)],
+                  frames[3].Frame<uint16_t>(0)[s.Index(x, y, z)]);
+  EXPECT_LT(fresh->stats().bytes_read, bytes.size());
+  int32_t cube[kCubeVoxels];
+  ASSERT_TRUE(fresh->DecodeCubeValues(2, 3, 2, 1, cube).ok());
+  EXPECT_EQ(cube[0], frames[2].Frame<uint16_t>(0)[s.Index(12, 8, 4)]);
+}
+
+TEST(EswFormat, MotionCompensationBeatsIntraOnAMovingSeries) {
+  const Study s = Chestlike({48, 48, 24, 3}, 8, {1, 1, 0});
+  EswOptions mc, intra;
+  mc.codebook_bits = intra.codebook_bits = 8;
+  mc.theta2 = 0;
+  intra.motion = false;
+  EswEncodeStats a, b;
+  auto rm = Encode(s, mc, nullptr, &a);
+  auto ri = Encode(s, intra, nullptr, &b);
+  ASSERT_TRUE(rm && ri);
+  // Predicted frames carry the residual after compensation: the same codebook size codes it
+  // better than the frame itself (Table 3.2's ESW vs ESW-FS(VOR)).
+  const double pm = FrameError(s, rm->DecodeFrame(2).value(), 2).psnr_range_db;
+  const double pi = FrameError(s, ri->DecodeFrame(2).value(), 2).psnr_range_db;
+  EXPECT_GT(pm, pi);
+}
+
+// ---- Bad input ----------------------------------------------------------------------
+
+TEST(EswCorruption, FlippedBrickByteIsDataLossNamingFrameAndBrick) {
+  const Study s = Chestlike({40, 36, 40, 2}, 7, {1, 0, 0});
+  EswOptions o;
+  o.codebook_bits = 8;
+  std::string bytes;
+  auto r = Encode(s, o, &bytes);
+  ASSERT_TRUE(r);
+  const UnitRef u = r->index().frames[1].bricks[3];
+  bytes[u.offset + u.stored_bytes / 2] ^= 0x20;
+  auto bad = EswReader::Open(MemorySource(bytes)).value();
+  auto f = bad->DecodeFrame(1);
+  ASSERT_FALSE(f.ok());
+  EXPECT_EQ(f.status().code(), absl::StatusCode::kDataLoss);
+  EXPECT_NE(std::string(f.status().message()).find("frame 1 brick 3"), std::string::npos) << f.status();
+  EXPECT_NE(std::string(f.status().message()).find("CRC32C"), std::string::npos);
+  // Frame 0 and the parts of frame 1 away from the damaged brick still decode.
+  EXPECT_TRUE(bad->DecodeFrame(0).ok());
+  EXPECT_TRUE(bad->DecodeRegion(1, Box{{0, 0, 0}, {20, 20, 20}}).ok());
+}
+
+TEST(EswCorruption, TruncationAndHeaderDamageFailCleanly) {
+  const Study s = Chestlike({24, 24, 12, 1});
+  std::string bytes;
+  ASSERT_TRUE(Encode(s, EswOptions{}, &bytes));
+  for (size_t cut : {size_t{0}, size_t{10}, bytes.size() / 2, bytes.size() - 1}) {
+    auto r = EswReader::Open(MemorySource(bytes.substr(0, cut)));
+    ASSERT_FALSE(r.ok()) << cut;
+    EXPECT_EQ(r.status().code(), absl::StatusCode::kDataLoss) << r.status();
+  }
+  std::string magic = bytes;
+  magic[1] = 'X';
+  EXPECT_EQ(EswReader::Open(MemorySource(magic)).status().code(), absl::StatusCode::kDataLoss);
+  std::string version = bytes;
+  version[8] = 9;
+  EXPECT_EQ(EswReader::Open(MemorySource(version)).status().code(), absl::StatusCode::kUnimplemented);
+  // Every single-byte flip either fails to open, fails to decode with DataLoss, or (in the
+  // few bytes no check covers: informational fields) decodes.
+  const Study good = EswReader::Open(MemorySource(bytes)).value()->DecodeFrame(0).value();
+  int failures = 0;
+  for (size_t i = 0; i < bytes.size(); i += 7) {
+    std::string b = bytes;
+    b[i] ^= 0x5A;
+    auto r = EswReader::Open(MemorySource(b));
+    if (!r.ok()) {
+      EXPECT_NE(r.status().code(), absl::StatusCode::kOk);
+      ++failures;
+      continue;
+    }
+    auto f = (*r)->DecodeFrame(0);
+    if (!f.ok()) {
+      EXPECT_EQ(f.status().code(), absl::StatusCode::kDataLoss) << f.status();
+      ++failures;
+      continue;
+    }
+    // Decoded despite the flip: it must be the true voxels, never silently wrong ones.
+    EXPECT_TRUE(std::equal(good.Frame<uint16_t>(0).begin(), good.Frame<uint16_t>(0).end(),
+                           f->Frame<uint16_t>(0).begin()))
+        << "byte " << i;
+  }
+  EXPECT_GT(failures, 0);
+}
+
+TEST(EswEncoder, RejectsFloatDataAndBadOptions) {
+  Study f = Study::Create({8, 8, 8, 1}, VoxelType::kF32).value();
+  std::string out;
+  EXPECT_EQ(EncodeEsw(f, EswOptions{}, out).status().code(), absl::StatusCode::kInvalidArgument);
+  const Study s = Chestlike({8, 8, 8, 1});
+  EswOptions o;
+  o.stages = 4;
+  EXPECT_EQ(EncodeEsw(s, o, out).status().code(), absl::StatusCode::kInvalidArgument);
+  o = {};
+  o.gop = 0;
+  EXPECT_EQ(EncodeEsw(s, o, out).status().code(), absl::StatusCode::kInvalidArgument);
+}
+
+}  // namespace
+}  // namespace voxcast::esw
