@@ -7,8 +7,12 @@
 #include <nlohmann/json.hpp>
 
 #include "absl/strings/str_cat.h"
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_split.h"
 #include "client/lib/client.h"
+#include "common/codec/esw/decoder.h"
 #include "common/base/cli_args.h"
+#include "common/volume/nrrd.h"
 #include "common/volume/study_json.h"
 #include "common/volume/volume_io.h"
 
@@ -18,7 +22,10 @@ namespace {
 constexpr char kUsage[] =
     "usage: voxcast [--server ADDR] <command> [options]\n"
     "  info PATH... [--series UID] [--geometry acquired|resample|refuse]\n"
-    "        JSON summary of a DICOM folder/files, NIfTI, NRRD or MetaImage study\n"
+    "        JSON summary of a DICOM folder/files, NIfTI, NRRD, MetaImage or NumPy study, or an\n"
+    "        .esw file (its coding too)\n"
+    "  decode FILE.esw OUT.nrrd [--frame T] [--region x0,y0,z0,x1,y1,z1]\n"
+    "        decode locally: every frame, one frame, or a box [x0,x1) x [y0,y1) x [z0,z1) of one\n"
     "  --server ADDR server-info      version and capabilities of a running server\n";
 
 int Fail(const absl::Status& s) {
@@ -38,9 +45,52 @@ int Info(const CliArgs& args) {
     o.dicom.irregular = *g;
   }
   std::vector<std::string> inputs(args.positional.begin() + 1, args.positional.end());
+  if (inputs.size() == 1 && esw::IsEswFile(inputs[0])) {
+    auto reader = esw::EswReader::OpenFile(inputs[0]);
+    if (!reader.ok()) return Fail(reader.status());
+    std::cout << esw::EswSummaryJson(**reader, inputs[0]) << std::endl;
+    return 0;
+  }
   auto study = LoadStudy(inputs, o);
   if (!study.ok()) return Fail(study.status());
   std::cout << StudySummaryJson(*study, inputs[0]) << std::endl;
+  return 0;
+}
+
+int Decode(const CliArgs& args) {
+  if (args.positional.size() != 3) return Fail(absl::InvalidArgumentError("decode needs FILE.esw OUT.nrrd"));
+  const std::string& in = args.positional[1];
+  const std::string& out = args.positional[2];
+  auto reader = esw::EswReader::OpenFile(in);
+  if (!reader.ok()) return Fail(reader.status());
+  const Dims& d = (*reader)->dims();
+  int64_t frame = -1;
+  if (args.Has("frame") && (!absl::SimpleAtoi(args.Get("frame"), &frame) || frame < 0 || frame >= d.t)) {
+    return Fail(absl::InvalidArgumentError(absl::StrCat("--frame must be 0..", d.t - 1)));
+  }
+  esw::Box box = esw::WholeFrame(d);
+  if (args.Has("region")) {
+    std::vector<std::string> parts = absl::StrSplit(args.Get("region"), ',');
+    int64_t v[6];
+    bool ok = parts.size() == 6;
+    for (size_t i = 0; ok && i < 6; ++i) ok = absl::SimpleAtoi(parts[i], &v[i]);
+    if (!ok) return Fail(absl::InvalidArgumentError("--region must be x0,y0,z0,x1,y1,z1"));
+    box = esw::Box{{v[0], v[1], v[2]}, {v[3], v[4], v[5]}};
+    if (frame < 0) frame = 0;
+  }
+  absl::StatusOr<Study> study = frame < 0 ? (*reader)->DecodeAll() : (*reader)->DecodeRegion(frame, box);
+  if (!study.ok()) return Fail(study.status());
+  if (auto s = WriteNrrd(*study, out, {.gzip = out.ends_with(".gz")}); !s.ok()) return Fail(s);
+  const esw::EswReaderStats st = (*reader)->stats();
+  std::cout << nlohmann::json{{"out", out},
+                              {"dims", {study->dims().x, study->dims().y, study->dims().z, study->dims().t}},
+                              {"frame", frame},
+                              {"bytes_read", st.bytes_read},
+                              {"file_bytes", (*reader)->file_bytes()},
+                              {"units_read", st.units_read},
+                              {"cubes_decoded", st.cubes_decoded}}
+                   .dump()
+            << std::endl;
   return 0;
 }
 
@@ -57,7 +107,7 @@ int ServerInfo(const CliArgs& args) {
 
 int Main(int argc, char** argv) {
   std::vector<std::string> raw(argv + 1, argv + argc);
-  auto args = ParseCliArgs(raw, {"server", "series", "geometry"}, {"help"});
+  auto args = ParseCliArgs(raw, {"server", "series", "geometry", "frame", "region"}, {"help"});
   if (!args.ok()) {
     std::cerr << "voxcast: " << args.status().message() << "\n" << kUsage;
     return 2;
@@ -68,6 +118,7 @@ int Main(int argc, char** argv) {
   }
   const std::string& cmd = args->positional[0];
   if (cmd == "info") return Info(*args);
+  if (cmd == "decode") return Decode(*args);
   if (cmd == "server-info") return ServerInfo(*args);
   std::cerr << "voxcast: unknown command '" << cmd << "'\n" << kUsage;
   return 2;

@@ -22,9 +22,12 @@
 #include "common/volume/nrrd.h"
 #include "common/volume/study_json.h"
 #include "common/volume/volume_io.h"
+#include "common/codec/esw/encoder.h"
 #include "common/codec/esw/hvq.h"
 #include "common/metrics/metrics.h"
+#include "server/bench/codec_bench.h"
 #include "server/bench/render_bench.h"
+#include "server/codec/esw_cli.h"
 #include "server/render/bricks.h"
 #include "server/render/image_io.h"
 #include "server/render/render_cli.h"
@@ -42,7 +45,13 @@ constexpr char kUsage[] =
     "         [--azimuth DEG --elevation DEG --zoom Z] [--perspective [--fov DEG]] [--tf PRESET|FILE]\n"
     "         [--backend cpu|egl|osmesa] [--frame T] [--crop x0,y0,z0,x1,y1,z1] [--window W --level L]\n"
     "         [--step S] [--ert A] [--no-shading] [--no-skip] [--depth]\n"
+    "  encode --codec esw INPUT OUTPUT.esw [--codebook-bits 8..16] [--theta1 T] [--theta2 T]\n"
+    "         [--search fs|ntss|hexbs|os|ccs] [--measure vor|mse] [--gop N] [--refine N]\n"
+    "         [--entropy none|zstd] [--stages 1..3] [--compact] [--max-error E] [--no-motion]\n"
+    "         [--window 0..7]                          offline encode (thesis ch. 3 defaults)\n"
     "  bench ingest [--input PATH] --json             time and peak memory of loading\n"
+    "  bench codec [--input PATH] --json [--suite all|faithful|sweeps|motion|peers] [--max-frames N]\n"
+    "         [ESW flags]                              ESW and its peers: ratio, error, times\n"
     "  bench render [--input PATH] --json [--backends cpu,egl,osmesa] [--sizes 256,512,1024]\n"
     "         [--modes dvr,mip] [--frames 5] [render flags]  frame times and error against the CPU\n"
     "  version\n";
@@ -213,11 +222,57 @@ int BenchHvq(const CliArgs& args) {
   return 0;
 }
 
+int Encode(const CliArgs& args) {
+  if (args.positional.size() != 3) return Fail(absl::InvalidArgumentError("encode needs INPUT and OUTPUT"));
+  const std::string codec = args.Get("codec", "esw");
+  if (codec == "keyblock") {
+    return Fail(absl::UnimplementedError("--codec keyblock: the KeyBlock codec (thesis ch. 2) is not built yet"));
+  }
+  if (codec != "esw") return Fail(absl::InvalidArgumentError(absl::StrCat("unknown --codec ", codec, " (esw|keyblock)")));
+  auto options = LoadOptionsFrom(args);
+  if (!options.ok()) return Fail(options.status());
+  auto esw_options = ParseEswOptions(args);
+  if (!esw_options.ok()) return Fail(esw_options.status());
+  auto study = LoadStudy(args.positional[1], *options);
+  if (!study.ok()) return Fail(study.status());
+  auto stats = esw::EncodeEswFile(*study, *esw_options, args.positional[2]);
+  if (!stats.ok()) return Fail(stats.status());
+  nlohmann::json frames = nlohmann::json::array();
+  for (const auto& f : stats->frames) {
+    frames.push_back({{"kind", f.kind == esw::FrameKind::kKey ? "key" : "predicted"},
+                      {"type1", f.type1},
+                      {"type2", f.type2},
+                      {"raw", f.raw},
+                      {"recoded", f.recoded},
+                      {"search_points_per_block", f.search_points},
+                      {"level1_size", f.level1_size},
+                      {"bytes", f.bytes},
+                      {"seconds", f.total_s}});
+  }
+  std::cout << nlohmann::json{{"codec", "esw"},
+                              {"input", args.positional[1]},
+                              {"output", args.positional[2]},
+                              {"params", nlohmann::json::parse(EswOptionsJson(*esw_options))},
+                              {"bytes_in", study->TotalBytes()},
+                              {"bytes_out", stats->bytes},
+                              {"cr", static_cast<double>(study->TotalBytes()) / stats->bytes},
+                              {"bytes_no_entropy", stats->raw_bytes},
+                              {"encode_s", stats->encode_s},
+                              {"frames", frames}}
+                   .dump()
+            << std::endl;
+  return 0;
+}
+
 int Main(int argc, char** argv) {
   std::vector<std::string> raw(argv + 1, argv + argc);
   std::set<std::string> valued = {"listen", "store", "out", "series", "geometry", "input", "backends", "sizes",
                                   "modes", "frames", "theta", "codebook-size", "refine"};
+  valued.insert("codec");
+  valued.insert(EswValuedOptions().begin(), EswValuedOptions().end());
+  valued.insert(CodecBenchValuedOptions().begin(), CodecBenchValuedOptions().end());
   std::set<std::string> flags = {"json", "help"};
+  flags.insert(EswFlagOptions().begin(), EswFlagOptions().end());
   valued.insert(RenderValuedOptions().begin(), RenderValuedOptions().end());
   flags.insert(RenderFlagOptions().begin(), RenderFlagOptions().end());
   auto args = ParseCliArgs(raw, valued, flags);
@@ -236,6 +291,8 @@ int Main(int argc, char** argv) {
   if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "ingest") return BenchIngest(*args);
   if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "render") return RunRenderBench(*args);
   if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "hvq") return BenchHvq(*args);
+  if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "codec") return RunCodecBench(*args);
+  if (cmd == "encode") return Encode(*args);
   if (cmd == "version") {
     std::cout << kVoxcastVersion << "\n";
     return 0;

@@ -182,9 +182,10 @@ void DecodeCube(const DecodeContext& ctx, const ParsedBrick& b, int i, int32_t* 
 }
 
 template <typename T>
-void DecodeBrickInto(const DecodeContext& ctx, const ParsedBrick& b, const Box& clip, T* dst, const Box& dst_box) {
+int DecodeBrickInto(const DecodeContext& ctx, const ParsedBrick& b, const Box& clip, T* dst, const Box& dst_box) {
   const Box want = Intersect(Intersect(clip, WholeFrame(ctx.dims)), dst_box);
-  if (want.empty()) return;
+  if (want.empty()) return 0;
+  int decoded = 0;
   const int64_t sy = dst_box.size(0), sz = dst_box.size(0) * dst_box.size(1);
   alignas(16) int32_t cube[kCubeVoxels];
   int i = 0;
@@ -197,6 +198,7 @@ void DecodeBrickInto(const DecodeContext& ctx, const ParsedBrick& b, const Box& 
         const Box w = Intersect(cb, want);
         if (w.empty()) continue;  // not requested: not decoded
         DecodeCube(ctx, b, i, cube);
+        ++decoded;
         for (int64_t z = w.lo[2]; z < w.hi[2]; ++z)
           for (int64_t y = w.lo[1]; y < w.hi[1]; ++y) {
             T* row = dst + (z - dst_box.lo[2]) * sz + (y - dst_box.lo[1]) * sy - dst_box.lo[0];
@@ -204,11 +206,12 @@ void DecodeBrickInto(const DecodeContext& ctx, const ParsedBrick& b, const Box& 
             for (int64_t x = w.lo[0]; x < w.hi[0]; ++x) row[x] = static_cast<T>(src[x]);
           }
       }
+  return decoded;
 }
 
-template void DecodeBrickInto<uint8_t>(const DecodeContext&, const ParsedBrick&, const Box&, uint8_t*, const Box&);
-template void DecodeBrickInto<int16_t>(const DecodeContext&, const ParsedBrick&, const Box&, int16_t*, const Box&);
-template void DecodeBrickInto<uint16_t>(const DecodeContext&, const ParsedBrick&, const Box&, uint16_t*, const Box&);
-template void DecodeBrickInto<int32_t>(const DecodeContext&, const ParsedBrick&, const Box&, int32_t*, const Box&);
+template int DecodeBrickInto<uint8_t>(const DecodeContext&, const ParsedBrick&, const Box&, uint8_t*, const Box&);
+template int DecodeBrickInto<int16_t>(const DecodeContext&, const ParsedBrick&, const Box&, int16_t*, const Box&);
+template int DecodeBrickInto<uint16_t>(const DecodeContext&, const ParsedBrick&, const Box&, uint16_t*, const Box&);
+template int DecodeBrickInto<int32_t>(const DecodeContext&, const ParsedBrick&, const Box&, int32_t*, const Box&);
 
 }  // namespace voxcast::esw

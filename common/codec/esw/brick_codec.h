@@ -76,8 +76,9 @@ void DecodeCube(const DecodeContext& ctx, const ParsedBrick& b, int i, int32_t* 
 
 // Writes the voxels of the brick that lie inside `clip` (and inside the frame) into `dst`,
 // a buffer holding box `dst_box` with x fastest. T: uint8_t, int16_t, uint16_t or int32_t.
+// Returns the number of cubes reconstructed (cubes outside `clip` are skipped).
 template <typename T>
-void DecodeBrickInto(const DecodeContext& ctx, const ParsedBrick& b, const Box& clip, T* dst, const Box& dst_box);
+int DecodeBrickInto(const DecodeContext& ctx, const ParsedBrick& b, const Box& clip, T* dst, const Box& dst_box);
 
 }  // namespace voxcast::esw
 

@@ -58,20 +58,43 @@ double Mse(const Cube& p, const Cube& q) {
   return s / kCubeVoxels;
 }
 
-Cube ExtractCube(const Study& study, int64_t t, int64_t cx, int64_t cy, int64_t cz) {
+namespace {
+template <typename T>
+Cube ExtractTyped(const Study& study, int64_t t, int64_t x, int64_t y, int64_t z) {
   const Dims& d = study.dims();
+  const T* f = study.Frame<T>(t).data();
   Cube c;
+  const bool inside = x >= 0 && y >= 0 && z >= 0 && x + kCubeEdge <= d.x && y + kCubeEdge <= d.y && z + kCubeEdge <= d.z;
   for (int k = 0; k < kCubeEdge; ++k) {
-    const int64_t z = std::min(cz * kCubeEdge + k, d.z - 1);
+    const int64_t zz = inside ? z + k : std::clamp<int64_t>(z + k, 0, d.z - 1);
     for (int j = 0; j < kCubeEdge; ++j) {
-      const int64_t y = std::min(cy * kCubeEdge + j, d.y - 1);
-      for (int i = 0; i < kCubeEdge; ++i) {
-        const int64_t x = std::min(cx * kCubeEdge + i, d.x - 1);
-        c[(k * kCubeEdge + j) * kCubeEdge + i] = static_cast<float>(study.StoredValue(x, y, z, t));
+      const int64_t yy = inside ? y + j : std::clamp<int64_t>(y + j, 0, d.y - 1);
+      const T* row = f + (zz * d.y + yy) * d.x;
+      float* out = &c[(k * kCubeEdge + j) * kCubeEdge];
+      if (inside) {
+        for (int i = 0; i < kCubeEdge; ++i) out[i] = static_cast<float>(row[x + i]);
+      } else {
+        for (int i = 0; i < kCubeEdge; ++i) out[i] = static_cast<float>(row[std::clamp<int64_t>(x + i, 0, d.x - 1)]);
       }
     }
   }
   return c;
+}
+}  // namespace
+
+Cube ExtractBlock(const Study& study, int64_t t, int64_t x, int64_t y, int64_t z) {
+  switch (study.type()) {
+    case VoxelType::kU8: return ExtractTyped<uint8_t>(study, t, x, y, z);
+    case VoxelType::kI16: return ExtractTyped<int16_t>(study, t, x, y, z);
+    case VoxelType::kU16: return ExtractTyped<uint16_t>(study, t, x, y, z);
+    case VoxelType::kF32: return ExtractTyped<float>(study, t, x, y, z);
+  }
+  return Cube{};
+}
+
+// Same voxels as ExtractBlock at the cube's origin (motion.cc holds the typed reader).
+Cube ExtractCube(const Study& study, int64_t t, int64_t cx, int64_t cy, int64_t cz) {
+  return ExtractBlock(study, t, cx * kCubeEdge, cy * kCubeEdge, cz * kCubeEdge);
 }
 
 namespace {

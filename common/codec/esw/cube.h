@@ -68,6 +68,8 @@ struct CubeGrid {
 // Cube (cx, cy, cz) of frame `t`, stored values as float; voxels beyond the volume repeat
 // the nearest edge voxel, so padding adds no variance a Type 1 test would see.
 Cube ExtractCube(const Study& study, int64_t t, int64_t cx, int64_t cy, int64_t cz);
+// The 4x4x4 block of frame `t` whose first voxel is (x, y, z), edges replicated likewise.
+Cube ExtractBlock(const Study& study, int64_t t, int64_t x, int64_t y, int64_t z);
 // Writes the voxels of `cube` that lie inside the volume (rounded and clamped to the voxel
 // type's range for integer types).
 void StoreCube(const Cube& cube, int64_t cx, int64_t cy, int64_t cz, int64_t t, Study& study);

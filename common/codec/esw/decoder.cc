@@ -3,6 +3,9 @@
 #include <zstd.h>
 
 #include <algorithm>
+#include <fstream>
+
+#include <nlohmann/json.hpp>
 
 #include "absl/strings/str_cat.h"
 #include "common/base/status_macros.h"
@@ -146,13 +149,11 @@ absl::StatusOr<const FrameCodebooks*> EswReader::Codebooks(int64_t t) {
 }
 
 absl::StatusOr<std::shared_ptr<const ParsedBrick>> EswReader::Brick(int64_t t, int64_t b) {
-  const auto key = std::make_pair(t, b);
-  for (auto it = bricks_.begin(); it != bricks_.end(); ++it) {
-    if (it->first == key) {
-      ++stats_.brick_cache_hits;
-      bricks_.splice(bricks_.begin(), bricks_, it);
-      return bricks_.front().second;
-    }
+  const uint64_t key = static_cast<uint64_t>(t) << 32 | static_cast<uint64_t>(b);
+  if (auto it = brick_map_.find(key); it != brick_map_.end()) {
+    ++stats_.brick_cache_hits;
+    if (it->second != bricks_.begin()) bricks_.splice(bricks_.begin(), bricks_, it->second);
+    return bricks_.front().second;
   }
   const std::string what = Where(t, b);
   VOXCAST_ASSIGN_OR_RETURN(std::string raw, ReadUnit(index_.frames[t].bricks[b], what));
@@ -165,9 +166,11 @@ absl::StatusOr<std::shared_ptr<const ParsedBrick>> EswReader::Brick(int64_t t, i
   const size_t bytes = ptr->bytes.size() + ptr->kinds.size() * 8;
   if (bytes <= options_.brick_cache_bytes) {
     bricks_.emplace_front(key, ptr);
+    brick_map_[key] = bricks_.begin();
     brick_bytes_ += bytes;
     while (brick_bytes_ > options_.brick_cache_bytes && !bricks_.empty()) {
       brick_bytes_ -= bricks_.back().second->bytes.size() + bricks_.back().second->kinds.size() * 8;
+      brick_map_.erase(bricks_.back().first);
       bricks_.pop_back();
     }
   }
@@ -204,8 +207,7 @@ absl::Status EswReader::DecodeKeyInto(int64_t t, const Box& box, T* dst) {
   const DecodeContext ctx = Context(t, nullptr);
   for (const auto& b : bricks) {
     VOXCAST_ASSIGN_OR_RETURN(auto brick, Brick(t, (b[2] * g.ny + b[1]) * g.nx + b[0]));
-    DecodeBrickInto<T>(ctx, *brick, box, dst, box);
-    stats_.cubes_decoded += brick->cubes.count();
+    stats_.cubes_decoded += DecodeBrickInto<T>(ctx, *brick, box, dst, box);
   }
   return absl::OkStatus();
 }
@@ -239,8 +241,7 @@ absl::StatusOr<std::shared_ptr<const Region>> EswReader::Values(int64_t t, const
     const DecodeContext ctx = Context(t, ref.get());
     for (const auto& b : bricks) {
       VOXCAST_ASSIGN_OR_RETURN(auto brick, Brick(t, (b[2] * g.ny + b[1]) * g.nx + b[0]));
-      DecodeBrickInto<int32_t>(ctx, *brick, box, region->voxels.data(), box);
-      stats_.cubes_decoded += brick->cubes.count();
+      stats_.cubes_decoded += DecodeBrickInto<int32_t>(ctx, *brick, box, region->voxels.data(), box);
     }
   }
   const size_t bytes = region->voxels.size() * sizeof(int32_t);
@@ -378,9 +379,66 @@ EswReaderStats EswReader::stats() const { return stats_; }
 void EswReader::DropCaches() {
   std::lock_guard<std::mutex> lock(mu_);
   bricks_.clear();
+  brick_map_.clear();
   brick_bytes_ = 0;
   regions_.clear();
   region_bytes_ = 0;
+}
+
+std::string EswSummaryJson(const EswReader& r, const std::string& path) {
+  const Study& m = r.metadata();
+  const EswIndex& x = r.index();
+  const Dims& d = x.dims;
+  nlohmann::json j;
+  j["path"] = path;
+  j["format"] = "esw";
+  j["codec_version"] = absl::StrCat(kVersionMajor, ".", kVersionMinor);
+  j["source_format"] = m.source_format;
+  j["dims"] = {d.x, d.y, d.z, d.t};
+  j["spacing"] = {m.spacing[0], m.spacing[1], m.spacing[2]};
+  j["dtype"] = std::string(VoxelTypeName(x.type));
+  j["bits_stored"] = x.bits_stored;
+  j["min"] = x.clamp_lo;
+  j["max"] = x.clamp_hi;
+  j["rescale_slope"] = m.rescale_slope;
+  j["rescale_intercept"] = m.rescale_intercept;
+  j["modality"] = m.modality;
+  j["origin"] = {m.origin[0], m.origin[1], m.origin[2]};
+  j["direction"] = m.direction;
+  j["frame_times_s"] = m.frame_times_s;
+  const uint64_t raw = static_cast<uint64_t>(d.VoxelsPerFrame()) * d.t * VoxelSize(x.type);
+  j["bytes"] = raw;
+  j["file_bytes"] = r.file_bytes();
+  j["cr"] = static_cast<double>(raw) / static_cast<double>(r.file_bytes());
+  j["entropy"] = (x.flags & kFlagZstd) ? "zstd" : "none";
+  const BrickGrid g(d);
+  j["bricks_per_frame"] = g.count();
+  nlohmann::json frames = nlohmann::json::array();
+  for (const FrameCoding& f : x.frames) {
+    uint64_t bytes = f.codebooks.stored_bytes;
+    for (const UnitRef& u : f.bricks) bytes += u.stored_bytes;
+    frames.push_back({{"kind", f.kind == FrameKind::kKey ? "key" : "predicted"},
+                      {"reference", f.reference},
+                      {"level1_size", f.level1_size[0]},
+                      {"level2_size", f.level2_size},
+                      {"stages", f.stages},
+                      {"index_bits", f.index_bits},
+                      {"mean_bits", f.mean_bits},
+                      {"theta", f.theta},
+                      {"bytes", bytes}});
+  }
+  j["frames"] = frames;
+  if (!m.patient_id.empty()) j["patient_id"] = m.patient_id;
+  if (!m.study_uid.empty()) j["study_uid"] = m.study_uid;
+  if (!m.series_uid.empty()) j["series_uid"] = m.series_uid;
+  return j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
+}
+
+bool IsEswFile(const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  char m[8];
+  if (!f.read(m, 8)) return false;
+  return std::equal(kMagic.begin(), kMagic.end(), reinterpret_cast<const uint8_t*>(m));
 }
 
 }  // namespace voxcast::esw

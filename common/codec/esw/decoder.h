@@ -14,6 +14,7 @@
 #include <memory>
 #include <mutex>
 #include <string>
+#include <unordered_map>
 #include <vector>
 
 #include "absl/status/statusor.h"
@@ -86,12 +87,22 @@ class EswReader {
   std::mutex mu_;  // one request at a time
   std::vector<std::unique_ptr<FrameCodebooks>> codebooks_;
   // LRU caches: most recent at the front.
-  std::list<std::pair<std::pair<int64_t, int64_t>, std::shared_ptr<const ParsedBrick>>> bricks_;
+  using BrickList = std::list<std::pair<uint64_t, std::shared_ptr<const ParsedBrick>>>;
+  BrickList bricks_;  // key: frame << 32 | brick
+  std::unordered_map<uint64_t, BrickList::iterator> brick_map_;
   size_t brick_bytes_ = 0;
   std::list<std::pair<int64_t, std::shared_ptr<const Region>>> regions_;
   size_t region_bytes_ = 0;
   EswReaderStats stats_;
 };
+
+// `voxcast info` on an .esw file: the keys of a study summary (dims, spacing, dtype,
+// bits_stored, min, max, modality, ...) plus the coding of every frame. Reads nothing beyond
+// what Open read.
+std::string EswSummaryJson(const EswReader& reader, const std::string& path);
+
+// Whether `path` starts with the ESW magic.
+bool IsEswFile(const std::string& path);
 
 }  // namespace voxcast::esw
 

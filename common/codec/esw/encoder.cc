@@ -123,7 +123,9 @@ absl::Status CheckOptions(const Study& s, const EswOptions& o) {
   }
   if (o.codebook_bits < 1 || o.codebook_bits > 16) return absl::InvalidArgumentError("--codebook-bits must be 1..16");
   if (!(o.theta1 >= 0) || !(o.theta2 >= 0)) return absl::InvalidArgumentError("--theta1/--theta2 must be >= 0");
-  if (o.gop < 1) return absl::InvalidArgumentError("--gop must be >= 1");
+  if (o.gop < 1 || o.gop > static_cast<int>(kMaxChain) + 1) {
+    return absl::InvalidArgumentError(absl::StrCat("--gop must be 1..", kMaxChain + 1));
+  }
   if (o.window < 0 || o.window > kMaxWindow) return absl::InvalidArgumentError("--window must be 0..7");
   if (o.refine < 0 || o.refine > 50) return absl::InvalidArgumentError("--refine must be 0..50");
   if (o.stages < 1 || o.stages > kMaxStages) return absl::InvalidArgumentError("--stages must be 1..3");
@@ -241,6 +243,10 @@ absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& o
           w.level1.insert(w.level1.end(), p.level1.begin(), p.level1.end());
         }
     fs.search_s = Since(t_search);
+    if (o.keep_vectors && predicted) {
+      fs.vectors.reserve(w.cubes.size());
+      for (const CubeCode& c : w.cubes) fs.vectors.push_back(c.d);
+    }
     fs.search_points = predicted ? points / static_cast<double>(grid.count()) : 0;
     const int64_t type2 = static_cast<int64_t>(w.index2.size());
 

@@ -52,6 +52,8 @@ struct EswOptions {
   // When >= 0: cubes whose reconstruction is further than this from the source anywhere are
   // re-coded (Type 1 -> Type 2 -> raw) until every voxel is within the bound.
   double max_error = -1;
+  // Keep every cube's motion vector in the stats (benchmarks compare them to known motion).
+  bool keep_vectors = false;
 };
 
 struct EswFrameStats {
@@ -63,6 +65,7 @@ struct EswFrameStats {
   uint64_t bytes = 0, raw_bytes = 0;  // units of the frame as stored / before zstd
   uint64_t codebook_bytes = 0;
   double search_s = 0, train_s = 0, total_s = 0;
+  std::vector<std::array<int8_t, 3>> vectors;  // per cube in cube order, with keep_vectors
 };
 
 struct EswEncodeStats {

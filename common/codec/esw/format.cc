@@ -138,8 +138,8 @@ absl::StatusOr<FrameCodebooks> ParseCodebooks(const FrameCoding& f, absl::string
   };
   get(cb.level2, static_cast<size_t>(f.level2_size) * kLevel2Size);
   for (int s = 0; s < f.stages; ++s) get(cb.level1[s], static_cast<size_t>(f.level1_size[s]) * kCubeVoxels);
-  // Bound the codewords so that decoding cannot overflow 32-bit arithmetic: |codeword| and
-  // every mean are below 2^(17 + frac_bits) by construction of a valid encoder.
+  // Bound the codewords so that decoding cannot overflow 32-bit arithmetic: a valid encoder
+  // clamps |codeword| below 2^(18 + frac_bits).
   const int64_t bound = int64_t{1} << (18 + f.frac_bits);
   auto check = [&](const std::vector<int32_t>& v) {
     for (int32_t x : v)
@@ -236,6 +236,14 @@ absl::StatusOr<EswIndex> ParseIndex(absl::string_view bytes, uint64_t file_size)
   }
   x.bits_stored = bits;
   if (x.clamp_lo > x.clamp_hi) return absl::DataLossError("ESW index: value range is empty");
+  {
+    const int64_t type_lo = x.type == VoxelType::kI16 ? -32768 : 0;
+    const int64_t type_hi = x.type == VoxelType::kU8 ? 255 : x.type == VoxelType::kI16 ? 32767 : 65535;
+    if (x.clamp_lo < type_lo || x.clamp_hi > type_hi) {
+      return absl::DataLossError(absl::StrCat("ESW index: value range ", x.clamp_lo, "..", x.clamp_hi, " exceeds the ",
+                                              VoxelTypeName(x.type), " type"));
+    }
+  }
   const BrickGrid grid(x.dims);
   if (frames != dt || bricks != static_cast<uint64_t>(grid.count())) {
     return absl::DataLossError(absl::StrCat("ESW index: ", frames, " frames of ", bricks, " bricks, the dimensions need ",
@@ -257,6 +265,7 @@ absl::StatusOr<EswIndex> ParseIndex(absl::string_view bytes, uint64_t file_size)
   };
   if (auto s = check_ref(x.metadata, 1 << 24, "metadata unit"); !s.ok()) return s;
   x.frames.resize(frames);
+  uint32_t chain = 0;
   for (uint32_t t = 0; t < frames; ++t) {
     FrameCoding& f = x.frames[t];
     uint8_t kind;
@@ -269,8 +278,16 @@ absl::StatusOr<EswIndex> ParseIndex(absl::string_view bytes, uint64_t file_size)
     const std::string fw = absl::StrCat("frame ", t);
     if (kind > 1) return absl::DataLossError(absl::StrCat("ESW index: ", fw, " has unknown kind ", kind));
     f.kind = static_cast<FrameKind>(kind);
-    if (f.kind == FrameKind::kKey ? f.reference != -1 : f.reference != static_cast<int32_t>(t) - 1) {
+    if (f.kind == FrameKind::kKey ? f.reference != -1 : (t == 0 || f.reference != static_cast<int32_t>(t) - 1)) {
       return absl::DataLossError(absl::StrCat("ESW index: ", fw, " refers to frame ", f.reference));
+    }
+    chain = f.kind == FrameKind::kKey ? 0 : chain + 1;
+    if (chain > kMaxChain) {
+      return absl::DataLossError(absl::StrCat("ESW index: ", fw, " is more than ", kMaxChain,
+                                              " predicted frames after its key frame"));
+    }
+    if (f.mean_offset < -32768 || f.mean_offset > 65535) {
+      return absl::DataLossError(absl::StrCat("ESW index: ", fw, " mean offset ", f.mean_offset, " out of range"));
     }
     if (!IsWidth(f.mean_bits) || !IsWidth(f.index_bits) || f.stages < 1 || f.stages > kMaxStages ||
         f.byte_aligned > 1 || f.frac_bits > 8 || f.window > kMaxWindow) {
@@ -327,7 +344,7 @@ std::string MetadataJson(const Study& s) {
   j["series_description"] = s.series_description;
   j["source_format"] = s.source_format;
   j["frame_times_s"] = s.frame_times_s;
-  return j.dump();
+  return j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
 }
 
 absl::Status ApplyMetadataJson(absl::string_view text, Study& s) {

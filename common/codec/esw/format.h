@@ -36,6 +36,7 @@ inline constexpr int kBrickEdge = kBrickCubes * kCubeEdge;  // 32 voxels
 inline constexpr int kMaxBrickCubes = kBrickCubes * kBrickCubes * kBrickCubes;
 inline constexpr int kMaxStages = 3;
 inline constexpr int kMaxWindow = 7;  // motion vectors are 3 x 4-bit signed (§3.5)
+inline constexpr uint32_t kMaxChain = 255;  // predicted frames after a key frame
 
 // File flags (header and index agree).
 inline constexpr uint32_t kFlagZstd = 1u << 0;  // every unit is one zstd frame

@@ -13,22 +13,6 @@
 
 namespace voxcast::esw {
 
-Cube ExtractBlock(const Study& study, int64_t t, int64_t x, int64_t y, int64_t z) {
-  const Dims& d = study.dims();
-  Cube c;
-  for (int k = 0; k < kCubeEdge; ++k) {
-    const int64_t zz = std::clamp<int64_t>(z + k, 0, d.z - 1);
-    for (int j = 0; j < kCubeEdge; ++j) {
-      const int64_t yy = std::clamp<int64_t>(y + j, 0, d.y - 1);
-      for (int i = 0; i < kCubeEdge; ++i) {
-        const int64_t xx = std::clamp<int64_t>(x + i, 0, d.x - 1);
-        c[(k * kCubeEdge + j) * kCubeEdge + i] = static_cast<float>(study.StoredValue(xx, yy, zz, t));
-      }
-    }
-  }
-  return c;
-}
-
 double Distortion(DistortionMeasure m, const Cube& current, const Cube& reference) {
   return m == DistortionMeasure::kVor ? Vor(current, reference) : Mse(current, reference);
 }

@@ -1,0 +1,402 @@
+#include "server/bench/codec_bench.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <filesystem>
+#include <iostream>
+#include <random>
+
+#include <nlohmann/json.hpp>
+
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "common/base/status_macros.h"
+#include "common/codec/esw/decoder.h"
+#include "common/codec/esw/encoder.h"
+#include "common/metrics/metrics.h"
+#include "common/volume/volume_io.h"
+#include "server/bench/codec_peers.h"
+#include "server/codec/esw_cli.h"
+
+namespace voxcast {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+using nlohmann::json;
+double Since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
+
+double Median(std::vector<double> v) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  return v[v.size() / 2];
+}
+
+struct Dataset {
+  std::string name;
+  Study study;
+  std::array<int, 3> true_motion = {0, 0, 0};  // per frame, for the synthetic series
+  bool has_motion_truth = false;
+};
+
+void Emit(const json& j) { std::cout << j.dump() << std::endl; }
+
+json ErrorKeys(const Study& original, const Study& decoded) {
+  auto e = CompareStudies(original, decoded);
+  if (!e.ok()) return {{"error", std::string(e.status().message())}};
+  return {{"psnr_range_db", std::isinf(e->total.psnr_range_db) ? json(nullptr) : json(e->total.psnr_range_db)},
+          {"psnr_bits_db", std::isinf(e->total.psnr_bits_db) ? json(nullptr) : json(e->total.psnr_bits_db)},
+          {"lossless", e->total.mse == 0},
+          {"max_abs_err", e->total.max_abs_err}};
+}
+
+json Base(const Dataset& d, const std::string& codec) {
+  return {{"kind", "codec"}, {"dataset", d.name}, {"codec", codec}, {"bytes_in", d.study.TotalBytes()}};
+}
+
+// One ESW configuration: encode, decode everything, then random access on a fresh reader.
+absl::StatusOr<json> RunEsw(const Dataset& d, const std::string& codec, const esw::EswOptions& o,
+                            const json& extra = json::object()) {
+  std::string bytes;
+  VOXCAST_ASSIGN_OR_RETURN(esw::EswEncodeStats st, esw::EncodeEsw(d.study, o, bytes));
+  VOXCAST_ASSIGN_OR_RETURN(auto reader, esw::EswReader::Open(esw::MemorySource(bytes, d.name + ".esw")));
+  auto t0 = Clock::now();
+  VOXCAST_ASSIGN_OR_RETURN(Study decoded, reader->DecodeAll());
+  const double decode_s = Since(t0);
+  json j = Base(d, codec);
+  j["params"] = json::parse(EswOptionsJson(o));
+  j.update(extra);
+  j["bytes_out"] = bytes.size();
+  j["cr"] = static_cast<double>(d.study.TotalBytes()) / bytes.size();
+  j["bytes_no_entropy"] = st.raw_bytes;
+  j["cr_no_entropy"] = static_cast<double>(d.study.TotalBytes()) / st.raw_bytes;
+  j.update(ErrorKeys(d.study, decoded));
+  j["encode_s"] = st.encode_s;
+  j["encode_mb_s"] = d.study.TotalBytes() / 1e6 / st.encode_s;
+  j["decode_s"] = decode_s;
+  j["decode_mb_s"] = d.study.TotalBytes() / 1e6 / decode_s;
+  int64_t t1 = 0, t2 = 0, raw = 0, predicted = 0, cubes_pred = 0;
+  double points = 0, search_s = 0, train_s = 0;
+  uint64_t codebook_bytes = 0;
+  for (const auto& f : st.frames) {
+    t1 += f.type1, t2 += f.type2, raw += f.raw;
+    search_s += f.search_s;
+    train_s += f.train_s;
+    codebook_bytes += f.codebook_bytes;
+    if (f.kind == esw::FrameKind::kPredicted) {
+      ++predicted;
+      points += f.search_points * (f.type1 + f.type2 + f.raw);
+      cubes_pred += f.type1 + f.type2 + f.raw;
+    }
+  }
+  j["type1_fraction"] = static_cast<double>(t1) / (t1 + t2 + raw);
+  j["raw_fraction"] = static_cast<double>(raw) / (t1 + t2 + raw);
+  j["codebook_bytes"] = codebook_bytes;
+  j["predicted_frames"] = predicted;
+  j["search_points_per_block"] = cubes_pred ? points / cubes_pred : 0;
+  j["search_s"] = search_s;
+  j["train_s"] = train_s;
+  // Known motion: the fraction of textured interior cubes whose vector is the true one.
+  if (d.has_motion_truth && o.keep_vectors && predicted) {
+    const esw::CubeGrid g(d.study.dims());
+    int64_t tested = 0, found = 0;
+    for (size_t t = 1; t < st.frames.size(); ++t) {
+      const auto& v = st.frames[t].vectors;
+      if (v.empty()) continue;
+      int64_t i = 0;
+      for (int64_t cz = 0; cz < g.nz; ++cz)
+        for (int64_t cy = 0; cy < g.ny; ++cy)
+          for (int64_t cx = 0; cx < g.nx; ++cx, ++i) {
+            if (cx < 2 || cy < 2 || cz < 2 || cx >= g.nx - 2 || cy >= g.ny - 2 || cz >= g.nz - 2) continue;
+            if (esw::Variance(esw::ExtractCube(d.study, static_cast<int64_t>(t), cx, cy, cz)) < 100) continue;
+            ++tested;
+            found += v[i][0] == -d.true_motion[0] && v[i][1] == -d.true_motion[1] && v[i][2] == -d.true_motion[2];
+          }
+    }
+    j["true_vector_fraction"] = tested ? static_cast<double>(found) / tested : 0;
+  }
+  // Random access on a fresh reader: 32 bricks of the last frame, then cubes in them.
+  VOXCAST_ASSIGN_OR_RETURN(auto fresh, esw::EswReader::Open(esw::MemorySource(bytes, d.name + ".esw")));
+  const esw::BrickGrid bg(d.study.dims());
+  const int64_t t_last = d.study.dims().t - 1;
+  std::mt19937 rng(7);
+  std::vector<double> brick_us, brick_key_us, cube_us;
+  std::vector<std::array<int64_t, 3>> picked;
+  for (int k = 0; k < 32; ++k) {
+    const std::array<int64_t, 3> b = {static_cast<int64_t>(rng() % bg.nx), static_cast<int64_t>(rng() % bg.ny),
+                                      static_cast<int64_t>(rng() % bg.nz)};
+    picked.push_back(b);
+    auto s0 = Clock::now();
+    VOXCAST_RETURN_IF_ERROR(fresh->DecodeBrick(0, b[0], b[1], b[2]).status());
+    brick_key_us.push_back(Since(s0) * 1e6);
+  }
+  fresh->DropCaches();
+  for (const auto& b : picked) {
+    auto s0 = Clock::now();
+    VOXCAST_RETURN_IF_ERROR(fresh->DecodeBrick(t_last, b[0], b[1], b[2]).status());
+    brick_us.push_back(Since(s0) * 1e6);
+  }
+  int32_t cube[esw::kCubeVoxels];
+  const esw::CubeGrid cg(d.study.dims());
+  for (int rep = 0; rep < 5; ++rep) {
+    auto s0 = Clock::now();
+    int n = 0;
+    for (const auto& b : picked) {  // cubes of bricks now cached
+      for (int c = 0; c < 16; ++c, ++n) {
+        const int64_t cx = std::min(cg.nx - 1, b[0] * 8 + c % 8), cy = std::min(cg.ny - 1, b[1] * 8 + c / 8);
+        VOXCAST_RETURN_IF_ERROR(fresh->DecodeCubeValues(0, cx, cy, std::min(cg.nz - 1, b[2] * 8), cube));
+      }
+    }
+    cube_us.push_back(Since(s0) * 1e6 / n);
+  }
+  j["block_decode_us"] = Median(brick_key_us);
+  j["block_decode_us_last_frame"] = Median(brick_us);
+  j["cube_decode_us"] = Median(cube_us);
+  return j;
+}
+
+json PeerRow(const Dataset& d, const bench::PeerResult& r) {
+  json j = Base(d, r.codec);
+  j["params"] = r.params;
+  j["bytes_out"] = r.bytes_out;
+  j["cr"] = static_cast<double>(d.study.TotalBytes()) / r.bytes_out;
+  j.update(ErrorKeys(d.study, r.decoded));
+  j["encode_s"] = r.encode_s;
+  j["encode_mb_s"] = d.study.TotalBytes() / 1e6 / r.encode_s;
+  j["decode_s"] = r.decode_s;
+  j["decode_mb_s"] = d.study.TotalBytes() / 1e6 / r.decode_s;
+  j["block_decode_us"] = r.block_decode_us;
+  j["cube_decode_us"] = r.cube_decode_us;
+  return j;
+}
+
+void Report(const absl::StatusOr<json>& j, const Dataset& d, const std::string& codec) {
+  if (j.ok()) {
+    Emit(*j);
+  } else {
+    Emit({{"kind", "codec"}, {"dataset", d.name}, {"codec", codec}, {"error", std::string(j.status().message())}});
+  }
+}
+
+void Peers(const Dataset& d, double esw_cr, const std::vector<int>& bounds) {
+  auto peer = [&](absl::StatusOr<bench::PeerResult> r, const std::string& codec) {
+    if (r.ok()) {
+      Emit(PeerRow(d, *r));
+    } else {
+      Report(r.status(), d, codec);
+    }
+  };
+  const double bits = 8.0 * VoxelSize(d.study.type());
+  std::vector<double> ratios = {16, 24, 32};
+  if (esw_cr > 1) ratios.push_back(esw_cr);
+  for (double cr : ratios) peer(bench::RunOpenJpeg(d.study, cr), "openjpeg");
+  peer(bench::RunOpenJpeg(d.study, 0), "openjpeg");
+  std::vector<double> rates = {bits / 32, bits / 24, bits / 16, bits / 8};
+  if (esw_cr > 1) rates.push_back(bits / esw_cr);
+  for (double rate : rates) peer(bench::RunZfpFixedRate(d.study, rate), "zfp");
+  peer(bench::RunCharls(d.study, 0), "charls");
+  for (int b : bounds) peer(bench::RunCharls(d.study, b), "charls");
+  peer(bench::RunZstd(d.study, 3), "zstd");
+  peer(bench::RunZstd(d.study, 19), "zstd");
+}
+
+// A 4-D series from a box of a 3-D study, moving by `v` voxels per frame (frame t shows the
+// box shifted by -t v, so the cube at p in frame t matches p - v in frame t - 1: the true
+// motion vector is -v).
+absl::StatusOr<Study> MovingSeries(const Study& s, std::array<int64_t, 3> lo, std::array<int64_t, 3> size, int frames,
+                                   std::array<int, 3> v) {
+  VOXCAST_ASSIGN_OR_RETURN(Study out, Study::Create({size[0], size[1], size[2], frames}, s.type()));
+  out.bits_stored = s.bits_stored;
+  out.spacing = s.spacing;
+  out.modality = s.modality;
+  out.source_format = "synthetic";
+  const Dims& d = s.dims();
+  for (int t = 0; t < frames; ++t) {
+    out.frame_times_s.push_back(t);
+    for (int64_t z = 0; z < size[2]; ++z)
+      for (int64_t y = 0; y < size[1]; ++y)
+        for (int64_t x = 0; x < size[0]; ++x) {
+          const int64_t sx = std::clamp<int64_t>(lo[0] + x - t * v[0], 0, d.x - 1);
+          const int64_t sy = std::clamp<int64_t>(lo[1] + y - t * v[1], 0, d.y - 1);
+          const int64_t sz = std::clamp<int64_t>(lo[2] + z - t * v[2], 0, d.z - 1);
+          const size_t vs = VoxelSize(s.type());
+          std::memcpy(out.FrameBytesMutable(t).data() + out.Index(x, y, z) * vs,
+                      s.FrameBytesView(0).data() + s.Index(sx, sy, sz) * vs, vs);
+        }
+  }
+  return out;
+}
+
+absl::StatusOr<Study> FirstFrames(Study s, int64_t n) {
+  if (s.dims().t <= n) return s;
+  Dims d = s.dims();
+  d.t = n;
+  VOXCAST_ASSIGN_OR_RETURN(Study out, Study::Create(d, s.type()));
+  for (int64_t t = 0; t < n; ++t) {
+    const auto src = s.FrameBytesView(t);
+    std::copy(src.begin(), src.end(), out.FrameBytesMutable(t).begin());
+  }
+  out.bits_stored = s.bits_stored;
+  out.spacing = s.spacing;
+  out.modality = s.modality;
+  return out;
+}
+
+// The faithful scheme at several settings, the named modes, and the peers at equal ratio.
+void Faithful(const Dataset& d, const esw::EswOptions& base, bool peers) {
+  const auto [lo, hi] = d.study.StoredRange();
+  const double range = hi - lo;
+  double cr_ref = 0;
+  for (double theta : {100.0, 300.0, 1000.0}) {
+    esw::EswOptions o = base;
+    o.theta1 = theta;
+    auto j = RunEsw(d, "esw", o);
+    if (j.ok() && theta == 300.0) cr_ref = (*j)["cr"];
+    Report(j, d, "esw");
+  }
+  esw::EswOptions none = base;
+  none.zstd = false;
+  none.theta1 = 300;
+  Report(RunEsw(d, "esw", none), d, "esw");
+  for (int stages : {2, 3}) {
+    esw::EswOptions o = base;
+    o.theta1 = 300;
+    o.stages = stages;
+    o.compact = true;
+    Report(RunEsw(d, "esw+stages", o), d, "esw+stages");
+  }
+  std::vector<int> bounds;
+  for (double frac : {0.005, 0.01}) {
+    const int bound = std::max(1, static_cast<int>(std::floor(frac * range)));
+    bounds.push_back(bound);
+    esw::EswOptions o = base;
+    o.theta1 = 300;
+    o.max_error = bound;
+    o.stages = 2;
+    o.compact = true;
+    Report(RunEsw(d, "esw+maxerr", o, {{"bound_fraction_of_range", frac}}), d, "esw+maxerr");
+  }
+  if (peers) Peers(d, cr_ref, bounds);
+}
+
+void Sweeps(const Dataset& d, const esw::EswOptions& base) {
+  for (double theta : {0.0, 50.0, 100.0, 200.0, 500.0, 2000.0, 5000.0}) {  // experiment 4
+    esw::EswOptions o = base;
+    o.theta1 = theta;
+    Report(RunEsw(d, "esw", o, {{"experiment", "theta1"}}), d, "esw");
+  }
+  for (int refine : {0, 1, 2, 3}) {  // experiment 5
+    esw::EswOptions o = base;
+    o.theta1 = 300;
+    o.refine = refine;
+    Report(RunEsw(d, "esw", o, {{"experiment", "refine"}}), d, "esw");
+  }
+}
+
+// Table 3.2 (no threshold, first frame key) and Table 3.3 (VOR; every search).
+void Motion(const Dataset& d, const esw::EswOptions& base, bool with_fs) {
+  esw::EswOptions o = base;
+  o.keep_vectors = d.has_motion_truth;
+  o.gop = static_cast<int>(d.study.dims().t);
+  o.theta1 = o.theta2 = 0;  // Table 3.2: every cube Type 2
+  esw::EswOptions intra = o;
+  intra.motion = false;
+  Report(RunEsw(d, "esw", intra, {{"experiment", "table3.2"}, {"scheme", "ESW"}}), d, "esw");
+  auto row = [&](esw::SearchAlgorithm a, esw::DistortionMeasure m, const std::string& scheme, const char* exp) {
+    esw::EswOptions x = o;
+    x.search = a;
+    x.measure = m;
+    Report(RunEsw(d, "esw", x, {{"experiment", exp}, {"scheme", scheme}}), d, "esw");
+  };
+  using SA = esw::SearchAlgorithm;
+  using DM = esw::DistortionMeasure;
+  row(SA::kCcs, DM::kVor, "ESW-CCS", "table3.2");
+  if (with_fs) {
+    row(SA::kFull, DM::kMse, "ESW-FS(MSE)", "table3.2");
+    row(SA::kFull, DM::kVor, "ESW-FS(VOR)", "table3.2");
+  }
+  for (SA a : {SA::kNtss, SA::kHexbs, SA::kOctahedron, SA::kCcs}) {
+    row(a, DM::kVor, absl::StrCat("ESW-", esw::SearchAlgorithmName(a)), "table3.3");
+  }
+  // The shipped defaults (θ1 100, θ2 300, CCS, key frame interval 8) with the peers per frame.
+  esw::EswOptions def = base;
+  def.keep_vectors = d.has_motion_truth;
+  auto j = RunEsw(d, "esw", def, {{"experiment", "defaults"}});
+  Report(j, d, "esw");
+  if (j.ok()) {
+    auto jp = bench::RunOpenJpeg(d.study, (*j)["cr"].get<double>());
+    if (jp.ok()) {
+      Emit(PeerRow(d, *jp));
+    } else {
+      Report(jp.status(), d, "openjpeg");
+    }
+    auto z = bench::RunZfpFixedRate(d.study, 8.0 * VoxelSize(d.study.type()) / (*j)["cr"].get<double>());
+    if (z.ok()) Emit(PeerRow(d, *z));
+  }
+}
+
+}  // namespace
+
+const std::set<std::string>& CodecBenchValuedOptions() {
+  static const auto* s = new std::set<std::string>{"suite", "max-frames"};
+  return *s;
+}
+
+int RunCodecBench(const CliArgs& args) {
+  auto parsed = ParseEswOptions(args);
+  if (!parsed.ok()) {
+    std::cerr << "voxcast-server: " << parsed.status().message() << "\n";
+    return 2;
+  }
+  const esw::EswOptions base = *parsed;
+  const std::string suite = args.Get("suite", "all");
+  int max_frames = 8;
+  if (args.Has("max-frames") && !absl::SimpleAtoi(args.Get("max-frames"), &max_frames)) max_frames = 8;
+  const bool all = suite == "all";
+  auto load = [&](const std::string& path, const std::string& name) -> absl::StatusOr<Dataset> {
+    VOXCAST_ASSIGN_OR_RETURN(Study s, LoadStudy(path));
+    VOXCAST_ASSIGN_OR_RETURN(s, FirstFrames(std::move(s), max_frames));
+    return Dataset{name, std::move(s)};
+  };
+  if (args.Has("input")) {
+    auto d = load(args.Get("input"), args.Get("input"));
+    if (!d.ok()) {
+      std::cerr << "voxcast-server: " << d.status().message() << "\n";
+      return 1;
+    }
+    if (d->study.dims().t > 1) {
+      Motion(*d, base, suite == "all" || suite == "motion");
+    }
+    if (all || suite == "faithful" || suite == "peers") Faithful(*d, base, all || suite == "peers");
+    if (all || suite == "sweeps") Sweeps(*d, base);
+    return 0;
+  }
+  const std::string data = "../shared/data";
+  if (!std::filesystem::exists(data)) {
+    std::cerr << "voxcast-server: bench codec needs --input or ../shared/data\n";
+    return 1;
+  }
+  auto chest = load(data + "/ct_chest_lidc0314/dicom", "ct_chest_lidc0314");
+  if (!chest.ok()) {
+    std::cerr << "voxcast-server: " << chest.status().message() << "\n";
+    return 1;
+  }
+  if (all || suite == "faithful" || suite == "peers") Faithful(*chest, base, all || suite == "peers");
+  if (all || suite == "sweeps") Sweeps(*chest, base);
+  if (all || suite == "motion") {
+    // 128 x 128 x 64 of the chest moving (2, -1, 1) voxels per frame, 4 frames.
+    const std::array<int, 3> v = {2, -1, 1};
+    auto moving = MovingSeries(chest->study, {192, 160, 32}, {128, 128, 64}, 4, v);
+    if (moving.ok()) {
+      Dataset d{"ct_chest_moving_2_-1_1", std::move(*moving), v, true};
+      Motion(d, base, true);
+    }
+    for (const char* name : {"mr_asl4d_philips_3dpcasl", "mr_fmri4d_ge_epi"}) {
+      auto d = load(data + "/" + name + "/dicom", name);
+      if (d.ok()) Motion(*d, base, true);
+    }
+  }
+  return 0;
+}
+
+}  // namespace voxcast

@@ -1,0 +1,24 @@
+// `voxcast-server bench codec`: ESW (faithful, motion-compensated, and the two named modes)
+// and its peers (OpenJPEG, zfp, CharLS, zstd) on the same data in the same run, one JSON
+// line per codec and setting (keys in DESIGN.md), plus the thesis's experiments: Table 3.2
+// (ESW, ESW-CCS, ESW-FS(MSE), ESW-FS(VOR)), Table 3.3 (search points and speed-up per
+// search), experiment 4 (θ sweep) and experiment 5 (refinement iterations).
+#ifndef VOXCAST_SERVER_BENCH_CODEC_BENCH_H_
+#define VOXCAST_SERVER_BENCH_CODEC_BENCH_H_
+
+#include <set>
+#include <string>
+
+#include "common/base/cli_args.h"
+
+namespace voxcast {
+
+// --input PATH (one dataset; default: the chest CT, a 4-D series made from it with known
+// motion, and the shared 4-D MR series), --suite all|faithful|sweeps|motion|peers,
+// --max-frames N (4-D inputs), ESW flags as for `encode` (applied to the `esw` rows).
+int RunCodecBench(const CliArgs& args);
+const std::set<std::string>& CodecBenchValuedOptions();
+
+}  // namespace voxcast
+
+#endif  // VOXCAST_SERVER_BENCH_CODEC_BENCH_H_

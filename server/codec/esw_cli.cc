@@ -1,0 +1,92 @@
+#include "server/codec/esw_cli.h"
+
+#include <nlohmann/json.hpp>
+
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+
+namespace voxcast {
+
+const std::set<std::string>& EswValuedOptions() {
+  static const auto* s = new std::set<std::string>{"codebook-bits", "theta1", "theta2", "search", "measure", "gop",
+                                                   "refine", "entropy", "stages", "max-error", "window", "zstd-level"};
+  return *s;
+}
+
+const std::set<std::string>& EswFlagOptions() {
+  static const auto* s = new std::set<std::string>{"compact", "no-motion"};
+  return *s;
+}
+
+namespace {
+absl::Status Int(const CliArgs& a, const std::string& name, int lo, int hi, int& out) {
+  if (!a.options.count(name)) return absl::OkStatus();
+  int v;
+  if (!absl::SimpleAtoi(a.Get(name), &v) || v < lo || v > hi) {
+    return absl::InvalidArgumentError(absl::StrCat("--", name, " must be an integer in ", lo, "..", hi, ", not '",
+                                                   a.Get(name), "'"));
+  }
+  out = v;
+  return absl::OkStatus();
+}
+absl::Status Real(const CliArgs& a, const std::string& name, double lo, double& out) {
+  if (!a.options.count(name)) return absl::OkStatus();
+  double v;
+  if (!absl::SimpleAtod(a.Get(name), &v) || !(v >= lo)) {
+    return absl::InvalidArgumentError(absl::StrCat("--", name, " must be a number >= ", lo, ", not '", a.Get(name), "'"));
+  }
+  out = v;
+  return absl::OkStatus();
+}
+}  // namespace
+
+absl::StatusOr<esw::EswOptions> ParseEswOptions(const CliArgs& a) {
+  esw::EswOptions o;
+  absl::Status s;
+  if (!(s = Int(a, "codebook-bits", 1, 16, o.codebook_bits)).ok()) return s;
+  if (!(s = Real(a, "theta1", 0, o.theta1)).ok()) return s;
+  if (!(s = Real(a, "theta2", 0, o.theta2)).ok()) return s;
+  if (!(s = Int(a, "gop", 1, static_cast<int>(esw::kMaxChain) + 1, o.gop)).ok()) return s;
+  if (!(s = Int(a, "refine", 0, 50, o.refine)).ok()) return s;
+  if (!(s = Int(a, "stages", 1, esw::kMaxStages, o.stages)).ok()) return s;
+  if (!(s = Int(a, "window", 0, esw::kMaxWindow, o.window)).ok()) return s;
+  if (!(s = Int(a, "zstd-level", 1, 22, o.zstd_level)).ok()) return s;
+  if (!(s = Real(a, "max-error", 0, o.max_error)).ok()) return s;
+  if (a.options.count("search")) {
+    auto v = esw::ParseSearchAlgorithm(a.Get("search"));
+    if (!v.ok()) return v.status();
+    o.search = *v;
+  }
+  if (a.options.count("measure")) {
+    auto v = esw::ParseDistortionMeasure(a.Get("measure"));
+    if (!v.ok()) return v.status();
+    o.measure = *v;
+  }
+  if (a.options.count("entropy")) {
+    const std::string e = a.Get("entropy");
+    if (e != "none" && e != "zstd") return absl::InvalidArgumentError("--entropy must be none or zstd");
+    o.zstd = e == "zstd";
+  }
+  o.compact = a.Has("compact") || o.stages > 1;  // the residual-stages mode stores compact means
+  if (a.Has("no-motion")) o.motion = false;
+  return o;
+}
+
+std::string EswOptionsJson(const esw::EswOptions& o) {
+  nlohmann::json j = {{"codebook_bits", o.codebook_bits},
+                      {"theta1", o.theta1},
+                      {"theta2", o.theta2},
+                      {"motion", o.motion},
+                      {"gop", o.gop},
+                      {"search", std::string(esw::SearchAlgorithmName(o.search))},
+                      {"measure", std::string(esw::DistortionMeasureName(o.measure))},
+                      {"window", o.window},
+                      {"refine", o.refine},
+                      {"entropy", o.zstd ? "zstd" : "none"},
+                      {"stages", o.stages},
+                      {"compact", o.compact}};
+  if (o.max_error >= 0) j["max_error"] = o.max_error;
+  return j.dump();
+}
+
+}  // namespace voxcast
