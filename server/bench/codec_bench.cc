@@ -60,8 +60,13 @@ absl::StatusOr<json> RunEsw(const Dataset& d, const std::string& codec, const es
   std::string bytes;
   VOXCAST_ASSIGN_OR_RETURN(esw::EswEncodeStats st, esw::EncodeEsw(d.study, o, bytes));
   VOXCAST_ASSIGN_OR_RETURN(auto reader, esw::EswReader::Open(esw::MemorySource(bytes, d.name + ".esw")));
+  // Decoded into a buffer allocated (and touched) before the clock starts, as the peers do.
+  VOXCAST_ASSIGN_OR_RETURN(Study decoded, Study::Create(d.study.dims(), d.study.type()));
+  decoded.bits_stored = d.study.bits_stored;
   auto t0 = Clock::now();
-  VOXCAST_ASSIGN_OR_RETURN(Study decoded, reader->DecodeAll());
+  for (int64_t t = 0; t < d.study.dims().t; ++t) {
+    VOXCAST_RETURN_IF_ERROR(reader->DecodeInto(t, esw::WholeFrame(d.study.dims()), decoded, t));
+  }
   const double decode_s = Since(t0);
   json j = Base(d, codec);
   j["params"] = json::parse(EswOptionsJson(o));

@@ -142,6 +142,51 @@ TEST(VoxcastServerIngest, WritesNrrdThatInfoReadsBack) {
   }
 }
 
+TEST(VoxcastServerEncode, EswRoundTripThroughEncodeInfoAndDecode) {
+  VOXCAST_REQUIRE_SHARED_DATA(data);
+  const std::string dir = MakeTempDir("esw");
+  const std::string input = data + "/mr_epi4d_ge_brain/dicom";
+  RunResult r = RunCommand(Quote(BinaryPath("voxcast-server")) + " encode --codec esw " + Quote(input) + " " +
+                           Quote(dir + "/epi.esw") + " --gop 2 --search ntss --codebook-bits 8");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  auto enc = nlohmann::json::parse(r.out);
+  EXPECT_GT(enc["cr"].get<double>(), 1.5);
+  EXPECT_EQ(enc["frames"].size(), 3u);
+  EXPECT_EQ(enc["frames"][1]["kind"], "predicted");
+  EXPECT_EQ(enc["frames"][2]["kind"], "key");
+  RunResult info = RunCommand(Quote(BinaryPath("voxcast")) + " info " + Quote(dir + "/epi.esw"));
+  ASSERT_EQ(info.exit_code, 0) << info.err;
+  auto j = nlohmann::json::parse(info.out);
+  RunResult src = RunCommand(Quote(BinaryPath("voxcast")) + " info " + Quote(input));
+  auto k = nlohmann::json::parse(src.out);
+  for (const char* key : {"dims", "spacing", "dtype", "min", "max", "modality", "bits_stored"}) {
+    EXPECT_EQ(j[key], k[key]) << key;
+  }
+  EXPECT_EQ(j["format"], "esw");
+  // One frame, and a region of it, decode to NRRD files that info reads back.
+  RunResult dec = RunCommand(Quote(BinaryPath("voxcast")) + " decode " + Quote(dir + "/epi.esw") + " " +
+                             Quote(dir + "/f1.nrrd") + " --frame 1 --region 8,8,2,40,48,10");
+  ASSERT_EQ(dec.exit_code, 0) << dec.err;
+  auto d = nlohmann::json::parse(dec.out);
+  EXPECT_EQ(d["dims"], nlohmann::json({32, 40, 8, 1}));
+  EXPECT_LT(d["bytes_read"].get<int64_t>(), d["file_bytes"].get<int64_t>());
+  RunResult back = RunCommand(Quote(BinaryPath("voxcast")) + " info " + Quote(dir + "/f1.nrrd"));
+  ASSERT_EQ(back.exit_code, 0) << back.err;
+  EXPECT_EQ(nlohmann::json::parse(back.out)["dims"], nlohmann::json({32, 40, 8, 1}));
+  // Bad input: a truncated file and a region outside the frame are one-line errors.
+  const std::string bytes = testing::ReadBytes(dir + "/epi.esw");
+  testing::WriteBytes(dir + "/cut.esw", bytes.substr(0, bytes.size() / 2));
+  ExpectOneLineError(RunCommand(Quote(BinaryPath("voxcast")) + " decode " + Quote(dir + "/cut.esw") + " " +
+                                Quote(dir + "/x.nrrd")),
+                     "cut.esw");
+  ExpectOneLineError(RunCommand(Quote(BinaryPath("voxcast")) + " decode " + Quote(dir + "/epi.esw") + " " +
+                                Quote(dir + "/x.nrrd") + " --region 0,0,0,65,64,15"),
+                     "outside");
+  ExpectOneLineError(RunCommand(Quote(BinaryPath("voxcast-server")) + " encode --codec esw " + Quote(input) + " " +
+                                Quote(dir + "/y.esw") + " --search diamond"),
+                     "diamond");
+}
+
 TEST(VoxcastServerRender, WritesAnImageAndReportsBricks) {
   VOXCAST_REQUIRE_SHARED_DATA(data);
   const std::string out = MakeTempDir("cli") + "/stent.png";

@@ -12,6 +12,8 @@
 #include "common/codec/esw/decoder.h"
 #include "common/codec/esw/encoder.h"
 #include "common/metrics/metrics.h"
+#include "common/volume/volume_io.h"
+#include "tests/testing/test_data.h"
 
 namespace voxcast::esw {
 namespace {
@@ -281,6 +283,57 @@ TEST(EswFormat, MotionCompensationBeatsIntraOnAMovingSeries) {
   const double pm = FrameError(s, rm->DecodeFrame(2).value(), 2).psnr_range_db;
   const double pi = FrameError(s, ri->DecodeFrame(2).value(), 2).psnr_range_db;
   EXPECT_GT(pm, pi);
+}
+
+// ---- Real data -----------------------------------------------------------------------
+
+// A box of a loaded study as its own 3-D study.
+Study Crop(const Study& s, std::array<int64_t, 3> lo, std::array<int64_t, 3> n) {
+  Study out = Study::Create({n[0], n[1], n[2], 1}, s.type()).value();
+  out.bits_stored = s.bits_stored;
+  const size_t vs = VoxelSize(s.type());
+  for (int64_t z = 0; z < n[2]; ++z)
+    for (int64_t y = 0; y < n[1]; ++y)
+      std::memcpy(out.FrameBytesMutable(0).data() + out.Index(0, y, z) * vs,
+                  s.FrameBytesView(0).data() + s.Index(lo[0], lo[1] + y, lo[2] + z) * vs, n[0] * vs);
+  return out;
+}
+
+TEST(EswRealData, ChestCtCropRoundTripsWithinTheExpectedError) {
+  VOXCAST_REQUIRE_SHARED_DATA(data);
+  auto chest = LoadStudy(data + "/ct_chest_lidc0314/dicom");
+  ASSERT_TRUE(chest.ok()) << chest.status();
+  const Study s = Crop(*chest, {128, 128, 32}, {256, 256, 48});
+  EswOptions o;  // the thesis's defaults: 12-bit codebooks, θ1 100, one LBG iteration
+  EswEncodeStats st;
+  std::string bytes;
+  auto r = Encode(s, o, &bytes, &st);
+  ASSERT_TRUE(r);
+  const VolumeError e = FrameError(s, r->DecodeFrame(0).value(), 0);
+  const double cr = static_cast<double>(s.TotalBytes()) / bytes.size();
+  // A 6 MB crop carries per-frame codebooks nearly as large as its indices: measured
+  // 37.2 dB at CR 8.3 here (the whole 64 MB chest: 38.2 dB at CR 28.7).
+  EXPECT_GT(e.psnr_range_db, 36.5);
+  EXPECT_GT(cr, 7.5);
+  EXPECT_LT(e.max_abs_err, 1500);
+}
+
+TEST(EswRealData, FourDMrSeriesWithMotionCompensation) {
+  VOXCAST_REQUIRE_SHARED_DATA(data);
+  auto s = LoadStudy(data + "/mr_asl4d_philips_3dpcasl/dicom");
+  ASSERT_TRUE(s.ok()) << s.status();
+  EswOptions o;
+  o.gop = 4;
+  EswEncodeStats st;
+  auto r = Encode(*s, o, nullptr, &st);
+  ASSERT_TRUE(r);
+  auto all = r->DecodeAll();
+  ASSERT_TRUE(all.ok()) << all.status();
+  const StudyError e = CompareStudies(*s, *all).value();
+  EXPECT_GT(e.total.psnr_range_db, 30);
+  for (size_t t = 0; t < e.frames.size(); ++t) EXPECT_GT(e.frames[t].psnr_range_db, 28) << t;
+  EXPECT_EQ(st.frames[1].kind, FrameKind::kPredicted);
+  EXPECT_EQ(st.frames[4].kind, FrameKind::kKey);
 }
 
 // ---- Bad input ----------------------------------------------------------------------

@@ -116,7 +116,14 @@ absl::StatusOr<ParsedBrick> ParseBrick(const FrameCoding& f, const Dims& dims, i
   return b;
 }
 
-void DecodeCube(const DecodeContext& ctx, const ParsedBrick& b, int i, int32_t* out) {
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+#define VOXCAST_ESW_CLONES __attribute__((target_clones("avx2", "default")))
+#else
+#define VOXCAST_ESW_CLONES
+#endif
+
+// Cloned for AVX2 (chosen at load time): the per-voxel sums and clamps vectorise 8 wide.
+VOXCAST_ESW_CLONES void DecodeCube(const DecodeContext& ctx, const ParsedBrick& b, int i, int32_t* out) {
   const FrameCoding& f = *ctx.coding;
   const uint8_t* data = b.bytes.data();
   uint64_t pos = b.record_bit[i];
@@ -134,8 +141,45 @@ void DecodeCube(const DecodeContext& ctx, const ParsedBrick& b, int i, int32_t* 
   }
   const int fb = f.frac_bits;
   const int32_t half = fb ? (1 << (fb - 1)) : 0;
+  if (f.kind != FrameKind::kPredicted) {
+    if (kind == CubeKind::kMean) {
+      std::fill(out, out + kCubeVoxels, std::clamp(mean, lo, hi));
+      return;
+    }
+    // §3.3, Fig. 3.3: mean + level-2 codeword (one value per octant) + level-1 codeword (one
+    // per voxel); residual stages add further level-1 codewords. One pass for the common
+    // single-stage case.
+    const int32_t* l2 = &ctx.codebooks->level2[static_cast<size_t>(GetBits(data, pos, f.index_bits)) * kLevel2Size];
+    pos += f.index_bits;
+    const int32_t* l1 = &ctx.codebooks->level1[0][static_cast<size_t>(GetBits(data, pos, f.index_bits)) * kCubeVoxels];
+    pos += f.index_bits;
+    const int32_t base = mean * (1 << fb) + half;
+    if (f.stages == 1) {
+      for (int z = 0; z < kCubeEdge; ++z)
+        for (int y = 0; y < kCubeEdge; ++y) {
+          const int32_t* o2 = l2 + 2 * (y / 2) + 4 * (z / 2);
+          const int v = (z * kCubeEdge + y) * kCubeEdge;
+          const int32_t a = base + o2[0], b = base + o2[1];
+          out[v + 0] = std::clamp((a + l1[v + 0]) >> fb, lo, hi);
+          out[v + 1] = std::clamp((a + l1[v + 1]) >> fb, lo, hi);
+          out[v + 2] = std::clamp((b + l1[v + 2]) >> fb, lo, hi);
+          out[v + 3] = std::clamp((b + l1[v + 3]) >> fb, lo, hi);
+        }
+      return;
+    }
+    alignas(16) int32_t acc[kCubeVoxels];
+    for (int v = 0; v < kCubeVoxels; ++v) acc[v] = base + l2[kOctant[v]] + l1[v];
+    for (int s = 1; s < f.stages; ++s) {
+      const int32_t* ls =
+          &ctx.codebooks->level1[s][static_cast<size_t>(GetBits(data, pos, f.index_bits)) * kCubeVoxels];
+      pos += f.index_bits;
+      for (int v = 0; v < kCubeVoxels; ++v) acc[v] += ls[v];
+    }
+    for (int v = 0; v < kCubeVoxels; ++v) out[v] = std::clamp(acc[v] >> fb, lo, hi);
+    return;
+  }
   alignas(16) int32_t acc[kCubeVoxels];
-  if (f.kind == FrameKind::kPredicted) {
+  {
     // §3.4, Fig. 3.1: the prediction is the 4x4x4 block of the reconstructed previous frame
     // at the cube's origin plus its motion vector (edges replicated). The stored mean is the
     // cube's own; the residual's mean is that minus the prediction's.
@@ -159,15 +203,10 @@ void DecodeCube(const DecodeContext& ctx, const ParsedBrick& b, int i, int32_t* 
       }
     }
     const int32_t base =
-        static_cast<int32_t>((static_cast<int64_t>(mean) << fb) - ((sum * (int64_t{1} << fb)) >> 6));
+        static_cast<int32_t>((static_cast<int64_t>(mean) << fb) - ((sum * (int64_t{1} << fb)) >> 6)) + half;
     for (int v = 0; v < kCubeVoxels; ++v) acc[v] = acc[v] * (1 << fb) + base;
-  } else {
-    const int32_t base = mean * (1 << fb);
-    for (int v = 0; v < kCubeVoxels; ++v) acc[v] = base;
   }
   if (kind == CubeKind::kVq) {
-    // §3.3, Fig. 3.3: mean + level-2 codeword (one value per octant) + level-1 codeword (one
-    // per voxel); residual stages add further level-1 codewords.
     const int32_t* l2 = &ctx.codebooks->level2[static_cast<size_t>(GetBits(data, pos, f.index_bits)) * kLevel2Size];
     pos += f.index_bits;
     for (int v = 0; v < kCubeVoxels; ++v) acc[v] += l2[kOctant[v]];
@@ -178,7 +217,7 @@ void DecodeCube(const DecodeContext& ctx, const ParsedBrick& b, int i, int32_t* 
       for (int v = 0; v < kCubeVoxels; ++v) acc[v] += l1[v];
     }
   }
-  for (int v = 0; v < kCubeVoxels; ++v) out[v] = std::clamp((acc[v] + half) >> fb, lo, hi);
+  for (int v = 0; v < kCubeVoxels; ++v) out[v] = std::clamp(acc[v] >> fb, lo, hi);
 }
 
 template <typename T>
@@ -199,6 +238,18 @@ int DecodeBrickInto(const DecodeContext& ctx, const ParsedBrick& b, const Box& c
         if (w.empty()) continue;  // not requested: not decoded
         DecodeCube(ctx, b, i, cube);
         ++decoded;
+        if (w == cb) {  // the whole cube: 16 rows of 4
+          T* o = dst + (cb.lo[2] - dst_box.lo[2]) * sz + (cb.lo[1] - dst_box.lo[1]) * sy + (cb.lo[0] - dst_box.lo[0]);
+          for (int r = 0; r < kCubeEdge * kCubeEdge; ++r) {
+            T* row = o + (r / kCubeEdge) * sz + (r % kCubeEdge) * sy;
+            const int32_t* src = cube + r * kCubeEdge;
+            row[0] = static_cast<T>(src[0]);
+            row[1] = static_cast<T>(src[1]);
+            row[2] = static_cast<T>(src[2]);
+            row[3] = static_cast<T>(src[3]);
+          }
+          continue;
+        }
         for (int64_t z = w.lo[2]; z < w.hi[2]; ++z)
           for (int64_t y = w.lo[1]; y < w.hi[1]; ++y) {
             T* row = dst + (z - dst_box.lo[2]) * sz + (y - dst_box.lo[1]) * sy - dst_box.lo[0];

@@ -14,12 +14,6 @@
 namespace voxcast::esw {
 namespace {
 
-template <typename T>
-void CopyRegion(const Region& r, Study& out) {
-  auto f = out.Frame<T>(0);
-  for (size_t i = 0; i < r.voxels.size(); ++i) f[i] = static_cast<T>(r.voxels[i]);
-}
-
 // The study's metadata on an output whose first voxel is `lo` of the original grid.
 void CopyMetadata(const Study& meta, const std::array<int64_t, 3>& lo, int64_t t0, int64_t frames, Study& out) {
   out.bits_stored = meta.bits_stored;
@@ -257,6 +251,14 @@ absl::StatusOr<std::shared_ptr<const Region>> EswReader::Values(int64_t t, const
 }
 
 absl::StatusOr<Study> EswReader::DecodeRegion(int64_t t, const Box& box) {
+  if (box.empty()) return absl::OutOfRangeError(absl::StrCat(name_, ": empty region"));
+  VOXCAST_ASSIGN_OR_RETURN(Study out, Study::Create({box.size(0), box.size(1), box.size(2), 1}, index_.type));
+  CopyMetadata(meta_, box.lo, t, 1, out);
+  VOXCAST_RETURN_IF_ERROR(DecodeInto(t, box, out, 0));
+  return out;
+}
+
+absl::Status EswReader::DecodeInto(int64_t t, const Box& box, Study& out, int64_t t_out) {
   std::lock_guard<std::mutex> lock(mu_);
   const Dims& d = index_.dims;
   if (t < 0 || t >= d.t) return absl::OutOfRangeError(absl::StrCat(name_, ": frame ", t, " outside 0..", d.t - 1));
@@ -265,16 +267,17 @@ absl::StatusOr<Study> EswReader::DecodeRegion(int64_t t, const Box& box) {
                                               box.hi[0], ",", box.hi[1], ",", box.hi[2], " is empty or outside the ",
                                               d.x, "x", d.y, "x", d.z, " frame"));
   }
-  VOXCAST_ASSIGN_OR_RETURN(Study out, Study::Create({box.size(0), box.size(1), box.size(2), 1}, index_.type));
-  CopyMetadata(meta_, box.lo, t, 1, out);
+  if (out.type() != index_.type || out.dims().x != box.size(0) || out.dims().y != box.size(1) ||
+      out.dims().z != box.size(2) || t_out < 0 || t_out >= out.dims().t) {
+    return absl::InvalidArgumentError(absl::StrCat(name_, ": output does not match the requested region"));
+  }
   if (index_.frames[t].kind == FrameKind::kKey) {
     switch (index_.type) {
-      case VoxelType::kU8: VOXCAST_RETURN_IF_ERROR(DecodeKeyInto(t, box, out.Frame<uint8_t>(0).data())); break;
-      case VoxelType::kI16: VOXCAST_RETURN_IF_ERROR(DecodeKeyInto(t, box, out.Frame<int16_t>(0).data())); break;
-      case VoxelType::kU16: VOXCAST_RETURN_IF_ERROR(DecodeKeyInto(t, box, out.Frame<uint16_t>(0).data())); break;
+      case VoxelType::kU8: return DecodeKeyInto(t, box, out.Frame<uint8_t>(t_out).data());
+      case VoxelType::kI16: return DecodeKeyInto(t, box, out.Frame<int16_t>(t_out).data());
+      case VoxelType::kU16: return DecodeKeyInto(t, box, out.Frame<uint16_t>(t_out).data());
       case VoxelType::kF32: return absl::InternalError("ESW holds no float data");
     }
-    return out;
   }
   VOXCAST_ASSIGN_OR_RETURN(auto region, Values(t, box));
   Region view;  // the cached region may be larger than the request
@@ -288,13 +291,16 @@ absl::StatusOr<Study> EswReader::DecodeRegion(int64_t t, const Box& box) {
         for (int64_t x = box.lo[0]; x < box.hi[0]; ++x) view.voxels[i++] = region->at(x, y, z);
     src = &view;
   }
+  auto copy = [&](auto* dst) {
+    for (size_t i = 0; i < src->voxels.size(); ++i) dst[i] = static_cast<std::remove_pointer_t<decltype(dst)>>(src->voxels[i]);
+  };
   switch (index_.type) {
-    case VoxelType::kU8: CopyRegion<uint8_t>(*src, out); break;
-    case VoxelType::kI16: CopyRegion<int16_t>(*src, out); break;
-    case VoxelType::kU16: CopyRegion<uint16_t>(*src, out); break;
+    case VoxelType::kU8: copy(out.Frame<uint8_t>(t_out).data()); break;
+    case VoxelType::kI16: copy(out.Frame<int16_t>(t_out).data()); break;
+    case VoxelType::kU16: copy(out.Frame<uint16_t>(t_out).data()); break;
     case VoxelType::kF32: return absl::InternalError("ESW holds no float data");
   }
-  return out;
+  return absl::OkStatus();
 }
 
 absl::StatusOr<Study> EswReader::DecodeFrame(int64_t t) { return DecodeRegion(t, WholeFrame(index_.dims)); }
@@ -302,11 +308,7 @@ absl::StatusOr<Study> EswReader::DecodeFrame(int64_t t) { return DecodeRegion(t,
 absl::StatusOr<Study> EswReader::DecodeAll() {
   VOXCAST_ASSIGN_OR_RETURN(Study out, Study::Create(index_.dims, index_.type));
   CopyMetadata(meta_, {0, 0, 0}, 0, index_.dims.t, out);
-  for (int64_t t = 0; t < index_.dims.t; ++t) {
-    VOXCAST_ASSIGN_OR_RETURN(Study f, DecodeFrame(t));
-    const auto src = f.FrameBytesView(0);
-    std::copy(src.begin(), src.end(), out.FrameBytesMutable(t).begin());
-  }
+  for (int64_t t = 0; t < index_.dims.t; ++t) VOXCAST_RETURN_IF_ERROR(DecodeInto(t, WholeFrame(index_.dims), out, t));
   return out;
 }
 

@@ -58,6 +58,9 @@ class EswReader {
   absl::StatusOr<Study> DecodeRegion(int64_t t, const Box& box);
   // Every frame.
   absl::StatusOr<Study> DecodeAll();
+  // Decodes a box of frame `t` into frame `t_out` of `out`, whose dims and type must match
+  // the box (voxels only; no metadata, no allocation: for callers that reuse buffers).
+  absl::Status DecodeInto(int64_t t, const Box& box, Study& out, int64_t t_out);
   // Voxels of a box of frame `t` as int32 (x fastest), the form bricks and cubes come in.
   absl::StatusOr<Region> DecodeRegionValues(int64_t t, const Box& box);
   // Brick (bx, by, bz) of frame t: its voxels inside the frame (up to 32^3).
