@@ -1,4 +1,5 @@
 // voxcast: the thin client and local tools.
+#include <cmath>
 #include <exception>
 #include <iostream>
 #include <string>
@@ -12,6 +13,7 @@
 #include "client/lib/client.h"
 #include "common/codec/esw/decoder.h"
 #include "common/base/cli_args.h"
+#include "common/metrics/metrics.h"
 #include "common/volume/nrrd.h"
 #include "common/volume/study_json.h"
 #include "common/volume/volume_io.h"
@@ -26,6 +28,8 @@ constexpr char kUsage[] =
     "        .esw file (its coding too)\n"
     "  decode FILE.esw OUT.nrrd [--frame T] [--region x0,y0,z0,x1,y1,z1]\n"
     "        decode locally: every frame, one frame, or a box [x0,x1) x [y0,y1) x [z0,z1) of one\n"
+    "  compare ORIGINAL RECONSTRUCTION   error of a reconstruction (any input format or .esw):\n"
+    "        psnr_range_db, psnr_bits_db, max_abs_err, mse, per frame and in total\n"
     "  --server ADDR server-info      version and capabilities of a running server\n";
 
 int Fail(const absl::Status& s) {
@@ -94,6 +98,37 @@ int Decode(const CliArgs& args) {
   return 0;
 }
 
+absl::StatusOr<Study> LoadAny(const std::string& path) {
+  if (esw::IsEswFile(path)) {
+    auto reader = esw::EswReader::OpenFile(path);
+    if (!reader.ok()) return reader.status();
+    return (*reader)->DecodeAll();
+  }
+  return LoadStudy(path);
+}
+
+int Compare(const CliArgs& args) {
+  if (args.positional.size() != 3) return Fail(absl::InvalidArgumentError("compare needs ORIGINAL RECONSTRUCTION"));
+  auto a = LoadAny(args.positional[1]);
+  if (!a.ok()) return Fail(a.status());
+  auto b = LoadAny(args.positional[2]);
+  if (!b.ok()) return Fail(b.status());
+  auto e = CompareStudies(*a, *b);
+  if (!e.ok()) return Fail(e.status());
+  auto row = [](const VolumeError& v) {
+    return nlohmann::json{{"psnr_range_db", std::isinf(v.psnr_range_db) ? nlohmann::json(nullptr) : nlohmann::json(v.psnr_range_db)},
+                          {"psnr_bits_db", std::isinf(v.psnr_bits_db) ? nlohmann::json(nullptr) : nlohmann::json(v.psnr_bits_db)},
+                          {"max_abs_err", v.max_abs_err},
+                          {"mse", v.mse}};
+  };
+  nlohmann::json j = row(e->total);
+  j["lossless"] = e->total.mse == 0;
+  j["frames"] = nlohmann::json::array();
+  for (const auto& f : e->frames) j["frames"].push_back(row(f));
+  std::cout << j.dump() << std::endl;
+  return 0;
+}
+
 int ServerInfo(const CliArgs& args) {
   if (!args.Has("server")) return Fail(absl::InvalidArgumentError("server-info needs --server ADDR"));
   VoxcastClient client(args.Get("server"));
@@ -119,6 +154,7 @@ int Main(int argc, char** argv) {
   const std::string& cmd = args->positional[0];
   if (cmd == "info") return Info(*args);
   if (cmd == "decode") return Decode(*args);
+  if (cmd == "compare") return Compare(*args);
   if (cmd == "server-info") return ServerInfo(*args);
   std::cerr << "voxcast: unknown command '" << cmd << "'\n" << kUsage;
   return 2;

@@ -6,6 +6,7 @@
 #include <filesystem>
 #include <iostream>
 #include <random>
+#include <tuple>
 
 #include <nlohmann/json.hpp>
 
@@ -80,11 +81,11 @@ absl::StatusOr<json> RunEsw(const Dataset& d, const std::string& codec, const es
   j["encode_mb_s"] = d.study.TotalBytes() / 1e6 / st.encode_s;
   j["decode_s"] = decode_s;
   j["decode_mb_s"] = d.study.TotalBytes() / 1e6 / decode_s;
-  int64_t t1 = 0, t2 = 0, raw = 0, predicted = 0, cubes_pred = 0;
+  int64_t t1 = 0, t2 = 0, raw = 0, corrected = 0, predicted = 0, cubes_pred = 0;
   double points = 0, search_s = 0, train_s = 0;
   uint64_t codebook_bytes = 0;
   for (const auto& f : st.frames) {
-    t1 += f.type1, t2 += f.type2, raw += f.raw;
+    t1 += f.type1, t2 += f.type2, raw += f.raw, corrected += f.corrected;
     search_s += f.search_s;
     train_s += f.train_s;
     codebook_bytes += f.codebook_bytes;
@@ -96,6 +97,7 @@ absl::StatusOr<json> RunEsw(const Dataset& d, const std::string& codec, const es
   }
   j["type1_fraction"] = static_cast<double>(t1) / (t1 + t2 + raw);
   j["raw_fraction"] = static_cast<double>(raw) / (t1 + t2 + raw);
+  j["corrected_fraction"] = static_cast<double>(corrected) / (t1 + t2 + raw);
   j["codebook_bytes"] = codebook_bytes;
   j["predicted_frames"] = predicted;
   j["search_points_per_block"] = cubes_pred ? points / cubes_pred : 0;
@@ -259,13 +261,20 @@ void Faithful(const Dataset& d, const esw::EswOptions& base, bool peers) {
     if (j.ok() && theta == 300.0) cr_ref = (*j)["cr"];
     Report(j, d, "esw");
   }
+  esw::EswOptions refined = base;  // experiment 5's best quality: three LBG iterations
+  refined.theta1 = 300;
+  refined.refine = 3;
+  Report(RunEsw(d, "esw", refined), d, "esw");
   esw::EswOptions none = base;
   none.zstd = false;
   none.theta1 = 300;
   Report(RunEsw(d, "esw", none), d, "esw");
-  for (int stages : {2, 3}) {
+  // Residual stages (level-1 codebooks coding what the stored mean and level 2 leave) with
+  // compact means.
+  for (auto [stages, theta, refine] : {std::tuple{2, 300.0, 3}, std::tuple{2, 300.0, 1}, std::tuple{3, 1000.0, 1}}) {
     esw::EswOptions o = base;
-    o.theta1 = 300;
+    o.theta1 = theta;
+    o.refine = refine;
     o.stages = stages;
     o.compact = true;
     Report(RunEsw(d, "esw+stages", o), d, "esw+stages");

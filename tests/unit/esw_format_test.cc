@@ -208,11 +208,10 @@ TEST(EswFormat, MaxErrorBoundHoldsEverywhereAndZeroIsLossless) {
       EXPECT_LE(e.max_abs_err, bound) << "bound " << bound << " frame " << t;
     }
     const auto& f0 = st.frames[0];
-    if (bound == 0) {
-      EXPECT_GT(f0.raw, 0);
-    } else {
-      EXPECT_LT(f0.raw, f0.type1 + f0.type2 + f0.raw) << "every cube went raw";
-    }
+    // Cubes that miss the bound keep their VQ code plus a quantized residual correction;
+    // almost none need their voxels verbatim.
+    EXPECT_GT(f0.corrected, 0);
+    EXPECT_LT(f0.raw * 20, f0.type1 + f0.type2 + f0.raw) << f0.raw;
   }
 }
 

@@ -57,8 +57,8 @@ absl::StatusOr<ParsedBrick> ParseBrick(const FrameCoding& f, const Dims& dims, i
   b.kinds.resize(n);
   for (int i = 0; i < n; ++i) {
     const uint8_t k = (p[i / 4] >> (2 * (i % 4))) & 3;
-    if (k > static_cast<uint8_t>(CubeKind::kRaw)) {
-      return absl::DataLossError(absl::StrCat(what, ": cube ", i, " has unknown kind ", k));
+    if (k == static_cast<uint8_t>(CubeKind::kCorrected) && f.correction_step == 0) {
+      return absl::DataLossError(absl::StrCat(what, ": cube ", i, " is corrected in a frame without a correction step"));
     }
     b.kinds[i] = k;
   }
@@ -82,12 +82,21 @@ absl::StatusOr<ParsedBrick> ParseBrick(const FrameCoding& f, const Dims& dims, i
   const uint64_t total_bits = static_cast<uint64_t>(size) * 8;
   for (int i = 0; i < n; ++i) {
     const CubeKind kind = static_cast<CubeKind>(b.kinds[i]);
-    const int bits = RecordBits(f, kind);
+    int width = 0;
+    if (kind == CubeKind::kCorrected) {
+      const uint64_t wpos = bit + CorrectionOffset(f);
+      if (wpos + 4 > total_bits) {
+        return absl::DataLossError(absl::StrCat(what, ": payload ends inside the record of cube ", i));
+      }
+      width = static_cast<int>(GetBits(p, wpos, 4));
+      if (width == 0) return absl::DataLossError(absl::StrCat(what, ": cube ", i, " has a zero correction width"));
+    }
+    const int bits = RecordBits(f, kind, width);
     if (bit + bits > total_bits) {
       return absl::DataLossError(absl::StrCat(what, ": payload ends inside the record of cube ", i));
     }
     b.record_bit[i] = static_cast<uint32_t>(bit);
-    if (kind == CubeKind::kVq) {
+    if (kind == CubeKind::kVq || kind == CubeKind::kCorrected) {
       uint64_t q = bit + f.mean_bits;
       const uint32_t i2 = GetBits(p, q, f.index_bits);
       if (i2 >= f.level2_size) {
@@ -103,6 +112,7 @@ absl::StatusOr<ParsedBrick> ParseBrick(const FrameCoding& f, const Dims& dims, i
         }
       }
       ++b.type2;
+      b.corrected += kind == CubeKind::kCorrected;
     } else if (kind == CubeKind::kMean) {
       ++b.type1;
     } else {
@@ -122,12 +132,14 @@ absl::StatusOr<ParsedBrick> ParseBrick(const FrameCoding& f, const Dims& dims, i
 #define VOXCAST_ESW_CLONES
 #endif
 
+namespace {
+
 // Cloned for AVX2 (chosen at load time): the per-voxel sums and clamps vectorise 8 wide.
-VOXCAST_ESW_CLONES void DecodeCube(const DecodeContext& ctx, const ParsedBrick& b, int i, int32_t* out) {
+VOXCAST_ESW_CLONES void DecodeCubeBase(const DecodeContext& ctx, const ParsedBrick& b, int i, CubeKind kind,
+                                       int32_t* out) {
   const FrameCoding& f = *ctx.coding;
   const uint8_t* data = b.bytes.data();
   uint64_t pos = b.record_bit[i];
-  const CubeKind kind = static_cast<CubeKind>(b.kinds[i]);
   const int32_t lo = ctx.lo, hi = ctx.hi;
   const int32_t mean = static_cast<int32_t>(GetBits(data, pos, f.mean_bits)) + f.mean_offset;
   pos += f.mean_bits;
@@ -218,6 +230,27 @@ VOXCAST_ESW_CLONES void DecodeCube(const DecodeContext& ctx, const ParsedBrick& 
     }
   }
   for (int v = 0; v < kCubeVoxels; ++v) out[v] = std::clamp(acc[v] >> fb, lo, hi);
+}
+
+}  // namespace
+
+void DecodeCube(const DecodeContext& ctx, const ParsedBrick& b, int i, int32_t* out) {
+  const CubeKind kind = static_cast<CubeKind>(b.kinds[i]);
+  if (kind != CubeKind::kCorrected) {
+    DecodeCubeBase(ctx, b, i, kind, out);
+    return;
+  }
+  DecodeCubeBase(ctx, b, i, CubeKind::kVq, out);
+  const FrameCoding& f = *ctx.coding;
+  uint64_t pos = b.record_bit[i] + CorrectionOffset(f);
+  const int w = static_cast<int>(GetBits(b.bytes.data(), pos, 4));
+  pos += 4;
+  const int32_t step = f.correction_step;
+  for (int v = 0; v < kCubeVoxels; ++v, pos += w) {
+    const uint32_t u = GetBits(b.bytes.data(), pos, w);
+    const int32_t q = (u & (1u << (w - 1))) ? static_cast<int32_t>(u) - (1 << w) : static_cast<int32_t>(u);
+    out[v] = std::clamp(out[v] + q * step, ctx.lo, ctx.hi);
+  }
 }
 
 template <typename T>

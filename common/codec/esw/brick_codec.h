@@ -57,6 +57,7 @@ struct ParsedBrick {
   std::vector<uint32_t> record_bit;               // bit offset of each cube's record
   std::vector<std::array<int8_t, 3>> vectors;     // predicted frames only
   int64_t type1 = 0, type2 = 0, raw = 0;
+  int64_t corrected = 0;  // of type2: kCorrected cubes
 };
 
 // `what` names the unit in errors ("frame 3 brick 17 (1,2,0)").

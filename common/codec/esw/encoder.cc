@@ -32,11 +32,14 @@ struct CubeCode {
   std::array<int8_t, 3> d = {0, 0, 0};
   int32_t mean = 0;     // stored value (before mean_offset)
   int32_t slot = -1;    // row in the index tables (Type 2)
+  uint8_t width = 0;    // kCorrected: bits per correction
+  std::array<int16_t, kCubeVoxels> correction{};
 };
 
 struct FrameWork {
   std::vector<CubeCode> cubes;
   std::vector<float> level1, level2;  // training vectors, one row per Type 2 cube
+  std::vector<float> mean_delta;      // per Type 2 cube: its mean minus the stored mean
   std::vector<uint32_t> index2;
   std::array<std::vector<uint32_t>, kMaxStages> index1;
 };
@@ -78,9 +81,13 @@ std::string SerializeBrick(const FrameCoding& f, const BrickCubes& bc, const Cub
       for (float x : v) out.Put(static_cast<uint32_t>(static_cast<int32_t>(x) - f.mean_offset), f.mean_bits);
     } else {
       out.Put(static_cast<uint32_t>(c.mean - f.mean_offset), f.mean_bits);
-      if (c.kind == CubeKind::kVq) {
+      if (c.kind == CubeKind::kVq || c.kind == CubeKind::kCorrected) {
         out.Put(w.index2[c.slot], f.index_bits);
         for (int s = 0; s < f.stages; ++s) out.Put(w.index1[s][c.slot], f.index_bits);
+      }
+      if (c.kind == CubeKind::kCorrected) {
+        out.Put(c.width, 4);
+        for (int16_t q : c.correction) out.Put(static_cast<uint32_t>(static_cast<int32_t>(q)), c.width);
       }
     }
     if (f.byte_aligned) out.AlignToByte();
@@ -202,6 +209,9 @@ absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& o
     f.theta = static_cast<float>(predicted ? o.theta2 : o.theta1);
     f.search = static_cast<uint8_t>(o.search);
     f.measure = static_cast<uint8_t>(o.measure);
+    if (o.max_error >= 0) {
+      f.correction_step = static_cast<uint16_t>(std::min(65535.0, 2 * std::floor(o.max_error) + 1));
+    }
     fs.kind = f.kind;
     if (predicted) previous = recon_values;  // the reference of this frame
 
@@ -239,6 +249,7 @@ absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& o
           c.slot = static_cast<int32_t>(w.index2.size());
           w.index2.push_back(0);
           const MeanPyramid p = Decompose(residual);
+          w.mean_delta.push_back(static_cast<float>(predicted ? 0.0 : p.mean - c.mean));
           w.level2.insert(w.level2.end(), p.level2.begin(), p.level2.end());
           w.level1.insert(w.level1.end(), p.level1.begin(), p.level1.end());
         }
@@ -260,6 +271,19 @@ absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& o
       w.index2 = std::move(l2.assignment);
       books.push_back(std::move(l2.codebook));
       std::vector<float> residual = std::move(w.level1);
+      if (o.stages > 1) {
+        // Residual-stages mode: the level-1 codebooks code what the stored mean and the
+        // level-2 codeword leave, not the ideal level-1 residual (the thesis's levels are
+        // quantized independently, so level-2 and mean-rounding errors stay in the cube).
+        const Codebook& q2 = books[0];
+        for (int64_t r = 0; r < type2; ++r) {
+          const float* cw = q2[static_cast<int>(w.index2[r])];
+          for (int v = 0; v < kCubeVoxels; ++v) {
+            const int oct = OctantOf(v);
+            residual[r * kCubeVoxels + v] += w.mean_delta[r] + w.level2[r * kLevel2Size + oct] - cw[oct];
+          }
+        }
+      }
       for (int s = 0; s < o.stages; ++s) {
         VOXCAST_ASSIGN_OR_RETURN(auto l1, TrainCodebook(residual, kCubeVoxels, {.size = size, .lbg_iterations = o.refine}));
         if (s + 1 < o.stages) {
@@ -319,7 +343,7 @@ absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& o
           std::string raw = SerializeBrick(f, bc, grid, w, study, t, cb);
           VOXCAST_ASSIGN_OR_RETURN(ParsedBrick parsed, ParseBrick(f, dims, bx, by, bz, raw, what));
           if (o.max_error >= 0) {
-            for (int round = 0; round < 3; ++round) {
+            for (int round = 0; round < 4; ++round) {
               bool changed = false;
               int32_t got[kCubeVoxels];
               for (int i = 0; i < bc.count(); ++i) {
@@ -340,6 +364,31 @@ absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& o
                 CubeCode& c = w.cubes[(cz * grid.ny + cy) * grid.nx + cx];
                 changed = true;
                 ++fs.recoded;
+                if (c.kind == CubeKind::kVq) {
+                  // Residual correction: what is left, quantized with step 2E + 1, so every
+                  // voxel lands within E (integer data).
+                  int peak = 0;
+                  for (int v = 0; v < kCubeVoxels; ++v) {
+                    const int z = v / 16, y = (v / 4) % 4, x = v % 4;
+                    const bool inside =
+                        cx * kCubeEdge + x < dims.x && cy * kCubeEdge + y < dims.y && cz * kCubeEdge + z < dims.z;
+                    const double err = want[v] - got[v];
+                    const int q = inside ? static_cast<int>(std::lrint(err / f.correction_step)) : 0;
+                    c.correction[v] = static_cast<int16_t>(q);
+                    peak = std::max(peak, std::abs(q));
+                  }
+                  int width = 1;
+                  while (width < 15 && (peak > (1 << (width - 1)) - 1)) ++width;
+                  // A correction no cheaper than the raw voxels is not worth it.
+                  if (peak <= (1 << (width - 1)) - 1 &&
+                      RecordBits(f, CubeKind::kCorrected, width) < RecordBits(f, CubeKind::kRaw)) {
+                    c.kind = CubeKind::kCorrected;
+                    c.width = static_cast<uint8_t>(width);
+                    continue;
+                  }
+                  c.kind = CubeKind::kRaw;
+                  continue;
+                }
                 if (c.kind == CubeKind::kMean && f.level2_size > 0) {
                   // Type 1 -> Type 2 with the nearest codewords of this frame's books.
                   Cube residual = want;
@@ -369,6 +418,7 @@ absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& o
           fs.type1 += parsed.type1;
           fs.type2 += parsed.type2;
           fs.raw += parsed.raw;
+          fs.corrected += parsed.corrected;
           fs.raw_bytes += raw.size();
           VOXCAST_ASSIGN_OR_RETURN(f.bricks[b], units.Write(raw));
           fs.bytes += f.bricks[b].stored_bytes;

@@ -59,7 +59,8 @@ struct EswOptions {
 struct EswFrameStats {
   FrameKind kind = FrameKind::kKey;
   int64_t type1 = 0, type2 = 0, raw = 0;
-  int64_t recoded = 0;            // cubes the max-error bound re-coded
+  int64_t recoded = 0;            // re-codings the max-error bound made
+  int64_t corrected = 0;          // of type2: cubes with a residual correction
   double search_points = 0;       // mean per cube (predicted frames)
   uint32_t level1_size = 0, level2_size = 0;
   uint64_t bytes = 0, raw_bytes = 0;  // units of the frame as stored / before zstd

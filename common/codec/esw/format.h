@@ -46,6 +46,9 @@ enum class CubeKind : uint8_t {
   kMean = 0,  // Type 1 (§3.3): the mean alone (plus the motion vector in predicted frames)
   kVq = 1,    // Type 2: mean + level-2 index + level-1 index per stage
   kRaw = 2,   // every voxel verbatim (the --max-error fallback)
+  // A Type 2 record followed by a 4-bit width w (1..15) and 64 w-bit two's-complement
+  // corrections q: voxel += q * correction_step (the --max-error residual correction).
+  kCorrected = 3,
 };
 
 enum class FrameKind : uint8_t { kKey = 0, kPredicted = 1 };
@@ -74,6 +77,8 @@ struct FrameCoding {
   // Informational (what the encoder used); a decoder does not need them.
   float theta = 0;
   uint8_t search = 0, measure = 0;
+  // Quantization step of kCorrected cubes (2E + 1 for a bound E); 0: none allowed.
+  uint16_t correction_step = 0;
   UnitRef codebooks;
   std::vector<UnitRef> bricks;  // brick order: x fastest, then y, then z
 };
@@ -119,7 +124,10 @@ BrickCubes CubesOfBrick(const Dims& dims, int64_t bx, int64_t by, int64_t bz);
 //             byte_aligned, and at the end.
 size_t KindBytes(int count);
 size_t VectorBytes(int count);
-int RecordBits(const FrameCoding& f, CubeKind kind);
+// Bits of one record; kCorrected records need the width of their corrections.
+int RecordBits(const FrameCoding& f, CubeKind kind, int correction_width = 0);
+// Bit offset of a kCorrected record's width field from the record's start.
+inline int CorrectionOffset(const FrameCoding& f) { return f.mean_bits + f.index_bits * (1 + f.stages); }
 
 // Fixed-point codebooks of one frame, as the decoder holds them. The unit stores:
 // u8 component_bytes (2 or 4), then level-2 codewords (level2_size x 8), then each stage's
