@@ -178,6 +178,18 @@ TEST(EswFormat, OneSliceAndFullSixteenBitRange) {
   EXPECT_GT(FrameError(ct, r->DecodeFrame(0).value(), 0).psnr_range_db, 30);
 }
 
+TEST(EswFormat, EightBitDataUsesEightBitMeans) {
+  const Study s = Phantom<uint8_t>({30, 26, 18, 1}, VoxelType::kU8, 8, 0, 255, 12, {0, 0, 0}, 1);
+  std::string bytes;
+  auto r = Encode(s, EswOptions{}, &bytes);
+  ASSERT_TRUE(r);
+  EXPECT_EQ(r->index().frames[0].mean_bits, 8);
+  EXPECT_EQ(r->index().frames[0].mean_offset, 0);
+  const VolumeError e = FrameError(s, r->DecodeFrame(0).value(), 0);
+  EXPECT_GT(e.psnr_range_db, 30);
+  EXPECT_LE(e.max_abs_err, 255);
+}
+
 TEST(EswFormat, ZstdStageIsLosslessOverTheCubeStream) {
   const Study s = Chestlike({40, 40, 20, 1});
   EswOptions o;

@@ -263,3 +263,52 @@ TEST(EswMotion, CliNamesRoundTrip) {
 
 }  // namespace
 }  // namespace voxcast::esw
+
+namespace voxcast::esw {
+namespace {
+
+// On a paraboloid volume f = 3 |p - c|^2 the residual of a block displaced by e = d - d* is
+// linear in the voxel position plus a constant, so VOR(d) = 4 * 9 * var(0..3) |e|^2 = 45 |e|^2
+// exactly: an isotropic bowl around the true vector. Every fast search must reach the
+// full-search optimum there. Frame 1 is frame 0 shifted by `shift`: the block at p in
+// frame 1 matches p - shift in frame 0.
+TEST(EswMotion, EverySearchFindsTheFullSearchOptimumOnAParaboloidShiftedByAKnownVector) {
+  const int n = 48;
+  // VOR, the measure of Table 3.3 (MSE's bowl is not isotropic here: it also pays the
+  // residual's mean, which grows with the block's distance from the paraboloid's centre).
+  for (DistortionMeasure m : {DistortionMeasure::kVor}) {
+    for (const Vec shift : {Vec{2, -1, 1}, Vec{-3, 2, 0}, Vec{1, 1, -2}, Vec{0, -4, 3}, Vec{5, -6, 7}}) {
+      Study s = Study::Create({n, n, n, 2}, VoxelType::kU16).value();
+      s.bits_stored = 16;
+      for (int t = 0; t < 2; ++t)
+        for (int z = 0; z < n; ++z)
+          for (int y = 0; y < n; ++y)
+            for (int x = 0; x < n; ++x) {
+              const int px = x - t * shift[0] - 24, py = y - t * shift[1] - 24, pz = z - t * shift[2] - 24;
+              s.Frame<uint16_t>(t)[s.Index(x, y, z)] = static_cast<uint16_t>(3 * (px * px + py * py + pz * pz));
+            }
+      int tested = 0;
+      for (int cz = 2; cz < 10; cz += 2)
+        for (int cy = 2; cy < 10; cy += 2)
+          for (int cx = 2; cx < 10; cx += 2) {
+            const Cube cur = ExtractCube(s, 1, cx, cy, cz);
+            const MotionVector fs = FullSearch(s, 0, cur, cx * 4, cy * 4, cz * 4, 7, m);
+            ASSERT_EQ(fs.d, (Vec{-shift[0], -shift[1], -shift[2]}));
+            EXPECT_DOUBLE_EQ(Vor(cur, ExtractBlock(s, 0, cx * 4, cy * 4, cz * 4)),
+                             45.0 * (shift[0] * shift[0] + shift[1] * shift[1] + shift[2] * shift[2]));
+            ++tested;
+            for (SearchAlgorithm a : {SearchAlgorithm::kNtss, SearchAlgorithm::kHexbs, SearchAlgorithm::kOctahedron,
+                                      SearchAlgorithm::kCcs}) {
+              const MotionVector mv = MotionSearch(a, s, 0, cur, cx * 4, cy * 4, cz * 4, 7, m);
+              EXPECT_EQ(mv.d, fs.d) << SearchAlgorithmName(a) << " " << DistortionMeasureName(m) << " block " << cx
+                                    << "," << cy << "," << cz;
+              EXPECT_LT(mv.search_points, fs.search_points / 20) << SearchAlgorithmName(a);
+            }
+          }
+      EXPECT_EQ(tested, 64);
+    }
+  }
+}
+
+}  // namespace
+}  // namespace voxcast::esw
