@@ -181,7 +181,9 @@ TEST(EswFormat, OneSliceAndFullSixteenBitRange) {
 TEST(EswFormat, EightBitDataUsesEightBitMeans) {
   const Study s = Phantom<uint8_t>({30, 26, 18, 1}, VoxelType::kU8, 8, 0, 255, 12, {0, 0, 0}, 1);
   std::string bytes;
-  auto r = Encode(s, EswOptions{}, &bytes);
+  EswOptions o;
+  o.theta1 = 10;  // θ is a variance in stored units: the thesis's 100 suits 12- and 16-bit data
+  auto r = Encode(s, o, &bytes);
   ASSERT_TRUE(r);
   EXPECT_EQ(r->index().frames[0].mean_bits, 8);
   EXPECT_EQ(r->index().frames[0].mean_offset, 0);
