@@ -45,15 +45,15 @@ absl::StatusOr<ParsedBrick> ParseBrick(const FrameCoding& f, const Dims& dims, i
   const int n = b.cubes.count();
   if (n <= 0) return absl::DataLossError(absl::StrCat(what, ": brick lies outside the frame"));
   const size_t size = payload.size();
-  b.bytes.assign(payload.begin(), payload.end());
-  b.bytes.resize(size + kPayloadSlack, 0);
+  b.payload = std::move(payload);
+  b.payload.resize(size + kPayloadSlack, '\0');
   const bool predicted = f.kind == FrameKind::kPredicted;
   const size_t head = KindBytes(n) + (predicted ? VectorBytes(n) : 0);
   if (size < head) {
     return absl::DataLossError(absl::StrCat(what, ": payload of ", size, " bytes is shorter than its ", head,
                                             "-byte cube table"));
   }
-  const uint8_t* p = b.bytes.data();
+  const uint8_t* p = b.data();
   b.kinds.resize(n);
   for (int i = 0; i < n; ++i) {
     const uint8_t k = (p[i / 4] >> (2 * (i % 4))) & 3;
@@ -138,7 +138,7 @@ namespace {
 VOXCAST_ESW_CLONES void DecodeCubeBase(const DecodeContext& ctx, const ParsedBrick& b, int i, CubeKind kind,
                                        int32_t* out) {
   const FrameCoding& f = *ctx.coding;
-  const uint8_t* data = b.bytes.data();
+  const uint8_t* data = b.data();
   uint64_t pos = b.record_bit[i];
   const int32_t lo = ctx.lo, hi = ctx.hi;
   const int32_t mean = static_cast<int32_t>(GetBits(data, pos, f.mean_bits)) + f.mean_offset;
@@ -243,21 +243,67 @@ void DecodeCube(const DecodeContext& ctx, const ParsedBrick& b, int i, int32_t* 
   DecodeCubeBase(ctx, b, i, CubeKind::kVq, out);
   const FrameCoding& f = *ctx.coding;
   uint64_t pos = b.record_bit[i] + CorrectionOffset(f);
-  const int w = static_cast<int>(GetBits(b.bytes.data(), pos, 4));
+  const int w = static_cast<int>(GetBits(b.data(), pos, 4));
   pos += 4;
   const int32_t step = f.correction_step;
   for (int v = 0; v < kCubeVoxels; ++v, pos += w) {
-    const uint32_t u = GetBits(b.bytes.data(), pos, w);
+    const uint32_t u = GetBits(b.data(), pos, w);
     const int32_t q = (u & (1u << (w - 1))) ? static_cast<int32_t>(u) - (1 << w) : static_cast<int32_t>(u);
     out[v] = std::clamp(out[v] + q * step, ctx.lo, ctx.hi);
   }
 }
+
+namespace {
+
+// Key-frame cube written straight into the destination rows: Type 1 as a fill, single-stage
+// Type 2 as mean + level-2 + level-1 per row (the common cases of a whole-frame decode).
+// Returns false for the other kinds, which go through DecodeCube.
+template <typename T>
+VOXCAST_ESW_CLONES bool WriteKeyCube(const DecodeContext& ctx, const ParsedBrick& b, int i, T* o, int64_t sy,
+                                     int64_t sz) {
+  const FrameCoding& f = *ctx.coding;
+  const CubeKind kind = static_cast<CubeKind>(b.kinds[i]);
+  const uint8_t* data = b.data();
+  uint64_t pos = b.record_bit[i];
+  const int32_t mean = static_cast<int32_t>(GetBits(data, pos, f.mean_bits)) + f.mean_offset;
+  if (kind == CubeKind::kMean) {
+    const T v = static_cast<T>(std::clamp(mean, ctx.lo, ctx.hi));
+    for (int r = 0; r < kCubeEdge * kCubeEdge; ++r) {
+      T* row = o + (r / kCubeEdge) * sz + (r % kCubeEdge) * sy;
+      row[0] = row[1] = row[2] = row[3] = v;
+    }
+    return true;
+  }
+  if (kind != CubeKind::kVq || f.stages != 1) return false;
+  pos += f.mean_bits;
+  const int32_t* l2 = &ctx.codebooks->level2[static_cast<size_t>(GetBits(data, pos, f.index_bits)) * kLevel2Size];
+  pos += f.index_bits;
+  const int32_t* l1 = &ctx.codebooks->level1[0][static_cast<size_t>(GetBits(data, pos, f.index_bits)) * kCubeVoxels];
+  const int fb = f.frac_bits;
+  const int32_t base = mean * (1 << fb) + (fb ? (1 << (fb - 1)) : 0);
+  const int32_t lo = ctx.lo, hi = ctx.hi;
+  for (int z = 0; z < kCubeEdge; ++z)
+    for (int y = 0; y < kCubeEdge; ++y) {
+      const int32_t* o2 = l2 + 2 * (y / 2) + 4 * (z / 2);
+      const int32_t* r1 = l1 + (z * kCubeEdge + y) * kCubeEdge;
+      const int32_t a = base + o2[0], c = base + o2[1];
+      T* row = o + z * sz + y * sy;
+      row[0] = static_cast<T>(std::clamp((a + r1[0]) >> fb, lo, hi));
+      row[1] = static_cast<T>(std::clamp((a + r1[1]) >> fb, lo, hi));
+      row[2] = static_cast<T>(std::clamp((c + r1[2]) >> fb, lo, hi));
+      row[3] = static_cast<T>(std::clamp((c + r1[3]) >> fb, lo, hi));
+    }
+  return true;
+}
+
+}  // namespace
 
 template <typename T>
 int DecodeBrickInto(const DecodeContext& ctx, const ParsedBrick& b, const Box& clip, T* dst, const Box& dst_box) {
   const Box want = Intersect(Intersect(clip, WholeFrame(ctx.dims)), dst_box);
   if (want.empty()) return 0;
   int decoded = 0;
+  const bool key = ctx.coding->kind == FrameKind::kKey;
   const int64_t sy = dst_box.size(0), sz = dst_box.size(0) * dst_box.size(1);
   alignas(16) int32_t cube[kCubeVoxels];
   int i = 0;
@@ -269,10 +315,11 @@ int DecodeBrickInto(const DecodeContext& ctx, const ParsedBrick& b, const Box& c
                       (b.cubes.cz0 + k + 1) * kCubeEdge}};
         const Box w = Intersect(cb, want);
         if (w.empty()) continue;  // not requested: not decoded
-        DecodeCube(ctx, b, i, cube);
         ++decoded;
         if (w == cb) {  // the whole cube: 16 rows of 4
           T* o = dst + (cb.lo[2] - dst_box.lo[2]) * sz + (cb.lo[1] - dst_box.lo[1]) * sy + (cb.lo[0] - dst_box.lo[0]);
+          if (key && WriteKeyCube<T>(ctx, b, i, o, sy, sz)) continue;
+          DecodeCube(ctx, b, i, cube);
           for (int r = 0; r < kCubeEdge * kCubeEdge; ++r) {
             T* row = o + (r / kCubeEdge) * sz + (r % kCubeEdge) * sy;
             const int32_t* src = cube + r * kCubeEdge;
@@ -283,6 +330,7 @@ int DecodeBrickInto(const DecodeContext& ctx, const ParsedBrick& b, const Box& c
           }
           continue;
         }
+        DecodeCube(ctx, b, i, cube);
         for (int64_t z = w.lo[2]; z < w.hi[2]; ++z)
           for (int64_t y = w.lo[1]; y < w.hi[1]; ++y) {
             T* row = dst + (z - dst_box.lo[2]) * sz + (y - dst_box.lo[1]) * sy - dst_box.lo[0];

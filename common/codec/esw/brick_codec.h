@@ -52,7 +52,8 @@ Box ReferenceBox(const Box& cubes, const Dims& dims, int window);
 // and range-checked, so decoding needs no further checks.
 struct ParsedBrick {
   BrickCubes cubes;
-  std::vector<uint8_t> bytes;  // payload + kPayloadSlack zero bytes
+  std::string payload;  // the payload + kPayloadSlack zero bytes
+  const uint8_t* data() const { return reinterpret_cast<const uint8_t*>(payload.data()); }
   std::vector<uint8_t> kinds;  // CubeKind per cube, brick order (x fastest)
   std::vector<uint32_t> record_bit;               // bit offset of each cube's record
   std::vector<std::array<int8_t, 3>> vectors;     // predicted frames only

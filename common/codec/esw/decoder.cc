@@ -117,7 +117,9 @@ absl::StatusOr<std::string> EswReader::ReadUnit(const UnitRef& ref, absl::string
     return absl::DataLossError(absl::StrCat(name_, ": ", what, ": zstd frame holds ", content, " bytes, the index says ",
                                             ref.raw_bytes));
   }
-  std::string raw(ref.raw_bytes, '\0');
+  std::string raw;
+  raw.reserve(ref.raw_bytes + kPayloadSlack);  // brick payloads get their slack in place
+  raw.resize(ref.raw_bytes);
   const size_t got = ZSTD_decompress(raw.data(), raw.size(), stored.data(), stored.size());
   if (ZSTD_isError(got) || got != ref.raw_bytes) {
     return absl::DataLossError(absl::StrCat(name_, ": ", what, ": zstd: ",
@@ -157,13 +159,13 @@ absl::StatusOr<std::shared_ptr<const ParsedBrick>> EswReader::Brick(int64_t t, i
   if (!parsed.ok()) return absl::DataLossError(absl::StrCat(name_, ": ", parsed.status().message()));
   ++stats_.bricks_parsed;
   auto ptr = std::make_shared<const ParsedBrick>(std::move(*parsed));
-  const size_t bytes = ptr->bytes.size() + ptr->kinds.size() * 8;
+  const size_t bytes = ptr->payload.size() + ptr->kinds.size() * 8;
   if (bytes <= options_.brick_cache_bytes) {
     bricks_.emplace_front(key, ptr);
     brick_map_[key] = bricks_.begin();
     brick_bytes_ += bytes;
     while (brick_bytes_ > options_.brick_cache_bytes && !bricks_.empty()) {
-      brick_bytes_ -= bricks_.back().second->bytes.size() + bricks_.back().second->kinds.size() * 8;
+      brick_bytes_ -= bricks_.back().second->payload.size() + bricks_.back().second->kinds.size() * 8;
       brick_map_.erase(bricks_.back().first);
       bricks_.pop_back();
     }
