@@ -36,7 +36,8 @@ double Median(std::vector<double> v) {
 struct Dataset {
   std::string name;
   Study study;
-  std::array<int, 3> true_motion = {0, 0, 0};  // per frame, for the synthetic series
+  // Synthetic series: the true motion vector of every cube of frame t (index t; [0] unused).
+  std::vector<std::array<int, 3>> true_vectors;
   bool has_motion_truth = false;
 };
 
@@ -117,7 +118,8 @@ absl::StatusOr<json> RunEsw(const Dataset& d, const std::string& codec, const es
             if (cx < 2 || cy < 2 || cz < 2 || cx >= g.nx - 2 || cy >= g.ny - 2 || cz >= g.nz - 2) continue;
             if (esw::Variance(esw::ExtractCube(d.study, static_cast<int64_t>(t), cx, cy, cz)) < 100) continue;
             ++tested;
-            found += v[i][0] == -d.true_motion[0] && v[i][1] == -d.true_motion[1] && v[i][2] == -d.true_motion[2];
+            const auto& want = d.true_vectors[t];
+            found += v[i][0] == want[0] && v[i][1] == want[1] && v[i][2] == want[2];
           }
     }
     j["true_vector_fraction"] = tested ? static_cast<double>(found) / tested : 0;
@@ -207,11 +209,12 @@ void Peers(const Dataset& d, double esw_cr, const std::vector<int>& bounds) {
   peer(bench::RunZstd(d.study, 19), "zstd");
 }
 
-// A 4-D series from a box of a 3-D study, moving by `v` voxels per frame (frame t shows the
-// box shifted by -t v, so the cube at p in frame t matches p - v in frame t - 1: the true
-// motion vector is -v).
-absl::StatusOr<Study> MovingSeries(const Study& s, std::array<int64_t, 3> lo, std::array<int64_t, 3> size, int frames,
-                                   std::array<int, 3> v) {
+// A 4-D series from a box of a 3-D study whose content sits at `position[t]` in frame t
+// (frame t shows the study shifted by position[t]), so the cube at p in frame t matches
+// p - (position[t] - position[t - 1]) in frame t - 1: that displacement is the true vector.
+absl::StatusOr<Study> MovingSeries(const Study& s, std::array<int64_t, 3> lo, std::array<int64_t, 3> size,
+                                   const std::vector<std::array<int, 3>>& position) {
+  const int frames = static_cast<int>(position.size());
   VOXCAST_ASSIGN_OR_RETURN(Study out, Study::Create({size[0], size[1], size[2], frames}, s.type()));
   out.bits_stored = s.bits_stored;
   out.spacing = s.spacing;
@@ -223,9 +226,9 @@ absl::StatusOr<Study> MovingSeries(const Study& s, std::array<int64_t, 3> lo, st
     for (int64_t z = 0; z < size[2]; ++z)
       for (int64_t y = 0; y < size[1]; ++y)
         for (int64_t x = 0; x < size[0]; ++x) {
-          const int64_t sx = std::clamp<int64_t>(lo[0] + x - t * v[0], 0, d.x - 1);
-          const int64_t sy = std::clamp<int64_t>(lo[1] + y - t * v[1], 0, d.y - 1);
-          const int64_t sz = std::clamp<int64_t>(lo[2] + z - t * v[2], 0, d.z - 1);
+          const int64_t sx = std::clamp<int64_t>(lo[0] + x - position[t][0], 0, d.x - 1);
+          const int64_t sy = std::clamp<int64_t>(lo[1] + y - position[t][1], 0, d.y - 1);
+          const int64_t sz = std::clamp<int64_t>(lo[2] + z - position[t][2], 0, d.z - 1);
           const size_t vs = VoxelSize(s.type());
           std::memcpy(out.FrameBytesMutable(t).data() + out.Index(x, y, z) * vs,
                       s.FrameBytesView(0).data() + s.Index(sx, sy, sz) * vs, vs);
@@ -370,7 +373,7 @@ int RunCodecBench(const CliArgs& args) {
   auto load = [&](const std::string& path, const std::string& name) -> absl::StatusOr<Dataset> {
     VOXCAST_ASSIGN_OR_RETURN(Study s, LoadStudy(path));
     VOXCAST_ASSIGN_OR_RETURN(s, FirstFrames(std::move(s), max_frames));
-    return Dataset{name, std::move(s)};
+    return Dataset{name, std::move(s), {}, false};
   };
   if (args.Has("input")) {
     auto d = load(args.Get("input"), args.Get("input"));
@@ -398,11 +401,24 @@ int RunCodecBench(const CliArgs& args) {
   if (all || suite == "faithful" || suite == "peers") Faithful(*chest, base, all || suite == "peers");
   if (all || suite == "sweeps") Sweeps(*chest, base);
   if (all || suite == "motion") {
-    // 128 x 128 x 64 of the chest moving (2, -1, 1) voxels per frame, 4 frames.
-    const std::array<int, 3> v = {2, -1, 1};
-    auto moving = MovingSeries(chest->study, {192, 160, 32}, {128, 128, 64}, 4, v);
-    if (moving.ok()) {
-      Dataset d{"ct_chest_moving_2_-1_1", std::move(*moving), v, true};
+    // 192 x 192 x 96 of the chest (7 MB a frame) with known motion: a constant diagonal
+    // drift of (2, -1, 1) voxels per frame (4 frames), and a breathing-like motion along y
+    // and z, 1.5 and 3 voxels in amplitude over a period of 6 frames (7 frames).
+    std::vector<std::array<int, 3>> drift, breathing;
+    for (int t = 0; t < 4; ++t) drift.push_back({2 * t, -t, t});
+    for (int t = 0; t < 7; ++t) {
+      const double ph = 2 * M_PI * t / 6.0;
+      breathing.push_back({0, static_cast<int>(std::lrint(1.5 * std::sin(ph))), static_cast<int>(std::lrint(3 * std::sin(ph)))});
+    }
+    for (const auto& [name, position] : {std::pair{"ct_chest_drift_2_-1_1", drift}, std::pair{"ct_chest_breathing", breathing}}) {
+      auto moving = MovingSeries(chest->study, {160, 140, 16}, {192, 192, 96}, position);
+      if (!moving.ok()) continue;
+      Dataset d{name, std::move(*moving), {}, true};
+      d.true_vectors.push_back({0, 0, 0});
+      for (size_t t = 1; t < position.size(); ++t) {
+        d.true_vectors.push_back({position[t - 1][0] - position[t][0], position[t - 1][1] - position[t][1],
+                                  position[t - 1][2] - position[t][2]});
+      }
       Motion(d, base, true);
     }
     for (const char* name : {"mr_asl4d_philips_3dpcasl", "mr_fmri4d_ge_epi"}) {

@@ -225,7 +225,10 @@ TEST(EswFormat, MaxErrorBoundHoldsEverywhereAndZeroIsLossless) {
     // Cubes that miss the bound keep their VQ code plus a quantized residual correction;
     // almost none need their voxels verbatim.
     EXPECT_GT(f0.corrected, 0);
-    EXPECT_LT(f0.raw * 20, f0.type1 + f0.type2 + f0.raw) << f0.raw;
+    // Bound 0 corrects with step 1, so cubes off by more than 127 go raw.
+    if (bound > 0) {
+      EXPECT_LT(f0.raw * 20, f0.type1 + f0.type2 + f0.raw) << f0.raw;
+    }
   }
 }
 

@@ -82,16 +82,7 @@ absl::StatusOr<ParsedBrick> ParseBrick(const FrameCoding& f, const Dims& dims, i
   const uint64_t total_bits = static_cast<uint64_t>(size) * 8;
   for (int i = 0; i < n; ++i) {
     const CubeKind kind = static_cast<CubeKind>(b.kinds[i]);
-    int width = 0;
-    if (kind == CubeKind::kCorrected) {
-      const uint64_t wpos = bit + CorrectionOffset(f);
-      if (wpos + 4 > total_bits) {
-        return absl::DataLossError(absl::StrCat(what, ": payload ends inside the record of cube ", i));
-      }
-      width = static_cast<int>(GetBits(p, wpos, 4));
-      if (width == 0) return absl::DataLossError(absl::StrCat(what, ": cube ", i, " has a zero correction width"));
-    }
-    const int bits = RecordBits(f, kind, width);
+    const int bits = RecordBits(f, kind);
     if (bit + bits > total_bits) {
       return absl::DataLossError(absl::StrCat(what, ": payload ends inside the record of cube ", i));
     }
@@ -120,8 +111,18 @@ absl::StatusOr<ParsedBrick> ParseBrick(const FrameCoding& f, const Dims& dims, i
     }
     bit += bits;
   }
-  if ((bit + 7) / 8 != size) {
-    return absl::DataLossError(absl::StrCat(what, ": payload has ", size, " bytes, its records need ", (bit + 7) / 8));
+  uint64_t corrections = (bit + 7) / 8;
+  if (b.corrected > 0) {
+    b.correction_at.assign(n, 0);
+    for (int i = 0; i < n; ++i) {
+      if (b.kinds[i] != static_cast<uint8_t>(CubeKind::kCorrected)) continue;
+      b.correction_at[i] = static_cast<uint32_t>(corrections);
+      corrections += kCubeVoxels;
+    }
+  }
+  if (corrections != size) {
+    return absl::DataLossError(absl::StrCat(what, ": payload has ", size, " bytes, its records and corrections need ",
+                                            corrections));
   }
   return b;
 }
@@ -241,16 +242,9 @@ void DecodeCube(const DecodeContext& ctx, const ParsedBrick& b, int i, int32_t* 
     return;
   }
   DecodeCubeBase(ctx, b, i, CubeKind::kVq, out);
-  const FrameCoding& f = *ctx.coding;
-  uint64_t pos = b.record_bit[i] + CorrectionOffset(f);
-  const int w = static_cast<int>(GetBits(b.data(), pos, 4));
-  pos += 4;
-  const int32_t step = f.correction_step;
-  for (int v = 0; v < kCubeVoxels; ++v, pos += w) {
-    const uint32_t u = GetBits(b.data(), pos, w);
-    const int32_t q = (u & (1u << (w - 1))) ? static_cast<int32_t>(u) - (1 << w) : static_cast<int32_t>(u);
-    out[v] = std::clamp(out[v] + q * step, ctx.lo, ctx.hi);
-  }
+  const int8_t* q = reinterpret_cast<const int8_t*>(b.data() + b.correction_at[i]);
+  const int32_t step = ctx.coding->correction_step;
+  for (int v = 0; v < kCubeVoxels; ++v) out[v] = std::clamp(out[v] + q[v] * step, ctx.lo, ctx.hi);
 }
 
 namespace {

@@ -56,6 +56,7 @@ struct ParsedBrick {
   const uint8_t* data() const { return reinterpret_cast<const uint8_t*>(payload.data()); }
   std::vector<uint8_t> kinds;  // CubeKind per cube, brick order (x fastest)
   std::vector<uint32_t> record_bit;               // bit offset of each cube's record
+  std::vector<uint32_t> correction_at;            // byte offset of a kCorrected cube's corrections
   std::vector<std::array<int8_t, 3>> vectors;     // predicted frames only
   int64_t type1 = 0, type2 = 0, raw = 0;
   int64_t corrected = 0;  // of type2: kCorrected cubes

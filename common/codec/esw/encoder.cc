@@ -32,8 +32,7 @@ struct CubeCode {
   std::array<int8_t, 3> d = {0, 0, 0};
   int32_t mean = 0;     // stored value (before mean_offset)
   int32_t slot = -1;    // row in the index tables (Type 2)
-  uint8_t width = 0;    // kCorrected: bits per correction
-  std::array<int16_t, kCubeVoxels> correction{};
+  std::array<int8_t, kCubeVoxels> correction{};  // kCorrected
 };
 
 struct FrameWork {
@@ -85,14 +84,16 @@ std::string SerializeBrick(const FrameCoding& f, const BrickCubes& bc, const Cub
         out.Put(w.index2[c.slot], f.index_bits);
         for (int s = 0; s < f.stages; ++s) out.Put(w.index1[s][c.slot], f.index_bits);
       }
-      if (c.kind == CubeKind::kCorrected) {
-        out.Put(c.width, 4);
-        for (int16_t q : c.correction) out.Put(static_cast<uint32_t>(static_cast<int32_t>(q)), c.width);
-      }
     }
     if (f.byte_aligned) out.AlignToByte();
   }
   out.AlignToByte();
+  // Corrections as bytes: mostly 0 and +-1, which the zstd stage codes in a bit or two.
+  for (int i = 0; i < n; ++i) {
+    const CubeCode& c = w.cubes[cube_index(i)];
+    if (c.kind != CubeKind::kCorrected) continue;
+    out.bytes().append(reinterpret_cast<const char*>(c.correction.data()), kCubeVoxels);
+  }
   return std::move(out.bytes());
 }
 
@@ -374,16 +375,11 @@ absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& o
                         cx * kCubeEdge + x < dims.x && cy * kCubeEdge + y < dims.y && cz * kCubeEdge + z < dims.z;
                     const double err = want[v] - got[v];
                     const int q = inside ? static_cast<int>(std::lrint(err / f.correction_step)) : 0;
-                    c.correction[v] = static_cast<int16_t>(q);
+                    c.correction[v] = static_cast<int8_t>(std::clamp(q, -127, 127));
                     peak = std::max(peak, std::abs(q));
                   }
-                  int width = 1;
-                  while (width < 15 && (peak > (1 << (width - 1)) - 1)) ++width;
-                  // A correction no cheaper than the raw voxels is not worth it.
-                  if (peak <= (1 << (width - 1)) - 1 &&
-                      RecordBits(f, CubeKind::kCorrected, width) < RecordBits(f, CubeKind::kRaw)) {
+                  if (peak <= 127) {  // beyond int8: raw
                     c.kind = CubeKind::kCorrected;
-                    c.width = static_cast<uint8_t>(width);
                     continue;
                   }
                   c.kind = CubeKind::kRaw;

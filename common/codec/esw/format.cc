@@ -29,10 +29,9 @@ BrickCubes CubesOfBrick(const Dims& dims, int64_t bx, int64_t by, int64_t bz) {
 size_t KindBytes(int count) { return (static_cast<size_t>(count) * 2 + 7) / 8; }
 size_t VectorBytes(int count) { return (static_cast<size_t>(count) * 12 + 7) / 8; }
 
-int RecordBits(const FrameCoding& f, CubeKind kind, int correction_width) {
+int RecordBits(const FrameCoding& f, CubeKind kind) {
   int bits = f.mean_bits;
   if (kind == CubeKind::kVq || kind == CubeKind::kCorrected) bits += f.index_bits * (1 + f.stages);
-  if (kind == CubeKind::kCorrected) bits += 4 + kCubeVoxels * correction_width;
   if (kind == CubeKind::kRaw) bits = f.mean_bits * kCubeVoxels;
   if (f.byte_aligned) bits = (bits + 7) / 8 * 8;
   return bits;
@@ -313,7 +312,7 @@ absl::StatusOr<EswIndex> ParseIndex(absl::string_view bytes, uint64_t file_size)
     if (auto s = check_ref(f.codebooks, 1 + 4 * components, fw + " codebooks"); !s.ok()) return s;
     f.bricks.resize(bricks);
     const uint64_t max_brick = KindBytes(kMaxBrickCubes) + VectorBytes(kMaxBrickCubes) +
-                               static_cast<uint64_t>(kMaxBrickCubes) * (16 + 16 * 4 + 4 + 15 * kCubeVoxels) / 8 + 16;
+                               static_cast<uint64_t>(kMaxBrickCubes) * (16 * kCubeVoxels / 8 + kCubeVoxels) + 16;
     for (uint32_t b = 0; b < bricks; ++b) {
       if (!r.GetRef(f.bricks[b])) return r.Truncated();
       if (auto s = check_ref(f.bricks[b], max_brick, absl::StrCat(fw, " brick ", b)); !s.ok()) return s;

@@ -46,8 +46,8 @@ enum class CubeKind : uint8_t {
   kMean = 0,  // Type 1 (§3.3): the mean alone (plus the motion vector in predicted frames)
   kVq = 1,    // Type 2: mean + level-2 index + level-1 index per stage
   kRaw = 2,   // every voxel verbatim (the --max-error fallback)
-  // A Type 2 record followed by a 4-bit width w (1..15) and 64 w-bit two's-complement
-  // corrections q: voxel += q * correction_step (the --max-error residual correction).
+  // A Type 2 record whose cube also has 64 int8 corrections q in the brick's correction
+  // section: voxel += q * correction_step (the --max-error residual correction).
   kCorrected = 3,
 };
 
@@ -122,12 +122,12 @@ BrickCubes CubesOfBrick(const Dims& dims, int64_t bx, int64_t by, int64_t bz);
 //             level-1 index per stage (index_bits each); kRaw: 64 voxels (mean_bits each,
 //             absolute values minus mean_offset). Padded to a byte after every record when
 //             byte_aligned, and at the end.
+//   corrections: 64 int8 per kCorrected cube, in cube order (x fastest within the cube).
 size_t KindBytes(int count);
 size_t VectorBytes(int count);
-// Bits of one record; kCorrected records need the width of their corrections.
-int RecordBits(const FrameCoding& f, CubeKind kind, int correction_width = 0);
-// Bit offset of a kCorrected record's width field from the record's start.
-inline int CorrectionOffset(const FrameCoding& f) { return f.mean_bits + f.index_bits * (1 + f.stages); }
+// Bits of one record (a kCorrected record is a Type 2 record; its corrections follow the
+// records, 64 bytes per corrected cube in cube order).
+int RecordBits(const FrameCoding& f, CubeKind kind);
 
 // Fixed-point codebooks of one frame, as the decoder holds them. The unit stores:
 // u8 component_bytes (2 or 4), then level-2 codewords (level2_size x 8), then each stage's
