@@ -22,6 +22,7 @@
 #include "common/volume/nrrd.h"
 #include "common/volume/study_json.h"
 #include "common/volume/volume_io.h"
+#include "common/codec/esw/decoder.h"
 #include "common/codec/esw/encoder.h"
 #include "common/codec/esw/hvq.h"
 #include "common/metrics/metrics.h"
@@ -72,6 +73,16 @@ absl::StatusOr<LoadOptions> LoadOptionsFrom(const CliArgs& args) {
   return o;
 }
 
+// Any input LoadStudy reads, or an .esw file (decoded whole).
+absl::StatusOr<Study> LoadInput(const std::vector<std::string>& inputs, const LoadOptions& options) {
+  if (inputs.size() == 1 && esw::IsEswFile(inputs[0])) {
+    auto reader = esw::EswReader::OpenFile(inputs[0]);
+    if (!reader.ok()) return reader.status();
+    return (*reader)->DecodeAll();
+  }
+  return LoadStudy(inputs, options);
+}
+
 volatile std::sig_atomic_t g_stop = 0;
 void OnSignal(int) { g_stop = 1; }
 
@@ -102,7 +113,7 @@ int Ingest(const CliArgs& args) {
   auto options = LoadOptionsFrom(args);
   if (!options.ok()) return Fail(options.status());
   std::vector<std::string> inputs(args.positional.begin() + 1, args.positional.end());
-  auto study = LoadStudy(inputs, *options);
+  auto study = LoadInput(inputs, *options);
   if (!study.ok()) return Fail(study.status());
   std::cout << StudySummaryJson(*study, inputs[0]) << std::endl;
   if (args.Has("out")) {
@@ -117,7 +128,7 @@ int Render(const CliArgs& args) {
   auto options = LoadOptionsFrom(args);
   if (!options.ok()) return Fail(options.status());
   std::vector<std::string> inputs(args.positional.begin() + 1, args.positional.end());
-  auto study = LoadStudy(inputs, *options);
+  auto study = LoadInput(inputs, *options);
   if (!study.ok()) return Fail(study.status());
   auto request = RenderRequestFromArgs(args, *study);
   if (!request.ok()) return Fail(request.status());
@@ -233,7 +244,7 @@ int Encode(const CliArgs& args) {
   if (!options.ok()) return Fail(options.status());
   auto esw_options = ParseEswOptions(args);
   if (!esw_options.ok()) return Fail(esw_options.status());
-  auto study = LoadStudy(args.positional[1], *options);
+  auto study = LoadInput({args.positional[1]}, *options);
   if (!study.ok()) return Fail(study.status());
   auto stats = esw::EncodeEswFile(*study, *esw_options, args.positional[2]);
   if (!stats.ok()) return Fail(stats.status());

@@ -102,7 +102,11 @@ absl::StatusOr<std::unique_ptr<EswReader>> EswReader::Open(std::unique_ptr<ByteS
 }
 
 absl::StatusOr<std::string> EswReader::ReadUnit(const UnitRef& ref, absl::string_view what) {
-  std::string stored(ref.stored_bytes, '\0');
+  const bool zstd = (index_.flags & kFlagZstd) != 0;
+  std::string local;
+  std::string& stored = zstd ? scratch_ : local;  // compressed bytes only live until inflated
+  if (!zstd) stored.reserve(ref.stored_bytes + kPayloadSlack);
+  stored.resize(ref.stored_bytes);
   VOXCAST_RETURN_IF_ERROR(source_->Read(ref.offset, ref.stored_bytes, stored.data()));
   stats_.bytes_read += ref.stored_bytes;
   ++stats_.units_read;
@@ -111,7 +115,7 @@ absl::StatusOr<std::string> EswReader::ReadUnit(const UnitRef& ref, absl::string
     return absl::DataLossError(absl::StrCat(name_, ": ", what, ": CRC32C mismatch (stored ", ref.crc32c,
                                             ", computed ", crc, ")"));
   }
-  if ((index_.flags & kFlagZstd) == 0) return stored;
+  if (!zstd) return local;
   const unsigned long long content = ZSTD_getFrameContentSize(stored.data(), stored.size());
   if (content != ref.raw_bytes) {
     return absl::DataLossError(absl::StrCat(name_, ": ", what, ": zstd frame holds ", content, " bytes, the index says ",
@@ -120,7 +124,13 @@ absl::StatusOr<std::string> EswReader::ReadUnit(const UnitRef& ref, absl::string
   std::string raw;
   raw.reserve(ref.raw_bytes + kPayloadSlack);  // brick payloads get their slack in place
   raw.resize(ref.raw_bytes);
-  const size_t got = ZSTD_decompress(raw.data(), raw.size(), stored.data(), stored.size());
+  if (!dctx_) {
+    dctx_ = std::unique_ptr<void, void (*)(void*)>(ZSTD_createDCtx(),
+                                                   [](void* p) { ZSTD_freeDCtx(static_cast<ZSTD_DCtx*>(p)); });
+    if (!dctx_) return absl::ResourceExhaustedError("zstd: cannot create a decompression context");
+  }
+  const size_t got = ZSTD_decompressDCtx(static_cast<ZSTD_DCtx*>(dctx_.get()), raw.data(), raw.size(), stored.data(),
+                                         stored.size());
   if (ZSTD_isError(got) || got != ref.raw_bytes) {
     return absl::DataLossError(absl::StrCat(name_, ": ", what, ": zstd: ",
                                             ZSTD_isError(got) ? ZSTD_getErrorName(got) : "short frame"));

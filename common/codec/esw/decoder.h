@@ -88,6 +88,9 @@ class EswReader {
   Study meta_;
   EswReaderOptions options_;
   std::mutex mu_;  // one request at a time
+  // One zstd context for every unit (creating one per call costs more than a brick).
+  std::unique_ptr<void, void (*)(void*)> dctx_{nullptr, nullptr};
+  std::string scratch_;  // stored bytes of the unit being read
   std::vector<std::unique_ptr<FrameCodebooks>> codebooks_;
   // LRU caches: most recent at the front.
   using BrickList = std::list<std::pair<uint64_t, std::shared_ptr<const ParsedBrick>>>;
