@@ -2,6 +2,10 @@
 
 #include <algorithm>
 
+#if defined(__x86_64__)
+#include <immintrin.h>
+#endif
+
 #include "absl/strings/str_cat.h"
 
 namespace voxcast::esw {
@@ -249,6 +253,36 @@ void DecodeCube(const DecodeContext& ctx, const ParsedBrick& b, int i, int32_t* 
 
 namespace {
 
+#if defined(__x86_64__)
+bool HasSse41() {
+  static const bool has = __builtin_cpu_supports("sse4.1");
+  return has;
+}
+
+// Mean + level-2 + level-1 of one key-frame cube, 4 voxels per row at a time, clamped and
+// packed to 16 bits (unsigned or signed) -- the arithmetic of DecodeCube, row by row.
+__attribute__((target("sse4.1"))) void WriteRowsSse41(const int32_t* l1, const int32_t* l2, int32_t base, int fb,
+                                                      int32_t lo, int32_t hi, void* out, int64_t sy, int64_t sz,
+                                                      bool is_unsigned) {
+  const __m128i vlo = _mm_set1_epi32(lo), vhi = _mm_set1_epi32(hi);
+  const __m128i shift = _mm_cvtsi32_si128(fb);
+  auto* o = static_cast<uint16_t*>(out);
+  for (int z = 0; z < kCubeEdge; ++z)
+    for (int y = 0; y < kCubeEdge; ++y) {
+      const int32_t* o2 = l2 + 2 * (y / 2) + 4 * (z / 2);
+      const __m128i add = _mm_setr_epi32(base + o2[0], base + o2[0], base + o2[1], base + o2[1]);
+      const __m128i r = _mm_loadu_si128(reinterpret_cast<const __m128i*>(l1 + (z * kCubeEdge + y) * kCubeEdge));
+      __m128i v = _mm_sra_epi32(_mm_add_epi32(r, add), shift);
+      v = _mm_min_epi32(_mm_max_epi32(v, vlo), vhi);
+      const __m128i packed = is_unsigned ? _mm_packus_epi32(v, v) : _mm_packs_epi32(v, v);
+      _mm_storel_epi64(reinterpret_cast<__m128i*>(o + z * sz + y * sy), packed);
+    }
+}
+#else
+bool HasSse41() { return false; }
+void WriteRowsSse41(const int32_t*, const int32_t*, int32_t, int, int32_t, int32_t, void*, int64_t, int64_t, bool) {}
+#endif
+
 // Key-frame cube written straight into the destination rows: Type 1 as a fill, single-stage
 // Type 2 as mean + level-2 + level-1 per row (the common cases of a whole-frame decode).
 // Returns false for the other kinds, which go through DecodeCube.
@@ -276,6 +310,12 @@ VOXCAST_ESW_CLONES bool WriteKeyCube(const DecodeContext& ctx, const ParsedBrick
   const int fb = f.frac_bits;
   const int32_t base = mean * (1 << fb) + (fb ? (1 << (fb - 1)) : 0);
   const int32_t lo = ctx.lo, hi = ctx.hi;
+  if constexpr (std::is_same_v<T, uint16_t> || std::is_same_v<T, int16_t>) {
+    if (HasSse41()) {
+      WriteRowsSse41(l1, l2, base, fb, lo, hi, o, sy, sz, std::is_same_v<T, uint16_t>);
+      return true;
+    }
+  }
   for (int z = 0; z < kCubeEdge; ++z)
     for (int y = 0; y < kCubeEdge; ++y) {
       const int32_t* o2 = l2 + 2 * (y / 2) + 4 * (z / 2);
