@@ -340,6 +340,13 @@ void Motion(const Dataset& d, const esw::EswOptions& base, bool with_fs) {
   def.keep_vectors = d.has_motion_truth;
   auto j = RunEsw(d, "esw", def, {{"experiment", "defaults"}});
   Report(j, d, "esw");
+  // Beyond the thesis: one codebook set per key-frame interval; and with residual stages.
+  esw::EswOptions sh = def;
+  sh.share_codebooks = true;
+  Report(RunEsw(d, "esw+shared", sh, {{"experiment", "defaults"}}), d, "esw+shared");
+  sh.stages = 2;
+  sh.compact = true;
+  Report(RunEsw(d, "esw+shared+stages", sh, {{"experiment", "defaults"}}), d, "esw+shared+stages");
   if (j.ok()) {
     auto jp = bench::RunOpenJpeg(d.study, (*j)["cr"].get<double>());
     if (jp.ok()) {

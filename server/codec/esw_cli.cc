@@ -14,7 +14,7 @@ const std::set<std::string>& EswValuedOptions() {
 }
 
 const std::set<std::string>& EswFlagOptions() {
-  static const auto* s = new std::set<std::string>{"compact", "no-motion"};
+  static const auto* s = new std::set<std::string>{"compact", "no-motion", "share-codebooks"};
   return *s;
 }
 
@@ -69,6 +69,7 @@ absl::StatusOr<esw::EswOptions> ParseEswOptions(const CliArgs& a) {
   }
   o.compact = a.Has("compact") || o.stages > 1;  // the residual-stages mode stores compact means
   if (a.Has("no-motion")) o.motion = false;
+  if (a.Has("share-codebooks")) o.share_codebooks = true;
   return o;
 }
 
@@ -84,7 +85,8 @@ std::string EswOptionsJson(const esw::EswOptions& o) {
                       {"refine", o.refine},
                       {"entropy", o.zstd ? "zstd" : "none"},
                       {"stages", o.stages},
-                      {"compact", o.compact}};
+                      {"compact", o.compact},
+                      {"share_codebooks", o.share_codebooks}};
   if (o.max_error >= 0) j["max_error"] = o.max_error;
   return j.dump();
 }

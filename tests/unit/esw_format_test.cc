@@ -301,6 +301,36 @@ TEST(EswFormat, MotionCompensationBeatsIntraOnAMovingSeries) {
   EXPECT_GT(pm, pi);
 }
 
+TEST(EswFormat, SharedCodebooksAreStoredOncePerKeyFrameInterval) {
+  const Study s = Chestlike({40, 36, 20, 6}, 13, {1, 0, 1});
+  EswOptions own, shared;
+  own.gop = shared.gop = 3;
+  own.codebook_bits = shared.codebook_bits = 8;
+  shared.share_codebooks = true;
+  std::string a, b;
+  EswEncodeStats sa, sb;
+  auto ra = Encode(s, own, &a, &sa);
+  auto rb = Encode(s, shared, &b, &sb);
+  ASSERT_TRUE(ra && rb);
+  // Frames 1, 2 use frame 0's unit, frames 4, 5 frame 3's; nothing else differs in kind.
+  const auto& x = rb->index().frames;
+  EXPECT_EQ(x[1].codebooks.offset, x[0].codebooks.offset);
+  EXPECT_EQ(x[2].codebooks.offset, x[0].codebooks.offset);
+  EXPECT_EQ(x[5].codebooks.offset, x[3].codebooks.offset);
+  EXPECT_NE(x[3].codebooks.offset, x[0].codebooks.offset);
+  EXPECT_EQ(sb.frames[1].codebook_bytes, 0u);
+  EXPECT_LT(b.size(), a.size());
+  // Every frame decodes, also alone from a fresh reader, within the expected error.
+  for (int64_t t = 0; t < 6; ++t) {
+    auto fresh = EswReader::Open(MemorySource(b)).value();
+    auto f = fresh->DecodeFrame(t);
+    ASSERT_TRUE(f.ok()) << f.status();
+    EXPECT_GT(FrameError(s, *f, t).psnr_range_db, 28) << t;
+    const Study g = rb->DecodeFrame(t).value();
+    EXPECT_TRUE(std::equal(f->Frame<uint16_t>(0).begin(), f->Frame<uint16_t>(0).end(), g.Frame<uint16_t>(0).begin()));
+  }
+}
+
 // ---- Real data -----------------------------------------------------------------------
 
 // A box of a loaded study as its own 3-D study.

@@ -145,11 +145,21 @@ std::string EswReader::Where(int64_t t, int64_t b) const {
 
 absl::StatusOr<const FrameCodebooks*> EswReader::Codebooks(int64_t t) {
   if (!codebooks_[t]) {
+    const FrameCoding& f = index_.frames[t];
+    for (int64_t k = 0; k < index_.dims.t; ++k) {  // a unit another frame already parsed
+      const FrameCoding& g = index_.frames[k];
+      if (k != t && codebooks_[k] && g.codebooks.offset == f.codebooks.offset &&
+          g.codebooks.stored_bytes == f.codebooks.stored_bytes && g.level2_size == f.level2_size &&
+          g.level1_size == f.level1_size && g.stages == f.stages && g.frac_bits == f.frac_bits) {
+        codebooks_[t] = codebooks_[k];
+        return codebooks_[t].get();
+      }
+    }
     const std::string what = absl::StrCat("frame ", t, " codebooks");
     VOXCAST_ASSIGN_OR_RETURN(std::string raw, ReadUnit(index_.frames[t].codebooks, what));
     auto cb = ParseCodebooks(index_.frames[t], raw, what);
     if (!cb.ok()) return absl::DataLossError(absl::StrCat(name_, ": ", cb.status().message()));
-    codebooks_[t] = std::make_unique<FrameCodebooks>(std::move(*cb));
+    codebooks_[t] = std::make_shared<const FrameCodebooks>(std::move(*cb));
   }
   return codebooks_[t].get();
 }

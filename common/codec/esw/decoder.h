@@ -91,7 +91,8 @@ class EswReader {
   // One zstd context for every unit (creating one per call costs more than a brick).
   std::unique_ptr<void, void (*)(void*)> dctx_{nullptr, nullptr};
   std::string scratch_;  // stored bytes of the unit being read
-  std::vector<std::unique_ptr<FrameCodebooks>> codebooks_;
+  // Per frame; frames that share one codebook unit (the shared-codebook mode) share one entry.
+  std::vector<std::shared_ptr<const FrameCodebooks>> codebooks_;
   // LRU caches: most recent at the front.
   using BrickList = std::list<std::pair<uint64_t, std::shared_ptr<const ParsedBrick>>>;
   BrickList bricks_;  // key: frame << 32 | brick

@@ -194,6 +194,11 @@ absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& o
   recon_values.box = WholeFrame(dims);
   recon_values.voxels.assign(static_cast<size_t>(dims.VoxelsPerFrame()), 0);
   Region previous;
+  // The shared-codebook mode's books of the current key-frame interval.
+  const bool shared = o.share_codebooks && o.motion && dims.t > 1;
+  std::vector<Codebook> gop_books;
+  FrameCodebooks gop_cb;
+  FrameCoding gop_coding;
 
   for (int64_t t = 0; t < dims.t; ++t) {
     const auto t_frame = Clock::now();
@@ -262,68 +267,132 @@ absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& o
     fs.search_points = predicted ? points / static_cast<double>(grid.count()) : 0;
     const int64_t type2 = static_cast<int64_t>(w.index2.size());
 
-    // 2. Codebooks: PCA splitting + LBG (§3.3), then residual stages.
+    // 2. Codebooks: PCA splitting + LBG (§3.3), then residual stages. In the shared mode a
+    //    key frame trains one set for its whole key-frame interval, on its own vectors and
+    //    on the residuals of the predicted frames after it (predicted open loop, from the
+    //    source frames); the predicted frames then only look up their nearest codewords.
     const auto t_train = Clock::now();
-    const int64_t cap = std::max<int64_t>(1, static_cast<int64_t>(type2 / o.cubes_per_codeword));
-    const int size = static_cast<int>(std::min<int64_t>(int64_t{1} << o.codebook_bits, cap));
-    std::vector<Codebook> books;  // level 2, then one level 1 per stage
-    if (type2 > 0) {
-      VOXCAST_ASSIGN_OR_RETURN(auto l2, TrainCodebook(w.level2, kLevel2Size, {.size = size, .lbg_iterations = o.refine}));
-      w.index2 = std::move(l2.assignment);
-      books.push_back(std::move(l2.codebook));
-      std::vector<float> residual = std::move(w.level1);
-      if (o.stages > 1) {
-        // Residual-stages mode: the level-1 codebooks code what the stored mean and the
-        // level-2 codeword leave, not the ideal level-1 residual (the thesis's levels are
-        // quantized independently, so level-2 and mean-rounding errors stay in the cube).
-        const Codebook& q2 = books[0];
-        for (int64_t r = 0; r < type2; ++r) {
-          const float* cw = q2[static_cast<int>(w.index2[r])];
-          for (int v = 0; v < kCubeVoxels; ++v) {
-            const int oct = OctantOf(v);
-            residual[r * kCubeVoxels + v] += w.mean_delta[r] + w.level2[r * kLevel2Size + oct] - cw[oct];
-          }
+    const bool use_gop_books = shared && predicted && !gop_books.empty();
+    std::vector<Codebook> own_books;  // level 2, then one level 1 per stage
+    const std::vector<Codebook>& books = use_gop_books ? gop_books : own_books;
+    FrameCodebooks own_cb;
+    if (use_gop_books) {
+      f.frac_bits = gop_coding.frac_bits;
+      f.level2_size = gop_coding.level2_size;
+      f.level1_size = gop_coding.level1_size;
+      for (int64_t r = 0; r < type2; ++r) {
+        w.index2[r] = static_cast<uint32_t>(NearestCodeword(books[0], &w.level2[r * kLevel2Size]));
+        float* x = &w.level1[r * kCubeVoxels];
+        if (o.stages > 1) {
+          const float* cw = books[0][static_cast<int>(w.index2[r])];
+          for (int v = 0; v < kCubeVoxels; ++v) x[v] += w.mean_delta[r] + w.level2[r * kLevel2Size + OctantOf(v)] - cw[OctantOf(v)];
+        }
+        for (int s = 0; s < o.stages; ++s) {
+          const int j = NearestCodeword(books[1 + s], x);
+          w.index1[s].push_back(static_cast<uint32_t>(j));
+          for (int v = 0; v < kCubeVoxels; ++v) x[v] -= books[1 + s][j][v];
         }
       }
-      for (int s = 0; s < o.stages; ++s) {
-        VOXCAST_ASSIGN_OR_RETURN(auto l1, TrainCodebook(residual, kCubeVoxels, {.size = size, .lbg_iterations = o.refine}));
-        if (s + 1 < o.stages) {
-          for (int64_t r = 0; r < type2; ++r) {
-            const float* cw = l1.codebook[static_cast<int>(l1.assignment[r])];
-            for (int v = 0; v < kCubeVoxels; ++v) residual[r * kCubeVoxels + v] -= cw[v];
-          }
-        }
-        w.index1[s] = std::move(l1.assignment);
-        books.push_back(std::move(l1.codebook));
-      }
-      // Fixed point: the finest scale at which every codeword still fits 16 bits.
-      float peak = 0;
-      for (const Codebook& b : books)
-        for (float v : b.codewords) peak = std::max(peak, std::abs(v));
-      int frac = 0;
-      while (frac < 8 && std::ldexp(static_cast<double>(peak), frac + 1) <= 32767.0) ++frac;
-      f.frac_bits = static_cast<uint8_t>(frac);
-      f.level2_size = static_cast<uint32_t>(books[0].size());
-      for (int s = 0; s < o.stages; ++s) f.level1_size[s] = static_cast<uint32_t>(books[1 + s].size());
     } else {
-      for (int s = 0; s < o.stages; ++s) w.index1[s].clear();
+      std::vector<float> l2 = std::move(w.level2), residual = std::move(w.level1), delta = w.mean_delta;
+      if (shared && !predicted) {
+        for (int64_t tt = t + 1; tt < std::min<int64_t>(t + o.gop, dims.t); ++tt) {
+          int64_t k = 0;
+          for (int64_t cz = 0; cz < grid.nz; ++cz)
+            for (int64_t cy = 0; cy < grid.ny; ++cy)
+              for (int64_t cx = 0; cx < grid.nx; ++cx, ++k) {
+                const Cube cur = ExtractCube(study, tt, cx, cy, cz);
+                const MotionVector mv = MotionSearch(o.search, study, tt - 1, cur, cx * kCubeEdge, cy * kCubeEdge,
+                                                     cz * kCubeEdge, o.window, o.measure);
+                const Cube pred = ExtractBlock(study, tt - 1, cx * kCubeEdge + mv.d[0], cy * kCubeEdge + mv.d[1],
+                                               cz * kCubeEdge + mv.d[2]);
+                Cube r;
+                for (int v = 0; v < kCubeVoxels; ++v) r[v] = cur[v] - pred[v];
+                if (Variance(r) < o.theta2) continue;
+                const MeanPyramid p = Decompose(r);
+                l2.insert(l2.end(), p.level2.begin(), p.level2.end());
+                residual.insert(residual.end(), p.level1.begin(), p.level1.end());
+                delta.push_back(0);
+              }
+        }
+      }
+      const int64_t rows = static_cast<int64_t>(delta.size());
+      const int64_t cap = std::max<int64_t>(1, static_cast<int64_t>(rows / o.cubes_per_codeword));
+      const int size = static_cast<int>(std::min<int64_t>(int64_t{1} << o.codebook_bits, cap));
+      if (rows > 0) {
+        VOXCAST_ASSIGN_OR_RETURN(auto t2, TrainCodebook(l2, kLevel2Size, {.size = size, .lbg_iterations = o.refine}));
+        own_books.push_back(std::move(t2.codebook));
+        if (o.stages > 1) {
+          // Residual-stages mode: the level-1 codebooks code what the stored mean and the
+          // level-2 codeword leave, not the ideal level-1 residual (the thesis's levels are
+          // quantized independently, so level-2 and mean-rounding errors stay in the cube).
+          const Codebook& q2 = own_books[0];
+          for (int64_t r = 0; r < rows; ++r) {
+            const float* cw = q2[static_cast<int>(t2.assignment[r])];
+            for (int v = 0; v < kCubeVoxels; ++v) {
+              const int oct = OctantOf(v);
+              residual[r * kCubeVoxels + v] += delta[r] + l2[r * kLevel2Size + oct] - cw[oct];
+            }
+          }
+        }
+        t2.assignment.resize(type2);  // this frame's rows come first
+        w.index2 = std::move(t2.assignment);
+        for (int s = 0; s < o.stages; ++s) {
+          VOXCAST_ASSIGN_OR_RETURN(auto t1,
+                                   TrainCodebook(residual, kCubeVoxels, {.size = size, .lbg_iterations = o.refine}));
+          if (s + 1 < o.stages) {
+            for (int64_t r = 0; r < rows; ++r) {
+              const float* cw = t1.codebook[static_cast<int>(t1.assignment[r])];
+              for (int v = 0; v < kCubeVoxels; ++v) residual[r * kCubeVoxels + v] -= cw[v];
+            }
+          }
+          t1.assignment.resize(type2);
+          w.index1[s] = std::move(t1.assignment);
+          own_books.push_back(std::move(t1.codebook));
+        }
+        // Fixed point: the finest scale at which every codeword still fits 16 bits.
+        float peak = 0;
+        for (const Codebook& b : own_books)
+          for (float v : b.codewords) peak = std::max(peak, std::abs(v));
+        int frac = 0;
+        while (frac < 8 && std::ldexp(static_cast<double>(peak), frac + 1) <= 32767.0) ++frac;
+        f.frac_bits = static_cast<uint8_t>(frac);
+        f.level2_size = static_cast<uint32_t>(own_books[0].size());
+        for (int s = 0; s < o.stages; ++s) f.level1_size[s] = static_cast<uint32_t>(own_books[1 + s].size());
+      } else {
+        w.index2.clear();
+        for (int s = 0; s < o.stages; ++s) w.index1[s].clear();
+      }
+      w.level2 = std::move(l2);  // the max-error pass reads this frame's rows
     }
     uint32_t largest = f.level2_size;
     for (uint32_t s : f.level1_size) largest = std::max(largest, s);
     f.index_bits = static_cast<uint8_t>(largest <= 256 ? 8 : largest <= 4096 ? 12 : 16);
-    FrameCodebooks cb;
-    cb.frac_bits = f.frac_bits;
     const int32_t bound = (1 << (18 + f.frac_bits)) - 1;
-    if (!books.empty()) {
-      QuantizeCodebook(books[0], f.frac_bits, bound, cb.level2);
-      for (int s = 0; s < o.stages; ++s) QuantizeCodebook(books[1 + s], f.frac_bits, bound, cb.level1[s]);
+    if (!use_gop_books) {
+      own_cb.frac_bits = f.frac_bits;
+      if (!own_books.empty()) {
+        QuantizeCodebook(own_books[0], f.frac_bits, bound, own_cb.level2);
+        for (int s = 0; s < o.stages; ++s) QuantizeCodebook(own_books[1 + s], f.frac_bits, bound, own_cb.level1[s]);
+      }
     }
+    const FrameCodebooks& cb = use_gop_books ? gop_cb : own_cb;
     fs.train_s = Since(t_train);
     fs.level2_size = f.level2_size;
     fs.level1_size = f.level1_size[0];
-    const std::string cb_raw = SerializeCodebooks(f, cb);
-    VOXCAST_ASSIGN_OR_RETURN(f.codebooks, units.Write(cb_raw));
-    fs.codebook_bytes = f.codebooks.stored_bytes;
+    std::string cb_raw;
+    if (use_gop_books) {
+      f.codebooks = gop_coding.codebooks;  // the key frame's unit, stored once
+    } else {
+      cb_raw = SerializeCodebooks(f, cb);
+      VOXCAST_ASSIGN_OR_RETURN(f.codebooks, units.Write(cb_raw));
+      fs.codebook_bytes = f.codebooks.stored_bytes;
+    }
+    if (shared && !predicted) {  // copies: this frame still codes with its own
+      gop_books = own_books;
+      gop_cb = own_cb;
+      gop_coding = f;
+    }
 
     // 3. Bricks: serialize, decode back (the decoder's own arithmetic), and under a
     //    maximum-error bound re-code the cubes that miss it.
@@ -420,7 +489,7 @@ absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& o
           fs.bytes += f.bricks[b].stored_bytes;
           DecodeBrickInto<int32_t>(ctx, parsed, WholeFrame(dims), recon_values.voxels.data(), recon_values.box);
         }
-    fs.bytes += f.codebooks.stored_bytes;
+    if (!use_gop_books) fs.bytes += f.codebooks.stored_bytes;
     fs.raw_bytes += cb_raw.size();
 
     // 4. The reconstruction becomes the next frame's reference.

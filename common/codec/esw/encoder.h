@@ -52,6 +52,10 @@ struct EswOptions {
   // When >= 0: cubes whose reconstruction is further than this from the source anywhere are
   // re-coded (Type 1 -> Type 2 -> raw) until every voxel is within the bound.
   double max_error = -1;
+  // Beyond the thesis: one codebook set per key-frame interval instead of one per frame,
+  // trained on the key frame and on the (open-loop) residuals of the frames it predicts;
+  // predicted frames store no codebooks and use the key frame's unit.
+  bool share_codebooks = false;
   // Keep every cube's motion vector in the stats (benchmarks compare them to known motion).
   bool keep_vectors = false;
 };
