@@ -251,6 +251,16 @@ int main(int argc, char** argv) {
   exact.max_error = 0;
   EmitFamily(c, "i16_17x9x6_maxerr0_raw", Encode(i16, exact), /*all=*/false);
 
+  // One codebook unit shared by a key frame and the frames it predicts; corrected cubes.
+  esw::EswOptions shared = raw;
+  shared.gop = 3;
+  shared.share_codebooks = true;
+  shared.theta2 = 100;
+  EmitFamily(c, "u16_14x10x9x3_shared_raw", Encode(series, shared), /*all=*/false);
+  esw::EswOptions bounded = raw;
+  bounded.max_error = 20;
+  EmitFamily(c, "u16_19x13x7_maxerr20_raw", Encode(u16, bounded), /*all=*/false);
+
   std::printf("%d files in %s\n", c.files(), argv[1]);
   return 0;
 }
