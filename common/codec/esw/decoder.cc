@@ -37,6 +37,18 @@ void CopyMetadata(const Study& meta, const std::array<int64_t, 3>& lo, int64_t t
   }
 }
 
+// The part `box` of a (larger) decoded region.
+Region CropRegion(const Region& r, const Box& box) {
+  Region out;
+  out.box = box;
+  out.voxels.resize(static_cast<size_t>(box.voxels()));
+  size_t i = 0;
+  for (int64_t z = box.lo[2]; z < box.hi[2]; ++z)
+    for (int64_t y = box.lo[1]; y < box.hi[1]; ++y)
+      for (int64_t x = box.lo[0]; x < box.hi[0]; ++x) out.voxels[i++] = r.at(x, y, z);
+  return out;
+}
+
 }  // namespace
 
 absl::StatusOr<std::unique_ptr<EswReader>> EswReader::OpenFile(const std::string& path, EswReaderOptions options) {
@@ -305,12 +317,7 @@ absl::Status EswReader::DecodeInto(int64_t t, const Box& box, Study& out, int64_
   Region view;  // the cached region may be larger than the request
   const Region* src = region.get();
   if (!(region->box == box)) {
-    view.box = box;
-    view.voxels.resize(static_cast<size_t>(box.voxels()));
-    size_t i = 0;
-    for (int64_t z = box.lo[2]; z < box.hi[2]; ++z)
-      for (int64_t y = box.lo[1]; y < box.hi[1]; ++y)
-        for (int64_t x = box.lo[0]; x < box.hi[0]; ++x) view.voxels[i++] = region->at(x, y, z);
+    view = CropRegion(*region, box);
     src = &view;
   }
   auto copy = [&](auto* dst) {
@@ -349,14 +356,7 @@ absl::StatusOr<Region> EswReader::DecodeRegionValues(int64_t t, const Box& box) 
   }
   VOXCAST_ASSIGN_OR_RETURN(auto region, Values(t, box));
   if (region->box == box) return *region;
-  Region r;
-  r.box = box;
-  r.voxels.resize(static_cast<size_t>(box.voxels()));
-  size_t i = 0;
-  for (int64_t z = box.lo[2]; z < box.hi[2]; ++z)
-    for (int64_t y = box.lo[1]; y < box.hi[1]; ++y)
-      for (int64_t x = box.lo[0]; x < box.hi[0]; ++x) r.voxels[i++] = region->at(x, y, z);
-  return r;
+  return CropRegion(*region, box);
 }
 
 absl::StatusOr<Region> EswReader::DecodeBrick(int64_t t, int64_t bx, int64_t by, int64_t bz) {
