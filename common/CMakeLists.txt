@@ -36,3 +36,8 @@ add_library(voxcast_esw_decoder codec/esw/cube.cc codec/esw/crc32c.cc codec/esw/
 target_link_libraries(voxcast_esw_decoder PUBLIC voxcast_volume PRIVATE PkgConfig::ZSTD nlohmann_json::nlohmann_json)
 add_library(voxcast_esw_encoder codec/esw/codebook.cc codec/esw/hvq.cc codec/esw/motion.cc codec/esw/encoder.cc)
 target_link_libraries(voxcast_esw_encoder PUBLIC voxcast_esw_decoder PRIVATE PkgConfig::ZSTD)
+
+# KeyBlock codec (thesis ch. 2). The encoder's BIRCH clustering so far; the decoder and
+# the file format follow.
+add_library(voxcast_keyblock_encoder codec/keyblock/birch.cc)
+target_link_libraries(voxcast_keyblock_encoder PUBLIC voxcast_base)

@@ -1,0 +1,225 @@
+#include "common/codec/keyblock/birch.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+
+#include "absl/strings/str_cat.h"
+
+namespace voxcast::keyblock {
+namespace {
+
+double Distance(const double* a, const float* b, int m) {
+  double s = 0;
+  for (int k = 0; k < m; ++k) {
+    const double d = a[k] - b[k];
+    s += d * d;
+  }
+  return std::sqrt(s) / m;
+}
+
+double Distance(const double* a, const double* b, int m) {
+  double s = 0;
+  for (int k = 0; k < m; ++k) {
+    const double d = a[k] - b[k];
+    s += d * d;
+  }
+  return std::sqrt(s) / m;
+}
+
+uint64_t Hash(const float* block, int m) {  // FNV-1a over the bytes
+  uint64_t h = 1469598103934665603ull;
+  const auto* p = reinterpret_cast<const unsigned char*>(block);
+  for (size_t i = 0; i < sizeof(float) * static_cast<size_t>(m); ++i) h = (h ^ p[i]) * 1099511628211ull;
+  return h;
+}
+
+}  // namespace
+
+double BlockDistance(const float* a, const float* b, int m) {
+  double s = 0;
+  for (int k = 0; k < m; ++k) {
+    const double d = static_cast<double>(a[k]) - b[k];
+    s += d * d;
+  }
+  return std::sqrt(s) / m;
+}
+
+double EstimatedRadius(double radius, int64_t n, double d) {
+  const double np1 = static_cast<double>(n) + 1;
+  return std::max(radius + d / np1, d * static_cast<double>(n) / np1);
+}
+
+// A CF-tree node: its clustering feature (block count and linear sum, whose ratio is the
+// centroid the tree routes by) and either clusters (a leaf) or children.
+struct CfTree::Node {
+  bool leaf = true;
+  int64_t n = 0;
+  std::vector<double> sum;
+  std::vector<int64_t> clusters;
+  std::vector<std::unique_ptr<Node>> children;
+
+  void Centroid(int m, std::vector<double>& out) const {
+    out.resize(m);
+    for (int k = 0; k < m; ++k) out[k] = n ? sum[k] / static_cast<double>(n) : 0.0;
+  }
+};
+
+CfTree::CfTree() = default;
+CfTree::CfTree(CfTree&&) = default;
+CfTree& CfTree::operator=(CfTree&&) = default;
+CfTree::~CfTree() = default;
+
+absl::StatusOr<CfTree> CfTree::Create(int dimension, const BirchOptions& o) {
+  if (dimension < 1) return absl::InvalidArgumentError("block dimension must be positive");
+  if (o.branching < 2) return absl::InvalidArgumentError("branching factor must be at least 2");
+  if (!(o.threshold >= 0) || std::isinf(o.threshold)) {
+    return absl::InvalidArgumentError("D_thres must be a finite number >= 0");
+  }
+  CfTree t;
+  t.dimension_ = dimension;
+  t.options_ = o;
+  t.root_ = std::make_unique<Node>();
+  t.root_->sum.assign(dimension, 0.0);
+  return t;
+}
+
+int CfTree::height() const {
+  int h = 1;
+  for (const Node* n = root_.get(); !n->leaf; n = n->children.front().get()) ++h;
+  return h;
+}
+
+int64_t CfTree::Insert(const float* block) {
+  const int m = dimension_;
+  // An exact repeat of an earlier block (common: air, padding, unchanged frames) takes that
+  // block's KeyBlock, verified to be within the cluster's radius, and leaves it unchanged.
+  const uint64_t h = Hash(block, m);
+  if (auto it = seen_.find(h); it != seen_.end()) {
+    const Cluster& x = clusters_[it->second];
+    if (Distance(x.centroid.data(), block, m) <= x.radius + 1e-12) {
+      ++blocks_;
+      return it->second;
+    }
+  }
+  // Descend with a beam: the `beam` nodes nearest the block at each level, so a block is not
+  // lost to one misleading inner centroid.
+  std::vector<std::vector<Node*>> paths = {{root_.get()}};
+  std::vector<double> c;
+  while (!paths.front().back()->leaf) {
+    std::vector<std::pair<double, std::vector<Node*>>> next;
+    for (const auto& path : paths) {
+      for (auto& child : path.back()->children) {
+        child->Centroid(m, c);
+        std::vector<Node*> p = path;
+        p.push_back(child.get());
+        next.emplace_back(Distance(c.data(), block, m), std::move(p));
+      }
+    }
+    const size_t keep = std::min(next.size(), static_cast<size_t>(std::max(1, options_.beam)));
+    std::partial_sort(next.begin(), next.begin() + keep, next.end(),
+                      [](const auto& x, const auto& y) { return x.first < y.first; });
+    paths.clear();
+    for (size_t i = 0; i < keep; ++i) paths.push_back(std::move(next[i].second));
+  }
+  int64_t nearest = -1;
+  double nearest_d = std::numeric_limits<double>::infinity();
+  size_t nearest_path = 0;
+  for (size_t p = 0; p < paths.size(); ++p) {
+    for (int64_t id : paths[p].back()->clusters) {
+      const double d = Distance(clusters_[id].centroid.data(), block, m);
+      if (d < nearest_d) nearest_d = d, nearest = id, nearest_path = p;
+    }
+  }
+  std::vector<Node*> path = std::move(paths[nearest_path]);
+  Node* leaf = path.back();
+  int64_t id;
+  if (nearest >= 0 && EstimatedRadius(clusters_[nearest].radius, clusters_[nearest].size, nearest_d) <=
+                          options_.threshold) {
+    // Eqs. 2.4-2.5: absorb the block.
+    Cluster& x = clusters_[nearest];
+    x.radius = EstimatedRadius(x.radius, x.size, nearest_d);
+    const double n = static_cast<double>(x.size);
+    for (int k = 0; k < m; ++k) x.centroid[k] = (n * x.centroid[k] + block[k]) / (n + 1);
+    ++x.size;
+    id = nearest;
+  } else {
+    Cluster x;
+    x.size = 1;
+    x.centroid.assign(block, block + m);
+    id = static_cast<int64_t>(clusters_.size());
+    clusters_.push_back(std::move(x));
+    leaf->clusters.push_back(id);
+  }
+  for (Node* node : path) {
+    ++node->n;
+    for (int k = 0; k < m; ++k) node->sum[k] += block[k];
+  }
+  ++blocks_;
+  seen_.emplace(h, id);
+  SplitIfNeeded(path);
+  return id;
+}
+
+// Splits every node on `path` (bottom up) that holds more than F entries: the farthest
+// pair of entries seed two nodes, every other entry goes to the nearer seed.
+void CfTree::SplitIfNeeded(std::vector<Node*>& path) {
+  const int m = dimension_;
+  const size_t f = static_cast<size_t>(options_.branching);
+  for (int level = static_cast<int>(path.size()) - 1; level >= 0; --level) {
+    Node* node = path[level];
+    const size_t entries = node->leaf ? node->clusters.size() : node->children.size();
+    if (entries <= f) return;
+    // Entry centroids and weights.
+    std::vector<std::vector<double>> cent(entries);
+    std::vector<int64_t> weight(entries);
+    for (size_t i = 0; i < entries; ++i) {
+      if (node->leaf) {
+        cent[i] = clusters_[node->clusters[i]].centroid;
+        weight[i] = clusters_[node->clusters[i]].size;
+      } else {
+        node->children[i]->Centroid(m, cent[i]);
+        weight[i] = node->children[i]->n;
+      }
+    }
+    size_t s0 = 0, s1 = 1;
+    double far = -1;
+    for (size_t i = 0; i < entries; ++i)
+      for (size_t j = i + 1; j < entries; ++j) {
+        const double d = Distance(cent[i].data(), cent[j].data(), m);
+        if (d > far) far = d, s0 = i, s1 = j;
+      }
+    auto a = std::make_unique<Node>(), b = std::make_unique<Node>();
+    for (Node* x : {a.get(), b.get()}) {
+      x->leaf = node->leaf;
+      x->sum.assign(m, 0.0);
+    }
+    for (size_t i = 0; i < entries; ++i) {
+      const bool to_b = i == s1 || (i != s0 && Distance(cent[i].data(), cent[s1].data(), m) <
+                                                   Distance(cent[i].data(), cent[s0].data(), m));
+      Node* dst = to_b ? b.get() : a.get();
+      dst->n += weight[i];
+      for (int k = 0; k < m; ++k) dst->sum[k] += cent[i][k] * static_cast<double>(weight[i]);
+      if (node->leaf) {
+        dst->clusters.push_back(node->clusters[i]);
+      } else {
+        dst->children.push_back(std::move(node->children[i]));
+      }
+    }
+    if (level == 0) {  // a new root above the two halves: the tree grows by one level
+      node->leaf = false;
+      node->clusters.clear();
+      node->children.clear();
+      node->children.push_back(std::move(a));
+      node->children.push_back(std::move(b));
+      return;
+    }
+    Node* parent = path[level - 1];
+    auto it = std::find_if(parent->children.begin(), parent->children.end(),
+                           [&](const std::unique_ptr<Node>& p) { return p.get() == node; });
+    *it = std::move(a);  // frees `node`
+    parent->children.push_back(std::move(b));
+  }
+}
+
+}  // namespace voxcast::keyblock
