@@ -37,7 +37,9 @@ target_link_libraries(voxcast_esw_decoder PUBLIC voxcast_volume PRIVATE PkgConfi
 add_library(voxcast_esw_encoder codec/esw/codebook.cc codec/esw/hvq.cc codec/esw/motion.cc codec/esw/encoder.cc)
 target_link_libraries(voxcast_esw_encoder PUBLIC voxcast_esw_decoder PRIVATE PkgConfig::ZSTD)
 
-# KeyBlock codec (thesis ch. 2). The encoder's BIRCH clustering so far; the decoder and
-# the file format follow.
-add_library(voxcast_keyblock_encoder codec/keyblock/birch.cc)
-target_link_libraries(voxcast_keyblock_encoder PUBLIC voxcast_base)
+# KeyBlock codec (thesis ch. 2): the decoder (what the client links) and the encoder with
+# BIRCH clustering. Units, CRC-32C and byte sources come from the ESW decoder library.
+add_library(voxcast_keyblock_decoder codec/keyblock/format.cc codec/keyblock/decoder.cc)
+target_link_libraries(voxcast_keyblock_decoder PUBLIC voxcast_esw_decoder voxcast_volume PRIVATE nlohmann_json::nlohmann_json)
+add_library(voxcast_keyblock_encoder codec/keyblock/birch.cc codec/keyblock/encoder.cc)
+target_link_libraries(voxcast_keyblock_encoder PUBLIC voxcast_keyblock_decoder voxcast_base)

@@ -1,0 +1,200 @@
+#include "common/codec/keyblock/decoder.h"
+
+#include <algorithm>
+#include <cstring>
+#include <fstream>
+
+#include <nlohmann/json.hpp>
+
+#include "absl/strings/str_cat.h"
+#include "common/base/status_macros.h"
+#include "common/codec/esw/crc32c.h"
+
+namespace voxcast::keyblock {
+
+absl::StatusOr<std::unique_ptr<KeyBlockReader>> KeyBlockReader::OpenFile(const std::string& path) {
+  VOXCAST_ASSIGN_OR_RETURN(auto source, esw::OpenFileSource(path));
+  return Open(std::move(source));
+}
+
+absl::StatusOr<std::unique_ptr<KeyBlockReader>> KeyBlockReader::Open(std::unique_ptr<esw::ByteSource> source) {
+  std::unique_ptr<KeyBlockReader> r(new KeyBlockReader());
+  r->name_ = source->name();
+  const std::string& name = r->name_;
+  const uint64_t size = source->size();
+  if (size < kHeaderBytes + kFooterBytes) return absl::DataLossError(absl::StrCat(name, ": too short for a KeyBlock file"));
+  uint8_t header[kHeaderBytes], footer[kFooterBytes];
+  VOXCAST_RETURN_IF_ERROR(source->Read(0, kHeaderBytes, header));
+  if (!std::equal(kMagic.begin(), kMagic.end(), header)) return absl::DataLossError(absl::StrCat(name, ": not a KeyBlock file"));
+  uint16_t major;
+  std::memcpy(&major, header + 8, 2);
+  if (major != kVersionMajor) {
+    return absl::UnimplementedError(absl::StrCat(name, ": KeyBlock format version ", major, " (this decoder reads ",
+                                                 kVersionMajor, ")"));
+  }
+  VOXCAST_RETURN_IF_ERROR(source->Read(size - kFooterBytes, kFooterBytes, footer));
+  if (!std::equal(kFooterMagic.begin(), kFooterMagic.end(), footer + 16)) {
+    return absl::DataLossError(absl::StrCat(name, ": footer missing (file truncated?)"));
+  }
+  uint64_t at;
+  uint32_t bytes, crc;
+  std::memcpy(&at, footer, 8);
+  std::memcpy(&bytes, footer + 8, 4);
+  std::memcpy(&crc, footer + 12, 4);
+  if (at < kHeaderBytes || at > size - kFooterBytes || bytes != size - kFooterBytes - at) {
+    return absl::DataLossError(absl::StrCat(name, ": footer points outside the file"));
+  }
+  std::string index(bytes, '\0');
+  VOXCAST_RETURN_IF_ERROR(source->Read(at, bytes, index.data()));
+  if (esw::Crc32c(index.data(), index.size()) != crc) return absl::DataLossError(absl::StrCat(name, ": index CRC32C mismatch"));
+  auto x = ParseKeyBlockIndex(index, at + kFooterBytes);
+  if (!x.ok()) return absl::DataLossError(absl::StrCat(name, ": ", x.status().message()));
+  r->index_ = std::move(*x);
+  r->source_ = std::move(source);
+  r->bytes_read_ = kHeaderBytes + kFooterBytes + bytes;
+  VOXCAST_ASSIGN_OR_RETURN(std::string meta, r->ReadUnit(r->index_.metadata, "metadata"));
+  VOXCAST_ASSIGN_OR_RETURN(r->meta_, Study::Create({1, 1, 1, 1}, r->index_.type));
+  VOXCAST_RETURN_IF_ERROR(esw::ApplyMetadataJson(meta, r->meta_));
+  r->meta_.bits_stored = r->index_.bits_stored;
+  return r;
+}
+
+absl::StatusOr<std::string> KeyBlockReader::ReadUnit(const esw::UnitRef& ref, const std::string& what) {
+  std::string b(ref.stored_bytes, '\0');
+  VOXCAST_RETURN_IF_ERROR(source_->Read(ref.offset, ref.stored_bytes, b.data()));
+  bytes_read_ += ref.stored_bytes;
+  if (esw::Crc32c(b.data(), b.size()) != ref.crc32c) {
+    return absl::DataLossError(absl::StrCat(name_, ": ", what, ": CRC32C mismatch"));
+  }
+  return b;
+}
+
+absl::StatusOr<const std::string*> KeyBlockReader::Chunk(size_t group, uint32_t chunk) {
+  const auto key = std::make_pair(group, chunk);
+  if (auto it = chunks_.find(key); it != chunks_.end()) return &it->second;
+  VOXCAST_ASSIGN_OR_RETURN(std::string b, ReadUnit(index_.groups[group].chunks[chunk],
+                                                   absl::StrCat("group ", group, " KeyBlock chunk ", chunk)));
+  return &chunks_.emplace(key, std::move(b)).first->second;
+}
+
+namespace {
+void CopyMeta(const Study& m, const std::array<int64_t, 3>& lo, int64_t t0, int64_t n, Study& out) {
+  out.bits_stored = m.bits_stored;
+  out.rescale_slope = m.rescale_slope;
+  out.rescale_intercept = m.rescale_intercept;
+  out.spacing = m.spacing;
+  out.direction = m.direction;
+  out.origin = m.origin;
+  for (int r = 0; r < 3; ++r)
+    for (int a = 0; a < 3; ++a) out.origin[r] += m.direction[3 * a + r] * m.spacing[a] * static_cast<double>(lo[a]);
+  out.acquisition = m.acquisition;
+  out.modality = m.modality;
+  out.patient_id = m.patient_id;
+  out.study_uid = m.study_uid;
+  out.series_uid = m.series_uid;
+  out.series_description = m.series_description;
+  out.source_format = m.source_format;
+  out.frame_times_s.clear();
+  for (int64_t t = t0; t < t0 + n && t < static_cast<int64_t>(m.frame_times_s.size()); ++t) {
+    out.frame_times_s.push_back(m.frame_times_s[t]);
+  }
+}
+}  // namespace
+
+absl::StatusOr<Study> KeyBlockReader::DecodeRegion(int64_t t, const esw::Box& box) {
+  const Dims& d = index_.dims;
+  if (t < 0 || t >= d.t) return absl::OutOfRangeError(absl::StrCat(name_, ": frame ", t, " outside 0..", d.t - 1));
+  if (box.empty() || !esw::WholeFrame(d).Contains(box)) {
+    return absl::OutOfRangeError(absl::StrCat(name_, ": region is empty or outside the ", d.x, "x", d.y, "x", d.z, " frame"));
+  }
+  size_t group = 0;
+  while (!(t >= index_.groups[group].first_frame && t < index_.groups[group].first_frame + index_.groups[group].frames)) ++group;
+  const GroupOfFrames& g = index_.groups[group];
+  VOXCAST_ASSIGN_OR_RETURN(std::string table, ReadUnit(index_.tables[t], absl::StrCat("frame ", t, " table")));
+  VOXCAST_ASSIGN_OR_RETURN(Study out, Study::Create({box.size(0), box.size(1), box.size(2), 1}, index_.type));
+  CopyMeta(meta_, box.lo, t, 1, out);
+  const auto grid = BlockGrid(index_);
+  const auto& bs = index_.block;
+  const size_t vs = VoxelSize(index_.type);
+  const size_t record = KeyBlockRecordBytes(index_);
+  const size_t voxels = record - sizeof(uint32_t);
+  for (int64_t bz = box.lo[2] / bs[2]; bz <= (box.hi[2] - 1) / bs[2]; ++bz)
+    for (int64_t by = box.lo[1] / bs[1]; by <= (box.hi[1] - 1) / bs[1]; ++by)
+      for (int64_t bx = box.lo[0] / bs[0]; bx <= (box.hi[0] - 1) / bs[0]; ++bx) {
+        const int64_t b = (bz * grid[1] + by) * grid[0] + bx;
+        uint32_t k;
+        std::memcpy(&k, table.data() + b * sizeof(uint32_t), sizeof(k));
+        if (k >= g.keyblocks) {
+          return absl::DataLossError(absl::StrCat(name_, ": frame ", t, " block ", b, " refers to KeyBlock ", k, " of ",
+                                                  g.keyblocks));
+        }
+        VOXCAST_ASSIGN_OR_RETURN(const std::string* chunk, Chunk(group, k / kChunkKeyBlocks));
+        const char* rec = chunk->data() + (k % kChunkKeyBlocks) * record;
+        uint32_t lvn;
+        std::memcpy(&lvn, rec + voxels, sizeof(lvn));
+        if (lvn < t || lvn >= g.first_frame + g.frames) {
+          return absl::DataLossError(absl::StrCat(name_, ": frame ", t, " block ", b, " uses KeyBlock ", k,
+                                                  " whose last-volume number is ", lvn));
+        }
+        const esw::Box blk{{bx * bs[0], by * bs[1], bz * bs[2]}, {(bx + 1) * bs[0], (by + 1) * bs[1], (bz + 1) * bs[2]}};
+        const esw::Box w = esw::Intersect(blk, box);
+        for (int64_t z = w.lo[2]; z < w.hi[2]; ++z)
+          for (int64_t y = w.lo[1]; y < w.hi[1]; ++y) {
+            const char* src = rec + (((z - blk.lo[2]) * bs[1] + (y - blk.lo[1])) * bs[0] + (w.lo[0] - blk.lo[0])) * vs;
+            std::byte* dst = out.FrameBytesMutable(0).data() + out.Index(w.lo[0] - box.lo[0], y - box.lo[1], z - box.lo[2]) * vs;
+            std::memcpy(dst, src, static_cast<size_t>(w.size(0)) * vs);
+          }
+      }
+  return out;
+}
+
+absl::StatusOr<Study> KeyBlockReader::DecodeFrame(int64_t t) { return DecodeRegion(t, esw::WholeFrame(index_.dims)); }
+
+absl::StatusOr<Study> KeyBlockReader::DecodeAll() {
+  VOXCAST_ASSIGN_OR_RETURN(Study out, Study::Create(index_.dims, index_.type));
+  CopyMeta(meta_, {0, 0, 0}, 0, index_.dims.t, out);
+  for (int64_t t = 0; t < index_.dims.t; ++t) {
+    VOXCAST_ASSIGN_OR_RETURN(Study f, DecodeFrame(t));
+    const auto src = f.FrameBytesView(0);
+    std::copy(src.begin(), src.end(), out.FrameBytesMutable(t).begin());
+  }
+  return out;
+}
+
+std::string KeyBlockSummaryJson(const KeyBlockReader& r, const std::string& path) {
+  const Study& m = r.metadata();
+  const KeyBlockIndex& x = r.index();
+  const Dims& d = x.dims;
+  nlohmann::json j;
+  j["path"] = path;
+  j["format"] = "keyblock";
+  j["codec_version"] = absl::StrCat(kVersionMajor, ".", kVersionMinor);
+  j["dims"] = {d.x, d.y, d.z, d.t};
+  j["spacing"] = {m.spacing[0], m.spacing[1], m.spacing[2]};
+  j["dtype"] = std::string(VoxelTypeName(x.type));
+  j["bits_stored"] = x.bits_stored;
+  j["modality"] = m.modality;
+  j["block"] = {x.block[0], x.block[1], x.block[2]};
+  j["dthres"] = x.dthres;
+  j["branching"] = x.branching;
+  int64_t kb = 0;
+  for (const auto& g : x.groups) kb += g.keyblocks;
+  j["keyblocks"] = kb;
+  j["groups_of_frames"] = x.groups.size();
+  j["blocks"] = BlocksPerFrame(x) * d.t;
+  const double raw = static_cast<double>(d.VoxelsPerFrame()) * d.t * VoxelSize(x.type);
+  j["bytes"] = raw;
+  j["file_bytes"] = r.file_bytes();
+  j["space_savings"] = 1.0 - static_cast<double>(r.file_bytes()) / raw;
+  j["frame_times_s"] = m.frame_times_s;
+  return j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
+}
+
+bool IsKeyBlockFile(const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  char m[8];
+  if (!f.read(m, 8)) return false;
+  return std::equal(kMagic.begin(), kMagic.end(), reinterpret_cast<const uint8_t*>(m));
+}
+
+}  // namespace voxcast::keyblock

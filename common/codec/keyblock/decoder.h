@@ -1,0 +1,53 @@
+// Random-access KeyBlock decoder (docs/formats/keyblock.md). Opening reads the footer, the
+// index and the metadata; a frame or a region reads that frame's Volume-KeyBlock table and
+// the KeyBlock chunks its blocks use, each checked by its CRC-32C.
+#ifndef VOXCAST_COMMON_CODEC_KEYBLOCK_DECODER_H_
+#define VOXCAST_COMMON_CODEC_KEYBLOCK_DECODER_H_
+
+#include <map>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "common/codec/esw/brick_codec.h"
+#include "common/codec/keyblock/format.h"
+#include "common/volume/study.h"
+
+namespace voxcast::keyblock {
+
+class KeyBlockReader {
+ public:
+  static absl::StatusOr<std::unique_ptr<KeyBlockReader>> Open(std::unique_ptr<esw::ByteSource> source);
+  static absl::StatusOr<std::unique_ptr<KeyBlockReader>> OpenFile(const std::string& path);
+
+  const KeyBlockIndex& index() const { return index_; }
+  const Study& metadata() const { return meta_; }
+  uint64_t file_bytes() const { return source_->size(); }
+  uint64_t bytes_read() const { return bytes_read_; }
+
+  // Frame `t`, or a box of it (dims.t = 1), with the study's metadata.
+  absl::StatusOr<Study> DecodeRegion(int64_t t, const esw::Box& box);
+  absl::StatusOr<Study> DecodeFrame(int64_t t);
+  absl::StatusOr<Study> DecodeAll();
+
+ private:
+  KeyBlockReader() = default;
+  absl::StatusOr<std::string> ReadUnit(const esw::UnitRef& ref, const std::string& what);
+  absl::StatusOr<const std::string*> Chunk(size_t group, uint32_t chunk);
+
+  std::unique_ptr<esw::ByteSource> source_;
+  std::string name_;
+  KeyBlockIndex index_;
+  Study meta_;
+  std::map<std::pair<size_t, uint32_t>, std::string> chunks_;  // parsed chunks, kept
+  uint64_t bytes_read_ = 0;
+};
+
+// `voxcast info` on a .kbk file.
+std::string KeyBlockSummaryJson(const KeyBlockReader& reader, const std::string& path);
+bool IsKeyBlockFile(const std::string& path);
+
+}  // namespace voxcast::keyblock
+
+#endif  // VOXCAST_COMMON_CODEC_KEYBLOCK_DECODER_H_

@@ -1,0 +1,43 @@
+// The KeyBlock encoder (thesis ch. 2, §2.2.1): the blocks of every frame of a group of
+// frames go, in one scan, into a BIRCH CF tree (birch.h); each cluster's centroid is a
+// KeyBlock, stored at the input's bit depth in order of first use with its last-volume
+// number (LVN); each frame keeps a Volume-KeyBlock table (format.h).
+//
+// Distances are measured on intensities scaled to 0..255 (the thesis's datasets were 8-bit
+// or are shown as such), so D_thres = 0.10-0.20 means what it means in Tables 2.2-2.4.
+#ifndef VOXCAST_COMMON_CODEC_KEYBLOCK_ENCODER_H_
+#define VOXCAST_COMMON_CODEC_KEYBLOCK_ENCODER_H_
+
+#include <array>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "common/volume/study.h"
+
+namespace voxcast::keyblock {
+
+struct KeyBlockOptions {
+  std::array<int, 3> block = {16, 16, 16};  // m_x, m_y, m_z (Table 2.2 uses 16x16x17)
+  double dthres = 0.15;                     // D_thres on the 0..255 scale
+  int branching = 8;                        // F
+  int beam = 4;                             // nodes kept per level when descending the CF tree
+  int gof = 0;                              // frames per group (0: all frames in one group)
+};
+
+struct KeyBlockStats {
+  uint64_t bytes = 0;
+  int64_t blocks = 0;     // blocks of every frame
+  int64_t keyblocks = 0;  // over all groups
+  double space_savings = 0;  // eq. 2.8: 1 - bytes / raw bytes
+  double encode_s = 0;
+};
+
+absl::StatusOr<KeyBlockStats> EncodeKeyBlock(const Study& study, const KeyBlockOptions& options, std::string& out);
+absl::StatusOr<KeyBlockStats> EncodeKeyBlockFile(const Study& study, const KeyBlockOptions& options,
+                                                 const std::string& path);
+
+}  // namespace voxcast::keyblock
+
+#endif  // VOXCAST_COMMON_CODEC_KEYBLOCK_ENCODER_H_
