@@ -12,6 +12,7 @@
 #include "absl/strings/str_split.h"
 #include "client/lib/client.h"
 #include "common/codec/esw/decoder.h"
+#include "common/codec/keyblock/decoder.h"
 #include "common/base/cli_args.h"
 #include "common/metrics/metrics.h"
 #include "common/volume/nrrd.h"
@@ -26,7 +27,7 @@ constexpr char kUsage[] =
     "  info PATH... [--series UID] [--geometry acquired|resample|refuse]\n"
     "        JSON summary of a DICOM folder/files, NIfTI, NRRD, MetaImage or NumPy study, or an\n"
     "        .esw file (its coding too)\n"
-    "  decode FILE.esw OUT.nrrd [--frame T] [--region x0,y0,z0,x1,y1,z1]\n"
+    "  decode FILE.esw|FILE.kbk OUT.nrrd [--frame T] [--region x0,y0,z0,x1,y1,z1]\n"
     "        decode locally: every frame, one frame, or a box [x0,x1) x [y0,y1) x [z0,z1) of one\n"
     "  compare ORIGINAL RECONSTRUCTION   error of a reconstruction (any input format or .esw):\n"
     "        psnr_range_db, psnr_bits_db, max_abs_err, mse, per frame and in total\n"
@@ -55,52 +56,79 @@ int Info(const CliArgs& args) {
     std::cout << esw::EswSummaryJson(**reader, inputs[0]) << std::endl;
     return 0;
   }
+  if (inputs.size() == 1 && keyblock::IsKeyBlockFile(inputs[0])) {
+    auto reader = keyblock::KeyBlockReader::OpenFile(inputs[0]);
+    if (!reader.ok()) return Fail(reader.status());
+    std::cout << keyblock::KeyBlockSummaryJson(**reader, inputs[0]) << std::endl;
+    return 0;
+  }
   auto study = LoadStudy(inputs, o);
   if (!study.ok()) return Fail(study.status());
   std::cout << StudySummaryJson(*study, inputs[0]) << std::endl;
   return 0;
 }
 
-int Decode(const CliArgs& args) {
-  if (args.positional.size() != 3) return Fail(absl::InvalidArgumentError("decode needs FILE.esw OUT.nrrd"));
-  const std::string& in = args.positional[1];
-  const std::string& out = args.positional[2];
-  auto reader = esw::EswReader::OpenFile(in);
-  if (!reader.ok()) return Fail(reader.status());
-  const Dims& d = (*reader)->dims();
-  int64_t frame = -1;
+// --frame T and --region x0,y0,z0,x1,y1,z1 against a study's dims; frame -1: every frame.
+absl::Status FrameAndRegion(const CliArgs& args, const Dims& d, int64_t& frame, esw::Box& box) {
+  frame = -1;
   if (args.Has("frame") && (!absl::SimpleAtoi(args.Get("frame"), &frame) || frame < 0 || frame >= d.t)) {
-    return Fail(absl::InvalidArgumentError(absl::StrCat("--frame must be 0..", d.t - 1)));
+    return absl::InvalidArgumentError(absl::StrCat("--frame must be 0..", d.t - 1));
   }
-  esw::Box box = esw::WholeFrame(d);
+  box = esw::WholeFrame(d);
   if (args.Has("region")) {
     std::vector<std::string> parts = absl::StrSplit(args.Get("region"), ',');
     int64_t v[6];
     bool ok = parts.size() == 6;
     for (size_t i = 0; ok && i < 6; ++i) ok = absl::SimpleAtoi(parts[i], &v[i]);
-    if (!ok) return Fail(absl::InvalidArgumentError("--region must be x0,y0,z0,x1,y1,z1"));
+    if (!ok) return absl::InvalidArgumentError("--region must be x0,y0,z0,x1,y1,z1");
     box = esw::Box{{v[0], v[1], v[2]}, {v[3], v[4], v[5]}};
     if (frame < 0) frame = 0;
   }
-  absl::StatusOr<Study> study = frame < 0 ? (*reader)->DecodeAll() : (*reader)->DecodeRegion(frame, box);
+  return absl::OkStatus();
+}
+
+int Decode(const CliArgs& args) {
+  if (args.positional.size() != 3) return Fail(absl::InvalidArgumentError("decode needs FILE.esw|FILE.kbk OUT.nrrd"));
+  const std::string& in = args.positional[1];
+  const std::string& out = args.positional[2];
+  int64_t frame;
+  esw::Box box;
+  nlohmann::json j;
+  absl::StatusOr<Study> study;
+  if (keyblock::IsKeyBlockFile(in)) {
+    auto reader = keyblock::KeyBlockReader::OpenFile(in);
+    if (!reader.ok()) return Fail(reader.status());
+    if (auto s = FrameAndRegion(args, (*reader)->index().dims, frame, box); !s.ok()) return Fail(s);
+    study = frame < 0 ? (*reader)->DecodeAll() : (*reader)->DecodeRegion(frame, box);
+    j = {{"bytes_read", (*reader)->bytes_read()}, {"file_bytes", (*reader)->file_bytes()}};
+  } else {
+    auto reader = esw::EswReader::OpenFile(in);
+    if (!reader.ok()) return Fail(reader.status());
+    if (auto s = FrameAndRegion(args, (*reader)->dims(), frame, box); !s.ok()) return Fail(s);
+    study = frame < 0 ? (*reader)->DecodeAll() : (*reader)->DecodeRegion(frame, box);
+    const esw::EswReaderStats st = (*reader)->stats();
+    j = {{"bytes_read", st.bytes_read},
+         {"file_bytes", (*reader)->file_bytes()},
+         {"units_read", st.units_read},
+         {"cubes_decoded", st.cubes_decoded}};
+  }
   if (!study.ok()) return Fail(study.status());
   if (auto s = WriteNrrd(*study, out, {.gzip = out.ends_with(".gz")}); !s.ok()) return Fail(s);
-  const esw::EswReaderStats st = (*reader)->stats();
-  std::cout << nlohmann::json{{"out", out},
-                              {"dims", {study->dims().x, study->dims().y, study->dims().z, study->dims().t}},
-                              {"frame", frame},
-                              {"bytes_read", st.bytes_read},
-                              {"file_bytes", (*reader)->file_bytes()},
-                              {"units_read", st.units_read},
-                              {"cubes_decoded", st.cubes_decoded}}
-                   .dump()
-            << std::endl;
+  j["out"] = out;
+  j["dims"] = {study->dims().x, study->dims().y, study->dims().z, study->dims().t};
+  j["frame"] = frame;
+  std::cout << j.dump() << std::endl;
   return 0;
 }
 
 absl::StatusOr<Study> LoadAny(const std::string& path) {
   if (esw::IsEswFile(path)) {
     auto reader = esw::EswReader::OpenFile(path);
+    if (!reader.ok()) return reader.status();
+    return (*reader)->DecodeAll();
+  }
+  if (keyblock::IsKeyBlockFile(path)) {
+    auto reader = keyblock::KeyBlockReader::OpenFile(path);
     if (!reader.ok()) return reader.status();
     return (*reader)->DecodeAll();
   }

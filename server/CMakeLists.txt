@@ -21,7 +21,7 @@ target_link_libraries(voxcast_codec_peers PUBLIC voxcast_volume nlohmann_json::n
   PRIVATE PkgConfig::OPENJP2 charls zfp::zfp PkgConfig::ZSTD)
 
 add_executable(voxcast-server main.cc bench/render_bench.cc bench/codec_bench.cc codec/esw_cli.cc)
-target_link_libraries(voxcast-server PRIVATE voxcast_service voxcast_volume voxcast_render voxcast_metrics voxcast_esw_encoder voxcast_codec_peers
+target_link_libraries(voxcast-server PRIVATE voxcast_service voxcast_volume voxcast_render voxcast_metrics voxcast_esw_encoder voxcast_keyblock_encoder voxcast_codec_peers
   nlohmann_json::nlohmann_json gRPC::grpc++)
 
 # GL backends as plugins, one per GL provider (see render/gl_backend_loader.h). Each links

@@ -25,6 +25,9 @@
 #include "common/codec/esw/decoder.h"
 #include "common/codec/esw/encoder.h"
 #include "common/codec/esw/hvq.h"
+#include "common/codec/keyblock/decoder.h"
+#include "common/codec/keyblock/encoder.h"
+#include "absl/strings/str_split.h"
 #include "common/metrics/metrics.h"
 #include "server/bench/codec_bench.h"
 #include "server/bench/render_bench.h"
@@ -50,6 +53,8 @@ constexpr char kUsage[] =
     "         [--search fs|ntss|hexbs|os|ccs] [--measure vor|mse] [--gop N] [--refine N]\n"
     "         [--entropy none|zstd] [--stages 1..3] [--compact] [--max-error E] [--share-codebooks]\n"
     "         [--no-motion] [--window 0..7]           offline encode (thesis ch. 3 defaults)\n"
+    "  encode --codec keyblock INPUT OUTPUT.kbk [--block XxYxZ] [--dthres D] [--branching F] [--gof N]\n"
+    "                                                 BIRCH KeyBlocks (thesis ch. 2)\n"
     "  bench ingest [--input PATH] --json             time and peak memory of loading\n"
     "  bench codec [--input PATH] --json [--suite all|faithful|sweeps|motion|peers] [--max-frames N]\n"
     "         [ESW flags]                              ESW and its peers: ratio, error, times\n"
@@ -77,6 +82,11 @@ absl::StatusOr<LoadOptions> LoadOptionsFrom(const CliArgs& args) {
 absl::StatusOr<Study> LoadInput(const std::vector<std::string>& inputs, const LoadOptions& options) {
   if (inputs.size() == 1 && esw::IsEswFile(inputs[0])) {
     auto reader = esw::EswReader::OpenFile(inputs[0]);
+    if (!reader.ok()) return reader.status();
+    return (*reader)->DecodeAll();
+  }
+  if (inputs.size() == 1 && keyblock::IsKeyBlockFile(inputs[0])) {
+    auto reader = keyblock::KeyBlockReader::OpenFile(inputs[0]);
     if (!reader.ok()) return reader.status();
     return (*reader)->DecodeAll();
   }
@@ -233,12 +243,52 @@ int BenchHvq(const CliArgs& args) {
   return 0;
 }
 
+// `encode --codec keyblock --block XxYxZ --dthres D [--branching F] [--gof N]`.
+int EncodeKeyBlockCommand(const CliArgs& args) {
+  keyblock::KeyBlockOptions o;
+  if (args.Has("block")) {
+    std::vector<std::string> p = absl::StrSplit(args.Get("block"), 'x');
+    bool ok = p.size() == 3;
+    for (size_t i = 0; ok && i < 3; ++i) ok = absl::SimpleAtoi(p[i], &o.block[i]);
+    if (!ok) return Fail(absl::InvalidArgumentError("--block must be XxYxZ, e.g. 16x16x17"));
+  }
+  if (args.Has("dthres") && !absl::SimpleAtod(args.Get("dthres"), &o.dthres)) {
+    return Fail(absl::InvalidArgumentError("--dthres must be a number"));
+  }
+  if (args.Has("branching") && (!absl::SimpleAtoi(args.Get("branching"), &o.branching) || o.branching < 2)) {
+    return Fail(absl::InvalidArgumentError("--branching must be an integer >= 2"));
+  }
+  if (args.Has("gof") && (!absl::SimpleAtoi(args.Get("gof"), &o.gof) || o.gof < 0)) {
+    return Fail(absl::InvalidArgumentError("--gof must be an integer >= 0"));
+  }
+  auto options = LoadOptionsFrom(args);
+  if (!options.ok()) return Fail(options.status());
+  auto study = LoadInput({args.positional[1]}, *options);
+  if (!study.ok()) return Fail(study.status());
+  auto st = keyblock::EncodeKeyBlockFile(*study, o, args.positional[2]);
+  if (!st.ok()) return Fail(st.status());
+  std::cout << nlohmann::json{{"codec", "keyblock"},
+                              {"input", args.positional[1]},
+                              {"output", args.positional[2]},
+                              {"block", o.block},
+                              {"dthres", o.dthres},
+                              {"branching", o.branching},
+                              {"gof", o.gof},
+                              {"bytes_in", study->TotalBytes()},
+                              {"bytes_out", st->bytes},
+                              {"blocks", st->blocks},
+                              {"keyblocks", st->keyblocks},
+                              {"space_savings", st->space_savings},
+                              {"encode_s", st->encode_s}}
+                   .dump()
+            << std::endl;
+  return 0;
+}
+
 int Encode(const CliArgs& args) {
   if (args.positional.size() != 3) return Fail(absl::InvalidArgumentError("encode needs INPUT and OUTPUT"));
   const std::string codec = args.Get("codec", "esw");
-  if (codec == "keyblock") {
-    return Fail(absl::UnimplementedError("--codec keyblock: the KeyBlock codec (thesis ch. 2) is not built yet"));
-  }
+  if (codec == "keyblock") return EncodeKeyBlockCommand(args);
   if (codec != "esw") return Fail(absl::InvalidArgumentError(absl::StrCat("unknown --codec ", codec, " (esw|keyblock)")));
   auto options = LoadOptionsFrom(args);
   if (!options.ok()) return Fail(options.status());
@@ -280,6 +330,7 @@ int Main(int argc, char** argv) {
   std::set<std::string> valued = {"listen", "store", "out", "series", "geometry", "input", "backends", "sizes",
                                   "modes", "frames", "theta", "codebook-size", "refine"};
   valued.insert("codec");
+  for (const char* k : {"block", "dthres", "branching", "gof"}) valued.insert(k);
   valued.insert(EswValuedOptions().begin(), EswValuedOptions().end());
   valued.insert(CodecBenchValuedOptions().begin(), CodecBenchValuedOptions().end());
   std::set<std::string> flags = {"json", "help"};

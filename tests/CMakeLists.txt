@@ -53,6 +53,9 @@ target_link_libraries(make_volume_seeds PRIVATE voxcast_testing voxcast_volume Z
 voxcast_fuzz_target(voxcast_esw fuzz/esw_fuzzer.cc voxcast_esw_decoder esw)
 add_executable(make_esw_seeds fuzz/make_esw_seeds.cc)
 target_link_libraries(make_esw_seeds PRIVATE voxcast_esw_encoder)
+voxcast_fuzz_target(voxcast_keyblock fuzz/keyblock_fuzzer.cc voxcast_keyblock_decoder keyblock)
+add_executable(make_keyblock_seeds fuzz/make_keyblock_seeds.cc)
+target_link_libraries(make_keyblock_seeds PRIVATE voxcast_keyblock_encoder)
 
 add_executable(voxcast_render_test unit/render_test.cc)
 target_link_libraries(voxcast_render_test PRIVATE voxcast_render voxcast_metrics voxcast_testing GTest::gtest_main)
