@@ -1,6 +1,7 @@
 // Fuzz target for the KeyBlock decoder (docs/formats/keyblock.md): whatever opens must decode
 // every frame and a region or refuse with a non-OK status, never crash, and decoded voxels
 // must equal the same voxels of the whole-frame decode.
+#include <algorithm>
 #include <cstdint>
 #include <cstdlib>
 #include <string>
@@ -37,5 +38,18 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
         }
   }
   if ((*reader)->DecodeFrame(d.t).ok()) std::abort();  // out of range must be refused
+  // Playback with the LVN scheme: frames it produces equal the random-access decode.
+  keyblock::KeyBlockPlayer player(**reader);
+  for (int64_t t = 0; t < d.t; ++t) {
+    auto p = player.Next();
+    if (!p.ok()) {
+      if (p.status().message().empty()) std::abort();
+      break;
+    }
+    auto f = (*reader)->DecodeFrame(t);
+    if (!f.ok()) std::abort();
+    const auto a = p->FrameBytesView(0), b = f->FrameBytesView(0);
+    if (!std::equal(a.begin(), a.end(), b.begin())) std::abort();
+  }
   return 0;
 }

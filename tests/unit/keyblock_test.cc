@@ -248,6 +248,38 @@ TEST(KeyBlockCodec, IdenticalFramesShareAllKeyBlocksAndLvnsMarkTheLastUse) {
   EXPECT_EQ(last[n - 1], 3);
 }
 
+TEST(KeyBlockCodec, PlaybackLoadsEachKeyBlockOnceAndReleasesItAfterItsLvn) {
+  // A drifting series: frame t shows the field moved by t voxels, so KeyBlocks come and go.
+  const Dims d{40, 24, 16, 6};
+  Study s = Study::Create(d, VoxelType::kU16).value();
+  s.bits_stored = 12;
+  for (int64_t t = 0; t < d.t; ++t)
+    for (int64_t z = 0; z < d.z; ++z)
+      for (int64_t y = 0; y < d.y; ++y)
+        for (int64_t x = 0; x < d.x; ++x) {
+          const double v = 2000 + 1800 * std::sin((x + 3 * t) * 0.3) * std::cos(y * 0.2 + z * 0.25);
+          s.Frame<uint16_t>(t)[s.Index(x, y, z)] = static_cast<uint16_t>(v);
+        }
+  std::string bytes;
+  auto st = EncodeKeyBlock(s, {.block = {8, 8, 8}, .dthres = 0.05, .gof = 4}, bytes);
+  ASSERT_TRUE(st.ok()) << st.status();
+  auto reader = KeyBlockReader::Open(esw::MemorySource(bytes)).value();
+  auto random = KeyBlockReader::Open(esw::MemorySource(bytes)).value();
+  KeyBlockPlayer player(*reader);
+  for (int64_t t = 0; t < d.t; ++t) {
+    auto f = player.Next();
+    ASSERT_TRUE(f.ok()) << f.status();
+    const Study g = random->DecodeFrame(t).value();
+    ASSERT_TRUE(std::equal(g.Frame<uint16_t>(0).begin(), g.Frame<uint16_t>(0).end(), f->Frame<uint16_t>(0).begin())) << t;
+    for (uint32_t lvn : player.ResidentLvns()) EXPECT_GT(lvn, static_cast<uint32_t>(t)) << "released after its LVN";
+  }
+  EXPECT_EQ(player.resident(), 0);
+  EXPECT_EQ(player.loaded(), st->keyblocks) << "each KeyBlock is loaded exactly once";
+  EXPECT_LT(player.peak_resident(), st->keyblocks) << "the LVN scheme keeps fewer than all resident";
+  EXPECT_GT(player.peak_resident(), 0);
+  EXPECT_EQ(player.Next().status().code(), absl::StatusCode::kOutOfRange);
+}
+
 TEST(KeyBlockCodec, CorruptOrTruncatedFilesAreDataLoss) {
   const Study s = Series({24, 24, 8, 2});
   std::string bytes;

@@ -161,6 +161,84 @@ absl::StatusOr<Study> KeyBlockReader::DecodeAll() {
   return out;
 }
 
+absl::StatusOr<Study> KeyBlockPlayer::Next() {
+  const KeyBlockIndex& x = reader_.index();
+  const Dims& d = x.dims;
+  if (next_ >= d.t) return absl::OutOfRangeError(absl::StrCat(reader_.name_, ": no frame after ", d.t - 1));
+  const int64_t t = next_;
+  while (t >= x.groups[group_].first_frame + x.groups[group_].frames) {
+    ++group_;
+    live_.clear();  // a new group of frames: its KeyBlocks are its own
+  }
+  const GroupOfFrames& g = x.groups[group_];
+  VOXCAST_ASSIGN_OR_RETURN(std::string table, reader_.ReadUnit(x.tables[t], absl::StrCat("frame ", t, " table")));
+  const size_t record = KeyBlockRecordBytes(x);
+  const size_t voxel_bytes = record - sizeof(uint32_t);
+  const int64_t blocks = BlocksPerFrame(x);
+  // Load what this frame uses for the first time; chunks are read only for that.
+  std::string chunk;
+  uint32_t chunk_no = UINT32_MAX;
+  for (int64_t b = 0; b < blocks; ++b) {
+    uint32_t k;
+    std::memcpy(&k, table.data() + b * sizeof(uint32_t), sizeof(k));
+    if (k >= g.keyblocks) {
+      return absl::DataLossError(absl::StrCat(reader_.name_, ": frame ", t, " block ", b, " refers to KeyBlock ", k));
+    }
+    if (live_.count(k)) continue;
+    if (k / kChunkKeyBlocks != chunk_no) {
+      chunk_no = k / kChunkKeyBlocks;
+      VOXCAST_ASSIGN_OR_RETURN(chunk, reader_.ReadUnit(g.chunks[chunk_no], absl::StrCat("group ", group_, " KeyBlock chunk ",
+                                                                                        chunk_no)));
+    }
+    std::string rec = chunk.substr((k % kChunkKeyBlocks) * record, record);
+    uint32_t lvn;
+    std::memcpy(&lvn, rec.data() + voxel_bytes, sizeof(lvn));
+    if (lvn < t || lvn >= g.first_frame + g.frames) {
+      return absl::DataLossError(absl::StrCat(reader_.name_, ": frame ", t, " uses KeyBlock ", k,
+                                              " whose last-volume number is ", lvn));
+    }
+    live_.emplace(k, std::move(rec));
+    ++loaded_;
+  }
+  peak_ = std::max(peak_, static_cast<int64_t>(live_.size()));
+  VOXCAST_ASSIGN_OR_RETURN(Study out, Study::Create({d.x, d.y, d.z, 1}, x.type));
+  CopyMeta(reader_.meta_, {0, 0, 0}, t, 1, out);
+  const auto grid = BlockGrid(x);
+  const auto& bs = x.block;
+  const size_t vs = VoxelSize(x.type);
+  for (int64_t b = 0; b < blocks; ++b) {
+    uint32_t k;
+    std::memcpy(&k, table.data() + b * sizeof(uint32_t), sizeof(k));
+    const std::string& rec = live_.at(k);
+    const int64_t bx = b % grid[0], by = (b / grid[0]) % grid[1], bz = b / (grid[0] * grid[1]);
+    for (int64_t z = bz * bs[2]; z < std::min<int64_t>(d.z, (bz + 1) * bs[2]); ++z)
+      for (int64_t y = by * bs[1]; y < std::min<int64_t>(d.y, (by + 1) * bs[1]); ++y) {
+        const int64_t x0 = bx * bs[0], nx = std::min<int64_t>(d.x, x0 + bs[0]) - x0;
+        std::memcpy(out.FrameBytesMutable(0).data() + out.Index(x0, y, z) * vs,
+                    rec.data() + (((z - bz * bs[2]) * bs[1] + (y - by * bs[1])) * bs[0]) * vs, static_cast<size_t>(nx) * vs);
+      }
+  }
+  // Release what this frame used for the last time (LVN == t).
+  for (auto it = live_.begin(); it != live_.end();) {
+    uint32_t lvn;
+    std::memcpy(&lvn, it->second.data() + voxel_bytes, sizeof(lvn));
+    it = lvn <= t ? live_.erase(it) : std::next(it);
+  }
+  ++next_;
+  return out;
+}
+
+std::vector<uint32_t> KeyBlockPlayer::ResidentLvns() const {
+  std::vector<uint32_t> v;
+  const size_t voxel_bytes = KeyBlockRecordBytes(reader_.index()) - sizeof(uint32_t);
+  for (const auto& [k, rec] : live_) {
+    uint32_t lvn;
+    std::memcpy(&lvn, rec.data() + voxel_bytes, sizeof(lvn));
+    v.push_back(lvn);
+  }
+  return v;
+}
+
 std::string KeyBlockSummaryJson(const KeyBlockReader& r, const std::string& path) {
   const Study& m = r.metadata();
   const KeyBlockIndex& x = r.index();

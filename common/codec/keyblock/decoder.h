@@ -33,6 +33,7 @@ class KeyBlockReader {
 
  private:
   KeyBlockReader() = default;
+  friend class KeyBlockPlayer;
   absl::StatusOr<std::string> ReadUnit(const esw::UnitRef& ref, const std::string& what);
   absl::StatusOr<const std::string*> Chunk(size_t group, uint32_t chunk);
 
@@ -42,6 +43,30 @@ class KeyBlockReader {
   Study meta_;
   std::map<std::pair<size_t, uint32_t>, std::string> chunks_;  // parsed chunks, kept
   uint64_t bytes_read_ = 0;
+};
+
+// Plays the frames in order with the LVN memory scheme of §2.2.1.3: a KeyBlock is loaded at
+// its first use and released once the frame numbered by its LVN has been produced, so only
+// the KeyBlocks alive at a time step stay resident.
+class KeyBlockPlayer {
+ public:
+  explicit KeyBlockPlayer(KeyBlockReader& reader) : reader_(reader) {}
+  // The next frame (dims.t = 1); OutOfRange after the last.
+  absl::StatusOr<Study> Next();
+  int64_t frame() const { return next_; }           // frames produced so far
+  int64_t resident() const { return static_cast<int64_t>(live_.size()); }
+  int64_t peak_resident() const { return peak_; }
+  uint64_t peak_resident_bytes() const { return peak_ * KeyBlockRecordBytes(reader_.index()); }
+  int64_t loaded() const { return loaded_; }        // KeyBlocks loaded (each exactly once)
+  // LVNs of the resident KeyBlocks (for tests of the release order).
+  std::vector<uint32_t> ResidentLvns() const;
+
+ private:
+  KeyBlockReader& reader_;
+  int64_t next_ = 0;
+  size_t group_ = 0;
+  std::map<uint32_t, std::string> live_;  // KeyBlock index in the group -> its record
+  int64_t peak_ = 0, loaded_ = 0;
 };
 
 // `voxcast info` on a .kbk file.
