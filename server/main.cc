@@ -54,6 +54,7 @@ constexpr char kUsage[] =
     "         [--entropy none|zstd] [--stages 1..3] [--compact] [--max-error E] [--share-codebooks]\n"
     "         [--no-motion] [--window 0..7]           offline encode (thesis ch. 3 defaults)\n"
     "  encode --codec keyblock INPUT OUTPUT.kbk [--block XxYxZ] [--dthres D] [--branching F] [--gof N]\n"
+    "         [--max-keyblocks K]\n"
     "                                                 BIRCH KeyBlocks (thesis ch. 2)\n"
     "  bench ingest [--input PATH] --json             time and peak memory of loading\n"
     "  bench codec [--input PATH] --json [--suite all|faithful|sweeps|motion|peers] [--max-frames N]\n"
@@ -261,6 +262,9 @@ int EncodeKeyBlockCommand(const CliArgs& args) {
   if (args.Has("gof") && (!absl::SimpleAtoi(args.Get("gof"), &o.gof) || o.gof < 0)) {
     return Fail(absl::InvalidArgumentError("--gof must be an integer >= 0"));
   }
+  if (args.Has("max-keyblocks") && (!absl::SimpleAtoi(args.Get("max-keyblocks"), &o.max_keyblocks) || o.max_keyblocks < 0)) {
+    return Fail(absl::InvalidArgumentError("--max-keyblocks must be an integer >= 0"));
+  }
   auto options = LoadOptionsFrom(args);
   if (!options.ok()) return Fail(options.status());
   auto study = LoadInput({args.positional[1]}, *options);
@@ -279,6 +283,8 @@ int EncodeKeyBlockCommand(const CliArgs& args) {
                               {"blocks", st->blocks},
                               {"keyblocks", st->keyblocks},
                               {"space_savings", st->space_savings},
+                              {"final_dthres", st->final_dthres},
+                              {"threshold_growths", st->rebuilds},
                               {"encode_s", st->encode_s}}
                    .dump()
             << std::endl;
@@ -330,7 +336,7 @@ int Main(int argc, char** argv) {
   std::set<std::string> valued = {"listen", "store", "out", "series", "geometry", "input", "backends", "sizes",
                                   "modes", "frames", "theta", "codebook-size", "refine"};
   valued.insert("codec");
-  for (const char* k : {"block", "dthres", "branching", "gof"}) valued.insert(k);
+  for (const char* k : {"block", "dthres", "branching", "gof", "max-keyblocks"}) valued.insert(k);
   valued.insert(EswValuedOptions().begin(), EswValuedOptions().end());
   valued.insert(CodecBenchValuedOptions().begin(), CodecBenchValuedOptions().end());
   std::set<std::string> flags = {"json", "help"};

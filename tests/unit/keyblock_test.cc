@@ -106,6 +106,36 @@ TEST(CfTree, EveryBlockEndsWithinDThresOfItsKeyBlock) {
   }
 }
 
+TEST(CfTree, ThresholdGrowthKeepsTheClusterBudgetAndTheBound) {
+  // §2.2.1.2, eqs. 2.6-2.7: 3000 noisy blocks around 60 prototypes, a budget of 40 clusters:
+  // D_thres grows, clusters merge, every block stays within the final D_thres of its cluster.
+  const int m = 64;
+  std::mt19937 rng(21);
+  std::vector<std::vector<float>> protos;
+  for (int p = 0; p < 60; ++p) protos.push_back(RandomBlock(rng, m, 0, 255));
+  std::normal_distribution<float> noise(0, 1);
+  auto tree = CfTree::Create(m, {.branching = 4, .threshold = 0.3, .max_clusters = 40, .expected_blocks = 3000}).value();
+  std::vector<std::vector<float>> blocks;
+  for (int i = 0; i < 3000; ++i) {
+    std::vector<float> b = protos[rng() % protos.size()];
+    for (float& v : b) v += noise(rng);
+    tree.Insert(b.data());
+    ASSERT_LE(tree.clusters(), 40);
+    blocks.push_back(std::move(b));
+  }
+  EXPECT_GT(tree.rebuilds(), 0);
+  EXPECT_GT(tree.threshold(), 0.3);
+  int64_t total = 0;
+  for (int64_t c = 0; c < tree.clusters(); ++c) total += tree.cluster(c).size;
+  EXPECT_EQ(total, 3000);
+  for (size_t i = 0; i < blocks.size(); ++i) {
+    const Cluster& c = tree.cluster(tree.ClusterOfBlock(static_cast<int64_t>(i)));
+    const std::vector<float> cf(c.centroid.begin(), c.centroid.end());
+    ASSERT_LE(BlockDistance(blocks[i].data(), cf.data(), m), tree.threshold() + 1e-6) << i;
+    ASSERT_LE(c.radius, tree.threshold());
+  }
+}
+
 TEST(CfTree, IdenticalBlocksShareOneClusterEvenAtThresholdZero) {
   const int m = 8;
   auto tree = CfTree::Create(m, {.branching = 3, .threshold = 0}).value();

@@ -76,6 +76,7 @@ absl::StatusOr<CfTree> CfTree::Create(int dimension, const BirchOptions& o) {
   if (!(o.threshold >= 0) || std::isinf(o.threshold)) {
     return absl::InvalidArgumentError("D_thres must be a finite number >= 0");
   }
+  if (o.max_clusters < 0 || o.expected_blocks < 0) return absl::InvalidArgumentError("cluster budget must be >= 0");
   CfTree t;
   t.dimension_ = dimension;
   t.options_ = o;
@@ -99,10 +100,28 @@ int64_t CfTree::Insert(const float* block) {
     const Cluster& x = clusters_[it->second];
     if (Distance(x.centroid.data(), block, m) <= x.radius + 1e-12) {
       ++blocks_;
+      block_cluster_.push_back(it->second);
       return it->second;
     }
   }
-  // Descend with a beam: the `beam` nodes nearest the block at each level, so a block is not
+  const std::vector<double> q(block, block + m);
+  const int64_t id = InsertEntry(q.data(), 1, 0.0, /*block=*/true);
+  ++blocks_;
+  block_cluster_.push_back(id);
+  seen_.emplace(h, id);
+  if (options_.max_clusters > 0) {
+    if ((blocks_ & 63) == 0 || clusters() > options_.max_clusters) growth_.emplace_back(blocks_, clusters());
+    if (clusters() > options_.max_clusters) {
+      GrowThreshold();
+      return block_cluster_.back();
+    }
+  }
+  return id;
+}
+
+int64_t CfTree::InsertEntry(const double* q, int64_t n, double r, bool block) {
+  const int m = dimension_;
+  // Descend with a beam: the `beam` nodes nearest the entry at each level, so it is not
   // lost to one misleading inner centroid.
   std::vector<std::vector<Node*>> paths = {{root_.get()}};
   std::vector<double> c;
@@ -113,7 +132,7 @@ int64_t CfTree::Insert(const float* block) {
         child->Centroid(m, c);
         std::vector<Node*> p = path;
         p.push_back(child.get());
-        next.emplace_back(Distance(c.data(), block, m), std::move(p));
+        next.emplace_back(Distance(c.data(), q, m), std::move(p));
       }
     }
     const size_t keep = std::min(next.size(), static_cast<size_t>(std::max(1, options_.beam)));
@@ -127,38 +146,97 @@ int64_t CfTree::Insert(const float* block) {
   size_t nearest_path = 0;
   for (size_t p = 0; p < paths.size(); ++p) {
     for (int64_t id : paths[p].back()->clusters) {
-      const double d = Distance(clusters_[id].centroid.data(), block, m);
+      const double d = Distance(clusters_[id].centroid.data(), q, m);
       if (d < nearest_d) nearest_d = d, nearest = id, nearest_path = p;
     }
   }
   std::vector<Node*> path = std::move(paths[nearest_path]);
   Node* leaf = path.back();
+  // Radius of the merge: eq. 2.5 for one block; for a cluster entry (threshold growth) the
+  // triangle-inequality bound max(R1 + |C1 - C|, R2 + |C2 - C|), also never below eq. 2.3.
+  double merged = std::numeric_limits<double>::infinity();
+  if (nearest >= 0) {
+    const Cluster& x = clusters_[nearest];
+    if (block) {
+      merged = EstimatedRadius(x.radius, x.size, nearest_d);
+    } else {
+      const double w = static_cast<double>(n) / static_cast<double>(x.size + n);
+      merged = std::max(x.radius + w * nearest_d, r + (1 - w) * nearest_d);
+    }
+  }
   int64_t id;
-  if (nearest >= 0 && EstimatedRadius(clusters_[nearest].radius, clusters_[nearest].size, nearest_d) <=
-                          options_.threshold) {
-    // Eqs. 2.4-2.5: absorb the block.
-    Cluster& x = clusters_[nearest];
-    x.radius = EstimatedRadius(x.radius, x.size, nearest_d);
-    const double n = static_cast<double>(x.size);
-    for (int k = 0; k < m; ++k) x.centroid[k] = (n * x.centroid[k] + block[k]) / (n + 1);
-    ++x.size;
+  if (merged <= options_.threshold) {
+    Cluster& x = clusters_[nearest];  // eq. 2.4 (weighted for an entry)
+    const double a = static_cast<double>(x.size), b = static_cast<double>(n);
+    for (int k = 0; k < m; ++k) x.centroid[k] = (a * x.centroid[k] + b * q[k]) / (a + b);
+    x.radius = merged;
+    x.size += n;
     id = nearest;
   } else {
     Cluster x;
-    x.size = 1;
-    x.centroid.assign(block, block + m);
+    x.size = n;
+    x.radius = r;
+    x.centroid.assign(q, q + m);
     id = static_cast<int64_t>(clusters_.size());
     clusters_.push_back(std::move(x));
     leaf->clusters.push_back(id);
   }
   for (Node* node : path) {
-    ++node->n;
-    for (int k = 0; k < m; ++k) node->sum[k] += block[k];
+    node->n += n;
+    for (int k = 0; k < m; ++k) node->sum[k] += static_cast<double>(n) * q[k];
   }
-  ++blocks_;
-  seen_.emplace(h, id);
   SplitIfNeeded(path);
   return id;
+}
+
+// §2.2.1.2: the next threshold from the growth of the cluster count (eq. 2.6, a least-squares
+// line through the (blocks, clusters) samples, extrapolated to the expected number of
+// blocks) and at least the current one plus the distance of the closest pair of clusters
+// sharing a leaf (eq. 2.7's D_min); then every cluster is re-inserted as an entry.
+void CfTree::GrowThreshold() {
+  const int m = dimension_;
+  while (clusters() > options_.max_clusters) {
+    double sx = 0, sy = 0, sxx = 0, sxy = 0;
+    for (const auto& [b, c] : growth_) {
+      sx += b, sy += c, sxx += static_cast<double>(b) * b, sxy += static_cast<double>(b) * c;
+    }
+    const double k = static_cast<double>(growth_.size());
+    const double den = k * sxx - sx * sx;
+    const double slope = den > 0 ? (k * sxy - sx * sy) / den : 0;
+    const double icept = k > 0 ? (sy - slope * sx) / k : 0;
+    const double final_blocks = static_cast<double>(std::max<int64_t>(options_.expected_blocks, blocks_));
+    const double estimate = std::max(static_cast<double>(clusters()), icept + slope * final_blocks);
+    const double by_growth = options_.threshold * estimate / static_cast<double>(options_.max_clusters);
+    // D_min: the closest pair of clusters in any leaf.
+    double closest = std::numeric_limits<double>::infinity();
+    std::vector<const Node*> stack = {root_.get()};
+    while (!stack.empty()) {
+      const Node* node = stack.back();
+      stack.pop_back();
+      if (!node->leaf) {
+        for (const auto& ch : node->children) stack.push_back(ch.get());
+        continue;
+      }
+      for (size_t i = 0; i < node->clusters.size(); ++i)
+        for (size_t j = i + 1; j < node->clusters.size(); ++j)
+          closest = std::min(closest, Distance(clusters_[node->clusters[i]].centroid.data(),
+                                               clusters_[node->clusters[j]].centroid.data(), m));
+    }
+    const double d_min = options_.threshold + (std::isfinite(closest) ? closest : options_.threshold + 1e-3);
+    options_.threshold = std::max(by_growth, d_min);
+    // Re-insert the clusters into a fresh tree with the larger threshold.
+    std::vector<Cluster> old = std::move(clusters_);
+    clusters_.clear();
+    root_ = std::make_unique<Node>();
+    root_->sum.assign(m, 0.0);
+    std::vector<int64_t> to(old.size());
+    for (size_t i = 0; i < old.size(); ++i) {
+      to[i] = InsertEntry(old[i].centroid.data(), old[i].size, old[i].radius, /*block=*/false);
+    }
+    for (int64_t& id : block_cluster_) id = to[id];
+    for (auto& [h, id] : seen_) id = to[id];
+    ++rebuilds_;
+  }
 }
 
 // Splits every node on `path` (bottom up) that holds more than F entries: the farthest

@@ -43,6 +43,11 @@ struct BirchOptions {
   double threshold = 0.15;  // D_thres, in the units of eq. 2.1 on the caller's intensities
   // Nodes kept per level while descending (1: plain BIRCH, one path by nearest centroid).
   int beam = 4;
+  // Cluster budget (0: none). When a new cluster would exceed it, D_thres grows by
+  // eqs. 2.6-2.7 and the clusters so far are re-inserted into a tree with the new threshold
+  // (§2.2.1.2), merging where the merged radius bound stays within it.
+  int64_t max_clusters = 0;
+  int64_t expected_blocks = 0;  // blocks the scan will insert (for eq. 2.6's estimate)
 };
 
 class CfTree {
@@ -58,6 +63,11 @@ class CfTree {
   int64_t blocks() const { return blocks_; }
   int64_t clusters() const { return static_cast<int64_t>(clusters_.size()); }
   const Cluster& cluster(int64_t id) const { return clusters_[id]; }
+  // Threshold growth merges clusters and renumbers them: the current cluster of the i-th
+  // block inserted (what a caller stores instead of Insert's return value).
+  int64_t ClusterOfBlock(int64_t i) const { return block_cluster_[i]; }
+  double threshold() const { return options_.threshold; }
+  int rebuilds() const { return rebuilds_; }
   // Levels from the root to the leaves (1: the root is a leaf).
   int height() const;
 
@@ -69,6 +79,10 @@ class CfTree {
   struct Node;
   CfTree();
   void SplitIfNeeded(std::vector<Node*>& path);
+  // Inserts `n` blocks with centroid `q` and radius `r` (`block`: one block, n 1, r 0, and
+  // eq. 2.5 applies); returns the cluster id it joined or started.
+  int64_t InsertEntry(const double* q, int64_t n, double r, bool block);
+  void GrowThreshold();
 
   int dimension_ = 0;
   BirchOptions options_;
@@ -76,6 +90,9 @@ class CfTree {
   std::vector<Cluster> clusters_;
   int64_t blocks_ = 0;
   std::unordered_map<uint64_t, int64_t> seen_;  // block content hash -> its cluster
+  std::vector<int64_t> block_cluster_;           // every inserted block -> its current cluster
+  std::vector<std::pair<int64_t, int64_t>> growth_;  // (blocks, clusters) samples for eq. 2.6
+  int rebuilds_ = 0;
 };
 
 }  // namespace voxcast::keyblock

@@ -63,7 +63,11 @@ absl::StatusOr<KeyBlockStats> EncodeKeyBlock(const Study& s, const KeyBlockOptio
   std::vector<std::string> tables(d.t);
   for (int64_t g0 = 0; g0 < d.t; g0 += gof) {
     const int64_t g1 = std::min(d.t, g0 + gof);
-    VOXCAST_ASSIGN_OR_RETURN(CfTree tree, CfTree::Create(m, {.branching = o.branching, .threshold = o.dthres, .beam = o.beam}));
+    VOXCAST_ASSIGN_OR_RETURN(CfTree tree, CfTree::Create(m, {.branching = o.branching,
+                                                             .threshold = o.dthres,
+                                                             .beam = o.beam,
+                                                             .max_clusters = o.max_keyblocks,
+                                                             .expected_blocks = (g1 - g0) * per_frame}));
     std::vector<int64_t> assign(static_cast<size_t>((g1 - g0) * per_frame));
     size_t i = 0;
     for (int64_t t = g0; t < g1; ++t)
@@ -81,8 +85,11 @@ absl::StatusOr<KeyBlockStats> EncodeKeyBlock(const Study& s, const KeyBlockOptio
                 }
               }
             }
-            assign[i] = tree.Insert(block.data());
+            tree.Insert(block.data());
           }
+    for (size_t k = 0; k < assign.size(); ++k) assign[k] = tree.ClusterOfBlock(static_cast<int64_t>(k));
+    st.final_dthres = std::max(st.final_dthres, tree.threshold());
+    st.rebuilds += tree.rebuilds();
     // KeyBlocks in order of first use, each with its last-volume number.
     std::unordered_map<int64_t, uint32_t> order;
     std::vector<int64_t> clusters;

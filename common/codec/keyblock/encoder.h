@@ -24,6 +24,8 @@ struct KeyBlockOptions {
   int branching = 8;                        // F
   int beam = 4;                             // nodes kept per level when descending the CF tree
   int gof = 0;                              // frames per group (0: all frames in one group)
+  // KeyBlocks per group at most (0: no budget); D_thres grows by eqs. 2.6-2.7 to keep it.
+  int64_t max_keyblocks = 0;
 };
 
 struct KeyBlockStats {
@@ -31,6 +33,8 @@ struct KeyBlockStats {
   int64_t blocks = 0;     // blocks of every frame
   int64_t keyblocks = 0;  // over all groups
   double space_savings = 0;  // eq. 2.8: 1 - bytes / raw bytes
+  double final_dthres = 0;   // after threshold growth (the largest over the groups)
+  int rebuilds = 0;          // threshold growths
   double encode_s = 0;
 };
 
