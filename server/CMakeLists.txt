@@ -20,7 +20,7 @@ add_library(voxcast_codec_peers STATIC bench/codec_peers.cc)
 target_link_libraries(voxcast_codec_peers PUBLIC voxcast_volume nlohmann_json::nlohmann_json
   PRIVATE PkgConfig::OPENJP2 charls zfp::zfp PkgConfig::ZSTD)
 
-add_executable(voxcast-server main.cc bench/render_bench.cc bench/codec_bench.cc codec/esw_cli.cc)
+add_executable(voxcast-server main.cc bench/render_bench.cc bench/codec_bench.cc bench/keyblock_bench.cc codec/esw_cli.cc)
 target_link_libraries(voxcast-server PRIVATE voxcast_service voxcast_volume voxcast_render voxcast_metrics voxcast_esw_encoder voxcast_keyblock_encoder voxcast_codec_peers
   nlohmann_json::nlohmann_json gRPC::grpc++)
 

@@ -30,6 +30,7 @@
 #include "absl/strings/str_split.h"
 #include "common/metrics/metrics.h"
 #include "server/bench/codec_bench.h"
+#include "server/bench/keyblock_bench.h"
 #include "server/bench/render_bench.h"
 #include "server/codec/esw_cli.h"
 #include "server/render/bricks.h"
@@ -59,6 +60,8 @@ constexpr char kUsage[] =
     "  bench ingest [--input PATH] --json             time and peak memory of loading\n"
     "  bench codec [--input PATH] --json [--suite all|faithful|sweeps|motion|peers] [--max-frames N]\n"
     "         [ESW flags]                              ESW and its peers: ratio, error, times\n"
+    "  bench keyblock [--input PATH] --json [--dthres 0.1,0.15,0.2] [--block XxYxZ]\n"
+    "                                                 KeyBlock savings, times, error (Tables 2.2-2.4)\n"
     "  bench render [--input PATH] --json [--backends cpu,egl,osmesa] [--sizes 256,512,1024]\n"
     "         [--modes dvr,mip] [--frames 5] [render flags]  frame times and error against the CPU\n"
     "  version\n";
@@ -360,6 +363,7 @@ int Main(int argc, char** argv) {
   if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "render") return RunRenderBench(*args);
   if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "hvq") return BenchHvq(*args);
   if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "codec") return RunCodecBench(*args);
+  if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "keyblock") return RunKeyBlockBench(*args);
   if (cmd == "encode") return Encode(*args);
   if (cmd == "version") {
     std::cout << kVoxcastVersion << "\n";
