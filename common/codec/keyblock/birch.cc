@@ -59,10 +59,13 @@ struct CfTree::Node {
   std::vector<int64_t> clusters;
   std::vector<std::unique_ptr<Node>> children;
 
+  std::vector<double> centroid;  // sum / n, kept up to date (the tree routes by it)
+
   void Centroid(int m, std::vector<double>& out) const {
     out.resize(m);
     for (int k = 0; k < m; ++k) out[k] = n ? sum[k] / static_cast<double>(n) : 0.0;
   }
+  void UpdateCentroid(int m) { Centroid(m, centroid); }
 };
 
 CfTree::CfTree() = default;
@@ -124,15 +127,13 @@ int64_t CfTree::InsertEntry(const double* q, int64_t n, double r, bool block) {
   // Descend with a beam: the `beam` nodes nearest the entry at each level, so it is not
   // lost to one misleading inner centroid.
   std::vector<std::vector<Node*>> paths = {{root_.get()}};
-  std::vector<double> c;
   while (!paths.front().back()->leaf) {
     std::vector<std::pair<double, std::vector<Node*>>> next;
     for (const auto& path : paths) {
       for (auto& child : path.back()->children) {
-        child->Centroid(m, c);
         std::vector<Node*> p = path;
         p.push_back(child.get());
-        next.emplace_back(Distance(c.data(), q, m), std::move(p));
+        next.emplace_back(Distance(child->centroid.data(), q, m), std::move(p));
       }
     }
     const size_t keep = std::min(next.size(), static_cast<size_t>(std::max(1, options_.beam)));
@@ -184,6 +185,7 @@ int64_t CfTree::InsertEntry(const double* q, int64_t n, double r, bool block) {
   for (Node* node : path) {
     node->n += n;
     for (int k = 0; k < m; ++k) node->sum[k] += static_cast<double>(n) * q[k];
+    node->UpdateCentroid(m);
   }
   SplitIfNeeded(path);
   return id;
@@ -256,7 +258,7 @@ void CfTree::SplitIfNeeded(std::vector<Node*>& path) {
         cent[i] = clusters_[node->clusters[i]].centroid;
         weight[i] = clusters_[node->clusters[i]].size;
       } else {
-        node->children[i]->Centroid(m, cent[i]);
+        cent[i] = node->children[i]->centroid;
         weight[i] = node->children[i]->n;
       }
     }
@@ -272,7 +274,7 @@ void CfTree::SplitIfNeeded(std::vector<Node*>& path) {
       x->leaf = node->leaf;
       x->sum.assign(m, 0.0);
     }
-    for (size_t i = 0; i < entries; ++i) {
+    for (size_t i = 0; i < entries; ++i) {  // (centroids of a and b follow below)
       const bool to_b = i == s1 || (i != s0 && Distance(cent[i].data(), cent[s1].data(), m) <
                                                    Distance(cent[i].data(), cent[s0].data(), m));
       Node* dst = to_b ? b.get() : a.get();
@@ -284,6 +286,8 @@ void CfTree::SplitIfNeeded(std::vector<Node*>& path) {
         dst->children.push_back(std::move(node->children[i]));
       }
     }
+    a->UpdateCentroid(m);
+    b->UpdateCentroid(m);
     if (level == 0) {  // a new root above the two halves: the tree grows by one level
       node->leaf = false;
       node->clusters.clear();
