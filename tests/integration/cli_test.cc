@@ -187,6 +187,39 @@ TEST(VoxcastServerEncode, EswRoundTripThroughEncodeInfoAndDecode) {
                      "diamond");
 }
 
+TEST(VoxcastServerEncode, KeyBlockRoundTripThroughEncodeInfoDecodeAndCompare) {
+  VOXCAST_REQUIRE_SHARED_DATA(data);
+  const std::string dir = MakeTempDir("kbk");
+  const std::string input = data + "/mr_asl4d_philips_3dpcasl/dicom";
+  RunResult r = RunCommand(Quote(BinaryPath("voxcast-server")) + " encode --codec keyblock " + Quote(input) + " " +
+                           Quote(dir + "/asl.kbk") + " --block 8x8x7 --dthres 0.15 --gof 8");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  auto enc = nlohmann::json::parse(r.out);
+  EXPECT_GT(enc["space_savings"].get<double>(), 0.8);
+  EXPECT_LT(enc["keyblocks"].get<int64_t>(), enc["blocks"].get<int64_t>());
+  RunResult info = RunCommand(Quote(BinaryPath("voxcast")) + " info " + Quote(dir + "/asl.kbk"));
+  ASSERT_EQ(info.exit_code, 0) << info.err;
+  auto j = nlohmann::json::parse(info.out);
+  EXPECT_EQ(j["format"], "keyblock");
+  EXPECT_EQ(j["dims"], nlohmann::json({80, 80, 14, 16}));
+  EXPECT_EQ(j["groups_of_frames"], 2);
+  RunResult dec = RunCommand(Quote(BinaryPath("voxcast")) + " decode " + Quote(dir + "/asl.kbk") + " " +
+                             Quote(dir + "/f9.nrrd") + " --frame 9 --region 10,20,0,50,60,14");
+  ASSERT_EQ(dec.exit_code, 0) << dec.err;
+  EXPECT_EQ(nlohmann::json::parse(dec.out)["dims"], nlohmann::json({40, 40, 14, 1}));
+  RunResult cmp = RunCommand(Quote(BinaryPath("voxcast")) + " compare " + Quote(input) + " " + Quote(dir + "/asl.kbk"));
+  ASSERT_EQ(cmp.exit_code, 0) << cmp.err;
+  EXPECT_GT(nlohmann::json::parse(cmp.out)["psnr_range_db"].get<double>(), 40);
+  ExpectOneLineError(RunCommand(Quote(BinaryPath("voxcast-server")) + " encode --codec keyblock " + Quote(input) + " " +
+                                Quote(dir + "/x.kbk") + " --block 8x8"),
+                     "--block");
+  const std::string bytes = testing::ReadBytes(dir + "/asl.kbk");
+  testing::WriteBytes(dir + "/cut.kbk", bytes.substr(0, bytes.size() - 7));
+  ExpectOneLineError(RunCommand(Quote(BinaryPath("voxcast")) + " decode " + Quote(dir + "/cut.kbk") + " " +
+                                Quote(dir + "/y.nrrd")),
+                     "cut.kbk");
+}
+
 TEST(VoxcastServerRender, WritesAnImageAndReportsBricks) {
   VOXCAST_REQUIRE_SHARED_DATA(data);
   const std::string out = MakeTempDir("cli") + "/stent.png";
