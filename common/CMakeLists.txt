@@ -34,7 +34,7 @@ target_link_libraries(voxcast_tf PUBLIC voxcast_volume PRIVATE nlohmann_json::nl
 add_library(voxcast_esw_decoder codec/esw/cube.cc codec/esw/crc32c.cc codec/esw/format.cc
   codec/esw/brick_codec.cc codec/esw/decoder.cc)
 target_link_libraries(voxcast_esw_decoder PUBLIC voxcast_volume PRIVATE PkgConfig::ZSTD nlohmann_json::nlohmann_json)
-add_library(voxcast_esw_encoder codec/esw/codebook.cc codec/esw/hvq.cc codec/esw/motion.cc codec/esw/encoder.cc)
+add_library(voxcast_esw_encoder codec/esw/codebook.cc codec/esw/motion.cc codec/esw/encoder.cc)
 target_link_libraries(voxcast_esw_encoder PUBLIC voxcast_esw_decoder PRIVATE PkgConfig::ZSTD)
 
 # KeyBlock codec (thesis ch. 2): the decoder (what the client links) and the encoder with

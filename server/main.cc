@@ -24,11 +24,9 @@
 #include "common/volume/volume_io.h"
 #include "common/codec/esw/decoder.h"
 #include "common/codec/esw/encoder.h"
-#include "common/codec/esw/hvq.h"
 #include "common/codec/keyblock/decoder.h"
 #include "common/codec/keyblock/encoder.h"
 #include "absl/strings/str_split.h"
-#include "common/metrics/metrics.h"
 #include "server/bench/codec_bench.h"
 #include "server/bench/keyblock_bench.h"
 #include "server/bench/render_bench.h"
@@ -201,52 +199,6 @@ int BenchIngest(const CliArgs& args) {
   return 0;
 }
 
-// ESW work in progress: one frame through the faithful 3-D HVQ, in memory. `cr_estimate`
-// counts what the file format will store (1 type bit and a 16-bit mean per cube, two
-// 12-bit indices per Type 2 cube, codebooks at 16 bits per component); the format itself
-// and its exact byte count come with docs/formats/esw.md.
-int BenchHvq(const CliArgs& args) {
-  const std::string input = args.Get("input", "../shared/data/ct_chest_lidc0314/dicom");
-  auto study = LoadStudy(input);
-  if (!study.ok()) return Fail(study.status());
-  esw::HvqOptions o;
-  double v;
-  if (args.options.count("theta") && absl::SimpleAtod(args.Get("theta"), &v)) o.theta = v;
-  int n;
-  if (args.options.count("codebook-size") && absl::SimpleAtoi(args.Get("codebook-size"), &n)) o.level1_size = o.level2_size = n;
-  if (args.options.count("refine") && absl::SimpleAtoi(args.Get("refine"), &n)) o.lbg_iterations = n;
-  auto out = Study::Create(study->dims(), study->type());  // allocated and touched before timing
-  if (!out.ok()) return Fail(out.status());
-  out->bits_stored = study->bits_stored;
-  const auto t0 = std::chrono::steady_clock::now();
-  auto frame = esw::EncodeHvqFrame(*study, 0, o);
-  const auto t1 = std::chrono::steady_clock::now();
-  if (!frame.ok()) return Fail(frame.status());
-  if (auto s = esw::DecodeHvqFrame(*frame, *out, 0); !s.ok()) return Fail(s);
-  const auto t2 = std::chrono::steady_clock::now();
-  auto err = CompareFrames(*study, *out, 0);
-  if (!err.ok()) return Fail(err.status());
-  const double cubes = static_cast<double>(frame->type1_cubes + frame->type2_cubes);
-  const double bits = cubes * 17 + frame->type2_cubes * 24.0 +
-                      16.0 * (frame->level1.codewords.size() + frame->level2.codewords.size());
-  const double bytes_in = static_cast<double>(study->FrameBytes());
-  std::cout << nlohmann::json{{"kind", "codec"},
-                              {"dataset", input},
-                              {"codec", "esw-hvq-frame"},
-                              {"params", {{"theta", o.theta}, {"codebook_size", o.level1_size}, {"refine", o.lbg_iterations}}},
-                              {"bytes_in", bytes_in},
-                              {"cr_estimate", bytes_in / (bits / 8)},
-                              {"type1_fraction", frame->type1_cubes / cubes},
-                              {"psnr_range_db", err->psnr_range_db},
-                              {"psnr_bits_db", err->psnr_bits_db},
-                              {"max_abs_err", err->max_abs_err},
-                              {"encode_s", std::chrono::duration<double>(t1 - t0).count()},
-                              {"decode_s", std::chrono::duration<double>(t2 - t1).count()}}
-                   .dump()
-            << std::endl;
-  return 0;
-}
-
 // `encode --codec keyblock --block XxYxZ --dthres D [--branching F] [--gof N]`.
 int EncodeKeyBlockCommand(const CliArgs& args) {
   keyblock::KeyBlockOptions o;
@@ -337,7 +289,7 @@ int Encode(const CliArgs& args) {
 int Main(int argc, char** argv) {
   std::vector<std::string> raw(argv + 1, argv + argc);
   std::set<std::string> valued = {"listen", "store", "out", "series", "geometry", "input", "backends", "sizes",
-                                  "modes", "frames", "theta", "codebook-size", "refine"};
+                                  "modes", "frames"};
   valued.insert("codec");
   for (const char* k : {"block", "dthres", "branching", "gof", "max-keyblocks"}) valued.insert(k);
   valued.insert(EswValuedOptions().begin(), EswValuedOptions().end());
@@ -361,7 +313,6 @@ int Main(int argc, char** argv) {
   if (cmd == "render") return Render(*args);
   if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "ingest") return BenchIngest(*args);
   if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "render") return RunRenderBench(*args);
-  if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "hvq") return BenchHvq(*args);
   if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "codec") return RunCodecBench(*args);
   if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "keyblock") return RunKeyBlockBench(*args);
   if (cmd == "encode") return Encode(*args);

@@ -107,6 +107,8 @@ TEST(EswFormat, RoundTripOfANonBlockMultipleVolumeWithRandomAccess) {
   EXPECT_EQ(region->bits_stored, 12);
   EXPECT_DOUBLE_EQ(region->origin[0], s.origin[0] + 7 * s.spacing[0]);
   EXPECT_FALSE(r->DecodeRegion(0, Box{{0, 0, 0}, {46, 1, 1}}).ok());
+  // A box far outside the frame is refused before anything is allocated for it.
+  EXPECT_EQ(r->DecodeRegion(0, Box{{0, 0, 0}, {1 << 30, 1 << 30, 1 << 30}}).status().code(), absl::StatusCode::kOutOfRange);
   EXPECT_FALSE(r->DecodeFrame(1).ok());
 }
 
@@ -137,6 +139,33 @@ TEST(EswFormat, VolumeTheCodebooksRepresentExactlyDecodesExactly) {
   auto f = r->DecodeFrame(0);
   ASSERT_TRUE(f.ok()) << f.status();
   EXPECT_EQ(FrameError(s, *f, 0).max_abs_err, 0);
+}
+
+TEST(EswFormat, LargerCodebooksLowerTheError) {
+  // A noisy sphere, every cube Type 2: 4-, 32- and 256-entry codebooks, each a better fit.
+  Study s = Study::Create({32, 32, 16, 1}, VoxelType::kI16).value();
+  s.bits_stored = 16;
+  std::mt19937 rng(8);
+  std::normal_distribution<float> noise(0, 20);
+  for (int64_t z = 0; z < 16; ++z)
+    for (int64_t y = 0; y < 32; ++y)
+      for (int64_t x = 0; x < 32; ++x) {
+        const double r = std::hypot(x - 16.0, y - 16.0, (z - 8.0) * 2);
+        s.Frame<int16_t>(0)[s.Index(x, y, z)] = static_cast<int16_t>((r < 10 ? 1000 : 0) + noise(rng));
+      }
+  double previous = 0;
+  for (int bits : {2, 5, 8}) {
+    EswOptions o;
+    o.theta1 = 0;
+    o.codebook_bits = bits;
+    o.cubes_per_codeword = 1;
+    auto r = Encode(s, o);
+    ASSERT_TRUE(r);
+    EXPECT_EQ(r->index().frames[0].level1_size[0], 1u << bits);
+    const double psnr = FrameError(s, r->DecodeFrame(0).value(), 0).psnr_range_db;
+    EXPECT_GT(psnr, previous) << bits;
+    previous = psnr;
+  }
 }
 
 TEST(EswFormat, ConstantAndAllTypeOneVolumes) {

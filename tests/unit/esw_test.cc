@@ -1,7 +1,6 @@
 // ESW codec (thesis ch. 3): cube arithmetic and codebook training against known answers.
 #include "common/codec/esw/cube.h"
 #include "common/codec/esw/codebook.h"
-#include "common/codec/esw/hvq.h"
 #include "common/codec/esw/motion.h"
 #include "common/metrics/metrics.h"
 
@@ -73,7 +72,7 @@ TEST(BlockDistortion, VorAndMseRankCandidatesAsEquation31Predicts) {
   EXPECT_LT(Vor(p, offset), Vor(p, noisy));
 }
 
-TEST(CubeGrid, ExtractAndStoreRoundTripOnSizesNotMultiplesOfFour) {
+TEST(CubeGrid, ExtractCoversSizesNotMultiplesOfFourWithEdgePadding) {
   const Dims d{5, 7, 3, 2};
   auto s = Study::Create(d, VoxelType::kI16);
   ASSERT_TRUE(s.ok());
@@ -85,19 +84,17 @@ TEST(CubeGrid, ExtractAndStoreRoundTripOnSizesNotMultiplesOfFour) {
   EXPECT_EQ(grid.nx, 2);
   EXPECT_EQ(grid.ny, 2);
   EXPECT_EQ(grid.nz, 1);
-  auto out = Study::Create(d, VoxelType::kI16);
-  ASSERT_TRUE(out.ok());
+  // Every cube voxel is the source voxel, or beyond the edge the nearest edge voxel.
   for (int64_t t = 0; t < 2; ++t)
-    for (int64_t cz = 0; cz < grid.nz; ++cz)
-      for (int64_t cy = 0; cy < grid.ny; ++cy)
-        for (int64_t cx = 0; cx < grid.nx; ++cx) StoreCube(ExtractCube(*s, t, cx, cy, cz), cx, cy, cz, t, *out);
-  for (int64_t t = 0; t < 2; ++t) {
-    auto a = s->Frame<int16_t>(t), b = out->Frame<int16_t>(t);
-    EXPECT_TRUE(std::equal(a.begin(), a.end(), b.begin())) << t;
-  }
-  // Padding repeats the edge: the last cube along x holds voxel x = 4 in columns 0..3.
-  const Cube edge = ExtractCube(*s, 0, 1, 0, 0);
-  for (int i = 0; i < kCubeEdge; ++i) EXPECT_EQ(edge[i], s->StoredValue(4, 0, 0, 0));
+    for (int64_t cy = 0; cy < grid.ny; ++cy)
+      for (int64_t cx = 0; cx < grid.nx; ++cx) {
+        const Cube c = ExtractCube(*s, t, cx, cy, 0);
+        for (int v = 0; v < kCubeVoxels; ++v) {
+          const int64_t x = std::min<int64_t>(cx * 4 + v % 4, d.x - 1), y = std::min<int64_t>(cy * 4 + (v / 4) % 4, d.y - 1),
+                        z = std::min<int64_t>(v / 16, d.z - 1);
+          ASSERT_EQ(c[v], s->StoredValue(x, y, z, t)) << t << " " << cx << " " << cy << " " << v;
+        }
+      }
 }
 
 TEST(CubeGrid, ConstantEdgePaddingAddsNoVariance) {
@@ -105,19 +102,6 @@ TEST(CubeGrid, ConstantEdgePaddingAddsNoVariance) {
   ASSERT_TRUE(s.ok());
   for (auto& v : s->Frame<uint16_t>(0)) v = 4095;
   EXPECT_EQ(Variance(ExtractCube(*s, 0, 1, 1, 1)), 0.0);
-}
-
-TEST(CubeGrid, StoreClampsToTheVoxelTypeRange) {
-  auto s = Study::Create({4, 4, 4, 1}, VoxelType::kI16);
-  ASSERT_TRUE(s.ok());
-  Cube c;
-  c.fill(40000.0f);
-  c[1] = -40000.0f;
-  c[2] = 12.4f;
-  StoreCube(c, 0, 0, 0, 0, *s);
-  EXPECT_EQ(s->StoredValue(0, 0, 0, 0), 32767);
-  EXPECT_EQ(s->StoredValue(1, 0, 0, 0), -32768);
-  EXPECT_EQ(s->StoredValue(2, 0, 0, 0), 12);
 }
 
 }  // namespace
@@ -196,88 +180,6 @@ TEST(Codebook, BadInputIsRefused) {
   EXPECT_TRUE(absl::IsInvalidArgument(TrainCodebook({}, 8, {}).status()));
   EXPECT_TRUE(absl::IsInvalidArgument(TrainCodebook(std::vector<float>(10), 8, {}).status()));
   EXPECT_TRUE(absl::IsInvalidArgument(TrainCodebook(std::vector<float>(16), 8, {.size = 0}).status()));
-}
-
-}  // namespace
-}  // namespace voxcast::esw
-
-// --- One frame through HVQ -------------------------------------------------------------
-
-namespace voxcast::esw {
-namespace {
-
-TEST(Hvq, ConstantVolumeIsAllType1AndExact) {
-  auto s = Study::Create({9, 6, 5, 1}, VoxelType::kI16);
-  for (auto& v : s->Frame<int16_t>(0)) v = -1000;
-  auto f = EncodeHvqFrame(*s, 0, {});
-  ASSERT_TRUE(f.ok()) << f.status();
-  EXPECT_EQ(f->type2_cubes, 0);
-  EXPECT_EQ(f->type1_cubes, CubeGrid(s->dims()).count());
-  auto out = Study::Create(s->dims(), VoxelType::kI16);
-  ASSERT_TRUE(DecodeHvqFrame(*f, *out, 0).ok());
-  EXPECT_EQ(FrameAsDouble(*out, 0), FrameAsDouble(*s, 0));
-}
-
-TEST(Hvq, VolumeTheCodebooksHoldExactlyDecodesExactly) {
-  // Three cube patterns (plus offsets of the mean, which the mean carries): the codebooks
-  // need three codewords each and reproduce every Type 2 cube.
-  auto s = Study::Create({16, 12, 8, 1}, VoxelType::kU16);
-  auto fr = s->Frame<uint16_t>(0);
-  for (int64_t z = 0; z < 8; ++z)
-    for (int64_t y = 0; y < 12; ++y)
-      for (int64_t x = 0; x < 16; ++x) {
-        const int64_t cube = (x / 4) + 4 * (y / 4) + 12 * (z / 4);
-        const int pattern = cube % 3;
-        const int local = static_cast<int>((x % 4) + 4 * (y % 4) + 16 * (z % 4));
-        const int v = pattern == 0 ? (local % 2) * 400 : pattern == 1 ? local * 10 : (local / 16) * 200;
-        fr[s->Index(x, y, z)] = static_cast<uint16_t>(1000 + 64 * cube + v);
-      }
-  auto f = EncodeHvqFrame(*s, 0, {.theta = 1, .level1_size = 8, .level2_size = 8, .lbg_iterations = 2});
-  ASSERT_TRUE(f.ok()) << f.status();
-  EXPECT_EQ(f->type2_cubes, CubeGrid(s->dims()).count());
-  auto out = Study::Create(s->dims(), VoxelType::kU16);
-  ASSERT_TRUE(DecodeHvqFrame(*f, *out, 0).ok());
-  EXPECT_EQ(FrameAsDouble(*out, 0), FrameAsDouble(*s, 0));
-}
-
-TEST(Hvq, LargerCodebooksLowerTheError) {
-  auto s = Study::Create({32, 32, 16, 1}, VoxelType::kI16);
-  std::mt19937 rng(8);
-  std::normal_distribution<float> noise(0, 20);
-  auto fr = s->Frame<int16_t>(0);
-  for (int64_t z = 0; z < 16; ++z)
-    for (int64_t y = 0; y < 32; ++y)
-      for (int64_t x = 0; x < 32; ++x) {
-        const double r = std::hypot(x - 16.0, y - 16.0, (z - 8.0) * 2);
-        fr[s->Index(x, y, z)] = static_cast<int16_t>((r < 10 ? 1000 : 0) + noise(rng));
-      }
-  double previous = 0;
-  for (int size : {4, 32, 256}) {
-    auto f = EncodeHvqFrame(*s, 0, {.theta = 0, .level1_size = size, .level2_size = size});
-    ASSERT_TRUE(f.ok());
-    auto out = Study::Create(s->dims(), VoxelType::kI16);
-    ASSERT_TRUE(DecodeHvqFrame(*f, *out, 0).ok());
-    auto e = CompareStudies(*s, *out);
-    ASSERT_TRUE(e.ok());
-    EXPECT_GT(e->total.psnr_range_db, previous) << size;
-    previous = e->total.psnr_range_db;
-  }
-}
-
-TEST(Hvq, CorruptIndicesAreDataLoss) {
-  auto s = Study::Create({8, 8, 8, 1}, VoxelType::kI16);
-  std::mt19937 rng(1);
-  for (auto& v : s->Frame<int16_t>(0)) v = static_cast<int16_t>(rng() % 3000);
-  auto f = EncodeHvqFrame(*s, 0, {.theta = 0, .level1_size = 4, .level2_size = 4});
-  ASSERT_TRUE(f.ok());
-  auto out = Study::Create(s->dims(), VoxelType::kI16);
-  HvqFrame bad = *f;
-  bad.index1[0] = 99;
-  EXPECT_TRUE(absl::IsDataLoss(DecodeHvqFrame(bad, *out, 0)));
-  bad = *f;
-  bad.index1.pop_back();
-  bad.index2.pop_back();
-  EXPECT_TRUE(absl::IsDataLoss(DecodeHvqFrame(bad, *out, 0)));
 }
 
 }  // namespace

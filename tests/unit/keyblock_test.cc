@@ -220,6 +220,8 @@ TEST(KeyBlockCodec, EveryDecodedBlockLiesWithinDThresOfItsOriginal) {
   }
   EXPECT_GT(st->space_savings, 0.5);
   // A region equals the same box of the frame.
+  EXPECT_EQ(r->DecodeRegion(0, esw::Box{{0, 0, 0}, {1 << 30, 1 << 30, 1 << 30}}).status().code(),
+            absl::StatusCode::kOutOfRange);
   const esw::Box box{{3, 4, 5}, {30, 20, 17}};
   const Study reg = r->DecodeRegion(2, box).value();
   const Study full = r->DecodeFrame(2).value();

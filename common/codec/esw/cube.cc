@@ -97,44 +97,4 @@ Cube ExtractCube(const Study& study, int64_t t, int64_t cx, int64_t cy, int64_t 
   return ExtractBlock(study, t, cx * kCubeEdge, cy * kCubeEdge, cz * kCubeEdge);
 }
 
-namespace {
-template <typename T>
-T Quantize(float v) {
-  if constexpr (std::is_floating_point_v<T>) {
-    return static_cast<T>(v);
-  } else {
-    const double r = std::nearbyint(static_cast<double>(v));
-    return static_cast<T>(std::clamp<double>(r, std::numeric_limits<T>::lowest(), std::numeric_limits<T>::max()));
-  }
-}
-
-template <typename T>
-void Store(const Cube& cube, int64_t cx, int64_t cy, int64_t cz, int64_t t, Study& study) {
-  const Dims& d = study.dims();
-  auto frame = study.Frame<T>(t);
-  for (int k = 0; k < kCubeEdge; ++k) {
-    const int64_t z = cz * kCubeEdge + k;
-    if (z >= d.z) break;
-    for (int j = 0; j < kCubeEdge; ++j) {
-      const int64_t y = cy * kCubeEdge + j;
-      if (y >= d.y) break;
-      for (int i = 0; i < kCubeEdge; ++i) {
-        const int64_t x = cx * kCubeEdge + i;
-        if (x >= d.x) break;
-        frame[study.Index(x, y, z)] = Quantize<T>(cube[(k * kCubeEdge + j) * kCubeEdge + i]);
-      }
-    }
-  }
-}
-}  // namespace
-
-void StoreCube(const Cube& cube, int64_t cx, int64_t cy, int64_t cz, int64_t t, Study& study) {
-  switch (study.type()) {
-    case VoxelType::kU8: Store<uint8_t>(cube, cx, cy, cz, t, study); break;
-    case VoxelType::kI16: Store<int16_t>(cube, cx, cy, cz, t, study); break;
-    case VoxelType::kU16: Store<uint16_t>(cube, cx, cy, cz, t, study); break;
-    case VoxelType::kF32: Store<float>(cube, cx, cy, cz, t, study); break;
-  }
-}
-
 }  // namespace voxcast::esw

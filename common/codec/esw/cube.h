@@ -3,8 +3,7 @@
 // multiple of 4, cropped again on reconstruction), the two-level mean pyramid of §3.3
 // (Fig. 3.2), and the block distortion measures of §3.4.1.
 //
-// This is the first piece of the ESW issue; codebooks, motion estimation and the file
-// format build on it.
+// Part of the decoder library: the encoder (encoder.h) and the decoder (decoder.h) share it.
 #ifndef VOXCAST_COMMON_CODEC_ESW_CUBE_H_
 #define VOXCAST_COMMON_CODEC_ESW_CUBE_H_
 
@@ -70,9 +69,6 @@ struct CubeGrid {
 Cube ExtractCube(const Study& study, int64_t t, int64_t cx, int64_t cy, int64_t cz);
 // The 4x4x4 block of frame `t` whose first voxel is (x, y, z), edges replicated likewise.
 Cube ExtractBlock(const Study& study, int64_t t, int64_t x, int64_t y, int64_t z);
-// Writes the voxels of `cube` that lie inside the volume (rounded and clamped to the voxel
-// type's range for integer types).
-void StoreCube(const Cube& cube, int64_t cx, int64_t cy, int64_t cz, int64_t t, Study& study);
 
 }  // namespace voxcast::esw
 

@@ -3,7 +3,6 @@
 #include <zstd.h>
 
 #include <algorithm>
-#include <fstream>
 
 #include <nlohmann/json.hpp>
 
@@ -13,29 +12,6 @@
 
 namespace voxcast::esw {
 namespace {
-
-// The study's metadata on an output whose first voxel is `lo` of the original grid.
-void CopyMetadata(const Study& meta, const std::array<int64_t, 3>& lo, int64_t t0, int64_t frames, Study& out) {
-  out.bits_stored = meta.bits_stored;
-  out.rescale_slope = meta.rescale_slope;
-  out.rescale_intercept = meta.rescale_intercept;
-  out.spacing = meta.spacing;
-  out.direction = meta.direction;
-  out.origin = meta.origin;
-  for (int r = 0; r < 3; ++r)
-    for (int a = 0; a < 3; ++a) out.origin[r] += meta.direction[3 * a + r] * meta.spacing[a] * static_cast<double>(lo[a]);
-  out.acquisition = meta.acquisition;
-  out.modality = meta.modality;
-  out.patient_id = meta.patient_id;
-  out.study_uid = meta.study_uid;
-  out.series_uid = meta.series_uid;
-  out.series_description = meta.series_description;
-  out.source_format = meta.source_format;
-  out.frame_times_s.clear();
-  for (int64_t t = t0; t < t0 + frames && t < static_cast<int64_t>(meta.frame_times_s.size()); ++t) {
-    out.frame_times_s.push_back(meta.frame_times_s[t]);
-  }
-}
 
 // The part `box` of a (larger) decoded region.
 Region CropRegion(const Region& r, const Box& box) {
@@ -285,9 +261,12 @@ absl::StatusOr<std::shared_ptr<const Region>> EswReader::Values(int64_t t, const
 }
 
 absl::StatusOr<Study> EswReader::DecodeRegion(int64_t t, const Box& box) {
-  if (box.empty()) return absl::OutOfRangeError(absl::StrCat(name_, ": empty region"));
+  // Checked before allocating: a box outside the frame must not size the output.
+  if (box.empty() || !WholeFrame(index_.dims).Contains(box)) {
+    return absl::OutOfRangeError(absl::StrCat(name_, ": region is empty or outside the frame"));
+  }
   VOXCAST_ASSIGN_OR_RETURN(Study out, Study::Create({box.size(0), box.size(1), box.size(2), 1}, index_.type));
-  CopyMetadata(meta_, box.lo, t, 1, out);
+  CopyStudyMetadata(meta_, box.lo, t, 1, out);
   VOXCAST_RETURN_IF_ERROR(DecodeInto(t, box, out, 0));
   return out;
 }
@@ -336,7 +315,7 @@ absl::StatusOr<Study> EswReader::DecodeFrame(int64_t t) { return DecodeRegion(t,
 
 absl::StatusOr<Study> EswReader::DecodeAll() {
   VOXCAST_ASSIGN_OR_RETURN(Study out, Study::Create(index_.dims, index_.type));
-  CopyMetadata(meta_, {0, 0, 0}, 0, index_.dims.t, out);
+  CopyStudyMetadata(meta_, {0, 0, 0}, 0, index_.dims.t, out);
   for (int64_t t = 0; t < index_.dims.t; ++t) VOXCAST_RETURN_IF_ERROR(DecodeInto(t, WholeFrame(index_.dims), out, t));
   return out;
 }
@@ -458,11 +437,6 @@ std::string EswSummaryJson(const EswReader& r, const std::string& path) {
   return j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
 }
 
-bool IsEswFile(const std::string& path) {
-  std::ifstream f(path, std::ios::binary);
-  char m[8];
-  if (!f.read(m, 8)) return false;
-  return std::equal(kMagic.begin(), kMagic.end(), reinterpret_cast<const uint8_t*>(m));
-}
+bool IsEswFile(const std::string& path) { return FileStartsWith(path, kMagic); }
 
 }  // namespace voxcast::esw

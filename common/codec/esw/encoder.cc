@@ -5,7 +5,6 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
-#include <fstream>
 #include <limits>
 
 #include "absl/strings/str_cat.h"
@@ -219,7 +218,15 @@ absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& o
       f.correction_step = static_cast<uint16_t>(std::min(65535.0, 2 * std::floor(o.max_error) + 1));
     }
     fs.kind = f.kind;
-    if (predicted) previous = recon_values;  // the reference of this frame
+    if (predicted) {
+      // The last reconstruction becomes this frame's reference; the buffer it leaves is
+      // overwritten whole, brick by brick, below.
+      std::swap(previous, recon_values);
+      if (recon_values.voxels.size() != previous.voxels.size()) {
+        recon_values.box = previous.box;
+        recon_values.voxels.assign(previous.voxels.size(), 0);
+      }
+    }
 
     // 1. Classify every cube and collect the training vectors (§3.3; §3.4 for predicted).
     FrameWork w;
@@ -518,16 +525,7 @@ absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& o
 absl::StatusOr<EswEncodeStats> EncodeEswFile(const Study& study, const EswOptions& options, const std::string& path) {
   std::string bytes;
   VOXCAST_ASSIGN_OR_RETURN(EswEncodeStats stats, EncodeEsw(study, options, bytes));
-  const std::string tmp = path + ".tmp";
-  {
-    std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
-    if (!f) return absl::PermissionDeniedError(absl::StrCat(path, ": cannot open for writing"));
-    f.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
-    if (!f) return absl::DataLossError(absl::StrCat(path, ": write failed"));
-  }
-  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
-    return absl::PermissionDeniedError(absl::StrCat(path, ": cannot rename ", tmp));
-  }
+  VOXCAST_RETURN_IF_ERROR(WriteFileAtomically(path, bytes));
   return stats;
 }
 

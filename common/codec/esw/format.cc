@@ -6,6 +6,8 @@
 
 #include <algorithm>
 #include <cerrno>
+#include <cstdio>
+#include <fstream>
 #include <cstring>
 #include <limits>
 
@@ -37,53 +39,10 @@ int RecordBits(const FrameCoding& f, CubeKind kind) {
   return bits;
 }
 
-// ---- Little-endian helpers ------------------------------------------------------------
-
 namespace {
 
-class Writer {
- public:
-  template <typename T>
-  void Put(T v) {
-    static_assert(std::is_trivially_copyable_v<T>);
-    char b[sizeof(T)];
-    std::memcpy(b, &v, sizeof(T));  // x86-64 and aarch64 are little-endian
-    out_.append(b, sizeof(T));
-  }
-  void PutRef(const UnitRef& r) {
-    Put<uint64_t>(r.offset);
-    Put<uint32_t>(r.stored_bytes);
-    Put<uint32_t>(r.raw_bytes);
-    Put<uint32_t>(r.crc32c);
-  }
-  void PutBytes(const void* p, size_t n) { out_.append(static_cast<const char*>(p), n); }
-  std::string& str() { return out_; }
-
- private:
-  std::string out_;
-};
-
-class Reader {
- public:
-  Reader(absl::string_view b, absl::string_view what) : b_(b), what_(what) {}
-  template <typename T>
-  bool Get(T& v) {
-    if (b_.size() - pos_ < sizeof(T)) return false;
-    std::memcpy(&v, b_.data() + pos_, sizeof(T));
-    pos_ += sizeof(T);
-    return true;
-  }
-  bool GetRef(UnitRef& r) {
-    return Get(r.offset) && Get(r.stored_bytes) && Get(r.raw_bytes) && Get(r.crc32c);
-  }
-  size_t remaining() const { return b_.size() - pos_; }
-  absl::Status Truncated() const { return absl::DataLossError(absl::StrCat(what_, ": truncated")); }
-
- private:
-  absl::string_view b_;
-  absl::string_view what_;
-  size_t pos_ = 0;
-};
+using Writer = LeWriter;
+using Reader = LeReader;
 
 bool IsWidth(int bits) { return bits == 8 || bits == 12 || bits == 16; }
 
@@ -376,6 +335,49 @@ absl::Status ApplyMetadataJson(absl::string_view text, Study& s) {
     return absl::DataLossError(absl::StrCat("ESW metadata: ", e.what()));
   }
   return absl::OkStatus();
+}
+
+void CopyStudyMetadata(const Study& meta, const std::array<int64_t, 3>& lo, int64_t t0, int64_t frames, Study& out) {
+  out.bits_stored = meta.bits_stored;
+  out.rescale_slope = meta.rescale_slope;
+  out.rescale_intercept = meta.rescale_intercept;
+  out.spacing = meta.spacing;
+  out.direction = meta.direction;
+  out.origin = meta.origin;
+  for (int r = 0; r < 3; ++r)
+    for (int a = 0; a < 3; ++a) out.origin[r] += meta.direction[3 * a + r] * meta.spacing[a] * static_cast<double>(lo[a]);
+  out.acquisition = meta.acquisition;
+  out.modality = meta.modality;
+  out.patient_id = meta.patient_id;
+  out.study_uid = meta.study_uid;
+  out.series_uid = meta.series_uid;
+  out.series_description = meta.series_description;
+  out.source_format = meta.source_format;
+  out.frame_times_s.clear();
+  for (int64_t t = t0; t < t0 + frames && t < static_cast<int64_t>(meta.frame_times_s.size()); ++t) {
+    out.frame_times_s.push_back(meta.frame_times_s[t]);
+  }
+}
+
+absl::Status WriteFileAtomically(const std::string& path, const std::string& bytes) {
+  const std::string tmp = path + ".tmp";
+  {
+    std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
+    if (!f) return absl::PermissionDeniedError(absl::StrCat(path, ": cannot open for writing"));
+    f.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
+    if (!f) return absl::DataLossError(absl::StrCat(path, ": write failed"));
+  }
+  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
+    return absl::PermissionDeniedError(absl::StrCat(path, ": cannot rename ", tmp));
+  }
+  return absl::OkStatus();
+}
+
+bool FileStartsWith(const std::string& path, const std::array<uint8_t, 8>& magic) {
+  std::ifstream f(path, std::ios::binary);
+  char m[8];
+  if (!f.read(m, 8)) return false;
+  return std::equal(magic.begin(), magic.end(), reinterpret_cast<const uint8_t*>(m));
 }
 
 // ---- Byte sources -------------------------------------------------------------------

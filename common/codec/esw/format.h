@@ -15,10 +15,12 @@
 #include <cstring>
 #include <memory>
 #include <string>
+#include <type_traits>
 #include <vector>
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
+#include "absl/strings/str_cat.h"
 #include "absl/strings/string_view.h"
 #include "common/codec/esw/cube.h"
 #include "common/volume/study.h"
@@ -150,6 +152,58 @@ std::string SerializeHeader(uint32_t flags);
 // Study metadata (everything but the voxels) as the JSON of the metadata unit.
 std::string MetadataJson(const Study& study);
 absl::Status ApplyMetadataJson(absl::string_view json, Study& study);
+
+// The study's metadata onto `out`, whose first voxel is `lo` of the original grid (origin
+// moved accordingly) and whose frames are frames t0 .. t0 + frames - 1 of the original.
+void CopyStudyMetadata(const Study& meta, const std::array<int64_t, 3>& lo, int64_t t0, int64_t frames, Study& out);
+
+// Writes `bytes` to `path` through a temporary file renamed into place.
+absl::Status WriteFileAtomically(const std::string& path, const std::string& bytes);
+// Whether the file at `path` starts with `magic`.
+bool FileStartsWith(const std::string& path, const std::array<uint8_t, 8>& magic);
+
+// Little-endian fields of headers and indices (x86-64 and aarch64 hosts are little-endian).
+class LeWriter {
+ public:
+  template <typename T>
+  void Put(T v) {
+    static_assert(std::is_trivially_copyable_v<T>);
+    char b[sizeof(T)];
+    std::memcpy(b, &v, sizeof(T));
+    out_.append(b, sizeof(T));
+  }
+  void PutRef(const UnitRef& r) {
+    Put<uint64_t>(r.offset);
+    Put<uint32_t>(r.stored_bytes);
+    Put<uint32_t>(r.raw_bytes);
+    Put<uint32_t>(r.crc32c);
+  }
+  void PutBytes(const void* p, size_t n) { out_.append(static_cast<const char*>(p), n); }
+  std::string& str() { return out_; }
+
+ private:
+  std::string out_;
+};
+
+class LeReader {
+ public:
+  LeReader(absl::string_view b, absl::string_view what) : b_(b), what_(what) {}
+  template <typename T>
+  bool Get(T& v) {
+    if (b_.size() - pos_ < sizeof(T)) return false;
+    std::memcpy(&v, b_.data() + pos_, sizeof(T));
+    pos_ += sizeof(T);
+    return true;
+  }
+  bool GetRef(UnitRef& r) { return Get(r.offset) && Get(r.stored_bytes) && Get(r.raw_bytes) && Get(r.crc32c); }
+  size_t remaining() const { return b_.size() - pos_; }
+  absl::Status Truncated() const { return absl::DataLossError(absl::StrCat(what_, ": truncated")); }
+
+ private:
+  absl::string_view b_;
+  absl::string_view what_;
+  size_t pos_ = 0;
+};
 
 // Random-access input: a file read with pread, or bytes in memory.
 class ByteSource {

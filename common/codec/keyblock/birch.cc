@@ -9,19 +9,12 @@
 namespace voxcast::keyblock {
 namespace {
 
-double Distance(const double* a, const float* b, int m) {
+// Eq. 2.1 between vectors of any two element types, in double.
+template <typename A, typename B>
+double Distance(const A* a, const B* b, int m) {
   double s = 0;
   for (int k = 0; k < m; ++k) {
-    const double d = a[k] - b[k];
-    s += d * d;
-  }
-  return std::sqrt(s) / m;
-}
-
-double Distance(const double* a, const double* b, int m) {
-  double s = 0;
-  for (int k = 0; k < m; ++k) {
-    const double d = a[k] - b[k];
+    const double d = static_cast<double>(a[k]) - static_cast<double>(b[k]);
     s += d * d;
   }
   return std::sqrt(s) / m;
@@ -36,14 +29,7 @@ uint64_t Hash(const float* block, int m) {  // FNV-1a over the bytes
 
 }  // namespace
 
-double BlockDistance(const float* a, const float* b, int m) {
-  double s = 0;
-  for (int k = 0; k < m; ++k) {
-    const double d = static_cast<double>(a[k]) - b[k];
-    s += d * d;
-  }
-  return std::sqrt(s) / m;
-}
+double BlockDistance(const float* a, const float* b, int m) { return Distance(a, b, m); }
 
 double EstimatedRadius(double radius, int64_t n, double d) {
   const double np1 = static_cast<double>(n) + 1;

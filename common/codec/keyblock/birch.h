@@ -10,8 +10,8 @@
 // blocks a KeyBlock can stand for.) Two additions: the descent keeps a beam of the nearest
 // nodes per level, and exact repeats of a block take that block's cluster unchanged.
 //
-// First piece of the KeyBlock issue: the file format, threshold growth (eqs. 2.6-2.7) and
-// KeyImage rendering build on it.
+// The encoder (encoder.h) runs one tree per group of frames; threshold growth under a
+// cluster budget (eqs. 2.6-2.7) lives here too.
 #ifndef VOXCAST_COMMON_CODEC_KEYBLOCK_BIRCH_H_
 #define VOXCAST_COMMON_CODEC_KEYBLOCK_BIRCH_H_
 

@@ -2,7 +2,6 @@
 
 #include <algorithm>
 #include <cstring>
-#include <fstream>
 
 #include <nlohmann/json.hpp>
 
@@ -77,31 +76,18 @@ absl::StatusOr<const std::string*> KeyBlockReader::Chunk(size_t group, uint32_t 
   return &chunks_.emplace(key, std::move(b)).first->second;
 }
 
-namespace {
-void CopyMeta(const Study& m, const std::array<int64_t, 3>& lo, int64_t t0, int64_t n, Study& out) {
-  out.bits_stored = m.bits_stored;
-  out.rescale_slope = m.rescale_slope;
-  out.rescale_intercept = m.rescale_intercept;
-  out.spacing = m.spacing;
-  out.direction = m.direction;
-  out.origin = m.origin;
-  for (int r = 0; r < 3; ++r)
-    for (int a = 0; a < 3; ++a) out.origin[r] += m.direction[3 * a + r] * m.spacing[a] * static_cast<double>(lo[a]);
-  out.acquisition = m.acquisition;
-  out.modality = m.modality;
-  out.patient_id = m.patient_id;
-  out.study_uid = m.study_uid;
-  out.series_uid = m.series_uid;
-  out.series_description = m.series_description;
-  out.source_format = m.source_format;
-  out.frame_times_s.clear();
-  for (int64_t t = t0; t < t0 + n && t < static_cast<int64_t>(m.frame_times_s.size()); ++t) {
-    out.frame_times_s.push_back(m.frame_times_s[t]);
-  }
-}
-}  // namespace
-
 absl::StatusOr<Study> KeyBlockReader::DecodeRegion(int64_t t, const esw::Box& box) {
+  // Checked before allocating: a box outside the frame must not size the output.
+  if (box.empty() || !esw::WholeFrame(index_.dims).Contains(box)) {
+    return absl::OutOfRangeError(absl::StrCat(name_, ": region is empty or outside the frame"));
+  }
+  VOXCAST_ASSIGN_OR_RETURN(Study out, Study::Create({box.size(0), box.size(1), box.size(2), 1}, index_.type));
+  esw::CopyStudyMetadata(meta_, box.lo, t, 1, out);
+  VOXCAST_RETURN_IF_ERROR(DecodeInto(t, box, out, 0));
+  return out;
+}
+
+absl::Status KeyBlockReader::DecodeInto(int64_t t, const esw::Box& box, Study& out, int64_t t_out) {
   const Dims& d = index_.dims;
   if (t < 0 || t >= d.t) return absl::OutOfRangeError(absl::StrCat(name_, ": frame ", t, " outside 0..", d.t - 1));
   if (box.empty() || !esw::WholeFrame(d).Contains(box)) {
@@ -110,9 +96,11 @@ absl::StatusOr<Study> KeyBlockReader::DecodeRegion(int64_t t, const esw::Box& bo
   size_t group = 0;
   while (!(t >= index_.groups[group].first_frame && t < index_.groups[group].first_frame + index_.groups[group].frames)) ++group;
   const GroupOfFrames& g = index_.groups[group];
+  if (out.type() != index_.type || out.dims().x != box.size(0) || out.dims().y != box.size(1) ||
+      out.dims().z != box.size(2) || t_out < 0 || t_out >= out.dims().t) {
+    return absl::InvalidArgumentError(absl::StrCat(name_, ": output does not match the requested region"));
+  }
   VOXCAST_ASSIGN_OR_RETURN(std::string table, ReadUnit(index_.tables[t], absl::StrCat("frame ", t, " table")));
-  VOXCAST_ASSIGN_OR_RETURN(Study out, Study::Create({box.size(0), box.size(1), box.size(2), 1}, index_.type));
-  CopyMeta(meta_, box.lo, t, 1, out);
   const auto grid = BlockGrid(index_);
   const auto& bs = index_.block;
   const size_t vs = VoxelSize(index_.type);
@@ -141,23 +129,20 @@ absl::StatusOr<Study> KeyBlockReader::DecodeRegion(int64_t t, const esw::Box& bo
         for (int64_t z = w.lo[2]; z < w.hi[2]; ++z)
           for (int64_t y = w.lo[1]; y < w.hi[1]; ++y) {
             const char* src = rec + (((z - blk.lo[2]) * bs[1] + (y - blk.lo[1])) * bs[0] + (w.lo[0] - blk.lo[0])) * vs;
-            std::byte* dst = out.FrameBytesMutable(0).data() + out.Index(w.lo[0] - box.lo[0], y - box.lo[1], z - box.lo[2]) * vs;
+            std::byte* dst =
+                out.FrameBytesMutable(t_out).data() + out.Index(w.lo[0] - box.lo[0], y - box.lo[1], z - box.lo[2]) * vs;
             std::memcpy(dst, src, static_cast<size_t>(w.size(0)) * vs);
           }
       }
-  return out;
+  return absl::OkStatus();
 }
 
 absl::StatusOr<Study> KeyBlockReader::DecodeFrame(int64_t t) { return DecodeRegion(t, esw::WholeFrame(index_.dims)); }
 
 absl::StatusOr<Study> KeyBlockReader::DecodeAll() {
   VOXCAST_ASSIGN_OR_RETURN(Study out, Study::Create(index_.dims, index_.type));
-  CopyMeta(meta_, {0, 0, 0}, 0, index_.dims.t, out);
-  for (int64_t t = 0; t < index_.dims.t; ++t) {
-    VOXCAST_ASSIGN_OR_RETURN(Study f, DecodeFrame(t));
-    const auto src = f.FrameBytesView(0);
-    std::copy(src.begin(), src.end(), out.FrameBytesMutable(t).begin());
-  }
+  esw::CopyStudyMetadata(meta_, {0, 0, 0}, 0, index_.dims.t, out);
+  for (int64_t t = 0; t < index_.dims.t; ++t) VOXCAST_RETURN_IF_ERROR(DecodeInto(t, esw::WholeFrame(index_.dims), out, t));
   return out;
 }
 
@@ -202,7 +187,7 @@ absl::StatusOr<Study> KeyBlockPlayer::Next() {
   }
   peak_ = std::max(peak_, static_cast<int64_t>(live_.size()));
   VOXCAST_ASSIGN_OR_RETURN(Study out, Study::Create({d.x, d.y, d.z, 1}, x.type));
-  CopyMeta(reader_.meta_, {0, 0, 0}, t, 1, out);
+  esw::CopyStudyMetadata(reader_.meta_, {0, 0, 0}, t, 1, out);
   const auto grid = BlockGrid(x);
   const auto& bs = x.block;
   const size_t vs = VoxelSize(x.type);
@@ -268,11 +253,6 @@ std::string KeyBlockSummaryJson(const KeyBlockReader& r, const std::string& path
   return j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
 }
 
-bool IsKeyBlockFile(const std::string& path) {
-  std::ifstream f(path, std::ios::binary);
-  char m[8];
-  if (!f.read(m, 8)) return false;
-  return std::equal(kMagic.begin(), kMagic.end(), reinterpret_cast<const uint8_t*>(m));
-}
+bool IsKeyBlockFile(const std::string& path) { return esw::FileStartsWith(path, kMagic); }
 
 }  // namespace voxcast::keyblock

@@ -30,6 +30,8 @@ class KeyBlockReader {
   absl::StatusOr<Study> DecodeRegion(int64_t t, const esw::Box& box);
   absl::StatusOr<Study> DecodeFrame(int64_t t);
   absl::StatusOr<Study> DecodeAll();
+  // A box of frame `t` into frame `t_out` of `out` (dims and type must match the box).
+  absl::Status DecodeInto(int64_t t, const esw::Box& box, Study& out, int64_t t_out);
 
  private:
   KeyBlockReader() = default;

@@ -3,8 +3,6 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
-#include <cstdio>
-#include <fstream>
 #include <limits>
 #include <unordered_map>
 
@@ -144,14 +142,7 @@ absl::StatusOr<KeyBlockStats> EncodeKeyBlockFile(const Study& study, const KeyBl
                                                  const std::string& path) {
   std::string bytes;
   VOXCAST_ASSIGN_OR_RETURN(KeyBlockStats st, EncodeKeyBlock(study, options, bytes));
-  const std::string tmp = path + ".tmp";
-  {
-    std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
-    if (!f) return absl::PermissionDeniedError(absl::StrCat(path, ": cannot open for writing"));
-    f.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
-    if (!f) return absl::DataLossError(absl::StrCat(path, ": write failed"));
-  }
-  if (std::rename(tmp.c_str(), path.c_str()) != 0) return absl::PermissionDeniedError(absl::StrCat(path, ": rename failed"));
+  VOXCAST_RETURN_IF_ERROR(esw::WriteFileAtomically(path, bytes));
   return st;
 }
 

@@ -7,43 +7,7 @@
 namespace voxcast::keyblock {
 namespace {
 
-class Writer {
- public:
-  template <typename T>
-  void Put(T v) {
-    char b[sizeof(T)];
-    std::memcpy(b, &v, sizeof(T));  // little-endian hosts
-    out_.append(b, sizeof(T));
-  }
-  void PutRef(const esw::UnitRef& r) {
-    Put<uint64_t>(r.offset);
-    Put<uint32_t>(r.stored_bytes);
-    Put<uint32_t>(r.raw_bytes);
-    Put<uint32_t>(r.crc32c);
-  }
-  std::string& str() { return out_; }
-
- private:
-  std::string out_;
-};
-
-class Reader {
- public:
-  explicit Reader(absl::string_view b) : b_(b) {}
-  template <typename T>
-  bool Get(T& v) {
-    if (b_.size() - pos_ < sizeof(T)) return false;
-    std::memcpy(&v, b_.data() + pos_, sizeof(T));
-    pos_ += sizeof(T);
-    return true;
-  }
-  bool GetRef(esw::UnitRef& r) { return Get(r.offset) && Get(r.stored_bytes) && Get(r.raw_bytes) && Get(r.crc32c); }
-  size_t remaining() const { return b_.size() - pos_; }
-
- private:
-  absl::string_view b_;
-  size_t pos_ = 0;
-};
+using Writer = esw::LeWriter;
 
 absl::Status Loss(absl::string_view what) { return absl::DataLossError(absl::StrCat("KeyBlock index: ", what)); }
 
@@ -64,12 +28,12 @@ size_t KeyBlockRecordBytes(const KeyBlockIndex& x) {
 }
 
 std::string SerializeKeyBlockHeader() {
-  std::string h(reinterpret_cast<const char*>(kMagic.data()), kMagic.size());
   Writer w;
+  w.PutBytes(kMagic.data(), kMagic.size());
   w.Put<uint16_t>(kVersionMajor);
   w.Put<uint16_t>(kVersionMinor);
   w.Put<uint32_t>(0);
-  return h + w.str();
+  return std::move(w.str());
 }
 
 std::string SerializeKeyBlockFooter(uint64_t index_offset, uint32_t index_bytes, uint32_t index_crc) {
@@ -77,7 +41,8 @@ std::string SerializeKeyBlockFooter(uint64_t index_offset, uint32_t index_bytes,
   w.Put<uint64_t>(index_offset);
   w.Put<uint32_t>(index_bytes);
   w.Put<uint32_t>(index_crc);
-  return w.str() + std::string(reinterpret_cast<const char*>(kFooterMagic.data()), kFooterMagic.size());
+  w.PutBytes(kFooterMagic.data(), kFooterMagic.size());
+  return std::move(w.str());
 }
 
 std::string SerializeKeyBlockIndex(const KeyBlockIndex& x) {
@@ -104,7 +69,7 @@ std::string SerializeKeyBlockIndex(const KeyBlockIndex& x) {
 }
 
 absl::StatusOr<KeyBlockIndex> ParseKeyBlockIndex(absl::string_view bytes, uint64_t file_size) {
-  Reader r(bytes);
+  esw::LeReader r(bytes, "KeyBlock index");
   KeyBlockIndex x;
   uint64_t d[4];
   uint8_t type;
