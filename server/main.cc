@@ -33,6 +33,7 @@
 #include "server/codec/esw_cli.h"
 #include "server/render/bricks.h"
 #include "server/render/image_io.h"
+#include "server/render/keyimage.h"
 #include "server/render/render_cli.h"
 #include "server/service/server_info_service.h"
 
@@ -47,7 +48,8 @@ constexpr char kUsage[] =
     "  render INPUT --out FILE.png|.jpg|.exr [--mode dvr|mip|minip|avg] [--size WxH]\n"
     "         [--azimuth DEG --elevation DEG --zoom Z] [--perspective [--fov DEG]] [--tf PRESET|FILE]\n"
     "         [--backend cpu|egl|osmesa] [--frame T] [--crop x0,y0,z0,x1,y1,z1] [--window W --level L]\n"
-    "         [--step S] [--ert A] [--no-shading] [--no-skip] [--depth]\n"
+    "         [--step S] [--ert A] [--no-shading] [--no-skip] [--depth] [--no-keyimage]\n"
+    "         (a .kbk INPUT renders by KeyImages, thesis §2.2.2, unless --no-keyimage)\n"
     "  encode --codec esw INPUT OUTPUT.esw [--codebook-bits 8..16] [--theta1 T] [--theta2 T]\n"
     "         [--search fs|ntss|hexbs|os|ccs] [--measure vor|mse] [--gop N] [--refine N]\n"
     "         [--entropy none|zstd] [--stages 1..3] [--compact] [--max-error E] [--share-codebooks]\n"
@@ -134,9 +136,54 @@ int Ingest(const CliArgs& args) {
   return 0;
 }
 
+void PrintRenderStats(const RenderImage& image, const RenderRequest& request, const std::string& out) {
+  const RenderStats& st = image.stats;
+  nlohmann::json j = {{"backend", st.backend},
+                      {"mode", std::string(RenderModeName(request.mode))},
+                      {"width", image.width},
+                      {"height", image.height},
+                      {"ms", st.ms},
+                      {"bricks_total", st.bricks_total},
+                      {"bricks_skipped", st.bricks_skipped},
+                      {"samples", st.samples >= 0 ? nlohmann::json(st.samples) : nlohmann::json(nullptr)},
+                      {"out", out}};
+  if (!st.method.empty()) j["method"] = st.method;
+  if (!st.note.empty()) j["note"] = st.note;
+  if (st.keyimages_rendered >= 0) {
+    j["keyimages_rendered"] = st.keyimages_rendered;
+    j["keyimages_reused"] = st.keyimages_reused;
+    j["blocks_composed"] = st.blocks_composed;
+  }
+  std::cout << j.dump() << std::endl;
+}
+
+// `render` on a KeyBlock file: KeyImages straight from the file (no frame is decoded unless
+// the request needs regular rendering; the output's "note" says so).
+int RenderKeyImages(const CliArgs& args, const std::string& path) {
+  auto reader = keyblock::KeyBlockReader::OpenFile(path);
+  if (!reader.ok()) return Fail(reader.status());
+  auto request = RenderRequestFromArgs(args, (*reader)->index().dims.t, (*reader)->metadata().modality);
+  if (!request.ok()) return Fail(request.status());
+  std::string why;
+  auto backend = MakeRenderBackend(args.Get("backend"), &why);
+  if (!backend.ok()) return Fail(backend.status());
+  KeyImageRenderer renderer(**reader, **backend);
+  auto image = renderer.Render(*request);
+  if (!image.ok()) return Fail(image.status());
+  if (auto s = WriteImage(*image, args.Get("out")); !s.ok()) return Fail(s);
+  std::cerr << "voxcast-server: render backend " << (*backend)->name()
+            << (why.empty() ? std::string() : " (" + why + ")") << "\n";
+  if (!image->stats.note.empty()) std::cerr << "voxcast-server: " << image->stats.note << "\n";
+  PrintRenderStats(*image, *request, args.Get("out"));
+  return 0;
+}
+
 int Render(const CliArgs& args) {
   if (args.positional.size() < 2) return Fail(absl::InvalidArgumentError("render needs an INPUT"));
   if (!args.Has("out")) return Fail(absl::InvalidArgumentError("render needs --out FILE.png|.jpg|.exr"));
+  if (args.positional.size() == 2 && !args.Has("no-keyimage") && keyblock::IsKeyBlockFile(args.positional[1])) {
+    return RenderKeyImages(args, args.positional[1]);
+  }
   auto options = LoadOptionsFrom(args);
   if (!options.ok()) return Fail(options.status());
   std::vector<std::string> inputs(args.positional.begin() + 1, args.positional.end());
@@ -155,18 +202,7 @@ int Render(const CliArgs& args) {
   // were passed over (after success, so an error stays one line).
   std::cerr << "voxcast-server: render backend " << (*backend)->name()
             << (why.empty() ? std::string() : " (" + why + ")") << "\n";
-  const RenderStats& st = image->stats;
-  std::cout << nlohmann::json{{"backend", st.backend},
-                              {"mode", std::string(RenderModeName(request->mode))},
-                              {"width", image->width},
-                              {"height", image->height},
-                              {"ms", st.ms},
-                              {"bricks_total", st.bricks_total},
-                              {"bricks_skipped", st.bricks_skipped},
-                              {"samples", st.samples >= 0 ? nlohmann::json(st.samples) : nlohmann::json(nullptr)},
-                              {"out", args.Get("out")}}
-                   .dump()
-            << std::endl;
+  PrintRenderStats(*image, *request, args.Get("out"));
   return 0;
 }
 
@@ -294,7 +330,7 @@ int Main(int argc, char** argv) {
   for (const char* k : {"block", "dthres", "branching", "gof", "max-keyblocks"}) valued.insert(k);
   valued.insert(EswValuedOptions().begin(), EswValuedOptions().end());
   valued.insert(CodecBenchValuedOptions().begin(), CodecBenchValuedOptions().end());
-  std::set<std::string> flags = {"json", "help"};
+  std::set<std::string> flags = {"json", "help", "no-render"};
   flags.insert(EswFlagOptions().begin(), EswFlagOptions().end());
   valued.insert(RenderValuedOptions().begin(), RenderValuedOptions().end());
   flags.insert(RenderFlagOptions().begin(), RenderFlagOptions().end());

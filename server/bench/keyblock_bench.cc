@@ -16,6 +16,9 @@
 #include "common/codec/keyblock/encoder.h"
 #include "common/metrics/metrics.h"
 #include "common/volume/volume_io.h"
+#include "server/render/bricks.h"
+#include "server/render/cpu_raycaster.h"
+#include "server/render/keyimage.h"
 
 namespace voxcast {
 namespace {
@@ -23,37 +26,161 @@ namespace {
 using Clock = std::chrono::steady_clock;
 double Since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
 
-// A 4-D series from a box of the chest CT: a breathing-like shift along y and z (1.5 and 3
-// voxels, period 8 frames) and a contrast wash-in (+300 stored units reaching full strength
-// by the last frame) inside a sphere of radius 20 voxels at the box's centre.
+// A 4-D series from a 256x256x64 box of the chest CT (200 x 200 x 64 mm) with smooth, known
+// motion and contrast change, as a cardiac-gated contrast study shows them: a displacement
+// field u(p, t) = w(p) * sin(2 pi t / 8) * (0, 1.5, 3) voxels (y, z), weighted by a Gaussian
+// w = exp(-|((p - c) / sigma)|^2 / 2) around the box centre c with sigma = (24, 24, 12)
+// voxels (about 19 x 19 x 12 mm) and cut to zero where w < 0.01, so the tissue around the
+// heart moves and the chest wall, spine and table stay still; frame t samples the CT at
+// p - u(p, t) (trilinear). Contrast wash-in: +300 stored units, growing linearly to full
+// strength by the last frame, inside an ellipsoid (radius 20 voxels in x and y, 10 in z)
+// that moves with the tissue.
 absl::StatusOr<Study> ChestSeries(const Study& s, int frames) {
   if (s.type() != VoxelType::kU16) return absl::InvalidArgumentError("the chest series expects u16 voxels");
   const std::array<int64_t, 3> lo = {128, 128, 24}, n = {256, 256, 64};
+  if (s.dims().x < lo[0] + n[0] || s.dims().y < lo[1] + n[1] || s.dims().z < lo[2] + n[2]) {
+    return absl::InvalidArgumentError("the chest series needs a CT of at least 384x384x88 voxels");
+  }
   VOXCAST_ASSIGN_OR_RETURN(Study out, Study::Create({n[0], n[1], n[2], frames}, s.type()));
   out.bits_stored = s.bits_stored;
   out.spacing = s.spacing;
   out.modality = s.modality;
+  out.rescale_slope = s.rescale_slope;
+  out.rescale_intercept = s.rescale_intercept;
   out.source_format = "synthetic";
   const auto [vmin, vmax] = s.StoredRange();
+  const auto src = s.Frame<uint16_t>(0);
+  const Dims& d = s.dims();
+  auto at = [&](int64_t x, int64_t y, int64_t z) {
+    x = std::clamp<int64_t>(x, 0, d.x - 1);
+    y = std::clamp<int64_t>(y, 0, d.y - 1);
+    z = std::clamp<int64_t>(z, 0, d.z - 1);
+    return static_cast<double>(src[(z * d.y + y) * d.x + x]);
+  };
+  const double c[3] = {n[0] / 2.0, n[1] / 2.0, n[2] / 2.0}, sigma[3] = {24, 24, 12};
   for (int t = 0; t < frames; ++t) {
     out.frame_times_s.push_back(t);
-    const double ph = 2 * M_PI * t / 8.0;
-    const int64_t dy = std::lrint(1.5 * std::sin(ph)), dz = std::lrint(3 * std::sin(ph));
+    const double amp = std::sin(2 * M_PI * t / 8.0);
     const double wash = 300.0 * t / std::max(1, frames - 1);
     auto f = out.Frame<uint16_t>(t);
     for (int64_t z = 0; z < n[2]; ++z)
       for (int64_t y = 0; y < n[1]; ++y)
         for (int64_t x = 0; x < n[0]; ++x) {
-          const double v = s.StoredValue(lo[0] + x, std::clamp<int64_t>(lo[1] + y - dy, 0, s.dims().y - 1),
-                                         std::clamp<int64_t>(lo[2] + z - dz, 0, s.dims().z - 1), 0);
-          const double r2 = (x - 128.0) * (x - 128.0) + (y - 128.0) * (y - 128.0) + (z - 32.0) * (z - 32.0) * 4;
-          f[out.Index(x, y, z)] = static_cast<uint16_t>(std::clamp(v + (r2 < 400 ? wash : 0.0), vmin, vmax + 300));
+          const double q[3] = {(x - c[0]) / sigma[0], (y - c[1]) / sigma[1], (z - c[2]) / sigma[2]};
+          double w = std::exp(-(q[0] * q[0] + q[1] * q[1] + q[2] * q[2]) / 2);
+          if (w < 0.01) w = 0;
+          // Reference position of the tissue now at (x, y, z).
+          const double ry = y - w * amp * 1.5, rz = z - w * amp * 3.0;
+          double v;
+          if (w == 0) {
+            v = at(lo[0] + x, lo[1] + y, lo[2] + z);
+          } else {
+            const double fy = std::floor(ry), fz = std::floor(rz);
+            const double ay = ry - fy, az = rz - fz;
+            const int64_t iy = static_cast<int64_t>(fy), iz = static_cast<int64_t>(fz);
+            const int64_t X = lo[0] + x, Y = lo[1] + iy, Z = lo[2] + iz;
+            v = (1 - az) * ((1 - ay) * at(X, Y, Z) + ay * at(X, Y + 1, Z)) +
+                az * ((1 - ay) * at(X, Y, Z + 1) + ay * at(X, Y + 1, Z + 1));
+          }
+          const double e2 = (x - c[0]) * (x - c[0]) + (ry - c[1]) * (ry - c[1]) + (rz - c[2]) * (rz - c[2]) * 4;
+          if (e2 < 400) v += wash;
+          f[out.Index(x, y, z)] = static_cast<uint16_t>(std::lround(std::clamp(v, vmin, vmax + 300)));
         }
   }
   return out;
 }
 
-void Run(const std::string& name, const Study& s, std::array<int, 3> block, const std::vector<double>& dthres) {
+struct RenderOptions {
+  int size = 384;
+  double azimuth = 30, elevation = 20;
+  std::string tf;  // empty: by modality
+  bool enabled = true;
+};
+
+// Table 2.5-2.6 for one encoded series: the frames played in order with the view fixed,
+// rendered regularly from the raw frames and by KeyImages from the file, on the CPU backend
+// (both with the same threads). E_A / E_T of eqs. 2.9-2.10 against the regular render, of
+// the regular render of the decoded frames against it (what the clustering alone costs),
+// and between successive regular renders (the inter-step error).
+void RenderPlayback(const Study& s, keyblock::KeyBlockReader& reader, const RenderOptions& ro, nlohmann::json& j) {
+  RenderRequest req;
+  req.mode = RenderMode::kDvr;
+  req.width = req.height = ro.size;
+  req.camera.azimuth_deg = ro.azimuth;
+  req.camera.elevation_deg = ro.elevation;
+  const std::string tf_name = !ro.tf.empty() ? ro.tf : (s.modality == "CT" ? "ct-bone" : "mr-default");
+  auto tf = TransferFunction::Load(tf_name);
+  if (!tf.ok()) {
+    j["render_error"] = std::string(tf.status().message());
+    return;
+  }
+  req.tf = *tf;
+  CpuRayCaster regular_backend, keyimage_backend, decoded_backend;
+  StudyBrickSource raw(s);
+  KeyImageRenderer keyimages(reader, keyimage_backend, KeyImageOptions{raw.StudyRange()});
+  double regular_s = 0, keyimage_s = 0;
+  double e_a = 0, e_t = 0, d_a = 0, d_t = 0, i_a = 0, i_t = 0;
+  int64_t rendered = 0, reused = 0;
+  std::vector<uint8_t> previous;
+  for (int64_t t = 0; t < s.dims().t; ++t) {
+    req.frame = t;
+    auto t0 = Clock::now();
+    auto ref = regular_backend.Render(s, raw, req);
+    regular_s += Since(t0);
+    t0 = Clock::now();
+    auto kim = keyimages.Render(req);
+    keyimage_s += Since(t0);
+    if (!ref.ok() || !kim.ok()) {
+      j["render_error"] = std::string((!ref.ok() ? ref.status() : kim.status()).message());
+      return;
+    }
+    rendered += kim->stats.keyimages_rendered;
+    reused += kim->stats.keyimages_reused;
+    auto frame = reader.DecodeFrame(t);
+    if (!frame.ok()) {
+      j["render_error"] = std::string(frame.status().message());
+      return;
+    }
+    StudyBrickSource decoded_source(*frame, raw.StudyRange());
+    RenderRequest r0 = req;
+    r0.frame = 0;
+    auto dec = decoded_backend.Render(*frame, decoded_source, r0);
+    if (!dec.ok()) {
+      j["render_error"] = std::string(dec.status().message());
+      return;
+    }
+    const std::vector<uint8_t> a = ref->ToRgba8(), b = kim->ToRgba8(), c = dec->ToRgba8();
+    const ImageView va{ref->width, ref->height, 4, a}, vb{kim->width, kim->height, 4, b}, vc{dec->width, dec->height, 4, c};
+    const ImageError e = CompareImages(va, vb).value(), ed = CompareImages(va, vc).value();
+    e_a += e.e_a;
+    e_t += e.e_t;
+    d_a += ed.e_a;
+    d_t += ed.e_t;
+    if (!previous.empty()) {
+      const ImageError ei = CompareImages({ref->width, ref->height, 4, previous}, va).value();
+      i_a += ei.e_a;
+      i_t += ei.e_t;
+    }
+    previous = a;
+  }
+  const double n = static_cast<double>(s.dims().t);
+  j["render"] = {{"backend", "cpu"}, {"size", ro.size}, {"azimuth", ro.azimuth}, {"elevation", ro.elevation},
+                 {"tf", tf_name}};
+  j["regular_ms"] = 1e3 * regular_s / n;
+  j["keyimage_ms"] = 1e3 * keyimage_s / n;
+  j["render_speedup"] = regular_s / keyimage_s;
+  j["keyimages_rendered"] = rendered;
+  j["keyimages_reused"] = reused;
+  j["e_a"] = e_a / n;
+  j["e_t"] = e_t / n;
+  j["decoded_e_a"] = d_a / n;
+  j["decoded_e_t"] = d_t / n;
+  j["inter_step_e_a"] = n > 1 ? nlohmann::json(i_a / (n - 1)) : nlohmann::json(nullptr);
+  j["inter_step_e_t"] = n > 1 ? nlohmann::json(i_t / (n - 1)) : nlohmann::json(nullptr);
+}
+
+void Run(const std::string& name, const Study& s, std::array<int, 3> block, const std::vector<double>& dthres,
+         const RenderOptions& ro) {
   for (double d : dthres) {
     keyblock::KeyBlockOptions o;
     o.block = block;
@@ -101,6 +228,7 @@ void Run(const std::string& name, const Study& s, std::array<int, 3> block, cons
                         {"e_t", nullptr},
                         {"inter_step_e_a", nullptr},
                         {"inter_step_e_t", nullptr}};
+    if (ro.enabled) RenderPlayback(s, *reader, ro, j);
     if (ok) {
       auto e = CompareStudies(s, decoded);
       if (e.ok()) {
@@ -138,13 +266,25 @@ int RunKeyBlockBench(const CliArgs& args) {
       return 2;
     }
   }
+  RenderOptions ro;
+  ro.enabled = !args.Has("no-render");
+  if (args.Has("tf")) ro.tf = args.Get("tf");
+  if (args.Has("size") && !absl::SimpleAtoi(args.Get("size"), &ro.size)) {
+    std::cerr << "voxcast-server: --size must be an integer\n";
+    return 2;
+  }
+  if ((args.Has("azimuth") && !absl::SimpleAtod(args.Get("azimuth"), &ro.azimuth)) ||
+      (args.Has("elevation") && !absl::SimpleAtod(args.Get("elevation"), &ro.elevation))) {
+    std::cerr << "voxcast-server: --azimuth and --elevation must be numbers\n";
+    return 2;
+  }
   if (args.Has("input")) {
     auto s = LoadStudy(args.Get("input"));
     if (!s.ok()) {
       std::cerr << "voxcast-server: " << s.status().message() << "\n";
       return 1;
     }
-    Run(args.Get("input"), *s, block, dthres);
+    Run(args.Get("input"), *s, block, dthres, ro);
     return 0;
   }
   const std::string data = "../shared/data";
@@ -154,12 +294,14 @@ int RunKeyBlockBench(const CliArgs& args) {
   }
   for (const char* name : {"mr_asl4d_philips_3dpcasl", "mr_fmri4d_ge_epi", "mr_epi4d_ge_brain"}) {
     auto s = LoadStudy(data + "/" + name + "/dicom");
-    if (s.ok()) Run(name, *s, args.Has("block") ? block : std::array<int, 3>{8, 8, 4}, dthres);
+    if (s.ok()) Run(name, *s, args.Has("block") ? block : std::array<int, 3>{8, 8, 4}, dthres, ro);
   }
   auto chest = LoadStudy(data + "/ct_chest_lidc0314/dicom");
   if (chest.ok()) {
     auto series = ChestSeries(*chest, 8);
-    if (series.ok()) Run("ct_chest_breathing_contrast", *series, args.Has("block") ? block : std::array<int, 3>{16, 16, 16}, dthres);
+    if (series.ok()) {
+      Run("ct_chest_cardiac_contrast", *series, args.Has("block") ? block : std::array<int, 3>{16, 16, 16}, dthres, ro);
+    }
   }
   return 0;
 }

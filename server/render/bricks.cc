@@ -110,6 +110,10 @@ BrickLayout::BrickLayout(Dims d) : dims(d) {
 StudyBrickSource::StudyBrickSource(const Study& study)
     : study_(study), layout_(study.dims()), ranges_(study.dims().t) {}
 
+StudyBrickSource::StudyBrickSource(const Study& study, std::pair<double, double> range) : StudyBrickSource(study) {
+  study_range_ = range;
+}
+
 std::pair<double, double> StudyBrickSource::StudyRange() {
   std::lock_guard<std::mutex> lock(mu_);
   if (!study_range_) study_range_ = study_.StoredRange();

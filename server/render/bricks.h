@@ -75,6 +75,9 @@ class BrickSource {
 class StudyBrickSource final : public BrickSource {
  public:
   explicit StudyBrickSource(const Study& study);
+  // `range` stands in for the study's own stored range (a frame cut from a longer series
+  // keeps the series' range, so a transfer function means the same in every frame).
+  StudyBrickSource(const Study& study, std::pair<double, double> range);
   const BrickLayout& layout() const override { return layout_; }
   std::pair<double, double> StudyRange() override;
   absl::StatusOr<std::vector<BrickRange>> Ranges(int64_t t) override;

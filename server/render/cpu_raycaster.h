@@ -14,6 +14,7 @@
 #include <memory>
 #include <vector>
 
+#include "server/render/keyimage_ops.h"
 #include "server/render/render_backend.h"
 
 namespace voxcast {
@@ -24,9 +25,14 @@ class CpuRayCaster final : public RenderBackend {
   explicit CpuRayCaster(int threads = 0) : threads_(threads) {}
   std::string name() const override { return "cpu"; }
   absl::StatusOr<RenderImage> Render(const Study& study, BrickSource& bricks, const RenderRequest& request) override;
+  KeyImageOps* keyimage_ops() override {
+    if (!keyimage_) keyimage_ = CreateCpuKeyImageOps(threads_);
+    return keyimage_.get();
+  }
 
  private:
   int threads_;
+  std::unique_ptr<KeyImageOps> keyimage_;
   // Bricks loaded by earlier renders of the same source and frame (a new transfer function
   // loads only the bricks it newly needs). One render at a time per instance.
   struct CachedBrick {

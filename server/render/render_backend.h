@@ -21,6 +21,8 @@ namespace voxcast {
 inline constexpr float kAmbient = 0.3f, kDiffuse = 0.7f, kSpecular = 0.25f, kShininess = 24.0f;
 static_assert(kShininess == 24.0f, "the backends raise N.L to the 24th power by squaring");
 
+class KeyImageOps;  // server/render/keyimage_ops.h
+
 class RenderBackend {
  public:
   virtual ~RenderBackend() = default;
@@ -29,6 +31,9 @@ class RenderBackend {
   // for the bricks the scene needs.
   virtual absl::StatusOr<RenderImage> Render(const Study& study, BrickSource& bricks,
                                              const RenderRequest& request) = 0;
+  // KeyImage rendering (thesis §2.2.2) on this backend; null where it has none. Owned by
+  // the backend.
+  virtual KeyImageOps* keyimage_ops() { return nullptr; }
 };
 
 // The transfer function table a DVR backend samples: the request's function baked over the

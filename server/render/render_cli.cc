@@ -32,11 +32,16 @@ const std::set<std::string>& RenderValuedOptions() {
 }
 
 const std::set<std::string>& RenderFlagOptions() {
-  static const auto* s = new std::set<std::string>{"perspective", "no-shading", "no-skip", "depth"};
+  static const auto* s = new std::set<std::string>{"perspective", "no-shading", "no-skip", "depth",
+                                                   "no-keyimage"};
   return *s;
 }
 
 absl::StatusOr<RenderRequest> RenderRequestFromArgs(const CliArgs& args, const Study& study) {
+  return RenderRequestFromArgs(args, study.dims().t, study.modality);
+}
+
+absl::StatusOr<RenderRequest> RenderRequestFromArgs(const CliArgs& args, int64_t frames, const std::string& modality) {
   RenderRequest r;
   VOXCAST_ASSIGN_OR_RETURN(r.mode, ParseRenderMode(args.Get("mode", "dvr")));
   if (args.options.count("size")) {
@@ -59,8 +64,8 @@ absl::StatusOr<RenderRequest> RenderRequestFromArgs(const CliArgs& args, const S
     if (!absl::SimpleAtoi(args.Get("frame"), &r.frame)) {
       return absl::InvalidArgumentError(absl::StrCat("--frame '", args.Get("frame"), "' is not an integer"));
     }
-    if (r.frame < 0 || r.frame >= study.dims().t) {
-      return absl::OutOfRangeError(absl::StrCat("--frame ", r.frame, " outside 0..", study.dims().t - 1));
+    if (r.frame < 0 || r.frame >= frames) {
+      return absl::OutOfRangeError(absl::StrCat("--frame ", r.frame, " outside 0..", frames - 1));
     }
   }
   if (args.options.count("crop")) {
@@ -85,7 +90,7 @@ absl::StatusOr<RenderRequest> RenderRequestFromArgs(const CliArgs& args, const S
     r.window = window;
     r.level = level;
   }
-  const std::string tf = args.Get("tf", study.modality == "CT" ? "ct-bone" : "mr-default");
+  const std::string tf = args.Get("tf", modality == "CT" ? "ct-bone" : "mr-default");
   VOXCAST_ASSIGN_OR_RETURN(r.tf, TransferFunction::Load(tf));
   return r;
 }

@@ -20,6 +20,8 @@ const std::set<std::string>& RenderFlagOptions();
 
 // InvalidArgument naming the flag for anything malformed.
 absl::StatusOr<RenderRequest> RenderRequestFromArgs(const CliArgs& args, const Study& study);
+// The same from a frame count and modality (what the flags' checks and defaults need).
+absl::StatusOr<RenderRequest> RenderRequestFromArgs(const CliArgs& args, int64_t frames, const std::string& modality);
 
 // `name`: "cpu", "egl", "osmesa", or "" / "auto" for the first that works. `why` collects
 // the reasons the ones before it were passed over.

@@ -64,6 +64,13 @@ struct RenderStats {
   int64_t samples = -1;        // volume samples taken; -1 where the backend does not count (GL)
   double ms = 0;
   std::string backend;
+  // KeyImage rendering (thesis §2.2.2): "keyimage", or "regular" with `note` saying why the
+  // KeyImages were not used. Empty for plain renders.
+  std::string method;
+  std::string note;
+  int64_t keyimages_rendered = -1;  // this frame (Rules 1 and 2)
+  int64_t keyimages_reused = -1;    // from earlier frames
+  int64_t blocks_composed = -1;     // placements composed
 };
 
 // Premultiplied RGBA in 0..1, row-major from the top-left, composited over black.

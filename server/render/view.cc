@@ -53,7 +53,11 @@ bool IntersectBox(const Vec3d& o, const Vec3d& d, const std::array<double, 3>& l
   return t_near <= t_far;
 }
 
-absl::StatusOr<ViewSetup> MakeView(const Study& study, const RenderRequest& r) {
+VolumeGeometry GeometryOf(const Study& s) { return VolumeGeometry{s.dims(), s.spacing, s.direction, s.origin}; }
+
+absl::StatusOr<ViewSetup> MakeView(const Study& study, const RenderRequest& r) { return MakeView(GeometryOf(study), r); }
+
+absl::StatusOr<ViewSetup> MakeView(const VolumeGeometry& study, const RenderRequest& r) {
   if (r.width < 1 || r.height < 1 || r.width > 16384 || r.height > 16384) {
     return absl::InvalidArgumentError(absl::StrCat("image size ", r.width, "x", r.height, " outside 1..16384"));
   }
@@ -67,7 +71,7 @@ absl::StatusOr<ViewSetup> MakeView(const Study& study, const RenderRequest& r) {
   if (r.camera.perspective && !(r.camera.fov_deg > 1 && r.camera.fov_deg < 170)) {
     return absl::InvalidArgumentError(absl::StrCat("field of view ", r.camera.fov_deg, " outside (1, 170) degrees"));
   }
-  const Dims& d = study.dims();
+  const Dims& d = study.dims;
   ViewSetup v;
   // The box reaches the outer faces of the boundary voxels (half a voxel beyond their
   // centres; samples there clamp to the edge), so a one-voxel crop box has thickness and no

@@ -38,7 +38,18 @@ struct ViewSetup {
            Vec3d* dir_world = nullptr) const;
 };
 
+// What a view needs of a study: its grid and where it lies (no voxels), so a renderer that
+// reads a codec's blocks directly need not hold a frame.
+struct VolumeGeometry {
+  Dims dims;
+  std::array<double, 3> spacing = {1, 1, 1};
+  std::array<double, 9> direction = {1, 0, 0, 0, 1, 0, 0, 0, 1};
+  std::array<double, 3> origin = {0, 0, 0};
+};
+VolumeGeometry GeometryOf(const Study& study);
+
 // InvalidArgument for a crop box outside the volume or a degenerate camera.
+absl::StatusOr<ViewSetup> MakeView(const VolumeGeometry& geometry, const RenderRequest& request);
 absl::StatusOr<ViewSetup> MakeView(const Study& study, const RenderRequest& request);
 
 // Ray against the box [lo, hi] (slab method); false when it misses.

@@ -76,6 +76,55 @@ absl::StatusOr<const std::string*> KeyBlockReader::Chunk(size_t group, uint32_t 
   return &chunks_.emplace(key, std::move(b)).first->second;
 }
 
+size_t KeyBlockReader::GroupOf(int64_t t) const {
+  size_t g = 0;
+  while (g + 1 < index_.groups.size() && t >= index_.groups[g].first_frame + index_.groups[g].frames) ++g;
+  return g;
+}
+
+absl::StatusOr<std::vector<uint32_t>> KeyBlockReader::FrameTable(int64_t t) {
+  if (t < 0 || t >= index_.dims.t) {
+    return absl::OutOfRangeError(absl::StrCat(name_, ": frame ", t, " outside 0..", index_.dims.t - 1));
+  }
+  VOXCAST_ASSIGN_OR_RETURN(std::string bytes, ReadUnit(index_.tables[t], absl::StrCat("frame ", t, " table")));
+  const int64_t blocks = BlocksPerFrame(index_);
+  if (bytes.size() != static_cast<size_t>(blocks) * sizeof(uint32_t)) {
+    return absl::DataLossError(absl::StrCat(name_, ": frame ", t, " table holds ", bytes.size(), " bytes for ", blocks,
+                                            " blocks"));
+  }
+  std::vector<uint32_t> table(blocks);
+  std::memcpy(table.data(), bytes.data(), bytes.size());
+  const uint32_t keyblocks = index_.groups[GroupOf(t)].keyblocks;
+  for (int64_t b = 0; b < blocks; ++b) {
+    if (table[b] >= keyblocks) {
+      return absl::DataLossError(absl::StrCat(name_, ": frame ", t, " block ", b, " refers to KeyBlock ", table[b],
+                                              " of ", keyblocks));
+    }
+  }
+  return table;
+}
+
+absl::StatusOr<KeyBlockReader::KeyBlockRef> KeyBlockReader::KeyBlock(size_t group, uint32_t k) {
+  if (group >= index_.groups.size() || k >= index_.groups[group].keyblocks) {
+    return absl::OutOfRangeError(absl::StrCat(name_, ": no KeyBlock ", k, " in group ", group));
+  }
+  const GroupOfFrames& g = index_.groups[group];
+  VOXCAST_ASSIGN_OR_RETURN(const std::string* chunk, Chunk(group, k / kChunkKeyBlocks));
+  const size_t record = KeyBlockRecordBytes(index_);
+  if (chunk->size() < (k % kChunkKeyBlocks + 1) * record) {
+    return absl::DataLossError(absl::StrCat(name_, ": group ", group, " KeyBlock chunk ", k / kChunkKeyBlocks,
+                                            " too short for KeyBlock ", k));
+  }
+  KeyBlockRef ref;
+  ref.voxels = chunk->data() + (k % kChunkKeyBlocks) * record;
+  std::memcpy(&ref.lvn, ref.voxels + record - sizeof(uint32_t), sizeof(ref.lvn));
+  if (ref.lvn < g.first_frame || ref.lvn >= g.first_frame + g.frames) {
+    return absl::DataLossError(absl::StrCat(name_, ": group ", group, " KeyBlock ", k, " has last-volume number ", ref.lvn,
+                                            " outside frames ", g.first_frame, "..", g.first_frame + g.frames - 1));
+  }
+  return ref;
+}
+
 absl::StatusOr<Study> KeyBlockReader::DecodeRegion(int64_t t, const esw::Box& box) {
   // Checked before allocating: a box outside the frame must not size the output.
   if (box.empty() || !esw::WholeFrame(index_.dims).Contains(box)) {

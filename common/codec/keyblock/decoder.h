@@ -33,6 +33,21 @@ class KeyBlockReader {
   // A box of frame `t` into frame `t_out` of `out` (dims and type must match the box).
   absl::Status DecodeInto(int64_t t, const esw::Box& box, Study& out, int64_t t_out);
 
+  // The pieces KeyImage rendering reads directly. The group of frames holding frame `t`
+  // (0 <= t < dims.t).
+  size_t GroupOf(int64_t t) const;
+  // Frame `t`'s Volume-KeyBlock table: one KeyBlock index (within its group) per block,
+  // blocks x fastest; every index checked against the group's KeyBlock count.
+  absl::StatusOr<std::vector<uint32_t>> FrameTable(int64_t t);
+  // KeyBlock `k` of group `group`: its voxels (KeyBlockRecordBytes - 4 bytes, the file's
+  // voxel type, x fastest) and its LVN, checked to lie in the group. Valid while the reader
+  // lives.
+  struct KeyBlockRef {
+    const char* voxels;
+    uint32_t lvn;
+  };
+  absl::StatusOr<KeyBlockRef> KeyBlock(size_t group, uint32_t k);
+
  private:
   KeyBlockReader() = default;
   friend class KeyBlockPlayer;

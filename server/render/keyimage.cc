@@ -1,0 +1,314 @@
+#include "server/render/keyimage.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstring>
+#include <limits>
+
+#include "absl/strings/str_cat.h"
+#include "common/base/status_macros.h"
+#include "server/render/bricks.h"
+
+namespace voxcast {
+namespace {
+
+template <typename T>
+void ToFloat(const char* src, size_t n, std::vector<float>& out) {
+  out.resize(n);
+  for (size_t i = 0; i < n; ++i) {
+    T v;
+    std::memcpy(&v, src + i * sizeof(T), sizeof(T));
+    out[i] = static_cast<float>(v);
+  }
+}
+
+double Dot(const Vec3d& a, const std::array<double, 3>& b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+
+}  // namespace
+
+size_t KeyImageRenderer::ImageKeyHash::operator()(const ImageKey& k) const {
+  uint64_t h = k.keyblock * 0x9E3779B97F4A7C15ull;
+  for (int16_t c : k.clip2) h = (h ^ static_cast<uint16_t>(c)) * 0x100000001B3ull;
+  return static_cast<size_t>(h ^ (h >> 29));
+}
+
+KeyImageRenderer::KeyImageRenderer(keyblock::KeyBlockReader& reader, RenderBackend& backend, KeyImageOptions options)
+    : reader_(reader), backend_(backend), options_(std::move(options)) {
+  const Study& m = reader.metadata();
+  geometry_ = GeometryOf(m);
+  geometry_.dims = reader.index().dims;
+  range_ = options_.range;
+}
+
+uint64_t KeyImageRenderer::resident_bytes() const { return ops_ ? ops_->resident_bytes() : 0; }
+
+absl::StatusOr<std::pair<double, double>> KeyImageRenderer::Range() {
+  if (range_) return *range_;
+  // Every KeyBlock of every group (the reader keeps the chunks it reads).
+  double lo = std::numeric_limits<double>::infinity(), hi = -lo;
+  const keyblock::KeyBlockIndex& x = reader_.index();
+  std::vector<float> v;
+  const size_t n = static_cast<size_t>(x.block[0]) * x.block[1] * x.block[2];
+  for (size_t g = 0; g < x.groups.size(); ++g)
+    for (uint32_t k = 0; k < x.groups[g].keyblocks; ++k) {
+      VOXCAST_ASSIGN_OR_RETURN(auto ref, reader_.KeyBlock(g, k));
+      switch (x.type) {
+        case VoxelType::kU8: ToFloat<uint8_t>(ref.voxels, n, v); break;
+        case VoxelType::kI16: ToFloat<int16_t>(ref.voxels, n, v); break;
+        case VoxelType::kU16: ToFloat<uint16_t>(ref.voxels, n, v); break;
+        case VoxelType::kF32: ToFloat<float>(ref.voxels, n, v); break;
+      }
+      const auto [mn, mx] = std::minmax_element(v.begin(), v.end());
+      lo = std::min<double>(lo, *mn);
+      hi = std::max<double>(hi, *mx);
+    }
+  if (!(lo <= hi)) lo = hi = 0;
+  range_ = std::make_pair(lo, hi);
+  return *range_;
+}
+
+absl::StatusOr<const KeyImageRenderer::KeyBlockData*> KeyImageRenderer::Data(size_t group, uint32_t k) {
+  if (auto it = keyblocks_.find(k); it != keyblocks_.end()) return &it->second;
+  VOXCAST_ASSIGN_OR_RETURN(auto ref, reader_.KeyBlock(group, k));
+  const keyblock::KeyBlockIndex& x = reader_.index();
+  const size_t n = static_cast<size_t>(x.block[0]) * x.block[1] * x.block[2];
+  KeyBlockData d;
+  switch (x.type) {
+    case VoxelType::kU8: ToFloat<uint8_t>(ref.voxels, n, d.voxels); break;
+    case VoxelType::kI16: ToFloat<int16_t>(ref.voxels, n, d.voxels); break;
+    case VoxelType::kU16: ToFloat<uint16_t>(ref.voxels, n, d.voxels); break;
+    case VoxelType::kF32: ToFloat<float>(ref.voxels, n, d.voxels); break;
+  }
+  for (float f : d.voxels) {
+    if (!std::isfinite(f)) {
+      return absl::DataLossError(absl::StrCat("KeyBlock ", k, " of group ", group, " holds a non-finite value"));
+    }
+  }
+  const auto [mn, mx] = std::minmax_element(d.voxels.begin(), d.voxels.end());
+  d.min = *mn;
+  d.max = *mx;
+  d.lvn = ref.lvn;
+  return &keyblocks_.emplace(k, std::move(d)).first->second;
+}
+
+bool KeyImageRenderer::SameSetup(const RenderRequest& r, const TransferLut& lut) const {
+  if (!have_setup_) return false;
+  const RenderRequest& p = setup_.request;
+  const Camera &a = r.camera, &b = p.camera;
+  if (r.width != p.width || r.height != p.height || a.azimuth_deg != b.azimuth_deg ||
+      a.elevation_deg != b.elevation_deg || a.zoom != b.zoom || a.perspective != b.perspective ||
+      r.step != p.step || r.early_termination != p.early_termination || r.shading != p.shading ||
+      r.crop.has_value() != p.crop.has_value()) {
+    return false;
+  }
+  if (r.crop && (r.crop->lo != p.crop->lo || r.crop->hi != p.crop->hi)) return false;
+  // The transfer function as the samples see it: the baked table.
+  const auto& x = lut.table();
+  const auto& y = setup_.lut->table();
+  if (x.size() != y.size() || lut.stored_min() != setup_.lut->stored_min() ||
+      lut.stored_max() != setup_.lut->stored_max()) {
+    return false;
+  }
+  for (size_t i = 0; i < x.size(); ++i) {
+    if (x[i].r != y[i].r || x[i].g != y[i].g || x[i].b != y[i].b || x[i].a != y[i].a) return false;
+  }
+  return true;
+}
+
+void KeyImageRenderer::ReleaseAll() {
+  if (ops_) {
+    for (const auto& [key, slot] : slot_of_) ops_->Release(slot);
+  }
+  slot_of_.clear();
+  slots_.clear();
+  free_slots_.clear();
+  keyblocks_.clear();
+}
+
+absl::StatusOr<RenderImage> KeyImageRenderer::RenderRegular(const RenderRequest& request, std::string note) {
+  VOXCAST_ASSIGN_OR_RETURN(Study frame, reader_.DecodeFrame(request.frame));
+  VOXCAST_ASSIGN_OR_RETURN(auto range, Range());
+  StudyBrickSource source(frame, range);
+  RenderRequest r = request;
+  r.frame = 0;
+  VOXCAST_ASSIGN_OR_RETURN(RenderImage out, backend_.Render(frame, source, r));
+  out.stats.method = "regular";
+  out.stats.note = std::move(note);
+  return out;
+}
+
+absl::StatusOr<RenderImage> KeyImageRenderer::Render(const RenderRequest& req) {
+  const auto start = std::chrono::steady_clock::now();
+  const keyblock::KeyBlockIndex& x = reader_.index();
+  const int64_t t = req.frame;
+  if (t < 0 || t >= x.dims.t) return absl::OutOfRangeError(absl::StrCat("frame ", t, " outside 0..", x.dims.t - 1));
+  if (req.mode != RenderMode::kDvr) {
+    return RenderRegular(req, absl::StrCat("KeyImages compose with the over operator (DVR); ", RenderModeName(req.mode),
+                                           " rendered from the decoded frame"));
+  }
+  if (req.camera.perspective) {
+    return RenderRegular(req, "perspective camera: KeyImages need parallel rays; rendered from the decoded frame");
+  }
+  if (req.want_depth) return RenderRegular(req, "depth requested: rendered from the decoded frame");
+  KeyImageOps* ops = backend_.keyimage_ops();
+  if (!ops) return RenderRegular(req, absl::StrCat("backend ", backend_.name(), " has no KeyImage rendering"));
+  if (!(req.early_termination > 0) || req.early_termination > 1) {
+    return absl::InvalidArgumentError(absl::StrCat("early termination ", req.early_termination, " outside (0, 1]"));
+  }
+  VOXCAST_ASSIGN_OR_RETURN(ViewSetup view, MakeView(geometry_, req));
+  VOXCAST_ASSIGN_OR_RETURN(auto range, Range());
+  auto lut = std::make_shared<const TransferLut>(BakeForRendering(req, reader_.metadata(), range));
+
+  // Rule 2: a changed view or transfer function invalidates every KeyImage.
+  if (ops != ops_ || !SameSetup(req, *lut)) {
+    ReleaseAll();
+    ops_ = ops;
+    KeyImageSetup s;
+    s.request = req;
+    s.view = view;
+    s.lut = lut;
+    s.block = {x.block[0], x.block[1], x.block[2]};
+    CompleteKeyImageSetup(s);
+    VOXCAST_RETURN_IF_ERROR(ops->Reset(s));
+    setup_ = std::move(s);
+    have_setup_ = true;
+  }
+  const KeyImageSetup& s = setup_;
+  const TransferLut& table = *s.lut;
+
+  // Step 1: KeyBlocks of another group, or past their last volume, go with their KeyImages.
+  const size_t group = reader_.GroupOf(t);
+  if (group != group_) {
+    ReleaseAll();
+    group_ = group;
+  }
+  for (auto it = slot_of_.begin(); it != slot_of_.end();) {
+    if (slots_[it->second]->lvn < t) {
+      ops->Release(it->second);
+      slots_[it->second].reset();
+      free_slots_.push_back(it->second);
+      it = slot_of_.erase(it);
+    } else {
+      ++it;
+    }
+  }
+  for (auto it = keyblocks_.begin(); it != keyblocks_.end();) it = it->second.lvn < t ? keyblocks_.erase(it) : std::next(it);
+
+  // Steps 2 and 3: visit the blocks front to back; note the KeyImages to render and where
+  // each block's goes.
+  VOXCAST_ASSIGN_OR_RETURN(std::vector<uint32_t> table_q, reader_.FrameTable(t));
+  const auto grid = keyblock::BlockGrid(x);
+  const int m[3] = {x.block[0], x.block[1], x.block[2]};
+  std::vector<KeyImageJob> jobs;
+  std::vector<KeyImagePlacement> placements;
+  std::vector<uint8_t> used(slots_.size(), 0);
+  int64_t transparent = 0, outside = 0;
+  int64_t first[3], last[3], inc[3];
+  for (int a = 0; a < 3; ++a) {
+    const bool up = s.dir[a] >= 0;
+    first[a] = up ? 0 : grid[a] - 1;
+    last[a] = up ? grid[a] : -1;
+    inc[a] = up ? 1 : -1;
+  }
+  for (int64_t bz = first[2]; bz != last[2]; bz += inc[2])
+    for (int64_t by = first[1]; by != last[1]; by += inc[1])
+      for (int64_t bx = first[0]; bx != last[0]; bx += inc[0]) {
+        const int64_t b[3] = {bx, by, bz};
+        const std::array<double, 3> origin = {static_cast<double>(bx * m[0]), static_cast<double>(by * m[1]),
+                                              static_cast<double>(bz * m[2])};
+        // The block's box in local coordinates, cut by the volume (padding is not drawn)
+        // and the crop box (view.box_lo/hi hold whichever is smaller).
+        ImageKey key;
+        std::array<double, 3> lo, hi;
+        bool empty = false;
+        for (int a = 0; a < 3; ++a) {
+          lo[a] = std::max(-0.5, s.view.box_lo[a] - origin[a]);
+          hi[a] = std::min(m[a] - 0.5, s.view.box_hi[a] - origin[a]);
+          if (!(hi[a] > lo[a])) empty = true;
+          key.clip2[a] = static_cast<int16_t>(std::lround(2 * lo[a]));
+          key.clip2[a + 3] = static_cast<int16_t>(std::lround(2 * hi[a]));
+        }
+        if (empty) {
+          ++outside;
+          continue;
+        }
+        const int64_t bi = (b[2] * grid[1] + b[1]) * grid[0] + b[0];
+        key.keyblock = table_q[bi];
+        VOXCAST_ASSIGN_OR_RETURN(const KeyBlockData* data, Data(group, key.keyblock));
+        if (table.MaxOpacity(data->min, data->max) <= 0.0f) {
+          ++transparent;
+          continue;
+        }
+        int slot;
+        if (auto it = slot_of_.find(key); it != slot_of_.end()) {
+          slot = it->second;
+        } else {
+          if (!free_slots_.empty()) {
+            slot = free_slots_.back();
+            free_slots_.pop_back();
+          } else {
+            slot = static_cast<int>(slots_.size());
+            slots_.emplace_back();
+            used.push_back(0);
+          }
+          slots_[slot] = Slot{key, data->lvn};
+          slot_of_.emplace(key, slot);
+          // The rect covers the projection of the clip box's corners.
+          double xmin = std::numeric_limits<double>::infinity(), xmax = -xmin, ymin = xmin, ymax = -xmin;
+          for (int c = 0; c < 8; ++c) {
+            const std::array<double, 3> p = {c & 1 ? hi[0] : lo[0], c & 2 ? hi[1] : lo[1], c & 4 ? hi[2] : lo[2]};
+            const double px = Dot(s.proj_x, p), py = Dot(s.proj_y, p);
+            xmin = std::min(xmin, px);
+            xmax = std::max(xmax, px);
+            ymin = std::min(ymin, py);
+            ymax = std::max(ymax, py);
+          }
+          // The KeyImage takes this place's rays (the final image's pixel centres lie at
+          // local -dx + integers); other places resample it.
+          const double dx = s.image_x0 + Dot(s.proj_x, origin), dy = s.image_y0 + Dot(s.proj_y, origin);
+          KeyImageJob job;
+          job.slot = slot;
+          job.voxels = data->voxels.data();
+          job.clip_lo = lo;
+          job.clip_hi = hi;
+          job.phase_x = -dx - std::floor(-dx);
+          job.phase_y = -dy - std::floor(-dy);
+          job.x0 = static_cast<int>(std::floor(xmin - job.phase_x));
+          job.y0 = static_cast<int>(std::floor(ymin - job.phase_y));
+          job.w = static_cast<int>(std::ceil(xmax - job.phase_x)) - job.x0 + 1;
+          job.h = static_cast<int>(std::ceil(ymax - job.phase_y)) - job.y0 + 1;
+          job.px0 = static_cast<int>(std::lround(dx + job.x0 + job.phase_x));
+          job.py0 = static_cast<int>(std::lround(dy + job.y0 + job.phase_y));
+          job.origin = origin;
+          jobs.push_back(job);
+          used[slot] = 2;  // rendered this frame
+        }
+        if (!used[slot]) used[slot] = 1;
+        placements.push_back({slot, s.image_x0 + Dot(s.proj_x, origin), s.image_y0 + Dot(s.proj_y, origin)});
+      }
+  VOXCAST_RETURN_IF_ERROR(ops->RenderKeyImages(jobs));
+  int64_t reused = 0;
+  for (uint8_t u : used) reused += u == 1;
+  std::vector<KeyImagePlacement> visible;
+  visible.reserve(placements.size());
+  for (const auto& p : placements)
+    if (!ops->Empty(p.slot)) visible.push_back(p);
+
+  RenderImage out;
+  out.width = req.width;
+  out.height = req.height;
+  out.rgba.assign(static_cast<size_t>(req.width) * req.height * 4, 0.0f);
+  VOXCAST_RETURN_IF_ERROR(ops->Compose(visible, out));
+  out.stats.backend = backend_.name();
+  out.stats.method = "keyimage";
+  out.stats.bricks_total = keyblock::BlocksPerFrame(x);
+  out.stats.bricks_skipped = transparent + outside + static_cast<int64_t>(placements.size() - visible.size());
+  out.stats.keyimages_rendered = static_cast<int64_t>(jobs.size());
+  out.stats.keyimages_reused = reused;
+  out.stats.blocks_composed = static_cast<int64_t>(visible.size());
+  out.stats.ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+  return out;
+}
+
+}  // namespace voxcast

@@ -1,0 +1,104 @@
+// KeyImage rendering of a KeyBlock file (thesis §2.2.2). Each KeyBlock is ray cast once
+// into a KeyImage; a frame is the composition of the KeyImages its Volume-KeyBlock table
+// names, front to back with the over operator. While the view and the transfer function
+// stay what they were for the previous frame, only KeyBlocks not seen before are rendered
+// (Rules 1 and 2); KeyImages of KeyBlocks past their last-volume number are released with
+// them.
+//
+// The step list of §2.2.2 maps onto Render as follows:
+//   1. release KeyImages whose KeyBlock's LVN is below the frame number q;
+//   2. load the frame's KeyBlocks; render those without a valid KeyImage (all of them on
+//      the first frame or after the view or transfer function changed);
+//   3. visit the blocks front to back (per axis in the direction the rays travel, so a
+//      block is composed before any block behind it) and compose each KeyImage at its
+//      block's projection, resampled at the sub-pixel offset, skipping opaque pixels.
+// Blocks outside the crop box or transparent under the transfer function are neither
+// rendered nor composed.
+//
+// KeyImages need parallel rays: under a perspective camera, for MIP/MinIP/average (which
+// are not the over operator), for depth output, or on a backend without KeyImageOps, the
+// frame is decoded and rendered regularly, and RenderStats::note says why.
+#ifndef VOXCAST_SERVER_RENDER_KEYIMAGE_H_
+#define VOXCAST_SERVER_RENDER_KEYIMAGE_H_
+
+#include <array>
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <optional>
+#include <unordered_map>
+#include <utility>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "common/codec/keyblock/decoder.h"
+#include "server/render/keyimage_ops.h"
+#include "server/render/render_backend.h"
+
+namespace voxcast {
+
+struct KeyImageOptions {
+  // Stored range the transfer function is baked over (and the default MIP window); unset:
+  // the range of the file's KeyBlocks. Give the source series' range to compare with
+  // renders of the original frames.
+  std::optional<std::pair<double, double>> range;
+};
+
+class KeyImageRenderer {
+ public:
+  // `reader` and `backend` must outlive the renderer. One render at a time.
+  KeyImageRenderer(keyblock::KeyBlockReader& reader, RenderBackend& backend, KeyImageOptions options = {});
+
+  // Frame request.frame (any order; in-order playback reuses the most).
+  absl::StatusOr<RenderImage> Render(const RenderRequest& request);
+
+  int64_t resident_keyimages() const { return static_cast<int64_t>(slot_of_.size()); }
+  uint64_t resident_bytes() const;
+  const VolumeGeometry& geometry() const { return geometry_; }
+
+ private:
+  struct KeyBlockData {
+    std::vector<float> voxels;  // stored values as float, x fastest
+    float min = 0, max = 0;
+    uint32_t lvn = 0;
+  };
+  // A KeyImage is a KeyBlock seen through one clip box (whole blocks share one; blocks at
+  // the volume's upper edges or cut by the crop box have their own), in half-voxel units.
+  struct ImageKey {
+    uint32_t keyblock;
+    std::array<int16_t, 6> clip2;
+    bool operator==(const ImageKey& o) const { return keyblock == o.keyblock && clip2 == o.clip2; }
+  };
+  struct ImageKeyHash {
+    size_t operator()(const ImageKey& k) const;
+  };
+  struct Slot {
+    ImageKey key;
+    uint32_t lvn;
+  };
+
+  absl::StatusOr<RenderImage> RenderRegular(const RenderRequest& request, std::string note);
+  absl::StatusOr<std::pair<double, double>> Range();
+  absl::StatusOr<const KeyBlockData*> Data(size_t group, uint32_t k);
+  bool SameSetup(const RenderRequest& request, const TransferLut& lut) const;
+  void ReleaseAll();
+
+  keyblock::KeyBlockReader& reader_;
+  RenderBackend& backend_;
+  KeyImageOptions options_;
+  VolumeGeometry geometry_;
+  std::optional<std::pair<double, double>> range_;
+
+  KeyImageOps* ops_ = nullptr;  // the ops the held KeyImages live in
+  bool have_setup_ = false;
+  KeyImageSetup setup_;
+  size_t group_ = SIZE_MAX;
+  std::unordered_map<uint32_t, KeyBlockData> keyblocks_;  // of group_
+  std::unordered_map<ImageKey, int, ImageKeyHash> slot_of_;
+  std::vector<std::optional<Slot>> slots_;
+  std::vector<int> free_slots_;
+};
+
+}  // namespace voxcast
+
+#endif  // VOXCAST_SERVER_RENDER_KEYIMAGE_H_

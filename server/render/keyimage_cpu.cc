@@ -1,0 +1,326 @@
+// CPU KeyImage rendering and composition (thesis §2.2.2); the geometry and sampling rules
+// are written down in keyimage_ops.h.
+#include <algorithm>
+#include <atomic>
+#include <cmath>
+#include <limits>
+#include <thread>
+
+#include "absl/strings/str_cat.h"
+#include "server/render/keyimage_ops.h"
+#include "server/render/render_backend.h"
+
+namespace voxcast {
+namespace {
+
+struct CpuKeyImage {
+  int x0 = 0, y0 = 0, w = 0, h = 0;
+  double phase_x = 0, phase_y = 0;
+  std::array<double, 3> lo, hi;
+  std::vector<float> rgba;   // w * h * 4, premultiplied
+  std::vector<uint8_t> hit;  // w * h: the pixel's ray passes through the clip box
+  bool empty = true;
+};
+
+// Parameter interval of the line o + t d inside [lo, hi]; false when it misses or only
+// grazes (length below `eps` mm).
+bool Segment(const Vec3d& o, const Vec3d& d, const std::array<double, 3>& lo, const std::array<double, 3>& hi,
+             double& t0, double& t1) {
+  t0 = -std::numeric_limits<double>::infinity();
+  t1 = std::numeric_limits<double>::infinity();
+  for (int a = 0; a < 3; ++a) {
+    if (std::abs(d[a]) < 1e-300) {
+      if (o[a] < lo[a] || o[a] > hi[a]) return false;
+      continue;
+    }
+    double u = (lo[a] - o[a]) / d[a], v = (hi[a] - o[a]) / d[a];
+    if (u > v) std::swap(u, v);
+    t0 = std::max(t0, u);
+    t1 = std::min(t1, v);
+  }
+  return t1 - t0 > 1e-7;
+}
+
+// Trilinear reads of one KeyBlock, positions clamped to its voxel centres.
+struct BlockSampler {
+  const float* v;
+  int m[3];
+  size_t sy, sz;
+
+  float At(double x, double y, double z) const {
+    const double p[3] = {x, y, z};
+    int i0[3], i1[3];
+    float f[3];
+    for (int a = 0; a < 3; ++a) {
+      const double q = std::clamp(p[a], 0.0, static_cast<double>(m[a] - 1));
+      i0[a] = std::min(static_cast<int>(q), m[a] - 1);
+      i1[a] = std::min(i0[a] + 1, m[a] - 1);
+      f[a] = static_cast<float>(q - i0[a]);
+    }
+    auto V = [&](int x_, int y_, int z_) { return v[z_ * sz + y_ * sy + x_]; };
+    const float c00 = V(i0[0], i0[1], i0[2]) + f[0] * (V(i1[0], i0[1], i0[2]) - V(i0[0], i0[1], i0[2]));
+    const float c10 = V(i0[0], i1[1], i0[2]) + f[0] * (V(i1[0], i1[1], i0[2]) - V(i0[0], i1[1], i0[2]));
+    const float c01 = V(i0[0], i0[1], i1[2]) + f[0] * (V(i1[0], i0[1], i1[2]) - V(i0[0], i0[1], i1[2]));
+    const float c11 = V(i0[0], i1[1], i1[2]) + f[0] * (V(i1[0], i1[1], i1[2]) - V(i0[0], i1[1], i1[2]));
+    const float c0 = c00 + f[1] * (c10 - c00), c1 = c01 + f[1] * (c11 - c01);
+    return c0 + f[2] * (c1 - c0);
+  }
+
+  // Central difference along axis `a`, one-sided where the far tap would leave the block.
+  float Diff(const double p[3], int a) const {
+    const double c = std::clamp(p[a], 0.0, static_cast<double>(m[a] - 1));
+    const double hi = std::min(c + 1, static_cast<double>(m[a] - 1)), lo = std::max(c - 1, 0.0);
+    if (!(hi - lo > 1e-9)) return 0;
+    double ph[3] = {p[0], p[1], p[2]}, pl[3] = {p[0], p[1], p[2]};
+    ph[a] = hi;
+    pl[a] = lo;
+    return (At(ph[0], ph[1], ph[2]) - At(pl[0], pl[1], pl[2])) / static_cast<float>(hi - lo);
+  }
+};
+
+class CpuKeyImageOps final : public KeyImageOps {
+ public:
+  explicit CpuKeyImageOps(int threads) : threads_(threads > 0 ? threads : std::max(1u, std::thread::hardware_concurrency())) {}
+
+  absl::Status Reset(const KeyImageSetup& setup) override {
+    if (!setup.lut) return absl::InvalidArgumentError("KeyImage setup without a transfer table");
+    setup_ = setup;
+    slots_.clear();
+    bytes_ = 0;
+    return absl::OkStatus();
+  }
+
+  absl::Status RenderKeyImages(const std::vector<KeyImageJob>& jobs) override {
+    for (const KeyImageJob& j : jobs) {
+      if (j.slot < 0 || j.w <= 0 || j.h <= 0 || !j.voxels || static_cast<int64_t>(j.w) * j.h > (1 << 24)) {
+        return absl::InvalidArgumentError(absl::StrCat("KeyImage job for slot ", j.slot, " is malformed"));
+      }
+      if (static_cast<size_t>(j.slot) >= slots_.size()) slots_.resize(j.slot + 1);
+      if (slots_[j.slot]) bytes_ -= Bytes(*slots_[j.slot]);
+      slots_[j.slot] = std::make_unique<CpuKeyImage>();
+    }
+    std::atomic<size_t> next{0};
+    auto work = [&] {
+      for (size_t i = next++; i < jobs.size(); i = next++) RenderOne(jobs[i], *slots_[jobs[i].slot]);
+    };
+    RunThreads(std::min<size_t>(threads_, jobs.size()), work);
+    for (const KeyImageJob& j : jobs) bytes_ += Bytes(*slots_[j.slot]);
+    return absl::OkStatus();
+  }
+
+  bool Empty(int slot) const override {
+    return slot >= 0 && static_cast<size_t>(slot) < slots_.size() && slots_[slot] && slots_[slot]->empty;
+  }
+
+  void Release(int slot) override {
+    if (slot < 0 || static_cast<size_t>(slot) >= slots_.size() || !slots_[slot]) return;
+    bytes_ -= Bytes(*slots_[slot]);
+    slots_[slot].reset();
+  }
+
+  absl::Status Compose(const std::vector<KeyImagePlacement>& placements, RenderImage& out) override {
+    for (const KeyImagePlacement& p : placements) {
+      if (p.slot < 0 || static_cast<size_t>(p.slot) >= slots_.size() || !slots_[p.slot]) {
+        return absl::InvalidArgumentError(absl::StrCat("placement refers to KeyImage slot ", p.slot, ", not rendered"));
+      }
+    }
+    const int height = out.height;
+    const int bands = std::min(threads_, height);
+    std::atomic<int> next{0};
+    auto work = [&] {
+      for (int band = next++; band < bands; band = next++) {
+        const int y_lo = static_cast<int>(static_cast<int64_t>(height) * band / bands);
+        const int y_hi = static_cast<int>(static_cast<int64_t>(height) * (band + 1) / bands);
+        for (const KeyImagePlacement& p : placements) ComposeOne(p, *slots_[p.slot], y_lo, y_hi, out);
+      }
+    };
+    RunThreads(bands, work);
+    return absl::OkStatus();
+  }
+
+  uint64_t resident_bytes() const override { return bytes_; }
+
+ private:
+  static uint64_t Bytes(const CpuKeyImage& k) { return k.rgba.size() * sizeof(float) + k.hit.size(); }
+
+  template <typename F>
+  static void RunThreads(size_t n, F& work) {
+    if (n <= 1) {
+      work();
+      return;
+    }
+    std::vector<std::thread> pool;
+    for (size_t i = 0; i < n; ++i) pool.emplace_back(work);
+    for (auto& t : pool) t.join();
+  }
+
+  void RenderOne(const KeyImageJob& j, CpuKeyImage& k) const {
+    const KeyImageSetup& s = setup_;
+    const RenderRequest& req = s.request;
+    const TransferLut& lut = *s.lut;
+    k.x0 = j.x0;
+    k.y0 = j.y0;
+    k.w = j.w;
+    k.h = j.h;
+    k.phase_x = j.phase_x;
+    k.phase_y = j.phase_y;
+    k.lo = j.clip_lo;
+    k.hi = j.clip_hi;
+    k.rgba.assign(static_cast<size_t>(j.w) * j.h * 4, 0.0f);
+    k.hit.assign(static_cast<size_t>(j.w) * j.h, 0);
+    const BlockSampler bs{j.voxels,
+                          {s.block[0], s.block[1], s.block[2]},
+                          static_cast<size_t>(s.block[0]),
+                          static_cast<size_t>(s.block[0]) * s.block[1]};
+    const double step = s.view.step_mm;
+    const auto& m = s.view.inv_axes;
+    const Vec3d& light = s.light_world;
+    bool any = false;
+    for (int jy = 0; jy < j.h; ++jy)
+      for (int ix = 0; ix < j.w; ++ix) {
+        const double u = j.x0 + ix + j.phase_x, v = j.y0 + jy + j.phase_y;
+        const Vec3d o = {u * s.pixel_x[0] + v * s.pixel_y[0], u * s.pixel_x[1] + v * s.pixel_y[1],
+                         u * s.pixel_x[2] + v * s.pixel_y[2]};
+        double t0, t1;
+        if (!Segment(o, s.dir, j.clip_lo, j.clip_hi, t0, t1)) continue;
+        const size_t at = static_cast<size_t>(jy) * j.w + ix;
+        k.hit[at] = 1;
+        // The regular renderer's samples on this pixel's ray at the first place.
+        Vec3d go, gd;
+        s.view.Ray(j.px0 + ix, j.py0 + jy, req.width, req.height, go, gd);
+        double g0, g1;
+        if (!IntersectBox(go, gd, s.view.box_lo, s.view.box_hi, g0, g1) || g1 < 0) continue;
+        g0 = std::max(g0, 0.0);
+        const Vec3d lo_origin = {go[0] - j.origin[0], go[1] - j.origin[1], go[2] - j.origin[2]};
+        // Local segment of that ray through the clip box, as sample indices.
+        double l0, l1;
+        if (!Segment(lo_origin, gd, j.clip_lo, j.clip_hi, l0, l1)) continue;
+        const int64_t k_first = std::max<int64_t>(0, static_cast<int64_t>(std::ceil((std::max(l0, g0) - g0) / step - 1e-9)));
+        const int64_t k_end = static_cast<int64_t>(std::floor((std::min(l1, g1) - g0) / step - 1e-9)) + 1;
+        float ar = 0, ag = 0, ab = 0, aa = 0;
+        for (int64_t kk = k_first; kk < k_end; ++kk) {
+          const double t = g0 + kk * step;
+          const double p[3] = {lo_origin[0] + t * gd[0], lo_origin[1] + t * gd[1], lo_origin[2] + t * gd[2]};
+          const float val = bs.At(p[0], p[1], p[2]);
+          const Rgba col = lut.Lookup(val);
+          if (!(col.a > 0)) continue;
+          const float alpha = col.a;
+          float r = col.r, g = col.g, b = col.b;
+          if (req.shading) {
+            const float gx = bs.Diff(p, 0), gy = bs.Diff(p, 1), gz = bs.Diff(p, 2);
+            const double wx = m[0] * gx + m[3] * gy + m[6] * gz;
+            const double wy = m[1] * gx + m[4] * gy + m[7] * gz;
+            const double wz = m[2] * gx + m[5] * gy + m[8] * gz;
+            const double glen = std::sqrt(wx * wx + wy * wy + wz * wz);
+            float lit = kAmbient + kDiffuse, spec = 0;
+            if (glen > 1e-6) {
+              const float ndl = static_cast<float>(std::abs((wx * light[0] + wy * light[1] + wz * light[2]) / glen));
+              lit = kAmbient + kDiffuse * ndl;
+              const float n2 = ndl * ndl, n4 = n2 * n2, n8 = n4 * n4;
+              spec = kSpecular * n8 * n8 * n8;
+            }
+            r = std::min(1.0f, r * lit + spec);
+            g = std::min(1.0f, g * lit + spec);
+            b = std::min(1.0f, b * lit + spec);
+          }
+          const float wgt = (1 - aa) * alpha;
+          ar += wgt * r;
+          ag += wgt * g;
+          ab += wgt * b;
+          aa += wgt;
+          if (aa >= req.early_termination) break;
+        }
+        float* px = &k.rgba[at * 4];
+        px[0] = ar;
+        px[1] = ag;
+        px[2] = ab;
+        px[3] = aa;
+        any = any || aa > 0;
+      }
+    k.empty = !any;
+  }
+
+  void ComposeOne(const KeyImagePlacement& p, const CpuKeyImage& k, int y_lo, int y_hi, RenderImage& out) const {
+    if (k.empty) return;
+    const KeyImageSetup& s = setup_;
+    const int width = out.width;
+    const float ert = static_cast<float>(s.request.early_termination);
+    // Final pixels whose local position falls inside the KeyImage's rect.
+    const double ox = p.dx + k.x0 + k.phase_x, oy = p.dy + k.y0 + k.phase_y;  // KeyImage pixel (0, 0)
+    const int px_lo = std::max(0, static_cast<int>(std::ceil(ox - 1e-9)));
+    const int px_hi = std::min(width - 1, static_cast<int>(std::floor(ox + k.w - 1 + 1e-9)));
+    const int py_lo = std::max(y_lo, static_cast<int>(std::ceil(oy - 1e-9)));
+    const int py_hi = std::min(y_hi - 1, static_cast<int>(std::floor(oy + k.h - 1 + 1e-9)));
+    if (px_lo > px_hi || py_lo > py_hi) return;
+    // The sub-pixel offset is the same for every pixel of the placement; an offset within
+    // 1e-6 pixel of the KeyImage's own rays reads them as they are.
+    const double fx0 = px_lo - ox, fy0 = py_lo - oy;
+    int i_base = static_cast<int>(std::floor(fx0)), j_base = static_cast<int>(std::floor(fy0));
+    float a = static_cast<float>(fx0 - i_base), b = static_cast<float>(fy0 - j_base);
+    if (a > 1 - 1e-6f) {
+      a = 0;
+      ++i_base;
+    }
+    if (b > 1 - 1e-6f) {
+      b = 0;
+      ++j_base;
+    }
+    if (a < 1e-6f) a = 0;
+    if (b < 1e-6f) b = 0;
+    const float w00 = (1 - a) * (1 - b), w10 = a * (1 - b), w01 = (1 - a) * b, w11 = a * b;
+    for (int py = py_lo; py <= py_hi; ++py) {
+      const int j = j_base + (py - py_lo);
+      const double uy = py - p.dy;
+      float* row = &out.rgba[static_cast<size_t>(py) * width * 4];
+      for (int px = px_lo; px <= px_hi; ++px) {
+        float* dst = row + static_cast<size_t>(px) * 4;
+        if (dst[3] >= ert) continue;  // early ray termination during composition
+        const int i = i_base + (px - px_lo);
+        // Taps: (i, j), (i+1, j), (i, j+1), (i+1, j+1); those outside the rect count as misses.
+        const bool in_i1 = i + 1 < k.w, in_j1 = j + 1 < k.h, in_i0 = i >= 0, in_j0 = j >= 0;
+        const size_t at = static_cast<size_t>(j) * k.w + i;
+        const float h00 = in_i0 && in_j0 && k.hit[at] ? w00 : 0.0f;
+        const float h10 = in_i1 && in_j0 && k.hit[at + 1] ? w10 : 0.0f;
+        const float h01 = in_i0 && in_j1 && k.hit[at + k.w] ? w01 : 0.0f;
+        const float h11 = in_i1 && in_j1 && k.hit[at + k.w + 1] ? w11 : 0.0f;
+        const float sum = h00 + h10 + h01 + h11;
+        if (!(sum > 1e-6f)) continue;
+        // Does this pixel's own ray pass through the block? Interior taps all hit, and then so
+        // does the ray (the footprint is convex); test only at the outline.
+        if (sum < 0.999999f || h00 == 0 || h10 == 0 || h01 == 0 || h11 == 0) {
+          const double ux = px - p.dx;
+          const Vec3d o = {ux * s.pixel_x[0] + uy * s.pixel_y[0], ux * s.pixel_x[1] + uy * s.pixel_y[1],
+                           ux * s.pixel_x[2] + uy * s.pixel_y[2]};
+          double t0, t1;
+          if (!Segment(o, s.dir, k.lo, k.hi, t0, t1)) continue;
+        }
+        const float inv = 1.0f / sum;
+        float src[4];
+        for (int c = 0; c < 4; ++c) {
+          float v = 0;
+          if (h00 > 0) v += h00 * k.rgba[at * 4 + c];
+          if (h10 > 0) v += h10 * k.rgba[(at + 1) * 4 + c];
+          if (h01 > 0) v += h01 * k.rgba[(at + k.w) * 4 + c];
+          if (h11 > 0) v += h11 * k.rgba[(at + k.w + 1) * 4 + c];
+          src[c] = v * inv;
+        }
+        const float t = 1 - dst[3];
+        dst[0] += t * src[0];
+        dst[1] += t * src[1];
+        dst[2] += t * src[2];
+        dst[3] += t * src[3];
+      }
+    }
+  }
+
+  int threads_;
+  KeyImageSetup setup_;
+  std::vector<std::unique_ptr<CpuKeyImage>> slots_;
+  uint64_t bytes_ = 0;
+};
+
+}  // namespace
+
+std::unique_ptr<KeyImageOps> CreateCpuKeyImageOps(int threads) { return std::make_unique<CpuKeyImageOps>(threads); }
+
+}  // namespace voxcast
