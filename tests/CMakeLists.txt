@@ -78,6 +78,10 @@ add_executable(voxcast_esw_format_test unit/esw_format_test.cc)
 target_link_libraries(voxcast_esw_format_test PRIVATE voxcast_esw_encoder voxcast_metrics voxcast_testing GTest::gtest_main)
 gtest_discover_tests(voxcast_esw_format_test DISCOVERY_TIMEOUT 60)
 
+add_executable(voxcast_keyimage_test unit/keyimage_test.cc)
+target_link_libraries(voxcast_keyimage_test PRIVATE voxcast_keyimage voxcast_keyblock_encoder GTest::gtest_main)
+gtest_discover_tests(voxcast_keyimage_test DISCOVERY_TIMEOUT 60)
+
 add_executable(voxcast_keyblock_test unit/keyblock_test.cc)
 target_link_libraries(voxcast_keyblock_test PRIVATE voxcast_keyblock_encoder GTest::gtest_main)
 gtest_discover_tests(voxcast_keyblock_test DISCOVERY_TIMEOUT 60)

@@ -23,14 +23,16 @@ struct CpuKeyImage {
 };
 
 // Parameter interval of the line o + t d inside [lo, hi]; false when it misses or only
-// grazes (length below `eps` mm).
+// grazes (length below 1e-7 mm). A line parallel to a face (an axis-aligned view) that lies
+// on the plane between two blocks must belong to exactly one of them, however its position
+// was rounded: along such an axis the box is half-open, [lo - e, hi - e) with e = 1e-6 voxel.
 bool Segment(const Vec3d& o, const Vec3d& d, const std::array<double, 3>& lo, const std::array<double, 3>& hi,
              double& t0, double& t1) {
   t0 = -std::numeric_limits<double>::infinity();
   t1 = std::numeric_limits<double>::infinity();
   for (int a = 0; a < 3; ++a) {
-    if (std::abs(d[a]) < 1e-300) {
-      if (o[a] < lo[a] || o[a] > hi[a]) return false;
+    if (std::abs(d[a]) < 1e-12) {
+      if (o[a] < lo[a] - 1e-6 || o[a] >= hi[a] - 1e-6) return false;
       continue;
     }
     double u = (lo[a] - o[a]) / d[a], v = (hi[a] - o[a]) / d[a];

@@ -1,0 +1,302 @@
+// KeyImage rendering (thesis §2.2.2) against the regular CPU ray caster on seeded phantoms:
+// the composed image matches a regular render of the same decoded frame, Rules 1 and 2
+// decide what is rendered again, and what KeyImages cannot do falls back and says so.
+#include "server/render/keyimage.h"
+
+#include <algorithm>
+#include <cmath>
+#include <string>
+
+#include <gtest/gtest.h>
+
+#include "common/codec/keyblock/encoder.h"
+#include "server/render/bricks.h"
+#include "server/render/cpu_raycaster.h"
+
+namespace voxcast {
+namespace {
+
+// Two smooth blobs of different intensity (so different colours) one behind the other along
+// y, on a grid that is no multiple of the blocks, with anisotropic spacing. Frames 0 and 1
+// are identical; in frame 2 the far blob has moved.
+Study Phantom() {
+  Study s = Study::Create({37, 30, 21, 3}, VoxelType::kU16).value();
+  s.spacing = {1.0, 1.2, 2.0};
+  s.modality = "CT";
+  for (int64_t t = 0; t < 3; ++t) {
+    auto f = s.Frame<uint16_t>(t);
+    const double shift = t == 2 ? 3.0 : 0.0;
+    for (int64_t z = 0; z < 21; ++z)
+      for (int64_t y = 0; y < 30; ++y)
+        for (int64_t x = 0; x < 37; ++x) {
+          auto blob = [&](double cx, double cy, double cz, double r) {
+            // Smooth with compact support, so blocks away from a moved blob stay identical.
+            const double d2 = ((x - cx) * (x - cx) + (y - cy) * (y - cy) + (z - cz) * (z - cz) * 4) / (r * r);
+            return d2 < 1 ? (1 - d2) * (1 - d2) : 0.0;
+          };
+          const double v = 200 + 900 * blob(15, 9, 10, 9) + 1800 * blob(21 + shift, 20, 11, 10);
+          f[s.Index(x, y, z)] = static_cast<uint16_t>(std::lround(v));
+        }
+  }
+  return s;
+}
+
+TransferFunction TwoColours() {
+  return TransferFunction::Create(TfSpace::kStored, {{0, {0, 0, 0, 0}},
+                                                     {500, {1, 0.2f, 0.1f, 0}},
+                                                     {900, {1, 0.2f, 0.1f, 0.25f}},
+                                                     {1200, {0.2f, 1, 0.3f, 0.05f}},
+                                                     {1800, {0.2f, 1, 0.3f, 0.6f}},
+                                                     {2500, {0.2f, 1, 0.3f, 0.9f}}})
+      .value();
+}
+
+struct Encoded {
+  Study study;
+  std::unique_ptr<keyblock::KeyBlockReader> reader;
+};
+
+Encoded Encode(const Study& s, double dthres, std::array<int, 3> block) {
+  keyblock::KeyBlockOptions o;
+  o.block = block;
+  o.dthres = dthres;
+  std::string bytes;
+  EXPECT_TRUE(keyblock::EncodeKeyBlock(s, o, bytes).ok());
+  return {s, keyblock::KeyBlockReader::Open(esw::MemorySource(std::move(bytes), "phantom.kbk")).value()};
+}
+
+RenderRequest Request(double azimuth, double elevation) {
+  RenderRequest r;
+  r.width = 96;
+  r.height = 80;
+  r.camera.azimuth_deg = azimuth;
+  r.camera.elevation_deg = elevation;
+  r.tf = TwoColours();
+  return r;
+}
+
+// Regular CPU render of frame `t` as the KeyBlock file decodes it.
+RenderImage RegularOfDecoded(keyblock::KeyBlockReader& reader, const RenderRequest& req, std::pair<double, double> range) {
+  Study frame = reader.DecodeFrame(req.frame).value();
+  StudyBrickSource source(frame, range);
+  CpuRayCaster cpu;
+  RenderRequest r = req;
+  r.frame = 0;
+  return cpu.Render(frame, source, r).value();
+}
+
+struct Diff {
+  double max = 0, mean = 0;
+  size_t at = 0;
+};
+Diff Compare(const RenderImage& a, const RenderImage& b) {
+  Diff d;
+  EXPECT_EQ(a.rgba.size(), b.rgba.size());
+  for (size_t i = 0; i < a.rgba.size(); ++i) {
+    const double e = std::abs(a.rgba[i] - b.rgba[i]);
+    if (e > d.max) d.at = i;
+    d.max = std::max(d.max, e);
+    d.mean += e;
+  }
+  d.mean /= std::max<size_t>(1, a.rgba.size());
+  return d;
+}
+
+double Coverage(const RenderImage& a) {
+  double s = 0;
+  for (size_t i = 3; i < a.rgba.size(); i += 4) s += a.rgba[i];
+  return s / (a.rgba.size() / 4);
+}
+
+TEST(KeyImage, ComposedFrameMatchesTheRegularRenderOfTheDecodedFrame) {
+  const Study s = Phantom();
+  auto e = Encode(s, 0.0, {8, 8, 4});  // D_thres 0: lossless, so only rendering differs
+  StudyBrickSource raw(s);
+  CpuRayCaster cpu(2);
+  KeyImageRenderer renderer(*e.reader, cpu, {raw.StudyRange()});
+  for (auto [az, el] : {std::pair{30.0, 20.0}, {0.0, 0.0}, {-125.0, -40.0}, {90.0, 0.0}}) {
+    RenderRequest req = Request(az, el);
+    const RenderImage k = renderer.Render(req).value();
+    EXPECT_EQ(k.stats.method, "keyimage");
+    const RenderImage r = RegularOfDecoded(*e.reader, req, raw.StudyRange());
+    ASSERT_GT(Coverage(r), 0.02) << "the phantom must show";
+    const Diff d = Compare(k, r);
+    // Within a block the samples are the regular renderer's; only the half voxel at each
+    // block face (values and gradients read inside the block) differs. Axis-aligned views
+    // have rows of rays lying in a face plane, wholly in that half voxel: there only the mean
+    // is bounded.
+    EXPECT_LT(d.mean, 0.004) << "azimuth " << az << " elevation " << el;
+    if (el != 0) EXPECT_LT(d.max, 0.25) << "azimuth " << az << " elevation " << el << " at pixel " << d.at / 4 % req.width << ","
+                           << d.at / 4 / req.width << " channel " << d.at % 4 << ": " << k.rgba[d.at] << " vs "
+                           << r.rgba[d.at];
+    // Unshaded, a block's samples are its own voxels' trilinear values: tighter still.
+    req.shading = false;
+    const Diff u = Compare(renderer.Render(req).value(), RegularOfDecoded(*e.reader, req, raw.StudyRange()));
+    EXPECT_LT(u.mean, 0.002);
+  }
+}
+
+TEST(KeyImage, BackToFrontWouldBeVisiblyWrong) {
+  // The check above can fail: the two blobs have different colours, so composing in the
+  // wrong order changes the image by far more than its tolerance. Rendering from the
+  // opposite side composes the other blob first and must differ from the first view.
+  const Study s = Phantom();
+  auto e = Encode(s, 0.0, {8, 8, 4});
+  CpuRayCaster cpu(2);
+  KeyImageRenderer renderer(*e.reader, cpu);
+  // Along the line through both blob centres (6, 13.2, 2) mm apart.
+  const double az = std::atan2(6.0, 13.2) * 180 / M_PI, el = -std::asin(2 / std::sqrt(36 + 13.2 * 13.2 + 4)) * 180 / M_PI;
+  const RenderImage front = renderer.Render(Request(az, el)).value();
+  const RenderImage back = renderer.Render(Request(az + 180, -el)).value();
+  // Mirror the back view so the same pixels line up.
+  RenderImage mirrored = back;
+  for (int y = 0; y < back.height; ++y)
+    for (int x = 0; x < back.width; ++x)
+      for (int c = 0; c < 4; ++c)
+        mirrored.rgba[(y * back.width + x) * 4 + c] = back.rgba[(y * back.width + (back.width - 1 - x)) * 4 + c];
+  // Relative to the image's coverage, the difference is large (the tolerance above is a
+  // tenth of it).
+  EXPECT_GT(Compare(front, mirrored).mean / Coverage(front), 0.04);
+}
+
+TEST(KeyImage, OnlyNewKeyBlocksAreRenderedWhileViewAndTransferFunctionStay) {
+  const Study s = Phantom();
+  auto e = Encode(s, 0.0, {8, 8, 4});
+  CpuRayCaster cpu(2);
+  KeyImageRenderer renderer(*e.reader, cpu);
+  RenderRequest req = Request(30, 20);
+  const RenderImage f0 = renderer.Render(req).value();
+  EXPECT_GT(f0.stats.keyimages_rendered, 0);  // Rule 1: everything on the first frame
+  EXPECT_EQ(f0.stats.keyimages_reused, 0);
+  req.frame = 1;  // identical to frame 0: every KeyImage is reused, the image is the same
+  const RenderImage f1 = renderer.Render(req).value();
+  EXPECT_EQ(f1.stats.keyimages_rendered, 0);
+  EXPECT_EQ(f1.stats.keyimages_reused, f0.stats.keyimages_rendered);
+  EXPECT_EQ(Compare(f0, f1).max, 0.0);
+  req.frame = 2;  // the far blob moved: only its blocks are new
+  const RenderImage f2 = renderer.Render(req).value();
+  EXPECT_GT(f2.stats.keyimages_rendered, 0);
+  EXPECT_GT(f2.stats.keyimages_reused, 0);
+  EXPECT_LT(Compare(f2, RegularOfDecoded(*e.reader, req, e.reader->metadata().StoredRange())).mean, 1.0);
+  // Rule 2: a new view or transfer function renders everything again.
+  req.camera.azimuth_deg = 31;
+  const RenderImage v = renderer.Render(req).value();
+  EXPECT_EQ(v.stats.keyimages_reused, 0);
+  EXPECT_GT(v.stats.keyimages_rendered, 0);
+  req.tf = TransferFunction::Create(TfSpace::kStored, {{0, {1, 1, 1, 0}}, {3000, {1, 1, 1, 0.5f}}}).value();
+  EXPECT_EQ(renderer.Render(req).value().stats.keyimages_reused, 0);
+}
+
+TEST(KeyImage, KeyImagesGoWithTheirKeyBlocksAfterTheLastVolume) {
+  const Study s = Phantom();
+  auto e = Encode(s, 0.0, {8, 8, 4});
+  CpuRayCaster cpu(2);
+  KeyImageRenderer renderer(*e.reader, cpu);
+  RenderRequest req = Request(30, 20);
+  int64_t used_last = 0;
+  for (int64_t t = 0; t < 3; ++t) {
+    req.frame = t;
+    const RenderImage f = renderer.Render(req).value();
+    used_last = f.stats.keyimages_rendered + f.stats.keyimages_reused;
+  }
+  // The blobs frame 2 no longer shows were released; what stays is what frame 2 used.
+  EXPECT_LE(renderer.resident_keyimages(), used_last);
+  EXPECT_GT(renderer.resident_bytes(), 0u);
+}
+
+TEST(KeyImage, CropBoxAndLossyClusteringStayCloseToTheRegularRender) {
+  const Study s = Phantom();
+  auto e = Encode(s, 0.02, {8, 8, 4});
+  StudyBrickSource raw(s);
+  CpuRayCaster cpu(2);
+  KeyImageRenderer renderer(*e.reader, cpu, {raw.StudyRange()});
+  RenderRequest req = Request(40, 25);
+  req.crop = CropBox{{3, 2, 1}, {30, 25, 17}};
+  const RenderImage k = renderer.Render(req).value();
+  EXPECT_EQ(k.stats.method, "keyimage");
+  EXPECT_LT(Compare(k, RegularOfDecoded(*e.reader, req, raw.StudyRange())).mean, 0.004);
+  // Blocks outside the crop box are skipped, not composed.
+  EXPECT_GT(k.stats.bricks_skipped, 0);
+}
+
+TEST(KeyImage, PerspectiveAndMipFallBackToRegularRenderingAndSaySo) {
+  const Study s = Phantom();
+  auto e = Encode(s, 0.0, {8, 8, 4});
+  CpuRayCaster cpu(2);
+  KeyImageRenderer renderer(*e.reader, cpu);
+  RenderRequest req = Request(30, 20);
+  req.camera.perspective = true;
+  const RenderImage p = renderer.Render(req).value();
+  EXPECT_EQ(p.stats.method, "regular");
+  EXPECT_NE(p.stats.note.find("perspective"), std::string::npos);
+  EXPECT_GT(Coverage(p), 0.01);
+  req.camera.perspective = false;
+  req.mode = RenderMode::kMip;
+  const RenderImage m = renderer.Render(req).value();
+  EXPECT_EQ(m.stats.method, "regular");
+  EXPECT_NE(m.stats.note.find("mip"), std::string::npos);
+}
+
+TEST(KeyImage, DegenerateInputs) {
+  // One slice, a constant volume, and blocks larger than the volume.
+  Study s = Study::Create({9, 7, 1, 2}, VoxelType::kU16).value();
+  for (int64_t t = 0; t < 2; ++t) {
+    auto f = s.Frame<uint16_t>(t);
+    std::fill(f.begin(), f.end(), static_cast<uint16_t>(1500));
+  }
+  auto e = Encode(s, 0.15, {16, 16, 16});
+  CpuRayCaster cpu(1);
+  KeyImageRenderer renderer(*e.reader, cpu, KeyImageOptions{std::make_pair(0.0, 3000.0)});
+  RenderRequest req = Request(20, 10);
+  const RenderImage k = renderer.Render(req).value();
+  const RenderImage r = RegularOfDecoded(*e.reader, req, {0.0, 3000.0});
+  EXPECT_LT(Compare(k, r).mean, 0.004);
+  req.frame = 5;
+  EXPECT_EQ(renderer.Render(req).status().code(), absl::StatusCode::kOutOfRange);
+  req.frame = 0;
+  req.early_termination = 0;
+  EXPECT_EQ(renderer.Render(req).status().code(), absl::StatusCode::kInvalidArgument);
+}
+
+TEST(KeyImage, CorruptKeyBlockChunkIsRefusedNotRendered) {
+  const Study s = Phantom();
+  keyblock::KeyBlockOptions o;
+  o.block = {8, 8, 4};
+  o.dthres = 0;
+  std::string bytes;
+  ASSERT_TRUE(keyblock::EncodeKeyBlock(s, o, bytes).ok());
+  auto clean = keyblock::KeyBlockReader::Open(esw::MemorySource(bytes, "clean.kbk")).value();
+  const auto& chunk = clean->index().groups[0].chunks[0];
+  bytes[chunk.offset + chunk.stored_bytes / 2] ^= 0x40;
+  auto reader = keyblock::KeyBlockReader::Open(esw::MemorySource(bytes, "corrupt.kbk")).value();
+  CpuRayCaster cpu(1);
+  KeyImageRenderer renderer(*reader, cpu, KeyImageOptions{std::make_pair(0.0, 3000.0)});
+  auto image = renderer.Render(Request(30, 20));
+  ASSERT_FALSE(image.ok());
+  EXPECT_EQ(image.status().code(), absl::StatusCode::kDataLoss);
+  EXPECT_NE(std::string(image.status().message()).find("CRC32C"), std::string::npos);
+}
+
+TEST(KeyImageOps, MalformedJobsAndPlacementsAreRefused) {
+  auto ops = CreateCpuKeyImageOps(1);
+  Study g = Study::Create({8, 8, 8, 1}, VoxelType::kU16).value();
+  RenderRequest req = Request(0, 0);
+  KeyImageSetup setup;
+  setup.request = req;
+  setup.view = MakeView(g, req).value();
+  setup.lut = std::make_shared<const TransferLut>(BakeForRendering(req, g, {0.0, 3000.0}));
+  setup.block = {8, 8, 8};
+  CompleteKeyImageSetup(setup);
+  ASSERT_TRUE(ops->Reset(setup).ok());
+  KeyImageJob bad;
+  bad.slot = -1;
+  EXPECT_FALSE(ops->RenderKeyImages({bad}).ok());
+  RenderImage out;
+  out.width = req.width;
+  out.height = req.height;
+  out.rgba.assign(static_cast<size_t>(req.width) * req.height * 4, 0.0f);
+  EXPECT_FALSE(ops->Compose({{7, 0, 0}}, out).ok());
+}
+
+}  // namespace
+}  // namespace voxcast
