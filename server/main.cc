@@ -60,8 +60,9 @@ constexpr char kUsage[] =
     "  bench ingest [--input PATH] --json             time and peak memory of loading\n"
     "  bench codec [--input PATH] --json [--suite all|faithful|sweeps|motion|peers] [--max-frames N]\n"
     "         [ESW flags]                              ESW and its peers: ratio, error, times\n"
-    "  bench keyblock [--input PATH] --json [--dthres 0.1,0.15,0.2] [--block XxYxZ]\n"
-    "                                                 KeyBlock savings, times, error (Tables 2.2-2.4)\n"
+    "  bench keyblock [--input PATH] --json [--dthres 0.1,0.15,0.2] [--block XxYxZ] [--size N]\n"
+    "         [--azimuth DEG --elevation DEG] [--tf PRESET] [--no-render]\n"
+    "                                                 KeyBlock savings, times, error, KeyImage speed-up (Tables 2.2-2.6)\n"
     "  bench render [--input PATH] --json [--backends cpu,egl,osmesa] [--sizes 256,512,1024]\n"
     "         [--modes dvr,mip] [--frames 5] [render flags]  frame times and error against the CPU\n"
     "  version\n";

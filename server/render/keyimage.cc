@@ -5,6 +5,7 @@
 #include <cmath>
 #include <cstring>
 #include <limits>
+#include <list>
 
 #include "absl/strings/str_cat.h"
 #include "common/base/status_macros.h"
@@ -30,6 +31,7 @@ double Dot(const Vec3d& a, const std::array<double, 3>& b) { return a[0] * b[0] 
 size_t KeyImageRenderer::ImageKeyHash::operator()(const ImageKey& k) const {
   uint64_t h = k.keyblock * 0x9E3779B97F4A7C15ull;
   for (int16_t c : k.clip2) h = (h ^ static_cast<uint16_t>(c)) * 0x100000001B3ull;
+  for (uint32_t n : k.neighbours) h = (h ^ n) * 0x100000001B3ull;
   return static_cast<size_t>(h ^ (h >> 29));
 }
 
@@ -201,6 +203,7 @@ absl::StatusOr<RenderImage> KeyImageRenderer::Render(const RenderRequest& req) {
   const auto grid = keyblock::BlockGrid(x);
   const int m[3] = {x.block[0], x.block[1], x.block[2]};
   std::vector<KeyImageJob> jobs;
+  std::list<std::vector<float>> padded;  // the jobs' voxels, alive until they are rendered
   std::vector<KeyImagePlacement> placements;
   std::vector<uint8_t> used(slots_.size(), 0);
   int64_t transparent = 0, outside = 0;
@@ -236,7 +239,27 @@ absl::StatusOr<RenderImage> KeyImageRenderer::Render(const RenderRequest& req) {
         const int64_t bi = (b[2] * grid[1] + b[1]) * grid[0] + b[0];
         key.keyblock = table_q[bi];
         VOXCAST_ASSIGN_OR_RETURN(const KeyBlockData* data, Data(group, key.keyblock));
-        if (table.MaxOpacity(data->min, data->max) <= 0.0f) {
+        // Samples near a face interpolate into the neighbours: the block is transparent only
+        // if they all are over the range of the 27 KeyBlocks.
+        float vmin = data->min, vmax = data->max;
+        uint32_t lvn = data->lvn;
+        int ni = 0;
+        for (int dz = -1; dz <= 1; ++dz)
+          for (int dy = -1; dy <= 1; ++dy)
+            for (int dx = -1; dx <= 1; ++dx) {
+              if (dx == 0 && dy == 0 && dz == 0) continue;
+              const int64_t q[3] = {b[0] + dx, b[1] + dy, b[2] + dz};
+              uint32_t id = kNoBlock;
+              if (q[0] >= 0 && q[0] < grid[0] && q[1] >= 0 && q[1] < grid[1] && q[2] >= 0 && q[2] < grid[2]) {
+                id = table_q[(q[2] * grid[1] + q[1]) * grid[0] + q[0]];
+                VOXCAST_ASSIGN_OR_RETURN(const KeyBlockData* nd, Data(group, id));
+                vmin = std::min(vmin, nd->min);
+                vmax = std::max(vmax, nd->max);
+                lvn = std::min(lvn, nd->lvn);
+              }
+              key.neighbours[ni++] = id;
+            }
+        if (table.MaxOpacity(vmin, vmax) <= 0.0f) {
           ++transparent;
           continue;
         }
@@ -252,7 +275,7 @@ absl::StatusOr<RenderImage> KeyImageRenderer::Render(const RenderRequest& req) {
             slots_.emplace_back();
             used.push_back(0);
           }
-          slots_[slot] = Slot{key, data->lvn};
+          slots_[slot] = Slot{key, lvn};  // valid while all 27 KeyBlocks are
           slot_of_.emplace(key, slot);
           // The rect covers the projection of the clip box's corners.
           double xmin = std::numeric_limits<double>::infinity(), xmax = -xmin, ymin = xmin, ymax = -xmin;
@@ -267,9 +290,29 @@ absl::StatusOr<RenderImage> KeyImageRenderer::Render(const RenderRequest& req) {
           // The KeyImage takes this place's rays (the final image's pixel centres lie at
           // local -dx + integers); other places resample it.
           const double dx = s.image_x0 + Dot(s.proj_x, origin), dy = s.image_y0 + Dot(s.proj_y, origin);
+          // The KeyBlock with an apron from the blocks around this place.
+          padded.emplace_back();
+          std::vector<float>& pad = padded.back();
+          const int A = kKeyImageApron, pm[3] = {m[0] + 2 * A, m[1] + 2 * A, m[2] + 2 * A};
+          pad.resize(static_cast<size_t>(pm[0]) * pm[1] * pm[2]);
+          const int64_t nv[3] = {x.dims.x, x.dims.y, x.dims.z};
+          for (int k = 0; k < pm[2]; ++k)
+            for (int j = 0; j < pm[1]; ++j)
+              for (int i = 0; i < pm[0]; ++i) {
+                const int64_t g[3] = {std::clamp<int64_t>(b[0] * m[0] + i - A, 0, nv[0] - 1),
+                                      std::clamp<int64_t>(b[1] * m[1] + j - A, 0, nv[1] - 1),
+                                      std::clamp<int64_t>(b[2] * m[2] + k - A, 0, nv[2] - 1)};
+                const int64_t nb[3] = {g[0] / m[0], g[1] / m[1], g[2] / m[2]};
+                const KeyBlockData* src = data;
+                if (nb[0] != b[0] || nb[1] != b[1] || nb[2] != b[2]) {
+                  VOXCAST_ASSIGN_OR_RETURN(src, Data(group, table_q[(nb[2] * grid[1] + nb[1]) * grid[0] + nb[0]]));
+                }
+                const int64_t l[3] = {g[0] - nb[0] * m[0], g[1] - nb[1] * m[1], g[2] - nb[2] * m[2]};
+                pad[(static_cast<size_t>(k) * pm[1] + j) * pm[0] + i] = src->voxels[(l[2] * m[1] + l[1]) * m[0] + l[0]];
+              }
           KeyImageJob job;
           job.slot = slot;
-          job.voxels = data->voxels.data();
+          job.voxels = pad.data();
           job.clip_lo = lo;
           job.clip_hi = hi;
           job.phase_x = -dx - std::floor(-dx);

@@ -63,11 +63,18 @@ class KeyImageRenderer {
     uint32_t lvn = 0;
   };
   // A KeyImage is a KeyBlock seen through one clip box (whole blocks share one; blocks at
-  // the volume's upper edges or cut by the crop box have their own), in half-voxel units.
+  // the volume's upper edges or cut by the crop box have their own; half-voxel units) among
+  // its 26 neighbours' KeyBlocks (its faces interpolate into them; kNoBlock beyond the
+  // volume). Where the same KeyBlock recurs among the same neighbours - one place over time,
+  // or uniform regions anywhere - the KeyImage is reused.
+  static constexpr uint32_t kNoBlock = 0xFFFFFFFFu;
   struct ImageKey {
     uint32_t keyblock;
     std::array<int16_t, 6> clip2;
-    bool operator==(const ImageKey& o) const { return keyblock == o.keyblock && clip2 == o.clip2; }
+    std::array<uint32_t, 26> neighbours;
+    bool operator==(const ImageKey& o) const {
+      return keyblock == o.keyblock && clip2 == o.clip2 && neighbours == o.neighbours;
+    }
   };
   struct ImageKeyHash {
     size_t operator()(const ImageKey& k) const;

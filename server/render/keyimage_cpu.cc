@@ -43,40 +43,28 @@ bool Segment(const Vec3d& o, const Vec3d& d, const std::array<double, 3>& lo, co
   return t1 - t0 > 1e-7;
 }
 
-// Trilinear reads of one KeyBlock, positions clamped to its voxel centres.
+// Trilinear reads of one KeyBlock with its apron, at local index coordinates (the
+// KeyBlock's voxel (0, 0, 0) at 0), as the regular renderer reads a brick.
 struct BlockSampler {
   const float* v;
-  int m[3];
+  int n[3];  // padded edge lengths
   size_t sy, sz;
 
   float At(double x, double y, double z) const {
-    const double p[3] = {x, y, z};
-    int i0[3], i1[3];
+    const double p[3] = {x + kKeyImageApron, y + kKeyImageApron, z + kKeyImageApron};
+    int i[3];
     float f[3];
     for (int a = 0; a < 3; ++a) {
-      const double q = std::clamp(p[a], 0.0, static_cast<double>(m[a] - 1));
-      i0[a] = std::min(static_cast<int>(q), m[a] - 1);
-      i1[a] = std::min(i0[a] + 1, m[a] - 1);
-      f[a] = static_cast<float>(q - i0[a]);
+      i[a] = std::clamp(static_cast<int>(std::floor(p[a])), 0, n[a] - 2);
+      f[a] = static_cast<float>(std::clamp(p[a] - i[a], 0.0, 1.0));
     }
-    auto V = [&](int x_, int y_, int z_) { return v[z_ * sz + y_ * sy + x_]; };
-    const float c00 = V(i0[0], i0[1], i0[2]) + f[0] * (V(i1[0], i0[1], i0[2]) - V(i0[0], i0[1], i0[2]));
-    const float c10 = V(i0[0], i1[1], i0[2]) + f[0] * (V(i1[0], i1[1], i0[2]) - V(i0[0], i1[1], i0[2]));
-    const float c01 = V(i0[0], i0[1], i1[2]) + f[0] * (V(i1[0], i0[1], i1[2]) - V(i0[0], i0[1], i1[2]));
-    const float c11 = V(i0[0], i1[1], i1[2]) + f[0] * (V(i1[0], i1[1], i1[2]) - V(i0[0], i1[1], i1[2]));
+    const float* c = v + i[2] * sz + i[1] * sy + i[0];
+    const float c00 = c[0] + f[0] * (c[1] - c[0]);
+    const float c10 = c[sy] + f[0] * (c[sy + 1] - c[sy]);
+    const float c01 = c[sz] + f[0] * (c[sz + 1] - c[sz]);
+    const float c11 = c[sz + sy] + f[0] * (c[sz + sy + 1] - c[sz + sy]);
     const float c0 = c00 + f[1] * (c10 - c00), c1 = c01 + f[1] * (c11 - c01);
     return c0 + f[2] * (c1 - c0);
-  }
-
-  // Central difference along axis `a`, one-sided where the far tap would leave the block.
-  float Diff(const double p[3], int a) const {
-    const double c = std::clamp(p[a], 0.0, static_cast<double>(m[a] - 1));
-    const double hi = std::min(c + 1, static_cast<double>(m[a] - 1)), lo = std::max(c - 1, 0.0);
-    if (!(hi - lo > 1e-9)) return 0;
-    double ph[3] = {p[0], p[1], p[2]}, pl[3] = {p[0], p[1], p[2]};
-    ph[a] = hi;
-    pl[a] = lo;
-    return (At(ph[0], ph[1], ph[2]) - At(pl[0], pl[1], pl[2])) / static_cast<float>(hi - lo);
   }
 };
 
@@ -170,10 +158,11 @@ class CpuKeyImageOps final : public KeyImageOps {
     k.hi = j.clip_hi;
     k.rgba.assign(static_cast<size_t>(j.w) * j.h * 4, 0.0f);
     k.hit.assign(static_cast<size_t>(j.w) * j.h, 0);
+    const int A2 = 2 * kKeyImageApron;
     const BlockSampler bs{j.voxels,
-                          {s.block[0], s.block[1], s.block[2]},
-                          static_cast<size_t>(s.block[0]),
-                          static_cast<size_t>(s.block[0]) * s.block[1]};
+                          {s.block[0] + A2, s.block[1] + A2, s.block[2] + A2},
+                          static_cast<size_t>(s.block[0] + A2),
+                          static_cast<size_t>(s.block[0] + A2) * (s.block[1] + A2)};
     const double step = s.view.step_mm;
     const auto& m = s.view.inv_axes;
     const Vec3d& light = s.light_world;
@@ -209,7 +198,9 @@ class CpuKeyImageOps final : public KeyImageOps {
           const float alpha = col.a;
           float r = col.r, g = col.g, b = col.b;
           if (req.shading) {
-            const float gx = bs.Diff(p, 0), gy = bs.Diff(p, 1), gz = bs.Diff(p, 2);
+            const float gx = (bs.At(p[0] + 1, p[1], p[2]) - bs.At(p[0] - 1, p[1], p[2])) * 0.5f;
+            const float gy = (bs.At(p[0], p[1] + 1, p[2]) - bs.At(p[0], p[1] - 1, p[2])) * 0.5f;
+            const float gz = (bs.At(p[0], p[1], p[2] + 1) - bs.At(p[0], p[1], p[2] - 1)) * 0.5f;
             const double wx = m[0] * gx + m[3] * gy + m[6] * gz;
             const double wy = m[1] * gx + m[4] * gy + m[7] * gz;
             const double wz = m[2] * gx + m[5] * gy + m[8] * gz;

@@ -25,11 +25,12 @@
 //   the clip box are taken, front to back, with the table's opacity as it is. So wherever
 //   the block recurs at that place (one place over time), the KeyImage is exactly the
 //   regular render's samples of the block.
-//   Trilinear samples and central-difference gradients read the KeyBlock alone: positions
-//   clamp to [0, m - 1] per axis and a difference whose far tap would leave the block is
-//   taken one-sided over the distance it actually spans (none when that is zero). Shading,
-//   colour and early termination (within the block) are as in the CPU ray caster.
-//
+//   Samples and gradients are the regular renderer's too: trilinear, central differences
+//   one voxel either side, read from the job's voxels, which carry an apron of
+//   kKeyImageApron voxels taken from the blocks around the first place (replicated at the
+//   volume's edges, as bricks are). At the first place the KeyImage is therefore exactly
+//   the regular render of those samples; elsewhere the apron is the first place's, an
+//   approximation confined to the faces.
 //   A final-image pixel (px, py) sees a placement at (dx, dy) through the local position
 //   u = (px - dx, py - dy): it counts only where its own ray (the line through
 //   u.x * pixel_x + u.y * pixel_y along dir) passes through the clip box with positive
@@ -74,10 +75,14 @@ struct KeyImageSetup {
 // setup.view and setup.request (width, height).
 void CompleteKeyImageSetup(KeyImageSetup& setup);
 
+inline constexpr int kKeyImageApron = 2;
+
 // One KeyImage to render.
 struct KeyImageJob {
   int slot = 0;                 // the backend's handle for it, 0 <= slot
-  const float* voxels = nullptr;  // m_x * m_y * m_z stored values, x fastest; valid during the call
+  // (m_x + 2A) * (m_y + 2A) * (m_z + 2A) stored values, A = kKeyImageApron, x fastest: the
+  // KeyBlock's voxel (0, 0, 0) at (A, A, A). Valid during the call.
+  const float* voxels = nullptr;
   std::array<double, 3> clip_lo = {0, 0, 0}, clip_hi = {0, 0, 0};  // local, within [-0.5, m - 0.5]
   int x0 = 0, y0 = 0, w = 0, h = 0;  // the pixel rect, relative to the local origin's projection
   double phase_x = 0, phase_y = 0;    // sub-pixel offset of the rect's rays, in [0, 1)

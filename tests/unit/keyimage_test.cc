@@ -18,14 +18,13 @@ namespace {
 
 // Two smooth blobs of different intensity (so different colours) one behind the other along
 // y, on a grid that is no multiple of the blocks, with anisotropic spacing. Frames 0 and 1
-// are identical; in frame 2 the far blob has moved.
+// are identical; frame 2 adds a small blob in a far corner.
 Study Phantom() {
   Study s = Study::Create({37, 30, 21, 3}, VoxelType::kU16).value();
   s.spacing = {1.0, 1.2, 2.0};
   s.modality = "CT";
   for (int64_t t = 0; t < 3; ++t) {
     auto f = s.Frame<uint16_t>(t);
-    const double shift = t == 2 ? 3.0 : 0.0;
     for (int64_t z = 0; z < 21; ++z)
       for (int64_t y = 0; y < 30; ++y)
         for (int64_t x = 0; x < 37; ++x) {
@@ -34,7 +33,8 @@ Study Phantom() {
             const double d2 = ((x - cx) * (x - cx) + (y - cy) * (y - cy) + (z - cz) * (z - cz) * 4) / (r * r);
             return d2 < 1 ? (1 - d2) * (1 - d2) : 0.0;
           };
-          const double v = 200 + 900 * blob(15, 9, 10, 9) + 1800 * blob(21 + shift, 20, 11, 10);
+          const double v = 200 + 900 * blob(15, 9, 10, 9) + 1800 * blob(21, 20, 11, 10) +
+                           (t == 2 ? 1800 * blob(32, 4, 3, 3) : 0.0);
           f[s.Index(x, y, z)] = static_cast<uint16_t>(std::lround(v));
         }
   }
@@ -121,18 +121,16 @@ TEST(KeyImage, ComposedFrameMatchesTheRegularRenderOfTheDecodedFrame) {
     const RenderImage r = RegularOfDecoded(*e.reader, req, raw.StudyRange());
     ASSERT_GT(Coverage(r), 0.02) << "the phantom must show";
     const Diff d = Compare(k, r);
-    // Within a block the samples are the regular renderer's; only the half voxel at each
-    // block face (values and gradients read inside the block) differs. Axis-aligned views
-    // have rows of rays lying in a face plane, wholly in that half voxel: there only the mean
-    // is bounded.
-    EXPECT_LT(d.mean, 0.004) << "azimuth " << az << " elevation " << el;
-    if (el != 0) EXPECT_LT(d.max, 0.25) << "azimuth " << az << " elevation " << el << " at pixel " << d.at / 4 % req.width << ","
+    // At its first place a KeyImage holds the regular renderer's samples of its block (the
+    // apron gives the faces their neighbours), so the frame is the regular render up to
+    // float rounding and the resampling of KeyBlocks that recur elsewhere.
+    EXPECT_LT(d.mean, 2e-4) << "azimuth " << az << " elevation " << el;
+    EXPECT_LT(d.max, 0.02) << "azimuth " << az << " elevation " << el << " at pixel " << d.at / 4 % req.width << ","
                            << d.at / 4 / req.width << " channel " << d.at % 4 << ": " << k.rgba[d.at] << " vs "
                            << r.rgba[d.at];
-    // Unshaded, a block's samples are its own voxels' trilinear values: tighter still.
     req.shading = false;
     const Diff u = Compare(renderer.Render(req).value(), RegularOfDecoded(*e.reader, req, raw.StudyRange()));
-    EXPECT_LT(u.mean, 0.002);
+    EXPECT_LT(u.mean, 2e-4);
   }
 }
 
@@ -173,11 +171,11 @@ TEST(KeyImage, OnlyNewKeyBlocksAreRenderedWhileViewAndTransferFunctionStay) {
   EXPECT_EQ(f1.stats.keyimages_rendered, 0);
   EXPECT_EQ(f1.stats.keyimages_reused, f0.stats.keyimages_rendered);
   EXPECT_EQ(Compare(f0, f1).max, 0.0);
-  req.frame = 2;  // the far blob moved: only its blocks are new
+  req.frame = 2;  // a new blob: only the blocks around it are new
   const RenderImage f2 = renderer.Render(req).value();
   EXPECT_GT(f2.stats.keyimages_rendered, 0);
   EXPECT_GT(f2.stats.keyimages_reused, 0);
-  EXPECT_LT(Compare(f2, RegularOfDecoded(*e.reader, req, e.reader->metadata().StoredRange())).mean, 1.0);
+  EXPECT_LT(Compare(f2, RegularOfDecoded(*e.reader, req, {0.0, 2000.0})).mean, 2e-4);
   // Rule 2: a new view or transfer function renders everything again.
   req.camera.azimuth_deg = 31;
   const RenderImage v = renderer.Render(req).value();
@@ -188,19 +186,26 @@ TEST(KeyImage, OnlyNewKeyBlocksAreRenderedWhileViewAndTransferFunctionStay) {
 }
 
 TEST(KeyImage, KeyImagesGoWithTheirKeyBlocksAfterTheLastVolume) {
-  const Study s = Phantom();
+  // The corner blob shows in frame 0 only (frames 1 and 2 are the phantom's frame 0).
+  const Study p = Phantom();
+  Study s = p;
+  for (int64_t t = 0; t < 3; ++t) {
+    const auto src = p.FrameBytesView(t == 0 ? 2 : 0);
+    std::copy(src.begin(), src.end(), s.FrameBytesMutable(t).begin());
+  }
   auto e = Encode(s, 0.0, {8, 8, 4});
   CpuRayCaster cpu(2);
   KeyImageRenderer renderer(*e.reader, cpu);
   RenderRequest req = Request(30, 20);
-  int64_t used_last = 0;
+  int64_t rendered = 0;
   for (int64_t t = 0; t < 3; ++t) {
     req.frame = t;
-    const RenderImage f = renderer.Render(req).value();
-    used_last = f.stats.keyimages_rendered + f.stats.keyimages_reused;
+    rendered += renderer.Render(req).value().stats.keyimages_rendered;
   }
-  // The blobs frame 2 no longer shows were released; what stays is what frame 2 used.
-  EXPECT_LE(renderer.resident_keyimages(), used_last);
+  // The corner's KeyBlocks (last volume 0) went after frame 0, and their KeyImages with
+  // them, so fewer KeyImages stay than were ever rendered.
+  EXPECT_LT(renderer.resident_keyimages(), rendered);
+  EXPECT_GT(renderer.resident_keyimages(), 0);
   EXPECT_GT(renderer.resident_bytes(), 0u);
 }
 
@@ -214,7 +219,7 @@ TEST(KeyImage, CropBoxAndLossyClusteringStayCloseToTheRegularRender) {
   req.crop = CropBox{{3, 2, 1}, {30, 25, 17}};
   const RenderImage k = renderer.Render(req).value();
   EXPECT_EQ(k.stats.method, "keyimage");
-  EXPECT_LT(Compare(k, RegularOfDecoded(*e.reader, req, raw.StudyRange())).mean, 0.004);
+  EXPECT_LT(Compare(k, RegularOfDecoded(*e.reader, req, raw.StudyRange())).mean, 2e-4);
   // Blocks outside the crop box are skipped, not composed.
   EXPECT_GT(k.stats.bricks_skipped, 0);
 }
@@ -250,7 +255,7 @@ TEST(KeyImage, DegenerateInputs) {
   RenderRequest req = Request(20, 10);
   const RenderImage k = renderer.Render(req).value();
   const RenderImage r = RegularOfDecoded(*e.reader, req, {0.0, 3000.0});
-  EXPECT_LT(Compare(k, r).mean, 0.004);
+  EXPECT_LT(Compare(k, r).mean, 2e-4);
   req.frame = 5;
   EXPECT_EQ(renderer.Render(req).status().code(), absl::StatusCode::kOutOfRange);
   req.frame = 0;
