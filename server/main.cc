@@ -61,7 +61,7 @@ constexpr char kUsage[] =
     "  bench codec [--input PATH] --json [--suite all|faithful|sweeps|motion|peers] [--max-frames N]\n"
     "         [ESW flags]                              ESW and its peers: ratio, error, times\n"
     "  bench keyblock [--input PATH] --json [--dthres 0.1,0.15,0.2] [--block XxYxZ] [--size N]\n"
-    "         [--azimuth DEG --elevation DEG] [--tf PRESET] [--no-render]\n"
+    "         [--azimuth DEG --elevation DEG] [--tf PRESET] [--reuse keyblock|neighbourhood] [--no-render]\n"
     "                                                 KeyBlock savings, times, error, KeyImage speed-up (Tables 2.2-2.6)\n"
     "  bench render [--input PATH] --json [--backends cpu,egl,osmesa] [--sizes 256,512,1024]\n"
     "         [--modes dvr,mip] [--frames 5] [render flags]  frame times and error against the CPU\n"
@@ -328,7 +328,7 @@ int Main(int argc, char** argv) {
   std::set<std::string> valued = {"listen", "store", "out", "series", "geometry", "input", "backends", "sizes",
                                   "modes", "frames"};
   valued.insert("codec");
-  for (const char* k : {"block", "dthres", "branching", "gof", "max-keyblocks"}) valued.insert(k);
+  for (const char* k : {"block", "dthres", "branching", "gof", "max-keyblocks", "reuse"}) valued.insert(k);
   valued.insert(EswValuedOptions().begin(), EswValuedOptions().end());
   valued.insert(CodecBenchValuedOptions().begin(), CodecBenchValuedOptions().end());
   std::set<std::string> flags = {"json", "help", "no-render"};

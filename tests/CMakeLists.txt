@@ -62,6 +62,11 @@ target_link_libraries(voxcast_render_test PRIVATE voxcast_render voxcast_metrics
 add_dependencies(voxcast_render_test voxcast_gl_egl voxcast_gl_osmesa)
 gtest_discover_tests(voxcast_render_test DISCOVERY_TIMEOUT 60)
 
+add_executable(voxcast_keyimage_gl_test unit/keyimage_gl_test.cc)
+target_link_libraries(voxcast_keyimage_gl_test PRIVATE voxcast_render voxcast_testing GTest::gtest_main)
+add_dependencies(voxcast_keyimage_gl_test voxcast_gl_egl voxcast_gl_osmesa)
+gtest_discover_tests(voxcast_keyimage_gl_test DISCOVERY_TIMEOUT 60)
+
 add_executable(voxcast_esw_test unit/esw_test.cc)
 target_link_libraries(voxcast_esw_test PRIVATE voxcast_esw_encoder voxcast_metrics GTest::gtest_main)
 gtest_discover_tests(voxcast_esw_test DISCOVERY_TIMEOUT 60)

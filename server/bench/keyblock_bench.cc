@@ -95,6 +95,7 @@ struct RenderOptions {
   double azimuth = 30, elevation = 20;
   std::string tf;  // empty: by modality
   bool enabled = true;
+  KeyImageReuse reuse = KeyImageReuse::kKeyBlock;
 };
 
 // Table 2.5-2.6 for one encoded series: the frames played in order with the view fixed,
@@ -117,7 +118,7 @@ void RenderPlayback(const Study& s, keyblock::KeyBlockReader& reader, const Rend
   req.tf = *tf;
   CpuRayCaster regular_backend, keyimage_backend, decoded_backend;
   StudyBrickSource raw(s);
-  KeyImageRenderer keyimages(reader, keyimage_backend, KeyImageOptions{raw.StudyRange()});
+  KeyImageRenderer keyimages(reader, keyimage_backend, {raw.StudyRange(), ro.reuse});
   double regular_s = 0, keyimage_s = 0;
   double e_a = 0, e_t = 0, d_a = 0, d_t = 0, i_a = 0, i_t = 0;
   int64_t rendered = 0, reused = 0;
@@ -165,7 +166,8 @@ void RenderPlayback(const Study& s, keyblock::KeyBlockReader& reader, const Rend
   }
   const double n = static_cast<double>(s.dims().t);
   j["render"] = {{"backend", "cpu"}, {"size", ro.size}, {"azimuth", ro.azimuth}, {"elevation", ro.elevation},
-                 {"tf", tf_name}};
+                 {"tf", tf_name},
+                 {"reuse", ro.reuse == KeyImageReuse::kKeyBlock ? "keyblock" : "neighbourhood"}};
   j["regular_ms"] = 1e3 * regular_s / n;
   j["keyimage_ms"] = 1e3 * keyimage_s / n;
   j["render_speedup"] = regular_s / keyimage_s;
@@ -269,6 +271,14 @@ int RunKeyBlockBench(const CliArgs& args) {
   RenderOptions ro;
   ro.enabled = !args.Has("no-render");
   if (args.Has("tf")) ro.tf = args.Get("tf");
+  if (args.Has("reuse")) {
+    const std::string r = args.Get("reuse");
+    if (r != "keyblock" && r != "neighbourhood") {
+      std::cerr << "voxcast-server: --reuse must be keyblock or neighbourhood\n";
+      return 2;
+    }
+    ro.reuse = r == "keyblock" ? KeyImageReuse::kKeyBlock : KeyImageReuse::kNeighbourhood;
+  }
   if (args.Has("size") && !absl::SimpleAtoi(args.Get("size"), &ro.size)) {
     std::cerr << "voxcast-server: --size must be an integer\n";
     return 2;

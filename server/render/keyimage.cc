@@ -153,6 +153,9 @@ absl::StatusOr<RenderImage> KeyImageRenderer::Render(const RenderRequest& req) {
     return RenderRegular(req, "perspective camera: KeyImages need parallel rays; rendered from the decoded frame");
   }
   if (req.want_depth) return RenderRegular(req, "depth requested: rendered from the decoded frame");
+  if (std::min({x.block[0], x.block[1], x.block[2]}) < kKeyImageApron) {
+    return RenderRegular(req, "blocks thinner than the KeyImage apron: rendered from the decoded frame");
+  }
   KeyImageOps* ops = backend_.keyimage_ops();
   if (!ops) return RenderRegular(req, absl::StrCat("backend ", backend_.name(), " has no KeyImage rendering"));
   if (!(req.early_termination > 0) || req.early_termination > 1) {
@@ -263,6 +266,10 @@ absl::StatusOr<RenderImage> KeyImageRenderer::Render(const RenderRequest& req) {
           ++transparent;
           continue;
         }
+        if (options_.reuse == KeyImageReuse::kKeyBlock) {
+          key.neighbours.fill(kNoBlock);
+          lvn = data->lvn;
+        }
         int slot;
         if (auto it = slot_of_.find(key); it != slot_of_.end()) {
           slot = it->second;
@@ -296,19 +303,34 @@ absl::StatusOr<RenderImage> KeyImageRenderer::Render(const RenderRequest& req) {
           const int A = kKeyImageApron, pm[3] = {m[0] + 2 * A, m[1] + 2 * A, m[2] + 2 * A};
           pad.resize(static_cast<size_t>(pm[0]) * pm[1] * pm[2]);
           const int64_t nv[3] = {x.dims.x, x.dims.y, x.dims.z};
+          // Per axis and padded index: which neighbour (-1, 0, +1) and which voxel in it
+          // (clamped at the volume's edges, as bricks replicate them).
+          std::array<std::vector<int>, 3> side, local;
+          for (int a = 0; a < 3; ++a) {
+            for (int i = 0; i < pm[a]; ++i) {
+              const int64_t g = std::clamp<int64_t>(b[a] * m[a] + i - A, 0, nv[a] - 1);
+              side[a].push_back(static_cast<int>(g / m[a] - b[a]));
+              local[a].push_back(static_cast<int>(g - (g / m[a]) * m[a]));
+            }
+          }
+          std::array<const float*, 27> around;
+          for (int dz = -1; dz <= 1; ++dz)
+            for (int dy = -1; dy <= 1; ++dy)
+              for (int dx = -1; dx <= 1; ++dx) {
+                const int64_t q[3] = {b[0] + dx, b[1] + dy, b[2] + dz};
+                const float*& p = around[(dz + 1) * 9 + (dy + 1) * 3 + (dx + 1)];
+                p = nullptr;
+                if (q[0] < 0 || q[0] >= grid[0] || q[1] < 0 || q[1] >= grid[1] || q[2] < 0 || q[2] >= grid[2]) continue;
+                VOXCAST_ASSIGN_OR_RETURN(const KeyBlockData* nd,
+                                         Data(group, table_q[(q[2] * grid[1] + q[1]) * grid[0] + q[0]]));
+                p = nd->voxels.data();
+              }
+          float* out_v = pad.data();
           for (int k = 0; k < pm[2]; ++k)
             for (int j = 0; j < pm[1]; ++j)
               for (int i = 0; i < pm[0]; ++i) {
-                const int64_t g[3] = {std::clamp<int64_t>(b[0] * m[0] + i - A, 0, nv[0] - 1),
-                                      std::clamp<int64_t>(b[1] * m[1] + j - A, 0, nv[1] - 1),
-                                      std::clamp<int64_t>(b[2] * m[2] + k - A, 0, nv[2] - 1)};
-                const int64_t nb[3] = {g[0] / m[0], g[1] / m[1], g[2] / m[2]};
-                const KeyBlockData* src = data;
-                if (nb[0] != b[0] || nb[1] != b[1] || nb[2] != b[2]) {
-                  VOXCAST_ASSIGN_OR_RETURN(src, Data(group, table_q[(nb[2] * grid[1] + nb[1]) * grid[0] + nb[0]]));
-                }
-                const int64_t l[3] = {g[0] - nb[0] * m[0], g[1] - nb[1] * m[1], g[2] - nb[2] * m[2]};
-                pad[(static_cast<size_t>(k) * pm[1] + j) * pm[0] + i] = src->voxels[(l[2] * m[1] + l[1]) * m[0] + l[0]];
+                const float* src = around[(side[2][k] + 1) * 9 + (side[1][j] + 1) * 3 + (side[0][i] + 1)];
+                *out_v++ = src[(static_cast<size_t>(local[2][k]) * m[1] + local[1][j]) * m[0] + local[0][i]];
               }
           KeyImageJob job;
           job.slot = slot;

@@ -37,11 +37,22 @@
 
 namespace voxcast {
 
+// What a KeyImage may be reused for.
+enum class KeyImageReuse {
+  // Wherever its KeyBlock recurs (thesis §2.2.2): the most reuse; a place whose neighbours
+  // differ from the first place's sees that place's faces (its apron).
+  kKeyBlock,
+  // Only where its KeyBlock recurs among the same 26 neighbouring KeyBlocks (one place over
+  // time, uniform regions): the frame is then the regular render of the decoded blocks.
+  kNeighbourhood,
+};
+
 struct KeyImageOptions {
   // Stored range the transfer function is baked over (and the default MIP window); unset:
   // the range of the file's KeyBlocks. Give the source series' range to compare with
   // renders of the original frames.
   std::optional<std::pair<double, double>> range;
+  KeyImageReuse reuse = KeyImageReuse::kKeyBlock;
 };
 
 class KeyImageRenderer {

@@ -81,10 +81,18 @@ class CpuKeyImageOps final : public KeyImageOps {
   }
 
   absl::Status RenderKeyImages(const std::vector<KeyImageJob>& jobs) override {
+    std::vector<int> seen;
     for (const KeyImageJob& j : jobs) {
       if (j.slot < 0 || j.w <= 0 || j.h <= 0 || !j.voxels || static_cast<int64_t>(j.w) * j.h > (1 << 24)) {
         return absl::InvalidArgumentError(absl::StrCat("KeyImage job for slot ", j.slot, " is malformed"));
       }
+      seen.push_back(j.slot);
+    }
+    std::sort(seen.begin(), seen.end());
+    if (std::adjacent_find(seen.begin(), seen.end()) != seen.end()) {
+      return absl::InvalidArgumentError("two KeyImage jobs of one call name the same slot");
+    }
+    for (const KeyImageJob& j : jobs) {
       if (static_cast<size_t>(j.slot) >= slots_.size()) slots_.resize(j.slot + 1);
       if (slots_[j.slot]) bytes_ -= Bytes(*slots_[j.slot]);
       slots_[j.slot] = std::make_unique<CpuKeyImage>();

@@ -17,7 +17,8 @@
 //   the local origin). The caller picks the phase of the first place the KeyImage is used, so
 //   there (and wherever the block recurs at the same sub-pixel offset, as it does at one place
 //   over time) the KeyImage holds exactly the final image's rays and needs no resampling.
-//   along +dir (index units per mm). Its samples are the ones the regular renderer takes on
+//   The ray runs along +dir (index units per mm); its samples are the ones the regular
+//   renderer takes on
 //   that ray at the KeyImage's first place: pixel (i, j) coincides there with final-image
 //   pixel (px0 + i, py0 + j), whose ray (ViewSetup::Ray) enters the view box (box_lo..box_hi,
 //   IntersectBox) at t_near; samples lie at t = max(t_near, 0) + k * step_mm, k = 0, 1, ...,
@@ -83,7 +84,9 @@ struct KeyImageJob {
   // (m_x + 2A) * (m_y + 2A) * (m_z + 2A) stored values, A = kKeyImageApron, x fastest: the
   // KeyBlock's voxel (0, 0, 0) at (A, A, A). Valid during the call.
   const float* voxels = nullptr;
-  std::array<double, 3> clip_lo = {0, 0, 0}, clip_hi = {0, 0, 0};  // local, within [-0.5, m - 0.5]
+  // Local, within [-0.5, m - 0.5] and inside the view box (a clip box the view box cuts
+  // gives transparent pixels that still count as hits).
+  std::array<double, 3> clip_lo = {0, 0, 0}, clip_hi = {0, 0, 0};
   int x0 = 0, y0 = 0, w = 0, h = 0;  // the pixel rect, relative to the local origin's projection
   double phase_x = 0, phase_y = 0;    // sub-pixel offset of the rect's rays, in [0, 1)
   // The first place: final pixel of KeyImage pixel (0, 0), and the block's local origin in
@@ -104,7 +107,8 @@ class KeyImageOps {
   virtual ~KeyImageOps() = default;
   // Forgets every KeyImage; the ones rendered from now on use `setup`.
   virtual absl::Status Reset(const KeyImageSetup& setup) = 0;
-  // Renders the jobs into their slots (a slot already held is overwritten).
+  // Renders the jobs into their slots (a slot already held is overwritten; a slot named by
+  // two jobs of one call is refused).
   virtual absl::Status RenderKeyImages(const std::vector<KeyImageJob>& jobs) = 0;
   // True when the slot's KeyImage is known to be transparent everywhere (composition may
   // then skip it); backends that cannot tell cheaply say false.

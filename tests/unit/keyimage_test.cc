@@ -113,7 +113,7 @@ TEST(KeyImage, ComposedFrameMatchesTheRegularRenderOfTheDecodedFrame) {
   auto e = Encode(s, 0.0, {8, 8, 4});  // D_thres 0: lossless, so only rendering differs
   StudyBrickSource raw(s);
   CpuRayCaster cpu(2);
-  KeyImageRenderer renderer(*e.reader, cpu, {raw.StudyRange()});
+  KeyImageRenderer renderer(*e.reader, cpu, {raw.StudyRange(), KeyImageReuse::kNeighbourhood});
   for (auto [az, el] : {std::pair{30.0, 20.0}, {0.0, 0.0}, {-125.0, -40.0}, {90.0, 0.0}}) {
     RenderRequest req = Request(az, el);
     const RenderImage k = renderer.Render(req).value();
@@ -157,11 +157,27 @@ TEST(KeyImage, BackToFrontWouldBeVisiblyWrong) {
   EXPECT_GT(Compare(front, mirrored).mean / Coverage(front), 0.04);
 }
 
+TEST(KeyImage, ReuseByKeyBlockRendersEachKeyBlockOnceAndStaysClose) {
+  // The thesis's reuse: one KeyImage per KeyBlock and clip box, wherever it recurs; places
+  // whose neighbours differ from the first place's differ only at the faces.
+  const Study s = Phantom();
+  auto e = Encode(s, 0.0, {8, 8, 4});
+  CpuRayCaster cpu(2);
+  StudyBrickSource raw(s);
+  KeyImageRenderer thesis(*e.reader, cpu, {raw.StudyRange(), KeyImageReuse::kKeyBlock});
+  KeyImageRenderer exact(*e.reader, cpu, {raw.StudyRange(), KeyImageReuse::kNeighbourhood});
+  const RenderRequest req = Request(30, 20);
+  const RenderImage a = thesis.Render(req).value();
+  const RenderImage b = exact.Render(req).value();
+  EXPECT_LT(a.stats.keyimages_rendered, b.stats.keyimages_rendered);  // background KeyBlocks recur
+  EXPECT_LT(Compare(a, RegularOfDecoded(*e.reader, req, raw.StudyRange())).mean, 0.004);
+}
+
 TEST(KeyImage, OnlyNewKeyBlocksAreRenderedWhileViewAndTransferFunctionStay) {
   const Study s = Phantom();
   auto e = Encode(s, 0.0, {8, 8, 4});
   CpuRayCaster cpu(2);
-  KeyImageRenderer renderer(*e.reader, cpu);
+  KeyImageRenderer renderer(*e.reader, cpu, {std::nullopt, KeyImageReuse::kNeighbourhood});
   RenderRequest req = Request(30, 20);
   const RenderImage f0 = renderer.Render(req).value();
   EXPECT_GT(f0.stats.keyimages_rendered, 0);  // Rule 1: everything on the first frame
@@ -214,7 +230,7 @@ TEST(KeyImage, CropBoxAndLossyClusteringStayCloseToTheRegularRender) {
   auto e = Encode(s, 0.02, {8, 8, 4});
   StudyBrickSource raw(s);
   CpuRayCaster cpu(2);
-  KeyImageRenderer renderer(*e.reader, cpu, {raw.StudyRange()});
+  KeyImageRenderer renderer(*e.reader, cpu, {raw.StudyRange(), KeyImageReuse::kNeighbourhood});
   RenderRequest req = Request(40, 25);
   req.crop = CropBox{{3, 2, 1}, {30, 25, 17}};
   const RenderImage k = renderer.Render(req).value();
@@ -251,7 +267,7 @@ TEST(KeyImage, DegenerateInputs) {
   }
   auto e = Encode(s, 0.15, {16, 16, 16});
   CpuRayCaster cpu(1);
-  KeyImageRenderer renderer(*e.reader, cpu, KeyImageOptions{std::make_pair(0.0, 3000.0)});
+  KeyImageRenderer renderer(*e.reader, cpu, {std::make_pair(0.0, 3000.0), KeyImageReuse::kNeighbourhood});
   RenderRequest req = Request(20, 10);
   const RenderImage k = renderer.Render(req).value();
   const RenderImage r = RegularOfDecoded(*e.reader, req, {0.0, 3000.0});

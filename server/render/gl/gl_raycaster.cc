@@ -12,6 +12,8 @@
 
 #include "absl/strings/str_cat.h"
 #include "common/base/status_macros.h"
+#include "server/render/gl/gl_keyimage.h"
+#include "server/render/keyimage_ops.h"
 #include "server/render/view.h"
 
 namespace voxcast {
@@ -215,6 +217,7 @@ class GlRayCaster final : public RenderBackend {
  public:
   explicit GlRayCaster(std::unique_ptr<GlContext> context) : context_(std::move(context)) {}
   ~GlRayCaster() override {
+    keyimage_.reset();  // its GL objects go while the context lives
     if (context_->MakeCurrent()) {
       DropVolume();
       if (program_) glDeleteProgram(program_);
@@ -256,6 +259,12 @@ class GlRayCaster final : public RenderBackend {
   }
 
   std::string name() const override { return context_->name(); }
+
+  // Created on first use, over the same context (thesis §2.2.2).
+  KeyImageOps* keyimage_ops() override {
+    if (!keyimage_) keyimage_ = CreateGlKeyImageOps(context_.get());
+    return keyimage_.get();
+  }
 
   absl::StatusOr<RenderImage> Render(const Study& study, BrickSource& source, const RenderRequest& req) override {
     const auto start = std::chrono::steady_clock::now();
@@ -584,6 +593,7 @@ class GlRayCaster final : public RenderBackend {
   }
 
   std::unique_ptr<GlContext> context_;
+  std::unique_ptr<KeyImageOps> keyimage_;
   GLuint program_ = 0, vao_ = 0, lut_tex_ = 0;
   GLuint volume_tex_ = 0, needed_tex_ = 0, min_tex_ = 0, max_tex_ = 0;
   GLuint cell_needed_tex_ = 0, cell_min_tex_ = 0, cell_max_tex_ = 0;
