@@ -168,21 +168,7 @@ struct Caster {
             const float gx = (BrickStore::Trilinear(brick, b, x + 1, y, z) - BrickStore::Trilinear(brick, b, x - 1, y, z)) * 0.5f;
             const float gy = (BrickStore::Trilinear(brick, b, x, y + 1, z) - BrickStore::Trilinear(brick, b, x, y - 1, z)) * 0.5f;
             const float gz = (BrickStore::Trilinear(brick, b, x, y, z + 1) - BrickStore::Trilinear(brick, b, x, y, z - 1)) * 0.5f;
-            const auto& m = view.inv_axes;
-            const double wx = m[0] * gx + m[3] * gy + m[6] * gz;
-            const double wy = m[1] * gx + m[4] * gy + m[7] * gz;
-            const double wz = m[2] * gx + m[5] * gy + m[8] * gz;
-            const double len = std::sqrt(wx * wx + wy * wy + wz * wz);
-            float lit = kAmbient + kDiffuse, spec = 0;
-            if (len > 1e-6) {
-              const float ndl = static_cast<float>(std::abs((wx * light[0] + wy * light[1] + wz * light[2]) / len));
-              lit = kAmbient + kDiffuse * ndl;
-              const float n2 = ndl * ndl, n4 = n2 * n2, n8 = n4 * n4;
-              spec = kSpecular * n8 * n8 * n8;  // ndl^kShininess, kShininess = 24
-            }
-            r = std::min(1.0f, r * lit + spec);
-            g = std::min(1.0f, g * lit + spec);
-            bl = std::min(1.0f, bl * lit + spec);
+            ShadeSample(view.inv_axes, gx, gy, gz, light, r, g, bl);
           }
           const float w = (1 - acc_a) * col.a;
           acc_r += w * r;

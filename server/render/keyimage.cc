@@ -24,6 +24,16 @@ void ToFloat(const char* src, size_t n, std::vector<float>& out) {
   }
 }
 
+// A KeyBlock record's voxels (the file's type) as float stored values.
+void KeyBlockToFloat(VoxelType type, const char* src, size_t n, std::vector<float>& out) {
+  switch (type) {
+    case VoxelType::kU8: return ToFloat<uint8_t>(src, n, out);
+    case VoxelType::kI16: return ToFloat<int16_t>(src, n, out);
+    case VoxelType::kU16: return ToFloat<uint16_t>(src, n, out);
+    case VoxelType::kF32: return ToFloat<float>(src, n, out);
+  }
+}
+
 double Dot(const Vec3d& a, const std::array<double, 3>& b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
 
 }  // namespace
@@ -55,12 +65,7 @@ absl::StatusOr<std::pair<double, double>> KeyImageRenderer::Range() {
   for (size_t g = 0; g < x.groups.size(); ++g)
     for (uint32_t k = 0; k < x.groups[g].keyblocks; ++k) {
       VOXCAST_ASSIGN_OR_RETURN(auto ref, reader_.KeyBlock(g, k));
-      switch (x.type) {
-        case VoxelType::kU8: ToFloat<uint8_t>(ref.voxels, n, v); break;
-        case VoxelType::kI16: ToFloat<int16_t>(ref.voxels, n, v); break;
-        case VoxelType::kU16: ToFloat<uint16_t>(ref.voxels, n, v); break;
-        case VoxelType::kF32: ToFloat<float>(ref.voxels, n, v); break;
-      }
+      KeyBlockToFloat(x.type, ref.voxels, n, v);
       const auto [mn, mx] = std::minmax_element(v.begin(), v.end());
       lo = std::min<double>(lo, *mn);
       hi = std::max<double>(hi, *mx);
@@ -76,12 +81,7 @@ absl::StatusOr<const KeyImageRenderer::KeyBlockData*> KeyImageRenderer::Data(siz
   const keyblock::KeyBlockIndex& x = reader_.index();
   const size_t n = static_cast<size_t>(x.block[0]) * x.block[1] * x.block[2];
   KeyBlockData d;
-  switch (x.type) {
-    case VoxelType::kU8: ToFloat<uint8_t>(ref.voxels, n, d.voxels); break;
-    case VoxelType::kI16: ToFloat<int16_t>(ref.voxels, n, d.voxels); break;
-    case VoxelType::kU16: ToFloat<uint16_t>(ref.voxels, n, d.voxels); break;
-    case VoxelType::kF32: ToFloat<float>(ref.voxels, n, d.voxels); break;
-  }
+  KeyBlockToFloat(x.type, ref.voxels, n, d.voxels);
   for (float f : d.voxels) {
     if (!std::isfinite(f)) {
       return absl::DataLossError(absl::StrCat("KeyBlock ", k, " of group ", group, " holds a non-finite value"));

@@ -209,20 +209,7 @@ class CpuKeyImageOps final : public KeyImageOps {
             const float gx = (bs.At(p[0] + 1, p[1], p[2]) - bs.At(p[0] - 1, p[1], p[2])) * 0.5f;
             const float gy = (bs.At(p[0], p[1] + 1, p[2]) - bs.At(p[0], p[1] - 1, p[2])) * 0.5f;
             const float gz = (bs.At(p[0], p[1], p[2] + 1) - bs.At(p[0], p[1], p[2] - 1)) * 0.5f;
-            const double wx = m[0] * gx + m[3] * gy + m[6] * gz;
-            const double wy = m[1] * gx + m[4] * gy + m[7] * gz;
-            const double wz = m[2] * gx + m[5] * gy + m[8] * gz;
-            const double glen = std::sqrt(wx * wx + wy * wy + wz * wz);
-            float lit = kAmbient + kDiffuse, spec = 0;
-            if (glen > 1e-6) {
-              const float ndl = static_cast<float>(std::abs((wx * light[0] + wy * light[1] + wz * light[2]) / glen));
-              lit = kAmbient + kDiffuse * ndl;
-              const float n2 = ndl * ndl, n4 = n2 * n2, n8 = n4 * n4;
-              spec = kSpecular * n8 * n8 * n8;
-            }
-            r = std::min(1.0f, r * lit + spec);
-            g = std::min(1.0f, g * lit + spec);
-            b = std::min(1.0f, b * lit + spec);
+            ShadeSample(m, gx, gy, gz, light, r, g, b);
           }
           const float wgt = (1 - aa) * alpha;
           ar += wgt * r;

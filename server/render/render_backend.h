@@ -3,6 +3,9 @@
 #ifndef VOXCAST_SERVER_RENDER_RENDER_BACKEND_H_
 #define VOXCAST_SERVER_RENDER_RENDER_BACKEND_H_
 
+#include <algorithm>
+#include <array>
+#include <cmath>
 #include <memory>
 #include <string>
 #include <vector>
@@ -20,6 +23,27 @@ namespace voxcast {
 // specular * |N.L|^shininess. Shared by every backend.
 inline constexpr float kAmbient = 0.3f, kDiffuse = 0.7f, kSpecular = 0.25f, kShininess = 24.0f;
 static_assert(kShininess == 24.0f, "the backends raise N.L to the 24th power by squaring");
+
+// The shaded colour of one sample (the CPU ray caster and CPU KeyImages share it; the GLSL
+// mirrors it): (gx, gy, gz) is the index-space gradient, `inv_axes` (ViewSetup) takes it to
+// the world, `light` is the unit headlight direction. A zero gradient is lit as facing.
+inline void ShadeSample(const std::array<double, 9>& m, float gx, float gy, float gz, const Vec3d& light, float& r,
+                        float& g, float& b) {
+  const double wx = m[0] * gx + m[3] * gy + m[6] * gz;
+  const double wy = m[1] * gx + m[4] * gy + m[7] * gz;
+  const double wz = m[2] * gx + m[5] * gy + m[8] * gz;
+  const double len = std::sqrt(wx * wx + wy * wy + wz * wz);
+  float lit = kAmbient + kDiffuse, spec = 0;
+  if (len > 1e-6) {
+    const float ndl = static_cast<float>(std::abs((wx * light[0] + wy * light[1] + wz * light[2]) / len));
+    lit = kAmbient + kDiffuse * ndl;
+    const float n2 = ndl * ndl, n4 = n2 * n2, n8 = n4 * n4;
+    spec = kSpecular * n8 * n8 * n8;  // ndl^kShininess, kShininess = 24
+  }
+  r = std::min(1.0f, r * lit + spec);
+  g = std::min(1.0f, g * lit + spec);
+  b = std::min(1.0f, b * lit + spec);
+}
 
 class KeyImageOps;  // server/render/keyimage_ops.h
 

@@ -312,6 +312,17 @@ TEST(KeyImageOps, MalformedJobsAndPlacementsAreRefused) {
   KeyImageJob bad;
   bad.slot = -1;
   EXPECT_FALSE(ops->RenderKeyImages({bad}).ok());
+  // Two jobs naming one slot in one call would race for it: refused.
+  const std::vector<float> voxels(12 * 12 * 12, 1000.0f);  // 8^3 plus the apron
+  KeyImageJob job;
+  job.slot = 3;
+  job.voxels = voxels.data();
+  job.clip_lo = {-0.5, -0.5, -0.5};
+  job.clip_hi = {7.5, 7.5, 7.5};
+  job.w = job.h = 4;
+  const absl::Status twice = ops->RenderKeyImages({job, job});
+  EXPECT_EQ(twice.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_TRUE(ops->RenderKeyImages({job}).ok());
   RenderImage out;
   out.width = req.width;
   out.height = req.height;
