@@ -14,6 +14,7 @@
 #include "common/codec/esw/decoder.h"
 #include "common/codec/keyblock/decoder.h"
 #include "common/base/cli_args.h"
+#include "common/base/heap.h"
 #include "common/metrics/metrics.h"
 #include "common/volume/nrrd.h"
 #include "common/volume/study_json.h"
@@ -192,6 +193,7 @@ int Main(int argc, char** argv) {
 }  // namespace voxcast
 
 int main(int argc, char** argv) {
+  voxcast::RetainFreedMemory();
   try {
     return voxcast::Main(argc, argv);
   } catch (const std::exception& e) {

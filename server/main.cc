@@ -18,6 +18,7 @@
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "common/base/cli_args.h"
+#include "common/base/heap.h"
 #include "common/base/version.h"
 #include "common/volume/nrrd.h"
 #include "common/volume/study_json.h"
@@ -62,6 +63,7 @@ constexpr char kUsage[] =
     "         [ESW flags]                              ESW and its peers: ratio, error, times\n"
     "  bench keyblock [--input PATH] --json [--dthres 0.1,0.15,0.2] [--block XxYxZ] [--size N]\n"
     "         [--azimuth DEG --elevation DEG] [--tf PRESET] [--reuse keyblock|neighbourhood] [--no-render]\n"
+    "         [--only NAME] [--trace]                  (one shared series; per-frame times on stderr)\n"
     "                                                 KeyBlock savings, times, error, KeyImage speed-up (Tables 2.2-2.6)\n"
     "  bench render [--input PATH] --json [--backends cpu,egl,osmesa] [--sizes 256,512,1024]\n"
     "         [--modes dvr,mip] [--frames 5] [render flags]  frame times and error against the CPU\n"
@@ -328,10 +330,10 @@ int Main(int argc, char** argv) {
   std::set<std::string> valued = {"listen", "store", "out", "series", "geometry", "input", "backends", "sizes",
                                   "modes", "frames"};
   valued.insert("codec");
-  for (const char* k : {"block", "dthres", "branching", "gof", "max-keyblocks", "reuse"}) valued.insert(k);
+  for (const char* k : {"block", "dthres", "branching", "gof", "max-keyblocks", "reuse", "only"}) valued.insert(k);
   valued.insert(EswValuedOptions().begin(), EswValuedOptions().end());
   valued.insert(CodecBenchValuedOptions().begin(), CodecBenchValuedOptions().end());
-  std::set<std::string> flags = {"json", "help", "no-render"};
+  std::set<std::string> flags = {"json", "help", "no-render", "trace"};
   flags.insert(EswFlagOptions().begin(), EswFlagOptions().end());
   valued.insert(RenderValuedOptions().begin(), RenderValuedOptions().end());
   flags.insert(RenderFlagOptions().begin(), RenderFlagOptions().end());
@@ -365,6 +367,7 @@ int Main(int argc, char** argv) {
 }  // namespace voxcast
 
 int main(int argc, char** argv) {
+  voxcast::RetainFreedMemory();
   try {
     return voxcast::Main(argc, argv);
   } catch (const std::exception& e) {

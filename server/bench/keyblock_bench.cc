@@ -96,6 +96,7 @@ struct RenderOptions {
   std::string tf;  // empty: by modality
   bool enabled = true;
   KeyImageReuse reuse = KeyImageReuse::kKeyBlock;
+  bool trace = false;  // per-frame times on stderr
 };
 
 // Table 2.5-2.6 for one encoded series: the frames played in order with the view fixed,
@@ -136,6 +137,12 @@ void RenderPlayback(const Study& s, keyblock::KeyBlockReader& reader, const Rend
       return;
     }
     rendered += kim->stats.keyimages_rendered;
+    if (ro.trace) {
+      std::cerr << "frame " << t << ": regular " << ref->stats.ms << " ms, keyimage " << kim->stats.ms << " ms (prepare "
+                << kim->stats.prepare_ms << ", render " << kim->stats.keyimage_ms << " for "
+                << kim->stats.keyimages_rendered << ", compose " << kim->stats.compose_ms << " for "
+                << kim->stats.blocks_composed << ")\n";
+    }
     reused += kim->stats.keyimages_reused;
     auto frame = reader.DecodeFrame(t);
     if (!frame.ok()) {
@@ -271,6 +278,7 @@ int RunKeyBlockBench(const CliArgs& args) {
   RenderOptions ro;
   ro.enabled = !args.Has("no-render");
   if (args.Has("tf")) ro.tf = args.Get("tf");
+  ro.trace = args.Has("trace");
   if (args.Has("reuse")) {
     const std::string r = args.Get("reuse");
     if (r != "keyblock" && r != "neighbourhood") {
@@ -302,10 +310,15 @@ int RunKeyBlockBench(const CliArgs& args) {
     std::cerr << "voxcast-server: bench keyblock needs --input or ../shared/data\n";
     return 1;
   }
+  // --only NAME: the series whose name contains NAME.
+  const std::string only = args.Has("only") ? args.Get("only") : "";
+  auto wanted = [&](const std::string& name) { return name.find(only) != std::string::npos; };
   for (const char* name : {"mr_asl4d_philips_3dpcasl", "mr_fmri4d_ge_epi", "mr_epi4d_ge_brain"}) {
+    if (!wanted(name)) continue;
     auto s = LoadStudy(data + "/" + name + "/dicom");
     if (s.ok()) Run(name, *s, args.Has("block") ? block : std::array<int, 3>{8, 8, 4}, dthres, ro);
   }
+  if (!wanted("ct_chest_cardiac_contrast")) return 0;
   auto chest = LoadStudy(data + "/ct_chest_lidc0314/dicom");
   if (chest.ok()) {
     auto series = ChestSeries(*chest, 8);

@@ -5,7 +5,7 @@
 #include <cmath>
 #include <cstring>
 #include <limits>
-#include <list>
+#include <type_traits>
 
 #include "absl/strings/str_cat.h"
 #include "common/base/status_macros.h"
@@ -15,23 +15,53 @@ namespace voxcast {
 namespace {
 
 template <typename T>
-void ToFloat(const char* src, size_t n, std::vector<float>& out) {
-  out.resize(n);
-  for (size_t i = 0; i < n; ++i) {
-    T v;
-    std::memcpy(&v, src + i * sizeof(T), sizeof(T));
-    out[i] = static_cast<float>(v);
-  }
+T VoxelAt(const char* src, size_t i) {
+  T v;
+  std::memcpy(&v, src + i * sizeof(T), sizeof(T));
+  return v;
 }
 
-// A KeyBlock record's voxels (the file's type) as float stored values.
-void KeyBlockToFloat(VoxelType type, const char* src, size_t n, std::vector<float>& out) {
-  switch (type) {
-    case VoxelType::kU8: return ToFloat<uint8_t>(src, n, out);
-    case VoxelType::kI16: return ToFloat<int16_t>(src, n, out);
-    case VoxelType::kU16: return ToFloat<uint16_t>(src, n, out);
-    case VoxelType::kF32: return ToFloat<float>(src, n, out);
+// Smallest and largest of n voxels of a KeyBlock record (the file's type) as stored values;
+// false if a float record holds a non-finite value.
+template <typename T>
+bool MinMax(const char* src, size_t n, float& lo, float& hi) {
+  T mn = VoxelAt<T>(src, 0), mx = mn;
+  bool finite = true;
+  for (size_t i = 0; i < n; ++i) {
+    const T v = VoxelAt<T>(src, i);
+    if constexpr (std::is_floating_point_v<T>) finite = finite && std::isfinite(v);
+    mn = std::min(mn, v);
+    mx = std::max(mx, v);
   }
+  lo = static_cast<float>(mn);
+  hi = static_cast<float>(mx);
+  return finite;
+}
+
+// The padded voxels of one KeyImage job ((m + 2A)^3, x fastest) as float stored values,
+// from the 27 KeyBlocks around its place (`around`, (dz+1)*9 + (dy+1)*3 + (dx+1); null
+// beyond the volume). side[a][i] (0, 1, 2 for -1, 0, +1) and local[a][i] say which
+// neighbour and which voxel in it padded index i of axis a reads; `inside_x`: the block's
+// own voxels along x are its stored rows (the volume does not end inside it).
+template <typename T, size_t E>
+void Gather(const std::array<const char*, 27>& around, const int m[3], const int pm[3],
+            const std::array<std::array<int, E>, 3>& side, const std::array<std::array<int, E>, 3>& local, bool inside_x,
+            float* out) {
+  const int A = kKeyImageApron;
+  for (int k = 0; k < pm[2]; ++k)
+    for (int j = 0; j < pm[1]; ++j) {
+      const size_t row = (static_cast<size_t>(local[2][k]) * m[1] + local[1][j]) * m[0];
+      const int base = side[2][k] * 9 + side[1][j] * 3;
+      const char* src[3] = {around[base], around[base + 1], around[base + 2]};
+      auto at = [&](int i) { return static_cast<float>(VoxelAt<T>(src[side[0][i]], row + local[0][i])); };
+      if (inside_x) {
+        for (int i = 0; i < A; ++i) *out++ = at(i);
+        for (int i = 0; i < m[0]; ++i) *out++ = static_cast<float>(VoxelAt<T>(src[1], row + i));
+        for (int i = A + m[0]; i < pm[0]; ++i) *out++ = at(i);
+      } else {
+        for (int i = 0; i < pm[0]; ++i) *out++ = at(i);
+      }
+    }
 }
 
 double Dot(const Vec3d& a, const std::array<double, 3>& b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
@@ -60,38 +90,40 @@ absl::StatusOr<std::pair<double, double>> KeyImageRenderer::Range() {
   // Every KeyBlock of every group (the reader keeps the chunks it reads).
   double lo = std::numeric_limits<double>::infinity(), hi = -lo;
   const keyblock::KeyBlockIndex& x = reader_.index();
-  std::vector<float> v;
-  const size_t n = static_cast<size_t>(x.block[0]) * x.block[1] * x.block[2];
   for (size_t g = 0; g < x.groups.size(); ++g)
     for (uint32_t k = 0; k < x.groups[g].keyblocks; ++k) {
-      VOXCAST_ASSIGN_OR_RETURN(auto ref, reader_.KeyBlock(g, k));
-      KeyBlockToFloat(x.type, ref.voxels, n, v);
-      const auto [mn, mx] = std::minmax_element(v.begin(), v.end());
-      lo = std::min<double>(lo, *mn);
-      hi = std::max<double>(hi, *mx);
+      VOXCAST_ASSIGN_OR_RETURN(const KeyBlockData* d, Data(g, k, /*keep=*/false));
+      lo = std::min<double>(lo, d->min);
+      hi = std::max<double>(hi, d->max);
     }
   if (!(lo <= hi)) lo = hi = 0;
   range_ = std::make_pair(lo, hi);
   return *range_;
 }
 
-absl::StatusOr<const KeyImageRenderer::KeyBlockData*> KeyImageRenderer::Data(size_t group, uint32_t k) {
-  if (auto it = keyblocks_.find(k); it != keyblocks_.end()) return &it->second;
+absl::StatusOr<const KeyImageRenderer::KeyBlockData*> KeyImageRenderer::Data(size_t group, uint32_t k, bool keep) {
+  if (keep) {
+    if (auto it = keyblocks_.find(k); it != keyblocks_.end()) return &it->second;
+  }
   VOXCAST_ASSIGN_OR_RETURN(auto ref, reader_.KeyBlock(group, k));
   const keyblock::KeyBlockIndex& x = reader_.index();
   const size_t n = static_cast<size_t>(x.block[0]) * x.block[1] * x.block[2];
   KeyBlockData d;
-  KeyBlockToFloat(x.type, ref.voxels, n, d.voxels);
-  for (float f : d.voxels) {
-    if (!std::isfinite(f)) {
-      return absl::DataLossError(absl::StrCat("KeyBlock ", k, " of group ", group, " holds a non-finite value"));
-    }
-  }
-  const auto [mn, mx] = std::minmax_element(d.voxels.begin(), d.voxels.end());
-  d.min = *mn;
-  d.max = *mx;
+  d.voxels = ref.voxels;
   d.lvn = ref.lvn;
-  return &keyblocks_.emplace(k, std::move(d)).first->second;
+  bool finite = true;
+  switch (x.type) {
+    case VoxelType::kU8: finite = MinMax<uint8_t>(ref.voxels, n, d.min, d.max); break;
+    case VoxelType::kI16: finite = MinMax<int16_t>(ref.voxels, n, d.min, d.max); break;
+    case VoxelType::kU16: finite = MinMax<uint16_t>(ref.voxels, n, d.min, d.max); break;
+    case VoxelType::kF32: finite = MinMax<float>(ref.voxels, n, d.min, d.max); break;
+  }
+  if (!finite) return absl::DataLossError(absl::StrCat("KeyBlock ", k, " of group ", group, " holds a non-finite value"));
+  if (!keep) {
+    scratch_data_ = d;
+    return &scratch_data_;
+  }
+  return &keyblocks_.emplace(k, d).first->second;
 }
 
 bool KeyImageRenderer::SameSetup(const RenderRequest& r, const TransferLut& lut) const {
@@ -206,7 +238,11 @@ absl::StatusOr<RenderImage> KeyImageRenderer::Render(const RenderRequest& req) {
   const auto grid = keyblock::BlockGrid(x);
   const int m[3] = {x.block[0], x.block[1], x.block[2]};
   std::vector<KeyImageJob> jobs;
-  std::list<std::vector<float>> padded;  // the jobs' voxels, alive until they are rendered
+  struct Source {
+    std::array<const char*, 27> around;  // the KeyBlocks around the job's first place
+    std::array<int64_t, 3> block;
+  };
+  std::vector<Source> sources;  // per job
   std::vector<KeyImagePlacement> placements;
   std::vector<uint8_t> used(slots_.size(), 0);
   int64_t transparent = 0, outside = 0;
@@ -297,44 +333,23 @@ absl::StatusOr<RenderImage> KeyImageRenderer::Render(const RenderRequest& req) {
           // The KeyImage takes this place's rays (the final image's pixel centres lie at
           // local -dx + integers); other places resample it.
           const double dx = s.image_x0 + Dot(s.proj_x, origin), dy = s.image_y0 + Dot(s.proj_y, origin);
-          // The KeyBlock with an apron from the blocks around this place.
-          padded.emplace_back();
-          std::vector<float>& pad = padded.back();
-          const int A = kKeyImageApron, pm[3] = {m[0] + 2 * A, m[1] + 2 * A, m[2] + 2 * A};
-          pad.resize(static_cast<size_t>(pm[0]) * pm[1] * pm[2]);
-          const int64_t nv[3] = {x.dims.x, x.dims.y, x.dims.z};
-          // Per axis and padded index: which neighbour (-1, 0, +1) and which voxel in it
-          // (clamped at the volume's edges, as bricks replicate them).
-          std::array<std::vector<int>, 3> side, local;
-          for (int a = 0; a < 3; ++a) {
-            for (int i = 0; i < pm[a]; ++i) {
-              const int64_t g = std::clamp<int64_t>(b[a] * m[a] + i - A, 0, nv[a] - 1);
-              side[a].push_back(static_cast<int>(g / m[a] - b[a]));
-              local[a].push_back(static_cast<int>(g - (g / m[a]) * m[a]));
-            }
-          }
-          std::array<const float*, 27> around;
+          // The KeyBlock's voxels with an apron from the blocks around this place are
+          // gathered below, a batch at a time.
+          std::array<const char*, 27> around;
           for (int dz = -1; dz <= 1; ++dz)
             for (int dy = -1; dy <= 1; ++dy)
               for (int dx = -1; dx <= 1; ++dx) {
                 const int64_t q[3] = {b[0] + dx, b[1] + dy, b[2] + dz};
-                const float*& p = around[(dz + 1) * 9 + (dy + 1) * 3 + (dx + 1)];
+                const char*& p = around[(dz + 1) * 9 + (dy + 1) * 3 + (dx + 1)];
                 p = nullptr;
                 if (q[0] < 0 || q[0] >= grid[0] || q[1] < 0 || q[1] >= grid[1] || q[2] < 0 || q[2] >= grid[2]) continue;
                 VOXCAST_ASSIGN_OR_RETURN(const KeyBlockData* nd,
                                          Data(group, table_q[(q[2] * grid[1] + q[1]) * grid[0] + q[0]]));
-                p = nd->voxels.data();
+                p = nd->voxels;
               }
-          float* out_v = pad.data();
-          for (int k = 0; k < pm[2]; ++k)
-            for (int j = 0; j < pm[1]; ++j)
-              for (int i = 0; i < pm[0]; ++i) {
-                const float* src = around[(side[2][k] + 1) * 9 + (side[1][j] + 1) * 3 + (side[0][i] + 1)];
-                *out_v++ = src[(static_cast<size_t>(local[2][k]) * m[1] + local[1][j]) * m[0] + local[0][i]];
-              }
+          sources.push_back({around, {b[0], b[1], b[2]}});
           KeyImageJob job;
           job.slot = slot;
-          job.voxels = pad.data();
           job.clip_lo = lo;
           job.clip_hi = hi;
           job.phase_x = -dx - std::floor(-dx);
@@ -352,7 +367,45 @@ absl::StatusOr<RenderImage> KeyImageRenderer::Render(const RenderRequest& req) {
         if (!used[slot]) used[slot] = 1;
         placements.push_back({slot, s.image_x0 + Dot(s.proj_x, origin), s.image_y0 + Dot(s.proj_y, origin)});
       }
-  VOXCAST_RETURN_IF_ERROR(ops->RenderKeyImages(jobs));
+  const auto prepared = std::chrono::steady_clock::now();
+  // Gather and render the new KeyImages a batch at a time: the padded voxels live in one
+  // scratch buffer the renderer keeps, sized for a batch, not for the frame.
+  {
+    const int A = kKeyImageApron;
+    const int pm[3] = {m[0] + 2 * A, m[1] + 2 * A, m[2] + 2 * A};
+    const size_t padded = static_cast<size_t>(pm[0]) * pm[1] * pm[2];
+    const size_t batch = std::max<size_t>(1, std::min<size_t>(kGatherBatch, (size_t{8} << 20) / (padded * sizeof(float))));
+    if (scratch_.size() < std::min(batch, jobs.size()) * padded) scratch_.resize(std::min(batch, jobs.size()) * padded);
+    const int64_t nv[3] = {x.dims.x, x.dims.y, x.dims.z};
+    constexpr size_t kMaxEdge = 256 + 2 * kKeyImageApron;  // the format's largest block edge
+    std::array<std::array<int, kMaxEdge>, 3> side, local;
+    std::vector<KeyImageJob> part;
+    for (size_t first_job = 0; first_job < jobs.size(); first_job += batch) {
+      const size_t n = std::min(batch, jobs.size() - first_job);
+      part.assign(jobs.begin() + first_job, jobs.begin() + first_job + n);
+      for (size_t i = 0; i < n; ++i) {
+        const Source& src = sources[first_job + i];
+        for (int a = 0; a < 3; ++a) {
+          for (int p = 0; p < pm[a]; ++p) {
+            const int64_t g = std::clamp<int64_t>(src.block[a] * m[a] + p - A, 0, nv[a] - 1);
+            side[a][p] = static_cast<int>(g / m[a] - src.block[a]) + 1;
+            local[a][p] = static_cast<int>(g - (g / m[a]) * m[a]);
+          }
+        }
+        const bool inside_x = (src.block[0] + 1) * m[0] <= nv[0];
+        float* out_v = scratch_.data() + i * padded;
+        switch (x.type) {
+          case VoxelType::kU8: Gather<uint8_t>(src.around, m, pm, side, local, inside_x, out_v); break;
+          case VoxelType::kI16: Gather<int16_t>(src.around, m, pm, side, local, inside_x, out_v); break;
+          case VoxelType::kU16: Gather<uint16_t>(src.around, m, pm, side, local, inside_x, out_v); break;
+          case VoxelType::kF32: Gather<float>(src.around, m, pm, side, local, inside_x, out_v); break;
+        }
+        part[i].voxels = out_v;
+      }
+      VOXCAST_RETURN_IF_ERROR(ops->RenderKeyImages(part));
+    }
+  }
+  const auto rendered = std::chrono::steady_clock::now();
   int64_t reused = 0;
   for (uint8_t u : used) reused += u == 1;
   std::vector<KeyImagePlacement> visible;
@@ -365,6 +418,11 @@ absl::StatusOr<RenderImage> KeyImageRenderer::Render(const RenderRequest& req) {
   out.height = req.height;
   out.rgba.assign(static_cast<size_t>(req.width) * req.height * 4, 0.0f);
   VOXCAST_RETURN_IF_ERROR(ops->Compose(visible, out));
+  const auto composed = std::chrono::steady_clock::now();
+  using Ms = std::chrono::duration<double, std::milli>;
+  out.stats.prepare_ms = Ms(prepared - start).count();
+  out.stats.keyimage_ms = Ms(rendered - prepared).count();
+  out.stats.compose_ms = Ms(composed - rendered).count();
   out.stats.backend = backend_.name();
   out.stats.method = "keyimage";
   out.stats.bricks_total = keyblock::BlocksPerFrame(x);

@@ -69,7 +69,7 @@ class KeyImageRenderer {
 
  private:
   struct KeyBlockData {
-    std::vector<float> voxels;  // stored values as float, x fastest
+    const char* voxels = nullptr;  // the reader's record: the file's type, x fastest
     float min = 0, max = 0;
     uint32_t lvn = 0;
   };
@@ -97,7 +97,9 @@ class KeyImageRenderer {
 
   absl::StatusOr<RenderImage> RenderRegular(const RenderRequest& request, std::string note);
   absl::StatusOr<std::pair<double, double>> Range();
-  absl::StatusOr<const KeyBlockData*> Data(size_t group, uint32_t k);
+  // KeyBlock k of the group with its range; kept for the group (keep) or only until the
+  // next call.
+  absl::StatusOr<const KeyBlockData*> Data(size_t group, uint32_t k, bool keep = true);
   bool SameSetup(const RenderRequest& request, const TransferLut& lut) const;
   void ReleaseAll();
 
@@ -112,6 +114,11 @@ class KeyImageRenderer {
   KeyImageSetup setup_;
   size_t group_ = SIZE_MAX;
   std::unordered_map<uint32_t, KeyBlockData> keyblocks_;  // of group_
+  KeyBlockData scratch_data_;
+  // Padded voxels of the KeyImage jobs being rendered, kGatherBatch jobs (at most 8 MiB)
+  // at a time; kept between frames so the first touch of its pages is paid once.
+  static constexpr size_t kGatherBatch = 64;
+  std::vector<float> scratch_;
   std::unordered_map<ImageKey, int, ImageKeyHash> slot_of_;
   std::vector<std::optional<Slot>> slots_;
   std::vector<int> free_slots_;

@@ -152,6 +152,52 @@ class CpuKeyImageOps final : public KeyImageOps {
     for (auto& t : pool) t.join();
   }
 
+  // Cells of kCell^3 voxels of a KeyBlock with the largest opacity the transfer table gives
+  // over every voxel a trilinear sample in the cell reads: a sample at local p reads voxels
+  // floor(p) .. floor(p) + 1 per axis, and p in cell c lies in [c C - 0.5, (c + 1) C - 0.5),
+  // so the cell's samples read voxels c C - 1 .. (c + 1) C (inside the apron). A sample in a
+  // cell the table leaves transparent would be skipped anyway (alpha 0), so skipping the
+  // whole cell changes no sample; the gradients of the samples that are taken read further
+  // (one voxel more), but only after the sample's alpha has passed.
+  static constexpr int kCell = 4;
+  struct Cells {
+    int n[3];
+    std::vector<uint8_t> needed;  // x fastest
+    bool any = false;
+  };
+
+  Cells CellsOf(const KeyImageJob& j, const BlockSampler& bs) const {
+    const KeyImageSetup& s = setup_;
+    Cells c;
+    for (int a = 0; a < 3; ++a) c.n[a] = (s.block[a] + kCell - 1) / kCell;
+    c.needed.assign(static_cast<size_t>(c.n[0]) * c.n[1] * c.n[2], 0);
+    const int A = kKeyImageApron;
+    for (int cz = 0; cz < c.n[2]; ++cz)
+      for (int cy = 0; cy < c.n[1]; ++cy)
+        for (int cx = 0; cx < c.n[0]; ++cx) {
+          const int cc[3] = {cx, cy, cz};
+          int lo[3], hi[3];
+          for (int a = 0; a < 3; ++a) {
+            lo[a] = std::max(0, cc[a] * kCell - 1 + A);
+            hi[a] = std::min(bs.n[a] - 1, (cc[a] + 1) * kCell + A);
+          }
+          float mn = std::numeric_limits<float>::infinity(), mx = -mn;
+          for (int z = lo[2]; z <= hi[2]; ++z)
+            for (int y = lo[1]; y <= hi[1]; ++y) {
+              const float* row = bs.v + z * bs.sz + y * bs.sy;
+              for (int x = lo[0]; x <= hi[0]; ++x) {
+                mn = std::min(mn, row[x]);
+                mx = std::max(mx, row[x]);
+              }
+            }
+          const bool need = s.lut->MaxOpacity(mn, mx) > 0.0f;
+          c.needed[(static_cast<size_t>(cz) * c.n[1] + cy) * c.n[0] + cx] = need;
+          c.any = c.any || need;
+        }
+    (void)j;
+    return c;
+  }
+
   void RenderOne(const KeyImageJob& j, CpuKeyImage& k) const {
     const KeyImageSetup& s = setup_;
     const RenderRequest& req = s.request;
@@ -164,16 +210,20 @@ class CpuKeyImageOps final : public KeyImageOps {
     k.phase_y = j.phase_y;
     k.lo = j.clip_lo;
     k.hi = j.clip_hi;
-    k.rgba.assign(static_cast<size_t>(j.w) * j.h * 4, 0.0f);
-    k.hit.assign(static_cast<size_t>(j.w) * j.h, 0);
     const int A2 = 2 * kKeyImageApron;
     const BlockSampler bs{j.voxels,
                           {s.block[0] + A2, s.block[1] + A2, s.block[2] + A2},
                           static_cast<size_t>(s.block[0] + A2),
                           static_cast<size_t>(s.block[0] + A2) * (s.block[1] + A2)};
+    const Cells cells = CellsOf(j, bs);
+    k.empty = true;
+    if (!cells.any) return;  // every sample transparent: nothing to hold
+    k.rgba.assign(static_cast<size_t>(j.w) * j.h * 4, 0.0f);
+    k.hit.assign(static_cast<size_t>(j.w) * j.h, 0);
     const double step = s.view.step_mm;
     const auto& m = s.view.inv_axes;
     const Vec3d& light = s.light_world;
+    const double inv_cell = 1.0 / kCell;
     bool any = false;
     for (int jy = 0; jy < j.h; ++jy)
       for (int ix = 0; ix < j.w; ++ix) {
@@ -196,27 +246,55 @@ class CpuKeyImageOps final : public KeyImageOps {
         if (!Segment(lo_origin, gd, j.clip_lo, j.clip_hi, l0, l1)) continue;
         const int64_t k_first = std::max<int64_t>(0, static_cast<int64_t>(std::ceil((std::max(l0, g0) - g0) / step - 1e-9)));
         const int64_t k_end = static_cast<int64_t>(std::floor((std::min(l1, g1) - g0) / step - 1e-9)) + 1;
-        float ar = 0, ag = 0, ab = 0, aa = 0;
-        for (int64_t kk = k_first; kk < k_end; ++kk) {
-          const double t = g0 + kk * step;
-          const double p[3] = {lo_origin[0] + t * gd[0], lo_origin[1] + t * gd[1], lo_origin[2] + t * gd[2]};
-          const float val = bs.At(p[0], p[1], p[2]);
-          const Rgba col = lut.Lookup(val);
-          if (!(col.a > 0)) continue;
-          const float alpha = col.a;
-          float r = col.r, g = col.g, b = col.b;
-          if (req.shading) {
-            const float gx = (bs.At(p[0] + 1, p[1], p[2]) - bs.At(p[0] - 1, p[1], p[2])) * 0.5f;
-            const float gy = (bs.At(p[0], p[1] + 1, p[2]) - bs.At(p[0], p[1] - 1, p[2])) * 0.5f;
-            const float gz = (bs.At(p[0], p[1], p[2] + 1) - bs.At(p[0], p[1], p[2] - 1)) * 0.5f;
-            ShadeSample(m, gx, gy, gz, light, r, g, b);
+        // Cells along the ray: a transparent one is jumped to its exit, the sample index
+        // where the ray leaves it (the same formula the regular renderer uses for its cells).
+        auto exit_k = [&](int64_t kk, const int c[3]) {
+          double te = std::numeric_limits<double>::infinity();
+          for (int a = 0; a < 3; ++a) {
+            if (gd[a] > 1e-300) te = std::min(te, ((c[a] + 1) * kCell - 0.5 - lo_origin[a]) / gd[a]);
+            else if (gd[a] < -1e-300) te = std::min(te, (c[a] * kCell - 0.5 - lo_origin[a]) / gd[a]);
           }
-          const float wgt = (1 - aa) * alpha;
-          ar += wgt * r;
-          ag += wgt * g;
-          ab += wgt * b;
-          aa += wgt;
-          if (aa >= req.early_termination) break;
+          return std::min(k_end, std::max(kk + 1, static_cast<int64_t>(std::ceil((te - g0) / step - 1e-9))));
+        };
+        float ar = 0, ag = 0, ab = 0, aa = 0;
+        for (int64_t kk = k_first; kk < k_end;) {
+          double t = g0 + kk * step;
+          int c[3];
+          for (int a = 0; a < 3; ++a) {
+            const double q = lo_origin[a] + t * gd[a];
+            c[a] = std::clamp(static_cast<int>(std::floor((q + 0.5) * inv_cell)), 0, cells.n[a] - 1);
+          }
+          const int64_t k_cell = exit_k(kk, c);
+          if (!cells.needed[(static_cast<size_t>(c[2]) * cells.n[1] + c[1]) * cells.n[0] + c[0]]) {
+            kk = k_cell;
+            continue;
+          }
+          bool done = false;
+          for (; kk < k_cell; ++kk) {
+            t = g0 + kk * step;
+            const double p[3] = {lo_origin[0] + t * gd[0], lo_origin[1] + t * gd[1], lo_origin[2] + t * gd[2]};
+            const float val = bs.At(p[0], p[1], p[2]);
+            const Rgba col = lut.Lookup(val);
+            if (!(col.a > 0)) continue;
+            const float alpha = col.a;
+            float r = col.r, g = col.g, b = col.b;
+            if (req.shading) {
+              const float gx = (bs.At(p[0] + 1, p[1], p[2]) - bs.At(p[0] - 1, p[1], p[2])) * 0.5f;
+              const float gy = (bs.At(p[0], p[1] + 1, p[2]) - bs.At(p[0], p[1] - 1, p[2])) * 0.5f;
+              const float gz = (bs.At(p[0], p[1], p[2] + 1) - bs.At(p[0], p[1], p[2] - 1)) * 0.5f;
+              ShadeSample(m, gx, gy, gz, light, r, g, b);
+            }
+            const float wgt = (1 - aa) * alpha;
+            ar += wgt * r;
+            ag += wgt * g;
+            ab += wgt * b;
+            aa += wgt;
+            if (aa >= req.early_termination) {
+              done = true;
+              break;
+            }
+          }
+          if (done) break;
         }
         float* px = &k.rgba[at * 4];
         px[0] = ar;

@@ -71,6 +71,9 @@ struct RenderStats {
   int64_t keyimages_rendered = -1;  // this frame (Rules 1 and 2)
   int64_t keyimages_reused = -1;    // from earlier frames
   int64_t blocks_composed = -1;     // placements composed
+  // Where a KeyImage frame's time went: visiting the table and gathering the new KeyImages'
+  // voxels, ray casting them, composing.
+  double prepare_ms = 0, keyimage_ms = 0, compose_ms = 0;
 };
 
 // Premultiplied RGBA in 0..1, row-major from the top-left, composited over black.
