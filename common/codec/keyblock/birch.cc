@@ -10,14 +10,22 @@ namespace voxcast::keyblock {
 namespace {
 
 // Eq. 2.1 between vectors of any two element types, in double.
+// Four partial sums, so the additions do not wait on one another.
 template <typename A, typename B>
 double Distance(const A* a, const B* b, int m) {
-  double s = 0;
-  for (int k = 0; k < m; ++k) {
-    const double d = static_cast<double>(a[k]) - static_cast<double>(b[k]);
-    s += d * d;
+  double s[4] = {0, 0, 0, 0};
+  int k = 0;
+  for (; k + 4 <= m; k += 4) {
+    for (int l = 0; l < 4; ++l) {
+      const double d = static_cast<double>(a[k + l]) - static_cast<double>(b[k + l]);
+      s[l] += d * d;
+    }
   }
-  return std::sqrt(s) / m;
+  for (; k < m; ++k) {
+    const double d = static_cast<double>(a[k]) - static_cast<double>(b[k]);
+    s[0] += d * d;
+  }
+  return std::sqrt((s[0] + s[1]) + (s[2] + s[3])) / m;
 }
 
 uint64_t Hash(const float* block, int m) {  // FNV-1a over the bytes
@@ -112,21 +120,29 @@ int64_t CfTree::InsertEntry(const double* q, int64_t n, double r, bool block) {
   const int m = dimension_;
   // Descend with a beam: the `beam` nodes nearest the entry at each level, so it is not
   // lost to one misleading inner centroid.
-  std::vector<std::vector<Node*>> paths = {{root_.get()}};
+  std::vector<std::vector<Node*>> paths = {{root_.get()}}, next;
+  struct Candidate {
+    double d;
+    size_t path;
+    Node* child;
+  };
+  std::vector<Candidate> candidates;
   while (!paths.front().back()->leaf) {
-    std::vector<std::pair<double, std::vector<Node*>>> next;
-    for (const auto& path : paths) {
-      for (auto& child : path.back()->children) {
-        std::vector<Node*> p = path;
-        p.push_back(child.get());
-        next.emplace_back(Distance(child->centroid.data(), q, m), std::move(p));
+    candidates.clear();
+    for (size_t p = 0; p < paths.size(); ++p) {
+      for (auto& child : paths[p].back()->children) {
+        candidates.push_back({Distance(child->centroid.data(), q, m), p, child.get()});
       }
     }
-    const size_t keep = std::min(next.size(), static_cast<size_t>(std::max(1, options_.beam)));
-    std::partial_sort(next.begin(), next.begin() + keep, next.end(),
-                      [](const auto& x, const auto& y) { return x.first < y.first; });
-    paths.clear();
-    for (size_t i = 0; i < keep; ++i) paths.push_back(std::move(next[i].second));
+    const size_t keep = std::min(candidates.size(), static_cast<size_t>(std::max(1, options_.beam)));
+    std::partial_sort(candidates.begin(), candidates.begin() + keep, candidates.end(),
+                      [](const Candidate& x, const Candidate& y) { return x.d < y.d; });
+    next.resize(keep);
+    for (size_t i = 0; i < keep; ++i) {
+      next[i] = paths[candidates[i].path];
+      next[i].push_back(candidates[i].child);
+    }
+    paths.swap(next);
   }
   int64_t nearest = -1;
   double nearest_d = std::numeric_limits<double>::infinity();
