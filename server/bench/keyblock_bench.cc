@@ -19,6 +19,7 @@
 #include "server/render/bricks.h"
 #include "server/render/cpu_raycaster.h"
 #include "server/render/keyimage.h"
+#include "server/render/render_cli.h"
 
 namespace voxcast {
 namespace {
@@ -97,6 +98,7 @@ struct RenderOptions {
   bool enabled = true;
   KeyImageReuse reuse = KeyImageReuse::kKeyBlock;
   bool trace = false;  // per-frame times on stderr
+  std::string backend = "cpu";  // cpu, egl or osmesa
 };
 
 // Table 2.5-2.6 for one encoded series: the frames played in order with the view fixed,
@@ -117,7 +119,18 @@ void RenderPlayback(const Study& s, keyblock::KeyBlockReader& reader, const Rend
     return;
   }
   req.tf = *tf;
-  CpuRayCaster regular_backend, keyimage_backend, decoded_backend;
+  // One backend (one context) per role: the regular renders of the raw and of the decoded
+  // frames and the KeyImages each keep their own resident data.
+  std::unique_ptr<RenderBackend> backends[3];
+  for (auto& b : backends) {
+    auto made = MakeRenderBackend(ro.backend, nullptr);
+    if (!made.ok()) {
+      j["render_error"] = std::string(made.status().message());
+      return;
+    }
+    b = std::move(*made);
+  }
+  RenderBackend &regular_backend = *backends[0], &keyimage_backend = *backends[1], &decoded_backend = *backends[2];
   StudyBrickSource raw(s);
   KeyImageRenderer keyimages(reader, keyimage_backend, {raw.StudyRange(), ro.reuse});
   double regular_s = 0, keyimage_s = 0;
@@ -172,7 +185,7 @@ void RenderPlayback(const Study& s, keyblock::KeyBlockReader& reader, const Rend
     previous = a;
   }
   const double n = static_cast<double>(s.dims().t);
-  j["render"] = {{"backend", "cpu"}, {"size", ro.size}, {"azimuth", ro.azimuth}, {"elevation", ro.elevation},
+  j["render"] = {{"backend", regular_backend.name()}, {"size", ro.size}, {"azimuth", ro.azimuth}, {"elevation", ro.elevation},
                  {"tf", tf_name},
                  {"reuse", ro.reuse == KeyImageReuse::kKeyBlock ? "keyblock" : "neighbourhood"}};
   j["regular_ms"] = 1e3 * regular_s / n;
@@ -279,6 +292,7 @@ int RunKeyBlockBench(const CliArgs& args) {
   ro.enabled = !args.Has("no-render");
   if (args.Has("tf")) ro.tf = args.Get("tf");
   ro.trace = args.Has("trace");
+  if (args.Has("backend")) ro.backend = args.Get("backend");
   if (args.Has("reuse")) {
     const std::string r = args.Get("reuse");
     if (r != "keyblock" && r != "neighbourhood") {

@@ -279,6 +279,31 @@ TEST(KeyImage, DegenerateInputs) {
   EXPECT_EQ(renderer.Render(req).status().code(), absl::StatusCode::kInvalidArgument);
 }
 
+TEST(KeyImage, CellSkippingKeepsSamplesThatInterpolateIntoANeighbouringCell) {
+  // A KeyImage skips the 4^3 cells of its block that the transfer table leaves transparent.
+  // One bright voxel on either side of a cell boundary (the last voxel of a cell, or the
+  // first of the next) is read by samples in both cells: dropping it from either cell's
+  // range loses those samples, which the regular render keeps.
+  RenderRequest req = Request(35, 25);
+  req.shading = false;
+  req.tf = TransferFunction::Create(TfSpace::kStored, {{0, {1, 1, 1, 0}}, {500, {1, 1, 1, 0}}, {2500, {1, 1, 1, 0.9f}}})
+               .value();
+  for (const std::array<int64_t, 3> at : {std::array<int64_t, 3>{3, 8, 8}, {4, 8, 8}, {8, 7, 8}, {8, 12, 8}, {8, 8, 11},
+                                          {8, 8, 4}}) {
+    Study s = Study::Create({16, 16, 16, 1}, VoxelType::kU16).value();
+    s.modality = "CT";
+    s.Frame<uint16_t>(0)[s.Index(at[0], at[1], at[2])] = 3000;
+    auto e = Encode(s, 0.0, {16, 16, 16});
+    CpuRayCaster cpu(1);
+    KeyImageRenderer renderer(*e.reader, cpu, {std::make_pair(0.0, 3000.0), KeyImageReuse::kNeighbourhood});
+    const RenderImage k = renderer.Render(req).value();
+    const RenderImage r = RegularOfDecoded(*e.reader, req, {0.0, 3000.0});
+    ASSERT_GT(Coverage(r), 1e-4) << "the voxel must show";
+    const Diff d = Compare(k, r);
+    EXPECT_LT(d.max, 1e-4) << "voxel " << at[0] << "," << at[1] << "," << at[2];
+  }
+}
+
 TEST(KeyImage, CorruptKeyBlockChunkIsRefusedNotRendered) {
   const Study s = Phantom();
   keyblock::KeyBlockOptions o;
