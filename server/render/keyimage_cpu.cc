@@ -97,12 +97,36 @@ class CpuKeyImageOps final : public KeyImageOps {
       if (slots_[j.slot]) bytes_ -= Bytes(*slots_[j.slot]);
       slots_[j.slot] = std::make_unique<CpuKeyImage>();
     }
+    // Two passes over all threads: each job's cells and storage, then bands of rows of
+    // every job (a few dense KeyBlocks must not leave the other threads idle).
+    std::vector<Cells> cells(jobs.size());
     std::atomic<size_t> next{0};
-    auto work = [&] {
-      for (size_t i = next++; i < jobs.size(); i = next++) RenderOne(jobs[i], *slots_[jobs[i].slot]);
+    auto prepare = [&] {
+      for (size_t i = next++; i < jobs.size(); i = next++) cells[i] = Prepare(jobs[i], *slots_[jobs[i].slot]);
     };
-    RunThreads(std::min<size_t>(threads_, jobs.size()), work);
-    for (const KeyImageJob& j : jobs) bytes_ += Bytes(*slots_[j.slot]);
+    RunThreads(std::min<size_t>(threads_, jobs.size()), prepare);
+    struct Band {
+      size_t job;
+      int y0, y1;
+    };
+    std::vector<Band> bands;
+    for (size_t i = 0; i < jobs.size(); ++i) {
+      if (!cells[i].any) continue;
+      for (int y = 0; y < jobs[i].h; y += kBandRows) bands.push_back({i, y, std::min(jobs[i].h, y + kBandRows)});
+    }
+    std::vector<uint8_t> any(jobs.size(), 0);
+    next = 0;
+    auto render = [&] {
+      for (size_t i = next++; i < bands.size(); i = next++) {
+        const Band& b = bands[i];
+        if (RenderRows(jobs[b.job], cells[b.job], b.y0, b.y1, *slots_[jobs[b.job].slot])) any[b.job] = 1;  // racy-benign: only 0 -> 1
+      }
+    };
+    RunThreads(std::min<size_t>(threads_, bands.size()), render);
+    for (size_t i = 0; i < jobs.size(); ++i) {
+      slots_[jobs[i].slot]->empty = !any[i];
+      bytes_ += Bytes(*slots_[jobs[i].slot]);
+    }
     return absl::OkStatus();
   }
 
@@ -164,6 +188,9 @@ class CpuKeyImageOps final : public KeyImageOps {
     int n[3];
     std::vector<uint8_t> needed;  // x fastest
     bool any = false;
+    // Projection (relative to the local origin's, as the rect) of the box around the needed
+    // cells: a ray outside it meets none of them, so its pixel is a hit with nothing in it.
+    double u0 = 0, u1 = 0, v0 = 0, v1 = 0;
   };
 
   Cells CellsOf(const KeyImageJob& j, const BlockSampler& bs) const {
@@ -172,6 +199,7 @@ class CpuKeyImageOps final : public KeyImageOps {
     for (int a = 0; a < 3; ++a) c.n[a] = (s.block[a] + kCell - 1) / kCell;
     c.needed.assign(static_cast<size_t>(c.n[0]) * c.n[1] * c.n[2], 0);
     const int A = kKeyImageApron;
+    int need_lo[3] = {c.n[0], c.n[1], c.n[2]}, need_hi[3] = {-1, -1, -1};
     for (int cz = 0; cz < c.n[2]; ++cz)
       for (int cy = 0; cy < c.n[1]; ++cy)
         for (int cx = 0; cx < c.n[0]; ++cx) {
@@ -192,16 +220,41 @@ class CpuKeyImageOps final : public KeyImageOps {
             }
           const bool need = s.lut->MaxOpacity(mn, mx) > 0.0f;
           c.needed[(static_cast<size_t>(cz) * c.n[1] + cy) * c.n[0] + cx] = need;
+          if (need) {
+            for (int a = 0; a < 3; ++a) {
+              need_lo[a] = std::min(need_lo[a], cc[a]);
+              need_hi[a] = std::max(need_hi[a], cc[a]);
+            }
+          }
           c.any = c.any || need;
         }
-    (void)j;
+    if (c.any) {
+      std::array<double, 3> lo, hi;
+      for (int a = 0; a < 3; ++a) {
+        lo[a] = std::max(j.clip_lo[a], need_lo[a] * kCell - 0.5);
+        hi[a] = std::min(j.clip_hi[a], (need_hi[a] + 1) * kCell - 0.5);
+      }
+      c.u0 = c.v0 = std::numeric_limits<double>::infinity();
+      c.u1 = c.v1 = -c.u0;
+      for (int corner = 0; corner < 8; ++corner) {
+        const double p[3] = {corner & 1 ? hi[0] : lo[0], corner & 2 ? hi[1] : lo[1], corner & 4 ? hi[2] : lo[2]};
+        const double u = s.proj_x[0] * p[0] + s.proj_x[1] * p[1] + s.proj_x[2] * p[2];
+        const double v = s.proj_y[0] * p[0] + s.proj_y[1] * p[1] + s.proj_y[2] * p[2];
+        c.u0 = std::min(c.u0, u), c.u1 = std::max(c.u1, u);
+        c.v0 = std::min(c.v0, v), c.v1 = std::max(c.v1, v);
+      }
+      const double margin = 1e-6 * (1 + std::max({std::abs(c.u0), std::abs(c.u1), std::abs(c.v0), std::abs(c.v1)}));
+      c.u0 -= margin, c.u1 += margin, c.v0 -= margin, c.v1 += margin;
+    }
     return c;
   }
 
-  void RenderOne(const KeyImageJob& j, CpuKeyImage& k) const {
+  static constexpr int kBandRows = 8;
+
+  // The KeyImage's rect and clip box, its cells, and (unless every cell is transparent, when
+  // it stays empty and holds nothing) its zeroed storage.
+  Cells Prepare(const KeyImageJob& j, CpuKeyImage& k) const {
     const KeyImageSetup& s = setup_;
-    const RenderRequest& req = s.request;
-    const TransferLut& lut = *s.lut;
     k.x0 = j.x0;
     k.y0 = j.y0;
     k.w = j.w;
@@ -210,22 +263,36 @@ class CpuKeyImageOps final : public KeyImageOps {
     k.phase_y = j.phase_y;
     k.lo = j.clip_lo;
     k.hi = j.clip_hi;
-    const int A2 = 2 * kKeyImageApron;
-    const BlockSampler bs{j.voxels,
-                          {s.block[0] + A2, s.block[1] + A2, s.block[2] + A2},
-                          static_cast<size_t>(s.block[0] + A2),
-                          static_cast<size_t>(s.block[0] + A2) * (s.block[1] + A2)};
-    const Cells cells = CellsOf(j, bs);
     k.empty = true;
-    if (!cells.any) return;  // every sample transparent: nothing to hold
-    k.rgba.assign(static_cast<size_t>(j.w) * j.h * 4, 0.0f);
-    k.hit.assign(static_cast<size_t>(j.w) * j.h, 0);
+    Cells cells = CellsOf(j, Sampler(j));
+    if (cells.any) {
+      k.rgba.assign(static_cast<size_t>(j.w) * j.h * 4, 0.0f);
+      k.hit.assign(static_cast<size_t>(j.w) * j.h, 0);
+    }
+    return cells;
+  }
+
+  BlockSampler Sampler(const KeyImageJob& j) const {
+    const int A2 = 2 * kKeyImageApron;
+    const auto& b = setup_.block;
+    return BlockSampler{j.voxels,
+                        {b[0] + A2, b[1] + A2, b[2] + A2},
+                        static_cast<size_t>(b[0] + A2),
+                        static_cast<size_t>(b[0] + A2) * (b[1] + A2)};
+  }
+
+  // Rows y_lo .. y_hi - 1 of a prepared KeyImage; true if any pixel got opacity.
+  bool RenderRows(const KeyImageJob& j, const Cells& cells, int y_lo, int y_hi, CpuKeyImage& k) const {
+    const KeyImageSetup& s = setup_;
+    const RenderRequest& req = s.request;
+    const TransferLut& lut = *s.lut;
+    const BlockSampler bs = Sampler(j);
     const double step = s.view.step_mm;
     const auto& m = s.view.inv_axes;
     const Vec3d& light = s.light_world;
     const double inv_cell = 1.0 / kCell;
     bool any = false;
-    for (int jy = 0; jy < j.h; ++jy)
+    for (int jy = y_lo; jy < y_hi; ++jy)
       for (int ix = 0; ix < j.w; ++ix) {
         const double u = j.x0 + ix + j.phase_x, v = j.y0 + jy + j.phase_y;
         const Vec3d o = {u * s.pixel_x[0] + v * s.pixel_y[0], u * s.pixel_x[1] + v * s.pixel_y[1],
@@ -234,6 +301,7 @@ class CpuKeyImageOps final : public KeyImageOps {
         if (!Segment(o, s.dir, j.clip_lo, j.clip_hi, t0, t1)) continue;
         const size_t at = static_cast<size_t>(jy) * j.w + ix;
         k.hit[at] = 1;
+        if (u < cells.u0 || u > cells.u1 || v < cells.v0 || v > cells.v1) continue;  // only transparent cells
         // The regular renderer's samples on this pixel's ray at the first place.
         Vec3d go, gd;
         s.view.Ray(j.px0 + ix, j.py0 + jy, req.width, req.height, go, gd);
@@ -303,7 +371,7 @@ class CpuKeyImageOps final : public KeyImageOps {
         px[3] = aa;
         any = any || aa > 0;
       }
-    k.empty = !any;
+    return any;
   }
 
   void ComposeOne(const KeyImagePlacement& p, const CpuKeyImage& k, int y_lo, int y_hi, RenderImage& out) const {
