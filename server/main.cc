@@ -63,7 +63,7 @@ constexpr char kUsage[] =
     "         [ESW flags]                              ESW and its peers: ratio, error, times\n"
     "  bench keyblock [--input PATH] --json [--dthres 0.1,0.15,0.2] [--block XxYxZ] [--size N]\n"
     "         [--azimuth DEG --elevation DEG] [--tf PRESET] [--reuse keyblock|neighbourhood] [--no-render]\n"
-    "         [--only NAME] [--trace]                  (one shared series; per-frame times on stderr)\n"
+    "         [--backend cpu|egl|osmesa] [--only NAME] [--trace]  (one shared series; per-frame times)\n"
     "                                                 KeyBlock savings, times, error, KeyImage speed-up (Tables 2.2-2.6)\n"
     "  bench render [--input PATH] --json [--backends cpu,egl,osmesa] [--sizes 256,512,1024]\n"
     "         [--modes dvr,mip] [--frames 5] [render flags]  frame times and error against the CPU\n"
