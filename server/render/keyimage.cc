@@ -218,6 +218,7 @@ absl::StatusOr<RenderImage> KeyImageRenderer::Render(const RenderRequest& req) {
   const size_t group = reader_.GroupOf(t);
   if (group != group_) {
     ReleaseAll();
+    reader_.ReleaseChunksExcept(group);  // the previous group's KeyBlocks go with it
     group_ = group;
   }
   for (auto it = slot_of_.begin(); it != slot_of_.end();) {

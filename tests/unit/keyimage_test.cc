@@ -304,6 +304,35 @@ TEST(KeyImage, CellSkippingKeepsSamplesThatInterpolateIntoANeighbouringCell) {
   }
 }
 
+TEST(KeyImage, GroupsOfFramesStartAfreshAndLeaveOnlyTheirOwnChunksResident) {
+  const Study s = Phantom();
+  keyblock::KeyBlockOptions o;
+  o.block = {8, 8, 4};
+  o.dthres = 0;
+  o.gof = 1;  // one group per frame
+  std::string bytes;
+  ASSERT_TRUE(keyblock::EncodeKeyBlock(s, o, bytes).ok());
+  auto reader = keyblock::KeyBlockReader::Open(esw::MemorySource(std::move(bytes), "groups.kbk")).value();
+  ASSERT_EQ(reader->index().groups.size(), 3u);
+  StudyBrickSource raw(s);
+  CpuRayCaster cpu(2);
+  KeyImageRenderer renderer(*reader, cpu, {raw.StudyRange(), KeyImageReuse::kNeighbourhood});
+  RenderRequest req = Request(30, 20);
+  for (int64_t t = 0; t < 3; ++t) {
+    req.frame = t;
+    const RenderImage k = renderer.Render(req).value();
+    // Every group starts with no KeyImages: all of this frame's are rendered anew.
+    EXPECT_EQ(k.stats.keyimages_reused, 0) << "frame " << t;
+    EXPECT_GT(k.stats.keyimages_rendered, 0) << "frame " << t;
+    EXPECT_GT(reader->resident_chunk_bytes(), 0u);
+    // Chunks are held parsed (at most their raw size, stored sizes are compressed or equal).
+    const uint64_t raw_group = static_cast<uint64_t>(reader->index().groups[t].keyblocks) *
+                               keyblock::KeyBlockRecordBytes(reader->index());
+    EXPECT_LE(reader->resident_chunk_bytes(), raw_group) << "frame " << t << ": other groups' chunks still held";
+    EXPECT_LT(Compare(k, RegularOfDecoded(*reader, req, raw.StudyRange())).mean, 2e-4) << "frame " << t;
+  }
+}
+
 TEST(KeyImage, CorruptKeyBlockChunkIsRefusedNotRendered) {
   const Study s = Phantom();
   keyblock::KeyBlockOptions o;

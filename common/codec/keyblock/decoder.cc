@@ -76,6 +76,16 @@ absl::StatusOr<const std::string*> KeyBlockReader::Chunk(size_t group, uint32_t 
   return &chunks_.emplace(key, std::move(b)).first->second;
 }
 
+void KeyBlockReader::ReleaseChunksExcept(size_t group) {
+  for (auto it = chunks_.begin(); it != chunks_.end();) it = it->first.first != group ? chunks_.erase(it) : std::next(it);
+}
+
+uint64_t KeyBlockReader::resident_chunk_bytes() const {
+  uint64_t n = 0;
+  for (const auto& [key, bytes] : chunks_) n += bytes.size();
+  return n;
+}
+
 size_t KeyBlockReader::GroupOf(int64_t t) const {
   size_t g = 0;
   while (g + 1 < index_.groups.size() && t >= index_.groups[g].first_frame + index_.groups[g].frames) ++g;

@@ -47,6 +47,11 @@ class KeyBlockReader {
     uint32_t lvn;
   };
   absl::StatusOr<KeyBlockRef> KeyBlock(size_t group, uint32_t k);
+  // The reader keeps the KeyBlock chunks it has read; this drops those of every group but
+  // `group` (a player moving on to the next group of frames), invalidating KeyBlockRefs
+  // into them.
+  void ReleaseChunksExcept(size_t group);
+  uint64_t resident_chunk_bytes() const;
 
  private:
   KeyBlockReader() = default;
