@@ -1,5 +1,10 @@
 # Generated protobuf + gRPC code is its own library; server and client link it.
-add_library(voxcast_proto voxcast/v1/server.proto)
+add_library(voxcast_proto
+  voxcast/v1/server.proto
+  voxcast/v1/study.proto
+  voxcast/v1/job.proto
+  voxcast/v1/block.proto
+  voxcast/v1/render.proto)
 target_link_libraries(voxcast_proto PUBLIC protobuf::libprotobuf gRPC::grpc++)
 target_include_directories(voxcast_proto PUBLIC ${CMAKE_CURRENT_BINARY_DIR})
 protobuf_generate(TARGET voxcast_proto LANGUAGE cpp

@@ -1,6 +1,24 @@
 add_library(voxcast_service service/server_info_service.cc)
 target_link_libraries(voxcast_service PUBLIC voxcast_proto voxcast_base)
 
+# Encoder flags as `voxcast-server encode` and encode jobs parse them (one validator).
+add_library(voxcast_codec_cli codec/esw_cli.cc codec/keyblock_cli.cc)
+target_link_libraries(voxcast_codec_cli PUBLIC voxcast_esw_encoder voxcast_keyblock_encoder voxcast_base)
+
+# The study store: a directory per study and the SQLite catalog (store/study_store.h).
+add_library(voxcast_store store/study_store.cc)
+target_link_libraries(voxcast_store PUBLIC voxcast_volume PRIVATE SQLite::SQLite3 Threads::Threads)
+
+# StudyService and JobService: ingest, list, get, delete; batch encode jobs.
+add_library(voxcast_study_service service/study_service.cc service/job_service.cc)
+target_link_libraries(voxcast_study_service PUBLIC voxcast_proto voxcast_store
+  PRIVATE voxcast_codec_cli voxcast_metrics Threads::Threads)
+
+# BlockService: an encoding's units byte for byte, for clients that decode locally.
+add_library(voxcast_block_service service/block_service.cc)
+target_link_libraries(voxcast_block_service PUBLIC voxcast_proto voxcast_store
+  PRIVATE voxcast_esw_decoder voxcast_keyblock_decoder)
+
 # Renderers: the interface, the CPU reference, bricks, image files. No GL here; the GL
 # backends live in their own libraries (one per GL provider).
 add_library(voxcast_render
@@ -26,8 +44,14 @@ add_library(voxcast_codec_peers STATIC bench/codec_peers.cc)
 target_link_libraries(voxcast_codec_peers PUBLIC voxcast_volume nlohmann_json::nlohmann_json
   PRIVATE PkgConfig::OPENJP2 charls zfp::zfp PkgConfig::ZSTD)
 
-add_executable(voxcast-server main.cc bench/render_bench.cc bench/codec_bench.cc bench/keyblock_bench.cc codec/esw_cli.cc)
-target_link_libraries(voxcast-server PRIVATE voxcast_service voxcast_volume voxcast_render voxcast_keyimage voxcast_metrics voxcast_esw_encoder voxcast_keyblock_encoder voxcast_codec_peers
+# The decoded-brick cache and RenderService (one-shot frames and streamed sessions).
+add_library(voxcast_render_service cache/brick_cache.cc service/render_service.cc)
+target_link_libraries(voxcast_render_service PUBLIC voxcast_proto voxcast_store voxcast_render voxcast_keyimage
+  PRIVATE voxcast_esw_decoder voxcast_keyblock_decoder Threads::Threads)
+
+add_executable(voxcast-server main.cc bench/render_bench.cc bench/codec_bench.cc bench/keyblock_bench.cc)
+target_link_libraries(voxcast-server PRIVATE voxcast_service voxcast_codec_cli voxcast_study_service voxcast_block_service
+  voxcast_render_service voxcast_volume voxcast_render voxcast_keyimage voxcast_metrics voxcast_esw_encoder voxcast_keyblock_encoder voxcast_codec_peers
   nlohmann_json::nlohmann_json gRPC::grpc++)
 
 # GL backends as plugins, one per GL provider (see render/gl_backend_loader.h). Each links

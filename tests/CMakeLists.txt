@@ -90,3 +90,19 @@ gtest_discover_tests(voxcast_keyimage_test DISCOVERY_TIMEOUT 60)
 add_executable(voxcast_keyblock_test unit/keyblock_test.cc)
 target_link_libraries(voxcast_keyblock_test PRIVATE voxcast_keyblock_encoder GTest::gtest_main)
 gtest_discover_tests(voxcast_keyblock_test DISCOVERY_TIMEOUT 60)
+
+# The service (issue 6): store and StudyService/JobService; BlockService and local decode;
+# brick cache and RenderService. Servers in these tests listen on 127.0.0.1 only.
+add_executable(voxcast_store_test unit/study_store_test.cc unit/study_service_test.cc)
+target_link_libraries(voxcast_store_test PRIVATE voxcast_study_service voxcast_store voxcast_testing GTest::gtest_main)
+gtest_discover_tests(voxcast_store_test DISCOVERY_TIMEOUT 60)
+
+add_executable(voxcast_block_service_test unit/block_service_test.cc)
+target_link_libraries(voxcast_block_service_test PRIVATE voxcast_block_service voxcast_client voxcast_store
+  voxcast_esw_encoder voxcast_keyblock_encoder voxcast_testing GTest::gtest_main)
+gtest_discover_tests(voxcast_block_service_test DISCOVERY_TIMEOUT 60)
+
+add_executable(voxcast_render_service_test unit/brick_cache_test.cc unit/render_service_test.cc)
+target_link_libraries(voxcast_render_service_test PRIVATE voxcast_render_service voxcast_client voxcast_store
+  voxcast_testing GTest::gtest_main)
+gtest_discover_tests(voxcast_render_service_test DISCOVERY_TIMEOUT 60)
