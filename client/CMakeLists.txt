@@ -1,5 +1,8 @@
-add_library(voxcast_client lib/client.cc)
-target_link_libraries(voxcast_client PUBLIC voxcast_proto voxcast_base gRPC::grpc++)
+# The client library: typed calls to every service, and local decoding of fetched units
+# (lib/fetch.h) through the same readers the server uses.
+add_library(voxcast_client lib/client.cc lib/fetch.cc)
+target_link_libraries(voxcast_client PUBLIC voxcast_proto voxcast_base voxcast_volume voxcast_esw_decoder
+  voxcast_keyblock_decoder gRPC::grpc++)
 
 add_executable(voxcast main.cc)
 target_link_libraries(voxcast PRIVATE voxcast_client voxcast_volume voxcast_esw_decoder voxcast_keyblock_decoder voxcast_metrics nlohmann_json::nlohmann_json)

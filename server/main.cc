@@ -32,6 +32,7 @@
 #include "server/bench/keyblock_bench.h"
 #include "server/bench/render_bench.h"
 #include "server/codec/esw_cli.h"
+#include "server/codec/keyblock_cli.h"
 #include "server/render/bricks.h"
 #include "server/render/image_io.h"
 #include "server/render/keyimage.h"
@@ -240,25 +241,9 @@ int BenchIngest(const CliArgs& args) {
 
 // `encode --codec keyblock --block XxYxZ --dthres D [--branching F] [--gof N]`.
 int EncodeKeyBlockCommand(const CliArgs& args) {
-  keyblock::KeyBlockOptions o;
-  if (args.Has("block")) {
-    std::vector<std::string> p = absl::StrSplit(args.Get("block"), 'x');
-    bool ok = p.size() == 3;
-    for (size_t i = 0; ok && i < 3; ++i) ok = absl::SimpleAtoi(p[i], &o.block[i]);
-    if (!ok) return Fail(absl::InvalidArgumentError("--block must be XxYxZ, e.g. 16x16x17"));
-  }
-  if (args.Has("dthres") && !absl::SimpleAtod(args.Get("dthres"), &o.dthres)) {
-    return Fail(absl::InvalidArgumentError("--dthres must be a number"));
-  }
-  if (args.Has("branching") && (!absl::SimpleAtoi(args.Get("branching"), &o.branching) || o.branching < 2)) {
-    return Fail(absl::InvalidArgumentError("--branching must be an integer >= 2"));
-  }
-  if (args.Has("gof") && (!absl::SimpleAtoi(args.Get("gof"), &o.gof) || o.gof < 0)) {
-    return Fail(absl::InvalidArgumentError("--gof must be an integer >= 0"));
-  }
-  if (args.Has("max-keyblocks") && (!absl::SimpleAtoi(args.Get("max-keyblocks"), &o.max_keyblocks) || o.max_keyblocks < 0)) {
-    return Fail(absl::InvalidArgumentError("--max-keyblocks must be an integer >= 0"));
-  }
+  auto parsed = ParseKeyBlockOptions(args);
+  if (!parsed.ok()) return Fail(parsed.status());
+  const keyblock::KeyBlockOptions& o = *parsed;
   auto options = LoadOptionsFrom(args);
   if (!options.ok()) return Fail(options.status());
   auto study = LoadInput({args.positional[1]}, *options);
@@ -330,7 +315,8 @@ int Main(int argc, char** argv) {
   std::set<std::string> valued = {"listen", "store", "out", "series", "geometry", "input", "backends", "sizes",
                                   "modes", "frames"};
   valued.insert("codec");
-  for (const char* k : {"block", "dthres", "branching", "gof", "max-keyblocks", "reuse", "only"}) valued.insert(k);
+  valued.insert(KeyBlockValuedOptions().begin(), KeyBlockValuedOptions().end());
+  for (const char* k : {"reuse", "only"}) valued.insert(k);
   valued.insert(EswValuedOptions().begin(), EswValuedOptions().end());
   valued.insert(CodecBenchValuedOptions().begin(), CodecBenchValuedOptions().end());
   std::set<std::string> flags = {"json", "help", "no-render", "trace"};
