@@ -35,6 +35,15 @@ absl::StatusOr<VoxelType> ParseVoxelType(absl::string_view name) {
   return absl::InvalidArgumentError(absl::StrCat("unknown voxel type '", name, "'"));
 }
 
+Study Study::Shell(const Study& metadata, Dims dims, VoxelType type) {
+  Study s = metadata;
+  s.frames_.clear();
+  s.dims_ = dims;
+  s.type_ = type;
+  if (s.frame_times_s.size() != static_cast<size_t>(dims.t)) s.frame_times_s.clear();
+  return s;
+}
+
 absl::StatusOr<Study> Study::Create(Dims dims, VoxelType type) {
   if (dims.x <= 0 || dims.y <= 0 || dims.z <= 0 || dims.t <= 0) {
     return absl::InvalidArgumentError(absl::StrCat("study dims must be positive, got ", dims.x,

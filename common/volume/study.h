@@ -51,6 +51,11 @@ class Study {
   // Allocates zeroed frames. Fails with InvalidArgument for non-positive dims and
   // ResourceExhausted for a size that does not fit in memory arithmetic.
   static absl::StatusOr<Study> Create(Dims dims, VoxelType type);
+  // `metadata`'s spacing, orientation, rescale and descriptions on `dims` and `type` with no
+  // voxel storage: what a renderer that reads voxels through a BrickSource needs of a study
+  // held compressed. has_voxels() is false; the frame accessors must not be used.
+  static Study Shell(const Study& metadata, Dims dims, VoxelType type);
+  bool has_voxels() const { return !frames_.empty(); }
 
   const Dims& dims() const { return dims_; }
   VoxelType type() const { return type_; }

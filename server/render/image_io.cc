@@ -9,9 +9,12 @@
 #include <OpenEXR/ImfChannelList.h>
 #include <OpenEXR/ImfFrameBuffer.h>
 #include <OpenEXR/ImfHeader.h>
+#include <OpenEXR/ImfIO.h>
 #include <OpenEXR/ImfOutputFile.h>
+#include <OpenEXR/ImfStdIO.h>
 
 #include <csetjmp>
+#include <cstring>
 #include <fstream>
 
 #include "absl/strings/match.h"
@@ -90,31 +93,71 @@ absl::StatusOr<std::string> EncodeJpeg(const RenderImage& image, int quality) {
   return out;
 }
 
-absl::Status WriteExr(const RenderImage& image, const std::string& path) {
+namespace {
+
+// OpenEXR output into a string (frames sent over the network, not written to disk).
+class StringOStream final : public Imf::OStream {
+ public:
+  StringOStream() : Imf::OStream("<memory>") {}
+  void write(const char c[], int n) override {
+    if (pos_ + n > bytes_.size()) bytes_.resize(pos_ + n);
+    std::memcpy(&bytes_[pos_], c, n);
+    pos_ += n;
+  }
+  uint64_t tellp() override { return pos_; }
+  void seekp(uint64_t pos) override { pos_ = pos; }
+  std::string& bytes() { return bytes_; }
+
+ private:
+  std::string bytes_;
+  uint64_t pos_ = 0;
+};
+
+void WriteExrTo(const RenderImage& image, Imf::OStream& stream) {
   const size_t n = static_cast<size_t>(image.width) * image.height;
   std::vector<Imath::half> planes[4];
   for (int c = 0; c < 4; ++c) {
     planes[c].resize(n);
     for (size_t i = 0; i < n; ++i) planes[c][i] = Imath::half(image.rgba[4 * i + c]);
   }
+  Imf::Header header(image.width, image.height);
+  const char* names[4] = {"R", "G", "B", "A"};
+  for (const char* name : names) header.channels().insert(name, Imf::Channel(Imf::HALF));
+  const bool depth = image.depth.size() == n;
+  if (depth) header.channels().insert("Z", Imf::Channel(Imf::FLOAT));
+  Imf::OutputFile file(stream, header);
+  Imf::FrameBuffer fb;
+  for (int c = 0; c < 4; ++c) {
+    fb.insert(names[c], Imf::Slice(Imf::HALF, reinterpret_cast<char*>(planes[c].data()), sizeof(Imath::half),
+                                   sizeof(Imath::half) * image.width));
+  }
+  if (depth) {
+    fb.insert("Z", Imf::Slice(Imf::FLOAT, reinterpret_cast<char*>(const_cast<float*>(image.depth.data())),
+                              sizeof(float), sizeof(float) * image.width));
+  }
+  file.setFrameBuffer(fb);
+  file.writePixels(image.height);
+}
+
+}  // namespace
+
+absl::StatusOr<std::string> EncodeExr(const RenderImage& image) {
+  if (image.width <= 0 || image.height <= 0 || image.rgba.size() != static_cast<size_t>(image.width) * image.height * 4) {
+    return absl::InvalidArgumentError("EXR: image is empty or its pixels do not match its size");
+  }
   try {
-    Imf::Header header(image.width, image.height);
-    const char* names[4] = {"R", "G", "B", "A"};
-    for (const char* name : names) header.channels().insert(name, Imf::Channel(Imf::HALF));
-    const bool depth = image.depth.size() == n;
-    if (depth) header.channels().insert("Z", Imf::Channel(Imf::FLOAT));
-    Imf::OutputFile file(path.c_str(), header);
-    Imf::FrameBuffer fb;
-    for (int c = 0; c < 4; ++c) {
-      fb.insert(names[c], Imf::Slice(Imf::HALF, reinterpret_cast<char*>(planes[c].data()), sizeof(Imath::half),
-                                     sizeof(Imath::half) * image.width));
-    }
-    if (depth) {
-      fb.insert("Z", Imf::Slice(Imf::FLOAT, reinterpret_cast<char*>(const_cast<float*>(image.depth.data())),
-                                sizeof(float), sizeof(float) * image.width));
-    }
-    file.setFrameBuffer(fb);
-    file.writePixels(image.height);
+    StringOStream stream;
+    WriteExrTo(image, stream);
+    return std::move(stream.bytes());
+  } catch (const std::exception& e) {
+    return absl::InternalError(absl::StrCat("EXR encode failed: ", e.what()));
+  }
+}
+
+absl::Status WriteExr(const RenderImage& image, const std::string& path) {
+  try {
+    Imf::StdOFStream stream(path.c_str());
+    WriteExrTo(image, stream);
   } catch (const std::exception& e) {
     return absl::InternalError(absl::StrCat(path, ": EXR write failed: ", e.what()));
   }

@@ -15,6 +15,8 @@ namespace voxcast {
 absl::StatusOr<std::string> EncodePng(const RenderImage& image);
 // RGB over black, quality 1..100.
 absl::StatusOr<std::string> EncodeJpeg(const RenderImage& image, int quality = 90);
+// Half-float RGBA (premultiplied) plus float "Z" when the image has depth.
+absl::StatusOr<std::string> EncodeExr(const RenderImage& image);
 absl::Status WriteExr(const RenderImage& image, const std::string& path);
 
 // By extension: .png, .jpg/.jpeg, .exr.

@@ -1,1 +1,408 @@
-// (in progress)
+#include "server/service/render_service.h"
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <future>
+
+#include "absl/strings/str_cat.h"
+#include "common/base/cli_args.h"
+#include "common/base/status_macros.h"
+#include "common/codec/esw/decoder.h"
+#include "common/codec/keyblock/decoder.h"
+#include "common/tf/transfer_function.h"
+#include "server/render/image_io.h"
+#include "server/render/keyimage.h"
+#include "server/render/render_backend.h"
+#include "server/render/render_cli.h"
+
+namespace voxcast {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+double MsSince(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
+
+grpc::Status ToGrpcStatus(const absl::Status& s) {
+  if (s.ok()) return grpc::Status::OK;
+  return grpc::Status(static_cast<grpc::StatusCode>(s.code()), std::string(s.message()));
+}
+
+StoredCodec CodecOf(int codec) {
+  switch (codec) {
+    case v1::CODEC_ESW: return StoredCodec::kEsw;
+    case v1::CODEC_KEYBLOCK: return StoredCodec::kKeyBlock;
+    default: return StoredCodec::kOriginal;
+  }
+}
+
+// The render flags of `voxcast-server render`, so one-shot renders, sessions and the CLI
+// validate a request with the same code (RenderRequestFromArgs); the transfer function is a
+// preset name or an inline JSON document, never a server path.
+absl::StatusOr<RenderRequest> RequestFrom(const v1::RenderParams& p, const StoredStudy& s, bool coarse) {
+  CliArgs args;
+  const char* mode = "dvr";
+  switch (p.mode()) {
+    case v1::RENDER_MIP: mode = "mip"; break;
+    case v1::RENDER_MINIP: mode = "minip"; break;
+    case v1::RENDER_AVERAGE: mode = "avg"; break;
+    default: break;
+  }
+  args.options["mode"] = mode;
+  int w = p.width() > 0 ? p.width() : 512, h = p.height() > 0 ? p.height() : 512;
+  if (w > 8192 || h > 8192) return absl::InvalidArgumentError(absl::StrCat("size ", w, "x", h, " above 8192x8192"));
+  if (coarse) w = std::max(1, w / 2), h = std::max(1, h / 2);
+  args.options["size"] = absl::StrCat(w, "x", h);
+  args.options["azimuth"] = absl::StrCat(p.azimuth_deg());
+  args.options["elevation"] = absl::StrCat(p.elevation_deg());
+  if (p.zoom() != 0) args.options["zoom"] = absl::StrCat(p.zoom());
+  if (p.fov_deg() != 0) args.options["fov"] = absl::StrCat(p.fov_deg());
+  if (p.perspective()) args.switches.insert("perspective");
+  if (p.no_shading()) args.switches.insert("no-shading");
+  args.options["frame"] = absl::StrCat(p.frame());
+  if (p.window() != 0 || p.level() != 0) {
+    args.options["window"] = absl::StrCat(p.window());
+    args.options["level"] = absl::StrCat(p.level());
+  }
+  if (p.step() != 0) args.options["step"] = absl::StrCat(p.step());
+  if (p.crop_lo_size() || p.crop_hi_size()) {
+    if (p.crop_lo_size() != 3 || p.crop_hi_size() != 3) return absl::InvalidArgumentError("crop needs 3 lo and 3 hi values");
+    args.options["crop"] = absl::StrCat(p.crop_lo(0), ",", p.crop_lo(1), ",", p.crop_lo(2), ",", p.crop_hi(0), ",",
+                                        p.crop_hi(1), ",", p.crop_hi(2));
+  }
+  VOXCAST_ASSIGN_OR_RETURN(RenderRequest r, RenderRequestFromArgs(args, s.dims.t, s.modality));
+  if (!p.tf().empty()) {
+    if (p.tf().front() == '{') {
+      VOXCAST_ASSIGN_OR_RETURN(r.tf, TransferFunction::FromJson(p.tf()));
+    } else {
+      VOXCAST_ASSIGN_OR_RETURN(r.tf, TransferFunction::Preset(p.tf()));
+    }
+  }
+  return r;
+}
+
+}  // namespace
+
+// A render worker: one thread, its backends (GL contexts live on the thread that made them).
+struct RenderServiceImpl::Worker {
+  std::mutex mu;
+  std::condition_variable cv;
+  std::deque<std::function<void(Worker&)>> tasks;
+  bool stop = false;
+  std::map<std::string, std::unique_ptr<RenderBackend>> backends;
+  std::string default_backend;
+  std::thread thread;
+
+  // The backend named `name` ("" = the default), made on first use on this thread.
+  absl::StatusOr<RenderBackend*> Backend(const std::string& name) {
+    const std::string key = name.empty() ? default_backend : name;
+    if (auto it = backends.find(key); it != backends.end()) return it->second.get();
+    std::string why;
+    VOXCAST_ASSIGN_OR_RETURN(std::unique_ptr<RenderBackend> b, MakeRenderBackend(key, &why));
+    RenderBackend* raw = b.get();
+    backends[key] = std::move(b);
+    return raw;
+  }
+
+  void Loop() {
+    for (;;) {
+      std::function<void(Worker&)> task;
+      {
+        std::unique_lock<std::mutex> lock(mu);
+        cv.wait(lock, [&] { return stop || !tasks.empty(); });
+        if (stop && tasks.empty()) break;
+        task = std::move(tasks.front());
+        tasks.pop_front();
+      }
+      task(*this);
+    }
+    backends.clear();  // GL contexts go on the thread that made them
+  }
+
+  // Runs `f` on this worker and waits for it.
+  absl::Status Run(std::function<absl::Status(Worker&)> f) {
+    auto done = std::make_shared<std::promise<absl::Status>>();
+    auto result = done->get_future();
+    {
+      std::lock_guard<std::mutex> lock(mu);
+      if (stop) return absl::UnavailableError("render service is shutting down");
+      tasks.push_back([f = std::move(f), done](Worker& w) { done->set_value(f(w)); });
+    }
+    cv.notify_one();
+    return result.get();
+  }
+};
+
+// An opened encoding of a study.
+struct RenderServiceImpl::Volume {
+  std::string study_id;
+  StoredStudy info;
+  StoredEncoding encoding;
+  Study shell;                       // geometry for the backends (no voxels) ...
+  std::unique_ptr<Study> original;   // ... or the original voxels
+  std::unique_ptr<esw::EswReader> esw;
+  std::unique_ptr<keyblock::KeyBlockReader> kbk;
+  std::mutex reader_mu;              // the KeyBlock reader serves one caller at a time
+  std::unique_ptr<BrickSource> source;
+  DecodingBrickSource* decoding = nullptr;  // `source` when it decodes on demand
+  std::map<std::string, std::unique_ptr<KeyImageRenderer>> keyimages;  // per backend name
+  size_t worker = 0;
+
+  const Study& study() const { return original ? *original : shell; }
+};
+
+RenderServiceImpl::RenderServiceImpl(StudyStore& store, RenderServiceOptions options)
+    : store_(store), options_(std::move(options)), cache_(options_.cache_bytes) {
+  const int n = std::max(1, options_.workers);
+  for (int i = 0; i < n; ++i) {
+    auto w = std::make_unique<Worker>();
+    w->default_backend = options_.backend;
+    Worker* raw = w.get();
+    w->thread = std::thread([raw] { raw->Loop(); });
+    workers_.push_back(std::move(w));
+  }
+}
+
+RenderServiceImpl::~RenderServiceImpl() {
+  {
+    std::lock_guard<std::mutex> lock(volumes_mu_);
+    volumes_.clear();
+  }
+  for (auto& w : workers_) {
+    {
+      std::lock_guard<std::mutex> lock(w->mu);
+      w->stop = true;
+    }
+    w->cv.notify_all();
+    w->thread.join();
+  }
+}
+
+void RenderServiceImpl::Forget(const std::string& study_id) {
+  std::lock_guard<std::mutex> lock(volumes_mu_);
+  volumes_.erase(std::remove_if(volumes_.begin(), volumes_.end(),
+                                [&](const std::shared_ptr<Volume>& v) { return v->study_id == study_id; }),
+                 volumes_.end());
+}
+
+absl::StatusOr<std::shared_ptr<RenderServiceImpl::Volume>> RenderServiceImpl::Open(const std::string& study_id,
+                                                                                 int codec) {
+  if (study_id.empty()) return absl::InvalidArgumentError("study_id is empty");
+  VOXCAST_ASSIGN_OR_RETURN(StoredStudy info, store_.Get(study_id));
+  const StoredEncoding* e = codec == v1::CODEC_UNSPECIFIED ? info.Newest(false) : info.Find(CodecOf(codec));
+  if (!e) {
+    return absl::FailedPreconditionError(absl::StrCat("study ", study_id, " has no ", StoredCodecName(CodecOf(codec)),
+                                                      " encoding (submit an encode job first)"));
+  }
+  {
+    std::lock_guard<std::mutex> lock(volumes_mu_);
+    for (auto it = volumes_.begin(); it != volumes_.end(); ++it) {
+      if ((*it)->study_id == study_id && (*it)->encoding.path == e->path &&
+          (*it)->encoding.created_unix_ms == e->created_unix_ms) {
+        auto v = *it;
+        volumes_.erase(it);
+        volumes_.push_front(v);
+        return v;
+      }
+    }
+  }
+  auto v = std::make_shared<Volume>();
+  v->study_id = study_id;
+  v->info = info;
+  v->encoding = *e;
+  v->worker = std::hash<std::string>()(study_id) % workers_.size();
+  const std::pair<double, double> range = {info.min, info.max};
+  const std::string name = absl::StrCat("study ", study_id, " (", StoredCodecName(e->codec), ")");
+  const std::string ranges_path = absl::StrCat(info.dir, "/derived/", StoredCodecName(e->codec), ".ranges");
+  switch (e->codec) {
+    case StoredCodec::kOriginal: {
+      VOXCAST_ASSIGN_OR_RETURN(Study s, store_.LoadOriginal(study_id));
+      v->original = std::make_unique<Study>(std::move(s));
+      v->source = std::make_unique<StudyBrickSource>(*v->original, range);
+      break;
+    }
+    case StoredCodec::kEsw: {
+      VOXCAST_ASSIGN_OR_RETURN(v->esw, esw::EswReader::OpenFile(e->path));
+      v->shell = Study::Shell(v->esw->metadata(), v->esw->dims(), v->esw->type());
+      esw::EswReader* r = v->esw.get();
+      auto source = std::make_unique<DecodingBrickSource>(
+          v->esw->dims(), range, [r](int64_t t, const esw::Box& box) { return r->DecodeRegion(t, box); }, cache_,
+          ranges_path, name);
+      v->decoding = source.get();
+      v->source = std::move(source);
+      break;
+    }
+    case StoredCodec::kKeyBlock: {
+      VOXCAST_ASSIGN_OR_RETURN(v->kbk, keyblock::KeyBlockReader::OpenFile(e->path));
+      v->shell = Study::Shell(v->kbk->metadata(), v->kbk->index().dims, v->kbk->index().type);
+      keyblock::KeyBlockReader* r = v->kbk.get();
+      Volume* raw = v.get();
+      auto source = std::make_unique<DecodingBrickSource>(
+          v->kbk->index().dims, range,
+          [r, raw](int64_t t, const esw::Box& box) {
+            std::lock_guard<std::mutex> lock(raw->reader_mu);
+            return r->DecodeRegion(t, box);
+          },
+          cache_, ranges_path, name);
+      v->decoding = source.get();
+      v->source = std::move(source);
+      break;
+    }
+  }
+  std::lock_guard<std::mutex> lock(volumes_mu_);
+  volumes_.push_front(v);
+  while (volumes_.size() > static_cast<size_t>(std::max(1, options_.max_open_volumes))) volumes_.pop_back();
+  return v;
+}
+
+absl::Status RenderServiceImpl::RenderFrame(const v1::RenderParams& params, bool coarse, v1::RenderedFrame& out,
+                                            std::vector<uint8_t>* prefetch_next) {
+  VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<Volume> vol, Open(params.study_id(), params.codec()));
+  VOXCAST_ASSIGN_OR_RETURN(RenderRequest req, RequestFrom(params, vol->info, coarse));
+  const BrickCacheStats before = cache_.stats();
+  RenderImage image;
+  std::string backend_name;
+  const bool keyimages = vol->kbk && !params.no_keyimage();
+  const bool prefetch = prefetch_next != nullptr && vol->decoding && !keyimages && req.frame + 1 < vol->info.dims.t;
+  VOXCAST_RETURN_IF_ERROR(workers_[vol->worker]->Run([&](Worker& w) -> absl::Status {
+    VOXCAST_ASSIGN_OR_RETURN(RenderBackend * backend, w.Backend(params.backend()));
+    backend_name = backend->name();
+    if (keyimages) {
+      auto& kir = vol->keyimages[backend->name()];
+      if (!kir) kir = std::make_unique<KeyImageRenderer>(*vol->kbk, *backend, KeyImageOptions{std::make_pair(vol->info.min, vol->info.max)});
+      std::lock_guard<std::mutex> lock(vol->reader_mu);
+      VOXCAST_ASSIGN_OR_RETURN(image, kir->Render(req));
+    } else {
+      VOXCAST_ASSIGN_OR_RETURN(image, backend->Render(vol->study(), *vol->source, req));
+    }
+    if (prefetch) {
+      // 4-D playback: the bricks the same view needs in the next frame, decoded while this
+      // frame travels.
+      RenderRequest next = req;
+      next.frame = req.frame + 1;
+      auto plan = PlanRender(vol->study(), *vol->source, next);
+      if (plan.ok()) vol->decoding->Prefetch(next.frame, plan->needed);
+    }
+    return absl::OkStatus();
+  }));
+  const BrickCacheStats after = cache_.stats();
+  const auto t_encode = Clock::now();
+  std::string bytes;
+  v1::ImageFormat format = params.format();
+  if (coarse) format = v1::IMAGE_JPEG;
+  if (format == v1::IMAGE_FORMAT_UNSPECIFIED) format = v1::IMAGE_PNG;
+  switch (format) {
+    case v1::IMAGE_JPEG: {
+      const int q = params.jpeg_quality() > 0 ? params.jpeg_quality() : 85;
+      if (q > 100) return absl::InvalidArgumentError(absl::StrCat("jpeg_quality ", q, " above 100"));
+      VOXCAST_ASSIGN_OR_RETURN(bytes, EncodeJpeg(image, q));
+      break;
+    }
+    case v1::IMAGE_EXR: {
+      VOXCAST_ASSIGN_OR_RETURN(bytes, EncodeExr(image));
+      break;
+    }
+    default: {
+      VOXCAST_ASSIGN_OR_RETURN(bytes, EncodePng(image));
+      break;
+    }
+  }
+  out.set_encode_ms(MsSince(t_encode));
+  out.set_frame(req.frame);
+  out.set_width(image.width);
+  out.set_height(image.height);
+  out.set_format(format);
+  out.set_image(std::move(bytes));
+  out.set_coarse(coarse);
+  out.set_render_ms(image.stats.ms);
+  out.set_backend(backend_name);
+  out.set_method(image.stats.method);
+  out.set_note(image.stats.note);
+  out.set_bricks_total(image.stats.bricks_total);
+  out.set_bricks_skipped(image.stats.bricks_skipped);
+  out.set_cache_hits(after.hits - before.hits);
+  out.set_cache_misses(after.misses - before.misses);
+  return absl::OkStatus();
+}
+
+grpc::Status RenderServiceImpl::Render(grpc::ServerContext* context, const v1::RenderParams* params,
+                                       v1::RenderedFrame* frame) {
+  if (context->IsCancelled()) return grpc::Status(grpc::StatusCode::CANCELLED, "cancelled");
+  frame->set_frame_id(1);
+  return ToGrpcStatus(RenderFrame(*params, /*coarse=*/false, *frame, nullptr));
+}
+
+grpc::Status RenderServiceImpl::Session(grpc::ServerContext* context,
+                                        grpc::ServerReaderWriter<v1::RenderedFrame, v1::RenderControl>* stream) {
+  // The newest control not yet rendered; older ones are dropped (the latest wins).
+  struct Inbox {
+    std::mutex mu;
+    std::condition_variable cv;
+    bool have = false, closed = false;
+    v1::RenderControl control;
+    Clock::time_point arrived;
+    uint64_t dropped = 0;
+  } inbox;
+  std::thread reader([&] {
+    v1::RenderControl c;
+    while (stream->Read(&c)) {
+      std::lock_guard<std::mutex> lock(inbox.mu);
+      if (inbox.have) ++inbox.dropped;
+      inbox.control = c;
+      inbox.have = true;
+      inbox.arrived = Clock::now();
+      inbox.cv.notify_all();
+    }
+    std::lock_guard<std::mutex> lock(inbox.mu);
+    inbox.closed = true;
+    inbox.cv.notify_all();
+  });
+  grpc::Status status = grpc::Status::OK;
+  uint64_t frame_id = 0;
+  for (;;) {
+    v1::RenderControl control;
+    Clock::time_point arrived;
+    uint64_t dropped;
+    {
+      std::unique_lock<std::mutex> lock(inbox.mu);
+      // Wake up now and then to notice a cancelled call.
+      while (!inbox.have && !inbox.closed) {
+        inbox.cv.wait_for(lock, std::chrono::milliseconds(100));
+        if (context->IsCancelled()) break;
+      }
+      if (context->IsCancelled()) {
+        status = grpc::Status(grpc::StatusCode::CANCELLED, "session cancelled");
+        break;
+      }
+      if (!inbox.have) break;  // the client closed its side and everything is answered
+      control = inbox.control;
+      arrived = inbox.arrived;
+      dropped = inbox.dropped;
+      inbox.have = false;
+    }
+    const double queue_ms = MsSince(arrived);
+    v1::RenderedFrame frame;
+    // Sessions prefetch the next frame's bricks (4-D playback); a view that stays on one
+    // frame pays for that once, as the prefetch skips bricks already cached.
+    std::vector<uint8_t> playback;
+    absl::Status s = RenderFrame(control.params(), control.moving(), frame, &playback);
+    if (!s.ok()) {
+      status = ToGrpcStatus(s);
+      break;
+    }
+    frame.set_frame_id(++frame_id);
+    frame.set_control_id(control.control_id());
+    frame.set_queue_ms(queue_ms);
+    frame.set_dropped_controls(dropped);
+    if (!stream->Write(frame)) break;  // the client went away
+  }
+  // The reader ends when the client half-closes or the call ends.
+  {
+    std::lock_guard<std::mutex> lock(inbox.mu);
+    if (!inbox.closed) context->TryCancel();
+  }
+  reader.join();
+  return status;
+}
+
+}  // namespace voxcast

@@ -1,1 +1,1 @@
-// (in progress)
+// (RenderService tests follow once the store lands.)

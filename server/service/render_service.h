@@ -1,0 +1,84 @@
+// voxcast.v1.RenderService (proto/voxcast/v1/render.proto): one-shot frames and streamed
+// render sessions over the studies of a StudyStore.
+//
+// Rendering runs on a pool of render workers, each with its own backends (one GL context per
+// worker thread: EGL, else OSMesa, else the CPU ray caster). A study's encoding is opened
+// once ("volume") and pinned to one worker, so its KeyImages (KeyBlock studies, thesis
+// §2.2.2) and the backend's bricks stay where they were made; a worker renders one frame at
+// a time. Compressed encodings are decoded on demand, brick by brick, through one
+// byte-budgeted BrickCache (server/cache/brick_cache.h); bricks outside the crop box or
+// transparent under the transfer function are neither decoded nor sampled.
+//
+// Sessions: a reader thread keeps only the newest control (older ones are counted as
+// dropped); the session renders it, sends the frame, and repeats. While a control says the
+// view is moving, frames come at half width and height as JPEG (quarter the pixels); the
+// control that ends the motion gets the full frame in the requested format. In 4-D playback
+// (frame t + 1 after t) the next frame's bricks are decoded ahead while the current one is
+// sent.
+#ifndef VOXCAST_SERVER_SERVICE_RENDER_SERVICE_H_
+#define VOXCAST_SERVER_SERVICE_RENDER_SERVICE_H_
+
+#include <condition_variable>
+#include <cstdint>
+#include <deque>
+#include <functional>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "server/cache/brick_cache.h"
+#include "server/render/render_types.h"
+#include "server/store/study_store.h"
+#include "voxcast/v1/render.grpc.pb.h"
+
+namespace voxcast {
+
+struct RenderServiceOptions {
+  uint64_t cache_bytes = uint64_t{1} << 30;  // decoded bricks, all studies together
+  std::string backend;                        // default backend: "" = EGL, else OSMesa, else CPU
+  int workers = 1;                            // render workers (GL contexts)
+  int max_open_volumes = 8;                   // opened encodings kept (least recently used go)
+};
+
+class RenderServiceImpl final : public v1::RenderService::Service {
+ public:
+  explicit RenderServiceImpl(StudyStore& store, RenderServiceOptions options = {});
+  ~RenderServiceImpl() override;
+
+  grpc::Status Render(grpc::ServerContext* context, const v1::RenderParams* params, v1::RenderedFrame* frame) override;
+  grpc::Status Session(grpc::ServerContext* context,
+                       grpc::ServerReaderWriter<v1::RenderedFrame, v1::RenderControl>* stream) override;
+
+  BrickCacheStats cache_stats() const { return cache_.stats(); }
+
+  // Forgets an opened study (after it was deleted or re-encoded).
+  void Forget(const std::string& study_id);
+
+  struct Volume;
+  struct Worker;
+
+ private:
+  struct Frame {
+    RenderImage image;
+    std::string backend;
+  };
+  // Renders `params` (coarse: half size) and encodes the image into `out`.
+  absl::Status RenderFrame(const v1::RenderParams& params, bool coarse, v1::RenderedFrame& out,
+                           std::vector<uint8_t>* needed_next);
+  absl::StatusOr<std::shared_ptr<Volume>> Open(const std::string& study_id, int codec);
+
+  StudyStore& store_;
+  RenderServiceOptions options_;
+  BrickCache cache_;
+  std::vector<std::unique_ptr<Worker>> workers_;
+  std::mutex volumes_mu_;
+  std::deque<std::shared_ptr<Volume>> volumes_;  // most recently used first
+};
+
+}  // namespace voxcast
+
+#endif  // VOXCAST_SERVER_SERVICE_RENDER_SERVICE_H_
