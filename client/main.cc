@@ -11,6 +11,7 @@
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_split.h"
 #include "client/lib/client.h"
+#include "client/remote.h"
 #include "common/codec/esw/decoder.h"
 #include "common/codec/keyblock/decoder.h"
 #include "common/base/cli_args.h"
@@ -32,7 +33,19 @@ constexpr char kUsage[] =
     "        decode locally: every frame, one frame, or a box [x0,x1) x [y0,y1) x [z0,z1) of one\n"
     "  compare ORIGINAL RECONSTRUCTION   error of a reconstruction (any input format or .esw):\n"
     "        psnr_range_db, psnr_bits_db, max_abs_err, mse, per frame and in total\n"
-    "  --server ADDR server-info      version and capabilities of a running server\n";
+    "  --server ADDR server-info      version and capabilities of a running server\n"
+    "  --server ADDR studies                         the server's studies, one JSON line each\n"
+    "  --server ADDR study STUDY | delete STUDY\n"
+    "  --server ADDR ingest PATH [--upload] [--series UID]\n"
+    "        PATH on the server (default) or streamed from here (--upload); prints study_id\n"
+    "  --server ADDR encode STUDY --codec esw|keyblock [encoder flags of voxcast-server encode]\n"
+    "        runs an encode job on the server with a progress bar; exits when it ends\n"
+    "  --server ADDR render STUDY --out FILE.png|.jpg|.exr [render flags of voxcast-server render]\n"
+    "        [--codec esw|keyblock|original] [--quality Q]\n"
+    "  --server ADDR play STUDY [render flags] [--loops N] [--out-dir DIR] [--quiet]\n"
+    "        4-D playback through a render session: frames per second, latency, bytes per frame\n"
+    "  --server ADDR fetch STUDY --frame T [--region x0,y0,z0,x1,y1,z1] --out OUT.nrrd [--codec esw|keyblock]\n"
+    "        fetch the compressed units of one frame and decode them here\n";
 
 int Fail(const absl::Status& s) {
   std::cerr << "voxcast: " << s.message() << "\n";
@@ -171,6 +184,15 @@ int ServerInfo(const CliArgs& args) {
 
 int Main(int argc, char** argv) {
   std::vector<std::string> raw(argv + 1, argv + argc);
+  // --server ADDR <remote command>: the thin client.
+  for (size_t i = 0; i + 1 < raw.size(); ++i) {
+    if (raw[i] != "--server") continue;
+    std::vector<std::string> rest(raw.begin(), raw.begin() + i);
+    rest.insert(rest.end(), raw.begin() + i + 2, raw.end());
+    const int rc = rest.empty() ? -1 : RunRemote(raw[i + 1], rest);
+    if (rc >= 0) return rc;
+    break;
+  }
   auto args = ParseCliArgs(raw, {"server", "series", "geometry", "frame", "region"}, {"help"});
   if (!args.ok()) {
     std::cerr << "voxcast: " << args.status().message() << "\n" << kUsage;

@@ -37,14 +37,20 @@
 #include "server/render/image_io.h"
 #include "server/render/keyimage.h"
 #include "server/render/render_cli.h"
+#include "server/service/block_service.h"
+#include "server/service/job_service.h"
+#include "server/service/render_service.h"
 #include "server/service/server_info_service.h"
+#include "server/service/study_service.h"
+#include "server/store/study_store.h"
 
 namespace voxcast {
 namespace {
 
 constexpr char kUsage[] =
     "usage: voxcast-server <command> [options]\n"
-    "  serve --listen 127.0.0.1:PORT [--store DIR]   run the gRPC service (PORT 0: any free port)\n"
+    "  serve --listen 127.0.0.1:PORT [--store DIR]   run the gRPC service (PORT 0: any free port;\n"
+    "         [--cache-mb MB] [--jobs N] [--render-workers N] [--backend cpu|egl|osmesa]  store: ./voxcast-store)\n"
     "  ingest INPUT [--out FILE.nrrd] [--series UID] [--geometry resample|acquired|refuse]\n"
     "                                                 load a study, print its summary, write it\n"
     "  render INPUT --out FILE.png|.jpg|.exr [--mode dvr|mip|minip|avg] [--size WxH]\n"
@@ -106,19 +112,39 @@ void OnSignal(int) { g_stop = 1; }
 
 int Serve(const CliArgs& args) {
   const std::string listen = args.Get("listen", "127.0.0.1:0");
+  const std::string store_dir = args.Get("store", "voxcast-store");
+  auto store = StudyStore::Open(store_dir);
+  if (!store.ok()) return Fail(store.status());
+  int64_t cache_mb = 1024, jobs = 1, workers = 1;
+  if ((args.Has("cache-mb") && (!absl::SimpleAtoi(args.Get("cache-mb"), &cache_mb) || cache_mb < 1)) ||
+      (args.Has("jobs") && (!absl::SimpleAtoi(args.Get("jobs"), &jobs) || jobs < 1 || jobs > 64)) ||
+      (args.Has("render-workers") && (!absl::SimpleAtoi(args.Get("render-workers"), &workers) || workers < 1 || workers > 64))) {
+    return Fail(absl::InvalidArgumentError("--cache-mb, --jobs and --render-workers take positive integers"));
+  }
   ServerInfoServiceImpl info;
+  StudyServiceImpl studies(**store);
+  JobServiceImpl job_service(**store, static_cast<int>(jobs));
+  BlockServiceImpl blocks(**store);
+  RenderServiceOptions ro;
+  ro.cache_bytes = static_cast<uint64_t>(cache_mb) << 20;
+  ro.backend = args.Get("backend");
+  ro.workers = static_cast<int>(workers);
+  RenderServiceImpl render(**store, ro);
   grpc::EnableDefaultHealthCheckService(true);
   grpc::ServerBuilder builder;
   int port = 0;
   builder.AddListeningPort(listen, grpc::InsecureServerCredentials(), &port);
-  builder.RegisterService(&info);
+  for (grpc::Service* s : std::initializer_list<grpc::Service*>{&info, &studies, &job_service, &blocks, &render}) {
+    builder.RegisterService(s);
+  }
   // Frames and brick streams exceed gRPC's 4 MB default; 256 MiB bounds one message.
   builder.SetMaxReceiveMessageSize(256 << 20);
   builder.SetMaxSendMessageSize(256 << 20);
   std::unique_ptr<grpc::Server> server = builder.BuildAndStart();
   if (!server || port == 0) return Fail(absl::UnavailableError(absl::StrCat("cannot listen on ", listen)));
   const std::string host = listen.substr(0, listen.rfind(':'));
-  std::cout << nlohmann::json{{"listening", absl::StrCat(host, ":", port)}, {"port", port}}.dump() << std::endl;
+  std::cout << nlohmann::json{{"listening", absl::StrCat(host, ":", port)}, {"port", port}, {"store", store_dir}}.dump()
+            << std::endl;
   std::signal(SIGINT, OnSignal);
   std::signal(SIGTERM, OnSignal);
   while (!g_stop) std::this_thread::sleep_for(std::chrono::milliseconds(50));
@@ -312,7 +338,7 @@ int Encode(const CliArgs& args) {
 
 int Main(int argc, char** argv) {
   std::vector<std::string> raw(argv + 1, argv + argc);
-  std::set<std::string> valued = {"listen", "store", "out", "series", "geometry", "input", "backends", "sizes",
+  std::set<std::string> valued = {"listen", "store", "cache-mb", "jobs", "render-workers", "out", "series", "geometry", "input", "backends", "sizes",
                                   "modes", "frames"};
   valued.insert("codec");
   valued.insert(KeyBlockValuedOptions().begin(), KeyBlockValuedOptions().end());

@@ -1,8 +1,25 @@
 #include "client/lib/client.h"
 
+#include <algorithm>
+#include <filesystem>
+#include <fstream>
+
 #include "absl/strings/str_cat.h"
 
 namespace voxcast {
+namespace {
+
+void SetDeadline(grpc::ClientContext& ctx, VoxcastClient::Deadline d) {
+  ctx.set_deadline(std::chrono::system_clock::now() + d);
+}
+
+absl::Status Named(const grpc::Status& s, const char* call) {
+  absl::Status a = FromGrpc(s);
+  if (a.ok()) return a;
+  return absl::Status(a.code(), absl::StrCat(call, ": ", a.message()));
+}
+
+}  // namespace
 
 absl::Status FromGrpc(const grpc::Status& s) {
   if (s.ok()) return absl::OkStatus();
@@ -11,18 +28,176 @@ absl::Status FromGrpc(const grpc::Status& s) {
 
 VoxcastClient::VoxcastClient(const std::string& address) {
   grpc::ChannelArguments args;
-  args.SetMaxReceiveMessageSize(256 << 20);
+  args.SetMaxReceiveMessageSize(kMaxMessageBytes);
+  args.SetMaxSendMessageSize(kMaxMessageBytes);
   channel_ = grpc::CreateCustomChannel(address, grpc::InsecureChannelCredentials(), args);
   info_ = v1::ServerInfoService::NewStub(channel_);
+  studies_ = v1::StudyService::NewStub(channel_);
+  jobs_ = v1::JobService::NewStub(channel_);
+  blocks_ = v1::BlockService::NewStub(channel_);
+  render_ = v1::RenderService::NewStub(channel_);
 }
 
-absl::StatusOr<v1::ServerInfo> VoxcastClient::GetServerInfo(std::chrono::milliseconds deadline) {
+absl::StatusOr<v1::ServerInfo> VoxcastClient::GetServerInfo(Deadline deadline) {
   grpc::ClientContext ctx;
-  ctx.set_deadline(std::chrono::system_clock::now() + deadline);
-  v1::GetServerInfoRequest req;
+  SetDeadline(ctx, deadline);
   v1::ServerInfo resp;
-  absl::Status s = FromGrpc(info_->GetServerInfo(&ctx, req, &resp));
-  if (!s.ok()) return absl::Status(s.code(), absl::StrCat("server-info: ", s.message()));
+  absl::Status s = Named(info_->GetServerInfo(&ctx, v1::GetServerInfoRequest(), &resp), "server-info");
+  if (!s.ok()) return s;
+  return resp;
+}
+
+absl::StatusOr<std::vector<v1::StudyInfo>> VoxcastClient::ListStudies(Deadline deadline) {
+  std::vector<v1::StudyInfo> out;
+  v1::ListStudiesRequest req;
+  req.set_page_size(100);
+  for (;;) {
+    grpc::ClientContext ctx;
+    SetDeadline(ctx, deadline);
+    v1::ListStudiesResponse resp;
+    absl::Status s = Named(studies_->ListStudies(&ctx, req, &resp), "list studies");
+    if (!s.ok()) return s;
+    for (auto& st : *resp.mutable_studies()) out.push_back(std::move(st));
+    if (resp.next_page_token().empty()) break;
+    req.set_page_token(resp.next_page_token());
+  }
+  return out;
+}
+
+absl::StatusOr<v1::StudyInfo> VoxcastClient::GetStudy(const std::string& study_id, Deadline deadline) {
+  grpc::ClientContext ctx;
+  SetDeadline(ctx, deadline);
+  v1::GetStudyRequest req;
+  req.set_study_id(study_id);
+  v1::StudyInfo resp;
+  absl::Status s = Named(studies_->GetStudy(&ctx, req, &resp), "get study");
+  if (!s.ok()) return s;
+  return resp;
+}
+
+absl::Status VoxcastClient::DeleteStudy(const std::string& study_id, Deadline deadline) {
+  grpc::ClientContext ctx;
+  SetDeadline(ctx, deadline);
+  v1::DeleteStudyRequest req;
+  req.set_study_id(study_id);
+  v1::DeleteStudyResponse resp;
+  return Named(studies_->DeleteStudy(&ctx, req, &resp), "delete study");
+}
+
+absl::StatusOr<v1::StudyInfo> VoxcastClient::Ingest(const std::string& server_path, const std::string& series_uid,
+                                                    Deadline deadline) {
+  grpc::ClientContext ctx;
+  SetDeadline(ctx, deadline);
+  v1::IngestRequest req;
+  req.set_path(server_path);
+  req.set_series_uid(series_uid);
+  v1::StudyInfo resp;
+  absl::Status s = Named(studies_->Ingest(&ctx, req, &resp), "ingest");
+  if (!s.ok()) return s;
+  return resp;
+}
+
+absl::StatusOr<v1::StudyInfo> VoxcastClient::Upload(const std::string& local_path, const std::string& series_uid,
+                                                    Deadline deadline) {
+  namespace fs = std::filesystem;
+  std::error_code ec;
+  std::vector<std::pair<fs::path, std::string>> files;  // path, name within the upload
+  const fs::path root(local_path);
+  if (fs::is_directory(root, ec)) {
+    for (auto it = fs::recursive_directory_iterator(root, ec); !ec && it != fs::recursive_directory_iterator();
+         it.increment(ec)) {
+      if (it->is_regular_file(ec)) files.emplace_back(it->path(), fs::relative(it->path(), root, ec).generic_string());
+    }
+    std::sort(files.begin(), files.end());
+  } else if (fs::is_regular_file(root, ec)) {
+    files.emplace_back(root, root.filename().string());
+  }
+  if (files.empty()) return absl::NotFoundError(absl::StrCat("upload: ", local_path, ": no such file or folder, or empty"));
+  grpc::ClientContext ctx;
+  SetDeadline(ctx, deadline);
+  v1::StudyInfo resp;
+  auto writer = studies_->Upload(&ctx, &resp);
+  std::vector<char> buf(1 << 20);
+  bool first = true;
+  for (const auto& [path, name] : files) {
+    v1::UploadChunk header;
+    header.mutable_file()->set_relative_path(name);
+    header.mutable_file()->set_size(fs::file_size(path, ec));
+    if (first) {
+      header.set_name(local_path);
+      header.set_series_uid(series_uid);
+      first = false;
+    }
+    if (!writer->Write(header)) break;
+    std::ifstream in(path, std::ios::binary);
+    if (!in) return absl::PermissionDeniedError(absl::StrCat("upload: cannot read ", path.string()));
+    while (in) {
+      in.read(buf.data(), static_cast<std::streamsize>(buf.size()));
+      const std::streamsize n = in.gcount();
+      if (n <= 0) break;
+      v1::UploadChunk data;
+      data.set_data(buf.data(), static_cast<size_t>(n));
+      if (!writer->Write(data)) break;
+    }
+  }
+  writer->WritesDone();
+  absl::Status s = Named(writer->Finish(), "upload");
+  if (!s.ok()) return s;
+  return resp;
+}
+
+absl::StatusOr<v1::Job> VoxcastClient::SubmitEncode(const std::string& study_id, v1::Codec codec,
+                                                    const std::map<std::string, std::string>& params,
+                                                    Deadline deadline) {
+  grpc::ClientContext ctx;
+  SetDeadline(ctx, deadline);
+  v1::SubmitEncodeRequest req;
+  req.set_study_id(study_id);
+  req.set_codec(codec);
+  for (const auto& [k, v] : params) (*req.mutable_params())[k] = v;
+  v1::Job resp;
+  absl::Status s = Named(jobs_->SubmitEncode(&ctx, req, &resp), "submit encode");
+  if (!s.ok()) return s;
+  return resp;
+}
+
+absl::StatusOr<v1::Job> VoxcastClient::WatchJob(const std::string& job_id,
+                                                const std::function<void(const v1::Job&)>& on_update, Deadline deadline) {
+  grpc::ClientContext ctx;
+  SetDeadline(ctx, deadline);
+  v1::WatchJobRequest req;
+  req.set_job_id(job_id);
+  auto reader = jobs_->WatchJob(&ctx, req);
+  v1::Job job, last;
+  bool any = false;
+  while (reader->Read(&job)) {
+    if (on_update) on_update(job);
+    last = job;
+    any = true;
+  }
+  absl::Status s = Named(reader->Finish(), "watch job");
+  if (!s.ok()) return s;
+  if (!any) return absl::UnavailableError(absl::StrCat("watch job ", job_id, ": the stream ended without a state"));
+  return last;
+}
+
+absl::StatusOr<v1::Job> VoxcastClient::CancelJob(const std::string& job_id, Deadline deadline) {
+  grpc::ClientContext ctx;
+  SetDeadline(ctx, deadline);
+  v1::CancelJobRequest req;
+  req.set_job_id(job_id);
+  v1::Job resp;
+  absl::Status s = Named(jobs_->CancelJob(&ctx, req, &resp), "cancel job");
+  if (!s.ok()) return s;
+  return resp;
+}
+
+absl::StatusOr<v1::RenderedFrame> VoxcastClient::Render(const v1::RenderParams& params, Deadline deadline) {
+  grpc::ClientContext ctx;
+  SetDeadline(ctx, deadline);
+  v1::RenderedFrame resp;
+  absl::Status s = Named(render_->Render(&ctx, params, &resp), "render");
+  if (!s.ok()) return s;
   return resp;
 }
 

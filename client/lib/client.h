@@ -1,29 +1,72 @@
-// Client library for a voxcast server: one channel, typed calls, absl::Status errors.
+// Client library for a voxcast server: one channel, typed calls to every service, deadlines
+// on every call, absl::Status errors whose messages say which call failed. Local decoding
+// of fetched units is in fetch.h.
 #ifndef VOXCAST_CLIENT_LIB_CLIENT_H_
 #define VOXCAST_CLIENT_LIB_CLIENT_H_
 
 #include <chrono>
+#include <functional>
+#include <map>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include <grpcpp/grpcpp.h>
 
 #include "absl/status/statusor.h"
+#include "voxcast/v1/block.grpc.pb.h"
+#include "voxcast/v1/job.grpc.pb.h"
+#include "voxcast/v1/render.grpc.pb.h"
 #include "voxcast/v1/server.grpc.pb.h"
+#include "voxcast/v1/study.grpc.pb.h"
 
 namespace voxcast {
 
 // gRPC status -> absl::Status, the one place the two meet on the client side.
 absl::Status FromGrpc(const grpc::Status& s);
 
+// Frames and brick streams exceed gRPC's 4 MB default; one message may hold up to this.
+inline constexpr int kMaxMessageBytes = 256 << 20;
+
 class VoxcastClient {
  public:
+  using Deadline = std::chrono::milliseconds;
   explicit VoxcastClient(const std::string& address);
-  absl::StatusOr<v1::ServerInfo> GetServerInfo(std::chrono::milliseconds deadline = std::chrono::seconds(5));
+
+  std::shared_ptr<grpc::Channel> channel() const { return channel_; }
+  v1::BlockService::Stub& blocks() { return *blocks_; }
+  v1::RenderService::Stub& renderer() { return *render_; }
+
+  absl::StatusOr<v1::ServerInfo> GetServerInfo(Deadline deadline = std::chrono::seconds(5));
+
+  absl::StatusOr<std::vector<v1::StudyInfo>> ListStudies(Deadline deadline = std::chrono::seconds(30));
+  absl::StatusOr<v1::StudyInfo> GetStudy(const std::string& study_id, Deadline deadline = std::chrono::seconds(30));
+  absl::Status DeleteStudy(const std::string& study_id, Deadline deadline = std::chrono::seconds(60));
+  // Asks the server to load `server_path` (on the server's file system).
+  absl::StatusOr<v1::StudyInfo> Ingest(const std::string& server_path, const std::string& series_uid = "",
+                                       Deadline deadline = std::chrono::minutes(10));
+  // Streams local files (a file, or every regular file under a folder) to the server.
+  absl::StatusOr<v1::StudyInfo> Upload(const std::string& local_path, const std::string& series_uid = "",
+                                       Deadline deadline = std::chrono::minutes(10));
+
+  absl::StatusOr<v1::Job> SubmitEncode(const std::string& study_id, v1::Codec codec,
+                                       const std::map<std::string, std::string>& params,
+                                       Deadline deadline = std::chrono::seconds(30));
+  // Follows a job until it ends, calling `on_update` for every state the server sends;
+  // returns the last one.
+  absl::StatusOr<v1::Job> WatchJob(const std::string& job_id, const std::function<void(const v1::Job&)>& on_update,
+                                   Deadline deadline = std::chrono::hours(2));
+  absl::StatusOr<v1::Job> CancelJob(const std::string& job_id, Deadline deadline = std::chrono::seconds(30));
+
+  absl::StatusOr<v1::RenderedFrame> Render(const v1::RenderParams& params, Deadline deadline = std::chrono::minutes(2));
 
  private:
   std::shared_ptr<grpc::Channel> channel_;
   std::unique_ptr<v1::ServerInfoService::Stub> info_;
+  std::unique_ptr<v1::StudyService::Stub> studies_;
+  std::unique_ptr<v1::JobService::Stub> jobs_;
+  std::unique_ptr<v1::BlockService::Stub> blocks_;
+  std::unique_ptr<v1::RenderService::Stub> render_;
 };
 
 }  // namespace voxcast

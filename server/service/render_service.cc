@@ -15,6 +15,7 @@
 #include "server/render/keyimage.h"
 #include "server/render/render_backend.h"
 #include "server/render/render_cli.h"
+#include "server/service/grpc_status.h"
 
 namespace voxcast {
 namespace {
@@ -22,11 +23,6 @@ namespace {
 using Clock = std::chrono::steady_clock;
 
 double MsSince(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
-
-grpc::Status ToGrpcStatus(const absl::Status& s) {
-  if (s.ok()) return grpc::Status::OK;
-  return grpc::Status(static_cast<grpc::StatusCode>(s.code()), std::string(s.message()));
-}
 
 StoredCodec CodecOf(int codec) {
   switch (codec) {
@@ -329,7 +325,7 @@ grpc::Status RenderServiceImpl::Render(grpc::ServerContext* context, const v1::R
                                        v1::RenderedFrame* frame) {
   if (context->IsCancelled()) return grpc::Status(grpc::StatusCode::CANCELLED, "cancelled");
   frame->set_frame_id(1);
-  return ToGrpcStatus(RenderFrame(*params, /*coarse=*/false, *frame, nullptr));
+  return ToGrpc(RenderFrame(*params, /*coarse=*/false, *frame, nullptr));
 }
 
 grpc::Status RenderServiceImpl::Session(grpc::ServerContext* context,
@@ -387,7 +383,7 @@ grpc::Status RenderServiceImpl::Session(grpc::ServerContext* context,
     std::vector<uint8_t> playback;
     absl::Status s = RenderFrame(control.params(), control.moving(), frame, &playback);
     if (!s.ok()) {
-      status = ToGrpcStatus(s);
+      status = ToGrpc(s);
       break;
     }
     frame.set_frame_id(++frame_id);

@@ -1,0 +1,442 @@
+// `voxcast --server ADDR <command>`: the thin client's commands (studies, study, ingest,
+// delete, encode, render, play, fetch). Each prints JSON lines on stdout; progress goes to
+// stderr; a failure prints the server's message and exits 1.
+#include "client/remote.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <optional>
+#include <set>
+#include <sstream>
+#include <thread>
+
+#include <nlohmann/json.hpp>
+
+#include "absl/strings/match.h"
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
+#include "client/lib/client.h"
+#include "client/lib/fetch.h"
+#include "common/volume/nrrd.h"
+
+namespace voxcast {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+int Fail(const absl::Status& s) {
+  std::cerr << "voxcast: " << s.message() << "\n";
+  return 1;
+}
+
+// Remote commands take `--name value` and `--switch`; which names exist is the server's
+// business for encoder parameters (it validates them with the same parser as
+// `voxcast-server encode`), so the client only needs to know its own switches.
+struct Args {
+  std::vector<std::string> positional;
+  std::map<std::string, std::string> options;
+  std::set<std::string> switches;
+  bool Has(const std::string& k) const { return options.count(k) || switches.count(k); }
+  std::string Get(const std::string& k, const std::string& d = "") const {
+    auto it = options.find(k);
+    return it == options.end() ? d : it->second;
+  }
+};
+
+const std::set<std::string>& KnownSwitches() {
+  static const std::set<std::string> s = {"perspective", "no-shading", "no-keyimage", "upload",
+                                          "compact",     "no-motion",  "share-codebooks", "moving", "quiet"};
+  return s;
+}
+
+Args Parse(const std::vector<std::string>& raw) {
+  Args a;
+  for (size_t i = 0; i < raw.size(); ++i) {
+    const std::string& s = raw[i];
+    if (s.rfind("--", 0) == 0 && s.size() > 2) {
+      std::string name = s.substr(2), value;
+      if (auto eq = name.find('='); eq != std::string::npos) {
+        a.options[name.substr(0, eq)] = name.substr(eq + 1);
+      } else if (KnownSwitches().count(name) || i + 1 >= raw.size() || raw[i + 1].rfind("--", 0) == 0) {
+        a.switches.insert(name);
+      } else {
+        a.options[name] = raw[++i];
+      }
+    } else {
+      a.positional.push_back(s);
+    }
+  }
+  return a;
+}
+
+absl::StatusOr<v1::Codec> CodecFlag(const Args& a, const std::string& fallback) {
+  const std::string c = a.Get("codec", fallback);
+  if (c.empty() || c == "auto") return v1::CODEC_UNSPECIFIED;
+  if (c == "esw") return v1::CODEC_ESW;
+  if (c == "keyblock") return v1::CODEC_KEYBLOCK;
+  if (c == "original") return v1::CODEC_ORIGINAL;
+  return absl::InvalidArgumentError(absl::StrCat("--codec '", c, "': use esw, keyblock or original"));
+}
+
+const char* CodecName(v1::Codec c) {
+  switch (c) {
+    case v1::CODEC_ORIGINAL: return "original";
+    case v1::CODEC_ESW: return "esw";
+    case v1::CODEC_KEYBLOCK: return "keyblock";
+    default: return "unspecified";
+  }
+}
+
+nlohmann::json StudyJson(const v1::StudyInfo& s) {
+  nlohmann::json j = {{"study_id", s.study_id()},
+                      {"name", s.name()},
+                      {"dims", std::vector<int64_t>(s.dims().begin(), s.dims().end())},
+                      {"spacing", std::vector<double>(s.spacing().begin(), s.spacing().end())},
+                      {"dtype", s.dtype()},
+                      {"bits_stored", s.bits_stored()},
+                      {"modality", s.modality()},
+                      {"min", s.min()},
+                      {"max", s.max()},
+                      {"original_bytes", s.original_bytes()}};
+  j["encodings"] = nlohmann::json::array();
+  for (const auto& e : s.encodings()) {
+    nlohmann::json p = nlohmann::json::object();
+    for (const auto& [k, v] : e.params()) p[k] = v;
+    j["encodings"].push_back({{"codec", CodecName(e.codec())},
+                              {"bytes", e.bytes()},
+                              {"compression_ratio", e.compression_ratio()},
+                              {"psnr_range_db", e.psnr_range_db()},
+                              {"max_abs_err", e.max_abs_err()},
+                              {"params", p}});
+  }
+  return j;
+}
+
+int Studies(VoxcastClient& c) {
+  auto list = c.ListStudies();
+  if (!list.ok()) return Fail(list.status());
+  for (const auto& s : *list) std::cout << StudyJson(s).dump() << "\n";
+  std::cout.flush();
+  return 0;
+}
+
+int StudyCmd(VoxcastClient& c, const Args& a) {
+  if (a.positional.size() < 2) return Fail(absl::InvalidArgumentError("study needs a STUDY id"));
+  auto s = c.GetStudy(a.positional[1]);
+  if (!s.ok()) return Fail(s.status());
+  std::cout << StudyJson(*s).dump() << std::endl;
+  return 0;
+}
+
+int Ingest(VoxcastClient& c, const Args& a) {
+  if (a.positional.size() < 2) return Fail(absl::InvalidArgumentError("ingest needs a PATH"));
+  std::string path = a.positional[1];
+  absl::StatusOr<v1::StudyInfo> s;
+  if (a.Has("upload")) {
+    s = c.Upload(path, a.Get("series"));
+  } else {
+    // A path on the server's file system; relative paths are taken from here, which is
+    // where a server on this machine finds them too.
+    std::error_code ec;
+    const auto abs = std::filesystem::absolute(path, ec);
+    if (!ec) path = abs.string();
+    s = c.Ingest(path, a.Get("series"));
+  }
+  if (!s.ok()) return Fail(s.status());
+  std::cout << StudyJson(*s).dump() << std::endl;
+  return 0;
+}
+
+int Delete(VoxcastClient& c, const Args& a) {
+  if (a.positional.size() < 2) return Fail(absl::InvalidArgumentError("delete needs a STUDY id"));
+  if (auto s = c.DeleteStudy(a.positional[1]); !s.ok()) return Fail(s);
+  std::cout << nlohmann::json{{"deleted", a.positional[1]}}.dump() << std::endl;
+  return 0;
+}
+
+const char* StateName(v1::JobState s) {
+  switch (s) {
+    case v1::JOB_QUEUED: return "queued";
+    case v1::JOB_RUNNING: return "running";
+    case v1::JOB_SUCCEEDED: return "succeeded";
+    case v1::JOB_FAILED: return "failed";
+    case v1::JOB_CANCELLED: return "cancelled";
+    default: return "unknown";
+  }
+}
+
+int Encode(VoxcastClient& c, const Args& a) {
+  if (a.positional.size() < 2) return Fail(absl::InvalidArgumentError("encode needs a STUDY id and --codec esw|keyblock"));
+  auto codec = CodecFlag(a, "");
+  if (!codec.ok()) return Fail(codec.status());
+  if (*codec != v1::CODEC_ESW && *codec != v1::CODEC_KEYBLOCK) {
+    return Fail(absl::InvalidArgumentError("encode needs --codec esw or --codec keyblock"));
+  }
+  std::map<std::string, std::string> params;
+  for (const auto& [k, v] : a.options)
+    if (k != "codec" && k != "server") params[k] = v;
+  for (const auto& k : a.switches)
+    if (k != "quiet") params[k] = "";
+  auto job = c.SubmitEncode(a.positional[1], *codec, params);
+  if (!job.ok()) return Fail(job.status());
+  const bool bar = !a.Has("quiet");
+  const auto t0 = Clock::now();
+  auto last = c.WatchJob(job->job_id(), [&](const v1::Job& j) {
+    if (!bar) return;
+    const int width = 30, filled = static_cast<int>(std::lround(j.percent() / 100 * width));
+    std::fprintf(stderr, "\r%-9s [%s%s] %5.1f%%  in %.1f MB  out %.2f MB", StateName(j.state()),
+                 std::string(std::clamp(filled, 0, width), '#').c_str(),
+                 std::string(width - std::clamp(filled, 0, width), '.').c_str(), j.percent(), j.bytes_in() / 1e6,
+                 j.bytes_out() / 1e6);
+    if (j.psnr_range_db() > 0) std::fprintf(stderr, "  PSNR %.2f dB", j.psnr_range_db());
+    std::fflush(stderr);
+  });
+  if (bar) std::fprintf(stderr, "\n");
+  if (!last.ok()) return Fail(last.status());
+  nlohmann::json j = {{"job_id", last->job_id()},
+                      {"study_id", last->study_id()},
+                      {"codec", CodecName(last->codec())},
+                      {"state", StateName(last->state())},
+                      {"wall_s", std::chrono::duration<double>(Clock::now() - t0).count()}};
+  if (last->state() == v1::JOB_SUCCEEDED) {
+    j["bytes"] = last->result().bytes();
+    j["compression_ratio"] = last->result().compression_ratio();
+    j["psnr_range_db"] = last->result().psnr_range_db();
+    j["max_abs_err"] = last->result().max_abs_err();
+  } else {
+    j["error"] = last->error();
+  }
+  std::cout << j.dump() << std::endl;
+  return last->state() == v1::JOB_SUCCEEDED ? 0 : 1;
+}
+
+// RenderParams from the flags of `voxcast-server render` (the server validates them).
+absl::StatusOr<v1::RenderParams> ParamsFrom(const Args& a, const std::string& study_id) {
+  v1::RenderParams p;
+  p.set_study_id(study_id);
+  auto codec = CodecFlag(a, "");
+  if (!codec.ok()) return codec.status();
+  p.set_codec(*codec);
+  const std::string mode = a.Get("mode", "dvr");
+  if (mode == "dvr") p.set_mode(v1::RENDER_DVR);
+  else if (mode == "mip") p.set_mode(v1::RENDER_MIP);
+  else if (mode == "minip") p.set_mode(v1::RENDER_MINIP);
+  else if (mode == "avg") p.set_mode(v1::RENDER_AVERAGE);
+  else return absl::InvalidArgumentError(absl::StrCat("--mode '", mode, "': use dvr, mip, minip or avg"));
+  auto number = [&](const char* name, double& out) -> absl::Status {
+    if (a.options.count(name) && !absl::SimpleAtod(a.Get(name), &out)) {
+      return absl::InvalidArgumentError(absl::StrCat("--", name, " '", a.Get(name), "' is not a number"));
+    }
+    return absl::OkStatus();
+  };
+  double az = 30, el = 20, zoom = 0, fov = 0, window = 0, level = 0, step = 0, frame = 0, quality = 0;
+  for (auto [name, v] : std::initializer_list<std::pair<const char*, double*>>{
+           {"azimuth", &az}, {"elevation", &el}, {"zoom", &zoom}, {"fov", &fov}, {"window", &window},
+           {"level", &level}, {"step", &step}, {"frame", &frame}, {"quality", &quality}}) {
+    if (auto s = number(name, *v); !s.ok()) return s;
+  }
+  p.set_azimuth_deg(az);
+  p.set_elevation_deg(el);
+  p.set_zoom(zoom);
+  p.set_fov_deg(fov);
+  p.set_window(window);
+  p.set_level(level);
+  p.set_step(step);
+  p.set_frame(static_cast<int64_t>(frame));
+  p.set_jpeg_quality(static_cast<int>(quality));
+  p.set_perspective(a.Has("perspective"));
+  p.set_no_shading(a.Has("no-shading"));
+  p.set_no_keyimage(a.Has("no-keyimage"));
+  p.set_backend(a.Get("backend"));
+  int w = 512, h = 512;
+  if (a.options.count("size")) {
+    std::vector<std::string> wh = absl::StrSplit(a.Get("size"), 'x');
+    if (wh.size() != 2 || !absl::SimpleAtoi(wh[0], &w) || !absl::SimpleAtoi(wh[1], &h) || w <= 0 || h <= 0) {
+      return absl::InvalidArgumentError(absl::StrCat("--size '", a.Get("size"), "': use WxH, e.g. 512x512"));
+    }
+  }
+  p.set_width(w);
+  p.set_height(h);
+  if (a.options.count("crop")) {
+    std::vector<std::string> v = absl::StrSplit(a.Get("crop"), ',');
+    if (v.size() != 6) return absl::InvalidArgumentError("--crop takes x0,y0,z0,x1,y1,z1 (voxel indices, inclusive)");
+    for (int i = 0; i < 6; ++i) {
+      int64_t x;
+      if (!absl::SimpleAtoi(v[i], &x)) return absl::InvalidArgumentError(absl::StrCat("--crop entry '", v[i], "'"));
+      i < 3 ? p.add_crop_lo(x) : p.add_crop_hi(x);
+    }
+  }
+  if (a.options.count("tf")) {
+    // A preset name goes as it is; a local JSON file goes as its contents.
+    const std::string tf = a.Get("tf");
+    std::error_code ec;
+    if (std::filesystem::is_regular_file(tf, ec)) {
+      std::ifstream in(tf);
+      std::stringstream ss;
+      ss << in.rdbuf();
+      p.set_tf(ss.str());
+    } else {
+      p.set_tf(tf);
+    }
+  }
+  const std::string out = a.Get("out");
+  if (absl::EndsWithIgnoreCase(out, ".jpg") || absl::EndsWithIgnoreCase(out, ".jpeg")) p.set_format(v1::IMAGE_JPEG);
+  else if (absl::EndsWithIgnoreCase(out, ".exr")) p.set_format(v1::IMAGE_EXR);
+  else p.set_format(v1::IMAGE_PNG);
+  return p;
+}
+
+nlohmann::json FrameJson(const v1::RenderedFrame& f) {
+  nlohmann::json j = {{"frame", f.frame()},       {"width", f.width()},           {"height", f.height()},
+                      {"bytes", f.image().size()}, {"render_ms", f.render_ms()},   {"encode_ms", f.encode_ms()},
+                      {"backend", f.backend()},    {"bricks_total", f.bricks_total()},
+                      {"bricks_skipped", f.bricks_skipped()}, {"cache_hits", f.cache_hits()},
+                      {"cache_misses", f.cache_misses()}, {"coarse", f.coarse()}};
+  if (!f.method().empty()) j["method"] = f.method();
+  if (!f.note().empty()) j["note"] = f.note();
+  return j;
+}
+
+int RenderCmd(VoxcastClient& c, const Args& a) {
+  if (a.positional.size() < 2 || !a.Has("out")) return Fail(absl::InvalidArgumentError("render needs a STUDY id and --out FILE"));
+  auto p = ParamsFrom(a, a.positional[1]);
+  if (!p.ok()) return Fail(p.status());
+  const auto t0 = Clock::now();
+  auto f = c.Render(*p);
+  if (!f.ok()) return Fail(f.status());
+  const double wall = std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+  const std::string out = a.Get("out");
+  std::ofstream file(out, std::ios::binary | std::ios::trunc);
+  file.write(f->image().data(), static_cast<std::streamsize>(f->image().size()));
+  if (!file) return Fail(absl::PermissionDeniedError(absl::StrCat(out, ": cannot write")));
+  nlohmann::json j = FrameJson(*f);
+  j["out"] = out;
+  j["latency_ms"] = wall;
+  std::cout << j.dump() << std::endl;
+  return 0;
+}
+
+// 4-D playback through a render session: one control per frame, the next sent when the
+// previous frame has arrived (paced by the server), so every frame is shown.
+int Play(VoxcastClient& c, const Args& a) {
+  if (a.positional.size() < 2) return Fail(absl::InvalidArgumentError("play needs a STUDY id"));
+  auto study = c.GetStudy(a.positional[1]);
+  if (!study.ok()) return Fail(study.status());
+  auto p = ParamsFrom(a, a.positional[1]);
+  if (!p.ok()) return Fail(p.status());
+  if (!a.options.count("out")) p->set_format(a.Has("png") ? v1::IMAGE_PNG : v1::IMAGE_JPEG);
+  const int64_t frames = study->dims_size() == 4 ? study->dims(3) : 1;
+  double loops = 1;
+  if (a.options.count("loops") && (!absl::SimpleAtod(a.Get("loops"), &loops) || loops < 1 || loops > 1000)) {
+    return Fail(absl::InvalidArgumentError("--loops must be 1..1000"));
+  }
+  const std::string out_dir = a.Get("out-dir");
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::minutes(30));
+  auto stream = c.renderer().Session(&ctx);
+  const auto t0 = Clock::now();
+  double latency_sum = 0, latency_max = 0;
+  uint64_t bytes = 0, shown = 0;
+  const int64_t total = frames * static_cast<int64_t>(loops);
+  for (int64_t i = 0; i < total; ++i) {
+    v1::RenderControl control;
+    control.set_control_id(static_cast<uint64_t>(i + 1));
+    *control.mutable_params() = *p;
+    control.mutable_params()->set_frame(i % frames);
+    const auto sent = Clock::now();
+    if (!stream->Write(control)) break;
+    v1::RenderedFrame f;
+    if (!stream->Read(&f)) break;
+    const double latency = std::chrono::duration<double, std::milli>(Clock::now() - sent).count();
+    latency_sum += latency;
+    latency_max = std::max(latency_max, latency);
+    bytes += f.image().size();
+    ++shown;
+    if (!out_dir.empty()) {
+      std::filesystem::create_directories(out_dir);
+      const char* ext = f.format() == v1::IMAGE_JPEG ? "jpg" : f.format() == v1::IMAGE_EXR ? "exr" : "png";
+      std::ofstream(absl::StrCat(out_dir, "/frame_", i, ".", ext), std::ios::binary)
+          .write(f.image().data(), static_cast<std::streamsize>(f.image().size()));
+    }
+    nlohmann::json j = FrameJson(f);
+    j["latency_ms"] = latency;
+    if (!a.Has("quiet")) std::cout << j.dump() << "\n";
+  }
+  stream->WritesDone();
+  absl::Status s = FromGrpc(stream->Finish());
+  if (!s.ok()) return Fail(absl::Status(s.code(), absl::StrCat("play: ", s.message())));
+  const double wall = std::chrono::duration<double>(Clock::now() - t0).count();
+  nlohmann::json summary = {{"study_id", a.positional[1]},
+                            {"frames", shown},
+                            {"fps", shown / std::max(wall, 1e-9)},
+                            {"latency_ms_mean", shown ? latency_sum / shown : 0.0},
+                            {"latency_ms_max", latency_max},
+                            {"bytes_per_frame", shown ? static_cast<double>(bytes) / shown : 0.0},
+                            {"wall_s", wall}};
+  std::cout << summary.dump() << std::endl;
+  return shown == static_cast<uint64_t>(total) ? 0 : 1;
+}
+
+int Fetch(VoxcastClient& c, const Args& a) {
+  if (a.positional.size() < 2 || !a.Has("out")) {
+    return Fail(absl::InvalidArgumentError("fetch needs a STUDY id, --frame T and --out OUT.nrrd"));
+  }
+  auto codec = CodecFlag(a, "");
+  if (!codec.ok()) return Fail(codec.status());
+  int64_t frame = 0;
+  if (a.options.count("frame") && !absl::SimpleAtoi(a.Get("frame"), &frame)) {
+    return Fail(absl::InvalidArgumentError("--frame must be an integer"));
+  }
+  std::optional<esw::Box> region;
+  if (a.options.count("region")) {
+    std::vector<std::string> v = absl::StrSplit(a.Get("region"), ',');
+    int64_t x[6];
+    bool ok = v.size() == 6;
+    for (size_t i = 0; ok && i < 6; ++i) ok = absl::SimpleAtoi(v[i], &x[i]);
+    if (!ok) return Fail(absl::InvalidArgumentError("--region must be x0,y0,z0,x1,y1,z1 (voxels [x0,x1) ...)"));
+    region = esw::Box{{x[0], x[1], x[2]}, {x[3], x[4], x[5]}};
+  }
+  FetchStats st;
+  auto study = FetchFrame(c.blocks(), a.positional[1], *codec, frame, region, std::chrono::minutes(5), &st);
+  if (!study.ok()) return Fail(study.status());
+  const std::string out = a.Get("out");
+  if (auto s = WriteNrrd(*study, out, {.gzip = out.ends_with(".gz")}); !s.ok()) return Fail(s);
+  std::cout << nlohmann::json{{"study_id", a.positional[1]},
+                              {"codec", CodecName(st.codec)},
+                              {"frame", frame},
+                              {"dims", {study->dims().x, study->dims().y, study->dims().z}},
+                              {"bytes_received", st.bytes_received},
+                              {"file_bytes", st.file_bytes},
+                              {"units", st.units},
+                              {"wall_s", st.wall_s},
+                              {"out", out}}
+                   .dump()
+            << std::endl;
+  return 0;
+}
+
+}  // namespace
+
+int RunRemote(const std::string& server, const std::vector<std::string>& raw) {
+  const Args a = Parse(raw);
+  if (a.positional.empty()) return Fail(absl::InvalidArgumentError("no command"));
+  VoxcastClient c(server);
+  const std::string& cmd = a.positional[0];
+  if (cmd == "studies") return Studies(c);
+  if (cmd == "study") return StudyCmd(c, a);
+  if (cmd == "ingest") return Ingest(c, a);
+  if (cmd == "delete") return Delete(c, a);
+  if (cmd == "encode") return Encode(c, a);
+  if (cmd == "render") return RenderCmd(c, a);
+  if (cmd == "play") return Play(c, a);
+  if (cmd == "fetch") return Fetch(c, a);
+  return -1;  // not a remote command
+}
+
+}  // namespace voxcast
