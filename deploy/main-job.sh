@@ -1,40 +1,69 @@
 #!/usr/bin/env bash
-# The main job. For now: build, ingest a real sample study (the chest CT in ../shared/data,
-# or a study given as $1), print its summary, write it as NRRD, read that back with the
-# client's `voxcast info`, encode it into the store's ESW format and measure the error,
-# decode its first frame locally, render it (DVR and MIP into out/, from the ESW
-# file), and ask a freshly started server on 127.0.0.1 for its version.
+# The main job: build, start the voxcast server on 127.0.0.1 with the embedded default store
+# (a directory with its SQLite catalog), and drive it through the thin client:
+#   ingest a real sample study (the chest CT in ../shared/data, or the study given as $1),
+#   encode it on the server with ESW (thesis ch. 3) and, for a 4-D study, KeyBlock (ch. 2),
+#   render frames through the client into out/ (DVR and MIP, PNG, JPEG and EXR),
+#   fetch one frame's compressed units and decode them here, checked bit for bit against
+#   the server-side decode,
+#   play the 4-D MR series through a render session (frames per second, latency, bytes),
+# then stop the server. Every step prints JSON lines.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ./deploy/build.sh
 input="${1:-../shared/data/ct_chest_lidc0314/dicom}"
+series4d="../shared/data/mr_fmri4d_ge_epi/dicom"
 if [ ! -e "$input" ]; then
   echo "main-job: sample study $input not found (pass a DICOM folder, NIfTI, NRRD or MetaImage path)" >&2
   exit 1
 fi
-out="$(mktemp -d)"
-trap 'kill "${server_pid:-}" 2>/dev/null || true; rm -rf "$out"' EXIT
+work="$(mktemp -d)"
+trap 'kill "${server_pid:-}" 2>/dev/null || true; rm -rf "$work"' EXIT
+mkdir -p out
+
+echo "== server on 127.0.0.1 (store: $work/store)"
+./build/voxcast-server serve --listen 127.0.0.1:0 --store "$work/store" >"$work/serve.log" 2>"$work/serve.err" &
+server_pid=$!
+for _ in $(seq 200); do grep -q '"port"' "$work/serve.log" 2>/dev/null && break; sleep 0.1; done
+port=$(sed -n 's/.*"port":\([0-9]*\).*/\1/p' "$work/serve.log")
+if [ -z "$port" ]; then
+  echo "main-job: the server did not start:" >&2
+  cat "$work/serve.err" >&2
+  exit 1
+fi
+vc() { ./build/voxcast --server "127.0.0.1:$port" "$@"; }
+vc server-info
+id_of() { sed -n 's/.*"study_id":"\([0-9a-z-]*\)".*/\1/p' | head -1; }
 
 echo "== ingest $input"
-/usr/bin/time -f '{"kind":"main-job","step":"ingest","wall_s":%e,"peak_rss_kb":%M}' \
-  ./build/voxcast-server ingest "$input" --out "$out/study.nrrd"
-echo "== voxcast info on the ingested study"
-./build/voxcast info "$out/study.nrrd"
+study=$(vc ingest "$input" | tee /dev/stderr | id_of)
 
-echo "== encode it with ESW (thesis ch. 3 defaults), its error, and a local decode of frame 0"
-./build/voxcast-server encode --codec esw "$out/study.nrrd" "$out/study.esw"
-./build/voxcast compare "$out/study.nrrd" "$out/study.esw"
-./build/voxcast decode "$out/study.esw" "$out/frame0.nrrd" --frame 0
+echo "== encode it on the server with ESW (thesis ch. 3 defaults)"
+vc encode "$study" --codec esw
 
-echo "== render it from the ESW file (DVR ct-bone and MIP, backend chosen EGL -> OSMesa -> CPU)"
-mkdir -p out
-./build/voxcast-server render "$out/study.esw" --tf ct-bone --azimuth 30 --elevation 15 --zoom 1.7 --out out/main_dvr.png
-./build/voxcast-server render "$out/study.esw" --mode mip --azimuth 30 --elevation 15 --zoom 1.7 --out out/main_mip.png
-echo "== server on 127.0.0.1"
-./build/voxcast-server serve --listen 127.0.0.1:0 --store "$out/store" >"$out/serve.log" &
-server_pid=$!
-for _ in $(seq 100); do grep -q '"port"' "$out/serve.log" 2>/dev/null && break; sleep 0.1; done
-port=$(sed -n 's/.*"port":\([0-9]*\).*/\1/p' "$out/serve.log")
-./build/voxcast --server "127.0.0.1:$port" server-info
+echo "== render through the client (DVR ct-bone PNG, MIP JPEG, DVR EXR) from the ESW encoding"
+vc render "$study" --codec esw --tf ct-bone --azimuth 30 --elevation 15 --zoom 1.7 --out out/main_dvr.png
+vc render "$study" --codec esw --mode mip --azimuth 30 --elevation 15 --zoom 1.7 --out out/main_mip.jpg
+vc render "$study" --codec esw --tf ct-bone --azimuth 120 --elevation 10 --zoom 1.7 --size 256x256 --out out/main_dvr.exr
+
+echo "== fetch frame 0 as compressed units, decode it here, and compare with the server's decode"
+vc fetch "$study" --codec esw --frame 0 --region 128,128,32,384,384,96 --out "$work/fetched.nrrd"
+./build/voxcast decode "$work/store/studies/$study/esw.esw" "$work/server.nrrd" --frame 0 --region 128,128,32,384,384,96 >/dev/null
+cmp "$work/fetched.nrrd" "$work/server.nrrd"
+echo '{"kind":"main-job","step":"fetch","bit_identical_to_server_decode":true}'
+
+if [ -e "$series4d" ]; then
+  echo "== the 4-D MR series: ingest, KeyBlock and ESW encodes, playback through a render session"
+  series=$(vc ingest "$series4d" | id_of)
+  vc encode "$series" --codec keyblock --block 8x8x4 --dthres 0.15
+  vc encode "$series" --codec esw
+  vc play "$series" --codec keyblock --size 384x384 --quiet --out-dir out/main_play_keyblock
+  vc play "$series" --codec esw --size 384x384 --quiet
+  vc fetch "$series" --codec esw --frame 7 --out "$work/series_f7.nrrd"
+fi
+
+echo "== the store"
+vc studies
 kill "$server_pid"; wait "$server_pid" || true
-echo "main-job: done"
+server_pid=
+echo "main-job: done (images in out/)"
