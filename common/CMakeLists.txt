@@ -32,14 +32,14 @@ target_link_libraries(voxcast_tf PUBLIC voxcast_volume PRIVATE nlohmann_json::nl
 # ESW codec (thesis ch. 3). The decoder is what the thin client links; the encoder adds
 # codebook training and motion estimation on top of it.
 add_library(voxcast_esw_decoder codec/esw/cube.cc codec/esw/crc32c.cc codec/esw/format.cc
-  codec/esw/brick_codec.cc codec/esw/decoder.cc)
+  codec/esw/brick_codec.cc codec/esw/decoder.cc codec/esw/sparse_source.cc codec/esw/unit_plan.cc)
 target_link_libraries(voxcast_esw_decoder PUBLIC voxcast_volume PRIVATE PkgConfig::ZSTD nlohmann_json::nlohmann_json)
 add_library(voxcast_esw_encoder codec/esw/codebook.cc codec/esw/motion.cc codec/esw/encoder.cc)
 target_link_libraries(voxcast_esw_encoder PUBLIC voxcast_esw_decoder PRIVATE PkgConfig::ZSTD)
 
 # KeyBlock codec (thesis ch. 2): the decoder (what the client links) and the encoder with
 # BIRCH clustering. Units, CRC-32C and byte sources come from the ESW decoder library.
-add_library(voxcast_keyblock_decoder codec/keyblock/format.cc codec/keyblock/decoder.cc)
+add_library(voxcast_keyblock_decoder codec/keyblock/format.cc codec/keyblock/decoder.cc codec/keyblock/unit_plan.cc)
 target_link_libraries(voxcast_keyblock_decoder PUBLIC voxcast_esw_decoder voxcast_volume PRIVATE nlohmann_json::nlohmann_json)
 add_library(voxcast_keyblock_encoder codec/keyblock/birch.cc codec/keyblock/encoder.cc)
 target_link_libraries(voxcast_keyblock_encoder PUBLIC voxcast_keyblock_decoder voxcast_base)

@@ -97,7 +97,7 @@ add_executable(voxcast_store_test unit/study_store_test.cc unit/study_service_te
 target_link_libraries(voxcast_store_test PRIVATE voxcast_study_service voxcast_store voxcast_testing GTest::gtest_main)
 gtest_discover_tests(voxcast_store_test DISCOVERY_TIMEOUT 60)
 
-add_executable(voxcast_block_service_test unit/block_service_test.cc)
+add_executable(voxcast_block_service_test unit/block_service_test.cc unit/unit_plan_test.cc)
 target_link_libraries(voxcast_block_service_test PRIVATE voxcast_block_service voxcast_client voxcast_store
   voxcast_esw_encoder voxcast_keyblock_encoder voxcast_testing GTest::gtest_main)
 gtest_discover_tests(voxcast_block_service_test DISCOVERY_TIMEOUT 60)
