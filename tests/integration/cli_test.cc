@@ -18,6 +18,7 @@
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
+#include "common/volume/nrrd.h"
 #include "tests/testing/dicom_writer.h"
 #include "tests/testing/test_data.h"
 
@@ -276,6 +277,7 @@ class ServerProcess {
     }
   }
   int port() const { return port_; }
+  const std::string& dir() const { return dir_; }  // the server's store
   // SIGTERM, then the exit status (or -1 if it did not exit within 5 s).
   int Stop() {
     kill(pid_, SIGTERM);
@@ -306,6 +308,85 @@ TEST(VoxcastServer, ServesServerInfoOnLoopbackAndStopsCleanly) {
   auto j = nlohmann::json::parse(r.out);
   EXPECT_EQ(j["version"], "0.1.0");
   EXPECT_NE(std::find(j["input_formats"].begin(), j["input_formats"].end(), "dicom"), j["input_formats"].end());
+  EXPECT_EQ(server.Stop(), 0);
+}
+
+// The thin client against the real server: ingest, encode jobs, fetch with local decode,
+// renders, playback, delete.
+TEST(VoxcastClient, IngestEncodeFetchRenderPlayDelete) {
+  ServerProcess server;
+  ASSERT_GT(server.port(), 0);
+  const std::string dir = MakeTempDir("client");
+  // A 4-D phantom: a blob moving along x over a noisy background, 48x40x20, 4 frames.
+  Study s = Study::Create({48, 40, 20, 4}, VoxelType::kU16).value();
+  s.modality = "CT";
+  std::mt19937 rng(7);
+  for (int64_t t = 0; t < 4; ++t) {
+    auto f = s.Frame<uint16_t>(t);
+    for (int64_t z = 0; z < 20; ++z)
+      for (int64_t y = 0; y < 40; ++y)
+        for (int64_t x = 0; x < 48; ++x) {
+          const double d2 = (x - 16 - 4 * t) * (x - 16 - 4 * t) + (y - 20) * (y - 20) + (z - 10) * (z - 10);
+          f[s.Index(x, y, z)] = static_cast<uint16_t>((d2 < 64 ? 2200 : 900) + rng() % 20);
+        }
+  }
+  ASSERT_TRUE(WriteNrrd(s, dir + "/phantom.nrrd").ok());
+  const std::string vc = Quote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(server.port()) + " ";
+
+  RunResult r = RunCommand(vc + "ingest " + Quote(dir + "/phantom.nrrd"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  auto j = nlohmann::json::parse(r.out);
+  const std::string id = j["study_id"];
+  EXPECT_EQ(j["dims"], nlohmann::json({48, 40, 20, 4}));
+  r = RunCommand(vc + "studies");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_TRUE(absl::StrContains(r.out, id));
+
+  r = RunCommand(vc + "encode " + id + " --codec esw --quiet");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_EQ(nlohmann::json::parse(r.out)["state"], "succeeded");
+  r = RunCommand(vc + "encode " + id + " --codec keyblock --block 8x8x4 --dthres 0.05 --quiet");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_GT(nlohmann::json::parse(r.out)["compression_ratio"].get<double>(), 1.0);
+  // Parameters are checked by the server with the encoder CLI's own parser.
+  ExpectOneLineError(RunCommand(vc + "encode " + id + " --codec keyblock --dthres abc --quiet"), "dthres");
+
+  // Fetched units decode here to exactly what the server's file decodes to.
+  const std::string store_file = server.dir() + "/studies/" + id + "/esw.esw";
+  for (const std::string region : {"", " --region 5,3,2,40,37,19"}) {
+    r = RunCommand(vc + "fetch " + id + " --codec esw --frame 2" + region + " --out " + Quote(dir + "/fetched.nrrd"));
+    ASSERT_EQ(r.exit_code, 0) << r.err;
+    EXPECT_LE(nlohmann::json::parse(r.out)["bytes_received"].get<uint64_t>(),
+              nlohmann::json::parse(r.out)["file_bytes"].get<uint64_t>());
+    RunResult d = RunCommand(Quote(BinaryPath("voxcast")) + " decode " + Quote(store_file) + " " +
+                             Quote(dir + "/local.nrrd") + " --frame 2" + region);
+    ASSERT_EQ(d.exit_code, 0) << d.err;
+    EXPECT_EQ(Slurp(dir + "/fetched.nrrd"), Slurp(dir + "/local.nrrd")) << "region '" << region << "'";
+  }
+
+  r = RunCommand(vc + "render " + id + " --codec keyblock --size 64x48 --frame 1 --out " + Quote(dir + "/k.png"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["method"], "keyimage");
+  EXPECT_EQ(j["width"], 64);
+  EXPECT_GT(std::filesystem::file_size(dir + "/k.png"), 100u);
+  r = RunCommand(vc + "render " + id + " --codec esw --mode mip --size 32x32 --out " + Quote(dir + "/e.exr"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_EQ(Slurp(dir + "/e.exr").substr(0, 4), std::string("\x76\x2f\x31\x01", 4)) << "EXR magic";
+  ExpectOneLineError(RunCommand(vc + "render " + id + " --mode sideways --out " + Quote(dir + "/x.png")), "mode");
+  ExpectOneLineError(RunCommand(vc + "render " + id + " --frame 9 --out " + Quote(dir + "/x.png")), "frame");
+
+  r = RunCommand(vc + "play " + id + " --codec keyblock --size 48x48 --quiet");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["frames"], 4);
+  EXPECT_GT(j["fps"].get<double>(), 0);
+  EXPECT_GT(j["bytes_per_frame"].get<double>(), 0);
+
+  r = RunCommand(vc + "delete " + id);
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  ExpectOneLineError(RunCommand(vc + "study " + id), id);
+  EXPECT_FALSE(std::filesystem::exists(server.dir() + "/studies/" + id));
   EXPECT_EQ(server.Stop(), 0);
 }
 
