@@ -353,6 +353,11 @@ int Play(VoxcastClient& c, const Args& a) {
     if (!stream->Write(control)) break;
     v1::RenderedFrame f;
     if (!stream->Read(&f)) break;
+    if (f.error_code() != 0) {
+      stream->WritesDone();
+      (void)stream->Finish();
+      return Fail(absl::Status(static_cast<absl::StatusCode>(f.error_code()), absl::StrCat("play: ", f.error())));
+    }
     const double latency = std::chrono::duration<double, std::milli>(Clock::now() - sent).count();
     latency_sum += latency;
     latency_max = std::max(latency_max, latency);

@@ -383,8 +383,12 @@ grpc::Status RenderServiceImpl::Session(grpc::ServerContext* context,
     std::vector<uint8_t> playback;
     absl::Status s = RenderFrame(control.params(), control.moving(), frame, &playback);
     if (!s.ok()) {
-      status = ToGrpc(s);
-      break;
+      // A bad control (a typo in a transfer function, a frame past the end) must not end an
+      // interactive session: the viewer shows the error and sends the next control.
+      frame = v1::RenderedFrame();
+      frame.set_frame(control.params().frame());
+      frame.set_error_code(static_cast<int32_t>(s.code()));
+      frame.set_error(std::string(s.message()));
     }
     frame.set_frame_id(++frame_id);
     frame.set_control_id(control.control_id());
@@ -392,7 +396,8 @@ grpc::Status RenderServiceImpl::Session(grpc::ServerContext* context,
     frame.set_dropped_controls(dropped);
     if (!stream->Write(frame)) break;  // the client went away
   }
-  // The reader ends when the client half-closes or the call ends.
+  // The reader ends when the client half-closes or the call ends (a cancelled call, or a
+  // client that stopped reading: then cancel it so the reader's Read returns).
   {
     std::lock_guard<std::mutex> lock(inbox.mu);
     if (!inbox.closed) context->TryCancel();

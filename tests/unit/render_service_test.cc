@@ -1,1 +1,304 @@
-// (RenderService tests follow once the store lands.)
+// RenderService over a real StudyStore, on an in-process server on 127.0.0.1.
+#include "server/service/render_service.h"
+
+#include <chrono>
+#include <filesystem>
+#include <thread>
+
+#include <grpcpp/grpcpp.h>
+#include <gtest/gtest.h>
+
+#include "client/lib/client.h"
+#include "common/codec/esw/decoder.h"
+#include "common/codec/esw/encoder.h"
+#include "common/codec/keyblock/encoder.h"
+#include "server/render/bricks.h"
+#include "server/render/cpu_raycaster.h"
+#include "server/render/image_io.h"
+#include "tests/testing/test_data.h"
+
+namespace voxcast {
+namespace {
+
+// A blob moving along x over a background the default CT transfer function hides.
+Study Phantom() {
+  Study s = Study::Create({70, 45, 37, 4}, VoxelType::kU16).value();
+  s.modality = "CT";
+  s.rescale_intercept = -1000;
+  for (int64_t t = 0; t < 4; ++t) {
+    auto f = s.Frame<uint16_t>(t);
+    for (int64_t z = 0; z < 37; ++z)
+      for (int64_t y = 0; y < 45; ++y)
+        for (int64_t x = 0; x < 70; ++x) {
+          const double d2 = (x - 20 - 6 * t) * (x - 20 - 6 * t) + (y - 22) * (y - 22) + (z - 18) * (z - 18);
+          f[s.Index(x, y, z)] = static_cast<uint16_t>(d2 < 100 ? 2400 : 1000 + (x + 2 * y + 3 * z) % 40);
+        }
+  }
+  return s;
+}
+
+class RenderServiceTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = testing::MakeTempDir("render_service");
+    store_ = StudyStore::Open(dir_).value();
+    study_ = Phantom();
+    id_ = store_->Add(study_, "phantom").value().id;
+    std::string bytes;
+    ASSERT_TRUE(esw::EncodeEsw(study_, esw::EswOptions{}, bytes).ok());
+    esw_bytes_ = bytes;
+    StoredEncoding e;
+    e.codec = StoredCodec::kEsw;
+    ASSERT_TRUE(store_->AddEncoding(id_, e, bytes).ok());
+    keyblock::KeyBlockOptions k;
+    k.block = {8, 8, 8};
+    k.dthres = 0.05;
+    ASSERT_TRUE(keyblock::EncodeKeyBlock(study_, k, bytes).ok());
+    e.codec = StoredCodec::kKeyBlock;
+    ASSERT_TRUE(store_->AddEncoding(id_, e, bytes).ok());
+    RenderServiceOptions o;
+    o.backend = "cpu";
+    o.cache_bytes = 64 << 20;
+    service_ = std::make_unique<RenderServiceImpl>(*store_, o);
+    grpc::ServerBuilder b;
+    int port = 0;
+    b.AddListeningPort("127.0.0.1:0", grpc::InsecureServerCredentials(), &port);
+    b.RegisterService(service_.get());
+    b.SetMaxSendMessageSize(kMaxMessageBytes);
+    server_ = b.BuildAndStart();
+    ASSERT_GT(port, 0);
+    client_ = std::make_unique<VoxcastClient>("127.0.0.1:" + std::to_string(port));
+  }
+  void TearDown() override {
+    client_.reset();
+    if (server_) server_->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(1));
+    service_.reset();
+    std::filesystem::remove_all(dir_);
+  }
+
+  v1::RenderParams Params(v1::Codec codec, int64_t frame = 0) const {
+    v1::RenderParams p;
+    p.set_study_id(id_);
+    p.set_codec(codec);
+    p.set_frame(frame);
+    p.set_width(96);
+    p.set_height(80);
+    p.set_azimuth_deg(30);
+    p.set_elevation_deg(20);
+    p.set_tf("ct-bone");
+    p.set_format(v1::IMAGE_PNG);
+    return p;
+  }
+
+  std::vector<uint8_t> Pixels(const v1::RenderedFrame& f) const {
+    const std::string path = dir_ + "/frame.png";
+    testing::WriteBytes(path, f.image());
+    return ReadPng(path).value().rgba;
+  }
+
+  std::string dir_, id_, esw_bytes_;
+  std::unique_ptr<StudyStore> store_;
+  Study study_;
+  std::unique_ptr<RenderServiceImpl> service_;
+  std::unique_ptr<grpc::Server> server_;
+  std::unique_ptr<VoxcastClient> client_;
+};
+
+TEST_F(RenderServiceTest, FrameOfAnEswEncodingIsTheRenderOfItsDecodedFrame) {
+  auto f = client_->Render(Params(v1::CODEC_ESW, 2));
+  ASSERT_TRUE(f.ok()) << f.status();
+  EXPECT_EQ(f->backend(), "cpu");
+  EXPECT_EQ(f->width(), 96);
+  EXPECT_EQ(f->frame(), 2);
+  EXPECT_GT(f->bricks_skipped(), 0) << "the transparent background's bricks are not decoded";
+  // Reference: the same request rendered directly from the decoded frame.
+  auto reader = esw::EswReader::Open(esw::MemorySource(esw_bytes_, "x.esw")).value();
+  const Study frame = reader->DecodeFrame(2).value();
+  StudyBrickSource source(frame, study_.StoredRange());
+  RenderRequest req;
+  req.width = 96;
+  req.height = 80;
+  req.camera.azimuth_deg = 30;
+  req.camera.elevation_deg = 20;
+  req.tf = TransferFunction::Preset("ct-bone").value();
+  CpuRayCaster cpu;
+  const RenderImage ref = cpu.Render(frame, source, req).value();
+  EXPECT_EQ(Pixels(*f), ref.ToRgba8());
+  // After another frame, coming back finds frame 2's bricks decoded in the cache.
+  ASSERT_TRUE(client_->Render(Params(v1::CODEC_ESW, 3)).ok());
+  auto again = client_->Render(Params(v1::CODEC_ESW, 2));
+  ASSERT_TRUE(again.ok());
+  EXPECT_EQ(again->cache_misses(), 0u);
+  EXPECT_GT(again->cache_hits(), 0u);
+  EXPECT_EQ(again->image(), f->image());
+}
+
+TEST_F(RenderServiceTest, KeyBlockStudiesRenderByKeyImagesAndFallBackUnderPerspective) {
+  auto f = client_->Render(Params(v1::CODEC_KEYBLOCK, 1));
+  ASSERT_TRUE(f.ok()) << f.status();
+  EXPECT_EQ(f->method(), "keyimage");
+  v1::RenderParams p = Params(v1::CODEC_KEYBLOCK, 1);
+  p.set_perspective(true);
+  auto g = client_->Render(p);
+  ASSERT_TRUE(g.ok()) << g.status();
+  EXPECT_EQ(g->method(), "regular");
+  EXPECT_NE(g->note().find("perspective"), std::string::npos);
+}
+
+TEST_F(RenderServiceTest, FormatsAndErrors) {
+  v1::RenderParams p = Params(v1::CODEC_ORIGINAL);
+  p.set_format(v1::IMAGE_JPEG);
+  auto j = client_->Render(p);
+  ASSERT_TRUE(j.ok()) << j.status();
+  EXPECT_EQ(j->image().substr(0, 2), std::string("\xFF\xD8", 2));
+  p.set_format(v1::IMAGE_EXR);
+  auto e = client_->Render(p);
+  ASSERT_TRUE(e.ok()) << e.status();
+  EXPECT_EQ(e->image().substr(0, 4), std::string("\x76\x2F\x31\x01", 4));
+
+  v1::RenderParams bad = Params(v1::CODEC_ESW);
+  bad.set_study_id("0000000000000000");
+  EXPECT_EQ(client_->Render(bad).status().code(), absl::StatusCode::kNotFound);
+  bad = Params(v1::CODEC_ESW, 4);
+  auto out_of_range = client_->Render(bad);
+  ASSERT_FALSE(out_of_range.ok());
+  EXPECT_NE(std::string(out_of_range.status().message()).find("frame"), std::string::npos);
+  bad = Params(v1::CODEC_ESW);
+  bad.set_tf("{\"space\": \"hu\", \"points\": [[0, 1]]}");
+  EXPECT_EQ(client_->Render(bad).status().code(), absl::StatusCode::kInvalidArgument);
+  bad.set_tf("/etc/passwd");  // never a server path
+  EXPECT_FALSE(client_->Render(bad).ok());
+  bad = Params(v1::CODEC_ESW);
+  bad.set_width(100000);
+  EXPECT_EQ(client_->Render(bad).status().code(), absl::StatusCode::kInvalidArgument);
+  // A study without the asked-for encoding.
+  Study small = Study::Create({8, 8, 8, 1}, VoxelType::kU8).value();
+  const std::string other = store_->Add(small, "small").value().id;
+  bad = Params(v1::CODEC_KEYBLOCK);
+  bad.set_study_id(other);
+  EXPECT_EQ(client_->Render(bad).status().code(), absl::StatusCode::kFailedPrecondition);
+}
+
+TEST_F(RenderServiceTest, SessionKeepsOnlyTheLatestControlAndSendsCoarseFramesWhileMoving) {
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
+  auto stream = client_->renderer().Session(&ctx);
+  // A slow first frame, then a burst of controls while it renders: the ones in between are
+  // dropped and the last one is answered.
+  v1::RenderControl c;
+  c.set_control_id(1);
+  *c.mutable_params() = Params(v1::CODEC_ORIGINAL);
+  c.mutable_params()->set_width(2048);
+  c.mutable_params()->set_height(2048);
+  ASSERT_TRUE(stream->Write(c));
+  std::this_thread::sleep_for(std::chrono::milliseconds(50));  // usually: rendering control 1 now
+  for (uint64_t i = 2; i <= 12; ++i) {
+    c.set_control_id(i);
+    *c.mutable_params() = Params(v1::CODEC_ORIGINAL);
+    c.mutable_params()->set_azimuth_deg(30 + 5.0 * i);
+    c.set_moving(i < 12);
+    ASSERT_TRUE(stream->Write(c));
+  }
+  stream->WritesDone();
+  std::vector<v1::RenderedFrame> frames;
+  v1::RenderedFrame f;
+  while (stream->Read(&f)) frames.push_back(f);
+  const grpc::Status finished = stream->Finish();
+  ASSERT_TRUE(finished.ok()) << finished.error_message();
+  // However the controls and the renders interleave, the burst collapses and its last
+  // control is answered.
+  ASSERT_GE(frames.size(), 1u);
+  EXPECT_LT(frames.size(), 12u) << "stale controls must be dropped";
+  EXPECT_EQ(frames.back().control_id(), 12u) << "the latest control wins";
+  EXPECT_GT(frames.back().dropped_controls(), 0u);
+  for (size_t i = 1; i < frames.size(); ++i) {
+    EXPECT_GT(frames[i].control_id(), frames[i - 1].control_id());
+    EXPECT_EQ(frames[i].frame_id(), frames[i - 1].frame_id() + 1);
+  }
+  // The last control ends the motion: full size and the requested format.
+  EXPECT_FALSE(frames.back().coarse());
+  EXPECT_EQ(frames.back().width(), 96);
+  EXPECT_EQ(frames.back().format(), v1::IMAGE_PNG);
+}
+
+TEST_F(RenderServiceTest, MovingViewGetsHalfSizeJpegThenTheFullFrameAtRest) {
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
+  auto stream = client_->renderer().Session(&ctx);
+  v1::RenderControl c;
+  c.set_control_id(1);
+  *c.mutable_params() = Params(v1::CODEC_ESW);
+  c.set_moving(true);
+  ASSERT_TRUE(stream->Write(c));
+  v1::RenderedFrame coarse, full;
+  ASSERT_TRUE(stream->Read(&coarse));
+  EXPECT_TRUE(coarse.coarse());
+  EXPECT_EQ(coarse.width(), 48);
+  EXPECT_EQ(coarse.height(), 40);
+  EXPECT_EQ(coarse.format(), v1::IMAGE_JPEG);
+  c.set_control_id(2);
+  c.set_moving(false);
+  ASSERT_TRUE(stream->Write(c));
+  ASSERT_TRUE(stream->Read(&full));
+  EXPECT_FALSE(full.coarse());
+  EXPECT_EQ(full.width(), 96);
+  EXPECT_EQ(full.format(), v1::IMAGE_PNG);
+  stream->WritesDone();
+  EXPECT_FALSE(stream->Read(&full));
+  EXPECT_TRUE(stream->Finish().ok());
+}
+
+TEST_F(RenderServiceTest, PlaybackPrefetchesTheNextFramesBricks) {
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
+  auto stream = client_->renderer().Session(&ctx);
+  std::vector<v1::RenderedFrame> frames;
+  for (int64_t t = 0; t < 4; ++t) {
+    v1::RenderControl c;
+    c.set_control_id(t + 1);
+    *c.mutable_params() = Params(v1::CODEC_ESW, t);
+    ASSERT_TRUE(stream->Write(c));
+    v1::RenderedFrame f;
+    ASSERT_TRUE(stream->Read(&f));
+    frames.push_back(f);
+    // Give the prefetch of frame t + 1 time to finish (it runs while the frame travels).
+    std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  }
+  stream->WritesDone();
+  ASSERT_TRUE(stream->Finish().ok());
+  EXPECT_GT(frames[0].cache_misses(), 0u);
+  for (int t = 1; t < 4; ++t) {
+    EXPECT_EQ(frames[t].frame(), t);
+    EXPECT_EQ(frames[t].cache_misses(), 0u) << "frame " << t << " was prefetched";
+  }
+  EXPECT_GT(service_->cache_stats().prefetched, 0u);
+}
+
+TEST_F(RenderServiceTest, BadControlIsAnsweredWithItsErrorAndTheSessionGoesOn) {
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(30));
+  auto stream = client_->renderer().Session(&ctx);
+  v1::RenderControl c;
+  c.set_control_id(1);
+  *c.mutable_params() = Params(v1::CODEC_ESW);
+  c.mutable_params()->set_tf("no-such-preset");
+  ASSERT_TRUE(stream->Write(c));
+  v1::RenderedFrame f;
+  ASSERT_TRUE(stream->Read(&f));
+  EXPECT_EQ(f.control_id(), 1u);
+  EXPECT_NE(f.error_code(), 0);
+  EXPECT_NE(f.error().find("no-such-preset"), std::string::npos) << f.error();
+  EXPECT_TRUE(f.image().empty());
+  c.set_control_id(2);
+  *c.mutable_params() = Params(v1::CODEC_ESW);
+  ASSERT_TRUE(stream->Write(c));
+  ASSERT_TRUE(stream->Read(&f));
+  EXPECT_EQ(f.control_id(), 2u);
+  EXPECT_EQ(f.error_code(), 0);
+  EXPECT_FALSE(f.image().empty());
+  stream->WritesDone();
+  EXPECT_TRUE(stream->Finish().ok());
+}
+
+}  // namespace
+}  // namespace voxcast
