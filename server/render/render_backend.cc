@@ -71,6 +71,68 @@ std::vector<uint8_t> NeededBricks(const RenderRequest& r, const Study& study, co
   return needed;
 }
 
+namespace {
+
+// Bricks no pixel's ray can reach: those whose projection lies wholly outside the image
+// (zoomed-in views). Corners are those of the brick's sample footprint grown by one voxel;
+// a perspective brick reaching behind the eye is kept. Rays only ever start at pixel
+// centres, so a brick projecting more than a pixel beyond the image is never sampled.
+void DropUnseenBricks(const ViewSetup& v, const RenderRequest& r, const BrickLayout& layout,
+                      std::vector<uint8_t>& needed) {
+  const auto& m = v.inv_axes;  // world -> index; invert once for index -> world
+  const double det = m[0] * (m[4] * m[8] - m[5] * m[7]) - m[1] * (m[3] * m[8] - m[5] * m[6]) +
+                     m[2] * (m[3] * m[7] - m[4] * m[6]);
+  if (!(std::abs(det) > 0)) return;
+  const std::array<double, 9> a = {(m[4] * m[8] - m[5] * m[7]) / det, (m[2] * m[7] - m[1] * m[8]) / det,
+                                   (m[1] * m[5] - m[2] * m[4]) / det, (m[5] * m[6] - m[3] * m[8]) / det,
+                                   (m[0] * m[8] - m[2] * m[6]) / det, (m[2] * m[3] - m[0] * m[5]) / det,
+                                   (m[3] * m[7] - m[4] * m[6]) / det, (m[1] * m[6] - m[0] * m[7]) / det,
+                                   (m[0] * m[4] - m[1] * m[3]) / det};
+  const double w = r.width, h = r.height, aspect = w / h;
+  const Dims& d = layout.dims;
+  const int64_t n[3] = {d.x, d.y, d.z};
+  for (int64_t bz = 0; bz < layout.bricks[2]; ++bz)
+    for (int64_t by = 0; by < layout.bricks[1]; ++by)
+      for (int64_t bx = 0; bx < layout.bricks[0]; ++bx) {
+        const int64_t i = layout.Index(bx, by, bz);
+        if (!needed[i]) continue;
+        const int64_t b[3] = {bx, by, bz};
+        double lo[3], hi[3];
+        for (int k = 0; k < 3; ++k) {
+          lo[k] = b[k] * kBrickSize - 1.5;
+          hi[k] = std::min<double>((b[k] + 1) * kBrickSize, n[k]) + 0.5;
+        }
+        double u0 = 1e300, u1 = -1e300, v0 = 1e300, v1 = -1e300;
+        bool behind = false;
+        for (int c = 0; c < 8 && !behind; ++c) {
+          const double p[3] = {c & 1 ? hi[0] : lo[0], c & 2 ? hi[1] : lo[1], c & 4 ? hi[2] : lo[2]};
+          Vec3d q;
+          for (int k = 0; k < 3; ++k) q[k] = a[3 * k] * p[0] + a[3 * k + 1] * p[1] + a[3 * k + 2] * p[2] + v.origin[k] - v.eye[k];
+          const double x = q[0] * v.right[0] + q[1] * v.right[1] + q[2] * v.right[2];
+          const double y = q[0] * v.up[0] + q[1] * v.up[1] + q[2] * v.up[2];
+          double sx, sy;
+          if (v.perspective) {
+            const double z = q[0] * v.forward[0] + q[1] * v.forward[1] + q[2] * v.forward[2];
+            if (!(z > 1e-6)) {
+              behind = true;
+              break;
+            }
+            sx = x / (z * v.tan_half_fov * aspect);
+            sy = y / (z * v.tan_half_fov);
+          } else {
+            sx = x / v.half_width;
+            sy = y / v.half_height;
+          }
+          const double px = (sx + 1) * w / 2 - 0.5, py = (1 - sy) * h / 2 - 0.5;
+          u0 = std::min(u0, px), u1 = std::max(u1, px), v0 = std::min(v0, py), v1 = std::max(v1, py);
+        }
+        if (behind) continue;
+        if (u1 < -1 || u0 > w || v1 < -1 || v0 > h) needed[i] = 0;
+      }
+}
+
+}  // namespace
+
 absl::StatusOr<RenderPlan> PlanRender(const Study& study, BrickSource& source, const RenderRequest& req) {
   if (req.frame < 0 || req.frame >= study.dims().t) {
     return absl::OutOfRangeError(absl::StrCat("frame ", req.frame, " outside 0..", study.dims().t - 1));
@@ -87,6 +149,7 @@ absl::StatusOr<RenderPlan> PlanRender(const Study& study, BrickSource& source, c
   const std::pair<double, double> range = source.StudyRange();
   TransferLut lut = BakeForRendering(req, study, range);
   std::vector<uint8_t> needed = NeededBricks(req, study, layout, *ranges, lut);
+  if (req.skip_bricks) DropUnseenBricks(*view, req, layout, needed);
   double wlo, whi;
   StoredWindow(req, study, range, wlo, whi);
   return RenderPlan{*std::move(view), range, wlo, whi, *std::move(ranges), std::move(lut), std::move(needed)};

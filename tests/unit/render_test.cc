@@ -199,6 +199,33 @@ TEST(CpuRayCaster, SkippingChangesNoPixel) {
   }
 }
 
+TEST(CpuRayCaster, BricksOutsideAZoomedViewAreNeitherLoadedNorChangeAPixel) {
+  // 100x90x70 voxels: 4x3x3 bricks; zoomed in 3x on one corner of the volume, most bricks
+  // project outside the image, in both camera models.
+  Study s = Ball({100, 90, 70, 1}, {50, 45, 35}, 30, 900, 10);
+  std::mt19937 rng(4);
+  for (auto& v : s.Frame<int16_t>(0)) v = static_cast<int16_t>(v + rng() % 50);
+  for (bool perspective : {false, true})
+    for (RenderMode mode : {RenderMode::kDvr, RenderMode::kMip}) {
+      SCOPED_TRACE(perspective ? "perspective" : "orthographic");
+      RenderRequest r = Request(64, mode, Ramp(0, 900));
+      r.camera.azimuth_deg = 20;
+      r.camera.elevation_deg = 10;
+      r.camera.perspective = perspective;
+      r.camera.zoom = 3;
+      StudyBrickSource zoomed_source(s), full_source(s);
+      CpuRayCaster a(2), b(2);
+      auto on = a.Render(s, zoomed_source, r);
+      RenderRequest off_req = r;
+      off_req.skip_bricks = false;
+      auto off = b.Render(s, full_source, off_req);
+      ASSERT_TRUE(on.ok() && off.ok());
+      EXPECT_EQ(on->rgba, off->rgba) << RenderModeName(mode);
+      EXPECT_GT(on->stats.bricks_skipped, 0) << RenderModeName(mode) << ": every brick is visible in ramp(0, 900)";
+      EXPECT_LT(zoomed_source.loads(), full_source.loads());
+    }
+}
+
 TEST(CpuRayCaster, PatientLeftIsOnTheRightAndSuperiorOnTop) {
   // A bright block at high x (patient left, LPS) and high z (superior).
   Study s = Phantom({32, 32, 32, 1});
