@@ -272,6 +272,17 @@ absl::StatusOr<RenderImage> KeyImageRenderer::Render(const RenderRequest& req) {
           key.clip2[a] = static_cast<int16_t>(std::lround(2 * lo[a]));
           key.clip2[a + 3] = static_cast<int16_t>(std::lround(2 * hi[a]));
         }
+        if (!empty) {
+          // Unseen: the block's projection lies wholly outside the image (zoomed views).
+          double u0 = std::numeric_limits<double>::infinity(), u1 = -u0, v0 = u0, v1 = -u0;
+          for (int c = 0; c < 8; ++c) {
+            const std::array<double, 3> p = {origin[0] + (c & 1 ? hi[0] : lo[0]), origin[1] + (c & 2 ? hi[1] : lo[1]),
+                                             origin[2] + (c & 4 ? hi[2] : lo[2])};
+            const double px = s.image_x0 + Dot(s.proj_x, p), py = s.image_y0 + Dot(s.proj_y, p);
+            u0 = std::min(u0, px), u1 = std::max(u1, px), v0 = std::min(v0, py), v1 = std::max(v1, py);
+          }
+          empty = u1 < -1 || u0 > req.width || v1 < -1 || v0 > req.height;
+        }
         if (empty) {
           ++outside;
           continue;

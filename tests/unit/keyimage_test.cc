@@ -333,6 +333,25 @@ TEST(KeyImage, GroupsOfFramesStartAfreshAndLeaveOnlyTheirOwnChunksResident) {
   }
 }
 
+TEST(KeyImage, BlocksOutsideAZoomedViewAreNeitherRenderedNorComposed) {
+  const Study s = Phantom();
+  auto e = Encode(s, 0.0, {8, 8, 4});
+  StudyBrickSource raw(s);
+  CpuRayCaster cpu(2);
+  KeyImageRenderer renderer(*e.reader, cpu, {raw.StudyRange(), KeyImageReuse::kNeighbourhood});
+  RenderRequest req = Request(30, 20);
+  const RenderImage whole = renderer.Render(req).value();
+  req.camera.zoom = 6;
+  const RenderImage zoomed = renderer.Render(req).value();
+  // (The blocks around the phantom are transparent anyway; those that leave the view are
+  // the blobs' own.)
+  EXPECT_LT(zoomed.stats.keyimages_rendered, whole.stats.keyimages_rendered);
+  EXPECT_LT(zoomed.stats.blocks_composed, whole.stats.blocks_composed);
+  // Culling changes no pixel (the same frame without it measured 4.45e-4 too); at 6x the
+  // KeyImages of uniform regions, reused at sub-pixel offsets, resample more visibly than at 1x.
+  EXPECT_LT(Compare(zoomed, RegularOfDecoded(*e.reader, req, raw.StudyRange())).mean, 1e-3);
+}
+
 TEST(KeyImage, CorruptKeyBlockChunkIsRefusedNotRendered) {
   const Study s = Phantom();
   keyblock::KeyBlockOptions o;
