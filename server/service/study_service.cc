@@ -1,1 +1,341 @@
-// (in progress)
+#include "server/service/study_service.h"
+
+#include <fcntl.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <cerrno>
+#include <cstring>
+#include <filesystem>
+#include <set>
+#include <string>
+#include <vector>
+
+#include "absl/strings/ascii.h"
+#include "absl/strings/match.h"
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
+#include "absl/strings/str_replace.h"
+#include "absl/strings/str_split.h"
+#include "common/volume/volume_io.h"
+#include "server/service/grpc_status.h"
+#include "server/store/random_id.h"
+
+namespace voxcast {
+
+namespace fs = std::filesystem;
+
+v1::Codec ToProtoCodec(StoredCodec c) {
+  switch (c) {
+    case StoredCodec::kOriginal: return v1::CODEC_ORIGINAL;
+    case StoredCodec::kEsw: return v1::CODEC_ESW;
+    case StoredCodec::kKeyBlock: return v1::CODEC_KEYBLOCK;
+  }
+  return v1::CODEC_UNSPECIFIED;
+}
+
+const char* ProtoDtype(VoxelType t) {
+  switch (t) {
+    case VoxelType::kU8: return "uint8";
+    case VoxelType::kI16: return "int16";
+    case VoxelType::kU16: return "uint16";
+    case VoxelType::kF32: return "float32";
+  }
+  return "";
+}
+
+void ToProto(const StoredEncoding& e, v1::Encoding* out) {
+  out->set_codec(ToProtoCodec(e.codec));
+  for (const auto& [k, v] : e.params) (*out->mutable_params())[k] = v;
+  out->set_bytes(e.bytes);
+  out->set_compression_ratio(e.compression_ratio);
+  out->set_psnr_range_db(e.psnr_range_db);
+  out->set_max_abs_err(e.max_abs_err);
+  out->set_created_unix_ms(e.created_unix_ms);
+}
+
+void ToProto(const StoredStudy& s, v1::StudyInfo* out) {
+  out->set_study_id(s.id);
+  out->set_name(s.name);
+  for (int64_t d : {s.dims.x, s.dims.y, s.dims.z, s.dims.t}) out->add_dims(d);
+  for (double v : s.spacing) out->add_spacing(v);
+  out->set_dtype(ProtoDtype(s.type));
+  out->set_bits_stored(s.bits_stored);
+  out->set_modality(s.modality);
+  out->set_min(s.min);
+  out->set_max(s.max);
+  out->set_original_bytes(s.original_bytes);
+  out->set_created_unix_ms(s.created_unix_ms);
+  for (const StoredEncoding& e : s.encodings) ToProto(e, out->add_encodings());
+}
+
+namespace {
+
+// A reader's error on client input as the proto promises: NOT_FOUND stays (a missing file or
+// series), limits stay RESOURCE_EXHAUSTED, cancellation stays; whatever else the readers say
+// about the bytes (DataLoss, Unimplemented, ...) is INVALID_ARGUMENT. The message keeps the
+// reader's cause and names `what` when the reader did not.
+absl::Status AsInputError(const absl::Status& s, const std::string& what) {
+  absl::StatusCode code = s.code();
+  if (code != absl::StatusCode::kNotFound && code != absl::StatusCode::kResourceExhausted &&
+      code != absl::StatusCode::kCancelled && code != absl::StatusCode::kPermissionDenied) {
+    code = absl::StatusCode::kInvalidArgument;
+  }
+  std::string msg(s.message());
+  if (!absl::StrContains(msg, what)) msg = absl::StrCat(what, ": ", msg);
+  return absl::Status(code, msg);
+}
+
+// `p` as a path inside the upload ("a/./b" -> "a/b"); InvalidArgument for an empty or
+// absolute path, a ".." component or a NUL.
+absl::StatusOr<std::string> CleanRelativePath(const std::string& p) {
+  if (p.empty()) return absl::InvalidArgumentError("upload: a file has an empty relative_path");
+  if (p.find('\0') != std::string::npos) return absl::InvalidArgumentError("upload: a relative_path holds a NUL byte");
+  if (p.size() > 4096) return absl::InvalidArgumentError(absl::StrCat("upload: relative_path '", p.substr(0, 64), "...' is too long"));
+  if (p[0] == '/') {
+    return absl::InvalidArgumentError(absl::StrCat("upload: relative_path '", p, "' is absolute"));
+  }
+  std::vector<std::string> parts;
+  for (absl::string_view c : absl::StrSplit(p, '/')) {
+    if (c.empty() || c == ".") continue;
+    if (c == "..") return absl::InvalidArgumentError(absl::StrCat("upload: relative_path '", p, "' contains '..'"));
+    parts.emplace_back(c);
+  }
+  if (parts.empty()) return absl::InvalidArgumentError(absl::StrCat("upload: relative_path '", p, "' names no file"));
+  return absl::StrJoin(parts, "/");
+}
+
+bool IsHeaderFile(const std::string& path) {
+  const std::string l = absl::AsciiStrToLower(path);
+  return absl::EndsWith(l, ".nhdr") || absl::EndsWith(l, ".mhd");
+}
+
+// Removes the upload's scratch directory however the call ends.
+class ScratchDir {
+ public:
+  explicit ScratchDir(std::string path) : path_(std::move(path)) {}
+  ~ScratchDir() {
+    std::error_code ec;
+    fs::remove_all(path_, ec);
+  }
+  const std::string& path() const { return path_; }
+
+ private:
+  std::string path_;
+};
+
+// The file being received.
+struct IncomingFile {
+  std::string relative;
+  uint64_t size = 0;
+  uint64_t received = 0;
+  int fd = -1;
+
+  ~IncomingFile() { Close(); }
+  void Close() {
+    if (fd >= 0) ::close(fd);
+    fd = -1;
+  }
+  absl::Status Finish() {
+    if (fd < 0) return absl::OkStatus();
+    Close();
+    if (received != size) {
+      return absl::InvalidArgumentError(absl::StrCat("upload: '", relative, "' ended after ", received, " of the ", size,
+                                                     " bytes its header declared"));
+    }
+    return absl::OkStatus();
+  }
+};
+
+}  // namespace
+
+StudyServiceImpl::StudyServiceImpl(StudyStore& store) : store_(store) {}
+
+grpc::Status StudyServiceImpl::Ingest(grpc::ServerContext* context, const v1::IngestRequest* request,
+                                      v1::StudyInfo* response) {
+  const std::string& path = request->path();
+  if (path.empty()) return ToGrpc(absl::InvalidArgumentError("Ingest: path is empty"));
+  std::error_code ec;
+  if (!fs::exists(path, ec)) {
+    return ToGrpc(absl::NotFoundError(absl::StrCat(path, ": no such file or directory")));
+  }
+  LoadOptions options;
+  options.dicom.series_uid = request->series_uid();
+  absl::StatusOr<Study> study = LoadStudy(path, options);
+  if (!study.ok()) return ToGrpc(AsInputError(study.status(), path));
+  if (context->IsCancelled()) return grpc::Status(grpc::StatusCode::CANCELLED, "Ingest cancelled by the client");
+  absl::StatusOr<StoredStudy> stored = store_.Add(*study, request->name().empty() ? path : request->name());
+  if (!stored.ok()) return ToGrpc(stored.status());
+  ToProto(*stored, response);
+  return grpc::Status::OK;
+}
+
+grpc::Status StudyServiceImpl::Upload(grpc::ServerContext* context, grpc::ServerReader<v1::UploadChunk>* reader,
+                                      v1::StudyInfo* response) {
+  const ScratchDir dir(absl::StrCat(store_.root(), "/uploads/", RandomHexId()));
+  std::error_code ec;
+  fs::create_directories(dir.path(), ec);
+  if (ec) return ToGrpc(absl::InternalError(absl::StrCat(dir.path(), ": cannot create: ", ec.message())));
+
+  std::string name, series_uid;
+  std::vector<std::string> files;
+  uint64_t declared = 0;
+  IncomingFile cur;
+  v1::UploadChunk chunk;
+  for (bool first = true; reader->Read(&chunk); first = false) {
+    if (context->IsCancelled()) return grpc::Status(grpc::StatusCode::CANCELLED, "Upload cancelled by the client");
+    if (first) {
+      name = chunk.name();
+      series_uid = chunk.series_uid();
+    }
+    switch (chunk.kind_case()) {
+      case v1::UploadChunk::kFile: {
+        if (auto s = cur.Finish(); !s.ok()) return ToGrpc(s);
+        absl::StatusOr<std::string> rel = CleanRelativePath(chunk.file().relative_path());
+        if (!rel.ok()) return ToGrpc(rel.status());
+        if (static_cast<int64_t>(files.size()) >= kMaxUploadFiles) {
+          return ToGrpc(absl::ResourceExhaustedError(
+              absl::StrCat("upload: more than ", kMaxUploadFiles, " files (at '", *rel, "')")));
+        }
+        declared += chunk.file().size();
+        if (chunk.file().size() > kMaxUploadBytes || declared > kMaxUploadBytes) {
+          return ToGrpc(absl::ResourceExhaustedError(absl::StrCat("upload: more than ", kMaxUploadBytes >> 30,
+                                                                  " GiB in all (at '", *rel, "')")));
+        }
+        const fs::path target = fs::path(dir.path()) / *rel;
+        fs::create_directories(target.parent_path(), ec);
+        if (ec) {
+          return ToGrpc(absl::InvalidArgumentError(
+              absl::StrCat("upload: cannot place '", *rel, "' (a file of that name is in the way): ", ec.message())));
+        }
+        cur.relative = *rel;
+        cur.size = chunk.file().size();
+        cur.received = 0;
+        cur.fd = ::open(target.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
+        if (cur.fd < 0) {
+          const int err = errno;
+          if (err == EEXIST || err == EISDIR) {
+            return ToGrpc(absl::InvalidArgumentError(absl::StrCat("upload: '", *rel, "' appears twice")));
+          }
+          return ToGrpc(absl::InternalError(absl::StrCat("upload: cannot create '", *rel, "': ", std::strerror(err))));
+        }
+        files.push_back(*rel);
+        break;
+      }
+      case v1::UploadChunk::kData: {
+        const std::string& data = chunk.data();
+        if (cur.fd < 0) {
+          return ToGrpc(absl::InvalidArgumentError(
+              files.empty() ? "upload: data before the first file header"
+                            : absl::StrCat("upload: data after '", files.back(), "' had all its bytes")));
+        }
+        if (data.size() > kMaxChunkBytes) {
+          return ToGrpc(absl::InvalidArgumentError(absl::StrCat("upload: a chunk of '", cur.relative, "' holds ",
+                                                                data.size(), " bytes (at most ", kMaxChunkBytes, ")")));
+        }
+        if (cur.received + data.size() > cur.size) {
+          return ToGrpc(absl::InvalidArgumentError(absl::StrCat("upload: '", cur.relative, "' has more than the ",
+                                                                cur.size, " bytes its header declared")));
+        }
+        size_t done = 0;
+        while (done < data.size()) {
+          const ssize_t n = ::write(cur.fd, data.data() + done, data.size() - done);
+          if (n < 0 && errno == EINTR) continue;
+          if (n <= 0) {
+            const int err = errno;
+            absl::Status s = err == ENOSPC ? absl::ResourceExhaustedError("") : absl::InternalError("");
+            return ToGrpc(absl::Status(s.code(), absl::StrCat("upload: writing '", cur.relative,
+                                                              "' on the server: ", std::strerror(err))));
+          }
+          done += static_cast<size_t>(n);
+        }
+        cur.received += data.size();
+        // A file ends with its last byte, so a header may follow at once.
+        if (cur.received == cur.size) cur.Close();
+        break;
+      }
+      case v1::UploadChunk::KIND_NOT_SET:
+        if (!first) return ToGrpc(absl::InvalidArgumentError("upload: a chunk after the first holds neither file nor data"));
+        break;
+    }
+  }
+  if (context->IsCancelled()) return grpc::Status(grpc::StatusCode::CANCELLED, "Upload cancelled by the client");
+  if (auto s = cur.Finish(); !s.ok()) return ToGrpc(s);
+  if (files.empty()) return ToGrpc(absl::InvalidArgumentError("upload: no files"));
+
+  // One file, or the one .nhdr/.mhd header among several (detached data beside it), or else
+  // the folder (a DICOM series).
+  std::string target = dir.path(), shown = "upload";
+  std::vector<std::string> headers;
+  for (const std::string& f : files) {
+    if (IsHeaderFile(f)) headers.push_back(f);
+  }
+  if (files.size() == 1) {
+    target = absl::StrCat(dir.path(), "/", files[0]);
+    shown = files[0];
+  } else if (headers.size() == 1) {
+    target = absl::StrCat(dir.path(), "/", headers[0]);
+    shown = headers[0];
+  }
+  LoadOptions options;
+  options.dicom.series_uid = series_uid;
+  absl::StatusOr<Study> study = LoadStudy(target, options);
+  if (!study.ok()) {
+    // Name the client's files, not the server's scratch folder.
+    const std::string msg = absl::StrReplaceAll(study.status().message(), {{dir.path() + "/", ""}, {dir.path(), "upload"}});
+    return ToGrpc(AsInputError(absl::Status(study.status().code(), msg), shown));
+  }
+  if (context->IsCancelled()) return grpc::Status(grpc::StatusCode::CANCELLED, "Upload cancelled by the client");
+  if (name.empty()) name = files.size() == 1 ? files[0] : absl::StrCat("upload of ", files.size(), " files");
+  absl::StatusOr<StoredStudy> stored = store_.Add(*study, name);
+  if (!stored.ok()) return ToGrpc(stored.status());
+  ToProto(*stored, response);
+  return grpc::Status::OK;
+}
+
+// A page token is the created_unix_ms of the last study returned; the store makes those
+// strictly increasing, so the next page starts at the first study created after it, whether
+// or not that study still exists.
+grpc::Status StudyServiceImpl::ListStudies(grpc::ServerContext*, const v1::ListStudiesRequest* request,
+                                           v1::ListStudiesResponse* response) {
+  if (request->page_size() < 0) {
+    return ToGrpc(absl::InvalidArgumentError(absl::StrCat("ListStudies: page_size ", request->page_size(), " < 0")));
+  }
+  int64_t after = 0;
+  if (!request->page_token().empty() && !absl::SimpleAtoi(request->page_token(), &after)) {
+    return ToGrpc(absl::InvalidArgumentError(
+        absl::StrCat("ListStudies: page_token '", request->page_token(), "' is not one this server gave")));
+  }
+  absl::StatusOr<std::vector<StoredStudy>> all = store_.List();
+  if (!all.ok()) return ToGrpc(all.status());
+  size_t start = 0;
+  if (!request->page_token().empty()) {
+    auto it = std::find_if(all->begin(), all->end(), [&](const StoredStudy& s) { return s.created_unix_ms > after; });
+    start = static_cast<size_t>(it - all->begin());
+  }
+  const size_t n = all->size();
+  const size_t end = request->page_size() == 0 ? n : std::min(n, start + static_cast<size_t>(request->page_size()));
+  for (size_t i = start; i < end; ++i) ToProto((*all)[i], response->add_studies());
+  if (end < n && end > start) {
+    response->set_next_page_token(absl::StrCat((*all)[end - 1].created_unix_ms));
+  }
+  return grpc::Status::OK;
+}
+
+grpc::Status StudyServiceImpl::GetStudy(grpc::ServerContext*, const v1::GetStudyRequest* request,
+                                        v1::StudyInfo* response) {
+  if (request->study_id().empty()) return ToGrpc(absl::InvalidArgumentError("GetStudy: study_id is empty"));
+  absl::StatusOr<StoredStudy> s = store_.Get(request->study_id());
+  if (!s.ok()) return ToGrpc(s.status());
+  ToProto(*s, response);
+  return grpc::Status::OK;
+}
+
+grpc::Status StudyServiceImpl::DeleteStudy(grpc::ServerContext*, const v1::DeleteStudyRequest* request,
+                                           v1::DeleteStudyResponse*) {
+  if (request->study_id().empty()) return ToGrpc(absl::InvalidArgumentError("DeleteStudy: study_id is empty"));
+  return ToGrpc(store_.Delete(request->study_id()));
+}
+
+}  // namespace voxcast

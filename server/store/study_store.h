@@ -6,12 +6,16 @@
 //   ROOT/studies/ID/esw.esw           encodings, one file per codec (a new encode of the
 //   ROOT/studies/ID/keyblock.kbk      same codec replaces the old one)
 //   ROOT/studies/ID/derived/          artefacts computed from the study (TFs, vessel trees)
+//   ROOT/uploads/                     scratch for uploads in progress (StudyService)
+//   ROOT/.lock                        held (flock) by the one StudyStore open on ROOT
 //
+// Study ids are 16 random lower-case hex digits from the kernel's random source.
 // Every write is atomic: a file is written to a temporary name in its directory, fsynced and
 // renamed; a study becomes visible only when its catalog row commits, after its files are in
 // place, and a delete removes the row first. A crash therefore never leaves a half-visible
-// study; Open removes leftover temporaries and study directories without a row.
-// Thread-safe.
+// study; Open removes leftover temporaries, study directories without a row and ROOT/uploads.
+// Thread-safe. One process opens a root at a time: a second Open of the same root fails with
+// FailedPrecondition while the first store lives (its cleaning would remove files in progress).
 #ifndef VOXCAST_SERVER_STORE_STUDY_STORE_H_
 #define VOXCAST_SERVER_STORE_STUDY_STORE_H_
 
@@ -51,6 +55,7 @@ struct StoredStudy {
   std::string modality;
   double min = 0, max = 0;
   uint64_t original_bytes = 0;
+  // Strictly increasing from one Add to the next (never equal for two studies of a store).
   int64_t created_unix_ms = 0;
   std::string dir;                       // absolute path of the study's directory
   std::vector<StoredEncoding> encodings;  // the original first, then by creation time

@@ -1,1 +1,456 @@
-// (in progress)
+// StudyStore (server/store/study_store.h): catalog contents, order, replacement, reopening,
+// crash leftovers and concurrent adds, on small seeded phantoms in a fresh directory each.
+#include "server/store/study_store.h"
+
+#include <sqlite3.h>
+#include <stdlib.h>
+
+#include <filesystem>
+#include <fstream>
+#include <iterator>
+#include <random>
+#include <set>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include <gtest/gtest.h>
+
+#include "absl/strings/match.h"
+#include "absl/strings/str_cat.h"
+
+namespace voxcast {
+namespace {
+
+namespace fs = std::filesystem;
+
+// A mkdtemp directory under /tmp, removed with everything in it at the end of the test.
+class TempDir {
+ public:
+  TempDir() {
+    char tmpl[] = "/tmp/voxcast_store_test_XXXXXX";
+    const char* p = mkdtemp(tmpl);
+    EXPECT_NE(p, nullptr);
+    path_ = p ? p : "/tmp";
+  }
+  ~TempDir() {
+    std::error_code ec;
+    if (path_ != "/tmp") fs::remove_all(path_, ec);
+  }
+  const std::string& path() const { return path_; }
+
+ private:
+  std::string path_;
+};
+
+// A seeded phantom: a bright ball on a gradient, with noise, moving one voxel per frame.
+Study Phantom(Dims d, uint32_t seed) {
+  Study s = Study::Create(d, VoxelType::kU16).value();
+  std::mt19937 rng(seed);
+  for (int64_t t = 0; t < d.t; ++t) {
+    auto f = s.Frame<uint16_t>(t);
+    for (int64_t z = 0; z < d.z; ++z)
+      for (int64_t y = 0; y < d.y; ++y)
+        for (int64_t x = 0; x < d.x; ++x) {
+          const double dx = x - d.x / 2.0 - t, dy = y - d.y / 2.0, dz = z - d.z / 2.0;
+          const bool in = dx * dx + dy * dy + dz * dz < 0.1 * d.x * d.x;
+          f[s.Index(x, y, z)] = static_cast<uint16_t>((in ? 3000 : 0) + 10 * x + (rng() % 50));
+        }
+  }
+  s.bits_stored = 12;
+  s.spacing = {0.5, 0.75, 2.0};
+  s.modality = "MR";
+  return s;
+}
+
+std::string ReadFile(const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(f), {});
+}
+
+void WriteFile(const std::string& path, const std::string& bytes) {
+  std::ofstream f(path, std::ios::binary | std::ios::trunc);
+  f << bytes;
+  ASSERT_TRUE(f.good()) << path;
+}
+
+void ExpectSameVoxels(const Study& a, const Study& b) {
+  ASSERT_EQ(a.dims(), b.dims());
+  ASSERT_EQ(a.type(), b.type());
+  for (int64_t t = 0; t < a.dims().t; ++t) {
+    const auto fa = a.FrameBytesView(t), fb = b.FrameBytesView(t);
+    EXPECT_TRUE(std::equal(fa.begin(), fa.end(), fb.begin(), fb.end())) << "frame " << t;
+  }
+}
+
+std::unique_ptr<StudyStore> OpenStore(const std::string& root) {
+  auto s = StudyStore::Open(root);
+  EXPECT_TRUE(s.ok()) << s.status();
+  return s.ok() ? *std::move(s) : nullptr;
+}
+
+TEST(StudyStore, AddGetLoadListDelete) {
+  TempDir dir;
+  auto store = OpenStore(dir.path());
+  ASSERT_TRUE(store);
+  const Study a = Phantom({12, 10, 6, 2}, 1), b = Phantom({9, 7, 5, 1}, 2);
+  auto sa = store->Add(a, "phantom a");
+  ASSERT_TRUE(sa.ok()) << sa.status();
+  auto sb = store->Add(b, "phantom b");
+  ASSERT_TRUE(sb.ok()) << sb.status();
+  EXPECT_NE(sa->id, sb->id);
+  EXPECT_EQ(sa->id.size(), 16u);
+  EXPECT_EQ(sa->id.find_first_not_of("0123456789abcdef"), std::string::npos) << sa->id;
+
+  auto got = store->Get(sa->id);
+  ASSERT_TRUE(got.ok()) << got.status();
+  EXPECT_EQ(got->name, "phantom a");
+  EXPECT_EQ(got->dims, a.dims());
+  EXPECT_EQ(got->spacing, a.spacing);
+  EXPECT_EQ(got->type, VoxelType::kU16);
+  EXPECT_EQ(got->bits_stored, 12);
+  EXPECT_EQ(got->modality, "MR");
+  EXPECT_EQ(got->min, a.StoredRange().first);
+  EXPECT_EQ(got->max, a.StoredRange().second);
+  EXPECT_EQ(got->original_bytes, a.TotalBytes());
+  EXPECT_EQ(got->created_unix_ms, sa->created_unix_ms);
+  EXPECT_GT(got->created_unix_ms, 0);
+  EXPECT_EQ(got->dir, store->root() + "/studies/" + sa->id);
+  ASSERT_EQ(got->encodings.size(), 1u);
+  const StoredEncoding& o = got->encodings[0];
+  EXPECT_EQ(o.codec, StoredCodec::kOriginal);
+  EXPECT_EQ(o.path, got->dir + "/original.nrrd");
+  EXPECT_EQ(o.bytes, fs::file_size(o.path));
+  EXPECT_GT(o.bytes, a.TotalBytes());  // raw NRRD: voxels + header
+  EXPECT_EQ(o.psnr_range_db, 0);
+  EXPECT_EQ(got->Find(StoredCodec::kOriginal), &got->encodings[0]);
+  EXPECT_EQ(got->Find(StoredCodec::kEsw), nullptr);
+  EXPECT_EQ(got->Newest(/*compressed_only=*/true), nullptr);
+  EXPECT_EQ(got->Newest(/*compressed_only=*/false), &got->encodings[0]);
+
+  auto loaded = store->LoadOriginal(sa->id);
+  ASSERT_TRUE(loaded.ok()) << loaded.status();
+  ExpectSameVoxels(a, *loaded);
+  EXPECT_EQ(loaded->bits_stored, 12);
+  EXPECT_EQ(loaded->modality, "MR");
+  for (int i = 0; i < 3; ++i) EXPECT_NEAR(loaded->spacing[i], a.spacing[i], 1e-12);
+
+  auto list = store->List();
+  ASSERT_TRUE(list.ok());
+  ASSERT_EQ(list->size(), 2u);
+  EXPECT_EQ((*list)[0].id, sa->id);
+  EXPECT_EQ((*list)[1].id, sb->id);
+
+  ASSERT_TRUE(store->Delete(sa->id).ok());
+  EXPECT_EQ(store->Get(sa->id).status().code(), absl::StatusCode::kNotFound);
+  EXPECT_FALSE(fs::exists(got->dir));
+  EXPECT_EQ(store->Delete(sa->id).code(), absl::StatusCode::kNotFound);
+  list = store->List();
+  ASSERT_TRUE(list.ok());
+  ASSERT_EQ(list->size(), 1u);
+  EXPECT_EQ((*list)[0].id, sb->id);
+  auto lb = store->LoadOriginal(sb->id);
+  ASSERT_TRUE(lb.ok()) << lb.status();
+  ExpectSameVoxels(b, *lb);
+}
+
+TEST(StudyStore, ListIsInCreationOrder) {
+  TempDir dir;
+  auto store = OpenStore(dir.path());
+  ASSERT_TRUE(store);
+  std::vector<std::string> ids;
+  for (int i = 0; i < 6; ++i) {
+    auto s = store->Add(Phantom({5, 4, 3, 1}, 10 + i), absl::StrCat("s", i));
+    ASSERT_TRUE(s.ok()) << s.status();
+    ids.push_back(s->id);
+  }
+  ASSERT_TRUE(store->Delete(ids[2]).ok());
+  ids.erase(ids.begin() + 2);
+  auto s = store->Add(Phantom({5, 4, 3, 1}, 99), "late");
+  ASSERT_TRUE(s.ok());
+  ids.push_back(s->id);
+  auto list = store->List();
+  ASSERT_TRUE(list.ok());
+  std::vector<std::string> got;
+  int64_t last = 0;
+  for (const StoredStudy& x : *list) {
+    got.push_back(x.id);
+    EXPECT_GT(x.created_unix_ms, last) << "creation times strictly increase";
+    last = x.created_unix_ms;
+  }
+  EXPECT_EQ(got, ids);
+}
+
+TEST(StudyStore, UnknownIdIsNotFoundAndNamed) {
+  TempDir dir;
+  auto store = OpenStore(dir.path());
+  ASSERT_TRUE(store);
+  ASSERT_TRUE(store->Add(Phantom({5, 4, 3, 1}, 1), "x").ok());
+  for (const std::string id : {"0123456789abcdef", "../studies", "", "ABC"}) {
+    const absl::Status g = store->Get(id).status();
+    EXPECT_EQ(g.code(), absl::StatusCode::kNotFound) << id;
+    EXPECT_TRUE(absl::StrContains(g.message(), absl::StrCat("'", id, "'"))) << g;
+    EXPECT_EQ(store->LoadOriginal(id).status().code(), absl::StatusCode::kNotFound) << id;
+    EXPECT_EQ(store->Delete(id).code(), absl::StatusCode::kNotFound) << id;
+    StoredEncoding e;
+    e.codec = StoredCodec::kEsw;
+    EXPECT_EQ(store->AddEncoding(id, e, "bytes").status().code(), absl::StatusCode::kNotFound) << id;
+  }
+  EXPECT_FALSE(fs::exists(dir.path() + "/studies/0123456789abcdef"));
+  auto list = store->List();
+  ASSERT_TRUE(list.ok());
+  EXPECT_EQ(list->size(), 1u);
+}
+
+TEST(StudyStore, AddEncodingReplacesTheSameCodec) {
+  TempDir dir;
+  auto store = OpenStore(dir.path());
+  ASSERT_TRUE(store);
+  auto s = store->Add(Phantom({8, 8, 4, 2}, 3), "enc");
+  ASSERT_TRUE(s.ok());
+  StoredEncoding esw;
+  esw.codec = StoredCodec::kEsw;
+  esw.params = {{"codebook-bits", "10"}, {"compact", ""}};
+  esw.compression_ratio = 7.5;
+  esw.psnr_range_db = 41.25;
+  esw.max_abs_err = 12;
+  auto e1 = store->AddEncoding(s->id, esw, std::string(1000, 'a'));
+  ASSERT_TRUE(e1.ok()) << e1.status();
+  EXPECT_EQ(e1->path, s->dir + "/esw.esw");
+  EXPECT_EQ(e1->bytes, 1000u);
+  StoredEncoding kb;
+  kb.codec = StoredCodec::kKeyBlock;
+  kb.params = {{"dthres", "0.15"}};
+  ASSERT_TRUE(store->AddEncoding(s->id, kb, std::string(300, 'k')).ok());
+  {
+    auto g = store->Get(s->id);
+    ASSERT_TRUE(g.ok());
+    ASSERT_EQ(g->encodings.size(), 3u);
+    EXPECT_EQ(g->encodings[1].codec, StoredCodec::kEsw);
+    EXPECT_EQ(g->encodings[2].codec, StoredCodec::kKeyBlock);
+    EXPECT_EQ(g->Newest(true)->codec, StoredCodec::kKeyBlock);
+  }
+  // A second ESW encode replaces the first: one ESW encoding, the new bytes and numbers, and
+  // it is now the newest.
+  esw.params = {{"codebook-bits", "8"}};
+  esw.psnr_range_db = 30;
+  auto e2 = store->AddEncoding(s->id, esw, std::string(200, 'b'));
+  ASSERT_TRUE(e2.ok()) << e2.status();
+  auto g = store->Get(s->id);
+  ASSERT_TRUE(g.ok());
+  ASSERT_EQ(g->encodings.size(), 3u);
+  EXPECT_EQ(g->encodings[0].codec, StoredCodec::kOriginal);
+  EXPECT_EQ(g->encodings[1].codec, StoredCodec::kKeyBlock);
+  EXPECT_EQ(g->encodings[2].codec, StoredCodec::kEsw);
+  const StoredEncoding* f = g->Find(StoredCodec::kEsw);
+  ASSERT_NE(f, nullptr);
+  EXPECT_EQ(f->bytes, 200u);
+  EXPECT_EQ(f->psnr_range_db, 30);
+  EXPECT_EQ(f->params, (std::map<std::string, std::string>{{"codebook-bits", "8"}}));
+  EXPECT_EQ(ReadFile(f->path), std::string(200, 'b'));
+  EXPECT_EQ(g->Newest(true), f);
+  EXPECT_EQ(g->Find(StoredCodec::kKeyBlock)->params.at("dthres"), "0.15");
+  // No temporaries left beside the files.
+  for (const auto& e : fs::directory_iterator(g->dir)) {
+    EXPECT_FALSE(absl::StartsWith(e.path().filename().string(), ".tmp")) << e.path();
+  }
+  // The original is Add's, not AddEncoding's.
+  StoredEncoding orig;
+  orig.codec = StoredCodec::kOriginal;
+  const absl::Status bad = store->AddEncoding(s->id, orig, "x").status();
+  EXPECT_EQ(bad.code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_TRUE(absl::StrContains(bad.message(), s->id)) << bad;
+  // Delete takes the encodings with it.
+  ASSERT_TRUE(store->Delete(s->id).ok());
+  EXPECT_FALSE(fs::exists(f->path));
+}
+
+// Every field of every study and encoding, as a string, to compare two catalogs.
+std::vector<std::string> Describe(const std::vector<StoredStudy>& v) {
+  std::vector<std::string> out;
+  for (const StoredStudy& s : v) {
+    std::string d = absl::StrCat(s.id, "|", s.name, "|", s.dims.x, "x", s.dims.y, "x", s.dims.z, "x", s.dims.t, "|",
+                                 s.spacing[0], ",", s.spacing[1], ",", s.spacing[2], "|", VoxelTypeName(s.type), "|",
+                                 s.bits_stored, "|", s.modality, "|", s.min, "|", s.max, "|", s.original_bytes, "|",
+                                 s.created_unix_ms, "|", s.dir);
+    for (const StoredEncoding& e : s.encodings) {
+      absl::StrAppend(&d, "|", StoredCodecName(e.codec), ":", e.path, ":", e.bytes, ":", e.compression_ratio, ":",
+                      e.psnr_range_db, ":", e.max_abs_err, ":", e.created_unix_ms);
+      for (const auto& [k, val] : e.params) absl::StrAppend(&d, ":", k, "=", val);
+    }
+    out.push_back(d);
+  }
+  return out;
+}
+
+TEST(StudyStore, ReopenSeesTheSameCatalog) {
+  TempDir dir;
+  std::vector<std::string> before;
+  std::string id0;
+  {
+    auto store = OpenStore(dir.path());
+    ASSERT_TRUE(store);
+    for (int i = 0; i < 3; ++i) {
+      auto s = store->Add(Phantom({6, 5, 4, 1 + i}, 20 + i), absl::StrCat("study ", i, " 'quoted' \"name\""));
+      ASSERT_TRUE(s.ok());
+      if (i == 0) id0 = s->id;
+      StoredEncoding e;
+      e.codec = i % 2 ? StoredCodec::kKeyBlock : StoredCodec::kEsw;
+      e.params = {{"block", "4x4x4"}, {"no-motion", ""}};
+      e.compression_ratio = 3.25 + i;
+      ASSERT_TRUE(store->AddEncoding(s->id, e, std::string(64 + i, 'z')).ok());
+    }
+    ASSERT_TRUE(store->Delete((*store->List())[1].id).ok());
+    before = Describe(*store->List());
+    // One store per root at a time.
+    auto second = StudyStore::Open(dir.path());
+    EXPECT_EQ(second.status().code(), absl::StatusCode::kFailedPrecondition) << second.status();
+  }
+  ASSERT_EQ(before.size(), 2u);
+  auto store = OpenStore(dir.path());
+  ASSERT_TRUE(store);
+  auto list = store->List();
+  ASSERT_TRUE(list.ok());
+  EXPECT_EQ(Describe(*list), before);
+  auto loaded = store->LoadOriginal(id0);
+  ASSERT_TRUE(loaded.ok()) << loaded.status();
+  ExpectSameVoxels(Phantom({6, 5, 4, 1}, 20), *loaded);
+  // And the reopened store keeps working, its creation times still increasing.
+  auto later = store->Add(Phantom({4, 4, 4, 1}, 5), "after reopen");
+  ASSERT_TRUE(later.ok());
+  EXPECT_GT(later->created_unix_ms, list->back().created_unix_ms);
+  EXPECT_EQ(store->List()->size(), 3u);
+}
+
+TEST(StudyStore, OpenRemovesWhatACrashLeaves) {
+  TempDir dir;
+  std::string id, original;
+  std::vector<std::string> before;
+  {
+    auto store = OpenStore(dir.path());
+    ASSERT_TRUE(store);
+    auto s = store->Add(Phantom({7, 6, 5, 2}, 4), "survivor");
+    ASSERT_TRUE(s.ok());
+    id = s->id;
+    original = s->encodings[0].path;
+    StoredEncoding e;
+    e.codec = StoredCodec::kKeyBlock;
+    ASSERT_TRUE(store->AddEncoding(id, e, "keyblock bytes").ok());
+    before = Describe(*store->List());
+  }
+  // What a crash can leave: a study directory whose row never committed (with a complete
+  // original in it), temporaries in the root, in studies/ and in a study directory, an
+  // encoding file renamed into place whose row never committed, an upload in progress.
+  const std::string studies = dir.path() + "/studies";
+  const std::string orphan = studies + "/00000000deadbeef";
+  fs::create_directories(orphan + "/derived");
+  fs::copy_file(original, orphan + "/original.nrrd");
+  WriteFile(orphan + "/derived/tf.json", "{}");
+  WriteFile(studies + "/" + id + "/.tmp-esw.esw-0a1b", "half a file");
+  WriteFile(studies + "/" + id + "/.tmp-original-77.nrrd.tmp", "half a file");
+  WriteFile(studies + "/" + id + "/esw.esw", "renamed, row not committed");
+  WriteFile(studies + "/.tmp-stray", "x");
+  WriteFile(dir.path() + "/.tmp-stray", "x");
+  fs::create_directories(dir.path() + "/uploads/0123/dicom");
+  WriteFile(dir.path() + "/uploads/0123/dicom/IM1", "partial upload");
+
+  auto store = OpenStore(dir.path());
+  ASSERT_TRUE(store);
+  EXPECT_FALSE(fs::exists(orphan));
+  EXPECT_FALSE(fs::exists(studies + "/" + id + "/.tmp-esw.esw-0a1b"));
+  EXPECT_FALSE(fs::exists(studies + "/" + id + "/.tmp-original-77.nrrd.tmp"));
+  EXPECT_FALSE(fs::exists(studies + "/" + id + "/esw.esw"));
+  EXPECT_FALSE(fs::exists(studies + "/.tmp-stray"));
+  EXPECT_FALSE(fs::exists(dir.path() + "/.tmp-stray"));
+  EXPECT_FALSE(fs::exists(dir.path() + "/uploads"));
+  // The committed study is intact, files and catalog.
+  EXPECT_TRUE(fs::exists(studies + "/" + id + "/keyblock.kbk"));
+  EXPECT_EQ(ReadFile(studies + "/" + id + "/keyblock.kbk"), "keyblock bytes");
+  auto list = store->List();
+  ASSERT_TRUE(list.ok());
+  EXPECT_EQ(Describe(*list), before);
+  auto loaded = store->LoadOriginal(id);
+  ASSERT_TRUE(loaded.ok()) << loaded.status();
+  ExpectSameVoxels(Phantom({7, 6, 5, 2}, 4), *loaded);
+  std::set<std::string> left;
+  for (const auto& e : fs::directory_iterator(studies)) left.insert(e.path().filename().string());
+  EXPECT_EQ(left, std::set<std::string>{id});
+}
+
+TEST(StudyStore, ConcurrentAddsAllAppearOnce) {
+  TempDir dir;
+  auto store = OpenStore(dir.path());
+  ASSERT_TRUE(store);
+  constexpr int kThreads = 4, kEach = 6;
+  std::vector<std::vector<std::string>> ids(kThreads);
+  std::vector<std::thread> threads;
+  for (int t = 0; t < kThreads; ++t) {
+    threads.emplace_back([&, t] {
+      for (int i = 0; i < kEach; ++i) {
+        auto s = store->Add(Phantom({6, 6, 3, 1}, 100 * t + i), absl::StrCat("t", t, "-", i));
+        if (s.ok()) ids[t].push_back(s->id);
+        // Readers meanwhile see only complete studies.
+        auto list = store->List();
+        if (list.ok()) {
+          for (const StoredStudy& x : *list) {
+            if (x.encodings.empty() || !fs::exists(x.encodings[0].path)) ids[t].push_back("incomplete " + x.id);
+          }
+        }
+      }
+    });
+  }
+  for (auto& th : threads) th.join();
+  std::multiset<std::string> added;
+  for (const auto& v : ids) {
+    EXPECT_EQ(v.size(), static_cast<size_t>(kEach));
+    added.insert(v.begin(), v.end());
+  }
+  auto list = store->List();
+  ASSERT_TRUE(list.ok());
+  ASSERT_EQ(list->size(), static_cast<size_t>(kThreads * kEach));
+  std::multiset<std::string> listed, names;
+  for (const StoredStudy& s : *list) {
+    listed.insert(s.id);
+    names.insert(s.name);
+  }
+  EXPECT_EQ(listed, added);
+  EXPECT_EQ(std::set<std::string>(listed.begin(), listed.end()).size(), listed.size());
+  EXPECT_EQ(std::set<std::string>(names.begin(), names.end()).size(), names.size());
+  for (int t = 0; t < kThreads; ++t)
+    for (int i = 0; i < kEach; ++i) EXPECT_EQ(names.count(absl::StrCat("t", t, "-", i)), 1u);
+}
+
+TEST(StudyStore, CatalogOfANewerSchemaIsRefused) {
+  TempDir dir;
+  { ASSERT_TRUE(OpenStore(dir.path())); }
+  {
+    sqlite3* db = nullptr;
+    ASSERT_EQ(sqlite3_open((dir.path() + "/catalog.sqlite").c_str(), &db), SQLITE_OK);
+    int version = -1;
+    sqlite3_exec(
+        db, "PRAGMA user_version",
+        [](void* v, int, char** values, char**) {
+          *static_cast<int*>(v) = std::atoi(values[0]);
+          return 0;
+        },
+        &version, nullptr);
+    EXPECT_EQ(version, 1);
+    ASSERT_EQ(sqlite3_exec(db, "PRAGMA user_version=99", nullptr, nullptr, nullptr), SQLITE_OK);
+    sqlite3_close(db);
+  }
+  auto s = StudyStore::Open(dir.path());
+  EXPECT_EQ(s.status().code(), absl::StatusCode::kFailedPrecondition) << s.status();
+  EXPECT_TRUE(absl::StrContains(s.status().message(), "99")) << s.status();
+}
+
+TEST(StudyStore, EmptyStudyIsRefused) {
+  TempDir dir;
+  auto store = OpenStore(dir.path());
+  ASSERT_TRUE(store);
+  EXPECT_EQ(store->Add(Study(), "empty").status().code(), absl::StatusCode::kInvalidArgument);
+  EXPECT_TRUE(store->List()->empty());
+  EXPECT_TRUE(fs::is_empty(dir.path() + "/studies"));
+}
+
+}  // namespace
+}  // namespace voxcast

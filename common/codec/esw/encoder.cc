@@ -141,6 +141,17 @@ absl::Status CheckOptions(const Study& s, const EswOptions& o) {
   return absl::OkStatus();
 }
 
+// Adds frame `t`'s reconstruction error (against the source) to the running sums the
+// progress callback reports. Only called when there is a callback.
+template <typename T>
+void AccumulateError(std::span<const T> source, const std::vector<int32_t>& recon, double& sse, double& max_err) {
+  for (size_t i = 0; i < source.size(); ++i) {
+    const double e = static_cast<double>(source[i]) - recon[i];
+    sse += e * e;
+    max_err = std::max(max_err, std::abs(e));
+  }
+}
+
 }  // namespace
 
 absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& o, std::string& out) {
@@ -198,6 +209,8 @@ absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& o
   std::vector<Codebook> gop_books;
   FrameCodebooks gop_cb;
   FrameCoding gop_coding;
+  // Running error of the frames coded so far, for the progress callback.
+  double sse = 0, max_err = 0;
 
   for (int64_t t = 0; t < dims.t; ++t) {
     const auto t_frame = Clock::now();
@@ -509,6 +522,28 @@ absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& o
     fs.total_s = Since(t_frame);
     index.frames.push_back(std::move(f));
     stats.frames.push_back(fs);
+
+    if (o.progress) {
+      switch (study.type()) {
+        case VoxelType::kU8: AccumulateError(study.Frame<uint8_t>(t), recon_values.voxels, sse, max_err); break;
+        case VoxelType::kI16: AccumulateError(study.Frame<int16_t>(t), recon_values.voxels, sse, max_err); break;
+        case VoxelType::kU16: AccumulateError(study.Frame<uint16_t>(t), recon_values.voxels, sse, max_err); break;
+        case VoxelType::kF32: break;
+      }
+      EncodeProgress p;
+      p.frames_done = t + 1;
+      p.fraction = static_cast<double>(t + 1) / static_cast<double>(dims.t);
+      p.bytes_in = static_cast<uint64_t>(t + 1) * study.FrameBytes();
+      p.bytes_out = out.size();
+      // Peak as in common/metrics (DESIGN.md): max - min of the study, 1 for a constant one.
+      const double peak = vmax > vmin ? vmax - vmin : 1.0;
+      const double mse = sse / (static_cast<double>(t + 1) * static_cast<double>(dims.VoxelsPerFrame()));
+      p.psnr_range_db = mse > 0 ? 10.0 * std::log10(peak * peak / mse) : std::numeric_limits<double>::infinity();
+      p.max_abs_err = max_err;
+      if (!o.progress(p)) {
+        return absl::CancelledError(absl::StrCat("ESW encode cancelled after frame ", t + 1, " of ", dims.t));
+      }
+    }
   }
 
   const std::string idx = SerializeIndex(index);

@@ -14,6 +14,7 @@
 #define VOXCAST_COMMON_CODEC_ESW_ENCODER_H_
 
 #include <cstdint>
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -23,6 +24,19 @@
 #include "common/volume/study.h"
 
 namespace voxcast::esw {
+
+// What the encoder reports after each frame it has coded (encode jobs stream it to clients).
+struct EncodeProgress {
+  double fraction = 0;     // of the frames, 0..1
+  uint64_t bytes_in = 0;   // source voxel bytes of the frames coded so far
+  uint64_t bytes_out = 0;  // file bytes written so far (header, metadata, units)
+  int64_t frames_done = 0;
+  // The frames coded so far against the source, as the decoder will reconstruct them (the
+  // encoder is closed loop, so it holds that reconstruction anyway): PSNR with peak = max -
+  // min of the whole study (DESIGN.md; +infinity while exact) and the largest absolute error.
+  double psnr_range_db = 0;
+  double max_abs_err = 0;
+};
 
 struct EswOptions {
   // Level-1 and level-2 codebooks of up to 2^codebook_bits entries (8..12 in the thesis; up
@@ -58,6 +72,10 @@ struct EswOptions {
   bool share_codebooks = false;
   // Keep every cube's motion vector in the stats (benchmarks compare them to known motion).
   bool keep_vectors = false;
+  // Called after every frame; returning false cancels the encode (EncodeEsw then returns
+  // CancelledError and `out` holds a partial file). Empty: no call and no error tracking;
+  // the file is the same either way.
+  std::function<bool(const EncodeProgress&)> progress = nullptr;
 };
 
 struct EswFrameStats {

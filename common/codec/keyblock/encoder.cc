@@ -59,6 +59,19 @@ absl::StatusOr<KeyBlockStats> EncodeKeyBlock(const Study& s, const KeyBlockOptio
   const int64_t gof = o.gof > 0 ? o.gof : d.t;
   std::vector<float> block(m);
   std::vector<std::string> tables(d.t);
+  const int64_t total_blocks = per_frame * d.t;
+  int64_t done = 0;  // blocks scanned, over all groups
+  auto report = [&](double fraction) {
+    EncodeProgress p;
+    p.fraction = fraction;
+    p.blocks_done = done;
+    p.bytes_in = static_cast<uint64_t>(static_cast<double>(s.TotalBytes()) * done / total_blocks);
+    p.bytes_out = out.size();
+    return o.progress(p);
+  };
+  auto cancelled = [&] {
+    return absl::CancelledError(absl::StrCat("KeyBlock encode cancelled after ", done, " of ", total_blocks, " blocks"));
+  };
   for (int64_t g0 = 0; g0 < d.t; g0 += gof) {
     const int64_t g1 = std::min(d.t, g0 + gof);
     VOXCAST_ASSIGN_OR_RETURN(CfTree tree, CfTree::Create(m, {.branching = o.branching,
@@ -84,6 +97,12 @@ absl::StatusOr<KeyBlockStats> EncodeKeyBlock(const Study& s, const KeyBlockOptio
               }
             }
             tree.Insert(block.data());
+            ++done;
+            // The scan is nearly all of the work; fraction 1 waits for the file's end.
+            if (o.progress && done % kProgressBlocks == 0 &&
+                !report(std::min(0.999, static_cast<double>(done) / total_blocks))) {
+              return cancelled();
+            }
           }
     for (size_t k = 0; k < assign.size(); ++k) assign[k] = tree.ClusterOfBlock(static_cast<int64_t>(k));
     st.final_dthres = std::max(st.final_dthres, tree.threshold());
@@ -131,6 +150,7 @@ absl::StatusOr<KeyBlockStats> EncodeKeyBlock(const Study& s, const KeyBlockOptio
   const uint64_t at = out.size();
   out += idx;
   out += SerializeKeyBlockFooter(at, static_cast<uint32_t>(idx.size()), esw::Crc32c(idx.data(), idx.size()));
+  if (o.progress && !report(1.0)) return cancelled();
   st.bytes = out.size();
   st.blocks = per_frame * d.t;
   st.space_savings = 1.0 - static_cast<double>(out.size()) / static_cast<double>(s.TotalBytes());

@@ -10,6 +10,7 @@
 
 #include <array>
 #include <cstdint>
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -17,6 +18,17 @@
 #include "common/volume/study.h"
 
 namespace voxcast::keyblock {
+
+// What the encoder reports during the BIRCH scan (every kProgressBlocks blocks) and once at
+// the end (fraction 1). KeyBlocks are only final when a group's scan ends, so there is no
+// running error; encode jobs measure it on the finished file.
+struct EncodeProgress {
+  double fraction = 0;     // blocks scanned / blocks of every frame, 0..1
+  uint64_t bytes_in = 0;   // source voxel bytes of the blocks scanned so far
+  uint64_t bytes_out = 0;  // file bytes written so far (KeyBlock chunks follow each group's scan)
+  int64_t blocks_done = 0;
+};
+inline constexpr int64_t kProgressBlocks = 1024;
 
 struct KeyBlockOptions {
   std::array<int, 3> block = {16, 16, 16};  // m_x, m_y, m_z (Table 2.2 uses 16x16x17)
@@ -26,6 +38,10 @@ struct KeyBlockOptions {
   int gof = 0;                              // frames per group (0: all frames in one group)
   // KeyBlocks per group at most (0: no budget); D_thres grows by eqs. 2.6-2.7 to keep it.
   int64_t max_keyblocks = 0;
+  // Called every kProgressBlocks blocks of the scan and at the end; returning false cancels
+  // the encode (EncodeKeyBlock then returns CancelledError). Empty: no call; the file is the
+  // same either way.
+  std::function<bool(const EncodeProgress&)> progress = nullptr;
 };
 
 struct KeyBlockStats {

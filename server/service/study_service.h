@@ -1,0 +1,51 @@
+// voxcast.v1.StudyService (proto/voxcast/v1/study.proto) over a StudyStore: ingest from a
+// server path or from uploaded files, list, get, delete.
+#ifndef VOXCAST_SERVER_SERVICE_STUDY_SERVICE_H_
+#define VOXCAST_SERVER_SERVICE_STUDY_SERVICE_H_
+
+#include <cstdint>
+
+#include <grpcpp/grpcpp.h>
+
+#include "server/store/study_store.h"
+#include "voxcast/v1/study.grpc.pb.h"
+
+namespace voxcast {
+
+// The proto forms of what the store holds (JobService and the other services use them too).
+v1::Codec ToProtoCodec(StoredCodec c);
+void ToProto(const StoredEncoding& e, v1::Encoding* out);
+void ToProto(const StoredStudy& s, v1::StudyInfo* out);
+// "uint8", "int16", "uint16", "float32" (StudyInfo.dtype).
+const char* ProtoDtype(VoxelType t);
+
+class StudyServiceImpl final : public v1::StudyService::Service {
+ public:
+  // Limits on one Upload (RESOURCE_EXHAUSTED beyond them) and on one data chunk
+  // (INVALID_ARGUMENT). A server taking 4 MiB chunks needs a receive limit above 4 MiB
+  // (grpc::ServerBuilder::SetMaxReceiveMessageSize): gRPC's default is exactly 4 MiB.
+  static constexpr uint64_t kMaxUploadBytes = uint64_t{4} << 30;
+  static constexpr int64_t kMaxUploadFiles = 100000;
+  static constexpr size_t kMaxChunkBytes = size_t{4} << 20;
+
+  // `store` must outlive the service.
+  explicit StudyServiceImpl(StudyStore& store);
+
+  grpc::Status Ingest(grpc::ServerContext* context, const v1::IngestRequest* request,
+                      v1::StudyInfo* response) override;
+  grpc::Status Upload(grpc::ServerContext* context, grpc::ServerReader<v1::UploadChunk>* reader,
+                      v1::StudyInfo* response) override;
+  grpc::Status ListStudies(grpc::ServerContext* context, const v1::ListStudiesRequest* request,
+                           v1::ListStudiesResponse* response) override;
+  grpc::Status GetStudy(grpc::ServerContext* context, const v1::GetStudyRequest* request,
+                        v1::StudyInfo* response) override;
+  grpc::Status DeleteStudy(grpc::ServerContext* context, const v1::DeleteStudyRequest* request,
+                           v1::DeleteStudyResponse* response) override;
+
+ private:
+  StudyStore& store_;
+};
+
+}  // namespace voxcast
+
+#endif  // VOXCAST_SERVER_SERVICE_STUDY_SERVICE_H_
