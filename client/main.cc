@@ -34,6 +34,7 @@ constexpr char kUsage[] =
     "  compare ORIGINAL RECONSTRUCTION   error of a reconstruction (any input format or .esw):\n"
     "        psnr_range_db, psnr_bits_db, max_abs_err, mse, per frame and in total\n"
     "  --server ADDR server-info      version and capabilities of a running server\n"
+    "  --server ADDR health                          grpc.health.v1 check: {\"serving\": true}\n"
     "  --server ADDR studies                         the server's studies, one JSON line each\n"
     "  --server ADDR study STUDY | delete STUDY\n"
     "  --server ADDR ingest PATH [--upload] [--series UID]\n"

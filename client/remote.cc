@@ -434,6 +434,12 @@ int RunRemote(const std::string& server, const std::vector<std::string>& raw) {
   VoxcastClient c(server);
   const std::string& cmd = a.positional[0];
   if (cmd == "studies") return Studies(c);
+  if (cmd == "health") {
+    auto serving = c.Serving();
+    if (!serving.ok()) return Fail(serving.status());
+    std::cout << nlohmann::json{{"serving", *serving}}.dump() << std::endl;
+    return *serving ? 0 : 1;
+  }
   if (cmd == "study") return StudyCmd(c, a);
   if (cmd == "ingest") return Ingest(c, a);
   if (cmd == "delete") return Delete(c, a);

@@ -4,6 +4,10 @@
 #include <filesystem>
 #include <fstream>
 
+#include <future>
+
+#include <grpcpp/generic/generic_stub.h>
+
 #include "absl/strings/str_cat.h"
 
 namespace voxcast {
@@ -45,6 +49,28 @@ absl::StatusOr<v1::ServerInfo> VoxcastClient::GetServerInfo(Deadline deadline) {
   absl::Status s = Named(info_->GetServerInfo(&ctx, v1::GetServerInfoRequest(), &resp), "server-info");
   if (!s.ok()) return s;
   return resp;
+}
+
+absl::StatusOr<bool> VoxcastClient::Serving(Deadline deadline) {
+  // grpc.health.v1 messages by hand (the protos are not generated here): the request for the
+  // whole server is the empty HealthCheckRequest (zero bytes); the response's field 1
+  // (status, varint) is 1 for SERVING.
+  grpc::GenericStub stub(channel_);
+  grpc::ClientContext ctx;
+  SetDeadline(ctx, deadline);
+  grpc::ByteBuffer request, response;
+  grpc::Slice empty("", 0);
+  request = grpc::ByteBuffer(&empty, 1);
+  std::promise<grpc::Status> done;
+  stub.UnaryCall(&ctx, "/grpc.health.v1.Health/Check", grpc::StubOptions(), &request, &response,
+                 [&](grpc::Status s) { done.set_value(std::move(s)); });
+  absl::Status s = Named(done.get_future().get(), "health");
+  if (!s.ok()) return s;
+  std::vector<grpc::Slice> slices;
+  if (!response.Dump(&slices).ok()) return absl::DataLossError("health: unreadable response");
+  std::string bytes;
+  for (const auto& sl : slices) bytes.append(reinterpret_cast<const char*>(sl.begin()), sl.size());
+  return bytes == std::string("\x08\x01", 2);
 }
 
 absl::StatusOr<std::vector<v1::StudyInfo>> VoxcastClient::ListStudies(Deadline deadline) {

@@ -38,6 +38,8 @@ class VoxcastClient {
   v1::RenderService::Stub& renderer() { return *render_; }
 
   absl::StatusOr<v1::ServerInfo> GetServerInfo(Deadline deadline = std::chrono::seconds(5));
+  // grpc.health.v1.Health/Check for the whole server: true when it answers SERVING.
+  absl::StatusOr<bool> Serving(Deadline deadline = std::chrono::seconds(5));
 
   absl::StatusOr<std::vector<v1::StudyInfo>> ListStudies(Deadline deadline = std::chrono::seconds(30));
   absl::StatusOr<v1::StudyInfo> GetStudy(const std::string& study_id, Deadline deadline = std::chrono::seconds(30));

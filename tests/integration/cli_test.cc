@@ -341,6 +341,16 @@ TEST(VoxcastClient, IngestEncodeFetchRenderPlayDelete) {
   r = RunCommand(vc + "studies");
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_TRUE(absl::StrContains(r.out, id));
+  r = RunCommand(vc + "health");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_EQ(nlohmann::json::parse(r.out)["serving"], true);
+  // The same files streamed from here: the same voxels under a new id.
+  r = RunCommand(vc + "ingest --upload " + Quote(dir + "/phantom.nrrd"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const std::string uploaded = nlohmann::json::parse(r.out)["study_id"];
+  EXPECT_NE(uploaded, id);
+  EXPECT_EQ(Slurp(server.dir() + "/studies/" + uploaded + "/original.nrrd"),
+            Slurp(server.dir() + "/studies/" + id + "/original.nrrd"));
 
   r = RunCommand(vc + "encode " + id + " --codec esw --quiet");
   ASSERT_EQ(r.exit_code, 0) << r.err;
