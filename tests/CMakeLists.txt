@@ -107,3 +107,9 @@ add_executable(voxcast_render_service_test unit/brick_cache_test.cc unit/render_
 target_link_libraries(voxcast_render_service_test PRIVATE voxcast_render_service voxcast_client voxcast_store
   voxcast_esw_encoder voxcast_keyblock_encoder voxcast_testing GTest::gtest_main)
 gtest_discover_tests(voxcast_render_service_test DISCOVERY_TIMEOUT 60)
+
+# Byte-flip and truncation sweeps over real encoded files (issue 7).
+add_executable(voxcast_corruption_test unit/corruption_sweep_test.cc)
+target_link_libraries(voxcast_corruption_test PRIVATE voxcast_esw_encoder voxcast_keyblock_encoder voxcast_volume
+  voxcast_testing GTest::gtest_main)
+gtest_discover_tests(voxcast_corruption_test DISCOVERY_TIMEOUT 60)
