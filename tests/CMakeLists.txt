@@ -56,6 +56,12 @@ target_link_libraries(make_esw_seeds PRIVATE voxcast_esw_encoder)
 voxcast_fuzz_target(voxcast_keyblock fuzz/keyblock_fuzzer.cc voxcast_keyblock_decoder keyblock)
 add_executable(make_keyblock_seeds fuzz/make_keyblock_seeds.cc)
 target_link_libraries(make_keyblock_seeds PRIVATE voxcast_keyblock_encoder)
+# Render request validation (the flags the CLI and the RenderService share) and the fetch
+# path's unit planners over sparse copies (seeded from both codecs' corpora).
+voxcast_fuzz_target(voxcast_render_args fuzz/render_args_fuzzer.cc voxcast_render render_args)
+voxcast_fuzz_target(voxcast_unit_plan fuzz/unit_plan_fuzzer.cc voxcast_keyblock_decoder esw)
+add_test(NAME voxcast_unit_plan_keyblock_corpus_replay
+  COMMAND voxcast_unit_plan_replay ${CMAKE_CURRENT_SOURCE_DIR}/fuzz/corpus/keyblock)
 
 add_executable(voxcast_render_test unit/render_test.cc)
 target_link_libraries(voxcast_render_test PRIVATE voxcast_render voxcast_metrics voxcast_testing GTest::gtest_main)

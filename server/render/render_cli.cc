@@ -56,6 +56,19 @@ absl::StatusOr<RenderRequest> RenderRequestFromArgs(const CliArgs& args, int64_t
   VOXCAST_RETURN_IF_ERROR(Number(args, "fov", r.camera.fov_deg));
   VOXCAST_RETURN_IF_ERROR(Number(args, "step", r.step));
   VOXCAST_RETURN_IF_ERROR(Number(args, "ert", r.early_termination));
+  // Checked here as well as where the view is made, so the CLI and the service refuse a
+  // request before any work (a huge image would be allocated before MakeView runs).
+  if (r.width < 1 || r.height < 1 || r.width > kMaxImageEdge || r.height > kMaxImageEdge) {
+    return absl::InvalidArgumentError(absl::StrCat("--size ", r.width, "x", r.height, ": each side 1..", kMaxImageEdge));
+  }
+  if (!(r.camera.zoom > 0)) return absl::InvalidArgumentError(absl::StrCat("--zoom ", r.camera.zoom, " must be positive"));
+  if (!(r.step > 0) || r.step > 100) return absl::InvalidArgumentError(absl::StrCat("--step ", r.step, " outside (0, 100]"));
+  if (!(r.early_termination > 0) || r.early_termination > 1) {
+    return absl::InvalidArgumentError(absl::StrCat("--ert ", r.early_termination, " outside (0, 1]"));
+  }
+  if (!(r.camera.fov_deg > 0) || r.camera.fov_deg >= 180) {
+    return absl::InvalidArgumentError(absl::StrCat("--fov ", r.camera.fov_deg, " outside (0, 180)"));
+  }
   r.camera.perspective = args.Has("perspective");
   r.shading = !args.Has("no-shading");
   r.skip_bricks = !args.Has("no-skip");
@@ -76,6 +89,11 @@ absl::StatusOr<RenderRequest> RenderRequestFromArgs(const CliArgs& args, int64_t
       int64_t v;
       if (!absl::SimpleAtoi(c[i], &v)) return absl::InvalidArgumentError(absl::StrCat("--crop entry '", c[i], "'"));
       (i < 3 ? box.lo[i] : box.hi[i - 3]) = v;
+    }
+    for (int a = 0; a < 3; ++a) {
+      if (box.lo[a] > box.hi[a]) {
+        return absl::InvalidArgumentError(absl::StrCat("--crop: corner ", box.lo[a], " above ", box.hi[a], " on axis ", a));
+      }
     }
     r.crop = box;
   }

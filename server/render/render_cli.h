@@ -18,6 +18,9 @@ namespace voxcast {
 const std::set<std::string>& RenderValuedOptions();
 const std::set<std::string>& RenderFlagOptions();
 
+// Largest image side a request may ask for.
+inline constexpr int kMaxImageEdge = 16384;
+
 // InvalidArgument naming the flag for anything malformed.
 absl::StatusOr<RenderRequest> RenderRequestFromArgs(const CliArgs& args, const Study& study);
 // The same from a frame count and modality (what the flags' checks and defaults need).
