@@ -16,8 +16,12 @@ PACKAGES=(
   libegl-dev libgl-dev libgles-dev libosmesa6-dev libegl-mesa0 libgl1-mesa-dri
   # misc
   nlohmann-json3-dev libsqlite3-dev libzip-dev
+  # observability
+  prometheus-cpp-dev
   # tests and benchmarks
   libgtest-dev libgmock-dev libbenchmark-dev
+  # fuzzing (deploy/fuzz.sh: libFuzzer with ASan/UBSan)
+  clang
 )
 
 missing=()

@@ -44,6 +44,11 @@ add_library(voxcast_codec_peers STATIC bench/codec_peers.cc)
 target_link_libraries(voxcast_codec_peers PUBLIC voxcast_volume nlohmann_json::nlohmann_json
   PRIVATE PkgConfig::OPENJP2 charls zfp::zfp PkgConfig::ZSTD)
 
+# Prometheus metrics (an interceptor on every RPC, scrape-time collectors) and structured logs.
+add_library(voxcast_observability service/observability.cc)
+target_link_libraries(voxcast_observability PUBLIC voxcast_base prometheus-cpp::core prometheus-cpp::pull gRPC::grpc++
+  PRIVATE nlohmann_json::nlohmann_json)
+
 # The decoded-brick cache and RenderService (one-shot frames and streamed sessions).
 add_library(voxcast_render_service cache/brick_cache.cc service/render_service.cc)
 target_link_libraries(voxcast_render_service PUBLIC voxcast_proto voxcast_store voxcast_render voxcast_keyimage

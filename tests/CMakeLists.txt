@@ -119,3 +119,8 @@ add_executable(voxcast_corruption_test unit/corruption_sweep_test.cc)
 target_link_libraries(voxcast_corruption_test PRIVATE voxcast_esw_encoder voxcast_keyblock_encoder voxcast_volume
   voxcast_testing GTest::gtest_main)
 gtest_discover_tests(voxcast_corruption_test DISCOVERY_TIMEOUT 60)
+
+add_executable(voxcast_observability_test unit/observability_test.cc)
+target_link_libraries(voxcast_observability_test PRIVATE voxcast_observability voxcast_service voxcast_client
+  voxcast_testing nlohmann_json::nlohmann_json GTest::gtest_main)
+gtest_discover_tests(voxcast_observability_test DISCOVERY_TIMEOUT 60)
