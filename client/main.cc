@@ -25,7 +25,7 @@ namespace voxcast {
 namespace {
 
 constexpr char kUsage[] =
-    "usage: voxcast [--server ADDR] <command> [options]\n"
+    "usage: voxcast [--server ADDR [--tls-ca CA.pem] [--token T]] <command> [options]\n"
     "  info PATH... [--series UID] [--geometry acquired|resample|refuse]\n"
     "        JSON summary of a DICOM folder/files, NIfTI, NRRD, MetaImage or NumPy study, or an\n"
     "        .esw file (its coding too)\n"
@@ -46,7 +46,10 @@ constexpr char kUsage[] =
     "  --server ADDR play STUDY [render flags] [--loops N] [--out-dir DIR] [--quiet]\n"
     "        4-D playback through a render session: frames per second, latency, bytes per frame\n"
     "  --server ADDR fetch STUDY --frame T [--region x0,y0,z0,x1,y1,z1] --out OUT.nrrd [--codec esw|keyblock]\n"
-    "        fetch the compressed units of one frame and decode them here\n";
+    "        fetch the compressed units of one frame and decode them here\n"
+    "  --tls-ca CA.pem   talk TLS to the server, trusting the CA certificates in CA.pem\n"
+    "  --token T         bearer token for a server with --auth-tokens (else $VOXCAST_TOKEN, which\n"
+    "                    keeps it out of process listings)\n";
 
 int Fail(const absl::Status& s) {
   std::cerr << "voxcast: " << s.message() << "\n";
@@ -174,7 +177,8 @@ int Compare(const CliArgs& args) {
 
 int ServerInfo(const CliArgs& args) {
   if (!args.Has("server")) return Fail(absl::InvalidArgumentError("server-info needs --server ADDR"));
-  VoxcastClient client(args.Get("server"));
+  VoxcastClient client(args.Get("server"),
+                       ClientOptions{args.Get("tls-ca"), TokenFromFlagOrEnvironment(args.Get("token"))});
   auto info = client.GetServerInfo();
   if (!info.ok()) return Fail(info.status());
   nlohmann::json j = {{"version", info->version()}, {"uptime_s", info->uptime_s()}};
@@ -194,7 +198,7 @@ int Main(int argc, char** argv) {
     if (rc >= 0) return rc;
     break;
   }
-  auto args = ParseCliArgs(raw, {"server", "series", "geometry", "frame", "region"}, {"help"});
+  auto args = ParseCliArgs(raw, {"server", "series", "geometry", "frame", "region", "tls-ca", "token"}, {"help"});
   if (!args.ok()) {
     std::cerr << "voxcast: " << args.status().message() << "\n" << kUsage;
     return 2;

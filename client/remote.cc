@@ -180,7 +180,7 @@ int Encode(VoxcastClient& c, const Args& a) {
   }
   std::map<std::string, std::string> params;
   for (const auto& [k, v] : a.options)
-    if (k != "codec" && k != "server") params[k] = v;
+    if (k != "codec" && k != "server" && k != "tls-ca" && k != "token") params[k] = v;
   for (const auto& k : a.switches)
     if (k != "quiet") params[k] = "";
   auto job = c.SubmitEncode(a.positional[1], *codec, params);
@@ -339,6 +339,7 @@ int Play(VoxcastClient& c, const Args& a) {
   const std::string out_dir = a.Get("out-dir");
   grpc::ClientContext ctx;
   ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::minutes(30));
+  c.PrepareContext(ctx);
   auto stream = c.renderer().Session(&ctx);
   const auto t0 = Clock::now();
   double latency_sum = 0, latency_max = 0;
@@ -408,7 +409,8 @@ int Fetch(VoxcastClient& c, const Args& a) {
     region = esw::Box{{x[0], x[1], x[2]}, {x[3], x[4], x[5]}};
   }
   FetchStats st;
-  auto study = FetchFrame(c.blocks(), a.positional[1], *codec, frame, region, std::chrono::minutes(5), &st);
+  auto study = FetchFrame(c.blocks(), a.positional[1], *codec, frame, region, std::chrono::minutes(5), &st,
+                          [&c](grpc::ClientContext& ctx) { c.PrepareContext(ctx); });
   if (!study.ok()) return Fail(study.status());
   const std::string out = a.Get("out");
   if (auto s = WriteNrrd(*study, out, {.gzip = out.ends_with(".gz")}); !s.ok()) return Fail(s);
@@ -431,7 +433,9 @@ int Fetch(VoxcastClient& c, const Args& a) {
 int RunRemote(const std::string& server, const std::vector<std::string>& raw) {
   const Args a = Parse(raw);
   if (a.positional.empty()) return Fail(absl::InvalidArgumentError("no command"));
-  VoxcastClient c(server);
+  // --tls-ca PEM: TLS, trusting that CA; --token T (else $VOXCAST_TOKEN): the bearer token.
+  VoxcastClient c(server, ClientOptions{a.Get("tls-ca"), TokenFromFlagOrEnvironment(a.Get("token"))});
+  if (!c.status().ok()) return Fail(c.status());
   const std::string& cmd = a.positional[0];
   if (cmd == "studies") return Studies(c);
   if (cmd == "health") {

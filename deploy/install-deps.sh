@@ -7,7 +7,7 @@ PACKAGES=(
   # toolchain
   build-essential cmake ninja-build pkg-config git time
   # RPC
-  libgrpc++-dev protobuf-compiler-grpc libprotobuf-dev protobuf-compiler libabsl-dev
+  libgrpc++-dev protobuf-compiler-grpc libprotobuf-dev protobuf-compiler libabsl-dev libssl-dev
   # medical formats and images
   libdcmtk-dev dcmtk libnifti2-dev libniftiio-dev libopenexr-dev libpng-dev libjpeg62-turbo-dev zlib1g-dev
   # lossless entropy and peers measured in benchmarks

@@ -1,5 +1,12 @@
+# Access control (bearer tokens, per-study globs) and the audit log of every service
+# (service/auth.h). libcrypto (libssl-dev) for SHA-256 and constant-time comparison.
+find_package(OpenSSL REQUIRED COMPONENTS Crypto)
+add_library(voxcast_auth service/auth.cc)
+target_link_libraries(voxcast_auth PUBLIC voxcast_base gRPC::grpc++ absl::function_ref absl::str_format
+  PRIVATE OpenSSL::Crypto nlohmann_json::nlohmann_json)
+
 add_library(voxcast_service service/server_info_service.cc)
-target_link_libraries(voxcast_service PUBLIC voxcast_proto voxcast_base)
+target_link_libraries(voxcast_service PUBLIC voxcast_proto voxcast_base voxcast_auth)
 
 # Encoder flags as `voxcast-server encode` and encode jobs parse them (one validator).
 add_library(voxcast_codec_cli codec/esw_cli.cc codec/keyblock_cli.cc)
@@ -11,12 +18,12 @@ target_link_libraries(voxcast_store PUBLIC voxcast_volume PRIVATE SQLite::SQLite
 
 # StudyService and JobService: ingest, list, get, delete; batch encode jobs.
 add_library(voxcast_study_service service/study_service.cc service/job_service.cc)
-target_link_libraries(voxcast_study_service PUBLIC voxcast_proto voxcast_store
+target_link_libraries(voxcast_study_service PUBLIC voxcast_proto voxcast_store voxcast_auth
   PRIVATE voxcast_codec_cli voxcast_metrics Threads::Threads)
 
 # BlockService: an encoding's units byte for byte, for clients that decode locally.
 add_library(voxcast_block_service service/block_service.cc)
-target_link_libraries(voxcast_block_service PUBLIC voxcast_proto voxcast_store
+target_link_libraries(voxcast_block_service PUBLIC voxcast_proto voxcast_store voxcast_auth
   PRIVATE voxcast_esw_decoder voxcast_keyblock_decoder)
 
 # Renderers: the interface, the CPU reference, bricks, image files. No GL here; the GL
@@ -51,12 +58,12 @@ target_link_libraries(voxcast_observability PUBLIC voxcast_base prometheus-cpp::
 
 # The decoded-brick cache and RenderService (one-shot frames and streamed sessions).
 add_library(voxcast_render_service cache/brick_cache.cc service/render_service.cc)
-target_link_libraries(voxcast_render_service PUBLIC voxcast_proto voxcast_store voxcast_render voxcast_keyimage
+target_link_libraries(voxcast_render_service PUBLIC voxcast_proto voxcast_store voxcast_render voxcast_keyimage voxcast_auth
   PRIVATE voxcast_esw_decoder voxcast_keyblock_decoder Threads::Threads)
 
 add_executable(voxcast-server main.cc bench/render_bench.cc bench/codec_bench.cc bench/keyblock_bench.cc)
 target_link_libraries(voxcast-server PRIVATE voxcast_service voxcast_codec_cli voxcast_study_service voxcast_block_service
-  voxcast_render_service voxcast_volume voxcast_render voxcast_keyimage voxcast_metrics voxcast_esw_encoder voxcast_keyblock_encoder voxcast_codec_peers
+  voxcast_render_service voxcast_auth voxcast_volume voxcast_render voxcast_keyimage voxcast_metrics voxcast_esw_encoder voxcast_keyblock_encoder voxcast_codec_peers
   nlohmann_json::nlohmann_json gRPC::grpc++)
 
 # GL backends as plugins, one per GL provider (see render/gl_backend_loader.h). Each links

@@ -5,16 +5,18 @@
 #include <csignal>
 #include <cstdio>
 #include <exception>
+#include <fstream>
 #include <iostream>
 #include <memory>
+#include <sstream>
 #include <string>
 #include <thread>
 #include <vector>
 
-#include <grpcpp/health_check_service_interface.h>
 #include <grpcpp/grpcpp.h>
 #include <nlohmann/json.hpp>
 
+#include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "common/base/cli_args.h"
@@ -37,6 +39,7 @@
 #include "server/render/image_io.h"
 #include "server/render/keyimage.h"
 #include "server/render/render_cli.h"
+#include "server/service/auth.h"
 #include "server/service/block_service.h"
 #include "server/service/job_service.h"
 #include "server/service/render_service.h"
@@ -51,6 +54,10 @@ constexpr char kUsage[] =
     "usage: voxcast-server <command> [options]\n"
     "  serve --listen 127.0.0.1:PORT [--store DIR]   run the gRPC service (PORT 0: any free port;\n"
     "         [--cache-mb MB] [--jobs N] [--render-workers N] [--backend cpu|egl|osmesa]  store: ./voxcast-store)\n"
+    "         [--tls-cert CERT.pem --tls-key KEY.pem]  TLS on the port\n"
+    "         [--auth-tokens FILE]  bearer tokens, lines TOKEN reader|writer|admin STUDY-GLOB (mode 600);\n"
+    "                               without it every client has full access (keep --listen on 127.0.0.1)\n"
+    "         [--audit-log FILE]    one JSON line per study or catalog call (default with tokens: stderr)\n"
     "  ingest INPUT [--out FILE.nrrd] [--series UID] [--geometry resample|acquired|refuse]\n"
     "                                                 load a study, print its summary, write it\n"
     "  render INPUT --out FILE.png|.jpg|.exr [--mode dvr|mip|minip|avg] [--size WxH]\n"
@@ -107,6 +114,57 @@ absl::StatusOr<Study> LoadInput(const std::vector<std::string>& inputs, const Lo
   return LoadStudy(inputs, options);
 }
 
+absl::StatusOr<std::string> ReadPemFile(const std::string& flag, const std::string& path, absl::string_view marker) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) return absl::NotFoundError(absl::StrCat("--", flag, " ", path, ": cannot read"));
+  std::stringstream ss;
+  ss << in.rdbuf();
+  std::string pem = ss.str();
+  if (!absl::StrContains(pem, "-----BEGIN") || !absl::StrContains(pem, marker)) {
+    return absl::InvalidArgumentError(absl::StrCat("--", flag, " ", path, ": not a PEM file holding a ", marker));
+  }
+  return pem;
+}
+
+// --tls-cert and --tls-key (both or neither): TLS credentials; else plaintext.
+absl::StatusOr<std::shared_ptr<grpc::ServerCredentials>> ServerCredentialsFrom(const CliArgs& args) {
+  if (!args.Has("tls-cert") && !args.Has("tls-key")) return grpc::InsecureServerCredentials();
+  if (!args.Has("tls-cert") || !args.Has("tls-key")) {
+    return absl::InvalidArgumentError("--tls-cert and --tls-key go together (a PEM certificate chain and its key)");
+  }
+  auto cert = ReadPemFile("tls-cert", args.Get("tls-cert"), "CERTIFICATE");
+  if (!cert.ok()) return cert.status();
+  auto key = ReadPemFile("tls-key", args.Get("tls-key"), "PRIVATE KEY");
+  if (!key.ok()) return key.status();
+  grpc::SslServerCredentialsOptions o;
+  o.pem_key_cert_pairs.push_back({*key, *cert});
+  return grpc::SslServerCredentials(o);
+}
+
+// --auth-tokens FILE and --audit-log FILE: null without either (no access control, no
+// audit); an allow-all authorizer that audits with only --audit-log; with tokens, audit to
+// the file or else to stderr.
+absl::StatusOr<std::unique_ptr<Authorizer>> AuthorizerFrom(const CliArgs& args) {
+  std::unique_ptr<Authorizer> auth;
+  if (args.Has("auth-tokens")) {
+    auto loaded = Authorizer::FromFile(args.Get("auth-tokens"));
+    if (!loaded.ok()) return loaded.status();
+    auth = *std::move(loaded);
+  } else if (args.Has("audit-log")) {
+    auth = Authorizer::AllowAll();
+  } else {
+    return auth;
+  }
+  if (args.Has("audit-log")) {
+    auto log = AuditLog::OpenFile(args.Get("audit-log"));
+    if (!log.ok()) return log.status();
+    auth->set_audit_log(*std::move(log));
+  } else {
+    auth->set_audit_log(AuditLog::Stderr());
+  }
+  return auth;
+}
+
 volatile std::sig_atomic_t g_stop = 0;
 void OnSignal(int) { g_stop = 1; }
 
@@ -121,29 +179,47 @@ int Serve(const CliArgs& args) {
       (args.Has("render-workers") && (!absl::SimpleAtoi(args.Get("render-workers"), &workers) || workers < 1 || workers > 64))) {
     return Fail(absl::InvalidArgumentError("--cache-mb, --jobs and --render-workers take positive integers"));
   }
-  ServerInfoServiceImpl info;
-  StudyServiceImpl studies(**store);
-  JobServiceImpl job_service(**store, static_cast<int>(jobs));
-  BlockServiceImpl blocks(**store);
+  auto credentials = ServerCredentialsFrom(args);
+  if (!credentials.ok()) return Fail(credentials.status());
+  auto auth = AuthorizerFrom(args);
+  if (!auth.ok()) return Fail(auth.status());
+  const Authorizer* a = auth->get();  // null: no access control
+  if (!args.Has("auth-tokens")) {
+    std::cerr << "voxcast-server: no --auth-tokens: every client has full access\n";
+  }
+  ServerInfoServiceImpl info(a);
+  HealthServiceImpl health(a);  // in place of gRPC's default one, which answers anyone
+  StudyServiceImpl studies(**store, a);
+  JobServiceImpl job_service(**store, static_cast<int>(jobs), a);
+  BlockServiceImpl blocks(**store, {}, a);
   RenderServiceOptions ro;
   ro.cache_bytes = static_cast<uint64_t>(cache_mb) << 20;
   ro.backend = args.Get("backend");
   ro.workers = static_cast<int>(workers);
-  RenderServiceImpl render(**store, ro);
-  grpc::EnableDefaultHealthCheckService(true);
+  RenderServiceImpl render(**store, ro, a);
   grpc::ServerBuilder builder;
   int port = 0;
-  builder.AddListeningPort(listen, grpc::InsecureServerCredentials(), &port);
-  for (grpc::Service* s : std::initializer_list<grpc::Service*>{&info, &studies, &job_service, &blocks, &render}) {
+  builder.AddListeningPort(listen, *credentials, &port);
+  for (grpc::Service* s :
+       std::initializer_list<grpc::Service*>{&info, &health, &studies, &job_service, &blocks, &render}) {
     builder.RegisterService(s);
   }
   // Frames and brick streams exceed gRPC's 4 MB default; 256 MiB bounds one message.
   builder.SetMaxReceiveMessageSize(256 << 20);
   builder.SetMaxSendMessageSize(256 << 20);
   std::unique_ptr<grpc::Server> server = builder.BuildAndStart();
-  if (!server || port == 0) return Fail(absl::UnavailableError(absl::StrCat("cannot listen on ", listen)));
+  if (!server || port == 0) {
+    return Fail(absl::UnavailableError(
+        absl::StrCat("cannot listen on ", listen,
+                     args.Has("tls-cert") ? " with TLS (are --tls-cert and --tls-key a certificate and its key?)" : "")));
+  }
   const std::string host = listen.substr(0, listen.rfind(':'));
-  std::cout << nlohmann::json{{"listening", absl::StrCat(host, ":", port)}, {"port", port}, {"store", store_dir}}.dump()
+  std::cout << nlohmann::json{{"listening", absl::StrCat(host, ":", port)},
+                              {"port", port},
+                              {"store", store_dir},
+                              {"tls", args.Has("tls-cert")},
+                              {"access_control", args.Has("auth-tokens")}}
+                   .dump()
             << std::endl;
   std::signal(SIGINT, OnSignal);
   std::signal(SIGTERM, OnSignal);
@@ -340,7 +416,7 @@ int Encode(const CliArgs& args) {
 int Main(int argc, char** argv) {
   std::vector<std::string> raw(argv + 1, argv + argc);
   std::set<std::string> valued = {"listen", "store", "cache-mb", "jobs", "render-workers", "out", "series", "geometry", "input", "backends", "sizes",
-                                  "modes", "frames"};
+                                  "modes", "frames", "tls-cert", "tls-key", "auth-tokens", "audit-log"};
   valued.insert("codec");
   valued.insert(KeyBlockValuedOptions().begin(), KeyBlockValuedOptions().end());
   for (const char* k : {"reuse", "only"}) valued.insert(k);

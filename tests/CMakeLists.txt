@@ -124,3 +124,10 @@ add_executable(voxcast_observability_test unit/observability_test.cc)
 target_link_libraries(voxcast_observability_test PRIVATE voxcast_observability voxcast_service voxcast_client
   voxcast_testing nlohmann_json::nlohmann_json GTest::gtest_main)
 gtest_discover_tests(voxcast_observability_test DISCOVERY_TIMEOUT 60)
+
+# Access control, audit and TLS (issue 7): every RPC of every service with and without tokens.
+add_executable(voxcast_auth_test unit/auth_test.cc)
+target_link_libraries(voxcast_auth_test PRIVATE voxcast_auth voxcast_service voxcast_study_service voxcast_block_service
+  voxcast_render_service voxcast_client voxcast_store voxcast_esw_encoder voxcast_testing nlohmann_json::nlohmann_json
+  gRPC::grpc++ GTest::gtest_main)
+gtest_discover_tests(voxcast_auth_test DISCOVERY_TIMEOUT 60)

@@ -2,7 +2,9 @@
 
 #include <algorithm>
 #include <filesystem>
+#include <cstdlib>
 #include <fstream>
+#include <sstream>
 
 #include <future>
 
@@ -12,10 +14,6 @@
 
 namespace voxcast {
 namespace {
-
-void SetDeadline(grpc::ClientContext& ctx, VoxcastClient::Deadline d) {
-  ctx.set_deadline(std::chrono::system_clock::now() + d);
-}
 
 absl::Status Named(const grpc::Status& s, const char* call) {
   absl::Status a = FromGrpc(s);
@@ -30,11 +28,33 @@ absl::Status FromGrpc(const grpc::Status& s) {
   return absl::Status(static_cast<absl::StatusCode>(s.error_code()), s.error_message());
 }
 
-VoxcastClient::VoxcastClient(const std::string& address) {
+std::string TokenFromFlagOrEnvironment(const std::string& flag) {
+  if (!flag.empty()) return flag;
+  const char* env = std::getenv("VOXCAST_TOKEN");
+  return env ? std::string(env) : std::string();
+}
+
+VoxcastClient::VoxcastClient(const std::string& address) : VoxcastClient(address, ClientOptions{}) {}
+
+VoxcastClient::VoxcastClient(const std::string& address, const ClientOptions& options) : token_(options.token) {
   grpc::ChannelArguments args;
   args.SetMaxReceiveMessageSize(kMaxMessageBytes);
   args.SetMaxSendMessageSize(kMaxMessageBytes);
-  channel_ = grpc::CreateCustomChannel(address, grpc::InsecureChannelCredentials(), args);
+  std::shared_ptr<grpc::ChannelCredentials> credentials = grpc::InsecureChannelCredentials();
+  if (!options.tls_ca_pem_path.empty()) {
+    std::ifstream in(options.tls_ca_pem_path, std::ios::binary);
+    std::stringstream pem;
+    if (in) pem << in.rdbuf();
+    if (!in || pem.str().find("-----BEGIN CERTIFICATE-----") == std::string::npos) {
+      setup_ = absl::InvalidArgumentError(
+          absl::StrCat("--tls-ca ", options.tls_ca_pem_path, ": cannot read a PEM certificate from it"));
+    } else {
+      grpc::SslCredentialsOptions o;
+      o.pem_root_certs = pem.str();
+      credentials = grpc::SslCredentials(o);
+    }
+  }
+  channel_ = grpc::CreateCustomChannel(address, credentials, args);
   info_ = v1::ServerInfoService::NewStub(channel_);
   studies_ = v1::StudyService::NewStub(channel_);
   jobs_ = v1::JobService::NewStub(channel_);
@@ -42,9 +62,19 @@ VoxcastClient::VoxcastClient(const std::string& address) {
   render_ = v1::RenderService::NewStub(channel_);
 }
 
+void VoxcastClient::PrepareContext(grpc::ClientContext& ctx) const {
+  if (!token_.empty()) ctx.AddMetadata("authorization", absl::StrCat("Bearer ", token_));
+}
+
+absl::Status VoxcastClient::Prepare(grpc::ClientContext& ctx, Deadline deadline) const {
+  ctx.set_deadline(std::chrono::system_clock::now() + deadline);
+  PrepareContext(ctx);
+  return setup_;
+}
+
 absl::StatusOr<v1::ServerInfo> VoxcastClient::GetServerInfo(Deadline deadline) {
   grpc::ClientContext ctx;
-  SetDeadline(ctx, deadline);
+  if (absl::Status p = Prepare(ctx, deadline); !p.ok()) return p;
   v1::ServerInfo resp;
   absl::Status s = Named(info_->GetServerInfo(&ctx, v1::GetServerInfoRequest(), &resp), "server-info");
   if (!s.ok()) return s;
@@ -57,7 +87,7 @@ absl::StatusOr<bool> VoxcastClient::Serving(Deadline deadline) {
   // (status, varint) is 1 for SERVING.
   grpc::GenericStub stub(channel_);
   grpc::ClientContext ctx;
-  SetDeadline(ctx, deadline);
+  if (absl::Status p = Prepare(ctx, deadline); !p.ok()) return p;
   grpc::ByteBuffer request, response;
   grpc::Slice empty("", 0);
   request = grpc::ByteBuffer(&empty, 1);
@@ -79,7 +109,7 @@ absl::StatusOr<std::vector<v1::StudyInfo>> VoxcastClient::ListStudies(Deadline d
   req.set_page_size(100);
   for (;;) {
     grpc::ClientContext ctx;
-    SetDeadline(ctx, deadline);
+    if (absl::Status p = Prepare(ctx, deadline); !p.ok()) return p;
     v1::ListStudiesResponse resp;
     absl::Status s = Named(studies_->ListStudies(&ctx, req, &resp), "list studies");
     if (!s.ok()) return s;
@@ -92,7 +122,7 @@ absl::StatusOr<std::vector<v1::StudyInfo>> VoxcastClient::ListStudies(Deadline d
 
 absl::StatusOr<v1::StudyInfo> VoxcastClient::GetStudy(const std::string& study_id, Deadline deadline) {
   grpc::ClientContext ctx;
-  SetDeadline(ctx, deadline);
+  if (absl::Status p = Prepare(ctx, deadline); !p.ok()) return p;
   v1::GetStudyRequest req;
   req.set_study_id(study_id);
   v1::StudyInfo resp;
@@ -103,7 +133,7 @@ absl::StatusOr<v1::StudyInfo> VoxcastClient::GetStudy(const std::string& study_i
 
 absl::Status VoxcastClient::DeleteStudy(const std::string& study_id, Deadline deadline) {
   grpc::ClientContext ctx;
-  SetDeadline(ctx, deadline);
+  if (absl::Status p = Prepare(ctx, deadline); !p.ok()) return p;
   v1::DeleteStudyRequest req;
   req.set_study_id(study_id);
   v1::DeleteStudyResponse resp;
@@ -113,7 +143,7 @@ absl::Status VoxcastClient::DeleteStudy(const std::string& study_id, Deadline de
 absl::StatusOr<v1::StudyInfo> VoxcastClient::Ingest(const std::string& server_path, const std::string& series_uid,
                                                     Deadline deadline) {
   grpc::ClientContext ctx;
-  SetDeadline(ctx, deadline);
+  if (absl::Status p = Prepare(ctx, deadline); !p.ok()) return p;
   v1::IngestRequest req;
   req.set_path(server_path);
   req.set_series_uid(series_uid);
@@ -140,7 +170,7 @@ absl::StatusOr<v1::StudyInfo> VoxcastClient::Upload(const std::string& local_pat
   }
   if (files.empty()) return absl::NotFoundError(absl::StrCat("upload: ", local_path, ": no such file or folder, or empty"));
   grpc::ClientContext ctx;
-  SetDeadline(ctx, deadline);
+  if (absl::Status p = Prepare(ctx, deadline); !p.ok()) return p;
   v1::StudyInfo resp;
   auto writer = studies_->Upload(&ctx, &resp);
   std::vector<char> buf(1 << 20);
@@ -176,7 +206,7 @@ absl::StatusOr<v1::Job> VoxcastClient::SubmitEncode(const std::string& study_id,
                                                     const std::map<std::string, std::string>& params,
                                                     Deadline deadline) {
   grpc::ClientContext ctx;
-  SetDeadline(ctx, deadline);
+  if (absl::Status p = Prepare(ctx, deadline); !p.ok()) return p;
   v1::SubmitEncodeRequest req;
   req.set_study_id(study_id);
   req.set_codec(codec);
@@ -190,7 +220,7 @@ absl::StatusOr<v1::Job> VoxcastClient::SubmitEncode(const std::string& study_id,
 absl::StatusOr<v1::Job> VoxcastClient::WatchJob(const std::string& job_id,
                                                 const std::function<void(const v1::Job&)>& on_update, Deadline deadline) {
   grpc::ClientContext ctx;
-  SetDeadline(ctx, deadline);
+  if (absl::Status p = Prepare(ctx, deadline); !p.ok()) return p;
   v1::WatchJobRequest req;
   req.set_job_id(job_id);
   auto reader = jobs_->WatchJob(&ctx, req);
@@ -209,7 +239,7 @@ absl::StatusOr<v1::Job> VoxcastClient::WatchJob(const std::string& job_id,
 
 absl::StatusOr<v1::Job> VoxcastClient::CancelJob(const std::string& job_id, Deadline deadline) {
   grpc::ClientContext ctx;
-  SetDeadline(ctx, deadline);
+  if (absl::Status p = Prepare(ctx, deadline); !p.ok()) return p;
   v1::CancelJobRequest req;
   req.set_job_id(job_id);
   v1::Job resp;
@@ -220,7 +250,7 @@ absl::StatusOr<v1::Job> VoxcastClient::CancelJob(const std::string& job_id, Dead
 
 absl::StatusOr<v1::RenderedFrame> VoxcastClient::Render(const v1::RenderParams& params, Deadline deadline) {
   grpc::ClientContext ctx;
-  SetDeadline(ctx, deadline);
+  if (absl::Status p = Prepare(ctx, deadline); !p.ok()) return p;
   v1::RenderedFrame resp;
   absl::Status s = Named(render_->Render(&ctx, params, &resp), "render");
   if (!s.ok()) return s;

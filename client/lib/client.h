@@ -28,10 +28,33 @@ absl::Status FromGrpc(const grpc::Status& s);
 // Frames and brick streams exceed gRPC's 4 MB default; one message may hold up to this.
 inline constexpr int kMaxMessageBytes = 256 << 20;
 
+// How to reach a server that takes TLS and tokens (docs/service.md, "Security").
+struct ClientOptions {
+  // PEM file of the CA certificates to trust for the server's TLS certificate; "" talks
+  // plaintext.
+  std::string tls_ca_pem_path;
+  // Bearer token sent with every call (metadata `authorization: Bearer TOKEN`); "" none.
+  std::string token;
+};
+
+// The token to use: `flag` (--token) when given, else $VOXCAST_TOKEN (which keeps it out of
+// process listings), else "".
+std::string TokenFromFlagOrEnvironment(const std::string& flag);
+
 class VoxcastClient {
  public:
   using Deadline = std::chrono::milliseconds;
+  // Plaintext, no token.
   explicit VoxcastClient(const std::string& address);
+  // With TLS when `options.tls_ca_pem_path` is set, and the token on every call. A CA file
+  // that cannot be read makes status() and every call return the error.
+  VoxcastClient(const std::string& address, const ClientOptions& options);
+
+  // OK, or why the channel could not be set up (an unreadable CA file).
+  const absl::Status& status() const { return setup_; }
+  // Adds what every call carries (the token) to `ctx`: for calls made on the stubs below
+  // directly (render sessions, FetchFrame's `prepare`).
+  void PrepareContext(grpc::ClientContext& ctx) const;
 
   std::shared_ptr<grpc::Channel> channel() const { return channel_; }
   v1::BlockService::Stub& blocks() { return *blocks_; }
@@ -63,6 +86,11 @@ class VoxcastClient {
   absl::StatusOr<v1::RenderedFrame> Render(const v1::RenderParams& params, Deadline deadline = std::chrono::minutes(2));
 
  private:
+  // The deadline and PrepareContext; the setup error, if any.
+  absl::Status Prepare(grpc::ClientContext& ctx, Deadline deadline) const;
+
+  absl::Status setup_;
+  std::string token_;
   std::shared_ptr<grpc::Channel> channel_;
   std::unique_ptr<v1::ServerInfoService::Stub> info_;
   std::unique_ptr<v1::StudyService::Stub> studies_;

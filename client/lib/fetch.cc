@@ -88,11 +88,13 @@ absl::Status Call(const char* what, const grpc::Status& s) {
 
 absl::StatusOr<Study> Fetch(v1::BlockService::StubInterface& stub, const std::string& study_id, v1::Codec codec,
                             int64_t frame, const std::optional<esw::Box>& region,
-                            std::chrono::system_clock::time_point until, FetchStats& stats) {
+                            std::chrono::system_clock::time_point until, FetchStats& stats,
+                            const std::function<void(grpc::ClientContext&)>& prepare) {
   v1::Layout layout;
   {
     grpc::ClientContext ctx;
     ctx.set_deadline(until);
+    if (prepare) prepare(ctx);
     v1::GetLayoutRequest req;
     req.set_study_id(study_id);
     req.set_codec(codec);
@@ -124,6 +126,7 @@ absl::StatusOr<Study> Fetch(v1::BlockService::StubInterface& stub, const std::st
   {
     grpc::ClientContext ctx;
     ctx.set_deadline(until);
+    if (prepare) prepare(ctx);
     v1::Units units;
     VOXCAST_RETURN_IF_ERROR(Call("GetCodebooks", stub.GetCodebooks(&ctx, req, &units)));
     for (const v1::Unit& u : units.units()) VOXCAST_RETURN_IF_ERROR(sink.Take(u));
@@ -132,6 +135,7 @@ absl::StatusOr<Study> Fetch(v1::BlockService::StubInterface& stub, const std::st
   {
     grpc::ClientContext ctx;
     ctx.set_deadline(until);
+    if (prepare) prepare(ctx);
     auto reader = stub.GetBricks(&ctx, req);
     v1::Units units;
     absl::Status taken;
@@ -165,12 +169,12 @@ absl::StatusOr<Study> Fetch(v1::BlockService::StubInterface& stub, const std::st
 
 absl::StatusOr<Study> FetchFrame(v1::BlockService::StubInterface& stub, const std::string& study_id, v1::Codec codec,
                                  int64_t frame, std::optional<esw::Box> region, std::chrono::milliseconds deadline,
-                                 FetchStats* stats) {
+                                 FetchStats* stats, const std::function<void(grpc::ClientContext&)>& prepare) {
   const auto start = std::chrono::steady_clock::now();
   FetchStats local;
   FetchStats& s = stats ? *stats : local;
   s = FetchStats{};
-  auto out = Fetch(stub, study_id, codec, frame, region, std::chrono::system_clock::now() + deadline, s);
+  auto out = Fetch(stub, study_id, codec, frame, region, std::chrono::system_clock::now() + deadline, s, prepare);
   s.wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return out;
 }

@@ -9,6 +9,7 @@
 
 #include <chrono>
 #include <cstdint>
+#include <functional>
 #include <optional>
 #include <string>
 
@@ -39,11 +40,15 @@ struct FetchStats {
 //
 // Errors: the server's (NOT_FOUND unknown study, FAILED_PRECONDITION no such encoding or
 // CODEC_ORIGINAL, OUT_OF_RANGE frame or box outside, INVALID_ARGUMENT malformed box,
-// DEADLINE_EXCEEDED); DataLoss for a unit whose CRC-32C does not match or that the decode
-// needed but was not sent.
+// DEADLINE_EXCEEDED, UNAUTHENTICATED or PERMISSION_DENIED); DataLoss for a unit whose
+// CRC-32C does not match or that the decode needed but was not sent.
+//
+// `prepare` (may be empty) is called on the context of each of the three calls before it
+// starts, e.g. VoxcastClient::PrepareContext to add the bearer token.
 absl::StatusOr<Study> FetchFrame(v1::BlockService::StubInterface& stub, const std::string& study_id, v1::Codec codec,
                                  int64_t frame, std::optional<esw::Box> region, std::chrono::milliseconds deadline,
-                                 FetchStats* stats = nullptr);
+                                 FetchStats* stats = nullptr,
+                                 const std::function<void(grpc::ClientContext&)>& prepare = nullptr);
 
 }  // namespace voxcast
 

@@ -12,6 +12,7 @@
 #include "common/codec/esw/unit_plan.h"
 #include "common/codec/keyblock/decoder.h"
 #include "common/codec/keyblock/unit_plan.h"
+#include "server/service/auth.h"
 #include "server/service/grpc_status.h"
 
 namespace voxcast {
@@ -118,8 +119,8 @@ absl::Status AddUnits(const esw::ByteSource& source, const std::vector<esw::Plan
 
 }  // namespace
 
-BlockServiceImpl::BlockServiceImpl(StudyStore& store, BlockServiceOptions options)
-    : store_(store), options_(options) {
+BlockServiceImpl::BlockServiceImpl(StudyStore& store, BlockServiceOptions options, const Authorizer* auth)
+    : store_(store), options_(options), auth_(auth) {
   options_.open_files = std::max<size_t>(options_.open_files, 1);
   options_.message_bytes = std::max<size_t>(options_.message_bytes, 1024);
 }
@@ -179,12 +180,15 @@ absl::StatusOr<std::shared_ptr<const BlockServiceImpl::OpenFile>> BlockServiceIm
 grpc::Status BlockServiceImpl::GetLayout(grpc::ServerContext* context, const v1::GetLayoutRequest* request,
                                          v1::Layout* response) {
   const std::string& id = request->study_id();
-  auto f = Open(id, request->codec());
-  if (!f.ok()) return ToGrpc(WithStudy(id, f.status()));
-  if (context->IsCancelled()) return grpc::Status(grpc::StatusCode::CANCELLED, "cancelled");
-  response->set_codec((*f)->codec);
-  response->set_file_bytes((*f)->source->size());
-  return ToGrpc(WithStudy(id, AddUnits(*(*f)->source, (*f)->layout, response->mutable_units())));
+  return Guarded(auth_, context, "voxcast.v1.BlockService/GetLayout", Action::kReadStudy, id,
+                 [&](RpcCall&) -> grpc::Status {
+    auto f = Open(id, request->codec());
+    if (!f.ok()) return ToGrpc(WithStudy(id, f.status()));
+    if (context->IsCancelled()) return grpc::Status(grpc::StatusCode::CANCELLED, "cancelled");
+    response->set_codec((*f)->codec);
+    response->set_file_bytes((*f)->source->size());
+    return ToGrpc(WithStudy(id, AddUnits(*(*f)->source, (*f)->layout, response->mutable_units())));
+  });
 }
 
 grpc::Status BlockServiceImpl::GetCodebooks(grpc::ServerContext* context, const v1::GetBricksRequest* request,
@@ -203,11 +207,18 @@ grpc::Status BlockServiceImpl::GetCodebooks(grpc::ServerContext* context, const 
     if (context->IsCancelled()) return absl::CancelledError("cancelled");
     return AddUnits(*f->source, plan, response->mutable_units());
   };
-  return ToGrpc(WithStudy(id, run()));
+  return Guarded(auth_, context, "voxcast.v1.BlockService/GetCodebooks", Action::kReadStudy, id,
+                 [&](RpcCall&) { return ToGrpc(WithStudy(id, run())); });
 }
 
 grpc::Status BlockServiceImpl::GetBricks(grpc::ServerContext* context, const v1::GetBricksRequest* request,
                                          grpc::ServerWriter<v1::Units>* writer) {
+  return Guarded(auth_, context, "voxcast.v1.BlockService/GetBricks", Action::kReadStudy, request->study_id(),
+                 [&](RpcCall&) { return DoGetBricks(context, request, writer); });
+}
+
+grpc::Status BlockServiceImpl::DoGetBricks(grpc::ServerContext* context, const v1::GetBricksRequest* request,
+                                           grpc::ServerWriter<v1::Units>* writer) {
   const std::string& id = request->study_id();
   auto run = [&]() -> absl::Status {
     VOXCAST_ASSIGN_OR_RETURN(auto f, Open(id, request->codec()));

@@ -23,6 +23,8 @@
 
 namespace voxcast {
 
+class Authorizer;
+
 struct BlockServiceOptions {
   size_t open_files = 16;               // entries of the open-file cache
   size_t message_bytes = size_t{1} << 20;  // unit bytes per streamed Units message
@@ -30,7 +32,9 @@ struct BlockServiceOptions {
 
 class BlockServiceImpl final : public v1::BlockService::Service {
  public:
-  explicit BlockServiceImpl(StudyStore& store, BlockServiceOptions options = {});
+  // `store` and `auth` (may be null: no access control) must outlive the service. Every
+  // method needs a reader token covering the study (server/service/auth.h).
+  explicit BlockServiceImpl(StudyStore& store, BlockServiceOptions options = {}, const Authorizer* auth = nullptr);
   ~BlockServiceImpl() override;
 
   grpc::Status GetLayout(grpc::ServerContext* context, const v1::GetLayoutRequest* request,
@@ -44,10 +48,13 @@ class BlockServiceImpl final : public v1::BlockService::Service {
   struct OpenFile;
 
  private:
+  grpc::Status DoGetBricks(grpc::ServerContext* context, const v1::GetBricksRequest* request,
+                           grpc::ServerWriter<v1::Units>* writer);
   absl::StatusOr<std::shared_ptr<const OpenFile>> Open(const std::string& study_id, v1::Codec codec);
 
   StudyStore& store_;
   BlockServiceOptions options_;
+  const Authorizer* auth_;
   std::mutex mu_;
   std::list<std::shared_ptr<const OpenFile>> files_;  // most recently used first
 };

@@ -18,6 +18,7 @@
 #include "common/metrics/metrics.h"
 #include "server/codec/esw_cli.h"
 #include "server/codec/keyblock_cli.h"
+#include "server/service/auth.h"
 #include "server/service/grpc_status.h"
 #include "server/service/study_service.h"
 #include "server/store/random_id.h"
@@ -96,7 +97,7 @@ struct JobServiceImpl::JobRecord {
   std::atomic<bool> cancel{false};  // read by the encoder's progress callback
 };
 
-JobServiceImpl::JobServiceImpl(StudyStore& store, int workers) : store_(store) {
+JobServiceImpl::JobServiceImpl(StudyStore& store, int workers, const Authorizer* auth) : store_(store), auth_(auth) {
   for (int i = 0; i < std::max(1, workers); ++i) workers_.emplace_back([this] { WorkerLoop(); });
 }
 
@@ -155,8 +156,17 @@ void JobServiceImpl::PruneLocked() {
   }
 }
 
-grpc::Status JobServiceImpl::SubmitEncode(grpc::ServerContext*, const v1::SubmitEncodeRequest* request,
+grpc::Status JobServiceImpl::SubmitEncode(grpc::ServerContext* context, const v1::SubmitEncodeRequest* request,
                                           v1::Job* response) {
+  return Guarded(auth_, context, "voxcast.v1.JobService/SubmitEncode", Action::kWriteStudy, request->study_id(),
+                 [&](RpcCall& call) -> grpc::Status {
+    grpc::Status s = DoSubmitEncode(request, response);
+    if (s.ok()) call.set_job_id(response->job_id());
+    return s;
+  });
+}
+
+grpc::Status JobServiceImpl::DoSubmitEncode(const v1::SubmitEncodeRequest* request, v1::Job* response) {
   auto r = std::make_shared<JobRecord>();
   r->study_id = request->study_id();
   r->codec = request->codec();
@@ -324,22 +334,43 @@ void JobServiceImpl::Finish(JobRecord& r, const absl::StatusOr<StoredEncoding>& 
   Changed(r);
 }
 
-grpc::Status JobServiceImpl::GetJob(grpc::ServerContext*, const v1::GetJobRequest* request, v1::Job* response) {
-  std::lock_guard<std::mutex> lock(mu_);
-  std::shared_ptr<JobRecord> r = FindLocked(request->job_id());
-  if (!r) return ToGrpc(absl::NotFoundError(absl::StrCat("job '", request->job_id(), "' not found")));
-  *response = r->job;
-  return grpc::Status::OK;
+grpc::Status JobServiceImpl::GetJob(grpc::ServerContext* context, const v1::GetJobRequest* request,
+                                    v1::Job* response) {
+  // The token's role is checked first, its study once the job is found.
+  return Guarded(auth_, context, "voxcast.v1.JobService/GetJob", Action::kReadStudy, std::nullopt,
+                 [&](RpcCall& call) -> grpc::Status {
+    call.set_job_id(request->job_id());
+    std::shared_ptr<JobRecord> r;
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      r = FindLocked(request->job_id());
+    }
+    if (!r) return ToGrpc(absl::NotFoundError(absl::StrCat("job '", request->job_id(), "' not found")));
+    if (absl::Status s = call.Authorize(Action::kReadStudy, r->study_id); !s.ok()) return ToGrpc(s);
+    std::lock_guard<std::mutex> lock(mu_);
+    *response = r->job;
+    return grpc::Status::OK;
+  });
 }
 
 grpc::Status JobServiceImpl::WatchJob(grpc::ServerContext* context, const v1::WatchJobRequest* request,
                                       grpc::ServerWriter<v1::Job>* writer) {
-  std::shared_ptr<JobRecord> r;
-  {
-    std::lock_guard<std::mutex> lock(mu_);
-    r = FindLocked(request->job_id());
-  }
-  if (!r) return ToGrpc(absl::NotFoundError(absl::StrCat("job '", request->job_id(), "' not found")));
+  return Guarded(auth_, context, "voxcast.v1.JobService/WatchJob", Action::kReadStudy, std::nullopt,
+                 [&](RpcCall& call) -> grpc::Status {
+    call.set_job_id(request->job_id());
+    std::shared_ptr<JobRecord> r;
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      r = FindLocked(request->job_id());
+    }
+    if (!r) return ToGrpc(absl::NotFoundError(absl::StrCat("job '", request->job_id(), "' not found")));
+    if (absl::Status s = call.Authorize(Action::kReadStudy, r->study_id); !s.ok()) return ToGrpc(s);
+    return DoWatchJob(context, r, writer);
+  });
+}
+
+grpc::Status JobServiceImpl::DoWatchJob(grpc::ServerContext* context, const std::shared_ptr<JobRecord>& r,
+                                        grpc::ServerWriter<v1::Job>* writer) {
   const auto deadline = context->deadline();
   uint64_t sent = 0;
   for (bool first = true;; first = false) {
@@ -368,9 +399,23 @@ grpc::Status JobServiceImpl::WatchJob(grpc::ServerContext* context, const v1::Wa
 
 grpc::Status JobServiceImpl::CancelJob(grpc::ServerContext* context, const v1::CancelJobRequest* request,
                                        v1::Job* response) {
+  return Guarded(auth_, context, "voxcast.v1.JobService/CancelJob", Action::kWriteStudy, std::nullopt,
+                 [&](RpcCall& call) -> grpc::Status {
+    call.set_job_id(request->job_id());
+    std::shared_ptr<JobRecord> r;
+    {
+      std::lock_guard<std::mutex> lock(mu_);
+      r = FindLocked(request->job_id());
+    }
+    if (!r) return ToGrpc(absl::NotFoundError(absl::StrCat("job '", request->job_id(), "' not found")));
+    if (absl::Status s = call.Authorize(Action::kWriteStudy, r->study_id); !s.ok()) return ToGrpc(s);
+    return DoCancelJob(context, r, response);
+  });
+}
+
+grpc::Status JobServiceImpl::DoCancelJob(grpc::ServerContext* context, const std::shared_ptr<JobRecord>& r,
+                                         v1::Job* response) {
   std::unique_lock<std::mutex> lock(mu_);
-  std::shared_ptr<JobRecord> r = FindLocked(request->job_id());
-  if (!r) return ToGrpc(absl::NotFoundError(absl::StrCat("job '", request->job_id(), "' not found")));
   if (r->job.state() == v1::JOB_QUEUED) {
     r->job.set_state(v1::JOB_CANCELLED);
     r->job.set_finished_unix_ms(NowUnixMs());

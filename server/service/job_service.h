@@ -31,13 +31,17 @@
 
 namespace voxcast {
 
+class Authorizer;
+
 class JobServiceImpl final : public v1::JobService::Service {
  public:
   // Finished jobs kept for GetJob/WatchJob; beyond this the oldest finished ones go.
   static constexpr size_t kMaxKeptJobs = 10000;
 
-  // Starts `workers` (at least 1) threads. `store` must outlive the service.
-  explicit JobServiceImpl(StudyStore& store, int workers = 1);
+  // Starts `workers` (at least 1) threads. `store` and `auth` (may be null: no access
+  // control) must outlive the service. Access (server/service/auth.h): SubmitEncode and
+  // CancelJob need a writer, GetJob and WatchJob a reader token covering the job's study.
+  explicit JobServiceImpl(StudyStore& store, int workers = 1, const Authorizer* auth = nullptr);
   // Shutdown().
   ~JobServiceImpl() override;
 
@@ -70,6 +74,12 @@ class JobServiceImpl final : public v1::JobService::Service {
  private:
   struct JobRecord;
 
+  // The methods' bodies, once the call is authorized.
+  grpc::Status DoSubmitEncode(const v1::SubmitEncodeRequest* request, v1::Job* response);
+  grpc::Status DoWatchJob(grpc::ServerContext* context, const std::shared_ptr<JobRecord>& r,
+                          grpc::ServerWriter<v1::Job>* writer);
+  grpc::Status DoCancelJob(grpc::ServerContext* context, const std::shared_ptr<JobRecord>& r, v1::Job* response);
+
   void WorkerLoop();
   // Load, encode, measure, store; CancelledError when the job was cancelled.
   absl::StatusOr<StoredEncoding> Execute(JobRecord& job);
@@ -83,6 +93,7 @@ class JobServiceImpl final : public v1::JobService::Service {
   std::shared_ptr<JobRecord> FindLocked(const std::string& id) const;
 
   StudyStore& store_;
+  const Authorizer* auth_;
   mutable std::mutex mu_;
   std::condition_variable work_cv_;     // queue_ or stopping_ changed
   std::condition_variable changed_cv_;  // some job changed

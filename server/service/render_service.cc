@@ -15,6 +15,7 @@
 #include "server/render/keyimage.h"
 #include "server/render/render_backend.h"
 #include "server/render/render_cli.h"
+#include "server/service/auth.h"
 #include "server/service/grpc_status.h"
 
 namespace voxcast {
@@ -147,8 +148,8 @@ struct RenderServiceImpl::Volume {
   const Study& study() const { return original ? *original : shell; }
 };
 
-RenderServiceImpl::RenderServiceImpl(StudyStore& store, RenderServiceOptions options)
-    : store_(store), options_(std::move(options)), cache_(options_.cache_bytes) {
+RenderServiceImpl::RenderServiceImpl(StudyStore& store, RenderServiceOptions options, const Authorizer* auth)
+    : store_(store), options_(std::move(options)), auth_(auth), cache_(options_.cache_bytes) {
   const int n = std::max(1, options_.workers);
   for (int i = 0; i < n; ++i) {
     auto w = std::make_unique<Worker>();
@@ -323,13 +324,24 @@ absl::Status RenderServiceImpl::RenderFrame(const v1::RenderParams& params, bool
 
 grpc::Status RenderServiceImpl::Render(grpc::ServerContext* context, const v1::RenderParams* params,
                                        v1::RenderedFrame* frame) {
-  if (context->IsCancelled()) return grpc::Status(grpc::StatusCode::CANCELLED, "cancelled");
-  frame->set_frame_id(1);
-  return ToGrpc(RenderFrame(*params, /*coarse=*/false, *frame, nullptr));
+  return Guarded(auth_, context, "voxcast.v1.RenderService/Render", Action::kReadStudy, params->study_id(),
+                 [&](RpcCall&) -> grpc::Status {
+    if (context->IsCancelled()) return grpc::Status(grpc::StatusCode::CANCELLED, "cancelled");
+    frame->set_frame_id(1);
+    return ToGrpc(RenderFrame(*params, /*coarse=*/false, *frame, nullptr));
+  });
 }
 
 grpc::Status RenderServiceImpl::Session(grpc::ServerContext* context,
                                         grpc::ServerReaderWriter<v1::RenderedFrame, v1::RenderControl>* stream) {
+  // The token is checked before any control is read; each control's study when it comes.
+  return Guarded(auth_, context, "voxcast.v1.RenderService/Session", Action::kReadStudy, std::nullopt,
+                 [&](RpcCall& call) { return DoSession(context, stream, call); });
+}
+
+grpc::Status RenderServiceImpl::DoSession(grpc::ServerContext* context,
+                                          grpc::ServerReaderWriter<v1::RenderedFrame, v1::RenderControl>* stream,
+                                          RpcCall& call) {
   // The newest control not yet rendered; older ones are dropped (the latest wins).
   struct Inbox {
     std::mutex mu;
@@ -355,6 +367,7 @@ grpc::Status RenderServiceImpl::Session(grpc::ServerContext* context,
   });
   grpc::Status status = grpc::Status::OK;
   uint64_t frame_id = 0;
+  int64_t rendered = 0;
   for (;;) {
     v1::RenderControl control;
     Clock::time_point arrived;
@@ -381,7 +394,9 @@ grpc::Status RenderServiceImpl::Session(grpc::ServerContext* context,
     // Sessions prefetch the next frame's bricks (4-D playback); a view that stays on one
     // frame pays for that once, as the prefetch skips bricks already cached.
     std::vector<uint8_t> playback;
-    absl::Status s = RenderFrame(control.params(), control.moving(), frame, &playback);
+    absl::Status s = call.Authorize(Action::kReadStudy, control.params().study_id());
+    if (s.ok()) s = RenderFrame(control.params(), control.moving(), frame, &playback);
+    if (s.ok()) ++rendered;
     if (!s.ok()) {
       // A bad control (a typo in a transfer function, a frame past the end) must not end an
       // interactive session: the viewer shows the error and sends the next control.
@@ -403,6 +418,7 @@ grpc::Status RenderServiceImpl::Session(grpc::ServerContext* context,
     if (!inbox.closed) context->TryCancel();
   }
   reader.join();
+  call.set_frames(rendered);
   return status;
 }
 

@@ -37,6 +37,9 @@
 
 namespace voxcast {
 
+class Authorizer;
+class RpcCall;
+
 struct RenderServiceOptions {
   uint64_t cache_bytes = uint64_t{1} << 30;  // decoded bricks, all studies together
   std::string backend;                        // default backend: "" = EGL, else OSMesa, else CPU
@@ -46,7 +49,11 @@ struct RenderServiceOptions {
 
 class RenderServiceImpl final : public v1::RenderService::Service {
  public:
-  explicit RenderServiceImpl(StudyStore& store, RenderServiceOptions options = {});
+  // `store` and `auth` (may be null: no access control) must outlive the service. Render
+  // needs a reader token covering the study; a session checks every control's study, and
+  // answers a control it may not render with a frame carrying PERMISSION_DENIED, like any
+  // other bad control (server/service/auth.h).
+  explicit RenderServiceImpl(StudyStore& store, RenderServiceOptions options = {}, const Authorizer* auth = nullptr);
   ~RenderServiceImpl() override;
 
   grpc::Status Render(grpc::ServerContext* context, const v1::RenderParams* params, v1::RenderedFrame* frame) override;
@@ -70,9 +77,12 @@ class RenderServiceImpl final : public v1::RenderService::Service {
   absl::Status RenderFrame(const v1::RenderParams& params, bool coarse, v1::RenderedFrame& out,
                            std::vector<uint8_t>* needed_next);
   absl::StatusOr<std::shared_ptr<Volume>> Open(const std::string& study_id, int codec);
+  grpc::Status DoSession(grpc::ServerContext* context,
+                         grpc::ServerReaderWriter<v1::RenderedFrame, v1::RenderControl>* stream, RpcCall& call);
 
   StudyStore& store_;
   RenderServiceOptions options_;
+  const Authorizer* auth_;
   BrickCache cache_;
   std::vector<std::unique_ptr<Worker>> workers_;
   std::mutex volumes_mu_;

@@ -19,6 +19,7 @@
 #include "absl/strings/str_replace.h"
 #include "absl/strings/str_split.h"
 #include "common/volume/volume_io.h"
+#include "server/service/auth.h"
 #include "server/service/grpc_status.h"
 #include "server/store/random_id.h"
 
@@ -150,10 +151,31 @@ struct IncomingFile {
 
 }  // namespace
 
-StudyServiceImpl::StudyServiceImpl(StudyStore& store) : store_(store) {}
+StudyServiceImpl::StudyServiceImpl(StudyStore& store, const Authorizer* auth) : store_(store), auth_(auth) {}
 
 grpc::Status StudyServiceImpl::Ingest(grpc::ServerContext* context, const v1::IngestRequest* request,
                                       v1::StudyInfo* response) {
+  return Guarded(auth_, context, "voxcast.v1.StudyService/Ingest", Action::kCreateStudy, std::nullopt,
+                 [&](RpcCall& call) {
+                   grpc::Status s = DoIngest(context, request, response);
+                   if (s.ok()) call.set_study(response->study_id());
+                   return s;
+                 });
+}
+
+grpc::Status StudyServiceImpl::Upload(grpc::ServerContext* context, grpc::ServerReader<v1::UploadChunk>* reader,
+                                      v1::StudyInfo* response) {
+  // Checked before a byte of the upload is read.
+  return Guarded(auth_, context, "voxcast.v1.StudyService/Upload", Action::kCreateStudy, std::nullopt,
+                 [&](RpcCall& call) {
+                   grpc::Status s = DoUpload(context, reader, response);
+                   if (s.ok()) call.set_study(response->study_id());
+                   return s;
+                 });
+}
+
+grpc::Status StudyServiceImpl::DoIngest(grpc::ServerContext* context, const v1::IngestRequest* request,
+                                        v1::StudyInfo* response) {
   const std::string& path = request->path();
   if (path.empty()) return ToGrpc(absl::InvalidArgumentError("Ingest: path is empty"));
   std::error_code ec;
@@ -171,8 +193,8 @@ grpc::Status StudyServiceImpl::Ingest(grpc::ServerContext* context, const v1::In
   return grpc::Status::OK;
 }
 
-grpc::Status StudyServiceImpl::Upload(grpc::ServerContext* context, grpc::ServerReader<v1::UploadChunk>* reader,
-                                      v1::StudyInfo* response) {
+grpc::Status StudyServiceImpl::DoUpload(grpc::ServerContext* context, grpc::ServerReader<v1::UploadChunk>* reader,
+                                        v1::StudyInfo* response) {
   const ScratchDir dir(absl::StrCat(store_.root(), "/uploads/", RandomHexId()));
   std::error_code ec;
   fs::create_directories(dir.path(), ec);
@@ -297,45 +319,60 @@ grpc::Status StudyServiceImpl::Upload(grpc::ServerContext* context, grpc::Server
 // A page token is the created_unix_ms of the last study returned; the store makes those
 // strictly increasing, so the next page starts at the first study created after it, whether
 // or not that study still exists.
-grpc::Status StudyServiceImpl::ListStudies(grpc::ServerContext*, const v1::ListStudiesRequest* request,
+grpc::Status StudyServiceImpl::ListStudies(grpc::ServerContext* context, const v1::ListStudiesRequest* request,
                                            v1::ListStudiesResponse* response) {
-  if (request->page_size() < 0) {
-    return ToGrpc(absl::InvalidArgumentError(absl::StrCat("ListStudies: page_size ", request->page_size(), " < 0")));
-  }
-  int64_t after = 0;
-  if (!request->page_token().empty() && !absl::SimpleAtoi(request->page_token(), &after)) {
-    return ToGrpc(absl::InvalidArgumentError(
-        absl::StrCat("ListStudies: page_token '", request->page_token(), "' is not one this server gave")));
-  }
-  absl::StatusOr<std::vector<StoredStudy>> all = store_.List();
-  if (!all.ok()) return ToGrpc(all.status());
-  size_t start = 0;
-  if (!request->page_token().empty()) {
-    auto it = std::find_if(all->begin(), all->end(), [&](const StoredStudy& s) { return s.created_unix_ms > after; });
-    start = static_cast<size_t>(it - all->begin());
-  }
-  const size_t n = all->size();
-  const size_t end = request->page_size() == 0 ? n : std::min(n, start + static_cast<size_t>(request->page_size()));
-  for (size_t i = start; i < end; ++i) ToProto((*all)[i], response->add_studies());
-  if (end < n && end > start) {
-    response->set_next_page_token(absl::StrCat((*all)[end - 1].created_unix_ms));
-  }
-  return grpc::Status::OK;
+  return Guarded(auth_, context, "voxcast.v1.StudyService/ListStudies", Action::kListStudies, std::nullopt,
+                 [&](RpcCall& call) -> grpc::Status {
+    if (request->page_size() < 0) {
+      return ToGrpc(absl::InvalidArgumentError(absl::StrCat("ListStudies: page_size ", request->page_size(), " < 0")));
+    }
+    int64_t after = 0;
+    if (!request->page_token().empty() && !absl::SimpleAtoi(request->page_token(), &after)) {
+      return ToGrpc(absl::InvalidArgumentError(
+          absl::StrCat("ListStudies: page_token '", request->page_token(), "' is not one this server gave")));
+    }
+    absl::StatusOr<std::vector<StoredStudy>> listed = store_.List();
+    if (!listed.ok()) return ToGrpc(listed.status());
+    // Only the studies the caller may see, before paging (a page token is a creation time,
+    // so pages of the filtered list stay consistent).
+    std::vector<StoredStudy> all;
+    for (StoredStudy& s : *listed) {
+      if (call.CanSee(s.id)) all.push_back(std::move(s));
+    }
+    size_t start = 0;
+    if (!request->page_token().empty()) {
+      auto it = std::find_if(all.begin(), all.end(), [&](const StoredStudy& s) { return s.created_unix_ms > after; });
+      start = static_cast<size_t>(it - all.begin());
+    }
+    const size_t n = all.size();
+    const size_t end = request->page_size() == 0 ? n : std::min(n, start + static_cast<size_t>(request->page_size()));
+    for (size_t i = start; i < end; ++i) ToProto(all[i], response->add_studies());
+    if (end < n && end > start) {
+      response->set_next_page_token(absl::StrCat(all[end - 1].created_unix_ms));
+    }
+    return grpc::Status::OK;
+  });
 }
 
-grpc::Status StudyServiceImpl::GetStudy(grpc::ServerContext*, const v1::GetStudyRequest* request,
+grpc::Status StudyServiceImpl::GetStudy(grpc::ServerContext* context, const v1::GetStudyRequest* request,
                                         v1::StudyInfo* response) {
-  if (request->study_id().empty()) return ToGrpc(absl::InvalidArgumentError("GetStudy: study_id is empty"));
-  absl::StatusOr<StoredStudy> s = store_.Get(request->study_id());
-  if (!s.ok()) return ToGrpc(s.status());
-  ToProto(*s, response);
-  return grpc::Status::OK;
+  return Guarded(auth_, context, "voxcast.v1.StudyService/GetStudy", Action::kReadStudy, request->study_id(),
+                 [&](RpcCall&) -> grpc::Status {
+    if (request->study_id().empty()) return ToGrpc(absl::InvalidArgumentError("GetStudy: study_id is empty"));
+    absl::StatusOr<StoredStudy> s = store_.Get(request->study_id());
+    if (!s.ok()) return ToGrpc(s.status());
+    ToProto(*s, response);
+    return grpc::Status::OK;
+  });
 }
 
-grpc::Status StudyServiceImpl::DeleteStudy(grpc::ServerContext*, const v1::DeleteStudyRequest* request,
+grpc::Status StudyServiceImpl::DeleteStudy(grpc::ServerContext* context, const v1::DeleteStudyRequest* request,
                                            v1::DeleteStudyResponse*) {
-  if (request->study_id().empty()) return ToGrpc(absl::InvalidArgumentError("DeleteStudy: study_id is empty"));
-  return ToGrpc(store_.Delete(request->study_id()));
+  return Guarded(auth_, context, "voxcast.v1.StudyService/DeleteStudy", Action::kWriteStudy, request->study_id(),
+                 [&](RpcCall&) -> grpc::Status {
+    if (request->study_id().empty()) return ToGrpc(absl::InvalidArgumentError("DeleteStudy: study_id is empty"));
+    return ToGrpc(store_.Delete(request->study_id()));
+  });
 }
 
 }  // namespace voxcast

@@ -12,6 +12,8 @@
 
 namespace voxcast {
 
+class Authorizer;
+
 // The proto forms of what the store holds (JobService and the other services use them too).
 v1::Codec ToProtoCodec(StoredCodec c);
 void ToProto(const StoredEncoding& e, v1::Encoding* out);
@@ -28,9 +30,12 @@ class StudyServiceImpl final : public v1::StudyService::Service {
   static constexpr int64_t kMaxUploadFiles = 100000;
   static constexpr size_t kMaxChunkBytes = size_t{4} << 20;
 
-  // `store` must outlive the service.
-  explicit StudyServiceImpl(StudyStore& store);
+  // `store` and `auth` (may be null: no access control) must outlive the service.
+  explicit StudyServiceImpl(StudyStore& store, const Authorizer* auth = nullptr);
 
+  // Access (server/service/auth.h): Ingest and Upload need a writer token for every study
+  // (glob `*`); ListStudies lists only the studies the token covers; GetStudy needs a reader
+  // and DeleteStudy a writer token covering the study.
   grpc::Status Ingest(grpc::ServerContext* context, const v1::IngestRequest* request,
                       v1::StudyInfo* response) override;
   grpc::Status Upload(grpc::ServerContext* context, grpc::ServerReader<v1::UploadChunk>* reader,
@@ -43,7 +48,12 @@ class StudyServiceImpl final : public v1::StudyService::Service {
                            v1::DeleteStudyResponse* response) override;
 
  private:
+  grpc::Status DoIngest(grpc::ServerContext* context, const v1::IngestRequest* request, v1::StudyInfo* response);
+  grpc::Status DoUpload(grpc::ServerContext* context, grpc::ServerReader<v1::UploadChunk>* reader,
+                        v1::StudyInfo* response);
+
   StudyStore& store_;
+  const Authorizer* auth_;
 };
 
 }  // namespace voxcast

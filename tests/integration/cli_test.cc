@@ -249,18 +249,24 @@ TEST(VoxcastServerRender, BadFlagsAreOneLineErrors) {
                      "vulkan");
 }
 
-// Starts `voxcast-server serve` on 127.0.0.1:0 and reads the port it chose.
+// Starts `voxcast-server serve` on 127.0.0.1:0 (with `extra` arguments) and reads the port
+// it chose.
 class ServerProcess {
  public:
-  ServerProcess() {
+  explicit ServerProcess(const std::vector<std::string>& extra = {}) {
     dir_ = MakeTempDir("server");
     const std::string out = dir_ + "/stdout";
+    const std::string bin = BinaryPath("voxcast-server");
+    std::vector<std::string> args = {bin, "serve", "--listen", "127.0.0.1:0", "--store", dir_};
+    args.insert(args.end(), extra.begin(), extra.end());
+    std::vector<char*> argv;
+    for (std::string& a : args) argv.push_back(a.data());
+    argv.push_back(nullptr);
     pid_ = fork();
     if (pid_ == 0) {
       freopen(out.c_str(), "w", stdout);
       freopen((dir_ + "/stderr").c_str(), "w", stderr);
-      const std::string bin = BinaryPath("voxcast-server");
-      execl(bin.c_str(), bin.c_str(), "serve", "--listen", "127.0.0.1:0", "--store", dir_.c_str(), nullptr);
+      execv(bin.c_str(), argv.data());
       _exit(127);
     }
     for (int i = 0; i < 200 && port_ == 0; ++i) {
@@ -398,6 +404,65 @@ TEST(VoxcastClient, IngestEncodeFetchRenderPlayDelete) {
   ExpectOneLineError(RunCommand(vc + "study " + id), id);
   EXPECT_FALSE(std::filesystem::exists(server.dir() + "/studies/" + id));
   EXPECT_EQ(server.Stop(), 0);
+}
+
+// TLS and tokens end to end: `serve --tls-cert --tls-key --auth-tokens` and the client's
+// --tls-ca and --token (or $VOXCAST_TOKEN).
+TEST(VoxcastServer, TlsAndTokensFromTheCommandLine) {
+  const std::string dir = MakeTempDir("tls");
+  const std::string ec = " -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes";
+  const std::string openssl = absl::StrCat(
+      "set -e; cd ", Quote(dir), "; openssl req -x509", ec,
+      " -keyout ca.key -out ca.pem -days 2 -subj /CN=voxcast-test-ca; openssl req", ec,
+      " -keyout server.key -out server.csr -subj /CN=127.0.0.1; printf 'subjectAltName=IP:127.0.0.1\\n' > ext.cnf; "
+      "openssl x509 -req -in server.csr -CA ca.pem -CAkey ca.key -CAcreateserial -out server.pem -days 2 "
+      "-extfile ext.cnf");
+  RunResult certs = RunCommand("(" + openssl + ")");
+  ASSERT_EQ(certs.exit_code, 0) << "openssl (is the command installed?): " << certs.err;
+  const std::string token = "cli-test-reader-token-5d0c3e";
+  {
+    std::ofstream(dir + "/tokens") << "# the one reader\n" << token << " reader *\n";
+  }
+  std::filesystem::permissions(dir + "/tokens", std::filesystem::perms::owner_read | std::filesystem::perms::owner_write,
+                               std::filesystem::perm_options::replace);
+  ServerProcess server({"--tls-cert", dir + "/server.pem", "--tls-key", dir + "/server.key", "--auth-tokens",
+                        dir + "/tokens", "--audit-log", dir + "/audit.log"});
+  ASSERT_GT(server.port(), 0) << Slurp(server.dir() + "/stderr");
+  const std::string vc = "env -u VOXCAST_TOKEN " + Quote(BinaryPath("voxcast")) + " --server 127.0.0.1:" +
+                         std::to_string(server.port()) + " ";
+  const std::string ca = " --tls-ca " + Quote(dir + "/ca.pem");
+
+  RunResult r = RunCommand(vc + ca + " --token " + token + " studies");
+  EXPECT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_TRUE(r.out.empty()) << r.out;  // an empty store
+  r = RunCommand(vc + ca + " --token " + token + " health");
+  EXPECT_EQ(r.exit_code, 0) << r.err;
+  r = RunCommand("VOXCAST_TOKEN=" + token + " " + Quote(BinaryPath("voxcast")) + " --server 127.0.0.1:" +
+                 std::to_string(server.port()) + ca + " studies");
+  EXPECT_EQ(r.exit_code, 0) << r.err;
+  ExpectOneLineError(RunCommand(vc + ca + " studies"), "bearer token");
+  ExpectOneLineError(RunCommand(vc + ca + " --token not-the-token-000000 studies"), "bearer token");
+  r = RunCommand(vc + " --token " + token + " studies");  // plaintext to the TLS port
+  EXPECT_EQ(r.exit_code, 1) << r.err;
+  EXPECT_TRUE(r.out.empty()) << r.out;
+  // The server says how it runs; the audit log names the reader, never the token.
+  EXPECT_FALSE(absl::StrContains(Slurp(server.dir() + "/stderr"), "every client has full access"));
+  const std::string audit = Slurp(dir + "/audit.log");
+  EXPECT_TRUE(absl::StrContains(audit, "\"principal\":\"#1:")) << audit;
+  EXPECT_FALSE(absl::StrContains(audit, token)) << audit;
+  EXPECT_EQ(server.Stop(), 0);
+}
+
+TEST(VoxcastServer, ServeRefusesATokensFileOthersCanRead) {
+  const std::string dir = MakeTempDir("tokens");
+  std::ofstream(dir + "/tokens") << "cli-test-reader-token-5d0c3e reader *\n";
+  std::filesystem::permissions(dir + "/tokens", std::filesystem::perms(0644), std::filesystem::perm_options::replace);
+  RunResult r = RunCommand(Quote(BinaryPath("voxcast-server")) + " serve --listen 127.0.0.1:0 --store " +
+                           Quote(dir + "/store") + " --auth-tokens " + Quote(dir + "/tokens"));
+  ExpectOneLineError(r, "chmod 600");
+  r = RunCommand(Quote(BinaryPath("voxcast-server")) + " serve --listen 127.0.0.1:0 --store " + Quote(dir + "/store") +
+                 " --tls-cert " + Quote(dir + "/tokens"));
+  ExpectOneLineError(r, "--tls-key");
 }
 
 TEST(VoxcastServer, UnreachableServerIsOneLineError) {
