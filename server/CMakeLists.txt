@@ -62,7 +62,7 @@ target_link_libraries(voxcast_render_service PUBLIC voxcast_proto voxcast_store 
   PRIVATE voxcast_esw_decoder voxcast_keyblock_decoder Threads::Threads)
 
 add_executable(voxcast-server main.cc bench/render_bench.cc bench/codec_bench.cc bench/keyblock_bench.cc)
-target_link_libraries(voxcast-server PRIVATE voxcast_service voxcast_codec_cli voxcast_study_service voxcast_block_service
+target_link_libraries(voxcast-server PRIVATE voxcast_observability voxcast_service voxcast_codec_cli voxcast_study_service voxcast_block_service
   voxcast_render_service voxcast_auth voxcast_volume voxcast_render voxcast_keyimage voxcast_metrics voxcast_esw_encoder voxcast_keyblock_encoder voxcast_codec_peers
   nlohmann_json::nlohmann_json gRPC::grpc++)
 

@@ -15,6 +15,7 @@
 
 #include <grpcpp/grpcpp.h>
 #include <nlohmann/json.hpp>
+#include <prometheus/exposer.h>
 
 #include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
@@ -42,6 +43,7 @@
 #include "server/service/auth.h"
 #include "server/service/block_service.h"
 #include "server/service/job_service.h"
+#include "server/service/observability.h"
 #include "server/service/render_service.h"
 #include "server/service/server_info_service.h"
 #include "server/service/study_service.h"
@@ -55,6 +57,7 @@ constexpr char kUsage[] =
     "  serve --listen 127.0.0.1:PORT [--store DIR]   run the gRPC service (PORT 0: any free port;\n"
     "         [--cache-mb MB] [--jobs N] [--render-workers N] [--backend cpu|egl|osmesa]  store: ./voxcast-store)\n"
     "         [--tls-cert CERT.pem --tls-key KEY.pem]  TLS on the port\n"
+    "         [--metrics-listen 127.0.0.1:PORT] [--log FILE|-]  Prometheus /metrics; JSON-line access log\n"
     "         [--auth-tokens FILE]  bearer tokens, lines TOKEN reader|writer|admin STUDY-GLOB (mode 600);\n"
     "                               without it every client has full access (keep --listen on 127.0.0.1)\n"
     "         [--audit-log FILE]    one JSON line per study or catalog call (default with tokens: stderr)\n"
@@ -168,6 +171,40 @@ absl::StatusOr<std::unique_ptr<Authorizer>> AuthorizerFrom(const CliArgs& args) 
 volatile std::sig_atomic_t g_stop = 0;
 void OnSignal(int) { g_stop = 1; }
 
+// Scrape-time metrics of the brick cache and the encode jobs.
+std::vector<prometheus::MetricFamily> ServiceCollectors(const BrickCacheStats& c, const std::vector<v1::Job>& jobs) {
+  const double brick_bytes = static_cast<double>(kBrickStride) * kBrickStride * kBrickStride * sizeof(float);
+  std::vector<prometheus::MetricFamily> out = {
+      CounterFamily("voxcast_brick_cache_hits_total", "Decoded-brick cache hits", static_cast<double>(c.hits)),
+      CounterFamily("voxcast_brick_cache_misses_total", "Decoded-brick cache misses (a decode on the request's path)",
+                    static_cast<double>(c.misses)),
+      CounterFamily("voxcast_brick_cache_decodes_total", "Bricks decoded from compressed encodings (misses and prefetches)",
+                    static_cast<double>(c.decodes)),
+      CounterFamily("voxcast_brick_cache_prefetched_total", "Bricks decoded ahead of playback", static_cast<double>(c.prefetched)),
+      CounterFamily("voxcast_brick_cache_evictions_total", "Bricks evicted under the byte budget", static_cast<double>(c.evictions)),
+      CounterFamily("voxcast_bytes_decoded_total", "Decoded brick samples produced, in bytes",
+                    static_cast<double>(c.decodes) * brick_bytes),
+      GaugeFamily("voxcast_brick_cache_bytes", "Bytes the decoded-brick cache holds", {{{}, static_cast<double>(c.bytes)}}),
+      GaugeFamily("voxcast_brick_cache_budget_bytes", "The decoded-brick cache's byte budget", {{{}, static_cast<double>(c.budget)}}),
+  };
+  std::map<std::string, double> by_state = {{"queued", 0}, {"running", 0}, {"succeeded", 0}, {"failed", 0}, {"cancelled", 0}};
+  std::vector<std::pair<std::vector<prometheus::ClientMetric::Label>, double>> progress;
+  for (const v1::Job& j : jobs) {
+    const char* state = j.state() == v1::JOB_QUEUED      ? "queued"
+                        : j.state() == v1::JOB_RUNNING   ? "running"
+                        : j.state() == v1::JOB_SUCCEEDED ? "succeeded"
+                        : j.state() == v1::JOB_FAILED    ? "failed"
+                                                         : "cancelled";
+    by_state[state] += 1;
+    if (j.state() == v1::JOB_RUNNING) progress.push_back({{{"job_id", j.job_id()}, {"study_id", j.study_id()}}, j.percent()});
+  }
+  std::vector<std::pair<std::vector<prometheus::ClientMetric::Label>, double>> states;
+  for (const auto& [k, v] : by_state) states.push_back({{{"state", k}}, v});
+  out.push_back(GaugeFamily("voxcast_jobs", "Encode jobs the server knows, by state", states));
+  out.push_back(GaugeFamily("voxcast_job_percent", "Progress of running encode jobs", progress));
+  return out;
+}
+
 int Serve(const CliArgs& args) {
   const std::string listen = args.Get("listen", "127.0.0.1:0");
   const std::string store_dir = args.Get("store", "voxcast-store");
@@ -197,9 +234,37 @@ int Serve(const CliArgs& args) {
   ro.backend = args.Get("backend");
   ro.workers = static_cast<int>(workers);
   RenderServiceImpl render(**store, ro, a);
+  // Metrics and structured logs: every RPC through one interceptor; the brick cache and the
+  // encode jobs read at scrape time.
+  std::unique_ptr<StructuredLog> log;
+  if (args.Has("log")) {
+    if (args.Get("log") == "-") {
+      log = std::make_unique<StructuredLog>();
+    } else {
+      auto opened = StructuredLog::Open(args.Get("log"));
+      if (!opened.ok()) return Fail(opened.status());
+      log = *std::move(opened);
+    }
+  }
+  ServiceMetrics metrics(log.get());
+  metrics.AddCollector([&render, &job_service] { return ServiceCollectors(render.cache_stats(), job_service.Snapshot()); });
+  std::unique_ptr<prometheus::Exposer> exposer;
+  if (args.Has("metrics-listen")) {
+    try {
+      exposer = std::make_unique<prometheus::Exposer>(args.Get("metrics-listen"));
+    } catch (const std::exception& e) {
+      return Fail(absl::UnavailableError(absl::StrCat("--metrics-listen ", args.Get("metrics-listen"), ": ", e.what())));
+    }
+    metrics.RegisterWith(*exposer);
+  }
   grpc::ServerBuilder builder;
   int port = 0;
   builder.AddListeningPort(listen, *credentials, &port);
+  {
+    std::vector<std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface>> creators;
+    creators.push_back(metrics.InterceptorFactory());
+    builder.experimental().SetInterceptorCreators(std::move(creators));
+  }
   for (grpc::Service* s :
        std::initializer_list<grpc::Service*>{&info, &health, &studies, &job_service, &blocks, &render}) {
     builder.RegisterService(s);
@@ -218,7 +283,10 @@ int Serve(const CliArgs& args) {
                               {"port", port},
                               {"store", store_dir},
                               {"tls", args.Has("tls-cert")},
-                              {"access_control", args.Has("auth-tokens")}}
+                              {"access_control", args.Has("auth-tokens")},
+                              {"metrics_port", exposer && !exposer->GetListeningPorts().empty()
+                                                   ? nlohmann::json(exposer->GetListeningPorts().front())
+                                                   : nlohmann::json(nullptr)}}
                    .dump()
             << std::endl;
   std::signal(SIGINT, OnSignal);
@@ -415,7 +483,7 @@ int Encode(const CliArgs& args) {
 
 int Main(int argc, char** argv) {
   std::vector<std::string> raw(argv + 1, argv + argc);
-  std::set<std::string> valued = {"listen", "store", "cache-mb", "jobs", "render-workers", "out", "series", "geometry", "input", "backends", "sizes",
+  std::set<std::string> valued = {"metrics-listen", "log", "listen", "store", "cache-mb", "jobs", "render-workers", "out", "series", "geometry", "input", "backends", "sizes",
                                   "modes", "frames", "tls-cert", "tls-key", "auth-tokens", "audit-log"};
   valued.insert("codec");
   valued.insert(KeyBlockValuedOptions().begin(), KeyBlockValuedOptions().end());

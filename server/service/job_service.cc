@@ -132,6 +132,14 @@ size_t JobServiceImpl::JobCount() const {
   return jobs_.size();
 }
 
+std::vector<v1::Job> JobServiceImpl::Snapshot() const {
+  std::lock_guard<std::mutex> lock(mu_);
+  std::vector<v1::Job> out;
+  out.reserve(jobs_.size());
+  for (const auto& [id, r] : jobs_) out.push_back(r->job);
+  return out;
+}
+
 void JobServiceImpl::Changed(JobRecord& job) {
   ++job.version;
   changed_cv_.notify_all();

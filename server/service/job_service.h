@@ -53,6 +53,8 @@ class JobServiceImpl final : public v1::JobService::Service {
 
   // Jobs known now (queued, running and kept finished ones).
   size_t JobCount() const;
+  // Their states now (metrics).
+  std::vector<v1::Job> Snapshot() const;
 
   // INVALID_ARGUMENT (codec, unknown or malformed parameter, float32 study) and NOT_FOUND
   // (study) before anything is queued.
