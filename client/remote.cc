@@ -135,6 +135,16 @@ int StudyCmd(VoxcastClient& c, const Args& a) {
 }
 
 int Ingest(VoxcastClient& c, const Args& a) {
+  // ingest --pacs URL --study UID [--series UID]: the server retrieves it from the PACS.
+  if (a.Has("pacs")) {
+    if (a.Get("pacs").empty() || a.Get("study").empty()) {
+      return Fail(absl::InvalidArgumentError("ingest --pacs URL needs --study UID"));
+    }
+    absl::StatusOr<v1::StudyInfo> s = c.IngestFromPacs(a.Get("pacs"), a.Get("study"), a.Get("series"));
+    if (!s.ok()) return Fail(s.status());
+    std::cout << StudyJson(*s).dump() << std::endl;
+    return 0;
+  }
   if (a.positional.size() < 2) return Fail(absl::InvalidArgumentError("ingest needs a PATH"));
   std::string path = a.positional[1];
   absl::StatusOr<v1::StudyInfo> s;

@@ -22,6 +22,8 @@ PACKAGES=(
   libgtest-dev libgmock-dev libbenchmark-dev
   # fuzzing (deploy/fuzz.sh: libFuzzer with ASan/UBSan)
   clang
+  # PACS ingest: libcurl for DICOMweb; Orthanc and its DICOMweb plugin for the integration test
+  libcurl4-openssl-dev orthanc orthanc-dicomweb
 )
 
 missing=()

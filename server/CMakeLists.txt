@@ -21,6 +21,14 @@ add_library(voxcast_study_service service/study_service.cc service/job_service.c
 target_link_libraries(voxcast_study_service PUBLIC voxcast_proto voxcast_store voxcast_auth
   PRIVATE voxcast_codec_cli voxcast_metrics Threads::Threads)
 
+# Ingest from a PACS (server/pacs/pacs.h): DICOMweb over libcurl, DIMSE C-FIND/C-GET over
+# DCMTK's dcmnet; the retrieved files go through the DICOM loader.
+add_library(voxcast_pacs pacs/pacs.cc pacs/pacs_types.cc pacs/multipart.cc pacs/qido.cc pacs/dicomweb_client.cc
+  pacs/dimse_client.cc)
+target_link_libraries(voxcast_pacs PUBLIC voxcast_volume voxcast_base absl::status absl::statusor absl::strings absl::str_format
+  PRIVATE CURL::libcurl DCMTK::dcmnet DCMTK::dcmdata DCMTK::oflog DCMTK::ofstd nlohmann_json::nlohmann_json)
+target_link_libraries(voxcast_study_service PRIVATE voxcast_pacs)
+
 # BlockService: an encoding's units byte for byte, for clients that decode locally.
 add_library(voxcast_block_service service/block_service.cc)
 target_link_libraries(voxcast_block_service PUBLIC voxcast_proto voxcast_store voxcast_auth

@@ -131,3 +131,14 @@ target_link_libraries(voxcast_auth_test PRIVATE voxcast_auth voxcast_service vox
   voxcast_render_service voxcast_client voxcast_store voxcast_esw_encoder voxcast_testing nlohmann_json::nlohmann_json
   gRPC::grpc++ GTest::gtest_main)
 gtest_discover_tests(voxcast_auth_test DISCOVERY_TIMEOUT 60)
+
+# PACS ingest (issue 7): multipart, QIDO and URL parsing; then a real Orthanc in a network
+# namespace of the test's own, over DICOMweb and DIMSE C-GET (skipped without Orthanc or root).
+add_executable(voxcast_pacs_test unit/pacs_test.cc)
+target_link_libraries(voxcast_pacs_test PRIVATE voxcast_pacs GTest::gtest_main)
+gtest_discover_tests(voxcast_pacs_test DISCOVERY_TIMEOUT 60)
+add_executable(voxcast_pacs_integration_test integration/pacs_test.cc)
+target_link_libraries(voxcast_pacs_integration_test PRIVATE voxcast_testing voxcast_volume CURL::libcurl
+  nlohmann_json::nlohmann_json GTest::gtest_main)
+add_dependencies(voxcast_pacs_integration_test voxcast voxcast-server)
+gtest_discover_tests(voxcast_pacs_integration_test DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 360)

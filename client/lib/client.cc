@@ -153,6 +153,20 @@ absl::StatusOr<v1::StudyInfo> VoxcastClient::Ingest(const std::string& server_pa
   return resp;
 }
 
+absl::StatusOr<v1::StudyInfo> VoxcastClient::IngestFromPacs(const std::string& pacs_url, const std::string& study_uid,
+                                                            const std::string& series_uid, Deadline deadline) {
+  grpc::ClientContext ctx;
+  if (absl::Status p = Prepare(ctx, deadline); !p.ok()) return p;
+  v1::IngestRequest req;
+  req.set_pacs_url(pacs_url);
+  req.set_study_uid(study_uid);
+  req.set_series_uid(series_uid);
+  v1::StudyInfo resp;
+  absl::Status s = Named(studies_->Ingest(&ctx, req, &resp), "ingest from PACS");
+  if (!s.ok()) return s;
+  return resp;
+}
+
 absl::StatusOr<v1::StudyInfo> VoxcastClient::Upload(const std::string& local_path, const std::string& series_uid,
                                                     Deadline deadline) {
   namespace fs = std::filesystem;

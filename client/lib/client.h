@@ -70,6 +70,12 @@ class VoxcastClient {
   // Asks the server to load `server_path` (on the server's file system).
   absl::StatusOr<v1::StudyInfo> Ingest(const std::string& server_path, const std::string& series_uid = "",
                                        Deadline deadline = std::chrono::minutes(10));
+  // Asks the server to retrieve `study_uid` from a PACS and store it: `pacs_url` is a
+  // DICOMweb base URL (http://host:8042/dicom-web) or dicom://AET@host:port (C-GET).
+  // `series_uid` picks the series of a study that holds several.
+  absl::StatusOr<v1::StudyInfo> IngestFromPacs(const std::string& pacs_url, const std::string& study_uid,
+                                               const std::string& series_uid = "",
+                                               Deadline deadline = std::chrono::minutes(30));
   // Streams local files (a file, or every regular file under a folder) to the server.
   absl::StatusOr<v1::StudyInfo> Upload(const std::string& local_path, const std::string& series_uid = "",
                                        Deadline deadline = std::chrono::minutes(10));

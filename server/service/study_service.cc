@@ -19,6 +19,7 @@
 #include "absl/strings/str_replace.h"
 #include "absl/strings/str_split.h"
 #include "common/volume/volume_io.h"
+#include "server/pacs/pacs.h"
 #include "server/service/auth.h"
 #include "server/service/grpc_status.h"
 #include "server/store/random_id.h"
@@ -149,6 +150,22 @@ struct IncomingFile {
   }
 };
 
+// IngestRequest.pacs_url: the series is retrieved into a scratch directory under the store
+// (removed however the call ends; one a crash leaves goes when the store next opens) and
+// loaded from there.
+absl::StatusOr<Study> RetrieveFromPacs(const StudyStore& store, const v1::IngestRequest& request,
+                                       grpc::ServerContext* context) {
+  if (!request.path().empty()) return absl::InvalidArgumentError("Ingest: give path or pacs_url, not both");
+  if (request.study_uid().empty()) return absl::InvalidArgumentError("Ingest: pacs_url needs a study_uid");
+  const ScratchDir dir(absl::StrCat(store.root(), "/uploads/", RandomHexId()));
+  std::error_code ec;
+  fs::create_directories(dir.path(), ec);
+  if (ec) return absl::InternalError(absl::StrCat(dir.path(), ": cannot create: ", ec.message()));
+  PacsOptions options;
+  options.cancelled = [context] { return context->IsCancelled(); };
+  return IngestFromPacs({request.pacs_url(), request.study_uid(), request.series_uid()}, dir.path(), options);
+}
+
 }  // namespace
 
 StudyServiceImpl::StudyServiceImpl(StudyStore& store, const Authorizer* auth) : store_(store), auth_(auth) {}
@@ -177,6 +194,15 @@ grpc::Status StudyServiceImpl::Upload(grpc::ServerContext* context, grpc::Server
 grpc::Status StudyServiceImpl::DoIngest(grpc::ServerContext* context, const v1::IngestRequest* request,
                                         v1::StudyInfo* response) {
   const std::string& path = request->path();
+  if (!request->pacs_url().empty()) {
+    absl::StatusOr<Study> study = RetrieveFromPacs(store_, *request, context);
+    if (!study.ok()) return ToGrpc(study.status());
+    if (context->IsCancelled()) return grpc::Status(grpc::StatusCode::CANCELLED, "Ingest cancelled by the client");
+    absl::StatusOr<StoredStudy> stored = store_.Add(*study, request->name().empty() ? request->study_uid() : request->name());
+    if (!stored.ok()) return ToGrpc(stored.status());
+    ToProto(*stored, response);
+    return grpc::Status::OK;
+  }
   if (path.empty()) return ToGrpc(absl::InvalidArgumentError("Ingest: path is empty"));
   std::error_code ec;
   if (!fs::exists(path, ec)) {
