@@ -19,7 +19,7 @@ PACKAGES=(
   # observability
   prometheus-cpp-dev
   # tests and benchmarks
-  libgtest-dev libgmock-dev libbenchmark-dev
+  libgtest-dev libgmock-dev libbenchmark-dev curl openssl
   # fuzzing (deploy/fuzz.sh: libFuzzer with ASan/UBSan)
   clang
   # PACS ingest: libcurl for DICOMweb; Orthanc and its DICOMweb plugin for the integration test

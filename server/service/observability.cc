@@ -7,7 +7,6 @@
 #include <ctime>
 #include <sstream>
 
-#include <google/protobuf/message_lite.h>
 #include <grpcpp/grpcpp.h>
 #include <nlohmann/json.hpp>
 #include <prometheus/exposer.h>
@@ -65,11 +64,9 @@ class RpcInterceptor final : public grpc::experimental::Interceptor {
   void Intercept(grpc::experimental::InterceptorBatchMethods* m) override {
     if (m->QueryInterceptionHookPoint(Hook::PRE_SEND_MESSAGE)) {
       ++sent_;
-      if (const void* msg = m->GetSendMessage()) {
-        bytes_sent_ += static_cast<const google::protobuf::MessageLite*>(msg)->ByteSizeLong();
-      } else if (grpc::ByteBuffer* b = m->GetSerializedSendMessage()) {
-        bytes_sent_ += b->Length();
-      }
+      // The serialized form, whatever the handler's message type (generated or raw bytes):
+      // gRPC serializes here what it would serialize for sending anyway.
+      if (grpc::ByteBuffer* b = m->GetSerializedSendMessage()) bytes_sent_ += b->Length();
     }
     if (m->QueryInterceptionHookPoint(Hook::POST_RECV_MESSAGE)) ++received_;
     if (m->QueryInterceptionHookPoint(Hook::PRE_SEND_STATUS)) {

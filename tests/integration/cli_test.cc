@@ -273,7 +273,9 @@ class ServerProcess {
       std::this_thread::sleep_for(std::chrono::milliseconds(25));
       const std::string text = Slurp(out);
       if (text.find('\n') == std::string::npos) continue;
-      port_ = nlohmann::json::parse(text.substr(0, text.find('\n')))["port"].get<int>();
+      const auto j = nlohmann::json::parse(text.substr(0, text.find('\n')));
+      port_ = j["port"].get<int>();
+      if (j.contains("metrics_port") && j["metrics_port"].is_number()) metrics_port_ = j["metrics_port"].get<int>();
     }
   }
   ~ServerProcess() {
@@ -283,6 +285,7 @@ class ServerProcess {
     }
   }
   int port() const { return port_; }
+  int metrics_port() const { return metrics_port_; }  // 0 without --metrics-listen
   const std::string& dir() const { return dir_; }  // the server's store
   // SIGTERM, then the exit status (or -1 if it did not exit within 5 s).
   int Stop() {
@@ -301,7 +304,7 @@ class ServerProcess {
  private:
   std::string dir_;
   pid_t pid_ = -1;
-  int port_ = 0;
+  int port_ = 0, metrics_port_ = 0;
   bool stopped_ = false;
 };
 
@@ -320,7 +323,8 @@ TEST(VoxcastServer, ServesServerInfoOnLoopbackAndStopsCleanly) {
 // The thin client against the real server: ingest, encode jobs, fetch with local decode,
 // renders, playback, delete.
 TEST(VoxcastClient, IngestEncodeFetchRenderPlayDelete) {
-  ServerProcess server;
+  const std::string logdir = MakeTempDir("serverlog");
+  ServerProcess server({"--metrics-listen", "127.0.0.1:0", "--log", logdir + "/access.log"});
   ASSERT_GT(server.port(), 0);
   const std::string dir = MakeTempDir("client");
   // A 4-D phantom: a blob moving along x over a noisy background, 48x40x20, 4 frames.
@@ -398,6 +402,20 @@ TEST(VoxcastClient, IngestEncodeFetchRenderPlayDelete) {
   EXPECT_EQ(j["frames"], 4);
   EXPECT_GT(j["fps"].get<double>(), 0);
   EXPECT_GT(j["bytes_per_frame"].get<double>(), 0);
+
+  // What happened shows in /metrics and in the access log.
+  ASSERT_GT(server.metrics_port(), 0);
+  RunResult m = RunCommand("curl -s http://127.0.0.1:" + std::to_string(server.metrics_port()) + "/metrics");
+  ASSERT_EQ(m.exit_code, 0) << "curl (deploy/install-deps.sh installs it): " << m.err;
+  {
+    EXPECT_TRUE(absl::StrContains(m.out, "voxcast_rpc_duration_seconds_count{code=\"OK\",method=\"/voxcast.v1.JobService/SubmitEncode\"} 2"))
+        << m.out;
+    EXPECT_TRUE(absl::StrContains(m.out, "voxcast_jobs{state=\"succeeded\"} 2")) << m.out;
+    EXPECT_TRUE(absl::StrContains(m.out, "voxcast_brick_cache_decodes_total")) << m.out;
+  }
+  const std::string access = Slurp(logdir + "/access.log");
+  EXPECT_TRUE(absl::StrContains(access, "\"method\":\"/voxcast.v1.RenderService/Session\"")) << access;
+  EXPECT_TRUE(absl::StrContains(access, "\"event\":\"rpc\"")) << access;
 
   r = RunCommand(vc + "delete " + id);
   ASSERT_EQ(r.exit_code, 0) << r.err;
