@@ -38,6 +38,8 @@ constexpr char kUsage[] =
     "  --server ADDR studies                         the server's studies, one JSON line each\n"
     "  --server ADDR study STUDY | delete STUDY\n"
     "  --server ADDR ingest PATH [--upload] [--series UID]\n"
+    "  --server ADDR ingest --pacs http://HOST:PORT/dicom-web|dicom://AET@HOST:PORT --study UID [--series UID]\n"
+    "        from a PACS over DICOMweb (QIDO-RS, WADO-RS) or DIMSE C-GET\n"
     "        PATH on the server (default) or streamed from here (--upload); prints study_id\n"
     "  --server ADDR encode STUDY --codec esw|keyblock [encoder flags of voxcast-server encode]\n"
     "        runs an encode job on the server with a progress bar; exits when it ends\n"
