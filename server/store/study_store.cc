@@ -389,9 +389,14 @@ class SqliteStudyStore final : public StudyStore {
     // Taken under the catalog lock and made strictly increasing (a millisecond on from the
     // last when the clock has not moved, or moved back), so creation times follow row order
     // and tell studies apart: ListStudies pages by them.
+    absl::Status s = Exec("BEGIN IMMEDIATE");
+    // Inside the write transaction: other processes sharing the catalog add studies too.
+    if (s.ok()) {
+      Statement newest(db_, "SELECT COALESCE(MAX(created_unix_ms), 0) FROM studies");
+      if (newest.Step() == SQLITE_ROW) last_created_ms_ = std::max(last_created_ms_, newest.Int(0));
+    }
     const int64_t created = std::max(NowUnixMs(), last_created_ms_ + 1);
     out.created_unix_ms = original.created_unix_ms = created;
-    absl::Status s = Exec("BEGIN IMMEDIATE");
     if (s.ok()) {
       Statement st(db_,
                    "INSERT INTO studies (id, name, dim_x, dim_y, dim_z, dim_t, spacing_x, spacing_y, spacing_z, "
@@ -627,17 +632,24 @@ absl::StatusOr<std::unique_ptr<StudyStore>> StudyStore::Open(const std::string& 
   const std::string abs = fs::weakly_canonical(fs::absolute(root), ec).string();
   if (ec) return absl::InternalError(absl::StrCat(root, ": cannot resolve: ", ec.message()));
 
-  // One store per root: Open's cleaning would otherwise delete another store's files in
-  // progress. The lock goes with the file descriptor (also when the process dies).
+  // Several server processes may share one store on one node (replicas over one volume;
+  // SQLite's WAL lets them all read and write the catalog). Each holds a shared lock on the
+  // store's lock file while it is open; only an opener that can take the lock exclusively -
+  // no one else has the store open - sweeps leftovers, so the sweep never deletes another
+  // process's files in progress. The lock goes with the file descriptor (also when the
+  // process dies).
   const std::string lock_path = abs + "/" + kLockFile;
   const int lock_fd = ::open(lock_path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
   if (lock_fd < 0) return ErrnoStatus(errno, lock_path, "cannot open the store's lock file");
-  if (::flock(lock_fd, LOCK_EX | LOCK_NB) != 0) {
+  bool alone = ::flock(lock_fd, LOCK_EX | LOCK_NB) == 0;
+  if (!alone && errno != EWOULDBLOCK) {
     const int err = errno;
     ::close(lock_fd);
-    if (err == EWOULDBLOCK) {
-      return absl::FailedPreconditionError(absl::StrCat(abs, ": the store is open elsewhere (", lock_path, " is locked)"));
-    }
+    return ErrnoStatus(err, lock_path, "cannot lock");
+  }
+  if (!alone && ::flock(lock_fd, LOCK_SH) != 0) {  // waits out another opener's sweep
+    const int err = errno;
+    ::close(lock_fd);
     return ErrnoStatus(err, lock_path, "cannot lock");
   }
 
@@ -653,7 +665,10 @@ absl::StatusOr<std::unique_ptr<StudyStore>> StudyStore::Open(const std::string& 
   }
   auto store = std::make_unique<SqliteStudyStore>(abs, db, lock_fd);
   VOXCAST_RETURN_IF_ERROR(store->Init());
-  VOXCAST_RETURN_IF_ERROR(store->Clean());
+  if (alone) {
+    VOXCAST_RETURN_IF_ERROR(store->Clean());
+    if (::flock(lock_fd, LOCK_SH) != 0) return ErrnoStatus(errno, lock_path, "cannot share the lock");
+  }
   return std::unique_ptr<StudyStore>(std::move(store));
 }
 

@@ -302,9 +302,23 @@ TEST(StudyStore, ReopenSeesTheSameCatalog) {
     }
     ASSERT_TRUE(store->Delete((*store->List())[1].id).ok());
     before = Describe(*store->List());
-    // One store per root at a time.
+    // A second opener (another server process on the same volume) shares the store: it sees
+    // the same catalog, and its sweep does not run while this store is open, so a temporary
+    // file in progress here survives it.
+    const std::string in_progress = dir.path() + "/studies/.tmp-in-progress";
+    { std::ofstream(in_progress) << "half"; }
     auto second = StudyStore::Open(dir.path());
-    EXPECT_EQ(second.status().code(), absl::StatusCode::kFailedPrecondition) << second.status();
+    ASSERT_TRUE(second.ok()) << second.status();
+    EXPECT_EQ(Describe(*(*second)->List()), before);
+    EXPECT_TRUE(fs::exists(in_progress));
+    // What one adds, the other lists.
+    Study shared = Study::Create({4, 4, 4, 1}, VoxelType::kU8).value();
+    auto added = (*second)->Add(shared, "from the second opener");
+    ASSERT_TRUE(added.ok()) << added.status();
+    EXPECT_TRUE(store->Get(added->id).ok());
+    ASSERT_TRUE(store->Delete(added->id).ok());
+    second->reset();
+    fs::remove(in_progress);
   }
   ASSERT_EQ(before.size(), 2u);
   auto store = OpenStore(dir.path());
