@@ -310,6 +310,7 @@ nlohmann::json FrameJson(const v1::RenderedFrame& f) {
                       {"cache_misses", f.cache_misses()}, {"coarse", f.coarse()}};
   if (!f.method().empty()) j["method"] = f.method();
   if (!f.note().empty()) j["note"] = f.note();
+  if (!f.server().empty()) j["server"] = f.server();
   return j;
 }
 
@@ -347,23 +348,45 @@ int Play(VoxcastClient& c, const Args& a) {
     return Fail(absl::InvalidArgumentError("--loops must be 1..1000"));
   }
   const std::string out_dir = a.Get("out-dir");
-  grpc::ClientContext ctx;
-  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::minutes(30));
-  c.PrepareContext(ctx);
-  auto stream = c.renderer().Session(&ctx);
+  // A session that breaks (its replica went away) is opened again - the channel balances
+  // over every address it was given - and resumes at the frame that was not shown.
+  constexpr int kMaxReconnects = 5;
+  int reconnects = 0;
+  std::unique_ptr<grpc::ClientContext> ctx;
+  std::unique_ptr<grpc::ClientReaderWriter<v1::RenderControl, v1::RenderedFrame>> stream;
+  auto open = [&] {
+    ctx = std::make_unique<grpc::ClientContext>();
+    ctx->set_deadline(std::chrono::system_clock::now() + std::chrono::minutes(30));
+    c.PrepareContext(*ctx);
+    stream = c.renderer().Session(ctx.get());
+  };
+  open();
   const auto t0 = Clock::now();
   double latency_sum = 0, latency_max = 0;
   uint64_t bytes = 0, shown = 0;
   const int64_t total = frames * static_cast<int64_t>(loops);
-  for (int64_t i = 0; i < total; ++i) {
+  for (int64_t i = 0; i < total;) {
     v1::RenderControl control;
     control.set_control_id(static_cast<uint64_t>(i + 1));
     *control.mutable_params() = *p;
     control.mutable_params()->set_frame(i % frames);
     const auto sent = Clock::now();
-    if (!stream->Write(control)) break;
     v1::RenderedFrame f;
-    if (!stream->Read(&f)) break;
+    if (!stream->Write(control) || !stream->Read(&f)) {
+      const absl::Status s = FromGrpc(stream->Finish());
+      if (reconnects >= kMaxReconnects || (s.code() != absl::StatusCode::kUnavailable && s.code() != absl::StatusCode::kCancelled &&
+                                           s.code() != absl::StatusCode::kUnknown && s.code() != absl::StatusCode::kInternal)) {
+        return Fail(absl::Status(s.code(), absl::StrCat("play: ", s.message())));
+      }
+      ++reconnects;
+      std::cerr << nlohmann::json{{"event", "reconnect"}, {"at_frame", i}, {"attempt", reconnects},
+                                  {"error", std::string(s.message())}}
+                       .dump()
+                << std::endl;
+      std::this_thread::sleep_for(std::chrono::milliseconds(100 * reconnects));
+      open();
+      continue;  // the same frame again
+    }
     if (f.error_code() != 0) {
       stream->WritesDone();
       (void)stream->Finish();
@@ -382,7 +405,9 @@ int Play(VoxcastClient& c, const Args& a) {
     }
     nlohmann::json j = FrameJson(f);
     j["latency_ms"] = latency;
-    if (!a.Has("quiet")) std::cout << j.dump() << "\n";
+    j["index"] = i;
+    if (!a.Has("quiet")) std::cout << j.dump() << std::endl;
+    ++i;
   }
   stream->WritesDone();
   absl::Status s = FromGrpc(stream->Finish());
@@ -394,6 +419,7 @@ int Play(VoxcastClient& c, const Args& a) {
                             {"latency_ms_mean", shown ? latency_sum / shown : 0.0},
                             {"latency_ms_max", latency_max},
                             {"bytes_per_frame", shown ? static_cast<double>(bytes) / shown : 0.0},
+                            {"reconnects", reconnects},
                             {"wall_s", wall}};
   std::cout << summary.dump() << std::endl;
   return shown == static_cast<uint64_t>(total) ? 0 : 1;

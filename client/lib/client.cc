@@ -40,6 +40,10 @@ VoxcastClient::VoxcastClient(const std::string& address, const ClientOptions& op
   grpc::ChannelArguments args;
   args.SetMaxReceiveMessageSize(kMaxMessageBytes);
   args.SetMaxSendMessageSize(kMaxMessageBytes);
+  // Several replicas behind one name (a headless Service's DNS records, or
+  // "ipv4:HOST:PORT,HOST:PORT"): spread calls over all of them; one that goes away is
+  // dropped from the rotation and its calls fail over on retry.
+  args.SetLoadBalancingPolicyName("round_robin");
   std::shared_ptr<grpc::ChannelCredentials> credentials = grpc::InsecureChannelCredentials();
   if (!options.tls_ca_pem_path.empty()) {
     std::ifstream in(options.tls_ca_pem_path, std::ios::binary);

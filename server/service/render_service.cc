@@ -1,5 +1,7 @@
 #include "server/service/render_service.h"
 
+#include <unistd.h>
+
 #include <algorithm>
 #include <atomic>
 #include <chrono>
@@ -148,8 +150,16 @@ struct RenderServiceImpl::Volume {
   const Study& study() const { return original ? *original : shell; }
 };
 
+namespace {
+std::string InstanceName() {
+  char host[256] = {0};
+  if (gethostname(host, sizeof(host) - 1) != 0) host[0] = 0;
+  return absl::StrCat(host, "/", getpid());
+}
+}  // namespace
+
 RenderServiceImpl::RenderServiceImpl(StudyStore& store, RenderServiceOptions options, const Authorizer* auth)
-    : store_(store), options_(std::move(options)), auth_(auth), cache_(options_.cache_bytes) {
+    : store_(store), options_(std::move(options)), auth_(auth), cache_(options_.cache_bytes), instance_(InstanceName()) {
   const int n = std::max(1, options_.workers);
   for (int i = 0; i < n; ++i) {
     auto w = std::make_unique<Worker>();
@@ -313,6 +323,7 @@ absl::Status RenderServiceImpl::RenderFrame(const v1::RenderParams& params, bool
   out.set_coarse(coarse);
   out.set_render_ms(image.stats.ms);
   out.set_backend(backend_name);
+  out.set_server(instance_);
   out.set_method(image.stats.method);
   out.set_note(image.stats.note);
   out.set_bricks_total(image.stats.bricks_total);

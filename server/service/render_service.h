@@ -84,6 +84,7 @@ class RenderServiceImpl final : public v1::RenderService::Service {
   RenderServiceOptions options_;
   const Authorizer* auth_;
   BrickCache cache_;
+  std::string instance_;  // "HOST/PID", in every frame
   std::vector<std::unique_ptr<Worker>> workers_;
   std::mutex volumes_mu_;
   std::deque<std::shared_ptr<Volume>> volumes_;  // most recently used first

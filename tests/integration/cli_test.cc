@@ -286,6 +286,15 @@ class ServerProcess {
   }
   int port() const { return port_; }
   int metrics_port() const { return metrics_port_; }  // 0 without --metrics-listen
+  pid_t pid() const { return pid_; }
+  // Gone at once, as a crashed replica (no shutdown).
+  void Kill() {
+    if (pid_ > 0 && !stopped_) {
+      kill(pid_, SIGKILL);
+      waitpid(pid_, nullptr, 0);
+      stopped_ = true;
+    }
+  }
   const std::string& dir() const { return dir_; }  // the server's store
   // SIGTERM, then the exit status (or -1 if it did not exit within 5 s).
   int Stop() {
@@ -481,6 +490,73 @@ TEST(VoxcastServer, ServeRefusesATokensFileOthersCanRead) {
   r = RunCommand(Quote(BinaryPath("voxcast-server")) + " serve --listen 127.0.0.1:0 --store " + Quote(dir + "/store") +
                  " --tls-cert " + Quote(dir + "/tokens"));
   ExpectOneLineError(r, "--tls-key");
+}
+
+// Two replicas on loopback over one store; a client balancing over both; the replica that
+// serves a playback session is killed mid-session, and the client reconnects to the other
+// and plays on to the end.
+TEST(VoxcastReplicas, SessionSurvivesTheLossOfItsReplica) {
+  const std::string store = MakeTempDir("shared_store");
+  ServerProcess a({"--store", store}), b({"--store", store});
+  ASSERT_GT(a.port(), 0);
+  ASSERT_GT(b.port(), 0);
+  const std::string dir = MakeTempDir("replicas");
+  Study s = Study::Create({40, 36, 24, 6}, VoxelType::kU16).value();
+  s.modality = "CT";
+  for (int64_t t = 0; t < 6; ++t) {
+    auto f = s.Frame<uint16_t>(t);
+    for (int64_t z = 0; z < 24; ++z)
+      for (int64_t y = 0; y < 36; ++y)
+        for (int64_t x = 0; x < 40; ++x) {
+          const double d2 = (x - 12 - 3 * t) * (x - 12 - 3 * t) + (y - 18) * (y - 18) + (z - 12) * (z - 12);
+          f[s.Index(x, y, z)] = static_cast<uint16_t>(d2 < 49 ? 2200 : 900);
+        }
+  }
+  ASSERT_TRUE(WriteNrrd(s, dir + "/phantom.nrrd").ok());
+  const std::string vca = Quote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(a.port()) + " ";
+  const std::string vcb = Quote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(b.port()) + " ";
+  RunResult r = RunCommand(vca + "ingest " + Quote(dir + "/phantom.nrrd"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const std::string id = nlohmann::json::parse(r.out)["study_id"];
+  r = RunCommand(vcb + "study " + id);  // one catalog: what A stored, B knows
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+
+  const std::string both = "ipv4:127.0.0.1:" + std::to_string(a.port()) + ",127.0.0.1:" + std::to_string(b.port());
+  const std::string cmd = Quote(BinaryPath("voxcast")) + " --server " + Quote(both) + " play " + id +
+                          " --codec original --size 64x64 --loops 40 2>" + Quote(dir + "/play.err");
+  FILE* play = popen(cmd.c_str(), "r");
+  ASSERT_NE(play, nullptr);
+  std::vector<nlohmann::json> frames;
+  nlohmann::json summary;
+  std::string killed_server;
+  char line[8192];
+  while (fgets(line, sizeof(line), play)) {
+    auto j = nlohmann::json::parse(line, nullptr, false);
+    if (j.is_discarded()) continue;
+    if (j.contains("fps")) {
+      summary = j;
+      break;
+    }
+    frames.push_back(j);
+    if (frames.size() == 10) {
+      // Kill whichever replica served the last frame.
+      killed_server = j["server"];
+      const std::string pid_a = "/" + std::to_string(a.pid()), pid_b = "/" + std::to_string(b.pid());
+      if (absl::EndsWith(killed_server, pid_a)) a.Kill();
+      else if (absl::EndsWith(killed_server, pid_b)) b.Kill();
+      else FAIL() << "frame from an unknown server " << killed_server;
+    }
+  }
+  const int rc = pclose(play);
+  const std::string err = Slurp(dir + "/play.err");
+  ASSERT_FALSE(summary.is_null()) << err;
+  EXPECT_EQ(WIFEXITED(rc) ? WEXITSTATUS(rc) : -1, 0) << err;
+  EXPECT_EQ(summary["frames"], 240);
+  EXPECT_GE(summary["reconnects"].get<int>(), 1) << err;
+  ASSERT_EQ(frames.size(), 240u);
+  for (size_t i = 0; i < frames.size(); ++i) EXPECT_EQ(frames[i]["index"], static_cast<int>(i)) << "every frame, in order";
+  for (size_t i = 12; i < frames.size(); ++i) EXPECT_NE(frames[i]["server"], killed_server) << "frame " << i;
+  EXPECT_TRUE(absl::StrContains(err, "\"event\":\"reconnect\"")) << err;
 }
 
 TEST(VoxcastServer, UnreachableServerIsOneLineError) {
