@@ -16,10 +16,10 @@ FROM debian:12
 # same list is installed and the headers are harmless, which keeps one list to maintain.
 COPY deploy/install-deps.sh /tmp/install-deps.sh
 RUN /tmp/install-deps.sh && rm -rf /var/lib/apt/lists/* /tmp/install-deps.sh \
-    && useradd --system --home-dir /var/lib/voxcast --create-home voxcast
+    && useradd --system --uid 10001 --home-dir /var/lib/voxcast --create-home voxcast
 COPY --from=build /src/build/voxcast-server /src/build/voxcast /usr/local/bin/
 COPY --from=build /src/build/libvoxcast_gl_egl.so /src/build/libvoxcast_gl_osmesa.so /usr/local/bin/
-USER voxcast
+USER 10001
 VOLUME /var/lib/voxcast
 EXPOSE 50051 9464
 # Inside the container the server must listen beyond loopback; protect it with TLS and
