@@ -7,15 +7,16 @@
 //   ROOT/studies/ID/keyblock.kbk      same codec replaces the old one)
 //   ROOT/studies/ID/derived/          artefacts computed from the study (TFs, vessel trees)
 //   ROOT/uploads/                     scratch for uploads in progress (StudyService)
-//   ROOT/.lock                        held (flock) by the one StudyStore open on ROOT
+//   ROOT/.lock                        held (flock, shared) by every StudyStore open on ROOT
 //
 // Study ids are 16 random lower-case hex digits from the kernel's random source.
 // Every write is atomic: a file is written to a temporary name in its directory, fsynced and
 // renamed; a study becomes visible only when its catalog row commits, after its files are in
 // place, and a delete removes the row first. A crash therefore never leaves a half-visible
-// study; Open removes leftover temporaries, study directories without a row and ROOT/uploads.
-// Thread-safe. One process opens a root at a time: a second Open of the same root fails with
-// FailedPrecondition while the first store lives (its cleaning would remove files in progress).
+// study; Open removes leftover temporaries, study directories without a row and ROOT/uploads
+// when it is the only opener (it can take the lock exclusively), so the sweep never removes
+// another opener's files in progress. Thread-safe; several processes on one node (replicas
+// over one volume) may open one root at once, sharing the SQLite catalog.
 #ifndef VOXCAST_SERVER_STORE_STUDY_STORE_H_
 #define VOXCAST_SERVER_STORE_STUDY_STORE_H_
 
