@@ -17,6 +17,8 @@ targets=(
   "voxcast_tf_fuzzer:tf"
   "voxcast_render_args_fuzzer:render_args"
   "voxcast_unit_plan_fuzzer:esw,keyblock"
+  "voxcast_pacs_fuzzer:pacs"
+  "voxcast_tokens_fuzzer:tokens"
 )
 names=()
 for t in "${targets[@]}"; do names+=("${t%%:*}"); done

@@ -60,6 +60,8 @@ target_link_libraries(make_keyblock_seeds PRIVATE voxcast_keyblock_encoder)
 # path's unit planners over sparse copies (seeded from both codecs' corpora).
 voxcast_fuzz_target(voxcast_render_args fuzz/render_args_fuzzer.cc voxcast_render render_args)
 voxcast_fuzz_target(voxcast_unit_plan fuzz/unit_plan_fuzzer.cc voxcast_keyblock_decoder esw)
+voxcast_fuzz_target(voxcast_pacs fuzz/pacs_fuzzer.cc voxcast_pacs pacs)
+voxcast_fuzz_target(voxcast_tokens fuzz/tokens_fuzzer.cc voxcast_auth tokens)
 add_test(NAME voxcast_unit_plan_keyblock_corpus_replay
   COMMAND voxcast_unit_plan_replay ${CMAKE_CURRENT_SOURCE_DIR}/fuzz/corpus/keyblock)
 

@@ -41,6 +41,11 @@ absl::StatusOr<Role> ParseRole(absl::string_view s) {
   if (s == "reader") return Role::kReader;
   if (s == "writer") return Role::kWriter;
   if (s == "admin") return Role::kAdmin;
+  // A value as long as a token is not quoted: with the columns swapped it would be one.
+  if (s.size() >= Authorizer::kMinTokenChars) {
+    return absl::InvalidArgumentError(absl::StrCat("unknown role (a ", s.size(),
+                                                   "-character value; is the line TOKEN ROLE STUDY-GLOB?)"));
+  }
   return absl::InvalidArgumentError(absl::StrCat("unknown role '", s, "' (reader, writer or admin)"));
 }
 
@@ -227,7 +232,11 @@ absl::StatusOr<std::unique_ptr<Authorizer>> Authorizer::FromText(absl::string_vi
     absl::StatusOr<Role> role = ParseRole(fields[1]);
     if (!role.ok()) return bad(std::string(role.status().message()));
     if (*role == Role::kAdmin && fields[2] != "*") {
-      return bad(absl::StrCat("an admin entry covers every study: give the glob '*', not '", fields[2], "'"));
+      // (Long values are not quoted: with the columns mixed up they could be a token.)
+      return bad(fields[2].size() >= kMinTokenChars
+                     ? absl::StrCat("an admin entry covers every study: give the glob '*', not a ", fields[2].size(),
+                                    "-character one")
+                     : absl::StrCat("an admin entry covers every study: give the glob '*', not '", fields[2], "'"));
     }
     Entry e;
     e.sha256 = Sha256(token);
