@@ -24,6 +24,7 @@ PACKAGES=(
   clang
   # PACS ingest: libcurl for DICOMweb; Orthanc and its DICOMweb plugin for the integration test
   libcurl4-openssl-dev orthanc orthanc-dicomweb
+  libpq-dev postgresql  # the study catalog in PostgreSQL (libpq); the server binaries for its tests
 )
 
 missing=()

@@ -12,9 +12,10 @@ target_link_libraries(voxcast_service PUBLIC voxcast_proto voxcast_base voxcast_
 add_library(voxcast_codec_cli codec/esw_cli.cc codec/keyblock_cli.cc)
 target_link_libraries(voxcast_codec_cli PUBLIC voxcast_esw_encoder voxcast_keyblock_encoder voxcast_base)
 
-# The study store: a directory per study and the SQLite catalog (store/study_store.h).
-add_library(voxcast_store store/study_store.cc store/random_id.cc)
-target_link_libraries(voxcast_store PUBLIC voxcast_volume PRIVATE SQLite::SQLite3 nlohmann_json::nlohmann_json Threads::Threads)
+# The study store: a directory per study and its catalog (store/study_store.h): SQLite by
+# default, PostgreSQL (libpq) for replicas on several machines (store/catalog.h).
+add_library(voxcast_store store/study_store.cc store/sqlite_catalog.cc store/postgres_catalog.cc store/random_id.cc)
+target_link_libraries(voxcast_store PUBLIC voxcast_volume PRIVATE SQLite::SQLite3 PkgConfig::LIBPQ nlohmann_json::nlohmann_json Threads::Threads)
 
 # StudyService and JobService: ingest, list, get, delete; batch encode jobs.
 add_library(voxcast_study_service service/study_service.cc service/job_service.cc)

@@ -56,6 +56,8 @@ constexpr char kUsage[] =
     "usage: voxcast-server <command> [options]\n"
     "  serve --listen 127.0.0.1:PORT [--store DIR]   run the gRPC service (PORT 0: any free port;\n"
     "         [--cache-mb MB] [--jobs N] [--render-workers N] [--backend cpu|egl|osmesa]  store: ./voxcast-store)\n"
+    "         [--catalog postgresql://...]  the catalog in PostgreSQL, shared by replicas on one --store\n"
+    "                                         volume (default: DIR/catalog.sqlite, one node)\n"
     "         [--tls-cert CERT.pem --tls-key KEY.pem]  TLS on the port\n"
     "         [--metrics-listen 127.0.0.1:PORT] [--log FILE|-]  Prometheus /metrics; JSON-line access log\n"
     "         [--auth-tokens FILE]  bearer tokens, lines TOKEN reader|writer|admin STUDY-GLOB (mode 600);\n"
@@ -208,7 +210,9 @@ std::vector<prometheus::MetricFamily> ServiceCollectors(const BrickCacheStats& c
 int Serve(const CliArgs& args) {
   const std::string listen = args.Get("listen", "127.0.0.1:0");
   const std::string store_dir = args.Get("store", "voxcast-store");
-  auto store = StudyStore::Open(store_dir);
+  StoreOptions store_options;
+  store_options.catalog_url = args.Get("catalog");  // "": ROOT/catalog.sqlite
+  auto store = StudyStore::Open(store_dir, store_options);
   if (!store.ok()) return Fail(store.status());
   int64_t cache_mb = 1024, jobs = 1, workers = 1;
   if ((args.Has("cache-mb") && (!absl::SimpleAtoi(args.Get("cache-mb"), &cache_mb) || cache_mb < 1)) ||
@@ -484,7 +488,7 @@ int Encode(const CliArgs& args) {
 int Main(int argc, char** argv) {
   std::vector<std::string> raw(argv + 1, argv + argc);
   std::set<std::string> valued = {"metrics-listen", "log", "listen", "store", "cache-mb", "jobs", "render-workers", "out", "series", "geometry", "input", "backends", "sizes",
-                                  "modes", "frames", "tls-cert", "tls-key", "auth-tokens", "audit-log"};
+                                  "modes", "frames", "tls-cert", "tls-key", "auth-tokens", "audit-log", "catalog"};
   valued.insert("codec");
   valued.insert(KeyBlockValuedOptions().begin(), KeyBlockValuedOptions().end());
   for (const char* k : {"reuse", "only"}) valued.insert(k);

@@ -1,5 +1,7 @@
 // The study store (server/store): one directory per study under a root, and a catalog of
-// studies and their encodings in an embedded SQLite database (root/catalog.sqlite).
+// studies and their encodings: by default an embedded SQLite database (root/catalog.sqlite),
+// or a PostgreSQL database (StoreOptions::catalog_url) when replicas on several machines
+// share the root on a volume.
 //
 //   ROOT/catalog.sqlite
 //   ROOT/studies/ID/original.nrrd     the study as ingested (lossless)
@@ -68,10 +70,20 @@ struct StoredStudy {
   const StoredEncoding* Newest(bool compressed_only) const;
 };
 
+struct StoreOptions {
+  // Where the catalog lives: "" for ROOT/catalog.sqlite; a PostgreSQL connection string
+  // ("postgresql://user@host/db" or libpq keywords "host=... dbname=...") for a catalog
+  // shared by several replicas. Its schema is created if absent.
+  std::string catalog_url;
+};
+
 class StudyStore {
  public:
-  // Opens (creating if needed) the store at `root`.
+  // Opens (creating if needed) the store at `root`, with the SQLite catalog.
   static absl::StatusOr<std::unique_ptr<StudyStore>> Open(const std::string& root);
+  // UNAVAILABLE (naming the URL, never its password) when the PostgreSQL server cannot be
+  // reached; FailedPrecondition for a catalog of a newer schema than this server's.
+  static absl::StatusOr<std::unique_ptr<StudyStore>> Open(const std::string& root, const StoreOptions& options);
   virtual ~StudyStore() = default;
 
   const std::string& root() const { return root_; }

@@ -1,10 +1,13 @@
 // StudyStore (server/store/study_store.h): catalog contents, order, replacement, reopening,
-// crash leftovers and concurrent adds, on small seeded phantoms in a fresh directory each.
+// crash leftovers and concurrent adds, on small seeded phantoms in a fresh directory each;
+// once with the SQLite catalog and once with PostgreSQL (a fresh database on the private
+// server of pg_test_server.h; skipped, saying why, where that server cannot run).
 #include "server/store/study_store.h"
 
 #include <sqlite3.h>
 #include <stdlib.h>
 
+#include <chrono>
 #include <filesystem>
 #include <fstream>
 #include <iterator>
@@ -18,6 +21,7 @@
 
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
+#include "tests/unit/pg_test_server.h"
 
 namespace voxcast {
 namespace {
@@ -83,13 +87,54 @@ void ExpectSameVoxels(const Study& a, const Study& b) {
   }
 }
 
-std::unique_ptr<StudyStore> OpenStore(const std::string& root) {
+std::unique_ptr<StudyStore> OpenSqliteStore(const std::string& root) {
   auto s = StudyStore::Open(root);
   EXPECT_TRUE(s.ok()) << s.status();
   return s.ok() ? *std::move(s) : nullptr;
 }
 
-TEST(StudyStore, AddGetLoadListDelete) {
+enum class Catalog { kSqlite, kPostgres };
+
+// The semantics both catalogs share.
+class StudyStoreTest : public testing::TestWithParam<Catalog> {
+ protected:
+  void SetUp() override {
+    if (postgres()) {
+      std::string why;
+      options_.catalog_url = pg_test::NewDatabase(&why);
+      if (options_.catalog_url.empty()) GTEST_SKIP() << "PostgreSQL tests skipped: " << why;
+    }
+  }
+  bool postgres() const { return GetParam() == Catalog::kPostgres; }
+  absl::StatusOr<std::unique_ptr<StudyStore>> Open(const std::string& root) const {
+    return StudyStore::Open(root, options_);
+  }
+  std::unique_ptr<StudyStore> OpenStore(const std::string& root) const {
+    auto s = Open(root);
+    EXPECT_TRUE(s.ok()) << s.status();
+    return s.ok() ? *std::move(s) : nullptr;
+  }
+
+  StoreOptions options_;
+};
+
+INSTANTIATE_TEST_SUITE_P(Catalogs, StudyStoreTest, testing::Values(Catalog::kSqlite, Catalog::kPostgres),
+                         [](const testing::TestParamInfo<Catalog>& i) {
+                           return i.param == Catalog::kSqlite ? "sqlite" : "postgres";
+                         });
+
+// Sets the modification time of `p` (and of everything under it) `hours` back.
+void Age(const fs::path& p, int hours) {
+  const auto t = fs::file_time_type::clock::now() - std::chrono::hours(hours);
+  std::error_code ec;
+  if (fs::is_directory(p)) {
+    for (const auto& e : fs::recursive_directory_iterator(p)) fs::last_write_time(e.path(), t, ec);
+  }
+  fs::last_write_time(p, t, ec);
+  EXPECT_FALSE(ec) << p << ": " << ec.message();
+}
+
+TEST_P(StudyStoreTest, AddGetLoadListDelete) {
   TempDir dir;
   auto store = OpenStore(dir.path());
   ASSERT_TRUE(store);
@@ -154,7 +199,7 @@ TEST(StudyStore, AddGetLoadListDelete) {
   ExpectSameVoxels(b, *lb);
 }
 
-TEST(StudyStore, ListIsInCreationOrder) {
+TEST_P(StudyStoreTest, ListIsInCreationOrder) {
   TempDir dir;
   auto store = OpenStore(dir.path());
   ASSERT_TRUE(store);
@@ -181,7 +226,7 @@ TEST(StudyStore, ListIsInCreationOrder) {
   EXPECT_EQ(got, ids);
 }
 
-TEST(StudyStore, UnknownIdIsNotFoundAndNamed) {
+TEST_P(StudyStoreTest, UnknownIdIsNotFoundAndNamed) {
   TempDir dir;
   auto store = OpenStore(dir.path());
   ASSERT_TRUE(store);
@@ -202,7 +247,7 @@ TEST(StudyStore, UnknownIdIsNotFoundAndNamed) {
   EXPECT_EQ(list->size(), 1u);
 }
 
-TEST(StudyStore, AddEncodingReplacesTheSameCodec) {
+TEST_P(StudyStoreTest, AddEncodingReplacesTheSameCodec) {
   TempDir dir;
   auto store = OpenStore(dir.path());
   ASSERT_TRUE(store);
@@ -283,7 +328,7 @@ std::vector<std::string> Describe(const std::vector<StoredStudy>& v) {
   return out;
 }
 
-TEST(StudyStore, ReopenSeesTheSameCatalog) {
+TEST_P(StudyStoreTest, ReopenSeesTheSameCatalog) {
   TempDir dir;
   std::vector<std::string> before;
   std::string id0;
@@ -307,7 +352,7 @@ TEST(StudyStore, ReopenSeesTheSameCatalog) {
     // file in progress here survives it.
     const std::string in_progress = dir.path() + "/studies/.tmp-in-progress";
     { std::ofstream(in_progress) << "half"; }
-    auto second = StudyStore::Open(dir.path());
+    auto second = Open(dir.path());
     ASSERT_TRUE(second.ok()) << second.status();
     EXPECT_EQ(Describe(*(*second)->List()), before);
     EXPECT_TRUE(fs::exists(in_progress));
@@ -336,7 +381,7 @@ TEST(StudyStore, ReopenSeesTheSameCatalog) {
   EXPECT_EQ(store->List()->size(), 3u);
 }
 
-TEST(StudyStore, OpenRemovesWhatACrashLeaves) {
+TEST_P(StudyStoreTest, OpenRemovesWhatACrashLeaves) {
   TempDir dir;
   std::string id, original;
   std::vector<std::string> before;
@@ -367,6 +412,15 @@ TEST(StudyStore, OpenRemovesWhatACrashLeaves) {
   WriteFile(dir.path() + "/.tmp-stray", "x");
   fs::create_directories(dir.path() + "/uploads/0123/dicom");
   WriteFile(dir.path() + "/uploads/0123/dicom/IM1", "partial upload");
+  if (postgres()) {
+    // A shared root: the sweep takes only what is over an hour old (SweepLeaves... in
+    // study_store_pg_test.cc shows fresh files survive).
+    for (const std::string& p : {orphan, studies + "/" + id + "/.tmp-esw.esw-0a1b",
+                                 studies + "/" + id + "/.tmp-original-77.nrrd.tmp", studies + "/" + id + "/esw.esw",
+                                 studies + "/.tmp-stray", dir.path() + "/.tmp-stray", dir.path() + "/uploads/0123"}) {
+      Age(p, 2);
+    }
+  }
 
   auto store = OpenStore(dir.path());
   ASSERT_TRUE(store);
@@ -376,7 +430,8 @@ TEST(StudyStore, OpenRemovesWhatACrashLeaves) {
   EXPECT_FALSE(fs::exists(studies + "/" + id + "/esw.esw"));
   EXPECT_FALSE(fs::exists(studies + "/.tmp-stray"));
   EXPECT_FALSE(fs::exists(dir.path() + "/.tmp-stray"));
-  EXPECT_FALSE(fs::exists(dir.path() + "/uploads"));
+  // Uploads of other replicas may be in progress: with PostgreSQL only the old one goes.
+  EXPECT_FALSE(fs::exists(dir.path() + (postgres() ? "/uploads/0123" : "/uploads")));
   // The committed study is intact, files and catalog.
   EXPECT_TRUE(fs::exists(studies + "/" + id + "/keyblock.kbk"));
   EXPECT_EQ(ReadFile(studies + "/" + id + "/keyblock.kbk"), "keyblock bytes");
@@ -391,7 +446,7 @@ TEST(StudyStore, OpenRemovesWhatACrashLeaves) {
   EXPECT_EQ(left, std::set<std::string>{id});
 }
 
-TEST(StudyStore, ConcurrentAddsAllAppearOnce) {
+TEST_P(StudyStoreTest, ConcurrentAddsAllAppearOnce) {
   TempDir dir;
   auto store = OpenStore(dir.path());
   ASSERT_TRUE(store);
@@ -434,9 +489,9 @@ TEST(StudyStore, ConcurrentAddsAllAppearOnce) {
     for (int i = 0; i < kEach; ++i) EXPECT_EQ(names.count(absl::StrCat("t", t, "-", i)), 1u);
 }
 
-TEST(StudyStore, CatalogOfANewerSchemaIsRefused) {
+TEST(StudyStoreSqlite, CatalogOfANewerSchemaIsRefused) {
   TempDir dir;
-  { ASSERT_TRUE(OpenStore(dir.path())); }
+  { ASSERT_TRUE(OpenSqliteStore(dir.path())); }
   {
     sqlite3* db = nullptr;
     ASSERT_EQ(sqlite3_open((dir.path() + "/catalog.sqlite").c_str(), &db), SQLITE_OK);
@@ -457,7 +512,7 @@ TEST(StudyStore, CatalogOfANewerSchemaIsRefused) {
   EXPECT_TRUE(absl::StrContains(s.status().message(), "99")) << s.status();
 }
 
-TEST(StudyStore, EmptyStudyIsRefused) {
+TEST_P(StudyStoreTest, EmptyStudyIsRefused) {
   TempDir dir;
   auto store = OpenStore(dir.path());
   ASSERT_TRUE(store);

@@ -1,0 +1,372 @@
+// The SQLite catalog (catalog.h): ROOT/catalog.sqlite, the single-node default.
+//
+// One SQLite connection guarded by `db_mu_` (SQLite's own locking is not relied on between
+// threads), in WAL mode with synchronous=FULL, so a committed row survives a power cut.
+// Several processes on one node may share the file (WAL); writes take BEGIN IMMEDIATE.
+#include <sqlite3.h>
+
+#include <algorithm>
+#include <map>
+#include <mutex>
+#include <set>
+#include <utility>
+
+#include "absl/strings/str_cat.h"
+#include "common/base/status_macros.h"
+#include "server/store/catalog.h"
+
+namespace voxcast {
+namespace store_internal {
+namespace {
+
+// Catalog schema, kept in PRAGMA user_version. Version 1: tables `studies` and `encodings`.
+constexpr int kSchemaVersion = 1;
+
+const char kSchema[] = R"sql(
+CREATE TABLE studies (
+  seq INTEGER PRIMARY KEY AUTOINCREMENT,  -- insertion order = creation order
+  id TEXT NOT NULL UNIQUE,
+  name TEXT NOT NULL,
+  dim_x INTEGER NOT NULL, dim_y INTEGER NOT NULL, dim_z INTEGER NOT NULL, dim_t INTEGER NOT NULL,
+  spacing_x REAL NOT NULL, spacing_y REAL NOT NULL, spacing_z REAL NOT NULL,
+  voxel_type TEXT NOT NULL,               -- VoxelTypeName: u8 i16 u16 f32
+  bits_stored INTEGER NOT NULL,
+  modality TEXT NOT NULL,
+  min_value REAL NOT NULL, max_value REAL NOT NULL,
+  original_bytes INTEGER NOT NULL,
+  created_unix_ms INTEGER NOT NULL);
+CREATE TABLE encodings (
+  seq INTEGER PRIMARY KEY AUTOINCREMENT,  -- insertion order; a replacement gets a new one
+  study_id TEXT NOT NULL REFERENCES studies(id) ON DELETE CASCADE,
+  codec TEXT NOT NULL,                    -- StoredCodecName
+  params TEXT NOT NULL,                   -- JSON object of encoder flags
+  file TEXT NOT NULL,                     -- name inside the study's directory
+  bytes INTEGER NOT NULL,
+  compression_ratio REAL NOT NULL,
+  psnr_range_db REAL NOT NULL,
+  max_abs_err REAL NOT NULL,
+  created_unix_ms INTEGER NOT NULL,
+  UNIQUE (study_id, codec));
+)sql";
+
+// One prepared statement; finalized when it goes out of scope.
+class Statement {
+ public:
+  Statement(sqlite3* db, const char* sql) { rc_ = sqlite3_prepare_v2(db, sql, -1, &s_, nullptr); }
+  ~Statement() { sqlite3_finalize(s_); }
+  Statement(const Statement&) = delete;
+  Statement& operator=(const Statement&) = delete;
+
+  bool ok() const { return rc_ == SQLITE_OK; }
+  Statement& Bind(int i, const std::string& v) {
+    if (ok()) rc_ = sqlite3_bind_text(s_, i, v.data(), static_cast<int>(v.size()), SQLITE_TRANSIENT);
+    return *this;
+  }
+  Statement& Bind(int i, int64_t v) {
+    if (ok()) rc_ = sqlite3_bind_int64(s_, i, v);
+    return *this;
+  }
+  Statement& Bind(int i, double v) {
+    if (ok()) rc_ = sqlite3_bind_double(s_, i, v);
+    return *this;
+  }
+  // SQLITE_ROW, SQLITE_DONE or an error code.
+  int Step() {
+    if (!ok()) return rc_;
+    return sqlite3_step(s_);
+  }
+  std::string Text(int i) const {
+    const unsigned char* t = sqlite3_column_text(s_, i);
+    return t ? std::string(reinterpret_cast<const char*>(t), sqlite3_column_bytes(s_, i)) : std::string();
+  }
+  int64_t Int(int i) const { return sqlite3_column_int64(s_, i); }
+  double Real(int i) const { return sqlite3_column_double(s_, i); }
+
+ private:
+  sqlite3_stmt* s_ = nullptr;
+  int rc_;
+};
+
+class SqliteCatalog final : public Catalog {
+ public:
+  SqliteCatalog(sqlite3* db, std::string path, std::string studies_dir)
+      : db_(db), catalog_(std::move(path)), studies_dir_(std::move(studies_dir)) {}
+  ~SqliteCatalog() override { sqlite3_close(db_); }
+
+  absl::Status Init() {
+    std::lock_guard<std::mutex> lock(db_mu_);
+    VOXCAST_RETURN_IF_ERROR(Exec("PRAGMA journal_mode=WAL"));
+    VOXCAST_RETURN_IF_ERROR(Exec("PRAGMA synchronous=FULL"));
+    VOXCAST_RETURN_IF_ERROR(Exec("PRAGMA foreign_keys=ON"));
+    sqlite3_busy_timeout(db_, 5000);
+    int version = 0;
+    {
+      Statement st(db_, "PRAGMA user_version");
+      if (st.Step() != SQLITE_ROW) return SqlError("reading the schema version");
+      version = static_cast<int>(st.Int(0));
+    }
+    if (version > kSchemaVersion) {
+      return absl::FailedPreconditionError(absl::StrCat(catalog_, ": schema version ", version,
+                                                        " is newer than this server's (", kSchemaVersion, ")"));
+    }
+    if (version > 0) {
+      Statement st(db_, "SELECT COALESCE(MAX(created_unix_ms), 0) FROM studies");
+      if (st.Step() != SQLITE_ROW) return SqlError("reading the newest creation time");
+      last_created_ms_ = st.Int(0);
+    }
+    if (version == 0) {
+      VOXCAST_RETURN_IF_ERROR(Exec("BEGIN IMMEDIATE"));
+      absl::Status s = Exec(kSchema);
+      if (s.ok()) s = Exec(absl::StrCat("PRAGMA user_version=", kSchemaVersion).c_str());
+      if (s.ok()) s = Exec("COMMIT");
+      if (!s.ok()) {
+        Exec("ROLLBACK").IgnoreError();
+        return s;
+      }
+    }
+    return absl::OkStatus();
+  }
+
+  absl::StatusOr<bool> HasStudy(const std::string& id) const override {
+    std::lock_guard<std::mutex> lock(db_mu_);
+    Statement st(db_, "SELECT 1 FROM studies WHERE id = ?");
+    st.Bind(1, id);
+    const int rc = st.Step();
+    if (rc == SQLITE_ROW) return true;
+    if (rc == SQLITE_DONE) return false;
+    return SqlError(absl::StrCat("checking study ", id));
+  }
+
+  absl::Status InsertStudy(StoredStudy& out) override {
+    const std::string what = absl::StrCat("study ", out.id, " ('", out.name, "')");
+    std::lock_guard<std::mutex> lock(db_mu_);
+    // Taken under the catalog lock and made strictly increasing (a millisecond on from the
+    // last when the clock has not moved, or moved back), so creation times follow row order
+    // and tell studies apart: ListStudies pages by them.
+    absl::Status s = Exec("BEGIN IMMEDIATE");
+    // Inside the write transaction: other processes sharing the catalog add studies too.
+    if (s.ok()) {
+      Statement newest(db_, "SELECT COALESCE(MAX(created_unix_ms), 0) FROM studies");
+      if (newest.Step() == SQLITE_ROW) last_created_ms_ = std::max(last_created_ms_, newest.Int(0));
+    }
+    const int64_t created = std::max(NowUnixMs(), last_created_ms_ + 1);
+    out.created_unix_ms = created;
+    for (StoredEncoding& e : out.encodings) e.created_unix_ms = created;
+    if (s.ok()) {
+      Statement st(db_,
+                   "INSERT INTO studies (id, name, dim_x, dim_y, dim_z, dim_t, spacing_x, spacing_y, spacing_z, "
+                   "voxel_type, bits_stored, modality, min_value, max_value, original_bytes, created_unix_ms) "
+                   "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)");
+      st.Bind(1, out.id).Bind(2, out.name).Bind(3, out.dims.x).Bind(4, out.dims.y).Bind(5, out.dims.z);
+      st.Bind(6, out.dims.t).Bind(7, out.spacing[0]).Bind(8, out.spacing[1]).Bind(9, out.spacing[2]);
+      st.Bind(10, std::string(VoxelTypeName(out.type))).Bind(11, static_cast<int64_t>(out.bits_stored));
+      st.Bind(12, out.modality).Bind(13, out.min).Bind(14, out.max);
+      st.Bind(15, static_cast<int64_t>(out.original_bytes)).Bind(16, out.created_unix_ms);
+      if (st.Step() != SQLITE_DONE) s = SqlError(absl::StrCat("adding ", what));
+    }
+    for (const StoredEncoding& e : out.encodings) {
+      if (s.ok()) s = InsertEncoding(out.id, e);
+    }
+    if (s.ok()) s = Exec("COMMIT");
+    if (!s.ok()) {
+      Exec("ROLLBACK").IgnoreError();
+      return s;
+    }
+    last_created_ms_ = created;
+    return absl::OkStatus();
+  }
+
+  absl::StatusOr<std::vector<StoredStudy>> Query(const std::string& id) const override {
+    std::lock_guard<std::mutex> lock(db_mu_);
+    return QueryLocked(id);
+  }
+
+  absl::Status DeleteStudy(const std::string& id) override {
+    std::lock_guard<std::mutex> lock(db_mu_);
+    VOXCAST_RETURN_IF_ERROR(Exec("BEGIN IMMEDIATE"));
+    int changes = 0;
+    absl::Status s;
+    {
+      Statement se(db_, "DELETE FROM encodings WHERE study_id = ?");
+      se.Bind(1, id);
+      if (se.Step() != SQLITE_DONE) s = SqlError(absl::StrCat("deleting the encodings of study ", id));
+    }
+    if (s.ok()) {
+      Statement st(db_, "DELETE FROM studies WHERE id = ?");
+      st.Bind(1, id);
+      if (st.Step() != SQLITE_DONE) s = SqlError(absl::StrCat("deleting study ", id));
+      changes = sqlite3_changes(db_);
+    }
+    if (s.ok() && changes == 0) s = NoSuchStudy(id);
+    if (s.ok()) s = Exec("COMMIT");
+    if (!s.ok()) {
+      Exec("ROLLBACK").IgnoreError();
+      return s;
+    }
+    return absl::OkStatus();
+  }
+
+  absl::Status ReplaceEncoding(const std::string& id, const StoredEncoding& e,
+                               absl::FunctionRef<absl::Status()> write_file) override {
+    // One encoding write at a time, so the file in place and its row come from one call.
+    // The file is written outside db_mu_: a large encode does not stall Get and List.
+    std::lock_guard<std::mutex> write_lock(encoding_mu_);
+    VOXCAST_RETURN_IF_ERROR(write_file());
+    const std::string what = absl::StrCat("study ", id, ": ", FileNameOf(e.codec));
+    std::lock_guard<std::mutex> lock(db_mu_);
+    absl::Status s = Exec("BEGIN IMMEDIATE");
+    if (s.ok()) {
+      Statement st(db_, "DELETE FROM encodings WHERE study_id = ? AND codec = ?");
+      st.Bind(1, id).Bind(2, std::string(StoredCodecName(e.codec)));
+      if (st.Step() != SQLITE_DONE) s = SqlError(absl::StrCat("replacing ", what));
+    }
+    if (s.ok()) {
+      Statement st(db_, "SELECT 1 FROM studies WHERE id = ?");
+      st.Bind(1, id);
+      const int rc = st.Step();
+      if (rc == SQLITE_DONE) s = NoSuchStudy(id);
+      else if (rc != SQLITE_ROW) s = SqlError(absl::StrCat("checking study ", id));
+    }
+    if (s.ok()) s = InsertEncoding(id, e);
+    if (s.ok()) s = Exec("COMMIT");
+    if (!s.ok()) {
+      Exec("ROLLBACK").IgnoreError();
+      return s;
+    }
+    return absl::OkStatus();
+  }
+
+  absl::StatusOr<std::map<std::string, std::set<std::string>>> Files() const override {
+    std::map<std::string, std::set<std::string>> files;
+    std::lock_guard<std::mutex> lock(db_mu_);
+    Statement st(db_, "SELECT id FROM studies");
+    int rc;
+    while ((rc = st.Step()) == SQLITE_ROW) files[st.Text(0)];
+    if (rc != SQLITE_DONE) return SqlError("listing studies");
+    Statement se(db_, "SELECT study_id, file FROM encodings");
+    while ((rc = se.Step()) == SQLITE_ROW) files[se.Text(0)].insert(se.Text(1));
+    if (rc != SQLITE_DONE) return SqlError("listing encodings");
+    return files;
+  }
+
+  // The store decides with its lock file whether it is alone (study_store.cc).
+  absl::Status SweepExclusively(absl::FunctionRef<absl::Status()> sweep) override { return sweep(); }
+
+ private:
+  absl::Status SqlError(absl::string_view what) const {
+    return absl::InternalError(absl::StrCat(catalog_, ": ", what, ": ", sqlite3_errmsg(db_)));
+  }
+
+  // Requires db_mu_.
+  absl::Status Exec(const char* sql) const {
+    char* err = nullptr;
+    if (sqlite3_exec(db_, sql, nullptr, nullptr, &err) != SQLITE_OK) {
+      absl::Status s = absl::InternalError(absl::StrCat(catalog_, ": ", err ? err : "error", " (in: ", sql, ")"));
+      sqlite3_free(err);
+      return s;
+    }
+    return absl::OkStatus();
+  }
+
+  // Requires db_mu_ and an open transaction.
+  absl::Status InsertEncoding(const std::string& id, const StoredEncoding& e) {
+    Statement st(db_,
+                 "INSERT INTO encodings (study_id, codec, params, file, bytes, compression_ratio, psnr_range_db, "
+                 "max_abs_err, created_unix_ms) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)");
+    st.Bind(1, id).Bind(2, std::string(StoredCodecName(e.codec)));
+    st.Bind(3, ParamsToJson(e.params)).Bind(4, FileNameOf(e.codec));
+    st.Bind(5, static_cast<int64_t>(e.bytes)).Bind(6, e.compression_ratio).Bind(7, e.psnr_range_db);
+    st.Bind(8, e.max_abs_err).Bind(9, e.created_unix_ms);
+    if (st.Step() != SQLITE_DONE) {
+      return SqlError(absl::StrCat("adding the ", StoredCodecName(e.codec), " encoding of study ", id));
+    }
+    return absl::OkStatus();
+  }
+
+  // Requires db_mu_.
+  absl::StatusOr<std::vector<StoredStudy>> QueryLocked(const std::string& id) const {
+    const char* where = id.empty() ? "" : " WHERE id = ?";
+    Statement st(db_, absl::StrCat("SELECT id, name, dim_x, dim_y, dim_z, dim_t, spacing_x, spacing_y, spacing_z, "
+                                   "voxel_type, bits_stored, modality, min_value, max_value, original_bytes, "
+                                   "created_unix_ms FROM studies",
+                                   where, " ORDER BY seq")
+                          .c_str());
+    if (!id.empty()) st.Bind(1, id);
+    std::vector<StoredStudy> out;
+    std::map<std::string, size_t> at;
+    int rc;
+    while ((rc = st.Step()) == SQLITE_ROW) {
+      StoredStudy s;
+      s.id = st.Text(0);
+      s.name = st.Text(1);
+      s.dims = {st.Int(2), st.Int(3), st.Int(4), st.Int(5)};
+      s.spacing = {st.Real(6), st.Real(7), st.Real(8)};
+      auto type = ParseVoxelType(st.Text(9));
+      if (!type.ok()) return absl::DataLossError(absl::StrCat(catalog_, ": study ", s.id, ": ", type.status().message()));
+      s.type = *type;
+      s.bits_stored = static_cast<int>(st.Int(10));
+      s.modality = st.Text(11);
+      s.min = st.Real(12);
+      s.max = st.Real(13);
+      s.original_bytes = static_cast<uint64_t>(st.Int(14));
+      s.created_unix_ms = st.Int(15);
+      s.dir = absl::StrCat(studies_dir_, "/", s.id);
+      at[s.id] = out.size();
+      out.push_back(std::move(s));
+    }
+    if (rc != SQLITE_DONE) return SqlError("reading studies");
+    if (out.empty()) return out;
+    // The original first, then by creation (row) order.
+    Statement se(db_, absl::StrCat("SELECT study_id, codec, params, file, bytes, compression_ratio, psnr_range_db, "
+                                   "max_abs_err, created_unix_ms FROM encodings",
+                                   id.empty() ? "" : " WHERE study_id = ?", " ORDER BY codec != 'original', seq")
+                          .c_str());
+    if (!id.empty()) se.Bind(1, id);
+    while ((rc = se.Step()) == SQLITE_ROW) {
+      auto it = at.find(se.Text(0));
+      if (it == at.end()) continue;
+      StoredStudy& s = out[it->second];
+      StoredEncoding e;
+      if (!ParseCodec(se.Text(1), e.codec)) {
+        return absl::DataLossError(absl::StrCat(catalog_, ": study ", s.id, ": unknown codec '", se.Text(1), "'"));
+      }
+      VOXCAST_RETURN_IF_ERROR(ParamsFromJson(
+          se.Text(2), absl::StrCat(catalog_, ": study ", s.id, ": params of its ", se.Text(1), " encoding"), e.params));
+      e.path = absl::StrCat(s.dir, "/", se.Text(3));
+      e.bytes = static_cast<uint64_t>(se.Int(4));
+      e.compression_ratio = se.Real(5);
+      e.psnr_range_db = se.Real(6);
+      e.max_abs_err = se.Real(7);
+      e.created_unix_ms = se.Int(8);
+      s.encodings.push_back(std::move(e));
+    }
+    if (rc != SQLITE_DONE) return SqlError("reading encodings");
+    return out;
+  }
+
+  mutable std::mutex db_mu_;  // the connection and every statement on it
+  std::mutex encoding_mu_;    // ReplaceEncoding's file write + row, one at a time
+  sqlite3* db_;
+  std::string catalog_;
+  std::string studies_dir_;
+  int64_t last_created_ms_ = 0;  // the newest study's created_unix_ms (db_mu_)
+};
+
+}  // namespace
+
+absl::StatusOr<std::unique_ptr<Catalog>> OpenSqliteCatalog(const std::string& path, const std::string& studies_dir) {
+  sqlite3* db = nullptr;
+  const int rc =
+      sqlite3_open_v2(path.c_str(), &db, SQLITE_OPEN_READWRITE | SQLITE_OPEN_CREATE | SQLITE_OPEN_NOMUTEX, nullptr);
+  if (rc != SQLITE_OK) {
+    const std::string msg = db ? sqlite3_errmsg(db) : sqlite3_errstr(rc);
+    sqlite3_close(db);
+    return absl::InternalError(absl::StrCat(path, ": cannot open the catalog: ", msg));
+  }
+  auto catalog = std::make_unique<SqliteCatalog>(db, path, studies_dir);
+  VOXCAST_RETURN_IF_ERROR(catalog->Init());
+  return std::unique_ptr<Catalog>(std::move(catalog));
+}
+
+}  // namespace store_internal
+}  // namespace voxcast
