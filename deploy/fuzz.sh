@@ -19,6 +19,7 @@ targets=(
   "voxcast_unit_plan_fuzzer:esw,keyblock"
   "voxcast_pacs_fuzzer:pacs"
   "voxcast_tokens_fuzzer:tokens"
+  "voxcast_range_table_fuzzer:range_table"
 )
 names=()
 for t in "${targets[@]}"; do names+=("${t%%:*}"); done

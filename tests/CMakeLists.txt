@@ -62,6 +62,7 @@ voxcast_fuzz_target(voxcast_render_args fuzz/render_args_fuzzer.cc voxcast_rende
 voxcast_fuzz_target(voxcast_unit_plan fuzz/unit_plan_fuzzer.cc voxcast_keyblock_decoder esw)
 voxcast_fuzz_target(voxcast_pacs fuzz/pacs_fuzzer.cc voxcast_pacs pacs)
 voxcast_fuzz_target(voxcast_tokens fuzz/tokens_fuzzer.cc voxcast_auth tokens)
+voxcast_fuzz_target(voxcast_range_table fuzz/range_table_fuzzer.cc voxcast_render_service range_table)
 add_test(NAME voxcast_unit_plan_keyblock_corpus_replay
   COMMAND voxcast_unit_plan_replay ${CMAKE_CURRENT_SOURCE_DIR}/fuzz/corpus/keyblock)
 
