@@ -128,6 +128,11 @@ std::string Redact(const std::string& url) {
   return out;
 }
 
+// libpq's messages span lines ("...failed: X\n\tIs the server running..."): one line.
+std::string OneLine(absl::string_view msg) {
+  return absl::StrReplaceAll(absl::StripAsciiWhitespace(msg), {{"\n\t", " "}, {"\n", "; "}});
+}
+
 std::string Float(double v) {
   if (std::isnan(v)) return "NaN";
   if (std::isinf(v)) return v > 0 ? "Infinity" : "-Infinity";
@@ -175,8 +180,8 @@ class PgTx {
     if (st == PGRES_COMMAND_OK || st == PGRES_TUPLES_OK) return PgResult(r);
     const char* state = r ? PQresultErrorField(r, PG_DIAG_SQLSTATE) : nullptr;
     const std::string code = state ? state : "";
-    std::string msg(absl::StripTrailingAsciiWhitespace(r ? PQresultErrorMessage(r) : PQerrorMessage(conn_)));
-    if (msg.empty()) msg = std::string(absl::StripTrailingAsciiWhitespace(PQerrorMessage(conn_)));
+    std::string msg = OneLine(r ? PQresultErrorMessage(r) : PQerrorMessage(conn_));
+    if (msg.empty()) msg = OneLine(PQerrorMessage(conn_));
     if (r) PQclear(r);
     sql_failed_ = true;
     transient_ = PQstatus(conn_) == CONNECTION_BAD || code.empty() || absl::StartsWith(code, "08") ||
@@ -256,7 +261,7 @@ class PgSession {
     const char* values[] = {"10", "voxcast-server", conninfo_.c_str(), nullptr};
     conn_ = PQconnectdbParams(keys, values, /*expand_dbname=*/1);
     if (conn_ && PQstatus(conn_) == CONNECTION_OK) return absl::OkStatus();
-    std::string msg = conn_ ? std::string(absl::StripTrailingAsciiWhitespace(PQerrorMessage(conn_))) : "out of memory";
+    std::string msg = conn_ ? OneLine(PQerrorMessage(conn_)) : "out of memory";
     const std::string password = PasswordOf(conninfo_);
     if (!password.empty()) absl::StrReplaceAll({{password, "***"}}, &msg);
     if (conn_) PQfinish(conn_);

@@ -306,6 +306,45 @@ TEST_F(StudyStorePg, ConcurrentAddsFromTwoReplicasAllAppearOnce) {
   }
 }
 
+TEST_F(StudyStorePg, ConcurrentEncodesOfOneCodecFromTwoReplicasLeaveOneConsistentWinner) {
+  TempDir dir;
+  std::unique_ptr<StudyStore> stores[2] = {Open(dir.path()), Open(dir.path())};
+  ASSERT_TRUE(stores[0] && stores[1]);
+  auto s = stores[0]->Add(Small(6), "encoded twice at once");
+  ASSERT_TRUE(s.ok());
+  // Each writer's file has its own length and fill, and its row says which writer it was:
+  // the file in place must be the one of the row that won.
+  std::vector<std::thread> threads;
+  for (int w = 0; w < 4; ++w) {
+    threads.emplace_back([&, w] {
+      for (int i = 0; i < 5; ++i) {
+        StoredEncoding e;
+        e.codec = StoredCodec::kEsw;
+        e.params = {{"writer", absl::StrCat(w)}};
+        const std::string bytes(1000 + 100 * w + i, static_cast<char>('a' + w));
+        auto r = stores[w % 2]->AddEncoding(s->id, e, bytes);
+        EXPECT_TRUE(r.ok()) << r.status();
+      }
+    });
+  }
+  for (auto& th : threads) th.join();
+  for (const auto& store : stores) {
+    auto g = store->Get(s->id);
+    ASSERT_TRUE(g.ok());
+    ASSERT_EQ(g->encodings.size(), 2u);
+    const StoredEncoding* e = g->Find(StoredCodec::kEsw);
+    ASSERT_NE(e, nullptr);
+    const int w = std::stoi(e->params.at("writer"));
+    std::ifstream f(e->path, std::ios::binary);
+    const std::string got((std::istreambuf_iterator<char>(f)), {});
+    EXPECT_EQ(got.size(), e->bytes);
+    EXPECT_EQ(got.find_first_not_of(static_cast<char>('a' + w)), std::string::npos) << "file of another writer";
+  }
+  for (const auto& f : fs::directory_iterator(s->dir)) {
+    EXPECT_FALSE(absl::StartsWith(f.path().filename().string(), ".tmp")) << f.path();
+  }
+}
+
 TEST_F(StudyStorePg, SweepLeavesFreshLeftoversAndRemovesOldOnes) {
   TempDir dir;
   auto a = Open(dir.path());
@@ -403,6 +442,7 @@ TEST(StudyStorePgUrl, BadUrlIsUnavailableAndNamedWithoutItsPassword) {
     EXPECT_TRUE(absl::StrContains(s.status().message(), "/nonexistent/voxcast-sock")) << s.status();
     EXPECT_FALSE(absl::StrContains(s.status().message(), "s3cret")) << s.status();
     EXPECT_TRUE(absl::StrContains(s.status().message(), "***")) << s.status();
+    EXPECT_FALSE(absl::StrContains(s.status().message(), "\n")) << s.status();
   }
 }
 

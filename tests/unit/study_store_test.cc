@@ -11,6 +11,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iterator>
+#include <ostream>
 #include <random>
 #include <set>
 #include <string>
@@ -118,10 +119,11 @@ class StudyStoreTest : public testing::TestWithParam<Catalog> {
   StoreOptions options_;
 };
 
-INSTANTIATE_TEST_SUITE_P(Catalogs, StudyStoreTest, testing::Values(Catalog::kSqlite, Catalog::kPostgres),
-                         [](const testing::TestParamInfo<Catalog>& i) {
-                           return i.param == Catalog::kSqlite ? "sqlite" : "postgres";
-                         });
+// CTest names the instances by this (gtest_discover_tests puts the value in place of the
+// index): Catalogs/StudyStoreTest.NAME/sqlite and .../postgres.
+void PrintTo(Catalog c, std::ostream* os) { *os << (c == Catalog::kSqlite ? "sqlite" : "postgres"); }
+
+INSTANTIATE_TEST_SUITE_P(Catalogs, StudyStoreTest, testing::Values(Catalog::kSqlite, Catalog::kPostgres));
 
 // Sets the modification time of `p` (and of everything under it) `hours` back.
 void Age(const fs::path& p, int hours) {
