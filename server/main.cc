@@ -60,6 +60,7 @@ constexpr char kUsage[] =
     "                                         volume (default: DIR/catalog.sqlite, one node)\n"
     "         [--tls-cert CERT.pem --tls-key KEY.pem]  TLS on the port\n"
     "         [--metrics-listen 127.0.0.1:PORT] [--log FILE|-]  Prometheus /metrics; JSON-line access log\n"
+    "         [--pacs-allow HOST[:PORT],...]  PACS hosts ingest may reach (globs); none by default\n"
     "         [--auth-tokens FILE]  bearer tokens, lines TOKEN reader|writer|admin STUDY-GLOB (mode 600);\n"
     "                               without it every client has full access (keep --listen on 127.0.0.1)\n"
     "         [--audit-log FILE]    one JSON line per study or catalog call (default with tokens: stderr)\n"
@@ -231,6 +232,7 @@ int Serve(const CliArgs& args) {
   ServerInfoServiceImpl info(a);
   HealthServiceImpl health(a);  // in place of gRPC's default one, which answers anyone
   StudyServiceImpl studies(**store, a);
+  if (args.Has("pacs-allow")) studies.set_pacs_allowlist(absl::StrSplit(args.Get("pacs-allow"), ',', absl::SkipEmpty()));
   JobServiceImpl job_service(**store, static_cast<int>(jobs), a);
   BlockServiceImpl blocks(**store, {}, a);
   RenderServiceOptions ro;
@@ -487,7 +489,7 @@ int Encode(const CliArgs& args) {
 
 int Main(int argc, char** argv) {
   std::vector<std::string> raw(argv + 1, argv + argc);
-  std::set<std::string> valued = {"metrics-listen", "log", "listen", "store", "cache-mb", "jobs", "render-workers", "out", "series", "geometry", "input", "backends", "sizes",
+  std::set<std::string> valued = {"pacs-allow", "metrics-listen", "log", "listen", "store", "cache-mb", "jobs", "render-workers", "out", "series", "geometry", "input", "backends", "sizes",
                                   "modes", "frames", "tls-cert", "tls-key", "auth-tokens", "audit-log", "catalog"};
   valued.insert("codec");
   valued.insert(KeyBlockValuedOptions().begin(), KeyBlockValuedOptions().end());

@@ -1,6 +1,7 @@
 #include "server/service/study_service.h"
 
 #include <fcntl.h>
+#include <fnmatch.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -18,6 +19,7 @@
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_replace.h"
 #include "absl/strings/str_split.h"
+#include "common/base/status_macros.h"
 #include "common/volume/volume_io.h"
 #include "server/pacs/pacs.h"
 #include "server/service/auth.h"
@@ -153,10 +155,54 @@ struct IncomingFile {
 // IngestRequest.pacs_url: the series is retrieved into a scratch directory under the store
 // (removed however the call ends; one a crash leaves goes when the store next opens) and
 // loaded from there.
+// The host and port a PACS URL connects to (DICOMweb: from the base URL).
+std::pair<std::string, int> PacsHostPort(const PacsEndpoint& e) {
+  if (e.protocol == PacsEndpoint::Protocol::kDimse) return {e.host, e.port};
+  absl::string_view u = e.base_url;
+  const bool https = absl::StartsWithIgnoreCase(u, "https://");
+  if (auto p = u.find("://"); p != absl::string_view::npos) u.remove_prefix(p + 3);
+  u = u.substr(0, u.find('/'));
+  if (auto at = u.rfind('@'); at != absl::string_view::npos) u.remove_prefix(at + 1);
+  int port = https ? 443 : 80;
+  std::string host(u);
+  if (!u.empty() && u.front() == '[') {  // [IPv6]:port
+    const auto close = u.find(']');
+    host = std::string(u.substr(1, close == absl::string_view::npos ? u.size() - 1 : close - 1));
+    if (close != absl::string_view::npos && close + 1 < u.size() && u[close + 1] == ':') {
+      (void)absl::SimpleAtoi(u.substr(close + 2), &port);
+    }
+  } else if (auto colon = u.rfind(':'); colon != absl::string_view::npos) {
+    host = std::string(u.substr(0, colon));
+    (void)absl::SimpleAtoi(u.substr(colon + 1), &port);
+  }
+  return {host, port};
+}
+
+bool PacsAllowed(const std::vector<std::string>& allow, const std::string& host, int port) {
+  for (const std::string& entry : allow) {
+    std::string pattern = entry;
+    int want_port = -1;
+    if (auto colon = entry.rfind(':'); colon != std::string::npos && entry.find(']') == std::string::npos &&
+                                       std::count(entry.begin(), entry.end(), ':') == 1) {
+      pattern = entry.substr(0, colon);
+      if (!absl::SimpleAtoi(entry.substr(colon + 1), &want_port)) continue;
+    }
+    if (want_port >= 0 && want_port != port) continue;
+    if (fnmatch(pattern.c_str(), host.c_str(), FNM_CASEFOLD) == 0) return true;
+  }
+  return false;
+}
+
 absl::StatusOr<Study> RetrieveFromPacs(const StudyStore& store, const v1::IngestRequest& request,
-                                       grpc::ServerContext* context) {
+                                       grpc::ServerContext* context, const std::vector<std::string>& allow) {
   if (!request.path().empty()) return absl::InvalidArgumentError("Ingest: give path or pacs_url, not both");
   if (request.study_uid().empty()) return absl::InvalidArgumentError("Ingest: pacs_url needs a study_uid");
+  VOXCAST_ASSIGN_OR_RETURN(const PacsEndpoint endpoint, ParsePacsUrl(request.pacs_url()));
+  const auto [host, port] = PacsHostPort(endpoint);
+  if (!PacsAllowed(allow, host, port)) {
+    return absl::PermissionDeniedError(absl::StrCat("Ingest: PACS ", host, ":", port, " (", endpoint.shown,
+                                                    ") is not allowed by the server's --pacs-allow"));
+  }
   const ScratchDir dir(absl::StrCat(store.root(), "/uploads/", RandomHexId()));
   std::error_code ec;
   fs::create_directories(dir.path(), ec);
@@ -195,7 +241,7 @@ grpc::Status StudyServiceImpl::DoIngest(grpc::ServerContext* context, const v1::
                                         v1::StudyInfo* response) {
   const std::string& path = request->path();
   if (!request->pacs_url().empty()) {
-    absl::StatusOr<Study> study = RetrieveFromPacs(store_, *request, context);
+    absl::StatusOr<Study> study = RetrieveFromPacs(store_, *request, context, pacs_allow_);
     if (!study.ok()) return ToGrpc(study.status());
     if (context->IsCancelled()) return grpc::Status(grpc::StatusCode::CANCELLED, "Ingest cancelled by the client");
     absl::StatusOr<StoredStudy> stored = store_.Add(*study, request->name().empty() ? request->study_uid() : request->name());

@@ -33,6 +33,11 @@ class StudyServiceImpl final : public v1::StudyService::Service {
   // `store` and `auth` (may be null: no access control) must outlive the service.
   explicit StudyServiceImpl(StudyStore& store, const Authorizer* auth = nullptr);
 
+  // PACS hosts Ingest may connect to: "HOST" or "HOST:PORT", HOST a glob (fnmatch, case
+  // blind). Empty (the default): ingest from a PACS is refused, so a client cannot make the
+  // server connect to hosts of its choosing. Set before the server starts.
+  void set_pacs_allowlist(std::vector<std::string> allow) { pacs_allow_ = std::move(allow); }
+
   // Access (server/service/auth.h): Ingest and Upload need a writer token for every study
   // (glob `*`); ListStudies lists only the studies the token covers; GetStudy needs a reader
   // and DeleteStudy a writer token covering the study.
@@ -54,6 +59,7 @@ class StudyServiceImpl final : public v1::StudyService::Service {
 
   StudyStore& store_;
   const Authorizer* auth_;
+  std::vector<std::string> pacs_allow_;
 };
 
 }  // namespace voxcast

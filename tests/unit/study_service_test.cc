@@ -387,6 +387,31 @@ TEST_F(ServiceTest, BadIngestPathsAreNamed) {
   EXPECT_TRUE(store_->List()->empty());
 }
 
+TEST_F(ServiceTest, PacsIngestReachesOnlyAllowedHosts) {
+  auto pacs = [&](const std::string& url) {
+    grpc::ClientContext ctx;
+    ctx.set_deadline(std::chrono::system_clock::now() + seconds(20));
+    v1::IngestRequest req;
+    req.set_pacs_url(url);
+    req.set_study_uid("1.2.3");
+    v1::StudyInfo info;
+    return study_stub_->Ingest(&ctx, req, &info);
+  };
+  // By default no PACS may be reached: a client cannot point the server at a host.
+  grpc::Status st = pacs("http://user:secret@127.0.0.1:1/dicom-web");
+  EXPECT_EQ(st.error_code(), grpc::StatusCode::PERMISSION_DENIED) << st.error_message();
+  EXPECT_TRUE(absl::StrContains(st.error_message(), "--pacs-allow")) << st.error_message();
+  EXPECT_FALSE(absl::StrContains(st.error_message(), "secret")) << st.error_message();
+  studies_->set_pacs_allowlist({"10.*", "127.0.0.1:2"});
+  EXPECT_EQ(pacs("http://127.0.0.1:1/dicom-web").error_code(), grpc::StatusCode::PERMISSION_DENIED) << "wrong port";
+  EXPECT_EQ(pacs("dicom://ORTHANC@localhost:2").error_code(), grpc::StatusCode::PERMISSION_DENIED) << "other host";
+  // Allowed: the server tries, and nothing listens there.
+  studies_->set_pacs_allowlist({"127.0.0.*:1", "LOCALHOST"});
+  EXPECT_EQ(pacs("http://127.0.0.1:1/dicom-web").error_code(), grpc::StatusCode::UNAVAILABLE);
+  EXPECT_EQ(pacs("dicom://ORTHANC@localhost:1").error_code(), grpc::StatusCode::UNAVAILABLE);
+  EXPECT_TRUE(store_->List()->empty());
+}
+
 TEST_F(ServiceTest, BadUploadsAreRefusedAndLeaveNothing) {
   const Study s = Phantom({8, 8, 4, 1}, 3);
   const std::string nrrd = tmp_.path() + "/s.nrrd";
