@@ -1,6 +1,7 @@
 // voxcast-server: the service and its offline tools. Thin: each command lives in a library.
 #include <sys/resource.h>
 
+#include <atomic>
 #include <chrono>
 #include <csignal>
 #include <cstdio>
@@ -173,6 +174,8 @@ absl::StatusOr<std::unique_ptr<Authorizer>> AuthorizerFrom(const CliArgs& args) 
 
 volatile std::sig_atomic_t g_stop = 0;
 void OnSignal(int) { g_stop = 1; }
+std::atomic<bool> g_reopen{false};  // lock-free, so a signal handler may set it
+void OnHangup(int) { g_reopen = true; }
 
 // Scrape-time metrics of the brick cache and the encode jobs.
 std::vector<prometheus::MetricFamily> ServiceCollectors(const BrickCacheStats& c, const std::vector<v1::Job>& jobs) {
@@ -297,7 +300,15 @@ int Serve(const CliArgs& args) {
             << std::endl;
   std::signal(SIGINT, OnSignal);
   std::signal(SIGTERM, OnSignal);
-  while (!g_stop) std::this_thread::sleep_for(std::chrono::milliseconds(50));
+  std::signal(SIGHUP, OnHangup);
+  while (!g_stop) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    if (g_reopen.exchange(false)) {  // logrotate moved the logs: write to new files
+      if (log) (void)log->Reopen();
+      if (a && a->audit_log()) (void)a->audit_log()->Reopen();
+      if (log) log->Write("info", "logs_reopened", "");
+    }
+  }
   job_service.Shutdown();  // cancels running jobs and ends their watch streams first
   server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(2));
   return 0;

@@ -162,7 +162,17 @@ absl::StatusOr<std::unique_ptr<AuditLog>> AuditLog::OpenFile(const std::string& 
     return absl::Status(err == ENOENT ? absl::StatusCode::kNotFound : absl::StatusCode::kPermissionDenied,
                         absl::StrCat("--audit-log ", path, ": cannot open for appending: ", std::strerror(err)));
   }
-  return std::unique_ptr<AuditLog>(new AuditLog(fd, true));
+  return std::unique_ptr<AuditLog>(new AuditLog(fd, true, path));
+}
+
+absl::Status AuditLog::Reopen() {
+  if (!owned_ || path_.empty()) return absl::OkStatus();
+  const int fd = ::open(path_.c_str(), O_WRONLY | O_APPEND | O_CREAT | O_CLOEXEC, 0600);
+  if (fd < 0) return absl::UnavailableError(absl::StrCat("--audit-log ", path_, ": cannot reopen: ", std::strerror(errno)));
+  std::lock_guard<std::mutex> lock(mu_);
+  ::close(fd_);
+  fd_ = fd;
+  return absl::OkStatus();
 }
 
 std::unique_ptr<AuditLog> AuditLog::Stderr() { return std::unique_ptr<AuditLog>(new AuditLog(STDERR_FILENO, false)); }

@@ -92,14 +92,18 @@ class AuditLog {
   ~AuditLog();
 
   void Write(const Record& r);
+  // Opens the file again by its path (after logrotate moved it; `serve` does it on SIGHUP).
+  // A no-op for stderr; on failure the old file stays in use.
+  absl::Status Reopen();
   // The line Write appends for `r` at `unix_ms`, without its newline.
   static std::string Line(const Record& r, int64_t unix_ms);
 
  private:
-  AuditLog(int fd, bool owned) : fd_(fd), owned_(owned) {}
+  AuditLog(int fd, bool owned, std::string path = "") : fd_(fd), owned_(owned), path_(std::move(path)) {}
   std::mutex mu_;
   int fd_;
   bool owned_;
+  std::string path_;
 };
 
 class Authorizer {

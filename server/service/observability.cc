@@ -105,7 +105,17 @@ StructuredLog::StructuredLog() : fd_(STDERR_FILENO), owned_(false) {}
 absl::StatusOr<std::unique_ptr<StructuredLog>> StructuredLog::Open(const std::string& path) {
   const int fd = ::open(path.c_str(), O_WRONLY | O_CREAT | O_APPEND | O_CLOEXEC, 0640);
   if (fd < 0) return absl::UnavailableError(absl::StrCat(path, ": cannot open the log for appending"));
-  return std::unique_ptr<StructuredLog>(new StructuredLog(fd, true));
+  return std::unique_ptr<StructuredLog>(new StructuredLog(fd, true, path));
+}
+
+absl::Status StructuredLog::Reopen() {
+  if (!owned_ || path_.empty()) return absl::OkStatus();
+  const int fd = ::open(path_.c_str(), O_WRONLY | O_CREAT | O_APPEND | O_CLOEXEC, 0640);
+  if (fd < 0) return absl::UnavailableError(absl::StrCat(path_, ": cannot reopen the log"));
+  std::lock_guard<std::mutex> lock(mu_);
+  ::close(fd_);
+  fd_ = fd;
+  return absl::OkStatus();
 }
 
 StructuredLog::~StructuredLog() {
@@ -116,6 +126,7 @@ void StructuredLog::Write(const char* level, const char* event, const std::strin
   std::string line = absl::StrCat("{\"ts\":\"", NowUtc(), "\",\"level\":\"", level, "\",\"event\":\"", event, "\"",
                                   fields.empty() ? "" : ",", fields, "}\n");
   // One write per line (O_APPEND): lines from several threads never interleave.
+  std::lock_guard<std::mutex> lock(mu_);
   const ssize_t n = ::write(fd_, line.data(), line.size());
   (void)n;
 }

@@ -43,11 +43,15 @@ class StructuredLog {
   ~StructuredLog();
   // `fields`: a JSON object's members without braces (e.g. "\"method\":\"x\",\"ms\":3").
   void Write(const char* level, const char* event, const std::string& fields);
+  // Opens the file again by its path (logrotate; `serve` does it on SIGHUP). No-op for stderr.
+  absl::Status Reopen();
 
  private:
-  explicit StructuredLog(int fd, bool owned) : fd_(fd), owned_(owned) {}
+  StructuredLog(int fd, bool owned, std::string path = "") : fd_(fd), owned_(owned), path_(std::move(path)) {}
+  std::mutex mu_;
   int fd_;
   bool owned_;
+  std::string path_;
 };
 
 // A scrape-time collector: returns the families it has now.

@@ -559,6 +559,28 @@ TEST(VoxcastReplicas, SessionSurvivesTheLossOfItsReplica) {
   EXPECT_TRUE(absl::StrContains(err, "\"event\":\"reconnect\"")) << err;
 }
 
+TEST(VoxcastServer, SighupReopensTheLogsAfterRotation) {
+  const std::string dir = MakeTempDir("rotate");
+  ServerProcess server({"--log", dir + "/access.log", "--audit-log", dir + "/audit.log"});
+  ASSERT_GT(server.port(), 0);
+  const std::string vc = Quote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(server.port()) + " ";
+  ASSERT_EQ(RunCommand(vc + "studies").exit_code, 0);
+  std::filesystem::rename(dir + "/access.log", dir + "/access.log.1");
+  std::filesystem::rename(dir + "/audit.log", dir + "/audit.log.1");
+  kill(server.pid(), SIGHUP);
+  for (int i = 0; i < 100 && !std::filesystem::exists(dir + "/access.log"); ++i) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));
+  }
+  ASSERT_EQ(RunCommand(vc + "studies").exit_code, 0);
+  EXPECT_EQ(server.Stop(), 0);
+  const std::string old_access = Slurp(dir + "/access.log.1"), new_access = Slurp(dir + "/access.log");
+  EXPECT_EQ(Lines(old_access), 1) << old_access;
+  EXPECT_TRUE(absl::StrContains(new_access, "logs_reopened")) << new_access;
+  EXPECT_TRUE(absl::StrContains(new_access, "ListStudies")) << new_access;
+  EXPECT_TRUE(absl::StrContains(Slurp(dir + "/audit.log.1"), "ListStudies"));
+  EXPECT_TRUE(absl::StrContains(Slurp(dir + "/audit.log"), "ListStudies"));
+}
+
 TEST(VoxcastServer, UnreachableServerIsOneLineError) {
   // Port 1 on loopback: nothing listens there.
   RunResult r = RunCommand(Quote(BinaryPath("voxcast")) + " --server 127.0.0.1:1 server-info");
