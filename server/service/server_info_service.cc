@@ -1,5 +1,8 @@
 #include "server/service/server_info_service.h"
 
+#include <chrono>
+#include <thread>
+
 #include <string>
 #include <vector>
 
@@ -54,6 +57,20 @@ bool ParseHealthRequest(const grpc::ByteBuffer& b, std::string* service) {
 
 }  // namespace
 
+namespace {
+bool KnownService(const std::string& service) {
+  static const char* const kServices[] = {"",
+                                          "voxcast.v1.ServerInfoService",
+                                          "voxcast.v1.StudyService",
+                                          "voxcast.v1.JobService",
+                                          "voxcast.v1.BlockService",
+                                          "voxcast.v1.RenderService"};
+  for (const char* s : kServices)
+    if (service == s) return true;
+  return false;
+}
+}  // namespace
+
 HealthServiceImpl::HealthServiceImpl(const Authorizer* auth) : auth_(auth) {
   AddMethod(new grpc::internal::RpcServiceMethod(
       "/grpc.health.v1.Health/Check", grpc::internal::RpcMethod::NORMAL_RPC,
@@ -62,6 +79,33 @@ HealthServiceImpl::HealthServiceImpl(const Authorizer* auth) : auth_(auth) {
             return s->Check(ctx, req, resp);
           },
           this)));
+  AddMethod(new grpc::internal::RpcServiceMethod(
+      "/grpc.health.v1.Health/Watch", grpc::internal::RpcMethod::SERVER_STREAMING,
+      new grpc::internal::ServerStreamingHandler<HealthServiceImpl, grpc::ByteBuffer, grpc::ByteBuffer>(
+          [](HealthServiceImpl* s, grpc::ServerContext* ctx, const grpc::ByteBuffer* req,
+             grpc::ServerWriter<grpc::ByteBuffer>* writer) { return s->Watch(ctx, req, writer); },
+          this)));
+}
+
+grpc::Status HealthServiceImpl::Watch(grpc::ServerContext* context, const grpc::ByteBuffer* request,
+                                      grpc::ServerWriter<grpc::ByteBuffer>* writer) {
+  return Guarded(auth_, context, "grpc.health.v1.Health/Watch", Action::kServerInfo, std::nullopt,
+                 [&](RpcCall&) -> grpc::Status {
+                   std::string service;
+                   if (!ParseHealthRequest(*request, &service)) {
+                     return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, "not a HealthCheckRequest");
+                   }
+                   // The status now (SERVING = 1, or SERVICE_UNKNOWN = 3 for a service this
+                   // server does not have, as the protocol says Watch must answer), then
+                   // nothing until the watcher leaves or the server stops: a serving
+                   // server's status does not change.
+                   const char status = KnownService(service) ? 0x01 : 0x03;
+                   const char bytes[] = {0x08, status};
+                   grpc::Slice slice(bytes, sizeof bytes);
+                   if (!writer->Write(grpc::ByteBuffer(&slice, 1))) return grpc::Status::OK;
+                   while (!context->IsCancelled()) std::this_thread::sleep_for(std::chrono::milliseconds(100));
+                   return grpc::Status::OK;
+                 });
 }
 
 grpc::Status HealthServiceImpl::Check(grpc::ServerContext* context, const grpc::ByteBuffer* request,
@@ -72,12 +116,7 @@ grpc::Status HealthServiceImpl::Check(grpc::ServerContext* context, const grpc::
                    if (!ParseHealthRequest(*request, &service)) {
                      return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, "not a HealthCheckRequest");
                    }
-                   static const char* const kServices[] = {"", "voxcast.v1.ServerInfoService",
-                                                           "voxcast.v1.StudyService", "voxcast.v1.JobService",
-                                                           "voxcast.v1.BlockService", "voxcast.v1.RenderService"};
-                   bool known = false;
-                   for (const char* s : kServices) known = known || service == s;
-                   if (!known) return grpc::Status(grpc::StatusCode::NOT_FOUND, "unknown service");
+                   if (!KnownService(service)) return grpc::Status(grpc::StatusCode::NOT_FOUND, "unknown service");
                    // HealthCheckResponse{status: SERVING}: field 1, varint 1.
                    static const char kServing[] = {0x08, 0x01};
                    grpc::Slice slice(kServing, sizeof kServing);

@@ -25,7 +25,7 @@ class ServerInfoServiceImpl final : public v1::ServerInfoService::Service {
   std::chrono::steady_clock::time_point started_;
 };
 
-// grpc.health.v1.Health/Check, in place of gRPC's default health service (which answers
+// grpc.health.v1.Health/Check and Watch, in place of gRPC's default health service (which answers
 // anyone): SERVING for the whole server ("") and for the voxcast.v1 services, NOT_FOUND for
 // other names. Needs a token like GetServerInfo. Watch is not offered (UNIMPLEMENTED). The
 // messages are read and written as bytes (this project does not generate the health
@@ -36,6 +36,8 @@ class HealthServiceImpl final : public grpc::Service {
   explicit HealthServiceImpl(const Authorizer* auth = nullptr);
 
   grpc::Status Check(grpc::ServerContext* context, const grpc::ByteBuffer* request, grpc::ByteBuffer* response);
+  grpc::Status Watch(grpc::ServerContext* context, const grpc::ByteBuffer* request,
+                     grpc::ServerWriter<grpc::ByteBuffer>* writer);
 
  private:
   const Authorizer* auth_;

@@ -21,6 +21,7 @@
 
 #include <google/protobuf/descriptor.h>
 #include <grpcpp/grpcpp.h>
+#include <grpcpp/support/sync_stream.h>
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
 
@@ -348,6 +349,28 @@ class SecuredServerTest : public ::testing::Test {
     if (!serving.ok()) return grpc::Status(static_cast<grpc::StatusCode>(serving.status().code()), "health");
     return *serving ? grpc::Status::OK : grpc::Status(grpc::StatusCode::UNKNOWN, "not serving");
   }
+  // grpc.health.v1.Health/Watch by hand (no generated health stubs): the first status, then
+  // the watcher leaves.
+  grpc::Status HealthWatch(const std::string& token) {
+    VoxcastClient c(address_, ClientOptions{"", token});
+    grpc::ClientContext ctx;
+    ctx.set_deadline(std::chrono::system_clock::now() + seconds(30));
+    c.PrepareContext(ctx);
+    grpc::Slice empty("", 0);
+    grpc::ByteBuffer request(&empty, 1);
+    std::unique_ptr<grpc::ClientReader<grpc::ByteBuffer>> reader(grpc::internal::ClientReaderFactory<grpc::ByteBuffer>::Create(
+        c.channel().get(), grpc::internal::RpcMethod("/grpc.health.v1.Health/Watch", grpc::internal::RpcMethod::SERVER_STREAMING),
+        &ctx, request));
+    grpc::ByteBuffer first;
+    if (!reader->Read(&first)) return reader->Finish();
+    std::vector<grpc::Slice> slices;
+    (void)first.Dump(&slices);
+    std::string bytes;
+    for (const auto& sl : slices) bytes.append(reinterpret_cast<const char*>(sl.begin()), sl.size());
+    ctx.TryCancel();
+    (void)reader->Finish();
+    return bytes == std::string("\x08\x01", 2) ? grpc::Status::OK : grpc::Status(grpc::StatusCode::UNKNOWN, "not serving");
+  }
   grpc::Status Ingest(const std::string& token, v1::StudyInfo* out = nullptr) {
     grpc::ClientContext ctx;
     Prepare(ctx, token);
@@ -529,6 +552,7 @@ class SecuredServerTest : public ::testing::Test {
     return {
         {"voxcast.v1.ServerInfoService/GetServerInfo", f(&SecuredServerTest::GetServerInfo), C::OK, C::OK},
         {"grpc.health.v1.Health/Check", f(&SecuredServerTest::HealthCheck), C::OK, C::OK},
+        {"grpc.health.v1.Health/Watch", f(&SecuredServerTest::HealthWatch), C::OK, C::OK},
         {"voxcast.v1.StudyService/Ingest", [this](const std::string& t) { return Ingest(t); }, C::PERMISSION_DENIED,
          C::PERMISSION_DENIED},
         {"voxcast.v1.StudyService/Upload", f(&SecuredServerTest::Upload), C::PERMISSION_DENIED, C::PERMISSION_DENIED},
@@ -583,7 +607,7 @@ class SecuredServerTest : public ::testing::Test {
 TEST_F(SecuredServerTest, TheListCoversEveryRpcOfEveryService) {
   std::set<std::string> listed;
   for (const Rpc& r : AllRpcs()) EXPECT_TRUE(listed.insert(r.method).second) << r.method << " twice";
-  std::set<std::string> offered = {"grpc.health.v1.Health/Check"};
+  std::set<std::string> offered = {"grpc.health.v1.Health/Check", "grpc.health.v1.Health/Watch"};
   for (const char* name : {"voxcast.v1.ServerInfoService", "voxcast.v1.StudyService", "voxcast.v1.JobService",
                            "voxcast.v1.BlockService", "voxcast.v1.RenderService"}) {
     const google::protobuf::ServiceDescriptor* d =
