@@ -20,6 +20,7 @@ targets=(
   "voxcast_pacs_fuzzer:pacs"
   "voxcast_tokens_fuzzer:tokens"
   "voxcast_range_table_fuzzer:range_table"
+  "voxcast_render_params_fuzzer:render_params"
 )
 names=()
 for t in "${targets[@]}"; do names+=("${t%%:*}"); done

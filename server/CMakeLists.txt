@@ -66,7 +66,7 @@ target_link_libraries(voxcast_observability PUBLIC voxcast_base prometheus-cpp::
   PRIVATE nlohmann_json::nlohmann_json)
 
 # The decoded-brick cache and RenderService (one-shot frames and streamed sessions).
-add_library(voxcast_render_service cache/brick_cache.cc service/render_service.cc)
+add_library(voxcast_render_service cache/brick_cache.cc service/render_service.cc service/render_params.cc)
 target_link_libraries(voxcast_render_service PUBLIC voxcast_proto voxcast_store voxcast_render voxcast_keyimage voxcast_auth
   PRIVATE voxcast_esw_decoder voxcast_keyblock_decoder Threads::Threads)
 

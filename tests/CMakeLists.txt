@@ -63,6 +63,7 @@ voxcast_fuzz_target(voxcast_unit_plan fuzz/unit_plan_fuzzer.cc voxcast_keyblock_
 voxcast_fuzz_target(voxcast_pacs fuzz/pacs_fuzzer.cc voxcast_pacs pacs)
 voxcast_fuzz_target(voxcast_tokens fuzz/tokens_fuzzer.cc voxcast_auth tokens)
 voxcast_fuzz_target(voxcast_range_table fuzz/range_table_fuzzer.cc voxcast_render_service range_table)
+voxcast_fuzz_target(voxcast_render_params fuzz/render_params_fuzzer.cc voxcast_render_service render_params)
 add_test(NAME voxcast_unit_plan_keyblock_corpus_replay
   COMMAND voxcast_unit_plan_replay ${CMAKE_CURRENT_SOURCE_DIR}/fuzz/corpus/keyblock)
 

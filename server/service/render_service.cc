@@ -19,6 +19,7 @@
 #include "server/render/render_cli.h"
 #include "server/service/auth.h"
 #include "server/service/grpc_status.h"
+#include "server/service/render_params.h"
 
 namespace voxcast {
 namespace {
@@ -33,51 +34,6 @@ StoredCodec CodecOf(int codec) {
     case v1::CODEC_KEYBLOCK: return StoredCodec::kKeyBlock;
     default: return StoredCodec::kOriginal;
   }
-}
-
-// The render flags of `voxcast-server render`, so one-shot renders, sessions and the CLI
-// validate a request with the same code (RenderRequestFromArgs); the transfer function is a
-// preset name or an inline JSON document, never a server path.
-absl::StatusOr<RenderRequest> RequestFrom(const v1::RenderParams& p, const StoredStudy& s, bool coarse) {
-  CliArgs args;
-  const char* mode = "dvr";
-  switch (p.mode()) {
-    case v1::RENDER_MIP: mode = "mip"; break;
-    case v1::RENDER_MINIP: mode = "minip"; break;
-    case v1::RENDER_AVERAGE: mode = "avg"; break;
-    default: break;
-  }
-  args.options["mode"] = mode;
-  int w = p.width() > 0 ? p.width() : 512, h = p.height() > 0 ? p.height() : 512;
-  if (w > 8192 || h > 8192) return absl::InvalidArgumentError(absl::StrCat("size ", w, "x", h, " above 8192x8192"));
-  if (coarse) w = std::max(1, w / 2), h = std::max(1, h / 2);
-  args.options["size"] = absl::StrCat(w, "x", h);
-  args.options["azimuth"] = absl::StrCat(p.azimuth_deg());
-  args.options["elevation"] = absl::StrCat(p.elevation_deg());
-  if (p.zoom() != 0) args.options["zoom"] = absl::StrCat(p.zoom());
-  if (p.fov_deg() != 0) args.options["fov"] = absl::StrCat(p.fov_deg());
-  if (p.perspective()) args.switches.insert("perspective");
-  if (p.no_shading()) args.switches.insert("no-shading");
-  args.options["frame"] = absl::StrCat(p.frame());
-  if (p.window() != 0 || p.level() != 0) {
-    args.options["window"] = absl::StrCat(p.window());
-    args.options["level"] = absl::StrCat(p.level());
-  }
-  if (p.step() != 0) args.options["step"] = absl::StrCat(p.step());
-  if (p.crop_lo_size() || p.crop_hi_size()) {
-    if (p.crop_lo_size() != 3 || p.crop_hi_size() != 3) return absl::InvalidArgumentError("crop needs 3 lo and 3 hi values");
-    args.options["crop"] = absl::StrCat(p.crop_lo(0), ",", p.crop_lo(1), ",", p.crop_lo(2), ",", p.crop_hi(0), ",",
-                                        p.crop_hi(1), ",", p.crop_hi(2));
-  }
-  VOXCAST_ASSIGN_OR_RETURN(RenderRequest r, RenderRequestFromArgs(args, s.dims.t, s.modality));
-  if (!p.tf().empty()) {
-    if (p.tf().front() == '{') {
-      VOXCAST_ASSIGN_OR_RETURN(r.tf, TransferFunction::FromJson(p.tf()));
-    } else {
-      VOXCAST_ASSIGN_OR_RETURN(r.tf, TransferFunction::Preset(p.tf()));
-    }
-  }
-  return r;
 }
 
 }  // namespace
@@ -265,7 +221,7 @@ absl::StatusOr<std::shared_ptr<RenderServiceImpl::Volume>> RenderServiceImpl::Op
 absl::Status RenderServiceImpl::RenderFrame(const v1::RenderParams& params, bool coarse, v1::RenderedFrame& out,
                                             std::vector<uint8_t>* prefetch_next) {
   VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<Volume> vol, Open(params.study_id(), params.codec()));
-  VOXCAST_ASSIGN_OR_RETURN(RenderRequest req, RequestFrom(params, vol->info, coarse));
+  VOXCAST_ASSIGN_OR_RETURN(RenderRequest req, RenderRequestFromParams(params, vol->info.dims.t, vol->info.modality, coarse));
   const BrickCacheStats before = cache_.stats();
   RenderImage image;
   std::string backend_name;
