@@ -23,6 +23,7 @@ spec:
             - --tls-key=/etc/voxcast/tls.key
             - --auth-tokens=/etc/voxcast/tokens
             - --catalog=$(VOXCAST_CATALOG)
+            - --pacs-allow=pacs.hospital.example:8042  # the PACS ingest may reach (none by default)
             - --metrics-listen=0.0.0.0:9464
             - --log=-
             - --cache-mb=8192
