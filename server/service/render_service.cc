@@ -5,8 +5,10 @@
 #include <algorithm>
 #include <atomic>
 #include <chrono>
+#include <filesystem>
 #include <future>
 
+#include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "common/base/cli_args.h"
 #include "common/base/status_macros.h"
@@ -176,7 +178,20 @@ absl::StatusOr<std::shared_ptr<RenderServiceImpl::Volume>> RenderServiceImpl::Op
   v->worker = std::hash<std::string>()(study_id) % workers_.size();
   const std::pair<double, double> range = {info.min, info.max};
   const std::string name = absl::StrCat("study ", study_id, " (", StoredCodecName(e->codec), ")");
-  const std::string ranges_path = absl::StrCat(info.dir, "/derived/", StoredCodecName(e->codec), ".ranges");
+  // Keyed by the encoding's creation time: a re-encode of the same codec gets a new table
+  // (one computed for the old file would skip bricks the new one needs); older ones go.
+  const std::string derived = absl::StrCat(info.dir, "/derived");
+  const std::string stem = absl::StrCat(StoredCodecName(e->codec), "-");
+  const std::string ranges_path = absl::StrCat(derived, "/", stem, e->created_unix_ms, ".ranges");
+  if (e->codec != StoredCodec::kOriginal) {
+    std::error_code ec;
+    for (const auto& f : std::filesystem::directory_iterator(derived, ec)) {
+      const std::string n = f.path().filename().string();
+      if (n.rfind(stem, 0) == 0 && absl::EndsWith(n, ".ranges") && f.path().string() != ranges_path) {
+        std::filesystem::remove(f.path(), ec);
+      }
+    }
+  }
   switch (e->codec) {
     case StoredCodec::kOriginal: {
       VOXCAST_ASSIGN_OR_RETURN(Study s, store_.LoadOriginal(study_id));

@@ -8,6 +8,7 @@
 #include <grpcpp/grpcpp.h>
 #include <gtest/gtest.h>
 
+#include "absl/strings/match.h"
 #include "client/lib/client.h"
 #include "common/codec/esw/decoder.h"
 #include "common/codec/esw/encoder.h"
@@ -131,6 +132,46 @@ TEST_F(RenderServiceTest, FrameOfAnEswEncodingIsTheRenderOfItsDecodedFrame) {
   EXPECT_EQ(again->cache_misses(), 0u);
   EXPECT_GT(again->cache_hits(), 0u);
   EXPECT_EQ(again->image(), f->image());
+}
+
+TEST_F(RenderServiceTest, AReEncodeIsRenderedFromItsOwnBrickRanges) {
+  ASSERT_TRUE(client_->Render(Params(v1::CODEC_ESW, 0)).ok());  // computes and keeps frame ranges
+  // The same study encoded again from other voxels (the blob moved to the far side): the
+  // kept ranges of the first file would call the new blob's bricks transparent.
+  Study moved = study_;
+  for (int64_t t = 0; t < 4; ++t) {
+    auto f = moved.Frame<uint16_t>(t);
+    for (int64_t z = 0; z < 37; ++z)
+      for (int64_t y = 0; y < 45; ++y)
+        for (int64_t x = 0; x < 70; ++x) {
+          const double d2 = (x - 55) * (x - 55) + (y - 30) * (y - 30) + (z - 25) * (z - 25);
+          f[moved.Index(x, y, z)] = static_cast<uint16_t>(d2 < 100 ? 2400 : 1000 + (x + 2 * y + 3 * z) % 40);
+        }
+  }
+  std::string bytes;
+  ASSERT_TRUE(esw::EncodeEsw(moved, esw::EswOptions{}, bytes).ok());
+  std::this_thread::sleep_for(std::chrono::milliseconds(5));  // a later creation time
+  StoredEncoding e;
+  e.codec = StoredCodec::kEsw;
+  ASSERT_TRUE(store_->AddEncoding(id_, e, bytes).ok());
+  auto f = client_->Render(Params(v1::CODEC_ESW, 0));
+  ASSERT_TRUE(f.ok()) << f.status();
+  auto reader = esw::EswReader::Open(esw::MemorySource(bytes, "moved.esw")).value();
+  const Study frame = reader->DecodeFrame(0).value();
+  StudyBrickSource source(frame, study_.StoredRange());
+  RenderRequest req;
+  req.width = 96;
+  req.height = 80;
+  req.camera.azimuth_deg = 30;
+  req.camera.elevation_deg = 20;
+  req.tf = TransferFunction::Preset("ct-bone").value();
+  CpuRayCaster cpu;
+  EXPECT_EQ(Pixels(*f), cpu.Render(frame, source, req).value().ToRgba8());
+  // One table per codec stays.
+  int tables = 0;
+  for (const auto& x : std::filesystem::directory_iterator(store_->Get(id_)->dir + "/derived"))
+    tables += absl::EndsWith(x.path().string(), ".ranges");
+  EXPECT_EQ(tables, 1);
 }
 
 TEST_F(RenderServiceTest, KeyBlockStudiesRenderByKeyImagesAndFallBackUnderPerspective) {
