@@ -20,7 +20,7 @@ target_link_libraries(voxcast_store PUBLIC voxcast_volume PRIVATE SQLite::SQLite
 # StudyService and JobService: ingest, list, get, delete; batch encode jobs.
 add_library(voxcast_study_service service/study_service.cc service/job_service.cc)
 target_link_libraries(voxcast_study_service PUBLIC voxcast_proto voxcast_store voxcast_auth
-  PRIVATE voxcast_codec_cli voxcast_metrics Threads::Threads)
+  PRIVATE voxcast_codec_cli voxcast_metrics voxcast_brick_ranges Threads::Threads)
 
 # Ingest from a PACS (server/pacs/pacs.h): DICOMweb over libcurl, DIMSE C-FIND/C-GET over
 # DCMTK's dcmnet; the retrieved files go through the DICOM loader.
@@ -65,9 +65,13 @@ add_library(voxcast_observability service/observability.cc)
 target_link_libraries(voxcast_observability PUBLIC voxcast_base prometheus-cpp::core prometheus-cpp::pull gRPC::grpc++
   PRIVATE nlohmann_json::nlohmann_json)
 
+# Brick range tables of encodings (derived/): written by encode jobs, read by the render path.
+add_library(voxcast_brick_ranges cache/brick_ranges.cc)
+target_link_libraries(voxcast_brick_ranges PUBLIC voxcast_render voxcast_store PRIVATE voxcast_esw_decoder)
+
 # The decoded-brick cache and RenderService (one-shot frames and streamed sessions).
 add_library(voxcast_render_service cache/brick_cache.cc service/render_service.cc service/render_params.cc)
-target_link_libraries(voxcast_render_service PUBLIC voxcast_proto voxcast_store voxcast_render voxcast_keyimage voxcast_auth
+target_link_libraries(voxcast_render_service PUBLIC voxcast_proto voxcast_store voxcast_render voxcast_keyimage voxcast_auth voxcast_brick_ranges
   PRIVATE voxcast_esw_decoder voxcast_keyblock_decoder Threads::Threads)
 
 add_executable(voxcast-server main.cc bench/render_bench.cc bench/codec_bench.cc bench/keyblock_bench.cc)

@@ -104,7 +104,7 @@ gtest_discover_tests(voxcast_keyblock_test DISCOVERY_TIMEOUT 60)
 # The service (issue 6): store and StudyService/JobService; BlockService and local decode;
 # brick cache and RenderService. Servers in these tests listen on 127.0.0.1 only.
 add_executable(voxcast_store_test unit/study_store_test.cc unit/study_store_pg_test.cc unit/study_service_test.cc)
-target_link_libraries(voxcast_store_test PRIVATE voxcast_study_service voxcast_store voxcast_codec_cli
+target_link_libraries(voxcast_store_test PRIVATE voxcast_brick_ranges voxcast_study_service voxcast_store voxcast_codec_cli
   voxcast_esw_encoder voxcast_keyblock_encoder voxcast_metrics voxcast_testing SQLite::SQLite3 PkgConfig::LIBPQ gRPC::grpc++ GTest::gtest_main)
 gtest_discover_tests(voxcast_store_test DISCOVERY_TIMEOUT 60)
 

@@ -26,6 +26,7 @@
 #include "absl/status/statusor.h"
 #include "common/codec/esw/brick_codec.h"
 #include "common/volume/study.h"
+#include "server/cache/brick_ranges.h"
 #include "server/render/bricks.h"
 
 namespace voxcast {
@@ -80,17 +81,6 @@ class BrickCache {
   std::unordered_map<Key, std::list<Entry>::iterator, KeyHash> map_;
   std::unordered_map<Key, int, KeyHash> pending_;  // being decoded
   BrickCacheStats stats_;
-};
-
-// Per-frame, per-brick value ranges of an encoding (BrickRange's footprint rule), with a
-// small checked file format: "VXRANGE1", u64 x, y, z, t, then t * bricks pairs of f32
-// (min, max), then the CRC-32C of everything before it.
-struct BrickRangeTable {
-  Dims dims;
-  std::vector<std::vector<BrickRange>> frames;
-  std::string Serialize() const;
-  // DataLoss naming `name` for a corrupt or mismatching file.
-  static absl::StatusOr<BrickRangeTable> Parse(const std::string& bytes, const std::string& name, const Dims& expect);
 };
 
 // Bricks of a compressed encoding, decoded on demand through a BrickCache. `decode_region`

@@ -19,6 +19,7 @@
 #include "server/codec/esw_cli.h"
 #include "server/codec/keyblock_cli.h"
 #include "server/service/auth.h"
+#include "server/cache/brick_ranges.h"
 #include "server/service/grpc_status.h"
 #include "server/service/study_service.h"
 #include "server/store/random_id.h"
@@ -318,7 +319,14 @@ absl::StatusOr<StoredEncoding> JobServiceImpl::Execute(JobRecord& r) {
     r.committing = true;
     r.source_bytes = original.TotalBytes();
   }
-  return store_.AddEncoding(r.study_id, std::move(e), bytes);
+  VOXCAST_ASSIGN_OR_RETURN(StoredEncoding stored, store_.AddEncoding(r.study_id, std::move(e), bytes));
+  // The brick range table of the new file, from the voxels decoded above, so its first render
+  // decodes only the bricks it needs. Derived data: a failure here only costs that render a
+  // full decode of each frame it shows.
+  if (auto study = store_.Get(r.study_id); study.ok()) {
+    (void)WriteBrickRanges(*decoded, BrickRangesPath(study->dir, stored));
+  }
+  return stored;
 }
 
 void JobServiceImpl::Finish(JobRecord& r, const absl::StatusOr<StoredEncoding>& result) {

@@ -182,7 +182,7 @@ absl::StatusOr<std::shared_ptr<RenderServiceImpl::Volume>> RenderServiceImpl::Op
   // (one computed for the old file would skip bricks the new one needs); older ones go.
   const std::string derived = absl::StrCat(info.dir, "/derived");
   const std::string stem = absl::StrCat(StoredCodecName(e->codec), "-");
-  const std::string ranges_path = absl::StrCat(derived, "/", stem, e->created_unix_ms, ".ranges");
+  const std::string ranges_path = BrickRangesPath(info.dir, *e);
   if (e->codec != StoredCodec::kOriginal) {
     std::error_code ec;
     for (const auto& f : std::filesystem::directory_iterator(derived, ec)) {

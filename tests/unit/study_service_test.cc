@@ -26,6 +26,7 @@
 #include "common/codec/keyblock/encoder.h"
 #include "common/metrics/metrics.h"
 #include "common/volume/nrrd.h"
+#include "server/cache/brick_ranges.h"
 #include "server/codec/esw_cli.h"
 #include "server/codec/keyblock_cli.h"
 #include "server/service/grpc_status.h"
@@ -631,6 +632,22 @@ class EncodeJobTest : public ServiceTest {
     EXPECT_DOUBLE_EQ(e.psnr_range_db(), err->total.psnr_range_db);
     EXPECT_DOUBLE_EQ(e.max_abs_err(), err->total.max_abs_err);
     EXPECT_DOUBLE_EQ(end.psnr_range_db(), err->total.psnr_range_db);
+
+    // The job kept the new file's brick range table beside it: the ranges of its decoded
+    // voxels, so a first render needs no full decode.
+    const std::string table_path = BrickRangesPath(again->dir, *se);
+    const std::string table = ReadFile(table_path);
+    auto parsed = BrickRangeTable::Parse(table, table_path, from_file->dims());
+    ASSERT_TRUE(parsed.ok()) << parsed.status();
+    StudyBrickSource cut(*from_file);
+    for (int64_t t = 0; t < from_file->dims().t; ++t) {
+      const auto want = cut.Ranges(t).value();
+      ASSERT_EQ(parsed->frames[t].size(), want.size());
+      for (size_t b = 0; b < want.size(); ++b) {
+        EXPECT_EQ(parsed->frames[t][b].min, want[b].min);
+        EXPECT_EQ(parsed->frames[t][b].max, want[b].max);
+      }
+    }
   }
 };
 

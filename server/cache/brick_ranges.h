@@ -1,0 +1,39 @@
+// Per-brick value ranges of an encoding's frames, kept in its study's derived/ directory so a
+// render decides which bricks it needs without decoding them (server/cache/brick_cache.h).
+// Encode jobs write the table of the encoding they store; the render path computes it when
+// it is missing or damaged.
+#ifndef VOXCAST_SERVER_CACHE_BRICK_RANGES_H_
+#define VOXCAST_SERVER_CACHE_BRICK_RANGES_H_
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "common/volume/study.h"
+#include "server/render/bricks.h"
+#include "server/store/study_store.h"
+
+namespace voxcast {
+
+// Per-frame, per-brick value ranges of an encoding (BrickRange's footprint rule), with a
+// small checked file format: "VXRANGE1", u64 x, y, z, t, then t * bricks pairs of f32
+// (min, max), then the CRC-32C of everything before it.
+struct BrickRangeTable {
+  Dims dims;
+  std::vector<std::vector<BrickRange>> frames;
+  std::string Serialize() const;
+  // DataLoss naming `name` for a corrupt or mismatching file.
+  static absl::StatusOr<BrickRangeTable> Parse(const std::string& bytes, const std::string& name, const Dims& expect);
+};
+
+// Where the table of `encoding` of the study in `study_dir` lives: keyed by the encoding's
+// creation time, so a re-encode never meets the old file's table.
+std::string BrickRangesPath(const std::string& study_dir, const StoredEncoding& encoding);
+
+// The table of every frame of `decoded` (the encoding's decoded voxels), written atomically.
+absl::Status WriteBrickRanges(const Study& decoded, const std::string& path);
+
+}  // namespace voxcast
+
+#endif  // VOXCAST_SERVER_CACHE_BRICK_RANGES_H_
