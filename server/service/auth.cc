@@ -19,6 +19,7 @@
 #include "absl/strings/ascii.h"
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
+#include "common/base/iso_time.h"
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
@@ -61,14 +62,6 @@ Role NeededRole(Action a) {
 }
 
 // ISO 8601 UTC with milliseconds: 2024-05-01T12:34:56.789Z.
-std::string IsoTime(int64_t unix_ms) {
-  const time_t secs = static_cast<time_t>(unix_ms / 1000);
-  struct tm tm;
-  gmtime_r(&secs, &tm);
-  char buf[32];
-  std::strftime(buf, sizeof buf, "%Y-%m-%dT%H:%M:%S", &tm);
-  return absl::StrFormat("%s.%03dZ", buf, static_cast<int>(unix_ms % 1000));
-}
 
 }  // namespace
 
@@ -92,27 +85,6 @@ const char* ActionName(Action a) {
   return "?";
 }
 
-const char* GrpcCodeName(grpc::StatusCode code) {
-  static constexpr const char* kNames[] = {"OK",
-                                           "CANCELLED",
-                                           "UNKNOWN",
-                                           "INVALID_ARGUMENT",
-                                           "DEADLINE_EXCEEDED",
-                                           "NOT_FOUND",
-                                           "ALREADY_EXISTS",
-                                           "PERMISSION_DENIED",
-                                           "RESOURCE_EXHAUSTED",
-                                           "FAILED_PRECONDITION",
-                                           "ABORTED",
-                                           "OUT_OF_RANGE",
-                                           "UNIMPLEMENTED",
-                                           "INTERNAL",
-                                           "UNAVAILABLE",
-                                           "DATA_LOSS",
-                                           "UNAUTHENTICATED"};
-  const int c = static_cast<int>(code);
-  return c >= 0 && c <= 16 ? kNames[c] : "UNKNOWN";
-}
 
 bool GlobMatches(absl::string_view glob, absl::string_view study_id) {
   // fnmatch takes C strings: a NUL inside either never matches.
@@ -182,7 +154,7 @@ AuditLog::~AuditLog() {
 }
 
 std::string AuditLog::Line(const Record& r, int64_t unix_ms) {
-  nlohmann::ordered_json j = {{"time", IsoTime(unix_ms)},
+  nlohmann::ordered_json j = {{"time", IsoTimeUtc(unix_ms)},
                       {"principal", r.principal},
                       {"peer", r.peer},
                       {"method", r.method},

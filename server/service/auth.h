@@ -43,6 +43,7 @@
 
 #include "absl/functional/function_ref.h"
 #include "absl/status/status.h"
+#include "server/service/grpc_status.h"
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
 
@@ -188,9 +189,6 @@ class RpcCall {
 // kServerInfo). `auth` nullptr: `body` runs unchecked.
 grpc::Status Guarded(const Authorizer* auth, grpc::ServerContext* ctx, absl::string_view method, Action action,
                      std::optional<absl::string_view> study_id, absl::FunctionRef<grpc::Status(RpcCall&)> body);
-
-// The canonical name of a gRPC code ("OK", "PERMISSION_DENIED", ...).
-const char* GrpcCodeName(grpc::StatusCode code);
 
 }  // namespace voxcast
 

@@ -350,19 +350,28 @@ void JobServiceImpl::Finish(JobRecord& r, const absl::StatusOr<StoredEncoding>& 
   Changed(r);
 }
 
+absl::StatusOr<std::shared_ptr<JobServiceImpl::JobRecord>> JobServiceImpl::AuthorizedJob(RpcCall& call,
+                                                                                        const std::string& id,
+                                                                                        Action action) {
+  call.set_job_id(id);
+  std::shared_ptr<JobRecord> r;
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    r = FindLocked(id);
+  }
+  if (!r) return absl::NotFoundError(absl::StrCat("job '", id, "' not found"));
+  VOXCAST_RETURN_IF_ERROR(call.Authorize(action, r->study_id));
+  return r;
+}
+
 grpc::Status JobServiceImpl::GetJob(grpc::ServerContext* context, const v1::GetJobRequest* request,
                                     v1::Job* response) {
   // The token's role is checked first, its study once the job is found.
   return Guarded(auth_, context, "voxcast.v1.JobService/GetJob", Action::kReadStudy, std::nullopt,
                  [&](RpcCall& call) -> grpc::Status {
-    call.set_job_id(request->job_id());
-    std::shared_ptr<JobRecord> r;
-    {
-      std::lock_guard<std::mutex> lock(mu_);
-      r = FindLocked(request->job_id());
-    }
-    if (!r) return ToGrpc(absl::NotFoundError(absl::StrCat("job '", request->job_id(), "' not found")));
-    if (absl::Status s = call.Authorize(Action::kReadStudy, r->study_id); !s.ok()) return ToGrpc(s);
+    absl::StatusOr<std::shared_ptr<JobRecord>> found = AuthorizedJob(call, request->job_id(), Action::kReadStudy);
+    if (!found.ok()) return ToGrpc(found.status());
+    const std::shared_ptr<JobRecord>& r = *found;
     std::lock_guard<std::mutex> lock(mu_);
     *response = r->job;
     return grpc::Status::OK;
@@ -373,14 +382,9 @@ grpc::Status JobServiceImpl::WatchJob(grpc::ServerContext* context, const v1::Wa
                                       grpc::ServerWriter<v1::Job>* writer) {
   return Guarded(auth_, context, "voxcast.v1.JobService/WatchJob", Action::kReadStudy, std::nullopt,
                  [&](RpcCall& call) -> grpc::Status {
-    call.set_job_id(request->job_id());
-    std::shared_ptr<JobRecord> r;
-    {
-      std::lock_guard<std::mutex> lock(mu_);
-      r = FindLocked(request->job_id());
-    }
-    if (!r) return ToGrpc(absl::NotFoundError(absl::StrCat("job '", request->job_id(), "' not found")));
-    if (absl::Status s = call.Authorize(Action::kReadStudy, r->study_id); !s.ok()) return ToGrpc(s);
+    absl::StatusOr<std::shared_ptr<JobRecord>> found = AuthorizedJob(call, request->job_id(), Action::kReadStudy);
+    if (!found.ok()) return ToGrpc(found.status());
+    const std::shared_ptr<JobRecord>& r = *found;
     return DoWatchJob(context, r, writer);
   });
 }
@@ -417,14 +421,9 @@ grpc::Status JobServiceImpl::CancelJob(grpc::ServerContext* context, const v1::C
                                        v1::Job* response) {
   return Guarded(auth_, context, "voxcast.v1.JobService/CancelJob", Action::kWriteStudy, std::nullopt,
                  [&](RpcCall& call) -> grpc::Status {
-    call.set_job_id(request->job_id());
-    std::shared_ptr<JobRecord> r;
-    {
-      std::lock_guard<std::mutex> lock(mu_);
-      r = FindLocked(request->job_id());
-    }
-    if (!r) return ToGrpc(absl::NotFoundError(absl::StrCat("job '", request->job_id(), "' not found")));
-    if (absl::Status s = call.Authorize(Action::kWriteStudy, r->study_id); !s.ok()) return ToGrpc(s);
+    absl::StatusOr<std::shared_ptr<JobRecord>> found = AuthorizedJob(call, request->job_id(), Action::kWriteStudy);
+    if (!found.ok()) return ToGrpc(found.status());
+    const std::shared_ptr<JobRecord>& r = *found;
     return DoCancelJob(context, r, response);
   });
 }

@@ -26,12 +26,12 @@
 #include <grpcpp/grpcpp.h>
 
 #include "absl/status/statusor.h"
+#include "server/service/auth.h"
 #include "server/store/study_store.h"
 #include "voxcast/v1/job.grpc.pb.h"
 
 namespace voxcast {
 
-class Authorizer;
 
 class JobServiceImpl final : public v1::JobService::Service {
  public:
@@ -93,6 +93,8 @@ class JobServiceImpl final : public v1::JobService::Service {
   void Changed(JobRecord& job);
   void PruneLocked();
   std::shared_ptr<JobRecord> FindLocked(const std::string& id) const;
+  // The job `id` once the call may do `action` on its study (NOT_FOUND, PERMISSION_DENIED).
+  absl::StatusOr<std::shared_ptr<JobRecord>> AuthorizedJob(RpcCall& call, const std::string& id, Action action);
 
   StudyStore& store_;
   const Authorizer* auth_;

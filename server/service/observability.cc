@@ -13,42 +13,13 @@
 #include <prometheus/text_serializer.h>
 
 #include "absl/strings/str_cat.h"
+#include "common/base/iso_time.h"
+#include "server/service/grpc_status.h"
 
 namespace voxcast {
 namespace {
 
-std::string NowUtc() {
-  const auto now = std::chrono::system_clock::now();
-  const std::time_t s = std::chrono::system_clock::to_time_t(now);
-  const int ms = static_cast<int>(std::chrono::duration_cast<std::chrono::milliseconds>(now.time_since_epoch()).count() % 1000);
-  std::tm tm;
-  gmtime_r(&s, &tm);
-  char buf[40];
-  std::strftime(buf, sizeof(buf), "%Y-%m-%dT%H:%M:%S", &tm);
-  return absl::StrCat(buf, ".", ms < 10 ? "00" : ms < 100 ? "0" : "", ms, "Z");
-}
 
-const char* CodeName(grpc::StatusCode c) {
-  static const char* const kNames[] = {"OK",
-                                       "CANCELLED",
-                                       "UNKNOWN",
-                                       "INVALID_ARGUMENT",
-                                       "DEADLINE_EXCEEDED",
-                                       "NOT_FOUND",
-                                       "ALREADY_EXISTS",
-                                       "PERMISSION_DENIED",
-                                       "RESOURCE_EXHAUSTED",
-                                       "FAILED_PRECONDITION",
-                                       "ABORTED",
-                                       "OUT_OF_RANGE",
-                                       "UNIMPLEMENTED",
-                                       "INTERNAL",
-                                       "UNAVAILABLE",
-                                       "DATA_LOSS",
-                                       "UNAUTHENTICATED"};
-  const int i = static_cast<int>(c);
-  return i >= 0 && i <= 16 ? kNames[i] : "UNKNOWN";
-}
 
 using Hook = grpc::experimental::InterceptionHookPoints;
 
@@ -59,7 +30,7 @@ class RpcInterceptor final : public grpc::experimental::Interceptor {
       : metrics_(metrics), ctx_(info->server_context()), method_(info->method()), start_(std::chrono::steady_clock::now()) {}
   ~RpcInterceptor() override {
     const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - start_).count();
-    metrics_.ObserveRpc(method_, have_status_ ? CodeName(code_) : "CANCELLED", s, sent_, bytes_sent_, received_, peer_);
+    metrics_.ObserveRpc(method_, have_status_ ? GrpcCodeName(code_) : "CANCELLED", s, sent_, bytes_sent_, received_, peer_);
   }
   void Intercept(grpc::experimental::InterceptorBatchMethods* m) override {
     if (m->QueryInterceptionHookPoint(Hook::PRE_SEND_MESSAGE)) {
@@ -123,7 +94,9 @@ StructuredLog::~StructuredLog() {
 }
 
 void StructuredLog::Write(const char* level, const char* event, const std::string& fields) {
-  std::string line = absl::StrCat("{\"ts\":\"", NowUtc(), "\",\"level\":\"", level, "\",\"event\":\"", event, "\"",
+  const int64_t now_ms =
+      std::chrono::duration_cast<std::chrono::milliseconds>(std::chrono::system_clock::now().time_since_epoch()).count();
+  std::string line = absl::StrCat("{\"ts\":\"", IsoTimeUtc(now_ms), "\",\"level\":\"", level, "\",\"event\":\"", event, "\"",
                                   fields.empty() ? "" : ",", fields, "}\n");
   // One write per line (O_APPEND): lines from several threads never interleave.
   std::lock_guard<std::mutex> lock(mu_);

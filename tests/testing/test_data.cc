@@ -40,6 +40,27 @@ void WriteBytes(const std::string& path, const std::string& bytes) {
   ASSERT_TRUE(o) << path;
 }
 
+ScopedTempDir::ScopedTempDir() {
+  char tmpl[] = "/tmp/voxcast_test_XXXXXX";
+  const char* p = mkdtemp(tmpl);
+  EXPECT_NE(p, nullptr) << "mkdtemp";
+  path_ = p ? p : "";
+}
+
+ScopedTempDir::~ScopedTempDir() {
+  std::error_code ec;
+  if (!path_.empty()) std::filesystem::remove_all(path_, ec);
+}
+
+void ExpectSameVoxels(const Study& a, const Study& b) {
+  ASSERT_EQ(a.dims(), b.dims());
+  ASSERT_EQ(a.type(), b.type());
+  for (int64_t t = 0; t < a.dims().t; ++t) {
+    const auto fa = a.FrameBytesView(t), fb = b.FrameBytesView(t);
+    EXPECT_TRUE(std::equal(fa.begin(), fa.end(), fb.begin(), fb.end())) << "frame " << t;
+  }
+}
+
 std::string ReadBytes(const std::string& path) {
   std::ifstream f(path, std::ios::binary);
   return std::string(std::istreambuf_iterator<char>(f), {});

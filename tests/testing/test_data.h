@@ -38,6 +38,22 @@ void WriteBytes(const std::string& path, const std::string& bytes);
 // The whole file, or "" when it cannot be read.
 std::string ReadBytes(const std::string& path);
 
+// A fresh mkdtemp directory under /tmp, removed with everything in it when the object goes.
+class ScopedTempDir {
+ public:
+  ScopedTempDir();
+  ~ScopedTempDir();
+  ScopedTempDir(const ScopedTempDir&) = delete;
+  ScopedTempDir& operator=(const ScopedTempDir&) = delete;
+  const std::string& path() const { return path_; }  // "" if it could not be made
+
+ private:
+  std::string path_;
+};
+
+// Same dims, type and voxels, frame by frame (GoogleTest failures naming the frame).
+void ExpectSameVoxels(const Study& a, const Study& b);
+
 // Samples as raw bytes, little-endian (the host's order) or big-endian.
 template <typename T>
 std::string SampleBytes(const std::vector<T>& v, bool big_endian = false) {

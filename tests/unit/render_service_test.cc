@@ -91,6 +91,22 @@ class RenderServiceTest : public ::testing::Test {
     return p;
   }
 
+  // What Params(CODEC_ESW, t) must show: frame `t` of the ESW file `esw`, decoded and
+  // rendered here on the CPU with the same view and transfer function.
+  std::vector<uint8_t> ReferencePixels(const std::string& esw, int64_t t) const {
+    auto reader = esw::EswReader::Open(esw::MemorySource(esw, "reference.esw")).value();
+    const Study frame = reader->DecodeFrame(t).value();
+    StudyBrickSource source(frame, study_.StoredRange());
+    RenderRequest req;
+    req.width = 96;
+    req.height = 80;
+    req.camera.azimuth_deg = 30;
+    req.camera.elevation_deg = 20;
+    req.tf = TransferFunction::Preset("ct-bone").value();
+    CpuRayCaster cpu;
+    return cpu.Render(frame, source, req).value().ToRgba8();
+  }
+
   std::vector<uint8_t> Pixels(const v1::RenderedFrame& f) const {
     const std::string path = dir_ + "/frame.png";
     testing::WriteBytes(path, f.image());
@@ -113,18 +129,7 @@ TEST_F(RenderServiceTest, FrameOfAnEswEncodingIsTheRenderOfItsDecodedFrame) {
   EXPECT_EQ(f->frame(), 2);
   EXPECT_GT(f->bricks_skipped(), 0) << "the transparent background's bricks are not decoded";
   // Reference: the same request rendered directly from the decoded frame.
-  auto reader = esw::EswReader::Open(esw::MemorySource(esw_bytes_, "x.esw")).value();
-  const Study frame = reader->DecodeFrame(2).value();
-  StudyBrickSource source(frame, study_.StoredRange());
-  RenderRequest req;
-  req.width = 96;
-  req.height = 80;
-  req.camera.azimuth_deg = 30;
-  req.camera.elevation_deg = 20;
-  req.tf = TransferFunction::Preset("ct-bone").value();
-  CpuRayCaster cpu;
-  const RenderImage ref = cpu.Render(frame, source, req).value();
-  EXPECT_EQ(Pixels(*f), ref.ToRgba8());
+  EXPECT_EQ(Pixels(*f), ReferencePixels(esw_bytes_, 2));
   // After another frame, coming back finds frame 2's bricks decoded in the cache.
   ASSERT_TRUE(client_->Render(Params(v1::CODEC_ESW, 3)).ok());
   auto again = client_->Render(Params(v1::CODEC_ESW, 2));
@@ -156,17 +161,7 @@ TEST_F(RenderServiceTest, AReEncodeIsRenderedFromItsOwnBrickRanges) {
   ASSERT_TRUE(store_->AddEncoding(id_, e, bytes).ok());
   auto f = client_->Render(Params(v1::CODEC_ESW, 0));
   ASSERT_TRUE(f.ok()) << f.status();
-  auto reader = esw::EswReader::Open(esw::MemorySource(bytes, "moved.esw")).value();
-  const Study frame = reader->DecodeFrame(0).value();
-  StudyBrickSource source(frame, study_.StoredRange());
-  RenderRequest req;
-  req.width = 96;
-  req.height = 80;
-  req.camera.azimuth_deg = 30;
-  req.camera.elevation_deg = 20;
-  req.tf = TransferFunction::Preset("ct-bone").value();
-  CpuRayCaster cpu;
-  EXPECT_EQ(Pixels(*f), cpu.Render(frame, source, req).value().ToRgba8());
+  EXPECT_EQ(Pixels(*f), ReferencePixels(bytes, 0));
   // One table per codec stays.
   int tables = 0;
   for (const auto& x : std::filesystem::directory_iterator(store_->Get(id_)->dir + "/derived"))

@@ -45,23 +45,6 @@ namespace fs = std::filesystem;
 using std::chrono::milliseconds;
 using std::chrono::seconds;
 
-class TempDir {
- public:
-  TempDir() {
-    char tmpl[] = "/tmp/voxcast_service_test_XXXXXX";
-    const char* p = mkdtemp(tmpl);
-    EXPECT_NE(p, nullptr);
-    path_ = p ? p : "";
-  }
-  ~TempDir() {
-    std::error_code ec;
-    if (!path_.empty()) fs::remove_all(path_, ec);
-  }
-  const std::string& path() const { return path_; }
-
- private:
-  std::string path_;
-};
 
 // A seeded 4-D phantom: a bright ball moving one voxel per frame over a gradient, with noise.
 Study Phantom(Dims d, uint32_t seed) {
@@ -83,19 +66,7 @@ Study Phantom(Dims d, uint32_t seed) {
   return s;
 }
 
-std::string ReadFile(const std::string& path) {
-  std::ifstream f(path, std::ios::binary);
-  return std::string(std::istreambuf_iterator<char>(f), {});
-}
 
-void ExpectSameVoxels(const Study& a, const Study& b) {
-  ASSERT_EQ(a.dims(), b.dims());
-  ASSERT_EQ(a.type(), b.type());
-  for (int64_t t = 0; t < a.dims().t; ++t) {
-    const auto fa = a.FrameBytesView(t), fb = b.FrameBytesView(t);
-    EXPECT_TRUE(std::equal(fa.begin(), fa.end(), fb.begin(), fb.end())) << "frame " << t;
-  }
-}
 
 bool IsFinal(v1::JobState s) {
   return s == v1::JOB_SUCCEEDED || s == v1::JOB_FAILED || s == v1::JOB_CANCELLED;
@@ -245,7 +216,7 @@ class ServiceTest : public ::testing::Test {
     return j;
   }
 
-  TempDir tmp_;
+  testing::ScopedTempDir tmp_;
   std::unique_ptr<StudyStore> store_;
   std::unique_ptr<StudyServiceImpl> studies_;
   std::unique_ptr<JobServiceImpl> jobs_;
@@ -282,7 +253,7 @@ TEST_F(ServiceTest, IngestSyntheticNrrd) {
   EXPECT_TRUE(google::protobuf::util::MessageDifferencer::Equals(got, info)) << got.DebugString();
   auto loaded = store_->LoadOriginal(info.study_id());
   ASSERT_TRUE(loaded.ok()) << loaded.status();
-  ExpectSameVoxels(s, *loaded);
+  testing::ExpectSameVoxels(s, *loaded);
 
   // A display name replaces the path.
   v1::StudyInfo named;
@@ -313,7 +284,7 @@ TEST_F(ServiceTest, UploadGivesTheVoxelsIngestGives) {
   ASSERT_TRUE(WriteNrrd(s, nrrd).ok());
   v1::StudyInfo ingested, uploaded;
   ASSERT_TRUE(Ingest(nrrd, &ingested).ok());
-  grpc::Status st = UploadChunks(AsChunks({{"one.nrrd", ReadFile(nrrd)}}, 1000, "uploaded nrrd"), &uploaded);
+  grpc::Status st = UploadChunks(AsChunks({{"one.nrrd", testing::ReadBytes(nrrd)}}, 1000, "uploaded nrrd"), &uploaded);
   ASSERT_TRUE(st.ok()) << st.error_message();
   EXPECT_EQ(uploaded.name(), "uploaded nrrd");
   EXPECT_EQ(uploaded.min(), ingested.min());
@@ -321,20 +292,20 @@ TEST_F(ServiceTest, UploadGivesTheVoxelsIngestGives) {
   auto a = store_->LoadOriginal(ingested.study_id());
   auto b = store_->LoadOriginal(uploaded.study_id());
   ASSERT_TRUE(a.ok() && b.ok());
-  ExpectSameVoxels(*a, *b);
-  ExpectSameVoxels(s, *b);
+  testing::ExpectSameVoxels(*a, *b);
+  testing::ExpectSameVoxels(s, *b);
 
   // A detached header and its data file: the header is what gets loaded.
   const std::string nhdr = tmp_.path() + "/two.nhdr";
   ASSERT_TRUE(WriteNrrd(s, nhdr, {.detached = true}).ok());
   v1::StudyInfo detached;
-  st = UploadChunks(AsChunks({{"d/two.raw", ReadFile(tmp_.path() + "/two.raw")}, {"d/two.nhdr", ReadFile(nhdr)}},
+  st = UploadChunks(AsChunks({{"d/two.raw", testing::ReadBytes(tmp_.path() + "/two.raw")}, {"d/two.nhdr", testing::ReadBytes(nhdr)}},
                              4096),
                     &detached);
   ASSERT_TRUE(st.ok()) << st.error_message();
   auto c = store_->LoadOriginal(detached.study_id());
   ASSERT_TRUE(c.ok());
-  ExpectSameVoxels(s, *c);
+  testing::ExpectSameVoxels(s, *c);
 
   // A DICOM series folder, ingested and uploaded.
   const std::string series = tmp_.path() + "/series";
@@ -351,7 +322,7 @@ TEST_F(ServiceTest, UploadGivesTheVoxelsIngestGives) {
     for (int i = 0; i < sl.rows * sl.cols; ++i) sl.pixels.push_back((i * 37 + k * 101) % 4000);
     const std::string p = absl::StrCat(series, "/IM", k + 1, ".dcm");
     ASSERT_TRUE(testing::WriteDicomSlice(sl, p).ok());
-    files.push_back({absl::StrCat("./series/IM", k + 1, ".dcm"), ReadFile(p)});
+    files.push_back({absl::StrCat("./series/IM", k + 1, ".dcm"), testing::ReadBytes(p)});
   }
   v1::StudyInfo dicom_ingested, dicom_uploaded;
   st = Ingest(series, &dicom_ingested);
@@ -364,7 +335,7 @@ TEST_F(ServiceTest, UploadGivesTheVoxelsIngestGives) {
   auto d1 = store_->LoadOriginal(dicom_ingested.study_id());
   auto d2 = store_->LoadOriginal(dicom_uploaded.study_id());
   ASSERT_TRUE(d1.ok() && d2.ok());
-  ExpectSameVoxels(*d1, *d2);
+  testing::ExpectSameVoxels(*d1, *d2);
 
   // Every upload's scratch folder is gone.
   EXPECT_TRUE(!fs::exists(store_->root() + "/uploads") || fs::is_empty(store_->root() + "/uploads"));
@@ -417,7 +388,7 @@ TEST_F(ServiceTest, BadUploadsAreRefusedAndLeaveNothing) {
   const Study s = Phantom({8, 8, 4, 1}, 3);
   const std::string nrrd = tmp_.path() + "/s.nrrd";
   ASSERT_TRUE(WriteNrrd(s, nrrd).ok());
-  const std::string bytes = ReadFile(nrrd);
+  const std::string bytes = testing::ReadBytes(nrrd);
   v1::StudyInfo info;
   struct Case {
     std::string what;
@@ -460,7 +431,7 @@ TEST_F(ServiceTest, BadUploadsAreRefusedAndLeaveNothing) {
     EXPECT_TRUE(absl::StrContains(st.error_message(), c.mentions)) << c.what << ": " << st.error_message();
     EXPECT_FALSE(absl::StrContains(st.error_message(), store_->root() + "/uploads")) << st.error_message();
   }
-  EXPECT_FALSE(fs::exists("/tmp/x.nrrd") && ReadFile("/tmp/x.nrrd") == bytes);
+  EXPECT_FALSE(fs::exists("/tmp/x.nrrd") && testing::ReadBytes("/tmp/x.nrrd") == bytes);
   EXPECT_TRUE(store_->List()->empty());
   EXPECT_TRUE(!fs::exists(store_->root() + "/uploads") || fs::is_empty(store_->root() + "/uploads"));
 }
@@ -593,7 +564,7 @@ class EncodeJobTest : public ServiceTest {
     ASSERT_TRUE(again.ok());
     const StoredEncoding* se = again->Find(codec == v1::CODEC_ESW ? StoredCodec::kEsw : StoredCodec::kKeyBlock);
     ASSERT_NE(se, nullptr);
-    const std::string file = ReadFile(se->path);
+    const std::string file = testing::ReadBytes(se->path);
     EXPECT_EQ(file.size(), e.bytes());
     EXPECT_DOUBLE_EQ(e.compression_ratio(), static_cast<double>(info.original_bytes()) / e.bytes());
     auto original = store_->LoadOriginal(id);
@@ -625,7 +596,7 @@ class EncodeJobTest : public ServiceTest {
     }
     EXPECT_TRUE(file == direct) << "stored " << file.size() << " bytes, direct " << direct.size();
     ASSERT_TRUE(from_file.ok() && from_direct.ok());
-    ExpectSameVoxels(*from_direct, *from_file);
+    testing::ExpectSameVoxels(*from_direct, *from_file);
     auto err = CompareStudies(*original, *from_file);
     ASSERT_TRUE(err.ok());
     EXPECT_GT(err->total.max_abs_err, 0);  // lossy at these settings: the numbers mean something
@@ -636,7 +607,7 @@ class EncodeJobTest : public ServiceTest {
     // The job kept the new file's brick range table beside it: the ranges of its decoded
     // voxels, so a first render needs no full decode.
     const std::string table_path = BrickRangesPath(again->dir, *se);
-    const std::string table = ReadFile(table_path);
+    const std::string table = testing::ReadBytes(table_path);
     auto parsed = BrickRangeTable::Parse(table, table_path, from_file->dims());
     ASSERT_TRUE(parsed.ok()) << parsed.status();
     StudyBrickSource cut(*from_file);

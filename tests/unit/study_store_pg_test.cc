@@ -24,6 +24,7 @@
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "server/store/study_store.h"
+#include "tests/testing/test_data.h"
 #include "tests/unit/pg_test_server.h"
 
 namespace voxcast {
@@ -135,11 +136,11 @@ class Server {
 };
 
 // Stops the server (if a test started one) when the binary's tests end.
-class StopServer : public testing::Environment {
+class StopServer : public ::testing::Environment {
  public:
   void TearDown() override { Server::Get().Stop(); }
 };
-testing::Environment* const kStopServer = testing::AddGlobalTestEnvironment(new StopServer);
+::testing::Environment* const kStopServer = ::testing::AddGlobalTestEnvironment(new StopServer);
 
 }  // namespace
 
@@ -166,23 +167,6 @@ namespace {
 
 namespace fs = std::filesystem;
 
-class TempDir {
- public:
-  TempDir() {
-    char tmpl[] = "/tmp/voxcast_store_pg_test_XXXXXX";
-    const char* p = mkdtemp(tmpl);
-    EXPECT_NE(p, nullptr);
-    path_ = p ? p : "/tmp";
-  }
-  ~TempDir() {
-    std::error_code ec;
-    if (path_ != "/tmp") fs::remove_all(path_, ec);
-  }
-  const std::string& path() const { return path_; }
-
- private:
-  std::string path_;
-};
 
 Study Small(uint8_t v) {
   Study s = Study::Create({4, 3, 2, 1}, VoxelType::kU8).value();
@@ -201,7 +185,7 @@ void Age(const fs::path& p, std::chrono::hours by) {
   ASSERT_FALSE(ec) << p << ": " << ec.message();
 }
 
-class StudyStorePg : public testing::Test {
+class StudyStorePg : public ::testing::Test {
  protected:
   void SetUp() override {
     std::string why;
@@ -219,7 +203,7 @@ class StudyStorePg : public testing::Test {
 };
 
 TEST_F(StudyStorePg, TwoReplicasSeeEachOthersWrites) {
-  TempDir dir;
+  testing::ScopedTempDir dir;
   auto a = Open(dir.path()), b = Open(dir.path());
   ASSERT_TRUE(a && b);
   auto added = a->Add(Small(1), "from a");
@@ -261,7 +245,7 @@ TEST_F(StudyStorePg, TwoReplicasSeeEachOthersWrites) {
 }
 
 TEST_F(StudyStorePg, ConcurrentAddsFromTwoReplicasAllAppearOnce) {
-  TempDir dir;
+  testing::ScopedTempDir dir;
   std::unique_ptr<StudyStore> stores[2] = {Open(dir.path()), Open(dir.path())};
   ASSERT_TRUE(stores[0] && stores[1]);
   constexpr int kThreadsEach = 3, kAdds = 5;
@@ -307,7 +291,7 @@ TEST_F(StudyStorePg, ConcurrentAddsFromTwoReplicasAllAppearOnce) {
 }
 
 TEST_F(StudyStorePg, ConcurrentEncodesOfOneCodecFromTwoReplicasLeaveOneConsistentWinner) {
-  TempDir dir;
+  testing::ScopedTempDir dir;
   std::unique_ptr<StudyStore> stores[2] = {Open(dir.path()), Open(dir.path())};
   ASSERT_TRUE(stores[0] && stores[1]);
   auto s = stores[0]->Add(Small(6), "encoded twice at once");
@@ -346,7 +330,7 @@ TEST_F(StudyStorePg, ConcurrentEncodesOfOneCodecFromTwoReplicasLeaveOneConsisten
 }
 
 TEST_F(StudyStorePg, SweepLeavesFreshLeftoversAndRemovesOldOnes) {
-  TempDir dir;
+  testing::ScopedTempDir dir;
   auto a = Open(dir.path());
   ASSERT_TRUE(a);
   auto s = a->Add(Small(3), "kept");
@@ -389,7 +373,7 @@ TEST_F(StudyStorePg, SweepLeavesFreshLeftoversAndRemovesOldOnes) {
 }
 
 TEST_F(StudyStorePg, LostConnectionIsRecoveredByTheNextCall) {
-  TempDir dir;
+  testing::ScopedTempDir dir;
   auto store = Open(dir.path());
   ASSERT_TRUE(store);
   auto s = store->Add(Small(4), "before");
@@ -419,7 +403,7 @@ TEST_F(StudyStorePg, LostConnectionIsRecoveredByTheNextCall) {
 }
 
 TEST_F(StudyStorePg, CatalogOfANewerSchemaIsRefused) {
-  TempDir dir;
+  testing::ScopedTempDir dir;
   { ASSERT_TRUE(Open(dir.path())); }
   ASSERT_EQ(pg_test::Exec(url_, "UPDATE voxcast_schema SET version = 99"), "");
   StoreOptions o;
@@ -431,7 +415,7 @@ TEST_F(StudyStorePg, CatalogOfANewerSchemaIsRefused) {
 
 // Needs no server: nothing listens on the socket directory.
 TEST(StudyStorePgUrl, BadUrlIsUnavailableAndNamedWithoutItsPassword) {
-  TempDir dir;
+  testing::ScopedTempDir dir;
   for (const std::string url : {std::string("postgresql://voxcast:s3cret-pw@/nodb?host=/nonexistent/voxcast-sock"),
                                 std::string("host=/nonexistent/voxcast-sock user=voxcast password=s3cret-pw dbname=x"),
                                 std::string("postgresql://voxcast@/nodb?host=/nonexistent/voxcast-sock&password=s3cret-pw")}) {

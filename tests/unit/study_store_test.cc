@@ -22,6 +22,7 @@
 
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
+#include "tests/testing/test_data.h"
 #include "tests/unit/pg_test_server.h"
 
 namespace voxcast {
@@ -29,24 +30,6 @@ namespace {
 
 namespace fs = std::filesystem;
 
-// A mkdtemp directory under /tmp, removed with everything in it at the end of the test.
-class TempDir {
- public:
-  TempDir() {
-    char tmpl[] = "/tmp/voxcast_store_test_XXXXXX";
-    const char* p = mkdtemp(tmpl);
-    EXPECT_NE(p, nullptr);
-    path_ = p ? p : "/tmp";
-  }
-  ~TempDir() {
-    std::error_code ec;
-    if (path_ != "/tmp") fs::remove_all(path_, ec);
-  }
-  const std::string& path() const { return path_; }
-
- private:
-  std::string path_;
-};
 
 // A seeded phantom: a bright ball on a gradient, with noise, moving one voxel per frame.
 Study Phantom(Dims d, uint32_t seed) {
@@ -68,25 +51,8 @@ Study Phantom(Dims d, uint32_t seed) {
   return s;
 }
 
-std::string ReadFile(const std::string& path) {
-  std::ifstream f(path, std::ios::binary);
-  return std::string(std::istreambuf_iterator<char>(f), {});
-}
 
-void WriteFile(const std::string& path, const std::string& bytes) {
-  std::ofstream f(path, std::ios::binary | std::ios::trunc);
-  f << bytes;
-  ASSERT_TRUE(f.good()) << path;
-}
 
-void ExpectSameVoxels(const Study& a, const Study& b) {
-  ASSERT_EQ(a.dims(), b.dims());
-  ASSERT_EQ(a.type(), b.type());
-  for (int64_t t = 0; t < a.dims().t; ++t) {
-    const auto fa = a.FrameBytesView(t), fb = b.FrameBytesView(t);
-    EXPECT_TRUE(std::equal(fa.begin(), fa.end(), fb.begin(), fb.end())) << "frame " << t;
-  }
-}
 
 std::unique_ptr<StudyStore> OpenSqliteStore(const std::string& root) {
   auto s = StudyStore::Open(root);
@@ -97,7 +63,7 @@ std::unique_ptr<StudyStore> OpenSqliteStore(const std::string& root) {
 enum class Catalog { kSqlite, kPostgres };
 
 // The semantics both catalogs share.
-class StudyStoreTest : public testing::TestWithParam<Catalog> {
+class StudyStoreTest : public ::testing::TestWithParam<Catalog> {
  protected:
   void SetUp() override {
     if (postgres()) {
@@ -123,7 +89,7 @@ class StudyStoreTest : public testing::TestWithParam<Catalog> {
 // index): Catalogs/StudyStoreTest.NAME/sqlite and .../postgres.
 void PrintTo(Catalog c, std::ostream* os) { *os << (c == Catalog::kSqlite ? "sqlite" : "postgres"); }
 
-INSTANTIATE_TEST_SUITE_P(Catalogs, StudyStoreTest, testing::Values(Catalog::kSqlite, Catalog::kPostgres));
+INSTANTIATE_TEST_SUITE_P(Catalogs, StudyStoreTest, ::testing::Values(Catalog::kSqlite, Catalog::kPostgres));
 
 // Sets the modification time of `p` (and of everything under it) `hours` back.
 void Age(const fs::path& p, int hours) {
@@ -137,7 +103,7 @@ void Age(const fs::path& p, int hours) {
 }
 
 TEST_P(StudyStoreTest, AddGetLoadListDelete) {
-  TempDir dir;
+  testing::ScopedTempDir dir;
   auto store = OpenStore(dir.path());
   ASSERT_TRUE(store);
   const Study a = Phantom({12, 10, 6, 2}, 1), b = Phantom({9, 7, 5, 1}, 2);
@@ -177,7 +143,7 @@ TEST_P(StudyStoreTest, AddGetLoadListDelete) {
 
   auto loaded = store->LoadOriginal(sa->id);
   ASSERT_TRUE(loaded.ok()) << loaded.status();
-  ExpectSameVoxels(a, *loaded);
+  testing::ExpectSameVoxels(a, *loaded);
   EXPECT_EQ(loaded->bits_stored, 12);
   EXPECT_EQ(loaded->modality, "MR");
   for (int i = 0; i < 3; ++i) EXPECT_NEAR(loaded->spacing[i], a.spacing[i], 1e-12);
@@ -198,11 +164,11 @@ TEST_P(StudyStoreTest, AddGetLoadListDelete) {
   EXPECT_EQ((*list)[0].id, sb->id);
   auto lb = store->LoadOriginal(sb->id);
   ASSERT_TRUE(lb.ok()) << lb.status();
-  ExpectSameVoxels(b, *lb);
+  testing::ExpectSameVoxels(b, *lb);
 }
 
 TEST_P(StudyStoreTest, ListIsInCreationOrder) {
-  TempDir dir;
+  testing::ScopedTempDir dir;
   auto store = OpenStore(dir.path());
   ASSERT_TRUE(store);
   std::vector<std::string> ids;
@@ -229,7 +195,7 @@ TEST_P(StudyStoreTest, ListIsInCreationOrder) {
 }
 
 TEST_P(StudyStoreTest, UnknownIdIsNotFoundAndNamed) {
-  TempDir dir;
+  testing::ScopedTempDir dir;
   auto store = OpenStore(dir.path());
   ASSERT_TRUE(store);
   ASSERT_TRUE(store->Add(Phantom({5, 4, 3, 1}, 1), "x").ok());
@@ -250,7 +216,7 @@ TEST_P(StudyStoreTest, UnknownIdIsNotFoundAndNamed) {
 }
 
 TEST_P(StudyStoreTest, AddEncodingReplacesTheSameCodec) {
-  TempDir dir;
+  testing::ScopedTempDir dir;
   auto store = OpenStore(dir.path());
   ASSERT_TRUE(store);
   auto s = store->Add(Phantom({8, 8, 4, 2}, 3), "enc");
@@ -294,7 +260,7 @@ TEST_P(StudyStoreTest, AddEncodingReplacesTheSameCodec) {
   EXPECT_EQ(f->bytes, 200u);
   EXPECT_EQ(f->psnr_range_db, 30);
   EXPECT_EQ(f->params, (std::map<std::string, std::string>{{"codebook-bits", "8"}}));
-  EXPECT_EQ(ReadFile(f->path), std::string(200, 'b'));
+  EXPECT_EQ(testing::ReadBytes(f->path), std::string(200, 'b'));
   EXPECT_EQ(g->Newest(true), f);
   EXPECT_EQ(g->Find(StoredCodec::kKeyBlock)->params.at("dthres"), "0.15");
   // No temporaries left beside the files.
@@ -331,7 +297,7 @@ std::vector<std::string> Describe(const std::vector<StoredStudy>& v) {
 }
 
 TEST_P(StudyStoreTest, ReopenSeesTheSameCatalog) {
-  TempDir dir;
+  testing::ScopedTempDir dir;
   std::vector<std::string> before;
   std::string id0;
   {
@@ -375,7 +341,7 @@ TEST_P(StudyStoreTest, ReopenSeesTheSameCatalog) {
   EXPECT_EQ(Describe(*list), before);
   auto loaded = store->LoadOriginal(id0);
   ASSERT_TRUE(loaded.ok()) << loaded.status();
-  ExpectSameVoxels(Phantom({6, 5, 4, 1}, 20), *loaded);
+  testing::ExpectSameVoxels(Phantom({6, 5, 4, 1}, 20), *loaded);
   // And the reopened store keeps working, its creation times still increasing.
   auto later = store->Add(Phantom({4, 4, 4, 1}, 5), "after reopen");
   ASSERT_TRUE(later.ok());
@@ -384,7 +350,7 @@ TEST_P(StudyStoreTest, ReopenSeesTheSameCatalog) {
 }
 
 TEST_P(StudyStoreTest, OpenRemovesWhatACrashLeaves) {
-  TempDir dir;
+  testing::ScopedTempDir dir;
   std::string id, original;
   std::vector<std::string> before;
   {
@@ -406,14 +372,14 @@ TEST_P(StudyStoreTest, OpenRemovesWhatACrashLeaves) {
   const std::string orphan = studies + "/00000000deadbeef";
   fs::create_directories(orphan + "/derived");
   fs::copy_file(original, orphan + "/original.nrrd");
-  WriteFile(orphan + "/derived/tf.json", "{}");
-  WriteFile(studies + "/" + id + "/.tmp-esw.esw-0a1b", "half a file");
-  WriteFile(studies + "/" + id + "/.tmp-original-77.nrrd.tmp", "half a file");
-  WriteFile(studies + "/" + id + "/esw.esw", "renamed, row not committed");
-  WriteFile(studies + "/.tmp-stray", "x");
-  WriteFile(dir.path() + "/.tmp-stray", "x");
+  testing::WriteBytes(orphan + "/derived/tf.json", "{}");
+  testing::WriteBytes(studies + "/" + id + "/.tmp-esw.esw-0a1b", "half a file");
+  testing::WriteBytes(studies + "/" + id + "/.tmp-original-77.nrrd.tmp", "half a file");
+  testing::WriteBytes(studies + "/" + id + "/esw.esw", "renamed, row not committed");
+  testing::WriteBytes(studies + "/.tmp-stray", "x");
+  testing::WriteBytes(dir.path() + "/.tmp-stray", "x");
   fs::create_directories(dir.path() + "/uploads/0123/dicom");
-  WriteFile(dir.path() + "/uploads/0123/dicom/IM1", "partial upload");
+  testing::WriteBytes(dir.path() + "/uploads/0123/dicom/IM1", "partial upload");
   if (postgres()) {
     // A shared root: the sweep takes only what is over an hour old (SweepLeaves... in
     // study_store_pg_test.cc shows fresh files survive).
@@ -436,20 +402,20 @@ TEST_P(StudyStoreTest, OpenRemovesWhatACrashLeaves) {
   EXPECT_FALSE(fs::exists(dir.path() + (postgres() ? "/uploads/0123" : "/uploads")));
   // The committed study is intact, files and catalog.
   EXPECT_TRUE(fs::exists(studies + "/" + id + "/keyblock.kbk"));
-  EXPECT_EQ(ReadFile(studies + "/" + id + "/keyblock.kbk"), "keyblock bytes");
+  EXPECT_EQ(testing::ReadBytes(studies + "/" + id + "/keyblock.kbk"), "keyblock bytes");
   auto list = store->List();
   ASSERT_TRUE(list.ok());
   EXPECT_EQ(Describe(*list), before);
   auto loaded = store->LoadOriginal(id);
   ASSERT_TRUE(loaded.ok()) << loaded.status();
-  ExpectSameVoxels(Phantom({7, 6, 5, 2}, 4), *loaded);
+  testing::ExpectSameVoxels(Phantom({7, 6, 5, 2}, 4), *loaded);
   std::set<std::string> left;
   for (const auto& e : fs::directory_iterator(studies)) left.insert(e.path().filename().string());
   EXPECT_EQ(left, std::set<std::string>{id});
 }
 
 TEST_P(StudyStoreTest, ConcurrentAddsAllAppearOnce) {
-  TempDir dir;
+  testing::ScopedTempDir dir;
   auto store = OpenStore(dir.path());
   ASSERT_TRUE(store);
   constexpr int kThreads = 4, kEach = 6;
@@ -492,7 +458,7 @@ TEST_P(StudyStoreTest, ConcurrentAddsAllAppearOnce) {
 }
 
 TEST(StudyStoreSqlite, CatalogOfANewerSchemaIsRefused) {
-  TempDir dir;
+  testing::ScopedTempDir dir;
   { ASSERT_TRUE(OpenSqliteStore(dir.path())); }
   {
     sqlite3* db = nullptr;
@@ -515,7 +481,7 @@ TEST(StudyStoreSqlite, CatalogOfANewerSchemaIsRefused) {
 }
 
 TEST_P(StudyStoreTest, EmptyStudyIsRefused) {
-  TempDir dir;
+  testing::ScopedTempDir dir;
   auto store = OpenStore(dir.path());
   ASSERT_TRUE(store);
   EXPECT_EQ(store->Add(Study(), "empty").status().code(), absl::StatusCode::kInvalidArgument);
