@@ -30,7 +30,7 @@ target_link_libraries(voxcast_tf_polygons_test PRIVATE voxcast_tf_polygons GTest
 gtest_discover_tests(voxcast_tf_polygons_test DISCOVERY_TIMEOUT 60)
 
 # Vascular reconstruction (thesis §5.1).
-add_executable(voxcast_vessel_test unit/region_growing_test.cc unit/thinning_test.cc unit/vessel_tree_test.cc)
+add_executable(voxcast_vessel_test unit/region_growing_test.cc unit/thinning_test.cc unit/vessel_tree_test.cc unit/vessel_pipeline_test.cc)
 target_link_libraries(voxcast_vessel_test PRIVATE voxcast_vessel GTest::gtest_main)
 gtest_discover_tests(voxcast_vessel_test DISCOVERY_TIMEOUT 60)
 

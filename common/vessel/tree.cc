@@ -90,43 +90,116 @@ double CrossSectionRadius(const std::vector<uint8_t>& region, const Dims& d, con
   return sum / points;
 }
 
-absl::StatusOr<std::vector<TreeBranch>> BuildTree(const std::vector<uint8_t>& skeleton, const std::vector<uint8_t>& region,
+namespace {
+
+// The skeleton's 26-neighbours of voxel i.
+void SkeletonNeighbours(const std::vector<uint8_t>& skeleton, const Dims& d, int64_t i, std::vector<int64_t>& out) {
+  out.clear();
+  const int64_t x = i % d.x, y = (i / d.x) % d.y, z = i / (d.x * d.y);
+  for (int dz = -1; dz <= 1; ++dz)
+    for (int dy = -1; dy <= 1; ++dy)
+      for (int dx = -1; dx <= 1; ++dx) {
+        if (!dx && !dy && !dz) continue;
+        const int64_t xq = x + dx, yq = y + dy, zq = z + dz;
+        if (xq < 0 || yq < 0 || zq < 0 || xq >= d.x || yq >= d.y || zq >= d.z) continue;
+        const int64_t q = (zq * d.y + yq) * d.x + xq;
+        if (skeleton[q]) out.push_back(q);
+      }
+}
+
+// Recursive traversal (iterative, with a stack) from `root`: a branch follows the single
+// unvisited neighbour until it meets none (an end) or several (a bifurcation, which starts
+// one child branch per neighbour). Where the traversal meets itself it stops: a cycle is cut
+// there. Returns the branches (voxels and parents) and the number of voxels reached.
+std::vector<TreeBranch> Trace(const std::vector<uint8_t>& skeleton, const Dims& d, int64_t root, int64_t* reached) {
+  std::vector<uint8_t> visited(skeleton.size(), 0);
+  std::vector<TreeBranch> out;
+  struct Start {
+    int64_t from, first;
+    int parent;
+  };
+  std::vector<Start> stack = {{-1, root, -1}};
+  visited[root] = 1;
+  *reached = 1;
+  std::vector<int64_t> nb, next;
+  while (!stack.empty()) {
+    const Start s = stack.back();
+    stack.pop_back();
+    TreeBranch b;
+    b.id = static_cast<int>(out.size());
+    b.parent = s.parent;
+    if (s.from >= 0) b.voxels.push_back(s.from);
+    int64_t cur = s.first;
+    b.voxels.push_back(cur);
+    for (;;) {
+      SkeletonNeighbours(skeleton, d, cur, nb);
+      next.clear();
+      for (int64_t q : nb) {
+        if (!visited[q]) next.push_back(q);
+      }
+      if (next.size() != 1) break;
+      cur = next[0];
+      visited[cur] = 1;
+      ++*reached;
+      b.voxels.push_back(cur);
+    }
+    for (auto it = next.rbegin(); it != next.rend(); ++it) {  // children in index order
+      visited[*it] = 1;
+      ++*reached;
+      stack.push_back({cur, *it, b.id});
+    }
+    out.push_back(std::move(b));
+  }
+  return out;
+}
+
+// Distance (voxels) from voxel i to the nearest voxel outside `region` (or the grid).
+double InscribedRadius(const std::vector<uint8_t>& region, const Dims& d, int64_t i) {
+  const int64_t x = i % d.x, y = (i / d.x) % d.y, z = i / (d.x * d.y);
+  double best = std::numeric_limits<double>::infinity();
+  const int64_t limit = std::max({d.x, d.y, d.z});
+  for (int64_t k = 1; k <= limit && k < best; ++k) {
+    for (int64_t dz = -k; dz <= k; ++dz)
+      for (int64_t dy = -k; dy <= k; ++dy)
+        for (int64_t dx = -k; dx <= k; ++dx) {
+          if (std::max({std::abs(dx), std::abs(dy), std::abs(dz)}) != k) continue;  // the shell only
+          const int64_t xq = x + dx, yq = y + dy, zq = z + dz;
+          const bool out = xq < 0 || yq < 0 || zq < 0 || xq >= d.x || yq >= d.y || zq >= d.z ||
+                           !region[(zq * d.y + yq) * d.x + xq];
+          if (out) best = std::min(best, std::sqrt(static_cast<double>(dx * dx + dy * dy + dz * dz)));
+        }
+  }
+  return std::isfinite(best) ? best : static_cast<double>(limit);
+}
+
+}  // namespace
+
+absl::StatusOr<std::vector<TreeBranch>> BuildTree(const std::vector<uint8_t>& skeleton_in, const std::vector<uint8_t>& region,
                                                   const Dims& d, const Point3& root_hint, const TreeOptions& options) {
   const int64_t n = d.x * d.y * d.z;
-  if (static_cast<int64_t>(skeleton.size()) != n || static_cast<int64_t>(region.size()) != n) {
+  if (static_cast<int64_t>(skeleton_in.size()) != n || static_cast<int64_t>(region.size()) != n) {
     return absl::InvalidArgumentError("the skeleton and the region must cover the volume's grid");
   }
   if (options.control_spacing < 1 || !(options.samples_per_voxel > 0) || !(options.radius_step > 0) ||
-      options.circle_points < 3) {
-    return absl::InvalidArgumentError("tree options: control spacing >= 1, positive density and step, >= 3 circle points");
+      options.circle_points < 3 || options.min_branch_voxels < 0 || !(options.min_branch_ratio >= 0)) {
+    return absl::InvalidArgumentError(
+        "tree options: control spacing >= 1, positive density and step, >= 3 circle points, spur limits >= 0");
   }
+  std::vector<uint8_t> skeleton(n);
+  for (int64_t i = 0; i < n; ++i) skeleton[i] = skeleton_in[i] ? 1 : 0;
   auto coords = [&](int64_t i) { return Point3{static_cast<double>(i % d.x), static_cast<double>((i / d.x) % d.y),
                                                static_cast<double>(i / (d.x * d.y))}; };
-  auto neighbours = [&](int64_t i, std::vector<int64_t>& out) {
-    out.clear();
-    const int64_t x = i % d.x, y = (i / d.x) % d.y, z = i / (d.x * d.y);
-    for (int dz = -1; dz <= 1; ++dz)
-      for (int dy = -1; dy <= 1; ++dy)
-        for (int dx = -1; dx <= 1; ++dx) {
-          if (!dx && !dy && !dz) continue;
-          const int64_t xq = x + dx, yq = y + dy, zq = z + dz;
-          if (xq < 0 || yq < 0 || zq < 0 || xq >= d.x || yq >= d.y || zq >= d.z) continue;
-          const int64_t q = (zq * d.y + yq) * d.x + xq;
-          if (skeleton[q]) out.push_back(q);
-        }
-  };
-  std::vector<int64_t> voxels;
-  for (int64_t i = 0; i < n; ++i) {
-    if (skeleton[i]) voxels.push_back(i);
-  }
-  if (voxels.empty()) return absl::InvalidArgumentError("the skeleton is empty");
+  int64_t total = 0;
+  for (int64_t i = 0; i < n; ++i) total += skeleton[i];
+  if (total == 0) return absl::InvalidArgumentError("the skeleton is empty");
   // The root: the end point (one neighbour) nearest the hint, else the voxel nearest it.
   std::vector<int64_t> nb;
   int64_t root = -1;
   double best = std::numeric_limits<double>::infinity();
   for (bool ends_only : {true, false}) {
-    for (int64_t v : voxels) {
-      neighbours(v, nb);
+    for (int64_t v = 0; v < n; ++v) {
+      if (!skeleton[v]) continue;
+      SkeletonNeighbours(skeleton, d, v, nb);
       if (ends_only && nb.size() != 1) continue;
       const Point3 c = coords(v);
       const double dist = Dot(Sub(c, root_hint), Sub(c, root_hint));
@@ -137,50 +210,34 @@ absl::StatusOr<std::vector<TreeBranch>> BuildTree(const std::vector<uint8_t>& sk
     }
     if (root >= 0) break;
   }
-  // Recursive traversal (iterative, with a stack): a branch follows the single unvisited
-  // neighbour until it meets none (an end) or several (a bifurcation, which starts one child
-  // branch per neighbour). Where the traversal meets itself it stops: a cycle is cut there.
-  std::vector<uint8_t> visited(n, 0);
-  std::vector<TreeBranch> out;
-  struct Start {
-    int64_t from, first;
-    int parent;
-  };
-  std::vector<Start> stack = {{-1, root, -1}};
-  visited[root] = 1;
-  int64_t reached = 1;
-  while (!stack.empty()) {
-    const Start s = stack.back();
-    stack.pop_back();
-    TreeBranch b;
-    b.id = static_cast<int>(out.size());
-    b.parent = s.parent;
-    if (s.from >= 0) b.voxels.push_back(s.from);
-    int64_t cur = s.first;
-    b.voxels.push_back(cur);
-    std::vector<int64_t> next;
-    for (;;) {
-      neighbours(cur, nb);
-      next.clear();
-      for (int64_t q : nb) {
-        if (!visited[q]) next.push_back(q);
-      }
-      if (next.size() != 1) break;
-      cur = next[0];
-      visited[cur] = 1;
-      ++reached;
-      b.voxels.push_back(cur);
-    }
-    for (auto it = next.rbegin(); it != next.rend(); ++it) {  // children in index order
-      visited[*it] = 1;
-      ++reached;
-      stack.push_back({cur, *it, b.id});
-    }
-    out.push_back(std::move(b));
-  }
-  if (reached != static_cast<int64_t>(voxels.size())) {
+  int64_t reached = 0;
+  std::vector<TreeBranch> out = Trace(skeleton, d, root, &reached);
+  if (reached != total) {
     return absl::InvalidArgumentError(absl::StrCat("the skeleton is not one 26-connected piece (", reached, " of ",
-                                                   voxels.size(), " voxels reached from the root)"));
+                                                   total, " voxels reached from the root)"));
+  }
+  // Spurs: a terminal branch that does not leave its parent vessel (shorter than
+  // min_branch_ratio times the vessel's inscribed radius at the bifurcation, or than
+  // min_branch_voxels) comes from a bump of the region's surface, not from a vessel. Pruned
+  // and traced again until none is left (the parent and its one remaining child then join).
+  for (int round = 0; round < 64; ++round) {
+    std::vector<int> children(out.size(), 0);
+    for (const TreeBranch& b : out) {
+      if (b.parent >= 0) ++children[b.parent];
+    }
+    bool pruned = false;
+    for (const TreeBranch& b : out) {
+      if (b.parent < 0 || children[b.id] > 0) continue;
+      const double length = static_cast<double>(b.voxels.size()) - 1;
+      const double limit = std::max<double>(options.min_branch_voxels,
+                                            options.min_branch_ratio * InscribedRadius(region, d, b.voxels.front()));
+      if (length < limit) {
+        for (size_t k = 1; k < b.voxels.size(); ++k) skeleton[b.voxels[k]] = 0;
+        pruned = true;
+      }
+    }
+    if (!pruned) break;
+    out = Trace(skeleton, d, root, &reached);
   }
   // Centrelines and radii.
   for (TreeBranch& b : out) {
@@ -204,9 +261,22 @@ std::string TreeMeshObj(const std::vector<TreeBranch>& branches, const std::arra
   for (const TreeBranch& b : branches) {
     if (b.points.size() < 2) continue;
     absl::StrAppend(&obj, "o branch_", b.id, "\n");
+    // Frames carried along the branch by projection (rotation-minimizing), so rings never
+    // twist where the tangent swings past a fixed helper axis.
+    Point3 a, c;
+    Basis(Tangent(b.points, 0), a, c);
     for (size_t i = 0; i < b.points.size(); ++i) {
-      Point3 a, c;
-      Basis(Tangent(b.points, i), a, c);
+      if (i > 0) {
+        const Point3 t = Tangent(b.points, i);
+        const double along = Dot(a, t);
+        const Point3 projected = {a[0] - along * t[0], a[1] - along * t[1], a[2] - along * t[2]};
+        if (Dot(projected, projected) > 1e-12) {
+          a = Normalized(projected);
+          c = Normalized(Cross(t, a));
+        } else {
+          Basis(t, a, c);
+        }
+      }
       const double r = std::max(b.radii[i], 1e-3);
       for (int k = 0; k < sides; ++k) {
         const double th = 2 * std::numbers::pi * k / sides;

@@ -30,12 +30,17 @@ struct TreeOptions {
   double samples_per_voxel = 1;     // centreline sampling density
   double radius_step = 0.25;        // circle growth step, voxels
   int circle_points = 24;           // points tested on each circle
+  // Spur pruning: terminal branches shorter than max(min_branch_voxels, min_branch_ratio *
+  // the inscribed radius at their bifurcation) are removed (0, 0 keeps every branch).
+  int min_branch_voxels = 3;
+  double min_branch_ratio = 2.0;
 };
 
 // The tree of a 26-connected unit-width skeleton (`skeleton`: nonzero voxels on `dims`),
 // traversed from the end point nearest `root_hint` (voxel coordinates). Each branch runs
 // from a bifurcation (or the root end) to the next bifurcation or an end; the branches at a
-// bifurcation share its voxel. Radii come from `region` (nonzero inside the vessel).
+// bifurcation share its voxel. Spurs are pruned first (TreeOptions). Radii come from `region`
+// (nonzero inside the vessel).
 // InvalidArgument when the skeleton is empty, not one 26-connected piece, or holds a cycle.
 absl::StatusOr<std::vector<TreeBranch>> BuildTree(const std::vector<uint8_t>& skeleton, const std::vector<uint8_t>& region,
                                                   const Dims& dims, const Point3& root_hint,
