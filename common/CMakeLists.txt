@@ -48,7 +48,7 @@ target_link_libraries(voxcast_flow PUBLIC absl::status absl::statusor absl::stri
 
 # Vascular reconstruction (thesis §5.1): region growing, skeleton to tree, centrelines,
 # radii, generalized-cylinder meshes.
-add_library(voxcast_vessel vessel/region_growing.cc vessel/thinning.cc vessel/tree.cc)
+add_library(voxcast_vessel vessel/region_growing.cc vessel/thinning.cc vessel/tree.cc vessel/model.cc)
 target_link_libraries(voxcast_vessel PUBLIC voxcast_volume PRIVATE absl::str_format)
 
 # ESW codec (thesis ch. 3). The decoder is what the thin client links; the encoder adds

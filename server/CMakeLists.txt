@@ -47,6 +47,7 @@ add_library(voxcast_render
   render/render_backend.cc
   render/bricks.cc
   render/view.cc
+  render/trails.cc
   render/cpu_raycaster.cc
   render/keyimage_ops.cc
   render/keyimage_cpu.cc
@@ -84,8 +85,13 @@ target_link_libraries(voxcast_render_service PUBLIC voxcast_proto voxcast_store 
 add_library(voxcast_tf_cli tf/tf_cli.cc)
 target_link_libraries(voxcast_tf_cli PUBLIC voxcast_tf_auto voxcast_base PRIVATE voxcast_render voxcast_volume nlohmann_json::nlohmann_json)
 
+# `vessels` and `flow` (thesis ch. 5): modelling, tree.json, contrast filling, trails.
+add_library(voxcast_vessel_cli vessel/vessel_cli.cc)
+target_link_libraries(voxcast_vessel_cli PUBLIC voxcast_vessel voxcast_flow voxcast_render voxcast_base
+  PRIVATE nlohmann_json::nlohmann_json absl::str_format)
+
 add_executable(voxcast-server main.cc bench/render_bench.cc bench/codec_bench.cc bench/keyblock_bench.cc bench/tf_bench.cc)
-target_link_libraries(voxcast-server PRIVATE voxcast_tf_cli voxcast_observability voxcast_service voxcast_codec_cli voxcast_study_service voxcast_block_service
+target_link_libraries(voxcast-server PRIVATE voxcast_vessel_cli voxcast_tf_cli voxcast_observability voxcast_service voxcast_codec_cli voxcast_study_service voxcast_block_service
   voxcast_render_service voxcast_auth voxcast_volume voxcast_render voxcast_keyimage voxcast_metrics voxcast_esw_encoder voxcast_keyblock_encoder voxcast_codec_peers
   nlohmann_json::nlohmann_json gRPC::grpc++)
 

@@ -51,6 +51,7 @@
 #include "server/store/study_store.h"
 #include "server/bench/tf_bench.h"
 #include "server/tf/tf_cli.h"
+#include "server/vessel/vessel_cli.h"
 
 namespace voxcast {
 namespace {
@@ -82,6 +83,14 @@ constexpr char kUsage[] =
     "         [--three-step [--bandwidth-xyz MM]]   (spatial mean shift per LH cluster, §4.3.3)\n"
     "                                                 automatic transfer function (thesis ch. 4);\n"
     "                                                 render --tf tf.json uses it\n"
+    "  vessels INPUT --seed-range LO,HI --allowed LO,HI --out tree.json [--mesh vessels.obj]\n"
+    "         [--max-diff D] [--min-voxels N] [--connectivity 6|18|26] [--root X,Y,Z] [--frame T]\n"
+    "         [--control-spacing K] [--density S]   vessel tree (thesis §5.1): region growing,\n"
+    "                                                 thinning, B-spline centrelines, radii (HU ranges)\n"
+    "  flow tree.json --q0 ML_PER_S --v0 ML --frames N --out DIR [--background INPUT]\n"
+    "         [--wash-steps S] [--trail-opacity A] [render view flags]\n"
+    "                                                 contrast filling (§5.2) as particle trails\n"
+    "                                                 over a MIP (§5.3): DIR/frame_NNNN.png, flow.json\n"
     "  encode --codec esw INPUT OUTPUT.esw [--codebook-bits 8..16] [--theta1 T] [--theta2 T]\n"
     "         [--search fs|ntss|hexbs|os|ccs] [--measure vor|mse] [--gop N] [--refine N]\n"
     "         [--entropy none|zstd] [--stages 1..3] [--compact] [--max-error E] [--share-codebooks]\n"
@@ -439,6 +448,36 @@ int TfAuto(const CliArgs& args) {
   return 0;
 }
 
+// `vessels INPUT --seed-range LO,HI --allowed LO,HI --out tree.json [--mesh vessels.obj]`.
+int Vessels(const CliArgs& args) {
+  if (args.positional.size() < 2) return Fail(absl::InvalidArgumentError("vessels needs an INPUT"));
+  auto options = LoadOptionsFrom(args);
+  if (!options.ok()) return Fail(options.status());
+  std::vector<std::string> inputs(args.positional.begin() + 1, args.positional.end());
+  auto study = LoadInput(inputs, *options);
+  if (!study.ok()) return Fail(study.status());
+  auto summary = RunVessels(*study, args);
+  if (!summary.ok()) return Fail(summary.status());
+  std::cout << *summary << std::endl;
+  return 0;
+}
+
+// `flow tree.json --q0 Q --v0 V --frames N --out DIR [--background INPUT]`.
+int Flow(const CliArgs& args) {
+  std::optional<Study> background;
+  if (args.Has("background")) {
+    auto options = LoadOptionsFrom(args);
+    if (!options.ok()) return Fail(options.status());
+    auto study = LoadInput({args.Get("background")}, *options);
+    if (!study.ok()) return Fail(study.status());
+    background = *std::move(study);
+  }
+  auto summary = RunFlow(args, background ? &*background : nullptr);
+  if (!summary.ok()) return Fail(summary.status());
+  std::cout << *summary << std::endl;
+  return 0;
+}
+
 long MaxRssBytes() {
   rusage r{};
   getrusage(RUSAGE_SELF, &r);
@@ -553,6 +592,8 @@ int Main(int argc, char** argv) {
   valued.insert(RenderValuedOptions().begin(), RenderValuedOptions().end());
   flags.insert(RenderFlagOptions().begin(), RenderFlagOptions().end());
   valued.insert(TfValuedOptions().begin(), TfValuedOptions().end());
+  valued.insert(VesselValuedOptions().begin(), VesselValuedOptions().end());
+  valued.insert(FlowValuedOptions().begin(), FlowValuedOptions().end());
   flags.insert(TfFlagOptions().begin(), TfFlagOptions().end());
   auto args = ParseCliArgs(raw, valued, flags);
   if (!args.ok()) {
@@ -573,6 +614,8 @@ int Main(int argc, char** argv) {
   if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "keyblock") return RunKeyBlockBench(*args);
   if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "tf") return RunTfBench(*args);
   if (cmd == "encode") return Encode(*args);
+  if (cmd == "vessels") return Vessels(*args);
+  if (cmd == "flow") return Flow(*args);
   if (cmd == "tf" && args->positional.size() >= 3 && args->positional[1] == "auto") return TfAuto(*args);
   if (cmd == "version") {
     std::cout << kVoxcastVersion << "\n";

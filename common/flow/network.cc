@@ -61,6 +61,8 @@ absl::StatusOr<FlowNetwork> FlowNetwork::Create(std::vector<Vessel> branches) {
       s.length = length;
       s.r1 = v.radii[i - 1];
       s.r2 = v.radii[i];
+      s.start = v.points[i - 1];
+      s.end = v.points[i];
       s.volume = ConeVolume(length, s.r1, s.r2, length);
       n.branch_segments_[b].push_back(static_cast<int>(n.segments_.size()));
       n.segments_.push_back(s);

@@ -25,6 +25,7 @@ struct Vessel {
 struct Segment {
   int branch = 0;
   double length = 0, r1 = 0, r2 = 0;  // conical: r1 at its start, r2 at its end
+  std::array<double, 3> start{}, end{};  // its centreline, in the branches' unit
   double volume = 0;
 };
 

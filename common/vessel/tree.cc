@@ -4,6 +4,7 @@
 #include <cmath>
 #include <limits>
 #include <numbers>
+#include <queue>
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
@@ -74,20 +75,25 @@ double CrossSectionRadius(const std::vector<uint8_t>& region, const Dims& d, con
   };
   if (!inside(p)) return 0;
   // Each point of the circle moves out in `step`s until it leaves the region (the boundary
-  // lies between its last position in and the first out); the radius is their mean. A
-  // centreline sample a little off the axis shortens the circle on one side as much as it
-  // lengthens it on the other, where the largest inscribed circle would only shrink.
+  // lies between its last position in and the first out). A centreline sample a little off
+  // the axis shortens the circle on one side as much as it lengthens it on the other, where
+  // the largest inscribed circle would only shrink.
   const double limit = static_cast<double>(std::max({d.x, d.y, d.z}));
-  double sum = 0;
+  std::vector<double> exits(points);
   for (int k = 0; k < points; ++k) {
     const double th = 2 * std::numbers::pi * k / points;
     const Point3 dir = {std::cos(th) * a[0] + std::sin(th) * b[0], std::cos(th) * a[1] + std::sin(th) * b[1],
                         std::cos(th) * a[2] + std::sin(th) * b[2]};
     double r = step;
     while (r <= limit && inside({p[0] + r * dir[0], p[1] + r * dir[1], p[2] + r * dir[2]})) r += step;
-    sum += r - step / 2;
+    exits[k] = r - step / 2;
   }
-  return sum / points;
+  // The median: as symmetric as the mean for a sample off the axis, and not pulled out by
+  // the few directions that leak along a side branch or through a gap in the wall.
+  std::nth_element(exits.begin(), exits.begin() + points / 2, exits.end());
+  const double upper = exits[points / 2];
+  if (points % 2) return upper;
+  return (upper + *std::max_element(exits.begin(), exits.begin() + points / 2)) / 2;
 }
 
 namespace {
@@ -111,7 +117,8 @@ void SkeletonNeighbours(const std::vector<uint8_t>& skeleton, const Dims& d, int
 // unvisited neighbour until it meets none (an end) or several (a bifurcation, which starts
 // one child branch per neighbour). Where the traversal meets itself it stops: a cycle is cut
 // there. Returns the branches (voxels and parents) and the number of voxels reached.
-std::vector<TreeBranch> Trace(const std::vector<uint8_t>& skeleton, const Dims& d, int64_t root, int64_t* reached) {
+std::vector<TreeBranch> Trace(const std::vector<uint8_t>& skeleton, const Dims& d, int64_t root,
+                              const std::vector<int64_t>& parent, int64_t* reached) {
   std::vector<uint8_t> visited(skeleton.size(), 0);
   std::vector<TreeBranch> out;
   struct Start {
@@ -135,7 +142,7 @@ std::vector<TreeBranch> Trace(const std::vector<uint8_t>& skeleton, const Dims& 
       SkeletonNeighbours(skeleton, d, cur, nb);
       next.clear();
       for (int64_t q : nb) {
-        if (!visited[q]) next.push_back(q);
+        if (!visited[q] && parent[q] == cur) next.push_back(q);
       }
       if (next.size() != 1) break;
       cur = next[0];
@@ -153,7 +160,51 @@ std::vector<TreeBranch> Trace(const std::vector<uint8_t>& skeleton, const Dims& 
   return out;
 }
 
-// Distance (voxels) from voxel i to the nearest voxel outside `region` (or the grid).
+// The widest spanning tree of the skeleton from `root` (Prim's algorithm on the 26-adjacency,
+// an edge weighing the smaller inscribed radius of its two voxels): where the skeleton holds
+// a loop (a side vessel that rejoins, a tunnel the region kept), it is cut at its narrowest
+// voxel, so the tree follows the wide vessel. parent[v] is v's predecessor, -1 for the root
+// and -2 for voxels it does not reach.
+std::vector<int64_t> WidestSpanningTree(const std::vector<uint8_t>& skeleton, const std::vector<uint8_t>& region,
+                                        const Dims& d, int64_t root, std::vector<double>& radius_cache) {
+  const int64_t n = static_cast<int64_t>(skeleton.size());
+  if (static_cast<int64_t>(radius_cache.size()) != n) radius_cache.assign(n, -1);
+  auto radius = [&](int64_t v) {
+    if (radius_cache[v] < 0) radius_cache[v] = InscribedRadius(region, d, v);
+    return radius_cache[v];
+  };
+  std::vector<int64_t> parent(n, -2);
+  struct Item {
+    double w;
+    int64_t v, from;
+    bool operator<(const Item& o) const { return w != o.w ? w < o.w : v > o.v; }
+  };
+  std::priority_queue<Item> pq;
+  std::vector<int64_t> nb;
+  auto offer = [&](int64_t from) {
+    SkeletonNeighbours(skeleton, d, from, nb);
+    for (int64_t q : nb) {
+      if (parent[q] != -2) continue;
+      // Ties (a tube of one radius) go to the shorter step, so a curve stays a curve.
+      const int64_t dx = std::abs(q % d.x - from % d.x), dy = std::abs((q / d.x) % d.y - (from / d.x) % d.y),
+                    dz = std::abs(q / (d.x * d.y) - from / (d.x * d.y));
+      pq.push({std::min(radius(from), radius(q)) - 1e-3 * static_cast<double>(dx + dy + dz), q, from});
+    }
+  };
+  parent[root] = -1;
+  offer(root);
+  while (!pq.empty()) {
+    const Item it = pq.top();
+    pq.pop();
+    if (parent[it.v] != -2) continue;
+    parent[it.v] = it.from;
+    offer(it.v);
+  }
+  return parent;
+}
+
+}  // namespace
+
 double InscribedRadius(const std::vector<uint8_t>& region, const Dims& d, int64_t i) {
   const int64_t x = i % d.x, y = (i / d.x) % d.y, z = i / (d.x * d.y);
   double best = std::numeric_limits<double>::infinity();
@@ -171,8 +222,6 @@ double InscribedRadius(const std::vector<uint8_t>& region, const Dims& d, int64_
   }
   return std::isfinite(best) ? best : static_cast<double>(limit);
 }
-
-}  // namespace
 
 absl::StatusOr<std::vector<TreeBranch>> BuildTree(const std::vector<uint8_t>& skeleton_in, const std::vector<uint8_t>& region,
                                                   const Dims& d, const Point3& root_hint, const TreeOptions& options) {
@@ -211,7 +260,9 @@ absl::StatusOr<std::vector<TreeBranch>> BuildTree(const std::vector<uint8_t>& sk
     if (root >= 0) break;
   }
   int64_t reached = 0;
-  std::vector<TreeBranch> out = Trace(skeleton, d, root, &reached);
+  std::vector<double> radius_cache;
+  std::vector<int64_t> parent = WidestSpanningTree(skeleton, region, d, root, radius_cache);
+  std::vector<TreeBranch> out = Trace(skeleton, d, root, parent, &reached);
   if (reached != total) {
     return absl::InvalidArgumentError(absl::StrCat("the skeleton is not one 26-connected piece (", reached, " of ",
                                                    total, " voxels reached from the root)"));
@@ -237,7 +288,8 @@ absl::StatusOr<std::vector<TreeBranch>> BuildTree(const std::vector<uint8_t>& sk
       }
     }
     if (!pruned) break;
-    out = Trace(skeleton, d, root, &reached);
+    parent = WidestSpanningTree(skeleton, region, d, root, radius_cache);
+    out = Trace(skeleton, d, root, parent, &reached);
   }
   // Centrelines and radii.
   for (TreeBranch& b : out) {
@@ -249,6 +301,71 @@ absl::StatusOr<std::vector<TreeBranch>> BuildTree(const std::vector<uint8_t>& sk
     for (size_t i = 0; i < b.points.size(); ++i) {
       b.radii[i] = CrossSectionRadius(region, d, b.points[i], Tangent(b.points, i), options.radius_step,
                                       options.circle_points);
+    }
+  }
+  // Radius profiles made robust for the flow model, whose splits follow each branch's
+  // narrowest cross-section (eq. 5.11): near its bifurcation a child's cross-section planes
+  // cut the parent, so samples closer to the bifurcation than the parent's radius there take
+  // the first radius beyond; then a running median of `radius_median` samples removes the
+  // single-sample dips where a plane grazes a wall irregularity, and samples that fell
+  // outside the region (radius 0) take their branch's nearest positive one.
+  for (TreeBranch& b : out) {
+    if (b.parent >= 0 && !out[b.parent].radii.empty()) {
+      const double reach = out[b.parent].radii.back();
+      size_t first = 0;
+      while (first + 1 < b.points.size() && std::sqrt(Dot(Sub(b.points[first], b.points.front()),
+                                                          Sub(b.points[first], b.points.front()))) < reach) {
+        ++first;
+      }
+      for (size_t i = 0; i < first; ++i) b.radii[i] = b.radii[first];
+    }
+    const int half = std::max(0, options.radius_median / 2);
+    std::vector<double> smoothed(b.radii.size()), window;
+    for (size_t i = 0; i < b.radii.size(); ++i) {
+      window.clear();
+      for (int k = -half; k <= half; ++k) {
+        const int64_t j = static_cast<int64_t>(i) + k;
+        if (j >= 0 && j < static_cast<int64_t>(b.radii.size()) && b.radii[j] > 0) window.push_back(b.radii[j]);
+      }
+      std::sort(window.begin(), window.end());
+      smoothed[i] = window.empty() ? 0 : window[window.size() / 2];
+    }
+    b.radii = smoothed;
+    // Dips shorter than the vessel's diameter are not stenoses (a real narrowing is longer
+    // than the vessel is wide) but planes grazing a wall or a corner the spline cut: a
+    // grey-scale closing of the profile (running max, then running min) over a window of
+    // one diameter removes them and keeps longer narrowings.
+    {
+      std::vector<double> sorted = b.radii;
+      std::sort(sorted.begin(), sorted.end());
+      const double typical = sorted.empty() ? 0 : sorted[sorted.size() / 2];
+      const int w = std::max(1, static_cast<int>(std::lround(typical * options.samples_per_voxel)));
+      const int64_t n = static_cast<int64_t>(b.radii.size());
+      std::vector<double> dilated(n), closed(n);
+      for (int64_t i = 0; i < n; ++i) {
+        double m = 0;
+        for (int64_t j = std::max<int64_t>(0, i - w); j <= std::min(n - 1, i + w); ++j) m = std::max(m, b.radii[j]);
+        dilated[i] = m;
+      }
+      for (int64_t i = 0; i < n; ++i) {
+        double m = dilated[i];
+        for (int64_t j = std::max<int64_t>(0, i - w); j <= std::min(n - 1, i + w); ++j) m = std::min(m, dilated[j]);
+        closed[i] = m;
+      }
+      if (options.close_dips) b.radii = closed;
+    }
+    for (size_t i = 0; i < b.radii.size(); ++i) {
+      if (b.radii[i] > 0) continue;
+      for (size_t k = 1; k < b.radii.size(); ++k) {
+        if (i >= k && b.radii[i - k] > 0) {
+          b.radii[i] = b.radii[i - k];
+          break;
+        }
+        if (i + k < b.radii.size() && b.radii[i + k] > 0) {
+          b.radii[i] = b.radii[i + k];
+          break;
+        }
+      }
     }
   }
   return out;

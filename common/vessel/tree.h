@@ -34,13 +34,19 @@ struct TreeOptions {
   // the inscribed radius at their bifurcation) are removed (0, 0 keeps every branch).
   int min_branch_voxels = 3;
   double min_branch_ratio = 2.0;
+  // Radius profiles: a running median over this many samples (1: none); see BuildTree.
+  int radius_median = 5;
+  // Dips in a profile shorter than the vessel's diameter closed (a grey-scale closing).
+  bool close_dips = true;
 };
 
 // The tree of a 26-connected unit-width skeleton (`skeleton`: nonzero voxels on `dims`),
 // traversed from the end point nearest `root_hint` (voxel coordinates). Each branch runs
 // from a bifurcation (or the root end) to the next bifurcation or an end; the branches at a
 // bifurcation share its voxel. Spurs are pruned first (TreeOptions). Radii come from `region`
-// (nonzero inside the vessel).
+// (nonzero inside the vessel), each branch's profile cleaned: samples within the parent's
+// radius of the bifurcation take the first radius beyond it, a running median, dips shorter
+// than a diameter closed, and samples outside the region (0) the nearest positive radius.
 // InvalidArgument when the skeleton is empty, not one 26-connected piece, or holds a cycle.
 absl::StatusOr<std::vector<TreeBranch>> BuildTree(const std::vector<uint8_t>& skeleton, const std::vector<uint8_t>& region,
                                                   const Dims& dims, const Point3& root_hint,
@@ -52,10 +58,14 @@ absl::StatusOr<std::vector<TreeBranch>> BuildTree(const std::vector<uint8_t>& sk
 std::vector<Point3> CubicBSpline(const std::vector<Point3>& control, double samples_per_voxel);
 
 // The radius (voxels) at `p` in the plane normal to `tangent`: a circle of `points` grown in
-// `step`s to the region's boundary, each of its points until it leaves `region`; the mean of
-// their distances (0 when `p` is outside).
+// `step`s to the region's boundary, each of its points until it leaves `region`; the median
+// of their distances (0 when `p` is outside).
 double CrossSectionRadius(const std::vector<uint8_t>& region, const Dims& dims, const Point3& p, const Point3& tangent,
                           double step, int points);
+
+// Distance (voxels) from voxel `index` to the nearest voxel outside `region` or the grid:
+// the radius of the largest ball about it inside the region.
+double InscribedRadius(const std::vector<uint8_t>& region, const Dims& dims, int64_t index);
 
 // The generalized cylinders of `branches` as a Wavefront OBJ (one ring of `sides` vertices
 // per centreline sample, conical segments between rings), coordinates scaled by `spacing`

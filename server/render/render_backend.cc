@@ -35,6 +35,15 @@ std::vector<uint8_t> RenderImage::ToRgba8() const {
   return out;
 }
 
+absl::Status RenderBackend::DrawTrails(const std::vector<TrailQuad>& quads, RenderImage& image) {
+  if (image.width < 1 || image.height < 1 ||
+      image.rgba.size() != static_cast<size_t>(image.width) * image.height * 4) {
+    return absl::InvalidArgumentError("trails: the image to draw over has no pixels or a wrong size");
+  }
+  DrawTrailsCpu(quads, image);
+  return absl::OkStatus();
+}
+
 TransferLut BakeForRendering(const RenderRequest& request, const Study& study, std::pair<double, double> range) {
   // Opacity is given per smallest-spacing step; samples lie `step` of those apart.
   return TransferLut(request.tf, range.first, range.second, study.rescale_slope, study.rescale_intercept, 4096,

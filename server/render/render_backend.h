@@ -15,6 +15,7 @@
 #include "common/volume/study.h"
 #include "server/render/bricks.h"
 #include "server/render/render_types.h"
+#include "server/render/trails.h"
 #include "server/render/view.h"
 
 namespace voxcast {
@@ -58,6 +59,10 @@ class RenderBackend {
   // KeyImage rendering (thesis §2.2.2) on this backend; null where it has none. Owned by
   // the backend.
   virtual KeyImageOps* keyimage_ops() { return nullptr; }
+  // Particle trails (thesis §5.3, server/render/trails.h) composited over `image`, a render
+  // of this backend at the same size (hybrid rendering). The CPU rasterizer unless the
+  // backend draws them itself; InvalidArgument for an image without pixels.
+  virtual absl::Status DrawTrails(const std::vector<TrailQuad>& quads, RenderImage& image);
 };
 
 // The transfer function table a DVR backend samples: the request's function baked over the

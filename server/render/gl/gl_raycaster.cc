@@ -209,6 +209,24 @@ void main() {
 }
 )";
 
+// Particle trails (server/render/trails.h): quads given in pixel coordinates, premultiplied
+// grey, blended over the framebuffer holding the MIP.
+constexpr char kTrailVertexShader[] = R"(#version 330 core
+layout(location = 0) in vec2 a_pixel;
+layout(location = 1) in vec2 a_grey_alpha;
+uniform vec2 u_size;
+out vec4 v_color;
+void main() {
+  gl_Position = vec4(a_pixel.x / u_size.x * 2.0 - 1.0, 1.0 - a_pixel.y / u_size.y * 2.0, 0.0, 1.0);
+  v_color = vec4(vec3(a_grey_alpha.x * a_grey_alpha.y), a_grey_alpha.y);
+}
+)";
+constexpr char kTrailFragmentShader[] = R"(#version 330 core
+in vec4 v_color;
+layout(location = 0) out vec4 o_color;
+void main() { o_color = v_color; }
+)";
+
 GLuint Compile(GLenum kind, const char* src, std::string* error) {
   GLuint s = glCreateShader(kind);
   glShaderSource(s, 1, &src, nullptr);
@@ -236,6 +254,9 @@ class GlRayCaster final : public RenderBackend {
       if (vao_) glDeleteVertexArrays(1, &vao_);
       if (lut_tex_) glDeleteTextures(1, &lut_tex_);
       if (classified_tex_) glDeleteTextures(1, &classified_tex_);
+      if (trail_program_) glDeleteProgram(trail_program_);
+      if (trail_vao_) glDeleteVertexArrays(1, &trail_vao_);
+      if (trail_vbo_) glDeleteBuffers(1, &trail_vbo_);
       DropTarget();
     }
   }
@@ -277,6 +298,91 @@ class GlRayCaster final : public RenderBackend {
   KeyImageOps* keyimage_ops() override {
     if (!keyimage_) keyimage_ = CreateGlKeyImageOps(context_.get());
     return keyimage_.get();
+  }
+
+  // Trails as GL quads (two triangles each, GL's rules give a shared edge's pixels to one)
+  // blended with (1, 1 - alpha) over `image` uploaded into the float target.
+  absl::Status DrawTrails(const std::vector<TrailQuad>& quads, RenderImage& image) override {
+    const int w = image.width, h = image.height;
+    if (w < 1 || h < 1 || image.rgba.size() != static_cast<size_t>(w) * h * 4) {
+      return absl::InvalidArgumentError("trails: the image to draw over has no pixels or a wrong size");
+    }
+    if (!context_->MakeCurrent()) return absl::UnavailableError(absl::StrCat(name(), ": cannot make context current"));
+    if (!trail_program_) {
+      std::string error;
+      const GLuint vs = Compile(GL_VERTEX_SHADER, kTrailVertexShader, &error);
+      const GLuint fs = vs ? Compile(GL_FRAGMENT_SHADER, kTrailFragmentShader, &error) : 0;
+      if (!fs) {
+        if (vs) glDeleteShader(vs);
+        return absl::InternalError(absl::StrCat(name(), ": trail shaders: ", error));
+      }
+      trail_program_ = glCreateProgram();
+      glAttachShader(trail_program_, vs);
+      glAttachShader(trail_program_, fs);
+      glLinkProgram(trail_program_);
+      glDeleteShader(vs);
+      glDeleteShader(fs);
+      GLint ok = 0;
+      glGetProgramiv(trail_program_, GL_LINK_STATUS, &ok);
+      if (!ok) {
+        glDeleteProgram(trail_program_);
+        trail_program_ = 0;
+        return absl::InternalError(absl::StrCat(name(), ": trail shader link failed"));
+      }
+      glGenVertexArrays(1, &trail_vao_);
+      glGenBuffers(1, &trail_vbo_);
+      glBindVertexArray(trail_vao_);
+      glBindBuffer(GL_ARRAY_BUFFER, trail_vbo_);
+      glEnableVertexAttribArray(0);
+      glVertexAttribPointer(0, 2, GL_FLOAT, GL_FALSE, 4 * sizeof(float), nullptr);
+      glEnableVertexAttribArray(1);
+      glVertexAttribPointer(1, 2, GL_FLOAT, GL_FALSE, 4 * sizeof(float), reinterpret_cast<void*>(2 * sizeof(float)));
+      glBindVertexArray(0);
+    }
+    VOXCAST_RETURN_IF_ERROR(PrepareTarget(w, h));
+    // The background, bottom row first.
+    std::vector<float> rows(image.rgba.size());
+    const size_t row_floats = static_cast<size_t>(w) * 4;
+    for (int y = 0; y < h; ++y) {
+      std::memcpy(&rows[(h - 1 - y) * row_floats], &image.rgba[y * row_floats], row_floats * sizeof(float));
+    }
+    glBindTexture(GL_TEXTURE_2D, color_tex_);
+    glPixelStorei(GL_UNPACK_ALIGNMENT, 1);
+    glTexSubImage2D(GL_TEXTURE_2D, 0, 0, 0, w, h, GL_RGBA, GL_FLOAT, rows.data());
+    std::vector<float> vertices;
+    vertices.reserve(quads.size() * 6 * 4);
+    for (const TrailQuad& q : quads) {
+      for (int k : {0, 1, 2, 0, 2, 3}) {
+        vertices.insert(vertices.end(), {q.xy[2 * k], q.xy[2 * k + 1], q.grey, q.alpha});
+      }
+    }
+    glBindFramebuffer(GL_FRAMEBUFFER, fbo_);
+    const GLenum buf = GL_COLOR_ATTACHMENT0;
+    glDrawBuffers(1, &buf);
+    glViewport(0, 0, w, h);
+    glDisable(GL_DEPTH_TEST);
+    glEnable(GL_BLEND);
+    glBlendFunc(GL_ONE, GL_ONE_MINUS_SRC_ALPHA);
+    glUseProgram(trail_program_);
+    glUniform2f(glGetUniformLocation(trail_program_, "u_size"), static_cast<float>(w), static_cast<float>(h));
+    glBindVertexArray(trail_vao_);
+    glBindBuffer(GL_ARRAY_BUFFER, trail_vbo_);
+    glBufferData(GL_ARRAY_BUFFER, static_cast<GLsizeiptr>(vertices.size() * sizeof(float)), vertices.data(),
+                 GL_STREAM_DRAW);
+    glDrawArrays(GL_TRIANGLES, 0, static_cast<GLsizei>(vertices.size() / 4));
+    glBindVertexArray(0);
+    glDisable(GL_BLEND);
+    glReadBuffer(GL_COLOR_ATTACHMENT0);
+    glPixelStorei(GL_PACK_ALIGNMENT, 1);
+    glReadPixels(0, 0, w, h, GL_RGBA, GL_FLOAT, rows.data());
+    for (int y = 0; y < h; ++y) {
+      std::memcpy(&image.rgba[y * row_floats], &rows[(h - 1 - y) * row_floats], row_floats * sizeof(float));
+    }
+    glBindFramebuffer(GL_FRAMEBUFFER, 0);
+    if (GLenum e = glGetError(); e != GL_NO_ERROR) {
+      return absl::InternalError(absl::StrCat(name(), ": GL error 0x", absl::Hex(e), " drawing trails"));
+    }
+    return absl::OkStatus();
   }
 
   absl::StatusOr<RenderImage> Render(const Study& study, BrickSource& source, const RenderRequest& req) override {
@@ -640,6 +746,7 @@ class GlRayCaster final : public RenderBackend {
   std::unique_ptr<GlContext> context_;
   std::unique_ptr<KeyImageOps> keyimage_;
   GLuint program_ = 0, vao_ = 0, lut_tex_ = 0;
+  GLuint trail_program_ = 0, trail_vao_ = 0, trail_vbo_ = 0;
   GLuint volume_tex_ = 0, needed_tex_ = 0, min_tex_ = 0, max_tex_ = 0;
   GLuint cell_needed_tex_ = 0, cell_min_tex_ = 0, cell_max_tex_ = 0;
   GLuint classified_tex_ = 0;

@@ -1,0 +1,192 @@
+#include "common/vessel/model.h"
+
+#include <algorithm>
+#include <chrono>
+#include <limits>
+
+#include "absl/strings/str_cat.h"
+
+namespace voxcast::vessel {
+namespace {
+
+// Dilation (grow) or erosion (shrink) by the cube of half-width 1, separably along x, y, z.
+// Outside the grid counts as background.
+void Morph(std::vector<uint8_t>& v, const Dims& d, bool grow) {
+  std::vector<uint8_t> tmp(v.size());
+  const int64_t stride[3] = {1, d.x, d.x * d.y}, size[3] = {d.x, d.y, d.z};
+  for (int a = 0; a < 3; ++a) {
+    for (int64_t i = 0; i < static_cast<int64_t>(v.size()); ++i) {
+      const int64_t c = (i / stride[a]) % size[a];
+      const uint8_t lo = c > 0 ? v[i - stride[a]] : 0, hi = c + 1 < size[a] ? v[i + stride[a]] : 0;
+      tmp[i] = grow ? (v[i] | lo | hi) : (v[i] & lo & hi);
+    }
+    v.swap(tmp);
+  }
+}
+
+// Fills background 6-components that do not reach the grid's faces; returns how many voxels.
+int64_t FillCavities(std::vector<uint8_t>& v, const Dims& d) {
+  std::vector<uint8_t> outside(v.size(), 0);
+  std::vector<int64_t> stack;
+  auto push = [&](int64_t i) {
+    if (!v[i] && !outside[i]) {
+      outside[i] = 1;
+      stack.push_back(i);
+    }
+  };
+  for (int64_t z = 0; z < d.z; ++z)
+    for (int64_t y = 0; y < d.y; ++y)
+      for (int64_t x = 0; x < d.x; ++x) {
+        if (x == 0 || y == 0 || z == 0 || x == d.x - 1 || y == d.y - 1 || z == d.z - 1) push((z * d.y + y) * d.x + x);
+      }
+  while (!stack.empty()) {
+    const int64_t i = stack.back();
+    stack.pop_back();
+    const int64_t x = i % d.x, y = (i / d.x) % d.y, z = i / (d.x * d.y);
+    if (x > 0) push(i - 1);
+    if (x + 1 < d.x) push(i + 1);
+    if (y > 0) push(i - d.x);
+    if (y + 1 < d.y) push(i + d.x);
+    if (z > 0) push(i - d.x * d.y);
+    if (z + 1 < d.z) push(i + d.x * d.y);
+  }
+  int64_t filled = 0;
+  for (size_t i = 0; i < v.size(); ++i) {
+    if (!v[i] && !outside[i]) {
+      v[i] = 1;
+      ++filled;
+    }
+  }
+  return filled;
+}
+
+double MsSince(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+}
+
+}  // namespace
+
+absl::StatusOr<VesselModel> ModelVessels(const Study& study, int64_t frame, const VesselModelOptions& options) {
+  const auto t_start = std::chrono::steady_clock::now();
+  VesselModel m;
+  const Dims& d = study.dims();
+  m.dims = {d.x, d.y, d.z, 1};
+  m.spacing = study.spacing;
+  m.direction = study.direction;
+  m.origin = study.origin;
+  absl::StatusOr<Regions> regions = GrowRegions(study, frame, options.grow);
+  if (!regions.ok()) return regions.status();
+  m.regions = static_cast<int64_t>(regions->regions.size());
+  if (regions->regions.empty()) {
+    return absl::NotFoundError(absl::StrCat("no region grows from seeds in [", options.grow.seed_lo, ", ",
+                                            options.grow.seed_hi, "] (", regions->removed,
+                                            " too small were removed)"));
+  }
+  uint32_t largest = 1;
+  for (size_t r = 0; r < regions->regions.size(); ++r) {
+    if (regions->regions[r].voxels > regions->regions[largest - 1].voxels) largest = static_cast<uint32_t>(r + 1);
+  }
+  m.region_voxels = regions->regions[largest - 1].voxels;
+  // The bounding box of the region with one voxel of background around it.
+  std::array<int64_t, 3> lo = {d.x, d.y, d.z}, hi = {-1, -1, -1};
+  const std::vector<uint32_t>& label = regions->label;
+  for (int64_t z = 0; z < d.z; ++z)
+    for (int64_t y = 0; y < d.y; ++y)
+      for (int64_t x = 0; x < d.x; ++x) {
+        if (label[(z * d.y + y) * d.x + x] != largest) continue;
+        lo = {std::min(lo[0], x), std::min(lo[1], y), std::min(lo[2], z)};
+        hi = {std::max(hi[0], x), std::max(hi[1], y), std::max(hi[2], z)};
+      }
+  if (options.closing_radius < 0 || options.closing_radius > 8) {
+    return absl::InvalidArgumentError(absl::StrCat("closing radius ", options.closing_radius, " outside 0..8"));
+  }
+  const int64_t margin = 1 + options.closing_radius;
+  for (int a = 0; a < 3; ++a) {
+    lo[a] = std::max<int64_t>(0, lo[a] - margin);
+    hi[a] = std::min<int64_t>((a == 0 ? d.x : a == 1 ? d.y : d.z) - 1, hi[a] + margin);
+  }
+  const Dims box = {hi[0] - lo[0] + 1, hi[1] - lo[1] + 1, hi[2] - lo[2] + 1, 1};
+  std::vector<uint8_t> region(box.x * box.y * box.z, 0);
+  for (int64_t z = 0; z < box.z; ++z)
+    for (int64_t y = 0; y < box.y; ++y)
+      for (int64_t x = 0; x < box.x; ++x) {
+        region[(z * box.y + y) * box.x + x] =
+            label[((z + lo[2]) * d.y + (y + lo[1])) * d.x + (x + lo[0])] == largest ? 1 : 0;
+      }
+  int64_t before = 0;
+  for (uint8_t v : region) before += v;
+  for (int k = 0; k < options.closing_radius; ++k) Morph(region, box, true);
+  for (int k = 0; k < options.closing_radius; ++k) Morph(region, box, false);
+  // The closing only adds: keep every grown voxel (erosion at the box's faces could drop some).
+  for (int64_t z = 0; z < box.z; ++z)
+    for (int64_t y = 0; y < box.y; ++y)
+      for (int64_t x = 0; x < box.x; ++x) {
+        if (label[((z + lo[2]) * d.y + (y + lo[1])) * d.x + (x + lo[0])] == largest) region[(z * box.y + y) * box.x + x] = 1;
+      }
+  int64_t after = 0;
+  for (uint8_t v : region) after += v;
+  m.closed_voxels = after - before;
+  if (options.fill_cavities) m.filled_voxels = FillCavities(region, box);
+  m.grow_ms = MsSince(t_start);
+
+  const auto t_thin = std::chrono::steady_clock::now();
+  absl::StatusOr<std::vector<uint8_t>> skeleton = Skeletonize(region, box, &m.thinning);
+  if (!skeleton.ok()) return skeleton.status();
+  for (uint8_t v : *skeleton) m.skeleton_voxels += v != 0;
+  m.thin_ms = MsSince(t_thin);
+
+  const auto t_tree = std::chrono::steady_clock::now();
+  Point3 root_hint;
+  if (options.root) {
+    root_hint = {(*options.root)[0] - lo[0], (*options.root)[1] - lo[1], (*options.root)[2] - lo[2]};
+  } else {
+    // The thickest end point.
+    double best = -1;
+    root_hint = {0, 0, 0};
+    for (int64_t i = 0; i < static_cast<int64_t>(skeleton->size()); ++i) {
+      if (!(*skeleton)[i]) continue;
+      const int64_t x = i % box.x, y = (i / box.x) % box.y, z = i / (box.x * box.y);
+      int degree = 0;
+      for (int dz = -1; dz <= 1; ++dz)
+        for (int dy = -1; dy <= 1; ++dy)
+          for (int dx = -1; dx <= 1; ++dx) {
+            const int64_t xq = x + dx, yq = y + dy, zq = z + dz;
+            if ((dx || dy || dz) && xq >= 0 && yq >= 0 && zq >= 0 && xq < box.x && yq < box.y && zq < box.z)
+              degree += (*skeleton)[(zq * box.y + yq) * box.x + xq] != 0;
+          }
+      if (degree > 1) continue;
+      const double r = InscribedRadius(region, box, i);
+      if (r > best) {
+        best = r;
+        root_hint = {static_cast<double>(x), static_cast<double>(y), static_cast<double>(z)};
+      }
+    }
+  }
+  // The skeleton of one region is one piece (thinning keeps connectivity) unless the region
+  // was 26- but not 6-connected in a way the growing allowed; keep the piece with most voxels.
+  std::vector<int64_t> sizes;
+  const std::vector<uint32_t> pieces = LabelComponents26(*skeleton, box, &sizes);
+  if (sizes.size() > 1) {
+    const uint32_t keep = static_cast<uint32_t>(std::max_element(sizes.begin(), sizes.end()) - sizes.begin()) + 1;
+    for (size_t i = 0; i < pieces.size(); ++i) {
+      if (pieces[i] != keep) (*skeleton)[i] = 0;
+    }
+  }
+  absl::StatusOr<std::vector<TreeBranch>> tree = BuildTree(*skeleton, region, box, root_hint, options.tree);
+  if (!tree.ok()) return tree.status();
+  m.branches = *std::move(tree);
+  for (TreeBranch& b : m.branches) {
+    for (Point3& p : b.points) {
+      for (int a = 0; a < 3; ++a) p[a] += static_cast<double>(lo[a]);
+    }
+    for (int64_t& v : b.voxels) {
+      const int64_t x = v % box.x + lo[0], y = (v / box.x) % box.y + lo[1], z = v / (box.x * box.y) + lo[2];
+      v = (z * d.y + y) * d.x + x;
+    }
+  }
+  m.tree_ms = MsSince(t_tree);
+  m.total_ms = MsSince(t_start);
+  return m;
+}
+
+}  // namespace voxcast::vessel
