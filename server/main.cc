@@ -85,6 +85,8 @@ constexpr char kUsage[] =
     "                                                 render --tf tf.json uses it\n"
     "  vessels INPUT --seed-range LO,HI --allowed LO,HI --out tree.json [--mesh vessels.obj]\n"
     "         [--max-diff D] [--min-voxels N] [--connectivity 6|18|26] [--root X,Y,Z] [--frame T]\n"
+    "         [--crop x0,y0,z0,x1,y1,z1] [--closing R] [--region mask.nrrd]  (grow inside the box;\n"
+    "                               close gaps of R voxels; the region 1 and skeleton 2 as u8)\n"
     "         [--control-spacing K] [--density S]   vessel tree (thesis §5.1): region growing,\n"
     "                                                 thinning, B-spline centrelines, radii (HU ranges)\n"
     "  flow tree.json --q0 ML_PER_S --v0 ML --frames N --out DIR [--background INPUT]\n"

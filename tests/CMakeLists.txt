@@ -179,3 +179,9 @@ target_link_libraries(voxcast_pacs_integration_test PRIVATE voxcast_testing voxc
   nlohmann_json::nlohmann_json GTest::gtest_main)
 add_dependencies(voxcast_pacs_integration_test voxcast voxcast-server)
 gtest_discover_tests(voxcast_pacs_integration_test DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 360)
+
+# Vessels and contrast flow commands, trails on every backend (thesis ch. 5).
+add_executable(voxcast_vessel_cli_test unit/vessel_cli_test.cc)
+target_link_libraries(voxcast_vessel_cli_test PRIVATE voxcast_vessel_cli voxcast_render voxcast_testing
+  nlohmann_json::nlohmann_json GTest::gtest_main)
+gtest_discover_tests(voxcast_vessel_cli_test DISCOVERY_TIMEOUT 60)

@@ -185,6 +185,10 @@ absl::StatusOr<VesselModel> ModelVessels(const Study& study, int64_t frame, cons
     }
   }
   m.tree_ms = MsSince(t_tree);
+  m.box_lo = lo;
+  m.box_dims = box;
+  m.region = std::move(region);
+  m.skeleton = *std::move(skeleton);
   m.total_ms = MsSince(t_start);
   return m;
 }

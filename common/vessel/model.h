@@ -44,6 +44,11 @@ struct VesselModel {
   int64_t closed_voxels = 0, filled_voxels = 0;  // added by the closing and the cavity filling
   ThinningStats thinning;
   double grow_ms = 0, thin_ms = 0, tree_ms = 0, total_ms = 0;
+  // The modelled region (after closing and filling) and its skeleton, on the bounding box
+  // `box_dims` whose first voxel is `box_lo` in the study.
+  std::array<int64_t, 3> box_lo = {0, 0, 0};
+  Dims box_dims;
+  std::vector<uint8_t> region, skeleton;
 };
 
 // NotFound when no region survives the growing; InvalidArgument for bad options or frame.

@@ -1,5 +1,7 @@
 #include "common/vessel/region_growing.h"
 
+#include <limits>
+
 #include <cmath>
 #include <cstdlib>
 
@@ -21,8 +23,25 @@ absl::StatusOr<Regions> GrowRegions(const Study& study, int64_t t, const RegionG
   }
   const Dims d = {study.dims().x, study.dims().y, study.dims().z, 1};
   const int64_t n = d.VoxelsPerFrame();
+  std::array<int64_t, 6> box = {0, 0, 0, d.x - 1, d.y - 1, d.z - 1};
+  if (o.box) {
+    box = *o.box;
+    const int64_t size[3] = {d.x, d.y, d.z};
+    for (int a = 0; a < 3; ++a) {
+      if (box[a] < 0 || box[a + 3] >= size[a] || box[a] > box[a + 3]) {
+        return absl::InvalidArgumentError(absl::StrCat("region box axis ", a, " [", box[a], ", ", box[a + 3],
+                                                       "] outside the volume 0..", size[a] - 1));
+      }
+    }
+  }
   std::vector<float> value = FrameAsFloat(study, t);
-  for (float& v : value) v = static_cast<float>(v * study.rescale_slope + study.rescale_intercept);
+  for (int64_t i = 0; i < n; ++i) {
+    const int64_t x = i % d.x, y = (i / d.x) % d.y, z = i / (d.x * d.y);
+    const bool in = x >= box[0] && x <= box[3] && y >= box[1] && y <= box[4] && z >= box[2] && z <= box[5];
+    // Outside the box: a value no range holds.
+    value[i] = in ? static_cast<float>(value[i] * study.rescale_slope + study.rescale_intercept)
+                  : std::numeric_limits<float>::quiet_NaN();
+  }
   auto seed = [&](int64_t i) { return value[i] >= o.seed_lo && value[i] <= o.seed_hi; };
   auto allowed = [&](int64_t i) { return value[i] >= o.allowed_lo && value[i] <= o.allowed_hi; };
   // The neighbourhood: offsets with 1, 2 or 3 non-zero components.

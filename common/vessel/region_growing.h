@@ -5,7 +5,9 @@
 #ifndef VOXCAST_COMMON_VESSEL_REGION_GROWING_H_
 #define VOXCAST_COMMON_VESSEL_REGION_GROWING_H_
 
+#include <array>
 #include <cstdint>
+#include <optional>
 #include <vector>
 
 #include "absl/status/statusor.h"
@@ -21,6 +23,8 @@ struct RegionGrowOptions {
   int64_t min_voxels = 1;      // §5.1.1 step 4: smaller regions are removed
   int64_t min_seeds = 1;
   int connectivity = 26;       // 6, 18 or 26
+  // Only voxels in this box (x0, y0, z0, x1, y1, z1, inclusive) take part; unset: all.
+  std::optional<std::array<int64_t, 6>> box;
 };
 
 struct Region {
@@ -35,7 +39,7 @@ struct Regions {
 };
 
 // Frame `t`. InvalidArgument for a bad frame, ranges that are not ordered, a negative
-// difference or a connectivity other than 6, 18, 26.
+// difference, a connectivity other than 6, 18, 26, or a box outside the volume.
 absl::StatusOr<Regions> GrowRegions(const Study& study, int64_t t, const RegionGrowOptions& options);
 
 }  // namespace voxcast::vessel

@@ -13,6 +13,7 @@
 #include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
 #include "common/base/status_macros.h"
+#include "common/volume/nrrd.h"
 #include "server/render/image_io.h"
 #include "server/render/render_cli.h"
 
@@ -58,7 +59,7 @@ double MsSince(std::chrono::steady_clock::time_point t0) {
 
 const std::set<std::string>& VesselValuedOptions() {
   static const auto* s = new std::set<std::string>{"seed-range", "allowed", "max-diff", "min-voxels", "connectivity",
-                                                   "root", "control-spacing", "density", "mesh", "closing"};
+                                                   "root", "control-spacing", "density", "mesh", "closing", "crop", "region"};
   return *s;
 }
 
@@ -188,6 +189,15 @@ absl::StatusOr<vessel::VesselModelOptions> VesselOptionsFromArgs(const CliArgs& 
   VOXCAST_RETURN_IF_ERROR(Number(args, "closing", closing));
   if (closing < 0 || closing > 8 || closing != std::floor(closing)) return absl::InvalidArgumentError("--closing: 0..8 voxels");
   o.closing_radius = static_cast<int>(closing);
+  if (args.Has("crop")) {
+    VOXCAST_RETURN_IF_ERROR(Numbers(args, "crop", 6, v));
+    std::array<int64_t, 6> box;
+    for (int k = 0; k < 6; ++k) {
+      if (v[k] != std::floor(v[k])) return absl::InvalidArgumentError("--crop: whole voxel indices x0,y0,z0,x1,y1,z1");
+      box[k] = static_cast<int64_t>(v[k]);
+    }
+    o.grow.box = box;
+  }
   if (args.Has("root")) {
     VOXCAST_RETURN_IF_ERROR(Numbers(args, "root", 3, v));
     o.root = vessel::Point3{v[0], v[1], v[2]};
@@ -217,6 +227,24 @@ absl::StatusOr<std::string> RunVessels(const Study& study, const CliArgs& args) 
   VOXCAST_RETURN_IF_ERROR(WriteText(args.Get("out"), TreeJson(tree)));
   if (args.Has("mesh")) {
     VOXCAST_RETURN_IF_ERROR(WriteText(args.Get("mesh"), vessel::TreeMeshObj(model.branches, model.spacing)));
+  }
+  if (args.Has("region")) {
+    // The region (1) and its skeleton (2) as a u8 volume on the study's grid.
+    VOXCAST_ASSIGN_OR_RETURN(Study mask, Study::Create(model.dims, VoxelType::kU8));
+    mask.spacing = study.spacing;
+    mask.direction = study.direction;
+    mask.origin = study.origin;
+    mask.modality = "SEG";
+    auto f = mask.Frame<uint8_t>(0);
+    const Dims& b = model.box_dims;
+    for (int64_t z = 0; z < b.z; ++z)
+      for (int64_t y = 0; y < b.y; ++y)
+        for (int64_t x = 0; x < b.x; ++x) {
+          const int64_t i = (z * b.y + y) * b.x + x;
+          const uint8_t v = model.skeleton[i] ? 2 : model.region[i] ? 1 : 0;
+          f[mask.Index(x + model.box_lo[0], y + model.box_lo[1], z + model.box_lo[2])] = v;
+        }
+    VOXCAST_RETURN_IF_ERROR(WriteNrrd(mask, args.Get("region")));
   }
   int64_t samples = 0;
   for (const vessel::TreeBranch& b : model.branches) samples += static_cast<int64_t>(b.points.size());
