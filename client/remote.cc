@@ -20,6 +20,7 @@
 #include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_format.h"
 #include "absl/strings/str_split.h"
 #include "client/lib/client.h"
 #include "client/lib/fetch.h"
@@ -411,6 +412,144 @@ int TfCmd(VoxcastClient& c, const Args& a) {
   return 0;
 }
 
+// `vessels STUDY --seed-range LO,HI --allowed LO,HI [--crop ...] [--root X,Y,Z] [--out tree.json]`:
+// a vessel tree modelled by the server (thesis §5.1), kept there for `flow`.
+int VesselsCmd(VoxcastClient& c, const Args& a) {
+  if (a.positional.size() < 2) return Fail(absl::InvalidArgumentError("vessels needs a STUDY id"));
+  v1::ModelVesselsRequest q;
+  q.set_study_id(a.positional[1]);
+  auto codec = CodecFlag(a, "");
+  if (!codec.ok()) return Fail(codec.status());
+  q.set_codec(*codec);
+  auto list = [&](const char* flag, size_t n, std::vector<double>& out) -> absl::Status {
+    out.clear();
+    for (absl::string_view part : absl::StrSplit(a.Get(flag), ',')) {
+      double v;
+      if (!absl::SimpleAtod(part, &v)) return absl::InvalidArgumentError(absl::StrCat("--", flag, ": not numbers"));
+      out.push_back(v);
+    }
+    if (out.size() != n) return absl::InvalidArgumentError(absl::StrCat("--", flag, " needs ", n, " numbers"));
+    return absl::OkStatus();
+  };
+  std::vector<double> v;
+  if (!a.options.count("seed-range") || !a.options.count("allowed")) {
+    return Fail(absl::InvalidArgumentError("vessels needs --seed-range LO,HI and --allowed LO,HI"));
+  }
+  if (auto s = list("seed-range", 2, v); !s.ok()) return Fail(s);
+  q.set_seed_lo(v[0]);
+  q.set_seed_hi(v[1]);
+  if (auto s = list("allowed", 2, v); !s.ok()) return Fail(s);
+  q.set_allowed_lo(v[0]);
+  q.set_allowed_hi(v[1]);
+  if (a.options.count("crop")) {
+    if (auto s = list("crop", 6, v); !s.ok()) return Fail(s);
+    for (double x : v) q.add_crop(static_cast<int64_t>(x));
+  }
+  if (a.options.count("root")) {
+    if (auto s = list("root", 3, v); !s.ok()) return Fail(s);
+    for (double x : v) q.add_root(x);
+  }
+  double max_diff = 0;
+  int64_t min_voxels = 0, frame = 0;
+  if ((a.options.count("max-diff") && !absl::SimpleAtod(a.Get("max-diff"), &max_diff)) ||
+      (a.options.count("min-voxels") && !absl::SimpleAtoi(a.Get("min-voxels"), &min_voxels)) ||
+      (a.options.count("frame") && !absl::SimpleAtoi(a.Get("frame"), &frame))) {
+    return Fail(absl::InvalidArgumentError("--max-diff, --min-voxels and --frame take numbers"));
+  }
+  q.set_max_difference(max_diff);
+  q.set_min_voxels(min_voxels);
+  q.set_frame(frame);
+  grpc::ClientContext ctx;
+  c.PrepareContext(ctx);
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::minutes(10));
+  v1::VesselTree tree;
+  if (grpc::Status st = c.renderer().ModelVessels(&ctx, q, &tree); !st.ok()) return Fail(FromGrpc(st));
+  if (a.options.count("out")) {
+    std::ofstream file(a.Get("out"), std::ios::binary | std::ios::trunc);
+    file << tree.tree_json();
+    if (!file) return Fail(absl::PermissionDeniedError(absl::StrCat(a.Get("out"), ": cannot write")));
+  }
+  std::cout << nlohmann::json{{"tree_id", tree.tree_id()},          {"study_id", tree.study_id()},
+                              {"frame", tree.frame()},              {"branches", tree.branches()},
+                              {"segments", tree.segments()},        {"volume_ml", tree.volume_ml()},
+                              {"region_voxels", tree.region_voxels()}, {"skeleton_voxels", tree.skeleton_voxels()},
+                              {"model_ms", tree.model_ms()}}
+                   .dump()
+            << std::endl;
+  return 0;
+}
+
+// `flow STUDY --tree ID --q0 ML_PER_S --v0 ML --frames N [--out-dir DIR] [view flags]`: a
+// simulation session (thesis §5.3): the injection starts at step 0 and each control advances
+// time by one step over the same view, the server drawing the trails over a MIP it renders
+// once. --turn DEG turns the view by DEG per step (the view changes while the fluid flows).
+int FlowCmd(VoxcastClient& c, const Args& a) {
+  if (a.positional.size() < 2) return Fail(absl::InvalidArgumentError("flow needs a STUDY id"));
+  if (!a.options.count("tree")) return Fail(absl::InvalidArgumentError("flow needs --tree ID (from vessels)"));
+  Args view = a;
+  view.options["mode"] = "mip";
+  auto p = ParamsFrom(view, a.positional[1]);
+  if (!p.ok()) return Fail(p.status());
+  double q0 = 0, v0 = 0, turn = 0;
+  int frames = 0;
+  if (!absl::SimpleAtod(a.Get("q0"), &q0) || !absl::SimpleAtod(a.Get("v0"), &v0) ||
+      !absl::SimpleAtoi(a.Get("frames"), &frames) ||
+      (a.options.count("turn") && !absl::SimpleAtod(a.Get("turn"), &turn))) {
+    return Fail(absl::InvalidArgumentError("flow needs --q0 ML_PER_S --v0 ML --frames N (numbers)"));
+  }
+  if (frames < 1 || frames > 100000) return Fail(absl::InvalidArgumentError("--frames must be 1..100000"));
+  v1::FlowParams* f = p->mutable_flow();
+  f->set_tree_id(a.Get("tree"));
+  f->set_q0_ml_per_s(q0);
+  f->set_v0_ml(v0);
+  f->set_steps(frames);
+  if (!a.options.count("out-dir") || a.Has("png")) p->set_format(v1::IMAGE_PNG);
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::minutes(30));
+  c.PrepareContext(ctx);
+  auto stream = c.renderer().Session(&ctx);
+  const std::string out_dir = a.Get("out-dir");
+  const auto t0 = Clock::now();
+  double trails_ms = 0;
+  int reused = 0;
+  for (int k = 0; k < frames; ++k) {
+    v1::RenderControl control;
+    control.set_control_id(static_cast<uint64_t>(k + 1));
+    *control.mutable_params() = *p;
+    control.mutable_params()->mutable_flow()->set_step(k);
+    control.mutable_params()->set_azimuth_deg(p->azimuth_deg() + turn * k);
+    v1::RenderedFrame fr;
+    if (!stream->Write(control) || !stream->Read(&fr)) {
+      return Fail(absl::Status(FromGrpc(stream->Finish()).code(), "flow: the session broke"));
+    }
+    if (fr.error_code() != 0) {
+      stream->WritesDone();
+      (void)stream->Finish();
+      return Fail(absl::Status(static_cast<absl::StatusCode>(fr.error_code()), absl::StrCat("flow: ", fr.error())));
+    }
+    trails_ms += fr.render_ms();
+    reused += fr.note().rfind("MIP reused", 0) == 0;
+    if (!out_dir.empty()) {
+      std::filesystem::create_directories(out_dir);
+      const char* ext = fr.format() == v1::IMAGE_JPEG ? "jpg" : fr.format() == v1::IMAGE_EXR ? "exr" : "png";
+      std::ofstream(absl::StrFormat("%s/frame_%04d.%s", out_dir, k, ext), std::ios::binary)
+          .write(fr.image().data(), static_cast<std::streamsize>(fr.image().size()));
+    }
+    if (!a.Has("quiet")) std::cout << FrameJson(fr).dump() << std::endl;
+  }
+  stream->WritesDone();
+  if (absl::Status s = FromGrpc(stream->Finish()); !s.ok()) return Fail(s);
+  std::cout << nlohmann::json{{"study_id", a.positional[1]},
+                              {"tree_id", a.Get("tree")},
+                              {"frames", frames},
+                              {"mip_reused", reused},
+                              {"render_ms_mean", trails_ms / frames},
+                              {"wall_s", std::chrono::duration<double>(Clock::now() - t0).count()}}
+                   .dump()
+            << std::endl;
+  return 0;
+}
+
 // 4-D playback through a render session: one control per frame, the next sent when the
 // previous frame has arrived (paced by the server), so every frame is shown.
 int Play(VoxcastClient& c, const Args& a) {
@@ -564,6 +703,8 @@ int RunRemote(const std::string& server, const std::vector<std::string>& raw) {
   if (cmd == "encode") return Encode(c, a);
   if (cmd == "render") return RenderCmd(c, a);
   if (cmd == "tf") return TfCmd(c, a);
+  if (cmd == "vessels") return VesselsCmd(c, a);
+  if (cmd == "flow") return FlowCmd(c, a);
   if (cmd == "play") return Play(c, a);
   if (cmd == "fetch") return Fetch(c, a);
   return -1;  // not a remote command

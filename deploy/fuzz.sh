@@ -23,6 +23,7 @@ targets=(
   "voxcast_render_params_fuzzer:render_params"
   "voxcast_s3_xml_fuzzer:s3_xml"
   "voxcast_cluster_tf_fuzzer:cluster_tf"
+  "voxcast_tree_json_fuzzer:tree_json"
 )
 names=()
 for t in "${targets[@]}"; do names+=("${t%%:*}"); done

@@ -88,6 +88,7 @@ voxcast_fuzz_target(voxcast_range_table fuzz/range_table_fuzzer.cc voxcast_rende
 voxcast_fuzz_target(voxcast_render_params fuzz/render_params_fuzzer.cc voxcast_render_service render_params)
 voxcast_fuzz_target(voxcast_s3_xml fuzz/s3_xml_fuzzer.cc voxcast_objects s3_xml)
 voxcast_fuzz_target(voxcast_cluster_tf fuzz/cluster_tf_fuzzer.cc voxcast_tf_cli cluster_tf)
+voxcast_fuzz_target(voxcast_tree_json fuzz/tree_json_fuzzer.cc voxcast_vessel_cli tree_json)
 add_test(NAME voxcast_unit_plan_keyblock_corpus_replay
   COMMAND voxcast_unit_plan_replay ${CMAKE_CURRENT_SOURCE_DIR}/fuzz/corpus/keyblock)
 

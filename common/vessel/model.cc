@@ -175,6 +175,10 @@ absl::StatusOr<VesselModel> ModelVessels(const Study& study, int64_t frame, cons
   absl::StatusOr<std::vector<TreeBranch>> tree = BuildTree(*skeleton, region, box, root_hint, options.tree);
   if (!tree.ok()) return tree.status();
   m.branches = *std::move(tree);
+  if (m.branches.size() == 1 && m.branches[0].voxels.size() < 2) {
+    return absl::InvalidArgumentError(absl::StrCat("the region of ", m.region_voxels,
+                                                   " voxels thins to a single voxel: a blob, no vessel to model"));
+  }
   for (TreeBranch& b : m.branches) {
     for (Point3& p : b.points) {
       for (int a = 0; a < 3; ++a) p[a] += static_cast<double>(lo[a]);

@@ -24,6 +24,7 @@
 #include "server/service/render_params.h"
 #include "server/store/random_id.h"
 #include "server/tf/tf_cli.h"
+#include "server/vessel/vessel_cli.h"
 
 namespace voxcast {
 namespace {
@@ -242,10 +243,59 @@ absl::StatusOr<std::shared_ptr<RenderServiceImpl::Volume>> RenderServiceImpl::Op
   return v;
 }
 
+// A modelled vessel tree (ModelVessels), its flow scenes and the MIP it was last drawn over.
+struct RenderServiceImpl::VesselTreeState {
+  std::string id, study_id;
+  int64_t frame = 0;
+  VesselTreeFile tree;
+  std::mutex mu;
+  std::string scene_key;  // q0, v0, steps of `scene`
+  std::shared_ptr<const FlowScene> scene;
+  std::string background_key;  // the view and backend of `background`
+  std::shared_ptr<const RenderImage> background;
+};
+
 absl::Status RenderServiceImpl::RenderFrame(const v1::RenderParams& params, bool coarse, v1::RenderedFrame& out,
                                             std::vector<uint8_t>* prefetch_next) {
   VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<Volume> vol, Open(params.study_id(), params.codec()));
-  VOXCAST_ASSIGN_OR_RETURN(RenderRequest req, RenderRequestFromParams(params, vol->info.dims.t, vol->info.modality, coarse));
+  const bool flow = params.has_flow() && !params.flow().tree_id().empty();
+  std::shared_ptr<VesselTreeState> tree;
+  std::shared_ptr<const FlowScene> scene;
+  int flow_step = 0;
+  TrailStyle style;
+  if (flow) {
+    VOXCAST_ASSIGN_OR_RETURN(tree, FlowTree(params));
+    const v1::FlowParams& f = params.flow();
+    const int steps = f.steps() == 0 ? 32 : f.steps();
+    if (steps < 1 || steps > 100000) return absl::InvalidArgumentError("flow.steps outside 1..100000");
+    if (f.step() < 0 || f.step() >= steps) {
+      return absl::OutOfRangeError(absl::StrCat("flow.step ", f.step(), " outside 0..", steps - 1));
+    }
+    if (f.wash_steps() < 0 || f.opacity() < 0 || f.opacity() > 1) {
+      return absl::InvalidArgumentError("flow: wash_steps >= 0 and opacity in 0..1");
+    }
+    flow_step = f.step();
+    if (f.wash_steps() > 0) style.wash_steps = f.wash_steps();
+    if (f.opacity() > 0) style.opacity = f.opacity();
+    const std::string key = absl::StrCat(f.q0_ml_per_s(), "/", f.v0_ml(), "/", steps);
+    std::lock_guard<std::mutex> lock(tree->mu);
+    if (tree->scene_key != key || !tree->scene) {
+      VOXCAST_ASSIGN_OR_RETURN(FlowScene made, FlowScene::Create(tree->tree, f.q0_ml_per_s(), f.v0_ml(), steps));
+      tree->scene = std::make_shared<const FlowScene>(std::move(made));
+      tree->scene_key = key;
+    }
+    scene = tree->scene;
+  }
+  v1::RenderParams view_params = params;
+  if (flow) {
+    view_params.clear_flow();
+    view_params.set_mode(v1::RENDER_MIP);
+  }
+  VOXCAST_ASSIGN_OR_RETURN(RenderRequest req,
+                           RenderRequestFromParams(view_params, vol->info.dims.t, vol->info.modality, coarse));
+  if (flow && req.frame != tree->frame) {
+    return absl::InvalidArgumentError(absl::StrCat("flow: vessel tree ", tree->id, " was modelled on frame ", tree->frame));
+  }
   const bool cluster_tf = params.has_cluster_tf() && !params.cluster_tf().tf_id().empty();
   if (cluster_tf) {
     VOXCAST_ASSIGN_OR_RETURN(req.classification, ClusterClassification(params));
@@ -258,6 +308,32 @@ absl::Status RenderServiceImpl::RenderFrame(const v1::RenderParams& params, bool
   VOXCAST_RETURN_IF_ERROR(workers_[vol->worker]->Run([&](Worker& w) -> absl::Status {
     VOXCAST_ASSIGN_OR_RETURN(RenderBackend * backend, w.Backend(params.backend()));
     backend_name = backend->name();
+    if (flow) {
+      // Hybrid rendering (§5.3): the MIP once per view, the trails of this step over it.
+      const std::string key = absl::StrCat(backend->name(), "/", coarse, "/", view_params.SerializeAsString());
+      std::shared_ptr<const RenderImage> background;
+      {
+        std::lock_guard<std::mutex> lock(tree->mu);
+        if (tree->background_key == key) background = tree->background;
+      }
+      const bool reused = background != nullptr;
+      if (!background) {
+        VOXCAST_ASSIGN_OR_RETURN(RenderImage mip, backend->Render(vol->study(), *vol->source, req));
+        background = std::make_shared<const RenderImage>(std::move(mip));
+        std::lock_guard<std::mutex> lock(tree->mu);
+        tree->background_key = key;
+        tree->background = background;
+      }
+      const auto t_trails = Clock::now();
+      image = *background;
+      VOXCAST_ASSIGN_OR_RETURN(const ViewSetup view, MakeView(vol->study(), req));
+      VOXCAST_RETURN_IF_ERROR(DrawFlowStep(*backend, *scene, flow_step, view, style, image));
+      image.stats.method = "flow";
+      image.stats.note = reused ? "MIP reused; trails drawn" : "MIP rendered; trails drawn";
+      image.stats.ms = (reused ? 0 : background->stats.ms) + MsSince(t_trails);
+      if (reused) image.stats.bricks_skipped = image.stats.bricks_total;
+      return absl::OkStatus();
+    }
     if (keyimages) {
       auto& kir = vol->keyimages[backend->name()];
       if (!kir) kir = std::make_unique<KeyImageRenderer>(*vol->kbk, *backend, KeyImageOptions{std::make_pair(vol->info.min, vol->info.max)});
@@ -327,6 +403,28 @@ grpc::Status RenderServiceImpl::Render(grpc::ServerContext* context, const v1::R
   });
 }
 
+absl::StatusOr<Study> RenderServiceImpl::DecodeWholeFrame(Volume& vol, int64_t t) {
+  Study frame;
+  if (vol.original) {
+    const Study& s = *vol.original;
+    VOXCAST_ASSIGN_OR_RETURN(frame, Study::Create({s.dims().x, s.dims().y, s.dims().z, 1}, s.type()));
+    std::copy(s.FrameBytesView(t).begin(), s.FrameBytesView(t).end(), frame.FrameBytesMutable(0).begin());
+  } else if (vol.esw) {
+    VOXCAST_ASSIGN_OR_RETURN(frame, vol.esw->DecodeFrame(t));
+  } else {
+    std::lock_guard<std::mutex> lock(vol.reader_mu);
+    VOXCAST_ASSIGN_OR_RETURN(frame, vol.kbk->DecodeFrame(t));
+  }
+  const Study& s = vol.study();
+  frame.spacing = s.spacing;
+  frame.direction = s.direction;
+  frame.origin = s.origin;
+  frame.rescale_slope = s.rescale_slope;
+  frame.rescale_intercept = s.rescale_intercept;
+  frame.modality = s.modality;
+  return frame;
+}
+
 absl::Status RenderServiceImpl::Design(const v1::DesignTfRequest& request, v1::DesignedTf& out) {
   VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<Volume> vol, Open(request.study_id(), request.codec()));
   const int64_t t = request.frame();
@@ -350,18 +448,7 @@ absl::Status RenderServiceImpl::Design(const v1::DesignTfRequest& request, v1::D
     o.bandwidth_xyz_mm = request.bandwidth_xyz_mm();
   }
   // The frame's voxels, decoded whole (the pre-processing reads every voxel).
-  Study frame;
-  if (vol->original) {
-    const Study& s = *vol->original;
-    VOXCAST_ASSIGN_OR_RETURN(frame, Study::Create({s.dims().x, s.dims().y, s.dims().z, 1}, s.type()));
-    std::copy(s.FrameBytesView(t).begin(), s.FrameBytesView(t).end(), frame.FrameBytesMutable(0).begin());
-  } else if (vol->esw) {
-    VOXCAST_ASSIGN_OR_RETURN(frame, vol->esw->DecodeFrame(t));
-  } else {
-    std::lock_guard<std::mutex> lock(vol->reader_mu);
-    VOXCAST_ASSIGN_OR_RETURN(frame, vol->kbk->DecodeFrame(t));
-  }
-  frame.spacing = vol->study().spacing;
+  VOXCAST_ASSIGN_OR_RETURN(Study frame, DecodeWholeFrame(*vol, t));
   const auto t0 = Clock::now();
   VOXCAST_ASSIGN_OR_RETURN(std::unique_ptr<AutoTf> tf, AutoTf::Design(frame, 0, o));
   out.set_design_ms(MsSince(t0));
@@ -460,6 +547,91 @@ absl::StatusOr<std::shared_ptr<const VoxelClassification>> RenderServiceImpl::Cl
   VOXCAST_ASSIGN_OR_RETURN(state->cached, MakeVoxelClassification(state->dims, state->tf->VoxelColours(clusters)));
   state->cached_key = key;
   return state->cached;
+}
+
+absl::Status RenderServiceImpl::Model(const v1::ModelVesselsRequest& request, v1::VesselTree& out) {
+  VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<Volume> vol, Open(request.study_id(), request.codec()));
+  const int64_t t = request.frame();
+  if (t < 0 || t >= vol->info.dims.t) {
+    return absl::OutOfRangeError(absl::StrCat("frame ", t, " outside 0..", vol->info.dims.t - 1));
+  }
+  vessel::VesselModelOptions o;
+  o.grow.seed_lo = request.seed_lo();
+  o.grow.seed_hi = request.seed_hi();
+  o.grow.allowed_lo = request.allowed_lo();
+  o.grow.allowed_hi = request.allowed_hi();
+  o.grow.max_difference = request.max_difference() != 0 ? request.max_difference() : o.grow.allowed_hi - o.grow.allowed_lo;
+  if (request.min_voxels() < 0) return absl::InvalidArgumentError("min_voxels is negative");
+  o.grow.min_voxels = request.min_voxels() > 0 ? request.min_voxels() : 100;
+  if (request.crop_size() != 0) {
+    if (request.crop_size() != 6) return absl::InvalidArgumentError("crop needs x0, y0, z0, x1, y1, z1");
+    std::array<int64_t, 6> box;
+    for (int k = 0; k < 6; ++k) box[k] = request.crop(k);
+    o.grow.box = box;
+  }
+  if (request.root_size() != 0) {
+    if (request.root_size() != 3) return absl::InvalidArgumentError("root needs x, y, z");
+    o.root = vessel::Point3{request.root(0), request.root(1), request.root(2)};
+  }
+  if (request.closing() < -1 || request.closing() > 8) return absl::InvalidArgumentError("closing outside -1..8");
+  o.closing_radius = request.closing() == -1 ? 0 : request.closing() == 0 ? 1 : request.closing();
+  VOXCAST_ASSIGN_OR_RETURN(Study frame, DecodeWholeFrame(*vol, t));
+  VOXCAST_ASSIGN_OR_RETURN(const vessel::VesselModel model, vessel::ModelVessels(frame, 0, o));
+  auto state = std::make_shared<VesselTreeState>();
+  state->id = RandomHexId();
+  state->study_id = request.study_id();
+  state->frame = t;
+  state->tree = TreeFileOf(model);
+  // The tree's volume and segment count, from a scene's network.
+  VOXCAST_ASSIGN_OR_RETURN(const FlowScene probe, FlowScene::Create(state->tree, 1, 1e-6, 1));
+  out.set_tree_id(state->id);
+  out.set_study_id(state->study_id);
+  out.set_frame(t);
+  out.set_tree_json(TreeJson(state->tree));
+  out.set_branches(static_cast<int32_t>(model.branches.size()));
+  out.set_region_voxels(model.region_voxels);
+  out.set_skeleton_voxels(model.skeleton_voxels);
+  out.set_model_ms(model.total_ms);
+  out.set_volume_ml(probe.network().TotalVolume() / 1000);
+  out.set_segments(static_cast<int32_t>(probe.network().segments().size()));
+  std::lock_guard<std::mutex> lock(trees_mu_);
+  trees_.push_front(std::move(state));
+  while (trees_.size() > static_cast<size_t>(std::max(1, options_.max_vessel_trees))) trees_.pop_back();
+  return absl::OkStatus();
+}
+
+absl::StatusOr<std::shared_ptr<RenderServiceImpl::VesselTreeState>> RenderServiceImpl::FlowTree(
+    const v1::RenderParams& params) {
+  const v1::FlowParams& f = params.flow();
+  std::shared_ptr<VesselTreeState> state;
+  {
+    std::lock_guard<std::mutex> lock(trees_mu_);
+    for (auto it = trees_.begin(); it != trees_.end(); ++it) {
+      if ((*it)->id == f.tree_id()) {
+        state = *it;
+        trees_.erase(it);
+        trees_.push_front(state);
+        break;
+      }
+    }
+  }
+  if (!state) {
+    return absl::NotFoundError(absl::StrCat("flow: vessel tree '", f.tree_id(), "' not found (the server keeps the ",
+                                            options_.max_vessel_trees, " most recent)"));
+  }
+  if (state->study_id != params.study_id()) {
+    return absl::InvalidArgumentError(absl::StrCat("flow: vessel tree ", f.tree_id(), " is of another study"));
+  }
+  if (params.mode() != v1::RENDER_MODE_UNSPECIFIED && params.mode() != v1::RENDER_MIP) {
+    return absl::InvalidArgumentError("flow: trails are drawn over a MIP (mode MIP or unspecified)");
+  }
+  return state;
+}
+
+grpc::Status RenderServiceImpl::ModelVessels(grpc::ServerContext* context, const v1::ModelVesselsRequest* request,
+                                             v1::VesselTree* response) {
+  return Guarded(auth_, context, "voxcast.v1.RenderService/ModelVessels", Action::kReadStudy, request->study_id(),
+                 [&](RpcCall&) -> grpc::Status { return ToGrpc(Model(*request, *response)); });
 }
 
 grpc::Status RenderServiceImpl::DesignTransferFunction(grpc::ServerContext* context, const v1::DesignTfRequest* request,

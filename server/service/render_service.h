@@ -46,6 +46,7 @@ struct RenderServiceOptions {
   int workers = 1;                            // render workers (GL contexts)
   int max_open_volumes = 8;                   // opened encodings kept (least recently used go)
   int max_designed_tfs = 4;                   // automatic transfer functions kept (LRU)
+  int max_vessel_trees = 4;                   // modelled vessel trees kept (LRU)
 };
 
 class RenderServiceImpl final : public v1::RenderService::Service {
@@ -62,6 +63,8 @@ class RenderServiceImpl final : public v1::RenderService::Service {
                                       v1::DesignedTf* response) override;
   grpc::Status Session(grpc::ServerContext* context,
                        grpc::ServerReaderWriter<v1::RenderedFrame, v1::RenderControl>* stream) override;
+  grpc::Status ModelVessels(grpc::ServerContext* context, const v1::ModelVesselsRequest* request,
+                            v1::VesselTree* response) override;
 
   BrickCacheStats cache_stats() const { return cache_.stats(); }
 
@@ -71,6 +74,7 @@ class RenderServiceImpl final : public v1::RenderService::Service {
   struct Volume;
   struct Worker;
   struct DesignedTfState;
+  struct VesselTreeState;
 
  private:
   struct Frame {
@@ -82,6 +86,11 @@ class RenderServiceImpl final : public v1::RenderService::Service {
                            std::vector<uint8_t>* needed_next);
   absl::StatusOr<std::shared_ptr<Volume>> Open(const std::string& study_id, int codec);
   absl::Status Design(const v1::DesignTfRequest& request, v1::DesignedTf& out);
+  absl::Status Model(const v1::ModelVesselsRequest& request, v1::VesselTree& out);
+  // Frame `t` of an opened study, decoded whole (t checked by the caller).
+  absl::StatusOr<Study> DecodeWholeFrame(Volume& vol, int64_t t);
+  // The tree `params.flow` names (checked against the study and frame).
+  absl::StatusOr<std::shared_ptr<VesselTreeState>> FlowTree(const v1::RenderParams& params);
   // The per-voxel classification `params.cluster_tf` asks for (a re-cut and edits of a
   // designed transfer function), kept per designed TF while its parameters repeat.
   absl::StatusOr<std::shared_ptr<const VoxelClassification>> ClusterClassification(const v1::RenderParams& params);
@@ -98,6 +107,8 @@ class RenderServiceImpl final : public v1::RenderService::Service {
   std::deque<std::shared_ptr<Volume>> volumes_;  // most recently used first
   std::mutex tfs_mu_;
   std::deque<std::shared_ptr<DesignedTfState>> tfs_;  // most recently used first
+  std::mutex trees_mu_;
+  std::deque<std::shared_ptr<VesselTreeState>> trees_;  // most recently used first
 };
 
 }  // namespace voxcast

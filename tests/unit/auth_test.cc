@@ -518,6 +518,20 @@ class SecuredServerTest : public ::testing::Test {
     v1::DesignedTf resp;
     return render_stub_->DesignTransferFunction(&ctx, req, &resp);
   }
+  grpc::Status ModelVessels(const std::string& token) {
+    grpc::ClientContext ctx;
+    Prepare(ctx, token);
+    v1::ModelVesselsRequest req;
+    req.set_study_id(a_);
+    req.set_seed_lo(0);  // every voxel of one row: a vessel of one voxel's width
+    req.set_seed_hi(3000);
+    req.set_allowed_lo(0);
+    req.set_allowed_hi(3000);
+    req.set_min_voxels(1);
+    for (int64_t v : {0, 3, 2, 15, 3, 2}) req.add_crop(v);
+    v1::VesselTree resp;
+    return render_stub_->ModelVessels(&ctx, req, &resp);
+  }
   // The stream's status when it failed; else the first frame's error as a status.
   grpc::Status Session(const std::string& token, const std::vector<std::string>& studies = {""},
                        std::vector<v1::RenderedFrame>* frames = nullptr) {
@@ -584,6 +598,7 @@ class SecuredServerTest : public ::testing::Test {
          C::PERMISSION_DENIED, C::OK},
         {"voxcast.v1.RenderService/DesignTransferFunction", f(&SecuredServerTest::DesignTransferFunction),
          C::PERMISSION_DENIED, C::OK},
+        {"voxcast.v1.RenderService/ModelVessels", f(&SecuredServerTest::ModelVessels), C::PERMISSION_DENIED, C::OK},
     };
   }
 

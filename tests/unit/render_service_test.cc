@@ -448,5 +448,125 @@ TEST_F(RenderServiceTest, AutomaticTransferFunctionIsDesignedRenderedAndEditedIn
   EXPECT_EQ(client_->renderer().DesignTransferFunction(&c3, q, &tf).error_code(), grpc::StatusCode::NOT_FOUND);
 }
 
+// A CT-like fork (HU = stored - 1000) for vessel modelling through the service.
+Study VesselPhantom() {
+  Study s = Study::Create({48, 40, 40, 1}, VoxelType::kU16).value();
+  s.modality = "CT";
+  s.rescale_intercept = -1000;
+  auto f = s.Frame<uint16_t>(0);
+  auto dist = [](double px, double py, double pz, double ax, double ay, double bx, double by) {
+    const double abx = bx - ax, aby = by - ay, apx = px - ax, apy = py - ay;
+    const double t = std::clamp((abx * apx + aby * apy) / (abx * abx + aby * aby), 0.0, 1.0);
+    return std::sqrt((apx - t * abx) * (apx - t * abx) + (apy - t * aby) * (apy - t * aby) + (pz - 20) * (pz - 20));
+  };
+  for (int z = 0; z < 40; ++z)
+    for (int y = 0; y < 40; ++y)
+      for (int x = 0; x < 48; ++x) {
+        const double d = std::min({dist(x, y, z, 3, 20, 22, 20) - 4, dist(x, y, z, 22, 20, 44, 6) - 2.5,
+                                   dist(x, y, z, 22, 20, 44, 34) - 3});
+        f[s.Index(x, y, z)] = static_cast<uint16_t>(d <= 0 ? 1400 : 1000);
+      }
+  return s;
+}
+
+TEST_F(RenderServiceTest, VesselTreeIsModelledAndFilledInASimulationSession) {
+  const std::string fork = store_->Add(VesselPhantom(), "fork").value().id;
+  v1::ModelVesselsRequest q;
+  q.set_study_id(fork);
+  q.set_seed_lo(300);
+  q.set_seed_hi(500);
+  q.set_allowed_lo(200);
+  q.set_allowed_hi(500);
+  v1::VesselTree tree;
+  {
+    grpc::ClientContext ctx;
+    const grpc::Status st = client_->renderer().ModelVessels(&ctx, q, &tree);
+    ASSERT_TRUE(st.ok()) << st.error_message();
+  }
+  EXPECT_EQ(tree.branches(), 3);
+  EXPECT_GT(tree.segments(), 40);
+  EXPECT_GT(tree.volume_ml(), 0);
+  EXPECT_NE(tree.tree_json().find("\"branches\""), std::string::npos);
+
+  v1::RenderParams p;
+  p.set_study_id(fork);
+  p.set_width(96);
+  p.set_height(80);
+  p.set_window(500);
+  p.set_level(200);
+  p.set_format(v1::IMAGE_PNG);
+  v1::FlowParams* f = p.mutable_flow();
+  f->set_tree_id(tree.tree_id());
+  f->set_q0_ml_per_s(0.01);
+  f->set_v0_ml(tree.volume_ml() * 0.8);
+  f->set_steps(4);
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
+  auto stream = client_->renderer().Session(&ctx);
+  std::vector<v1::RenderedFrame> frames;
+  auto send = [&](uint64_t id, const v1::RenderParams& params) {
+    v1::RenderControl c;
+    c.set_control_id(id);
+    *c.mutable_params() = params;
+    ASSERT_TRUE(stream->Write(c));
+    v1::RenderedFrame fr;
+    ASSERT_TRUE(stream->Read(&fr));
+    ASSERT_EQ(fr.control_id(), id);
+    frames.push_back(fr);
+  };
+  // Start the injection, advance time: the MIP is rendered once, the trails grow.
+  for (int k = 0; k < 4; ++k) {
+    p.mutable_flow()->set_step(k);
+    send(k + 1, p);
+    ASSERT_EQ(frames[k].error_code(), 0) << frames[k].error();
+    EXPECT_EQ(frames[k].method(), "flow");
+  }
+  EXPECT_EQ(frames[0].note(), "MIP rendered; trails drawn");
+  EXPECT_EQ(frames[3].note(), "MIP reused; trails drawn");
+  auto differing = [&](const v1::RenderedFrame& a, const v1::RenderedFrame& b) {
+    const std::vector<uint8_t> x = Pixels(a), y = Pixels(b);
+    int64_t n = 0;
+    for (size_t i = 0; i < x.size(); ++i) n += x[i] != y[i];
+    return n;
+  };
+  EXPECT_GT(differing(frames[0], frames[3]), 50) << "the fluid advanced";
+  // Change the view: the MIP is rendered again.
+  p.set_azimuth_deg(40);
+  send(10, p);
+  ASSERT_EQ(frames[4].error_code(), 0) << frames[4].error();
+  EXPECT_EQ(frames[4].note(), "MIP rendered; trails drawn");
+  EXPECT_GT(differing(frames[3], frames[4]), 50);
+  // Bad controls are answered with their error; the session goes on.
+  v1::RenderParams bad = p;
+  bad.mutable_flow()->set_step(4);
+  send(11, bad);
+  EXPECT_EQ(frames[5].error_code(), static_cast<int>(grpc::StatusCode::OUT_OF_RANGE));
+  bad = p;
+  bad.set_mode(v1::RENDER_DVR);
+  send(12, bad);
+  EXPECT_EQ(frames[6].error_code(), static_cast<int>(grpc::StatusCode::INVALID_ARGUMENT));
+  bad = p;
+  bad.mutable_flow()->set_tree_id("feedfacefeedface");
+  send(13, bad);
+  EXPECT_EQ(frames[7].error_code(), static_cast<int>(grpc::StatusCode::NOT_FOUND));
+  bad = p;
+  bad.set_study_id(id_);
+  send(14, bad);
+  EXPECT_EQ(frames[8].error_code(), static_cast<int>(grpc::StatusCode::INVALID_ARGUMENT));
+  send(15, p);
+  EXPECT_EQ(frames[9].image(), frames[4].image()) << "the same state, the same frame";
+  stream->WritesDone();
+  EXPECT_TRUE(stream->Finish().ok());
+
+  // Modelling errors: no seeds, a frame outside the study.
+  q.set_seed_lo(5000);
+  q.set_seed_hi(6000);
+  grpc::ClientContext c2;
+  EXPECT_EQ(client_->renderer().ModelVessels(&c2, q, &tree).error_code(), grpc::StatusCode::NOT_FOUND);
+  q.set_frame(3);
+  grpc::ClientContext c3;
+  EXPECT_EQ(client_->renderer().ModelVessels(&c3, q, &tree).error_code(), grpc::StatusCode::OUT_OF_RANGE);
+}
+
 }  // namespace
 }  // namespace voxcast

@@ -11,6 +11,7 @@
 
 #include <gtest/gtest.h>
 
+#include "common/vessel/model.h"
 #include "common/vessel/region_growing.h"
 #include "common/vessel/thinning.h"
 #include "common/vessel/tree.h"
@@ -176,6 +177,44 @@ TEST(VesselPipeline, ThinTubesAreReconstructed) {
   const Phantom p = TubeTree(9, 0.65);
   const Extraction e = Extract(p);
   Validate(p, e);
+}
+
+TEST(VesselPipeline, ABlobIsRefusedAndTheModelFollowsTheRegionsBox) {
+  Study s = Study::Create({40, 40, 40, 1}, VoxelType::kI16).value();
+  auto f = s.Frame<int16_t>(0);
+  for (int64_t z = 0; z < 40; ++z)
+    for (int64_t y = 0; y < 40; ++y)
+      for (int64_t x = 0; x < 40; ++x) {
+        const bool ball = (x - 20) * (x - 20) + (y - 20) * (y - 20) + (z - 20) * (z - 20) <= 36;
+        f[s.Index(x, y, z)] = ball ? 500 : 0;
+      }
+  VesselModelOptions o;
+  o.grow.seed_lo = 400;
+  o.grow.seed_hi = 600;
+  o.grow.allowed_lo = 400;
+  o.grow.allowed_hi = 600;
+  o.grow.max_difference = 200;
+  auto m = ModelVessels(s, 0, o);
+  EXPECT_EQ(m.status().code(), absl::StatusCode::kInvalidArgument) << m.status();
+  EXPECT_NE(m.status().message().find("blob"), absl::string_view::npos) << m.status();
+  // A tube: modelled on its bounding box, the tree back in the study's coordinates.
+  for (int64_t z = 0; z < 40; ++z)
+    for (int64_t y = 0; y < 40; ++y)
+      for (int64_t x = 0; x < 40; ++x) {
+        const bool tube = x >= 5 && x <= 34 && (y - 30) * (y - 30) + (z - 9) * (z - 9) <= 9;
+        f[s.Index(x, y, z)] = tube ? 500 : 0;
+      }
+  m = ModelVessels(s, 0, o);
+  ASSERT_TRUE(m.ok()) << m.status();
+  ASSERT_EQ(m->branches.size(), 1u);
+  for (const Point3& p : m->branches[0].points) {
+    EXPECT_NEAR(p[1], 30, 1.0);
+    EXPECT_NEAR(p[2], 9, 1.0);
+  }
+  EXPECT_EQ(m->box_dims.x, 30 + 2 * 2) << "the tube's extent and a margin of 2 (closing + 1)";
+  o.grow.seed_lo = 900;
+  o.grow.seed_hi = 1000;
+  EXPECT_EQ(ModelVessels(s, 0, o).status().code(), absl::StatusCode::kNotFound) << "no seeds";
 }
 
 }  // namespace
