@@ -50,6 +50,7 @@
 #include "server/service/study_service.h"
 #include "server/store/study_store.h"
 #include "server/bench/tf_bench.h"
+#include "server/bench/vessel_bench.h"
 #include "server/tf/tf_cli.h"
 #include "server/vessel/vessel_cli.h"
 
@@ -109,6 +110,8 @@ constexpr char kUsage[] =
     "                                                 KeyBlock savings, times, error, KeyImage speed-up (Tables 2.2-2.6)\n"
     "  bench tf [--input PATH] [--clusters N] [--bandwidth-lh PERCENT] --json\n"
     "                                                 automatic TF stages on the chest CT and the CTA\n"
+    "  bench vessels [--data DIR] --json             vessel modelling (CTA, chest CT lung, a 256x256x120\n"
+    "                                                 part) and flow frames at 512^2 (~400 segments)\n"
     "  bench render [--input PATH] --json [--backends cpu,egl,osmesa] [--sizes 256,512,1024]\n"
     "         [--modes dvr,mip] [--frames 5] [render flags]  frame times and error against the CPU\n"
     "  version\n";
@@ -615,6 +618,7 @@ int Main(int argc, char** argv) {
   if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "codec") return RunCodecBench(*args);
   if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "keyblock") return RunKeyBlockBench(*args);
   if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "tf") return RunTfBench(*args);
+  if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "vessels") return RunVesselBench(*args);
   if (cmd == "encode") return Encode(*args);
   if (cmd == "vessels") return Vessels(*args);
   if (cmd == "flow") return Flow(*args);

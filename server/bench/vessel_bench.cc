@@ -1,0 +1,260 @@
+#include "server/bench/vessel_bench.h"
+
+#include <algorithm>
+#include <chrono>
+#include <iostream>
+#include <thread>
+#include <vector>
+
+#include <nlohmann/json.hpp>
+
+#include "absl/strings/str_cat.h"
+#include "common/base/status_macros.h"
+#include "common/vessel/model.h"
+#include "common/volume/volume_io.h"
+#include "server/render/bricks.h"
+#include "server/render/gl_backend_loader.h"
+#include "server/render/render_cli.h"
+#include "server/render/trails.h"
+#include "server/vessel/vessel_cli.h"
+
+namespace voxcast {
+namespace {
+
+double MsSince(std::chrono::steady_clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+}
+
+int Fail(const absl::Status& s) {
+  std::cerr << "voxcast-server: " << s.message() << "\n";
+  return 1;
+}
+
+double Median(std::vector<double> v) {
+  std::sort(v.begin(), v.end());
+  return v.empty() ? 0 : v[v.size() / 2];
+}
+
+// The box [lo, lo + size) of frame 0 of `s` as a study of its own (geometry kept).
+absl::StatusOr<Study> SubVolume(const Study& s, std::array<int64_t, 3> lo, Dims size) {
+  Study out;
+  VOXCAST_ASSIGN_OR_RETURN(out, Study::Create({size.x, size.y, size.z, 1}, s.type()));
+  out.spacing = s.spacing;
+  out.direction = s.direction;
+  out.rescale_slope = s.rescale_slope;
+  out.rescale_intercept = s.rescale_intercept;
+  out.modality = s.modality;
+  for (int r = 0; r < 3; ++r) {
+    out.origin[r] = s.origin[r];
+    for (int c = 0; c < 3; ++c) out.origin[r] += s.direction[3 * c + r] * s.spacing[c] * static_cast<double>(lo[c]);
+  }
+  const size_t vs = VoxelSize(s.type());
+  const auto src = s.FrameBytesView(0);
+  auto dst = out.FrameBytesMutable(0);
+  for (int64_t z = 0; z < size.z; ++z)
+    for (int64_t y = 0; y < size.y; ++y) {
+      const size_t from = static_cast<size_t>(s.Index(lo[0], lo[1] + y, lo[2] + z)) * vs;
+      const size_t to = static_cast<size_t>(out.Index(0, y, z)) * vs;
+      std::copy(src.begin() + from, src.begin() + from + size.x * vs, dst.begin() + to);
+    }
+  return out;
+}
+
+struct Case {
+  std::string dataset;
+  const Study* study;
+  vessel::VesselModelOptions options;
+};
+
+}  // namespace
+
+int RunVesselBench(const CliArgs& args) {
+  const std::string data = args.Get("data", "../shared/data");
+  auto cta = LoadStudy(data + "/cta_aorta_stent/stent.nhdr");
+  if (!cta.ok()) return Fail(cta.status());
+  auto chest = LoadStudy(data + "/ct_chest_lidc0314/dicom");
+  if (!chest.ok()) return Fail(chest.status());
+  // The chest's right lung: x 0..255, y 128..383, z 4..123 is a 256x256x120 part.
+  auto part = SubVolume(*chest, {0, 128, 4}, {256, 256, 120, 1});
+  if (!part.ok()) return Fail(part.status());
+
+  vessel::VesselModelOptions aorta;  // the lumen inside the stent graft
+  aorta.grow.seed_lo = 375;
+  aorta.grow.seed_hi = 700;
+  aorta.grow.allowed_lo = 300;
+  aorta.grow.allowed_hi = 700;
+  aorta.grow.max_difference = 130;
+  aorta.grow.min_voxels = 500;
+  vessel::VesselModelOptions lung;  // vessels at soft-tissue values in the lung's air
+  lung.grow.seed_lo = -100;
+  lung.grow.seed_hi = 300;
+  lung.grow.allowed_lo = -450;
+  lung.grow.allowed_hi = 300;
+  lung.grow.max_difference = 750;
+  lung.grow.min_voxels = 200;
+  lung.grow.box = std::array<int64_t, 6>{135, 230, 60, 180, 380, 120};
+  vessel::VesselModelOptions lung_part = lung;
+  lung_part.grow.box = std::array<int64_t, 6>{135, 102, 56, 180, 252, 116};
+  const std::vector<Case> cases = {{"cta_aorta_stent", &*cta, aorta},
+                                   {"ct_chest_lidc0314 (right lung box)", &*chest, lung},
+                                   {"ct_chest_lidc0314 256x256x120 part", &*part, lung_part}};
+  std::optional<vessel::VesselModel> cta_model;
+  for (const Case& c : cases) {
+    std::vector<double> grow, thin, tree, total;
+    vessel::VesselModel m;
+    for (int run = 0; run < 3; ++run) {
+      auto model = vessel::ModelVessels(*c.study, 0, c.options);
+      if (!model.ok()) return Fail(model.status());
+      m = *std::move(model);
+      grow.push_back(m.grow_ms);
+      thin.push_back(m.thin_ms);
+      tree.push_back(m.tree_ms);
+      total.push_back(m.total_ms);
+    }
+    const Dims& d = c.study->dims();
+    int64_t samples = 0;
+    for (const auto& b : m.branches) samples += static_cast<int64_t>(b.points.size());
+    std::cout << nlohmann::json{{"kind", "vessels"},
+                                {"dataset", c.dataset},
+                                {"dims", {d.x, d.y, d.z}},
+                                {"region_voxels", m.region_voxels},
+                                {"skeleton_voxels", m.skeleton_voxels},
+                                {"branches", m.branches.size()},
+                                {"centreline_samples", samples},
+                                {"thinning_iterations", m.thinning.iterations},
+                                {"grow_ms", Median(grow)},
+                                {"thin_ms", Median(thin)},
+                                {"tree_ms", Median(tree)},
+                                {"model_ms", Median(total)},
+                                {"model_ms_first_run", total.front()},
+                                {"runs", 3},
+                                {"target_model_ms_256x256x120", 1000}}
+                     .dump()
+              << std::endl;
+    if (c.study == &*cta) cta_model = m;
+  }
+
+  // Flow frames: the CTA's tree sampled to about 400 segments.
+  VesselTreeFile tree = TreeFileOf(*cta_model);
+  int64_t samples = 0;
+  for (const auto& b : tree.branches) samples += static_cast<int64_t>(b.points.size()) - 1;
+  const double keep = std::min(1.0, 400.0 / std::max<int64_t>(1, samples));
+  for (auto& b : tree.branches) {
+    // Every k-th sample (ends kept): ~400 conical segments over the whole tree.
+    const size_t n = b.points.size();
+    const size_t want = std::max<size_t>(2, static_cast<size_t>(std::lround((n - 1) * keep)) + 1);
+    std::vector<vessel::Point3> p;
+    std::vector<double> r;
+    for (size_t k = 0; k < want; ++k) {
+      const size_t i = want == 1 ? 0 : k * (n - 1) / (want - 1);
+      p.push_back(b.points[i]);
+      r.push_back(b.radii[i]);
+    }
+    b.points = p;
+    b.radii = r;
+  }
+  constexpr int kSteps = 64;
+  // Three times the tree's volume at 5 mL/s: the tree fills and stays full to the end.
+  auto probe = FlowScene::Create(tree, 1, 1e-6, 1);
+  if (!probe.ok()) return Fail(probe.status());
+  const double v0_ml = 3 * probe->network().TotalVolume() / 1000;
+  auto t0 = std::chrono::steady_clock::now();
+  auto scene = FlowScene::Create(tree, 5, v0_ml, kSteps);
+  if (!scene.ok()) return Fail(scene.status());
+  const double simulate_ms = MsSince(t0);
+  std::vector<std::string> backends = {"cpu", "egl", "osmesa"};
+  for (const std::string& name : backends) {
+    std::string why;
+    auto backend = MakeRenderBackend(name, &why);
+    if (!backend.ok()) {
+      std::cerr << "voxcast-server: bench vessels: " << name << " skipped: " << backend.status().message() << "\n";
+      continue;
+    }
+    for (bool with_mip : {false, true}) {
+      RenderRequest req;
+      req.mode = RenderMode::kMip;
+      req.width = req.height = 512;
+      RenderImage base;
+      double mip_ms = 0;
+      if (with_mip) {
+        StudyBrickSource bricks(*cta);
+        t0 = std::chrono::steady_clock::now();
+        auto mip = (*backend)->Render(*cta, bricks, req);
+        if (!mip.ok()) return Fail(mip.status());
+        mip_ms = MsSince(t0);
+        base = *std::move(mip);
+      } else {
+        base.width = base.height = 512;
+        base.rgba.assign(512 * 512 * 4, 0.0f);
+      }
+      // Each frame: the view turns a degree (the quads' orientation is recomputed) and the
+      // fluid advances a step. The image copy is the frame's clear (or its background).
+      std::vector<double> frame_ms;
+      int64_t quads = 0, quads_sum = 0;
+      for (int k = 0; k < kSteps; ++k) {
+        req.camera.azimuth_deg = k;
+        auto view = MakeView(GeometryOf(*cta), req);
+        if (!view.ok()) return Fail(view.status());
+        t0 = std::chrono::steady_clock::now();
+        RenderImage image = base;
+        if (auto s = DrawFlowStep(**backend, *scene, k, *view, TrailStyle{}, image); !s.ok()) return Fail(s);
+        frame_ms.push_back(MsSince(t0));
+        quads = static_cast<int64_t>(scene->Trails(k).size());
+        quads_sum += quads;
+      }
+      // The worst case: every segment of the tree drawn (the whole tree opacified).
+      std::vector<TrailSegment> all;
+      const std::array<double, 3>& sp = tree.geometry.spacing;
+      for (const flow::Segment& g : scene->network().segments()) {
+        TrailSegment t;
+        for (int a = 0; a < 3; ++a) {
+          t.a[a] = g.start[a] / sp[a];
+          t.b[a] = g.end[a] / sp[a];
+        }
+        t.ra = g.r1;
+        t.rb = g.r2;
+        all.push_back(t);
+      }
+      std::vector<double> all_ms;
+      for (int k = 0; k < kSteps; ++k) {
+        req.camera.azimuth_deg = k;
+        auto view = MakeView(GeometryOf(*cta), req);
+        if (!view.ok()) return Fail(view.status());
+        t0 = std::chrono::steady_clock::now();
+        RenderImage image = base;
+        const std::vector<TrailQuad> q = ProjectTrails(GeometryOf(*cta), *view, 512, 512, all, TrailStyle{});
+        if (auto s = (*backend)->DrawTrails(q, image); !s.ok()) return Fail(s);
+        all_ms.push_back(MsSince(t0));
+      }
+      std::sort(all_ms.begin(), all_ms.end());
+      std::vector<double> sorted = frame_ms;
+      std::sort(sorted.begin(), sorted.end());
+      double mean = 0;
+      for (double v : frame_ms) mean += v / frame_ms.size();
+      std::cout << nlohmann::json{{"kind", "flow"},
+                                  {"dataset", "cta_aorta_stent tree"},
+                                  {"backend", (*backend)->name()},
+                                  {"size", 512},
+                                  {"segments", scene->network().segments().size()},
+                                  {"branches", tree.branches.size()},
+                                  {"steps", kSteps},
+                                  {"quads_last_frame", quads},
+                                  {"quads_mean", static_cast<double>(quads_sum) / kSteps},
+                                  {"v0_ml", v0_ml},
+                                  {"background", with_mip ? "mip" : "none"},
+                                  {"mip_ms", mip_ms},
+                                  {"simulate_ms", simulate_ms},
+                                  {"frame_ms_mean", mean},
+                                  {"frame_ms_p50", sorted[sorted.size() / 2]},
+                                  {"frame_ms_max", sorted.back()},
+                                  {"all_segments_frame_ms_p50", all_ms[all_ms.size() / 2]},
+                                  {"all_segments_frame_ms_max", all_ms.back()},
+                                  {"target_frame_ms", 5}}
+                       .dump()
+                << std::endl;
+    }
+  }
+  return 0;
+}
+
+}  // namespace voxcast
