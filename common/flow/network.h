@@ -51,6 +51,7 @@ class FlowNetwork {
   const std::vector<int>& branch_segments(int b) const { return branch_segments_[b]; }
   const std::vector<int>& children(int b) const { return children_[b]; }
   int root() const { return root_; }
+  int branch_count() const { return static_cast<int>(branch_segments_.size()); }
   double TotalVolume() const;
 
   // Injects V0 at rate Q0 (> 0) from time 0 and returns the state after each of `steps`

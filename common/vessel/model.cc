@@ -90,12 +90,22 @@ absl::StatusOr<VesselModel> ModelVessels(const Study& study, int64_t frame, cons
   // The bounding box of the region with one voxel of background around it.
   std::array<int64_t, 3> lo = {d.x, d.y, d.z}, hi = {-1, -1, -1};
   const std::vector<uint32_t>& label = regions->label;
-  for (int64_t z = 0; z < d.z; ++z)
-    for (int64_t y = 0; y < d.y; ++y)
-      for (int64_t x = 0; x < d.x; ++x) {
-        if (label[(z * d.y + y) * d.x + x] != largest) continue;
-        lo = {std::min(lo[0], x), std::min(lo[1], y), std::min(lo[2], z)};
-        hi = {std::max(hi[0], x), std::max(hi[1], y), std::max(hi[2], z)};
+  const Dims& g = regions->dims;  // the label grid: the frame, or the growing's box
+  const std::array<int64_t, 3>& go = regions->origin;
+  // Whether study voxel (x, y, z) is in the region.
+  auto in_region = [&](int64_t x, int64_t y, int64_t z) {
+    x -= go[0];
+    y -= go[1];
+    z -= go[2];
+    if (x < 0 || y < 0 || z < 0 || x >= g.x || y >= g.y || z >= g.z) return false;
+    return label[(z * g.y + y) * g.x + x] == largest;
+  };
+  for (int64_t z = 0; z < g.z; ++z)
+    for (int64_t y = 0; y < g.y; ++y)
+      for (int64_t x = 0; x < g.x; ++x) {
+        if (label[(z * g.y + y) * g.x + x] != largest) continue;
+        lo = {std::min(lo[0], x + go[0]), std::min(lo[1], y + go[1]), std::min(lo[2], z + go[2])};
+        hi = {std::max(hi[0], x + go[0]), std::max(hi[1], y + go[1]), std::max(hi[2], z + go[2])};
       }
   if (options.closing_radius < 0 || options.closing_radius > 8) {
     return absl::InvalidArgumentError(absl::StrCat("closing radius ", options.closing_radius, " outside 0..8"));
@@ -110,8 +120,7 @@ absl::StatusOr<VesselModel> ModelVessels(const Study& study, int64_t frame, cons
   for (int64_t z = 0; z < box.z; ++z)
     for (int64_t y = 0; y < box.y; ++y)
       for (int64_t x = 0; x < box.x; ++x) {
-        region[(z * box.y + y) * box.x + x] =
-            label[((z + lo[2]) * d.y + (y + lo[1])) * d.x + (x + lo[0])] == largest ? 1 : 0;
+        region[(z * box.y + y) * box.x + x] = in_region(x + lo[0], y + lo[1], z + lo[2]) ? 1 : 0;
       }
   int64_t before = 0;
   for (uint8_t v : region) before += v;
@@ -121,7 +130,7 @@ absl::StatusOr<VesselModel> ModelVessels(const Study& study, int64_t frame, cons
   for (int64_t z = 0; z < box.z; ++z)
     for (int64_t y = 0; y < box.y; ++y)
       for (int64_t x = 0; x < box.x; ++x) {
-        if (label[((z + lo[2]) * d.y + (y + lo[1])) * d.x + (x + lo[0])] == largest) region[(z * box.y + y) * box.x + x] = 1;
+        if (in_region(x + lo[0], y + lo[1], z + lo[2])) region[(z * box.y + y) * box.x + x] = 1;
       }
   int64_t after = 0;
   for (uint8_t v : region) after += v;

@@ -21,12 +21,11 @@ absl::StatusOr<Regions> GrowRegions(const Study& study, int64_t t, const RegionG
   if (o.connectivity != 6 && o.connectivity != 18 && o.connectivity != 26) {
     return absl::InvalidArgumentError("connectivity must be 6, 18 or 26");
   }
-  const Dims d = {study.dims().x, study.dims().y, study.dims().z, 1};
-  const int64_t n = d.VoxelsPerFrame();
-  std::array<int64_t, 6> box = {0, 0, 0, d.x - 1, d.y - 1, d.z - 1};
+  const Dims full = {study.dims().x, study.dims().y, study.dims().z, 1};
+  std::array<int64_t, 6> box = {0, 0, 0, full.x - 1, full.y - 1, full.z - 1};
   if (o.box) {
     box = *o.box;
-    const int64_t size[3] = {d.x, d.y, d.z};
+    const int64_t size[3] = {full.x, full.y, full.z};
     for (int a = 0; a < 3; ++a) {
       if (box[a] < 0 || box[a + 3] >= size[a] || box[a] > box[a + 3]) {
         return absl::InvalidArgumentError(absl::StrCat("region box axis ", a, " [", box[a], ", ", box[a + 3],
@@ -34,13 +33,21 @@ absl::StatusOr<Regions> GrowRegions(const Study& study, int64_t t, const RegionG
       }
     }
   }
-  std::vector<float> value = FrameAsFloat(study, t);
-  for (int64_t i = 0; i < n; ++i) {
-    const int64_t x = i % d.x, y = (i / d.x) % d.y, z = i / (d.x * d.y);
-    const bool in = x >= box[0] && x <= box[3] && y >= box[1] && y <= box[4] && z >= box[2] && z <= box[5];
-    // Outside the box: a value no range holds.
-    value[i] = in ? static_cast<float>(value[i] * study.rescale_slope + study.rescale_intercept)
-                  : std::numeric_limits<float>::quiet_NaN();
+  // Everything below works on the box: values, labels, neighbours.
+  const Dims d = {box[3] - box[0] + 1, box[4] - box[1] + 1, box[5] - box[2] + 1, 1};
+  const int64_t n = d.VoxelsPerFrame();
+  std::vector<float> value;
+  if (!o.box) {
+    value = FrameAsFloat(study, t);
+    for (float& v : value) v = static_cast<float>(v * study.rescale_slope + study.rescale_intercept);
+  } else {
+    value.resize(n);
+    for (int64_t z = 0; z < d.z; ++z)
+      for (int64_t y = 0; y < d.y; ++y)
+        for (int64_t x = 0; x < d.x; ++x) {
+          const double v = study.StoredValue(x + box[0], y + box[1], z + box[2], t);
+          value[(z * d.y + y) * d.x + x] = static_cast<float>(v * study.rescale_slope + study.rescale_intercept);
+        }
   }
   auto seed = [&](int64_t i) { return value[i] >= o.seed_lo && value[i] <= o.seed_hi; };
   auto allowed = [&](int64_t i) { return value[i] >= o.allowed_lo && value[i] <= o.allowed_hi; };
@@ -59,6 +66,7 @@ absl::StatusOr<Regions> GrowRegions(const Study& study, int64_t t, const RegionG
       }
   Regions out;
   out.dims = d;
+  out.origin = {box[0], box[1], box[2]};
   out.label.assign(n, 0);
   std::vector<int64_t> queue;
   std::vector<Region> found;

@@ -32,8 +32,11 @@ struct Region {
 };
 
 struct Regions {
-  Dims dims;                      // of the frame (t = 1)
-  std::vector<uint32_t> label;    // per voxel: 1..regions.size(), 0 for none
+  // The grid of `label`: the frame (t = 1), or the box when one was given, whose first
+  // voxel is `origin` in the frame.
+  Dims dims;
+  std::array<int64_t, 3> origin = {0, 0, 0};
+  std::vector<uint32_t> label;    // per voxel of `dims`: 1..regions.size(), 0 for none
   std::vector<Region> regions;    // in order of their first seed (index order)
   int64_t removed = 0;            // regions removed by step 4
 };

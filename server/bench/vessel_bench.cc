@@ -60,6 +60,30 @@ absl::StatusOr<Study> SubVolume(const Study& s, std::array<int64_t, 3> lo, Dims 
   return out;
 }
 
+// `s` upsampled 2x in x and y by nearest neighbour, slices [z0, z0 + nz): the CTA at the
+// thesis's 256x256x120 with vessels twice as wide in voxels (spacing halved in x, y).
+absl::StatusOr<Study> Upsampled(const Study& s, int64_t z0, int64_t nz) {
+  Study out;
+  const Dims d = s.dims();
+  VOXCAST_ASSIGN_OR_RETURN(out, Study::Create({2 * d.x, 2 * d.y, nz, 1}, s.type()));
+  out.spacing = {s.spacing[0] / 2, s.spacing[1] / 2, s.spacing[2]};
+  out.direction = s.direction;
+  out.origin = s.origin;
+  out.rescale_slope = s.rescale_slope;
+  out.rescale_intercept = s.rescale_intercept;
+  out.modality = s.modality;
+  const size_t vs = VoxelSize(s.type());
+  const auto src = s.FrameBytesView(0);
+  auto dst = out.FrameBytesMutable(0);
+  for (int64_t z = 0; z < nz; ++z)
+    for (int64_t y = 0; y < 2 * d.y; ++y)
+      for (int64_t x = 0; x < 2 * d.x; ++x) {
+        const size_t from = static_cast<size_t>(s.Index(x / 2, y / 2, z + z0)) * vs;
+        std::copy(src.begin() + from, src.begin() + from + vs, dst.begin() + static_cast<size_t>(out.Index(x, y, z)) * vs);
+      }
+  return out;
+}
+
 struct Case {
   std::string dataset;
   const Study* study;
@@ -78,6 +102,8 @@ int RunVesselBench(const CliArgs& args) {
   auto part = SubVolume(*chest, {0, 128, 4}, {256, 256, 120, 1});
   if (!part.ok()) return Fail(part.status());
 
+  auto cta256 = Upsampled(*cta, 68, 120);
+  if (!cta256.ok()) return Fail(cta256.status());
   vessel::VesselModelOptions aorta;  // the lumen inside the stent graft
   aorta.grow.seed_lo = 375;
   aorta.grow.seed_hi = 700;
@@ -95,7 +121,10 @@ int RunVesselBench(const CliArgs& args) {
   lung.grow.box = std::array<int64_t, 6>{135, 230, 60, 180, 380, 120};
   vessel::VesselModelOptions lung_part = lung;
   lung_part.grow.box = std::array<int64_t, 6>{135, 102, 56, 180, 252, 116};
+  vessel::VesselModelOptions aorta256 = aorta;
+  aorta256.grow.min_voxels = 2000;
   const std::vector<Case> cases = {{"cta_aorta_stent", &*cta, aorta},
+                                   {"cta_aorta_stent 2x in x, y, slices 68..187 (256x256x120)", &*cta256, aorta256},
                                    {"ct_chest_lidc0314 (right lung box)", &*chest, lung},
                                    {"ct_chest_lidc0314 256x256x120 part", &*part, lung_part}};
   std::optional<vessel::VesselModel> cta_model;

@@ -321,8 +321,7 @@ std::vector<TrailSegment> FlowScene::Trails(int step) const {
   const std::array<double, 3>& sp = geometry_.spacing;
   const std::vector<flow::Segment>& segs = network_.segments();
   auto index = [&](const std::array<double, 3>& mm) { return Vec3d{mm[0] / sp[0], mm[1] / sp[1], mm[2] / sp[2]}; };
-  const int branches = static_cast<int>(segs.empty() ? 0 : segs.back().branch + 1);
-  for (int b = 0; b < branches; ++b) {
+  for (int b = 0; b < network_.branch_count(); ++b) {
     const std::vector<int>& chain = network_.branch_segments(b);
     for (size_t k = 0; k < chain.size(); ++k) {
       const int g = chain[k];

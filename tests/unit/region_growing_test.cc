@@ -74,6 +74,32 @@ TEST(RegionGrowing, SeparateTubesAreRegionsOfTheirExactSizeAndTheSpeckGoes) {
   }
 }
 
+TEST(RegionGrowing, InsideABoxOnlyTheBoxTakesPartAndLabelsCoverIt) {
+  const Study s = Phantom(/*neck=*/false);
+  RegionGrowOptions o = Options(60);
+  o.box = std::array<int64_t, 6>{10, 0, 0, 29, 24, 39};  // half of tube A's length, not C
+  auto r = GrowRegions(s, 0, o);
+  ASSERT_TRUE(r.ok()) << r.status();
+  EXPECT_EQ(r->dims.x, 20);
+  EXPECT_EQ(r->dims.y, 25);
+  EXPECT_EQ(r->dims.z, 40);
+  EXPECT_EQ(r->origin, (std::array<int64_t, 3>{10, 0, 0}));
+  ASSERT_EQ(r->regions.size(), 1u);
+  int64_t want = 0;
+  for (int z = 0; z < kZ; ++z)
+    for (int y = 0; y <= 24; ++y)
+      for (int x = 10; x <= 29; ++x) want += InTube(12, 20, 4, x, y, z);
+  EXPECT_EQ(r->regions[0].voxels, want);
+  for (int64_t i = 0; i < static_cast<int64_t>(r->label.size()); ++i) {
+    const int x = i % 20 + 10, y = (i / 20) % 25, z = i / (20 * 25);
+    ASSERT_EQ(r->label[i], InTube(12, 20, 4, x, y, z) ? 1u : 0u) << x << "," << y << "," << z;
+  }
+  o.box = std::array<int64_t, 6>{10, 0, 0, 64, 24, 39};
+  EXPECT_EQ(GrowRegions(s, 0, o).status().code(), absl::StatusCode::kInvalidArgument) << "outside the volume";
+  o.box = std::array<int64_t, 6>{10, 5, 0, 9, 24, 39};
+  EXPECT_EQ(GrowRegions(s, 0, o).status().code(), absl::StatusCode::kInvalidArgument) << "empty";
+}
+
 TEST(RegionGrowing, GrowthCrossesANeckOnlyWhileTheDifferencesAllowIt) {
   const Study s = Phantom(/*neck=*/true);
   // Steps of 40 along the neck: a maximum difference of 60 crosses it, 30 does not.
