@@ -427,6 +427,68 @@ TEST(VoxcastClient, IngestEncodeFetchRenderPlayDelete) {
   EXPECT_EQ(server.Stop(), 0);
 }
 
+// Vessels and contrast flow from the binaries (thesis ch. 5): `voxcast-server vessels` and
+// `flow` on a phantom fork, and the same through a server: `voxcast vessels` and a `flow`
+// simulation session.
+TEST(VoxcastVessels, ModelFillAndRenderLocallyAndThroughTheServer) {
+  const std::string dir = MakeTempDir("vessels_cli");
+  Study s = Study::Create({48, 40, 40, 1}, VoxelType::kU16).value();
+  s.modality = "CT";
+  s.rescale_intercept = -1000;
+  auto f = s.Frame<uint16_t>(0);
+  auto tube = [](double x, double y, double z, double ax, double ay, double bx, double by, double r) {
+    const double abx = bx - ax, aby = by - ay, apx = x - ax, apy = y - ay;
+    const double t = std::clamp((abx * apx + aby * apy) / (abx * abx + aby * aby), 0.0, 1.0);
+    return (apx - t * abx) * (apx - t * abx) + (apy - t * aby) * (apy - t * aby) + (z - 20) * (z - 20) <= r * r;
+  };
+  for (int z = 0; z < 40; ++z)
+    for (int y = 0; y < 40; ++y)
+      for (int x = 0; x < 48; ++x) {
+        const bool in = tube(x, y, z, 3, 20, 22, 20, 4) || tube(x, y, z, 22, 20, 44, 6, 2.5) ||
+                        tube(x, y, z, 22, 20, 44, 34, 3);
+        f[s.Index(x, y, z)] = static_cast<uint16_t>(in ? 1400 : 1000);
+      }
+  ASSERT_TRUE(WriteNrrd(s, dir + "/fork.nrrd").ok());
+  const std::string server_bin = Quote(BinaryPath("voxcast-server"));
+  RunResult r = RunCommand(server_bin + " vessels " + Quote(dir + "/fork.nrrd") +
+                           " --seed-range 300,500 --allowed 200,500 --out " + Quote(dir + "/tree.json") + " --mesh " +
+                           Quote(dir + "/fork.obj"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_EQ(nlohmann::json::parse(r.out)["branches"], 3);
+  r = RunCommand(server_bin + " flow " + Quote(dir + "/tree.json") + " --q0 0.05 --v0 0.2 --frames 3 --background " +
+                 Quote(dir + "/fork.nrrd") + " --size 64x48 --backend cpu --out " + Quote(dir + "/frames"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_EQ(nlohmann::json::parse(r.out)["frames"], 3);
+  EXPECT_GT(std::filesystem::file_size(dir + "/frames/frame_0002.png"), 100u);
+  ExpectOneLineError(RunCommand(server_bin + " flow " + Quote(dir + "/tree.json") + " --q0 1 --v0 1 --frames 2"),
+                     "--out");
+  ExpectOneLineError(RunCommand(server_bin + " vessels " + Quote(dir + "/fork.nrrd") +
+                                " --seed-range 300 --allowed 200,500 --out " + Quote(dir + "/t.json")),
+                     "seed-range");
+
+  ServerProcess server;
+  ASSERT_GT(server.port(), 0);
+  const std::string vc = Quote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(server.port()) + " ";
+  r = RunCommand(vc + "ingest " + Quote(dir + "/fork.nrrd"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const std::string id = nlohmann::json::parse(r.out)["study_id"];
+  r = RunCommand(vc + "vessels " + id + " --seed-range 300,500 --allowed 200,500 --out " + Quote(dir + "/remote.json"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const nlohmann::json tree = nlohmann::json::parse(r.out);
+  EXPECT_EQ(tree["branches"], 3);
+  EXPECT_EQ(Slurp(dir + "/remote.json"), Slurp(dir + "/tree.json")) << "the server's model is the local one";
+  r = RunCommand(vc + "flow " + id + " --tree " + tree["tree_id"].get<std::string>() +
+                 " --q0 0.05 --v0 0.2 --frames 4 --size 64x48 --turn 5 --quiet --out-dir " + Quote(dir + "/session"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const nlohmann::json summary = nlohmann::json::parse(r.out);
+  EXPECT_EQ(summary["frames"], 4);
+  EXPECT_EQ(summary["mip_reused"], 0) << "the view turned every step";
+  EXPECT_TRUE(std::filesystem::exists(dir + "/session/frame_0003.png"));
+  ExpectOneLineError(RunCommand(vc + "flow " + id + " --tree feedfacefeedface --q0 1 --v0 1 --frames 2 --quiet"),
+                     "feedfacefeedface");
+  EXPECT_EQ(server.Stop(), 0);
+}
+
 // TLS and tokens end to end: `serve --tls-cert --tls-key --auth-tokens` and the client's
 // --tls-ca and --token (or $VOXCAST_TOKEN).
 TEST(VoxcastServer, TlsAndTokensFromTheCommandLine) {
