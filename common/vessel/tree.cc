@@ -293,9 +293,18 @@ absl::StatusOr<std::vector<TreeBranch>> BuildTree(const std::vector<uint8_t>& sk
   }
   // Centrelines and radii.
   for (TreeBranch& b : out) {
+    // Control points every k skeleton voxels; in a wide vessel the skeleton wanders within
+    // the lumen, so k grows to the vessel's (median inscribed) radius there.
+    size_t k = static_cast<size_t>(options.control_spacing);
+    if (options.spacing_follows_radius && b.voxels.size() > 2) {
+      std::vector<double> r;
+      for (int64_t v : b.voxels) r.push_back(radius_cache[v] >= 0 ? radius_cache[v] : InscribedRadius(region, d, v));
+      std::nth_element(r.begin(), r.begin() + r.size() / 2, r.end());
+      k = std::max(k, static_cast<size_t>(std::lround(r[r.size() / 2])));
+    }
     std::vector<Point3> control;
-    for (size_t i = 0; i < b.voxels.size(); i += options.control_spacing) control.push_back(coords(b.voxels[i]));
-    if ((b.voxels.size() - 1) % options.control_spacing != 0) control.push_back(coords(b.voxels.back()));
+    for (size_t i = 0; i < b.voxels.size(); i += k) control.push_back(coords(b.voxels[i]));
+    if ((b.voxels.size() - 1) % k != 0) control.push_back(coords(b.voxels.back()));
     b.points = CubicBSpline(control, options.samples_per_voxel);
     b.radii.resize(b.points.size());
     for (size_t i = 0; i < b.points.size(); ++i) {

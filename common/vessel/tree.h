@@ -27,6 +27,7 @@ struct TreeBranch {
 
 struct TreeOptions {
   int control_spacing = 3;          // every k-th skeleton voxel is a B-spline control point
+  bool spacing_follows_radius = true;  // k at least the branch's median inscribed radius
   double samples_per_voxel = 1;     // centreline sampling density
   double radius_step = 0.25;        // circle growth step, voxels
   int circle_points = 24;           // points tested on each circle
