@@ -99,7 +99,12 @@ struct Caster {
     out.g = acc[1] / acc[3];
     out.b = acc[2] / acc[3];
     const float a = acc[3] / 255.0f;
-    out.a = static_cast<float>(1 - std::pow(1 - std::min(a, 1.0f), req.step));  // per step, as TransferLut does
+    // Per step, as TransferLut does: 1 - (1 - a)^step; the default half-voxel step is a square
+    // root, far cheaper than pow and as exact.
+    const float keep = 1 - std::min(a, 1.0f);
+    out.a = req.step == 0.5 ? 1 - std::sqrt(keep)
+            : req.step == 1 ? 1 - keep
+                            : static_cast<float>(1 - std::pow(keep, req.step));
     return out;
   }
 
