@@ -302,6 +302,7 @@ absl::StatusOr<FlowScene> FlowScene::Create(const VesselTreeFile& tree, double q
     }
     vessels.push_back(std::move(v));
   }
+  for (const flow::Vessel& v : vessels) s.parent_.push_back(v.parent);
   VOXCAST_ASSIGN_OR_RETURN(s.network_, flow::FlowNetwork::Create(std::move(vessels)));
   // mL -> mm^3.
   VOXCAST_ASSIGN_OR_RETURN(s.frames_, s.network_.Simulate(q0 * 1000, v0 * 1000, steps));
@@ -334,7 +335,12 @@ std::vector<TrailSegment> FlowScene::Trails(int step) const {
       t.a = index(s.start);
       t.b = index(front);
       // Joints with the neighbours in the branch (a partly filled segment's front has none).
-      t.before = k > 0 ? index(segs[chain[k - 1]].start) : t.a;
+      // A child's first quad joins its parent's last at the bifurcation.
+      const int parent = b == network_.root() ? -1 : parent_[b];
+      t.before = k > 0 ? index(segs[chain[k - 1]].start)
+                 : parent >= 0 && !network_.branch_segments(parent).empty()
+                     ? index(segs[network_.branch_segments(parent).back()].start)
+                     : t.a;
       t.after = frac >= 1 && k + 1 < chain.size() ? index(segs[chain[k + 1]].end) : t.b;
       t.joined = true;
       t.ra = s.r1;

@@ -72,6 +72,7 @@ class FlowScene {
   flow::FlowNetwork network_;
   std::vector<flow::FlowFrame> frames_;
   std::vector<int> arrival_;  // per segment: the first step with fluid in it; steps() if none
+  std::vector<int> parent_;   // per branch
 };
 
 // Draws step `step` of `scene` over `image` (a MIP of the same view, or a cleared image of
