@@ -29,32 +29,11 @@ namespace {
 
 using testing::BinaryPath;
 using testing::MakeTempDir;
+using testing::ReadBytes;
+using testing::RunCommand;
+using testing::RunResult;
+using testing::ShellQuote;
 using testing::SpawnProcess;
-
-struct RunResult {
-  int exit_code = -1;
-  std::string out, err;
-};
-
-std::string Slurp(const std::string& path) {
-  std::ifstream f(path);
-  std::stringstream ss;
-  ss << f.rdbuf();
-  return ss.str();
-}
-
-std::string Quote(const std::string& s) { return "'" + s + "'"; }
-
-RunResult RunCommand(const std::string& args) {
-  const std::string dir = MakeTempDir("run");
-  const std::string cmd = absl::StrCat(args, " >", dir, "/out 2>", dir, "/err");
-  const int rc = std::system(cmd.c_str());
-  RunResult r;
-  r.exit_code = WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
-  r.out = Slurp(dir + "/out");
-  r.err = Slurp(dir + "/err");
-  return r;
-}
 
 int Lines(const std::string& s) {
   int n = 0;
@@ -71,7 +50,7 @@ void ExpectOneLineError(const RunResult& r, const std::string& mention) {
 
 TEST(VoxcastInfo, ChestCtJsonMatchesTheContract) {
   VOXCAST_REQUIRE_SHARED_DATA(data);
-  RunResult r = RunCommand(Quote(BinaryPath("voxcast")) + " info " + Quote(data + "/ct_chest_lidc0314/dicom"));
+  RunResult r = RunCommand(ShellQuote(BinaryPath("voxcast")) + " info " + ShellQuote(data + "/ct_chest_lidc0314/dicom"));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   auto j = nlohmann::json::parse(r.out);
   EXPECT_EQ(j["dims"], nlohmann::json({512, 512, 128, 1}));
@@ -87,13 +66,13 @@ TEST(VoxcastInfo, ChestCtJsonMatchesTheContract) {
 
 TEST(VoxcastInfo, FourDSeriesReportsT) {
   VOXCAST_REQUIRE_SHARED_DATA(data);
-  RunResult r = RunCommand(Quote(BinaryPath("voxcast")) + " info " + Quote(data + "/mr_fmri4d_ge_epi/dicom"));
+  RunResult r = RunCommand(ShellQuote(BinaryPath("voxcast")) + " info " + ShellQuote(data + "/mr_fmri4d_ge_epi/dicom"));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_EQ(nlohmann::json::parse(r.out)["dims"], nlohmann::json({64, 64, 8, 16}));
 }
 
 TEST(VoxcastInfo, MissingPathIsOneLineNamingIt) {
-  ExpectOneLineError(RunCommand(Quote(BinaryPath("voxcast")) + " info /nonexistent/scan.nii"), "/nonexistent/scan.nii");
+  ExpectOneLineError(RunCommand(ShellQuote(BinaryPath("voxcast")) + " info /nonexistent/scan.nii"), "/nonexistent/scan.nii");
 }
 
 TEST(VoxcastInfo, RandomBytesAreOneLineNamingTheFile) {
@@ -102,7 +81,7 @@ TEST(VoxcastInfo, RandomBytesAreOneLineNamingTheFile) {
   std::string junk(5000, '\0');
   for (char& c : junk) c = static_cast<char>(rng());
   std::ofstream(path, std::ios::binary) << junk;
-  ExpectOneLineError(RunCommand(Quote(BinaryPath("voxcast")) + " info " + Quote(path)), "noise.bin");
+  ExpectOneLineError(RunCommand(ShellQuote(BinaryPath("voxcast")) + " info " + ShellQuote(path)), "noise.bin");
 }
 
 TEST(VoxcastInfo, TruncatedNrrdIsOneLineNamingTheFile) {
@@ -110,7 +89,7 @@ TEST(VoxcastInfo, TruncatedNrrdIsOneLineNamingTheFile) {
   std::ofstream(path, std::ios::binary) << "NRRD0004\ntype: short\ndimension: 3\nsizes: 64 64 64\n"
                                            "endian: little\nencoding: raw\n\n"
                                         << std::string(1000, 'x');
-  ExpectOneLineError(RunCommand(Quote(BinaryPath("voxcast")) + " info " + Quote(path)), "cut.nrrd");
+  ExpectOneLineError(RunCommand(ShellQuote(BinaryPath("voxcast")) + " info " + ShellQuote(path)), "cut.nrrd");
 }
 
 TEST(VoxcastInfo, SeriesWithAMissingSliceIsOneLine) {
@@ -122,11 +101,11 @@ TEST(VoxcastInfo, SeriesWithAMissingSliceIsOneLine) {
     s.position = {0, 0, 1.0 * k};
     ASSERT_TRUE(testing::WriteDicomSlice(s, absl::StrCat(dir, "/", k, ".dcm")).ok());
   }
-  ExpectOneLineError(RunCommand(Quote(BinaryPath("voxcast")) + " info " + Quote(dir)), "missing slice");
+  ExpectOneLineError(RunCommand(ShellQuote(BinaryPath("voxcast")) + " info " + ShellQuote(dir)), "missing slice");
 }
 
 TEST(VoxcastInfo, UnknownOptionIsAUsageError) {
-  RunResult r = RunCommand(Quote(BinaryPath("voxcast")) + " info --bogus x");
+  RunResult r = RunCommand(ShellQuote(BinaryPath("voxcast")) + " info --bogus x");
   EXPECT_EQ(r.exit_code, 2);
   EXPECT_TRUE(absl::StrContains(r.err, "--bogus"));
 }
@@ -134,11 +113,11 @@ TEST(VoxcastInfo, UnknownOptionIsAUsageError) {
 TEST(VoxcastServerIngest, WritesNrrdThatInfoReadsBack) {
   VOXCAST_REQUIRE_SHARED_DATA(data);
   const std::string out = MakeTempDir("cli") + "/epi.nrrd";
-  RunResult r = RunCommand(Quote(BinaryPath("voxcast-server")) + " ingest " + Quote(data + "/mr_epi4d_ge_brain/dicom") +
-                    " --out " + Quote(out));
+  RunResult r = RunCommand(ShellQuote(BinaryPath("voxcast-server")) + " ingest " + ShellQuote(data + "/mr_epi4d_ge_brain/dicom") +
+                    " --out " + ShellQuote(out));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   auto ingest = nlohmann::json::parse(r.out);
-  RunResult info = RunCommand(Quote(BinaryPath("voxcast")) + " info " + Quote(out));
+  RunResult info = RunCommand(ShellQuote(BinaryPath("voxcast")) + " info " + ShellQuote(out));
   ASSERT_EQ(info.exit_code, 0) << info.err;
   auto j = nlohmann::json::parse(info.out);
   for (const char* key : {"dims", "spacing", "dtype", "min", "max", "modality", "bits_stored", "frame_times_s"}) {
@@ -150,44 +129,44 @@ TEST(VoxcastServerEncode, EswRoundTripThroughEncodeInfoAndDecode) {
   VOXCAST_REQUIRE_SHARED_DATA(data);
   const std::string dir = MakeTempDir("esw");
   const std::string input = data + "/mr_epi4d_ge_brain/dicom";
-  RunResult r = RunCommand(Quote(BinaryPath("voxcast-server")) + " encode --codec esw " + Quote(input) + " " +
-                           Quote(dir + "/epi.esw") + " --gop 2 --search ntss --codebook-bits 8");
+  RunResult r = RunCommand(ShellQuote(BinaryPath("voxcast-server")) + " encode --codec esw " + ShellQuote(input) + " " +
+                           ShellQuote(dir + "/epi.esw") + " --gop 2 --search ntss --codebook-bits 8");
   ASSERT_EQ(r.exit_code, 0) << r.err;
   auto enc = nlohmann::json::parse(r.out);
   EXPECT_GT(enc["cr"].get<double>(), 1.5);
   EXPECT_EQ(enc["frames"].size(), 3u);
   EXPECT_EQ(enc["frames"][1]["kind"], "predicted");
   EXPECT_EQ(enc["frames"][2]["kind"], "key");
-  RunResult info = RunCommand(Quote(BinaryPath("voxcast")) + " info " + Quote(dir + "/epi.esw"));
+  RunResult info = RunCommand(ShellQuote(BinaryPath("voxcast")) + " info " + ShellQuote(dir + "/epi.esw"));
   ASSERT_EQ(info.exit_code, 0) << info.err;
   auto j = nlohmann::json::parse(info.out);
-  RunResult src = RunCommand(Quote(BinaryPath("voxcast")) + " info " + Quote(input));
+  RunResult src = RunCommand(ShellQuote(BinaryPath("voxcast")) + " info " + ShellQuote(input));
   auto k = nlohmann::json::parse(src.out);
   for (const char* key : {"dims", "spacing", "dtype", "min", "max", "modality", "bits_stored"}) {
     EXPECT_EQ(j[key], k[key]) << key;
   }
   EXPECT_EQ(j["format"], "esw");
   // One frame, and a region of it, decode to NRRD files that info reads back.
-  RunResult dec = RunCommand(Quote(BinaryPath("voxcast")) + " decode " + Quote(dir + "/epi.esw") + " " +
-                             Quote(dir + "/f1.nrrd") + " --frame 1 --region 8,8,2,40,48,10");
+  RunResult dec = RunCommand(ShellQuote(BinaryPath("voxcast")) + " decode " + ShellQuote(dir + "/epi.esw") + " " +
+                             ShellQuote(dir + "/f1.nrrd") + " --frame 1 --region 8,8,2,40,48,10");
   ASSERT_EQ(dec.exit_code, 0) << dec.err;
   auto d = nlohmann::json::parse(dec.out);
   EXPECT_EQ(d["dims"], nlohmann::json({32, 40, 8, 1}));
   EXPECT_LT(d["bytes_read"].get<int64_t>(), d["file_bytes"].get<int64_t>());
-  RunResult back = RunCommand(Quote(BinaryPath("voxcast")) + " info " + Quote(dir + "/f1.nrrd"));
+  RunResult back = RunCommand(ShellQuote(BinaryPath("voxcast")) + " info " + ShellQuote(dir + "/f1.nrrd"));
   ASSERT_EQ(back.exit_code, 0) << back.err;
   EXPECT_EQ(nlohmann::json::parse(back.out)["dims"], nlohmann::json({32, 40, 8, 1}));
   // Bad input: a truncated file and a region outside the frame are one-line errors.
   const std::string bytes = testing::ReadBytes(dir + "/epi.esw");
   testing::WriteBytes(dir + "/cut.esw", bytes.substr(0, bytes.size() / 2));
-  ExpectOneLineError(RunCommand(Quote(BinaryPath("voxcast")) + " decode " + Quote(dir + "/cut.esw") + " " +
-                                Quote(dir + "/x.nrrd")),
+  ExpectOneLineError(RunCommand(ShellQuote(BinaryPath("voxcast")) + " decode " + ShellQuote(dir + "/cut.esw") + " " +
+                                ShellQuote(dir + "/x.nrrd")),
                      "cut.esw");
-  ExpectOneLineError(RunCommand(Quote(BinaryPath("voxcast")) + " decode " + Quote(dir + "/epi.esw") + " " +
-                                Quote(dir + "/x.nrrd") + " --region 0,0,0,65,64,15"),
+  ExpectOneLineError(RunCommand(ShellQuote(BinaryPath("voxcast")) + " decode " + ShellQuote(dir + "/epi.esw") + " " +
+                                ShellQuote(dir + "/x.nrrd") + " --region 0,0,0,65,64,15"),
                      "outside");
-  ExpectOneLineError(RunCommand(Quote(BinaryPath("voxcast-server")) + " encode --codec esw " + Quote(input) + " " +
-                                Quote(dir + "/y.esw") + " --search diamond"),
+  ExpectOneLineError(RunCommand(ShellQuote(BinaryPath("voxcast-server")) + " encode --codec esw " + ShellQuote(input) + " " +
+                                ShellQuote(dir + "/y.esw") + " --search diamond"),
                      "diamond");
 }
 
@@ -195,60 +174,60 @@ TEST(VoxcastServerEncode, KeyBlockRoundTripThroughEncodeInfoDecodeAndCompare) {
   VOXCAST_REQUIRE_SHARED_DATA(data);
   const std::string dir = MakeTempDir("kbk");
   const std::string input = data + "/mr_asl4d_philips_3dpcasl/dicom";
-  RunResult r = RunCommand(Quote(BinaryPath("voxcast-server")) + " encode --codec keyblock " + Quote(input) + " " +
-                           Quote(dir + "/asl.kbk") + " --block 8x8x7 --dthres 0.15 --gof 8");
+  RunResult r = RunCommand(ShellQuote(BinaryPath("voxcast-server")) + " encode --codec keyblock " + ShellQuote(input) + " " +
+                           ShellQuote(dir + "/asl.kbk") + " --block 8x8x7 --dthres 0.15 --gof 8");
   ASSERT_EQ(r.exit_code, 0) << r.err;
   auto enc = nlohmann::json::parse(r.out);
   EXPECT_GT(enc["space_savings"].get<double>(), 0.8);
   EXPECT_LT(enc["keyblocks"].get<int64_t>(), enc["blocks"].get<int64_t>());
-  RunResult info = RunCommand(Quote(BinaryPath("voxcast")) + " info " + Quote(dir + "/asl.kbk"));
+  RunResult info = RunCommand(ShellQuote(BinaryPath("voxcast")) + " info " + ShellQuote(dir + "/asl.kbk"));
   ASSERT_EQ(info.exit_code, 0) << info.err;
   auto j = nlohmann::json::parse(info.out);
   EXPECT_EQ(j["format"], "keyblock");
   EXPECT_EQ(j["dims"], nlohmann::json({80, 80, 14, 16}));
   EXPECT_EQ(j["groups_of_frames"], 2);
-  RunResult dec = RunCommand(Quote(BinaryPath("voxcast")) + " decode " + Quote(dir + "/asl.kbk") + " " +
-                             Quote(dir + "/f9.nrrd") + " --frame 9 --region 10,20,0,50,60,14");
+  RunResult dec = RunCommand(ShellQuote(BinaryPath("voxcast")) + " decode " + ShellQuote(dir + "/asl.kbk") + " " +
+                             ShellQuote(dir + "/f9.nrrd") + " --frame 9 --region 10,20,0,50,60,14");
   ASSERT_EQ(dec.exit_code, 0) << dec.err;
   EXPECT_EQ(nlohmann::json::parse(dec.out)["dims"], nlohmann::json({40, 40, 14, 1}));
-  RunResult cmp = RunCommand(Quote(BinaryPath("voxcast")) + " compare " + Quote(input) + " " + Quote(dir + "/asl.kbk"));
+  RunResult cmp = RunCommand(ShellQuote(BinaryPath("voxcast")) + " compare " + ShellQuote(input) + " " + ShellQuote(dir + "/asl.kbk"));
   ASSERT_EQ(cmp.exit_code, 0) << cmp.err;
   EXPECT_GT(nlohmann::json::parse(cmp.out)["psnr_range_db"].get<double>(), 40);
-  ExpectOneLineError(RunCommand(Quote(BinaryPath("voxcast-server")) + " encode --codec keyblock " + Quote(input) + " " +
-                                Quote(dir + "/x.kbk") + " --block 8x8"),
+  ExpectOneLineError(RunCommand(ShellQuote(BinaryPath("voxcast-server")) + " encode --codec keyblock " + ShellQuote(input) + " " +
+                                ShellQuote(dir + "/x.kbk") + " --block 8x8"),
                      "--block");
   const std::string bytes = testing::ReadBytes(dir + "/asl.kbk");
   testing::WriteBytes(dir + "/cut.kbk", bytes.substr(0, bytes.size() - 7));
-  ExpectOneLineError(RunCommand(Quote(BinaryPath("voxcast")) + " decode " + Quote(dir + "/cut.kbk") + " " +
-                                Quote(dir + "/y.nrrd")),
+  ExpectOneLineError(RunCommand(ShellQuote(BinaryPath("voxcast")) + " decode " + ShellQuote(dir + "/cut.kbk") + " " +
+                                ShellQuote(dir + "/y.nrrd")),
                      "cut.kbk");
 }
 
 TEST(VoxcastServerRender, WritesAnImageAndReportsBricks) {
   VOXCAST_REQUIRE_SHARED_DATA(data);
   const std::string out = MakeTempDir("cli") + "/stent.png";
-  RunResult r = RunCommand(Quote(BinaryPath("voxcast-server")) + " render " + Quote(data + "/cta_aorta_stent/stent.nhdr") +
-                           " --backend cpu --mode mip --size 96x128 --out " + Quote(out));
+  RunResult r = RunCommand(ShellQuote(BinaryPath("voxcast-server")) + " render " + ShellQuote(data + "/cta_aorta_stent/stent.nhdr") +
+                           " --backend cpu --mode mip --size 96x128 --out " + ShellQuote(out));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   auto j = nlohmann::json::parse(r.out);
   EXPECT_EQ(j["backend"], "cpu");
   EXPECT_EQ(j["width"], 96);
   EXPECT_EQ(j["bricks_total"], 4 * 4 * 8);
-  const std::string png = Slurp(out);
+  const std::string png = ReadBytes(out);
   ASSERT_GT(png.size(), 8u);
   EXPECT_EQ(png.substr(1, 3), "PNG");
 }
 
 TEST(VoxcastServerRender, BadFlagsAreOneLineErrors) {
   VOXCAST_REQUIRE_SHARED_DATA(data);
-  const std::string bin = Quote(BinaryPath("voxcast-server")) + " render ";
-  const std::string out = " --out " + Quote(MakeTempDir("cli") + "/x.png");
-  ExpectOneLineError(RunCommand(bin + Quote(data + "/cta_aorta_stent/stent.nhdr") + " --tf no-such-preset" + out),
+  const std::string bin = ShellQuote(BinaryPath("voxcast-server")) + " render ";
+  const std::string out = " --out " + ShellQuote(MakeTempDir("cli") + "/x.png");
+  ExpectOneLineError(RunCommand(bin + ShellQuote(data + "/cta_aorta_stent/stent.nhdr") + " --tf no-such-preset" + out),
                      "no-such-preset");
-  ExpectOneLineError(RunCommand(bin + Quote(data + "/mr_epi4d_ge_brain/dicom") + " --frame 3" + out), "--frame 3");
-  ExpectOneLineError(RunCommand(bin + Quote(data + "/cta_aorta_stent/stent.nhdr") + " --crop 0,0,0,500,5,5" + out),
+  ExpectOneLineError(RunCommand(bin + ShellQuote(data + "/mr_epi4d_ge_brain/dicom") + " --frame 3" + out), "--frame 3");
+  ExpectOneLineError(RunCommand(bin + ShellQuote(data + "/cta_aorta_stent/stent.nhdr") + " --crop 0,0,0,500,5,5" + out),
                      "crop box");
-  ExpectOneLineError(RunCommand(bin + Quote(data + "/cta_aorta_stent/stent.nhdr") + " --backend vulkan" + out),
+  ExpectOneLineError(RunCommand(bin + ShellQuote(data + "/cta_aorta_stent/stent.nhdr") + " --backend vulkan" + out),
                      "vulkan");
 }
 
@@ -265,7 +244,7 @@ class ServerProcess {
     pid_ = SpawnProcess(args, out, dir_ + "/stderr");
     for (int i = 0; i < 200 && port_ == 0; ++i) {
       std::this_thread::sleep_for(std::chrono::milliseconds(25));
-      const std::string text = Slurp(out);
+      const std::string text = ReadBytes(out);
       if (text.find('\n') == std::string::npos) continue;
       const auto j = nlohmann::json::parse(text.substr(0, text.find('\n')));
       port_ = j["port"].get<int>();
@@ -314,7 +293,7 @@ class ServerProcess {
 TEST(VoxcastServer, ServesServerInfoOnLoopbackAndStopsCleanly) {
   ServerProcess server;
   ASSERT_GT(server.port(), 0);
-  RunResult r = RunCommand(Quote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(server.port()) +
+  RunResult r = RunCommand(ShellQuote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(server.port()) +
                     " server-info");
   ASSERT_EQ(r.exit_code, 0) << r.err;
   auto j = nlohmann::json::parse(r.out);
@@ -344,9 +323,9 @@ TEST(VoxcastClient, IngestEncodeFetchRenderPlayDelete) {
         }
   }
   ASSERT_TRUE(WriteNrrd(s, dir + "/phantom.nrrd").ok());
-  const std::string vc = Quote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(server.port()) + " ";
+  const std::string vc = ShellQuote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(server.port()) + " ";
 
-  RunResult r = RunCommand(vc + "ingest " + Quote(dir + "/phantom.nrrd"));
+  RunResult r = RunCommand(vc + "ingest " + ShellQuote(dir + "/phantom.nrrd"));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   auto j = nlohmann::json::parse(r.out);
   const std::string id = j["study_id"];
@@ -358,12 +337,12 @@ TEST(VoxcastClient, IngestEncodeFetchRenderPlayDelete) {
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_EQ(nlohmann::json::parse(r.out)["serving"], true);
   // The same files streamed from here: the same voxels under a new id.
-  r = RunCommand(vc + "ingest --upload " + Quote(dir + "/phantom.nrrd"));
+  r = RunCommand(vc + "ingest --upload " + ShellQuote(dir + "/phantom.nrrd"));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   const std::string uploaded = nlohmann::json::parse(r.out)["study_id"];
   EXPECT_NE(uploaded, id);
-  EXPECT_EQ(Slurp(server.dir() + "/studies/" + uploaded + "/original.nrrd"),
-            Slurp(server.dir() + "/studies/" + id + "/original.nrrd"));
+  EXPECT_EQ(ReadBytes(server.dir() + "/studies/" + uploaded + "/original.nrrd"),
+            ReadBytes(server.dir() + "/studies/" + id + "/original.nrrd"));
 
   r = RunCommand(vc + "encode " + id + " --codec esw --quiet");
   ASSERT_EQ(r.exit_code, 0) << r.err;
@@ -377,27 +356,27 @@ TEST(VoxcastClient, IngestEncodeFetchRenderPlayDelete) {
   // Fetched units decode here to exactly what the server's file decodes to.
   const std::string store_file = server.dir() + "/studies/" + id + "/esw.esw";
   for (const std::string region : {"", " --region 5,3,2,40,37,19"}) {
-    r = RunCommand(vc + "fetch " + id + " --codec esw --frame 2" + region + " --out " + Quote(dir + "/fetched.nrrd"));
+    r = RunCommand(vc + "fetch " + id + " --codec esw --frame 2" + region + " --out " + ShellQuote(dir + "/fetched.nrrd"));
     ASSERT_EQ(r.exit_code, 0) << r.err;
     EXPECT_LE(nlohmann::json::parse(r.out)["bytes_received"].get<uint64_t>(),
               nlohmann::json::parse(r.out)["file_bytes"].get<uint64_t>());
-    RunResult d = RunCommand(Quote(BinaryPath("voxcast")) + " decode " + Quote(store_file) + " " +
-                             Quote(dir + "/local.nrrd") + " --frame 2" + region);
+    RunResult d = RunCommand(ShellQuote(BinaryPath("voxcast")) + " decode " + ShellQuote(store_file) + " " +
+                             ShellQuote(dir + "/local.nrrd") + " --frame 2" + region);
     ASSERT_EQ(d.exit_code, 0) << d.err;
-    EXPECT_EQ(Slurp(dir + "/fetched.nrrd"), Slurp(dir + "/local.nrrd")) << "region '" << region << "'";
+    EXPECT_EQ(ReadBytes(dir + "/fetched.nrrd"), ReadBytes(dir + "/local.nrrd")) << "region '" << region << "'";
   }
 
-  r = RunCommand(vc + "render " + id + " --codec keyblock --size 64x48 --frame 1 --out " + Quote(dir + "/k.png"));
+  r = RunCommand(vc + "render " + id + " --codec keyblock --size 64x48 --frame 1 --out " + ShellQuote(dir + "/k.png"));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   j = nlohmann::json::parse(r.out);
   EXPECT_EQ(j["method"], "keyimage");
   EXPECT_EQ(j["width"], 64);
   EXPECT_GT(std::filesystem::file_size(dir + "/k.png"), 100u);
-  r = RunCommand(vc + "render " + id + " --codec esw --mode mip --size 32x32 --out " + Quote(dir + "/e.exr"));
+  r = RunCommand(vc + "render " + id + " --codec esw --mode mip --size 32x32 --out " + ShellQuote(dir + "/e.exr"));
   ASSERT_EQ(r.exit_code, 0) << r.err;
-  EXPECT_EQ(Slurp(dir + "/e.exr").substr(0, 4), std::string("\x76\x2f\x31\x01", 4)) << "EXR magic";
-  ExpectOneLineError(RunCommand(vc + "render " + id + " --mode sideways --out " + Quote(dir + "/x.png")), "mode");
-  ExpectOneLineError(RunCommand(vc + "render " + id + " --frame 9 --out " + Quote(dir + "/x.png")), "frame");
+  EXPECT_EQ(ReadBytes(dir + "/e.exr").substr(0, 4), std::string("\x76\x2f\x31\x01", 4)) << "EXR magic";
+  ExpectOneLineError(RunCommand(vc + "render " + id + " --mode sideways --out " + ShellQuote(dir + "/x.png")), "mode");
+  ExpectOneLineError(RunCommand(vc + "render " + id + " --frame 9 --out " + ShellQuote(dir + "/x.png")), "frame");
 
   r = RunCommand(vc + "play " + id + " --codec keyblock --size 48x48 --quiet");
   ASSERT_EQ(r.exit_code, 0) << r.err;
@@ -416,7 +395,7 @@ TEST(VoxcastClient, IngestEncodeFetchRenderPlayDelete) {
     EXPECT_TRUE(absl::StrContains(m.out, "voxcast_jobs{state=\"succeeded\"} 2")) << m.out;
     EXPECT_TRUE(absl::StrContains(m.out, "voxcast_brick_cache_decodes_total")) << m.out;
   }
-  const std::string access = Slurp(logdir + "/access.log");
+  const std::string access = ReadBytes(logdir + "/access.log");
   EXPECT_TRUE(absl::StrContains(access, "\"method\":\"/voxcast.v1.RenderService/Session\"")) << access;
   EXPECT_TRUE(absl::StrContains(access, "\"event\":\"rpc\"")) << access;
 
@@ -449,36 +428,36 @@ TEST(VoxcastVessels, ModelFillAndRenderLocallyAndThroughTheServer) {
         f[s.Index(x, y, z)] = static_cast<uint16_t>(in ? 1400 : 1000);
       }
   ASSERT_TRUE(WriteNrrd(s, dir + "/fork.nrrd").ok());
-  const std::string server_bin = Quote(BinaryPath("voxcast-server"));
-  RunResult r = RunCommand(server_bin + " vessels " + Quote(dir + "/fork.nrrd") +
-                           " --seed-range 300,500 --allowed 200,500 --out " + Quote(dir + "/tree.json") + " --mesh " +
-                           Quote(dir + "/fork.obj"));
+  const std::string server_bin = ShellQuote(BinaryPath("voxcast-server"));
+  RunResult r = RunCommand(server_bin + " vessels " + ShellQuote(dir + "/fork.nrrd") +
+                           " --seed-range 300,500 --allowed 200,500 --out " + ShellQuote(dir + "/tree.json") + " --mesh " +
+                           ShellQuote(dir + "/fork.obj"));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_EQ(nlohmann::json::parse(r.out)["branches"], 3);
-  r = RunCommand(server_bin + " flow " + Quote(dir + "/tree.json") + " --q0 0.05 --v0 0.2 --frames 3 --background " +
-                 Quote(dir + "/fork.nrrd") + " --size 64x48 --backend cpu --out " + Quote(dir + "/frames"));
+  r = RunCommand(server_bin + " flow " + ShellQuote(dir + "/tree.json") + " --q0 0.05 --v0 0.2 --frames 3 --background " +
+                 ShellQuote(dir + "/fork.nrrd") + " --size 64x48 --backend cpu --out " + ShellQuote(dir + "/frames"));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_EQ(nlohmann::json::parse(r.out)["frames"], 3);
   EXPECT_GT(std::filesystem::file_size(dir + "/frames/frame_0002.png"), 100u);
-  ExpectOneLineError(RunCommand(server_bin + " flow " + Quote(dir + "/tree.json") + " --q0 1 --v0 1 --frames 2"),
+  ExpectOneLineError(RunCommand(server_bin + " flow " + ShellQuote(dir + "/tree.json") + " --q0 1 --v0 1 --frames 2"),
                      "--out");
-  ExpectOneLineError(RunCommand(server_bin + " vessels " + Quote(dir + "/fork.nrrd") +
-                                " --seed-range 300 --allowed 200,500 --out " + Quote(dir + "/t.json")),
+  ExpectOneLineError(RunCommand(server_bin + " vessels " + ShellQuote(dir + "/fork.nrrd") +
+                                " --seed-range 300 --allowed 200,500 --out " + ShellQuote(dir + "/t.json")),
                      "seed-range");
 
   ServerProcess server;
   ASSERT_GT(server.port(), 0);
-  const std::string vc = Quote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(server.port()) + " ";
-  r = RunCommand(vc + "ingest " + Quote(dir + "/fork.nrrd"));
+  const std::string vc = ShellQuote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(server.port()) + " ";
+  r = RunCommand(vc + "ingest " + ShellQuote(dir + "/fork.nrrd"));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   const std::string id = nlohmann::json::parse(r.out)["study_id"];
-  r = RunCommand(vc + "vessels " + id + " --seed-range 300,500 --allowed 200,500 --out " + Quote(dir + "/remote.json"));
+  r = RunCommand(vc + "vessels " + id + " --seed-range 300,500 --allowed 200,500 --out " + ShellQuote(dir + "/remote.json"));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   const nlohmann::json tree = nlohmann::json::parse(r.out);
   EXPECT_EQ(tree["branches"], 3);
-  EXPECT_EQ(Slurp(dir + "/remote.json"), Slurp(dir + "/tree.json")) << "the server's model is the local one";
+  EXPECT_EQ(ReadBytes(dir + "/remote.json"), ReadBytes(dir + "/tree.json")) << "the server's model is the local one";
   r = RunCommand(vc + "flow " + id + " --tree " + tree["tree_id"].get<std::string>() +
-                 " --q0 0.05 --v0 0.2 --frames 4 --size 64x48 --turn 5 --quiet --out-dir " + Quote(dir + "/session"));
+                 " --q0 0.05 --v0 0.2 --frames 4 --size 64x48 --turn 5 --quiet --out-dir " + ShellQuote(dir + "/session"));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   const nlohmann::json summary = nlohmann::json::parse(r.out);
   EXPECT_EQ(summary["frames"], 4);
@@ -495,7 +474,7 @@ TEST(VoxcastServer, TlsAndTokensFromTheCommandLine) {
   const std::string dir = MakeTempDir("tls");
   const std::string ec = " -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes";
   const std::string openssl = absl::StrCat(
-      "set -e; cd ", Quote(dir), "; openssl req -x509", ec,
+      "set -e; cd ", ShellQuote(dir), "; openssl req -x509", ec,
       " -keyout ca.key -out ca.pem -days 2 -subj /CN=voxcast-test-ca; openssl req", ec,
       " -keyout server.key -out server.csr -subj /CN=127.0.0.1; printf 'subjectAltName=IP:127.0.0.1\\n' > ext.cnf; "
       "openssl x509 -req -in server.csr -CA ca.pem -CAkey ca.key -CAcreateserial -out server.pem -days 2 "
@@ -510,17 +489,17 @@ TEST(VoxcastServer, TlsAndTokensFromTheCommandLine) {
                                std::filesystem::perm_options::replace);
   ServerProcess server({"--tls-cert", dir + "/server.pem", "--tls-key", dir + "/server.key", "--auth-tokens",
                         dir + "/tokens", "--audit-log", dir + "/audit.log"});
-  ASSERT_GT(server.port(), 0) << Slurp(server.dir() + "/stderr");
-  const std::string vc = "env -u VOXCAST_TOKEN " + Quote(BinaryPath("voxcast")) + " --server 127.0.0.1:" +
+  ASSERT_GT(server.port(), 0) << ReadBytes(server.dir() + "/stderr");
+  const std::string vc = "env -u VOXCAST_TOKEN " + ShellQuote(BinaryPath("voxcast")) + " --server 127.0.0.1:" +
                          std::to_string(server.port()) + " ";
-  const std::string ca = " --tls-ca " + Quote(dir + "/ca.pem");
+  const std::string ca = " --tls-ca " + ShellQuote(dir + "/ca.pem");
 
   RunResult r = RunCommand(vc + ca + " --token " + token + " studies");
   EXPECT_EQ(r.exit_code, 0) << r.err;
   EXPECT_TRUE(r.out.empty()) << r.out;  // an empty store
   r = RunCommand(vc + ca + " --token " + token + " health");
   EXPECT_EQ(r.exit_code, 0) << r.err;
-  r = RunCommand("VOXCAST_TOKEN=" + token + " " + Quote(BinaryPath("voxcast")) + " --server 127.0.0.1:" +
+  r = RunCommand("VOXCAST_TOKEN=" + token + " " + ShellQuote(BinaryPath("voxcast")) + " --server 127.0.0.1:" +
                  std::to_string(server.port()) + ca + " studies");
   EXPECT_EQ(r.exit_code, 0) << r.err;
   ExpectOneLineError(RunCommand(vc + ca + " studies"), "bearer token");
@@ -529,8 +508,8 @@ TEST(VoxcastServer, TlsAndTokensFromTheCommandLine) {
   EXPECT_EQ(r.exit_code, 1) << r.err;
   EXPECT_TRUE(r.out.empty()) << r.out;
   // The server says how it runs; the audit log names the reader, never the token.
-  EXPECT_FALSE(absl::StrContains(Slurp(server.dir() + "/stderr"), "every client has full access"));
-  const std::string audit = Slurp(dir + "/audit.log");
+  EXPECT_FALSE(absl::StrContains(ReadBytes(server.dir() + "/stderr"), "every client has full access"));
+  const std::string audit = ReadBytes(dir + "/audit.log");
   EXPECT_TRUE(absl::StrContains(audit, "\"principal\":\"#1:")) << audit;
   EXPECT_FALSE(absl::StrContains(audit, token)) << audit;
   EXPECT_EQ(server.Stop(), 0);
@@ -540,11 +519,11 @@ TEST(VoxcastServer, ServeRefusesATokensFileOthersCanRead) {
   const std::string dir = MakeTempDir("tokens");
   std::ofstream(dir + "/tokens") << "cli-test-reader-token-5d0c3e reader *\n";
   std::filesystem::permissions(dir + "/tokens", std::filesystem::perms(0644), std::filesystem::perm_options::replace);
-  RunResult r = RunCommand(Quote(BinaryPath("voxcast-server")) + " serve --listen 127.0.0.1:0 --store " +
-                           Quote(dir + "/store") + " --auth-tokens " + Quote(dir + "/tokens"));
+  RunResult r = RunCommand(ShellQuote(BinaryPath("voxcast-server")) + " serve --listen 127.0.0.1:0 --store " +
+                           ShellQuote(dir + "/store") + " --auth-tokens " + ShellQuote(dir + "/tokens"));
   ExpectOneLineError(r, "chmod 600");
-  r = RunCommand(Quote(BinaryPath("voxcast-server")) + " serve --listen 127.0.0.1:0 --store " + Quote(dir + "/store") +
-                 " --tls-cert " + Quote(dir + "/tokens"));
+  r = RunCommand(ShellQuote(BinaryPath("voxcast-server")) + " serve --listen 127.0.0.1:0 --store " + ShellQuote(dir + "/store") +
+                 " --tls-cert " + ShellQuote(dir + "/tokens"));
   ExpectOneLineError(r, "--tls-key");
 }
 
@@ -569,17 +548,17 @@ TEST(VoxcastReplicas, SessionSurvivesTheLossOfItsReplica) {
         }
   }
   ASSERT_TRUE(WriteNrrd(s, dir + "/phantom.nrrd").ok());
-  const std::string vca = Quote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(a.port()) + " ";
-  const std::string vcb = Quote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(b.port()) + " ";
-  RunResult r = RunCommand(vca + "ingest " + Quote(dir + "/phantom.nrrd"));
+  const std::string vca = ShellQuote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(a.port()) + " ";
+  const std::string vcb = ShellQuote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(b.port()) + " ";
+  RunResult r = RunCommand(vca + "ingest " + ShellQuote(dir + "/phantom.nrrd"));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   const std::string id = nlohmann::json::parse(r.out)["study_id"];
   r = RunCommand(vcb + "study " + id);  // one catalog: what A stored, B knows
   ASSERT_EQ(r.exit_code, 0) << r.err;
 
   const std::string both = "ipv4:127.0.0.1:" + std::to_string(a.port()) + ",127.0.0.1:" + std::to_string(b.port());
-  const std::string cmd = Quote(BinaryPath("voxcast")) + " --server " + Quote(both) + " play " + id +
-                          " --codec original --size 64x64 --loops 40 2>" + Quote(dir + "/play.err");
+  const std::string cmd = ShellQuote(BinaryPath("voxcast")) + " --server " + ShellQuote(both) + " play " + id +
+                          " --codec original --size 64x64 --loops 40 2>" + ShellQuote(dir + "/play.err");
   FILE* play = popen(cmd.c_str(), "r");
   ASSERT_NE(play, nullptr);
   std::vector<nlohmann::json> frames;
@@ -604,7 +583,7 @@ TEST(VoxcastReplicas, SessionSurvivesTheLossOfItsReplica) {
     }
   }
   const int rc = pclose(play);
-  const std::string err = Slurp(dir + "/play.err");
+  const std::string err = ReadBytes(dir + "/play.err");
   ASSERT_FALSE(summary.is_null()) << err;
   EXPECT_EQ(WIFEXITED(rc) ? WEXITSTATUS(rc) : -1, 0) << err;
   EXPECT_EQ(summary["frames"], 240);
@@ -625,8 +604,8 @@ TEST(VoxcastServer, ObjectsInAnS3BucketServeWhatFilesServe) {
   testing::FakeS3::SetCredentials();  // inherited by the server process
   ServerProcess files, bucket({"--objects", s3.Url("voxcast-test")});
   ASSERT_GT(files.port(), 0);
-  ASSERT_GT(bucket.port(), 0) << Slurp(bucket.dir() + "/stderr");
-  EXPECT_TRUE(absl::StrContains(Slurp(bucket.dir() + "/stdout"), "\"objects\":\"s3://voxcast/voxcast-test\""));
+  ASSERT_GT(bucket.port(), 0) << ReadBytes(bucket.dir() + "/stderr");
+  EXPECT_TRUE(absl::StrContains(ReadBytes(bucket.dir() + "/stdout"), "\"objects\":\"s3://voxcast/voxcast-test\""));
   const std::string dir = MakeTempDir("s3cli");
   Study s = Study::Create({40, 32, 18, 3}, VoxelType::kI16).value();
   s.modality = "CT";
@@ -644,8 +623,8 @@ TEST(VoxcastServer, ObjectsInAnS3BucketServeWhatFilesServe) {
   std::string out[2];
   const ServerProcess* servers[2] = {&files, &bucket};
   for (int i = 0; i < 2; ++i) {
-    const std::string vc = Quote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(servers[i]->port()) + " ";
-    RunResult r = RunCommand(vc + "ingest " + Quote(dir + "/phantom.nrrd"));
+    const std::string vc = ShellQuote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(servers[i]->port()) + " ";
+    RunResult r = RunCommand(vc + "ingest " + ShellQuote(dir + "/phantom.nrrd"));
     ASSERT_EQ(r.exit_code, 0) << r.err;
     const std::string id = nlohmann::json::parse(r.out)["study_id"];
     for (const char* codec : {"esw", "keyblock --block 8x8x6 --dthres 0.05"}) {
@@ -656,13 +635,13 @@ TEST(VoxcastServer, ObjectsInAnS3BucketServeWhatFilesServe) {
     const std::string tag = dir + "/" + std::to_string(i);
     for (const char* codec : {"original", "esw", "keyblock"}) {
       r = RunCommand(vc + "render " + id + " --codec " + codec + " --size 48x40 --frame 1 --out " +
-                     Quote(tag + codec + ".png"));
+                     ShellQuote(tag + codec + ".png"));
       ASSERT_EQ(r.exit_code, 0) << codec << ": " << r.err;
-      absl::StrAppend(&out[i], Slurp(tag + codec + ".png"));
+      absl::StrAppend(&out[i], ReadBytes(tag + codec + ".png"));
     }
-    r = RunCommand(vc + "fetch " + id + " --codec esw --frame 2 --region 4,4,2,30,28,15 --out " + Quote(tag + "f.nrrd"));
+    r = RunCommand(vc + "fetch " + id + " --codec esw --frame 2 --region 4,4,2,30,28,15 --out " + ShellQuote(tag + "f.nrrd"));
     ASSERT_EQ(r.exit_code, 0) << r.err;
-    absl::StrAppend(&out[i], Slurp(tag + "f.nrrd"));
+    absl::StrAppend(&out[i], ReadBytes(tag + "f.nrrd"));
     if (i == 1) {
       EXPECT_FALSE(std::filesystem::exists(bucket.dir() + "/studies/" + id)) << "no study file on the disk";
       r = RunCommand(vc + "delete " + id);
@@ -694,40 +673,40 @@ TEST(VoxcastServer, ObjectsInAnS3BucketServeWhatFilesServe) {
 TEST(VoxcastTf, AutoOfflineAndThroughTheServer) {
   const std::string dir = MakeTempDir("tfcli");
   ASSERT_TRUE(WriteNrrd(testing::NestedSpheresPhantom(5), dir + "/nested.nrrd").ok());
-  const std::string vs = Quote(BinaryPath("voxcast-server"));
-  RunResult r = RunCommand(vs + " tf auto " + Quote(dir + "/nested.nrrd") + " --out " + Quote(dir + "/tf.json") +
-                           " --labels " + Quote(dir + "/labels.nrrd") + " --histogram " + Quote(dir + "/lh.png") +
+  const std::string vs = ShellQuote(BinaryPath("voxcast-server"));
+  RunResult r = RunCommand(vs + " tf auto " + ShellQuote(dir + "/nested.nrrd") + " --out " + ShellQuote(dir + "/tf.json") +
+                           " --labels " + ShellQuote(dir + "/labels.nrrd") + " --histogram " + ShellQuote(dir + "/lh.png") +
                            " --clusters 3 --bins 256");
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_EQ(nlohmann::json::parse(r.out)["clusters"], 3);
-  EXPECT_EQ(Slurp(dir + "/lh.png").substr(1, 3), "PNG");
-  r = RunCommand(vs + " render " + Quote(dir + "/nested.nrrd") + " --tf " + Quote(dir + "/tf.json") +
-                 " --size 64x64 --out " + Quote(dir + "/auto.png"));
+  EXPECT_EQ(ReadBytes(dir + "/lh.png").substr(1, 3), "PNG");
+  r = RunCommand(vs + " render " + ShellQuote(dir + "/nested.nrrd") + " --tf " + ShellQuote(dir + "/tf.json") +
+                 " --size 64x64 --out " + ShellQuote(dir + "/auto.png"));
   ASSERT_EQ(r.exit_code, 0) << r.err;
-  ExpectOneLineError(RunCommand(vs + " tf auto " + Quote(dir + "/nested.nrrd") + " --out x.json --clusters 0"),
+  ExpectOneLineError(RunCommand(vs + " tf auto " + ShellQuote(dir + "/nested.nrrd") + " --out x.json --clusters 0"),
                      "--clusters");
 
   ServerProcess server;
   ASSERT_GT(server.port(), 0);
-  const std::string vc = Quote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(server.port()) + " ";
-  r = RunCommand(vc + "ingest " + Quote(dir + "/nested.nrrd"));
+  const std::string vc = ShellQuote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(server.port()) + " ";
+  r = RunCommand(vc + "ingest " + ShellQuote(dir + "/nested.nrrd"));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   const std::string id = nlohmann::json::parse(r.out)["study_id"];
-  r = RunCommand(vc + "tf " + id + " --clusters 3 --out " + Quote(dir + "/server_tf.json"));
+  r = RunCommand(vc + "tf " + id + " --clusters 3 --out " + ShellQuote(dir + "/server_tf.json"));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   const std::string tf_id = nlohmann::json::parse(r.out)["tf_id"];
-  EXPECT_NE(Slurp(dir + "/server_tf.json").find("lh-clusters"), std::string::npos);
+  EXPECT_NE(ReadBytes(dir + "/server_tf.json").find("lh-clusters"), std::string::npos);
   r = RunCommand(vc + "render " + id + " --cluster-tf " + tf_id + " --clusters 2 --cluster-opacity 1=0.5 --size 64x64 --out " +
-                 Quote(dir + "/server.png"));
+                 ShellQuote(dir + "/server.png"));
   ASSERT_EQ(r.exit_code, 0) << r.err;
-  ExpectOneLineError(RunCommand(vc + "render " + id + " --cluster-tf nosuch --out " + Quote(dir + "/x.png")), "nosuch");
+  ExpectOneLineError(RunCommand(vc + "render " + id + " --cluster-tf nosuch --out " + ShellQuote(dir + "/x.png")), "nosuch");
 }
 
 TEST(VoxcastServer, SighupReopensTheLogsAfterRotation) {
   const std::string dir = MakeTempDir("rotate");
   ServerProcess server({"--log", dir + "/access.log", "--audit-log", dir + "/audit.log"});
   ASSERT_GT(server.port(), 0);
-  const std::string vc = Quote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(server.port()) + " ";
+  const std::string vc = ShellQuote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(server.port()) + " ";
   ASSERT_EQ(RunCommand(vc + "studies").exit_code, 0);
   std::filesystem::rename(dir + "/access.log", dir + "/access.log.1");
   std::filesystem::rename(dir + "/audit.log", dir + "/audit.log.1");
@@ -737,17 +716,17 @@ TEST(VoxcastServer, SighupReopensTheLogsAfterRotation) {
   }
   ASSERT_EQ(RunCommand(vc + "studies").exit_code, 0);
   EXPECT_EQ(server.Stop(), 0);
-  const std::string old_access = Slurp(dir + "/access.log.1"), new_access = Slurp(dir + "/access.log");
+  const std::string old_access = ReadBytes(dir + "/access.log.1"), new_access = ReadBytes(dir + "/access.log");
   EXPECT_EQ(Lines(old_access), 1) << old_access;
   EXPECT_TRUE(absl::StrContains(new_access, "logs_reopened")) << new_access;
   EXPECT_TRUE(absl::StrContains(new_access, "ListStudies")) << new_access;
-  EXPECT_TRUE(absl::StrContains(Slurp(dir + "/audit.log.1"), "ListStudies"));
-  EXPECT_TRUE(absl::StrContains(Slurp(dir + "/audit.log"), "ListStudies"));
+  EXPECT_TRUE(absl::StrContains(ReadBytes(dir + "/audit.log.1"), "ListStudies"));
+  EXPECT_TRUE(absl::StrContains(ReadBytes(dir + "/audit.log"), "ListStudies"));
 }
 
 TEST(VoxcastServer, UnreachableServerIsOneLineError) {
   // Port 1 on loopback: nothing listens there.
-  RunResult r = RunCommand(Quote(BinaryPath("voxcast")) + " --server 127.0.0.1:1 server-info");
+  RunResult r = RunCommand(ShellQuote(BinaryPath("voxcast")) + " --server 127.0.0.1:1 server-info");
   EXPECT_EQ(r.exit_code, 1);
   EXPECT_EQ(Lines(r.err), 1) << r.err;
 }

@@ -44,6 +44,10 @@ namespace fs = std::filesystem;
 using Clock = std::chrono::steady_clock;
 using testing::BinaryPath;
 using testing::MakeTempDir;
+using testing::ReadBytes;
+using testing::RunCommand;
+using testing::RunResult;
+using testing::ShellQuote;
 
 constexpr char kOrthancBinary[] = "/usr/sbin/Orthanc";
 constexpr char kDicomWebPlugin[] = "/usr/share/orthanc/plugins/libOrthancDicomWeb.so";
@@ -51,33 +55,7 @@ constexpr char kInsideVariable[] = "VOXCAST_PACS_NETNS";
 constexpr char kSeries[] = "mr_epi4d_ge_brain/dicom";  // 45 files, 3 frames of 64x64x15
 constexpr int kInnerTimeoutS = 300;
 
-std::string Slurp(const std::string& path) {
-  std::ifstream f(path, std::ios::binary);
-  std::stringstream ss;
-  ss << f.rdbuf();
-  return ss.str();
-}
-
-std::string Quote(const std::string& s) { return "'" + s + "'"; }
-
 std::string Tail(const std::string& s, size_t n = 3000) { return s.size() <= n ? s : "..." + s.substr(s.size() - n); }
-
-struct RunResult {
-  int exit_code = -1;
-  std::string out, err;
-};
-
-// `args` through the shell, bounded by `timeout`.
-RunResult RunCommand(const std::string& args, int timeout_s = 120) {
-  const std::string dir = MakeTempDir("run");
-  const std::string cmd = absl::StrCat("timeout -k 5 ", timeout_s, " ", args, " >", dir, "/out 2>", dir, "/err");
-  const int rc = std::system(cmd.c_str());
-  RunResult r;
-  r.exit_code = WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
-  r.out = Slurp(dir + "/out");
-  r.err = Slurp(dir + "/err");
-  return r;
-}
 
 // A child process whose stdout and stderr go to files; killed (TERM, then KILL after 10 s)
 // when this object goes, and by the kernel when this process dies first.
@@ -112,8 +90,8 @@ class Child {
     waitpid(pid_, nullptr, 0);
     pid_ = -1;
   }
-  std::string Out() const { return Slurp(out_); }
-  std::string Err() const { return Slurp(err_); }
+  std::string Out() const { return ReadBytes(out_); }
+  std::string Err() const { return ReadBytes(err_); }
 
  private:
   std::string out_, err_;
@@ -252,7 +230,7 @@ void IngestFromOrthancInsideNamespace(const std::string& series_dir) {
   std::sort(files.begin(), files.end());
   ASSERT_EQ(files.size(), 45u);
   for (const fs::path& f : files) {
-    const std::string bytes = Slurp(f.string());
+    const std::string bytes = ReadBytes(f.string());
     const HttpResult r = Http(rest + "/instances", &bytes);
     ASSERT_EQ(r.status, 200) << "POST /instances " << f << ": " << r.body;
   }
@@ -280,7 +258,7 @@ void IngestFromOrthancInsideNamespace(const std::string& series_dir) {
     }
   }
   ASSERT_GT(port, 0) << "voxcast-server did not start: " << Tail(server.Err());
-  const std::string vc = Quote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(port) + " ";
+  const std::string vc = ShellQuote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(port) + " ";
   const std::string web = absl::StrCat("http://127.0.0.1:", http_port, "/dicom-web");
   const std::string dimse = absl::StrCat("dicom://ORTHANC@127.0.0.1:", dicom_port);
 
@@ -291,7 +269,7 @@ void IngestFromOrthancInsideNamespace(const std::string& series_dir) {
   };
   std::vector<Ingested> ingested;
   for (const auto& [how, args] : std::vector<std::pair<std::string, std::string>>{
-           {"files", "ingest " + Quote(series_dir)},
+           {"files", "ingest " + ShellQuote(series_dir)},
            {"DICOMweb", "ingest --pacs " + web + " --study " + study_uid},
            {"DIMSE C-GET", "ingest --pacs " + dimse + " --study " + study_uid}}) {
     const auto t0 = Clock::now();
@@ -385,12 +363,12 @@ TEST(PacsIntegration, IngestFromOrthancEqualsIngestFromFiles) {
   const ::testing::TestInfo* info = ::testing::UnitTest::GetInstance()->current_test_info();
   const std::string log = MakeTempDir("pacs") + "/inner.log";
   const std::string cmd =
-      absl::StrCat("timeout -k 5 ", kInnerTimeoutS, " unshare -n env ", kInsideVariable, "=1 ", Quote(self),
+      absl::StrCat("timeout -k 5 ", kInnerTimeoutS, " unshare -n env ", kInsideVariable, "=1 ", ShellQuote(self),
                    " --gtest_color=no --gtest_filter=", info->test_suite_name(), ".", info->name(), " >", log, " 2>&1");
   const auto t0 = Clock::now();
   const int rc = std::system(cmd.c_str());
   const double seconds = std::chrono::duration<double>(Clock::now() - t0).count();
-  const std::string out = Slurp(log);
+  const std::string out = ReadBytes(log);
   ASSERT_TRUE(WIFEXITED(rc) && WEXITSTATUS(rc) == 0)
       << "inside the namespace (exit " << (WIFEXITED(rc) ? WEXITSTATUS(rc) : -1) << ", 124: timed out after "
       << kInnerTimeoutS << " s):\n"

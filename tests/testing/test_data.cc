@@ -2,6 +2,7 @@
 
 #include <signal.h>
 #include <sys/prctl.h>
+#include <sys/wait.h>
 #include <unistd.h>
 
 #include <cstdlib>
@@ -86,6 +87,31 @@ void ExpectSameVoxels(const Study& a, const Study& b) {
 std::string ReadBytes(const std::string& path) {
   std::ifstream f(path, std::ios::binary);
   return std::string(std::istreambuf_iterator<char>(f), {});
+}
+
+std::string ShellQuote(const std::string& s) {
+  std::string out = "'";
+  for (char ch : s) {
+    if (ch == '\'') {
+      out += "'\\''";
+    } else {
+      out += ch;
+    }
+  }
+  return out + "'";
+}
+
+RunResult RunCommand(const std::string& command, int timeout_s) {
+  const std::string dir = MakeTempDir("run");
+  // Through `sh -c`, so a compound command (a subshell, a pipeline) is bounded as a whole.
+  const std::string cmd = "timeout -k 5 " + std::to_string(timeout_s) + " sh -c " + ShellQuote(command) + " >" + dir +
+                          "/out 2>" + dir + "/err";
+  const int rc = std::system(cmd.c_str());
+  RunResult r;
+  r.exit_code = WIFEXITED(rc) ? WEXITSTATUS(rc) : -1;
+  r.out = ReadBytes(dir + "/out");
+  r.err = ReadBytes(dir + "/err");
+  return r;
 }
 
 std::string BinaryPath(const std::string& name) {

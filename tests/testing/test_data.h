@@ -39,6 +39,18 @@ std::string BinaryPath(const std::string& name);
 int SpawnProcess(const std::vector<std::string>& argv, const std::string& stdout_path,
                  const std::string& stderr_path);
 
+// `s` in single quotes for the shell (embedded single quotes escaped).
+std::string ShellQuote(const std::string& s);
+
+// What a shell command printed and how it ended.
+struct RunResult {
+  int exit_code = -1;  // -1 when it did not exit normally
+  std::string out, err;
+};
+// Runs `command` through the shell, bounded by `timeout_s` (TERM, then KILL 5 s later), with
+// stdout and stderr captured.
+RunResult RunCommand(const std::string& command, int timeout_s = 120);
+
 // Writes `bytes` to `path` (replacing it); a failure fails the current test.
 void WriteBytes(const std::string& path, const std::string& bytes);
 // The whole file, or "" when it cannot be read.
