@@ -37,6 +37,19 @@ struct BlockServiceImpl::OpenFile {
 
 namespace {
 
+// A non-owning view of a source, for a reader that only parses the index during Open (and
+// is dropped before the source): one open object, one HEAD on S3, not two.
+class BorrowedSource final : public esw::ByteSource {
+ public:
+  explicit BorrowedSource(const esw::ByteSource& source) : source_(source) {}
+  uint64_t size() const override { return source_.size(); }
+  absl::Status Read(uint64_t offset, size_t n, void* dst) const override { return source_.Read(offset, n, dst); }
+  std::string name() const override { return source_.name(); }
+
+ private:
+  const esw::ByteSource& source_;
+};
+
 absl::Status WithStudy(const std::string& id, const absl::Status& s) {
   if (s.ok()) return s;
   return absl::Status(s.code(), absl::StrCat("study ", id, ": ", s.message()));
@@ -168,15 +181,13 @@ absl::StatusOr<std::shared_ptr<const BlockServiceImpl::OpenFile>> BlockServiceIm
   // The reader's Open checks everything a client's Open will check (magic, version, footer,
   // index, metadata); the service keeps the index it parsed.
   if (e->codec == StoredCodec::kEsw) {
-    VOXCAST_ASSIGN_OR_RETURN(auto source, objects.Open(e->key));
-    VOXCAST_ASSIGN_OR_RETURN(auto reader, esw::EswReader::Open(std::move(source)));
+    VOXCAST_ASSIGN_OR_RETURN(auto reader, esw::EswReader::Open(std::make_unique<BorrowedSource>(*f->source)));
     f->codec = v1::CODEC_ESW;
     f->esw = reader->index();
     f->dims = f->esw.dims;
     VOXCAST_ASSIGN_OR_RETURN(f->layout, esw::PlanEswLayout(*f->source));
   } else {
-    VOXCAST_ASSIGN_OR_RETURN(auto source, objects.Open(e->key));
-    VOXCAST_ASSIGN_OR_RETURN(auto reader, keyblock::KeyBlockReader::Open(std::move(source)));
+    VOXCAST_ASSIGN_OR_RETURN(auto reader, keyblock::KeyBlockReader::Open(std::make_unique<BorrowedSource>(*f->source)));
     f->codec = v1::CODEC_KEYBLOCK;
     f->kbk = reader->index();
     f->dims = f->kbk.dims;
