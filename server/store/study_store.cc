@@ -373,12 +373,25 @@ class ObjectStudyStore final : public StudyStore {
     if (!o) return absl::DataLossError(absl::StrCat("study ", id, ": the catalog has no original"));
     const std::string what = absl::StrCat("study ", id, ": loading the original");
     if (!o->path.empty()) return Annotate(LoadStudy(o->path), what);
-    // A remote object: staged in the local scratch folder for the NRRD reader.
-    absl::StatusOr<std::string> bytes = objects_->Get(o->key);
-    if (!bytes.ok()) return Annotate(bytes.status(), what);
+    // A remote object: streamed in 8 MiB ranged reads of one version (a replaced object is
+    // DataLoss, never two versions mixed) into the local scratch folder for the NRRD reader,
+    // so memory stays at one buffer whatever the study's size.
+    absl::StatusOr<std::unique_ptr<esw::ByteSource>> source = objects_->Open(o->key);
+    if (!source.ok()) return Annotate(source.status(), what);
     VOXCAST_ASSIGN_OR_RETURN(const std::string staged, StagePath("load", ".nrrd"));
     std::ofstream out(staged, std::ios::binary);
-    out.write(bytes->data(), static_cast<std::streamsize>(bytes->size()));
+    constexpr uint64_t kBuffer = 8 << 20;
+    std::string buffer(kBuffer, '\0');
+    for (uint64_t at = 0, size = (*source)->size(); at < size && out;) {
+      const size_t n = static_cast<size_t>(std::min(kBuffer, size - at));
+      if (absl::Status r = (*source)->Read(at, n, buffer.data()); !r.ok()) {
+        out.close();
+        std::remove(staged.c_str());
+        return Annotate(r, what);
+      }
+      out.write(buffer.data(), static_cast<std::streamsize>(n));
+      at += n;
+    }
     out.close();
     if (!out) {
       std::remove(staged.c_str());
