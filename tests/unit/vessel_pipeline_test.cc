@@ -217,5 +217,37 @@ TEST(VesselPipeline, ABlobIsRefusedAndTheModelFollowsTheRegionsBox) {
   EXPECT_EQ(ModelVessels(s, 0, o).status().code(), absl::StatusCode::kNotFound) << "no seeds";
 }
 
+TEST(VesselPipeline, DegenerateVolumesGiveAnErrorOrATreeNeverACrash) {
+  VesselModelOptions o;
+  o.grow.seed_lo = o.grow.allowed_lo = -2000;
+  o.grow.seed_hi = o.grow.allowed_hi = 70000;
+  o.grow.max_difference = 1e9;
+  // A constant volume: one region, the whole grid, thins to a curve or a point.
+  for (Dims d : {Dims{17, 13, 9, 1}, Dims{1, 1, 1, 1}, Dims{30, 20, 1, 1}, Dims{40, 1, 1, 1}}) {
+    Study s = Study::Create(d, VoxelType::kU16).value();
+    for (uint16_t& v : s.Frame<uint16_t>(0)) v = 65535;  // the full 16-bit range's top
+    auto m = ModelVessels(s, 0, o);
+    if (m.ok()) {
+      ASSERT_FALSE(m->branches.empty());
+      for (const TreeBranch& b : m->branches) {
+        EXPECT_EQ(b.points.size(), b.radii.size());
+        for (const Point3& p : b.points) {
+          for (int a = 0; a < 3; ++a) EXPECT_TRUE(std::isfinite(p[a]));
+        }
+      }
+    } else {
+      EXPECT_EQ(m.status().code(), absl::StatusCode::kInvalidArgument) << d.x << "x" << d.y << "x" << d.z << ": " << m.status();
+    }
+  }
+  // A line of one voxel's width along x: one branch along it.
+  Study line = Study::Create({40, 1, 1, 1}, VoxelType::kI16).value();
+  for (int16_t& v : line.Frame<int16_t>(0)) v = 100;
+  auto m = ModelVessels(line, 0, o);
+  ASSERT_TRUE(m.ok()) << m.status();
+  ASSERT_EQ(m->branches.size(), 1u);
+  EXPECT_NEAR(m->branches[0].points.front()[0] + m->branches[0].points.back()[0], 39, 1e-9) << "end to end";
+  EXPECT_FALSE(ModelVessels(line, 1, o).ok()) << "a frame outside the study";
+}
+
 }  // namespace
 }  // namespace voxcast::vessel
