@@ -18,6 +18,7 @@
 #include <cstdlib>
 #include <cstring>
 #include <fstream>
+#include <functional>
 #include <list>
 #include <memory>
 #include <mutex>
@@ -153,8 +154,9 @@ class S3Source final : public esw::ByteSource {
 class S3ObjectStore final : public ObjectStore {
  public:
   S3ObjectStore(std::string bucket, std::string prefix, std::string endpoint, std::string region,
-                std::string access_key, std::string secret_key, std::string session_token)
-      : bucket_(std::move(bucket)),
+                std::string access_key, std::string secret_key, std::string session_token, uint64_t part_bytes)
+      : part_bytes_(part_bytes),
+        bucket_(std::move(bucket)),
         prefix_(std::move(prefix)),
         endpoint_(std::move(endpoint)),
         sigv4_(absl::StrCat("aws:amz:", region, ":s3")),
@@ -178,17 +180,40 @@ class S3ObjectStore final : public ObjectStore {
 
   absl::Status Put(const std::string& key, const std::string& bytes) override {
     VOXCAST_RETURN_IF_ERROR(CheckObjectKey(key));
+    if (bytes.size() > part_bytes_) {
+      return PutParts(key, bytes.size(), [&](uint64_t offset, size_t n, std::string& part) {
+        part.assign(bytes, offset, n);
+        return absl::OkStatus();
+      });
+    }
     VOXCAST_ASSIGN_OR_RETURN(Response r, Send("PUT", ObjectPath(key), bytes, {"Content-Type: application/octet-stream"}));
     return Check(r, key, "writing");
   }
 
+  // A file of more than one part goes up as a multipart upload, read a part at a time, so
+  // memory stays at one part and objects may pass the 5 GB of a single PUT.
   absl::Status PutFile(const std::string& key, const std::string& path) override {
-    std::ifstream in(path, std::ios::binary);
+    VOXCAST_RETURN_IF_ERROR(CheckObjectKey(key));
+    std::ifstream in(path, std::ios::binary | std::ios::ate);
     if (!in) return absl::NotFoundError(absl::StrCat(path, ": cannot open"));
-    std::ostringstream ss;
-    ss << in.rdbuf();
-    if (!in && !in.eof()) return absl::InternalError(absl::StrCat(path, ": read failed"));
-    VOXCAST_RETURN_IF_ERROR(Put(key, ss.str()));
+    const uint64_t size = static_cast<uint64_t>(in.tellg());
+    in.seekg(0);
+    if (size <= part_bytes_) {
+      std::string bytes(size, '\0');
+      if (!in.read(bytes.data(), static_cast<std::streamsize>(size))) {
+        return absl::InternalError(absl::StrCat(path, ": read failed"));
+      }
+      VOXCAST_RETURN_IF_ERROR(Put(key, bytes));
+    } else {
+      VOXCAST_RETURN_IF_ERROR(PutParts(key, size, [&](uint64_t offset, size_t n, std::string& part) {
+        part.resize(n);
+        in.seekg(static_cast<std::streamoff>(offset));
+        if (!in.read(part.data(), static_cast<std::streamsize>(n))) {
+          return absl::InternalError(absl::StrCat(path, ": read failed at byte ", offset));
+        }
+        return absl::OkStatus();
+      }));
+    }
     std::remove(path.c_str());
     return absl::OkStatus();
   }
@@ -258,6 +283,68 @@ class S3ObjectStore final : public ObjectStore {
   }
 
  private:
+  // Multipart upload of `size` bytes in parts of part_bytes_ (the last shorter), `read`
+  // filling each part: CreateMultipartUpload, UploadPart per part, CompleteMultipartUpload;
+  // any failure aborts the upload, so no parts are left behind to be billed.
+  using PartReader = std::function<absl::Status(uint64_t offset, size_t n, std::string& part)>;
+  absl::Status PutParts(const std::string& key, uint64_t size, const PartReader& read) {
+    const uint64_t parts = (size + part_bytes_ - 1) / part_bytes_;
+    if (parts > 10000) {
+      return absl::InvalidArgumentError(absl::StrCat(Name(key), ": ", size, " bytes need ", parts,
+                                                     " parts of ", part_bytes_, " (S3 allows 10000)"));
+    }
+    VOXCAST_ASSIGN_OR_RETURN(Response created, Send("POST", ObjectPath(key) + "?uploads=", "",
+                                                    {"Content-Type: application/octet-stream"}));
+    VOXCAST_RETURN_IF_ERROR(Check(created, key, "starting a multipart upload"));
+    VOXCAST_ASSIGN_OR_RETURN(const std::string upload,
+                             store_internal::ParseS3UploadId(created.body, absl::StrCat(Name(key), ": starting a multipart upload")));
+    const std::string base = absl::StrCat(ObjectPath(key), "?");
+    auto abort = [&](absl::Status why) {
+      (void)Send("DELETE", absl::StrCat(base, "uploadId=", UriEncode(upload)), "", {});
+      return why;
+    };
+    std::string complete = "<CompleteMultipartUpload>";
+    std::string part;
+    for (uint64_t k = 0; k < parts; ++k) {
+      const uint64_t offset = k * part_bytes_;
+      const size_t n = static_cast<size_t>(std::min(part_bytes_, size - offset));
+      if (absl::Status r = read(offset, n, part); !r.ok()) return abort(r);
+      // Query parameters in SigV4's canonical order.
+      absl::StatusOr<Response> sent =
+          Send("PUT", absl::StrCat(base, "partNumber=", k + 1, "&uploadId=", UriEncode(upload)), part, {});
+      if (!sent.ok()) return abort(sent.status());
+      if (absl::Status c = Check(*sent, key, absl::StrCat("writing part ", k + 1, " of ", parts)); !c.ok()) return abort(c);
+      if (sent->etag.empty()) return abort(absl::DataLossError(absl::StrCat(Name(key), ": part ", k + 1, " has no ETag")));
+      absl::StrAppend(&complete, "<Part><PartNumber>", k + 1, "</PartNumber><ETag>", XmlEscape(sent->etag),
+                      "</ETag></Part>");
+    }
+    absl::StrAppend(&complete, "</CompleteMultipartUpload>");
+    absl::StatusOr<Response> done = Send("POST", absl::StrCat(base, "uploadId=", UriEncode(upload)), complete,
+                                         {"Content-Type: application/xml"});
+    if (!done.ok()) return abort(done.status());
+    if (absl::Status c = Check(*done, key, "completing a multipart upload"); !c.ok()) return abort(c);
+    // S3 may answer 200 with an error document when completion fails late.
+    if (const auto [code, message] = store_internal::ParseS3Error(done->body); !code.empty()) {
+      return abort(absl::UnavailableError(absl::StrCat(Name(key), ": completing a multipart upload: ", code, ": ",
+                                                       message.substr(0, 300))));
+    }
+    return absl::OkStatus();
+  }
+
+  static std::string XmlEscape(absl::string_view s) {
+    std::string out;
+    for (char c : s) {
+      switch (c) {
+        case '&': out += "&amp;"; break;
+        case '<': out += "&lt;"; break;
+        case '>': out += "&gt;"; break;
+        case '"': out += "&quot;"; break;
+        default: out += c;
+      }
+    }
+    return out;
+  }
+
   std::string Name(const std::string& key) const { return absl::StrCat(Describe(), "/", key); }
   std::string ObjectPath(const std::string& key) const {
     return absl::StrCat("/", bucket_, "/", prefix_.empty() ? "" : prefix_ + "/", key);
@@ -344,8 +431,8 @@ class S3ObjectStore final : public ObjectStore {
       curl_easy_setopt(h, CURLOPT_HEADERDATA, &r);
       if (method == "HEAD") {
         curl_easy_setopt(h, CURLOPT_NOBODY, 1L);
-      } else if (method == "PUT") {
-        curl_easy_setopt(h, CURLOPT_CUSTOMREQUEST, "PUT");
+      } else if (method == "PUT" || method == "POST") {
+        curl_easy_setopt(h, CURLOPT_CUSTOMREQUEST, method.c_str());
         curl_easy_setopt(h, CURLOPT_POSTFIELDSIZE_LARGE, static_cast<curl_off_t>(body.size()));
         curl_easy_setopt(h, CURLOPT_POSTFIELDS, body.data());
       } else if (method != "GET") {
@@ -370,6 +457,7 @@ class S3ObjectStore final : public ObjectStore {
     return last;
   }
 
+  uint64_t part_bytes_;  // multipart above this, in parts of this size
   std::string bucket_, prefix_, endpoint_, sigv4_;
   std::string access_key_, secret_key_, session_token_;
   mutable std::mutex mu_;
@@ -460,6 +548,7 @@ absl::StatusOr<std::unique_ptr<ObjectStore>> OpenS3ObjectStore(const std::string
   }
   if (!prefix.empty() && !CheckObjectKey(prefix).ok()) return bad("the prefix has characters outside [A-Za-z0-9._-/]");
   std::string endpoint, region = Env("AWS_REGION");
+  uint64_t part_mb = 64;
   for (absl::string_view kv : absl::StrSplit(query, '&', absl::SkipEmpty())) {
     const size_t eq = kv.find('=');
     const absl::string_view k = kv.substr(0, eq), v = eq == absl::string_view::npos ? "" : kv.substr(eq + 1);
@@ -467,8 +556,11 @@ absl::StatusOr<std::unique_ptr<ObjectStore>> OpenS3ObjectStore(const std::string
       endpoint = std::string(v);
     } else if (k == "region") {
       region = std::string(v);
+    } else if (k == "part_mb") {
+      // S3's parts are 5 MiB to 5 GiB.
+      if (!absl::SimpleAtoi(v, &part_mb) || part_mb < 5 || part_mb > 5120) return bad("part_mb must be 5..5120");
     } else {
-      return bad(absl::StrCat("unknown parameter '", k, "' (endpoint, region)"));
+      return bad(absl::StrCat("unknown parameter '", k, "' (endpoint, region, part_mb)"));
     }
   }
   if (region.empty()) region = "us-east-1";
@@ -485,7 +577,8 @@ absl::StatusOr<std::unique_ptr<ObjectStore>> OpenS3ObjectStore(const std::string
     return absl::FailedPreconditionError(
         absl::StrCat("object store s3://", bucket, ": set AWS_ACCESS_KEY_ID and AWS_SECRET_ACCESS_KEY"));
   }
-  auto store = std::make_unique<S3ObjectStore>(bucket, prefix, endpoint, region, key, secret, Env("AWS_SESSION_TOKEN"));
+  auto store = std::make_unique<S3ObjectStore>(bucket, prefix, endpoint, region, key, secret, Env("AWS_SESSION_TOKEN"),
+                                               part_mb << 20);
   VOXCAST_RETURN_IF_ERROR(store->Probe());
   return std::unique_ptr<ObjectStore>(std::move(store));
 }

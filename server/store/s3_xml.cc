@@ -3,6 +3,7 @@
 #include <libxml/parser.h>
 #include <libxml/tree.h>
 
+#include <algorithm>
 #include <climits>
 #include <cstring>
 #include <mutex>
@@ -87,6 +88,21 @@ absl::StatusOr<S3ListPage> ParseS3ListPage(absl::string_view xml, absl::string_v
     if (page.next_token.empty()) return absl::DataLossError(absl::StrCat(what, ": truncated without a token"));
   }
   return page;
+}
+
+absl::StatusOr<std::string> ParseS3UploadId(absl::string_view xml, absl::string_view what) {
+  XmlDoc doc(xml);
+  const xmlNode* root = doc.root();
+  if (!root || !Named(root, "InitiateMultipartUploadResult")) {
+    return absl::DataLossError(absl::StrCat(what, ": the answer is not an InitiateMultipartUploadResult"));
+  }
+  std::string id = ChildText(root, "UploadId");
+  // Upload ids are opaque but printable; one with controls or spaces would not survive a query.
+  if (id.empty() || id.size() > 1024 ||
+      std::any_of(id.begin(), id.end(), [](char c) { return static_cast<unsigned char>(c) <= 0x20 || c == 0x7f; })) {
+    return absl::DataLossError(absl::StrCat(what, ": no usable UploadId"));
+  }
+  return id;
 }
 
 std::pair<std::string, std::string> ParseS3Error(absl::string_view xml) {

@@ -12,6 +12,13 @@ of S3 that the object store calls, with path-style addressing (/BUCKET/KEY):
   GET    /B?list-type=2   ListObjectsV2 (prefix, continuation-token, max-keys,
                           start-after), at most --page-size keys per page
   HEAD   /B               200 when the bucket exists
+  POST   /B/K?uploads=    CreateMultipartUpload: an UploadId
+  PUT    /B/K?partNumber=N&uploadId=U   UploadPart (N 1..10000); ETag "md5"
+  POST   /B/K?uploadId=U  CompleteMultipartUpload: the parts listed in the body, in
+                          ascending order, with their ETags, every part but the last
+                          at least --min-part bytes (5 MiB, as S3); the object's ETag
+                          is "md5-of-the-parts'-md5s-N"
+  DELETE /B/K?uploadId=U  AbortMultipartUpload
 
 Every request must carry an AWS Signature Version 4 Authorization header. The
 signature is recomputed here from the request as received, independently of
@@ -22,6 +29,7 @@ instead of surfacing only against real S3.
              [--region us-east-1] [--bucket NAME ...] [--page-size N] [--log FILE]
              [--session-token T]  (then x-amz-security-token: T is required)
              [--fail-every N]     (every Nth signed request: 503 SlowDown)
+             [--min-part BYTES]   (smallest non-last multipart part; 5 MiB)
 
 It listens on 127.0.0.1 on an ephemeral port and, once listening, writes the
 port (decimal, newline) to FILE atomically; the file is removed on exit.
@@ -32,7 +40,8 @@ SIGTERM or SIGINT stops it with exit status 0.
 """
 
 import argparse, base64, datetime, email.utils, hashlib, hmac, os, re, signal
-import sys, tempfile, threading, urllib.parse
+import secrets, sys, tempfile, threading, urllib.parse
+import xml.etree.ElementTree as ET
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from xml.sax.saxutils import escape
 
@@ -113,6 +122,7 @@ class Store:
         for d in [self.tmp] + [os.path.join(root, b) for b in self.buckets]:
             os.makedirs(d, exist_ok=True)
         self.md5 = {}  # path -> ((mtime_ns, size), hex md5)
+        self.uploads = {}  # upload id -> {bucket, key, parts: {number: (md5, bytes)}}
 
     def path(self, bucket, key=""):
         """The object's file, or the bucket's directory for key ""."""
@@ -140,6 +150,50 @@ class Store:
             etag = hashlib.md5(data).hexdigest()
             self.md5[path] = ((st.st_mtime_ns, st.st_size), etag)
         return etag
+
+    def create_upload(self, bucket, key):
+        self.path(bucket, key)  # NoSuchBucket, bad keys
+        upload = secrets.token_hex(16)
+        with self.lock:
+            self.uploads[upload] = {"bucket": bucket, "key": key, "parts": {}}
+        return upload
+
+    def _upload(self, bucket, key, upload):  # caller holds the lock
+        u = self.uploads.get(upload)
+        if u is None or u["bucket"] != bucket or u["key"] != key:
+            raise S3Error(404, "NoSuchUpload", "The specified upload does not exist.")
+        return u
+
+    def put_part(self, bucket, key, upload, number, data):
+        etag = hashlib.md5(data).hexdigest()
+        with self.lock:
+            self._upload(bucket, key, upload)["parts"][number] = (etag, data)
+        return etag
+
+    def complete(self, bucket, key, upload, listed, min_part):
+        """listed: [(number, etag)] from the request body."""
+        with self.lock:
+            parts = self._upload(bucket, key, upload)["parts"]
+            if not listed:
+                raise S3Error(400, "MalformedXML", "No parts listed")
+            numbers = [n for n, _ in listed]
+            if numbers != sorted(set(numbers)):
+                raise S3Error(400, "InvalidPartOrder", "Parts must be listed in ascending order")
+            for i, (n, etag) in enumerate(listed):
+                if n not in parts or parts[n][0] != etag:
+                    raise S3Error(400, "InvalidPart", "Part %d is missing or its ETag differs" % n)
+                if i + 1 < len(listed) and len(parts[n][1]) < min_part:
+                    raise S3Error(400, "EntityTooSmall", "Part %d is smaller than the minimum" % n)
+            data = b"".join(parts[n][1] for n, _ in listed)
+            del self.uploads[upload]
+        self.put(bucket, key, data)
+        digest = hashlib.md5(b"".join(bytes.fromhex(e) for _, e in listed)).hexdigest()
+        return "%s-%d" % (digest, len(listed))
+
+    def abort(self, bucket, key, upload):
+        with self.lock:
+            self._upload(bucket, key, upload)
+            del self.uploads[upload]
 
     def open(self, bucket, key):
         """(open file, size, mtime, etag)."""
@@ -300,6 +354,41 @@ class Handler(BaseHTTPRequestHandler):
             if self.command == "HEAD":
                 return self.reply(200)
             raise S3Error(405, "MethodNotAllowed", "Only ListObjectsV2 on a bucket")
+        if self.command == "POST" and "uploads" in query:
+            upload = self.store.create_upload(bucket, key)
+            xml = ('<?xml version="1.0" encoding="UTF-8"?>\n<InitiateMultipartUploadResult xmlns="%s">'
+                   "<Bucket>%s</Bucket><Key>%s</Key><UploadId>%s</UploadId>"
+                   "</InitiateMultipartUploadResult>" % (S3_NS, escape(bucket), escape(key), upload))
+            return self.reply(200, xml.encode(), content_type="application/xml")
+        if self.command == "PUT" and "uploadId" in query:
+            if body is None:
+                raise S3Error(411, "MissingContentLength", "Content-Length required")
+            number = query.get("partNumber", "")
+            if not number.isdigit() or not 1 <= int(number) <= 10000:
+                raise S3Error(400, "InvalidArgument", "Part number must be 1..10000")
+            etag = self.store.put_part(bucket, key, query["uploadId"], int(number), body)
+            return self.reply(200, headers={"ETag": '"%s"' % etag})
+        if self.command == "POST" and "uploadId" in query:
+            try:
+                root = ET.fromstring(body or b"")
+            except ET.ParseError:
+                raise S3Error(400, "MalformedXML", "The XML you provided was not well-formed")
+            listed = []
+            for part in root.iter():
+                if part.tag.rsplit("}", 1)[-1] != "Part":
+                    continue
+                fields = {c.tag.rsplit("}", 1)[-1]: (c.text or "") for c in part}
+                if not fields.get("PartNumber", "").isdigit():
+                    raise S3Error(400, "MalformedXML", "A part without a PartNumber")
+                listed.append((int(fields["PartNumber"]), fields.get("ETag", "").strip('"')))
+            etag = self.store.complete(bucket, key, query["uploadId"], listed, self.cfg.min_part)
+            xml = ('<?xml version="1.0" encoding="UTF-8"?>\n<CompleteMultipartUploadResult xmlns="%s">'
+                   "<Bucket>%s</Bucket><Key>%s</Key><ETag>&quot;%s&quot;</ETag>"
+                   "</CompleteMultipartUploadResult>" % (S3_NS, escape(bucket), escape(key), etag))
+            return self.reply(200, xml.encode(), content_type="application/xml")
+        if self.command == "DELETE" and "uploadId" in query:
+            self.store.abort(bucket, key, query["uploadId"])
+            return self.reply(204)
         if self.command == "PUT":
             if body is None:
                 raise S3Error(411, "MissingContentLength", "Content-Length required")
@@ -398,6 +487,8 @@ def main():
     p.add_argument("--session-token")
     p.add_argument("--fail-every", type=int, default=0,
                    help="answer every Nth authenticated request 503 SlowDown (retry tests)")
+    p.add_argument("--min-part", type=int, default=5 << 20,
+                   help="smallest multipart part but the last (S3: 5 MiB)")
     cfg = p.parse_args()
     for b in cfg.bucket:
         if not BUCKET_RE.match(b):

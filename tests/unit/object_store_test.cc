@@ -195,6 +195,54 @@ TEST_F(S3Store, ReadsFetchAlignedChunksOnceAndOnlyOfThatVersion) {
   EXPECT_TRUE(absl::StrContains(s.message(), "replaced")) << s;
 }
 
+TEST_F(S3Store, LargeObjectsGoUpInPartsAndAFailedUploadIsAborted) {
+  FakeS3 s3;
+  ASSERT_TRUE(s3.ok());
+  auto store = OpenS3ObjectStore(s3.Url("mp") + "&part_mb=5");
+  ASSERT_TRUE(store.ok()) << store.status();
+  testing::ScopedTempDir tmp;
+  // 11 MiB + 123 bytes from a file: parts of 5, 5 and 1 MiB + 123.
+  const std::string big = Pattern((11 << 20) + 123, 7);
+  testing::WriteBytes(tmp.path() + "/big", big);
+  ASSERT_TRUE((*store)->PutFile("studies/m/original.nrrd", tmp.path() + "/big").ok());
+  EXPECT_FALSE(std::filesystem::exists(tmp.path() + "/big")) << "the staged file goes once stored";
+  EXPECT_EQ((*store)->Get("studies/m/original.nrrd").value(), big);
+  int starts = 0, parts = 0, completes = 0;
+  for (const std::string& line : s3.Log()) {
+    starts += absl::StartsWith(line, "POST /voxcast/mp/studies/m/original.nrrd?uploads= ") && absl::EndsWith(line, " 200");
+    parts += absl::StartsWith(line, "PUT /voxcast/mp/studies/m/original.nrrd?partNumber=") && absl::EndsWith(line, " 200");
+    completes += absl::StartsWith(line, "POST /voxcast/mp/studies/m/original.nrrd?uploadId=") && absl::EndsWith(line, " 200");
+  }
+  EXPECT_EQ(starts, 1);
+  EXPECT_EQ(parts, 3);
+  EXPECT_EQ(completes, 1);
+  // From memory too; a small object stays one PUT.
+  const std::string mid = Pattern((5 << 20) + 1, 8);
+  ASSERT_TRUE((*store)->Put("studies/m/esw.esw", mid).ok());
+  EXPECT_EQ((*store)->Get("studies/m/esw.esw").value(), mid);
+  ASSERT_TRUE((*store)->Put("studies/m/small", "abc").ok());
+  int single = 0;
+  for (const std::string& line : s3.Log()) single += absl::StartsWith(line, "PUT /voxcast/mp/studies/m/small ");
+  EXPECT_EQ(single, 1);
+  EXPECT_FALSE(OpenS3ObjectStore(s3.Url("mp") + "&part_mb=4").ok()) << "S3's parts are at least 5 MiB";
+
+  // A store whose parts are too small for the endpoint: completion is refused, the upload
+  // aborted, nothing written.
+  FakeS3 strict("voxcast", {"--min-part", std::to_string(6 << 20)});
+  ASSERT_TRUE(strict.ok());
+  auto small_parts = OpenS3ObjectStore(strict.Url("mp") + "&part_mb=5");
+  ASSERT_TRUE(small_parts.ok()) << small_parts.status();
+  const absl::Status refused = (*small_parts)->Put("studies/m/refused", big);
+  EXPECT_FALSE(refused.ok());
+  EXPECT_TRUE(absl::StrContains(refused.message(), "EntityTooSmall")) << refused;
+  EXPECT_EQ((*small_parts)->Get("studies/m/refused").status().code(), absl::StatusCode::kNotFound);
+  int aborts = 0;
+  for (const std::string& line : strict.Log()) {
+    aborts += absl::StartsWith(line, "DELETE /voxcast/mp/studies/m/refused?uploadId=") && absl::EndsWith(line, " 204");
+  }
+  EXPECT_EQ(aborts, 1);
+}
+
 TEST_F(S3Store, TransientFailuresAreRetried) {
   FakeS3 s3("voxcast", {"--fail-every", "2"});  // every second request: 503 SlowDown
   ASSERT_TRUE(s3.ok());
