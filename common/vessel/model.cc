@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <limits>
 
 #include "absl/strings/str_cat.h"
@@ -58,6 +59,25 @@ int64_t FillCavities(std::vector<uint8_t>& v, const Dims& d) {
     }
   }
   return filled;
+}
+
+// Distance (voxels) from voxel i to the nearest voxel of the grid outside `region`, the
+// grid's faces not counting as outside (at most the grid's largest side).
+double WidthIgnoringFaces(const std::vector<uint8_t>& region, const Dims& d, int64_t i) {
+  const int64_t x = i % d.x, y = (i / d.x) % d.y, z = i / (d.x * d.y);
+  const int64_t limit = std::max({d.x, d.y, d.z});
+  double best = static_cast<double>(limit);
+  for (int64_t k = 1; k <= limit && k < best; ++k) {
+    for (int64_t dz = -k; dz <= k; ++dz)
+      for (int64_t dy = -k; dy <= k; ++dy)
+        for (int64_t dx = -k; dx <= k; ++dx) {
+          if (std::max({std::abs(dx), std::abs(dy), std::abs(dz)}) != k) continue;
+          const int64_t xq = x + dx, yq = y + dy, zq = z + dz;
+          if (xq < 0 || yq < 0 || zq < 0 || xq >= d.x || yq >= d.y || zq >= d.z) continue;
+          if (!region[(zq * d.y + yq) * d.x + xq]) best = std::min(best, std::sqrt(static_cast<double>(dx * dx + dy * dy + dz * dz)));
+        }
+  }
+  return best;
 }
 
 double MsSince(std::chrono::steady_clock::time_point t0) {
@@ -149,8 +169,20 @@ absl::StatusOr<VesselModel> ModelVessels(const Study& study, int64_t frame, cons
   if (options.root) {
     root_hint = {(*options.root)[0] - lo[0], (*options.root)[1] - lo[1], (*options.root)[2] - lo[2]};
   } else {
-    // The thickest end point.
+    // The inflow: vessels enter the field of view (or the growing's box) through its faces,
+    // so the root is the widest skeleton end near a face; failing one, the
+    // widest end anywhere. Widths are measured ignoring the grid's faces (a vessel cut by
+    // the face is as wide there as inside). A spur's tip inside a wide vessel is wide too,
+    // which is why ends on the faces come first.
+    // Within the vessel's width (plus 2) of a face: thinning leaves the end of a tube cut by
+    // a face about a radius inside it.
+    auto near_face = [&](int64_t x, int64_t y, int64_t z, double width) {
+      const int64_t sx = x + lo[0] - go[0], sy = y + lo[1] - go[1], sz = z + lo[2] - go[2];
+      const int64_t face = std::min({sx, sy, sz, g.x - 1 - sx, g.y - 1 - sy, g.z - 1 - sz});
+      return static_cast<double>(face) <= width + 2;
+    };
     double best = -1;
+    bool best_on_face = false;
     root_hint = {0, 0, 0};
     for (int64_t i = 0; i < static_cast<int64_t>(skeleton->size()); ++i) {
       if (!(*skeleton)[i]) continue;
@@ -164,9 +196,11 @@ absl::StatusOr<VesselModel> ModelVessels(const Study& study, int64_t frame, cons
               degree += (*skeleton)[(zq * box.y + yq) * box.x + xq] != 0;
           }
       if (degree > 1) continue;
-      const double r = InscribedRadius(region, box, i);
-      if (r > best) {
+      const double r = WidthIgnoringFaces(region, box, i);
+      const bool on_face = near_face(x, y, z, r);
+      if ((on_face && !best_on_face) || (on_face == best_on_face && r > best)) {
         best = r;
+        best_on_face = on_face;
         root_hint = {static_cast<double>(x), static_cast<double>(y), static_cast<double>(z)};
       }
     }

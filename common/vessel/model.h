@@ -22,7 +22,8 @@ struct VesselModelOptions {
   RegionGrowOptions grow;
   TreeOptions tree;
   // The root (voxel coordinates x, y, z): the tree starts at the skeleton end nearest it.
-  // Unset: the end with the largest inscribed radius (the inflow of a tapering tree).
+  // Unset: the widest end on a face of the field of view or of the growing's box (where a
+  // vessel enters), else the widest end (the inflow of a tapering tree).
   std::optional<Point3> root;
   // Before thinning (a curve skeleton keeps every tunnel and cavity of the region, so holes
   // from noise or from stent struts in the lumen's wall would turn it into surfaces): a

@@ -111,6 +111,7 @@ int RunVesselBench(const CliArgs& args) {
   aorta.grow.allowed_hi = 700;
   aorta.grow.max_difference = 130;
   aorta.grow.min_voxels = 500;
+  aorta.root = vessel::Point3{65, 96, 255};  // the aorta's top, the inflow
   vessel::VesselModelOptions lung;  // vessels at soft-tissue values in the lung's air
   lung.grow.seed_lo = -100;
   lung.grow.seed_hi = 300;
@@ -123,6 +124,7 @@ int RunVesselBench(const CliArgs& args) {
   lung_part.grow.box = std::array<int64_t, 6>{135, 102, 56, 180, 252, 116};
   vessel::VesselModelOptions aorta256 = aorta;
   aorta256.grow.min_voxels = 2000;
+  aorta256.root = vessel::Point3{144, 132, 119};  // where the aorta crosses the top slice
   const std::vector<Case> cases = {{"cta_aorta_stent", &*cta, aorta},
                                    {"cta_aorta_stent 2x in x, y, slices 68..187 (256x256x120)", &*cta256, aorta256},
                                    {"ct_chest_lidc0314 (right lung box)", &*chest, lung},

@@ -389,16 +389,18 @@ TEST(VesselCommands, SharedCtaAortaIsModelledAndRendered) {
   auto study = LoadStudy(data + "/cta_aorta_stent/stent.nhdr");
   ASSERT_TRUE(study.ok()) << study.status();
   const std::string dir = testing::MakeTempDir("cta_vessels");
+  // Rooted at the aorta's top, where it leaves the field of view (the inflow).
   auto summary = RunVessels(*study, Args({"vessels"}, {{"seed-range", "375,700"}, {"allowed", "300,700"},
                                                        {"max-diff", "130"}, {"min-voxels", "500"},
-                                                       {"out", dir + "/tree.json"}}));
+                                                       {"root", "65,96,255"}, {"out", dir + "/tree.json"}}));
   ASSERT_TRUE(summary.ok()) << summary.status();
   const nlohmann::json j = nlohmann::json::parse(*summary);
   EXPECT_GT(j["region_voxels"].get<int64_t>(), 50000) << "the lumen: tens of thousands of voxels";
   EXPECT_LT(j["skeleton_voxels"].get<int64_t>(), j["region_voxels"].get<int64_t>() / 20) << "a curve skeleton";
   auto tree = ParseTreeJson(testing::ReadBytes(dir + "/tree.json"), "tree.json");
   ASSERT_TRUE(tree.ok());
-  // The root is the lumen's widest end: an aorta of radius ~10-15 voxels.
+  // The root branch is the aorta: a radius of ~10-15 voxels.
+  EXPECT_NEAR(tree->branches[0].points.front()[2], 253, 3);
   std::vector<double> r = tree->branches[0].radii;
   std::sort(r.begin(), r.end());
   EXPECT_GT(r[r.size() / 2], 8);
