@@ -7,6 +7,7 @@
 #   fetch one frame's compressed units and decode them here, checked bit for bit against
 #   the server-side decode,
 #   play the 4-D MR series through a render session (frames per second, latency, bytes),
+#   model the CTA's vessel tree on the server and fill it with contrast in a flow session,
 # then stop the server. Every step prints JSON lines.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -34,9 +35,12 @@ fi
 vc() { ./build/voxcast --server "127.0.0.1:$port" "$@"; }
 vc server-info
 id_of() { sed -n 's/.*"study_id":"\([0-9a-z-]*\)".*/\1/p' | head -1; }
+# Copies stdin to stderr (shown) and stdout (parsed). Not `tee /dev/stderr`: where stderr is
+# a file, reopening it writes from its start over what is already there.
+show() { local line; while IFS= read -r line; do printf '%s\n' "$line" >&2; printf '%s\n' "$line"; done; }
 
 echo "== ingest $input"
-study=$(vc ingest "$input" | tee /dev/stderr | id_of)
+study=$(vc ingest "$input" | show | id_of)
 
 echo "== encode it on the server with ESW (thesis ch. 3 defaults)"
 vc encode "$study" --codec esw
@@ -60,6 +64,15 @@ if [ -e "$series4d" ]; then
   vc play "$series" --codec keyblock --size 384x384 --quiet --out-dir out/main_play_keyblock
   vc play "$series" --codec esw --size 384x384 --quiet
   vc fetch "$series" --codec esw --frame 7 --out "$work/series_f7.nrrd"
+fi
+
+cta="../shared/data/cta_aorta_stent/stent.nhdr"
+if [ -e "$cta" ]; then
+  echo "== the CTA: a vessel tree modelled on the server (thesis ch. 5), then a contrast-flow session"
+  angio=$(vc ingest "$cta" | id_of)
+  tree=$(vc vessels "$angio" --seed-range 375,700 --allowed 300,700 --max-diff 130 --min-voxels 500 \
+           --root 65,96,255 --out out/main_vessels.json | show | sed -n 's/.*"tree_id":"\([0-9a-f]*\)".*/\1/p')
+  vc flow "$angio" --tree "$tree" --q0 5 --v0 100 --frames 16 --size 192x384 --quiet --out-dir out/main_flow
 fi
 
 echo "== the store"
