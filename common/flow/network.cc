@@ -16,6 +16,7 @@ absl::StatusOr<FlowNetwork> FlowNetwork::Create(std::vector<Vessel> branches) {
     return absl::InvalidArgumentError(absl::StrCat("vessel branch ", b, ": ", why));
   };
   n.children_.assign(count, {});
+  n.parents_.assign(count, -1);
   for (int b = 0; b < count; ++b) {
     const Vessel& v = branches[b];
     if (v.parent == -1) {
@@ -25,6 +26,7 @@ absl::StatusOr<FlowNetwork> FlowNetwork::Create(std::vector<Vessel> branches) {
       return bad(b, absl::StrCat("parent ", v.parent, " is not another branch"));
     } else {
       n.children_[v.parent].push_back(b);
+      n.parents_[b] = v.parent;
     }
     if (v.points.size() != v.radii.size()) return bad(b, "points and radii differ in count");
     for (size_t i = 0; i < v.points.size(); ++i) {

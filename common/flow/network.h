@@ -51,6 +51,7 @@ class FlowNetwork {
   const std::vector<int>& branch_segments(int b) const { return branch_segments_[b]; }
   const std::vector<int>& children(int b) const { return children_[b]; }
   int root() const { return root_; }
+  int parent(int b) const { return parents_[b]; }  // -1 for the root
   int branch_count() const { return static_cast<int>(branch_segments_.size()); }
   double TotalVolume() const;
 
@@ -61,6 +62,7 @@ class FlowNetwork {
  private:
   std::vector<Segment> segments_;
   std::vector<std::vector<int>> branch_segments_, children_;
+  std::vector<int> parents_;
   int root_ = -1;
 };
 

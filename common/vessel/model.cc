@@ -61,25 +61,6 @@ int64_t FillCavities(std::vector<uint8_t>& v, const Dims& d) {
   return filled;
 }
 
-// Distance (voxels) from voxel i to the nearest voxel of the grid outside `region`, the
-// grid's faces not counting as outside (at most the grid's largest side).
-double WidthIgnoringFaces(const std::vector<uint8_t>& region, const Dims& d, int64_t i) {
-  const int64_t x = i % d.x, y = (i / d.x) % d.y, z = i / (d.x * d.y);
-  const int64_t limit = std::max({d.x, d.y, d.z});
-  double best = static_cast<double>(limit);
-  for (int64_t k = 1; k <= limit && k < best; ++k) {
-    for (int64_t dz = -k; dz <= k; ++dz)
-      for (int64_t dy = -k; dy <= k; ++dy)
-        for (int64_t dx = -k; dx <= k; ++dx) {
-          if (std::max({std::abs(dx), std::abs(dy), std::abs(dz)}) != k) continue;
-          const int64_t xq = x + dx, yq = y + dy, zq = z + dz;
-          if (xq < 0 || yq < 0 || zq < 0 || xq >= d.x || yq >= d.y || zq >= d.z) continue;
-          if (!region[(zq * d.y + yq) * d.x + xq]) best = std::min(best, std::sqrt(static_cast<double>(dx * dx + dy * dy + dz * dz)));
-        }
-  }
-  return best;
-}
-
 double MsSince(std::chrono::steady_clock::time_point t0) {
   return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
 }
@@ -196,7 +177,7 @@ absl::StatusOr<VesselModel> ModelVessels(const Study& study, int64_t frame, cons
               degree += (*skeleton)[(zq * box.y + yq) * box.x + xq] != 0;
           }
       if (degree > 1) continue;
-      const double r = WidthIgnoringFaces(region, box, i);
+      const double r = InscribedRadius(region, box, i, /*faces_are_outside=*/false);
       const bool on_face = near_face(x, y, z, r);
       if ((on_face && !best_on_face) || (on_face == best_on_face && r > best)) {
         best = r;

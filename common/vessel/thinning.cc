@@ -266,10 +266,11 @@ uint32_t Neighbourhood(const std::vector<uint8_t>& object, const Dims& d, int64_
 bool IsSimple(uint32_t n) {
   const CubeGraph& g = Graph();
   const uint32_t full = (1u << 27) - 1, centre = 1u << kCentre;
+  static const uint32_t n18 =
+      Where([](int x, int y, int z) { return std::abs(x) + std::abs(y) + std::abs(z) <= 2; }) & ~centre;
+  static const uint32_t n6 = Where([](int x, int y, int z) { return std::abs(x) + std::abs(y) + std::abs(z) == 1; });
   const uint32_t object = n & full & ~centre;
   if (CountComponents(object, g.adj26, 0) != 1) return false;
-  const uint32_t n18 = Where([](int x, int y, int z) { return std::abs(x) + std::abs(y) + std::abs(z) <= 2; }) & ~centre;
-  const uint32_t n6 = Where([](int x, int y, int z) { return std::abs(x) + std::abs(y) + std::abs(z) == 1; });
   const uint32_t background = ~n & n18;
   return CountComponents(background, g.adj6, n6) == 1;
 }

@@ -205,22 +205,23 @@ std::vector<int64_t> WidestSpanningTree(const std::vector<uint8_t>& skeleton, co
 
 }  // namespace
 
-double InscribedRadius(const std::vector<uint8_t>& region, const Dims& d, int64_t i) {
+double InscribedRadius(const std::vector<uint8_t>& region, const Dims& d, int64_t i, bool faces_are_outside) {
   const int64_t x = i % d.x, y = (i / d.x) % d.y, z = i / (d.x * d.y);
-  double best = std::numeric_limits<double>::infinity();
   const int64_t limit = std::max({d.x, d.y, d.z});
+  double best = static_cast<double>(limit);
   for (int64_t k = 1; k <= limit && k < best; ++k) {
     for (int64_t dz = -k; dz <= k; ++dz)
       for (int64_t dy = -k; dy <= k; ++dy)
         for (int64_t dx = -k; dx <= k; ++dx) {
           if (std::max({std::abs(dx), std::abs(dy), std::abs(dz)}) != k) continue;  // the shell only
           const int64_t xq = x + dx, yq = y + dy, zq = z + dz;
-          const bool out = xq < 0 || yq < 0 || zq < 0 || xq >= d.x || yq >= d.y || zq >= d.z ||
-                           !region[(zq * d.y + yq) * d.x + xq];
-          if (out) best = std::min(best, std::sqrt(static_cast<double>(dx * dx + dy * dy + dz * dz)));
+          const bool beyond = xq < 0 || yq < 0 || zq < 0 || xq >= d.x || yq >= d.y || zq >= d.z;
+          if (beyond ? faces_are_outside : !region[(zq * d.y + yq) * d.x + xq]) {
+            best = std::min(best, std::sqrt(static_cast<double>(dx * dx + dy * dy + dz * dz)));
+          }
         }
   }
-  return std::isfinite(best) ? best : static_cast<double>(limit);
+  return best;
 }
 
 absl::StatusOr<std::vector<TreeBranch>> BuildTree(const std::vector<uint8_t>& skeleton_in, const std::vector<uint8_t>& region,
@@ -233,6 +234,9 @@ absl::StatusOr<std::vector<TreeBranch>> BuildTree(const std::vector<uint8_t>& sk
       options.circle_points < 3 || options.min_branch_voxels < 0 || !(options.min_branch_ratio >= 0)) {
     return absl::InvalidArgumentError(
         "tree options: control spacing >= 1, positive density and step, >= 3 circle points, spur limits >= 0");
+  }
+  if (!std::isfinite(root_hint[0]) || !std::isfinite(root_hint[1]) || !std::isfinite(root_hint[2])) {
+    return absl::InvalidArgumentError("the root hint must be finite voxel coordinates");
   }
   std::vector<uint8_t> skeleton(n);
   for (int64_t i = 0; i < n; ++i) skeleton[i] = skeleton_in[i] ? 1 : 0;
@@ -252,7 +256,7 @@ absl::StatusOr<std::vector<TreeBranch>> BuildTree(const std::vector<uint8_t>& sk
       if (ends_only && nb.size() != 1) continue;
       const Point3 c = coords(v);
       const double dist = Dot(Sub(c, root_hint), Sub(c, root_hint));
-      if (dist < best) {
+      if (root < 0 || dist < best) {  // the first candidate even when every distance overflows
         best = dist;
         root = v;
       }

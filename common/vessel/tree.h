@@ -64,9 +64,12 @@ std::vector<Point3> CubicBSpline(const std::vector<Point3>& control, double samp
 double CrossSectionRadius(const std::vector<uint8_t>& region, const Dims& dims, const Point3& p, const Point3& tangent,
                           double step, int points);
 
-// Distance (voxels) from voxel `index` to the nearest voxel outside `region` or the grid:
-// the radius of the largest ball about it inside the region.
-double InscribedRadius(const std::vector<uint8_t>& region, const Dims& dims, int64_t index);
+// Distance (voxels) from voxel `index` to the nearest voxel outside `region`: the radius of
+// the largest ball about it inside the region. With `faces_are_outside` the space beyond the
+// grid counts as outside; without it only the grid's own voxels do (a vessel cut by a face
+// is as wide there as inside). At most the grid's largest side.
+double InscribedRadius(const std::vector<uint8_t>& region, const Dims& dims, int64_t index,
+                       bool faces_are_outside = true);
 
 // The generalized cylinders of `branches` as a Wavefront OBJ (one ring of `sides` vertices
 // per centreline sample, conical segments between rings), coordinates scaled by `spacing`

@@ -186,13 +186,26 @@ int RunVesselBench(const CliArgs& args) {
   }
   constexpr int kSteps = 64;
   // Three times the tree's volume at 5 mL/s: the tree fills and stays full to the end.
-  auto probe = FlowScene::Create(tree, 1, 1e-6, 1);
-  if (!probe.ok()) return Fail(probe.status());
-  const double v0_ml = 3 * probe->network().TotalVolume() / 1000;
+  auto network = FlowNetworkOf(tree);
+  if (!network.ok()) return Fail(network.status());
+  const double v0_ml = 3 * network->TotalVolume() / 1000;
   auto t0 = std::chrono::steady_clock::now();
   auto scene = FlowScene::Create(tree, 5, v0_ml, kSteps);
   if (!scene.ok()) return Fail(scene.status());
   const double simulate_ms = MsSince(t0);
+  // The whole tree as trails (the worst case: every segment opacified).
+  std::vector<TrailSegment> all;
+  const std::array<double, 3>& sp = tree.geometry.spacing;
+  for (const flow::Segment& g : scene->network().segments()) {
+    TrailSegment t;
+    for (int a = 0; a < 3; ++a) {
+      t.a[a] = g.start[a] / sp[a];
+      t.b[a] = g.end[a] / sp[a];
+    }
+    t.ra = g.r1;
+    t.rb = g.r2;
+    all.push_back(t);
+  }
   std::vector<std::string> backends = {"cpu", "egl", "osmesa"};
   for (const std::string& name : backends) {
     std::string why;
@@ -219,8 +232,9 @@ int RunVesselBench(const CliArgs& args) {
         base.rgba.assign(512 * 512 * 4, 0.0f);
       }
       // Each frame: the view turns a degree (the quads' orientation is recomputed) and the
-      // fluid advances a step. The image copy is the frame's clear (or its background).
-      std::vector<double> frame_ms;
+      // fluid advances a step; and, on the same view, the worst case of every segment drawn.
+      // The image copy is the frame's clear (or its background).
+      std::vector<double> frame_ms, all_ms;
       int64_t quads = 0, quads_sum = 0;
       for (int k = 0; k < kSteps; ++k) {
         req.camera.azimuth_deg = k;
@@ -230,32 +244,13 @@ int RunVesselBench(const CliArgs& args) {
         RenderImage image = base;
         if (auto s = DrawFlowStep(**backend, *scene, k, *view, TrailStyle{}, image); !s.ok()) return Fail(s);
         frame_ms.push_back(MsSince(t0));
-        quads = static_cast<int64_t>(scene->Trails(k).size());
-        quads_sum += quads;
-      }
-      // The worst case: every segment of the tree drawn (the whole tree opacified).
-      std::vector<TrailSegment> all;
-      const std::array<double, 3>& sp = tree.geometry.spacing;
-      for (const flow::Segment& g : scene->network().segments()) {
-        TrailSegment t;
-        for (int a = 0; a < 3; ++a) {
-          t.a[a] = g.start[a] / sp[a];
-          t.b[a] = g.end[a] / sp[a];
-        }
-        t.ra = g.r1;
-        t.rb = g.r2;
-        all.push_back(t);
-      }
-      std::vector<double> all_ms;
-      for (int k = 0; k < kSteps; ++k) {
-        req.camera.azimuth_deg = k;
-        auto view = MakeView(GeometryOf(*cta), req);
-        if (!view.ok()) return Fail(view.status());
         t0 = std::chrono::steady_clock::now();
-        RenderImage image = base;
+        image = base;
         const std::vector<TrailQuad> q = ProjectTrails(GeometryOf(*cta), *view, 512, 512, all, TrailStyle{});
         if (auto s = (*backend)->DrawTrails(q, image); !s.ok()) return Fail(s);
         all_ms.push_back(MsSince(t0));
+        quads = static_cast<int64_t>(scene->Trails(k).size());
+        quads_sum += quads;
       }
       std::sort(all_ms.begin(), all_ms.end());
       std::vector<double> sorted = frame_ms;

@@ -582,8 +582,7 @@ absl::Status RenderServiceImpl::Model(const v1::ModelVesselsRequest& request, v1
   state->study_id = request.study_id();
   state->frame = t;
   state->tree = TreeFileOf(model);
-  // The tree's volume and segment count, from a scene's network.
-  VOXCAST_ASSIGN_OR_RETURN(const FlowScene probe, FlowScene::Create(state->tree, 1, 1e-6, 1));
+  VOXCAST_ASSIGN_OR_RETURN(const flow::FlowNetwork network, FlowNetworkOf(state->tree));
   out.set_tree_id(state->id);
   out.set_study_id(state->study_id);
   out.set_frame(t);
@@ -592,8 +591,8 @@ absl::Status RenderServiceImpl::Model(const v1::ModelVesselsRequest& request, v1
   out.set_region_voxels(model.region_voxels);
   out.set_skeleton_voxels(model.skeleton_voxels);
   out.set_model_ms(model.total_ms);
-  out.set_volume_ml(probe.network().TotalVolume() / 1000);
-  out.set_segments(static_cast<int32_t>(probe.network().segments().size()));
+  out.set_volume_ml(network.TotalVolume() / 1000);
+  out.set_segments(static_cast<int32_t>(network.segments().size()));
   std::lock_guard<std::mutex> lock(trees_mu_);
   trees_.push_front(std::move(state));
   while (trees_.size() > static_cast<size_t>(std::max(1, options_.max_vessel_trees))) trees_.pop_back();

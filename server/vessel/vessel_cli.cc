@@ -266,9 +266,7 @@ absl::StatusOr<std::string> RunVessels(const Study& study, const CliArgs& args) 
   return j.dump();
 }
 
-absl::StatusOr<FlowScene> FlowScene::Create(const VesselTreeFile& tree, double q0, double v0, int steps) {
-  FlowScene s;
-  s.geometry_ = tree.geometry;
+absl::StatusOr<flow::FlowNetwork> FlowNetworkOf(const VesselTreeFile& tree) {
   const std::array<double, 3>& sp = tree.geometry.spacing;
   std::vector<flow::Vessel> vessels;
   for (const vessel::TreeBranch& b : tree.branches) {
@@ -302,8 +300,19 @@ absl::StatusOr<FlowScene> FlowScene::Create(const VesselTreeFile& tree, double q
     }
     vessels.push_back(std::move(v));
   }
-  for (const flow::Vessel& v : vessels) s.parent_.push_back(v.parent);
-  VOXCAST_ASSIGN_OR_RETURN(s.network_, flow::FlowNetwork::Create(std::move(vessels)));
+  return flow::FlowNetwork::Create(std::move(vessels));
+}
+
+absl::StatusOr<FlowScene> FlowScene::Create(const VesselTreeFile& tree, double q0, double v0, int steps) {
+  FlowScene s;
+  s.geometry_ = tree.geometry;
+  VOXCAST_ASSIGN_OR_RETURN(s.network_, FlowNetworkOf(tree));
+  // Every step keeps two values per segment: bounded, so a request cannot take the memory.
+  constexpr double kMaxValues = 5e7;
+  if (static_cast<double>(steps) * static_cast<double>(s.network_.segments().size()) > kMaxValues) {
+    return absl::InvalidArgumentError(absl::StrCat(steps, " steps of ", s.network_.segments().size(),
+                                                   " segments are more than ", kMaxValues, " values: fewer steps"));
+  }
   // mL -> mm^3.
   VOXCAST_ASSIGN_OR_RETURN(s.frames_, s.network_.Simulate(q0 * 1000, v0 * 1000, steps));
   s.arrival_.assign(s.network_.segments().size(), steps);
@@ -336,7 +345,7 @@ std::vector<TrailSegment> FlowScene::Trails(int step) const {
       t.b = index(front);
       // Joints with the neighbours in the branch (a partly filled segment's front has none).
       // A child's first quad joins its parent's last at the bifurcation.
-      const int parent = b == network_.root() ? -1 : parent_[b];
+      const int parent = network_.parent(b);
       t.before = k > 0 ? index(segs[chain[k - 1]].start)
                  : parent >= 0 && !network_.branch_segments(parent).empty()
                      ? index(segs[network_.branch_segments(parent).back()].start)

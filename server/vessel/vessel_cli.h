@@ -52,9 +52,15 @@ VesselTreeFile TreeFileOf(const vessel::VesselModel& model);
 // writes the files, returns the one-line JSON summary (branches, voxels, timings).
 absl::StatusOr<std::string> RunVessels(const Study& study, const CliArgs& args);
 
+// The tree as a flow network in millimetres: centreline samples scaled by the spacing,
+// radii converted with the root mean square spacing across each sample's tangent, a zero
+// radius (a sample outside the region) replaced by its branch's smallest positive one.
+absl::StatusOr<flow::FlowNetwork> FlowNetworkOf(const VesselTreeFile& tree);
+
 // A vessel tree filled with contrast: the tree in millimetres (radii converted with the
 // spacing across each sample's tangent), simulated for V0 (mL) at Q0 (mL/s) over `steps`
-// time steps, with the step each segment first received fluid.
+// time steps, with the step each segment first received fluid. InvalidArgument for a bad
+// tree, Q0 or V0, or more steps x segments than 5e7.
 class FlowScene {
  public:
   static absl::StatusOr<FlowScene> Create(const VesselTreeFile& tree, double q0_ml_per_s, double v0_ml, int steps);
@@ -72,7 +78,6 @@ class FlowScene {
   flow::FlowNetwork network_;
   std::vector<flow::FlowFrame> frames_;
   std::vector<int> arrival_;  // per segment: the first step with fluid in it; steps() if none
-  std::vector<int> parent_;   // per branch
 };
 
 // Draws step `step` of `scene` over `image` (a MIP of the same view, or a cleared image of

@@ -4,6 +4,7 @@
 // random blobs), curves one voxel wide after the post-processing, degenerate inputs.
 #include "common/vessel/thinning.h"
 
+#include <array>
 #include <bit>
 #include <cmath>
 #include <random>
@@ -102,32 +103,40 @@ TEST(Thinning, TemplatesDeleteOnlySimpleNonEndPoints) {
   EXPECT_GT(matched, 12 * 14 * 300) << "enough matching neighbourhoods tried";
 }
 
-TEST(Thinning, DirectionsAreOneTemplateSetUnderTheCubeSymmetries) {
-  // The reflection x -> -x fixes the US direction: the US set must map onto itself.
-  auto mirror_x = [](uint32_t m) {
+// The symmetries of the cube that fix the US direction, x -> -x and (y, z) -> (-z, -y),
+// carry the US template set onto itself (so carrying it to another direction does not
+// depend on which symmetry is used): every neighbourhood matches as its image does.
+TEST(Thinning, TheUpSouthSetIsCarriedOntoItselfByTheSymmetriesFixingUs) {
+  auto map = [](uint32_t m, auto f) {
     uint32_t out = 0;
     for (int p = 0; p < 27; ++p) {
-      if (m >> p & 1) out |= B(-(p % 3 - 1), (p / 3) % 3 - 1, p / 9 - 1);
+      if (m >> p & 1) {
+        const auto [x, y, z] = f(p % 3 - 1, (p / 3) % 3 - 1, p / 9 - 1);
+        out |= B(x, y, z);
+      }
     }
     return out;
   };
+  auto mirror_x = [](int x, int y, int z) { return std::array<int, 3>{-x, y, z}; };
+  auto swap_us = [](int x, int y, int z) { return std::array<int, 3>{x, -z, -y}; };
   const auto& us = DirectionTemplates(0);
-  for (const ThinningTemplate& t : us) {
-    bool found = false;
-    for (const ThinningTemplate& u : us) found |= u.black == mirror_x(t.black) && u.white == mirror_x(t.white);
-    EXPECT_TRUE(found);
-  }
-  // Same matches on random neighbourhoods under x -> -x.
-  std::mt19937 rng(11);
-  for (int trial = 0; trial < 20000; ++trial) {
-    const uint32_t n = (rng() & ((1u << 27) - 1)) | kCentre;
-    bool a = false, b = false;
+  auto matches = [&](uint32_t n) {
     for (const ThinningTemplate& t : us) {
-      a |= t.Matches(n);
-      b |= t.Matches(mirror_x(n));
+      if (t.Matches(n)) return true;
     }
-    ASSERT_EQ(a, b) << n;
+    return false;
+  };
+  std::mt19937 rng(11);
+  int64_t matched = 0;
+  for (int trial = 0; trial < 200000; ++trial) {
+    uint32_t n = (rng() & ((1u << 27) - 1)) | kCentre;
+    n &= ~B(0, -1, 1);  // a US border point, else nothing matches
+    const bool m = matches(n);
+    matched += m;
+    ASSERT_EQ(m, matches(map(n, mirror_x))) << n;
+    ASSERT_EQ(m, matches(map(n, swap_us))) << n;
   }
+  EXPECT_GT(matched, 100) << "the check saw matching neighbourhoods";
 }
 
 void ExpectThinningKeepsTopology(Grid g, const char* what) {

@@ -249,6 +249,9 @@ TEST(FlowScene, TrailsFollowTheFillingAndAgeFromArrival) {
   EXPECT_TRUE(scene->Trails(-1).empty());
   EXPECT_TRUE(scene->Trails(6).empty());
   EXPECT_FALSE(FlowScene::Create(tree, 0, 1, 5).ok()) << "Q0 must be positive";
+  auto huge = FlowScene::Create(tree, 0.1, 0.3, 1000000);  // a million steps of 82 segments
+  EXPECT_EQ(huge.status().code(), absl::StatusCode::kInvalidArgument) << huge.status();
+  EXPECT_NE(huge.status().message().find("fewer steps"), absl::string_view::npos) << huge.status();
 }
 
 TEST(TreeJson, RoundTripsAndRefusesMalformedTrees) {

@@ -131,6 +131,12 @@ TEST(VesselTree, MalformedSkeletonsAreRefused) {
   EXPECT_EQ(two.status().code(), absl::StatusCode::kInvalidArgument);
   EXPECT_NE(two.status().message().find("26-connected"), absl::string_view::npos) << two.status();
   EXPECT_FALSE(BuildTree({1, 0}, v.region, v.d, {0, 0, 0}).ok()) << "wrong size";
+  Volume one({16, 16, 16, 1});
+  one.Segment({1, 1, 1}, {5, 1, 1}, 1);
+  const double nan = std::nan("");
+  EXPECT_EQ(BuildTree(one.skeleton, one.region, one.d, {nan, 0, 0}).status().code(), absl::StatusCode::kInvalidArgument)
+      << "a root hint that is not a point";
+  EXPECT_TRUE(BuildTree(one.skeleton, one.region, one.d, {1e300, -1e300, 0}).ok()) << "far away is still a direction";
 }
 
 }  // namespace

@@ -243,6 +243,33 @@ GLuint Compile(GLenum kind, const char* src, std::string* error) {
   return s;
 }
 
+// A linked program of a vertex and a fragment shader; 0 with `error` set on failure.
+GLuint LinkProgram(const char* vertex_src, const char* fragment_src, std::string* error) {
+  const GLuint vs = Compile(GL_VERTEX_SHADER, vertex_src, error);
+  if (!vs) return 0;
+  const GLuint fs = Compile(GL_FRAGMENT_SHADER, fragment_src, error);
+  if (!fs) {
+    glDeleteShader(vs);
+    return 0;
+  }
+  GLuint program = glCreateProgram();
+  glAttachShader(program, vs);
+  glAttachShader(program, fs);
+  glLinkProgram(program);
+  glDeleteShader(vs);
+  glDeleteShader(fs);
+  GLint ok = 0;
+  glGetProgramiv(program, GL_LINK_STATUS, &ok);
+  if (!ok) {
+    char log[2048] = {};
+    glGetProgramInfoLog(program, sizeof(log) - 1, nullptr, log);
+    *error = absl::StrCat("shader link failed: ", log);
+    glDeleteProgram(program);
+    return 0;
+  }
+  return program;
+}
+
 class GlRayCaster final : public RenderBackend {
  public:
   explicit GlRayCaster(std::unique_ptr<GlContext> context) : context_(std::move(context)) {}
@@ -266,27 +293,8 @@ class GlRayCaster final : public RenderBackend {
       *error = "cannot make the GL context current";
       return false;
     }
-    GLuint vs = Compile(GL_VERTEX_SHADER, kVertexShader, error);
-    if (!vs) return false;
-    GLuint fs = Compile(GL_FRAGMENT_SHADER, kFragmentShader, error);
-    if (!fs) {
-      glDeleteShader(vs);
-      return false;
-    }
-    program_ = glCreateProgram();
-    glAttachShader(program_, vs);
-    glAttachShader(program_, fs);
-    glLinkProgram(program_);
-    glDeleteShader(vs);
-    glDeleteShader(fs);
-    GLint ok = 0;
-    glGetProgramiv(program_, GL_LINK_STATUS, &ok);
-    if (!ok) {
-      char log[2048] = {};
-      glGetProgramInfoLog(program_, sizeof(log) - 1, nullptr, log);
-      *error = absl::StrCat("shader link failed: ", log);
-      return false;
-    }
+    program_ = LinkProgram(kVertexShader, kFragmentShader, error);
+    if (!program_) return false;
     glGenVertexArrays(1, &vao_);
     glGenTextures(1, &lut_tex_);
     return glGetError() == GL_NO_ERROR;
@@ -310,25 +318,8 @@ class GlRayCaster final : public RenderBackend {
     if (!context_->MakeCurrent()) return absl::UnavailableError(absl::StrCat(name(), ": cannot make context current"));
     if (!trail_program_) {
       std::string error;
-      const GLuint vs = Compile(GL_VERTEX_SHADER, kTrailVertexShader, &error);
-      const GLuint fs = vs ? Compile(GL_FRAGMENT_SHADER, kTrailFragmentShader, &error) : 0;
-      if (!fs) {
-        if (vs) glDeleteShader(vs);
-        return absl::InternalError(absl::StrCat(name(), ": trail shaders: ", error));
-      }
-      trail_program_ = glCreateProgram();
-      glAttachShader(trail_program_, vs);
-      glAttachShader(trail_program_, fs);
-      glLinkProgram(trail_program_);
-      glDeleteShader(vs);
-      glDeleteShader(fs);
-      GLint ok = 0;
-      glGetProgramiv(trail_program_, GL_LINK_STATUS, &ok);
-      if (!ok) {
-        glDeleteProgram(trail_program_);
-        trail_program_ = 0;
-        return absl::InternalError(absl::StrCat(name(), ": trail shader link failed"));
-      }
+      trail_program_ = LinkProgram(kTrailVertexShader, kTrailFragmentShader, &error);
+      if (!trail_program_) return absl::InternalError(absl::StrCat(name(), ": trail shaders: ", error));
       glGenVertexArrays(1, &trail_vao_);
       glGenBuffers(1, &trail_vbo_);
       glBindVertexArray(trail_vao_);
