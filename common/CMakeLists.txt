@@ -12,6 +12,7 @@ add_library(voxcast_volume
   volume/dicom.cc
   volume/numpy.cc
   volume/volume_io.cc
+  volume/read_policy.cc
   volume/study_json.cc
   volume/internal/raw_samples.cc
   volume/internal/text_header.cc

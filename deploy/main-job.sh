@@ -23,7 +23,11 @@ trap 'kill "${server_pid:-}" 2>/dev/null || true; rm -rf "$work"' EXIT
 mkdir -p out
 
 echo "== server on 127.0.0.1 (store: $work/store)"
-./build/voxcast-server serve --listen 127.0.0.1:0 --store "$work/store" >"$work/serve.log" 2>"$work/serve.err" &
+# The server may read the inputs' folders only (--ingest-root); clients elsewhere upload.
+roots=(--ingest-root "$(dirname "$input")")
+if [ -d ../shared/data ]; then roots+=(--ingest-root ../shared/data); fi
+./build/voxcast-server serve --listen 127.0.0.1:0 --store "$work/store" "${roots[@]}" \
+  >"$work/serve.log" 2>"$work/serve.err" &
 server_pid=$!
 for _ in $(seq 200); do grep -q '"port"' "$work/serve.log" 2>/dev/null && break; sleep 0.1; done
 port=$(sed -n 's/.*"port":\([0-9]*\).*/\1/p' "$work/serve.log")

@@ -90,8 +90,12 @@ add_library(voxcast_vessel_cli vessel/vessel_cli.cc)
 target_link_libraries(voxcast_vessel_cli PUBLIC voxcast_vessel voxcast_flow voxcast_render voxcast_base
   PRIVATE nlohmann_json::nlohmann_json absl::str_format)
 
+# serve's own settings: sizes, memory bounds, ingest roots, loopback (serve_config.h).
+add_library(voxcast_serve_config serve_config.cc)
+target_link_libraries(voxcast_serve_config PUBLIC voxcast_volume voxcast_base)
+
 add_executable(voxcast-server main.cc bench/render_bench.cc bench/codec_bench.cc bench/keyblock_bench.cc bench/tf_bench.cc bench/vessel_bench.cc)
-target_link_libraries(voxcast-server PRIVATE voxcast_vessel_cli voxcast_tf_cli voxcast_observability voxcast_service voxcast_codec_cli voxcast_study_service voxcast_block_service
+target_link_libraries(voxcast-server PRIVATE voxcast_serve_config voxcast_vessel_cli voxcast_tf_cli voxcast_observability voxcast_service voxcast_codec_cli voxcast_study_service voxcast_block_service
   voxcast_render_service voxcast_auth voxcast_volume voxcast_render voxcast_keyimage voxcast_metrics voxcast_esw_encoder voxcast_keyblock_encoder voxcast_codec_peers
   nlohmann_json::nlohmann_json gRPC::grpc++)
 

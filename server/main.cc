@@ -41,6 +41,7 @@
 #include "server/render/image_io.h"
 #include "server/render/keyimage.h"
 #include "server/render/render_cli.h"
+#include "server/serve_config.h"
 #include "server/service/auth.h"
 #include "server/service/block_service.h"
 #include "server/service/job_service.h"
@@ -70,6 +71,12 @@ constexpr char kUsage[] =
     "         [--tls-cert CERT.pem --tls-key KEY.pem]  TLS on the port\n"
     "         [--metrics-listen 127.0.0.1:PORT] [--log FILE|-]  Prometheus /metrics; JSON-line access log\n"
     "         [--pacs-allow HOST[:PORT],...]  PACS hosts ingest may reach (globs); none by default\n"
+    "         [--ingest-root DIR]...  directories Ingest may read server paths from (repeatable);\n"
+    "                               none by default: clients upload, the server reads none of its files\n"
+    "         [--max-study-bytes N[K|M|G|T]]  largest decoded study an ingest may allocate\n"
+    "                               (default: a quarter of the memory); [--ingest-slots N] loads at once (2)\n"
+    "         [--max-pixels N]      largest frame a render may ask for, width x height (default 4096x4096)\n"
+    "         [--insecure]          allow a --listen beyond loopback without --auth-tokens\n"
     "         [--auth-tokens FILE]  bearer tokens, lines TOKEN reader|writer|admin STUDY-GLOB (mode 600);\n"
     "                               without it every client has full access (keep --listen on 127.0.0.1)\n"
     "         [--audit-log FILE]    one JSON line per study or catalog call (default with tokens: stderr)\n"
@@ -252,11 +259,32 @@ int Serve(const CliArgs& args) {
       (args.Has("render-workers") && (!absl::SimpleAtoi(args.Get("render-workers"), &workers) || workers < 1 || workers > 64))) {
     return Fail(absl::InvalidArgumentError("--cache-mb, --jobs and --render-workers take positive integers"));
   }
+  // Beyond loopback, a server without tokens gives every host on the network full access,
+  // server-path ingest and deletes included: only on request.
+  if (!IsLoopbackListen(listen) && !args.Has("auth-tokens") && !args.Has("insecure")) {
+    return Fail(absl::FailedPreconditionError(
+        absl::StrCat("--listen ", listen, " reaches beyond this machine: give --auth-tokens FILE (and --tls-cert/--tls-key), "
+                     "or --insecure to serve every client with full access")));
+  }
   auto credentials = ServerCredentialsFrom(args);
   if (!credentials.ok()) return Fail(credentials.status());
   auto auth = AuthorizerFrom(args);
   if (!auth.ok()) return Fail(auth.status());
   const Authorizer* a = auth->get();  // null: no access control
+  uint64_t max_study_bytes = DefaultMaxStudyBytes();
+  if (args.Has("max-study-bytes")) {
+    auto v = ParseByteSize(args.Get("max-study-bytes"), "max-study-bytes");
+    if (!v.ok()) return Fail(v.status());
+    max_study_bytes = *v;
+  }
+  int64_t ingest_slots = kDefaultIngestSlots;
+  if (args.Has("ingest-slots") && (!absl::SimpleAtoi(args.Get("ingest-slots"), &ingest_slots) || ingest_slots < 1 ||
+                                   ingest_slots > 64)) {
+    return Fail(absl::InvalidArgumentError("--ingest-slots takes an integer 1..64"));
+  }
+  auto ingest_roots = IngestRoots(args.GetAll("ingest-root"), (*store)->root(),
+                                  {args.Get("auth-tokens"), args.Get("tls-key"), args.Get("audit-log")});
+  if (!ingest_roots.ok()) return Fail(ingest_roots.status());
   if (!args.Has("auth-tokens")) {
     std::cerr << "voxcast-server: no --auth-tokens: every client has full access\n";
   }
@@ -264,6 +292,9 @@ int Serve(const CliArgs& args) {
   HealthServiceImpl health(a);  // in place of gRPC's default one, which answers anyone
   StudyServiceImpl studies(**store, a);
   if (args.Has("pacs-allow")) studies.set_pacs_allowlist(absl::StrSplit(args.Get("pacs-allow"), ',', absl::SkipEmpty()));
+  studies.set_ingest_roots(*ingest_roots);
+  studies.set_max_study_bytes(max_study_bytes);
+  studies.set_max_concurrent_loads(static_cast<int>(ingest_slots));
   JobServiceImpl job_service(**store, static_cast<int>(jobs), a);
   BlockServiceImpl blocks(**store, {}, a);
   RenderServiceOptions ro;
@@ -327,6 +358,8 @@ int Serve(const CliArgs& args) {
                               {"objects", (*store)->objects().Describe()},
                               {"tls", args.Has("tls-cert")},
                               {"access_control", args.Has("auth-tokens")},
+                              {"ingest_roots", *ingest_roots},
+                              {"max_study_bytes", max_study_bytes},
                               {"metrics_port", exposer && !exposer->GetListeningPorts().empty()
                                                    ? nlohmann::json(exposer->GetListeningPorts().front())
                                                    : nlohmann::json(nullptr)}}
@@ -587,13 +620,14 @@ int Encode(const CliArgs& args) {
 int Main(int argc, char** argv) {
   std::vector<std::string> raw(argv + 1, argv + argc);
   std::set<std::string> valued = {"pacs-allow", "metrics-listen", "log", "listen", "store", "cache-mb", "jobs", "render-workers", "out", "series", "geometry", "input", "backends", "sizes",
-                                  "modes", "frames", "tls-cert", "tls-key", "auth-tokens", "audit-log", "catalog", "objects"};
+                                  "modes", "frames", "tls-cert", "tls-key", "auth-tokens", "audit-log", "catalog", "objects",
+                                  "ingest-root", "max-study-bytes", "ingest-slots", "max-pixels"};
   valued.insert("codec");
   valued.insert(KeyBlockValuedOptions().begin(), KeyBlockValuedOptions().end());
   for (const char* k : {"reuse", "only"}) valued.insert(k);
   valued.insert(EswValuedOptions().begin(), EswValuedOptions().end());
   valued.insert(CodecBenchValuedOptions().begin(), CodecBenchValuedOptions().end());
-  std::set<std::string> flags = {"json", "help", "no-render", "trace"};
+  std::set<std::string> flags = {"json", "help", "no-render", "trace", "insecure"};
   flags.insert(EswFlagOptions().begin(), EswFlagOptions().end());
   valued.insert(RenderValuedOptions().begin(), RenderValuedOptions().end());
   flags.insert(RenderFlagOptions().begin(), RenderFlagOptions().end());

@@ -128,9 +128,11 @@ gtest_discover_tests(voxcast_keyblock_test DISCOVERY_TIMEOUT 60)
 
 # The service (issue 6): store and StudyService/JobService; BlockService and local decode;
 # brick cache and RenderService. Servers in these tests listen on 127.0.0.1 only.
-add_executable(voxcast_store_test unit/study_store_test.cc unit/study_store_pg_test.cc unit/study_service_test.cc)
+add_executable(voxcast_store_test unit/study_store_test.cc unit/study_store_pg_test.cc unit/study_service_test.cc
+  unit/ingest_confinement_test.cc unit/serve_config_test.cc)
 target_link_libraries(voxcast_store_test PRIVATE voxcast_brick_ranges voxcast_study_service voxcast_store voxcast_codec_cli
-  voxcast_esw_encoder voxcast_keyblock_encoder voxcast_metrics voxcast_testing SQLite::SQLite3 PkgConfig::LIBPQ gRPC::grpc++ GTest::gtest_main)
+  voxcast_esw_encoder voxcast_keyblock_encoder voxcast_metrics voxcast_serve_config voxcast_testing SQLite::SQLite3 PkgConfig::LIBPQ
+  gRPC::grpc++ GTest::gtest_main)
 gtest_discover_tests(voxcast_store_test DISCOVERY_TIMEOUT 60)
 
 # deploy/k8s without a cluster: manifests parse, the S3 overlay's patches apply to the base.

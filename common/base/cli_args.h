@@ -15,13 +15,19 @@ namespace voxcast {
 
 struct CliArgs {
   std::vector<std::string> positional;
-  std::map<std::string, std::string> options;  // without the leading "--"
+  std::map<std::string, std::string> options;  // without the leading "--"; the last value wins
   std::set<std::string> switches;              // options given without a value
+  std::map<std::string, std::vector<std::string>> repeated;  // every value of each option, in order
 
   bool Has(const std::string& name) const { return options.count(name) || switches.count(name); }
   std::string Get(const std::string& name, const std::string& fallback = "") const {
     auto it = options.find(name);
     return it == options.end() ? fallback : it->second;
+  }
+  // Every value given for a repeatable option (--ingest-root A --ingest-root B).
+  std::vector<std::string> GetAll(const std::string& name) const {
+    auto it = repeated.find(name);
+    return it == repeated.end() ? std::vector<std::string>() : it->second;
   }
 };
 
@@ -49,6 +55,7 @@ inline absl::StatusOr<CliArgs> ParseCliArgs(const std::vector<std::string>& args
           value = args[++i];
         }
         out.options[name] = value;
+        out.repeated[name].push_back(value);
       } else {
         return absl::InvalidArgumentError(absl::StrCat("unknown option --", name));
       }

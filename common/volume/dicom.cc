@@ -200,8 +200,40 @@ absl::StatusOr<PixelLayout> ReadLayout(DcmItem* ds, const std::string& file) {
 
 // Reads the non-pixel attributes of one file into slice records (one per 2-D image).
 // `parsed` (when given) tells whether DCMTK read the file as DICOM at all.
+// The pixel data a file declares (rows x columns x frames at BitsAllocated) checked before a
+// record per frame is made or a voxel allocated: against the policy's size bound, against
+// the element's length for native pixel data, and against the fragment count for
+// encapsulated (compressed) data, which must hold at least one fragment per frame.
+absl::Status CheckDeclaredPixels(DcmDataset* ds, const PixelLayout& layout, long frames, const ReadPolicy& policy,
+                                 const std::string& path) {
+  const double declared = static_cast<double>(layout.rows) * layout.cols * static_cast<double>(frames) *
+                          (layout.bits_allocated / 8);
+  VOXCAST_RETURN_IF_ERROR(CheckStudyBytes(policy, declared, path));
+  DcmElement* pixel = nullptr;
+  if (ds->findAndGetElement(DCM_PixelData, pixel).bad() || pixel == nullptr) return absl::OkStatus();
+  const E_TransferSyntax xfer = ds->getOriginalXfer();
+  if (!DcmXfer(xfer).isEncapsulated()) {
+    const double have = static_cast<double>(pixel->getLength());
+    if (have < declared) {
+      return absl::DataLossError(absl::StrCat(path, ": pixel data holds ", static_cast<uint64_t>(have), " bytes; ",
+                                              layout.rows, "x", layout.cols, "x", frames, " pixels of ",
+                                              layout.bits_allocated, " bits need ", static_cast<uint64_t>(declared)));
+    }
+    return absl::OkStatus();
+  }
+  DcmPixelSequence* seq = nullptr;
+  if (static_cast<DcmPixelData*>(pixel)->getEncapsulatedRepresentation(xfer, nullptr, seq).good() && seq) {
+    const unsigned long items = seq->card();  // the offset table, then the fragments
+    if (items < 1 || static_cast<double>(items - 1) < static_cast<double>(frames)) {
+      return absl::DataLossError(absl::StrCat(path, ": compressed pixel data holds ", items > 0 ? items - 1 : 0,
+                                              " fragments for ", frames, " frames"));
+    }
+  }
+  return absl::OkStatus();
+}
+
 absl::Status ScanFile(const std::string& path, int file_index, std::vector<SliceRecord>& out,
-                      bool* parsed = nullptr) {
+                      const ReadPolicy& policy, bool* parsed = nullptr) {
   DcmFileFormat ff;
   // Elements longer than 4 KiB (pixel data) are left on disk.
   OFCondition c = ff.loadFile(path.c_str(), EXS_Unknown, EGL_noChange, 4096, ERM_autoDetect);
@@ -268,6 +300,8 @@ absl::Status ScanFile(const std::string& path, int file_index, std::vector<Slice
   }
   if (!mosaic_n && csa.number_of_images_in_mosaic > 0) mosaic_n = csa.number_of_images_in_mosaic;
   if (absl::StrContains(image_type, "MOSAIC") && mosaic_n && *mosaic_n > 1) {
+    VOXCAST_RETURN_IF_ERROR(CheckDeclaredPixels(ds, layout, 1, policy, path));
+    if (!(*mosaic_n <= 4096)) return absl::InvalidArgumentError(absl::StrCat(path, ": mosaic of ", *mosaic_n, " tiles"));
     const int n = static_cast<int>(*mosaic_n);
     const int side = static_cast<int>(std::ceil(std::sqrt(static_cast<double>(n)) - 1e-9));
     if (side <= 0 || layout.rows % side != 0 || layout.cols % side != 0) {
@@ -307,6 +341,7 @@ absl::Status ScanFile(const std::string& path, int file_index, std::vector<Slice
     Sint32 nf = 1;
     if (ds->findAndGetSint32(DCM_NumberOfFrames, nf).good() && nf > 1) frames = nf;
   }
+  VOXCAST_RETURN_IF_ERROR(CheckDeclaredPixels(ds, layout, frames, policy, path));
   if (frames == 1) {
     base.keys[K::kFrameIndex] = 0;
     out.push_back(std::move(base));
@@ -826,7 +861,12 @@ absl::StatusOr<Study> Assemble(std::vector<std::string> files, std::vector<Slice
                                                  "-bit pixels cannot be held exactly"));
   }
 
-  VOXCAST_ASSIGN_OR_RETURN(Study study, Study::Create(Dims{l0.cols, l0.rows, a.nz, a.nt}, a.type));
+  VOXCAST_RETURN_IF_ERROR(CheckStudyBytes(options.policy,
+                                          static_cast<double>(l0.cols) * l0.rows * static_cast<double>(a.nz) *
+                                              static_cast<double>(a.nt) * static_cast<double>(VoxelSize(a.type)),
+                                          FileOf(a, s0)));
+  // Every (t, z) cell is one slice written whole in step 5, so no voxel needs zeroing first.
+  VOXCAST_ASSIGN_OR_RETURN(Study study, Study::CreateUninitialized(Dims{l0.cols, l0.rows, a.nz, a.nt}, a.type));
   study.bits_stored = a.rescale_varies ? 32 : l0.bits_stored;
   study.rescale_slope = a.rescale_varies ? 1.0 : s0.slope;
   study.rescale_intercept = a.rescale_varies ? 0.0 : s0.intercept;
@@ -914,10 +954,15 @@ absl::StatusOr<Study> ReadDicomFiles(const std::vector<std::string>& files, cons
   InitDcmtkOnce();
   if (files.empty()) return absl::InvalidArgumentError("no DICOM files given");
   std::vector<SliceRecord> slices;
-  for (size_t i = 0; i < files.size(); ++i) {
-    VOXCAST_RETURN_IF_ERROR(ScanFile(files[i], static_cast<int>(i), slices));
+  std::vector<std::string> resolved;
+  for (const std::string& f : files) {
+    VOXCAST_ASSIGN_OR_RETURN(std::string r, ResolveAllowed(options.policy, f, f));
+    resolved.push_back(std::move(r));
   }
-  return Assemble(files, std::move(slices), options);
+  for (size_t i = 0; i < resolved.size(); ++i) {
+    VOXCAST_RETURN_IF_ERROR(ScanFile(resolved[i], static_cast<int>(i), slices, options.policy));
+  }
+  return Assemble(resolved, std::move(slices), options);
 }
 
 absl::StatusOr<Study> ReadDicomFolder(const std::string& folder, const DicomReadOptions& options) {
@@ -933,12 +978,14 @@ absl::StatusOr<Study> ReadDicomFolder(const std::string& folder, const DicomRead
   std::vector<std::string> files;
   std::vector<SliceRecord> slices;
   std::string first_skip;
-  for (const std::string& path : candidates) {
+  for (const std::string& candidate : candidates) {
+    // A link out of the ingest roots is refused, not skipped: skipping could drop a slice.
+    VOXCAST_ASSIGN_OR_RETURN(const std::string path, ResolveAllowed(options.policy, candidate, candidate));
     const bool dicm = LooksLikeDicomFile(path);
     const bool dcm_name = absl::EndsWithIgnoreCase(path, ".dcm") || absl::EndsWithIgnoreCase(path, ".ima");
     std::vector<SliceRecord> found;
     bool parsed = false;
-    absl::Status s = ScanFile(path, static_cast<int>(files.size()), found, &parsed);
+    absl::Status s = ScanFile(path, static_cast<int>(files.size()), found, options.policy, &parsed);
     if (!s.ok()) {
       // Skipped: files that are not DICOM at all (a README, a licence) and DICOM objects
       // without pixels (SR, PR, KO). Any other failure of a DICOM image is an error: leaving

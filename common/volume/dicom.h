@@ -25,6 +25,7 @@
 
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
+#include "common/volume/read_policy.h"
 #include "common/volume/study.h"
 
 namespace voxcast {
@@ -44,6 +45,8 @@ struct DicomReadOptions {
   IrregularGeometry irregular = IrregularGeometry::kResample;
   // Series to read when the input holds several; empty: the input must hold exactly one.
   std::string series_uid;
+  // Which files may be read and how large a series may be (common/volume/read_policy.h).
+  ReadPolicy policy;
 };
 
 // Reads the series made of `files`. Files that are not DICOM are refused.

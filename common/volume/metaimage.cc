@@ -48,7 +48,7 @@ bool IsTrue(const std::string& v) {
 
 }  // namespace
 
-absl::StatusOr<Study> ReadMetaImage(const std::string& path) {
+absl::StatusOr<Study> ReadMetaImage(const std::string& path, const ReadPolicy& policy) {
   std::ifstream f(path, std::ios::binary);
   if (!f) return absl::NotFoundError(absl::StrCat(path, ": cannot open"));
   std::map<std::string, std::string> fields;  // keys lower-cased
@@ -97,6 +97,7 @@ absl::StatusOr<Study> ReadMetaImage(const std::string& path) {
     return absl::ResourceExhaustedError(absl::StrCat(path, ": MetaImage DimSize '", fields["dimsize"],
                                                      "' describes an image too large to load"));
   }
+  VOXCAST_RETURN_IF_ERROR(CheckStudyBytes(policy, internal::DecodedBytes(dims, type), path));
   const size_t need = static_cast<size_t>(dims.VoxelsPerFrame() * dims.t) * internal::SampleSize(type);
 
   const std::string& data_file = fields["elementdatafile"];
@@ -107,8 +108,10 @@ absl::StatusOr<Study> ReadMetaImage(const std::string& path) {
     return absl::UnimplementedError(absl::StrCat(path, ": multi-file MetaImage data is not supported"));
   }
   const bool local = absl::AsciiStrToUpper(data_file) == "LOCAL";
-  const std::string data_path =
-      local ? path : (data_file[0] == '/' ? data_file : internal::DirectoryOf(path) + data_file);
+  std::string data_path = path;
+  if (!local) {
+    VOXCAST_ASSIGN_OR_RETURN(data_path, ResolveDataFile(policy, path, data_file, "ElementDataFile"));
+  }
   const bool compressed = fields.count("compresseddata") && IsTrue(fields["compresseddata"]);
   int64_t offset = local ? header_end : 0;
   if (fields.count("headersize")) {

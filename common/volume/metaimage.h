@@ -6,11 +6,14 @@
 #include <string>
 
 #include "absl/status/statusor.h"
+#include "common/volume/read_policy.h"
 #include "common/volume/study.h"
 
 namespace voxcast {
 
-absl::StatusOr<Study> ReadMetaImage(const std::string& path);
+// `policy` confines a detached ElementDataFile (common/volume/read_policy.h) and bounds the
+// declared size.
+absl::StatusOr<Study> ReadMetaImage(const std::string& path, const ReadPolicy& policy = {});
 
 }  // namespace voxcast
 

@@ -6,9 +6,11 @@
 
 #include <cstring>
 
+#include <algorithm>
 #include <cmath>
 #include <memory>
 #include <mutex>
+#include <vector>
 
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
@@ -104,9 +106,35 @@ std::mutex& NiftiMutex() {
   return m;
 }
 
+// The gzip image of `iname` holds `offset` + `bytes` inflated bytes: checked by inflating it
+// once into a scratch buffer, so a header declaring more than the file holds fails before
+// nifticlib allocates the image.
+absl::Status CheckGzipHolds(const char* iname, double offset, double bytes) {
+  gzFile g = gzopen(iname, "rb");
+  if (!g) return absl::NotFoundError(absl::StrCat(iname, ": cannot open NIfTI image file"));
+  std::vector<char> scratch(1 << 20);
+  double got = 0;
+  const double need = offset + bytes;
+  while (got < need) {
+    const int n = gzread(g, scratch.data(), static_cast<unsigned>(std::min<double>(scratch.size(), need - got)));
+    if (n <= 0) break;
+    got += n;
+  }
+  int err = Z_OK;
+  const char* msg = gzerror(g, &err);
+  const std::string why = err != Z_OK && err != Z_BUF_ERROR && msg ? msg : "";
+  gzclose(g);
+  if (got < need) {
+    return absl::DataLossError(absl::StrCat(iname, ": compressed image holds ", static_cast<uint64_t>(got),
+                                            " bytes, the header needs ", static_cast<uint64_t>(need),
+                                            why.empty() ? "" : absl::StrCat(" (", why, ")")));
+  }
+  return absl::OkStatus();
+}
+
 }  // namespace
 
-absl::StatusOr<Study> ReadNifti(const std::string& path) {
+absl::StatusOr<Study> ReadNifti(const std::string& path, const ReadPolicy& policy) {
   std::lock_guard<std::mutex> lock(NiftiMutex());
   nifti_set_debug_level(0);
   VOXCAST_RETURN_IF_ERROR(PrevalidateHeader(path));
@@ -129,6 +157,15 @@ absl::StatusOr<Study> ReadNifti(const std::string& path) {
   if (bytes > static_cast<double>(int64_t{1} << 36)) {
     return absl::ResourceExhaustedError(absl::StrCat(path, ": NIfTI image of ", bytes,
                                                      " bytes is too large"));
+  }
+  VOXCAST_RETURN_IF_ERROR(CheckStudyBytes(policy, internal::DecodedBytes(dims, type), path));
+  // The image file beside a .hdr is found by nifticlib, by name: it must be as allowed as the
+  // header (a symlink out of the ingest roots is refused).
+  if (nim->iname && std::string(nim->iname) != path) {
+    VOXCAST_RETURN_IF_ERROR(ResolveAllowed(policy, nim->iname, nim->iname).status());
+  }
+  if (nim->iname && nifti_is_gzfile(nim->iname) && bytes > static_cast<double>(internal::kVerifyBeforeAllocateBytes)) {
+    VOXCAST_RETURN_IF_ERROR(CheckGzipHolds(nim->iname, static_cast<double>(nim->iname_offset), bytes));
   }
   // For an uncompressed file the size must cover the voxels before anything is allocated.
   if (nim->iname && !nifti_is_gzfile(nim->iname)) {

@@ -7,11 +7,14 @@
 #include <string>
 
 #include "absl/status/statusor.h"
+#include "common/volume/read_policy.h"
 #include "common/volume/study.h"
 
 namespace voxcast {
 
-absl::StatusOr<Study> ReadNifti(const std::string& path);
+// `policy` confines the .img beside a .hdr (common/volume/read_policy.h) and bounds the
+// declared size.
+absl::StatusOr<Study> ReadNifti(const std::string& path, const ReadPolicy& policy = {});
 
 }  // namespace voxcast
 

@@ -109,7 +109,7 @@ absl::StatusOr<Study> ReadLeadingTime(const std::string& data_path, int64_t data
 
 }  // namespace
 
-absl::StatusOr<Study> ReadNrrd(const std::string& path) {
+absl::StatusOr<Study> ReadNrrd(const std::string& path, const ReadPolicy& policy) {
   std::ifstream f(path, std::ios::binary);
   if (!f) return absl::NotFoundError(absl::StrCat(path, ": cannot open"));
   std::string line;
@@ -198,6 +198,8 @@ absl::StatusOr<Study> ReadNrrd(const std::string& path) {
   Dims dims{1, 1, 1, time_axis >= 0 ? sizes[time_axis] : 1};
   int64_t* dim_ptr[3] = {&dims.x, &dims.y, &dims.z};
   for (size_t i = 0; i < spatial.size(); ++i) *dim_ptr[i] = sizes[spatial[i]];
+  // The declared size against the policy before any data file is looked at.
+  VOXCAST_RETURN_IF_ERROR(CheckStudyBytes(policy, internal::DecodedBytes(dims, type), path));
 
   // Encoding and data location.
   const std::string encoding = absl::AsciiStrToLower(*field("encoding"));
@@ -213,7 +215,7 @@ absl::StatusOr<Study> ReadNrrd(const std::string& path) {
       return absl::UnimplementedError(absl::StrCat(path, ": multi-file NRRD data ('", *df,
                                                    "') is not supported"));
     }
-    data_path = (*df)[0] == '/' ? *df : internal::DirectoryOf(path) + *df;
+    VOXCAST_ASSIGN_OR_RETURN(data_path, ResolveDataFile(policy, path, *df, "data file"));
     data_offset = 0;
   } else if (header_end < 0) {
     return absl::DataLossError(absl::StrCat(path, ": NRRD header has no data (no blank line)"));
@@ -236,7 +238,6 @@ absl::StatusOr<Study> ReadNrrd(const std::string& path) {
   }
   const size_t voxels = static_cast<size_t>(dims.VoxelsPerFrame() * dims.t);
   const size_t need = voxels * internal::SampleSize(type);
-  std::string payload;
   if (line_skip > 0) {
     std::ifstream d(data_path, std::ios::binary);
     if (!d) return absl::NotFoundError(absl::StrCat(data_path, ": cannot open NRRD data file"));

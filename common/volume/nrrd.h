@@ -9,11 +9,14 @@
 #include <string>
 
 #include "absl/status/statusor.h"
+#include "common/volume/read_policy.h"
 #include "common/volume/study.h"
 
 namespace voxcast {
 
-absl::StatusOr<Study> ReadNrrd(const std::string& path);
+// `policy` confines a detached data file (common/volume/read_policy.h) and bounds the
+// declared size.
+absl::StatusOr<Study> ReadNrrd(const std::string& path, const ReadPolicy& policy = {});
 
 struct NrrdWriteOptions {
   bool gzip = false;

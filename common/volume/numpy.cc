@@ -58,7 +58,7 @@ absl::StatusOr<std::pair<SampleType, bool>> ParseDescr(std::string d, const std:
 
 }  // namespace
 
-absl::StatusOr<Study> ParseNpy(const std::string& bytes, const std::string& what) {
+absl::StatusOr<Study> ParseNpy(const std::string& bytes, const std::string& what, const ReadPolicy& policy) {
   if (bytes.size() < 10 || std::memcmp(bytes.data(), "\x93NUMPY", 6) != 0) {
     return absl::InvalidArgumentError(absl::StrCat(what, ": not a NumPy .npy array"));
   }
@@ -96,6 +96,7 @@ absl::StatusOr<Study> ParseNpy(const std::string& bytes, const std::string& what
   if (!fortran) std::reverse(shape.begin(), shape.end());  // x fastest
   Dims dims{shape[0], shape[1], shape.size() > 2 ? shape[2] : 1, shape.size() > 3 ? shape[3] : 1};
   const size_t data_at = offset + header_len;
+  VOXCAST_RETURN_IF_ERROR(CheckStudyBytes(policy, internal::DecodedBytes(dims, descr.first), what));
   const size_t need = static_cast<size_t>(dims.VoxelsPerFrame() * dims.t) * internal::SampleSize(descr.first);
   if (bytes.size() - data_at < need) {
     return absl::DataLossError(absl::StrCat(what, ": array data truncated: ", bytes.size() - data_at,
@@ -122,10 +123,10 @@ absl::StatusOr<Study> ParseNpy(const std::string& bytes, const std::string& what
   return study;
 }
 
-absl::StatusOr<Study> ReadNumpy(const std::string& path) {
+absl::StatusOr<Study> ReadNumpy(const std::string& path, const ReadPolicy& policy) {
   if (!absl::EndsWithIgnoreCase(path, ".npz")) {
     VOXCAST_ASSIGN_OR_RETURN(std::string bytes, internal::ReadFileBytes(path));
-    return ParseNpy(bytes, path);
+    return ParseNpy(bytes, path, policy);
   }
   int err = 0;
   std::unique_ptr<zip_t, int (*)(zip_t*)> zip(zip_open(path.c_str(), ZIP_RDONLY, &err), zip_close);
@@ -150,21 +151,38 @@ absl::StatusOr<Study> ReadNumpy(const std::string& path) {
     return absl::DataLossError(absl::StrCat(path, ": bad .npz entry"));
   }
   const std::string what = absl::StrCat(path, ":", zip_get_name(zip.get(), chosen, 0));
-  std::unique_ptr<zip_file_t, int (*)(zip_file_t*)> f(zip_fopen_index(zip.get(), chosen, 0), zip_fclose);
-  if (!f) return absl::DataLossError(absl::StrCat(what, ": cannot open archive entry"));
+  // The entry's declared size is the archive's word, not its bytes: it must fit the policy
+  // (with room for the .npy header) and what the compressed bytes can hold before anything
+  // is allocated, and large entries are inflated once into a scratch buffer first.
+  VOXCAST_RETURN_IF_ERROR(CheckStudyBytes(policy, static_cast<double>(st.size) - 65536.0, what));
+  if ((st.valid & ZIP_STAT_COMP_SIZE) &&
+      static_cast<double>(st.size) > static_cast<double>(st.comp_size) * internal::kMaxDeflateRatio + 65536.0) {
+    return absl::DataLossError(absl::StrCat(what, ": archive entry declares ", st.size, " bytes in ", st.comp_size,
+                                            " compressed bytes"));
+  }
+  auto read_entry = [&](std::string* into) -> absl::Status {
+    std::unique_ptr<zip_file_t, int (*)(zip_file_t*)> f(zip_fopen_index(zip.get(), chosen, 0), zip_fclose);
+    if (!f) return absl::DataLossError(absl::StrCat(what, ": cannot open archive entry"));
+    std::string scratch(into ? 0 : 1 << 20, '\0');
+    zip_uint64_t got = 0;
+    while (got < st.size) {
+      char* at = into ? into->data() + got : scratch.data();
+      const zip_uint64_t want = into ? st.size - got : std::min<zip_uint64_t>(scratch.size(), st.size - got);
+      const zip_int64_t r = zip_fread(f.get(), at, want);
+      if (r <= 0) break;
+      got += static_cast<zip_uint64_t>(r);
+    }
+    // libzip checks the entry's CRC once the whole entry has been read.
+    if (got != st.size || zip_fread(f.get(), nullptr, 0) < 0) {
+      return absl::DataLossError(absl::StrCat(what, ": archive entry is corrupt or truncated (",
+                                              zip_strerror(zip.get()), ")"));
+    }
+    return absl::OkStatus();
+  };
+  if (st.size > internal::kVerifyBeforeAllocateBytes) VOXCAST_RETURN_IF_ERROR(read_entry(nullptr));
   std::string bytes(st.size, '\0');
-  zip_uint64_t got = 0;
-  while (got < st.size) {
-    const zip_int64_t r = zip_fread(f.get(), bytes.data() + got, st.size - got);
-    if (r <= 0) break;
-    got += static_cast<zip_uint64_t>(r);
-  }
-  // libzip checks the entry's CRC once the whole entry has been read.
-  if (got != st.size || zip_fread(f.get(), nullptr, 0) < 0) {
-    return absl::DataLossError(absl::StrCat(what, ": archive entry is corrupt or truncated (",
-                                            zip_strerror(zip.get()), ")"));
-  }
-  return ParseNpy(bytes, what);
+  VOXCAST_RETURN_IF_ERROR(read_entry(&bytes));
+  return ParseNpy(bytes, what, policy);
 }
 
 }  // namespace voxcast

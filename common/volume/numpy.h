@@ -7,14 +7,16 @@
 #include <string>
 
 #include "absl/status/statusor.h"
+#include "common/volume/read_policy.h"
 #include "common/volume/study.h"
 
 namespace voxcast {
 
-absl::StatusOr<Study> ReadNumpy(const std::string& path);
+// `policy` bounds the declared size (common/volume/read_policy.h).
+absl::StatusOr<Study> ReadNumpy(const std::string& path, const ReadPolicy& policy = {});
 
 // Parses the bytes of one .npy file; `what` names it in errors.
-absl::StatusOr<Study> ParseNpy(const std::string& bytes, const std::string& what);
+absl::StatusOr<Study> ParseNpy(const std::string& bytes, const std::string& what, const ReadPolicy& policy = {});
 
 }  // namespace voxcast
 

@@ -1,6 +1,7 @@
 #include "common/volume/study.h"
 
 #include <cmath>
+#include <cstring>
 #include <limits>
 
 #include "absl/strings/str_cat.h"
@@ -44,7 +45,29 @@ Study Study::Shell(const Study& metadata, Dims dims, VoxelType type) {
   return s;
 }
 
-absl::StatusOr<Study> Study::Create(Dims dims, VoxelType type) {
+FrameBuffer::FrameBuffer(size_t bytes, bool zeroed)
+    : data_(zeroed ? std::make_unique<std::byte[]>(bytes) : std::make_unique_for_overwrite<std::byte[]>(bytes)),
+      size_(bytes) {}
+
+FrameBuffer::FrameBuffer(const FrameBuffer& o) : size_(o.size_) {
+  if (o.data_) {
+    data_ = std::make_unique_for_overwrite<std::byte[]>(size_);
+    std::memcpy(data_.get(), o.data_.get(), size_);
+  }
+}
+
+FrameBuffer& FrameBuffer::operator=(const FrameBuffer& o) {
+  if (this != &o) *this = FrameBuffer(o);
+  return *this;
+}
+
+absl::StatusOr<Study> Study::Create(Dims dims, VoxelType type) { return Allocate(dims, type, /*zeroed=*/true); }
+
+absl::StatusOr<Study> Study::CreateUninitialized(Dims dims, VoxelType type) {
+  return Allocate(dims, type, /*zeroed=*/false);
+}
+
+absl::StatusOr<Study> Study::Allocate(Dims dims, VoxelType type, bool zeroed) {
   if (dims.x <= 0 || dims.y <= 0 || dims.z <= 0 || dims.t <= 0) {
     return absl::InvalidArgumentError(absl::StrCat("study dims must be positive, got ", dims.x,
                                                    "x", dims.y, "x", dims.z, "x", dims.t));
@@ -60,8 +83,8 @@ absl::StatusOr<Study> Study::Create(Dims dims, VoxelType type) {
   s.dims_ = dims;
   s.type_ = type;
   s.bits_stored = static_cast<int>(VoxelSize(type) * 8);
-  s.frames_.resize(dims.t);
-  for (auto& f : s.frames_) f.resize(s.FrameBytes());
+  s.frames_.reserve(dims.t);
+  for (int64_t t = 0; t < dims.t; ++t) s.frames_.emplace_back(s.FrameBytes(), zeroed);
   s.frame_times_s.assign(dims.t, 0.0);
   return s;
 }

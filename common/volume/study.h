@@ -7,6 +7,7 @@
 #include <array>
 #include <cstddef>
 #include <cstdint>
+#include <memory>
 #include <span>
 #include <string>
 #include "absl/strings/string_view.h"
@@ -43,6 +44,35 @@ struct AcquisitionGeometry {
   bool resampled = false;        // the voxels were resampled onto the regular grid below
 };
 
+// One frame's voxels: a heap block, zeroed unless made uninitialized for a reader that
+// writes every byte (then a reader that fails part-way has committed only the pages it
+// wrote: a header that lies about its size costs no more memory than its data). Copies are
+// deep.
+class FrameBuffer {
+ public:
+  FrameBuffer() = default;
+  FrameBuffer(size_t bytes, bool zeroed);
+  FrameBuffer(const FrameBuffer& o);
+  FrameBuffer& operator=(const FrameBuffer& o);
+  FrameBuffer(FrameBuffer&& o) noexcept : data_(std::move(o.data_)), size_(o.size_) { o.size_ = 0; }
+  FrameBuffer& operator=(FrameBuffer&& o) noexcept {
+    data_ = std::move(o.data_);
+    size_ = o.size_;
+    o.size_ = 0;
+    return *this;
+  }
+
+  std::byte* data() { return data_.get(); }
+  const std::byte* data() const { return data_.get(); }
+  size_t size() const { return size_; }
+  operator std::span<std::byte>() { return {data_.get(), size_}; }
+  operator std::span<const std::byte>() const { return {data_.get(), size_}; }
+
+ private:
+  std::unique_ptr<std::byte[]> data_;
+  size_t size_ = 0;
+};
+
 // One study: `dims.t` frames of `dims.x*dims.y*dims.z` voxels, x fastest. Frame storage is
 // one contiguous buffer per frame so a frame can be handed to a codec without copying.
 class Study {
@@ -51,6 +81,9 @@ class Study {
   // Allocates zeroed frames. Fails with InvalidArgument for non-positive dims and
   // ResourceExhausted for a size that does not fit in memory arithmetic.
   static absl::StatusOr<Study> Create(Dims dims, VoxelType type);
+  // The same with frames left uninitialized, for a reader that writes every voxel (or fails
+  // and drops the study): no page is touched before its data arrives.
+  static absl::StatusOr<Study> CreateUninitialized(Dims dims, VoxelType type);
   // `metadata`'s spacing, orientation, rescale and descriptions on `dims` and `type` with no
   // voxel storage: what a renderer that reads voxels through a BrickSource needs of a study
   // held compressed. has_voxels() is false; the frame accessors must not be used.
@@ -111,7 +144,9 @@ class Study {
  private:
   Dims dims_;
   VoxelType type_ = VoxelType::kU8;
-  std::vector<std::vector<std::byte>> frames_;
+  static absl::StatusOr<Study> Allocate(Dims dims, VoxelType type, bool zeroed);
+
+  std::vector<FrameBuffer> frames_;
 };
 
 // Sets spacing and direction from three axis vectors (patient LPS, mm per voxel step) whose

@@ -6,6 +6,7 @@
 
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
+#include "common/base/status_macros.h"
 #include "common/volume/internal/text_header.h"
 #include "common/volume/metaimage.h"
 #include "common/volume/nifti.h"
@@ -54,18 +55,20 @@ absl::StatusOr<std::string> DetectFormat(const std::string& path) {
 
 absl::StatusOr<Study> LoadStudy(const std::vector<std::string>& paths, const LoadOptions& options) {
   if (paths.empty()) return absl::InvalidArgumentError("no input given");
-  if (paths.size() > 1) return ReadDicomFiles(paths, options.dicom);
-  const std::string& path = paths[0];
+  DicomReadOptions dicom = options.dicom;
+  dicom.policy = options.policy;
+  if (paths.size() > 1) return ReadDicomFiles(paths, dicom);
+  VOXCAST_ASSIGN_OR_RETURN(const std::string path, ResolveAllowed(options.policy, paths[0], paths[0]));
   auto format = DetectFormat(path);
   if (!format.ok()) return format.status();
   if (*format == "dicom") {
-    if (std::filesystem::is_directory(path)) return ReadDicomFolder(path, options.dicom);
-    return ReadDicomFiles({path}, options.dicom);
+    if (std::filesystem::is_directory(path)) return ReadDicomFolder(path, dicom);
+    return ReadDicomFiles({path}, dicom);
   }
-  if (*format == "nifti") return ReadNifti(path);
-  if (*format == "nrrd") return ReadNrrd(path);
-  if (*format == "numpy") return ReadNumpy(path);
-  return ReadMetaImage(path);
+  if (*format == "nifti") return ReadNifti(path, options.policy);
+  if (*format == "nrrd") return ReadNrrd(path, options.policy);
+  if (*format == "numpy") return ReadNumpy(path, options.policy);
+  return ReadMetaImage(path, options.policy);
 }
 
 absl::StatusOr<Study> LoadStudy(const std::string& path, const LoadOptions& options) {

@@ -14,10 +14,15 @@
 namespace voxcast {
 
 struct LoadOptions {
-  DicomReadOptions dicom;
+  DicomReadOptions dicom;  // its `policy` is replaced by `policy` below
+  // What may be opened and allocated (common/volume/read_policy.h): the server confines
+  // reads to its ingest roots or an upload's folder; the offline tools leave it open.
+  ReadPolicy policy;
 };
 
-// `paths` is one folder, one file, or several DICOM files of one series.
+// `paths` is one folder, one file, or several DICOM files of one series. Under a confined
+// policy every path is resolved first (ResolveAllowed) and the readers open the resolved
+// paths.
 absl::StatusOr<Study> LoadStudy(const std::vector<std::string>& paths, const LoadOptions& options = {});
 absl::StatusOr<Study> LoadStudy(const std::string& path, const LoadOptions& options = {});
 

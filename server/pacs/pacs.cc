@@ -148,6 +148,7 @@ absl::StatusOr<Study> IngestFromPacs(const PacsRequest& request, const std::stri
   }
   LoadOptions load;
   load.dicom.series_uid = chosen;
+  load.policy = options.policy;
   absl::StatusOr<Study> study = LoadStudy(dir, load);
   if (!study.ok()) {
     // Name the series, not the scratch folder.

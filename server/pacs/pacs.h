@@ -16,6 +16,7 @@
 
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
+#include "common/volume/read_policy.h"
 #include "common/volume/study.h"
 
 namespace voxcast {
@@ -43,6 +44,8 @@ struct PacsRequest {
 struct PacsOptions {
   // Polled while DICOMweb transfers run (DIMSE retrieves are bounded by their timeouts).
   std::function<bool()> cancelled;
+  // What the loader may read and allocate (its roots: the retrieved files' directory).
+  ReadPolicy policy;
 };
 
 // Retrieves the chosen series of `request.study_uid` into `dir` (an existing, empty

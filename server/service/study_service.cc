@@ -194,7 +194,8 @@ bool PacsAllowed(const std::vector<std::string>& allow, const std::string& host,
 }
 
 absl::StatusOr<Study> RetrieveFromPacs(const StudyStore& store, const v1::IngestRequest& request,
-                                       grpc::ServerContext* context, const std::vector<std::string>& allow) {
+                                       grpc::ServerContext* context, const std::vector<std::string>& allow,
+                                       ReadPolicy policy) {
   if (!request.path().empty()) return absl::InvalidArgumentError("Ingest: give path or pacs_url, not both");
   if (request.study_uid().empty()) return absl::InvalidArgumentError("Ingest: pacs_url needs a study_uid");
   VOXCAST_ASSIGN_OR_RETURN(const PacsEndpoint endpoint, ParsePacsUrl(request.pacs_url()));
@@ -209,12 +210,46 @@ absl::StatusOr<Study> RetrieveFromPacs(const StudyStore& store, const v1::Ingest
   if (ec) return absl::InternalError(absl::StrCat(dir.path(), ": cannot create: ", ec.message()));
   PacsOptions options;
   options.cancelled = [context] { return context->IsCancelled(); };
+  VOXCAST_ASSIGN_OR_RETURN(const std::string root, CanonicalRoot(dir.path()));
+  policy.roots = {root};
+  options.policy = policy;
   return IngestFromPacs({request.pacs_url(), request.study_uid(), request.series_uid()}, dir.path(), options);
 }
 
 }  // namespace
 
 StudyServiceImpl::StudyServiceImpl(StudyStore& store, const Authorizer* auth) : store_(store), auth_(auth) {}
+
+ReadPolicy StudyServiceImpl::Policy(std::vector<std::string> roots, bool plain_data_file_names) const {
+  ReadPolicy p;
+  p.roots = std::move(roots);
+  p.plain_data_file_names = plain_data_file_names;
+  p.max_study_bytes = max_study_bytes_;
+  return p;
+}
+
+absl::StatusOr<Study> StudyServiceImpl::LoadInSlot(grpc::ServerContext* context,
+                                                   const std::function<absl::StatusOr<Study>()>& load) {
+  {
+    std::unique_lock<std::mutex> lock(load_mu_);
+    while (loads_running_ >= load_slots_) {
+      if (context->IsCancelled()) return absl::CancelledError("Ingest cancelled while waiting for a load slot");
+      if (std::chrono::system_clock::now() >= context->deadline()) {
+        return absl::DeadlineExceededError(
+            absl::StrCat("Ingest: the deadline passed while ", load_slots_, " other studies were being loaded"));
+      }
+      load_cv_.wait_for(lock, std::chrono::milliseconds(100));
+    }
+    ++loads_running_;
+  }
+  absl::StatusOr<Study> study = load();
+  {
+    std::lock_guard<std::mutex> lock(load_mu_);
+    --loads_running_;
+  }
+  load_cv_.notify_one();
+  return study;
+}
 
 grpc::Status StudyServiceImpl::Ingest(grpc::ServerContext* context, const v1::IngestRequest* request,
                                       v1::StudyInfo* response) {
@@ -241,7 +276,8 @@ grpc::Status StudyServiceImpl::DoIngest(grpc::ServerContext* context, const v1::
                                         v1::StudyInfo* response) {
   const std::string& path = request->path();
   if (!request->pacs_url().empty()) {
-    absl::StatusOr<Study> study = RetrieveFromPacs(store_, *request, context, pacs_allow_);
+    absl::StatusOr<Study> study =
+        LoadInSlot(context, [&] { return RetrieveFromPacs(store_, *request, context, pacs_allow_, Policy({}, false)); });
     if (!study.ok()) return ToGrpc(study.status());
     if (context->IsCancelled()) return grpc::Status(grpc::StatusCode::CANCELLED, "Ingest cancelled by the client");
     absl::StatusOr<StoredStudy> stored = store_.Add(*study, request->name().empty() ? request->study_uid() : request->name());
@@ -250,13 +286,18 @@ grpc::Status StudyServiceImpl::DoIngest(grpc::ServerContext* context, const v1::
     return grpc::Status::OK;
   }
   if (path.empty()) return ToGrpc(absl::InvalidArgumentError("Ingest: path is empty"));
-  std::error_code ec;
-  if (!fs::exists(path, ec)) {
-    return ToGrpc(absl::NotFoundError(absl::StrCat(path, ": no such file or directory")));
+  if (ingest_roots_.empty()) {
+    return ToGrpc(absl::PermissionDeniedError(
+        "Ingest: this server reads no server paths (serve --ingest-root DIR allows a directory); upload the files "
+        "instead (voxcast ingest --upload)"));
+  }
+  if (path[0] != '/') {
+    return ToGrpc(absl::InvalidArgumentError(absl::StrCat("Ingest: path '", path, "' is not absolute")));
   }
   LoadOptions options;
   options.dicom.series_uid = request->series_uid();
-  absl::StatusOr<Study> study = LoadStudy(path, options);
+  options.policy = Policy(ingest_roots_, false);
+  absl::StatusOr<Study> study = LoadInSlot(context, [&] { return LoadStudy(path, options); });
   if (!study.ok()) return ToGrpc(AsInputError(study.status(), path));
   if (context->IsCancelled()) return grpc::Status(grpc::StatusCode::CANCELLED, "Ingest cancelled by the client");
   absl::StatusOr<StoredStudy> stored = store_.Add(*study, request->name().empty() ? path : request->name());
@@ -374,7 +415,11 @@ grpc::Status StudyServiceImpl::DoUpload(grpc::ServerContext* context, grpc::Serv
   }
   LoadOptions options;
   options.dicom.series_uid = series_uid;
-  absl::StatusOr<Study> study = LoadStudy(target, options);
+  // An upload is self-contained: its headers may name only files of the same upload.
+  absl::StatusOr<std::string> root = CanonicalRoot(dir.path());
+  if (!root.ok()) return ToGrpc(root.status());
+  options.policy = Policy({*root}, /*plain_data_file_names=*/true);
+  absl::StatusOr<Study> study = LoadInSlot(context, [&] { return LoadStudy(target, options); });
   if (!study.ok()) {
     // Name the client's files, not the server's scratch folder.
     const std::string msg = absl::StrReplaceAll(study.status().message(), {{dir.path() + "/", ""}, {dir.path(), "upload"}});

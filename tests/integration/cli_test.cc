@@ -306,9 +306,9 @@ TEST(VoxcastServer, ServesServerInfoOnLoopbackAndStopsCleanly) {
 // renders, playback, delete.
 TEST(VoxcastClient, IngestEncodeFetchRenderPlayDelete) {
   const std::string logdir = MakeTempDir("serverlog");
-  ServerProcess server({"--metrics-listen", "127.0.0.1:0", "--log", logdir + "/access.log"});
-  ASSERT_GT(server.port(), 0);
   const std::string dir = MakeTempDir("client");
+  ServerProcess server({"--metrics-listen", "127.0.0.1:0", "--log", logdir + "/access.log", "--ingest-root", dir});
+  ASSERT_GT(server.port(), 0);
   // A 4-D phantom: a blob moving along x over a noisy background, 48x40x20, 4 frames.
   Study s = Study::Create({48, 40, 20, 4}, VoxelType::kU16).value();
   s.modality = "CT";
@@ -445,7 +445,7 @@ TEST(VoxcastVessels, ModelFillAndRenderLocallyAndThroughTheServer) {
                                 " --seed-range 300 --allowed 200,500 --out " + ShellQuote(dir + "/t.json")),
                      "seed-range");
 
-  ServerProcess server;
+  ServerProcess server({"--ingest-root", dir});
   ASSERT_GT(server.port(), 0);
   const std::string vc = ShellQuote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(server.port()) + " ";
   r = RunCommand(vc + "ingest " + ShellQuote(dir + "/fork.nrrd"));
@@ -527,15 +527,29 @@ TEST(VoxcastServer, ServeRefusesATokensFileOthersCanRead) {
   ExpectOneLineError(r, "--tls-key");
 }
 
+// Safe defaults: beyond loopback only with tokens (or --insecure); ingest roots that would
+// expose the store or the tokens are refused. Each case exits before it listens.
+TEST(VoxcastServer, ServeRefusesUnsafeSettings) {
+  const std::string dir = MakeTempDir("unsafe");
+  std::filesystem::create_directories(dir + "/scans");
+  const std::string serve = ShellQuote(BinaryPath("voxcast-server")) + " serve --store " + ShellQuote(dir + "/store");
+  ExpectOneLineError(RunCommand(serve + " --listen 0.0.0.0:0"), "--insecure");
+  ExpectOneLineError(RunCommand(serve + " --listen [::]:0"), "--auth-tokens");
+  ExpectOneLineError(RunCommand(serve + " --listen 127.0.0.1:0 --ingest-root " + ShellQuote(dir)), "overlaps the store");
+  ExpectOneLineError(RunCommand(serve + " --listen 127.0.0.1:0 --ingest-root " + ShellQuote(dir + "/nope")),
+                     "--ingest-root");
+  ExpectOneLineError(RunCommand(serve + " --listen 127.0.0.1:0 --max-study-bytes 12Q"), "--max-study-bytes");
+}
+
 // Two replicas on loopback over one store; a client balancing over both; the replica that
 // serves a playback session is killed mid-session, and the client reconnects to the other
 // and plays on to the end.
 TEST(VoxcastReplicas, SessionSurvivesTheLossOfItsReplica) {
   const std::string store = MakeTempDir("shared_store");
-  ServerProcess a({"--store", store}), b({"--store", store});
+  const std::string dir = MakeTempDir("replicas");
+  ServerProcess a({"--store", store, "--ingest-root", dir}), b({"--store", store, "--ingest-root", dir});
   ASSERT_GT(a.port(), 0);
   ASSERT_GT(b.port(), 0);
-  const std::string dir = MakeTempDir("replicas");
   Study s = Study::Create({40, 36, 24, 6}, VoxelType::kU16).value();
   s.modality = "CT";
   for (int64_t t = 0; t < 6; ++t) {
@@ -602,11 +616,11 @@ TEST(VoxcastServer, ObjectsInAnS3BucketServeWhatFilesServe) {
   testing::FakeS3 s3;
   ASSERT_TRUE(s3.ok()) << "the S3 test double did not start";
   testing::FakeS3::SetCredentials();  // inherited by the server process
-  ServerProcess files, bucket({"--objects", s3.Url("voxcast-test")});
+  const std::string dir = MakeTempDir("s3cli");
+  ServerProcess files({"--ingest-root", dir}), bucket({"--objects", s3.Url("voxcast-test"), "--ingest-root", dir});
   ASSERT_GT(files.port(), 0);
   ASSERT_GT(bucket.port(), 0) << ReadBytes(bucket.dir() + "/stderr");
   EXPECT_TRUE(absl::StrContains(ReadBytes(bucket.dir() + "/stdout"), "\"objects\":\"s3://voxcast/voxcast-test\""));
-  const std::string dir = MakeTempDir("s3cli");
   Study s = Study::Create({40, 32, 18, 3}, VoxelType::kI16).value();
   s.modality = "CT";
   std::mt19937 rng(3);
@@ -686,7 +700,7 @@ TEST(VoxcastTf, AutoOfflineAndThroughTheServer) {
   ExpectOneLineError(RunCommand(vs + " tf auto " + ShellQuote(dir + "/nested.nrrd") + " --out x.json --clusters 0"),
                      "--clusters");
 
-  ServerProcess server;
+  ServerProcess server({"--ingest-root", dir});
   ASSERT_GT(server.port(), 0);
   const std::string vc = ShellQuote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(server.port()) + " ";
   r = RunCommand(vc + "ingest " + ShellQuote(dir + "/nested.nrrd"));

@@ -246,7 +246,7 @@ void IngestFromOrthancInsideNamespace(const std::string& series_dir) {
   // voxcast-server in the same namespace.
   const std::string store = dir + "/store";
   Child server({BinaryPath("voxcast-server"), "serve", "--listen", "127.0.0.1:0", "--store", store, "--pacs-allow",
-                "127.0.0.1"},
+                "127.0.0.1", "--ingest-root", series_dir},
                dir + "/server");
   int port = 0;
   for (auto deadline = Clock::now() + std::chrono::seconds(20); Clock::now() < deadline && port == 0 && server.Running();) {

@@ -289,6 +289,7 @@ class SecuredServerTest : public ::testing::Test {
     info_ = std::make_unique<ServerInfoServiceImpl>(auth_.get());
     health_ = std::make_unique<HealthServiceImpl>(auth_.get());
     studies_ = std::make_unique<StudyServiceImpl>(*store_, auth_.get());
+    studies_->set_ingest_roots({CanonicalRoot(dir_).value()});
     jobs_ = std::make_unique<JobServiceImpl>(*store_, 1, auth_.get());
     blocks_ = std::make_unique<BlockServiceImpl>(*store_, BlockServiceOptions{}, auth_.get());
     RenderServiceOptions ro;

@@ -80,6 +80,10 @@ class ServiceTest : public ::testing::Test {
     ASSERT_TRUE(store.ok()) << store.status();
     store_ = *std::move(store);
     studies_ = std::make_unique<StudyServiceImpl>(*store_);
+    // Server paths are read from the test's own folder and the shared scans only.
+    std::vector<std::string> roots = {CanonicalRoot(tmp_.path()).value()};
+    if (auto data = testing::SharedDataDir()) roots.push_back(CanonicalRoot(*data).value());
+    studies_->set_ingest_roots(roots);
     jobs_ = std::make_unique<JobServiceImpl>(*store_, 1);
     grpc::ServerBuilder builder;
     builder.AddListeningPort("127.0.0.1:0", grpc::InsecureServerCredentials(), &port_);

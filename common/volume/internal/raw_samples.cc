@@ -6,12 +6,12 @@
 #include <cmath>
 #include <cstring>
 #include <filesystem>
-#include <filesystem>
 #include <fstream>
 #include <memory>
 #include <limits>
 
 #include "absl/strings/str_cat.h"
+#include "common/base/status_macros.h"
 
 namespace voxcast::internal {
 
@@ -149,7 +149,7 @@ absl::StatusOr<Study> StudyFromSamples(Dims dims, SampleType type, std::span<con
   }
   auto voxel_type = ChooseVoxelType(type, data.first(need), what);
   if (!voxel_type.ok()) return voxel_type.status();
-  auto study = Study::Create(dims, *voxel_type);
+  auto study = Study::CreateUninitialized(dims, *voxel_type);  // every voxel is converted below
   if (!study.ok()) {
     return absl::Status(study.status().code(), absl::StrCat(what, ": ", study.status().message()));
   }
@@ -171,6 +171,144 @@ std::optional<VoxelType> DirectVoxelType(SampleType type) {
   }
 }
 
+namespace {
+
+// The zlib/gzip stream at `offset` of `path`, inflated a chunk at a time: the file is read
+// 1 MiB at a time and the output goes straight where the caller wants it, so memory is the
+// caller's buffer plus two small ones.
+class InflateReader {
+ public:
+  ~InflateReader() {
+    if (init_) inflateEnd(&zs_);
+  }
+
+  absl::Status Open(const std::string& path, int64_t offset) {
+    path_ = path;
+    std::error_code ec;
+    if (!std::filesystem::is_regular_file(path, ec)) {
+      return absl::NotFoundError(absl::StrCat(path, ": not a readable file"));
+    }
+    file_.open(path, std::ios::binary);
+    if (!file_) return absl::NotFoundError(absl::StrCat(path, ": cannot open"));
+    file_.seekg(0, std::ios::end);
+    const int64_t size = file_.tellg();
+    if (offset < 0 || offset > size) {
+      return absl::DataLossError(absl::StrCat(path, ": offset ", offset, " beyond file size ", size));
+    }
+    compressed_bytes_ = size - offset;
+    file_.seekg(offset);
+    if (inflateInit2(&zs_, 15 + 32) != Z_OK) return absl::InternalError(absl::StrCat(path, ": zlib init failed"));
+    init_ = true;
+    in_.resize(1 << 20);
+    return absl::OkStatus();
+  }
+
+  uint64_t compressed_bytes() const { return static_cast<uint64_t>(compressed_bytes_); }
+
+  // Inflates exactly out.size() bytes into `out`; DataLoss naming `where` when the stream
+  // is corrupt or ends first.
+  absl::Status Read(std::span<std::byte> out, absl::string_view where) {
+    size_t done = 0;
+    while (done < out.size()) {
+      if (ended_) return EndsEarly(where);
+      VOXCAST_RETURN_IF_ERROR(Refill());
+      zs_.next_out = reinterpret_cast<Bytef*>(out.data() + done);
+      zs_.avail_out = static_cast<uInt>(std::min<size_t>(out.size() - done, size_t{1} << 30));
+      const uInt before = zs_.avail_out;
+      const int rc = inflate(&zs_, Z_NO_FLUSH);
+      done += before - zs_.avail_out;
+      if (rc == Z_STREAM_END) {
+        ended_ = true;
+        continue;
+      }
+      if (rc == Z_BUF_ERROR && zs_.avail_in == 0 && eof_) return EndsEarly(where);
+      if (rc != Z_OK && rc != Z_BUF_ERROR) {
+        return absl::DataLossError(absl::StrCat(path_, ": compressed data is corrupt (zlib error ", rc, ") in ", where));
+      }
+    }
+    return absl::OkStatus();
+  }
+
+  // Inflates and drops `n` bytes.
+  absl::Status Skip(uint64_t n, absl::string_view where) {
+    std::vector<std::byte> scratch(static_cast<size_t>(std::min<uint64_t>(n, 1 << 20)));
+    for (uint64_t left = n; left > 0;) {
+      const size_t k = static_cast<size_t>(std::min<uint64_t>(left, scratch.size()));
+      VOXCAST_RETURN_IF_ERROR(Read(std::span<std::byte>(scratch).first(k), where));
+      left -= k;
+    }
+    return absl::OkStatus();
+  }
+
+  // After the data: reads on (at most 1 MiB more) to the stream's end, where zlib checks the
+  // gzip CRC-32 or zlib Adler-32 of everything inflated. A stream that goes on further is
+  // left unchecked: its tail is not the image's.
+  absl::Status Finish() {
+    std::vector<std::byte> scratch(1 << 16);
+    for (int i = 0; i < 16 && !ended_; ++i) {
+      VOXCAST_RETURN_IF_ERROR(Refill());
+      zs_.next_out = reinterpret_cast<Bytef*>(scratch.data());
+      zs_.avail_out = static_cast<uInt>(scratch.size());
+      const int rc = inflate(&zs_, Z_NO_FLUSH);
+      if (rc == Z_STREAM_END) ended_ = true;
+      else if (rc == Z_BUF_ERROR && zs_.avail_in == 0 && eof_) return absl::OkStatus();  // no trailer: as before
+      else if (rc != Z_OK && rc != Z_BUF_ERROR) {
+        return absl::DataLossError(absl::StrCat(path_, ": compressed data is corrupt (zlib error ", rc,
+                                                ") after the image data (its checksum)"));
+      }
+    }
+    return absl::OkStatus();
+  }
+
+ private:
+  absl::Status Refill() {
+    if (zs_.avail_in > 0 || eof_) return absl::OkStatus();
+    file_.read(reinterpret_cast<char*>(in_.data()), static_cast<std::streamsize>(in_.size()));
+    const std::streamsize n = file_.gcount();
+    if (n <= 0) {
+      if (!file_.eof()) return absl::DataLossError(absl::StrCat(path_, ": read failed"));
+      eof_ = true;
+      return absl::OkStatus();
+    }
+    if (file_.eof()) eof_ = true;
+    file_.clear();
+    zs_.next_in = reinterpret_cast<Bytef*>(in_.data());
+    zs_.avail_in = static_cast<uInt>(n);
+    return absl::OkStatus();
+  }
+
+  absl::Status EndsEarly(absl::string_view where) const {
+    return absl::DataLossError(absl::StrCat(path_, ": compressed data ends early, in ", where));
+  }
+
+  std::string path_;
+  std::ifstream file_;
+  int64_t compressed_bytes_ = 0;
+  std::vector<std::byte> in_;
+  z_stream zs_{};
+  bool init_ = false, eof_ = false, ended_ = false;
+};
+
+// Opens the stream and checks the declared size against what deflate can hold; for large
+// declarations also inflates the whole stream once into a scratch buffer, so that a header
+// promising more than the stream holds (or a stream corrupt part-way) is refused before the
+// study is allocated: a lying header then costs CPU, never memory.
+absl::Status OpenCheckedStream(InflateReader& z, const std::string& path, int64_t offset, uint64_t skip, uint64_t need) {
+  VOXCAST_RETURN_IF_ERROR(z.Open(path, offset));
+  // Deflate expands at most 1032:1: refuse a header asking for more before reading.
+  if (static_cast<double>(need) + static_cast<double>(skip) > static_cast<double>(z.compressed_bytes()) * kMaxDeflateRatio) {
+    return absl::DataLossError(absl::StrCat(path, ": ", z.compressed_bytes(), " compressed bytes cannot hold the ", need,
+                                            " bytes the header needs"));
+  }
+  if (need + skip <= kVerifyBeforeAllocateBytes) return absl::OkStatus();
+  InflateReader probe;
+  VOXCAST_RETURN_IF_ERROR(probe.Open(path, offset));
+  VOXCAST_RETURN_IF_ERROR(probe.Skip(skip + need, "the image data (checked before allocating)"));
+  return probe.Finish();
+}
+
+}  // namespace
+
 absl::StatusOr<Study> ReadFramesDirect(const std::string& path, int64_t offset, bool compressed, int64_t skip,
                                        Dims dims, SampleType type, bool swap) {
   const std::optional<VoxelType> vt = DirectVoxelType(type);
@@ -189,7 +327,7 @@ absl::StatusOr<Study> ReadFramesDirect(const std::string& path, int64_t offset, 
     std::ifstream f(path, std::ios::binary);
     if (!f) return absl::NotFoundError(absl::StrCat(path, ": cannot open"));
     f.seekg(offset);
-    auto study = Study::Create(dims, *vt);
+    auto study = Study::CreateUninitialized(dims, *vt);  // every frame is read in below, or the study dropped
     if (!study.ok()) return absl::Status(study.status().code(), absl::StrCat(path, ": ", study.status().message()));
     for (int64_t t = 0; t < dims.t; ++t) {
       auto frame = study->FrameBytesMutable(t);
@@ -200,77 +338,34 @@ absl::StatusOr<Study> ReadFramesDirect(const std::string& path, int64_t offset, 
     if (type == SampleType::kU8) study->bits_stored = 8;
     return study;
   }
-  auto packed = ReadFileBytes(path, offset, -1);
-  if (!packed.ok()) return packed.status();
-  // Deflate expands at most 1032:1: refuse a header asking for more before allocating.
-  if (static_cast<double>(need) + static_cast<double>(skip) > static_cast<double>(packed->size()) * kMaxDeflateRatio) {
-    return absl::DataLossError(absl::StrCat(path, ": ", packed->size(), " compressed bytes cannot hold the ", need,
-                                            " bytes the header needs"));
-  }
-  z_stream zs{};
-  if (inflateInit2(&zs, 15 + 32) != Z_OK) return absl::InternalError(absl::StrCat(path, ": zlib init failed"));
-  std::unique_ptr<z_stream, int (*)(z_stream*)> guard(&zs, inflateEnd);
-  zs.next_in = reinterpret_cast<Bytef*>(packed->data());
-  size_t in_left = packed->size();
-  constexpr size_t kChunk = size_t{1} << 30;  // zlib counts in uInt
-  // Inflates exactly out.size() bytes into `out`.
-  auto fill = [&](std::span<std::byte> out, absl::string_view where) -> absl::Status {
-    size_t done = 0;
-    while (done < out.size()) {
-      if (zs.avail_in == 0 && in_left > 0) {
-        zs.avail_in = static_cast<uInt>(std::min(in_left, kChunk));
-        in_left -= zs.avail_in;
-      }
-      zs.next_out = reinterpret_cast<Bytef*>(out.data() + done);
-      zs.avail_out = static_cast<uInt>(std::min(out.size() - done, kChunk));
-      const uInt before = zs.avail_out;
-      const int rc = inflate(&zs, Z_NO_FLUSH);
-      done += before - zs.avail_out;
-      if (rc == Z_STREAM_END && done < out.size()) {
-        return absl::DataLossError(absl::StrCat(path, ": compressed data ends early, in ", where));
-      }
-      if (rc != Z_OK && rc != Z_STREAM_END) {
-        if (rc == Z_BUF_ERROR && zs.avail_in == 0 && in_left == 0) {
-          return absl::DataLossError(absl::StrCat(path, ": compressed data ends early, in ", where));
-        }
-        return absl::DataLossError(absl::StrCat(path, ": compressed data is corrupt (zlib error ", rc, ") in ", where));
-      }
-    }
-    return absl::OkStatus();
-  };
-  std::vector<std::byte> scratch(static_cast<size_t>(std::min<int64_t>(skip, 1 << 16)));
-  for (int64_t left = skip; left > 0;) {
-    const size_t n = static_cast<size_t>(std::min<int64_t>(left, static_cast<int64_t>(scratch.size())));
-    if (auto st = fill(std::span<std::byte>(scratch).first(n), "the skipped bytes"); !st.ok()) return st;
-    left -= static_cast<int64_t>(n);
-  }
-  auto study = Study::Create(dims, *vt);
+  InflateReader z;
+  VOXCAST_RETURN_IF_ERROR(OpenCheckedStream(z, path, offset, static_cast<uint64_t>(skip), need));
+  VOXCAST_RETURN_IF_ERROR(z.Skip(static_cast<uint64_t>(skip), "the skipped bytes"));
+  auto study = Study::CreateUninitialized(dims, *vt);  // every frame is read in below, or the study dropped
   if (!study.ok()) return absl::Status(study.status().code(), absl::StrCat(path, ": ", study.status().message()));
   for (int64_t t = 0; t < dims.t; ++t) {
     auto frame = study->FrameBytesMutable(t);
-    if (auto st = fill(frame, absl::StrCat("frame ", t)); !st.ok()) return st;
+    VOXCAST_RETURN_IF_ERROR(z.Read(frame, absl::StrCat("frame ", t)));
     if (swap) SwapSampleBytes(type, frame);
   }
+  VOXCAST_RETURN_IF_ERROR(z.Finish());
   if (type == SampleType::kU8) study->bits_stored = 8;
   return study;
 }
 
 absl::StatusOr<std::vector<std::byte>> ReadSampleBytes(const std::string& path, int64_t offset, bool compressed,
                                                        int64_t skip, size_t need, SampleType type, bool swap) {
-  auto raw = ReadFileBytes(path, offset, compressed ? -1 : static_cast<int64_t>(need));
-  if (!raw.ok()) return raw.status();
   std::vector<std::byte> out;
   if (compressed) {
-    // Deflate expands at most 1032:1: refuse a header asking for more before allocating.
-    if (static_cast<double>(need) + static_cast<double>(skip) > static_cast<double>(raw->size()) * kMaxDeflateRatio) {
-      return absl::DataLossError(absl::StrCat(path, ": ", raw->size(), " compressed bytes cannot hold the ", need,
-                                              " bytes the header needs"));
-    }
-    out.resize(need + static_cast<size_t>(skip));
-    auto st = Inflate({reinterpret_cast<const std::byte*>(raw->data()), raw->size()}, out, path);
-    if (!st.ok()) return st;
-    out.erase(out.begin(), out.begin() + skip);
+    InflateReader z;
+    VOXCAST_RETURN_IF_ERROR(OpenCheckedStream(z, path, offset, static_cast<uint64_t>(skip), need));
+    VOXCAST_RETURN_IF_ERROR(z.Skip(static_cast<uint64_t>(skip), "the skipped bytes"));
+    out.resize(need);
+    VOXCAST_RETURN_IF_ERROR(z.Read(out, "the image data"));
+    VOXCAST_RETURN_IF_ERROR(z.Finish());
   } else {
+    auto raw = ReadFileBytes(path, offset, static_cast<int64_t>(need));
+    if (!raw.ok()) return raw.status();
     out.resize(need);
     std::memcpy(out.data(), raw->data(), need);
   }
@@ -293,42 +388,12 @@ void SwapSampleBytes(SampleType type, std::span<std::byte> data) {
   for (size_t i = 0; i + w <= data.size(); i += w) std::reverse(data.begin() + i, data.begin() + i + w);
 }
 
-absl::Status Inflate(std::span<const std::byte> in, std::span<std::byte> out,
-                     absl::string_view what) {
-  z_stream zs{};
-  if (inflateInit2(&zs, 15 + 32) != Z_OK) {
-    return absl::InternalError(absl::StrCat(what, ": zlib init failed"));
-  }
-  zs.next_in = reinterpret_cast<Bytef*>(const_cast<std::byte*>(in.data()));
-  zs.next_out = reinterpret_cast<Bytef*>(out.data());
-  size_t in_left = in.size(), out_left = out.size();
-  int rc = Z_OK;
-  // zlib counts in uInt; feed in chunks so inputs over 4 GiB work.
-  constexpr size_t kChunk = size_t{1} << 30;
-  while (rc == Z_OK) {
-    if (zs.avail_in == 0 && in_left > 0) {
-      zs.avail_in = static_cast<uInt>(std::min(in_left, kChunk));
-      in_left -= zs.avail_in;
-    }
-    if (zs.avail_out == 0 && out_left > 0) {
-      zs.avail_out = static_cast<uInt>(std::min(out_left, kChunk));
-      out_left -= zs.avail_out;
-    }
-    if (zs.avail_out == 0) break;  // output full
-    rc = inflate(&zs, Z_NO_FLUSH);
-    if (rc == Z_BUF_ERROR && zs.avail_in == 0 && in_left == 0) break;  // input ended
-  }
-  const size_t produced = zs.total_out;
-  inflateEnd(&zs);
-  if (rc != Z_OK && rc != Z_STREAM_END && rc != Z_BUF_ERROR) {
-    return absl::DataLossError(absl::StrCat(what, ": compressed data is corrupt (zlib error ",
-                                            rc, ")"));
-  }
-  if (produced != out.size()) {
-    return absl::DataLossError(absl::StrCat(what, ": compressed data holds ", produced,
-                                            " bytes, expected ", out.size()));
-  }
-  return absl::OkStatus();
+double DecodedBytes(Dims dims, SampleType type) {
+  // i8 widens to i16; every other type is held in at most its own width, the wide integer
+  // and f64 types only transiently.
+  const double width = type == SampleType::kI8 ? 2.0 : static_cast<double>(SampleSize(type));
+  return static_cast<double>(dims.x) * static_cast<double>(dims.y) * static_cast<double>(dims.z) *
+         static_cast<double>(dims.t) * width;
 }
 
 absl::StatusOr<std::string> ReadFileBytes(const std::string& path, int64_t offset,

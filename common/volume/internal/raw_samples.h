@@ -52,8 +52,8 @@ absl::StatusOr<Study> ReadFramesDirect(const std::string& path, int64_t offset, 
 
 // The samples of `need` bytes at `offset` of `path` (raw, or zlib/gzip-inflated after
 // skipping `skip` decompressed bytes), byte-swapped to native order when `swap`. DataLoss
-// when truncated or corrupt; a compressed size that cannot hold `need` is refused before
-// allocating.
+// when truncated or corrupt; a compressed size that cannot hold `need`, or (above
+// kVerifyBeforeAllocateBytes) a stream that does not, is refused before allocating.
 absl::StatusOr<std::vector<std::byte>> ReadSampleBytes(const std::string& path, int64_t offset, bool compressed,
                                                        int64_t skip, size_t need, SampleType type, bool swap);
 
@@ -74,10 +74,13 @@ inline constexpr double kMaxImageBytes = 1099511627776.0;  // 2^40
 // that asks for more than this many bytes per compressed byte before allocating.
 inline constexpr double kMaxDeflateRatio = 1032;
 
-// Inflates gzip or zlib data (auto-detected) into exactly `expected` bytes. DataLoss when the
-// stream is corrupt or ends early.
-absl::Status Inflate(std::span<const std::byte> in, std::span<std::byte> out,
-                     absl::string_view what);
+// Declared sizes above this are checked against the compressed stream (inflated once into a
+// scratch buffer) before the study is allocated; below it, memory is bounded by it anyway.
+inline constexpr uint64_t kVerifyBeforeAllocateBytes = uint64_t{64} << 20;
+
+// The bytes a study of `dims` read from `type` samples holds at most (the check against
+// ReadPolicy::max_study_bytes).
+double DecodedBytes(Dims dims, SampleType type);
 
 // Reads a whole file, or `length` bytes from `offset` (length < 0: to the end).
 absl::StatusOr<std::string> ReadFileBytes(const std::string& path, int64_t offset = 0,

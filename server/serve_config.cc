@@ -1,0 +1,112 @@
+#include "server/serve_config.h"
+
+#include <unistd.h>
+
+#include <algorithm>
+#include <climits>
+#include <cstdlib>
+#include <fstream>
+#include <memory>
+
+#include "absl/strings/ascii.h"
+#include "absl/strings/match.h"
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/strip.h"
+#include "common/volume/read_policy.h"
+
+namespace voxcast {
+namespace {
+
+// A cgroup memory limit file's value, or 0 for "max", absent or unreadable.
+uint64_t CgroupLimit(const char* path) {
+  std::ifstream f(path);
+  std::string text;
+  if (!(f >> text)) return 0;
+  uint64_t v = 0;
+  if (!absl::SimpleAtoi(text, &v)) return 0;
+  return v;
+}
+
+std::string RealPathOrEmpty(const std::string& path) {
+  std::unique_ptr<char, decltype(&std::free)> r(::realpath(path.c_str(), nullptr), &std::free);
+  return r ? std::string(r.get()) : std::string();
+}
+
+}  // namespace
+
+absl::StatusOr<uint64_t> ParseByteSize(absl::string_view text, absl::string_view flag) {
+  absl::string_view t = absl::StripAsciiWhitespace(text);
+  auto bad = [&] {
+    return absl::InvalidArgumentError(
+        absl::StrCat("--", flag, " '", text, "': give a positive size in bytes, or with K, M, G or T (binary units)"));
+  };
+  if (absl::EndsWithIgnoreCase(t, "iB")) t.remove_suffix(2);
+  else if (absl::EndsWithIgnoreCase(t, "B")) t.remove_suffix(1);
+  int shift = 0;
+  if (!t.empty()) {
+    switch (absl::ascii_toupper(t.back())) {
+      case 'K': shift = 10; break;
+      case 'M': shift = 20; break;
+      case 'G': shift = 30; break;
+      case 'T': shift = 40; break;
+      default: break;
+    }
+    if (shift) t.remove_suffix(1);
+  }
+  uint64_t v = 0;
+  if (t.empty() || !absl::SimpleAtoi(t, &v) || v == 0) return bad();
+  if (v > (uint64_t{1} << (50 - shift))) return bad();
+  return v << shift;
+}
+
+uint64_t AvailableMemoryBytes() {
+  const long pages = ::sysconf(_SC_PHYS_PAGES), page = ::sysconf(_SC_PAGESIZE);
+  uint64_t bytes = pages > 0 && page > 0 ? static_cast<uint64_t>(pages) * static_cast<uint64_t>(page) : uint64_t{4} << 30;
+  for (const char* f : {"/sys/fs/cgroup/memory.max", "/sys/fs/cgroup/memory/memory.limit_in_bytes"}) {
+    const uint64_t limit = CgroupLimit(f);
+    if (limit > 0 && limit < bytes) bytes = limit;
+  }
+  return bytes;
+}
+
+uint64_t DefaultMaxStudyBytes() { return AvailableMemoryBytes() / 4; }
+
+absl::StatusOr<std::vector<std::string>> IngestRoots(const std::vector<std::string>& flags, const std::string& store_root,
+                                                     const std::vector<std::string>& secrets) {
+  std::vector<std::string> roots;
+  const std::string store = RealPathOrEmpty(store_root);
+  for (const std::string& flag : flags) {
+    absl::StatusOr<std::string> root = CanonicalRoot(flag);
+    if (!root.ok()) return absl::InvalidArgumentError(absl::StrCat("--ingest-root ", root.status().message()));
+    if (!store.empty() && (IsInsideRoot(store, *root) || IsInsideRoot(*root, store))) {
+      return absl::InvalidArgumentError(absl::StrCat("--ingest-root ", flag, " overlaps the store ", store_root,
+                                                     ": clients could ingest other studies' files and the catalog"));
+    }
+    for (const std::string& secret : secrets) {
+      const std::string s = RealPathOrEmpty(secret);
+      if (!s.empty() && IsInsideRoot(s, *root)) {
+        return absl::InvalidArgumentError(
+            absl::StrCat("--ingest-root ", flag, " holds ", secret, ", which no client may read through an ingest"));
+      }
+    }
+    if (std::find(roots.begin(), roots.end(), *root) == roots.end()) roots.push_back(*root);
+  }
+  return roots;
+}
+
+bool IsLoopbackListen(absl::string_view listen) {
+  absl::string_view host = listen;
+  if (absl::StartsWith(host, "[")) {
+    const size_t close = host.find(']');
+    if (close == absl::string_view::npos) return false;
+    host = host.substr(1, close - 1);
+    return host == "::1";
+  }
+  const size_t colon = host.rfind(':');
+  if (colon != absl::string_view::npos) host = host.substr(0, colon);
+  if (absl::EqualsIgnoreCase(host, "localhost")) return true;
+  return absl::StartsWith(host, "127.") && std::count(host.begin(), host.end(), '.') == 3;
+}
+
+}  // namespace voxcast
