@@ -56,7 +56,8 @@ vc render "$study" --codec esw --tf ct-bone --azimuth 120 --elevation 10 --zoom 
 
 echo "== fetch frame 0 as compressed units, decode it here, and compare with the server's decode"
 vc fetch "$study" --codec esw --frame 0 --region 128,128,32,384,384,96 --out "$work/fetched.nrrd"
-./build/voxcast decode "$work/store/studies/$study/esw.esw" "$work/server.nrrd" --frame 0 --region 128,128,32,384,384,96 >/dev/null
+esw_file=$(ls "$work/store/studies/$study"/esw-*.esw)  # each encode is a file of its own name
+./build/voxcast decode "$esw_file" "$work/server.nrrd" --frame 0 --region 128,128,32,384,384,96 >/dev/null
 cmp "$work/fetched.nrrd" "$work/server.nrrd"
 echo '{"kind":"main-job","step":"fetch","bit_identical_to_server_decode":true}'
 

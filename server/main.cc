@@ -271,9 +271,14 @@ int Serve(const CliArgs& args) {
   auto auth = AuthorizerFrom(args);
   if (!auth.ok()) return Fail(auth.status());
   const Authorizer* a = auth->get();  // null: no access control
+  int64_t max_pixels = RenderServiceOptions().max_pixels;
+  if (args.Has("max-pixels") && (!absl::SimpleAtoi(args.Get("max-pixels"), &max_pixels) || max_pixels < 64 * 64 ||
+                                 max_pixels > int64_t{8192} * 8192)) {
+    return Fail(absl::InvalidArgumentError("--max-pixels takes a pixel count 4096..67108864 (8192x8192)"));
+  }
   uint64_t max_study_bytes = DefaultMaxStudyBytes();
   if (args.Has("max-study-bytes")) {
-    auto v = ParseByteSize(args.Get("max-study-bytes"), "max-study-bytes");
+    auto v = ParseByteSize(args.Get("max-study-bytes"), "--max-study-bytes");
     if (!v.ok()) return Fail(v.status());
     max_study_bytes = *v;
   }
@@ -301,6 +306,7 @@ int Serve(const CliArgs& args) {
   ro.cache_bytes = static_cast<uint64_t>(cache_mb) << 20;
   ro.backend = args.Get("backend");
   ro.workers = static_cast<int>(workers);
+  ro.max_pixels = max_pixels;
   RenderServiceImpl render(**store, ro, a);
   // Metrics and structured logs: every RPC through one interceptor; the brick cache and the
   // encode jobs read at scrape time.

@@ -35,31 +35,6 @@ std::string RealPathOrEmpty(const std::string& path) {
 
 }  // namespace
 
-absl::StatusOr<uint64_t> ParseByteSize(absl::string_view text, absl::string_view flag) {
-  absl::string_view t = absl::StripAsciiWhitespace(text);
-  auto bad = [&] {
-    return absl::InvalidArgumentError(
-        absl::StrCat("--", flag, " '", text, "': give a positive size in bytes, or with K, M, G or T (binary units)"));
-  };
-  if (absl::EndsWithIgnoreCase(t, "iB")) t.remove_suffix(2);
-  else if (absl::EndsWithIgnoreCase(t, "B")) t.remove_suffix(1);
-  int shift = 0;
-  if (!t.empty()) {
-    switch (absl::ascii_toupper(t.back())) {
-      case 'K': shift = 10; break;
-      case 'M': shift = 20; break;
-      case 'G': shift = 30; break;
-      case 'T': shift = 40; break;
-      default: break;
-    }
-    if (shift) t.remove_suffix(1);
-  }
-  uint64_t v = 0;
-  if (t.empty() || !absl::SimpleAtoi(t, &v) || v == 0) return bad();
-  if (v > (uint64_t{1} << (50 - shift))) return bad();
-  return v << shift;
-}
-
 uint64_t AvailableMemoryBytes() {
   const long pages = ::sysconf(_SC_PHYS_PAGES), page = ::sysconf(_SC_PAGESIZE);
   uint64_t bytes = pages > 0 && page > 0 ? static_cast<uint64_t>(pages) * static_cast<uint64_t>(page) : uint64_t{4} << 30;

@@ -10,12 +10,9 @@
 
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
+#include "common/base/byte_size.h"
 
 namespace voxcast {
-
-// "1048576", "512M", "4G", "1T" (binary units; an optional trailing "B" or "iB"). InvalidArgument
-// naming `flag` for anything else, zero, or a value above 2^50.
-absl::StatusOr<uint64_t> ParseByteSize(absl::string_view text, absl::string_view flag);
 
 // The memory this process may use: the physical memory, or the cgroup's limit (v2
 // memory.max, v1 memory.limit_in_bytes) where that is smaller, as in a container.

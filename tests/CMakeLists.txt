@@ -49,7 +49,7 @@ gtest_discover_tests(voxcast_tf_cli_test DISCOVERY_TIMEOUT 60)
 
 # Integration: the real binaries, the real server on 127.0.0.1.
 add_executable(voxcast_cli_test integration/cli_test.cc)
-target_link_libraries(voxcast_cli_test PRIVATE voxcast_testing nlohmann_json::nlohmann_json GTest::gtest_main)
+target_link_libraries(voxcast_cli_test PRIVATE voxcast_testing nlohmann_json::nlohmann_json ZLIB::ZLIB GTest::gtest_main)
 add_dependencies(voxcast_cli_test voxcast voxcast-server)
 gtest_discover_tests(voxcast_cli_test DISCOVERY_TIMEOUT 60)
 

@@ -18,6 +18,12 @@ inline void RetainFreedMemory() {
   mallopt(M_TRIM_THRESHOLD, 1 << 30);    // and the heap top is not trimmed below 1 GiB free
 }
 
+// Hands the heap's free pages back to the kernel (all arenas). RetainFreedMemory keeps them
+// for the next frame of the same size; after a request far larger than the usual ones (a
+// render of many megapixels, an ingest, an encode job) that would pin its peak for the life
+// of the process, so such requests call this when they are done.
+inline void ReturnFreedMemory() { malloc_trim(0); }
+
 }  // namespace voxcast
 
 #endif  // VOXCAST_COMMON_BASE_HEAP_H_

@@ -68,7 +68,9 @@ absl::StatusOr<BrickRangeTable> BrickRangeTable::Parse(const std::string& bytes,
 }
 
 std::string BrickRangesKey(const std::string& study_id, const StoredEncoding& encoding) {
-  return DerivedKey(study_id, absl::StrCat(StoredCodecName(encoding.codec), "-", encoding.created_unix_ms, ".ranges"));
+  // Named after the encoding's own file: a re-encode has another name, and the store removes
+  // an encoding's derived artefacts with it.
+  return DerivedKeyOf(study_id, encoding, ".ranges");
 }
 
 absl::Status WriteBrickRanges(const Study& decoded, ObjectStore& objects, const std::string& key) {

@@ -27,8 +27,9 @@ struct BrickRangeTable {
   static absl::StatusOr<BrickRangeTable> Parse(const std::string& bytes, const std::string& name, const Dims& expect);
 };
 
-// The object key of `encoding`'s table (study `study_id`'s derived/CODEC-CREATED_MS.ranges):
-// keyed by the encoding's creation time, so a re-encode never meets the old file's table.
+// The object key of `encoding`'s table (study `study_id`'s derived/STEM.ranges, STEM the
+// encoding's file name without its extension): a re-encode, under a new name, never meets
+// the old file's table, and the store removes the table with its encoding.
 std::string BrickRangesKey(const std::string& study_id, const StoredEncoding& encoding);
 // The table of every frame of `decoded` (the encoding's decoded voxels), stored as `key`.
 absl::Status WriteBrickRanges(const Study& decoded, ObjectStore& objects, const std::string& key);

@@ -17,6 +17,8 @@
 #include <nlohmann/json.hpp>
 
 #include "absl/strings/ascii.h"
+#include "absl/strings/escaping.h"
+#include "common/base/byte_size.h"
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "common/base/iso_time.h"
@@ -42,12 +44,13 @@ absl::StatusOr<Role> ParseRole(absl::string_view s) {
   if (s == "reader") return Role::kReader;
   if (s == "writer") return Role::kWriter;
   if (s == "admin") return Role::kAdmin;
+  if (s == "metrics") return Role::kMetrics;
   // A value as long as a token is not quoted: with the columns swapped it would be one.
   if (s.size() >= Authorizer::kMinTokenChars) {
     return absl::InvalidArgumentError(absl::StrCat("unknown role (a ", s.size(),
                                                    "-character value; is the line TOKEN ROLE STUDY-GLOB?)"));
   }
-  return absl::InvalidArgumentError(absl::StrCat("unknown role '", s, "' (reader, writer or admin)"));
+  return absl::InvalidArgumentError(absl::StrCat("unknown role '", s, "' (reader, writer, admin or metrics)"));
 }
 
 Role NeededRole(Action a) {
@@ -70,6 +73,7 @@ const char* RoleName(Role r) {
     case Role::kReader: return "reader";
     case Role::kWriter: return "writer";
     case Role::kAdmin: return "admin";
+    case Role::kMetrics: return "metrics";
   }
   return "?";
 }
@@ -94,6 +98,11 @@ bool GlobMatches(absl::string_view glob, absl::string_view study_id) {
 
 absl::Status Permit(const Principal& p, Action a, std::optional<absl::string_view> study_id) {
   if (p.role == Role::kAdmin) return absl::OkStatus();
+  if (p.role == Role::kMetrics) {
+    if (a == Action::kServerInfo) return absl::OkStatus();
+    return absl::PermissionDeniedError(
+        absl::StrCat(ActionName(a), " is not for a metrics token (", p.name, " may scrape /metrics and ask for health only)"));
+  }
   const Role needed = NeededRole(a);
   if (static_cast<int>(p.role) < static_cast<int>(needed)) {
     if (study_id) {
@@ -205,7 +214,25 @@ absl::StatusOr<std::unique_ptr<Authorizer>> Authorizer::FromText(absl::string_vi
       return bad(absl::StrCat("expected TOKEN ROLE STUDY-GLOB, found ", fields.size(),
                               fields.size() == 1 ? " field" : " fields"));
     }
-    if (fields.size() > 3) return bad(absl::StrCat("expected TOKEN ROLE STUDY-GLOB, found ", fields.size(), " fields"));
+    // Fields after the third are the entry's quota: studies=N, bytes=SIZE.
+    int64_t max_studies = 0;
+    uint64_t max_bytes = 0;
+    for (size_t f = 3; f < fields.size(); ++f) {
+      const absl::string_view opt = fields[f];
+      if (absl::StartsWith(opt, "studies=")) {
+        if (!absl::SimpleAtoi(opt.substr(8), &max_studies) || max_studies < 1) {
+          return bad(absl::StrCat("'", opt, "': studies= takes a positive count"));
+        }
+      } else if (absl::StartsWith(opt, "bytes=")) {
+        absl::StatusOr<uint64_t> b = ParseByteSize(opt.substr(6), "bytes=");
+        if (!b.ok()) return bad(std::string(b.status().message()));
+        max_bytes = *b;
+      } else if (opt.size() >= kMinTokenChars) {
+        return bad(absl::StrCat("a ", opt.size(), "-character field where studies=N or bytes=SIZE may go"));
+      } else {
+        return bad(absl::StrCat("unknown field '", opt, "' (expected TOKEN ROLE STUDY-GLOB [studies=N] [bytes=SIZE])"));
+      }
+    }
     const absl::string_view token = fields[0];
     // Never quote the token itself: messages end up in logs.
     if (token.size() < kMinTokenChars) {
@@ -213,6 +240,9 @@ absl::StatusOr<std::unique_ptr<Authorizer>> Authorizer::FromText(absl::string_vi
     }
     absl::StatusOr<Role> role = ParseRole(fields[1]);
     if (!role.ok()) return bad(std::string(role.status().message()));
+    if (*role == Role::kMetrics && fields[2] != "*") {
+      return bad(absl::StrCat("a metrics entry covers no study: give the glob '*'"));
+    }
     if (*role == Role::kAdmin && fields[2] != "*") {
       // (Long values are not quoted: with the columns mixed up they could be a token.)
       return bad(fields[2].size() >= kMinTokenChars
@@ -229,6 +259,10 @@ absl::StatusOr<std::unique_ptr<Authorizer>> Authorizer::FromText(absl::string_vi
     e.principal.name = absl::StrCat("#", a->entries_.size() + 1, ":", Hex8(e.sha256));
     e.principal.role = *role;
     e.principal.glob = std::string(fields[2]);
+    e.principal.owner = absl::StrCat("token:", absl::BytesToHexString(absl::string_view(
+                                                   reinterpret_cast<const char*>(e.sha256.data()), 8)));
+    e.principal.max_studies = max_studies;
+    e.principal.max_bytes = max_bytes;
     a->entries_.push_back(std::move(e));
   }
   if (a->entries_.empty()) return absl::InvalidArgumentError(absl::StrCat(name, ": no token entries"));
@@ -298,6 +332,17 @@ absl::StatusOr<Principal> Authorizer::Authenticate(const grpc::ServerContext& ct
   }
   if (!found) return absl::UnauthenticatedError("unknown bearer token");
   return found->principal;
+}
+
+bool Authorizer::MayScrapeMetrics(absl::string_view token) const {
+  if (!enforcing_) return true;
+  const std::array<uint8_t, 32> h = Sha256(token);
+  bool allowed = false;
+  for (const Entry& e : entries_) {
+    const bool same = CRYPTO_memcmp(e.sha256.data(), h.data(), h.size()) == 0;
+    allowed = allowed || (same && (e.principal.role == Role::kMetrics || e.principal.role == Role::kAdmin));
+  }
+  return allowed;
 }
 
 absl::Status Authorizer::Check(const grpc::ServerContext& ctx, Action a,

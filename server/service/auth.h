@@ -4,10 +4,13 @@
 // a tokens file, one entry a line:
 //
 //   # comment
-//   TOKEN  ROLE  STUDY-GLOB
+//   TOKEN  ROLE  STUDY-GLOB  [studies=N] [bytes=SIZE]
 //
-// ROLE is `reader`, `writer` or `admin`; STUDY-GLOB (fnmatch: `*`, `?`, `[...]`, literals)
-// says which study ids the entry covers. What each role may do:
+// ROLE is `reader`, `writer`, `admin` or `metrics`; STUDY-GLOB (fnmatch: `*`, `?`, `[...]`,
+// literals) says which study ids the entry covers. The options are the entry's quota on
+// what it creates: at most N studies, holding at most SIZE bytes (512M, 40G, ...) in all
+// their stored files; each study belongs to the token that created it (by the token's
+// SHA-256, so reordering the file keeps owners). What each role may do:
 //
 //   action        RPCs                                                   needs
 //   kServerInfo   ServerInfoService/GetServerInfo, grpc.health.v1/Check  any token
@@ -19,7 +22,9 @@
 //   kCreateStudy  StudyService/Ingest, Upload                            writer, glob `*`
 //
 // `admin` may do everything on every study (its glob must be `*`). A creation needs the glob
-// `*` because the new study's id is not known before it exists.
+// `*` because the new study's id is not known before it exists. `metrics` (glob `*`) may
+// only scrape /metrics (Prometheus, as HTTP basic auth with the token as password) and ask
+// for server info and health; an admin token may scrape too.
 //
 // Only a SHA-256 of each token is kept; a presented token is hashed and compared with every
 // entry in constant time. In logs a caller is "#N:HHHHHHHH": its entry's number in the file
@@ -49,8 +54,8 @@
 
 namespace voxcast {
 
-enum class Role { kReader = 0, kWriter = 1, kAdmin = 2 };
-const char* RoleName(Role r);  // "reader", "writer", "admin"
+enum class Role { kReader = 0, kWriter = 1, kAdmin = 2, kMetrics = 3 };
+const char* RoleName(Role r);  // "reader", "writer", "admin", "metrics"
 
 // What a call does to what (see the table above).
 enum class Action { kServerInfo, kListStudies, kReadStudy, kWriteStudy, kCreateStudy };
@@ -61,6 +66,11 @@ struct Principal {
   std::string name;   // "#N:HHHHHHHH", or "anonymous" without access control
   Role role = Role::kReader;
   std::string glob;   // study ids covered
+  // Who owns what it creates: "token:" and 16 hex digits of its token's SHA-256; "" for
+  // "anonymous".
+  std::string owner;
+  int64_t max_studies = 0;  // studies=; 0: no limit
+  uint64_t max_bytes = 0;   // bytes=; 0: no limit
 };
 
 // Whether `glob` covers `study_id` (fnmatch, no flags).
@@ -133,6 +143,9 @@ class Authorizer {
   absl::StatusOr<Principal> Authenticate(const grpc::ServerContext& ctx) const;
   // Authenticate, then Permit: the one check every RPC makes.
   absl::Status Check(const grpc::ServerContext& ctx, Action a, std::optional<absl::string_view> study_id) const;
+  // Whether `token` may scrape /metrics (a metrics or admin entry). Constant time in the
+  // token, like Authenticate.
+  bool MayScrapeMetrics(absl::string_view token) const;
 
   // "#N:HHHHHHHH" for a token (whether or not it is known), as logs name its caller.
   static std::string DisplayName(int entry_number, absl::string_view token);

@@ -65,7 +65,13 @@ absl::StatusOr<const StoredEncoding*> SelectEncoding(const StoredStudy& s, v1::C
     case v1::CODEC_ESW:
     case v1::CODEC_KEYBLOCK: {
       const StoredCodec c = codec == v1::CODEC_ESW ? StoredCodec::kEsw : StoredCodec::kKeyBlock;
-      if (const StoredEncoding* e = s.Find(c)) return e;
+      if (const StoredEncoding* e = s.Find(c)) {
+        if (!e->unavailable.empty()) {
+          return absl::FailedPreconditionError(
+              absl::StrCat("its ", StoredCodecName(c), " encoding is unavailable (", e->unavailable, ")"));
+        }
+        return e;
+      }
       return absl::FailedPreconditionError(absl::StrCat("no ", StoredCodecName(c), " encoding"));
     }
     default:

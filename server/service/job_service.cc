@@ -10,6 +10,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
 #include "common/base/cli_args.h"
+#include "common/base/heap.h"
 #include "common/base/status_macros.h"
 #include "common/codec/esw/decoder.h"
 #include "common/codec/esw/encoder.h"
@@ -246,6 +247,7 @@ void JobServiceImpl::WorkerLoop() {
       Changed(*r);
     }
     Finish(*r, Execute(*r));
+    ReturnFreedMemory();  // the study, its encoding and its decode are gone
   }
 }
 

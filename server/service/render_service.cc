@@ -10,6 +10,7 @@
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "common/base/cli_args.h"
+#include "common/base/heap.h"
 #include "common/base/status_macros.h"
 #include "common/codec/esw/decoder.h"
 #include "common/codec/keyblock/decoder.h"
@@ -30,6 +31,9 @@ namespace voxcast {
 namespace {
 
 using Clock = std::chrono::steady_clock;
+
+// Frames above this many pixels return their memory when done (common/base/heap.h).
+constexpr int64_t kLargeFramePixels = int64_t{2048} * 2048;
 
 double MsSince(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
 
@@ -176,6 +180,7 @@ absl::StatusOr<std::shared_ptr<RenderServiceImpl::Volume>> RenderServiceImpl::Op
     return absl::FailedPreconditionError(absl::StrCat("study ", study_id, " has no ", StoredCodecName(CodecOf(codec)),
                                                       " encoding (submit an encode job first)"));
   }
+  VOXCAST_RETURN_IF_ERROR(CheckAvailable(study_id, *e));
   {
     std::lock_guard<std::mutex> lock(volumes_mu_);
     for (auto it = volumes_.begin(); it != volumes_.end(); ++it) {
@@ -291,6 +296,13 @@ absl::Status RenderServiceImpl::RenderFrame(const v1::RenderParams& params, bool
     view_params.clear_flow();
     view_params.set_mode(v1::RENDER_MIP);
   }
+  {
+    const int64_t w = params.width() > 0 ? params.width() : 512, h = params.height() > 0 ? params.height() : 512;
+    if (w * h > options_.max_pixels) {
+      return absl::ResourceExhaustedError(absl::StrCat("size ", w, "x", h, " is ", w * h, " pixels; this server renders at most ",
+                                                       options_.max_pixels, " (serve --max-pixels)"));
+    }
+  }
   VOXCAST_ASSIGN_OR_RETURN(RenderRequest req,
                            RenderRequestFromParams(view_params, vol->info.dims.t, vol->info.modality, coarse));
   if (flow && req.frame != tree->frame) {
@@ -390,6 +402,11 @@ absl::Status RenderServiceImpl::RenderFrame(const v1::RenderParams& params, bool
   out.set_bricks_skipped(image.stats.bricks_skipped);
   out.set_cache_hits(after.hits - before.hits);
   out.set_cache_misses(after.misses - before.misses);
+  // A frame far above interactive sizes leaves its buffers' pages to the kernel.
+  if (static_cast<int64_t>(image.width) * image.height > kLargeFramePixels) {
+    image = RenderImage();
+    ReturnFreedMemory();
+  }
   return absl::OkStatus();
 }
 

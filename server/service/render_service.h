@@ -47,6 +47,7 @@ struct RenderServiceOptions {
   int max_open_volumes = 8;                   // opened encodings kept (least recently used go)
   int max_designed_tfs = 4;                   // automatic transfer functions kept (LRU)
   int max_vessel_trees = 4;                   // modelled vessel trees kept (LRU)
+  int64_t max_pixels = int64_t{4096} * 4096;  // largest frame (width x height) a request may ask for
 };
 
 class RenderServiceImpl final : public v1::RenderService::Service {

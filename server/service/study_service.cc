@@ -19,6 +19,7 @@
 #include "absl/strings/str_join.h"
 #include "absl/strings/str_replace.h"
 #include "absl/strings/str_split.h"
+#include "common/base/heap.h"
 #include "common/base/status_macros.h"
 #include "common/volume/volume_io.h"
 #include "server/pacs/pacs.h"
@@ -57,6 +58,7 @@ void ToProto(const StoredEncoding& e, v1::Encoding* out) {
   out->set_psnr_range_db(e.psnr_range_db);
   out->set_max_abs_err(e.max_abs_err);
   out->set_created_unix_ms(e.created_unix_ms);
+  out->set_unavailable(e.unavailable);
 }
 
 void ToProto(const StoredStudy& s, v1::StudyInfo* out) {
@@ -220,6 +222,23 @@ absl::StatusOr<Study> RetrieveFromPacs(const StudyStore& store, const v1::Ingest
 
 StudyServiceImpl::StudyServiceImpl(StudyStore& store, const Authorizer* auth) : store_(store), auth_(auth) {}
 
+AddOptions StudyServiceImpl::OwnerOf(const RpcCall& call) {
+  AddOptions o;
+  if (const std::optional<Principal>& p = call.principal()) {
+    o.owner = p->owner;
+    o.quota.max_studies = p->max_studies;
+    o.quota.max_bytes = p->max_bytes;
+  }
+  return o;
+}
+
+absl::Status StudyServiceImpl::CheckRoom(const AddOptions& owner) const {
+  if (!owner.quota.limited()) return absl::OkStatus();
+  VOXCAST_ASSIGN_OR_RETURN(const OwnerUsage used, store_.Usage(owner.owner));
+  // Room for at least one more study of at least one byte.
+  return CheckQuota(used, 1, owner.quota);
+}
+
 ReadPolicy StudyServiceImpl::Policy(std::vector<std::string> roots, bool plain_data_file_names) const {
   ReadPolicy p;
   p.roots = std::move(roots);
@@ -255,7 +274,8 @@ grpc::Status StudyServiceImpl::Ingest(grpc::ServerContext* context, const v1::In
                                       v1::StudyInfo* response) {
   return Guarded(auth_, context, "voxcast.v1.StudyService/Ingest", Action::kCreateStudy, std::nullopt,
                  [&](RpcCall& call) {
-                   grpc::Status s = DoIngest(context, request, response);
+                   grpc::Status s = DoIngest(context, request, response, OwnerOf(call));
+                   ReturnFreedMemory();  // the loaded study is gone; its pages go back
                    if (s.ok()) call.set_study(response->study_id());
                    return s;
                  });
@@ -266,21 +286,25 @@ grpc::Status StudyServiceImpl::Upload(grpc::ServerContext* context, grpc::Server
   // Checked before a byte of the upload is read.
   return Guarded(auth_, context, "voxcast.v1.StudyService/Upload", Action::kCreateStudy, std::nullopt,
                  [&](RpcCall& call) {
-                   grpc::Status s = DoUpload(context, reader, response);
+                   grpc::Status s = DoUpload(context, reader, response, OwnerOf(call));
+                   ReturnFreedMemory();  // the loaded study is gone; its pages go back
                    if (s.ok()) call.set_study(response->study_id());
                    return s;
                  });
 }
 
 grpc::Status StudyServiceImpl::DoIngest(grpc::ServerContext* context, const v1::IngestRequest* request,
-                                        v1::StudyInfo* response) {
+                                        v1::StudyInfo* response, const AddOptions& owner) {
+  // Over quota already: refused before anything is read.
+  if (absl::Status q = CheckRoom(owner); !q.ok()) return ToGrpc(q);
   const std::string& path = request->path();
   if (!request->pacs_url().empty()) {
     absl::StatusOr<Study> study =
         LoadInSlot(context, [&] { return RetrieveFromPacs(store_, *request, context, pacs_allow_, Policy({}, false)); });
     if (!study.ok()) return ToGrpc(study.status());
     if (context->IsCancelled()) return grpc::Status(grpc::StatusCode::CANCELLED, "Ingest cancelled by the client");
-    absl::StatusOr<StoredStudy> stored = store_.Add(*study, request->name().empty() ? request->study_uid() : request->name());
+    absl::StatusOr<StoredStudy> stored =
+        store_.Add(*study, request->name().empty() ? request->study_uid() : request->name(), owner);
     if (!stored.ok()) return ToGrpc(stored.status());
     ToProto(*stored, response);
     return grpc::Status::OK;
@@ -300,14 +324,16 @@ grpc::Status StudyServiceImpl::DoIngest(grpc::ServerContext* context, const v1::
   absl::StatusOr<Study> study = LoadInSlot(context, [&] { return LoadStudy(path, options); });
   if (!study.ok()) return ToGrpc(AsInputError(study.status(), path));
   if (context->IsCancelled()) return grpc::Status(grpc::StatusCode::CANCELLED, "Ingest cancelled by the client");
-  absl::StatusOr<StoredStudy> stored = store_.Add(*study, request->name().empty() ? path : request->name());
+  absl::StatusOr<StoredStudy> stored = store_.Add(*study, request->name().empty() ? path : request->name(), owner);
   if (!stored.ok()) return ToGrpc(stored.status());
   ToProto(*stored, response);
   return grpc::Status::OK;
 }
 
 grpc::Status StudyServiceImpl::DoUpload(grpc::ServerContext* context, grpc::ServerReader<v1::UploadChunk>* reader,
-                                        v1::StudyInfo* response) {
+                                        v1::StudyInfo* response, const AddOptions& owner) {
+  // Over quota already: refused before a byte is received.
+  if (absl::Status q = CheckRoom(owner); !q.ok()) return ToGrpc(q);
   const ScratchDir dir(absl::StrCat(store_.root(), "/uploads/", RandomHexId()));
   std::error_code ec;
   fs::create_directories(dir.path(), ec);
@@ -427,7 +453,7 @@ grpc::Status StudyServiceImpl::DoUpload(grpc::ServerContext* context, grpc::Serv
   }
   if (context->IsCancelled()) return grpc::Status(grpc::StatusCode::CANCELLED, "Upload cancelled by the client");
   if (name.empty()) name = files.size() == 1 ? files[0] : absl::StrCat("upload of ", files.size(), " files");
-  absl::StatusOr<StoredStudy> stored = store_.Add(*study, name);
+  absl::StatusOr<StoredStudy> stored = store_.Add(*study, name, owner);
   if (!stored.ok()) return ToGrpc(stored.status());
   ToProto(*stored, response);
   return grpc::Status::OK;

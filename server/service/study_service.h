@@ -22,6 +22,7 @@
 namespace voxcast {
 
 class Authorizer;
+class RpcCall;
 
 // The proto forms of what the store holds (JobService and the other services use them too).
 v1::Codec ToProtoCodec(StoredCodec c);
@@ -78,9 +79,14 @@ class StudyServiceImpl final : public v1::StudyService::Service {
                            v1::DeleteStudyResponse* response) override;
 
  private:
-  grpc::Status DoIngest(grpc::ServerContext* context, const v1::IngestRequest* request, v1::StudyInfo* response);
+  grpc::Status DoIngest(grpc::ServerContext* context, const v1::IngestRequest* request, v1::StudyInfo* response,
+                        const AddOptions& owner);
   grpc::Status DoUpload(grpc::ServerContext* context, grpc::ServerReader<v1::UploadChunk>* reader,
-                        v1::StudyInfo* response);
+                        v1::StudyInfo* response, const AddOptions& owner);
+  // The caller's ownership and quota (tokens file), for what it creates.
+  static AddOptions OwnerOf(const RpcCall& call);
+  // RESOURCE_EXHAUSTED when `owner` has no room left for another study.
+  absl::Status CheckRoom(const AddOptions& owner) const;
 
   // Loads `what` with `load` once a load slot is free (waiting while the call lives).
   absl::StatusOr<Study> LoadInSlot(grpc::ServerContext* context, const std::function<absl::StatusOr<Study>()>& load);

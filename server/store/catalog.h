@@ -28,8 +28,15 @@ namespace store_internal {
 // INTERNAL (file_object_store.cc).
 absl::Status ErrnoStatus(int err, const std::string& path, absl::string_view what);
 absl::Status FsyncDir(const std::string& dir);
-// The file name of `c`'s encoding inside a study's directory ("original.nrrd", ...).
+// The original's file name, and the stem and extension every encoding of `c` is named by
+// ("original" ".nrrd", "esw" ".esw", "keyblock" ".kbk"); encodings since schema 2 are named
+// STEM-GENERATION.EXT, earlier ones STEM.EXT.
 std::string FileNameOf(StoredCodec c);
+std::string FileStemOf(StoredCodec c);
+std::string FileExtensionOf(StoredCodec c);
+// Whether `name` (a file inside a study's directory, not derived/) is named like an encoding
+// of some codec: the sweep removes such files when no row names them.
+bool LooksLikeEncodingFile(const std::string& name);
 bool ParseCodec(const std::string& name, StoredCodec& out);
 // NOT_FOUND "study 'ID' not found".
 absl::Status NoSuchStudy(const std::string& id);
@@ -46,20 +53,26 @@ class Catalog {
   virtual absl::StatusOr<bool> HasStudy(const std::string& id) const = 0;
   // Commits `s`'s row and the rows of `s.encodings` (the original) in one transaction. Sets
   // s.created_unix_ms (and the encodings') inside that transaction to a time after every
-  // study's in the catalog, so creation times strictly increase across all writers.
-  virtual absl::Status InsertStudy(StoredStudy& s) = 0;
+  // study's in the catalog, so creation times strictly increase across all writers. With a
+  // limited `quota`, RESOURCE_EXHAUSTED when s.owner's studies, with this one, would pass it
+  // (counted in the same transaction, so concurrent adds cannot both slip under).
+  virtual absl::Status InsertStudy(StoredStudy& s, const StudyQuota& quota) = 0;
+  // What `owner`'s studies hold.
+  virtual absl::StatusOr<OwnerUsage> Usage(const std::string& owner) const = 0;
   // Studies with their encodings, one (`id`) or all (""), oldest first; each encoding the
   // original first, then by creation. Encoding keys are "studies/ID/FILE"; the store fills
   // in dir and path.
   virtual absl::StatusOr<std::vector<StoredStudy>> Query(const std::string& id) const = 0;
   // Removes the study's rows (NOT_FOUND when there are none).
   virtual absl::Status DeleteStudy(const std::string& id) = 0;
-  // Replaces study `id`'s encoding of e.codec by `e`. `write_file` puts the file in place;
-  // the catalog runs it where no other writer of the same study and codec can interleave
-  // (so the file in place and the row come from one call), before the row commits.
+  // Replaces study `id`'s row of e.codec by `e`, whose object (e.FileName()) is already in
+  // place, and returns the file name the replaced row named ("" when there was none).
   // NOT_FOUND when the study has no row.
-  virtual absl::Status ReplaceEncoding(const std::string& id, const StoredEncoding& e,
-                                       absl::FunctionRef<absl::Status()> write_file) = 0;
+  virtual absl::StatusOr<std::string> ReplaceEncoding(const std::string& id, const StoredEncoding& e) = 0;
+  // Marks the row of study `id`'s encoding of `codec` naming `file` unavailable because of
+  // `why` (a row naming another file is left alone: it was replaced meanwhile).
+  virtual absl::Status MarkUnavailable(const std::string& id, StoredCodec codec, const std::string& file,
+                                       const std::string& why) = 0;
   // Study id -> names of the files its encoding rows reference.
   virtual absl::StatusOr<std::map<std::string, std::set<std::string>>> Files() const = 0;
   // Runs `sweep` unless another opener of the same catalog is running one (then it returns

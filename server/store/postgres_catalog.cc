@@ -1,14 +1,15 @@
 // The PostgreSQL catalog (catalog.h): one database shared by replicas on several machines.
 //
 // Two libpq connections, each guarded by its own mutex: one for reads, Add and Delete, one
-// for ReplaceEncoding, whose transaction holds the study's row lock while the file is
-// written (so a large encode does not stall Get and List). Every data query goes through
+// for ReplaceEncoding (and the sweep lock). Every data query goes through
 // PQexecParams. Where two replicas could race, explicit locks decide:
 //   schema creation   pg_advisory_xact_lock(kSchemaLock) around "create if absent"
 //   InsertStudy       pg_advisory_xact_lock(kAddLock), then MAX(created_unix_ms): creation
 //                     times strictly increase across replicas (and UNIQUE says so)
-//   ReplaceEncoding   SELECT ... FOR UPDATE on the study row: one writer of a study's
-//                     encodings at a time, and a Delete waits for it
+//   ReplaceEncoding   SELECT ... FOR UPDATE on the study row: one replacement of a study's
+//                     rows at a time, and a Delete waits for it (the object is written
+//                     before, under a name of its own)
+//   InsertStudy quota counted under kAddLock, so two adds of one owner cannot both fit
 //   the open sweep    pg_try_advisory_lock(kSweepLock): one replica sweeps, others skip
 // A lost connection (class 08, admin shutdown 57P01 after pg_terminate_backend, or
 // CONNECTION_BAD), a serialization failure (40001) or a deadlock (40P01) is retried up to
@@ -42,8 +43,10 @@ namespace voxcast {
 namespace store_internal {
 namespace {
 
-// Version 1: tables voxcast_schema, studies, encodings.
-constexpr int kSchemaVersion = 1;
+// Version 1: tables voxcast_schema, studies, encodings. Version 2: studies.owner (quotas),
+// encodings.unavailable (rows whose object failed the check at open); a version 1 database
+// is upgraded in place.
+constexpr int kSchemaVersion = 2;
 constexpr int kAttempts = 4;
 // Advisory lock keys: "voxc" in the high half, one number per purpose.
 constexpr int64_t kLockBase = int64_t{0x766f7863} << 32;
@@ -65,7 +68,8 @@ const char* const kSchema[] = {
   modality TEXT NOT NULL,
   min_value DOUBLE PRECISION NOT NULL, max_value DOUBLE PRECISION NOT NULL,
   original_bytes BIGINT NOT NULL,
-  created_unix_ms BIGINT NOT NULL UNIQUE))sql",
+  created_unix_ms BIGINT NOT NULL UNIQUE,
+  owner TEXT NOT NULL DEFAULT ''))sql",
     R"sql(CREATE TABLE encodings (
   seq BIGSERIAL PRIMARY KEY,
   study_id TEXT NOT NULL REFERENCES studies(id) ON DELETE CASCADE,
@@ -77,7 +81,16 @@ const char* const kSchema[] = {
   psnr_range_db DOUBLE PRECISION NOT NULL,
   max_abs_err DOUBLE PRECISION NOT NULL,
   created_unix_ms BIGINT NOT NULL,
+  unavailable TEXT NOT NULL DEFAULT '',
   UNIQUE (study_id, codec)))sql",
+    "CREATE INDEX studies_by_owner ON studies (owner)",
+};
+
+const char* const kUpgradeFrom1[] = {
+    "ALTER TABLE studies ADD COLUMN IF NOT EXISTS owner TEXT NOT NULL DEFAULT ''",
+    "ALTER TABLE encodings ADD COLUMN IF NOT EXISTS unavailable TEXT NOT NULL DEFAULT ''",
+    "CREATE INDEX IF NOT EXISTS studies_by_owner ON studies (owner)",
+    "UPDATE voxcast_schema SET version = 2",
 };
 
 // The password of `conninfo` (URI or keywords), "" if none or unparsable.
@@ -298,6 +311,9 @@ class PostgresCatalog final : public Catalog {
         return absl::FailedPreconditionError(absl::StrCat(shown_, ": schema version ", version,
                                                           " is newer than this server's (", kSchemaVersion, ")"));
       }
+      if (version == 1) {
+        for (const char* sql : kUpgradeFrom1) VOXCAST_RETURN_IF_ERROR(tx.Exec(sql).status());
+      }
       return absl::OkStatus();
     });
   }
@@ -312,7 +328,16 @@ class PostgresCatalog final : public Catalog {
     return found;
   }
 
-  absl::Status InsertStudy(StoredStudy& out) override {
+  absl::StatusOr<OwnerUsage> Usage(const std::string& owner) const override {
+    OwnerUsage used;
+    VOXCAST_RETURN_IF_ERROR(main_.Run(kReadOnly, "counting an owner's studies", [&](PgTx& tx) -> absl::Status {
+      VOXCAST_ASSIGN_OR_RETURN(used, UsageIn(tx, owner));
+      return absl::OkStatus();
+    }));
+    return used;
+  }
+
+  absl::Status InsertStudy(StoredStudy& out, const StudyQuota& quota) override {
     int64_t created = 0;
     VOXCAST_RETURN_IF_ERROR(main_.Run(
         kWrite, absl::StrCat("adding study ", out.id, " ('", out.name, "')"), [&](PgTx& tx) -> absl::Status {
@@ -324,19 +349,25 @@ class PostgresCatalog final : public Catalog {
             return absl::OkStatus();
           }
           VOXCAST_RETURN_IF_ERROR(tx.Exec("SELECT pg_advisory_xact_lock($1::bigint)", {absl::StrCat(kAddLock)}).status());
+          if (quota.limited()) {  // under the add lock: every replica's adds in turn
+            uint64_t adding = 0;
+            for (const StoredEncoding& e : out.encodings) adding += e.bytes;
+            VOXCAST_ASSIGN_OR_RETURN(const OwnerUsage used, UsageIn(tx, out.owner));
+            VOXCAST_RETURN_IF_ERROR(CheckQuota(used, adding, quota));
+          }
           VOXCAST_ASSIGN_OR_RETURN(PgResult newest, tx.Exec("SELECT COALESCE(MAX(created_unix_ms), 0) FROM studies"));
           last_created_ms_ = std::max(last_created_ms_, newest.Int(0, 0));
           created = std::max(NowUnixMs(), last_created_ms_ + 1);
           last_created_ms_ = created;  // also if this attempt rolls back: only ever later
           VOXCAST_RETURN_IF_ERROR(
               tx.Exec("INSERT INTO studies (id, name, dim_x, dim_y, dim_z, dim_t, spacing_x, spacing_y, spacing_z, "
-                      "voxel_type, bits_stored, modality, min_value, max_value, original_bytes, created_unix_ms) "
+                      "voxel_type, bits_stored, modality, min_value, max_value, original_bytes, created_unix_ms, owner) "
                       "VALUES ($1, $2, $3::bigint, $4::bigint, $5::bigint, $6::bigint, $7::float8, $8::float8, "
-                      "$9::float8, $10, $11::integer, $12, $13::float8, $14::float8, $15::bigint, $16::bigint)",
+                      "$9::float8, $10, $11::integer, $12, $13::float8, $14::float8, $15::bigint, $16::bigint, $17)",
                       {out.id, out.name, absl::StrCat(out.dims.x), absl::StrCat(out.dims.y), absl::StrCat(out.dims.z),
                        absl::StrCat(out.dims.t), Float(out.spacing[0]), Float(out.spacing[1]), Float(out.spacing[2]),
                        std::string(VoxelTypeName(out.type)), absl::StrCat(out.bits_stored), out.modality, Float(out.min),
-                       Float(out.max), absl::StrCat(out.original_bytes), absl::StrCat(created)})
+                       Float(out.max), absl::StrCat(out.original_bytes), absl::StrCat(created), out.owner})
                   .status());
           for (StoredEncoding e : out.encodings) {
             e.created_unix_ms = created;
@@ -368,21 +399,37 @@ class PostgresCatalog final : public Catalog {
     });
   }
 
-  absl::Status ReplaceEncoding(const std::string& id, const StoredEncoding& e,
-                               absl::FunctionRef<absl::Status()> write_file) override {
-    return encode_.Run(kWrite, absl::StrCat("replacing the ", StoredCodecName(e.codec), " encoding of study ", id),
-                       [&](PgTx& tx) -> absl::Status {
-                         // The study's row lock, held while the file is written and until the
-                         // row commits: another replica's encode of this study waits.
-                         VOXCAST_ASSIGN_OR_RETURN(PgResult r,
-                                                  tx.Exec("SELECT 1 FROM studies WHERE id = $1 FOR UPDATE", {id}));
-                         if (r.rows() == 0) return NoSuchStudy(id);
-                         VOXCAST_RETURN_IF_ERROR(write_file());
-                         VOXCAST_RETURN_IF_ERROR(tx.Exec("DELETE FROM encodings WHERE study_id = $1 AND codec = $2",
-                                                         {id, StoredCodecName(e.codec)})
-                                                     .status());
-                         return InsertEncoding(tx, id, e);
-                       });
+  absl::StatusOr<std::string> ReplaceEncoding(const std::string& id, const StoredEncoding& e) override {
+    std::string replaced;
+    VOXCAST_RETURN_IF_ERROR(
+        encode_.Run(kWrite, absl::StrCat("replacing the ", StoredCodecName(e.codec), " encoding of study ", id),
+                    [&](PgTx& tx) -> absl::Status {
+                      // The study's row lock until the row commits: a Delete of the study, or
+                      // another replica's replacement of this codec, waits.
+                      VOXCAST_ASSIGN_OR_RETURN(PgResult r, tx.Exec("SELECT 1 FROM studies WHERE id = $1 FOR UPDATE", {id}));
+                      if (r.rows() == 0) return NoSuchStudy(id);
+                      VOXCAST_ASSIGN_OR_RETURN(PgResult old, tx.Exec("SELECT file FROM encodings WHERE study_id = $1 AND "
+                                                                     "codec = $2",
+                                                                     {id, StoredCodecName(e.codec)}));
+                      replaced = old.rows() > 0 ? old.Text(0, 0) : "";
+                      // A retry after a lost COMMIT finds its own row: nothing was replaced by it.
+                      if (tx.after_lost_commit() && replaced == e.FileName()) replaced.clear();
+                      VOXCAST_RETURN_IF_ERROR(tx.Exec("DELETE FROM encodings WHERE study_id = $1 AND codec = $2",
+                                                      {id, StoredCodecName(e.codec)})
+                                                  .status());
+                      return InsertEncoding(tx, id, e);
+                    }));
+    return replaced;
+  }
+
+  absl::Status MarkUnavailable(const std::string& id, StoredCodec codec, const std::string& file,
+                               const std::string& why) override {
+    return main_.Run(kWrite, absl::StrCat("marking study ", id, ": ", file, " unavailable"), [&](PgTx& tx) {
+      return tx
+          .Exec("UPDATE encodings SET unavailable = $1 WHERE study_id = $2 AND codec = $3 AND file = $4",
+                {why, id, StoredCodecName(codec), file})
+          .status();
+    });
   }
 
   absl::StatusOr<std::map<std::string, std::set<std::string>>> Files() const override {
@@ -419,12 +466,21 @@ class PostgresCatalog final : public Catalog {
   absl::Status InsertEncoding(PgTx& tx, const std::string& id, const StoredEncoding& e) const {
     return tx
         .Exec("INSERT INTO encodings (study_id, codec, params, file, bytes, compression_ratio, psnr_range_db, "
-              "max_abs_err, created_unix_ms) VALUES ($1, $2, $3, $4, $5::bigint, $6::float8, $7::float8, $8::float8, "
-              "$9::bigint)",
-              {id, StoredCodecName(e.codec), ParamsToJson(e.params), FileNameOf(e.codec), absl::StrCat(e.bytes),
+              "max_abs_err, created_unix_ms, unavailable) VALUES ($1, $2, $3, $4, $5::bigint, $6::float8, $7::float8, "
+              "$8::float8, $9::bigint, $10)",
+              {id, StoredCodecName(e.codec), ParamsToJson(e.params), e.FileName(), absl::StrCat(e.bytes),
                Float(e.compression_ratio), Float(e.psnr_range_db), Float(e.max_abs_err),
-               absl::StrCat(e.created_unix_ms)})
+               absl::StrCat(e.created_unix_ms), e.unavailable})
         .status();
+  }
+
+  static absl::StatusOr<OwnerUsage> UsageIn(PgTx& tx, const std::string& owner) {
+    VOXCAST_ASSIGN_OR_RETURN(
+        PgResult r, tx.Exec("SELECT (SELECT COUNT(*) FROM studies WHERE owner = $1), "
+                            "(SELECT COALESCE(SUM(e.bytes), 0) FROM encodings e JOIN studies s ON e.study_id = s.id "
+                            "WHERE s.owner = $1)",
+                            {owner}));
+    return OwnerUsage{r.Int(0, 0), static_cast<uint64_t>(r.Int(0, 1))};
   }
 
   absl::Status QueryIn(PgTx& tx, const std::string& id, std::vector<StoredStudy>& out) const {
@@ -433,7 +489,7 @@ class PostgresCatalog final : public Catalog {
     VOXCAST_ASSIGN_OR_RETURN(
         PgResult st, tx.Exec(absl::StrCat("SELECT id, name, dim_x, dim_y, dim_z, dim_t, spacing_x, spacing_y, "
                                           "spacing_z, voxel_type, bits_stored, modality, min_value, max_value, "
-                                          "original_bytes, created_unix_ms FROM studies",
+                                          "original_bytes, created_unix_ms, owner FROM studies",
                                           id.empty() ? "" : " WHERE id = $1", " ORDER BY created_unix_ms, seq")
                                  .c_str(),
                              params));
@@ -453,6 +509,7 @@ class PostgresCatalog final : public Catalog {
       s.max = st.Real(i, 13);
       s.original_bytes = static_cast<uint64_t>(st.Int(i, 14));
       s.created_unix_ms = st.Int(i, 15);
+      s.owner = st.Text(i, 16);
       at[s.id] = out.size();
       out.push_back(std::move(s));
     }
@@ -460,7 +517,7 @@ class PostgresCatalog final : public Catalog {
     // The original first, then by creation (row) order.
     VOXCAST_ASSIGN_OR_RETURN(
         PgResult se, tx.Exec(absl::StrCat("SELECT study_id, codec, params, file, bytes, compression_ratio, "
-                                          "psnr_range_db, max_abs_err, created_unix_ms FROM encodings",
+                                          "psnr_range_db, max_abs_err, created_unix_ms, unavailable FROM encodings",
                                           id.empty() ? "" : " WHERE study_id = $1", " ORDER BY codec <> 'original', seq")
                                  .c_str(),
                              params));
@@ -481,6 +538,7 @@ class PostgresCatalog final : public Catalog {
       e.psnr_range_db = se.Real(i, 6);
       e.max_abs_err = se.Real(i, 7);
       e.created_unix_ms = se.Int(i, 8);
+      e.unavailable = se.Text(i, 9);
       s.encodings.push_back(std::move(e));
     }
     return absl::OkStatus();

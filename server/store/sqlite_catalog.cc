@@ -20,7 +20,10 @@ namespace store_internal {
 namespace {
 
 // Catalog schema, kept in PRAGMA user_version. Version 1: tables `studies` and `encodings`.
-constexpr int kSchemaVersion = 1;
+// Version 2: studies.owner (quotas), encodings.unavailable (rows whose object failed the
+// check at open); encodings are named STEM-GENERATION.EXT. A version 1 catalog is upgraded
+// in place (its rows keep their STEM.EXT names, which still read).
+constexpr int kSchemaVersion = 2;
 
 const char kSchema[] = R"sql(
 CREATE TABLE studies (
@@ -34,7 +37,8 @@ CREATE TABLE studies (
   modality TEXT NOT NULL,
   min_value REAL NOT NULL, max_value REAL NOT NULL,
   original_bytes INTEGER NOT NULL,
-  created_unix_ms INTEGER NOT NULL);
+  created_unix_ms INTEGER NOT NULL,
+  owner TEXT NOT NULL DEFAULT '');
 CREATE TABLE encodings (
   seq INTEGER PRIMARY KEY AUTOINCREMENT,  -- insertion order; a replacement gets a new one
   study_id TEXT NOT NULL REFERENCES studies(id) ON DELETE CASCADE,
@@ -46,7 +50,15 @@ CREATE TABLE encodings (
   psnr_range_db REAL NOT NULL,
   max_abs_err REAL NOT NULL,
   created_unix_ms INTEGER NOT NULL,
+  unavailable TEXT NOT NULL DEFAULT '',   -- why the object cannot be served; '' when it can
   UNIQUE (study_id, codec));
+CREATE INDEX studies_by_owner ON studies (owner);
+)sql";
+
+const char kUpgradeFrom1[] = R"sql(
+ALTER TABLE studies ADD COLUMN owner TEXT NOT NULL DEFAULT '';
+ALTER TABLE encodings ADD COLUMN unavailable TEXT NOT NULL DEFAULT '';
+CREATE INDEX studies_by_owner ON studies (owner);
 )sql";
 
 // One prepared statement; finalized when it goes out of scope.
@@ -113,6 +125,19 @@ class SqliteCatalog final : public Catalog {
       if (st.Step() != SQLITE_ROW) return SqlError("reading the newest creation time");
       last_created_ms_ = st.Int(0);
     }
+    if (version == 1) {
+      VOXCAST_RETURN_IF_ERROR(Exec("BEGIN IMMEDIATE"));
+      // Another process sharing the file may have upgraded it meanwhile.
+      Statement again(db_, "PRAGMA user_version");
+      const bool still_1 = again.Step() == SQLITE_ROW && again.Int(0) == 1;
+      absl::Status s = still_1 ? Exec(kUpgradeFrom1) : absl::OkStatus();
+      if (s.ok() && still_1) s = Exec(absl::StrCat("PRAGMA user_version=", kSchemaVersion).c_str());
+      if (s.ok()) s = Exec("COMMIT");
+      if (!s.ok()) {
+        Exec("ROLLBACK").IgnoreError();
+        return s;
+      }
+    }
     if (version == 0) {
       VOXCAST_RETURN_IF_ERROR(Exec("BEGIN IMMEDIATE"));
       absl::Status s = Exec(kSchema);
@@ -136,7 +161,12 @@ class SqliteCatalog final : public Catalog {
     return SqlError(absl::StrCat("checking study ", id));
   }
 
-  absl::Status InsertStudy(StoredStudy& out) override {
+  absl::StatusOr<OwnerUsage> Usage(const std::string& owner) const override {
+    std::lock_guard<std::mutex> lock(db_mu_);
+    return UsageLocked(owner);
+  }
+
+  absl::Status InsertStudy(StoredStudy& out, const StudyQuota& quota) override {
     const std::string what = absl::StrCat("study ", out.id, " ('", out.name, "')");
     std::lock_guard<std::mutex> lock(db_mu_);
     // Taken under the catalog lock and made strictly increasing (a millisecond on from the
@@ -148,19 +178,26 @@ class SqliteCatalog final : public Catalog {
       Statement newest(db_, "SELECT COALESCE(MAX(created_unix_ms), 0) FROM studies");
       if (newest.Step() == SQLITE_ROW) last_created_ms_ = std::max(last_created_ms_, newest.Int(0));
     }
+    if (s.ok() && quota.limited()) {
+      uint64_t adding = 0;
+      for (const StoredEncoding& e : out.encodings) adding += e.bytes;
+      absl::StatusOr<OwnerUsage> used = UsageLocked(out.owner);
+      if (!used.ok()) s = used.status();
+      else s = CheckQuota(*used, adding, quota);
+    }
     const int64_t created = std::max(NowUnixMs(), last_created_ms_ + 1);
     out.created_unix_ms = created;
     for (StoredEncoding& e : out.encodings) e.created_unix_ms = created;
     if (s.ok()) {
       Statement st(db_,
                    "INSERT INTO studies (id, name, dim_x, dim_y, dim_z, dim_t, spacing_x, spacing_y, spacing_z, "
-                   "voxel_type, bits_stored, modality, min_value, max_value, original_bytes, created_unix_ms) "
-                   "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)");
+                   "voxel_type, bits_stored, modality, min_value, max_value, original_bytes, created_unix_ms, owner) "
+                   "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)");
       st.Bind(1, out.id).Bind(2, out.name).Bind(3, out.dims.x).Bind(4, out.dims.y).Bind(5, out.dims.z);
       st.Bind(6, out.dims.t).Bind(7, out.spacing[0]).Bind(8, out.spacing[1]).Bind(9, out.spacing[2]);
       st.Bind(10, std::string(VoxelTypeName(out.type))).Bind(11, static_cast<int64_t>(out.bits_stored));
       st.Bind(12, out.modality).Bind(13, out.min).Bind(14, out.max);
-      st.Bind(15, static_cast<int64_t>(out.original_bytes)).Bind(16, out.created_unix_ms);
+      st.Bind(15, static_cast<int64_t>(out.original_bytes)).Bind(16, out.created_unix_ms).Bind(17, out.owner);
       if (st.Step() != SQLITE_DONE) s = SqlError(absl::StrCat("adding ", what));
     }
     for (const StoredEncoding& e : out.encodings) {
@@ -205,20 +242,11 @@ class SqliteCatalog final : public Catalog {
     return absl::OkStatus();
   }
 
-  absl::Status ReplaceEncoding(const std::string& id, const StoredEncoding& e,
-                               absl::FunctionRef<absl::Status()> write_file) override {
-    // One encoding write at a time, so the file in place and its row come from one call.
-    // The file is written outside db_mu_: a large encode does not stall Get and List.
-    std::lock_guard<std::mutex> write_lock(encoding_mu_);
-    VOXCAST_RETURN_IF_ERROR(write_file());
-    const std::string what = absl::StrCat("study ", id, ": ", FileNameOf(e.codec));
+  absl::StatusOr<std::string> ReplaceEncoding(const std::string& id, const StoredEncoding& e) override {
+    const std::string what = absl::StrCat("study ", id, ": ", e.FileName());
     std::lock_guard<std::mutex> lock(db_mu_);
     absl::Status s = Exec("BEGIN IMMEDIATE");
-    if (s.ok()) {
-      Statement st(db_, "DELETE FROM encodings WHERE study_id = ? AND codec = ?");
-      st.Bind(1, id).Bind(2, std::string(StoredCodecName(e.codec)));
-      if (st.Step() != SQLITE_DONE) s = SqlError(absl::StrCat("replacing ", what));
-    }
+    std::string replaced;
     if (s.ok()) {
       Statement st(db_, "SELECT 1 FROM studies WHERE id = ?");
       st.Bind(1, id);
@@ -226,12 +254,33 @@ class SqliteCatalog final : public Catalog {
       if (rc == SQLITE_DONE) s = NoSuchStudy(id);
       else if (rc != SQLITE_ROW) s = SqlError(absl::StrCat("checking study ", id));
     }
+    if (s.ok()) {
+      Statement st(db_, "SELECT file FROM encodings WHERE study_id = ? AND codec = ?");
+      st.Bind(1, id).Bind(2, std::string(StoredCodecName(e.codec)));
+      const int rc = st.Step();
+      if (rc == SQLITE_ROW) replaced = st.Text(0);
+      else if (rc != SQLITE_DONE) s = SqlError(absl::StrCat("reading ", what));
+    }
+    if (s.ok()) {
+      Statement st(db_, "DELETE FROM encodings WHERE study_id = ? AND codec = ?");
+      st.Bind(1, id).Bind(2, std::string(StoredCodecName(e.codec)));
+      if (st.Step() != SQLITE_DONE) s = SqlError(absl::StrCat("replacing ", what));
+    }
     if (s.ok()) s = InsertEncoding(id, e);
     if (s.ok()) s = Exec("COMMIT");
     if (!s.ok()) {
       Exec("ROLLBACK").IgnoreError();
       return s;
     }
+    return replaced;
+  }
+
+  absl::Status MarkUnavailable(const std::string& id, StoredCodec codec, const std::string& file,
+                               const std::string& why) override {
+    std::lock_guard<std::mutex> lock(db_mu_);
+    Statement st(db_, "UPDATE encodings SET unavailable = ? WHERE study_id = ? AND codec = ? AND file = ?");
+    st.Bind(1, why).Bind(2, id).Bind(3, std::string(StoredCodecName(codec))).Bind(4, file);
+    if (st.Step() != SQLITE_DONE) return SqlError(absl::StrCat("marking study ", id, ": ", file, " unavailable"));
     return absl::OkStatus();
   }
 
@@ -267,15 +316,26 @@ class SqliteCatalog final : public Catalog {
     return absl::OkStatus();
   }
 
+  // Requires db_mu_.
+  absl::StatusOr<OwnerUsage> UsageLocked(const std::string& owner) const {
+    Statement st(db_,
+                 "SELECT (SELECT COUNT(*) FROM studies WHERE owner = ?1), "
+                 "(SELECT COALESCE(SUM(e.bytes), 0) FROM encodings e JOIN studies s ON e.study_id = s.id "
+                 "WHERE s.owner = ?1)");
+    st.Bind(1, owner);
+    if (st.Step() != SQLITE_ROW) return SqlError("counting an owner's studies");
+    return OwnerUsage{st.Int(0), static_cast<uint64_t>(st.Int(1))};
+  }
+
   // Requires db_mu_ and an open transaction.
   absl::Status InsertEncoding(const std::string& id, const StoredEncoding& e) {
     Statement st(db_,
                  "INSERT INTO encodings (study_id, codec, params, file, bytes, compression_ratio, psnr_range_db, "
-                 "max_abs_err, created_unix_ms) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)");
+                 "max_abs_err, created_unix_ms, unavailable) VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)");
     st.Bind(1, id).Bind(2, std::string(StoredCodecName(e.codec)));
-    st.Bind(3, ParamsToJson(e.params)).Bind(4, FileNameOf(e.codec));
+    st.Bind(3, ParamsToJson(e.params)).Bind(4, e.FileName());
     st.Bind(5, static_cast<int64_t>(e.bytes)).Bind(6, e.compression_ratio).Bind(7, e.psnr_range_db);
-    st.Bind(8, e.max_abs_err).Bind(9, e.created_unix_ms);
+    st.Bind(8, e.max_abs_err).Bind(9, e.created_unix_ms).Bind(10, e.unavailable);
     if (st.Step() != SQLITE_DONE) {
       return SqlError(absl::StrCat("adding the ", StoredCodecName(e.codec), " encoding of study ", id));
     }
@@ -287,7 +347,7 @@ class SqliteCatalog final : public Catalog {
     const char* where = id.empty() ? "" : " WHERE id = ?";
     Statement st(db_, absl::StrCat("SELECT id, name, dim_x, dim_y, dim_z, dim_t, spacing_x, spacing_y, spacing_z, "
                                    "voxel_type, bits_stored, modality, min_value, max_value, original_bytes, "
-                                   "created_unix_ms FROM studies",
+                                   "created_unix_ms, owner FROM studies",
                                    where, " ORDER BY seq")
                           .c_str());
     if (!id.empty()) st.Bind(1, id);
@@ -309,6 +369,7 @@ class SqliteCatalog final : public Catalog {
       s.max = st.Real(13);
       s.original_bytes = static_cast<uint64_t>(st.Int(14));
       s.created_unix_ms = st.Int(15);
+      s.owner = st.Text(16);
       at[s.id] = out.size();
       out.push_back(std::move(s));
     }
@@ -316,7 +377,7 @@ class SqliteCatalog final : public Catalog {
     if (out.empty()) return out;
     // The original first, then by creation (row) order.
     Statement se(db_, absl::StrCat("SELECT study_id, codec, params, file, bytes, compression_ratio, psnr_range_db, "
-                                   "max_abs_err, created_unix_ms FROM encodings",
+                                   "max_abs_err, created_unix_ms, unavailable FROM encodings",
                                    id.empty() ? "" : " WHERE study_id = ?", " ORDER BY codec != 'original', seq")
                           .c_str());
     if (!id.empty()) se.Bind(1, id);
@@ -336,6 +397,7 @@ class SqliteCatalog final : public Catalog {
       e.psnr_range_db = se.Real(6);
       e.max_abs_err = se.Real(7);
       e.created_unix_ms = se.Int(8);
+      e.unavailable = se.Text(9);
       s.encodings.push_back(std::move(e));
     }
     if (rc != SQLITE_DONE) return SqlError("reading encodings");
@@ -343,7 +405,6 @@ class SqliteCatalog final : public Catalog {
   }
 
   mutable std::mutex db_mu_;  // the connection and every statement on it
-  std::mutex encoding_mu_;    // ReplaceEncoding's file write + row, one at a time
   sqlite3* db_;
   std::string catalog_;
   int64_t last_created_ms_ = 0;  // the newest study's created_unix_ms (db_mu_)

@@ -8,10 +8,12 @@
 //                studies/ID/original.nrrd (a durable rename for files) -> commit the rows.
 //                A crash before the commit leaves objects without a row: the sweep removes
 //                them.
-//   AddEncoding: put studies/ID/CODEC's object -> commit the row (the old row of that codec
-//                is replaced in the same transaction). A crash between the put and the
-//                commit leaves a valid object under the previous row's name (or an
-//                unreferenced one, which the sweep removes).
+//   AddEncoding: put studies/ID/CODEC-GENERATION.EXT, a name no row has used -> commit the
+//                row (the old row of that codec is replaced in the same transaction) ->
+//                remove the old row's object and its derived/STEM.* artefacts. A failed
+//                commit removes the new object; a crash before the commit leaves the old row
+//                and object as they were and an unreferenced new object, a crash after it the
+//                new row and object and an unreferenced old one: the sweep removes those.
 //   Delete:      commit the row's removal -> remove studies/ID/. A crash in between leaves
 //                orphan objects: the sweep removes them.
 //
@@ -52,7 +54,10 @@ namespace voxcast {
 namespace fs = std::filesystem;
 using store_internal::Catalog;
 using store_internal::ErrnoStatus;
+using store_internal::FileExtensionOf;
 using store_internal::FileNameOf;
+using store_internal::FileStemOf;
+using store_internal::LooksLikeEncodingFile;
 using store_internal::NoSuchStudy;
 
 const char* StoredCodecName(StoredCodec c) {
@@ -74,9 +79,40 @@ const StoredEncoding* StoredStudy::Find(StoredCodec codec) const {
 const StoredEncoding* StoredStudy::Newest(bool compressed_only) const {
   // `encodings` is in creation order after the original: the last compressed one is newest.
   for (auto it = encodings.rbegin(); it != encodings.rend(); ++it) {
-    if (it->codec != StoredCodec::kOriginal) return &*it;
+    if (it->codec != StoredCodec::kOriginal && it->unavailable.empty()) return &*it;
   }
   return compressed_only ? nullptr : Find(StoredCodec::kOriginal);
+}
+
+std::string StoredEncoding::FileName() const {
+  if (key.empty()) return store_internal::FileNameOf(codec);
+  return key.substr(key.rfind('/') + 1);
+}
+
+absl::Status CheckAvailable(const std::string& study_id, const StoredEncoding& e) {
+  if (e.unavailable.empty()) return absl::OkStatus();
+  return absl::FailedPreconditionError(absl::StrCat("study ", study_id, ": its ", StoredCodecName(e.codec),
+                                                    " encoding is unavailable (", e.unavailable, ")"));
+}
+
+std::string DerivedKeyOf(const std::string& study_id, const StoredEncoding& e, const std::string& suffix) {
+  std::string stem = e.FileName();
+  if (const size_t dot = stem.rfind('.'); dot != std::string::npos) stem.resize(dot);
+  return DerivedKey(study_id, stem + suffix);
+}
+
+absl::Status CheckQuota(const OwnerUsage& used, uint64_t adding, const StudyQuota& quota) {
+  if (quota.max_studies > 0 && used.studies + 1 > quota.max_studies) {
+    return absl::ResourceExhaustedError(absl::StrCat("quota: this token's studies number ", used.studies,
+                                                     "; it may own at most ", quota.max_studies,
+                                                     " (studies= in the tokens file)"));
+  }
+  if (quota.max_bytes > 0 && used.bytes + adding > quota.max_bytes) {
+    return absl::ResourceExhaustedError(absl::StrCat("quota: this token's studies hold ", used.bytes, " bytes and this one ",
+                                                     adding, "; it may own at most ", quota.max_bytes,
+                                                     " (bytes= in the tokens file)"));
+  }
+  return absl::OkStatus();
 }
 
 namespace store_internal {
@@ -86,14 +122,27 @@ int64_t NowUnixMs() {
       .count();
 }
 
-std::string FileNameOf(StoredCodec c) {
+std::string FileStemOf(StoredCodec c) { return StoredCodecName(c); }
+
+std::string FileExtensionOf(StoredCodec c) {
   switch (c) {
-    case StoredCodec::kOriginal: return "original.nrrd";
-    case StoredCodec::kEsw: return "esw.esw";
-    case StoredCodec::kKeyBlock: return "keyblock.kbk";
+    case StoredCodec::kOriginal: return ".nrrd";
+    case StoredCodec::kEsw: return ".esw";
+    case StoredCodec::kKeyBlock: return ".kbk";
   }
-  return "unknown";
+  return ".unknown";
 }
+
+std::string FileNameOf(StoredCodec c) { return FileStemOf(c) + FileExtensionOf(c); }
+
+bool LooksLikeEncodingFile(const std::string& name) {
+  for (StoredCodec c : {StoredCodec::kEsw, StoredCodec::kKeyBlock}) {
+    if (name == FileNameOf(c)) return true;
+    if (absl::StartsWith(name, FileStemOf(c) + "-") && absl::EndsWith(name, FileExtensionOf(c))) return true;
+  }
+  return false;
+}
+
 
 bool ParseCodec(const std::string& name, StoredCodec& out) {
   for (StoredCodec c : {StoredCodec::kOriginal, StoredCodec::kEsw, StoredCodec::kKeyBlock}) {
@@ -181,8 +230,12 @@ int64_t NewestMtimeMs(const fs::path& p) {
 class ObjectStudyStore final : public StudyStore {
  public:
   ObjectStudyStore(std::string root, std::unique_ptr<Catalog> catalog, std::unique_ptr<ObjectStore> objects,
-                   int lock_fd)
-      : StudyStore(std::move(root)), catalog_(std::move(catalog)), objects_(std::move(objects)), lock_fd_(lock_fd) {}
+                   int lock_fd, StoreOptions options)
+      : StudyStore(std::move(root)),
+        catalog_(std::move(catalog)),
+        objects_(std::move(objects)),
+        lock_fd_(lock_fd),
+        options_(std::move(options)) {}
   ~ObjectStudyStore() override {
     catalog_.reset();
     if (lock_fd_ >= 0) ::close(lock_fd_);  // releases the flock
@@ -192,10 +245,19 @@ class ObjectStudyStore final : public StudyStore {
   ObjectStore& objects() const override { return *objects_; }
 
   // Removes what a crash can leave behind: temporaries, objects of studies without a row,
-  // encoding objects without a row, the upload scratch folder. `min_age` > 0: only what was
-  // last modified longer ago than that (the objects are shared with writers elsewhere).
+  // encoding objects (and their derived artefacts) no row names, the upload scratch folder;
+  // then checks every row against its object (VerifyRows). `min_age` > 0: only what was
+  // last modified longer ago than that is removed (the objects are shared with writers
+  // elsewhere).
   absl::Status Clean(std::chrono::milliseconds min_age) {
-    VOXCAST_ASSIGN_OR_RETURN(auto files, catalog_->Files());
+    // The rows first, then the objects: every row seen has its object in place before the
+    // listing starts (a row commits after its object is put).
+    VOXCAST_ASSIGN_OR_RETURN(std::vector<StoredStudy> rows, catalog_->Query(""));
+    std::map<std::string, std::set<std::string>> files;  // study -> files its rows name
+    for (const StoredStudy& st : rows) {
+      auto& f = files[st.id];
+      for (const StoredEncoding& e : st.encodings) f.insert(e.FileName());
+    }
     const int64_t cutoff = store_internal::NowUnixMs() - min_age.count();
     auto stale = [&](int64_t modified_ms) { return min_age.count() == 0 || modified_ms < cutoff; };
     std::error_code ec;
@@ -225,7 +287,7 @@ class ObjectStudyStore final : public StudyStore {
       }
       by_study[std::string(rest.substr(0, slash))].push_back(&o);
     }
-    const std::set<std::string> encoding_files = {FileNameOf(StoredCodec::kEsw), FileNameOf(StoredCodec::kKeyBlock)};
+    std::map<std::string, const ObjectInfo*> present;  // key -> object, of studies with rows
     for (const auto& [id, list] : by_study) {
       auto row = files.find(id);
       if (row == files.end()) {  // a study whose row never committed, or was deleted
@@ -234,12 +296,27 @@ class ObjectStudyStore final : public StudyStore {
         if (stale(newest)) VOXCAST_RETURN_IF_ERROR(objects_->DeletePrefix(absl::StrCat("studies/", id, "/")));
         continue;
       }
+      std::set<std::string> stems;  // of the files the rows name
+      for (const std::string& f : row->second) stems.insert(f.substr(0, f.rfind('.')));
       for (const ObjectInfo* o : list) {
         const std::string name = o->key.substr(9 + id.size());
         const std::string base = name.substr(name.rfind('/') + 1);
-        const bool unreferenced = encoding_files.count(name) && !row->second.count(name);
+        bool unreferenced = false;
+        if (name.find('/') == std::string::npos) {
+          // An encoding no row names: a newer one's, written by a call that crashed or whose
+          // commit failed, or an older one's that a crash left after the switch.
+          unreferenced = LooksLikeEncodingFile(name) && !row->second.count(name);
+        } else if (absl::StartsWith(name, "derived/")) {
+          // An artefact of such an encoding (named after its stem).
+          const std::string stem = base.substr(0, base.find('.'));
+          unreferenced = (absl::StartsWith(stem, FileStemOf(StoredCodec::kEsw) + "-") ||
+                          absl::StartsWith(stem, FileStemOf(StoredCodec::kKeyBlock) + "-")) &&
+                         !stems.count(stem);
+        }
         if ((absl::StartsWith(base, kTmpPrefix) || unreferenced) && stale(o->modified_unix_ms)) {
           VOXCAST_RETURN_IF_ERROR(objects_->Delete(o->key));
+        } else {
+          present[o->key] = o;
         }
       }
     }
@@ -256,10 +333,43 @@ class ObjectStudyStore final : public StudyStore {
       }
       ec.clear();
     }
+    return VerifyRows(rows, present);
+  }
+
+  // Every row against its object: present, of the row's size, and (local files, with a
+  // verifier) readable by its codec. A row that fails is marked unavailable with the reason;
+  // one marked before whose object now passes is made available again. Transient read
+  // errors mark nothing.
+  absl::Status VerifyRows(const std::vector<StoredStudy>& rows, const std::map<std::string, const ObjectInfo*>& present) {
+    for (const StoredStudy& st : rows) {
+      for (const StoredEncoding& e : st.encodings) {
+        std::string why;
+        auto it = present.find(e.key);
+        if (it == present.end()) {
+          why = absl::StrCat("its object ", e.key, " is missing");
+        } else if (it->second->size != e.bytes) {
+          why = absl::StrCat("its object ", e.key, " holds ", it->second->size, " bytes; the catalog describes ", e.bytes);
+        } else if (options_.verify_encoding && e.codec != StoredCodec::kOriginal && !objects_->LocalPath(e.key).empty()) {
+          absl::StatusOr<std::unique_ptr<esw::ByteSource>> src = objects_->Open(e.key);
+          absl::Status v = src.ok() ? options_.verify_encoding(e.codec, **src) : src.status();
+          if (absl::IsDataLoss(v) || absl::IsInvalidArgument(v) || absl::IsUnimplemented(v)) {
+            why = absl::StrCat("its object ", e.key, " does not read: ", v.message());
+          } else if (!v.ok()) {
+            continue;  // cannot tell now
+          }
+        }
+        if (!why.empty()) why += " (found when the store was opened)";
+        if (why == e.unavailable) continue;
+        VOXCAST_RETURN_IF_ERROR(catalog_->MarkUnavailable(st.id, e.codec, e.FileName(), why));
+      }
+    }
     return absl::OkStatus();
   }
 
-  absl::StatusOr<StoredStudy> Add(const Study& study, const std::string& name) override {
+  using StudyStore::Add;
+  absl::StatusOr<OwnerUsage> Usage(const std::string& owner) const override { return catalog_->Usage(owner); }
+
+  absl::StatusOr<StoredStudy> Add(const Study& study, const std::string& name, const AddOptions& options) override {
     if (study.dims().t <= 0 || study.dims().VoxelsPerFrame() <= 0) {
       return absl::InvalidArgumentError(absl::StrCat("cannot store '", name, "': the study is empty"));
     }
@@ -301,6 +411,7 @@ class ObjectStudyStore final : public StudyStore {
     StoredStudy out;
     out.id = id;
     out.name = name;
+    out.owner = options.owner;
     out.dims = study.dims();
     out.spacing = study.spacing;
     out.type = study.type();
@@ -315,7 +426,9 @@ class ObjectStudyStore final : public StudyStore {
     original.compression_ratio = file_bytes ? static_cast<double>(out.original_bytes) / file_bytes : 1.0;
     out.encodings.push_back(std::move(original));
     // The creation time is taken inside the catalog's write transaction (catalog.h).
-    if (auto s = catalog_->InsertStudy(out); !s.ok()) return fail(AboutStudy(s, id, absl::StrCat("adding ", what)));
+    if (auto s = catalog_->InsertStudy(out, options.quota); !s.ok()) {
+      return fail(absl::IsResourceExhausted(s) ? s : AboutStudy(s, id, absl::StrCat("adding ", what)));
+    }
     Localize(out);
     return out;
   }
@@ -351,19 +464,37 @@ class ObjectStudyStore final : public StudyStore {
       return absl::InvalidArgumentError(absl::StrCat("study ", id, ": the original is written by Add, not AddEncoding"));
     }
     VOXCAST_RETURN_IF_ERROR(Get(id).status());
-    const std::string name = FileNameOf(e.codec);
+    // A name of its own: the old encoding stays whole, and named by its row, until the new
+    // row has committed.
+    const std::string name = absl::StrCat(FileStemOf(e.codec), "-", RandomHexId(), FileExtensionOf(e.codec));
     const std::string what = absl::StrCat("study ", id, ": ", name);
     e.key = absl::StrCat("studies/", id, "/", name);
     e.path = objects_->LocalPath(e.key);
     e.bytes = file_bytes.size();
+    e.unavailable.clear();
     if (e.created_unix_ms == 0) e.created_unix_ms = store_internal::NowUnixMs();
-    absl::Status s = catalog_->ReplaceEncoding(id, e, [&]() { return Annotate(objects_->Put(e.key, file_bytes), what); });
-    if (s.code() == absl::StatusCode::kNotFound) {
+    if (absl::Status put = objects_->Put(e.key, file_bytes); !put.ok()) {
+      objects_->Delete(e.key).IgnoreError();
+      return Annotate(put, what);
+    }
+    absl::StatusOr<std::string> replaced = catalog_->ReplaceEncoding(id, e);
+    if (!replaced.ok() && replaced.status().code() == absl::StatusCode::kNotFound) {
       // Deleted meanwhile: what the write put there has no row.
       objects_->DeletePrefix(absl::StrCat("studies/", id, "/")).IgnoreError();
       return NoSuchStudy(id);
     }
-    if (!s.ok()) return AboutStudy(s, id, what);
+    if (!replaced.ok()) {
+      // The row did not switch (a failed commit rolls back): the old row and object stand;
+      // the new object goes, unless the catalog says it did commit after all.
+      absl::StatusOr<StoredStudy> now = Get(id);
+      const StoredEncoding* cur = now.ok() ? now->Find(e.codec) : nullptr;
+      if (!(cur && cur->key == e.key)) {
+        if (now.ok()) objects_->Delete(e.key).IgnoreError();  // unknown: the sweep decides
+        return AboutStudy(replaced.status(), id, what);
+      }
+      replaced = std::string();
+    }
+    if (!replaced->empty() && *replaced != name) RemoveEncodingObjects(id, *replaced);
     return e;
   }
 
@@ -371,6 +502,7 @@ class ObjectStudyStore final : public StudyStore {
     VOXCAST_ASSIGN_OR_RETURN(StoredStudy s, Get(id));
     const StoredEncoding* o = s.Find(StoredCodec::kOriginal);
     if (!o) return absl::DataLossError(absl::StrCat("study ", id, ": the catalog has no original"));
+    VOXCAST_RETURN_IF_ERROR(CheckAvailable(id, *o));
     const std::string what = absl::StrCat("study ", id, ": loading the original");
     if (!o->path.empty()) return Annotate(LoadStudy(o->path), what);
     // A remote object: streamed in 8 MiB ranged reads of one version (a replaced object is
@@ -419,9 +551,19 @@ class ObjectStudyStore final : public StudyStore {
   }
 
 
+  // Removes encoding object `file` of study `id` and its derived artefacts (derived/STEM.*).
+  void RemoveEncodingObjects(const std::string& id, const std::string& file) {
+    objects_->Delete(absl::StrCat("studies/", id, "/", file)).IgnoreError();
+    const std::string stem = file.substr(0, file.rfind('.'));
+    auto derived = objects_->List(DerivedKey(id, stem + "."));
+    if (!derived.ok()) return;
+    for (const ObjectInfo& o : *derived) objects_->Delete(o.key).IgnoreError();
+  }
+
   std::unique_ptr<Catalog> catalog_;
   std::unique_ptr<ObjectStore> objects_;
   int lock_fd_;  // SQLite: the shared flock on ROOT/.lock; -1 with PostgreSQL
+  StoreOptions options_;
 };
 
 // Creates ROOT/studies and returns ROOT's absolute path.
@@ -441,7 +583,8 @@ absl::StatusOr<std::unique_ptr<ObjectStore>> OpenObjects(const std::string& abs,
   return OpenObjectStore(url);
 }
 
-absl::StatusOr<std::unique_ptr<StudyStore>> OpenWithSqlite(const std::string& abs, const std::string& objects_url) {
+absl::StatusOr<std::unique_ptr<StudyStore>> OpenWithSqlite(const std::string& abs, const StoreOptions& options) {
+  const std::string& objects_url = options.objects_url;
   // Several server processes may share one store on one node (replicas over one volume;
   // SQLite's WAL lets them all read and write the catalog). Each holds a shared lock on the
   // store's lock file while it is open; only an opener that can take the lock exclusively -
@@ -468,7 +611,7 @@ absl::StatusOr<std::unique_ptr<StudyStore>> OpenWithSqlite(const std::string& ab
     ::close(lock_fd);
     return catalog.status();
   }
-  auto store = std::make_unique<ObjectStudyStore>(abs, *std::move(catalog), std::move(objects), lock_fd);
+  auto store = std::make_unique<ObjectStudyStore>(abs, *std::move(catalog), std::move(objects), lock_fd, options);
   if (alone) {
     VOXCAST_RETURN_IF_ERROR(store->Clean(std::chrono::milliseconds::zero()));
     if (::flock(lock_fd, LOCK_SH) != 0) return ErrnoStatus(errno, lock_path, "cannot share the lock");
@@ -479,7 +622,7 @@ absl::StatusOr<std::unique_ptr<StudyStore>> OpenWithSqlite(const std::string& ab
 absl::StatusOr<std::unique_ptr<StudyStore>> OpenWithPostgres(const std::string& abs, const StoreOptions& options) {
   VOXCAST_ASSIGN_OR_RETURN(std::unique_ptr<ObjectStore> objects, OpenObjects(abs, options.objects_url));
   VOXCAST_ASSIGN_OR_RETURN(std::unique_ptr<Catalog> catalog, store_internal::OpenPostgresCatalog(options.catalog_url));
-  auto store = std::make_unique<ObjectStudyStore>(abs, std::move(catalog), std::move(objects), -1);
+  auto store = std::make_unique<ObjectStudyStore>(abs, std::move(catalog), std::move(objects), -1, options);
   ObjectStudyStore* s = store.get();
   VOXCAST_RETURN_IF_ERROR(s->catalog().SweepExclusively([s] {
     return s->Clean(std::chrono::duration_cast<std::chrono::milliseconds>(kSharedSweepAge));
@@ -500,7 +643,7 @@ absl::StatusOr<std::unique_ptr<StudyStore>> StudyStore::Open(const std::string& 
 
 absl::StatusOr<std::unique_ptr<StudyStore>> StudyStore::Open(const std::string& root, const StoreOptions& options) {
   VOXCAST_ASSIGN_OR_RETURN(const std::string abs, PrepareRoot(root));
-  if (options.catalog_url.empty()) return OpenWithSqlite(abs, options.objects_url);
+  if (options.catalog_url.empty()) return OpenWithSqlite(abs, options);
   return OpenWithPostgres(abs, options);
 }
 

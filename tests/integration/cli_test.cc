@@ -14,6 +14,7 @@
 
 #include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
+#include <zlib.h>
 
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
@@ -354,7 +355,11 @@ TEST(VoxcastClient, IngestEncodeFetchRenderPlayDelete) {
   ExpectOneLineError(RunCommand(vc + "encode " + id + " --codec keyblock --dthres abc --quiet"), "dthres");
 
   // Fetched units decode here to exactly what the server's file decodes to.
-  const std::string store_file = server.dir() + "/studies/" + id + "/esw.esw";
+  std::string store_file;  // the server's ESW file: esw-GENERATION.esw
+  for (const auto& f : std::filesystem::directory_iterator(server.dir() + "/studies/" + id)) {
+    if (f.path().extension() == ".esw") store_file = f.path().string();
+  }
+  ASSERT_FALSE(store_file.empty());
   for (const std::string region : {"", " --region 5,3,2,40,37,19"}) {
     r = RunCommand(vc + "fetch " + id + " --codec esw --frame 2" + region + " --out " + ShellQuote(dir + "/fetched.nrrd"));
     ASSERT_EQ(r.exit_code, 0) << r.err;
@@ -541,6 +546,98 @@ TEST(VoxcastServer, ServeRefusesUnsafeSettings) {
   ExpectOneLineError(RunCommand(serve + " --listen 127.0.0.1:0 --max-study-bytes 12Q"), "--max-study-bytes");
 }
 
+// A gzip NRRD of 12.7 MB declaring 1024x1024x1024x12 u8 (12 GiB): deflate blocks of zeros
+// (each 1 MiB of zeros after a sync flush compresses to the same bytes, so the stream is
+// built by repetition) inflating to about 12 GiB, then corrupt. Loaded naively, the server
+// committed 12.4 GB before it found out.
+std::string LyingGzipNrrd() {
+  z_stream zs{};
+  EXPECT_EQ(deflateInit2(&zs, 9, Z_DEFLATED, -15, 9, Z_DEFAULT_STRATEGY), Z_OK);
+  const std::vector<unsigned char> zeros(1 << 20, 0);
+  std::vector<unsigned char> out(1 << 20);
+  std::vector<std::string> mib;
+  for (int i = 0; i < 4; ++i) {
+    zs.next_in = const_cast<unsigned char*>(zeros.data());
+    zs.avail_in = static_cast<uInt>(zeros.size());
+    std::string c;
+    do {
+      zs.next_out = out.data();
+      zs.avail_out = static_cast<uInt>(out.size());
+      deflate(&zs, Z_SYNC_FLUSH);
+      c.append(reinterpret_cast<const char*>(out.data()), out.size() - zs.avail_out);
+    } while (zs.avail_out == 0);
+    mib.push_back(c);
+  }
+  deflateEnd(&zs);
+  EXPECT_EQ(mib[2], mib[3]) << "a MiB of zeros after the window filled compresses alike";
+  std::string gz("\x1f\x8b\x08\x00\x00\x00\x00\x00\x00\x03", 10);  // gzip header, raw deflate follows
+  gz += mib[0] + mib[1];
+  for (int i = 2; i < 12 * 1024 - 8; ++i) gz += mib[2];
+  gz += std::string(64, '\xff');  // not deflate: "compressed data is corrupt"
+  return "NRRD0004\ntype: uint8\ndimension: 4\nsizes: 1024 1024 1024 12\nkinds: domain domain domain time\n"
+         "encoding: gzip\n\n" +
+         gz;
+}
+
+// Declared sizes are checked against the bytes present before the study is allocated: the
+// lying upload fails with the server's peak memory under 1 GiB above its baseline, whether
+// the size bound refuses it at once (the default: a quarter of the memory) or, with a bound
+// above its 12 GiB, the stream is inflated once into a scratch buffer first.
+TEST(VoxcastServer, LyingUploadIsRefusedBeforeItsMemoryIsCommitted) {
+  const std::string dir = MakeTempDir("lying");
+  testing::WriteBytes(dir + "/bomb.nrrd", LyingGzipNrrd());
+  ASSERT_GT(std::filesystem::file_size(dir + "/bomb.nrrd"), 12u << 20);
+  for (const bool bounded : {true, false}) {
+    SCOPED_TRACE(bounded ? "default --max-study-bytes" : "--max-study-bytes 16G");
+    std::vector<std::string> extra;
+    if (!bounded) extra = {"--max-study-bytes", "16G"};
+    ServerProcess server(extra);
+    ASSERT_GT(server.port(), 0);
+    const std::string vc = ShellQuote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(server.port()) + " ";
+    ASSERT_EQ(RunCommand(vc + "health").exit_code, 0);
+    const int64_t baseline_kb = testing::ProcessStatusKb(server.pid(), "VmRSS");
+    ASSERT_GT(baseline_kb, 0);
+    ASSERT_TRUE(testing::ResetPeakRss(server.pid()));
+    const auto t0 = std::chrono::steady_clock::now();
+    RunResult r = RunCommand(vc + "ingest --upload " + ShellQuote(dir + "/bomb.nrrd"), 300);
+    const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    EXPECT_EQ(r.exit_code, 1) << r.out << r.err;
+    EXPECT_TRUE(absl::StrContains(r.err, bounded ? "accepted per study" : "corrupt")) << r.err;
+    EXPECT_TRUE(absl::StrContains(r.err, "bomb.nrrd")) << r.err;
+    const int64_t peak_kb = testing::ProcessStatusKb(server.pid(), "VmHWM");
+    EXPECT_LT(peak_kb - baseline_kb, 1 << 20) << "peak " << peak_kb << " KiB, baseline " << baseline_kb << " KiB";
+    std::cout << "[          ] " << (bounded ? "bounded" : "inflated once") << ": refused in " << seconds
+              << " s; server peak " << (peak_kb - baseline_kb) / 1024 << " MiB above its baseline of "
+              << baseline_kb / 1024 << " MiB" << std::endl;
+    EXPECT_EQ(RunCommand(vc + "studies").out, "") << "nothing was stored";
+  }
+}
+
+// Frames are bounded by --max-pixels (default 4096x4096), and a frame far larger than the
+// interactive ones hands its memory back when it is done.
+TEST(VoxcastServer, LargeFramesAreBoundedAndGiveTheirMemoryBack) {
+  const std::string dir = MakeTempDir("large_frames");
+  ASSERT_TRUE(WriteNrrd(testing::NestedSpheresPhantom(2), dir + "/nested.nrrd").ok());
+  ServerProcess server({"--ingest-root", dir, "--backend", "cpu"});
+  ASSERT_GT(server.port(), 0);
+  const std::string vc = ShellQuote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(server.port()) + " ";
+  RunResult r = RunCommand(vc + "ingest " + ShellQuote(dir + "/nested.nrrd"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const std::string id = nlohmann::json::parse(r.out)["study_id"];
+  ASSERT_EQ(RunCommand(vc + "render " + id + " --size 256x256 --out " + ShellQuote(dir + "/small.png")).exit_code, 0);
+  const int64_t before_kb = testing::ProcessStatusKb(server.pid(), "VmRSS");
+  ExpectOneLineError(RunCommand(vc + "render " + id + " --size 8192x8192 --out " + ShellQuote(dir + "/huge.png")),
+                     "--max-pixels");
+  r = RunCommand(vc + "render " + id + " --size 4096x4096 --mode mip --out " + ShellQuote(dir + "/large.png"), 300);
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const int64_t peak_kb = testing::ProcessStatusKb(server.pid(), "VmHWM");
+  const int64_t after_kb = testing::ProcessStatusKb(server.pid(), "VmRSS");
+  std::cout << "[          ] 4096x4096 frame: server RSS " << before_kb / 1024 << " MiB before, peak " << peak_kb / 1024
+            << " MiB, " << after_kb / 1024 << " MiB after" << std::endl;
+  EXPECT_GT(peak_kb - before_kb, 256 << 10) << "a 16-megapixel float frame is over 256 MiB";
+  EXPECT_LT(after_kb - before_kb, 64 << 10) << "its memory went back";
+}
+
 // Two replicas on loopback over one store; a client balancing over both; the replica that
 // serves a playback session is killed mid-session, and the client reconnects to the other
 // and plays on to the end.
@@ -667,7 +764,7 @@ TEST(VoxcastServer, ObjectsInAnS3BucketServeWhatFilesServe) {
   // Ranged reads, not whole-object downloads, served the encodings; the delete emptied it.
   int ranged = 0, whole = 0;
   for (const std::string& line : s3.Log()) {
-    const bool encoding = absl::StrContains(line, "esw.esw ") || absl::StrContains(line, "keyblock.kbk ");
+    const bool encoding = absl::StrContains(line, ".esw ") || absl::StrContains(line, ".kbk ");
     ranged += encoding && absl::StrContains(line, " bytes=") && absl::EndsWith(line, " 206");
     whole += encoding && absl::StartsWith(line, "GET ") && absl::StrContains(line, " - ");
   }

@@ -8,6 +8,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <sstream>
 #include <iterator>
 
 #include <gtest/gtest.h>
@@ -116,6 +117,30 @@ RunResult RunCommand(const std::string& command, int timeout_s) {
 
 std::string BinaryPath(const std::string& name) {
   return (std::filesystem::path(VOXCAST_BINARY_DIR) / name).string();
+}
+
+}  // namespace voxcast::testing
+
+namespace voxcast::testing {
+
+int64_t ProcessStatusKb(int pid, const std::string& field) {
+  std::ifstream f("/proc/" + std::to_string(pid) + "/status");
+  std::string line;
+  while (std::getline(f, line)) {
+    if (line.rfind(field + ":", 0) != 0) continue;
+    std::istringstream in(line.substr(field.size() + 1));
+    int64_t kb = -1;
+    in >> kb;
+    return kb;
+  }
+  return -1;
+}
+
+bool ResetPeakRss(int pid) {
+  std::ofstream f("/proc/" + std::to_string(pid) + "/clear_refs");
+  f << "5";
+  f.close();
+  return static_cast<bool>(f);
 }
 
 }  // namespace voxcast::testing

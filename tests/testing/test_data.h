@@ -39,6 +39,13 @@ std::string BinaryPath(const std::string& name);
 int SpawnProcess(const std::vector<std::string>& argv, const std::string& stdout_path,
                  const std::string& stderr_path);
 
+// A field of /proc/PID/status in KiB ("VmRSS", "VmHWM": resident now, and its peak); -1 when
+// the process or the field is not there.
+int64_t ProcessStatusKb(int pid, const std::string& field);
+// Resets the process's peak resident size (VmHWM) to its current size (writes 5 to
+// /proc/PID/clear_refs); false when the kernel refuses.
+bool ResetPeakRss(int pid);
+
 // `s` in single quotes for the shell (embedded single quotes escaped).
 std::string ShellQuote(const std::string& s);
 

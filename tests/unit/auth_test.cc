@@ -91,7 +91,12 @@ TEST(TokensFile, MalformedEntriesNameTheFileAndLine) {
       {"tooshort reader *\n", 1, "at least 16"},
       {"# comment\n\nreader-token-0123456789 reader\n", 3, "found 2 fields"},
       {"reader-token-0123456789\n", 1, "found 1 field"},
-      {"reader-token-0123456789 reader * extra\n", 1, "found 4 fields"},
+      {"reader-token-0123456789 reader * extra\n", 1, "unknown field 'extra'"},
+      {"reader-token-0123456789 writer * studies=0\n", 1, "studies= takes a positive count"},
+      {"reader-token-0123456789 writer * studies=x\n", 1, "studies="},
+      {"reader-token-0123456789 writer * bytes=12Q\n", 1, "bytes="},
+      {"reader-token-0123456789 writer * other-token-0123456789\n", 1, "-character field"},
+      {"reader-token-0123456789 metrics abc\n", 1, "metrics entry"},
       {"reader-token-0123456789 owner *\n", 1, "unknown role 'owner'"},
       {"reader-token-0123456789 Reader *\n", 1, "unknown role 'Reader'"},
       {"admin-token-0123456789 admin abc*\n", 1, "admin"},
@@ -113,6 +118,25 @@ TEST(TokensFile, MalformedEntriesNameTheFileAndLine) {
   auto empty = Authorizer::FromText("# nothing\n\n", "t");
   ASSERT_FALSE(empty.ok());
   EXPECT_MENTIONS(empty.status(), "no token entries");
+}
+
+TEST(TokensFile, QuotasAndTheMetricsRole) {
+  auto a = Authorizer::FromText(absl::StrCat(kTokenA, " writer * studies=3 bytes=2G\n", kTokenB,
+                                             " writer * bytes=512M studies=1\n", "metrics-token-0123456789 metrics *\n",
+                                             "admin-token-0123456789 admin *\n"),
+                                "tokens");
+  ASSERT_TRUE(a.ok()) << a.status();
+  EXPECT_TRUE((*a)->MayScrapeMetrics("metrics-token-0123456789"));
+  EXPECT_TRUE((*a)->MayScrapeMetrics("admin-token-0123456789"));
+  EXPECT_FALSE((*a)->MayScrapeMetrics(kTokenA)) << "a writer does not scrape";
+  EXPECT_FALSE((*a)->MayScrapeMetrics("metrics-token-012345678"));
+  EXPECT_FALSE((*a)->MayScrapeMetrics(""));
+  // A metrics token reads nothing over gRPC but server info and health.
+  const Principal m{"#3:x", Role::kMetrics, "*"};
+  EXPECT_TRUE(Permit(m, Action::kServerInfo, std::nullopt).ok());
+  for (Action act : {Action::kListStudies, Action::kReadStudy, Action::kWriteStudy, Action::kCreateStudy}) {
+    EXPECT_EQ(Permit(m, act, "0123456789abcdef").code(), absl::StatusCode::kPermissionDenied);
+  }
 }
 
 TEST(TokensFile, FileReadableByOthersIsRefused) {
@@ -243,6 +267,7 @@ constexpr char kReaderB[] = "tok-reader-b-93a4be60c1";
 constexpr char kWriterA[] = "tok-writer-a-2f7d19e3a8";
 constexpr char kWriterAll[] = "tok-writer-all-b84c0e6d";
 constexpr char kAdmin[] = "tok-admin-all-7e21f0c955";
+constexpr char kQuotaOne[] = "tok-writer-one-study-51c0a2";
 constexpr char kWrongToken[] = "tok-not-in-the-file-000";
 
 Study SmallStudy(int seed) {
@@ -279,10 +304,12 @@ class SecuredServerTest : public ::testing::Test {
       ASSERT_TRUE(store_->AddEncoding(id, e, bytes).ok());
     }
     ASSERT_TRUE(WriteNrrd(SmallStudy(5), dir_ + "/new.nrrd").ok());
-    // Entry numbers: 1 reader A, 2 reader B, 3 writer A, 4 writer *, 5 admin.
+    // Entry numbers: 1 reader A, 2 reader B, 3 writer A, 4 writer *, 5 admin, 6 a writer of
+    // one study at most.
     WriteWithMode(dir_ + "/tokens",
                   absl::StrCat("# test tokens\n", kReaderA, " reader ", a_, "\n", kReaderB, " reader ", b_.substr(0, 15),
-                               "?\n\n", kWriterA, " writer ", a_, "\n", kWriterAll, " writer *\n", kAdmin, " admin *\n"),
+                               "?\n\n", kWriterA, " writer ", a_, "\n", kWriterAll, " writer *\n", kAdmin, " admin *\n",
+                               kQuotaOne, " writer * studies=1\n"),
                   0600);
     auth_ = Authorizer::FromFile(dir_ + "/tokens").value();
     auth_->set_audit_log(AuditLog::OpenFile(dir_ + "/audit.log").value());
@@ -834,6 +861,22 @@ TEST_F(SecuredServerTest, AuditLogNamesWhoReadWhichStudyAndNeverAToken) {
   // SetUp's job, submitted and watched by the admin.
   ASSERT_EQ(by_method["voxcast.v1.JobService/SubmitEncode"].size(), 1u);
   EXPECT_EQ(by_method["voxcast.v1.JobService/SubmitEncode"][0]["principal"], Authorizer::DisplayName(5, kAdmin));
+}
+
+TEST_F(SecuredServerTest, QuotasBoundWhatATokenCreates) {
+  v1::StudyInfo first;
+  ASSERT_TRUE(Ingest(kQuotaOne, &first).ok());
+  const grpc::Status second = Ingest(kQuotaOne);
+  EXPECT_EQ(second.error_code(), grpc::StatusCode::RESOURCE_EXHAUSTED) << second.error_message();
+  EXPECT_TRUE(absl::StrContains(second.error_message(), "at most 1")) << second.error_message();
+  EXPECT_EQ(Upload(kQuotaOne).error_code(), grpc::StatusCode::RESOURCE_EXHAUSTED);
+  // Another token's room is its own; the study belongs to the token that made it.
+  EXPECT_TRUE(Ingest(kWriterAll).ok());
+  EXPECT_TRUE(absl::StartsWith(store_->Get(first.study_id())->owner, "token:"));
+  EXPECT_NE(store_->Get(first.study_id())->owner, store_->Get(a_)->owner);
+  // Deleting frees the room.
+  ASSERT_TRUE(DeleteStudy(kAdmin, first.study_id()).ok());
+  EXPECT_TRUE(Ingest(kQuotaOne).ok());
 }
 
 TEST(Unsecured, WithoutAnAuthorizerEveryCallIsAllowedAndNothingIsAudited) {

@@ -49,7 +49,9 @@ class MemoryStore final : public StudyStore {
   explicit MemoryStore(std::string root) : StudyStore(root), objects_(OpenFileObjectStore(root).value()) {}
   ObjectStore& objects() const override { return *objects_; }
 
-  absl::StatusOr<StoredStudy> Add(const Study& study, const std::string& name) override {
+  using StudyStore::Add;
+  absl::StatusOr<OwnerUsage> Usage(const std::string&) const override { return OwnerUsage{}; }
+  absl::StatusOr<StoredStudy> Add(const Study& study, const std::string& name, const AddOptions&) override {
     std::lock_guard<std::mutex> lock(mu_);
     StoredStudy s;
     s.id = absl::StrCat("s", ++next_);

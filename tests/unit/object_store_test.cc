@@ -310,7 +310,7 @@ TEST_F(S3Store, StudyStoreKeepsEveryObjectInTheBucket) {
   StoreOptions options;
   options.objects_url = s3.Url("hospital");
   const Study study = testing::BlobPhantom<int16_t>({33, 20, 9, 2}, VoxelType::kI16, 16, -1024, 3071, 11, {1, 0, 0});
-  std::string id;
+  std::string id, esw_key;
   std::string esw_bytes;
   esw::EswOptions eo;
   ASSERT_TRUE(esw::EncodeEsw(study, eo, esw_bytes).ok());
@@ -330,7 +330,9 @@ TEST_F(S3Store, StudyStoreKeepsEveryObjectInTheBucket) {
     e.codec = StoredCodec::kEsw;
     auto stored = (*store)->AddEncoding(id, e, esw_bytes);
     ASSERT_TRUE(stored.ok()) << stored.status();
-    EXPECT_EQ(stored->key, "studies/" + id + "/esw.esw");
+    EXPECT_TRUE(absl::StartsWith(stored->key, "studies/" + id + "/esw-") && absl::EndsWith(stored->key, ".esw"))
+        << stored->key;
+    esw_key = stored->key;
     auto reader = esw::EswReader::Open((*store)->objects().Open(stored->key).value());
     ASSERT_TRUE(reader.ok()) << reader.status();
     auto frame = (*reader)->DecodeFrame(1);
@@ -347,7 +349,7 @@ TEST_F(S3Store, StudyStoreKeepsEveryObjectInTheBucket) {
     auto store = StudyStore::Open(root.path(), options);
     ASSERT_TRUE(store.ok()) << store.status();
     EXPECT_EQ(Keys((*store)->objects().List("studies/").value()),
-              (std::vector<std::string>{"studies/" + id + "/esw.esw", "studies/" + id + "/original.nrrd"}));
+              (std::vector<std::string>{esw_key, "studies/" + id + "/original.nrrd"}));
     ASSERT_TRUE((*store)->Delete(id).ok());
     EXPECT_TRUE((*store)->objects().List("studies/").value().empty());
     EXPECT_EQ((*store)->Get(id).status().code(), absl::StatusCode::kNotFound);

@@ -21,7 +21,7 @@ TEST(ServeConfig, ByteSizesTakeBinaryUnits) {
   EXPECT_EQ(ParseByteSize("2t", "x").value(), uint64_t{2} << 40);
   EXPECT_EQ(ParseByteSize("64KB", "x").value(), uint64_t{64} << 10);
   for (const char* bad : {"", "0", "-1", "1.5G", "G", "12X", "1P", "99999999999T", "4 G B"}) {
-    auto v = ParseByteSize(bad, "max-study-bytes");
+    auto v = ParseByteSize(bad, "--max-study-bytes");
     EXPECT_FALSE(v.ok()) << bad;
     if (!v.ok()) EXPECT_NE(v.status().message().find("--max-study-bytes"), std::string::npos);
   }

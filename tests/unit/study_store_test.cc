@@ -13,7 +13,9 @@
 #include <iterator>
 #include <ostream>
 #include <random>
+#include <regex>
 #include <set>
+#include <regex>
 #include <string>
 #include <thread>
 #include <vector>
@@ -21,6 +23,7 @@
 #include <gtest/gtest.h>
 
 #include "absl/strings/match.h"
+#include "common/base/status_macros.h"
 #include "absl/strings/str_cat.h"
 #include "tests/testing/test_data.h"
 #include "tests/unit/pg_test_server.h"
@@ -229,8 +232,11 @@ TEST_P(StudyStoreTest, AddEncodingReplacesTheSameCodec) {
   esw.max_abs_err = 12;
   auto e1 = store->AddEncoding(s->id, esw, std::string(1000, 'a'));
   ASSERT_TRUE(e1.ok()) << e1.status();
-  EXPECT_EQ(e1->path, s->dir + "/esw.esw");
+  // Each encode under a name of its own: esw-GENERATION.esw.
+  EXPECT_TRUE(std::regex_match(e1->path, std::regex(s->dir + "/esw-[0-9a-f]{16}\\.esw"))) << e1->path;
   EXPECT_EQ(e1->bytes, 1000u);
+  // An artefact derived from it (a range table) goes with it.
+  ASSERT_TRUE(store->objects().Put(DerivedKeyOf(s->id, *e1, ".ranges"), "table").ok());
   StoredEncoding kb;
   kb.codec = StoredCodec::kKeyBlock;
   kb.params = {{"dthres", "0.15"}};
@@ -261,6 +267,9 @@ TEST_P(StudyStoreTest, AddEncodingReplacesTheSameCodec) {
   EXPECT_EQ(f->psnr_range_db, 30);
   EXPECT_EQ(f->params, (std::map<std::string, std::string>{{"codebook-bits", "8"}}));
   EXPECT_EQ(testing::ReadBytes(f->path), std::string(200, 'b'));
+  EXPECT_NE(f->path, e1->path);
+  EXPECT_FALSE(fs::exists(e1->path)) << "the replaced encoding's file is removed after the switch";
+  EXPECT_EQ(store->objects().Get(DerivedKeyOf(s->id, *e1, ".ranges")).status().code(), absl::StatusCode::kNotFound);
   EXPECT_EQ(g->Newest(true), f);
   EXPECT_EQ(g->Find(StoredCodec::kKeyBlock)->params.at("dthres"), "0.15");
   // No temporaries left beside the files.
@@ -351,7 +360,7 @@ TEST_P(StudyStoreTest, ReopenSeesTheSameCatalog) {
 
 TEST_P(StudyStoreTest, OpenRemovesWhatACrashLeaves) {
   testing::ScopedTempDir dir;
-  std::string id, original;
+  std::string id, original, kbk;
   std::vector<std::string> before;
   {
     auto store = OpenStore(dir.path());
@@ -362,7 +371,10 @@ TEST_P(StudyStoreTest, OpenRemovesWhatACrashLeaves) {
     original = s->encodings[0].path;
     StoredEncoding e;
     e.codec = StoredCodec::kKeyBlock;
-    ASSERT_TRUE(store->AddEncoding(id, e, "keyblock bytes").ok());
+    auto added = store->AddEncoding(id, e, "keyblock bytes");
+    ASSERT_TRUE(added.ok());
+    kbk = added->path;
+    ASSERT_TRUE(store->objects().Put(DerivedKeyOf(id, *added, ".ranges"), "its table").ok());
     before = Describe(*store->List());
   }
   // What a crash can leave: a study directory whose row never committed (with a complete
@@ -375,7 +387,11 @@ TEST_P(StudyStoreTest, OpenRemovesWhatACrashLeaves) {
   testing::WriteBytes(orphan + "/derived/tf.json", "{}");
   testing::WriteBytes(studies + "/" + id + "/.tmp-esw.esw-0a1b", "half a file");
   testing::WriteBytes(studies + "/" + id + "/.tmp-original-77.nrrd.tmp", "half a file");
-  testing::WriteBytes(studies + "/" + id + "/esw.esw", "renamed, row not committed");
+  testing::WriteBytes(studies + "/" + id + "/esw-00000000000000aa.esw", "put, row not committed");
+  testing::WriteBytes(studies + "/" + id + "/keyblock-00000000000000bb.kbk", "the replaced one, left by a crash");
+  fs::create_directories(studies + "/" + id + "/derived");
+  testing::WriteBytes(studies + "/" + id + "/derived/keyblock-00000000000000bb.ranges", "its table");
+  testing::WriteBytes(studies + "/" + id + "/esw.esw", "a legacy name no row names");
   testing::WriteBytes(studies + "/.tmp-stray", "x");
   testing::WriteBytes(dir.path() + "/.tmp-stray", "x");
   fs::create_directories(dir.path() + "/uploads/0123/dicom");
@@ -385,6 +401,9 @@ TEST_P(StudyStoreTest, OpenRemovesWhatACrashLeaves) {
     // study_store_pg_test.cc shows fresh files survive).
     for (const std::string& p : {orphan, studies + "/" + id + "/.tmp-esw.esw-0a1b",
                                  studies + "/" + id + "/.tmp-original-77.nrrd.tmp", studies + "/" + id + "/esw.esw",
+                                 studies + "/" + id + "/esw-00000000000000aa.esw",
+                                 studies + "/" + id + "/keyblock-00000000000000bb.kbk",
+                                 studies + "/" + id + "/derived/keyblock-00000000000000bb.ranges",
                                  studies + "/.tmp-stray", dir.path() + "/.tmp-stray", dir.path() + "/uploads/0123"}) {
       Age(p, 2);
     }
@@ -396,13 +415,17 @@ TEST_P(StudyStoreTest, OpenRemovesWhatACrashLeaves) {
   EXPECT_FALSE(fs::exists(studies + "/" + id + "/.tmp-esw.esw-0a1b"));
   EXPECT_FALSE(fs::exists(studies + "/" + id + "/.tmp-original-77.nrrd.tmp"));
   EXPECT_FALSE(fs::exists(studies + "/" + id + "/esw.esw"));
+  EXPECT_FALSE(fs::exists(studies + "/" + id + "/esw-00000000000000aa.esw"));
+  EXPECT_FALSE(fs::exists(studies + "/" + id + "/keyblock-00000000000000bb.kbk"));
+  EXPECT_FALSE(fs::exists(studies + "/" + id + "/derived/keyblock-00000000000000bb.ranges"));
   EXPECT_FALSE(fs::exists(studies + "/.tmp-stray"));
   EXPECT_FALSE(fs::exists(dir.path() + "/.tmp-stray"));
   // Uploads of other replicas may be in progress: with PostgreSQL only the old one goes.
   EXPECT_FALSE(fs::exists(dir.path() + (postgres() ? "/uploads/0123" : "/uploads")));
   // The committed study is intact, files and catalog.
-  EXPECT_TRUE(fs::exists(studies + "/" + id + "/keyblock.kbk"));
-  EXPECT_EQ(testing::ReadBytes(studies + "/" + id + "/keyblock.kbk"), "keyblock bytes");
+  EXPECT_EQ(testing::ReadBytes(kbk), "keyblock bytes");
+  EXPECT_EQ(store->objects().Get("studies/" + id + "/derived/" + fs::path(kbk).stem().string() + ".ranges").value_or(""),
+            "its table");
   auto list = store->List();
   ASSERT_TRUE(list.ok());
   EXPECT_EQ(Describe(*list), before);
@@ -457,6 +480,146 @@ TEST_P(StudyStoreTest, ConcurrentAddsAllAppearOnce) {
     for (int i = 0; i < kEach; ++i) EXPECT_EQ(names.count(absl::StrCat("t", t, "-", i)), 1u);
 }
 
+// Open checks every row against its object: a file that is missing, of another size than the
+// row says, or that its codec cannot read (a verifier) makes the row unavailable, never
+// served; a new encode replaces it; an object that is whole again is available again.
+TEST_P(StudyStoreTest, OpenMarksRowsWhoseObjectsDisagreeUnavailable) {
+  testing::ScopedTempDir dir;
+  std::string id;
+  StoredEncoding esw, kbk;
+  {
+    auto store = OpenStore(dir.path());
+    ASSERT_TRUE(store);
+    id = store->Add(Phantom({6, 6, 4, 1}, 8), "checked").value().id;
+    StoredEncoding e;
+    e.codec = StoredCodec::kEsw;
+    esw = store->AddEncoding(id, e, "ESW!" + std::string(100, 'e')).value();
+    e.codec = StoredCodec::kKeyBlock;
+    kbk = store->AddEncoding(id, e, "KBK!" + std::string(60, 'k')).value();
+  }
+  // The ESW file is cut short (a disk that filled, a hand that slipped), the KeyBlock file
+  // is overwritten with as many bytes of something else.
+  fs::resize_file(esw.path, 50);
+  testing::WriteBytes(kbk.path, "XXXX" + std::string(60, 'k'));
+  options_.verify_encoding = [](StoredCodec, esw::ByteSource& src) -> absl::Status {
+    char head[4];
+    VOXCAST_RETURN_IF_ERROR(src.Read(0, 4, head));
+    if (std::string(head, 4) == "XXXX") return absl::DataLossError(absl::StrCat(src.name(), ": bad magic"));
+    return absl::OkStatus();
+  };
+  {
+    auto store = OpenStore(dir.path());
+    ASSERT_TRUE(store);
+    auto s = store->Get(id).value();
+    const StoredEncoding* e = s.Find(StoredCodec::kEsw);
+    ASSERT_NE(e, nullptr);
+    EXPECT_TRUE(absl::StrContains(e->unavailable, "holds 50 bytes")) << e->unavailable;
+    EXPECT_TRUE(absl::StrContains(e->unavailable, "104")) << e->unavailable;
+    const StoredEncoding* k = s.Find(StoredCodec::kKeyBlock);
+    ASSERT_NE(k, nullptr);
+    EXPECT_TRUE(absl::StrContains(k->unavailable, "bad magic")) << k->unavailable;
+    EXPECT_EQ(CheckAvailable(id, *k).code(), absl::StatusCode::kFailedPrecondition);
+    EXPECT_EQ(s.Newest(true), nullptr) << "an unavailable encoding is never the one a request gets";
+    EXPECT_EQ(s.Newest(false)->codec, StoredCodec::kOriginal);
+    EXPECT_TRUE(s.Find(StoredCodec::kOriginal)->unavailable.empty());
+    EXPECT_TRUE(store->LoadOriginal(id).ok());
+    // A new encode of the codec replaces the unavailable row.
+    StoredEncoding again;
+    again.codec = StoredCodec::kEsw;
+    ASSERT_TRUE(store->AddEncoding(id, again, "ESW!" + std::string(10, 'f')).ok());
+    EXPECT_TRUE(store->Get(id)->Find(StoredCodec::kEsw)->unavailable.empty());
+  }
+  // The KeyBlock file put back whole; the original removed.
+  testing::WriteBytes(kbk.path, "KBK!" + std::string(60, 'k'));
+  fs::remove(dir.path() + "/studies/" + id + "/original.nrrd");
+  {
+    auto store = OpenStore(dir.path());
+    ASSERT_TRUE(store);
+    auto s = store->Get(id).value();
+    EXPECT_TRUE(s.Find(StoredCodec::kKeyBlock)->unavailable.empty()) << s.Find(StoredCodec::kKeyBlock)->unavailable;
+    EXPECT_TRUE(absl::StrContains(s.Find(StoredCodec::kOriginal)->unavailable, "missing"));
+    const absl::Status load = store->LoadOriginal(id).status();
+    EXPECT_EQ(load.code(), absl::StatusCode::kFailedPrecondition) << load;
+    EXPECT_TRUE(absl::StrContains(load.message(), "unavailable")) << load;
+  }
+}
+
+// Quotas are counted per owner in the catalog's write transaction: studies and stored bytes.
+TEST_P(StudyStoreTest, QuotasBoundWhatAnOwnerAdds) {
+  testing::ScopedTempDir dir;
+  auto store = OpenStore(dir.path());
+  ASSERT_TRUE(store);
+  const Study small = Phantom({8, 8, 4, 1}, 9);
+  AddOptions a{"owner-a", StudyQuota{2, 0}};
+  ASSERT_TRUE(store->Add(small, "a1", a).ok());
+  auto a2 = store->Add(small, "a2", a);
+  ASSERT_TRUE(a2.ok());
+  auto a3 = store->Add(small, "a3", a);
+  EXPECT_EQ(a3.status().code(), absl::StatusCode::kResourceExhausted) << a3.status();
+  EXPECT_TRUE(absl::StrContains(a3.status().message(), "at most 2")) << a3.status();
+  // Another owner is counted apart; no quota, no limit.
+  ASSERT_TRUE(store->Add(small, "b1", AddOptions{"owner-b", StudyQuota{1, 0}}).ok());
+  ASSERT_TRUE(store->Add(small, "free", AddOptions{"owner-a", StudyQuota{}}).ok());
+  const OwnerUsage used = store->Usage("owner-a").value();
+  EXPECT_EQ(used.studies, 3);
+  EXPECT_EQ(used.bytes, 3 * a2->encodings[0].bytes);
+  EXPECT_EQ(store->Get(a2->id)->owner, "owner-a");
+  // Bytes: every encoding of the owner's studies counts.
+  StoredEncoding e;
+  e.codec = StoredCodec::kEsw;
+  ASSERT_TRUE(store->AddEncoding(a2->id, e, std::string(5000, 'e')).ok());
+  EXPECT_EQ(store->Usage("owner-a")->bytes, used.bytes + 5000);
+  const uint64_t one = a2->encodings[0].bytes;
+  auto over = store->Add(small, "c", AddOptions{"owner-c", StudyQuota{0, one - 1}});
+  EXPECT_EQ(over.status().code(), absl::StatusCode::kResourceExhausted) << over.status();
+  EXPECT_TRUE(store->Add(small, "c", AddOptions{"owner-c", StudyQuota{0, one}}).ok());
+  // A refused add leaves nothing behind.
+  size_t dirs = 0;
+  for (const auto& d : fs::directory_iterator(dir.path() + "/studies")) dirs += d.is_directory();
+  EXPECT_EQ(dirs, store->List()->size());
+}
+
+// A version 1 catalog (fixed file names, no owners) is upgraded in place and reads on.
+TEST(StudyStoreSqlite, VersionOneCatalogIsUpgradedAndItsFilesStillRead) {
+  testing::ScopedTempDir dir;
+  std::string id;
+  {
+    auto store = OpenSqliteStore(dir.path());
+    id = store->Add(Phantom({6, 5, 4, 1}, 3), "old").value().id;
+    StoredEncoding e;
+    e.codec = StoredCodec::kEsw;
+    const StoredEncoding added = store->AddEncoding(id, e, "old esw bytes").value();
+    // As a version 1 store named it.
+    fs::rename(added.path, dir.path() + "/studies/" + id + "/esw.esw");
+  }
+  {
+    sqlite3* db = nullptr;
+    ASSERT_EQ(sqlite3_open((dir.path() + "/catalog.sqlite").c_str(), &db), SQLITE_OK);
+    const char* downgrade =
+        "UPDATE encodings SET file = 'esw.esw' WHERE codec = 'esw';"
+        "DROP INDEX studies_by_owner; ALTER TABLE studies DROP COLUMN owner;"
+        "ALTER TABLE encodings DROP COLUMN unavailable; PRAGMA user_version=1;";
+    char* err = nullptr;
+    ASSERT_EQ(sqlite3_exec(db, downgrade, nullptr, nullptr, &err), SQLITE_OK) << (err ? err : "");
+    sqlite3_close(db);
+  }
+  auto store = OpenSqliteStore(dir.path());
+  ASSERT_TRUE(store);
+  auto s = store->Get(id);
+  ASSERT_TRUE(s.ok()) << s.status();
+  const StoredEncoding* e = s->Find(StoredCodec::kEsw);
+  ASSERT_NE(e, nullptr);
+  EXPECT_EQ(e->FileName(), "esw.esw");
+  EXPECT_TRUE(e->unavailable.empty()) << e->unavailable;
+  EXPECT_EQ(testing::ReadBytes(e->path), "old esw bytes");
+  EXPECT_EQ(s->owner, "");
+  // A new encode takes a generation name and removes the old file.
+  StoredEncoding again;
+  again.codec = StoredCodec::kEsw;
+  ASSERT_TRUE(store->AddEncoding(id, again, "new").ok());
+  EXPECT_FALSE(fs::exists(dir.path() + "/studies/" + id + "/esw.esw"));
+}
+
 TEST(StudyStoreSqlite, CatalogOfANewerSchemaIsRefused) {
   testing::ScopedTempDir dir;
   { ASSERT_TRUE(OpenSqliteStore(dir.path())); }
@@ -471,7 +634,7 @@ TEST(StudyStoreSqlite, CatalogOfANewerSchemaIsRefused) {
           return 0;
         },
         &version, nullptr);
-    EXPECT_EQ(version, 1);
+    EXPECT_EQ(version, 2);
     ASSERT_EQ(sqlite3_exec(db, "PRAGMA user_version=99", nullptr, nullptr, nullptr), SQLITE_OK);
     sqlite3_close(db);
   }
