@@ -245,12 +245,21 @@ std::vector<prometheus::MetricFamily> ServiceCollectors(const BrickCacheStats& c
   return out;
 }
 
+// What the store's check at open asks of a local encoding file: its codec's reader opens it
+// (header, index and their CRC-32Cs).
+absl::Status VerifyEncodingObject(StoredCodec codec, std::unique_ptr<esw::ByteSource> source) {
+  if (codec == StoredCodec::kEsw) return esw::EswReader::Open(std::move(source)).status();
+  if (codec == StoredCodec::kKeyBlock) return keyblock::KeyBlockReader::Open(std::move(source)).status();
+  return absl::OkStatus();
+}
+
 int Serve(const CliArgs& args) {
   const std::string listen = args.Get("listen", "127.0.0.1:0");
   const std::string store_dir = args.Get("store", "voxcast-store");
   StoreOptions store_options;
   store_options.catalog_url = args.Get("catalog");  // "": ROOT/catalog.sqlite
   store_options.objects_url = args.Get("objects");  // "": files under ROOT/studies
+  store_options.verify_encoding = VerifyEncodingObject;
   auto store = StudyStore::Open(store_dir, store_options);
   if (!store.ok()) return Fail(store.status());
   int64_t cache_mb = 1024, jobs = 1, workers = 1;

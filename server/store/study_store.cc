@@ -351,7 +351,7 @@ class ObjectStudyStore final : public StudyStore {
           why = absl::StrCat("its object ", e.key, " holds ", it->second->size, " bytes; the catalog describes ", e.bytes);
         } else if (options_.verify_encoding && e.codec != StoredCodec::kOriginal && !objects_->LocalPath(e.key).empty()) {
           absl::StatusOr<std::unique_ptr<esw::ByteSource>> src = objects_->Open(e.key);
-          absl::Status v = src.ok() ? options_.verify_encoding(e.codec, **src) : src.status();
+          absl::Status v = src.ok() ? options_.verify_encoding(e.codec, *std::move(src)) : src.status();
           if (absl::IsDataLoss(v) || absl::IsInvalidArgument(v) || absl::IsUnimplemented(v)) {
             why = absl::StrCat("its object ", e.key, " does not read: ", v.message());
           } else if (!v.ok()) {

@@ -501,10 +501,10 @@ TEST_P(StudyStoreTest, OpenMarksRowsWhoseObjectsDisagreeUnavailable) {
   // is overwritten with as many bytes of something else.
   fs::resize_file(esw.path, 50);
   testing::WriteBytes(kbk.path, "XXXX" + std::string(60, 'k'));
-  options_.verify_encoding = [](StoredCodec, esw::ByteSource& src) -> absl::Status {
+  options_.verify_encoding = [](StoredCodec, std::unique_ptr<esw::ByteSource> src) -> absl::Status {
     char head[4];
-    VOXCAST_RETURN_IF_ERROR(src.Read(0, 4, head));
-    if (std::string(head, 4) == "XXXX") return absl::DataLossError(absl::StrCat(src.name(), ": bad magic"));
+    VOXCAST_RETURN_IF_ERROR(src->Read(0, 4, head));
+    if (std::string(head, 4) == "XXXX") return absl::DataLossError(absl::StrCat(src->name(), ": bad magic"));
     return absl::OkStatus();
   };
   {
