@@ -1,5 +1,6 @@
 // voxcast-server: the service and its offline tools. Thin: each command lives in a library.
 #include <sys/resource.h>
+#include <sys/stat.h>
 
 #include <atomic>
 #include <chrono>
@@ -236,7 +237,8 @@ std::vector<prometheus::MetricFamily> ServiceCollectors(const BrickCacheStats& c
                         : j.state() == v1::JOB_FAILED    ? "failed"
                                                          : "cancelled";
     by_state[state] += 1;
-    if (j.state() == v1::JOB_RUNNING) progress.push_back({{{"job_id", j.job_id()}, {"study_id", j.study_id()}}, j.percent()});
+    // Job ids only: a study id in a metric would reach whoever reads the dashboards.
+    if (j.state() == v1::JOB_RUNNING) progress.push_back({{{"job_id", j.job_id()}}, j.percent()});
   }
   std::vector<std::pair<std::vector<prometheus::ClientMetric::Label>, double>> states;
   for (const auto& [k, v] : by_state) states.push_back({{{"state", k}}, v});
@@ -254,6 +256,9 @@ absl::Status VerifyEncodingObject(StoredCodec codec, std::unique_ptr<esw::ByteSo
 }
 
 int Serve(const CliArgs& args) {
+  // Everything the server writes (the store's objects and directories, the catalog, scratch,
+  // logs) is its own: files 0600, directories 0700.
+  ::umask(077);
   const std::string listen = args.Get("listen", "127.0.0.1:0");
   const std::string store_dir = args.Get("store", "voxcast-store");
   StoreOptions store_options;
@@ -270,6 +275,12 @@ int Serve(const CliArgs& args) {
   }
   // Beyond loopback, a server without tokens gives every host on the network full access,
   // server-path ingest and deletes included: only on request.
+  if (args.Has("metrics-listen") && !IsLoopbackListen(args.Get("metrics-listen")) && !args.Has("auth-tokens") &&
+      !args.Has("insecure")) {
+    return Fail(absl::FailedPreconditionError(
+        absl::StrCat("--metrics-listen ", args.Get("metrics-listen"),
+                     " reaches beyond this machine: give --auth-tokens FILE (a metrics token scrapes), or --insecure")));
+  }
   if (!IsLoopbackListen(listen) && !args.Has("auth-tokens") && !args.Has("insecure")) {
     return Fail(absl::FailedPreconditionError(
         absl::StrCat("--listen ", listen, " reaches beyond this machine: give --auth-tokens FILE (and --tls-cert/--tls-key), "
@@ -337,6 +348,12 @@ int Serve(const CliArgs& args) {
       exposer = std::make_unique<prometheus::Exposer>(args.Get("metrics-listen"));
     } catch (const std::exception& e) {
       return Fail(absl::UnavailableError(absl::StrCat("--metrics-listen ", args.Get("metrics-listen"), ": ", e.what())));
+    }
+    // With tokens, /metrics answers only a metrics or admin token, given as the password of
+    // HTTP basic auth (Prometheus: basic_auth with password_file); anyone else gets 401.
+    if (a && a->enforcing()) {
+      exposer->RegisterAuth([a](const std::string&, const std::string& password) { return a->MayScrapeMetrics(password); },
+                            "voxcast metrics");
     }
     metrics.RegisterWith(*exposer);
   }

@@ -137,6 +137,10 @@ gtest_discover_tests(voxcast_store_test DISCOVERY_TIMEOUT 60)
 
 # deploy/k8s without a cluster: manifests parse, the S3 overlay's patches apply to the base.
 add_test(NAME deploy_k8s_manifests COMMAND /usr/bin/python3 ${PROJECT_SOURCE_DIR}/tools/check_k8s.py ${PROJECT_SOURCE_DIR})
+# The Docker image's runtime stage installs run-time packages only, and they cover every
+# library the built binaries link (no Docker engine needed).
+add_test(NAME deploy_runtime_packages COMMAND /usr/bin/python3 ${PROJECT_SOURCE_DIR}/tools/check_runtime_packages.py
+  ${PROJECT_SOURCE_DIR} ${PROJECT_BINARY_DIR})
 
 # The storage interface: files and an S3-compatible store (the S3 test double, fake_s3.py).
 add_executable(voxcast_object_store_test unit/object_store_test.cc)

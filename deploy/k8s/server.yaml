@@ -27,7 +27,6 @@ spec:
             - --metrics-listen=0.0.0.0:9464
             - --log=-
             - --cache-mb=8192
-            - --render-workers=2
             - --jobs=1
           env:
             - name: VOXCAST_CATALOG
@@ -75,6 +74,8 @@ kind: Service
 metadata:
   name: voxcast-metrics
   namespace: voxcast
+  # /metrics answers a `metrics` token from the tokens file, as the password of HTTP basic
+  # auth: scrape with basic_auth {username: prometheus, password_file: ...}.
   annotations:
     prometheus.io/scrape: "true"
     prometheus.io/port: "9464"

@@ -373,7 +373,7 @@ grpc::Status StudyServiceImpl::DoUpload(grpc::ServerContext* context, grpc::Serv
         cur.relative = *rel;
         cur.size = chunk.file().size();
         cur.received = 0;
-        cur.fd = ::open(target.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
+        cur.fd = ::open(target.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0600);
         if (cur.fd < 0) {
           const int err = errno;
           if (err == EEXIST || err == EISDIR) {

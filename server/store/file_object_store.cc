@@ -85,7 +85,7 @@ constexpr char kTmpPrefix[] = ".tmp-";
 absl::Status WriteFileDurably(const std::string& dir, const std::string& name, const std::string& bytes) {
   const std::string tmp = absl::StrCat(dir, "/", kTmpPrefix, name, "-", RandomHexId(4));
   const std::string path = absl::StrCat(dir, "/", name);
-  const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0644);
+  const int fd = ::open(tmp.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0600);
   if (fd < 0) return ErrnoStatus(errno, tmp, "cannot create");
   auto fail = [&](absl::string_view what) {
     const int err = errno;

@@ -593,7 +593,7 @@ absl::StatusOr<std::unique_ptr<StudyStore>> OpenWithSqlite(const std::string& ab
   // process dies).
   VOXCAST_ASSIGN_OR_RETURN(std::unique_ptr<ObjectStore> objects, OpenObjects(abs, objects_url));
   const std::string lock_path = abs + "/" + kLockFile;
-  const int lock_fd = ::open(lock_path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0644);
+  const int lock_fd = ::open(lock_path.c_str(), O_RDWR | O_CREAT | O_CLOEXEC, 0600);
   if (lock_fd < 0) return ErrnoStatus(errno, lock_path, "cannot open the store's lock file");
   bool alone = ::flock(lock_fd, LOCK_EX | LOCK_NB) == 0;
   if (!alone && errno != EWOULDBLOCK) {

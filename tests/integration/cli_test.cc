@@ -353,6 +353,9 @@ TEST(VoxcastClient, IngestEncodeFetchRenderPlayDelete) {
   EXPECT_GT(nlohmann::json::parse(r.out)["compression_ratio"].get<double>(), 1.0);
   // Parameters are checked by the server with the encoder CLI's own parser.
   ExpectOneLineError(RunCommand(vc + "encode " + id + " --codec keyblock --dthres abc --quiet"), "dthres");
+  // A re-encode replaces the earlier one (a file of its own name; the old file goes).
+  r = RunCommand(vc + "encode " + id + " --codec keyblock --block 8x8x4 --dthres 0.05 --quiet");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
 
   // Fetched units decode here to exactly what the server's file decodes to.
   std::string store_file;  // the server's ESW file: esw-GENERATION.esw
@@ -395,14 +398,33 @@ TEST(VoxcastClient, IngestEncodeFetchRenderPlayDelete) {
   RunResult m = RunCommand("curl -s http://127.0.0.1:" + std::to_string(server.metrics_port()) + "/metrics");
   ASSERT_EQ(m.exit_code, 0) << "curl (deploy/install-deps.sh installs it): " << m.err;
   {
-    EXPECT_TRUE(absl::StrContains(m.out, "voxcast_rpc_duration_seconds_count{code=\"OK\",method=\"/voxcast.v1.JobService/SubmitEncode\"} 2"))
+    EXPECT_TRUE(absl::StrContains(m.out, "voxcast_rpc_duration_seconds_count{code=\"OK\",method=\"/voxcast.v1.JobService/SubmitEncode\"} 3"))
         << m.out;
-    EXPECT_TRUE(absl::StrContains(m.out, "voxcast_jobs{state=\"succeeded\"} 2")) << m.out;
+    EXPECT_TRUE(absl::StrContains(m.out, "voxcast_jobs{state=\"succeeded\"} 3")) << m.out;
     EXPECT_TRUE(absl::StrContains(m.out, "voxcast_brick_cache_decodes_total")) << m.out;
   }
   const std::string access = ReadBytes(logdir + "/access.log");
   EXPECT_TRUE(absl::StrContains(access, "\"method\":\"/voxcast.v1.RenderService/Session\"")) << access;
   EXPECT_TRUE(absl::StrContains(access, "\"event\":\"rpc\"")) << access;
+  // What the server wrote is its own: files 0600, directories 0700; and one file per codec
+  // (the replaced encodes are gone, with their range tables).
+  int checked = 0, encodings = 0, tables = 0;
+  for (const std::string top : {"/studies", "/catalog.sqlite"}) {
+    if (!std::filesystem::is_directory(server.dir() + top)) {
+      EXPECT_EQ(static_cast<int>(std::filesystem::status(server.dir() + top).permissions()) & 077, 0) << top;
+      continue;
+    }
+    for (const auto& e : std::filesystem::recursive_directory_iterator(server.dir() + top)) {
+      EXPECT_EQ(static_cast<int>(e.status().permissions()) & 077, 0) << e.path();
+      ++checked;
+      const std::string ext = e.path().extension().string();
+      encodings += ext == ".esw" || ext == ".kbk";
+      tables += ext == ".ranges";
+    }
+  }
+  EXPECT_GT(checked, 4);
+  EXPECT_EQ(encodings, 2);
+  EXPECT_LE(tables, 2);
 
   r = RunCommand(vc + "delete " + id);
   ASSERT_EQ(r.exit_code, 0) << r.err;
@@ -488,12 +510,13 @@ TEST(VoxcastServer, TlsAndTokensFromTheCommandLine) {
   ASSERT_EQ(certs.exit_code, 0) << "openssl (is the command installed?): " << certs.err;
   const std::string token = "cli-test-reader-token-5d0c3e";
   {
-    std::ofstream(dir + "/tokens") << "# the one reader\n" << token << " reader *\n";
+    std::ofstream(dir + "/tokens") << "# the one reader, and a scraper\n" << token << " reader *\n"
+                                   << "cli-test-metrics-token-9a7c1e metrics *\n";
   }
   std::filesystem::permissions(dir + "/tokens", std::filesystem::perms::owner_read | std::filesystem::perms::owner_write,
                                std::filesystem::perm_options::replace);
   ServerProcess server({"--tls-cert", dir + "/server.pem", "--tls-key", dir + "/server.key", "--auth-tokens",
-                        dir + "/tokens", "--audit-log", dir + "/audit.log"});
+                        dir + "/tokens", "--audit-log", dir + "/audit.log", "--metrics-listen", "127.0.0.1:0"});
   ASSERT_GT(server.port(), 0) << ReadBytes(server.dir() + "/stderr");
   const std::string vc = "env -u VOXCAST_TOKEN " + ShellQuote(BinaryPath("voxcast")) + " --server 127.0.0.1:" +
                          std::to_string(server.port()) + " ";
@@ -512,6 +535,17 @@ TEST(VoxcastServer, TlsAndTokensFromTheCommandLine) {
   r = RunCommand(vc + " --token " + token + " studies");  // plaintext to the TLS port
   EXPECT_EQ(r.exit_code, 1) << r.err;
   EXPECT_TRUE(r.out.empty()) << r.out;
+  // /metrics answers the metrics token only (basic auth, the token as password).
+  ASSERT_GT(server.metrics_port(), 0);
+  const std::string metrics = " http://127.0.0.1:" + std::to_string(server.metrics_port()) + "/metrics";
+  EXPECT_EQ(RunCommand("curl -s -o /dev/null -w '%{http_code}'" + metrics).out, "401");
+  EXPECT_EQ(RunCommand("curl -s -o /dev/null -w '%{http_code}' -u prometheus:" + token + metrics).out, "401");
+  r = RunCommand("curl -s -w '\n%{http_code}' -u prometheus:cli-test-metrics-token-9a7c1e" + metrics);
+  EXPECT_TRUE(absl::EndsWith(r.out, "\n200")) << r.out;
+  EXPECT_TRUE(absl::StrContains(r.out, "voxcast_brick_cache_budget_bytes")) << r.out;
+  EXPECT_FALSE(absl::StrContains(r.out, "study_id")) << "no study ids in metrics";
+  // A metrics token reads nothing else.
+  ExpectOneLineError(RunCommand(vc + ca + " --token cli-test-metrics-token-9a7c1e studies"), "metrics token");
   // The server says how it runs; the audit log names the reader, never the token.
   EXPECT_FALSE(absl::StrContains(ReadBytes(server.dir() + "/stderr"), "every client has full access"));
   const std::string audit = ReadBytes(dir + "/audit.log");
