@@ -174,14 +174,19 @@ int Compare(const CliArgs& args) {
   if (!b.ok()) return Fail(b.status());
   auto e = CompareStudies(*a, *b);
   if (!e.ok()) return Fail(e.status());
-  auto row = [](const VolumeError& v) {
-    return nlohmann::json{{"psnr_range_db", std::isinf(v.psnr_range_db) ? nlohmann::json(nullptr) : nlohmann::json(v.psnr_range_db)},
-                          {"psnr_bits_db", std::isinf(v.psnr_bits_db) ? nlohmann::json(nullptr) : nlohmann::json(v.psnr_bits_db)},
-                          {"max_abs_err", v.max_abs_err},
-                          {"mse", v.mse}};
+  // JSON has no infinities: +inf PSNR (identical) and +inf errors (non-finite voxels) are null,
+  // with nonfinite_voxels saying which.
+  auto number = [](double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(nullptr); };
+  auto row = [&](const VolumeError& v) {
+    return nlohmann::json{{"psnr_range_db", number(v.psnr_range_db)},
+                          {"psnr_bits_db", number(v.psnr_bits_db)},
+                          {"max_abs_err", number(v.max_abs_err)},
+                          {"mse", number(v.mse)},
+                          {"nonfinite_voxels", v.nonfinite}};
   };
   nlohmann::json j = row(e->total);
-  j["lossless"] = e->total.mse == 0;
+  j["lossless"] = e->total.mse == 0 && e->total.nonfinite == 0;
+  j["units"] = "stored values of the original";
   j["frames"] = nlohmann::json::array();
   for (const auto& f : e->frames) j["frames"].push_back(row(f));
   std::cout << j.dump() << std::endl;

@@ -253,6 +253,20 @@ absl::StatusOr<v1::RenderParams> ParamsFrom(const Args& a, const std::string& st
            {"level", &level}, {"step", &step}, {"frame", &frame}, {"quality", &quality}}) {
     if (auto s = number(name, *v); !s.ok()) return s;
   }
+  // The proto's 0 means "the server's default": a 0 (or less) given on purpose is refused
+  // here, as the local renderer refuses it, rather than silently replaced.
+  for (const char* name : {"zoom", "fov", "step"}) {
+    double v = 0;
+    if (a.options.count(name) && absl::SimpleAtod(a.Get(name), &v) && !(v > 0)) {
+      return absl::InvalidArgumentError(absl::StrCat("--", name, " ", a.Get(name), " must be positive"));
+    }
+  }
+  for (const char* name : {"azimuth", "elevation", "window", "level"}) {
+    double v = 0;
+    if (a.options.count(name) && absl::SimpleAtod(a.Get(name), &v) && !std::isfinite(v)) {
+      return absl::InvalidArgumentError(absl::StrCat("--", name, " ", a.Get(name), " must be finite"));
+    }
+  }
   p.set_azimuth_deg(az);
   p.set_elevation_deg(el);
   p.set_zoom(zoom);
@@ -292,7 +306,14 @@ absl::StatusOr<v1::RenderParams> ParamsFrom(const Args& a, const std::string& st
       std::ifstream in(tf);
       std::stringstream ss;
       ss << in.rdbuf();
-      p.set_tf(ss.str());
+      // A transfer-function file is a JSON object; anything else is named, not quoted.
+      const std::string text = ss.str();
+      const size_t first = text.find_first_not_of(" \t\r\n");
+      if (first == std::string::npos || text[first] != '{') {
+        return absl::InvalidArgumentError(absl::StrCat("--tf ", tf, ": not a transfer-function file (a JSON object with ",
+                                                       "\"points\"; this one holds ", text.size(), " bytes of something else)"));
+      }
+      p.set_tf(text);
     } else {
       p.set_tf(tf);
     }

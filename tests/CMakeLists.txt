@@ -192,3 +192,10 @@ add_executable(voxcast_vessel_cli_test unit/vessel_cli_test.cc)
 target_link_libraries(voxcast_vessel_cli_test PRIVATE voxcast_vessel_cli voxcast_render voxcast_testing
   nlohmann_json::nlohmann_json GTest::gtest_main)
 gtest_discover_tests(voxcast_vessel_cli_test DISCOVERY_TIMEOUT 60)
+
+# Numerical stability under hostile values (issue 17 item 7): the findings of a stress run,
+# one test each, on small seeded volumes.
+add_executable(voxcast_hostile_values_test unit/hostile_values_test.cc)
+target_link_libraries(voxcast_hostile_values_test PRIVATE voxcast_volume voxcast_metrics voxcast_render voxcast_tf_auto
+  voxcast_esw_encoder voxcast_keyblock_encoder voxcast_codec_cli voxcast_render_service voxcast_testing GTest::gtest_main)
+gtest_discover_tests(voxcast_hostile_values_test DISCOVERY_TIMEOUT 60)

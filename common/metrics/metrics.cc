@@ -9,46 +9,78 @@
 namespace voxcast {
 namespace {
 
+// How a reconstruction's stored values map onto the original's: b' = b * scale + shift
+// (identity when both studies rescale alike).
+struct Mapping {
+  bool identity = true;
+  double scale = 1, shift = 0;
+};
+
+struct Sums {
+  double sum_sq = 0, max_abs = 0;
+  int64_t nonfinite = 0;
+};
+
 template <typename A, typename B>
-void Accumulate(std::span<const A> a, std::span<const B> b, double& sum_sq, double& max_abs) {
+void Accumulate(std::span<const A> a, std::span<const B> b, const Mapping& m, Sums& out) {
   // Blocks of partial sums keep the double accumulation accurate on 10^8 voxels.
   constexpr size_t kBlock = 4096;
   for (size_t i0 = 0; i0 < a.size(); i0 += kBlock) {
     const size_t i1 = std::min(a.size(), i0 + kBlock);
     double s = 0;
     for (size_t i = i0; i < i1; ++i) {
-      const double d = static_cast<double>(a[i]) - static_cast<double>(b[i]);
+      const double bv = m.identity ? static_cast<double>(b[i]) : static_cast<double>(b[i]) * m.scale + m.shift;
+      const double d = static_cast<double>(a[i]) - bv;
+      if (!std::isfinite(d)) {  // a NaN would vanish from std::max and poison the sum
+        ++out.nonfinite;
+        continue;
+      }
       s += d * d;
-      max_abs = std::max(max_abs, std::abs(d));
+      out.max_abs = std::max(out.max_abs, std::abs(d));
     }
-    sum_sq += s;
+    out.sum_sq += s;
   }
 }
 
 template <typename A>
-void AccumulateAny(std::span<const A> a, const Study& b, int64_t t, double& sum_sq, double& max_abs) {
+void AccumulateAny(std::span<const A> a, const Study& b, int64_t t, const Mapping& m, Sums& out) {
   switch (b.type()) {
-    case VoxelType::kU8: Accumulate(a, b.Frame<uint8_t>(t), sum_sq, max_abs); break;
-    case VoxelType::kI16: Accumulate(a, b.Frame<int16_t>(t), sum_sq, max_abs); break;
-    case VoxelType::kU16: Accumulate(a, b.Frame<uint16_t>(t), sum_sq, max_abs); break;
-    case VoxelType::kF32: Accumulate(a, b.Frame<float>(t), sum_sq, max_abs); break;
+    case VoxelType::kU8: Accumulate(a, b.Frame<uint8_t>(t), m, out); break;
+    case VoxelType::kI16: Accumulate(a, b.Frame<int16_t>(t), m, out); break;
+    case VoxelType::kU16: Accumulate(a, b.Frame<uint16_t>(t), m, out); break;
+    case VoxelType::kF32: Accumulate(a, b.Frame<float>(t), m, out); break;
   }
 }
 
-void FrameSums(const Study& a, const Study& b, int64_t t, double& sum_sq, double& max_abs) {
+Sums FrameSums(const Study& a, const Study& b, int64_t t, const Mapping& m) {
+  Sums out;
   switch (a.type()) {
-    case VoxelType::kU8: AccumulateAny(a.Frame<uint8_t>(t), b, t, sum_sq, max_abs); break;
-    case VoxelType::kI16: AccumulateAny(a.Frame<int16_t>(t), b, t, sum_sq, max_abs); break;
-    case VoxelType::kU16: AccumulateAny(a.Frame<uint16_t>(t), b, t, sum_sq, max_abs); break;
-    case VoxelType::kF32: AccumulateAny(a.Frame<float>(t), b, t, sum_sq, max_abs); break;
+    case VoxelType::kU8: AccumulateAny(a.Frame<uint8_t>(t), b, t, m, out); break;
+    case VoxelType::kI16: AccumulateAny(a.Frame<int16_t>(t), b, t, m, out); break;
+    case VoxelType::kU16: AccumulateAny(a.Frame<uint16_t>(t), b, t, m, out); break;
+    case VoxelType::kF32: AccumulateAny(a.Frame<float>(t), b, t, m, out); break;
   }
+  return out;
 }
 
-VolumeError Finish(double sum_sq, double max_abs, int64_t n, double range, int bits) {
+// Real value = stored * slope + intercept for each; b's real value in a's stored units.
+Mapping MappingOf(const Study& a, const Study& b) {
+  Mapping m;
+  if (a.rescale_slope == b.rescale_slope && a.rescale_intercept == b.rescale_intercept) return m;
+  if (!(a.rescale_slope != 0) || !std::isfinite(a.rescale_slope) || !std::isfinite(b.rescale_slope)) return m;
+  m.identity = false;
+  m.scale = b.rescale_slope / a.rescale_slope;
+  m.shift = (b.rescale_intercept - a.rescale_intercept) / a.rescale_slope;
+  return m;
+}
+
+VolumeError Finish(const Sums& sums, int64_t n, double range, int bits) {
   VolumeError e;
   e.voxels = n;
-  e.mse = n > 0 ? sum_sq / static_cast<double>(n) : 0;
-  e.max_abs_err = max_abs;
+  e.nonfinite = sums.nonfinite;
+  e.mse = n > 0 ? sums.sum_sq / static_cast<double>(n) : 0;
+  e.max_abs_err = sums.max_abs;
+  if (sums.nonfinite > 0) e.mse = e.max_abs_err = std::numeric_limits<double>::infinity();
   e.psnr_range_db = Psnr(e.mse, range > 0 ? range : 1.0);
   e.psnr_bits_db = Psnr(e.mse, std::ldexp(1.0, bits) - 1.0);
   return e;
@@ -76,26 +108,25 @@ absl::StatusOr<VolumeError> CompareFrames(const Study& original, const Study& re
   if (t < 0 || t >= original.dims().t) {
     return absl::OutOfRangeError(absl::StrCat("frame ", t, " outside 0..", original.dims().t - 1));
   }
-  double sum_sq = 0, max_abs = 0;
-  FrameSums(original, reconstruction, t, sum_sq, max_abs);
+  const Sums sums = FrameSums(original, reconstruction, t, MappingOf(original, reconstruction));
   const auto [lo, hi] = original.StoredRange();
-  return Finish(sum_sq, max_abs, original.dims().VoxelsPerFrame(), hi - lo, original.bits_stored);
+  return Finish(sums, original.dims().VoxelsPerFrame(), hi - lo, original.bits_stored);
 }
 
 absl::StatusOr<StudyError> CompareStudies(const Study& original, const Study& reconstruction) {
   if (auto s = CheckSameShape(original, reconstruction); !s.ok()) return s;
   const auto [lo, hi] = original.StoredRange();
   StudyError out;
-  double total_sq = 0, total_max = 0;
+  const Mapping m = MappingOf(original, reconstruction);
+  Sums total;
   for (int64_t t = 0; t < original.dims().t; ++t) {
-    double sum_sq = 0, max_abs = 0;
-    FrameSums(original, reconstruction, t, sum_sq, max_abs);
-    out.frames.push_back(Finish(sum_sq, max_abs, original.dims().VoxelsPerFrame(), hi - lo, original.bits_stored));
-    total_sq += sum_sq;
-    total_max = std::max(total_max, max_abs);
+    const Sums sums = FrameSums(original, reconstruction, t, m);
+    out.frames.push_back(Finish(sums, original.dims().VoxelsPerFrame(), hi - lo, original.bits_stored));
+    total.sum_sq += sums.sum_sq;
+    total.max_abs = std::max(total.max_abs, sums.max_abs);
+    total.nonfinite += sums.nonfinite;
   }
-  out.total = Finish(total_sq, total_max, original.dims().VoxelsPerFrame() * original.dims().t, hi - lo,
-                     original.bits_stored);
+  out.total = Finish(total, original.dims().VoxelsPerFrame() * original.dims().t, hi - lo, original.bits_stored);
   return out;
 }
 

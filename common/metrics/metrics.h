@@ -12,10 +12,15 @@
 
 namespace voxcast {
 
-// Volume error between an original and a reconstruction, in stored units.
+// Volume error between an original and a reconstruction, in the original's stored units.
+// Where the two map stored values to real ones differently (rescale slope and intercept),
+// each voxel is compared as a real value and the difference expressed in the original's
+// stored units. A reconstructed voxel that is NaN or infinite counts in `nonfinite` and
+// makes max_abs_err and mse +infinity (PSNR -infinity): never a silent zero.
 struct VolumeError {
   double mse = 0;
   double max_abs_err = 0;
+  int64_t nonfinite = 0;
   // Peak = max - min of the original (the whole original study, so frames compare). A
   // constant original has range 0; the peak then falls back to 1, one stored quantum.
   double psnr_range_db = 0;

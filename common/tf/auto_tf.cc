@@ -180,8 +180,8 @@ std::vector<int> MeanShiftHistogram(const std::vector<uint32_t>& counts, int n, 
   return out;
 }
 
-std::vector<int> MeanShiftPositions(const std::vector<std::array<float, 3>>& points, double bandwidth, double rho,
-                                    int threads) {
+absl::StatusOr<std::vector<int>> MeanShiftPositions(const std::vector<std::array<float, 3>>& points, double bandwidth,
+                                                    double rho, int threads) {
   std::vector<int> out(points.size(), 0);
   if (points.empty() || !(bandwidth > 0)) return out;
   // Points binned into cells of bandwidth / 4: the mean shift runs over the occupied cells,
@@ -197,6 +197,22 @@ std::vector<int> MeanShiftPositions(const std::vector<std::array<float, 3>>& poi
     }
   }
   int64_t n[3];
+  double cells_wanted = 1;
+  for (int a = 0; a < 3; ++a) cells_wanted *= std::floor((hi[a] - lo[a]) / cell) + 1;
+  if (!(cells_wanted <= static_cast<double>(kMaxMeanShiftCells))) {
+    // The grid is dense: a bandwidth far below the points' extent would take gigabytes.
+    double smallest = bandwidth;
+    for (int i = 0; i < 200; ++i) {
+      smallest *= 1.1;
+      double c = 1;
+      for (int a = 0; a < 3; ++a) c *= std::floor((hi[a] - lo[a]) / (smallest / 4)) + 1;
+      if (c <= static_cast<double>(kMaxMeanShiftCells)) break;
+    }
+    return absl::InvalidArgumentError(absl::StrCat("the spatial bandwidth B_XYZ ", bandwidth, " mm is too small for a cluster ",
+                                                   hi[0] - lo[0], "x", hi[1] - lo[1], "x", hi[2] - lo[2], " mm across (",
+                                                   cells_wanted, " cells of B_XYZ/4); use at least ",
+                                                   std::ceil(smallest * 100) / 100, " mm"));
+  }
   for (int a = 0; a < 3; ++a) n[a] = static_cast<int64_t>(std::floor((hi[a] - lo[a]) / cell)) + 1;
   auto cell_of = [&](const std::array<float, 3>& p) {
     int64_t c[3];
@@ -393,7 +409,8 @@ absl::Status AutoTf::Cluster() {
     for (int c = 0; c < k_initial; ++c) {
       std::vector<std::array<float, 3>> pos(members[c].size());
       for (size_t m = 0; m < members[c].size(); ++m) pos[m] = position(f.voxel[members[c][m]]);
-      const std::vector<int> sub = MeanShiftPositions(pos, options_.bandwidth_xyz_mm, options_.rho, threads);
+      VOXCAST_ASSIGN_OR_RETURN(const std::vector<int> sub,
+                               MeanShiftPositions(pos, options_.bandwidth_xyz_mm, options_.rho, threads));
       int count = 0;
       for (int v : sub) count = std::max(count, v + 1);
       sub_voxels.resize(next + count, 0);

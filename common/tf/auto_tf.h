@@ -156,8 +156,11 @@ std::vector<int> MeanShiftHistogram(const std::vector<uint32_t>& counts, int n, 
 // Mean shift (§4.3.3) over points in mm with a spherical flat kernel of radius `bandwidth`,
 // run over cells of bandwidth / 4 weighted by the points in them; modes within bandwidth / 2
 // are one cluster. Returns each point's cluster (0..K-1). Exposed for tests.
-std::vector<int> MeanShiftPositions(const std::vector<std::array<float, 3>>& points, double bandwidth, double rho,
-                                    int threads);
+// InvalidArgument when the cells would number more than kMaxMeanShiftCells (a bandwidth far
+// below the points' extent), naming the smallest bandwidth that fits.
+inline constexpr int64_t kMaxMeanShiftCells = int64_t{1} << 24;
+absl::StatusOr<std::vector<int>> MeanShiftPositions(const std::vector<std::array<float, 3>>& points, double bandwidth,
+                                                    double rho, int threads);
 
 }  // namespace voxcast
 

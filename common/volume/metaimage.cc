@@ -137,11 +137,18 @@ absl::StatusOr<Study> ReadMetaImage(const std::string& path, const ReadPolicy& p
   VOXCAST_ASSIGN_OR_RETURN(Study study,
                            internal::ReadStudySamples(data_path, offset, compressed, 0, dims, type, swap));
   study.source_format = "metaimage";
+  // A negative spacing flips its axis; zero is refused.
   std::vector<double> spacing = {1, 1, 1};
   for (const char* key : {"elementsize", "elementspacing"}) {  // ElementSpacing wins
     if (!fields.count(key)) continue;
     VOXCAST_ASSIGN_OR_RETURN(auto v, NamingPath(internal::ParseNumbers(fields[key], key), path));
-    for (size_t i = 0; i < v.size() && i < 3; ++i) if (v[i] != 0) spacing[i] = std::abs(v[i]);
+    for (size_t i = 0; i < v.size() && i < static_cast<size_t>(std::min<int64_t>(3, ndims)); ++i) {
+      if (v[i] == 0) {
+        return absl::InvalidArgumentError(absl::StrCat(path, ": ", key == std::string("elementsize") ? "ElementSize" : "ElementSpacing",
+                                                       " ", i, " is 0 (spacings must be non-zero)"));
+      }
+      spacing[i] = v[i];
+    }
   }
   std::vector<double> matrix = {1, 0, 0, 0, 1, 0, 0, 0, 1};
   for (const char* key : {"transformmatrix", "rotation", "orientation"}) {

@@ -202,8 +202,21 @@ absl::StatusOr<Study> ReadNifti(const std::string& path, const ReadPolicy& polic
     }
     study.origin = {-m->m[0][3], -m->m[1][3], m->m[2][3]};
   } else {
+    // pixdim alone: its magnitudes (NIfTI puts flips in qfac, not in pixdim's signs); a zero
+    // or non-finite pixdim of a spatial axis is refused rather than taken as 1 mm.
     const double d[3] = {nim->dx, nim->dy, nim->dz};
-    for (int i = 0; i < 3; ++i) axes[i][i] = (std::isfinite(d[i]) && d[i] != 0) ? std::abs(d[i]) : 1.0;
+    const int64_t n[3] = {dims.x, dims.y, dims.z};
+    for (int i = 0; i < 3; ++i) {
+      if (!(std::isfinite(d[i]) && d[i] != 0)) {
+        if (n[i] > 1) {
+          return absl::InvalidArgumentError(absl::StrCat(path, ": pixdim[", i + 1, "] is ", d[i],
+                                                         " (a voxel size must be finite and non-zero)"));
+        }
+        axes[i][i] = 1.0;  // a single slice: its thickness is not known
+        continue;
+      }
+      axes[i][i] = std::abs(d[i]);
+    }
   }
   VOXCAST_RETURN_IF_ERROR(SetGridAxes(study, axes, path));
   double dt = std::isfinite(nim->dt) ? nim->dt : 0.0;

@@ -309,12 +309,21 @@ absl::StatusOr<Study> ReadNrrd(const std::string& path, const ReadPolicy& policy
     }
   }
   if (!have_axes) {
+    // A negative spacing flips its axis; zero, or a value that is not a number, is refused
+    // ("nan", NRRD's "unknown", stays 1 mm).
     std::vector<double> sp(dimension, 1.0);
     if (const std::string* s = field("spacings")) {
       std::vector<std::string> parts = absl::StrSplit(*s, ' ', absl::SkipEmpty());
       for (size_t i = 0; i < parts.size() && i < sp.size(); ++i) {
+        const std::string lower = absl::AsciiStrToLower(parts[i]);
+        if (lower == "nan") continue;
         double v;
-        if (absl::SimpleAtod(parts[i], &v) && std::isfinite(v) && v != 0) sp[i] = std::abs(v);
+        if (!absl::SimpleAtod(parts[i], &v) || !std::isfinite(v) || v == 0) {
+          if (std::find(spatial.begin(), spatial.end(), static_cast<int>(i)) == spatial.end()) continue;
+          return absl::InvalidArgumentError(absl::StrCat(path, ": spacing '", parts[i], "' of axis ", i,
+                                                         " (spacings must be finite and non-zero)"));
+        }
+        sp[i] = v;
       }
     }
     for (size_t i = 0; i < spatial.size(); ++i) axes[i][i] = sp[spatial[i]];

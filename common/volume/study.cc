@@ -146,6 +146,62 @@ std::pair<double, double> Study::StoredRange() const {
   return {lo, hi};
 }
 
+absl::Status ValidateGeometry(const Study& s, absl::string_view what) {
+  for (int i = 0; i < 3; ++i) {
+    if (!(std::isfinite(s.spacing[i]) && s.spacing[i] > 0)) {
+      return absl::InvalidArgumentError(absl::StrCat(what, ": spacing ", s.spacing[i], " along axis ", i,
+                                                     " (spacings must be finite and positive)"));
+    }
+    if (!std::isfinite(s.origin[i])) return absl::InvalidArgumentError(absl::StrCat(what, ": origin is not finite"));
+  }
+  const auto& d = s.direction;
+  for (int i = 0; i < 3; ++i) {
+    const double l = std::sqrt(d[3 * i] * d[3 * i] + d[3 * i + 1] * d[3 * i + 1] + d[3 * i + 2] * d[3 * i + 2]);
+    if (!(std::abs(l - 1) < 1e-3)) {
+      return absl::InvalidArgumentError(absl::StrCat(what, ": direction axis ", i, " is not a unit vector"));
+    }
+  }
+  const double det = d[0] * (d[4] * d[8] - d[5] * d[7]) - d[1] * (d[3] * d[8] - d[5] * d[6]) +
+                     d[2] * (d[3] * d[7] - d[4] * d[6]);
+  if (!(std::abs(det) > 1e-6)) {
+    return absl::InvalidArgumentError(absl::StrCat(what, ": direction axes are parallel (degenerate geometry)"));
+  }
+  if (!(std::isfinite(s.rescale_slope) && s.rescale_slope != 0)) {
+    return absl::InvalidArgumentError(absl::StrCat(what, ": rescale slope ", s.rescale_slope, " (must be finite and not 0)"));
+  }
+  if (!std::isfinite(s.rescale_intercept)) {
+    return absl::InvalidArgumentError(absl::StrCat(what, ": rescale intercept ", s.rescale_intercept, " is not finite"));
+  }
+  for (double t : s.frame_times_s) {
+    if (!std::isfinite(t)) return absl::InvalidArgumentError(absl::StrCat(what, ": a frame time is not finite"));
+  }
+  return absl::OkStatus();
+}
+
+absl::Status ValidateStudy(const Study& s, absl::string_view what) {
+  if (absl::Status g = ValidateGeometry(s, what); !g.ok()) return g;
+  if (s.type() != VoxelType::kF32 || !s.has_voxels()) return absl::OkStatus();
+  int64_t bad = 0, first_t = -1, first_i = 0;
+  float first = 0;
+  for (int64_t t = 0; t < s.dims().t; ++t) {
+    const std::span<const float> f = s.Frame<float>(t);
+    for (size_t i = 0; i < f.size(); ++i) {
+      if (std::isfinite(f[i])) continue;
+      if (bad++ == 0) {
+        first_t = t;
+        first_i = static_cast<int64_t>(i);
+        first = f[i];
+      }
+    }
+  }
+  if (bad == 0) return absl::OkStatus();
+  const Dims& d = s.dims();
+  return absl::InvalidArgumentError(absl::StrCat(what, ": ", bad, bad == 1 ? " voxel is" : " voxels are",
+                                                 " not finite (the first, ", std::isnan(first) ? "NaN" : first > 0 ? "+inf" : "-inf",
+                                                 ", at frame ", first_t, " voxel (", first_i % d.x, ",", (first_i / d.x) % d.y, ",",
+                                                 first_i / (d.x * d.y), ")); float volumes must hold finite values"));
+}
+
 absl::Status SetGridAxes(Study& study, const std::array<std::array<double, 3>, 3>& axes,
                          absl::string_view what) {
   std::array<std::array<double, 3>, 3> a = axes;

@@ -155,6 +155,17 @@ class Study {
 absl::Status SetGridAxes(Study& study, const std::array<std::array<double, 3>, 3>& axes,
                          absl::string_view what);
 
+// Whether `s`'s geometry and value mapping are usable: spacing finite and positive, origin
+// finite, direction three finite unit axes that are not (nearly) parallel, rescale slope
+// finite and non-zero, intercept finite, frame times finite. InvalidArgument naming `what`
+// and the field otherwise. Every reader's study, every codec's metadata and every stored
+// study passes it, so nothing downstream meets a NaN scale or a zero spacing.
+absl::Status ValidateGeometry(const Study& s, absl::string_view what);
+// ValidateGeometry, and for float voxels every value finite: NaN and infinities are refused,
+// naming how many there are and the first one's frame and position (a single infinite voxel
+// would make every range, lookup table and histogram infinite).
+absl::Status ValidateStudy(const Study& s, absl::string_view what);
+
 // Converts stored values of `frame` to double, in index order.
 std::vector<double> FrameAsDouble(const Study& study, int64_t t);
 // The same in single precision (exact for the integer types).

@@ -53,8 +53,26 @@ absl::StatusOr<std::string> DetectFormat(const std::string& path) {
   return absl::InvalidArgumentError(absl::StrCat(path, ": unknown format (not DICOM, NIfTI, NRRD, MetaImage or NumPy)"));
 }
 
+namespace {
+
+absl::StatusOr<Study> Validated(absl::StatusOr<Study> s, const std::string& what) {
+  if (s.ok()) VOXCAST_RETURN_IF_ERROR(ValidateStudy(*s, what));
+  return s;
+}
+
+absl::StatusOr<Study> LoadUnchecked(const std::vector<std::string>& paths, const LoadOptions& options);
+
+}  // namespace
+
 absl::StatusOr<Study> LoadStudy(const std::vector<std::string>& paths, const LoadOptions& options) {
   if (paths.empty()) return absl::InvalidArgumentError("no input given");
+  // Whatever the format, what comes out has a usable geometry and finite values.
+  return Validated(LoadUnchecked(paths, options), paths[0]);
+}
+
+namespace {
+
+absl::StatusOr<Study> LoadUnchecked(const std::vector<std::string>& paths, const LoadOptions& options) {
   DicomReadOptions dicom = options.dicom;
   dicom.policy = options.policy;
   if (paths.size() > 1) return ReadDicomFiles(paths, dicom);
@@ -70,6 +88,8 @@ absl::StatusOr<Study> LoadStudy(const std::vector<std::string>& paths, const Loa
   if (*format == "numpy") return ReadNumpy(path, options.policy);
   return ReadMetaImage(path, options.policy);
 }
+
+}  // namespace
 
 absl::StatusOr<Study> LoadStudy(const std::string& path, const LoadOptions& options) {
   return LoadStudy(std::vector<std::string>{path}, options);

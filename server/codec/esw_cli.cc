@@ -1,5 +1,7 @@
 #include "server/codec/esw_cli.h"
 
+#include <cmath>
+
 #include <nlohmann/json.hpp>
 
 #include "absl/strings/numbers.h"
@@ -32,8 +34,9 @@ absl::Status Int(const CliArgs& a, const std::string& name, int lo, int hi, int&
 absl::Status Real(const CliArgs& a, const std::string& name, double lo, double& out) {
   if (!a.options.count(name)) return absl::OkStatus();
   double v;
-  if (!absl::SimpleAtod(a.Get(name), &v) || !(v >= lo)) {
-    return absl::InvalidArgumentError(absl::StrCat("--", name, " must be a number >= ", lo, ", not '", a.Get(name), "'"));
+  if (!absl::SimpleAtod(a.Get(name), &v) || !(v >= lo) || !std::isfinite(v)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("--", name, " must be a finite number >= ", lo, ", not '", a.Get(name), "'"));
   }
   out = v;
   return absl::OkStatus();
@@ -43,7 +46,9 @@ absl::Status Real(const CliArgs& a, const std::string& name, double lo, double& 
 absl::StatusOr<esw::EswOptions> ParseEswOptions(const CliArgs& a) {
   esw::EswOptions o;
   absl::Status s;
-  if (!(s = Int(a, "codebook-bits", 1, 16, o.codebook_bits)).ok()) return s;
+  // 8..16 as documented (the thesis's 8..12, and up to 16); the library takes smaller books
+  // for experiments.
+  if (!(s = Int(a, "codebook-bits", 8, 16, o.codebook_bits)).ok()) return s;
   if (!(s = Real(a, "theta1", 0, o.theta1)).ok()) return s;
   if (!(s = Real(a, "theta2", 0, o.theta2)).ok()) return s;
   if (!(s = Int(a, "gop", 1, static_cast<int>(esw::kMaxChain) + 1, o.gop)).ok()) return s;

@@ -62,7 +62,19 @@ absl::StatusOr<RenderRequest> RenderRequestFromArgs(const CliArgs& args, int64_t
     return absl::InvalidArgumentError(absl::StrCat("--size ", r.width, "x", r.height, ": each side 1..", kMaxImageEdge));
   }
   if (!(r.camera.zoom > 0)) return absl::InvalidArgumentError(absl::StrCat("--zoom ", r.camera.zoom, " must be positive"));
-  if (!(r.step > 0) || r.step > 100) return absl::InvalidArgumentError(absl::StrCat("--step ", r.step, " outside (0, 100]"));
+  if (!(r.camera.zoom >= kMinZoom && r.camera.zoom <= kMaxZoom)) {
+    return absl::InvalidArgumentError(absl::StrCat("--zoom ", r.camera.zoom, " outside ", kMinZoom, "..", kMaxZoom));
+  }
+  for (auto [flag, v] : {std::pair<const char*, double>{"azimuth", r.camera.azimuth_deg}, {"elevation", r.camera.elevation_deg}}) {
+    if (!(std::abs(v) <= kMaxCameraAngleDeg)) {
+      return absl::InvalidArgumentError(absl::StrCat("--", flag, " ", v, " outside -", kMaxCameraAngleDeg, "..",
+                                                     kMaxCameraAngleDeg, " degrees"));
+    }
+  }
+  if (!(r.step >= kMinRenderStep && r.step <= kMaxRenderStep)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("--step ", r.step, " outside ", kMinRenderStep, "..", kMaxRenderStep, " (smallest spacings)"));
+  }
   if (!(r.early_termination > 0) || r.early_termination > 1) {
     return absl::InvalidArgumentError(absl::StrCat("--ert ", r.early_termination, " outside (0, 1]"));
   }

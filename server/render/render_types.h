@@ -54,6 +54,15 @@ struct VoxelClassification {
 absl::StatusOr<std::shared_ptr<const VoxelClassification>> MakeVoxelClassification(
     Dims dims, std::vector<std::array<uint8_t, 4>> rgba);
 
+// Bounds every render request is checked against (the CLI's flags, the service's params and
+// MakeView alike): a finite camera, a sample step of at least kMinRenderStep smallest
+// spacings, and at most kMaxRenderSamples samples over all rays (a tiny step on a large frame
+// would otherwise run for hours or overflow the sample count).
+inline constexpr double kMaxCameraAngleDeg = 1e6;  // beyond this the angle has no precision left
+inline constexpr double kMinRenderStep = 0.01, kMaxRenderStep = 100;
+inline constexpr double kMinZoom = 1e-3, kMaxZoom = 1e4;
+inline constexpr double kMaxRenderSamples = 34359738368.0;  // 2^35
+
 struct RenderRequest {
   RenderMode mode = RenderMode::kDvr;
   int width = 512;

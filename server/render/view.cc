@@ -22,7 +22,11 @@ Vec3d Normalized(const Vec3d& a) {
 bool Invert(const std::array<double, 9>& m, std::array<double, 9>& inv) {
   const double det = m[0] * (m[4] * m[8] - m[5] * m[7]) - m[1] * (m[3] * m[8] - m[5] * m[6]) +
                      m[2] * (m[3] * m[7] - m[4] * m[6]);
-  if (!(std::abs(det) > 1e-12)) return false;
+  // Singular relative to the columns' lengths: a grid of 1 um voxels is as regular as one of
+  // 1 mm; only (nearly) parallel axes are degenerate.
+  double scale = 1;
+  for (int c = 0; c < 3; ++c) scale *= std::sqrt(m[c] * m[c] + m[3 + c] * m[3 + c] + m[6 + c] * m[6 + c]);
+  if (!(std::abs(det) > 1e-9 * scale) || !std::isfinite(det) || !(scale > 0)) return false;
   inv = {(m[4] * m[8] - m[5] * m[7]) / det, (m[2] * m[7] - m[1] * m[8]) / det, (m[1] * m[5] - m[2] * m[4]) / det,
          (m[5] * m[6] - m[3] * m[8]) / det, (m[0] * m[8] - m[2] * m[6]) / det, (m[2] * m[3] - m[0] * m[5]) / det,
          (m[3] * m[7] - m[4] * m[6]) / det, (m[1] * m[6] - m[0] * m[7]) / det, (m[0] * m[4] - m[1] * m[3]) / det};
@@ -61,12 +65,16 @@ absl::StatusOr<ViewSetup> MakeView(const VolumeGeometry& study, const RenderRequ
   if (r.width < 1 || r.height < 1 || r.width > 16384 || r.height > 16384) {
     return absl::InvalidArgumentError(absl::StrCat("image size ", r.width, "x", r.height, " outside 1..16384"));
   }
-  if (!(r.step > 0) || r.step > 100) return absl::InvalidArgumentError(absl::StrCat("sample step ", r.step, " outside (0, 100]"));
-  if (!(r.camera.zoom > 0) || !std::isfinite(r.camera.zoom)) {
-    return absl::InvalidArgumentError(absl::StrCat("zoom ", r.camera.zoom, " must be positive"));
+  if (!(r.step >= kMinRenderStep && r.step <= kMaxRenderStep)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("sample step ", r.step, " outside ", kMinRenderStep, "..", kMaxRenderStep, " (smallest spacings)"));
   }
-  if (!std::isfinite(r.camera.azimuth_deg) || !std::isfinite(r.camera.elevation_deg)) {
-    return absl::InvalidArgumentError("camera angles must be finite");
+  if (!(r.camera.zoom >= kMinZoom && r.camera.zoom <= kMaxZoom)) {
+    return absl::InvalidArgumentError(absl::StrCat("zoom ", r.camera.zoom, " outside ", kMinZoom, "..", kMaxZoom));
+  }
+  if (!(std::abs(r.camera.azimuth_deg) <= kMaxCameraAngleDeg) || !(std::abs(r.camera.elevation_deg) <= kMaxCameraAngleDeg)) {
+    return absl::InvalidArgumentError(absl::StrCat("camera angles must be finite and within +-", kMaxCameraAngleDeg,
+                                                   " degrees"));
   }
   if (r.camera.perspective && !(r.camera.fov_deg > 1 && r.camera.fov_deg < 170)) {
     return absl::InvalidArgumentError(absl::StrCat("field of view ", r.camera.fov_deg, " outside (1, 170) degrees"));
@@ -132,6 +140,13 @@ absl::StatusOr<ViewSetup> MakeView(const VolumeGeometry& study, const RenderRequ
   const double min_spacing = std::min({study.spacing[0], study.spacing[1], study.spacing[2]});
   v.reference_mm = min_spacing;
   v.step_mm = r.step * min_spacing;
+  // No ray crosses more than the box's bounding sphere.
+  const double samples = static_cast<double>(r.width) * r.height * std::ceil(2 * radius / v.step_mm + 1);
+  if (!(samples <= kMaxRenderSamples)) {
+    return absl::InvalidArgumentError(absl::StrCat("the view asks for about ", samples, " samples (", r.width, "x", r.height,
+                                                   " rays at step ", r.step, "); at most ", kMaxRenderSamples,
+                                                   ": take a larger step or a smaller frame"));
+  }
   return v;
 }
 

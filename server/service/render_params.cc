@@ -1,6 +1,7 @@
 #include "server/service/render_params.h"
 
 #include <algorithm>
+#include <cctype>
 
 #include "absl/strings/str_cat.h"
 #include "common/base/cli_args.h"
@@ -49,8 +50,13 @@ absl::StatusOr<RenderRequest> RenderRequestFromParams(const v1::RenderParams& p,
   if (!p.tf().empty()) {
     if (p.tf().front() == '{') {
       VOXCAST_ASSIGN_OR_RETURN(r.tf, TransferFunction::FromJson(p.tf()));
-    } else {
+    } else if (p.tf().size() <= 64 &&
+               std::all_of(p.tf().begin(), p.tf().end(), [](char c) { return std::isalnum(static_cast<unsigned char>(c)) || c == '-' || c == '_'; })) {
       VOXCAST_ASSIGN_OR_RETURN(r.tf, TransferFunction::Preset(p.tf()));
+    } else {
+      // Neither a preset's name nor a JSON document: say so without quoting it.
+      return absl::InvalidArgumentError(absl::StrCat("tf: neither a preset name nor a JSON transfer function (",
+                                                     p.tf().size(), " bytes)"));
     }
   }
   return r;

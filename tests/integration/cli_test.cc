@@ -659,6 +659,15 @@ TEST(VoxcastServer, LargeFramesAreBoundedAndGiveTheirMemoryBack) {
   ASSERT_EQ(r.exit_code, 0) << r.err;
   const std::string id = nlohmann::json::parse(r.out)["study_id"];
   ASSERT_EQ(RunCommand(vc + "render " + id + " --size 256x256 --out " + ShellQuote(dir + "/small.png")).exit_code, 0);
+  // Hostile values the client refuses, or the server answers with their name (not silently).
+  const std::string render = vc + "render " + id + " --size 64x64 --out " + ShellQuote(dir + "/x.png");
+  ExpectOneLineError(RunCommand(render + " --zoom 0"), "--zoom");
+  ExpectOneLineError(RunCommand(render + " --step 1e-9"), "--step");
+  ExpectOneLineError(RunCommand(render + " --elevation 1e308"), "elevation");
+  testing::WriteBytes(dir + "/notes.json", "patient notes, not a transfer function");
+  RunResult tf = RunCommand(render + " --tf " + ShellQuote(dir + "/notes.json"));
+  ExpectOneLineError(tf, "not a transfer-function file");
+  EXPECT_FALSE(absl::StrContains(tf.err, "patient notes")) << tf.err;
   const int64_t before_kb = testing::ProcessStatusKb(server.pid(), "VmRSS");
   ExpectOneLineError(RunCommand(vc + "render " + id + " --size 8192x8192 --out " + ShellQuote(dir + "/huge.png")),
                      "--max-pixels");

@@ -471,5 +471,33 @@ TEST(EswEncoder, RejectsFloatDataAndBadOptions) {
   EXPECT_EQ(EncodeEsw(s, o, out).status().code(), absl::StatusCode::kInvalidArgument);
 }
 
+// A 3-D study is one frame: its progress moves through the frame's stages (classification,
+// codebooks, bricks) instead of jumping from 0 to the end, and a cancel inside the frame
+// stops the encode.
+TEST(EswEncoder, ProgressMovesInsideAFrameAndCancelStopsIt) {
+  const Study s = Chestlike({96, 80, 48, 1}, 5);
+  std::vector<double> seen;
+  EswOptions o;
+  o.progress = [&](const EncodeProgress& p) {
+    seen.push_back(p.fraction);
+    return true;
+  };
+  std::string out;
+  ASSERT_TRUE(EncodeEsw(s, o, out).ok());
+  ASSERT_GE(seen.size(), 10u);
+  int inside = 0;
+  for (size_t i = 0; i < seen.size(); ++i) {
+    if (i > 0) EXPECT_GE(seen[i], seen[i - 1]) << "progress never goes back";
+    inside += seen[i] > 0.05 && seen[i] < 0.95;
+  }
+  EXPECT_GE(inside, 5) << "intermediate steps inside the one frame";
+  EXPECT_EQ(seen.back(), 1.0);
+  int calls = 0;
+  o.progress = [&](const EncodeProgress& p) { return ++calls < 4; };
+  const absl::Status c = EncodeEsw(s, o, out).status();
+  EXPECT_EQ(c.code(), absl::StatusCode::kCancelled) << c;
+  EXPECT_EQ(calls, 4);
+}
+
 }  // namespace
 }  // namespace voxcast::esw

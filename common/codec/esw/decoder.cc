@@ -83,7 +83,7 @@ absl::StatusOr<std::unique_ptr<EswReader>> EswReader::Open(std::unique_ptr<ByteS
   r->source_ = std::move(source);
   VOXCAST_ASSIGN_OR_RETURN(std::string meta, r->ReadUnit(r->index_.metadata, "metadata"));
   VOXCAST_ASSIGN_OR_RETURN(r->meta_, Study::Create({1, 1, 1, 1}, r->index_.type));
-  VOXCAST_RETURN_IF_ERROR(ApplyMetadataJson(meta, r->meta_));
+  VOXCAST_RETURN_IF_ERROR(ApplyMetadataJson(meta, r->meta_, name));
   r->meta_.bits_stored = r->index_.bits_stored;
   r->codebooks_.resize(r->index_.dims.t);
   return r;

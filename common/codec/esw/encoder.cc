@@ -129,7 +129,9 @@ absl::Status CheckOptions(const Study& s, const EswOptions& o) {
     return absl::InvalidArgumentError("ESW codes 8- to 16-bit integer voxels; this study holds float32");
   }
   if (o.codebook_bits < 1 || o.codebook_bits > 16) return absl::InvalidArgumentError("--codebook-bits must be 1..16");
-  if (!(o.theta1 >= 0) || !(o.theta2 >= 0)) return absl::InvalidArgumentError("--theta1/--theta2 must be >= 0");
+  if (!(o.theta1 >= 0) || !(o.theta2 >= 0) || !std::isfinite(o.theta1) || !std::isfinite(o.theta2)) {
+    return absl::InvalidArgumentError("--theta1/--theta2 must be finite and >= 0");
+  }
   if (o.gop < 1 || o.gop > static_cast<int>(kMaxChain) + 1) {
     return absl::InvalidArgumentError(absl::StrCat("--gop must be 1..", kMaxChain + 1));
   }
@@ -137,8 +139,8 @@ absl::Status CheckOptions(const Study& s, const EswOptions& o) {
   if (o.refine < 0 || o.refine > 50) return absl::InvalidArgumentError("--refine must be 0..50");
   if (o.stages < 1 || o.stages > kMaxStages) return absl::InvalidArgumentError("--stages must be 1..3");
   if (!(o.cubes_per_codeword >= 1)) return absl::InvalidArgumentError("cubes_per_codeword must be >= 1");
-  if (std::isnan(o.max_error)) return absl::InvalidArgumentError("--max-error must be a number");
-  return absl::OkStatus();
+  if (!std::isfinite(o.max_error)) return absl::InvalidArgumentError("--max-error must be a finite number");
+  return ValidateGeometry(s, "ESW encode");
 }
 
 // Adds frame `t`'s reconstruction error (against the source) to the running sums the
@@ -211,6 +213,26 @@ absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& o
   FrameCoding gop_coding;
   // Running error of the frames coded so far, for the progress callback.
   double sse = 0, max_err = 0;
+  // Progress inside frame t, `within` of it done (0..1): the frames before t and their error.
+  // A study of one frame (every 3-D study) would otherwise report nothing until its end.
+  // Stages as shares of a frame: classification (and motion search) to 0.3, codebooks to
+  // 0.6, bricks to 1. False: the caller cancelled.
+  auto within_frame = [&](int64_t t, double within) {
+    if (!o.progress) return true;
+    EncodeProgress p;
+    p.frames_done = t;
+    p.fraction = (static_cast<double>(t) + std::clamp(within, 0.0, 0.999)) / static_cast<double>(dims.t);
+    p.bytes_in = static_cast<uint64_t>(p.fraction * static_cast<double>(study.TotalBytes()));
+    p.bytes_out = out.size();
+    const double peak = vmax > vmin ? vmax - vmin : 1.0;
+    const double mse = t > 0 ? sse / (static_cast<double>(t) * static_cast<double>(dims.VoxelsPerFrame())) : 0;
+    p.psnr_range_db = mse > 0 ? 10.0 * std::log10(peak * peak / mse) : std::numeric_limits<double>::infinity();
+    p.max_abs_err = max_err;
+    return o.progress(p);
+  };
+  auto cancelled_in = [&](int64_t t) {
+    return absl::CancelledError(absl::StrCat("ESW encode cancelled in frame ", t + 1, " of ", dims.t));
+  };
 
   for (int64_t t = 0; t < dims.t; ++t) {
     const auto t_frame = Clock::now();
@@ -248,7 +270,8 @@ absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& o
     double points = 0;
     const auto t_search = Clock::now();
     int64_t ci = 0;
-    for (int64_t cz = 0; cz < grid.nz; ++cz)
+    for (int64_t cz = 0; cz < grid.nz; ++cz) {
+      if (!within_frame(t, 0.3 * static_cast<double>(cz) / static_cast<double>(grid.nz))) return cancelled_in(t);
       for (int64_t cy = 0; cy < grid.ny; ++cy)
         for (int64_t cx = 0; cx < grid.nx; ++cx, ++ci) {
           CubeCode& c = w.cubes[ci];
@@ -279,7 +302,9 @@ absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& o
           w.level2.insert(w.level2.end(), p.level2.begin(), p.level2.end());
           w.level1.insert(w.level1.end(), p.level1.begin(), p.level1.end());
         }
+    }
     fs.search_s = Since(t_search);
+    if (!within_frame(t, 0.3)) return cancelled_in(t);
     if (o.keep_vectors && predicted) {
       fs.vectors.reserve(w.cubes.size());
       for (const CubeCode& c : w.cubes) fs.vectors.push_back(c.d);
@@ -398,6 +423,7 @@ absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& o
     }
     const FrameCodebooks& cb = use_gop_books ? gop_cb : own_cb;
     fs.train_s = Since(t_train);
+    if (!within_frame(t, 0.6)) return cancelled_in(t);
     fs.level2_size = f.level2_size;
     fs.level1_size = f.level1_size[0];
     std::string cb_raw;
@@ -428,6 +454,9 @@ absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& o
     for (int64_t bz = 0; bz < bgrid.nz; ++bz)
       for (int64_t by = 0; by < bgrid.ny; ++by)
         for (int64_t bx = 0; bx < bgrid.nx; ++bx, ++b) {
+          if (b % 16 == 0 && !within_frame(t, 0.6 + 0.4 * static_cast<double>(b) / static_cast<double>(bgrid.count()))) {
+            return cancelled_in(t);
+          }
           const BrickCubes bc = CubesOfBrick(dims, bx, by, bz);
           const std::string what = absl::StrCat("frame ", t, " brick ", b);
           std::string raw = SerializeBrick(f, bc, grid, w, study, t, cb);

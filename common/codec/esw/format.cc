@@ -307,9 +307,9 @@ std::string MetadataJson(const Study& s) {
   return j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
 }
 
-absl::Status ApplyMetadataJson(absl::string_view text, Study& s) {
+absl::Status ApplyMetadataJson(absl::string_view text, Study& s, absl::string_view what) {
   const nlohmann::json j = nlohmann::json::parse(text.begin(), text.end(), nullptr, /*allow_exceptions=*/false);
-  if (!j.is_object()) return absl::DataLossError("ESW metadata: not a JSON object");
+  if (!j.is_object()) return absl::DataLossError(absl::StrCat(what, ": metadata: not a JSON object"));
   try {
     s.bits_stored = j.at("bits_stored").get<int>();
     s.rescale_slope = j.at("rescale_slope").get<double>();
@@ -332,7 +332,10 @@ absl::Status ApplyMetadataJson(absl::string_view text, Study& s) {
     s.source_format = j.at("source_format").get<std::string>();
     s.frame_times_s = j.at("frame_times_s").get<std::vector<double>>();
   } catch (const nlohmann::json::exception& e) {
-    return absl::DataLossError(absl::StrCat("ESW metadata: ", e.what()));
+    return absl::DataLossError(absl::StrCat(what, ": metadata: ", e.what()));
+  }
+  if (absl::Status v = ValidateGeometry(s, absl::StrCat(what, ": metadata")); !v.ok()) {
+    return absl::DataLossError(v.message());
   }
   return absl::OkStatus();
 }

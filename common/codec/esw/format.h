@@ -149,9 +149,11 @@ absl::StatusOr<EswIndex> ParseIndex(absl::string_view bytes, uint64_t file_size)
 std::string SerializeFooter(uint64_t index_offset, uint32_t index_bytes, uint32_t index_crc);
 std::string SerializeHeader(uint32_t flags);
 
-// Study metadata (everything but the voxels) as the JSON of the metadata unit.
+// Study metadata (everything but the voxels) as the JSON of the metadata unit (shared by the
+// ESW and KeyBlock formats). Applying it checks the values too (ValidateGeometry: a NaN
+// rescale, a zero spacing); DataLoss naming `what` (the file) for anything wrong.
 std::string MetadataJson(const Study& study);
-absl::Status ApplyMetadataJson(absl::string_view json, Study& study);
+absl::Status ApplyMetadataJson(absl::string_view json, Study& study, absl::string_view what);
 
 // The study's metadata onto `out`, whose first voxel is `lo` of the original grid (origin
 // moved accordingly) and whose frames are frames t0 .. t0 + frames - 1 of the original.

@@ -53,7 +53,7 @@ absl::StatusOr<std::unique_ptr<KeyBlockReader>> KeyBlockReader::Open(std::unique
   r->bytes_read_ = kHeaderBytes + kFooterBytes + bytes;
   VOXCAST_ASSIGN_OR_RETURN(std::string meta, r->ReadUnit(r->index_.metadata, "metadata"));
   VOXCAST_ASSIGN_OR_RETURN(r->meta_, Study::Create({1, 1, 1, 1}, r->index_.type));
-  VOXCAST_RETURN_IF_ERROR(esw::ApplyMetadataJson(meta, r->meta_));
+  VOXCAST_RETURN_IF_ERROR(esw::ApplyMetadataJson(meta, r->meta_, name));
   r->meta_.bits_stored = r->index_.bits_stored;
   return r;
 }

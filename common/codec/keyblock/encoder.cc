@@ -39,6 +39,7 @@ absl::StatusOr<KeyBlockStats> EncodeKeyBlock(const Study& s, const KeyBlockOptio
     if (b < 1 || b > 256) return absl::InvalidArgumentError("--block edges must be 1..256");
   if (!(o.dthres >= 0) || std::isinf(o.dthres)) return absl::InvalidArgumentError("--dthres must be >= 0");
   if (o.gof < 0) return absl::InvalidArgumentError("--gof must be >= 0");
+  VOXCAST_RETURN_IF_ERROR(ValidateGeometry(s, "KeyBlock encode"));
   const Dims& d = s.dims();
   KeyBlockIndex x;
   x.dims = d;
