@@ -373,6 +373,8 @@ class ObjectStudyStore final : public StudyStore {
     if (study.dims().t <= 0 || study.dims().VoxelsPerFrame() <= 0) {
       return absl::InvalidArgumentError(absl::StrCat("cannot store '", name, "': the study is empty"));
     }
+    // What is stored reads back and renders: finite values, a usable geometry.
+    VOXCAST_RETURN_IF_ERROR(ValidateStudy(study, absl::StrCat("cannot store '", name, "'")));
     // A fresh id (64 random bits: another writer drawing the same one meanwhile is not a
     // practical concern; the catalog's primary key would refuse the second row).
     std::string id;
