@@ -77,7 +77,8 @@ add_library(voxcast_brick_ranges cache/brick_ranges.cc)
 target_link_libraries(voxcast_brick_ranges PUBLIC voxcast_render voxcast_store PRIVATE voxcast_esw_decoder)
 
 # The decoded-brick cache and RenderService (one-shot frames and streamed sessions).
-add_library(voxcast_render_service cache/brick_cache.cc service/render_service.cc service/render_params.cc)
+add_library(voxcast_render_service cache/brick_cache.cc service/render_service.cc service/render_params.cc
+  service/render_scheduler.cc)
 target_link_libraries(voxcast_render_service PUBLIC voxcast_proto voxcast_store voxcast_render voxcast_keyimage voxcast_auth voxcast_brick_ranges voxcast_vessel_cli
   PRIVATE voxcast_tf_cli voxcast_esw_decoder voxcast_keyblock_decoder Threads::Threads)
 

@@ -47,6 +47,7 @@
 #include "server/service/block_service.h"
 #include "server/service/job_service.h"
 #include "server/service/observability.h"
+#include "server/service/render_scheduler.h"
 #include "server/service/render_service.h"
 #include "server/service/server_info_service.h"
 #include "server/service/study_service.h"
@@ -62,7 +63,8 @@ namespace {
 constexpr char kUsage[] =
     "usage: voxcast-server <command> [options]\n"
     "  serve --listen 127.0.0.1:PORT [--store DIR]   run the gRPC service (PORT 0: any free port;\n"
-    "         [--cache-mb MB] [--jobs N] [--render-workers N] [--backend cpu|egl|osmesa]  store: ./voxcast-store)\n"
+    "         [--cache-mb MB] [--jobs N] [--render-workers N] [--backend cpu|egl|osmesa]  store: ./voxcast-store;\n"
+    "                               render workers: one per core by default)\n"
     "         [--catalog postgresql://...]  the catalog in PostgreSQL, shared by replicas on one --store\n"
     "                                         volume (default: DIR/catalog.sqlite, one node)\n"
     "         [--objects s3://BUCKET/PREFIX?endpoint=URL]  the studies' objects in an S3-compatible\n"
@@ -267,7 +269,7 @@ int Serve(const CliArgs& args) {
   store_options.verify_encoding = VerifyEncodingObject;
   auto store = StudyStore::Open(store_dir, store_options);
   if (!store.ok()) return Fail(store.status());
-  int64_t cache_mb = 1024, jobs = 1, workers = 1;
+  int64_t cache_mb = 1024, jobs = 1, workers = AvailableCores();
   if ((args.Has("cache-mb") && (!absl::SimpleAtoi(args.Get("cache-mb"), &cache_mb) || cache_mb < 1)) ||
       (args.Has("jobs") && (!absl::SimpleAtoi(args.Get("jobs"), &jobs) || jobs < 1 || jobs > 64)) ||
       (args.Has("render-workers") && (!absl::SimpleAtoi(args.Get("render-workers"), &workers) || workers < 1 || workers > 64))) {
@@ -392,6 +394,7 @@ int Serve(const CliArgs& args) {
                               {"access_control", args.Has("auth-tokens")},
                               {"ingest_roots", *ingest_roots},
                               {"max_study_bytes", max_study_bytes},
+                              {"render_workers", workers},
                               {"metrics_port", exposer && !exposer->GetListeningPorts().empty()
                                                    ? nlohmann::json(exposer->GetListeningPorts().front())
                                                    : nlohmann::json(nullptr)}}

@@ -72,7 +72,7 @@ absl::StatusOr<BrickSamples> BrickCache::Get(uint64_t source, int64_t frame, int
   ++stats_.decodes;
   if (prefetch) ++stats_.prefetched;
   const uint64_t bytes = (*decoded)->size() * sizeof(float);
-  if (bytes <= budget_) {
+  if (bytes + stats_.external <= budget_) {
     lru_.push_front({key, *decoded});
     map_[key] = lru_.begin();
     stats_.bytes += bytes;
@@ -82,8 +82,26 @@ absl::StatusOr<BrickSamples> BrickCache::Get(uint64_t source, int64_t frame, int
   return *decoded;
 }
 
+void BrickCache::SetExternal(const std::string& holder, uint64_t bytes) {
+  std::lock_guard<std::mutex> lock(mu_);
+  auto it = external_.find(holder);
+  if (it != external_.end()) stats_.external -= it->second;
+  if (bytes == 0) {
+    if (it != external_.end()) external_.erase(it);
+  } else {
+    external_[holder] = bytes;
+    stats_.external += bytes;
+  }
+  EvictLocked();
+}
+
+bool BrickCache::ExternalOver(double fraction) const {
+  std::lock_guard<std::mutex> lock(mu_);
+  return static_cast<double>(stats_.external) > fraction * static_cast<double>(budget_);
+}
+
 void BrickCache::EvictLocked() {
-  while (stats_.bytes > budget_ && !lru_.empty()) {
+  while (stats_.bytes + stats_.external > budget_ && !lru_.empty()) {
     const Entry& e = lru_.back();
     stats_.bytes -= e.samples->size() * sizeof(float);
     --stats_.bricks;

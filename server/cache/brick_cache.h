@@ -37,9 +37,10 @@ struct BrickCacheStats {
   uint64_t decodes = 0;     // bricks decoded (misses plus prefetches)
   uint64_t prefetched = 0;  // bricks decoded ahead of a request
   uint64_t evictions = 0;
-  uint64_t bytes = 0;       // held now
+  uint64_t bytes = 0;       // decoded bricks held now
   uint64_t budget = 0;
   uint64_t bricks = 0;      // held now
+  uint64_t external = 0;    // bytes held elsewhere that count in the budget (SetExternal)
 };
 
 using BrickSamples = std::shared_ptr<const std::vector<float>>;
@@ -58,6 +59,13 @@ class BrickCache {
   // Forgets every brick of `source` (its encoding was replaced or deleted).
   void Drop(uint64_t source);
   BrickCacheStats stats() const;
+  // Bytes held outside the cache that count in its budget, under `holder` (a render
+  // worker's GL textures, an open study's original voxels); 0 forgets the holder. Decoded
+  // bricks are evicted so that bricks and external bytes together stay within the budget.
+  void SetExternal(const std::string& holder, uint64_t bytes);
+  // Whether the external bytes alone pass `fraction` of the budget (then holders that can
+  // let go should).
+  bool ExternalOver(double fraction) const;
 
  private:
   struct Key {
@@ -80,6 +88,7 @@ class BrickCache {
   std::list<Entry> lru_;  // most recent first
   std::unordered_map<Key, std::list<Entry>::iterator, KeyHash> map_;
   std::unordered_map<Key, int, KeyHash> pending_;  // being decoded
+  std::unordered_map<std::string, uint64_t> external_;  // holder -> bytes
   BrickCacheStats stats_;
 };
 

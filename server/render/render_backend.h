@@ -63,6 +63,12 @@ class RenderBackend {
   // of this backend at the same size (hybrid rendering). The CPU rasterizer unless the
   // backend draws them itself; InvalidArgument for an image without pixels.
   virtual absl::Status DrawTrails(const std::vector<TrailQuad>& quads, RenderImage& image);
+  // Bytes the backend keeps between renders (textures holding a volume's bricks, its
+  // classification, the framebuffer): what the service counts in its cache budget beside
+  // the decoded bricks. The CPU ray caster keeps nothing.
+  virtual uint64_t resident_bytes() const { return 0; }
+  // Lets all of it go (the next render uploads again): called when the budget is passed.
+  virtual void ReleaseResident() {}
 };
 
 // The transfer function table a DVR backend samples: the request's function baked over the

@@ -47,15 +47,11 @@ StoredCodec CodecOf(int codec) {
 
 }  // namespace
 
-// A render worker: one thread, its backends (GL contexts live on the thread that made them).
+// What one render worker keeps: its backends (GL contexts live on the thread that made them;
+// only that worker's thread touches them).
 struct RenderServiceImpl::Worker {
-  std::mutex mu;
-  std::condition_variable cv;
-  std::deque<std::function<void(Worker&)>> tasks;
-  bool stop = false;
   std::map<std::string, std::unique_ptr<RenderBackend>> backends;
   std::string default_backend;
-  std::thread thread;
 
   // The backend named `name` ("" = the default), made on first use on this thread.
   absl::StatusOr<RenderBackend*> Backend(const std::string& name) {
@@ -68,32 +64,10 @@ struct RenderServiceImpl::Worker {
     return raw;
   }
 
-  void Loop() {
-    for (;;) {
-      std::function<void(Worker&)> task;
-      {
-        std::unique_lock<std::mutex> lock(mu);
-        cv.wait(lock, [&] { return stop || !tasks.empty(); });
-        if (stop && tasks.empty()) break;
-        task = std::move(tasks.front());
-        tasks.pop_front();
-      }
-      task(*this);
-    }
-    backends.clear();  // GL contexts go on the thread that made them
-  }
-
-  // Runs `f` on this worker and waits for it.
-  absl::Status Run(std::function<absl::Status(Worker&)> f) {
-    auto done = std::make_shared<std::promise<absl::Status>>();
-    auto result = done->get_future();
-    {
-      std::lock_guard<std::mutex> lock(mu);
-      if (stop) return absl::UnavailableError("render service is shutting down");
-      tasks.push_back([f = std::move(f), done](Worker& w) { done->set_value(f(w)); });
-    }
-    cv.notify_one();
-    return result.get();
+  uint64_t ResidentBytes() const {
+    uint64_t b = 0;
+    for (const auto& [name, backend] : backends) b += backend->resident_bytes();
+    return b;
   }
 };
 
@@ -109,10 +83,15 @@ struct RenderServiceImpl::Volume {
   std::mutex reader_mu;              // the KeyBlock reader serves one caller at a time
   std::unique_ptr<BrickSource> source;
   DecodingBrickSource* decoding = nullptr;  // `source` when it decodes on demand
-  std::map<std::string, std::unique_ptr<KeyImageRenderer>> keyimages;  // per backend name
-  size_t worker = 0;
+  std::map<std::string, std::unique_ptr<KeyImageRenderer>> keyimages;  // per backend name, on `worker`
+  size_t worker = 0;  // where its KeyImages live (KeyBlock renders by KeyImages run there)
+  BrickCache* cache = nullptr;  // counts `original`'s voxels in the budget while it lives
+  std::string holder;
 
   const Study& study() const { return original ? *original : shell; }
+  ~Volume() {
+    if (cache && !holder.empty()) cache->SetExternal(holder, 0);
+  }
 };
 
 // An automatic transfer function designed for one frame of one encoding (thesis ch. 4),
@@ -139,14 +118,16 @@ std::string InstanceName() {
 
 RenderServiceImpl::RenderServiceImpl(StudyStore& store, RenderServiceOptions options, const Authorizer* auth)
     : store_(store), options_(std::move(options)), auth_(auth), cache_(options_.cache_bytes), instance_(InstanceName()) {
-  const int n = std::max(1, options_.workers);
+  const int n = options_.workers > 0 ? options_.workers : AvailableCores();
   for (int i = 0; i < n; ++i) {
     auto w = std::make_unique<Worker>();
     w->default_backend = options_.backend;
-    Worker* raw = w.get();
-    w->thread = std::thread([raw] { raw->Loop(); });
     workers_.push_back(std::move(w));
   }
+  scheduler_ = std::make_unique<RenderScheduler>(n, [this](int w) {
+    workers_[w]->backends.clear();  // on the worker's own thread, where its GL contexts live
+    cache_.SetExternal(absl::StrCat("worker/", w), 0);
+  });
 }
 
 RenderServiceImpl::~RenderServiceImpl() {
@@ -154,14 +135,7 @@ RenderServiceImpl::~RenderServiceImpl() {
     std::lock_guard<std::mutex> lock(volumes_mu_);
     volumes_.clear();
   }
-  for (auto& w : workers_) {
-    {
-      std::lock_guard<std::mutex> lock(w->mu);
-      w->stop = true;
-    }
-    w->cv.notify_all();
-    w->thread.join();
-  }
+  scheduler_.reset();  // finishes running renders, joins the workers
 }
 
 void RenderServiceImpl::Forget(const std::string& study_id) {
@@ -198,6 +172,7 @@ absl::StatusOr<std::shared_ptr<RenderServiceImpl::Volume>> RenderServiceImpl::Op
   v->info = info;
   v->encoding = *e;
   v->worker = std::hash<std::string>()(study_id) % workers_.size();
+  v->cache = &cache_;
   const std::pair<double, double> range = {info.min, info.max};
   const std::string name = absl::StrCat("study ", study_id, " (", StoredCodecName(e->codec), ")");
   // Keyed by the encoding's creation time: a re-encode of the same codec gets a new table
@@ -209,6 +184,9 @@ absl::StatusOr<std::shared_ptr<RenderServiceImpl::Volume>> RenderServiceImpl::Op
     case StoredCodec::kOriginal: {
       VOXCAST_ASSIGN_OR_RETURN(Study s, store_.LoadOriginal(study_id));
       v->original = std::make_unique<Study>(std::move(s));
+      // The original's voxels are held here, outside the cache: they count in its budget.
+      v->holder = absl::StrCat("volume/", e->key, "/", e->created_unix_ms);
+      cache_.SetExternal(v->holder, v->original->TotalBytes());
       v->source = std::make_unique<StudyBrickSource>(*v->original, range);
       break;
     }
@@ -244,7 +222,12 @@ absl::StatusOr<std::shared_ptr<RenderServiceImpl::Volume>> RenderServiceImpl::Op
   }
   std::lock_guard<std::mutex> lock(volumes_mu_);
   volumes_.push_front(v);
-  while (volumes_.size() > static_cast<size_t>(std::max(1, options_.max_open_volumes))) volumes_.pop_back();
+  // Fewer open volumes while what they hold passes the budget (the newest always stays; a
+  // volume still in use goes when its last request does).
+  while (volumes_.size() > static_cast<size_t>(std::max(1, options_.max_open_volumes)) ||
+         (volumes_.size() > 1 && cache_.ExternalOver(1.0))) {
+    volumes_.pop_back();
+  }
   return v;
 }
 
@@ -317,7 +300,15 @@ absl::Status RenderServiceImpl::RenderFrame(const v1::RenderParams& params, bool
   std::string backend_name;
   const bool keyimages = vol->kbk && !params.no_keyimage() && !cluster_tf;
   const bool prefetch = prefetch_next != nullptr && vol->decoding && !keyimages && req.frame + 1 < vol->info.dims.t;
-  VOXCAST_RETURN_IF_ERROR(workers_[vol->worker]->Run([&](Worker& w) -> absl::Status {
+  RenderScheduler::Task task;
+  task.priority = coarse ? RenderScheduler::kCoarse
+                  : static_cast<int64_t>(req.width) * req.height > kLargeFramePixels ? RenderScheduler::kLarge
+                                                                                     : RenderScheduler::kInteractive;
+  task.affinity = absl::StrCat(vol->encoding.key, "/", vol->encoding.created_unix_ms);
+  if (keyimages) task.pinned_worker = static_cast<int>(vol->worker);
+  task.run = [&](int worker) -> absl::Status {
+    Worker& w = *workers_[worker];
+    absl::Status s = [&]() -> absl::Status {
     VOXCAST_ASSIGN_OR_RETURN(RenderBackend * backend, w.Backend(params.backend()));
     backend_name = backend->name();
     if (flow) {
@@ -363,7 +354,18 @@ absl::Status RenderServiceImpl::RenderFrame(const v1::RenderParams& params, bool
       if (plan.ok()) vol->decoding->Prefetch(next.frame, plan->needed);
     }
     return absl::OkStatus();
-  }));
+    }();
+    // What the worker's backends keep (GL textures) counts in the cache budget; past half
+    // of it together with the other holders, they let it go.
+    const std::string holder = absl::StrCat("worker/", worker);
+    cache_.SetExternal(holder, w.ResidentBytes());
+    if (cache_.ExternalOver(0.5)) {
+      for (auto& [name, b] : w.backends) b->ReleaseResident();
+      cache_.SetExternal(holder, w.ResidentBytes());
+    }
+    return s;
+  };
+  VOXCAST_RETURN_IF_ERROR(scheduler_->Run(std::move(task)));
   const BrickCacheStats after = cache_.stats();
   const auto t_encode = Clock::now();
   std::string bytes;

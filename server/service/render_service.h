@@ -1,13 +1,17 @@
 // voxcast.v1.RenderService (proto/voxcast/v1/render.proto): one-shot frames and streamed
 // render sessions over the studies of a StudyStore.
 //
-// Rendering runs on a pool of render workers, each with its own backends (one GL context per
-// worker thread: EGL, else OSMesa, else the CPU ray caster). A study's encoding is opened
-// once ("volume") and pinned to one worker, so its KeyImages (KeyBlock studies, thesis
-// §2.2.2) and the backend's bricks stay where they were made; a worker renders one frame at
-// a time. Compressed encodings are decoded on demand, brick by brick, through one
-// byte-budgeted BrickCache (server/cache/brick_cache.h); bricks outside the crop box or
-// transparent under the transfer function are neither decoded nor sampled.
+// Rendering runs on render workers (by default one per core), each with its own backends (one
+// GL context per worker thread: EGL, else OSMesa, else the CPU ray caster), fed by one
+// RenderScheduler (render_scheduler.h): coarse frames of moving sessions first, then
+// interactive frames, then large ones, in arrival order within each, so sessions share the
+// workers fairly and any worker renders any study. A study's encoding is opened once
+// ("volume"); its KeyImages (KeyBlock studies, thesis §2.2.2) live on one worker, where its
+// KeyImage renders run. Compressed encodings are decoded on demand, brick by brick, through
+// one byte-budgeted BrickCache (server/cache/brick_cache.h); bricks outside the crop box or
+// transparent under the transfer function are neither decoded nor sampled. The budget
+// counts what the workers' GL backends keep (textures) and the open originals' voxels too:
+// decoded bricks are evicted for them, and past half the budget the backends let go.
 //
 // Sessions: a reader thread keeps only the newest control (older ones are counted as
 // dropped); the session renders it, sends the frame, and repeats. While a control says the
@@ -32,6 +36,7 @@
 #include "absl/status/statusor.h"
 #include "server/cache/brick_cache.h"
 #include "server/render/render_types.h"
+#include "server/service/render_scheduler.h"
 #include "server/store/study_store.h"
 #include "voxcast/v1/render.grpc.pb.h"
 
@@ -43,7 +48,7 @@ class RpcCall;
 struct RenderServiceOptions {
   uint64_t cache_bytes = uint64_t{1} << 30;  // decoded bricks, all studies together
   std::string backend;                        // default backend: "" = EGL, else OSMesa, else CPU
-  int workers = 1;                            // render workers (GL contexts)
+  int workers = 0;                            // render workers (GL contexts); 0: the cores available
   int max_open_volumes = 8;                   // opened encodings kept (least recently used go)
   int max_designed_tfs = 4;                   // automatic transfer functions kept (LRU)
   int max_vessel_trees = 4;                   // modelled vessel trees kept (LRU)
@@ -103,7 +108,8 @@ class RenderServiceImpl final : public v1::RenderService::Service {
   const Authorizer* auth_;
   BrickCache cache_;
   std::string instance_;  // "HOST/PID", in every frame
-  std::vector<std::unique_ptr<Worker>> workers_;
+  std::vector<std::unique_ptr<Worker>> workers_;   // per worker of `scheduler_`
+  std::unique_ptr<RenderScheduler> scheduler_;
   std::mutex volumes_mu_;
   std::deque<std::shared_ptr<Volume>> volumes_;  // most recently used first
   std::mutex tfs_mu_;

@@ -303,6 +303,30 @@ class GlRayCaster final : public RenderBackend {
   std::string name() const override { return context_->name(); }
 
   // Created on first use, over the same context (thesis §2.2.2).
+  uint64_t resident_bytes() const override {
+    uint64_t b = 0;
+    if (volume_tex_) {
+      const uint64_t voxels = static_cast<uint64_t>(volume_dims_.x) * volume_dims_.y * volume_dims_.z;
+      b += voxels * (integer_ ? 2 : 4);
+      b += static_cast<uint64_t>(cells_[0]) * cells_[1] * cells_[2] * 4 * 3;  // cell min, max, needed
+      b += cell_ranges_.size() * sizeof(BrickRange) + uploaded_.size();
+    }
+    if (classification_) {
+      b += static_cast<uint64_t>(classification_->dims.x) * classification_->dims.y * classification_->dims.z * 4;
+    }
+    if (fbo_) b += static_cast<uint64_t>(target_w_) * target_h_ * (16 + 4);  // RGBA32F + R32F depth
+    return b;
+  }
+
+  void ReleaseResident() override {
+    if (!context_->MakeCurrent()) return;
+    DropVolume();
+    DropTarget();
+    if (classified_tex_) glDeleteTextures(1, &classified_tex_);
+    classified_tex_ = 0;
+    classification_.reset();
+  }
+
   KeyImageOps* keyimage_ops() override {
     if (!keyimage_) keyimage_ = CreateGlKeyImageOps(context_.get());
     return keyimage_.get();
