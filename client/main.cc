@@ -201,6 +201,12 @@ int ServerInfo(const CliArgs& args) {
   if (!info.ok()) return Fail(info.status());
   nlohmann::json j = {{"version", info->version()}, {"uptime_s", info->uptime_s()}};
   j["input_formats"] = std::vector<std::string>(info->input_formats().begin(), info->input_formats().end());
+  j["render_workers"] = info->render_workers();
+  j["cache_mb"] = (info->cache_bytes() + info->cache_external_bytes()) / 1048576.0;
+  j["cache_budget_mb"] = info->cache_budget_bytes() / 1048576.0;
+  j["resident_mb"] = info->resident_bytes() / 1048576.0;
+  j["max_pixels"] = info->max_pixels();
+  j["max_study_bytes"] = info->max_study_bytes();
   std::cout << j.dump() << std::endl;
   return 0;
 }

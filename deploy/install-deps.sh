@@ -26,6 +26,7 @@ PACKAGES=(
   libcurl4-openssl-dev orthanc orthanc-dicomweb
   libxml2-dev  # the S3 object store: its XML listings and errors
   python3-yaml  # tools/check_k8s.py (the deploy/k8s manifests, in the tests)
+  strace  # fault injection in the tests (SIGKILL and ENOSPC at chosen system calls)
   libpq-dev postgresql  # the study catalog in PostgreSQL (libpq); the server binaries for its tests
 )
 

@@ -36,6 +36,7 @@
 #include "server/bench/codec_bench.h"
 #include "server/bench/keyblock_bench.h"
 #include "server/bench/render_bench.h"
+#include "server/bench/service_bench.h"
 #include "server/codec/esw_cli.h"
 #include "server/codec/keyblock_cli.h"
 #include "server/render/bricks.h"
@@ -123,6 +124,10 @@ constexpr char kUsage[] =
     "                                                 automatic TF stages on the chest CT and the CTA\n"
     "  bench vessels [--data DIR] --json             vessel modelling (CTA, chest CT lung, a 256x256x120\n"
     "                                                 part) and flow frames at 512^2 (~400 segments)\n"
+    "  bench service [--input PATH] --json [--codec esw|keyblock|original] [--sessions 1,4,8,16]\n"
+    "         [--seconds 10] [--size WxH] [--cache-mb MB] [--backend cpu|egl|osmesa] [--still]\n"
+    "                                                 a real server on loopback under 1..N render sessions\n"
+    "                                                 turning the view: fps, latency, fairness, memory\n"
     "  bench render [--input PATH] --json [--backends cpu,egl,osmesa] [--sizes 256,512,1024]\n"
     "         [--modes dvr,mip] [--frames 5] [render flags]  frame times and error against the CPU\n"
     "  version\n";
@@ -229,6 +234,9 @@ std::vector<prometheus::MetricFamily> ServiceCollectors(const BrickCacheStats& c
                     static_cast<double>(c.decodes) * brick_bytes),
       GaugeFamily("voxcast_brick_cache_bytes", "Bytes the decoded-brick cache holds", {{{}, static_cast<double>(c.bytes)}}),
       GaugeFamily("voxcast_brick_cache_budget_bytes", "The decoded-brick cache's byte budget", {{{}, static_cast<double>(c.budget)}}),
+      GaugeFamily("voxcast_brick_cache_external_bytes",
+                  "Bytes held beside the cache and counted in its budget (GL textures, open originals)",
+                  {{{}, static_cast<double>(c.external)}}),
   };
   std::map<std::string, double> by_state = {{"queued", 0}, {"running", 0}, {"succeeded", 0}, {"failed", 0}, {"cancelled", 0}};
   std::vector<std::pair<std::vector<prometheus::ClientMetric::Label>, double>> progress;
@@ -330,6 +338,15 @@ int Serve(const CliArgs& args) {
   ro.workers = static_cast<int>(workers);
   ro.max_pixels = max_pixels;
   RenderServiceImpl render(**store, ro, a);
+  info.set_details([&render, &ro, max_study_bytes](v1::ServerInfo& out) {
+    const BrickCacheStats c = render.cache_stats();
+    out.set_render_workers(render.workers());
+    out.set_cache_bytes(c.bytes);
+    out.set_cache_external_bytes(c.external);
+    out.set_cache_budget_bytes(c.budget);
+    out.set_max_pixels(ro.max_pixels);
+    out.set_max_study_bytes(max_study_bytes);
+  });
   // Metrics and structured logs: every RPC through one interceptor; the brick cache and the
   // encode jobs read at scrape time.
   std::unique_ptr<StructuredLog> log;
@@ -669,6 +686,8 @@ int Main(int argc, char** argv) {
   valued.insert(TfValuedOptions().begin(), TfValuedOptions().end());
   valued.insert(VesselValuedOptions().begin(), VesselValuedOptions().end());
   valued.insert(FlowValuedOptions().begin(), FlowValuedOptions().end());
+  valued.insert(ServiceBenchValuedOptions().begin(), ServiceBenchValuedOptions().end());
+  flags.insert("still");
   flags.insert(TfFlagOptions().begin(), TfFlagOptions().end());
   auto args = ParseCliArgs(raw, valued, flags);
   if (!args.ok()) {
@@ -689,6 +708,7 @@ int Main(int argc, char** argv) {
   if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "keyblock") return RunKeyBlockBench(*args);
   if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "tf") return RunTfBench(*args);
   if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "vessels") return RunVesselBench(*args);
+  if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "service") return RunServiceBench(*args);
   if (cmd == "encode") return Encode(*args);
   if (cmd == "vessels") return Vessels(*args);
   if (cmd == "flow") return Flow(*args);

@@ -1,12 +1,12 @@
 include(GoogleTest)
 
 # Test helpers: locating ../shared/data, writing synthetic DICOM series.
-add_library(voxcast_testing testing/test_data.cc testing/dicom_writer.cc testing/fake_s3.cc)
+add_library(voxcast_testing testing/test_data.cc testing/dicom_writer.cc testing/fake_s3.cc testing/server_process.cc)
 target_include_directories(voxcast_testing PUBLIC ${PROJECT_SOURCE_DIR})
 target_compile_definitions(voxcast_testing PUBLIC
   VOXCAST_SOURCE_DIR="${PROJECT_SOURCE_DIR}" VOXCAST_BINARY_DIR="${PROJECT_BINARY_DIR}")
 target_link_libraries(voxcast_testing PUBLIC voxcast_volume GTest::gtest
-  PRIVATE DCMTK::dcmdata DCMTK::dcmjpeg DCMTK::dcmjpls DCMTK::oflog DCMTK::ofstd PkgConfig::OPENJP2)
+  PRIVATE nlohmann_json::nlohmann_json DCMTK::dcmdata DCMTK::dcmjpeg DCMTK::dcmjpls DCMTK::oflog DCMTK::ofstd PkgConfig::OPENJP2)
 
 # One GoogleTest binary per library.
 add_executable(voxcast_volume_test
@@ -200,3 +200,12 @@ add_executable(voxcast_hostile_values_test unit/hostile_values_test.cc)
 target_link_libraries(voxcast_hostile_values_test PRIVATE voxcast_volume voxcast_metrics voxcast_render voxcast_tf_auto
   voxcast_esw_encoder voxcast_keyblock_encoder voxcast_codec_cli voxcast_render_service voxcast_testing GTest::gtest_main)
 gtest_discover_tests(voxcast_hostile_values_test DISCOVERY_TIMEOUT 60)
+
+# The server under load (16 sessions for 30 s) and under faults placed with strace (SIGKILL
+# at three points of an encode and of an upload, ENOSPC at the catalog commit). Alone, so the
+# sessions' figures are not another test's.
+add_executable(voxcast_load_fault_test integration/load_fault_test.cc)
+target_link_libraries(voxcast_load_fault_test PRIVATE voxcast_service_load voxcast_client voxcast_testing voxcast_volume
+  nlohmann_json::nlohmann_json GTest::gtest_main)
+add_dependencies(voxcast_load_fault_test voxcast voxcast-server)
+gtest_discover_tests(voxcast_load_fault_test DISCOVERY_TIMEOUT 60 PROPERTIES RUN_SERIAL TRUE)

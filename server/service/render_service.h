@@ -73,6 +73,7 @@ class RenderServiceImpl final : public v1::RenderService::Service {
                             v1::VesselTree* response) override;
 
   BrickCacheStats cache_stats() const { return cache_.stats(); }
+  int workers() const { return scheduler_->workers(); }
 
   // Forgets an opened study (after it was deleted or re-encoded).
   void Forget(const std::string& study_id);

@@ -4,6 +4,7 @@
 #define VOXCAST_SERVER_SERVICE_SERVER_INFO_SERVICE_H_
 
 #include <chrono>
+#include <functional>
 
 #include <grpcpp/grpcpp.h>
 
@@ -19,9 +20,13 @@ class ServerInfoServiceImpl final : public v1::ServerInfoService::Service {
   explicit ServerInfoServiceImpl(const Authorizer* auth = nullptr);
   grpc::Status GetServerInfo(grpc::ServerContext* context, const v1::GetServerInfoRequest* request,
                              v1::ServerInfo* response) override;
+  // Fills the running figures (cache, workers, limits) of every answer. Set before the
+  // server starts.
+  void set_details(std::function<void(v1::ServerInfo&)> details) { details_ = std::move(details); }
 
  private:
   const Authorizer* auth_;
+  std::function<void(v1::ServerInfo&)> details_;
   std::chrono::steady_clock::time_point started_;
 };
 

@@ -23,6 +23,7 @@
 #include "tests/testing/dicom_writer.h"
 #include "tests/testing/fake_s3.h"
 #include "tests/testing/phantoms.h"
+#include "tests/testing/server_process.h"
 #include "tests/testing/test_data.h"
 
 namespace voxcast {
@@ -232,64 +233,7 @@ TEST(VoxcastServerRender, BadFlagsAreOneLineErrors) {
                      "vulkan");
 }
 
-// Starts `voxcast-server serve` on 127.0.0.1:0 (with `extra` arguments) and reads the port
-// it chose.
-class ServerProcess {
- public:
-  explicit ServerProcess(const std::vector<std::string>& extra = {}) {
-    dir_ = MakeTempDir("server");
-    const std::string out = dir_ + "/stdout";
-    const std::string bin = BinaryPath("voxcast-server");
-    std::vector<std::string> args = {bin, "serve", "--listen", "127.0.0.1:0", "--store", dir_};
-    args.insert(args.end(), extra.begin(), extra.end());
-    pid_ = SpawnProcess(args, out, dir_ + "/stderr");
-    for (int i = 0; i < 200 && port_ == 0; ++i) {
-      std::this_thread::sleep_for(std::chrono::milliseconds(25));
-      const std::string text = ReadBytes(out);
-      if (text.find('\n') == std::string::npos) continue;
-      const auto j = nlohmann::json::parse(text.substr(0, text.find('\n')));
-      port_ = j["port"].get<int>();
-      if (j.contains("metrics_port") && j["metrics_port"].is_number()) metrics_port_ = j["metrics_port"].get<int>();
-    }
-  }
-  ~ServerProcess() {
-    if (pid_ > 0 && !stopped_) {
-      kill(pid_, SIGKILL);
-      waitpid(pid_, nullptr, 0);
-    }
-  }
-  int port() const { return port_; }
-  int metrics_port() const { return metrics_port_; }  // 0 without --metrics-listen
-  pid_t pid() const { return pid_; }
-  // Gone at once, as a crashed replica (no shutdown).
-  void Kill() {
-    if (pid_ > 0 && !stopped_) {
-      kill(pid_, SIGKILL);
-      waitpid(pid_, nullptr, 0);
-      stopped_ = true;
-    }
-  }
-  const std::string& dir() const { return dir_; }  // the server's store
-  // SIGTERM, then the exit status (or -1 if it did not exit within 5 s).
-  int Stop() {
-    kill(pid_, SIGTERM);
-    for (int i = 0; i < 100; ++i) {
-      int status = 0;
-      if (waitpid(pid_, &status, WNOHANG) == pid_) {
-        stopped_ = true;
-        return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-      }
-      std::this_thread::sleep_for(std::chrono::milliseconds(50));
-    }
-    return -1;
-  }
-
- private:
-  std::string dir_;
-  pid_t pid_ = -1;
-  int port_ = 0, metrics_port_ = 0;
-  bool stopped_ = false;
-};
+using testing::ServerProcess;
 
 TEST(VoxcastServer, ServesServerInfoOnLoopbackAndStopsCleanly) {
   ServerProcess server;
