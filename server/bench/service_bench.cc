@@ -19,6 +19,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
 #include "client/lib/client.h"
+#include "common/base/proc_status.h"
 #include "server/bench/service_load.h"
 
 namespace voxcast {
@@ -29,19 +30,6 @@ namespace fs = std::filesystem;
 int Fail(const std::string& why) {
   std::cerr << "voxcast-server: bench service: " << why << "\n";
   return 1;
-}
-
-int64_t StatusKb(pid_t pid, const std::string& field) {
-  std::ifstream f(absl::StrCat("/proc/", pid, "/status"));
-  std::string line;
-  while (std::getline(f, line)) {
-    if (line.rfind(field + ":", 0) != 0) continue;
-    std::istringstream in(line.substr(field.size() + 1));
-    int64_t kb = -1;
-    in >> kb;
-    return kb;
-  }
-  return -1;
 }
 
 // The server under test: this binary's `serve`, killed with the bench if the bench dies.
@@ -176,14 +164,14 @@ int RunServiceBench(const CliArgs& args) {
   double one_fps = 0;
   for (size_t i = 0; i < counts.size(); ++i) {
     o.sessions = counts[i];
-    const int64_t before_kb = StatusKb(server.pid(), "VmRSS");
+    const int64_t before_kb = ProcStatusKb(server.pid(), "VmRSS");
     {
       std::ofstream clear(absl::StrCat("/proc/", server.pid(), "/clear_refs"));
       clear << "5";  // VmHWM := VmRSS, so the peak below is this run's
     }
     absl::StatusOr<SessionLoadResult> r = RunSessionLoad(o);
     if (!r.ok()) return Fail(std::string(r.status().message()));
-    const int64_t peak_kb = StatusKb(server.pid(), "VmHWM");
+    const int64_t peak_kb = ProcStatusKb(server.pid(), "VmHWM");
     auto info = client.GetServerInfo();
     if (counts[i] == 1) one_fps = r->fps();
     double slowest = 1e300, fastest = 0;

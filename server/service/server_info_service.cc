@@ -14,27 +14,11 @@
 #include <grpcpp/impl/rpc_service_method.h>
 #include <grpcpp/support/method_handler.h>
 
+#include "common/base/proc_status.h"
 #include "common/base/version.h"
 #include "server/service/auth.h"
 
 namespace voxcast {
-namespace {
-
-// A field of /proc/self/status in KiB, -1 when absent.
-int64_t StatusKb(const std::string& field) {
-  std::ifstream f("/proc/self/status");
-  std::string line;
-  while (std::getline(f, line)) {
-    if (line.rfind(field + ":", 0) != 0) continue;
-    std::istringstream in(line.substr(field.size() + 1));
-    int64_t kb = -1;
-    in >> kb;
-    return kb;
-  }
-  return -1;
-}
-
-}  // namespace
 
 ServerInfoServiceImpl::ServerInfoServiceImpl(const Authorizer* auth)
     : auth_(auth), started_(std::chrono::steady_clock::now()) {}
@@ -50,8 +34,8 @@ grpc::Status ServerInfoServiceImpl::GetServerInfo(grpc::ServerContext* context, 
                    response->set_uptime_s(
                        std::chrono::duration<double>(std::chrono::steady_clock::now() - started_).count());
                    if (details_) details_(*response);
-                   response->set_resident_bytes(static_cast<uint64_t>(std::max<int64_t>(0, StatusKb("VmRSS"))) << 10);
-                   response->set_peak_resident_bytes(static_cast<uint64_t>(std::max<int64_t>(0, StatusKb("VmHWM"))) << 10);
+                   response->set_resident_bytes(static_cast<uint64_t>(std::max<int64_t>(0, ProcStatusKb(0, "VmRSS"))) << 10);
+                   response->set_peak_resident_bytes(static_cast<uint64_t>(std::max<int64_t>(0, ProcStatusKb(0, "VmHWM"))) << 10);
                    return grpc::Status::OK;
                  });
 }

@@ -236,6 +236,21 @@ class FaultTest : public ::testing::Test {
     ASSERT_TRUE(WriteNrrd(LoadPhantom(), dir_ + "/in/phantom.nrrd").ok());
   }
 
+  // strace attached to the server with `args`, or null when it cannot attach here.
+  std::unique_ptr<Strace> Attach(const ServerProcess& server, const std::vector<std::string>& args) {
+    auto s = std::make_unique<Strace>(server.pid(), args, dir_);
+    if (!s->attached()) {
+      std::cout << "strace cannot attach here: " << s->errors() << std::endl;
+      return nullptr;
+    }
+    return s;
+  }
+  // The catalog's next write kills the server (SIGKILL on entering it), or fails as a full
+  // disk would.
+  std::vector<std::string> AtTheCommit(const std::string& fault) const {
+    return {"-P", store_ + "/catalog.sqlite-wal", "-e", "trace=pwrite64,write", "-e", "inject=pwrite64,write:" + fault};
+  }
+
   std::unique_ptr<ServerProcess> Start() {
     auto s = std::make_unique<ServerProcess>(
         std::vector<std::string>{"--store", store_, "--ingest-root", dir_ + "/in", "--backend", "cpu", "--render-workers", "1"});
@@ -287,19 +302,14 @@ TEST_F(FaultTest, EncodeKilledAtThreePointsLeavesACatalogThatMatchesItsFiles) {
   };
   const std::vector<Point> points = {
       {"while encoding", {}, false, 1},
-      {"at the catalog commit (the new file in place, its row not committed)",
-       {"-P", store_ + "/catalog.sqlite-wal", "-e", "trace=pwrite64,write", "-e", "inject=pwrite64,write:signal=SIGKILL"},
-       false, 2},
+      {"at the catalog commit (the new file in place, its row not committed)", AtTheCommit("signal=SIGKILL"), false, 2},
       {"after the commit, removing the replaced file",
        {"-P", old_file, "-e", "trace=unlink,unlinkat", "-e", "inject=unlink,unlinkat:signal=SIGKILL"}, true, 2},
   };
   for (const Point& p : points) {
     SCOPED_TRACE(p.name);
     std::unique_ptr<Strace> strace;
-    if (!p.strace.empty()) {
-      strace = std::make_unique<Strace>(server->pid(), p.strace, dir_);
-      if (!strace->attached()) GTEST_SKIP() << "strace cannot attach here: " << strace->errors();
-    }
+    if (!p.strace.empty() && !(strace = Attach(*server, p.strace))) GTEST_SKIP() << "strace cannot attach here";
     const std::string job = StartEncode(*c, id, {{"codebook-bits", "12"}, {"theta1", "50"}});
     if (p.strace.empty()) {
       // Killed once the encoder is well under way (and before it ends).
@@ -351,15 +361,12 @@ TEST_F(FaultTest, DiskFullAtTheCatalogCommitKeepsTheOldEncodingServedExactly) {
   const std::string before = Rendered(c, view);
   const v1::StudyInfo info_before = *c.GetStudy(id);
   {
-    Strace full(server->pid(),
-                {"-P", store_ + "/catalog.sqlite-wal", "-e", "trace=pwrite64,write", "-e",
-                 "inject=pwrite64,write:error=ENOSPC"},
-                dir_);
-    if (!full.attached()) GTEST_SKIP() << "strace cannot attach here: " << full.errors();
+    std::unique_ptr<Strace> full = Attach(*server, AtTheCommit("error=ENOSPC"));
+    if (!full) GTEST_SKIP() << "strace cannot attach here";
     const v1::Job j = Finish(c, StartEncode(c, id, {{"codebook-bits", "12"}}));
     EXPECT_EQ(j.state(), v1::JOB_FAILED);
     EXPECT_TRUE(absl::StrContains(j.error(), "full")) << j.error();
-    EXPECT_TRUE(full.injected());
+    EXPECT_TRUE(full->injected());
   }
   EXPECT_EQ(CountFiles(store_ + "/studies/" + id, ".esw"), 1) << "the failed encode's file is gone";
   const v1::StudyInfo info_after = *c.GetStudy(id);
@@ -398,16 +405,12 @@ TEST_F(FaultTest, UploadKilledAtThreePointsLeavesNothingBehind) {
       {"while the bytes stream", {}, 1},
       {"staging the original (its first fsync)", {"-e", "trace=fsync,fdatasync", "-e", "inject=fsync,fdatasync:signal=SIGKILL"},
        1},
-      {"at the catalog commit (the original in place, its row not committed)",
-       {"-P", store_ + "/catalog.sqlite-wal", "-e", "trace=pwrite64,write", "-e", "inject=pwrite64,write:signal=SIGKILL"}, 2},
+      {"at the catalog commit (the original in place, its row not committed)", AtTheCommit("signal=SIGKILL"), 2},
   };
   for (const Point& p : points) {
     SCOPED_TRACE(p.name);
     std::unique_ptr<Strace> strace;
-    if (!p.strace.empty()) {
-      strace = std::make_unique<Strace>(server->pid(), p.strace, dir_);
-      if (!strace->attached()) GTEST_SKIP() << "strace cannot attach here: " << strace->errors();
-    }
+    if (!p.strace.empty() && !(strace = Attach(*server, p.strace))) GTEST_SKIP() << "strace cannot attach here";
     std::atomic<bool> upload_done{false};
     std::thread uploader([&] {
       VoxcastClient u(server->address());

@@ -1,5 +1,7 @@
 #include "tests/testing/test_data.h"
 
+#include "common/base/proc_status.h"
+
 #include <signal.h>
 #include <sys/prctl.h>
 #include <sys/wait.h>
@@ -123,18 +125,7 @@ std::string BinaryPath(const std::string& name) {
 
 namespace voxcast::testing {
 
-int64_t ProcessStatusKb(int pid, const std::string& field) {
-  std::ifstream f("/proc/" + std::to_string(pid) + "/status");
-  std::string line;
-  while (std::getline(f, line)) {
-    if (line.rfind(field + ":", 0) != 0) continue;
-    std::istringstream in(line.substr(field.size() + 1));
-    int64_t kb = -1;
-    in >> kb;
-    return kb;
-  }
-  return -1;
-}
+int64_t ProcessStatusKb(int pid, const std::string& field) { return ProcStatusKb(pid, field); }
 
 bool ResetPeakRss(int pid) {
   std::ofstream f("/proc/" + std::to_string(pid) + "/clear_refs");
