@@ -219,6 +219,13 @@ absl::StatusOr<std::unique_ptr<Authorizer>> Authorizer::FromText(absl::string_vi
     uint64_t max_bytes = 0;
     for (size_t f = 3; f < fields.size(); ++f) {
       const absl::string_view opt = fields[f];
+      // A value as long as a token is never quoted (with the columns mixed up it could be one).
+      if (opt.size() >= kMinTokenChars && !absl::StartsWith(opt, "studies=") && !absl::StartsWith(opt, "bytes=")) {
+        return bad(absl::StrCat("a ", opt.size(), "-character field where studies=N or bytes=SIZE may go"));
+      }
+      if (opt.size() >= kMinTokenChars + 6) {  // "bytes=" and a token
+        return bad(absl::StrCat("a ", opt.size(), "-character quota field (studies=N or bytes=SIZE)"));
+      }
       if (absl::StartsWith(opt, "studies=")) {
         if (!absl::SimpleAtoi(opt.substr(8), &max_studies) || max_studies < 1) {
           return bad(absl::StrCat("'", opt, "': studies= takes a positive count"));
@@ -227,8 +234,6 @@ absl::StatusOr<std::unique_ptr<Authorizer>> Authorizer::FromText(absl::string_vi
         absl::StatusOr<uint64_t> b = ParseByteSize(opt.substr(6), "bytes=");
         if (!b.ok()) return bad(std::string(b.status().message()));
         max_bytes = *b;
-      } else if (opt.size() >= kMinTokenChars) {
-        return bad(absl::StrCat("a ", opt.size(), "-character field where studies=N or bytes=SIZE may go"));
       } else {
         return bad(absl::StrCat("unknown field '", opt, "' (expected TOKEN ROLE STUDY-GLOB [studies=N] [bytes=SIZE])"));
       }

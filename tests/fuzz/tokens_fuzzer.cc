@@ -1,7 +1,7 @@
 // Fuzz target for the bearer-token file (`serve --auth-tokens`, server/service/auth.h): a
 // malformed file is refused naming its line, never by crashing, and a refusal never quotes
-// a token (the first field of a line that has three fields of which the first is 16 or more
-// characters long is a token, whatever else is wrong with it).
+// a token (the first field of a line of three or more fields, 16 or more characters long, is
+// a token, whatever else is wrong with it; quota fields may follow).
 #include <cstdint>
 #include <cstdlib>
 #include <string>
@@ -19,7 +19,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   if (message.empty()) std::abort();
   for (absl::string_view line : absl::StrSplit(text, '\n')) {
     std::vector<absl::string_view> f = absl::StrSplit(line, absl::ByAnyChar(" \t"), absl::SkipEmpty());
-    if (f.size() == 3 && f[0].size() >= 16 && f[0][0] != '#' && message.find(std::string(f[0])) != std::string::npos) {
+    if (f.size() >= 3 && f[0].size() >= 16 && f[0][0] != '#' && message.find(std::string(f[0])) != std::string::npos) {
       std::abort();  // the refusal quotes a token
     }
   }

@@ -53,5 +53,9 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   }
   const auto [lo, hi] = study->StoredRange();
   if (!(lo <= hi)) std::abort();
+  // What LoadStudy returns passed ValidateStudy: a finite, non-degenerate geometry and value
+  // mapping, finite float voxels.
+  if (!voxcast::ValidateStudy(*study, "fuzz").ok()) std::abort();
+  if (!std::isfinite(study->rescale_slope) || study->rescale_slope == 0) std::abort();
   return 0;
 }
