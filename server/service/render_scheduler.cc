@@ -3,7 +3,11 @@
 #include <sched.h>
 
 #include <algorithm>
+#include <cmath>
+#include <cstdlib>
+#include <fstream>
 #include <future>
+#include <string>
 
 #include "absl/strings/str_cat.h"
 
@@ -123,10 +127,19 @@ void RenderScheduler::Loop(int worker) {
 }
 
 int AvailableCores() {
+  int cores = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
   cpu_set_t set;
   CPU_ZERO(&set);
-  if (sched_getaffinity(0, sizeof(set), &set) == 0) return std::max(1, CPU_COUNT(&set));
-  return std::max(1u, std::thread::hardware_concurrency());
+  if (sched_getaffinity(0, sizeof(set), &set) == 0) cores = std::max(1, CPU_COUNT(&set));
+  // A container's CPU quota (cgroup v2 cpu.max: "QUOTA PERIOD", or "max PERIOD").
+  std::ifstream f("/sys/fs/cgroup/cpu.max");
+  std::string quota;
+  double period = 0;
+  if (f >> quota >> period && quota != "max" && period > 0) {
+    const double q = std::atof(quota.c_str());
+    if (q > 0) cores = std::max(1, std::min(cores, static_cast<int>(std::ceil(q / period))));
+  }
+  return cores;
 }
 
 }  // namespace voxcast

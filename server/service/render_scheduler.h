@@ -78,7 +78,7 @@ class RenderScheduler {
   std::vector<std::thread> threads_;
 };
 
-// Cores this process may run on (its CPU affinity set, which container runtimes narrow),
+// Cores this process may run on (its CPU affinity set, and a container's cgroup CPU quota),
 // at least 1: the default number of render workers.
 int AvailableCores();
 

@@ -181,5 +181,11 @@ TEST(RenderScheduler, StopAnswersQueuedTasksAndRunsOnExitOnEachWorker) {
   EXPECT_EQ(exits, 1);
 }
 
+TEST(RenderScheduler, AvailableCoresIsWhatThisProcessMayUse) {
+  const int n = AvailableCores();
+  EXPECT_GE(n, 1);
+  EXPECT_LE(n, static_cast<int>(std::max(1u, std::thread::hardware_concurrency())));
+}
+
 }  // namespace
 }  // namespace voxcast
