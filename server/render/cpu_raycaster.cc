@@ -238,6 +238,14 @@ struct Caster {
 
 }  // namespace
 
+uint64_t CpuRayCaster::resident_bytes() const {
+  uint64_t b = 0;
+  for (const auto& c : cache_) {
+    if (c && c->samples.use_count() == 1) b += c->samples->size() * sizeof(float) + sizeof(CachedBrick);
+  }
+  return b;
+}
+
 absl::StatusOr<RenderImage> CpuRayCaster::Render(const Study& study, BrickSource& source, const RenderRequest& req) {
   const auto start = std::chrono::steady_clock::now();
   VOXCAST_ASSIGN_OR_RETURN(RenderPlan plan, PlanRender(study, source, req));

@@ -29,6 +29,13 @@ class CpuRayCaster final : public RenderBackend {
     if (!keyimage_) keyimage_ = CreateCpuKeyImageOps(threads_);
     return keyimage_.get();
   }
+  // The bricks of the last frame it keeps that no one else holds (those the brick cache
+  // evicted): what it adds to the memory beside the cache.
+  uint64_t resident_bytes() const override;
+  void ReleaseResident() override {
+    cache_.clear();
+    cached_frame_ = -1;
+  }
 
  private:
   int threads_;

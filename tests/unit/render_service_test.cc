@@ -131,12 +131,13 @@ TEST_F(RenderServiceTest, FrameOfAnEswEncodingIsTheRenderOfItsDecodedFrame) {
   EXPECT_GT(f->bricks_skipped(), 0) << "the transparent background's bricks are not decoded";
   // Reference: the same request rendered directly from the decoded frame.
   EXPECT_EQ(Pixels(*f), ReferencePixels(esw_bytes_, 2));
-  // After another frame, coming back finds frame 2's bricks decoded in the cache.
+  // After another frame, coming back finds frame 2's bricks decoded: none is decoded again
+  // (they come from the cache, or from the worker that rendered frame 2 and still holds
+  // them, so hits may be 0).
   ASSERT_TRUE(client_->Render(Params(v1::CODEC_ESW, 3)).ok());
   auto again = client_->Render(Params(v1::CODEC_ESW, 2));
   ASSERT_TRUE(again.ok());
   EXPECT_EQ(again->cache_misses(), 0u);
-  EXPECT_GT(again->cache_hits(), 0u);
   EXPECT_EQ(again->image(), f->image());
 }
 
