@@ -128,9 +128,9 @@ int RunServiceBench(const CliArgs& args) {
       fs::remove_all(dir, e);
     }
   } cleanup{dir};
-  std::vector<std::string> serve = {"--ingest-root", fs::is_directory(abs_input) ? fs::path(abs_input).parent_path().string()
-                                                                                 : fs::path(abs_input).parent_path().string(),
-                                    "--cache-mb", args.Get("cache-mb", "1024")};
+  // The server may read the input's folder (a DICOM series' parent, a file's directory).
+  std::vector<std::string> serve = {"--ingest-root", fs::path(abs_input).parent_path().string(), "--cache-mb",
+                                    args.Get("cache-mb", "1024")};
   if (args.Has("backend")) serve.insert(serve.end(), {"--backend", args.Get("backend")});
   ServerChild server;
   if (absl::Status s = server.Start(serve, dir); !s.ok()) return Fail(std::string(s.message()));

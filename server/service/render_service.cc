@@ -4,6 +4,7 @@
 
 #include <algorithm>
 #include <atomic>
+#include <cstdint>
 #include <chrono>
 #include <future>
 
@@ -185,7 +186,9 @@ absl::StatusOr<std::shared_ptr<RenderServiceImpl::Volume>> RenderServiceImpl::Op
       VOXCAST_ASSIGN_OR_RETURN(Study s, store_.LoadOriginal(study_id));
       v->original = std::make_unique<Study>(std::move(s));
       // The original's voxels are held here, outside the cache: they count in its budget.
-      v->holder = absl::StrCat("volume/", e->key, "/", e->created_unix_ms);
+      // Named by this object: a volume reopened while an evicted one is still in use holds
+      // its own bytes.
+      v->holder = absl::StrCat("volume/", reinterpret_cast<uintptr_t>(v.get()));
       cache_.SetExternal(v->holder, v->original->TotalBytes());
       v->source = std::make_unique<StudyBrickSource>(*v->original, range);
       break;
@@ -309,51 +312,51 @@ absl::Status RenderServiceImpl::RenderFrame(const v1::RenderParams& params, bool
   task.run = [&](int worker) -> absl::Status {
     Worker& w = *workers_[worker];
     absl::Status s = [&]() -> absl::Status {
-    VOXCAST_ASSIGN_OR_RETURN(RenderBackend * backend, w.Backend(params.backend()));
-    backend_name = backend->name();
-    if (flow) {
-      // Hybrid rendering (§5.3): the MIP once per view, the trails of this step over it.
-      const std::string key = absl::StrCat(backend->name(), "/", coarse, "/", view_params.SerializeAsString());
-      std::shared_ptr<const RenderImage> background;
-      {
-        std::lock_guard<std::mutex> lock(tree->mu);
-        if (tree->background_key == key) background = tree->background;
+      VOXCAST_ASSIGN_OR_RETURN(RenderBackend * backend, w.Backend(params.backend()));
+      backend_name = backend->name();
+      if (flow) {
+        // Hybrid rendering (§5.3): the MIP once per view, the trails of this step over it.
+        const std::string key = absl::StrCat(backend->name(), "/", coarse, "/", view_params.SerializeAsString());
+        std::shared_ptr<const RenderImage> background;
+        {
+          std::lock_guard<std::mutex> lock(tree->mu);
+          if (tree->background_key == key) background = tree->background;
+        }
+        const bool reused = background != nullptr;
+        if (!background) {
+          VOXCAST_ASSIGN_OR_RETURN(RenderImage mip, backend->Render(vol->study(), *vol->source, req));
+          background = std::make_shared<const RenderImage>(std::move(mip));
+          std::lock_guard<std::mutex> lock(tree->mu);
+          tree->background_key = key;
+          tree->background = background;
+        }
+        const auto t_trails = Clock::now();
+        image = *background;
+        VOXCAST_ASSIGN_OR_RETURN(const ViewSetup view, MakeView(vol->study(), req));
+        VOXCAST_RETURN_IF_ERROR(DrawFlowStep(*backend, *scene, flow_step, view, style, image));
+        image.stats.method = "flow";
+        image.stats.note = reused ? "MIP reused; trails drawn" : "MIP rendered; trails drawn";
+        image.stats.ms = (reused ? 0 : background->stats.ms) + MsSince(t_trails);
+        if (reused) image.stats.bricks_skipped = image.stats.bricks_total;
+        return absl::OkStatus();
       }
-      const bool reused = background != nullptr;
-      if (!background) {
-        VOXCAST_ASSIGN_OR_RETURN(RenderImage mip, backend->Render(vol->study(), *vol->source, req));
-        background = std::make_shared<const RenderImage>(std::move(mip));
-        std::lock_guard<std::mutex> lock(tree->mu);
-        tree->background_key = key;
-        tree->background = background;
+      if (keyimages) {
+        auto& kir = vol->keyimages[backend->name()];
+        if (!kir) kir = std::make_unique<KeyImageRenderer>(*vol->kbk, *backend, KeyImageOptions{std::make_pair(vol->info.min, vol->info.max)});
+        std::lock_guard<std::mutex> lock(vol->reader_mu);
+        VOXCAST_ASSIGN_OR_RETURN(image, kir->Render(req));
+      } else {
+        VOXCAST_ASSIGN_OR_RETURN(image, backend->Render(vol->study(), *vol->source, req));
       }
-      const auto t_trails = Clock::now();
-      image = *background;
-      VOXCAST_ASSIGN_OR_RETURN(const ViewSetup view, MakeView(vol->study(), req));
-      VOXCAST_RETURN_IF_ERROR(DrawFlowStep(*backend, *scene, flow_step, view, style, image));
-      image.stats.method = "flow";
-      image.stats.note = reused ? "MIP reused; trails drawn" : "MIP rendered; trails drawn";
-      image.stats.ms = (reused ? 0 : background->stats.ms) + MsSince(t_trails);
-      if (reused) image.stats.bricks_skipped = image.stats.bricks_total;
+      if (prefetch) {
+        // 4-D playback: the bricks the same view needs in the next frame, decoded while this
+        // frame travels.
+        RenderRequest next = req;
+        next.frame = req.frame + 1;
+        auto plan = PlanRender(vol->study(), *vol->source, next);
+        if (plan.ok()) vol->decoding->Prefetch(next.frame, plan->needed);
+      }
       return absl::OkStatus();
-    }
-    if (keyimages) {
-      auto& kir = vol->keyimages[backend->name()];
-      if (!kir) kir = std::make_unique<KeyImageRenderer>(*vol->kbk, *backend, KeyImageOptions{std::make_pair(vol->info.min, vol->info.max)});
-      std::lock_guard<std::mutex> lock(vol->reader_mu);
-      VOXCAST_ASSIGN_OR_RETURN(image, kir->Render(req));
-    } else {
-      VOXCAST_ASSIGN_OR_RETURN(image, backend->Render(vol->study(), *vol->source, req));
-    }
-    if (prefetch) {
-      // 4-D playback: the bricks the same view needs in the next frame, decoded while this
-      // frame travels.
-      RenderRequest next = req;
-      next.frame = req.frame + 1;
-      auto plan = PlanRender(vol->study(), *vol->source, next);
-      if (plan.ok()) vol->decoding->Prefetch(next.frame, plan->needed);
-    }
-    return absl::OkStatus();
     }();
     // What the worker's backends keep (GL textures) counts in the cache budget; past half
     // of it together with the other holders, they let it go.

@@ -25,6 +25,7 @@
 #include "server/render/cpu_raycaster.h"
 #include "server/render/render_cli.h"
 #include "server/service/render_params.h"
+#include "tests/testing/dicom_writer.h"
 #include "tests/testing/phantoms.h"
 #include "tests/testing/test_data.h"
 
@@ -134,6 +135,32 @@ TEST(HostileValues, NonFiniteRescaleIsRefusedAtIngestAndNamedInFiles) {
   json.replace(json.find("\"rescale_slope\":1"), 17, "\"rescale_slope\":0");
   a = esw::ApplyMetadataJson(json, meta, "study.esw");
   EXPECT_TRUE(absl::StrContains(a.message(), "study.esw: metadata: rescale slope")) << a;
+}
+
+// A DICOM header declaring more pixels than its pixel data holds is refused when the file is
+// scanned, naming both sizes, before any volume is allocated; one within a size bound
+// passes it only if its data is there.
+TEST(HostileValues, DicomPixelDataShorterThanDeclaredIsRefusedAtTheScan) {
+  const std::string dir = MakeTempDir("hostile_dicom");
+  testing::SyntheticSlice sl;
+  sl.rows = 512;
+  sl.cols = 512;
+  sl.bits_stored = 12;
+  sl.pixels.assign(16, 100);  // 32 bytes for a 512x512 16-bit slice
+  ASSERT_TRUE(testing::WriteDicomSlice(sl, dir + "/lie.dcm").ok());
+  auto s = LoadStudy(dir + "/lie.dcm");
+  ASSERT_FALSE(s.ok());
+  EXPECT_EQ(s.status().code(), absl::StatusCode::kDataLoss) << s.status();
+  EXPECT_TRUE(absl::StrContains(s.status().message(), "pixel data holds 32 bytes")) << s.status();
+  EXPECT_TRUE(absl::StrContains(s.status().message(), "524288")) << s.status();
+  // The size bound applies to DICOM as to every reader.
+  sl.pixels.assign(512 * 512, 100);
+  ASSERT_TRUE(testing::WriteDicomSlice(sl, dir + "/ok.dcm").ok());
+  LoadOptions o;
+  o.policy.max_study_bytes = 1 << 18;
+  s = LoadStudy(dir + "/ok.dcm", o);
+  EXPECT_EQ(s.status().code(), absl::StatusCode::kResourceExhausted) << s.status();
+  EXPECT_TRUE(LoadStudy(dir + "/ok.dcm").ok());
 }
 
 // compare reported max_abs_err 0 against an all-NaN reconstruction, and ignored rescale.
