@@ -24,6 +24,9 @@
 #include "absl/strings/str_split.h"
 #include "client/lib/client.h"
 #include "client/lib/fetch.h"
+#include "common/base/cli_args.h"
+#include "server/api/render_flags.h"
+#include "server/api/requests.h"
 #include "common/volume/nrrd.h"
 
 namespace voxcast {
@@ -228,75 +231,25 @@ int Encode(VoxcastClient& c, const Args& a) {
   return last->state() == v1::JOB_SUCCEEDED ? 0 : 1;
 }
 
-// RenderParams from the flags of `voxcast-server render` (the server validates them).
+// RenderParams from the flags of `voxcast-server render`: parsed into the typed RenderCall
+// by the same code as that command (server/api/render_flags.h), so both command lines
+// share names, defaults and checks, and every number travels at full precision. What needs
+// the study (the frame's upper bound, a preset's existence) the server checks.
 absl::StatusOr<v1::RenderParams> ParamsFrom(const Args& a, const std::string& study_id) {
-  v1::RenderParams p;
-  p.set_study_id(study_id);
+  CliArgs flags;
+  flags.options = a.options;
+  flags.switches = a.switches;
+  absl::StatusOr<RenderCall> parsed = RenderCallFromFlags(flags);
+  if (!parsed.ok()) return parsed.status();
+  RenderCall& call = *parsed;
+  call.study_id = study_id;
   auto codec = CodecFlag(a, "");
   if (!codec.ok()) return codec.status();
-  p.set_codec(*codec);
-  const std::string mode = a.Get("mode", "dvr");
-  if (mode == "dvr") p.set_mode(v1::RENDER_DVR);
-  else if (mode == "mip") p.set_mode(v1::RENDER_MIP);
-  else if (mode == "minip") p.set_mode(v1::RENDER_MINIP);
-  else if (mode == "avg") p.set_mode(v1::RENDER_AVERAGE);
-  else return absl::InvalidArgumentError(absl::StrCat("--mode '", mode, "': use dvr, mip, minip or avg"));
-  auto number = [&](const char* name, double& out) -> absl::Status {
-    if (a.options.count(name) && !absl::SimpleAtod(a.Get(name), &out)) {
-      return absl::InvalidArgumentError(absl::StrCat("--", name, " '", a.Get(name), "' is not a number"));
-    }
-    return absl::OkStatus();
-  };
-  double az = 30, el = 20, zoom = 0, fov = 0, window = 0, level = 0, step = 0, frame = 0, quality = 0;
-  for (auto [name, v] : std::initializer_list<std::pair<const char*, double*>>{
-           {"azimuth", &az}, {"elevation", &el}, {"zoom", &zoom}, {"fov", &fov}, {"window", &window},
-           {"level", &level}, {"step", &step}, {"frame", &frame}, {"quality", &quality}}) {
-    if (auto s = number(name, *v); !s.ok()) return s;
-  }
-  // The proto's 0 means "the server's default": a 0 (or less) given on purpose is refused
-  // here, as the local renderer refuses it, rather than silently replaced.
-  for (const char* name : {"zoom", "fov", "step"}) {
-    double v = 0;
-    if (a.options.count(name) && absl::SimpleAtod(a.Get(name), &v) && !(v > 0)) {
-      return absl::InvalidArgumentError(absl::StrCat("--", name, " ", a.Get(name), " must be positive"));
-    }
-  }
-  for (const char* name : {"azimuth", "elevation", "window", "level"}) {
-    double v = 0;
-    if (a.options.count(name) && absl::SimpleAtod(a.Get(name), &v) && !std::isfinite(v)) {
-      return absl::InvalidArgumentError(absl::StrCat("--", name, " ", a.Get(name), " must be finite"));
-    }
-  }
-  p.set_azimuth_deg(az);
-  p.set_elevation_deg(el);
-  p.set_zoom(zoom);
-  p.set_fov_deg(fov);
-  p.set_window(window);
-  p.set_level(level);
-  p.set_step(step);
-  p.set_frame(static_cast<int64_t>(frame));
-  p.set_jpeg_quality(static_cast<int>(quality));
-  p.set_perspective(a.Has("perspective"));
-  p.set_no_shading(a.Has("no-shading"));
-  p.set_no_keyimage(a.Has("no-keyimage"));
-  p.set_backend(a.Get("backend"));
-  int w = 512, h = 512;
-  if (a.options.count("size")) {
-    std::vector<std::string> wh = absl::StrSplit(a.Get("size"), 'x');
-    if (wh.size() != 2 || !absl::SimpleAtoi(wh[0], &w) || !absl::SimpleAtoi(wh[1], &h) || w <= 0 || h <= 0) {
-      return absl::InvalidArgumentError(absl::StrCat("--size '", a.Get("size"), "': use WxH, e.g. 512x512"));
-    }
-  }
-  p.set_width(w);
-  p.set_height(h);
-  if (a.options.count("crop")) {
-    std::vector<std::string> v = absl::StrSplit(a.Get("crop"), ',');
-    if (v.size() != 6) return absl::InvalidArgumentError("--crop takes x0,y0,z0,x1,y1,z1 (voxel indices, inclusive)");
-    for (int i = 0; i < 6; ++i) {
-      int64_t x;
-      if (!absl::SimpleAtoi(v[i], &x)) return absl::InvalidArgumentError(absl::StrCat("--crop entry '", v[i], "'"));
-      i < 3 ? p.add_crop_lo(x) : p.add_crop_hi(x);
-    }
+  auto choice = EncodingChoiceFromProto(*codec);
+  if (!choice.ok()) return choice.status();
+  call.codec = *choice;
+  if (a.options.count("quality") && !absl::SimpleAtoi(a.Get("quality"), &call.jpeg_quality)) {
+    return absl::InvalidArgumentError(absl::StrCat("--quality '", a.Get("quality"), "' is not an integer"));
   }
   if (a.options.count("tf")) {
     // A preset name goes as it is; a local JSON file goes as its contents.
@@ -313,45 +266,45 @@ absl::StatusOr<v1::RenderParams> ParamsFrom(const Args& a, const std::string& st
         return absl::InvalidArgumentError(absl::StrCat("--tf ", tf, ": not a transfer-function file (a JSON object with ",
                                                        "\"points\"; this one holds ", text.size(), " bytes of something else)"));
       }
-      p.set_tf(text);
-    } else {
-      p.set_tf(tf);
+      call.tf = text.substr(first);
     }
   }
   if (a.options.count("cluster-tf")) {
     // An automatic transfer function the server designed (`voxcast --server ... tf`), cut to
     // --clusters N, with --cluster-opacity ID=A,ID=A edits.
-    v1::ClusterTfParams* ct = p.mutable_cluster_tf();
-    ct->set_tf_id(a.Get("cluster-tf"));
-    if (a.options.count("clusters")) {
-      int n = 0;
-      if (!absl::SimpleAtoi(a.Get("clusters"), &n) || n < 1) return absl::InvalidArgumentError("--clusters takes a count");
-      ct->set_clusters(n);
+    ClusterTfSpec ct;
+    ct.tf_id = a.Get("cluster-tf");
+    if (a.options.count("clusters") && (!absl::SimpleAtoi(a.Get("clusters"), &ct.clusters) || ct.clusters < 1)) {
+      return absl::InvalidArgumentError("--clusters takes a count");
     }
-    if (a.options.count("bandwidth-lh")) {
-      double bw = 0;
-      if (!absl::SimpleAtod(a.Get("bandwidth-lh"), &bw)) return absl::InvalidArgumentError("--bandwidth-lh takes a percentage");
-      ct->set_bandwidth_lh_percent(bw);
+    if (a.options.count("bandwidth-lh") && !absl::SimpleAtod(a.Get("bandwidth-lh"), &ct.bandwidth_lh_percent)) {
+      return absl::InvalidArgumentError("--bandwidth-lh takes a percentage");
     }
     for (absl::string_view edit : absl::StrSplit(a.Get("cluster-opacity"), ',', absl::SkipEmpty())) {
       const size_t eq = edit.find('=');
-      int id = 0;
+      ClusterEditSpec e;
       float op = 0;
-      if (eq == absl::string_view::npos || !absl::SimpleAtoi(edit.substr(0, eq), &id) ||
+      if (eq == absl::string_view::npos || !absl::SimpleAtoi(edit.substr(0, eq), &e.id) ||
           !absl::SimpleAtof(edit.substr(eq + 1), &op)) {
         return absl::InvalidArgumentError(absl::StrCat("--cluster-opacity entry '", edit, "': use ID=OPACITY"));
       }
-      v1::ClusterEdit* e = ct->add_edits();
-      e->set_id(id);
-      e->set_set_opacity(true);
-      e->set_opacity(op);
+      e.opacity = op;
+      ct.edits.push_back(e);
     }
+    call.cluster_tf = std::move(ct);
   }
   const std::string out = a.Get("out");
-  if (absl::EndsWithIgnoreCase(out, ".jpg") || absl::EndsWithIgnoreCase(out, ".jpeg")) p.set_format(v1::IMAGE_JPEG);
-  else if (absl::EndsWithIgnoreCase(out, ".exr")) p.set_format(v1::IMAGE_EXR);
-  else p.set_format(v1::IMAGE_PNG);
-  return p;
+  if (absl::EndsWithIgnoreCase(out, ".jpg") || absl::EndsWithIgnoreCase(out, ".jpeg")) call.format = FrameFormat::kJpeg;
+  else if (absl::EndsWithIgnoreCase(out, ".exr")) call.format = FrameFormat::kExr;
+  else call.format = FrameFormat::kPng;
+  // What can be refused before anything is sent, named by its flag.
+  if (absl::Status s = AsFlagError(ValidateRenderView(call)); !s.ok()) {
+    if (s.message() == absl::StrCat("jpeg_quality ", call.jpeg_quality, " outside 1..100")) {
+      return absl::InvalidArgumentError(absl::StrCat("--quality ", call.jpeg_quality, " outside 1..100"));
+    }
+    return s;
+  }
+  return ToProto(call);
 }
 
 nlohmann::json FrameJson(const v1::RenderedFrame& f) {

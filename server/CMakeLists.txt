@@ -24,9 +24,16 @@ add_library(voxcast_store store/study_store.cc store/sqlite_catalog.cc store/pos
 target_link_libraries(voxcast_store PUBLIC voxcast_volume voxcast_objects PRIVATE SQLite::SQLite3 PkgConfig::LIBPQ nlohmann_json::nlohmann_json Threads::Threads)
 
 # StudyService and JobService: ingest, list, get, delete; batch encode jobs.
+add_library(voxcast_encode_jobs engine/encode_jobs.cc)
+target_link_libraries(voxcast_encode_jobs PUBLIC voxcast_api voxcast_store
+  PRIVATE voxcast_esw_decoder voxcast_keyblock_decoder voxcast_metrics voxcast_brick_ranges Threads::Threads)
+
+add_library(voxcast_ingest engine/ingest.cc)
+target_link_libraries(voxcast_ingest PUBLIC voxcast_store voxcast_volume PRIVATE voxcast_pacs Threads::Threads)
+
 add_library(voxcast_study_service service/study_service.cc service/job_service.cc)
-target_link_libraries(voxcast_study_service PUBLIC voxcast_proto voxcast_store voxcast_auth
-  PRIVATE voxcast_codec_cli voxcast_metrics voxcast_brick_ranges Threads::Threads)
+target_link_libraries(voxcast_study_service PUBLIC voxcast_proto voxcast_store voxcast_auth voxcast_api voxcast_encode_jobs
+  voxcast_ingest PRIVATE voxcast_metrics Threads::Threads)
 
 # Ingest from a PACS (server/pacs/pacs.h): DICOMweb over libcurl, DIMSE C-FIND/C-GET over
 # DCMTK's dcmnet; the retrieved files go through the DICOM loader.
@@ -34,7 +41,6 @@ add_library(voxcast_pacs pacs/pacs.cc pacs/pacs_types.cc pacs/multipart.cc pacs/
   pacs/dimse_client.cc)
 target_link_libraries(voxcast_pacs PUBLIC voxcast_volume voxcast_base absl::status absl::statusor absl::strings absl::str_format
   PRIVATE CURL::libcurl DCMTK::dcmnet DCMTK::dcmdata DCMTK::oflog DCMTK::ofstd nlohmann_json::nlohmann_json)
-target_link_libraries(voxcast_study_service PRIVATE voxcast_pacs)
 
 # BlockService: an encoding's units byte for byte, for clients that decode locally.
 add_library(voxcast_block_service service/block_service.cc)
@@ -77,10 +83,21 @@ add_library(voxcast_brick_ranges cache/brick_ranges.cc)
 target_link_libraries(voxcast_brick_ranges PUBLIC voxcast_render voxcast_store PRIVATE voxcast_esw_decoder)
 
 # The decoded-brick cache and RenderService (one-shot frames and streamed sessions).
-add_library(voxcast_render_service cache/brick_cache.cc service/render_service.cc service/render_params.cc
-  service/render_scheduler.cc)
-target_link_libraries(voxcast_render_service PUBLIC voxcast_proto voxcast_store voxcast_render voxcast_keyimage voxcast_auth voxcast_brick_ranges voxcast_vessel_cli
-  PRIVATE voxcast_tf_cli voxcast_esw_decoder voxcast_keyblock_decoder Threads::Threads)
+# Typed requests and results: the one conversion between each request's proto and its
+# struct, the one validation of each, and the render flags of both command lines.
+add_library(voxcast_api api/requests.cc api/results.cc api/render_flags.cc)
+target_link_libraries(voxcast_api PUBLIC voxcast_proto voxcast_store voxcast_render voxcast_tf_auto voxcast_vessel
+  voxcast_esw_encoder voxcast_keyblock_encoder PRIVATE voxcast_codec_cli)
+
+# The engine every front end calls: opened encodings, the brick cache, render workers and
+# their scheduler, render sessions, transfer-function designs and vessel trees.
+add_library(voxcast_engine cache/brick_cache.cc engine/volumes.cc engine/analysis.cc engine/render_engine.cc
+  engine/render_session.cc engine/render_scheduler.cc)
+target_link_libraries(voxcast_engine PUBLIC voxcast_api voxcast_store voxcast_render voxcast_keyimage voxcast_brick_ranges
+  voxcast_vessel_cli PRIVATE voxcast_tf_cli voxcast_esw_decoder voxcast_keyblock_decoder Threads::Threads)
+
+add_library(voxcast_render_service service/render_service.cc)
+target_link_libraries(voxcast_render_service PUBLIC voxcast_proto voxcast_engine voxcast_auth PRIVATE Threads::Threads)
 
 # `tf auto` and cluster transfer functions for `render --tf tf.json` (common/tf/auto_tf.h).
 add_library(voxcast_tf_cli tf/tf_cli.cc)
@@ -88,7 +105,7 @@ target_link_libraries(voxcast_tf_cli PUBLIC voxcast_tf_auto voxcast_base PRIVATE
 
 # `vessels` and `flow` (thesis ch. 5): modelling, tree.json, contrast filling, trails.
 add_library(voxcast_vessel_cli vessel/vessel_cli.cc)
-target_link_libraries(voxcast_vessel_cli PUBLIC voxcast_vessel voxcast_flow voxcast_render voxcast_base
+target_link_libraries(voxcast_vessel_cli PUBLIC voxcast_vessel voxcast_flow voxcast_render voxcast_api voxcast_base
   PRIVATE nlohmann_json::nlohmann_json absl::str_format)
 
 # serve's own settings: sizes, memory bounds, ingest roots, loopback (serve_config.h).

@@ -80,12 +80,12 @@ add_executable(make_keyblock_seeds fuzz/make_keyblock_seeds.cc)
 target_link_libraries(make_keyblock_seeds PRIVATE voxcast_keyblock_encoder)
 # Render request validation (the flags the CLI and the RenderService share) and the fetch
 # path's unit planners over sparse copies (seeded from both codecs' corpora).
-voxcast_fuzz_target(voxcast_render_args fuzz/render_args_fuzzer.cc voxcast_render render_args)
+voxcast_fuzz_target(voxcast_render_args fuzz/render_args_fuzzer.cc voxcast_api render_args)
 voxcast_fuzz_target(voxcast_unit_plan fuzz/unit_plan_fuzzer.cc voxcast_keyblock_decoder esw)
 voxcast_fuzz_target(voxcast_pacs fuzz/pacs_fuzzer.cc voxcast_pacs pacs)
 voxcast_fuzz_target(voxcast_tokens fuzz/tokens_fuzzer.cc voxcast_auth tokens)
 voxcast_fuzz_target(voxcast_range_table fuzz/range_table_fuzzer.cc voxcast_render_service range_table)
-voxcast_fuzz_target(voxcast_render_params fuzz/render_params_fuzzer.cc voxcast_render_service render_params)
+voxcast_fuzz_target(voxcast_render_params fuzz/render_params_fuzzer.cc voxcast_api render_params)
 voxcast_fuzz_target(voxcast_s3_xml fuzz/s3_xml_fuzzer.cc voxcast_objects s3_xml)
 voxcast_fuzz_target(voxcast_cluster_tf fuzz/cluster_tf_fuzzer.cc voxcast_tf_cli cluster_tf)
 voxcast_fuzz_target(voxcast_tree_json fuzz/tree_json_fuzzer.cc voxcast_vessel_cli tree_json)
@@ -209,3 +209,13 @@ target_link_libraries(voxcast_load_fault_test PRIVATE voxcast_service_load voxca
   nlohmann_json::nlohmann_json GTest::gtest_main)
 add_dependencies(voxcast_load_fault_test voxcast voxcast-server)
 gtest_discover_tests(voxcast_load_fault_test DISCOVERY_TIMEOUT 60 PROPERTIES RUN_SERIAL TRUE)
+
+# Typed requests (issue 18 item 1): proto -> struct -> proto over every field, the defaults of
+# zeros, and the one validation every front end calls.
+add_executable(voxcast_requests_test unit/requests_test.cc)
+target_link_libraries(voxcast_requests_test PRIVATE voxcast_api voxcast_testing GTest::gtest_main)
+gtest_discover_tests(voxcast_requests_test DISCOVERY_TIMEOUT 60)
+
+# The include graph follows the layers of docs/architecture.md (issue 18): no codec includes
+# the other, the store and the cache know no codec or renderer, the engine no transport.
+add_test(NAME architecture_layers COMMAND /usr/bin/python3 ${PROJECT_SOURCE_DIR}/tools/check_layers.py ${PROJECT_SOURCE_DIR})

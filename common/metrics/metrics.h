@@ -1,4 +1,4 @@
-// Error metrics for codecs and renderers (DESIGN.md "PSNR conventions"; thesis §2.3 eqs.
+// Error metrics for codecs and renderers (docs/design.md "PSNR conventions"; thesis §2.3 eqs.
 // 2.9-2.10 for images).
 #ifndef VOXCAST_COMMON_METRICS_METRICS_H_
 #define VOXCAST_COMMON_METRICS_METRICS_H_

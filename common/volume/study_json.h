@@ -1,4 +1,4 @@
-// The JSON summary `voxcast info` prints (DESIGN.md): dims [x, y, z, t], spacing, dtype,
+// The JSON summary `voxcast info` prints (docs/design.md): dims [x, y, z, t], spacing, dtype,
 // bits_stored, min, max (stored values), modality, and more.
 #ifndef VOXCAST_COMMON_VOLUME_STUDY_JSON_H_
 #define VOXCAST_COMMON_VOLUME_STUDY_JSON_H_

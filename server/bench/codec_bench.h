@@ -1,6 +1,6 @@
 // `voxcast-server bench codec`: ESW (faithful, motion-compensated, and the two named modes)
 // and its peers (OpenJPEG, zfp, CharLS, zstd) on the same data in the same run, one JSON
-// line per codec and setting (keys in DESIGN.md), plus the thesis's experiments: Table 3.2
+// line per codec and setting (keys in docs/design.md), plus the thesis's experiments: Table 3.2
 // (ESW, ESW-CCS, ESW-FS(MSE), ESW-FS(VOR)), Table 3.3 (search points and speed-up per
 // search), experiment 4 (θ sweep) and experiment 5 (refinement iterations).
 #ifndef VOXCAST_SERVER_BENCH_CODEC_BENCH_H_

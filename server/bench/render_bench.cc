@@ -18,6 +18,7 @@
 #include "common/volume/volume_io.h"
 #include "server/render/bricks.h"
 #include "server/render/cpu_raycaster.h"
+#include "server/api/render_flags.h"
 #include "server/render/render_cli.h"
 
 namespace voxcast {

@@ -1,6 +1,6 @@
 // `voxcast-server bench render`: each backend x sizes x modes x skipping on/off on one
 // study, the median of N frames, each compared with the CPU reference (image PSNR, E_A,
-// E_T of thesis eqs. 2.9-2.10). One JSON line per case (DESIGN.md keys plus extras).
+// E_T of thesis eqs. 2.9-2.10). One JSON line per case (docs/design.md keys plus extras).
 #ifndef VOXCAST_SERVER_BENCH_RENDER_BENCH_H_
 #define VOXCAST_SERVER_BENCH_RENDER_BENCH_H_
 

@@ -1,4 +1,4 @@
-// Command-line flags of the ESW encoder (DESIGN.md: `voxcast-server encode --codec esw`),
+// Command-line flags of the ESW encoder (docs/design.md: `voxcast-server encode --codec esw`),
 // shared by `encode` and `bench codec`.
 #ifndef VOXCAST_SERVER_CODEC_ESW_CLI_H_
 #define VOXCAST_SERVER_CODEC_ESW_CLI_H_

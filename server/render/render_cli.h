@@ -1,4 +1,4 @@
-// `voxcast-server render` and `bench render`: command-line flags to a RenderRequest, and the
+// `voxcast-server render` and `bench render`: the render flags' names, and the
 // backend choice (cpu | egl | osmesa; default: EGL, then OSMesa, then CPU).
 #ifndef VOXCAST_SERVER_RENDER_RENDER_CLI_H_
 #define VOXCAST_SERVER_RENDER_RENDER_CLI_H_
@@ -18,13 +18,7 @@ namespace voxcast {
 const std::set<std::string>& RenderValuedOptions();
 const std::set<std::string>& RenderFlagOptions();
 
-// Largest image side a request may ask for.
-inline constexpr int kMaxImageEdge = 16384;
-
-// InvalidArgument naming the flag for anything malformed.
-absl::StatusOr<RenderRequest> RenderRequestFromArgs(const CliArgs& args, const Study& study);
-// The same from a frame count and modality (what the flags' checks and defaults need).
-absl::StatusOr<RenderRequest> RenderRequestFromArgs(const CliArgs& args, int64_t frames, const std::string& modality);
+// The flags themselves become a RenderCall in server/api/render_flags.h.
 
 // `name`: "cpu", "egl", "osmesa", or "" / "auto" for the first that works. `why` collects
 // the reasons the ones before it were passed over.

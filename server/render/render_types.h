@@ -62,6 +62,7 @@ inline constexpr double kMaxCameraAngleDeg = 1e6;  // beyond this the angle has 
 inline constexpr double kMinRenderStep = 0.01, kMaxRenderStep = 100;
 inline constexpr double kMinZoom = 1e-3, kMaxZoom = 1e4;
 inline constexpr double kMaxRenderSamples = 34359738368.0;  // 2^35
+inline constexpr int kMaxImageEdge = 16384;  // largest image side a request may ask for
 
 struct RenderRequest {
   RenderMode mode = RenderMode::kDvr;

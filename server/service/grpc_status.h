@@ -1,5 +1,5 @@
-// absl::Status <-> grpc::Status on the server side: the one place the two meet (STYLE.md
-// "Convert to gRPC status in one place"). Every service returns ToGrpc(...) of its library
+// absl::Status <-> grpc::Status on the server side: the one place the two meet (statuses
+// are converted to gRPC in one place). Every service returns ToGrpc(...) of its library
 // calls' statuses.
 #ifndef VOXCAST_SERVER_SERVICE_GRPC_STATUS_H_
 #define VOXCAST_SERVER_SERVICE_GRPC_STATUS_H_

@@ -17,6 +17,8 @@
 #include "common/volume/study.h"
 
 #include "server/store/study_store.h"
+#include "server/api/results.h"
+#include "server/engine/ingest.h"
 #include "voxcast/v1/study.grpc.pb.h"
 
 namespace voxcast {
@@ -24,45 +26,28 @@ namespace voxcast {
 class Authorizer;
 class RpcCall;
 
-// The proto forms of what the store holds (JobService and the other services use them too).
-v1::Codec ToProtoCodec(StoredCodec c);
-void ToProto(const StoredEncoding& e, v1::Encoding* out);
-void ToProto(const StoredStudy& s, v1::StudyInfo* out);
-// "uint8", "int16", "uint16", "float32" (StudyInfo.dtype).
-const char* ProtoDtype(VoxelType t);
+// The proto forms of what the store holds are in server/api/results.h.
 
 class StudyServiceImpl final : public v1::StudyService::Service {
  public:
   // Limits on one Upload (RESOURCE_EXHAUSTED beyond them) and on one data chunk
   // (INVALID_ARGUMENT). A server taking 4 MiB chunks needs a receive limit above 4 MiB
   // (grpc::ServerBuilder::SetMaxReceiveMessageSize): gRPC's default is exactly 4 MiB.
-  static constexpr uint64_t kMaxUploadBytes = uint64_t{4} << 30;
-  static constexpr int64_t kMaxUploadFiles = 100000;
-  static constexpr size_t kMaxChunkBytes = size_t{4} << 20;
+  static constexpr uint64_t kMaxUploadBytes = StudyIngest::kMaxUploadBytes;
+  static constexpr int64_t kMaxUploadFiles = StudyIngest::kMaxUploadFiles;
+  static constexpr size_t kMaxChunkBytes = StudyIngest::kMaxChunkBytes;
 
   // `store` and `auth` (may be null: no access control) must outlive the service.
   explicit StudyServiceImpl(StudyStore& store, const Authorizer* auth = nullptr);
 
-  // PACS hosts Ingest may connect to: "HOST" or "HOST:PORT", HOST a glob (fnmatch, case
-  // blind). Empty (the default): ingest from a PACS is refused, so a client cannot make the
-  // server connect to hosts of its choosing. Set before the server starts.
-  void set_pacs_allowlist(std::vector<std::string> allow) { pacs_allow_ = std::move(allow); }
-
-  // Directories Ingest may read server paths from (serve --ingest-root), canonical
-  // (CanonicalRoot). Empty (the default): an Ingest naming a path is refused, so a client
-  // cannot make the server read its own files. Paths are resolved (symlinks, "..") and must
-  // stay inside a root; a path outside gets the same "not allowed" whether or not it exists.
-  // Detached data files named by headers obey the same roots; an upload's must be plain names
-  // of files in the same upload. Set before the server starts.
-  void set_ingest_roots(std::vector<std::string> roots) { ingest_roots_ = std::move(roots); }
-  // The largest decoded study an ingest may allocate (serve --max-study-bytes); a header
-  // declaring more is refused before anything is allocated. 0: the readers' own 2^40.
-  void set_max_study_bytes(uint64_t bytes) { max_study_bytes_ = bytes; }
-  uint64_t max_study_bytes() const { return max_study_bytes_; }
-  // Studies loaded at once (path, upload and PACS ingests together); later ones wait for a
-  // slot until their deadline. Each load may hold up to max_study_bytes, so this times that
-  // bounds the memory ingest takes. Set before the server starts.
-  void set_max_concurrent_loads(int n) { load_slots_ = std::max(1, n); }
+  // The engine's ingest settings (server/engine/ingest.h), set before the server starts:
+  // the PACS hosts ingest may reach (none by default), the directories a path may be read
+  // from (none by default: clients upload), the largest decoded study, and the loads at once.
+  void set_pacs_allowlist(std::vector<std::string> allow) { ingest_.set_pacs_allowlist(std::move(allow)); }
+  void set_ingest_roots(std::vector<std::string> roots) { ingest_.set_ingest_roots(std::move(roots)); }
+  void set_max_study_bytes(uint64_t bytes) { ingest_.set_max_study_bytes(bytes); }
+  uint64_t max_study_bytes() const { return ingest_.max_study_bytes(); }
+  void set_max_concurrent_loads(int n) { ingest_.set_max_concurrent_loads(n); }
 
   // Access (server/service/auth.h): Ingest and Upload need a writer token for every study
   // (glob `*`); ListStudies lists only the studies the token covers; GetStudy needs a reader
@@ -79,28 +64,12 @@ class StudyServiceImpl final : public v1::StudyService::Service {
                            v1::DeleteStudyResponse* response) override;
 
  private:
-  grpc::Status DoIngest(grpc::ServerContext* context, const v1::IngestRequest* request, v1::StudyInfo* response,
-                        const AddOptions& owner);
-  grpc::Status DoUpload(grpc::ServerContext* context, grpc::ServerReader<v1::UploadChunk>* reader,
-                        v1::StudyInfo* response, const AddOptions& owner);
-  // The caller's ownership and quota (tokens file), for what it creates.
-  static AddOptions OwnerOf(const RpcCall& call);
-  // RESOURCE_EXHAUSTED when `owner` has no room left for another study.
-  absl::Status CheckRoom(const AddOptions& owner) const;
-
-  // Loads `what` with `load` once a load slot is free (waiting while the call lives).
-  absl::StatusOr<Study> LoadInSlot(grpc::ServerContext* context, const std::function<absl::StatusOr<Study>()>& load);
-  ReadPolicy Policy(std::vector<std::string> roots, bool plain_data_file_names) const;
+  absl::StatusOr<StoredStudy> DoUpload(grpc::ServerContext* context, grpc::ServerReader<v1::UploadChunk>* reader,
+                                       const AddOptions& owner);
 
   StudyStore& store_;
   const Authorizer* auth_;
-  std::vector<std::string> pacs_allow_;
-  std::vector<std::string> ingest_roots_;
-  uint64_t max_study_bytes_ = 0;
-  int load_slots_ = 2;
-  std::mutex load_mu_;
-  std::condition_variable load_cv_;
-  int loads_running_ = 0;
+  StudyIngest ingest_;
 };
 
 }  // namespace voxcast

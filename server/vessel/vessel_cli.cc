@@ -15,6 +15,7 @@
 #include "common/base/status_macros.h"
 #include "common/volume/nrrd.h"
 #include "server/render/image_io.h"
+#include "server/api/render_flags.h"
 #include "server/render/render_cli.h"
 
 namespace voxcast {

@@ -11,6 +11,7 @@
 
 #include "absl/strings/str_split.h"
 #include "common/base/cli_args.h"
+#include "server/api/render_flags.h"
 #include "server/render/render_cli.h"
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {

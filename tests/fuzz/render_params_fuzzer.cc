@@ -1,12 +1,14 @@
 // Fuzz target for what a client sends to RenderService: a RenderParams message as bytes on
-// the wire, parsed by protobuf and validated by RenderRequestFromParams (the code one-shot
-// renders and every session control go through). A message that validates must describe a
-// request a renderer can take.
+// the wire, parsed by protobuf, converted by RenderCallFromProto and validated by
+// ValidateRenderCall (the code one-shot renders and every session control go through). A
+// message that validates must describe a request a renderer can take, and convert back to
+// the same message.
 #include <cmath>
 #include <cstdint>
 #include <cstdlib>
 
-#include "server/service/render_params.h"
+#include "server/api/requests.h"
+#include "server/render/render_cli.h"
 #include "voxcast/v1/render.pb.h"
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
@@ -14,12 +16,22 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   voxcast::v1::RenderParams p;
   if (!p.ParseFromArray(data + 1, static_cast<int>(size - 1))) return 0;
   constexpr int64_t kFrames = 3;
-  auto r = voxcast::RenderRequestFromParams(p, kFrames, (data[0] & 2) ? "CT" : "MR", data[0] & 1);
-  if (!r.ok()) {
-    if (r.status().message().empty()) std::abort();
+  auto call = voxcast::RenderCallFromProto(p);
+  if (!call.ok()) {
+    if (call.status().message().empty()) std::abort();
     return 0;
   }
-  if (r->width <= 0 || r->height <= 0 || r->width > 8192 || r->height > 8192) std::abort();
+  // Converting back and again gives the same request (one conversion each way).
+  auto again = voxcast::RenderCallFromProto(voxcast::ToProto(*call));
+  if (!again.ok() || voxcast::ToProto(*again).SerializeAsString() != voxcast::ToProto(*call).SerializeAsString()) std::abort();
+  const absl::Status s = voxcast::ValidateRenderCall(*call, {kFrames, (data[0] & 2) ? "CT" : "MR"},
+                                                     voxcast::TfSources::kPresetOrJson);
+  if (!s.ok()) {
+    if (s.message().empty()) std::abort();
+    return 0;
+  }
+  const voxcast::RenderRequest* r = &call->view;
+  if (r->width <= 0 || r->height <= 0 || r->width > voxcast::kMaxImageEdge || r->height > voxcast::kMaxImageEdge) std::abort();
   if (r->frame < 0 || r->frame >= kFrames) std::abort();
   if (!(r->step > 0) || !(r->camera.zoom > 0) || !std::isfinite(r->camera.azimuth_deg)) std::abort();
   const voxcast::Rgba c = r->tf.Evaluate(0.5);

@@ -23,14 +23,25 @@
 #include "server/codec/esw_cli.h"
 #include "server/render/bricks.h"
 #include "server/render/cpu_raycaster.h"
+#include "server/api/render_flags.h"
 #include "server/render/render_cli.h"
-#include "server/service/render_params.h"
+#include "server/api/requests.h"
 #include "tests/testing/dicom_writer.h"
 #include "tests/testing/phantoms.h"
 #include "tests/testing/test_data.h"
 
 namespace voxcast {
 namespace {
+
+// A RenderParams as the service takes it: converted (RenderCallFromProto) and validated
+// (ValidateRenderCall) by the code every front end uses.
+absl::StatusOr<RenderRequest> RenderRequestFromParams(const v1::RenderParams& p, int64_t frames,
+                                                      const std::string& modality) {
+  absl::StatusOr<RenderCall> c = RenderCallFromProto(p);
+  if (!c.ok()) return c.status();
+  if (absl::Status s = ValidateRenderCall(*c, StudyFacts{frames, modality}, TfSources::kPresetOrJson); !s.ok()) return s;
+  return c->view;
+}
 
 using testing::MakeTempDir;
 using testing::WriteBytes;
@@ -238,10 +249,10 @@ TEST(HostileValues, TinyStepsAndAbsurdCamerasAreRefused) {
   // The same through the service's params (what gRPC and later front ends send).
   v1::RenderParams p;
   p.set_step(1e-12);
-  EXPECT_FALSE(RenderRequestFromParams(p, 1, "CT", false).ok());
+  EXPECT_FALSE(RenderRequestFromParams(p, 1, "CT").ok());
   p.set_step(0);
   p.set_elevation_deg(1e308);
-  EXPECT_FALSE(RenderRequestFromParams(p, 1, "CT", false).ok());
+  EXPECT_FALSE(RenderRequestFromParams(p, 1, "CT").ok());
   // The smallest step allowed still fits a small frame; a large frame at it does not, and
   // the message says why instead of running for hours.
   RenderRequest r;
@@ -331,22 +342,22 @@ TEST(HostileValues, TransferFunctionsThatAreNotOneAreNamedNotEchoed) {
   for (char& c : junk) c = static_cast<char>(rng());
   junk[0] = 'x';
   p.set_tf(junk);
-  auto r = RenderRequestFromParams(p, 1, "CT", false);
+  auto r = RenderRequestFromParams(p, 1, "CT");
   ASSERT_FALSE(r.ok());
   EXPECT_TRUE(absl::StrContains(r.status().message(), "neither a preset name nor a JSON transfer function (300 bytes)"))
       << r.status();
   p.set_tf("patient secret diagnosis text");
-  r = RenderRequestFromParams(p, 1, "CT", false);
+  r = RenderRequestFromParams(p, 1, "CT");
   ASSERT_FALSE(r.ok());
   EXPECT_FALSE(absl::StrContains(r.status().message(), "secret")) << r.status();
   p.set_tf("no-such-preset");
-  r = RenderRequestFromParams(p, 1, "CT", false);
+  r = RenderRequestFromParams(p, 1, "CT");
   ASSERT_FALSE(r.ok());
   EXPECT_TRUE(absl::StrContains(r.status().message(), "no-such-preset")) << "a name is quoted: " << r.status();
   p.set_tf("{\"points\": 7}");
-  EXPECT_FALSE(RenderRequestFromParams(p, 1, "CT", false).ok());
+  EXPECT_FALSE(RenderRequestFromParams(p, 1, "CT").ok());
   p.set_tf("ct-bone");
-  EXPECT_TRUE(RenderRequestFromParams(p, 1, "CT", false).ok());
+  EXPECT_TRUE(RenderRequestFromParams(p, 1, "CT").ok());
 }
 
 }  // namespace

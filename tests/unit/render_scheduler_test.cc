@@ -1,7 +1,7 @@
-// The render workers' order (server/service/render_scheduler.h): coarse before interactive
+// The render workers' order (server/engine/render_scheduler.h): coarse before interactive
 // before large, arrival order within a class, waiting tasks promoted, large frames never on
 // every worker, pinned tasks where they are pinned, and a clean stop.
-#include "server/service/render_scheduler.h"
+#include "server/engine/render_scheduler.h"
 
 #include <atomic>
 #include <chrono>

@@ -13,6 +13,8 @@
 #include "common/codec/esw/decoder.h"
 #include "common/codec/esw/encoder.h"
 #include "common/codec/keyblock/encoder.h"
+#include "server/api/render_flags.h"
+#include "server/api/requests.h"
 #include "server/render/bricks.h"
 #include "server/render/cpu_raycaster.h"
 #include "server/render/image_io.h"
@@ -139,6 +141,39 @@ TEST_F(RenderServiceTest, FrameOfAnEswEncodingIsTheRenderOfItsDecodedFrame) {
   ASSERT_TRUE(again.ok());
   EXPECT_EQ(again->cache_misses(), 0u);
   EXPECT_EQ(again->image(), f->image());
+}
+
+// A view given to full double precision renders the same through the server as on this
+// machine: the request travels as a typed struct (server/api/requests.h) from the flags to
+// the proto and back, never through a string of 6 significant digits. EXR keeps the
+// renderer's values (half floats), so a changed camera shows where 8-bit PNG might not.
+TEST_F(RenderServiceTest, FullPrecisionViewRendersTheSameLocallyAndThroughTheServer) {
+  CliArgs args;
+  args.options = {{"azimuth", "30.123456789"}, {"elevation", "20.987654321"}, {"zoom", "1.23456789"},
+                  {"size", "96x80"},           {"tf", "ct-bone"}};
+  auto call = RenderCallFromFlags(args);
+  ASSERT_TRUE(call.ok()) << call.status();
+  call->study_id = id_;
+  call->codec = EncodingChoice::kOriginal;
+  call->format = FrameFormat::kExr;
+  auto frame = client_->Render(ToProto(*call));
+  ASSERT_TRUE(frame.ok()) << frame.status();
+
+  const StoredStudy info = store_->Get(id_).value();
+  auto local = [&](const CliArgs& a) {
+    RenderRequest req = RenderRequestFromArgs(a, study_).value();
+    StudyBrickSource source(study_, {info.min, info.max});
+    CpuRayCaster cpu;
+    return EncodeExr(cpu.Render(study_, source, req).value()).value();
+  };
+  EXPECT_EQ(frame->image(), local(args)) << "the server's EXR differs from the local render of the same view";
+  // The same view rounded to 6 significant digits (what absl::StrCat of a double keeps) is a
+  // different image: the comparison above can tell.
+  CliArgs rounded = args;
+  rounded.options["azimuth"] = "30.1235";
+  rounded.options["elevation"] = "20.9877";
+  rounded.options["zoom"] = "1.23457";
+  EXPECT_NE(frame->image(), local(rounded));
 }
 
 TEST_F(RenderServiceTest, AReEncodeIsRenderedFromItsOwnBrickRanges) {

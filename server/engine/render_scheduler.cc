@@ -1,4 +1,4 @@
-#include "server/service/render_scheduler.h"
+#include "server/engine/render_scheduler.h"
 
 #include <sched.h>
 

@@ -15,8 +15,8 @@
 //     interactive work (with one worker, large frames simply wait their turn);
 //   - a task may be pinned to one worker (KeyImages live on the worker that made them).
 // Thread-safe.
-#ifndef VOXCAST_SERVER_SERVICE_RENDER_SCHEDULER_H_
-#define VOXCAST_SERVER_SERVICE_RENDER_SCHEDULER_H_
+#ifndef VOXCAST_SERVER_ENGINE_RENDER_SCHEDULER_H_
+#define VOXCAST_SERVER_ENGINE_RENDER_SCHEDULER_H_
 
 #include <chrono>
 #include <condition_variable>
@@ -84,4 +84,4 @@ int AvailableCores();
 
 }  // namespace voxcast
 
-#endif  // VOXCAST_SERVER_SERVICE_RENDER_SCHEDULER_H_
+#endif  // VOXCAST_SERVER_ENGINE_RENDER_SCHEDULER_H_

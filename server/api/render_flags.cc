@@ -1,0 +1,96 @@
+#include "server/api/render_flags.h"
+
+#include <cmath>
+
+#include "absl/strings/numbers.h"
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_split.h"
+#include "common/base/status_macros.h"
+#include "server/render/render_cli.h"
+
+namespace voxcast {
+namespace {
+
+absl::Status Number(const CliArgs& args, const std::string& name, double& out) {
+  if (!args.options.count(name)) return absl::OkStatus();
+  double v;
+  if (!absl::SimpleAtod(args.Get(name), &v) || !std::isfinite(v)) {
+    return absl::InvalidArgumentError(absl::StrCat("--", name, " '", args.Get(name), "' is not a number"));
+  }
+  out = v;
+  return absl::OkStatus();
+}
+
+}  // namespace
+
+// ValidateRenderCall names a request's fields ("step 1e-09 outside ..."); on the command
+// line they are flags.
+absl::Status AsFlagError(const absl::Status& s) {
+  if (s.ok()) return s;
+  const std::string message(s.message());
+  const std::string first = message.substr(0, message.find_first_of(" :"));
+  if (!RenderValuedOptions().count(first)) return s;
+  return absl::Status(s.code(), absl::StrCat("--", message));
+}
+
+absl::StatusOr<RenderCall> RenderCallFromFlags(const CliArgs& args) {
+  RenderCall c;
+  RenderRequest& r = c.view;
+  VOXCAST_ASSIGN_OR_RETURN(r.mode, ParseRenderMode(args.Get("mode", "dvr")));
+  if (args.options.count("size")) {
+    std::vector<std::string> wh = absl::StrSplit(args.Get("size"), 'x');
+    if (wh.size() != 2 || !absl::SimpleAtoi(wh[0], &r.width) || !absl::SimpleAtoi(wh[1], &r.height)) {
+      return absl::InvalidArgumentError(absl::StrCat("--size '", args.Get("size"), "': use WxH, e.g. 512x512"));
+    }
+  }
+  VOXCAST_RETURN_IF_ERROR(Number(args, "azimuth", r.camera.azimuth_deg));
+  VOXCAST_RETURN_IF_ERROR(Number(args, "elevation", r.camera.elevation_deg));
+  VOXCAST_RETURN_IF_ERROR(Number(args, "zoom", r.camera.zoom));
+  VOXCAST_RETURN_IF_ERROR(Number(args, "fov", r.camera.fov_deg));
+  VOXCAST_RETURN_IF_ERROR(Number(args, "step", r.step));
+  VOXCAST_RETURN_IF_ERROR(Number(args, "ert", r.early_termination));
+  r.camera.perspective = args.Has("perspective");
+  r.shading = !args.Has("no-shading");
+  r.skip_bricks = !args.Has("no-skip");
+  r.want_depth = args.Has("depth");
+  c.keyimages = !args.Has("no-keyimage");
+  c.backend = args.Get("backend");
+  c.tf = args.Get("tf");
+  if (args.options.count("frame") && !absl::SimpleAtoi(args.Get("frame"), &r.frame)) {
+    return absl::InvalidArgumentError(absl::StrCat("--frame '", args.Get("frame"), "' is not an integer"));
+  }
+  if (args.options.count("crop")) {
+    std::vector<std::string> v = absl::StrSplit(args.Get("crop"), ',');
+    if (v.size() != 6) return absl::InvalidArgumentError("--crop takes x0,y0,z0,x1,y1,z1 (voxel indices, inclusive)");
+    CropBox box;
+    for (int i = 0; i < 6; ++i) {
+      if (!absl::SimpleAtoi(v[i], &(i < 3 ? box.lo[i] : box.hi[i - 3]))) {
+        return absl::InvalidArgumentError(absl::StrCat("--crop entry '", v[i], "'"));
+      }
+    }
+    r.crop = box;
+  }
+  if (args.options.count("window") != args.options.count("level")) {
+    return absl::InvalidArgumentError("--window and --level go together");
+  }
+  if (args.options.count("window")) {
+    double window = 0, level = 0;
+    VOXCAST_RETURN_IF_ERROR(Number(args, "window", window));
+    VOXCAST_RETURN_IF_ERROR(Number(args, "level", level));
+    r.window = window;
+    r.level = level;
+  }
+  return c;
+}
+
+absl::StatusOr<RenderRequest> RenderRequestFromArgs(const CliArgs& args, const Study& study) {
+  return RenderRequestFromArgs(args, study.dims().t, study.modality);
+}
+
+absl::StatusOr<RenderRequest> RenderRequestFromArgs(const CliArgs& args, int64_t frames, const std::string& modality) {
+  VOXCAST_ASSIGN_OR_RETURN(RenderCall c, RenderCallFromFlags(args));
+  VOXCAST_RETURN_IF_ERROR(AsFlagError(ValidateRenderCall(c, StudyFacts{frames, modality}, TfSources::kPresetJsonOrFile)));
+  return c.view;
+}
+
+}  // namespace voxcast

@@ -1,0 +1,32 @@
+// The render flags of both command lines (`voxcast-server render` and `voxcast --server A
+// render`) into the typed RenderCall (server/api/requests.h): the same names, the same
+// defaults, the same checks (ValidateRenderCall) as the gRPC service applies.
+#ifndef VOXCAST_SERVER_API_RENDER_FLAGS_H_
+#define VOXCAST_SERVER_API_RENDER_FLAGS_H_
+
+#include <cstdint>
+#include <string>
+
+#include "absl/status/statusor.h"
+#include "common/base/cli_args.h"
+#include "common/volume/study.h"
+#include "server/api/requests.h"
+
+namespace voxcast {
+
+// --mode --size --azimuth --elevation --zoom --perspective --fov --tf --backend --frame --crop
+// --window --level --step --ert --no-shading --no-skip --depth --no-keyimage. Syntax only
+// (a number that is not one, WxH, six crop entries); the bounds are ValidateRenderCall's.
+absl::StatusOr<RenderCall> RenderCallFromFlags(const CliArgs& args);
+
+// A request's check with the offending field named as its flag ("--step 1e-09 outside ...").
+absl::Status AsFlagError(const absl::Status& s);
+
+// RenderCallFromFlags, then ValidateRenderCall (a --tf may name a file): the view a local
+// render takes. Errors name the flag (--step ...).
+absl::StatusOr<RenderRequest> RenderRequestFromArgs(const CliArgs& args, const Study& study);
+absl::StatusOr<RenderRequest> RenderRequestFromArgs(const CliArgs& args, int64_t frames, const std::string& modality);
+
+}  // namespace voxcast
+
+#endif  // VOXCAST_SERVER_API_RENDER_FLAGS_H_

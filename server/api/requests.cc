@@ -1,0 +1,548 @@
+#include "server/api/requests.h"
+
+#include <algorithm>
+#include <cctype>
+#include <cmath>
+
+#include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
+#include "common/base/cli_args.h"
+#include "common/base/status_macros.h"
+#include "server/codec/esw_cli.h"
+#include "server/codec/keyblock_cli.h"
+
+namespace voxcast {
+
+// ---- Shared pieces --------------------------------------------------------------------------
+
+absl::StatusOr<EncodingChoice> EncodingChoiceFromProto(int codec) {
+  switch (codec) {
+    case v1::CODEC_UNSPECIFIED: return EncodingChoice::kNewest;
+    case v1::CODEC_ORIGINAL: return EncodingChoice::kOriginal;
+    case v1::CODEC_ESW: return EncodingChoice::kEsw;
+    case v1::CODEC_KEYBLOCK: return EncodingChoice::kKeyBlock;
+    default: return absl::InvalidArgumentError(absl::StrCat("unknown codec ", codec));
+  }
+}
+
+v1::Codec ToProto(EncodingChoice c) {
+  switch (c) {
+    case EncodingChoice::kOriginal: return v1::CODEC_ORIGINAL;
+    case EncodingChoice::kEsw: return v1::CODEC_ESW;
+    case EncodingChoice::kKeyBlock: return v1::CODEC_KEYBLOCK;
+    case EncodingChoice::kNewest: break;
+  }
+  return v1::CODEC_UNSPECIFIED;
+}
+
+const char* EncodingChoiceName(EncodingChoice c) {
+  switch (c) {
+    case EncodingChoice::kOriginal: return "original";
+    case EncodingChoice::kEsw: return "esw";
+    case EncodingChoice::kKeyBlock: return "keyblock";
+    case EncodingChoice::kNewest: break;
+  }
+  return "newest";
+}
+
+namespace {
+
+absl::Status CheckFrame(int64_t frame, const StudyFacts& study, absl::string_view field) {
+  if (frame < 0 || frame >= study.frames) {
+    return absl::OutOfRangeError(absl::StrCat(field, " ", frame, " outside 0..", study.frames - 1));
+  }
+  return absl::OkStatus();
+}
+
+// A transfer function named by a request: a preset's name or a JSON document (a server path
+// never: TfSources::kPresetOrJson), without quoting what is neither.
+absl::StatusOr<TransferFunction> ResolveTf(const std::string& tf, const std::string& modality, TfSources sources) {
+  if (tf.empty()) return TransferFunction::Preset(modality == "CT" ? "ct-bone" : "mr-default");
+  if (tf.front() == '{') return TransferFunction::FromJson(tf);
+  if (sources == TfSources::kPresetJsonOrFile) return TransferFunction::Load(tf);
+  if (tf.size() <= 64 && std::all_of(tf.begin(), tf.end(), [](char c) {
+        return std::isalnum(static_cast<unsigned char>(c)) || c == '-' || c == '_';
+      })) {
+    return TransferFunction::Preset(tf);
+  }
+  return absl::InvalidArgumentError(
+      absl::StrCat("tf: neither a preset name nor a JSON transfer function (", tf.size(), " bytes)"));
+}
+
+absl::Status ValidateClusterTf(const ClusterTfSpec& c, RenderMode mode) {
+  if (mode != RenderMode::kDvr) return absl::InvalidArgumentError("cluster_tf: cluster transfer functions are for DVR");
+  if (c.clusters < 0) return absl::InvalidArgumentError("cluster_tf.clusters is negative");
+  if (c.bandwidth_lh_percent != 0 && !(c.bandwidth_lh_percent > 0 && c.bandwidth_lh_percent <= 100)) {
+    return absl::InvalidArgumentError("cluster_tf.bandwidth_lh_percent outside (0, 100]");
+  }
+  if (c.bandwidth_xyz_mm != 0 && !(c.bandwidth_xyz_mm > 0 && c.bandwidth_xyz_mm < 1e4)) {
+    return absl::InvalidArgumentError("cluster_tf.bandwidth_xyz_mm must be a positive length");
+  }
+  for (const ClusterEditSpec& e : c.edits) {
+    // Ids are checked against the cut when it is made (server/engine/tf_sessions.cc).
+    if (e.opacity && !(*e.opacity >= 0 && *e.opacity <= 1)) {
+      return absl::InvalidArgumentError(absl::StrCat("cluster_tf.edits: cluster ", e.id, ": opacity outside 0..1"));
+    }
+    if (e.colour) {
+      for (float v : *e.colour) {
+        if (!(v >= 0 && v <= 1)) {
+          return absl::InvalidArgumentError(absl::StrCat("cluster_tf.edits: cluster ", e.id, ": colour outside 0..1"));
+        }
+      }
+    }
+  }
+  return absl::OkStatus();
+}
+
+absl::Status ValidateFlow(const FlowSpec& f, RenderMode mode) {
+  if (mode != RenderMode::kMip) {
+    return absl::InvalidArgumentError("flow: trails are drawn over a MIP (mode MIP or unspecified)");
+  }
+  if (f.steps < 1 || f.steps > 100000) return absl::InvalidArgumentError("flow.steps outside 1..100000");
+  if (f.step < 0 || f.step >= f.steps) {
+    return absl::OutOfRangeError(absl::StrCat("flow.step ", f.step, " outside 0..", f.steps - 1));
+  }
+  if (!(f.wash_steps >= 0) || !(f.opacity >= 0 && f.opacity <= 1)) {
+    return absl::InvalidArgumentError("flow: wash_steps >= 0 and opacity in 0..1");
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace
+
+// ---- Render ---------------------------------------------------------------------------------
+
+absl::StatusOr<RenderCall> RenderCallFromProto(const v1::RenderParams& p) {
+  RenderCall c;
+  c.study_id = p.study_id();
+  VOXCAST_ASSIGN_OR_RETURN(c.codec, EncodingChoiceFromProto(p.codec()));
+  RenderRequest& v = c.view;
+  switch (p.mode()) {
+    case v1::RENDER_MODE_UNSPECIFIED:
+    case v1::RENDER_DVR: v.mode = RenderMode::kDvr; break;
+    case v1::RENDER_MIP: v.mode = RenderMode::kMip; break;
+    case v1::RENDER_MINIP: v.mode = RenderMode::kMinIp; break;
+    case v1::RENDER_AVERAGE: v.mode = RenderMode::kAverage; break;
+    default: return absl::InvalidArgumentError(absl::StrCat("unknown render mode ", static_cast<int>(p.mode())));
+  }
+  v.frame = p.frame();
+  v.width = p.width() != 0 ? p.width() : 512;
+  v.height = p.height() != 0 ? p.height() : 512;
+  v.camera.azimuth_deg = p.azimuth_deg();
+  v.camera.elevation_deg = p.elevation_deg();
+  v.camera.zoom = p.zoom() != 0 ? p.zoom() : 1;
+  v.camera.perspective = p.perspective();
+  v.camera.fov_deg = p.fov_deg() != 0 ? p.fov_deg() : 30;
+  if (p.window() != 0 || p.level() != 0) {
+    v.window = p.window();
+    v.level = p.level();
+  }
+  if (p.crop_lo_size() || p.crop_hi_size()) {
+    if (p.crop_lo_size() != 3 || p.crop_hi_size() != 3) return absl::InvalidArgumentError("crop needs 3 lo and 3 hi values");
+    CropBox box;
+    for (int a = 0; a < 3; ++a) box.lo[a] = p.crop_lo(a), box.hi[a] = p.crop_hi(a);
+    v.crop = box;
+  }
+  v.step = p.step() != 0 ? p.step() : 0.5;
+  v.shading = !p.no_shading();
+  c.tf = p.tf();
+  switch (p.format()) {
+    case v1::IMAGE_FORMAT_UNSPECIFIED: c.format = FrameFormat::kAuto; break;
+    case v1::IMAGE_JPEG: c.format = FrameFormat::kJpeg; break;
+    case v1::IMAGE_PNG: c.format = FrameFormat::kPng; break;
+    case v1::IMAGE_EXR: c.format = FrameFormat::kExr; break;
+    default: return absl::InvalidArgumentError(absl::StrCat("unknown image format ", static_cast<int>(p.format())));
+  }
+  c.jpeg_quality = p.jpeg_quality() != 0 ? p.jpeg_quality() : 85;
+  c.keyimages = !p.no_keyimage();
+  c.backend = p.backend();
+  if (p.has_cluster_tf() && !p.cluster_tf().tf_id().empty()) {
+    const v1::ClusterTfParams& t = p.cluster_tf();
+    ClusterTfSpec s;
+    s.tf_id = t.tf_id();
+    s.clusters = t.clusters();
+    s.bandwidth_lh_percent = t.bandwidth_lh_percent();
+    s.three_step = t.three_step();
+    s.bandwidth_xyz_mm = t.bandwidth_xyz_mm();
+    for (const v1::ClusterEdit& e : t.edits()) {
+      ClusterEditSpec edit;
+      edit.id = e.id();
+      if (e.set_opacity()) edit.opacity = e.opacity();
+      if (e.colour_size() != 0) {
+        if (e.colour_size() != 3) {
+          return absl::InvalidArgumentError(absl::StrCat("cluster_tf.edits: cluster ", e.id(), ": colour needs r, g, b"));
+        }
+        edit.colour = std::array<float, 3>{e.colour(0), e.colour(1), e.colour(2)};
+      }
+      s.edits.push_back(edit);
+    }
+    c.cluster_tf = std::move(s);
+  }
+  if (p.has_flow() && !p.flow().tree_id().empty()) {
+    const v1::FlowParams& f = p.flow();
+    FlowSpec s;
+    s.tree_id = f.tree_id();
+    s.q0_ml_per_s = f.q0_ml_per_s();
+    s.v0_ml = f.v0_ml();
+    s.steps = f.steps() != 0 ? f.steps() : 32;
+    s.step = f.step();
+    s.wash_steps = f.wash_steps() != 0 ? f.wash_steps() : 8;
+    s.opacity = f.opacity() != 0 ? f.opacity() : 0.85f;
+    c.flow = std::move(s);
+    // Trails are drawn over a MIP: "unspecified" means MIP here.
+    if (p.mode() == v1::RENDER_MODE_UNSPECIFIED) v.mode = RenderMode::kMip;
+  }
+  return c;
+}
+
+v1::RenderParams ToProto(const RenderCall& c) {
+  v1::RenderParams p;
+  const RenderRequest& v = c.view;
+  p.set_study_id(c.study_id);
+  p.set_codec(ToProto(c.codec));
+  switch (v.mode) {
+    case RenderMode::kDvr: p.set_mode(v1::RENDER_DVR); break;
+    case RenderMode::kMip: p.set_mode(v1::RENDER_MIP); break;
+    case RenderMode::kMinIp: p.set_mode(v1::RENDER_MINIP); break;
+    case RenderMode::kAverage: p.set_mode(v1::RENDER_AVERAGE); break;
+  }
+  p.set_frame(v.frame);
+  p.set_width(v.width);
+  p.set_height(v.height);
+  p.set_azimuth_deg(v.camera.azimuth_deg);
+  p.set_elevation_deg(v.camera.elevation_deg);
+  p.set_zoom(v.camera.zoom);
+  p.set_perspective(v.camera.perspective);
+  p.set_fov_deg(v.camera.fov_deg);
+  p.set_tf(c.tf);
+  if (v.window) p.set_window(*v.window);
+  if (v.level) p.set_level(*v.level);
+  if (v.crop) {
+    for (int a = 0; a < 3; ++a) p.add_crop_lo(v.crop->lo[a]);
+    for (int a = 0; a < 3; ++a) p.add_crop_hi(v.crop->hi[a]);
+  }
+  p.set_step(v.step);
+  p.set_no_shading(!v.shading);
+  switch (c.format) {
+    case FrameFormat::kAuto: p.set_format(v1::IMAGE_FORMAT_UNSPECIFIED); break;
+    case FrameFormat::kJpeg: p.set_format(v1::IMAGE_JPEG); break;
+    case FrameFormat::kPng: p.set_format(v1::IMAGE_PNG); break;
+    case FrameFormat::kExr: p.set_format(v1::IMAGE_EXR); break;
+  }
+  p.set_jpeg_quality(c.jpeg_quality);
+  p.set_no_keyimage(!c.keyimages);
+  p.set_backend(c.backend);
+  if (c.cluster_tf) {
+    const ClusterTfSpec& s = *c.cluster_tf;
+    v1::ClusterTfParams* t = p.mutable_cluster_tf();
+    t->set_tf_id(s.tf_id);
+    t->set_clusters(s.clusters);
+    t->set_bandwidth_lh_percent(s.bandwidth_lh_percent);
+    t->set_three_step(s.three_step);
+    t->set_bandwidth_xyz_mm(s.bandwidth_xyz_mm);
+    for (const ClusterEditSpec& e : s.edits) {
+      v1::ClusterEdit* x = t->add_edits();
+      x->set_id(e.id);
+      if (e.opacity) x->set_set_opacity(true), x->set_opacity(*e.opacity);
+      if (e.colour) {
+        for (float k : *e.colour) x->add_colour(k);
+      }
+    }
+  }
+  if (c.flow) {
+    const FlowSpec& s = *c.flow;
+    v1::FlowParams* f = p.mutable_flow();
+    f->set_tree_id(s.tree_id);
+    f->set_q0_ml_per_s(s.q0_ml_per_s);
+    f->set_v0_ml(s.v0_ml);
+    f->set_steps(s.steps);
+    f->set_step(s.step);
+    f->set_wash_steps(s.wash_steps);
+    f->set_opacity(s.opacity);
+  }
+  return p;
+}
+
+absl::Status ValidateRenderView(const RenderCall& call) {
+  const RenderRequest& r = call.view;
+  // Checked before any work: a huge image would be allocated before MakeView runs.
+  if (r.width < 1 || r.height < 1 || r.width > kMaxImageEdge || r.height > kMaxImageEdge) {
+    return absl::InvalidArgumentError(absl::StrCat("size ", r.width, "x", r.height, ": each side 1..", kMaxImageEdge));
+  }
+  if (!(r.camera.zoom > 0)) return absl::InvalidArgumentError(absl::StrCat("zoom ", r.camera.zoom, " must be positive"));
+  if (!(r.camera.zoom >= kMinZoom && r.camera.zoom <= kMaxZoom)) {
+    return absl::InvalidArgumentError(absl::StrCat("zoom ", r.camera.zoom, " outside ", kMinZoom, "..", kMaxZoom));
+  }
+  for (auto [name, v] : {std::pair<const char*, double>{"azimuth", r.camera.azimuth_deg}, {"elevation", r.camera.elevation_deg}}) {
+    if (!(std::abs(v) <= kMaxCameraAngleDeg)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat(name, " ", v, " outside -", kMaxCameraAngleDeg, "..", kMaxCameraAngleDeg, " degrees"));
+    }
+  }
+  if (!(r.step >= kMinRenderStep && r.step <= kMaxRenderStep)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("step ", r.step, " outside ", kMinRenderStep, "..", kMaxRenderStep, " (smallest spacings)"));
+  }
+  if (!(r.early_termination > 0) || r.early_termination > 1) {
+    return absl::InvalidArgumentError(absl::StrCat("ert ", r.early_termination, " outside (0, 1]"));
+  }
+  if (!(r.camera.fov_deg > 0) || r.camera.fov_deg >= 180) {
+    return absl::InvalidArgumentError(absl::StrCat("fov ", r.camera.fov_deg, " outside (0, 180)"));
+  }
+  if (r.frame < 0) return absl::OutOfRangeError(absl::StrCat("frame ", r.frame, " is negative"));
+  if (r.crop) {
+    for (int a = 0; a < 3; ++a) {
+      if (r.crop->lo[a] > r.crop->hi[a]) {
+        return absl::InvalidArgumentError(
+            absl::StrCat("crop: corner ", r.crop->lo[a], " above ", r.crop->hi[a], " on axis ", a));
+      }
+    }
+  }
+  if (r.window.has_value() != r.level.has_value()) return absl::InvalidArgumentError("window and level go together");
+  if (r.window && !(*r.window > 0 && std::isfinite(*r.window))) return absl::InvalidArgumentError("window must be positive");
+  if (r.level && !std::isfinite(*r.level)) return absl::InvalidArgumentError("level must be finite");
+  if (call.jpeg_quality < 1 || call.jpeg_quality > 100) {
+    return absl::InvalidArgumentError(absl::StrCat("jpeg_quality ", call.jpeg_quality, " outside 1..100"));
+  }
+  if (call.cluster_tf) VOXCAST_RETURN_IF_ERROR(ValidateClusterTf(*call.cluster_tf, r.mode));
+  if (call.flow) VOXCAST_RETURN_IF_ERROR(ValidateFlow(*call.flow, r.mode));
+  return absl::OkStatus();
+}
+
+absl::Status ValidateRenderCall(RenderCall& call, const StudyFacts& study, TfSources sources) {
+  VOXCAST_RETURN_IF_ERROR(ValidateRenderView(call));
+  VOXCAST_RETURN_IF_ERROR(CheckFrame(call.view.frame, study, "frame"));
+  VOXCAST_ASSIGN_OR_RETURN(call.view.tf, ResolveTf(call.tf, study.modality, sources));
+  return absl::OkStatus();
+}
+
+// ---- Transfer-function design ---------------------------------------------------------------
+
+absl::StatusOr<DesignTfCall> DesignTfCallFromProto(const v1::DesignTfRequest& r) {
+  DesignTfCall c;
+  c.study_id = r.study_id();
+  VOXCAST_ASSIGN_OR_RETURN(c.codec, EncodingChoiceFromProto(r.codec()));
+  c.frame = r.frame();
+  if (r.clusters() != 0) c.clusters = r.clusters();
+  if (r.bandwidth_lh_percent() != 0) c.bandwidth_lh_percent = r.bandwidth_lh_percent();
+  c.three_step = r.three_step();
+  if (r.bandwidth_xyz_mm() != 0) c.bandwidth_xyz_mm = r.bandwidth_xyz_mm();
+  c.want_histogram = r.want_histogram();
+  return c;
+}
+
+v1::DesignTfRequest ToProto(const DesignTfCall& c) {
+  v1::DesignTfRequest r;
+  r.set_study_id(c.study_id);
+  r.set_codec(ToProto(c.codec));
+  r.set_frame(c.frame);
+  r.set_clusters(c.clusters);
+  r.set_bandwidth_lh_percent(c.bandwidth_lh_percent);
+  r.set_three_step(c.three_step);
+  r.set_bandwidth_xyz_mm(c.bandwidth_xyz_mm);
+  r.set_want_histogram(c.want_histogram);
+  return r;
+}
+
+AutoTfOptions DesignTfCall::Options() const {
+  AutoTfOptions o;
+  o.clusters = clusters;
+  o.bandwidth_lh = bandwidth_lh_percent / 100;
+  o.three_step = three_step;
+  o.bandwidth_xyz_mm = bandwidth_xyz_mm;
+  return o;
+}
+
+absl::Status ValidateDesignTfCall(const DesignTfCall& c, const StudyFacts& study) {
+  VOXCAST_RETURN_IF_ERROR(CheckFrame(c.frame, study, "frame"));
+  if (c.clusters < 1 || c.clusters > 65535) return absl::InvalidArgumentError("clusters outside 1..65535");
+  if (!(c.bandwidth_lh_percent > 0 && c.bandwidth_lh_percent <= 100)) {
+    return absl::InvalidArgumentError("bandwidth_lh_percent outside (0, 100]");
+  }
+  if (!(c.bandwidth_xyz_mm > 0 && c.bandwidth_xyz_mm < 1e4)) {
+    return absl::InvalidArgumentError("bandwidth_xyz_mm must be a positive length");
+  }
+  return absl::OkStatus();
+}
+
+// ---- Vessel modelling -----------------------------------------------------------------------
+
+absl::StatusOr<ModelVesselsCall> ModelVesselsCallFromProto(const v1::ModelVesselsRequest& r) {
+  ModelVesselsCall c;
+  c.study_id = r.study_id();
+  VOXCAST_ASSIGN_OR_RETURN(c.codec, EncodingChoiceFromProto(r.codec()));
+  c.frame = r.frame();
+  vessel::RegionGrowOptions& g = c.options.grow;
+  g.seed_lo = r.seed_lo();
+  g.seed_hi = r.seed_hi();
+  g.allowed_lo = r.allowed_lo();
+  g.allowed_hi = r.allowed_hi();
+  g.max_difference = r.max_difference() != 0 ? r.max_difference() : g.allowed_hi - g.allowed_lo;
+  g.min_voxels = r.min_voxels() != 0 ? r.min_voxels() : 100;
+  if (r.crop_size() != 0) {
+    if (r.crop_size() != 6) return absl::InvalidArgumentError("crop needs x0, y0, z0, x1, y1, z1");
+    std::array<int64_t, 6> box;
+    for (int k = 0; k < 6; ++k) box[k] = r.crop(k);
+    g.box = box;
+  }
+  if (r.root_size() != 0) {
+    if (r.root_size() != 3) return absl::InvalidArgumentError("root needs x, y, z");
+    c.options.root = vessel::Point3{r.root(0), r.root(1), r.root(2)};
+  }
+  if (r.closing() < -1 || r.closing() > 8) return absl::InvalidArgumentError("closing outside -1..8");
+  c.options.closing_radius = r.closing() == -1 ? 0 : r.closing() == 0 ? 1 : r.closing();
+  return c;
+}
+
+v1::ModelVesselsRequest ToProto(const ModelVesselsCall& c) {
+  v1::ModelVesselsRequest r;
+  const vessel::RegionGrowOptions& g = c.options.grow;
+  r.set_study_id(c.study_id);
+  r.set_codec(ToProto(c.codec));
+  r.set_frame(c.frame);
+  r.set_seed_lo(g.seed_lo);
+  r.set_seed_hi(g.seed_hi);
+  r.set_allowed_lo(g.allowed_lo);
+  r.set_allowed_hi(g.allowed_hi);
+  r.set_max_difference(g.max_difference);
+  r.set_min_voxels(g.min_voxels);
+  if (g.box) {
+    for (int64_t v : *g.box) r.add_crop(v);
+  }
+  if (c.options.root) {
+    r.add_root((*c.options.root)[0]);
+    r.add_root((*c.options.root)[1]);
+    r.add_root((*c.options.root)[2]);
+  }
+  r.set_closing(c.options.closing_radius == 0 ? -1 : c.options.closing_radius);
+  return r;
+}
+
+absl::Status ValidateModelVesselsCall(const ModelVesselsCall& c, const StudyFacts& study) {
+  VOXCAST_RETURN_IF_ERROR(CheckFrame(c.frame, study, "frame"));
+  if (c.options.grow.min_voxels < 0) return absl::InvalidArgumentError("min_voxels is negative");
+  if (c.options.closing_radius < 0 || c.options.closing_radius > 8) {
+    return absl::InvalidArgumentError("closing outside 0..8 voxels");
+  }
+  return absl::OkStatus();
+}
+
+// ---- Encode jobs ----------------------------------------------------------------------------
+
+namespace {
+
+// The params map as the command line `voxcast-server encode --codec CODEC` would have
+// parsed it: names without dashes, switches with the value "".
+absl::StatusOr<CliArgs> ParamsAsFlags(const std::map<std::string, std::string>& params,
+                                      const std::set<std::string>& valued, const std::set<std::string>& flags,
+                                      const char* codec) {
+  CliArgs args;
+  for (const auto& [k, v] : params) {
+    if (valued.count(k)) {
+      args.options[k] = v;
+    } else if (flags.count(k)) {
+      if (!v.empty()) {
+        return absl::InvalidArgumentError(
+            absl::StrCat("parameter '", k, "' of ", codec, " is a switch: give it the value \"\", not '", v, "'"));
+      }
+      args.switches.insert(k);
+    } else {
+      std::vector<std::string> known(valued.begin(), valued.end());
+      known.insert(known.end(), flags.begin(), flags.end());
+      std::sort(known.begin(), known.end());
+      return absl::InvalidArgumentError(absl::StrCat("unknown parameter '", k, "' for codec ", codec, " (known: ",
+                                                     absl::StrJoin(known, ", "), ")"));
+    }
+  }
+  return args;
+}
+
+}  // namespace
+
+absl::StatusOr<EncodeCall> EncodeCallFromProto(const v1::SubmitEncodeRequest& r) {
+  EncodeCall c;
+  c.study_id = r.study_id();
+  if (c.study_id.empty()) return absl::InvalidArgumentError("SubmitEncode: study_id is empty");
+  for (const auto& [k, v] : r.params()) c.params[k] = v;
+  // The same flags and parsers as `voxcast-server encode --codec esw|keyblock`, so a job
+  // accepts exactly what the command line accepts and encodes exactly as it does.
+  if (r.codec() == v1::CODEC_ESW) {
+    c.codec = EncodingChoice::kEsw;
+    VOXCAST_ASSIGN_OR_RETURN(CliArgs args, ParamsAsFlags(c.params, EswValuedOptions(), EswFlagOptions(), "esw"));
+    absl::StatusOr<esw::EswOptions> o = ParseEswOptions(args);
+    if (!o.ok()) return absl::InvalidArgumentError(absl::StrCat("esw params: ", o.status().message()));
+    c.esw = *std::move(o);
+  } else if (r.codec() == v1::CODEC_KEYBLOCK) {
+    c.codec = EncodingChoice::kKeyBlock;
+    static const std::set<std::string> kNoFlags;
+    VOXCAST_ASSIGN_OR_RETURN(CliArgs args, ParamsAsFlags(c.params, KeyBlockValuedOptions(), kNoFlags, "keyblock"));
+    absl::StatusOr<keyblock::KeyBlockOptions> o = ParseKeyBlockOptions(args);
+    if (!o.ok()) return absl::InvalidArgumentError(absl::StrCat("keyblock params: ", o.status().message()));
+    c.keyblock = *std::move(o);
+  } else {
+    const std::string name = v1::Codec_Name(r.codec());
+    return absl::InvalidArgumentError(absl::StrCat("SubmitEncode: codec must be CODEC_ESW or CODEC_KEYBLOCK, not ",
+                                                   name.empty() ? absl::StrCat(r.codec()) : name));
+  }
+  return c;
+}
+
+v1::SubmitEncodeRequest ToProto(const EncodeCall& c) {
+  v1::SubmitEncodeRequest r;
+  r.set_study_id(c.study_id);
+  r.set_codec(ToProto(c.codec));
+  for (const auto& [k, v] : c.params) (*r.mutable_params())[k] = v;
+  return r;
+}
+
+// ---- Fetch ----------------------------------------------------------------------------------
+
+absl::StatusOr<FetchCall> FetchCallFromProto(const v1::GetBricksRequest& r) {
+  FetchCall c;
+  c.study_id = r.study_id();
+  VOXCAST_ASSIGN_OR_RETURN(c.codec, EncodingChoiceFromProto(r.codec()));
+  c.frame = r.frame();
+  if (r.region_lo_size() == 0 && r.region_hi_size() == 0) return c;
+  if (r.region_lo_size() != 3 || r.region_hi_size() != 3) {
+    return absl::InvalidArgumentError(absl::StrCat("a region needs 3 lower and 3 upper bounds (x, y, z), got ",
+                                                   r.region_lo_size(), " and ", r.region_hi_size()));
+  }
+  std::array<int64_t, 6> box;
+  for (int a = 0; a < 3; ++a) box[a] = r.region_lo(a), box[3 + a] = r.region_hi(a);
+  c.region = box;
+  return c;
+}
+
+v1::GetBricksRequest ToProto(const FetchCall& c) {
+  v1::GetBricksRequest r;
+  r.set_study_id(c.study_id);
+  r.set_codec(ToProto(c.codec));
+  r.set_frame(c.frame);
+  if (c.region) {
+    for (int a = 0; a < 3; ++a) r.add_region_lo((*c.region)[a]);
+    for (int a = 0; a < 3; ++a) r.add_region_hi((*c.region)[3 + a]);
+  }
+  return r;
+}
+
+absl::Status ValidateFetchCall(const FetchCall& c, const Dims& d) {
+  if (c.frame < 0 || c.frame >= d.t) return absl::OutOfRangeError(absl::StrCat("frame ", c.frame, " outside 0..", d.t - 1));
+  if (!c.region) return absl::OkStatus();
+  const int64_t n[3] = {d.x, d.y, d.z};
+  constexpr absl::string_view kAxis[3] = {"x", "y", "z"};
+  const std::array<int64_t, 6>& b = *c.region;
+  for (int a = 0; a < 3; ++a) {
+    if (b[a] >= b[3 + a]) {
+      return absl::InvalidArgumentError(absl::StrCat("region [", b[a], ", ", b[3 + a], ") along axis ", kAxis[a], " is empty"));
+    }
+  }
+  for (int a = 0; a < 3; ++a) {
+    if (b[a] < 0 || b[3 + a] > n[a]) {
+      return absl::OutOfRangeError(
+          absl::StrCat("region [", b[a], ", ", b[3 + a], ") along axis ", kAxis[a], " lies outside 0..", n[a]));
+    }
+  }
+  return absl::OkStatus();
+}
+
+}  // namespace voxcast

@@ -1,0 +1,100 @@
+#include "server/api/results.h"
+
+#include <utility>
+
+namespace voxcast {
+
+void ToProto(FrameResult r, v1::RenderedFrame& out) {
+  out.set_frame(r.frame);
+  out.set_width(r.width);
+  out.set_height(r.height);
+  switch (r.format) {
+    case FrameFormat::kJpeg: out.set_format(v1::IMAGE_JPEG); break;
+    case FrameFormat::kExr: out.set_format(v1::IMAGE_EXR); break;
+    default: out.set_format(v1::IMAGE_PNG); break;
+  }
+  out.set_image(std::move(r.image));
+  out.set_coarse(r.coarse);
+  out.set_render_ms(r.render_ms);
+  out.set_encode_ms(r.encode_ms);
+  out.set_backend(r.backend);
+  out.set_method(r.method);
+  out.set_note(r.note);
+  out.set_server(r.server);
+  out.set_bricks_total(r.bricks_total);
+  out.set_bricks_skipped(r.bricks_skipped);
+  out.set_cache_hits(r.cache_hits);
+  out.set_cache_misses(r.cache_misses);
+}
+
+void ToProto(DesignedTfResult r, v1::DesignedTf& out) {
+  out.set_tf_id(r.tf_id);
+  out.set_study_id(r.study_id);
+  out.set_frame(r.frame);
+  out.set_tf_json(std::move(r.tf_json));
+  out.set_clusters(r.clusters);
+  out.set_initial_clusters(r.initial_clusters);
+  out.set_boundary_voxels(r.boundary_voxels);
+  out.set_design_ms(r.design_ms);
+  out.set_histogram_png(std::move(r.histogram_png));
+}
+
+void ToProto(VesselTreeResult r, v1::VesselTree& out) {
+  out.set_tree_id(r.tree_id);
+  out.set_study_id(r.study_id);
+  out.set_frame(r.frame);
+  out.set_tree_json(std::move(r.tree_json));
+  out.set_branches(r.branches);
+  out.set_region_voxels(r.region_voxels);
+  out.set_skeleton_voxels(r.skeleton_voxels);
+  out.set_model_ms(r.model_ms);
+  out.set_volume_ml(r.volume_ml);
+  out.set_segments(r.segments);
+}
+
+v1::Codec ToProtoCodec(StoredCodec c) {
+  switch (c) {
+    case StoredCodec::kOriginal: return v1::CODEC_ORIGINAL;
+    case StoredCodec::kEsw: return v1::CODEC_ESW;
+    case StoredCodec::kKeyBlock: return v1::CODEC_KEYBLOCK;
+  }
+  return v1::CODEC_UNSPECIFIED;
+}
+
+const char* ProtoDtype(VoxelType t) {
+  switch (t) {
+    case VoxelType::kU8: return "uint8";
+    case VoxelType::kI16: return "int16";
+    case VoxelType::kU16: return "uint16";
+    case VoxelType::kF32: return "float32";
+  }
+  return "";
+}
+
+void ToProto(const StoredEncoding& e, v1::Encoding* out) {
+  out->set_codec(ToProtoCodec(e.codec));
+  for (const auto& [k, v] : e.params) (*out->mutable_params())[k] = v;
+  out->set_bytes(e.bytes);
+  out->set_compression_ratio(e.compression_ratio);
+  out->set_psnr_range_db(e.psnr_range_db);
+  out->set_max_abs_err(e.max_abs_err);
+  out->set_created_unix_ms(e.created_unix_ms);
+  out->set_unavailable(e.unavailable);
+}
+
+void ToProto(const StoredStudy& s, v1::StudyInfo* out) {
+  out->set_study_id(s.id);
+  out->set_name(s.name);
+  for (int64_t d : {s.dims.x, s.dims.y, s.dims.z, s.dims.t}) out->add_dims(d);
+  for (double v : s.spacing) out->add_spacing(v);
+  out->set_dtype(ProtoDtype(s.type));
+  out->set_bits_stored(s.bits_stored);
+  out->set_modality(s.modality);
+  out->set_min(s.min);
+  out->set_max(s.max);
+  out->set_original_bytes(s.original_bytes);
+  out->set_created_unix_ms(s.created_unix_ms);
+  for (const StoredEncoding& e : s.encodings) ToProto(e, out->add_encodings());
+}
+
+}  // namespace voxcast

@@ -1,0 +1,234 @@
+#include "server/engine/render_engine.h"
+
+#include <unistd.h>
+
+#include <algorithm>
+#include <chrono>
+#include <map>
+
+#include "absl/strings/str_cat.h"
+#include "common/base/heap.h"
+#include "common/base/status_macros.h"
+#include "server/render/image_io.h"
+#include "server/render/keyimage.h"
+#include "server/render/render_backend.h"
+#include "server/render/render_cli.h"
+#include "server/render/trails.h"
+
+namespace voxcast {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+// Frames above this many pixels return their memory when done (common/base/heap.h).
+constexpr int64_t kLargeFramePixels = int64_t{2048} * 2048;
+
+double MsSince(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
+
+std::string InstanceName() {
+  char host[256] = {0};
+  if (gethostname(host, sizeof(host) - 1) != 0) host[0] = 0;
+  return absl::StrCat(host, "/", getpid());
+}
+
+}  // namespace
+
+// What one render worker keeps: its backends (GL contexts live on the thread that made them;
+// only that worker's thread touches them).
+struct RenderEngine::Worker {
+  std::map<std::string, std::unique_ptr<RenderBackend>> backends;
+  std::string default_backend;
+
+  // The backend named `name` ("" = the default), made on first use on this thread.
+  absl::StatusOr<RenderBackend*> Backend(const std::string& name) {
+    const std::string key = name.empty() ? default_backend : name;
+    if (auto it = backends.find(key); it != backends.end()) return it->second.get();
+    std::string why;
+    VOXCAST_ASSIGN_OR_RETURN(std::unique_ptr<RenderBackend> b, MakeRenderBackend(key, &why));
+    RenderBackend* raw = b.get();
+    backends[key] = std::move(b);
+    return raw;
+  }
+
+  uint64_t ResidentBytes() const {
+    uint64_t b = 0;
+    for (const auto& [name, backend] : backends) b += backend->resident_bytes();
+    return b;
+  }
+};
+
+RenderEngine::RenderEngine(StudyStore& store, RenderEngineOptions options)
+    : store_(store),
+      options_(std::move(options)),
+      cache_(options_.cache_bytes),
+      instance_(InstanceName()),
+      tfs_(options_.max_designed_tfs),
+      trees_(options_.max_vessel_trees) {
+  const int n = options_.workers > 0 ? options_.workers : AvailableCores();
+  for (int i = 0; i < n; ++i) {
+    auto w = std::make_unique<Worker>();
+    w->default_backend = options_.backend;
+    workers_.push_back(std::move(w));
+  }
+  scheduler_ = std::make_unique<RenderScheduler>(n, [this](int w) {
+    workers_[w]->backends.clear();  // on the worker's own thread, where its GL contexts live
+    cache_.SetExternal(absl::StrCat("worker/", w), 0);
+  });
+  volumes_ = std::make_unique<VolumeSet>(store_, cache_, n, options_.max_open_volumes);
+}
+
+RenderEngine::~RenderEngine() {
+  volumes_.reset();
+  scheduler_.reset();  // finishes running renders, joins the workers
+}
+
+absl::StatusOr<FrameResult> RenderEngine::Render(RenderCall call, bool coarse, bool prefetch_next) {
+  VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<Volume> vol, volumes_->Open(call.study_id, call.codec));
+  RenderRequest& req = call.view;
+  if (static_cast<int64_t>(req.width) * req.height > options_.max_pixels) {
+    return absl::ResourceExhaustedError(absl::StrCat("size ", req.width, "x", req.height, " is ",
+                                                     static_cast<int64_t>(req.width) * req.height,
+                                                     " pixels; this server renders at most ", options_.max_pixels,
+                                                     " (serve --max-pixels)"));
+  }
+  VOXCAST_RETURN_IF_ERROR(ValidateRenderCall(call, vol->facts(), TfSources::kPresetOrJson));
+  if (coarse) req.width = std::max(1, req.width / 2), req.height = std::max(1, req.height / 2);
+  if (call.cluster_tf) {
+    VOXCAST_ASSIGN_OR_RETURN(req.classification, tfs_.Classification(*call.cluster_tf, call.study_id, req.frame));
+  }
+  const BrickCacheStats before = cache_.stats();
+  RenderImage image;
+  std::string backend_name;
+  const bool keyimages = vol->kbk && call.keyimages && !call.cluster_tf && !call.flow;
+  const bool prefetch = prefetch_next && vol->decoding && !keyimages && req.frame + 1 < vol->info.dims.t;
+  RenderScheduler::Task task;
+  task.priority = coarse ? RenderScheduler::kCoarse
+                  : static_cast<int64_t>(req.width) * req.height > kLargeFramePixels ? RenderScheduler::kLarge
+                                                                                     : RenderScheduler::kInteractive;
+  task.affinity = absl::StrCat(vol->encoding.key, "/", vol->encoding.created_unix_ms);
+  if (keyimages) task.pinned_worker = static_cast<int>(vol->worker);
+  task.run = [&](int worker) {
+    return RenderOnWorker(worker, *vol, call, req, coarse, prefetch, image, backend_name);
+  };
+  VOXCAST_RETURN_IF_ERROR(scheduler_->Run(std::move(task)));
+  const BrickCacheStats after = cache_.stats();
+
+  FrameResult out;
+  const auto t_encode = Clock::now();
+  out.format = coarse ? FrameFormat::kJpeg : call.format == FrameFormat::kAuto ? FrameFormat::kPng : call.format;
+  absl::StatusOr<std::string> file = out.format == FrameFormat::kJpeg ? EncodeJpeg(image, call.jpeg_quality)
+                                     : out.format == FrameFormat::kExr  ? EncodeExr(image)
+                                                                        : EncodePng(image);
+  if (!file.ok()) return file.status();
+  out.image = *std::move(file);
+  out.encode_ms = MsSince(t_encode);
+  out.frame = req.frame;
+  out.width = image.width;
+  out.height = image.height;
+  out.coarse = coarse;
+  out.render_ms = image.stats.ms;
+  out.backend = backend_name;
+  out.server = instance_;
+  out.method = image.stats.method;
+  out.note = image.stats.note;
+  out.bricks_total = image.stats.bricks_total;
+  out.bricks_skipped = image.stats.bricks_skipped;
+  out.cache_hits = after.hits - before.hits;
+  out.cache_misses = after.misses - before.misses;
+  // A frame far above interactive sizes leaves its buffers' pages to the kernel.
+  if (static_cast<int64_t>(image.width) * image.height > kLargeFramePixels) {
+    image = RenderImage();
+    ReturnFreedMemory();
+  }
+  return out;
+}
+
+absl::Status RenderEngine::RenderOnWorker(int worker, Volume& vol, const RenderCall& call, const RenderRequest& req,
+                                          bool coarse, bool prefetch, RenderImage& image, std::string& backend_name) {
+  Worker& w = *workers_[worker];
+  absl::Status s = [&]() -> absl::Status {
+    VOXCAST_ASSIGN_OR_RETURN(RenderBackend * backend, w.Backend(call.backend));
+    backend_name = backend->name();
+    if (call.flow) return RenderFlow(*backend, vol, call, req, coarse, image);
+    if (vol.kbk && call.keyimages && !call.cluster_tf) {
+      auto& kir = vol.keyimages[backend->name()];
+      if (!kir) kir = std::make_unique<KeyImageRenderer>(*vol.kbk, *backend, KeyImageOptions{std::make_pair(vol.info.min, vol.info.max)});
+      std::lock_guard<std::mutex> lock(vol.reader_mu);
+      VOXCAST_ASSIGN_OR_RETURN(image, kir->Render(req));
+    } else {
+      VOXCAST_ASSIGN_OR_RETURN(image, backend->Render(vol.study(), *vol.source, req));
+    }
+    if (prefetch) {
+      // 4-D playback: the bricks the same view needs in the next frame, decoded while this
+      // frame travels.
+      RenderRequest next = req;
+      next.frame = req.frame + 1;
+      auto plan = PlanRender(vol.study(), *vol.source, next);
+      if (plan.ok()) vol.decoding->Prefetch(next.frame, plan->needed);
+    }
+    return absl::OkStatus();
+  }();
+  // What the worker's backends keep (GL textures) counts in the cache budget; past half
+  // of it together with the other holders, they let it go.
+  const std::string holder = absl::StrCat("worker/", worker);
+  cache_.SetExternal(holder, w.ResidentBytes());
+  if (cache_.ExternalOver(0.5)) {
+    for (auto& [name, b] : w.backends) b->ReleaseResident();
+    cache_.SetExternal(holder, w.ResidentBytes());
+  }
+  return s;
+}
+
+// Hybrid rendering (§5.3): the MIP once per view, the trails of this step over it.
+absl::Status RenderEngine::RenderFlow(RenderBackend& backend, Volume& vol, const RenderCall& call,
+                                      const RenderRequest& req, bool coarse, RenderImage& image) {
+  const FlowSpec& f = *call.flow;
+  VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<VesselTreeState> tree, trees_.Find(f, call.study_id, req.frame));
+  VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<const FlowScene> scene, VesselTrees::Scene(*tree, f));
+  // The background depends on the view alone, not on the flow step.
+  RenderCall view_only = call;
+  view_only.flow.reset();
+  const std::string key = absl::StrCat(backend.name(), "/", coarse, "/", ToProto(view_only).SerializeAsString());
+  std::shared_ptr<const RenderImage> background;
+  {
+    std::lock_guard<std::mutex> lock(tree->mu);
+    if (tree->background_key == key) background = tree->background;
+  }
+  const bool reused = background != nullptr;
+  if (!background) {
+    VOXCAST_ASSIGN_OR_RETURN(RenderImage mip, backend.Render(vol.study(), *vol.source, req));
+    background = std::make_shared<const RenderImage>(std::move(mip));
+    std::lock_guard<std::mutex> lock(tree->mu);
+    tree->background_key = key;
+    tree->background = background;
+  }
+  const auto t_trails = Clock::now();
+  image = *background;
+  TrailStyle style;
+  style.wash_steps = f.wash_steps;
+  style.opacity = f.opacity;
+  VOXCAST_ASSIGN_OR_RETURN(const ViewSetup view, MakeView(vol.study(), req));
+  VOXCAST_RETURN_IF_ERROR(DrawFlowStep(backend, *scene, f.step, view, style, image));
+  image.stats.method = "flow";
+  image.stats.note = reused ? "MIP reused; trails drawn" : "MIP rendered; trails drawn";
+  image.stats.ms = (reused ? 0 : background->stats.ms) + MsSince(t_trails);
+  if (reused) image.stats.bricks_skipped = image.stats.bricks_total;
+  return absl::OkStatus();
+}
+
+absl::StatusOr<DesignedTfResult> RenderEngine::DesignTf(const DesignTfCall& call) {
+  VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<Volume> vol, volumes_->Open(call.study_id, call.codec));
+  VOXCAST_RETURN_IF_ERROR(ValidateDesignTfCall(call, vol->facts()));
+  // The frame's voxels, decoded whole (the pre-processing reads every voxel).
+  VOXCAST_ASSIGN_OR_RETURN(Study frame, VolumeSet::DecodeWholeFrame(*vol, call.frame));
+  return tfs_.Design(call, frame);
+}
+
+absl::StatusOr<VesselTreeResult> RenderEngine::ModelVessels(const ModelVesselsCall& call) {
+  VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<Volume> vol, volumes_->Open(call.study_id, call.codec));
+  VOXCAST_RETURN_IF_ERROR(ValidateModelVesselsCall(call, vol->facts()));
+  VOXCAST_ASSIGN_OR_RETURN(Study frame, VolumeSet::DecodeWholeFrame(*vol, call.frame));
+  return trees_.Model(call, frame);
+}
+
+}  // namespace voxcast

@@ -1,0 +1,90 @@
+// The rendering engine every front end calls (the gRPC RenderService, the command line's
+// sessions, the web gateway): typed requests in (server/api/requests.h), typed results out
+// (server/api/results.h), no transport in between.
+//
+// Rendering runs on render workers (by default one per core), each with its own backends (one
+// GL context per worker thread: EGL, else OSMesa, else the CPU ray caster), fed by one
+// RenderScheduler (render_scheduler.h): coarse frames of moving sessions first, then
+// interactive frames, then large ones, in arrival order within each, so sessions share the
+// workers fairly and any worker renders any study. A study's encoding is opened once
+// (volumes.h); its KeyImages (KeyBlock studies, thesis §2.2.2) live on one worker, where its
+// KeyImage renders run. Compressed encodings are decoded on demand, brick by brick, through
+// one byte-budgeted BrickCache (server/cache/brick_cache.h); bricks outside the crop box or
+// transparent under the transfer function are neither decoded nor sampled. The budget
+// counts what the workers' GL backends keep (textures) and the open originals' voxels too:
+// decoded bricks are evicted for them, and past half the budget the backends let go.
+#ifndef VOXCAST_SERVER_ENGINE_RENDER_ENGINE_H_
+#define VOXCAST_SERVER_ENGINE_RENDER_ENGINE_H_
+
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "absl/status/statusor.h"
+#include "server/api/requests.h"
+#include "server/api/results.h"
+#include "server/cache/brick_cache.h"
+#include "server/engine/analysis.h"
+#include "server/engine/render_scheduler.h"
+#include "server/engine/volumes.h"
+#include "server/store/study_store.h"
+
+namespace voxcast {
+
+struct RenderEngineOptions {
+  uint64_t cache_bytes = uint64_t{1} << 30;  // decoded bricks, all studies together
+  std::string backend;                        // default backend: "" = EGL, else OSMesa, else CPU
+  int workers = 0;                            // render workers (GL contexts); 0: the cores available
+  int max_open_volumes = 8;                   // opened encodings kept (least recently used go)
+  int max_designed_tfs = 4;                   // automatic transfer functions kept (LRU)
+  int max_vessel_trees = 4;                   // modelled vessel trees kept (LRU)
+  int64_t max_pixels = int64_t{4096} * 4096;  // largest frame (width x height) a request may ask for
+};
+
+class RenderEngine {
+ public:
+  // `store` must outlive the engine.
+  explicit RenderEngine(StudyStore& store, RenderEngineOptions options = {});
+  ~RenderEngine();
+  RenderEngine(const RenderEngine&) = delete;
+  RenderEngine& operator=(const RenderEngine&) = delete;
+
+  // Validates `call` (ValidateRenderCall, and the server's --max-pixels) and renders it.
+  // `coarse`: at half width and height as JPEG (a moving view). `prefetch_next`: in 4-D
+  // playback, decode the bricks the same view needs in the next frame while this one travels.
+  absl::StatusOr<FrameResult> Render(RenderCall call, bool coarse, bool prefetch_next);
+  // Thesis ch. 4 on a frame decoded whole; the design is kept for ClusterTfSpec renders.
+  absl::StatusOr<DesignedTfResult> DesignTf(const DesignTfCall& call);
+  // Thesis §5.1 on a frame decoded whole; the tree is kept for FlowSpec renders.
+  absl::StatusOr<VesselTreeResult> ModelVessels(const ModelVesselsCall& call);
+
+  // Forgets an opened study (after it was deleted or re-encoded).
+  void Forget(const std::string& study_id) { volumes_->Forget(study_id); }
+  BrickCacheStats cache_stats() const { return cache_.stats(); }
+  int workers() const { return scheduler_->workers(); }
+  const RenderEngineOptions& options() const { return options_; }
+
+  struct Worker;
+
+ private:
+  // Renders the validated `call` on a worker into `image`.
+  absl::Status RenderOnWorker(int worker, Volume& vol, const RenderCall& call, const RenderRequest& req, bool coarse,
+                              bool prefetch, RenderImage& image, std::string& backend_name);
+  absl::Status RenderFlow(RenderBackend& backend, Volume& vol, const RenderCall& call, const RenderRequest& req,
+                          bool coarse, RenderImage& image);
+
+  StudyStore& store_;
+  RenderEngineOptions options_;
+  BrickCache cache_;
+  std::string instance_;  // "HOST/PID", in every frame
+  std::vector<std::unique_ptr<Worker>> workers_;  // per worker of `scheduler_`
+  std::unique_ptr<RenderScheduler> scheduler_;
+  std::unique_ptr<VolumeSet> volumes_;
+  TfDesigns tfs_;
+  VesselTrees trees_;
+};
+
+}  // namespace voxcast
+
+#endif  // VOXCAST_SERVER_ENGINE_RENDER_ENGINE_H_

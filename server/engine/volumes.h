@@ -1,0 +1,72 @@
+// Opened encodings of the store's studies ("volumes"): one reader per encoding, a brick
+// source over it that decodes on demand through the shared BrickCache (compressed
+// encodings), or the original's voxels counted in the cache's budget. Least recently used
+// volumes close first; a volume still in use closes when its last user lets it go.
+#ifndef VOXCAST_SERVER_ENGINE_VOLUMES_H_
+#define VOXCAST_SERVER_ENGINE_VOLUMES_H_
+
+#include <deque>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <string>
+
+#include "absl/status/statusor.h"
+#include "common/codec/esw/decoder.h"
+#include "common/codec/keyblock/decoder.h"
+#include "server/api/requests.h"
+#include "server/cache/brick_cache.h"
+#include "server/render/keyimage.h"
+#include "server/store/study_store.h"
+
+namespace voxcast {
+
+// An opened encoding of a study.
+struct Volume {
+  std::string study_id;
+  StoredStudy info;
+  StoredEncoding encoding;
+  Study shell;                       // geometry for the backends (no voxels) ...
+  std::unique_ptr<Study> original;   // ... or the original voxels
+  std::unique_ptr<esw::EswReader> esw;
+  std::unique_ptr<keyblock::KeyBlockReader> kbk;
+  std::mutex reader_mu;              // the KeyBlock reader serves one caller at a time
+  std::unique_ptr<BrickSource> source;
+  DecodingBrickSource* decoding = nullptr;  // `source` when it decodes on demand
+  std::map<std::string, std::unique_ptr<KeyImageRenderer>> keyimages;  // per backend name, on `worker`
+  size_t worker = 0;  // where its KeyImages live (KeyBlock renders by KeyImages run there)
+  BrickCache* cache = nullptr;  // counts `original`'s voxels in the budget while it lives
+  std::string holder;
+
+  const Study& study() const { return original ? *original : shell; }
+  StudyFacts facts() const { return StudyFacts{info.dims.t, info.modality}; }
+  ~Volume();
+};
+
+class VolumeSet {
+ public:
+  // `store` and `cache` outlive the set; KeyImages of a study live on one of `workers`.
+  VolumeSet(StudyStore& store, BrickCache& cache, int workers, int max_open);
+  ~VolumeSet();
+
+  // The study's encoding `codec` (kNewest: its newest), opened once and shared.
+  // FailedPrecondition when the study has no such encoding or it is unavailable.
+  absl::StatusOr<std::shared_ptr<Volume>> Open(const std::string& study_id, EncodingChoice codec);
+  // Forgets a study's volumes (after it was deleted or re-encoded).
+  void Forget(const std::string& study_id);
+
+  // Frame `t` of a volume decoded whole, with the study's geometry (t checked by the caller).
+  static absl::StatusOr<Study> DecodeWholeFrame(Volume& vol, int64_t t);
+
+ private:
+  StudyStore& store_;
+  BrickCache& cache_;
+  const int workers_;
+  const int max_open_;
+  std::mutex mu_;
+  std::deque<std::shared_ptr<Volume>> volumes_;  // most recently used first
+};
+
+}  // namespace voxcast
+
+#endif  // VOXCAST_SERVER_ENGINE_VOLUMES_H_
