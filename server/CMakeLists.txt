@@ -43,9 +43,11 @@ target_link_libraries(voxcast_pacs PUBLIC voxcast_volume voxcast_base absl::stat
   PRIVATE CURL::libcurl DCMTK::dcmnet DCMTK::dcmdata DCMTK::oflog DCMTK::ofstd nlohmann_json::nlohmann_json)
 
 # BlockService: an encoding's units byte for byte, for clients that decode locally.
+add_library(voxcast_unit_fetch engine/unit_fetch.cc)
+target_link_libraries(voxcast_unit_fetch PUBLIC voxcast_api voxcast_store voxcast_esw_decoder voxcast_keyblock_decoder)
+
 add_library(voxcast_block_service service/block_service.cc)
-target_link_libraries(voxcast_block_service PUBLIC voxcast_proto voxcast_store voxcast_auth
-  PRIVATE voxcast_esw_decoder voxcast_keyblock_decoder)
+target_link_libraries(voxcast_block_service PUBLIC voxcast_proto voxcast_store voxcast_auth voxcast_unit_fetch)
 
 # Renderers: the interface, the CPU reference, bricks, image files. No GL here; the GL
 # backends live in their own libraries (one per GL provider).

@@ -1,14 +1,8 @@
 // voxcast.v1.BlockService (proto/voxcast/v1/block.proto): an encoding's units byte for byte,
-// so a thin client decodes frames itself (client/lib/fetch.h). The service never decodes a
-// voxel: it plans from the file's index (common/codec/{esw,keyblock}/unit_plan.h; for
-// KeyBlock it also reads the frame's table) and sends the stored bytes as they are. The
-// client checks each unit's CRC-32C and its reader checks it again.
-//
-// Open encodings are kept in a small LRU cache keyed by object key: the checked index and
-// layout of each, plus its byte source (a file read with pread, or ranged GETs from an
-// object store; thread-safe, so concurrent requests share an entry). An entry is reopened
-// when the encoding changed (a new encode: another creation time; for a file also another
-// inode, size or mtime).
+// so a thin client decodes frames itself (client/lib/fetch.h). A thin adaptor over the
+// engine's UnitFetch (server/engine/unit_fetch.h), which plans and reads the units: the
+// service authorizes, converts the request (FetchCall, server/api/requests.h) and packs the
+// units into messages.
 #ifndef VOXCAST_SERVER_SERVICE_BLOCK_SERVICE_H_
 #define VOXCAST_SERVER_SERVICE_BLOCK_SERVICE_H_
 
@@ -19,6 +13,7 @@
 #include <string>
 
 #include "absl/status/statusor.h"
+#include "server/engine/unit_fetch.h"
 #include "server/store/study_store.h"
 #include "voxcast/v1/block.grpc.pb.h"
 
@@ -45,19 +40,14 @@ class BlockServiceImpl final : public v1::BlockService::Service {
   grpc::Status GetBricks(grpc::ServerContext* context, const v1::GetBricksRequest* request,
                          grpc::ServerWriter<v1::Units>* writer) override;
 
-  // One open encoding (defined in block_service.cc).
-  struct OpenFile;
 
  private:
-  grpc::Status DoGetBricks(grpc::ServerContext* context, const v1::GetBricksRequest* request,
+  absl::Status DoGetBricks(grpc::ServerContext* context, const v1::GetBricksRequest* request,
                            grpc::ServerWriter<v1::Units>* writer);
-  absl::StatusOr<std::shared_ptr<const OpenFile>> Open(const std::string& study_id, v1::Codec codec);
 
-  StudyStore& store_;
   BlockServiceOptions options_;
   const Authorizer* auth_;
-  std::mutex mu_;
-  std::list<std::shared_ptr<const OpenFile>> files_;  // most recently used first
+  UnitFetch fetch_;
 };
 
 }  // namespace voxcast
