@@ -5,4 +5,4 @@ target_link_libraries(voxcast_client PUBLIC voxcast_proto voxcast_base voxcast_v
   voxcast_keyblock_decoder gRPC::grpc++)
 
 add_executable(voxcast main.cc remote.cc)
-target_link_libraries(voxcast PRIVATE voxcast_client voxcast_volume voxcast_esw_decoder voxcast_keyblock_decoder voxcast_metrics nlohmann_json::nlohmann_json)
+target_link_libraries(voxcast PRIVATE voxcast_cli voxcast_client voxcast_volume voxcast_esw_decoder voxcast_keyblock_decoder voxcast_metrics nlohmann_json::nlohmann_json)

@@ -14,6 +14,7 @@
 #include "client/remote.h"
 #include "common/codec/esw/decoder.h"
 #include "common/codec/keyblock/decoder.h"
+#include "common/base/cli.h"
 #include "common/base/cli_args.h"
 #include "common/base/heap.h"
 #include "common/metrics/metrics.h"
@@ -24,45 +25,39 @@
 namespace voxcast {
 namespace {
 
-constexpr char kUsage[] =
-    "usage: voxcast [--server ADDR [--tls-ca CA.pem] [--token T]] <command> [options]\n"
-    "  info PATH... [--series UID] [--geometry acquired|resample|refuse]\n"
-    "        JSON summary of a DICOM folder/files, NIfTI, NRRD, MetaImage or NumPy study, or an\n"
-    "        .esw file (its coding too)\n"
-    "  decode FILE.esw|FILE.kbk OUT.nrrd [--frame T] [--region x0,y0,z0,x1,y1,z1]\n"
-    "        decode locally: every frame, one frame, or a box [x0,x1) x [y0,y1) x [z0,z1) of one\n"
-    "  compare ORIGINAL RECONSTRUCTION   error of a reconstruction (any input format or .esw):\n"
-    "        psnr_range_db, psnr_bits_db, max_abs_err, mse, per frame and in total\n"
-    "  --server ADDR server-info      version and capabilities of a running server\n"
-    "  --server ADDR health                          grpc.health.v1 check: {\"serving\": true}\n"
-    "  --server ADDR studies                         the server's studies, one JSON line each\n"
-    "  --server ADDR study STUDY | delete STUDY\n"
-    "  --server ADDR ingest PATH [--upload] [--series UID]\n"
-    "  --server ADDR ingest --pacs http://HOST:PORT/dicom-web|dicom://AET@HOST:PORT --study UID [--series UID]\n"
-    "        from a PACS over DICOMweb (QIDO-RS, WADO-RS) or DIMSE C-GET\n"
-    "        PATH on the server (default) or streamed from here (--upload); prints study_id\n"
-    "  --server ADDR encode STUDY --codec esw|keyblock [encoder flags of voxcast-server encode]\n"
-    "        runs an encode job on the server with a progress bar; exits when it ends\n"
-    "  --server ADDR render STUDY --out FILE.png|.jpg|.exr [render flags of voxcast-server render]\n"
-    "        [--codec esw|keyblock|original] [--quality Q]\n"
-    "        [--cluster-tf ID [--clusters N] [--bandwidth-lh PERCENT] [--cluster-opacity ID=A,...]]\n"
-    "        an automatic TF (tf), re-cut, re-clustered or edited\n"
-    "  --server ADDR tf STUDY [--frame T] [--clusters N] [--bandwidth-lh PERCENT] [--three-step\n"
-    "        [--bandwidth-xyz MM]] [--out tf.json] [--histogram lh.png]\n"
-    "        the server designs an automatic transfer function (thesis ch. 4); prints its tf_id\n"
-    "  --server ADDR vessels STUDY --seed-range LO,HI --allowed LO,HI [--crop x0,y0,z0,x1,y1,z1]\n"
-    "        [--root X,Y,Z] [--max-diff D] [--min-voxels N] [--frame T] [--out tree.json]\n"
-    "        the server models a vessel tree (thesis §5.1); prints its tree_id\n"
-    "  --server ADDR flow STUDY --tree ID --q0 ML_PER_S --v0 ML --frames N [--out-dir DIR]\n"
-    "        [--turn DEG] [view flags] [--quiet]   a contrast-flow simulation session (§5.2-5.3):\n"
-    "        trails over a MIP, one step per control, the view turning DEG per step\n"
-    "  --server ADDR play STUDY [render flags] [--loops N] [--out-dir DIR] [--quiet]\n"
-    "        4-D playback through a render session: frames per second, latency, bytes per frame\n"
-    "  --server ADDR fetch STUDY --frame T [--region x0,y0,z0,x1,y1,z1] --out OUT.nrrd [--codec esw|keyblock]\n"
-    "        fetch the compressed units of one frame and decode them here\n"
-    "  --tls-ca CA.pem   talk TLS to the server, trusting the CA certificates in CA.pem\n"
-    "  --token T         bearer token for a server with --auth-tokens (else $VOXCAST_TOKEN, which\n"
-    "                    keeps it out of process listings)\n";
+// The local commands; the remote ones are RemoteCommands() (client/remote.cc).
+CommandLine ClientCommandLine() {
+  CommandLine cl("voxcast", " [--server ADDR [--tls-ca CA.pem] [--token T]] <command> [options]\n",
+                 "  --server ADDR     the server of a remote command, before or after the command\n"
+                 "  --tls-ca CA.pem   talk TLS to the server, trusting the CA certificates in CA.pem\n"
+                 "  --token T         bearer token for a server with --auth-tokens (else $VOXCAST_TOKEN, which\n"
+                 "                    keeps it out of process listings)\n");
+  cl.Global({"server", "tls-ca", "token"});
+  const std::vector<std::string> geometry = {"acquired", "resample", "refuse"};
+  cl.Add(CommandSpec("info",
+                     "info PATH... [--series UID] [--geometry acquired|resample|refuse]\n"
+                     "      JSON summary of a DICOM folder/files, NIfTI, NRRD, MetaImage or NumPy study, or an\n"
+                     "      .esw or .kbk file (its coding too)\n")
+             .Positionals("a PATH", 1, CommandSpec::kAny)
+             .Text({"series"})
+             .Choices("geometry", geometry));
+  cl.Add(CommandSpec("decode",
+                     "decode FILE.esw|FILE.kbk OUT.nrrd|OUT.nrrd.gz [--frame T] [--region x0,y0,z0,x1,y1,z1]\n"
+                     "      decode locally: every frame, one frame, or a box [x0,x1) x [y0,y1) x [z0,z1) of one\n")
+             .Positionals("FILE.esw|FILE.kbk and OUT.nrrd", 2, 2)
+             .Integers({"frame"})
+             .Text({"region"}));
+  cl.Add(CommandSpec("compare",
+                     "compare ORIGINAL RECONSTRUCTION   error of a reconstruction (any input format, .esw or .kbk):\n"
+                     "      psnr_range_db, psnr_bits_db, max_abs_err, mse, per frame and in total\n")
+             .Positionals("ORIGINAL and RECONSTRUCTION", 2, 2));
+  cl.Add(CommandSpec("server-info", "--server ADDR server-info                 version and capabilities of a running server\n")
+             .Positionals("no arguments", 0, 0)
+             .Text({"tls-ca", "token"})
+             .Required("server", "--server ADDR (the server to ask)"));
+  for (CommandSpec& c : RemoteCommands()) cl.Add(std::move(c));
+  return cl;
+}
 
 int Fail(const absl::Status& s) {
   std::cerr << "voxcast: " << s.message() << "\n";
@@ -70,14 +65,13 @@ int Fail(const absl::Status& s) {
 }
 
 int Info(const CliArgs& args) {
-  if (args.positional.size() < 2) return Fail(absl::InvalidArgumentError("info needs a PATH"));
   LoadOptions o;
   o.dicom.series_uid = args.Get("series");
   // info describes the study as acquired; `acquisition` says whether it is regular.
   o.dicom.irregular = IrregularGeometry::kAcquired;
   if (args.Has("geometry")) {
     auto g = ParseIrregularGeometry(args.Get("geometry"));
-    if (!g.ok()) return Fail(g.status());
+    if (!g.ok()) return ReportUsageError("voxcast", "info", g.status());
     o.dicom.irregular = *g;
   }
   std::vector<std::string> inputs(args.positional.begin() + 1, args.positional.end());
@@ -119,9 +113,13 @@ absl::Status FrameAndRegion(const CliArgs& args, const Dims& d, int64_t& frame, 
 }
 
 int Decode(const CliArgs& args) {
-  if (args.positional.size() != 3) return Fail(absl::InvalidArgumentError("decode needs FILE.esw|FILE.kbk OUT.nrrd"));
   const std::string& in = args.positional[1];
   const std::string& out = args.positional[2];
+  // WriteNrrd writes an attached NRRD (gzip-encoded data for a name ending in .gz).
+  if (!HasExtension(out, {".nrrd", ".nrrd.gz"})) {
+    return ReportUsageError("voxcast", "decode",
+                            absl::InvalidArgumentError(absl::StrCat("OUT '", out, "': decode writes a .nrrd or .nrrd.gz file")));
+  }
   int64_t frame;
   esw::Box box;
   nlohmann::json j;
@@ -167,7 +165,6 @@ absl::StatusOr<Study> LoadAny(const std::string& path) {
 }
 
 int Compare(const CliArgs& args) {
-  if (args.positional.size() != 3) return Fail(absl::InvalidArgumentError("compare needs ORIGINAL RECONSTRUCTION"));
   auto a = LoadAny(args.positional[1]);
   if (!a.ok()) return Fail(a.status());
   auto b = LoadAny(args.positional[2]);
@@ -194,7 +191,6 @@ int Compare(const CliArgs& args) {
 }
 
 int ServerInfo(const CliArgs& args) {
-  if (!args.Has("server")) return Fail(absl::InvalidArgumentError("server-info needs --server ADDR"));
   VoxcastClient client(args.Get("server"),
                        ClientOptions{args.Get("tls-ca"), TokenFromFlagOrEnvironment(args.Get("token"))});
   auto info = client.GetServerInfo();
@@ -212,32 +208,16 @@ int ServerInfo(const CliArgs& args) {
 }
 
 int Main(int argc, char** argv) {
-  std::vector<std::string> raw(argv + 1, argv + argc);
-  // --server ADDR <remote command>: the thin client.
-  for (size_t i = 0; i + 1 < raw.size(); ++i) {
-    if (raw[i] != "--server") continue;
-    std::vector<std::string> rest(raw.begin(), raw.begin() + i);
-    rest.insert(rest.end(), raw.begin() + i + 2, raw.end());
-    const int rc = rest.empty() ? -1 : RunRemote(raw[i + 1], rest);
-    if (rc >= 0) return rc;
-    break;
-  }
-  auto args = ParseCliArgs(raw, {"server", "series", "geometry", "frame", "region", "tls-ca", "token"}, {"help"});
-  if (!args.ok()) {
-    std::cerr << "voxcast: " << args.status().message() << "\n" << kUsage;
-    return 2;
-  }
-  if (args->positional.empty() || args->Has("help")) {
-    std::cerr << kUsage;
-    return args->Has("help") ? 0 : 2;
-  }
-  const std::string& cmd = args->positional[0];
-  if (cmd == "info") return Info(*args);
-  if (cmd == "decode") return Decode(*args);
-  if (cmd == "compare") return Compare(*args);
-  if (cmd == "server-info") return ServerInfo(*args);
-  std::cerr << "voxcast: unknown command '" << cmd << "'\n" << kUsage;
-  return 2;
+  static const CommandLine* command_line = new CommandLine(ClientCommandLine());
+  const CommandLine::Parsed parsed = command_line->Parse({argv + 1, argv + argc}, std::cout, std::cerr);
+  if (parsed.command == nullptr) return parsed.exit_code;
+  const CliArgs& args = parsed.args;
+  const std::string& cmd = parsed.command->name();
+  if (cmd == "info") return Info(args);
+  if (cmd == "decode") return Decode(args);
+  if (cmd == "compare") return Compare(args);
+  if (cmd == "server-info") return ServerInfo(args);
+  return RunRemote(args);
 }
 
 }  // namespace

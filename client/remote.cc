@@ -24,6 +24,7 @@
 #include "absl/strings/str_split.h"
 #include "client/lib/client.h"
 #include "client/lib/fetch.h"
+#include "common/base/codec_option_names.h"
 #include "common/volume/nrrd.h"
 
 namespace voxcast {
@@ -33,48 +34,21 @@ using Clock = std::chrono::steady_clock;
 
 int Fail(const absl::Status& s) {
   std::cerr << "voxcast: " << s.message() << "\n";
-  return 1;
+  return kExitFailure;
 }
 
-// Remote commands take `--name value` and `--switch`; which names exist is the server's
-// business for encoder parameters (it validates them with the same parser as
-// `voxcast-server encode`), so the client only needs to know its own switches.
-struct Args {
-  std::vector<std::string> positional;
-  std::map<std::string, std::string> options;
-  std::set<std::string> switches;
-  bool Has(const std::string& k) const { return options.count(k) || switches.count(k); }
-  std::string Get(const std::string& k, const std::string& d = "") const {
-    auto it = options.find(k);
-    return it == options.end() ? d : it->second;
-  }
-};
+// Each remote command's options are declared in RemoteCommands() below and parsed strictly
+// (common/base/cli.h); encoder parameters are passed through for the server to validate
+// with the same parser as `voxcast-server encode`, but their names are checked here.
+using Args = CliArgs;
 
-const std::set<std::string>& KnownSwitches() {
-  static const std::set<std::string> s = {"perspective", "no-shading", "no-keyimage", "upload",
-                                          "compact",     "no-motion",  "share-codebooks", "moving", "quiet",
-                                          "three-step"};
-  return s;
-}
+// A bad argument found before anything is sent: exit 2 and the hint to the command's usage.
+int Usage(const Args& a, const absl::Status& s) { return ReportUsageError("voxcast", a.positional[0], s); }
 
-Args Parse(const std::vector<std::string>& raw) {
-  Args a;
-  for (size_t i = 0; i < raw.size(); ++i) {
-    const std::string& s = raw[i];
-    if (s.rfind("--", 0) == 0 && s.size() > 2) {
-      std::string name = s.substr(2), value;
-      if (auto eq = name.find('='); eq != std::string::npos) {
-        a.options[name.substr(0, eq)] = name.substr(eq + 1);
-      } else if (KnownSwitches().count(name) || i + 1 >= raw.size() || raw[i + 1].rfind("--", 0) == 0) {
-        a.switches.insert(name);
-      } else {
-        a.options[name] = raw[++i];
-      }
-    } else {
-      a.positional.push_back(s);
-    }
-  }
-  return a;
+// ParamsFrom's InvalidArgument is a malformed flag (exit 2); anything else (a --tf file that
+// is not one) is the input's fault (exit 1).
+int ParamsFail(const Args& a, const absl::Status& s) {
+  return s.code() == absl::StatusCode::kInvalidArgument ? Usage(a, s) : Fail(s);
 }
 
 absl::StatusOr<v1::Codec> CodecFlag(const Args& a, const std::string& fallback) {
@@ -129,7 +103,6 @@ int Studies(VoxcastClient& c) {
 }
 
 int StudyCmd(VoxcastClient& c, const Args& a) {
-  if (a.positional.size() < 2) return Fail(absl::InvalidArgumentError("study needs a STUDY id"));
   auto s = c.GetStudy(a.positional[1]);
   if (!s.ok()) return Fail(s.status());
   std::cout << StudyJson(*s).dump() << std::endl;
@@ -140,14 +113,18 @@ int Ingest(VoxcastClient& c, const Args& a) {
   // ingest --pacs URL --study UID [--series UID]: the server retrieves it from the PACS.
   if (a.Has("pacs")) {
     if (a.Get("pacs").empty() || a.Get("study").empty()) {
-      return Fail(absl::InvalidArgumentError("ingest --pacs URL needs --study UID"));
+      return Usage(a, absl::InvalidArgumentError("ingest --pacs URL needs --study UID"));
+    }
+    if (a.positional.size() > 1 || a.Has("upload")) {
+      return Usage(a, absl::InvalidArgumentError("ingest --pacs takes no PATH and no --upload"));
     }
     absl::StatusOr<v1::StudyInfo> s = c.IngestFromPacs(a.Get("pacs"), a.Get("study"), a.Get("series"));
     if (!s.ok()) return Fail(s.status());
     std::cout << StudyJson(*s).dump() << std::endl;
     return 0;
   }
-  if (a.positional.size() < 2) return Fail(absl::InvalidArgumentError("ingest needs a PATH"));
+  if (a.positional.size() < 2) return Usage(a, absl::InvalidArgumentError("ingest needs a PATH (or --pacs URL --study UID)"));
+  if (a.Has("study")) return Usage(a, absl::InvalidArgumentError("--study UID goes with --pacs URL"));
   std::string path = a.positional[1];
   absl::StatusOr<v1::StudyInfo> s;
   if (a.Has("upload")) {
@@ -166,7 +143,6 @@ int Ingest(VoxcastClient& c, const Args& a) {
 }
 
 int Delete(VoxcastClient& c, const Args& a) {
-  if (a.positional.size() < 2) return Fail(absl::InvalidArgumentError("delete needs a STUDY id"));
   if (auto s = c.DeleteStudy(a.positional[1]); !s.ok()) return Fail(s);
   std::cout << nlohmann::json{{"deleted", a.positional[1]}}.dump() << std::endl;
   return 0;
@@ -184,11 +160,20 @@ const char* StateName(v1::JobState s) {
 }
 
 int Encode(VoxcastClient& c, const Args& a) {
-  if (a.positional.size() < 2) return Fail(absl::InvalidArgumentError("encode needs a STUDY id and --codec esw|keyblock"));
   auto codec = CodecFlag(a, "");
-  if (!codec.ok()) return Fail(codec.status());
+  if (!codec.ok()) return Usage(a, codec.status());
   if (*codec != v1::CODEC_ESW && *codec != v1::CODEC_KEYBLOCK) {
-    return Fail(absl::InvalidArgumentError("encode needs --codec esw or --codec keyblock"));
+    return Usage(a, absl::InvalidArgumentError("encode needs --codec esw or --codec keyblock"));
+  }
+  // The other codec's options are refused here rather than sent.
+  std::set<std::string> other = *codec == v1::CODEC_ESW ? KeyBlockValuedOptionNames() : EswValuedOptionNames();
+  if (*codec == v1::CODEC_KEYBLOCK) other.insert(EswFlagOptionNames().begin(), EswFlagOptionNames().end());
+  for (const std::string& name : other) {
+    if (a.Has(name)) {
+      return Usage(a, absl::InvalidArgumentError(absl::StrCat("--", name, " is an option of --codec ",
+                                                              *codec == v1::CODEC_ESW ? "keyblock" : "esw", ", not of --codec ",
+                                                              a.Get("codec"))));
+    }
   }
   std::map<std::string, std::string> params;
   for (const auto& [k, v] : a.options)
@@ -310,7 +295,7 @@ absl::StatusOr<v1::RenderParams> ParamsFrom(const Args& a, const std::string& st
       const std::string text = ss.str();
       const size_t first = text.find_first_not_of(" \t\r\n");
       if (first == std::string::npos || text[first] != '{') {
-        return absl::InvalidArgumentError(absl::StrCat("--tf ", tf, ": not a transfer-function file (a JSON object with ",
+        return absl::DataLossError(absl::StrCat("--tf ", tf, ": not a transfer-function file (a JSON object with ",
                                                        "\"points\"; this one holds ", text.size(), " bytes of something else)"));
       }
       p.set_tf(text);
@@ -367,9 +352,8 @@ nlohmann::json FrameJson(const v1::RenderedFrame& f) {
 }
 
 int RenderCmd(VoxcastClient& c, const Args& a) {
-  if (a.positional.size() < 2 || !a.Has("out")) return Fail(absl::InvalidArgumentError("render needs a STUDY id and --out FILE"));
   auto p = ParamsFrom(a, a.positional[1]);
-  if (!p.ok()) return Fail(p.status());
+  if (!p.ok()) return ParamsFail(a, p.status());
   const auto t0 = Clock::now();
   auto f = c.Render(*p);
   if (!f.ok()) return Fail(f.status());
@@ -388,11 +372,10 @@ int RenderCmd(VoxcastClient& c, const Args& a) {
 // `tf STUDY`: the server designs an automatic transfer function for a frame (thesis ch. 4);
 // prints its id for `render --cluster-tf ID`, writes --out tf.json and --histogram lh.png.
 int TfCmd(VoxcastClient& c, const Args& a) {
-  if (a.positional.size() < 2) return Fail(absl::InvalidArgumentError("tf needs a STUDY id"));
   v1::DesignTfRequest q;
   q.set_study_id(a.positional[1]);
   auto codec = CodecFlag(a, "");
-  if (!codec.ok()) return Fail(codec.status());
+  if (!codec.ok()) return Usage(a, codec.status());
   q.set_codec(*codec);
   int64_t frame = 0;
   int clusters = 0;
@@ -401,7 +384,7 @@ int TfCmd(VoxcastClient& c, const Args& a) {
       (a.options.count("clusters") && !absl::SimpleAtoi(a.Get("clusters"), &clusters)) ||
       (a.options.count("bandwidth-lh") && !absl::SimpleAtod(a.Get("bandwidth-lh"), &bw)) ||
       (a.options.count("bandwidth-xyz") && !absl::SimpleAtod(a.Get("bandwidth-xyz"), &bxyz))) {
-    return Fail(absl::InvalidArgumentError("--frame, --clusters, --bandwidth-lh and --bandwidth-xyz take numbers"));
+    return Usage(a, absl::InvalidArgumentError("--frame, --clusters, --bandwidth-lh and --bandwidth-xyz take numbers"));
   }
   q.set_frame(frame);
   q.set_clusters(clusters);
@@ -436,11 +419,10 @@ int TfCmd(VoxcastClient& c, const Args& a) {
 // `vessels STUDY --seed-range LO,HI --allowed LO,HI [--crop ...] [--root X,Y,Z] [--out tree.json]`:
 // a vessel tree modelled by the server (thesis §5.1), kept there for `flow`.
 int VesselsCmd(VoxcastClient& c, const Args& a) {
-  if (a.positional.size() < 2) return Fail(absl::InvalidArgumentError("vessels needs a STUDY id"));
   v1::ModelVesselsRequest q;
   q.set_study_id(a.positional[1]);
   auto codec = CodecFlag(a, "");
-  if (!codec.ok()) return Fail(codec.status());
+  if (!codec.ok()) return Usage(a, codec.status());
   q.set_codec(*codec);
   auto list = [&](const char* flag, size_t n, std::vector<double>& out) -> absl::Status {
     out.clear();
@@ -454,20 +436,20 @@ int VesselsCmd(VoxcastClient& c, const Args& a) {
   };
   std::vector<double> v;
   if (!a.options.count("seed-range") || !a.options.count("allowed")) {
-    return Fail(absl::InvalidArgumentError("vessels needs --seed-range LO,HI and --allowed LO,HI"));
+    return Usage(a, absl::InvalidArgumentError("vessels needs --seed-range LO,HI and --allowed LO,HI"));
   }
-  if (auto s = list("seed-range", 2, v); !s.ok()) return Fail(s);
+  if (auto s = list("seed-range", 2, v); !s.ok()) return Usage(a, s);
   q.set_seed_lo(v[0]);
   q.set_seed_hi(v[1]);
-  if (auto s = list("allowed", 2, v); !s.ok()) return Fail(s);
+  if (auto s = list("allowed", 2, v); !s.ok()) return Usage(a, s);
   q.set_allowed_lo(v[0]);
   q.set_allowed_hi(v[1]);
   if (a.options.count("crop")) {
-    if (auto s = list("crop", 6, v); !s.ok()) return Fail(s);
+    if (auto s = list("crop", 6, v); !s.ok()) return Usage(a, s);
     for (double x : v) q.add_crop(static_cast<int64_t>(x));
   }
   if (a.options.count("root")) {
-    if (auto s = list("root", 3, v); !s.ok()) return Fail(s);
+    if (auto s = list("root", 3, v); !s.ok()) return Usage(a, s);
     for (double x : v) q.add_root(x);
   }
   double max_diff = 0;
@@ -475,7 +457,7 @@ int VesselsCmd(VoxcastClient& c, const Args& a) {
   if ((a.options.count("max-diff") && !absl::SimpleAtod(a.Get("max-diff"), &max_diff)) ||
       (a.options.count("min-voxels") && !absl::SimpleAtoi(a.Get("min-voxels"), &min_voxels)) ||
       (a.options.count("frame") && !absl::SimpleAtoi(a.Get("frame"), &frame))) {
-    return Fail(absl::InvalidArgumentError("--max-diff, --min-voxels and --frame take numbers"));
+    return Usage(a, absl::InvalidArgumentError("--max-diff, --min-voxels and --frame take numbers"));
   }
   q.set_max_difference(max_diff);
   q.set_min_voxels(min_voxels);
@@ -505,20 +487,18 @@ int VesselsCmd(VoxcastClient& c, const Args& a) {
 // time by one step over the same view, the server drawing the trails over a MIP it renders
 // once. --turn DEG turns the view by DEG per step (the view changes while the fluid flows).
 int FlowCmd(VoxcastClient& c, const Args& a) {
-  if (a.positional.size() < 2) return Fail(absl::InvalidArgumentError("flow needs a STUDY id"));
-  if (!a.options.count("tree")) return Fail(absl::InvalidArgumentError("flow needs --tree ID (from vessels)"));
   Args view = a;
   view.options["mode"] = "mip";
   auto p = ParamsFrom(view, a.positional[1]);
-  if (!p.ok()) return Fail(p.status());
+  if (!p.ok()) return ParamsFail(a, p.status());
   double q0 = 0, v0 = 0, turn = 0;
   int frames = 0;
   if (!absl::SimpleAtod(a.Get("q0"), &q0) || !absl::SimpleAtod(a.Get("v0"), &v0) ||
       !absl::SimpleAtoi(a.Get("frames"), &frames) ||
       (a.options.count("turn") && !absl::SimpleAtod(a.Get("turn"), &turn))) {
-    return Fail(absl::InvalidArgumentError("flow needs --q0 ML_PER_S --v0 ML --frames N (numbers)"));
+    return Usage(a, absl::InvalidArgumentError("flow needs --q0 ML_PER_S --v0 ML --frames N (numbers)"));
   }
-  if (frames < 1 || frames > 100000) return Fail(absl::InvalidArgumentError("--frames must be 1..100000"));
+  if (frames < 1 || frames > 100000) return Usage(a, absl::InvalidArgumentError("--frames must be 1..100000"));
   v1::FlowParams* f = p->mutable_flow();
   f->set_tree_id(a.Get("tree"));
   f->set_q0_ml_per_s(q0);
@@ -574,17 +554,16 @@ int FlowCmd(VoxcastClient& c, const Args& a) {
 // 4-D playback through a render session: one control per frame, the next sent when the
 // previous frame has arrived (paced by the server), so every frame is shown.
 int Play(VoxcastClient& c, const Args& a) {
-  if (a.positional.size() < 2) return Fail(absl::InvalidArgumentError("play needs a STUDY id"));
-  auto study = c.GetStudy(a.positional[1]);
-  if (!study.ok()) return Fail(study.status());
   auto p = ParamsFrom(a, a.positional[1]);
-  if (!p.ok()) return Fail(p.status());
+  if (!p.ok()) return ParamsFail(a, p.status());
   if (!a.options.count("out")) p->set_format(a.Has("png") ? v1::IMAGE_PNG : v1::IMAGE_JPEG);
-  const int64_t frames = study->dims_size() == 4 ? study->dims(3) : 1;
   double loops = 1;
   if (a.options.count("loops") && (!absl::SimpleAtod(a.Get("loops"), &loops) || loops < 1 || loops > 1000)) {
-    return Fail(absl::InvalidArgumentError("--loops must be 1..1000"));
+    return Usage(a, absl::InvalidArgumentError("--loops must be 1..1000"));
   }
+  auto study = c.GetStudy(a.positional[1]);
+  if (!study.ok()) return Fail(study.status());
+  const int64_t frames = study->dims_size() == 4 ? study->dims(3) : 1;
   const std::string out_dir = a.Get("out-dir");
   // A session that breaks (its replica went away) is opened again - the channel balances
   // over every address it was given - and resumes at the frame that was not shown.
@@ -664,14 +643,11 @@ int Play(VoxcastClient& c, const Args& a) {
 }
 
 int Fetch(VoxcastClient& c, const Args& a) {
-  if (a.positional.size() < 2 || !a.Has("out")) {
-    return Fail(absl::InvalidArgumentError("fetch needs a STUDY id, --frame T and --out OUT.nrrd"));
-  }
   auto codec = CodecFlag(a, "");
-  if (!codec.ok()) return Fail(codec.status());
+  if (!codec.ok()) return Usage(a, codec.status());
   int64_t frame = 0;
   if (a.options.count("frame") && !absl::SimpleAtoi(a.Get("frame"), &frame)) {
-    return Fail(absl::InvalidArgumentError("--frame must be an integer"));
+    return Usage(a, absl::InvalidArgumentError("--frame must be an integer"));
   }
   std::optional<esw::Box> region;
   if (a.options.count("region")) {
@@ -679,7 +655,7 @@ int Fetch(VoxcastClient& c, const Args& a) {
     int64_t x[6];
     bool ok = v.size() == 6;
     for (size_t i = 0; ok && i < 6; ++i) ok = absl::SimpleAtoi(v[i], &x[i]);
-    if (!ok) return Fail(absl::InvalidArgumentError("--region must be x0,y0,z0,x1,y1,z1 (voxels [x0,x1) ...)"));
+    if (!ok) return Usage(a, absl::InvalidArgumentError("--region must be x0,y0,z0,x1,y1,z1 (voxels [x0,x1) ...)"));
     region = esw::Box{{x[0], x[1], x[2]}, {x[3], x[4], x[5]}};
   }
   FetchStats st;
@@ -702,13 +678,148 @@ int Fetch(VoxcastClient& c, const Args& a) {
   return 0;
 }
 
+const std::vector<std::string> kImages = {".png", ".jpg", ".jpeg", ".exr"};  // the formats a frame comes in
+
+// --server ADDR (required: every command here asks a server), --tls-ca and --token.
+CommandSpec Remote(std::string name, std::string usage) {
+  CommandSpec c(std::move(name), std::move(usage));
+  c.Text({"tls-ca", "token"}).Required("server", "--server ADDR (the server to ask)");
+  return c;
+}
+
+// The flags ParamsFrom reads; `mode`: whether --mode is the caller's (flow draws over a MIP).
+CommandSpec& WithViewOptions(CommandSpec& c, bool mode) {
+  c.Text({"size", "crop", "tf", "cluster-tf", "cluster-opacity"})
+      .Numbers({"azimuth", "elevation", "zoom", "fov", "window", "level", "step", "quality", "bandwidth-lh"})
+      .Integers({"frame", "clusters"})
+      .Switches({"perspective", "no-shading", "no-keyimage"})
+      .Choices("backend", {"cpu", "egl", "osmesa", "auto"})
+      .Choices("codec", {"esw", "keyblock", "original", "auto"});
+  if (mode) c.Choices("mode", {"dvr", "mip", "minip", "avg"});
+  return c;
+}
+
 }  // namespace
 
-int RunRemote(const std::string& server, const std::vector<std::string>& raw) {
-  const Args a = Parse(raw);
-  if (a.positional.empty()) return Fail(absl::InvalidArgumentError("no command"));
+std::vector<CommandSpec> RemoteCommands() {
+  std::vector<CommandSpec> out;
+  out.push_back(Remote("health", "--server ADDR health                      grpc.health.v1 check: {\"serving\": true}\n")
+                    .Positionals("no arguments", 0, 0));
+  out.push_back(Remote("studies", "--server ADDR studies                     the server's studies, one JSON line each\n")
+                    .Positionals("no arguments", 0, 0));
+  out.push_back(Remote("study", "--server ADDR study STUDY                 one study's JSON line\n").Positionals("a STUDY id", 1, 1));
+  out.push_back(Remote("delete", "--server ADDR delete STUDY                remove a study and its encodings\n")
+                    .Positionals("a STUDY id", 1, 1));
+  out.push_back(Remote("ingest",
+                       "--server ADDR ingest PATH [--upload] [--series UID]\n"
+                       "      PATH on the server (default) or streamed from here (--upload); prints study_id\n"
+                       "--server ADDR ingest --pacs http://HOST:PORT/dicom-web|dicom://AET@HOST:PORT --study UID [--series UID]\n"
+                       "      from a PACS over DICOMweb (QIDO-RS, WADO-RS) or DIMSE C-GET\n")
+                    .Positionals("a PATH", 0, 1)
+                    .Text({"series", "pacs", "study"})
+                    .Switches({"upload"}));
+  {
+    CommandSpec c = Remote("encode",
+                           "--server ADDR encode STUDY --codec esw|keyblock [encoder flags of voxcast-server encode] [--quiet]\n"
+                           "      runs an encode job on the server with a progress bar; exits when it ends\n");
+    c.Positionals("a STUDY id", 1, 1)
+        .Choices("codec", {"esw", "keyblock"})
+        .Required("codec", "--codec esw|keyblock")
+        .Text(EswValuedOptionNames())
+        .Switches(EswFlagOptionNames())
+        .Text(KeyBlockValuedOptionNames())
+        .Switches({"quiet"});
+    out.push_back(std::move(c));
+  }
+  {
+    CommandSpec c = Remote("render",
+                           "--server ADDR render STUDY --out FILE.png|.jpg|.jpeg|.exr [--mode dvr|mip|minip|avg] [--size WxH]\n"
+                           "      [--azimuth DEG --elevation DEG --zoom Z] [--perspective [--fov DEG]] [--tf PRESET|FILE.json]\n"
+                           "      [--backend cpu|egl|osmesa] [--frame T] [--crop x0,y0,z0,x1,y1,z1] [--window W --level L]\n"
+                           "      [--step S] [--no-shading] [--no-keyimage] [--codec esw|keyblock|original] [--quality Q]\n"
+                           "      [--cluster-tf ID [--clusters N] [--bandwidth-lh PERCENT] [--cluster-opacity ID=A,...]]\n"
+                           "      one frame rendered by the server; --cluster-tf: an automatic TF (tf), re-cut,\n"
+                           "      re-clustered or edited\n");
+    WithViewOptions(c.Positionals("a STUDY id", 1, 1), true).Extensions("out", kImages).Required("out", "--out FILE.png|.jpg|.jpeg|.exr");
+    out.push_back(std::move(c));
+  }
+  {
+    CommandSpec c = Remote("tf",
+                           "--server ADDR tf STUDY [--frame T] [--clusters N] [--bandwidth-lh PERCENT] [--three-step\n"
+                           "      [--bandwidth-xyz MM]] [--codec esw|keyblock|original] [--out tf.json] [--histogram lh.png]\n"
+                           "      the server designs an automatic transfer function (thesis ch. 4); prints its tf_id\n");
+    c.Positionals("a STUDY id", 1, 1)
+        .Integers({"frame", "clusters"})
+        .Numbers({"bandwidth-lh", "bandwidth-xyz"})
+        .Switches({"three-step"})
+        .Choices("codec", {"esw", "keyblock", "original", "auto"})
+        .Extensions("out", {".json"})
+        .Extensions("histogram", {".png"});
+    out.push_back(std::move(c));
+  }
+  {
+    CommandSpec c = Remote("vessels",
+                           "--server ADDR vessels STUDY --seed-range LO,HI --allowed LO,HI [--crop x0,y0,z0,x1,y1,z1]\n"
+                           "      [--root X,Y,Z] [--max-diff D] [--min-voxels N] [--frame T] [--codec esw|keyblock|original]\n"
+                           "      [--out tree.json]   the server models a vessel tree (thesis §5.1); prints its tree_id\n");
+    c.Positionals("a STUDY id", 1, 1)
+        .Text({"seed-range", "allowed", "crop", "root"})
+        .Numbers({"max-diff"})
+        .Integers({"min-voxels", "frame"})
+        .Choices("codec", {"esw", "keyblock", "original", "auto"})
+        .Required("seed-range", "--seed-range LO,HI")
+        .Required("allowed", "--allowed LO,HI")
+        .Extensions("out", {".json"});
+    out.push_back(std::move(c));
+  }
+  {
+    CommandSpec c = Remote("flow",
+                           "--server ADDR flow STUDY --tree ID --q0 ML_PER_S --v0 ML --frames N [--out-dir DIR] [--png]\n"
+                           "      [--turn DEG] [view flags of render but --mode and --out] [--quiet]\n"
+                           "      a contrast-flow simulation session (§5.2-5.3): trails over a MIP, one step per\n"
+                           "      control, the view turning DEG per step\n");
+    WithViewOptions(c.Positionals("a STUDY id", 1, 1), false)
+        .Text({"tree", "out-dir"})
+        .Numbers({"q0", "v0", "turn"})
+        .Integers({"frames"})
+        .Switches({"quiet", "png"})
+        .Required("tree", "--tree ID (from vessels)")
+        .Required("q0", "--q0 ML_PER_S")
+        .Required("v0", "--v0 ML")
+        .Required("frames", "--frames N");
+    out.push_back(std::move(c));
+  }
+  {
+    CommandSpec c = Remote("play",
+                           "--server ADDR play STUDY [view flags of render] [--out FORMAT.png|.jpg|.exr | --png]\n"
+                           "      [--loops N] [--out-dir DIR] [--quiet]\n"
+                           "      4-D playback through a render session: frames per second, latency, bytes per frame;\n"
+                           "      frames are JPEG unless --png or --out names another type; --out-dir DIR keeps them\n");
+    WithViewOptions(c.Positionals("a STUDY id", 1, 1), true)
+        .Extensions("out", kImages)
+        .Numbers({"loops"})
+        .Text({"out-dir"})
+        .Switches({"quiet", "png"});
+    out.push_back(std::move(c));
+  }
+  {
+    CommandSpec c = Remote("fetch",
+                           "--server ADDR fetch STUDY [--frame T] [--region x0,y0,z0,x1,y1,z1] --out OUT.nrrd|OUT.nrrd.gz\n"
+                           "      [--codec esw|keyblock]   fetch the compressed units of one frame and decode them here\n");
+    c.Positionals("a STUDY id", 1, 1)
+        .Integers({"frame"})
+        .Text({"region"})
+        .Choices("codec", {"esw", "keyblock", "original", "auto"})
+        .Extensions("out", {".nrrd", ".nrrd.gz"})
+        .Required("out", "--out OUT.nrrd");
+    out.push_back(std::move(c));
+  }
+  return out;
+}
+
+int RunRemote(const CliArgs& a) {
   // --tls-ca PEM: TLS, trusting that CA; --token T (else $VOXCAST_TOKEN): the bearer token.
-  VoxcastClient c(server, ClientOptions{a.Get("tls-ca"), TokenFromFlagOrEnvironment(a.Get("token"))});
+  VoxcastClient c(a.Get("server"), ClientOptions{a.Get("tls-ca"), TokenFromFlagOrEnvironment(a.Get("token"))});
   if (!c.status().ok()) return Fail(c.status());
   const std::string& cmd = a.positional[0];
   if (cmd == "studies") return Studies(c);

@@ -5,11 +5,16 @@
 #include <string>
 #include <vector>
 
+#include "common/base/cli.h"
+
 namespace voxcast {
 
-// Runs `raw` (the command and its arguments, without --server) against `server`. Returns
-// the exit status, or -1 when raw[0] is not a remote command.
-int RunRemote(const std::string& server, const std::vector<std::string>& raw);
+// The remote commands' specs (each needs --server ADDR; --tls-ca and --token too).
+std::vector<CommandSpec> RemoteCommands();
+
+// Runs the parsed command (args.positional[0]) against the server args.Get("server").
+// Returns the exit status, or -1 when it is not a remote command.
+int RunRemote(const CliArgs& args);
 
 }  // namespace voxcast
 

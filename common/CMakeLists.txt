@@ -4,6 +4,10 @@ add_library(voxcast_base INTERFACE)
 target_include_directories(voxcast_base INTERFACE ${PROJECT_SOURCE_DIR})
 target_link_libraries(voxcast_base INTERFACE absl::status absl::statusor absl::strings)
 
+# Strict per-command parsing and help for both binaries (base/cli.h).
+add_library(voxcast_cli base/cli.cc)
+target_link_libraries(voxcast_cli PUBLIC voxcast_base)
+
 add_library(voxcast_volume
   volume/study.cc
   volume/nrrd.cc

@@ -22,6 +22,8 @@
 #include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
+#include "common/base/cli.h"
 #include "common/base/cli_args.h"
 #include "common/base/heap.h"
 #include "common/base/version.h"
@@ -39,6 +41,7 @@
 #include "server/bench/service_bench.h"
 #include "server/codec/esw_cli.h"
 #include "server/codec/keyblock_cli.h"
+#include "server/commands.h"
 #include "server/render/bricks.h"
 #include "server/render/image_io.h"
 #include "server/render/keyimage.h"
@@ -61,80 +64,19 @@
 namespace voxcast {
 namespace {
 
-constexpr char kUsage[] =
-    "usage: voxcast-server <command> [options]\n"
-    "  serve --listen 127.0.0.1:PORT [--store DIR]   run the gRPC service (PORT 0: any free port;\n"
-    "         [--cache-mb MB] [--jobs N] [--render-workers N] [--backend cpu|egl|osmesa]  store: ./voxcast-store;\n"
-    "                               render workers: one per core by default)\n"
-    "         [--catalog postgresql://...]  the catalog in PostgreSQL, shared by replicas on one --store\n"
-    "                                         volume (default: DIR/catalog.sqlite, one node)\n"
-    "         [--objects s3://BUCKET/PREFIX?endpoint=URL]  the studies' objects in an S3-compatible\n"
-    "                               store (credentials: AWS_ACCESS_KEY_ID, AWS_SECRET_ACCESS_KEY;\n"
-    "                               default: files under DIR/studies; &part_mb=N: multipart\n"
-    "                               uploads in parts of N MiB above that size, default 64)\n"
-    "         [--tls-cert CERT.pem --tls-key KEY.pem]  TLS on the port\n"
-    "         [--metrics-listen 127.0.0.1:PORT] [--log FILE|-]  Prometheus /metrics; JSON-line access log\n"
-    "         [--pacs-allow HOST[:PORT],...]  PACS hosts ingest may reach (globs); none by default\n"
-    "         [--ingest-root DIR]...  directories Ingest may read server paths from (repeatable);\n"
-    "                               none by default: clients upload, the server reads none of its files\n"
-    "         [--max-study-bytes N[K|M|G|T]]  largest decoded study an ingest may allocate\n"
-    "                               (default: a quarter of the memory); [--ingest-slots N] loads at once (2)\n"
-    "         [--max-pixels N]      largest frame a render may ask for, width x height (default 4096x4096)\n"
-    "         [--insecure]          allow a --listen beyond loopback without --auth-tokens\n"
-    "         [--auth-tokens FILE]  bearer tokens, lines TOKEN reader|writer|admin STUDY-GLOB (mode 600);\n"
-    "                               without it every client has full access (keep --listen on 127.0.0.1)\n"
-    "         [--audit-log FILE]    one JSON line per study or catalog call (default with tokens: stderr)\n"
-    "  ingest INPUT [--out FILE.nrrd] [--series UID] [--geometry resample|acquired|refuse]\n"
-    "                                                 load a study, print its summary, write it\n"
-    "  render INPUT --out FILE.png|.jpg|.exr [--mode dvr|mip|minip|avg] [--size WxH]\n"
-    "         [--azimuth DEG --elevation DEG --zoom Z] [--perspective [--fov DEG]] [--tf PRESET|FILE]\n"
-    "         [--backend cpu|egl|osmesa] [--frame T] [--crop x0,y0,z0,x1,y1,z1] [--window W --level L]\n"
-    "         [--step S] [--ert A] [--no-shading] [--no-skip] [--depth] [--no-keyimage]\n"
-    "         (a .kbk INPUT renders by KeyImages, thesis §2.2.2, unless --no-keyimage)\n"
-    "  tf auto INPUT --out tf.json [--labels labels.nrrd] [--histogram lh.png] [--clusters N]\n"
-    "         [--bandwidth-lh PERCENT] [--bins N] [--gradient-fraction F] [--frame T]\n"
-    "         [--three-step [--bandwidth-xyz MM]]   (spatial mean shift per LH cluster, §4.3.3)\n"
-    "                                                 automatic transfer function (thesis ch. 4);\n"
-    "                                                 render --tf tf.json uses it\n"
-    "  vessels INPUT --seed-range LO,HI --allowed LO,HI --out tree.json [--mesh vessels.obj]\n"
-    "         [--max-diff D] [--min-voxels N] [--connectivity 6|18|26] [--root X,Y,Z] [--frame T]\n"
-    "         [--crop x0,y0,z0,x1,y1,z1] [--closing R] [--region mask.nrrd]  (grow inside the box;\n"
-    "                               close gaps of R voxels; the region 1 and skeleton 2 as u8)\n"
-    "         [--control-spacing K] [--density S]   vessel tree (thesis §5.1): region growing,\n"
-    "                                                 thinning, B-spline centrelines, radii (HU ranges)\n"
-    "  flow tree.json --q0 ML_PER_S --v0 ML --frames N --out DIR [--background INPUT]\n"
-    "         [--wash-steps S] [--trail-opacity A] [render view flags]\n"
-    "                                                 contrast filling (§5.2) as particle trails\n"
-    "                                                 over a MIP (§5.3): DIR/frame_NNNN.png, flow.json\n"
-    "  encode --codec esw INPUT OUTPUT.esw [--codebook-bits 8..16] [--theta1 T] [--theta2 T]\n"
-    "         [--search fs|ntss|hexbs|os|ccs] [--measure vor|mse] [--gop N] [--refine N]\n"
-    "         [--entropy none|zstd] [--stages 1..3] [--compact] [--max-error E] [--share-codebooks]\n"
-    "         [--no-motion] [--window 0..7]           offline encode (thesis ch. 3 defaults)\n"
-    "  encode --codec keyblock INPUT OUTPUT.kbk [--block XxYxZ] [--dthres D] [--branching F] [--gof N]\n"
-    "         [--max-keyblocks K]\n"
-    "                                                 BIRCH KeyBlocks (thesis ch. 2)\n"
-    "  bench ingest [--input PATH] --json             time and peak memory of loading\n"
-    "  bench codec [--input PATH] --json [--suite all|faithful|sweeps|motion|peers] [--max-frames N]\n"
-    "         [ESW flags]                              ESW and its peers: ratio, error, times\n"
-    "  bench keyblock [--input PATH] --json [--dthres 0.1,0.15,0.2] [--block XxYxZ] [--size N]\n"
-    "         [--azimuth DEG --elevation DEG] [--tf PRESET] [--reuse keyblock|neighbourhood] [--no-render]\n"
-    "         [--backend cpu|egl|osmesa] [--only NAME] [--trace]  (one shared series; per-frame times)\n"
-    "                                                 KeyBlock savings, times, error, KeyImage speed-up (Tables 2.2-2.6)\n"
-    "  bench tf [--input PATH] [--clusters N] [--bandwidth-lh PERCENT] --json\n"
-    "                                                 automatic TF stages on the chest CT and the CTA\n"
-    "  bench vessels [--data DIR] --json             vessel modelling (CTA, chest CT lung, a 256x256x120\n"
-    "                                                 part) and flow frames at 512^2 (~400 segments)\n"
-    "  bench service [--input PATH] --json [--codec esw|keyblock|original] [--sessions 1,4,8,16]\n"
-    "         [--seconds 10] [--size WxH] [--cache-mb MB] [--backend cpu|egl|osmesa] [--still]\n"
-    "                                                 a real server on loopback under 1..N render sessions\n"
-    "                                                 turning the view: fps, latency, fairness, memory\n"
-    "  bench render [--input PATH] --json [--backends cpu,egl,osmesa] [--sizes 256,512,1024]\n"
-    "         [--modes dvr,mip] [--frames 5] [render flags]  frame times and error against the CPU\n"
-    "  version\n";
-
 int Fail(const absl::Status& s) {
   std::cerr << "voxcast-server: " << s.message() << "\n";
-  return 1;
+  return kExitFailure;
+}
+
+// A bad value found by a command's own checks before it reads any input: exit 2 with the
+// hint to the command's usage, like the errors ServerCommandLine() finds.
+int Usage(const CliArgs& args, const absl::Status& s) {
+  return ReportUsageError("voxcast-server", absl::StrJoin(args.positional.begin(),
+                                                          args.positional.begin() + (args.positional[0] == "tf" ||
+                                                                                     args.positional[0] == "bench" ? 2 : 1),
+                                                          " "),
+                          s);
 }
 
 absl::StatusOr<LoadOptions> LoadOptionsFrom(const CliArgs& args) {
@@ -275,13 +217,27 @@ int Serve(const CliArgs& args) {
   store_options.catalog_url = args.Get("catalog");  // "": ROOT/catalog.sqlite
   store_options.objects_url = args.Get("objects");  // "": files under ROOT/studies
   store_options.verify_encoding = VerifyEncodingObject;
-  auto store = StudyStore::Open(store_dir, store_options);
-  if (!store.ok()) return Fail(store.status());
   int64_t cache_mb = 1024, jobs = 1, workers = AvailableCores();
   if ((args.Has("cache-mb") && (!absl::SimpleAtoi(args.Get("cache-mb"), &cache_mb) || cache_mb < 1)) ||
       (args.Has("jobs") && (!absl::SimpleAtoi(args.Get("jobs"), &jobs) || jobs < 1 || jobs > 64)) ||
       (args.Has("render-workers") && (!absl::SimpleAtoi(args.Get("render-workers"), &workers) || workers < 1 || workers > 64))) {
-    return Fail(absl::InvalidArgumentError("--cache-mb, --jobs and --render-workers take positive integers"));
+    return Usage(args, absl::InvalidArgumentError("--cache-mb, --jobs and --render-workers take positive integers (--jobs and --render-workers up to 64)"));
+  }
+  int64_t max_pixels = RenderServiceOptions().max_pixels;
+  if (args.Has("max-pixels") && (!absl::SimpleAtoi(args.Get("max-pixels"), &max_pixels) || max_pixels < 64 * 64 ||
+                                 max_pixels > int64_t{8192} * 8192)) {
+    return Usage(args, absl::InvalidArgumentError("--max-pixels takes a pixel count 4096..67108864 (8192x8192)"));
+  }
+  uint64_t max_study_bytes = DefaultMaxStudyBytes();
+  if (args.Has("max-study-bytes")) {
+    auto v = ParseByteSize(args.Get("max-study-bytes"), "--max-study-bytes");
+    if (!v.ok()) return Usage(args, v.status());
+    max_study_bytes = *v;
+  }
+  int64_t ingest_slots = kDefaultIngestSlots;
+  if (args.Has("ingest-slots") && (!absl::SimpleAtoi(args.Get("ingest-slots"), &ingest_slots) || ingest_slots < 1 ||
+                                   ingest_slots > 64)) {
+    return Usage(args, absl::InvalidArgumentError("--ingest-slots takes an integer 1..64"));
   }
   // Beyond loopback, a server without tokens gives every host on the network full access,
   // server-path ingest and deletes included: only on request.
@@ -301,22 +257,9 @@ int Serve(const CliArgs& args) {
   auto auth = AuthorizerFrom(args);
   if (!auth.ok()) return Fail(auth.status());
   const Authorizer* a = auth->get();  // null: no access control
-  int64_t max_pixels = RenderServiceOptions().max_pixels;
-  if (args.Has("max-pixels") && (!absl::SimpleAtoi(args.Get("max-pixels"), &max_pixels) || max_pixels < 64 * 64 ||
-                                 max_pixels > int64_t{8192} * 8192)) {
-    return Fail(absl::InvalidArgumentError("--max-pixels takes a pixel count 4096..67108864 (8192x8192)"));
-  }
-  uint64_t max_study_bytes = DefaultMaxStudyBytes();
-  if (args.Has("max-study-bytes")) {
-    auto v = ParseByteSize(args.Get("max-study-bytes"), "--max-study-bytes");
-    if (!v.ok()) return Fail(v.status());
-    max_study_bytes = *v;
-  }
-  int64_t ingest_slots = kDefaultIngestSlots;
-  if (args.Has("ingest-slots") && (!absl::SimpleAtoi(args.Get("ingest-slots"), &ingest_slots) || ingest_slots < 1 ||
-                                   ingest_slots > 64)) {
-    return Fail(absl::InvalidArgumentError("--ingest-slots takes an integer 1..64"));
-  }
+  // The store is opened (and created) once the flags are known to be good.
+  auto store = StudyStore::Open(store_dir, store_options);
+  if (!store.ok()) return Fail(store.status());
   auto ingest_roots = IngestRoots(args.GetAll("ingest-root"), (*store)->root(),
                                   {args.Get("auth-tokens"), args.Get("tls-key"), args.Get("audit-log")});
   if (!ingest_roots.ok()) return Fail(ingest_roots.status());
@@ -431,9 +374,8 @@ int Serve(const CliArgs& args) {
 }
 
 int Ingest(const CliArgs& args) {
-  if (args.positional.size() < 2) return Fail(absl::InvalidArgumentError("ingest needs an INPUT"));
   auto options = LoadOptionsFrom(args);
-  if (!options.ok()) return Fail(options.status());
+  if (!options.ok()) return Usage(args, options.status());
   std::vector<std::string> inputs(args.positional.begin() + 1, args.positional.end());
   auto study = LoadInput(inputs, *options);
   if (!study.ok()) return Fail(study.status());
@@ -487,8 +429,6 @@ int RenderKeyImages(const CliArgs& args, const std::string& path) {
 }
 
 int Render(const CliArgs& args) {
-  if (args.positional.size() < 2) return Fail(absl::InvalidArgumentError("render needs an INPUT"));
-  if (!args.Has("out")) return Fail(absl::InvalidArgumentError("render needs --out FILE.png|.jpg|.exr"));
   // A cluster transfer function (tf auto's tf.json): a per-voxel classification.
   const bool cluster_tf = args.Has("tf") && IsClusterTfFile(args.Get("tf"));
   if (args.positional.size() == 2 && !args.Has("no-keyimage") && !cluster_tf &&
@@ -496,7 +436,7 @@ int Render(const CliArgs& args) {
     return RenderKeyImages(args, args.positional[1]);
   }
   auto options = LoadOptionsFrom(args);
-  if (!options.ok()) return Fail(options.status());
+  if (!options.ok()) return Usage(args, options.status());
   std::vector<std::string> inputs(args.positional.begin() + 1, args.positional.end());
   auto study = LoadInput(inputs, *options);
   if (!study.ok()) return Fail(study.status());
@@ -529,7 +469,7 @@ int Render(const CliArgs& args) {
 // `tf auto INPUT --out tf.json ...`: automatic transfer-function design (thesis ch. 4).
 int TfAuto(const CliArgs& args) {
   auto options = LoadOptionsFrom(args);
-  if (!options.ok()) return Fail(options.status());
+  if (!options.ok()) return Usage(args, options.status());
   std::vector<std::string> inputs(args.positional.begin() + 2, args.positional.end());
   auto study = LoadInput(inputs, *options);
   if (!study.ok()) return Fail(study.status());
@@ -541,9 +481,8 @@ int TfAuto(const CliArgs& args) {
 
 // `vessels INPUT --seed-range LO,HI --allowed LO,HI --out tree.json [--mesh vessels.obj]`.
 int Vessels(const CliArgs& args) {
-  if (args.positional.size() < 2) return Fail(absl::InvalidArgumentError("vessels needs an INPUT"));
   auto options = LoadOptionsFrom(args);
-  if (!options.ok()) return Fail(options.status());
+  if (!options.ok()) return Usage(args, options.status());
   std::vector<std::string> inputs(args.positional.begin() + 1, args.positional.end());
   auto study = LoadInput(inputs, *options);
   if (!study.ok()) return Fail(study.status());
@@ -558,7 +497,7 @@ int Flow(const CliArgs& args) {
   std::optional<Study> background;
   if (args.Has("background")) {
     auto options = LoadOptionsFrom(args);
-    if (!options.ok()) return Fail(options.status());
+    if (!options.ok()) return Usage(args, options.status());
     auto study = LoadInput({args.Get("background")}, *options);
     if (!study.ok()) return Fail(study.status());
     background = *std::move(study);
@@ -601,10 +540,10 @@ int BenchIngest(const CliArgs& args) {
 // `encode --codec keyblock --block XxYxZ --dthres D [--branching F] [--gof N]`.
 int EncodeKeyBlockCommand(const CliArgs& args) {
   auto parsed = ParseKeyBlockOptions(args);
-  if (!parsed.ok()) return Fail(parsed.status());
+  if (!parsed.ok()) return Usage(args, parsed.status());
   const keyblock::KeyBlockOptions& o = *parsed;
   auto options = LoadOptionsFrom(args);
-  if (!options.ok()) return Fail(options.status());
+  if (!options.ok()) return Usage(args, options.status());
   auto study = LoadInput({args.positional[1]}, *options);
   if (!study.ok()) return Fail(study.status());
   auto st = keyblock::EncodeKeyBlockFile(*study, o, args.positional[2]);
@@ -629,15 +568,33 @@ int EncodeKeyBlockCommand(const CliArgs& args) {
   return 0;
 }
 
+// The other codec's options are refused, and OUTPUT is named for what the codec writes.
+absl::Status CheckEncodeArgs(const CliArgs& args, const std::string& codec) {
+  const bool esw = codec == "esw";
+  std::set<std::string> other = esw ? KeyBlockValuedOptions() : EswValuedOptions();
+  if (!esw) other.insert(EswFlagOptions().begin(), EswFlagOptions().end());
+  for (const std::string& name : other) {
+    if (args.Has(name)) {
+      return absl::InvalidArgumentError(
+          absl::StrCat("--", name, " is an option of --codec ", esw ? "keyblock" : "esw", ", not of --codec ", codec));
+    }
+  }
+  const std::string ext = esw ? ".esw" : ".kbk";
+  if (!HasExtension(args.positional[2], {ext})) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("OUTPUT '", args.positional[2], "': --codec ", codec, " writes a ", ext, " file"));
+  }
+  return absl::OkStatus();
+}
+
 int Encode(const CliArgs& args) {
-  if (args.positional.size() != 3) return Fail(absl::InvalidArgumentError("encode needs INPUT and OUTPUT"));
   const std::string codec = args.Get("codec", "esw");
+  if (auto s = CheckEncodeArgs(args, codec); !s.ok()) return Usage(args, s);
   if (codec == "keyblock") return EncodeKeyBlockCommand(args);
-  if (codec != "esw") return Fail(absl::InvalidArgumentError(absl::StrCat("unknown --codec ", codec, " (esw|keyblock)")));
   auto options = LoadOptionsFrom(args);
-  if (!options.ok()) return Fail(options.status());
+  if (!options.ok()) return Usage(args, options.status());
   auto esw_options = ParseEswOptions(args);
-  if (!esw_options.ok()) return Fail(esw_options.status());
+  if (!esw_options.ok()) return Usage(args, esw_options.status());
   auto study = LoadInput({args.positional[1]}, *options);
   if (!study.ok()) return Fail(study.status());
   auto stats = esw::EncodeEswFile(*study, *esw_options, args.positional[2]);
@@ -670,55 +627,26 @@ int Encode(const CliArgs& args) {
 }
 
 int Main(int argc, char** argv) {
-  std::vector<std::string> raw(argv + 1, argv + argc);
-  std::set<std::string> valued = {"pacs-allow", "metrics-listen", "log", "listen", "store", "cache-mb", "jobs", "render-workers", "out", "series", "geometry", "input", "backends", "sizes",
-                                  "modes", "frames", "tls-cert", "tls-key", "auth-tokens", "audit-log", "catalog", "objects",
-                                  "ingest-root", "max-study-bytes", "ingest-slots", "max-pixels"};
-  valued.insert("codec");
-  valued.insert(KeyBlockValuedOptions().begin(), KeyBlockValuedOptions().end());
-  for (const char* k : {"reuse", "only"}) valued.insert(k);
-  valued.insert(EswValuedOptions().begin(), EswValuedOptions().end());
-  valued.insert(CodecBenchValuedOptions().begin(), CodecBenchValuedOptions().end());
-  std::set<std::string> flags = {"json", "help", "no-render", "trace", "insecure"};
-  flags.insert(EswFlagOptions().begin(), EswFlagOptions().end());
-  valued.insert(RenderValuedOptions().begin(), RenderValuedOptions().end());
-  flags.insert(RenderFlagOptions().begin(), RenderFlagOptions().end());
-  valued.insert(TfValuedOptions().begin(), TfValuedOptions().end());
-  valued.insert(VesselValuedOptions().begin(), VesselValuedOptions().end());
-  valued.insert(FlowValuedOptions().begin(), FlowValuedOptions().end());
-  valued.insert(ServiceBenchValuedOptions().begin(), ServiceBenchValuedOptions().end());
-  flags.insert("still");
-  flags.insert(TfFlagOptions().begin(), TfFlagOptions().end());
-  auto args = ParseCliArgs(raw, valued, flags);
-  if (!args.ok()) {
-    std::cerr << "voxcast-server: " << args.status().message() << "\n" << kUsage;
-    return 2;
-  }
-  if (args->positional.empty() || args->Has("help")) {
-    std::cerr << kUsage;
-    return args->Has("help") ? 0 : 2;
-  }
-  const std::string& cmd = args->positional[0];
-  if (cmd == "serve") return Serve(*args);
-  if (cmd == "ingest") return Ingest(*args);
-  if (cmd == "render") return Render(*args);
-  if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "ingest") return BenchIngest(*args);
-  if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "render") return RunRenderBench(*args);
-  if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "codec") return RunCodecBench(*args);
-  if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "keyblock") return RunKeyBlockBench(*args);
-  if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "tf") return RunTfBench(*args);
-  if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "vessels") return RunVesselBench(*args);
-  if (cmd == "bench" && args->positional.size() >= 2 && args->positional[1] == "service") return RunServiceBench(*args);
-  if (cmd == "encode") return Encode(*args);
-  if (cmd == "vessels") return Vessels(*args);
-  if (cmd == "flow") return Flow(*args);
-  if (cmd == "tf" && args->positional.size() >= 3 && args->positional[1] == "auto") return TfAuto(*args);
-  if (cmd == "version") {
-    std::cout << kVoxcastVersion << "\n";
-    return 0;
-  }
-  std::cerr << "voxcast-server: unknown command '" << cmd << "'\n" << kUsage;
-  return 2;
+  const CommandLine::Parsed parsed = ServerCommandLine().Parse({argv + 1, argv + argc}, std::cout, std::cerr);
+  if (parsed.command == nullptr) return parsed.exit_code;
+  const CliArgs& args = parsed.args;
+  const std::string& cmd = parsed.command->name();
+  if (cmd == "serve") return Serve(args);
+  if (cmd == "ingest") return Ingest(args);
+  if (cmd == "render") return Render(args);
+  if (cmd == "tf auto") return TfAuto(args);
+  if (cmd == "vessels") return Vessels(args);
+  if (cmd == "flow") return Flow(args);
+  if (cmd == "encode") return Encode(args);
+  if (cmd == "bench ingest") return BenchIngest(args);
+  if (cmd == "bench codec") return RunCodecBench(args);
+  if (cmd == "bench keyblock") return RunKeyBlockBench(args);
+  if (cmd == "bench tf") return RunTfBench(args);
+  if (cmd == "bench vessels") return RunVesselBench(args);
+  if (cmd == "bench service") return RunServiceBench(args);
+  if (cmd == "bench render") return RunRenderBench(args);
+  std::cerr << "voxcast-server: '" << cmd << "' has no handler\n";  // a spec without a branch here
+  return kExitFailure;
 }
 
 }  // namespace

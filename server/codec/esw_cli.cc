@@ -6,19 +6,13 @@
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "common/base/codec_option_names.h"
 
 namespace voxcast {
 
-const std::set<std::string>& EswValuedOptions() {
-  static const auto* s = new std::set<std::string>{"codebook-bits", "theta1", "theta2", "search", "measure", "gop",
-                                                   "refine", "entropy", "stages", "max-error", "window", "zstd-level"};
-  return *s;
-}
+const std::set<std::string>& EswValuedOptions() { return EswValuedOptionNames(); }
 
-const std::set<std::string>& EswFlagOptions() {
-  static const auto* s = new std::set<std::string>{"compact", "no-motion", "share-codebooks"};
-  return *s;
-}
+const std::set<std::string>& EswFlagOptions() { return EswFlagOptionNames(); }
 
 namespace {
 absl::Status Int(const CliArgs& a, const std::string& name, int lo, int hi, int& out) {

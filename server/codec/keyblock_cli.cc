@@ -4,13 +4,11 @@
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_split.h"
+#include "common/base/codec_option_names.h"
 
 namespace voxcast {
 
-const std::set<std::string>& KeyBlockValuedOptions() {
-  static const std::set<std::string> k = {"block", "dthres", "branching", "gof", "max-keyblocks"};
-  return k;
-}
+const std::set<std::string>& KeyBlockValuedOptions() { return KeyBlockValuedOptionNames(); }
 
 absl::StatusOr<keyblock::KeyBlockOptions> ParseKeyBlockOptions(const CliArgs& args) {
   keyblock::KeyBlockOptions o;
