@@ -48,6 +48,10 @@ target_link_libraries(voxcast_tf_cli_test PRIVATE voxcast_tf_cli voxcast_render 
 gtest_discover_tests(voxcast_tf_cli_test DISCOVERY_TIMEOUT 60)
 
 # Integration: the real binaries, the real server on 127.0.0.1.
+add_executable(voxcast_cli_parser_test unit/cli_parser_test.cc)
+target_link_libraries(voxcast_cli_parser_test PRIVATE voxcast_cli GTest::gtest_main)
+gtest_discover_tests(voxcast_cli_parser_test DISCOVERY_TIMEOUT 60)
+
 add_executable(voxcast_cli_test integration/cli_test.cc)
 target_link_libraries(voxcast_cli_test PRIVATE voxcast_testing nlohmann_json::nlohmann_json ZLIB::ZLIB GTest::gtest_main)
 add_dependencies(voxcast_cli_test voxcast voxcast-server)

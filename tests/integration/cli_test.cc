@@ -19,6 +19,7 @@
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
+#include "common/base/version.h"
 #include "common/volume/nrrd.h"
 #include "tests/testing/dicom_writer.h"
 #include "tests/testing/fake_s3.h"
@@ -47,6 +48,17 @@ void ExpectOneLineError(const RunResult& r, const std::string& mention) {
   EXPECT_EQ(r.exit_code, 1) << r.err;
   EXPECT_EQ(Lines(r.err), 1) << r.err;
   EXPECT_TRUE(absl::StrContains(r.err, mention)) << r.err;
+  EXPECT_TRUE(r.out.empty()) << r.out;
+}
+
+// A usage error: exit 2, the message naming `mention`, then the hint to the command's usage.
+void ExpectUsageError(const RunResult& r, const std::string& mention, const std::string& command = "") {
+  EXPECT_EQ(r.exit_code, 2) << r.err;
+  EXPECT_EQ(Lines(r.err), 2) << r.err;
+  const std::string first = r.err.substr(0, r.err.find('\n'));
+  EXPECT_TRUE(absl::StrContains(first, mention)) << r.err;
+  EXPECT_TRUE(absl::StrContains(r.err, "\nsee: voxcast")) << r.err;
+  if (!command.empty()) EXPECT_TRUE(absl::StrContains(r.err, " " + command + " --help\n")) << r.err;
   EXPECT_TRUE(r.out.empty()) << r.out;
 }
 
@@ -167,9 +179,9 @@ TEST(VoxcastServerEncode, EswRoundTripThroughEncodeInfoAndDecode) {
   ExpectOneLineError(RunCommand(ShellQuote(BinaryPath("voxcast")) + " decode " + ShellQuote(dir + "/epi.esw") + " " +
                                 ShellQuote(dir + "/x.nrrd") + " --region 0,0,0,65,64,15"),
                      "outside");
-  ExpectOneLineError(RunCommand(ShellQuote(BinaryPath("voxcast-server")) + " encode --codec esw " + ShellQuote(input) + " " +
-                                ShellQuote(dir + "/y.esw") + " --search diamond"),
-                     "diamond");
+  ExpectUsageError(RunCommand(ShellQuote(BinaryPath("voxcast-server")) + " encode --codec esw " + ShellQuote(input) + " " +
+                              ShellQuote(dir + "/y.esw") + " --search diamond"),
+                   "diamond", "encode");
 }
 
 TEST(VoxcastServerEncode, KeyBlockRoundTripThroughEncodeInfoDecodeAndCompare) {
@@ -195,9 +207,9 @@ TEST(VoxcastServerEncode, KeyBlockRoundTripThroughEncodeInfoDecodeAndCompare) {
   RunResult cmp = RunCommand(ShellQuote(BinaryPath("voxcast")) + " compare " + ShellQuote(input) + " " + ShellQuote(dir + "/asl.kbk"));
   ASSERT_EQ(cmp.exit_code, 0) << cmp.err;
   EXPECT_GT(nlohmann::json::parse(cmp.out)["psnr_range_db"].get<double>(), 40);
-  ExpectOneLineError(RunCommand(ShellQuote(BinaryPath("voxcast-server")) + " encode --codec keyblock " + ShellQuote(input) + " " +
-                                ShellQuote(dir + "/x.kbk") + " --block 8x8"),
-                     "--block");
+  ExpectUsageError(RunCommand(ShellQuote(BinaryPath("voxcast-server")) + " encode --codec keyblock " + ShellQuote(input) + " " +
+                              ShellQuote(dir + "/x.kbk") + " --block 8x8"),
+                   "--block", "encode");
   const std::string bytes = testing::ReadBytes(dir + "/asl.kbk");
   testing::WriteBytes(dir + "/cut.kbk", bytes.substr(0, bytes.size() - 7));
   ExpectOneLineError(RunCommand(ShellQuote(BinaryPath("voxcast")) + " decode " + ShellQuote(dir + "/cut.kbk") + " " +
@@ -229,8 +241,8 @@ TEST(VoxcastServerRender, BadFlagsAreOneLineErrors) {
   ExpectOneLineError(RunCommand(bin + ShellQuote(data + "/mr_epi4d_ge_brain/dicom") + " --frame 3" + out), "--frame 3");
   ExpectOneLineError(RunCommand(bin + ShellQuote(data + "/cta_aorta_stent/stent.nhdr") + " --crop 0,0,0,500,5,5" + out),
                      "crop box");
-  ExpectOneLineError(RunCommand(bin + ShellQuote(data + "/cta_aorta_stent/stent.nhdr") + " --backend vulkan" + out),
-                     "vulkan");
+  ExpectUsageError(RunCommand(bin + ShellQuote(data + "/cta_aorta_stent/stent.nhdr") + " --backend vulkan" + out), "vulkan",
+                   "render");
 }
 
 using testing::ServerProcess;
@@ -327,7 +339,7 @@ TEST(VoxcastClient, IngestEncodeFetchRenderPlayDelete) {
   r = RunCommand(vc + "render " + id + " --codec esw --mode mip --size 32x32 --out " + ShellQuote(dir + "/e.exr"));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_EQ(ReadBytes(dir + "/e.exr").substr(0, 4), std::string("\x76\x2f\x31\x01", 4)) << "EXR magic";
-  ExpectOneLineError(RunCommand(vc + "render " + id + " --mode sideways --out " + ShellQuote(dir + "/x.png")), "mode");
+  ExpectUsageError(RunCommand(vc + "render " + id + " --mode sideways --out " + ShellQuote(dir + "/x.png")), "mode", "render");
   ExpectOneLineError(RunCommand(vc + "render " + id + " --frame 9 --out " + ShellQuote(dir + "/x.png")), "frame");
 
   r = RunCommand(vc + "play " + id + " --codec keyblock --size 48x48 --quiet");
@@ -410,8 +422,8 @@ TEST(VoxcastVessels, ModelFillAndRenderLocallyAndThroughTheServer) {
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_EQ(nlohmann::json::parse(r.out)["frames"], 3);
   EXPECT_GT(std::filesystem::file_size(dir + "/frames/frame_0002.png"), 100u);
-  ExpectOneLineError(RunCommand(server_bin + " flow " + ShellQuote(dir + "/tree.json") + " --q0 1 --v0 1 --frames 2"),
-                     "--out");
+  ExpectUsageError(RunCommand(server_bin + " flow " + ShellQuote(dir + "/tree.json") + " --q0 1 --v0 1 --frames 2"), "--out",
+                   "flow");
   ExpectOneLineError(RunCommand(server_bin + " vessels " + ShellQuote(dir + "/fork.nrrd") +
                                 " --seed-range 300 --allowed 200,500 --out " + ShellQuote(dir + "/t.json")),
                      "seed-range");
@@ -521,7 +533,7 @@ TEST(VoxcastServer, ServeRefusesUnsafeSettings) {
   ExpectOneLineError(RunCommand(serve + " --listen 127.0.0.1:0 --ingest-root " + ShellQuote(dir)), "overlaps the store");
   ExpectOneLineError(RunCommand(serve + " --listen 127.0.0.1:0 --ingest-root " + ShellQuote(dir + "/nope")),
                      "--ingest-root");
-  ExpectOneLineError(RunCommand(serve + " --listen 127.0.0.1:0 --max-study-bytes 12Q"), "--max-study-bytes");
+  ExpectUsageError(RunCommand(serve + " --listen 127.0.0.1:0 --max-study-bytes 12Q"), "--max-study-bytes", "serve");
 }
 
 // A gzip NRRD of 12.7 MB declaring 1024x1024x1024x12 u8 (12 GiB): deflate blocks of zeros
@@ -605,7 +617,7 @@ TEST(VoxcastServer, LargeFramesAreBoundedAndGiveTheirMemoryBack) {
   ASSERT_EQ(RunCommand(vc + "render " + id + " --size 256x256 --out " + ShellQuote(dir + "/small.png")).exit_code, 0);
   // Hostile values the client refuses, or the server answers with their name (not silently).
   const std::string render = vc + "render " + id + " --size 64x64 --out " + ShellQuote(dir + "/x.png");
-  ExpectOneLineError(RunCommand(render + " --zoom 0"), "--zoom");
+  ExpectUsageError(RunCommand(render + " --zoom 0"), "--zoom", "render");
   ExpectOneLineError(RunCommand(render + " --step 1e-9"), "--step");
   ExpectOneLineError(RunCommand(render + " --elevation 1e308"), "elevation");
   testing::WriteBytes(dir + "/notes.json", "patient notes, not a transfer function");
@@ -827,6 +839,146 @@ TEST(VoxcastServer, UnreachableServerIsOneLineError) {
   RunResult r = RunCommand(ShellQuote(BinaryPath("voxcast")) + " --server 127.0.0.1:1 server-info");
   EXPECT_EQ(r.exit_code, 1);
   EXPECT_EQ(Lines(r.err), 1) << r.err;
+}
+
+// One strict parser for both binaries (common/base/cli.h): each command's own options,
+// usage errors exit 2 with a hint to the command's usage, runtime failures exit 1.
+TEST(VoxcastCommandLine, UnknownOptionNamesTheClosestOfThatCommand) {
+  const std::string vs = ShellQuote(BinaryPath("voxcast-server"));
+  const std::string out = MakeTempDir("cli_typo") + "/x.png";
+  RunResult r = RunCommand(vs + " render in.nrrd --out " + ShellQuote(out) + " --azimth 30");
+  ExpectUsageError(r, "--azimth", "render");
+  EXPECT_TRUE(absl::StrContains(r.err, "did you mean --azimuth?")) << r.err;
+  EXPECT_FALSE(std::filesystem::exists(out));
+  // The client, before it talks to any server (nothing listens on port 1).
+  r = RunCommand(ShellQuote(BinaryPath("voxcast")) + " --server 127.0.0.1:1 render S --out " + ShellQuote(out) +
+                 " --azimth 30");
+  ExpectUsageError(r, "unknown option --azimth for 'render' (did you mean --azimuth?)", "render");
+  // An option unknown to the client followed by a value is not taken for a switch.
+  ExpectUsageError(RunCommand(ShellQuote(BinaryPath("voxcast")) + " --server 127.0.0.1:1 play S --x 3"), "--x", "play");
+}
+
+TEST(VoxcastCommandLine, OptionsOfOneCommandAreNotAcceptedByAnother) {
+  const std::string vs = ShellQuote(BinaryPath("voxcast-server"));
+  const std::string vc = ShellQuote(BinaryPath("voxcast"));
+  ExpectUsageError(RunCommand(vs + " render in.nrrd --out x.png --codebook-bits 8"),
+                   "unknown option --codebook-bits for 'render'", "render");
+  ExpectUsageError(RunCommand(vs + " encode --codec esw in.nrrd x.esw --azimuth 30"), "--azimuth", "encode");
+  ExpectUsageError(RunCommand(vs + " encode --codec esw in.nrrd x.esw --dthres 0.1"), "--dthres is an option of --codec keyblock",
+                   "encode");
+  ExpectUsageError(RunCommand(vs + " bench tf --suite all --json"), "--suite", "bench tf");
+  ExpectUsageError(RunCommand(vs + " serve --out x.png"), "--out", "serve");
+  ExpectUsageError(RunCommand(vc + " info in.nrrd --frame 1"), "unknown option --frame for 'info'", "info");
+  ExpectUsageError(RunCommand(vc + " --server 127.0.0.1:1 studies --upload"), "--upload", "studies");
+  ExpectUsageError(RunCommand(vc + " --server 127.0.0.1:1 encode S --codec keyblock --theta1 50"),
+                   "--theta1 is an option of --codec esw", "encode");
+}
+
+// Each command writes the types it says; a wrong one is refused before anything is read
+// or asked, and no file appears.
+TEST(VoxcastCommandLine, OutputsOfTheWrongTypeAreRefused) {
+  VOXCAST_REQUIRE_SHARED_DATA(data);
+  const std::string vs = ShellQuote(BinaryPath("voxcast-server"));
+  const std::string vc = ShellQuote(BinaryPath("voxcast"));
+  const std::string in = ShellQuote(data + "/cta_aorta_stent/stent.nhdr");
+  const std::string dir = MakeTempDir("cli_ext");
+  auto q = [&](const std::string& name) { return ShellQuote(dir + "/" + name); };
+  ExpectUsageError(RunCommand(vs + " render " + in + " --out " + q("x.gif")), "x.gif", "render");
+  ExpectUsageError(RunCommand(vs + " tf auto " + in + " --out " + q("tf.txt")), ".json", "tf auto");
+  ExpectUsageError(RunCommand(vs + " vessels " + in + " --seed-range 300,600 --allowed 200,800 --out " + q("t.json") +
+                              " --mesh " + q("v.stl")),
+                   ".obj", "vessels");
+  ExpectUsageError(RunCommand(vs + " ingest " + in + " --out " + q("x.nii")), ".nrrd", "ingest");
+  ExpectUsageError(RunCommand(vs + " encode --codec keyblock " + in + " " + q("x.esw")), ".kbk", "encode");
+  ExpectUsageError(RunCommand(vs + " encode " + in + " " + q("x.kbk")), ".esw", "encode");
+  ExpectUsageError(RunCommand(vc + " decode x.esw " + q("x.raw")), ".nrrd", "decode");
+  ExpectUsageError(RunCommand(vc + " --server 127.0.0.1:1 render S --out " + q("x.gif")), "x.gif", "render");
+  ExpectUsageError(RunCommand(vc + " --server 127.0.0.1:1 play S --out " + q("x.bmp")), "x.bmp", "play");
+  ExpectUsageError(RunCommand(vc + " --server 127.0.0.1:1 fetch S --out " + q("x.raw")), ".nrrd", "fetch");
+  ExpectUsageError(RunCommand(vc + " --server 127.0.0.1:1 tf S --out " + q("tf.png")), ".json", "tf");
+  EXPECT_TRUE(std::filesystem::is_empty(dir)) << "nothing written";
+}
+
+TEST(VoxcastCommandLine, MissingValuesSwitchValuesAndArgumentCounts) {
+  const std::string vs = ShellQuote(BinaryPath("voxcast-server"));
+  const std::string vc = ShellQuote(BinaryPath("voxcast"));
+  ExpectUsageError(RunCommand(vs + " render in.nrrd --out"), "--out needs a value", "render");
+  ExpectUsageError(RunCommand(vs + " render in.nrrd --size --out x.png"), "--size needs a value", "render");
+  ExpectUsageError(RunCommand(vs + " render in.nrrd --out x.png --perspective=1"), "--perspective is a switch", "render");
+  ExpectUsageError(RunCommand(vs + " render in.nrrd --out x.png --azimuth left"), "--azimuth 'left' is not a number", "render");
+  ExpectUsageError(RunCommand(vs + " render in.nrrd --out x.png --mode sideways"), "--mode 'sideways'", "render");
+  ExpectUsageError(RunCommand(vs + " render --out x.png"), "'render' needs an INPUT", "render");
+  ExpectUsageError(RunCommand(vs + " render in.nrrd"), "'render' needs --out", "render");
+  ExpectUsageError(RunCommand(vs + " encode in.nrrd"), "INPUT and OUTPUT", "encode");
+  ExpectUsageError(RunCommand(vs + " serve --jobs many"), "--jobs 'many' is not an integer", "serve");
+  ExpectUsageError(RunCommand(vs + " bench"), "'bench' takes one of", "bench");
+  ExpectUsageError(RunCommand(vs + " rendr"), "unknown command 'rendr' (did you mean render?)");
+  ExpectUsageError(RunCommand(vc + " compare a.nrrd"), "ORIGINAL and RECONSTRUCTION", "compare");
+  ExpectUsageError(RunCommand(vc + " --server 127.0.0.1:1 study"), "'study' needs a STUDY id", "study");
+  ExpectUsageError(RunCommand(vc + " --server 127.0.0.1:1 studies extra"), "'studies' takes no arguments", "studies");
+  ExpectUsageError(RunCommand(vc + " --server 127.0.0.1:1 fetch S --frame one --out x.nrrd"), "--frame 'one'", "fetch");
+  ExpectUsageError(RunCommand(vc + " --server"), "--server needs a value");
+}
+
+TEST(VoxcastCommandLine, RemoteCommandsNeedAServerBeforeOrAfterThem) {
+  const std::string vc = ShellQuote(BinaryPath("voxcast"));
+  for (const char* cmd : {"studies", "study S", "render S --out x.png", "fetch S --out x.nrrd", "server-info", "health"}) {
+    SCOPED_TRACE(cmd);
+    ExpectUsageError(RunCommand(vc + " " + cmd), "needs --server ADDR");
+  }
+  // After the command as well as before it: accepted, then the unreachable server is a
+  // runtime failure (1).
+  for (const char* cmd : {" studies --server 127.0.0.1:1", " --server 127.0.0.1:1 studies", " studies --server=127.0.0.1:1"}) {
+    SCOPED_TRACE(cmd);
+    RunResult r = RunCommand(vc + cmd);
+    EXPECT_EQ(r.exit_code, 1) << r.err;
+    EXPECT_EQ(Lines(r.err), 1) << r.err;
+  }
+}
+
+TEST(VoxcastCommandLine, HelpVersionAndTheOverview) {
+  const std::string vs = ShellQuote(BinaryPath("voxcast-server"));
+  const std::string vc = ShellQuote(BinaryPath("voxcast"));
+  for (const std::string cmd : {vs + " render --help", vs + " help render", vs + " render in.nrrd --out x.gif --help"}) {
+    SCOPED_TRACE(cmd);
+    RunResult r = RunCommand(cmd);
+    EXPECT_EQ(r.exit_code, 0) << r.err;
+    EXPECT_TRUE(absl::StartsWith(r.out, "usage: voxcast-server render INPUT")) << r.out;
+    EXPECT_TRUE(absl::StrContains(r.out, "--azimuth")) << r.out;
+    EXPECT_FALSE(absl::StrContains(r.out, "--codebook-bits")) << "render's usage only";
+    EXPECT_EQ(r.err, "");
+  }
+  RunResult r = RunCommand(vs + " bench codec --help");
+  EXPECT_EQ(r.exit_code, 0);
+  EXPECT_TRUE(absl::StartsWith(r.out, "usage: voxcast-server bench codec")) << r.out;
+  r = RunCommand(vs + " tf auto --help");
+  EXPECT_TRUE(absl::StartsWith(r.out, "usage: voxcast-server tf auto INPUT")) << r.out;
+  for (const std::string cmd : {vc + " render --help", vc + " --server 127.0.0.1:1 render --help", vc + " help render"}) {
+    SCOPED_TRACE(cmd);
+    r = RunCommand(cmd);
+    EXPECT_EQ(r.exit_code, 0) << r.err;
+    EXPECT_TRUE(absl::StartsWith(r.out, "usage: voxcast --server ADDR render STUDY --out")) << r.out;
+  }
+  for (const std::string cmd : {vs + " help", vs + " --help", vc + " help", vc + " --help"}) {
+    SCOPED_TRACE(cmd);
+    r = RunCommand(cmd);
+    EXPECT_EQ(r.exit_code, 0) << r.err;
+    EXPECT_TRUE(absl::StartsWith(r.out, "usage: voxcast")) << r.out;
+    EXPECT_TRUE(absl::StrContains(r.out, "  render ") || absl::StrContains(r.out, "ADDR render ")) << r.out;
+    EXPECT_TRUE(absl::StrContains(r.out, "--version")) << r.out;
+  }
+  EXPECT_TRUE(absl::StrContains(RunCommand(vc + " help").out, "--server ADDR studies"));
+  for (const std::string cmd : {vs + " --version", vs + " version", vc + " --version", vc + " version"}) {
+    SCOPED_TRACE(cmd);
+    r = RunCommand(cmd);
+    EXPECT_EQ(r.exit_code, 0) << r.err;
+    EXPECT_EQ(r.out, std::string(kVoxcastVersion) + "\n");
+  }
+  // No command at all: the overview on stderr, a usage error.
+  r = RunCommand(vs);
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_TRUE(absl::StartsWith(r.err, "usage: voxcast-server")) << r.err;
+  ExpectUsageError(RunCommand(vc + " help nosuch"), "unknown command 'nosuch'");
 }
 
 }  // namespace
