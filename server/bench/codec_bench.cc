@@ -12,6 +12,7 @@
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "common/base/cli.h"
 #include "common/base/status_macros.h"
 #include "common/codec/esw/decoder.h"
 #include "common/codec/esw/encoder.h"
@@ -369,8 +370,7 @@ const std::set<std::string>& CodecBenchValuedOptions() {
 int RunCodecBench(const CliArgs& args) {
   auto parsed = ParseEswOptions(args);
   if (!parsed.ok()) {
-    std::cerr << "voxcast-server: " << parsed.status().message() << "\n";
-    return 2;
+    return ReportUsageError("voxcast-server", "bench codec", parsed.status());
   }
   const esw::EswOptions base = *parsed;
   const std::string suite = args.Get("suite", "all");

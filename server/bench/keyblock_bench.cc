@@ -11,6 +11,7 @@
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_split.h"
+#include "common/base/cli.h"
 #include "common/base/status_macros.h"
 #include "common/codec/keyblock/decoder.h"
 #include "common/codec/keyblock/encoder.h"
@@ -264,6 +265,11 @@ void Run(const std::string& name, const Study& s, std::array<int, 3> block, cons
   }
 }
 
+// A malformed flag: a usage error (exit 2) with the hint to bench keyblock's usage.
+int BadFlag(const char* message) {
+  return ReportUsageError("voxcast-server", "bench keyblock", absl::InvalidArgumentError(message));
+}
+
 }  // namespace
 
 int RunKeyBlockBench(const CliArgs& args) {
@@ -273,8 +279,7 @@ int RunKeyBlockBench(const CliArgs& args) {
     for (absl::string_view p : absl::StrSplit(args.Get("dthres"), ',')) {
       double v;
       if (!absl::SimpleAtod(p, &v)) {
-        std::cerr << "voxcast-server: --dthres must be numbers separated by commas\n";
-        return 2;
+        return BadFlag("--dthres must be numbers separated by commas");
       }
       dthres.push_back(v);
     }
@@ -284,8 +289,7 @@ int RunKeyBlockBench(const CliArgs& args) {
     std::vector<std::string> p = absl::StrSplit(args.Get("block"), 'x');
     if (p.size() != 3 || !absl::SimpleAtoi(p[0], &block[0]) || !absl::SimpleAtoi(p[1], &block[1]) ||
         !absl::SimpleAtoi(p[2], &block[2])) {
-      std::cerr << "voxcast-server: --block must be XxYxZ\n";
-      return 2;
+      return BadFlag("--block must be XxYxZ");
     }
   }
   RenderOptions ro;
@@ -296,19 +300,16 @@ int RunKeyBlockBench(const CliArgs& args) {
   if (args.Has("reuse")) {
     const std::string r = args.Get("reuse");
     if (r != "keyblock" && r != "neighbourhood") {
-      std::cerr << "voxcast-server: --reuse must be keyblock or neighbourhood\n";
-      return 2;
+      return BadFlag("--reuse must be keyblock or neighbourhood");
     }
     ro.reuse = r == "keyblock" ? KeyImageReuse::kKeyBlock : KeyImageReuse::kNeighbourhood;
   }
   if (args.Has("size") && !absl::SimpleAtoi(args.Get("size"), &ro.size)) {
-    std::cerr << "voxcast-server: --size must be an integer\n";
-    return 2;
+    return BadFlag("--size must be an integer");
   }
   if ((args.Has("azimuth") && !absl::SimpleAtod(args.Get("azimuth"), &ro.azimuth)) ||
       (args.Has("elevation") && !absl::SimpleAtod(args.Get("elevation"), &ro.elevation))) {
-    std::cerr << "voxcast-server: --azimuth and --elevation must be numbers\n";
-    return 2;
+    return BadFlag("--azimuth and --elevation must be numbers");
   }
   if (args.Has("input")) {
     auto s = LoadStudy(args.Get("input"));
