@@ -647,9 +647,10 @@ absl::StatusOr<Study> ResampleRegular(const Study& in, const Assembly& a,
   return out;
 }
 
-absl::StatusOr<Study> Assemble(std::vector<std::string> files, std::vector<SliceRecord> all,
-                               const DicomReadOptions& options) {
-  // 2. One series.
+// Step 2: the one series to read (named, or the only one), without the scouts filed inside
+// the series they planned.
+absl::Status ChooseSeries(std::vector<std::string> files, std::vector<SliceRecord> all, const DicomReadOptions& options,
+                          Assembly& a) {
   std::map<std::string, std::vector<size_t>> by_series;
   for (size_t i = 0; i < all.size(); ++i) by_series[all[i].series_uid].push_back(i);
   std::vector<size_t> chosen;
@@ -671,17 +672,19 @@ absl::StatusOr<Study> Assemble(std::vector<std::string> files, std::vector<Slice
   } else {
     chosen = by_series.begin()->second;
   }
-  // Scouts filed inside the series they planned are not part of the volume.
   const bool all_localizers = std::all_of(chosen.begin(), chosen.end(), [&](size_t i) { return all[i].localizer; });
-  Assembly a;
   a.files = std::move(files);
   for (size_t i : chosen) {
     if (all[i].localizer && !all_localizers) continue;
     a.slices.push_back(std::move(all[i]));
   }
-  std::vector<SliceRecord>& S = a.slices;
+  return absl::OkStatus();
+}
 
-  // Sizes and orientation agree.
+// Sizes, pixel formats, orientations and spacings agree; the slice axes (row, column and
+// their normal) are unit vectors.
+absl::Status CheckSlicesAgree(Assembly& a) {
+  const std::vector<SliceRecord>& S = a.slices;
   const SliceRecord& s0 = S[0];
   for (const SliceRecord& s : S) {
     if (s.layout.rows != s0.layout.rows || s.layout.cols != s0.layout.cols) {
@@ -717,26 +720,36 @@ absl::StatusOr<Study> Assemble(std::vector<std::string> files, std::vector<Slice
     return absl::InvalidArgumentError(absl::StrCat(FileOf(a, s0), ": row and column directions are parallel"));
   }
   a.normal = {a.normal[0] / Norm(a.normal), a.normal[1] / Norm(a.normal), a.normal[2] / Norm(a.normal)};
+  return absl::OkStatus();
+}
 
-  // Positions: where a series lacks them, stack by instance number.
+// Each slice's position along the normal; where a series lacks positions, the slices are
+// stacked by instance number at the spacing hint.
+std::vector<double> PositionsAlongNormal(Assembly& a) {
+  std::vector<SliceRecord>& S = a.slices;
   const bool have_positions = std::all_of(S.begin(), S.end(), [](const SliceRecord& s) { return s.position.has_value(); });
   std::vector<double> dpos(S.size());
   if (have_positions) {
     for (size_t i = 0; i < S.size(); ++i) dpos[i] = Dot(*S[i].position, a.normal);
-  } else {
-    const double gap = s0.slice_spacing_hint > 0 ? s0.slice_spacing_hint : 1.0;
-    std::vector<size_t> order(S.size());
-    std::iota(order.begin(), order.end(), 0);
-    std::stable_sort(order.begin(), order.end(), [&](size_t x, size_t y) {
-      return S[x].keys[SliceRecord::kInstanceNumber] < S[y].keys[SliceRecord::kInstanceNumber];
-    });
-    for (size_t r = 0; r < order.size(); ++r) {
-      dpos[order[r]] = gap * static_cast<double>(r);
-      S[order[r]].position = Add({0, 0, 0}, a.normal, dpos[order[r]]);
-    }
+    return dpos;
   }
+  const double gap = S[0].slice_spacing_hint > 0 ? S[0].slice_spacing_hint : 1.0;
+  std::vector<size_t> order(S.size());
+  std::iota(order.begin(), order.end(), 0);
+  std::stable_sort(order.begin(), order.end(), [&](size_t x, size_t y) {
+    return S[x].keys[SliceRecord::kInstanceNumber] < S[y].keys[SliceRecord::kInstanceNumber];
+  });
+  for (size_t r = 0; r < order.size(); ++r) {
+    dpos[order[r]] = gap * static_cast<double>(r);
+    S[order[r]].position = Add({0, 0, 0}, a.normal, dpos[order[r]]);
+  }
+  return dpos;
+}
 
-  // 3. Group equal positions.
+// Step 3a: slices at equal positions (within kSamePosition) form one z; every z holds the
+// same number of images, one per time point.
+absl::StatusOr<std::vector<std::vector<size_t>>> GroupPositions(const Assembly& a, const std::vector<double>& dpos) {
+  const std::vector<SliceRecord>& S = a.slices;
   std::vector<size_t> order(S.size());
   std::iota(order.begin(), order.end(), 0);
   std::stable_sort(order.begin(), order.end(), [&](size_t x, size_t y) { return dpos[x] < dpos[y]; });
@@ -756,7 +769,14 @@ absl::StatusOr<Study> Assemble(std::vector<std::string> files, std::vector<Slice
           " mm has ", nt, " (a missing or extra file near ", FileOf(a, S[fewer.front()]), ")"));
     }
   }
-  // Time keys present on every slice and not constant order the images at one position.
+  return positions;
+}
+
+// Step 3b: the images at one position in time order, by the time keys present on every
+// slice and not constant; then the (t, z) table of the stack.
+absl::Status OrderTimePoints(Assembly& a, std::vector<std::vector<size_t>>& positions, const std::vector<double>& dpos) {
+  std::vector<SliceRecord>& S = a.slices;
+  const size_t nt = positions.front().size();
   std::vector<int> keys;
   std::map<std::string, double> label_rank;
   for (const SliceRecord& s : S) label_rank[s.label] = 0;
@@ -798,20 +818,36 @@ absl::StatusOr<Study> Assemble(std::vector<std::string> files, std::vector<Slice
     a.d.push_back(dpos[positions[z].front()]);
     for (int64_t t = 0; t < a.nt; ++t) a.slice_at[t * a.nz + z] = positions[z][t];
   }
+  return absl::OkStatus();
+}
 
-  // 4. Geometry of the stack.
+// What step 4 finds of the stack's geometry.
+struct StackGeometry {
   AcquisitionGeometry geo;
+  double median_gap = 1.0;
+  std::vector<Vec3> origins;  // per z, of its first image
+};
+
+// Step 4: gaps (a missing slice is refused), gantry tilt, and whether the stack is regular
+// (irregular ones are refused unless resampling is allowed).
+absl::StatusOr<StackGeometry> MeasureStack(const Assembly& a, const std::vector<std::vector<size_t>>& positions,
+                                           const DicomReadOptions& options) {
+  const std::vector<SliceRecord>& S = a.slices;
+  const SliceRecord& s0 = S[0];
+  StackGeometry sg;
+  AcquisitionGeometry& geo = sg.geo;
   geo.slices = a.nz;
   std::vector<double> gaps;
   for (size_t i = 1; i < a.d.size(); ++i) gaps.push_back(a.d[i] - a.d[i - 1]);
-  double median_gap = s0.slice_spacing_hint > 0 ? s0.slice_spacing_hint : 1.0;
+  sg.median_gap = s0.slice_spacing_hint > 0 ? s0.slice_spacing_hint : 1.0;
   if (!gaps.empty()) {
     std::vector<double> g = gaps;
     std::nth_element(g.begin(), g.begin() + g.size() / 2, g.end());
-    median_gap = g[g.size() / 2];
+    sg.median_gap = g[g.size() / 2];
     geo.min_gap_mm = *std::min_element(gaps.begin(), gaps.end());
     geo.max_gap_mm = *std::max_element(gaps.begin(), gaps.end());
   }
+  const double median_gap = sg.median_gap;
   const double gap_tol = std::max(0.01, 0.01 * median_gap);
   bool gaps_regular = true;
   for (size_t i = 0; i < gaps.size(); ++i) {
@@ -825,11 +861,11 @@ absl::StatusOr<Study> Assemble(std::vector<std::string> files, std::vector<Slice
     }
     if (std::abs(gaps[i] - median_gap) > gap_tol) gaps_regular = false;
   }
-  std::vector<Vec3> origins(a.nz);
-  for (int64_t z = 0; z < a.nz; ++z) origins[z] = *S[positions[z].front()].position;
+  sg.origins.resize(a.nz);
+  for (int64_t z = 0; z < a.nz; ++z) sg.origins[z] = *S[positions[z].front()].position;
   double in_plane_shift = 0;  // of the last slice relative to the first, in pixels
   if (a.nz > 1) {
-    const Vec3 disp = Add(origins.back(), origins.front(), -1.0);
+    const Vec3 disp = Add(sg.origins.back(), sg.origins.front(), -1.0);
     const double along = Dot(disp, a.normal);
     const Vec3 perp = Add(disp, a.normal, -along);
     in_plane_shift = std::hypot(Dot(perp, a.row) / s0.col_spacing, Dot(perp, a.col) / s0.row_spacing);
@@ -843,9 +879,13 @@ absl::StatusOr<Study> Assemble(std::vector<std::string> files, std::vector<Slice
         "%s: slices are not on a regular grid (gaps %.3f..%.3f mm, tilt %.2f deg); resampling was not allowed",
         a.files[s0.file], geo.min_gap_mm, geo.max_gap_mm, geo.gantry_tilt_deg));
   }
+  return sg;
+}
 
-  // Voxel type: rescale varying between slices -> f32 of rescaled values.
-  for (const SliceRecord& s : S) {
+// Voxel type: rescale varying between slices -> f32 of rescaled values.
+absl::Status ChooseVoxelType(Assembly& a) {
+  const SliceRecord& s0 = a.slices[0];
+  for (const SliceRecord& s : a.slices) {
     if (std::abs(s.slope - s0.slope) > 1e-9 * std::abs(s0.slope) || std::abs(s.intercept - s0.intercept) > 1e-9) {
       a.rescale_varies = true;
       break;
@@ -860,7 +900,14 @@ absl::StatusOr<Study> Assemble(std::vector<std::string> files, std::vector<Slice
     return absl::UnimplementedError(absl::StrCat(FileOf(a, s0), ": ", l0.bits_stored,
                                                  "-bit pixels cannot be held exactly"));
   }
+  return absl::OkStatus();
+}
 
+// The study's header: rescale, identity, geometry and frame times (no voxels yet).
+absl::StatusOr<Study> CreateStudy(const Assembly& a, StackGeometry& sg, const DicomReadOptions& options) {
+  const std::vector<SliceRecord>& S = a.slices;
+  const SliceRecord& s0 = S[0];
+  const PixelLayout& l0 = s0.layout;
   VOXCAST_RETURN_IF_ERROR(CheckStudyBytes(options.policy,
                                           static_cast<double>(l0.cols) * l0.rows * static_cast<double>(a.nz) *
                                               static_cast<double>(a.nt) * static_cast<double>(VoxelSize(a.type)),
@@ -876,14 +923,14 @@ absl::StatusOr<Study> Assemble(std::vector<std::string> files, std::vector<Slice
   study.series_uid = s0.series_uid;
   study.series_description = s0.series_description;
   study.source_format = "dicom";
-  study.origin = origins.front();
+  study.origin = sg.origins.front();
   // Distances computed from positions carry the DS strings' rounding (0.99999999999994 for
   // 1 mm); a micrometre is far below any scanner's precision.
   auto micrometres = [](double mm) { return std::round(mm * 1e6) / 1e6; };
   study.spacing = {s0.col_spacing, s0.row_spacing,
-                   a.nz > 1 ? micrometres((a.d.back() - a.d.front()) / static_cast<double>(a.nz - 1)) : median_gap};
-  geo.min_gap_mm = micrometres(geo.min_gap_mm);
-  geo.max_gap_mm = micrometres(geo.max_gap_mm);
+                   a.nz > 1 ? micrometres((a.d.back() - a.d.front()) / static_cast<double>(a.nz - 1)) : sg.median_gap};
+  sg.geo.min_gap_mm = micrometres(sg.geo.min_gap_mm);
+  sg.geo.max_gap_mm = micrometres(sg.geo.max_gap_mm);
   for (int k = 0; k < 3; ++k) {
     study.direction[k] = a.row[k];
     study.direction[3 + k] = a.col[k];
@@ -905,16 +952,32 @@ absl::StatusOr<Study> Assemble(std::vector<std::string> files, std::vector<Slice
   if (a.nt > 1 && times_flat && std::isfinite(s0.repetition_time_ms) && s0.repetition_time_ms > 0) {
     for (int64_t t = 0; t < a.nt; ++t) study.frame_times_s[t] = t * s0.repetition_time_ms / 1000.0;
   }
+  return study;
+}
+
+absl::StatusOr<Study> Assemble(std::vector<std::string> files, std::vector<SliceRecord> all,
+                               const DicomReadOptions& options) {
+  Assembly a;
+  VOXCAST_RETURN_IF_ERROR(ChooseSeries(std::move(files), std::move(all), options, a));  // 2.
+  VOXCAST_RETURN_IF_ERROR(CheckSlicesAgree(a));
+  const std::vector<double> dpos = PositionsAlongNormal(a);
+  VOXCAST_ASSIGN_OR_RETURN(auto positions, GroupPositions(a, dpos));  // 3.
+  VOXCAST_RETURN_IF_ERROR(OrderTimePoints(a, positions, dpos));
+  VOXCAST_ASSIGN_OR_RETURN(StackGeometry sg, MeasureStack(a, positions, options));  // 4.
+  VOXCAST_RETURN_IF_ERROR(ChooseVoxelType(a));
+  VOXCAST_ASSIGN_OR_RETURN(Study study, CreateStudy(a, sg, options));
 
   // 5. Pixels, file by file.
+  const std::vector<SliceRecord>& S = a.slices;
   std::map<int, std::vector<std::pair<size_t, size_t>>> by_file;  // file -> (slice, cell)
   for (size_t cell = 0; cell < a.slice_at.size(); ++cell) by_file[S[a.slice_at[cell]].file].emplace_back(a.slice_at[cell], cell);
   for (const auto& [fi, targets] : by_file) VOXCAST_RETURN_IF_ERROR(ReadFilePixels(a, fi, targets, study));
 
+  const AcquisitionGeometry& geo = sg.geo;
   study.acquisition = geo;
   if (!geo.regular && options.irregular == IrregularGeometry::kResample) {
-    const double step = std::max(geo.min_gap_mm, 0.5 * median_gap);
-    VOXCAST_ASSIGN_OR_RETURN(Study resampled, ResampleRegular(study, a, origins, step));
+    const double step = std::max(geo.min_gap_mm, 0.5 * sg.median_gap);
+    VOXCAST_ASSIGN_OR_RETURN(Study resampled, ResampleRegular(study, a, sg.origins, step));
     resampled.modality = study.modality;
     resampled.patient_id = study.patient_id;
     resampled.study_uid = study.study_uid;
