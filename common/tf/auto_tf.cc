@@ -312,13 +312,52 @@ absl::StatusOr<std::vector<int>> MeanShiftPositions(const std::vector<std::array
   return out;
 }
 
+namespace {
+
+// A voxel's position in mm (index times spacing), as the spatial mean shift and the
+// moments see it.
+std::array<float, 3> VoxelPosition(const LhField& f, int64_t i) {
+  const Dims& d = f.dims;
+  return std::array<float, 3>{static_cast<float>((i % d.x) * f.spacing[0]),
+                              static_cast<float>(((i / d.x) % d.y) * f.spacing[1]),
+                              static_cast<float>((i / (d.x * d.y)) * f.spacing[2])};
+}
+
+}  // namespace
+
 absl::Status AutoTf::Cluster() {
   const int threads = ThreadCount(options_.threads);
   initial_.clear();
   merges_.clear();
   removed_initial_ = dropped_small_ = 0;
-  // §4.3.2: B_LH is a fraction of max_LH; on the histogram's axes that is the fraction of n.
+  int k_initial = 0;
+  int64_t min_voxels = 0;
   auto t0 = std::chrono::steady_clock::now();
+  const std::vector<int> bin_cluster = ClusterLhBins(threads, k_initial, min_voxels);
+  timings_.mean_shift_lh = MsSince(t0);
+
+  // Each boundary voxel's LH cluster; in the three-step mode (§4.3.3) each LH cluster's
+  // voxels are split by a mean shift of their positions, and the spatial clusters are the
+  // hierarchy's initial clusters.
+  AssignVoxels(bin_cluster);
+  if (options_.three_step) {
+    t0 = std::chrono::steady_clock::now();
+    VOXCAST_RETURN_IF_ERROR(SplitSpatially(threads, min_voxels, k_initial));
+    timings_.mean_shift_xyz = MsSince(t0);
+  }
+  t0 = std::chrono::steady_clock::now();
+  const std::vector<int32_t> label = InitialMoments();
+  const auto relations = NeighbourRelations(label, threads);
+  timings_.neighbours = MsSince(t0);
+
+  t0 = std::chrono::steady_clock::now();
+  BuildHierarchy(relations, k_initial);
+  timings_.hierarchy = MsSince(t0);
+  return absl::OkStatus();
+}
+
+std::vector<int> AutoTf::ClusterLhBins(int threads, int& k_initial, int64_t& min_voxels) {
+  // §4.3.2: B_LH is a fraction of max_LH; on the histogram's axes that is the fraction of n.
   const LhHistogram& h = histogram_;
   // Bins inside the diagonal window hold voxels within one material (§4.3.6): they are left
   // out of the mean shift, so a boundary's blob is not pulled into the diagonal's (on CT,
@@ -353,10 +392,10 @@ absl::Status AutoTf::Cluster() {
       boundary_voxels += off_diagonal[b];
     }
   }
-  const int64_t min_voxels =
+  min_voxels =
       std::max<int64_t>(options_.min_cluster_voxels, std::llround(options_.min_cluster_fraction * boundary_voxels));
   std::vector<int> keep(k_found, -1);
-  int k_initial = 0;
+  k_initial = 0;
   for (int c = 0; c < k_found; ++c) {
     if (IsNonBoundary(ConvexHull(points[c]), window)) {
       ++removed_initial_;
@@ -373,18 +412,12 @@ absl::Status AutoTf::Cluster() {
     if (keep[c] >= 0) initial_[keep[c]].bins = std::move(points[c]);
   }
   for (int& c : bin_cluster) c = c >= 0 ? keep[c] : -1;
-  timings_.mean_shift_lh = MsSince(t0);
+  return bin_cluster;
+}
 
-  // Each boundary voxel's LH cluster; in the three-step mode (§4.3.3) each LH cluster's
-  // voxels are split by a mean shift of their positions, and the spatial clusters are the
-  // hierarchy's initial clusters.
+void AutoTf::AssignVoxels(const std::vector<int>& bin_cluster) {
   const LhField& f = field_;
-  const Dims d = f.dims;
-  auto position = [&](int64_t i) {
-    return std::array<float, 3>{static_cast<float>((i % d.x) * f.spacing[0]),
-                                static_cast<float>(((i / d.x) % d.y) * f.spacing[1]),
-                                static_cast<float>((i / (d.x * d.y)) * f.spacing[2])};
-  };
+  const LhHistogram& h = histogram_;
   voxel_initial_.resize(f.voxel.size());
   const bool first = voxel_gradient_.size() != f.voxel.size();  // a re-clustering has them
   if (first) {
@@ -398,61 +431,66 @@ absl::Status AutoTf::Cluster() {
       voxel_value_[k] = f.value[f.voxel[k]];
     }
   }
-  if (options_.three_step) {
-    t0 = std::chrono::steady_clock::now();
-    std::vector<std::vector<size_t>> members(k_initial);
-    for (size_t k = 0; k < f.voxel.size(); ++k) {
-      if (voxel_initial_[k] >= 0) members[voxel_initial_[k]].push_back(k);
-    }
-    int next = 0;
-    std::vector<int64_t> sub_voxels;
-    for (int c = 0; c < k_initial; ++c) {
-      std::vector<std::array<float, 3>> pos(members[c].size());
-      for (size_t m = 0; m < members[c].size(); ++m) pos[m] = position(f.voxel[members[c][m]]);
-      VOXCAST_ASSIGN_OR_RETURN(const std::vector<int> sub,
-                               MeanShiftPositions(pos, options_.bandwidth_xyz_mm, options_.rho, threads));
-      int count = 0;
-      for (int v : sub) count = std::max(count, v + 1);
-      sub_voxels.resize(next + count, 0);
-      for (size_t m = 0; m < members[c].size(); ++m) {
-        voxel_initial_[members[c][m]] = next + sub[m];
-        sub_voxels[next + sub[m]] += 1;
-      }
-      next += count;
-    }
-    // Spatial clusters of a handful of voxels are noise, as in the LH step.
-    std::vector<int> renumber(next, -1);
-    int kept = 0;
-    for (int c = 0; c < next; ++c) {
-      if (sub_voxels[c] >= min_voxels) renumber[c] = kept++;
-      else ++dropped_small_;
-    }
-    for (int32_t& c : voxel_initial_) c = c >= 0 ? renumber[c] : -1;
-    k_initial = kept;
-    initial_.assign(k_initial, Initial());
-    // Each spatial cluster's LH points: the distinct bins of its voxels.
-    std::vector<std::pair<int, int>> cluster_bin;
-    for (size_t k = 0; k < f.voxel.size(); ++k) {
-      if (voxel_initial_[k] >= 0) {
-        cluster_bin.push_back({voxel_initial_[k], h.Bin(f.high[k]) * h.n + h.Bin(f.low[k])});
-      }
-    }
-    std::sort(cluster_bin.begin(), cluster_bin.end());
-    cluster_bin.erase(std::unique(cluster_bin.begin(), cluster_bin.end()), cluster_bin.end());
-    for (const auto& [c, b] : cluster_bin) initial_[c].bins.push_back({b % h.n + 0.5, b / h.n + 0.5});
-    timings_.mean_shift_xyz = MsSince(t0);
+}
+
+absl::Status AutoTf::SplitSpatially(int threads, int64_t min_voxels, int& k_initial) {
+  const LhField& f = field_;
+  const LhHistogram& h = histogram_;
+  std::vector<std::vector<size_t>> members(k_initial);
+  for (size_t k = 0; k < f.voxel.size(); ++k) {
+    if (voxel_initial_[k] >= 0) members[voxel_initial_[k]].push_back(k);
   }
-  // The initial clusters' moments (eqs. 4.9-4.10 need only sums, so merged clusters' sizes
-  // come from these without touching voxels).
-  t0 = std::chrono::steady_clock::now();
-  std::vector<int32_t> label(static_cast<size_t>(d.VoxelsPerFrame()), -1);
+  int next = 0;
+  std::vector<int64_t> sub_voxels;
+  for (int c = 0; c < k_initial; ++c) {
+    std::vector<std::array<float, 3>> pos(members[c].size());
+    for (size_t m = 0; m < members[c].size(); ++m) pos[m] = VoxelPosition(f, f.voxel[members[c][m]]);
+    VOXCAST_ASSIGN_OR_RETURN(const std::vector<int> sub,
+                             MeanShiftPositions(pos, options_.bandwidth_xyz_mm, options_.rho, threads));
+    int count = 0;
+    for (int v : sub) count = std::max(count, v + 1);
+    sub_voxels.resize(next + count, 0);
+    for (size_t m = 0; m < members[c].size(); ++m) {
+      voxel_initial_[members[c][m]] = next + sub[m];
+      sub_voxels[next + sub[m]] += 1;
+    }
+    next += count;
+  }
+  // Spatial clusters of a handful of voxels are noise, as in the LH step.
+  std::vector<int> renumber(next, -1);
+  int kept = 0;
+  for (int c = 0; c < next; ++c) {
+    if (sub_voxels[c] >= min_voxels) renumber[c] = kept++;
+    else ++dropped_small_;
+  }
+  for (int32_t& c : voxel_initial_) c = c >= 0 ? renumber[c] : -1;
+  k_initial = kept;
+  initial_.assign(k_initial, Initial());
+  // Each spatial cluster's LH points: the distinct bins of its voxels.
+  std::vector<std::pair<int, int>> cluster_bin;
+  for (size_t k = 0; k < f.voxel.size(); ++k) {
+    if (voxel_initial_[k] >= 0) {
+      cluster_bin.push_back({voxel_initial_[k], h.Bin(f.high[k]) * h.n + h.Bin(f.low[k])});
+    }
+  }
+  std::sort(cluster_bin.begin(), cluster_bin.end());
+  cluster_bin.erase(std::unique(cluster_bin.begin(), cluster_bin.end()), cluster_bin.end());
+  for (const auto& [c, b] : cluster_bin) initial_[c].bins.push_back({b % h.n + 0.5, b / h.n + 0.5});
+  return absl::OkStatus();
+}
+
+// Eqs. 4.9-4.10 need only sums, so merged clusters' sizes come from these without touching
+// voxels.
+std::vector<int32_t> AutoTf::InitialMoments() {
+  const LhField& f = field_;
+  std::vector<int32_t> label(static_cast<size_t>(f.dims.VoxelsPerFrame()), -1);
   for (size_t k = 0; k < f.voxel.size(); ++k) {
     const int c = voxel_initial_[k];
     if (c < 0) continue;  // a non-boundary or noise cluster's voxel
     const int64_t i = f.voxel[k];
     label[i] = c;
     Initial& in = initial_[c];
-    const std::array<float, 3> p = position(i);
+    const std::array<float, 3> p = VoxelPosition(f, i);
     in.voxels += 1;
     for (int a = 0; a < 3; ++a) {
       in.sum[a] += p[a];
@@ -461,31 +499,38 @@ absl::Status AutoTf::Cluster() {
     in.max_gradient = std::max(in.max_gradient, voxel_gradient_[k]);
     in.max_value = std::max(in.max_value, voxel_value_[k]);
   }
-  // Neighbourhood relations NR(C_i, C_j) (eq. 4.4): each unordered 26-neighbour pair once,
-  // through the 13 forward offsets, counted for both clusters.
+  return label;
+}
+
+// Each unordered 26-neighbour pair once, through the 13 forward offsets, counted for both
+// clusters.
+std::vector<std::unordered_map<uint64_t, uint64_t>> AutoTf::NeighbourRelations(const std::vector<int32_t>& label,
+                                                                                int threads) const {
+  const Dims d = field_.dims;
   std::vector<std::unordered_map<uint64_t, uint64_t>> partial(threads);
   ParallelForEach(0, d.z, threads, [&](int64_t z, int w) {
     auto& nr = partial[w];
-      for (int64_t y = 0; y < d.y; ++y)
-        for (int64_t x = 0; x < d.x; ++x) {
-          const int32_t a = label[(z * d.y + y) * d.x + x];
-          if (a < 0) continue;
-          for (int o = 0; o < 13; ++o) {
-            // Offsets after (0,0,0) in (dz, dy, dx) order: 13 of the 26.
-            const int code = 14 + o;
-            const int dx = code % 3 - 1, dy = (code / 3) % 3 - 1, dz = code / 9 - 1;
-            const int64_t xi = x + dx, yi = y + dy, zi = z + dz;
-            if (xi < 0 || yi < 0 || zi >= d.z || xi >= d.x || yi >= d.y) continue;
-            const int32_t b = label[(zi * d.y + yi) * d.x + xi];
-            if (b < 0 || b == a) continue;
-            nr[static_cast<uint64_t>(std::min(a, b)) << 32 | static_cast<uint32_t>(std::max(a, b))] += 1;
-          }
+    for (int64_t y = 0; y < d.y; ++y)
+      for (int64_t x = 0; x < d.x; ++x) {
+        const int32_t a = label[(z * d.y + y) * d.x + x];
+        if (a < 0) continue;
+        for (int o = 0; o < 13; ++o) {
+          // Offsets after (0,0,0) in (dz, dy, dx) order: 13 of the 26.
+          const int code = 14 + o;
+          const int dx = code % 3 - 1, dy = (code / 3) % 3 - 1, dz = code / 9 - 1;
+          const int64_t xi = x + dx, yi = y + dy, zi = z + dz;
+          if (xi < 0 || yi < 0 || zi >= d.z || xi >= d.x || yi >= d.y) continue;
+          const int32_t b = label[(zi * d.y + yi) * d.x + xi];
+          if (b < 0 || b == a) continue;
+          nr[static_cast<uint64_t>(std::min(a, b)) << 32 | static_cast<uint32_t>(std::max(a, b))] += 1;
         }
+      }
   });
-  timings_.neighbours = MsSince(t0);
+  return partial;
+}
 
-  // §4.3.4 with a priority queue and the incremental updates of eqs. 4.6-4.8.
-  t0 = std::chrono::steady_clock::now();
+// With a priority queue and the incremental updates of eqs. 4.6-4.8.
+void AutoTf::BuildHierarchy(const std::vector<std::unordered_map<uint64_t, uint64_t>>& relations, int k_initial) {
   const int total = std::max(1, 2 * k_initial - 1);
   std::vector<std::unordered_map<int, double>> adj(total);
   std::vector<double> nr_total(total, 0);
@@ -495,7 +540,7 @@ absl::Status AutoTf::Cluster() {
     alive[c] = 1;
     size[c] = initial_[c].voxels;
   }
-  for (const auto& part : partial) {
+  for (const auto& part : relations) {
     for (const auto& [key, v] : part) {
       const int a = static_cast<int>(key >> 32), b = static_cast<int>(key & 0xFFFFFFFFu);
       adj[a][b] += static_cast<double>(v);
@@ -567,9 +612,6 @@ absl::Status AutoTf::Cluster() {
     merge(a, b, 0);
     rest[0] = k_initial + static_cast<int>(merges_.size()) - 1;
   }
-  timings_.hierarchy = MsSince(t0);
-
-  return absl::OkStatus();
 }
 
 absl::Status AutoTf::SetBandwidths(double bandwidth_lh, bool three_step, double bandwidth_xyz_mm) {

@@ -15,6 +15,7 @@
 #include <cstdint>
 #include <memory>
 #include <string>
+#include <unordered_map>
 #include <vector>
 
 #include "absl/status/statusor.h"
@@ -129,6 +130,20 @@ class AutoTf {
   // Mean shift (and the spatial one), the diagonal and noise filters, the hierarchy: all of
   // the design after the pre-processing, from field_ and histogram_ with options_.
   absl::Status Cluster();
+  // Cluster's stages. The LH mean shift with the diagonal and noise filters (§4.3.2,
+  // §4.3.6): each bin's initial cluster (-1: none); `k_initial` and the noise bound out.
+  std::vector<int> ClusterLhBins(int threads, int& k_initial, int64_t& min_voxels);
+  // Each boundary voxel's initial cluster from its bin (and |grad|, value the first time).
+  void AssignVoxels(const std::vector<int>& bin_cluster);
+  // §4.3.3: each LH cluster's voxels split by a mean shift of their positions.
+  absl::Status SplitSpatially(int threads, int64_t min_voxels, int& k_initial);
+  // The initial clusters' moments (eqs. 4.9-4.10); the label volume they come from.
+  std::vector<int32_t> InitialMoments();
+  // Neighbourhood relations NR(C_i, C_j) of `label` (eq. 4.4), one map per worker.
+  std::vector<std::unordered_map<uint64_t, uint64_t>> NeighbourRelations(const std::vector<int32_t>& label,
+                                                                          int threads) const;
+  // §4.3.4: the merge tree over those relations (eqs. 4.3, 4.5-4.8) into merges_.
+  void BuildHierarchy(const std::vector<std::unordered_map<uint64_t, uint64_t>>& relations, int k_initial);
   void AssignVisualParameters();
 
   AutoTfOptions options_;
