@@ -107,9 +107,26 @@ absl::StatusOr<Study> ReadLeadingTime(const std::string& data_path, int64_t data
   return internal::StudyFromSamples(dims, type, transposed, data_path);
 }
 
-}  // namespace
+// The header's text: fields (names lower-cased) and key/value pairs; header_end is the
+// offset of the data after the blank line, -1 when there is none.
+struct NrrdHeader {
+  std::map<std::string, std::string> fields, keyvalues;
+  int64_t header_end = -1;
+  // Field `a` (or its alternative spelling `b`); null when absent.
+  const std::string* Field(const std::string& a, const std::string& b = "") const {
+    auto it = fields.find(a);
+    if (it == fields.end() && !b.empty()) it = fields.find(b);
+    return it == fields.end() ? nullptr : &it->second;
+  }
+  const std::string* KeyValue(const char* key) const {
+    auto it = keyvalues.find(key);
+    return it == keyvalues.end() ? nullptr : &it->second;
+  }
+};
 
-absl::StatusOr<Study> ReadNrrd(const std::string& path, const ReadPolicy& policy) {
+// The magic and version line, then "field: value" and "key:=value" lines up to the blank
+// line.
+absl::StatusOr<NrrdHeader> ParseHeader(const std::string& path) {
   std::ifstream f(path, std::ios::binary);
   if (!f) return absl::NotFoundError(absl::StrCat(path, ": cannot open"));
   std::string line;
@@ -119,8 +136,7 @@ absl::StatusOr<Study> ReadNrrd(const std::string& path, const ReadPolicy& policy
   if (line.size() < 8 || line[7] < '1' || line[7] > '5') {
     return absl::UnimplementedError(absl::StrCat(path, ": NRRD version '", line, "' is not supported"));
   }
-  std::map<std::string, std::string> fields, keyvalues;
-  int64_t header_end = 0;
+  NrrdHeader h;
   bool blank_line = false;
   while (std::getline(f, line)) {
     if (!line.empty() && line.back() == '\r') line.pop_back();
@@ -129,158 +145,175 @@ absl::StatusOr<Study> ReadNrrd(const std::string& path, const ReadPolicy& policy
     const size_t kv = line.find(":=");
     const size_t colon = line.find(": ");
     if (kv != std::string::npos && (colon == std::string::npos || kv < colon)) {
-      keyvalues[line.substr(0, kv)] = line.substr(kv + 2);
+      h.keyvalues[line.substr(0, kv)] = line.substr(kv + 2);
       continue;
     }
     if (colon == std::string::npos) {
       return absl::InvalidArgumentError(absl::StrCat(path, ": malformed NRRD header line '", line, "'"));
     }
-    fields[absl::AsciiStrToLower(line.substr(0, colon))] =
+    h.fields[absl::AsciiStrToLower(line.substr(0, colon))] =
         std::string(absl::StripAsciiWhitespace(line.substr(colon + 2)));
   }
-  header_end = blank_line ? static_cast<int64_t>(f.tellg()) : -1;
-  auto field = [&](const std::string& a, const std::string& b = "") -> const std::string* {
-    auto it = fields.find(a);
-    if (it == fields.end() && !b.empty()) it = fields.find(b);
-    return it == fields.end() ? nullptr : &it->second;
-  };
+  h.header_end = blank_line ? static_cast<int64_t>(f.tellg()) : -1;
   for (const char* required : {"type", "dimension", "sizes", "encoding"}) {
-    if (!field(required)) {
+    if (!h.Field(required)) {
       return absl::InvalidArgumentError(absl::StrCat(path, ": NRRD header lacks '", required, "'"));
     }
   }
-  VOXCAST_ASSIGN_OR_RETURN(const SampleType type, ParseNrrdType(*field("type"), path));
+  return h;
+}
+
+// What the header says of the samples' type and axes: which axis is time, which are space.
+struct NrrdLayout {
+  SampleType type = SampleType::kU8;
   int64_t dimension = 0;
-  if (!absl::SimpleAtoi(*field("dimension"), &dimension) || dimension < 1 || dimension > 4) {
-    return absl::UnimplementedError(absl::StrCat(path, ": NRRD dimension '", *field("dimension"),
+  std::vector<int64_t> sizes;
+  int time_axis = -1;
+  std::vector<int> spatial;  // the spatial axes, in order: x, y, z
+  Dims dims;
+};
+
+absl::StatusOr<NrrdLayout> ParseLayout(const NrrdHeader& h, const std::string& path) {
+  NrrdLayout l;
+  VOXCAST_ASSIGN_OR_RETURN(l.type, ParseNrrdType(*h.Field("type"), path));
+  if (!absl::SimpleAtoi(*h.Field("dimension"), &l.dimension) || l.dimension < 1 || l.dimension > 4) {
+    return absl::UnimplementedError(absl::StrCat(path, ": NRRD dimension '", *h.Field("dimension"),
                                                  "' is not 1-4"));
   }
-  auto parsed_sizes = internal::ParseIntegers(*field("sizes"), "sizes");
+  const int64_t dimension = l.dimension;
+  auto parsed_sizes = internal::ParseIntegers(*h.Field("sizes"), "sizes");
   if (!parsed_sizes.ok()) {
     return absl::InvalidArgumentError(absl::StrCat(path, ": ", parsed_sizes.status().message()));
   }
-  const std::vector<int64_t> sizes = *std::move(parsed_sizes);
-  if (static_cast<int64_t>(sizes.size()) != dimension) {
-    return absl::InvalidArgumentError(absl::StrCat(path, ": 'sizes' has ", sizes.size(),
+  l.sizes = *std::move(parsed_sizes);
+  if (static_cast<int64_t>(l.sizes.size()) != dimension) {
+    return absl::InvalidArgumentError(absl::StrCat(path, ": 'sizes' has ", l.sizes.size(),
                                                    " entries for dimension ", dimension));
   }
-  for (int64_t s : sizes) {
+  for (int64_t s : l.sizes) {
     if (s < 1 || s > (int64_t{1} << 31)) {
       return absl::InvalidArgumentError(absl::StrCat(path, ": size ", s, " out of range"));
     }
   }
   std::vector<std::string> kinds(dimension);
-  if (const std::string* k = field("kinds")) {
+  if (const std::string* k = h.Field("kinds")) {
     std::vector<std::string> parts = absl::StrSplit(*k, ' ', absl::SkipEmpty());
     for (size_t i = 0; i < parts.size() && i < kinds.size(); ++i) kinds[i] = absl::AsciiStrToLower(parts[i]);
   }
   // The non-spatial axis of a 4-D image (time, list, vector) becomes t; it may come first
   // (DWI-style "list domain domain domain") or last.
-  int time_axis = -1;
   for (int i = 0; i < dimension; ++i) {
     if (!IsSpatialKind(kinds[i])) {
-      if (time_axis >= 0) {
+      if (l.time_axis >= 0) {
         return absl::UnimplementedError(absl::StrCat(path, ": more than one non-spatial axis"));
       }
-      time_axis = i;
+      l.time_axis = i;
     }
   }
-  if (dimension == 4 && time_axis < 0) time_axis = 3;
-  if (time_axis >= 0 && time_axis != 0 && time_axis != dimension - 1) {
-    return absl::UnimplementedError(absl::StrCat(path, ": non-spatial axis ", time_axis,
+  if (dimension == 4 && l.time_axis < 0) l.time_axis = 3;
+  if (l.time_axis >= 0 && l.time_axis != 0 && l.time_axis != dimension - 1) {
+    return absl::UnimplementedError(absl::StrCat(path, ": non-spatial axis ", l.time_axis,
                                                  " must be the first or last"));
   }
-  std::vector<int> spatial;
-  for (int i = 0; i < dimension; ++i) if (i != time_axis) spatial.push_back(i);
-  if (spatial.size() > 3) {
+  for (int i = 0; i < dimension; ++i) if (i != l.time_axis) l.spatial.push_back(i);
+  if (l.spatial.size() > 3) {
     return absl::UnimplementedError(absl::StrCat(path, ": more than three spatial axes"));
   }
-  Dims dims{1, 1, 1, time_axis >= 0 ? sizes[time_axis] : 1};
-  int64_t* dim_ptr[3] = {&dims.x, &dims.y, &dims.z};
-  for (size_t i = 0; i < spatial.size(); ++i) *dim_ptr[i] = sizes[spatial[i]];
-  // The declared size against the policy before any data file is looked at.
-  VOXCAST_RETURN_IF_ERROR(CheckStudyBytes(policy, internal::DecodedBytes(dims, type), path));
+  l.dims = Dims{1, 1, 1, l.time_axis >= 0 ? l.sizes[l.time_axis] : 1};
+  int64_t* dim_ptr[3] = {&l.dims.x, &l.dims.y, &l.dims.z};
+  for (size_t i = 0; i < l.spatial.size(); ++i) *dim_ptr[i] = l.sizes[l.spatial[i]];
+  return l;
+}
 
-  // Encoding and data location.
-  const std::string encoding = absl::AsciiStrToLower(*field("encoding"));
-  const bool gzip = encoding == "gzip" || encoding == "gz";
-  if (!gzip && encoding != "raw") {
+// Where the samples are and how they are stored: the file (this one, or a detached data
+// file resolved under the policy), the offset after line and byte skips, gzip, byte order.
+struct NrrdData {
+  std::string path;
+  int64_t offset = 0;
+  bool gzip = false;
+  int64_t byte_skip = 0;
+  bool swap = false;
+  size_t need = 0;  // bytes of samples
+};
+
+absl::StatusOr<NrrdData> LocateData(const NrrdHeader& h, const NrrdLayout& l, const std::string& path,
+                                    const ReadPolicy& policy) {
+  NrrdData data;
+  const std::string encoding = absl::AsciiStrToLower(*h.Field("encoding"));
+  data.gzip = encoding == "gzip" || encoding == "gz";
+  if (!data.gzip && encoding != "raw") {
     return absl::UnimplementedError(absl::StrCat(path, ": NRRD encoding '", encoding,
                                                  "' is not supported (raw, gzip)"));
   }
-  std::string data_path = path;
-  int64_t data_offset = header_end;
-  if (const std::string* df = field("data file", "datafile")) {
+  data.path = path;
+  data.offset = h.header_end;
+  if (const std::string* df = h.Field("data file", "datafile")) {
     if (df->empty() || absl::StartsWith(*df, "LIST") || df->find('%') != std::string::npos) {
       return absl::UnimplementedError(absl::StrCat(path, ": multi-file NRRD data ('", *df,
                                                    "') is not supported"));
     }
-    VOXCAST_ASSIGN_OR_RETURN(data_path, ResolveDataFile(policy, path, *df, "data file"));
-    data_offset = 0;
-  } else if (header_end < 0) {
+    VOXCAST_ASSIGN_OR_RETURN(data.path, ResolveDataFile(policy, path, *df, "data file"));
+    data.offset = 0;
+  } else if (h.header_end < 0) {
     return absl::DataLossError(absl::StrCat(path, ": NRRD header has no data (no blank line)"));
   }
-  int64_t byte_skip = 0, line_skip = 0;
-  if (const std::string* bs = field("byte skip", "byteskip")) {
-    if (!absl::SimpleAtoi(*bs, &byte_skip) || byte_skip < -1) {
+  int64_t line_skip = 0;
+  if (const std::string* bs = h.Field("byte skip", "byteskip")) {
+    if (!absl::SimpleAtoi(*bs, &data.byte_skip) || data.byte_skip < -1) {
       return absl::InvalidArgumentError(absl::StrCat(path, ": bad byte skip '", *bs, "'"));
     }
   }
-  if (const std::string* ls = field("line skip", "lineskip")) {
+  if (const std::string* ls = h.Field("line skip", "lineskip")) {
     if (!absl::SimpleAtoi(*ls, &line_skip) || line_skip < 0) {
       return absl::InvalidArgumentError(absl::StrCat(path, ": bad line skip '", *ls, "'"));
     }
   }
-  if (static_cast<double>(dims.x) * dims.y * dims.z * dims.t * internal::SampleSize(type) >
+  const Dims& dims = l.dims;
+  if (static_cast<double>(dims.x) * dims.y * dims.z * dims.t * internal::SampleSize(l.type) >
       internal::kMaxImageBytes) {
-    return absl::ResourceExhaustedError(absl::StrCat(path, ": NRRD sizes '", *field("sizes"),
+    return absl::ResourceExhaustedError(absl::StrCat(path, ": NRRD sizes '", *h.Field("sizes"),
                                                      "' describe an image too large to load"));
   }
   const size_t voxels = static_cast<size_t>(dims.VoxelsPerFrame() * dims.t);
-  const size_t need = voxels * internal::SampleSize(type);
+  data.need = voxels * internal::SampleSize(l.type);
   if (line_skip > 0) {
-    std::ifstream d(data_path, std::ios::binary);
-    if (!d) return absl::NotFoundError(absl::StrCat(data_path, ": cannot open NRRD data file"));
-    d.seekg(data_offset);
+    std::ifstream d(data.path, std::ios::binary);
+    if (!d) return absl::NotFoundError(absl::StrCat(data.path, ": cannot open NRRD data file"));
+    d.seekg(data.offset);
+    std::string line;
     for (int64_t i = 0; i < line_skip; ++i) {
-      if (!std::getline(d, line)) return absl::DataLossError(absl::StrCat(data_path, ": line skip past end"));
+      if (!std::getline(d, line)) return absl::DataLossError(absl::StrCat(data.path, ": line skip past end"));
     }
-    data_offset = d.tellg();
+    data.offset = d.tellg();
   }
-  if (byte_skip == -1) {
-    if (gzip) return absl::InvalidArgumentError(absl::StrCat(path, ": byte skip -1 with gzip"));
-    std::ifstream d(data_path, std::ios::binary | std::ios::ate);
-    if (!d) return absl::NotFoundError(absl::StrCat(data_path, ": cannot open NRRD data file"));
+  if (data.byte_skip == -1) {
+    if (data.gzip) return absl::InvalidArgumentError(absl::StrCat(path, ": byte skip -1 with gzip"));
+    std::ifstream d(data.path, std::ios::binary | std::ios::ate);
+    if (!d) return absl::NotFoundError(absl::StrCat(data.path, ": cannot open NRRD data file"));
     const int64_t size = d.tellg();
-    if (size < static_cast<int64_t>(need)) {
-      return absl::DataLossError(absl::StrCat(data_path, ": file is truncated: ", size,
-                                              " bytes, the header needs ", need));
+    if (size < static_cast<int64_t>(data.need)) {
+      return absl::DataLossError(absl::StrCat(data.path, ": file is truncated: ", size,
+                                              " bytes, the header needs ", data.need));
     }
-    data_offset = size - static_cast<int64_t>(need);
+    data.offset = size - static_cast<int64_t>(data.need);
   } else {
-    data_offset += gzip ? 0 : byte_skip;
+    data.offset += data.gzip ? 0 : data.byte_skip;
   }
-  bool swap = false;
-  if (internal::SampleSize(type) > 1) {
-    const std::string* endian = field("endian");
+  if (internal::SampleSize(l.type) > 1) {
+    const std::string* endian = h.Field("endian");
     if (!endian) {
       return absl::InvalidArgumentError(absl::StrCat(path, ": NRRD header lacks 'endian'"));
     }
     const bool big = absl::AsciiStrToLower(*endian) == "big";
-    swap = big != (std::endian::native == std::endian::big);
+    data.swap = big != (std::endian::native == std::endian::big);
   }
-  Study study;
-  const int64_t skip = gzip ? byte_skip : 0;  // raw files had it added to the offset
-  if (time_axis == 0 && dims.t > 1) {
-    VOXCAST_ASSIGN_OR_RETURN(study, ReadLeadingTime(data_path, data_offset, gzip, skip, dims, type, swap, need));
-  } else {
-    VOXCAST_ASSIGN_OR_RETURN(study, internal::ReadStudySamples(data_path, data_offset, gzip, skip, dims, type, swap));
-  }
-  study.source_format = "nrrd";
+  return data;
+}
 
-  // Geometry.
+// The grid's axes (space directions, else spacings) and origin, in LPS.
+absl::Status ApplyGeometry(const NrrdHeader& h, const NrrdLayout& l, const std::string& path, Study& study) {
   std::array<double, 3> flip = {1, 1, 1};  // to LPS
-  if (const std::string* space = field("space")) {
+  if (const std::string* space = h.Field("space")) {
     const std::string s = absl::AsciiStrToLower(*space);
     if (s == "right-anterior-superior" || s == "ras" || s == "right-anterior-superior-time" ||
         s == "ras-time") {
@@ -290,13 +323,14 @@ absl::StatusOr<Study> ReadNrrd(const std::string& path, const ReadPolicy& policy
       flip = {1, -1, 1};
     }
   }
+  const std::vector<int>& spatial = l.spatial;
   std::array<std::array<double, 3>, 3> axes{};
   bool have_axes = false;
-  if (const std::string* sd = field("space directions")) {
+  if (const std::string* sd = h.Field("space directions")) {
     VOXCAST_ASSIGN_OR_RETURN(auto vecs, ParseVectors(*sd, path));
-    if (static_cast<int64_t>(vecs.size()) != dimension) {
+    if (static_cast<int64_t>(vecs.size()) != l.dimension) {
       return absl::InvalidArgumentError(absl::StrCat(path, ": 'space directions' has ", vecs.size(),
-                                                     " entries for dimension ", dimension));
+                                                     " entries for dimension ", l.dimension));
     }
     for (size_t i = 0; i < spatial.size(); ++i) {
       const auto& v = vecs[spatial[i]];
@@ -311,8 +345,8 @@ absl::StatusOr<Study> ReadNrrd(const std::string& path, const ReadPolicy& policy
   if (!have_axes) {
     // A negative spacing flips its axis; zero, or a value that is not a number, is refused
     // ("nan", NRRD's "unknown", stays 1 mm).
-    std::vector<double> sp(dimension, 1.0);
-    if (const std::string* s = field("spacings")) {
+    std::vector<double> sp(l.dimension, 1.0);
+    if (const std::string* s = h.Field("spacings")) {
       std::vector<std::string> parts = absl::StrSplit(*s, ' ', absl::SkipEmpty());
       for (size_t i = 0; i < parts.size() && i < sp.size(); ++i) {
         const std::string lower = absl::AsciiStrToLower(parts[i]);
@@ -330,33 +364,55 @@ absl::StatusOr<Study> ReadNrrd(const std::string& path, const ReadPolicy& policy
     for (size_t i = spatial.size(); i < 3; ++i) axes[i][i] = 1.0;
   }
   VOXCAST_RETURN_IF_ERROR(SetGridAxes(study, axes, path));
-  if (const std::string* so = field("space origin")) {
+  if (const std::string* so = h.Field("space origin")) {
     VOXCAST_ASSIGN_OR_RETURN(auto vecs, ParseVectors(*so, path));
     if (vecs.size() == 1 && vecs[0].size() == 3) {
       for (int k = 0; k < 3; ++k) study.origin[k] = vecs[0][k] * flip[k];
     }
   }
-  // voxcast's own key/value pairs.
-  auto kv = [&](const char* key) -> const std::string* {
-    auto it = keyvalues.find(key);
-    return it == keyvalues.end() ? nullptr : &it->second;
-  };
-  if (auto* v = kv("voxcast_rescale_slope")) (void)absl::SimpleAtod(*v, &study.rescale_slope);
-  if (auto* v = kv("voxcast_rescale_intercept")) (void)absl::SimpleAtod(*v, &study.rescale_intercept);
-  if (auto* v = kv("voxcast_bits_stored")) {
+  return absl::OkStatus();
+}
+
+// voxcast's own key/value pairs (written by WriteNrrd).
+void ApplyVoxcastKeys(const NrrdHeader& h, Study& study) {
+  if (auto* v = h.KeyValue("voxcast_rescale_slope")) (void)absl::SimpleAtod(*v, &study.rescale_slope);
+  if (auto* v = h.KeyValue("voxcast_rescale_intercept")) (void)absl::SimpleAtod(*v, &study.rescale_intercept);
+  if (auto* v = h.KeyValue("voxcast_bits_stored")) {
     int b;
     if (absl::SimpleAtoi(*v, &b) && b > 0 && b <= static_cast<int>(8 * VoxelSize(study.type()))) {
       study.bits_stored = b;
     }
   }
-  if (auto* v = kv("voxcast_modality")) study.modality = *v;
-  if (auto* v = kv("voxcast_patient_id")) study.patient_id = *v;
-  if (auto* v = kv("voxcast_study_uid")) study.study_uid = *v;
-  if (auto* v = kv("voxcast_series_uid")) study.series_uid = *v;
-  if (auto* v = kv("voxcast_frame_times_s")) {
+  if (auto* v = h.KeyValue("voxcast_modality")) study.modality = *v;
+  if (auto* v = h.KeyValue("voxcast_patient_id")) study.patient_id = *v;
+  if (auto* v = h.KeyValue("voxcast_study_uid")) study.study_uid = *v;
+  if (auto* v = h.KeyValue("voxcast_series_uid")) study.series_uid = *v;
+  if (auto* v = h.KeyValue("voxcast_frame_times_s")) {
     auto times = internal::ParseNumbers(*v, "voxcast_frame_times_s");
-    if (times.ok() && static_cast<int64_t>(times->size()) == dims.t) study.frame_times_s = *times;
+    if (times.ok() && static_cast<int64_t>(times->size()) == study.dims().t) study.frame_times_s = *times;
   }
+}
+
+}  // namespace
+
+absl::StatusOr<Study> ReadNrrd(const std::string& path, const ReadPolicy& policy) {
+  VOXCAST_ASSIGN_OR_RETURN(const NrrdHeader header, ParseHeader(path));
+  VOXCAST_ASSIGN_OR_RETURN(const NrrdLayout layout, ParseLayout(header, path));
+  // The declared size against the policy before any data file is looked at.
+  VOXCAST_RETURN_IF_ERROR(CheckStudyBytes(policy, internal::DecodedBytes(layout.dims, layout.type), path));
+  VOXCAST_ASSIGN_OR_RETURN(const NrrdData data, LocateData(header, layout, path, policy));
+  Study study;
+  const int64_t skip = data.gzip ? data.byte_skip : 0;  // raw files had it added to the offset
+  if (layout.time_axis == 0 && layout.dims.t > 1) {
+    VOXCAST_ASSIGN_OR_RETURN(study, ReadLeadingTime(data.path, data.offset, data.gzip, skip, layout.dims, layout.type,
+                                                    data.swap, data.need));
+  } else {
+    VOXCAST_ASSIGN_OR_RETURN(study, internal::ReadStudySamples(data.path, data.offset, data.gzip, skip, layout.dims,
+                                                               layout.type, data.swap));
+  }
+  study.source_format = "nrrd";
+  VOXCAST_RETURN_IF_ERROR(ApplyGeometry(header, layout, path, study));
+  ApplyVoxcastKeys(header, study);
   return study;
 }
 
