@@ -172,52 +172,67 @@ absl::StatusOr<RenderImage> KeyImageRenderer::RenderRegular(const RenderRequest&
   return out;
 }
 
-absl::StatusOr<RenderImage> KeyImageRenderer::Render(const RenderRequest& req) {
-  const auto start = std::chrono::steady_clock::now();
+// What steps 2 and 3 find for one frame: the KeyImages to render (with the KeyBlocks each
+// gathers its apron from) and the placements to compose, front to back.
+struct KeyImageRenderer::FramePlan {
+  struct Source {
+    std::array<const char*, 27> around;  // the KeyBlocks around the job's first place
+    std::array<int64_t, 3> block;
+  };
+  size_t group = 0;
+  std::vector<uint32_t> table;  // the frame's Volume-KeyBlock table
+  std::vector<KeyImageJob> jobs;
+  std::vector<Source> sources;  // per job
+  std::vector<KeyImagePlacement> placements;
+  std::vector<uint8_t> used;  // per slot: 1 reused, 2 rendered this frame
+  int64_t transparent = 0, outside = 0;
+};
+
+absl::StatusOr<std::optional<std::string>> KeyImageRenderer::RegularReason(const RenderRequest& req) const {
   const keyblock::KeyBlockIndex& x = reader_.index();
-  const int64_t t = req.frame;
-  if (t < 0 || t >= x.dims.t) return absl::OutOfRangeError(absl::StrCat("frame ", t, " outside 0..", x.dims.t - 1));
+  if (req.frame < 0 || req.frame >= x.dims.t) {
+    return absl::OutOfRangeError(absl::StrCat("frame ", req.frame, " outside 0..", x.dims.t - 1));
+  }
   if (req.classification) {
     return absl::UnimplementedError("KeyImages are classified by a 1-D transfer function; render with --no-keyimage");
   }
   if (req.mode != RenderMode::kDvr) {
-    return RenderRegular(req, absl::StrCat("KeyImages compose with the over operator (DVR); ", RenderModeName(req.mode),
-                                           " rendered from the decoded frame"));
+    return absl::StrCat("KeyImages compose with the over operator (DVR); ", RenderModeName(req.mode),
+                        " rendered from the decoded frame");
   }
   if (req.camera.perspective) {
-    return RenderRegular(req, "perspective camera: KeyImages need parallel rays; rendered from the decoded frame");
+    return std::string("perspective camera: KeyImages need parallel rays; rendered from the decoded frame");
   }
-  if (req.want_depth) return RenderRegular(req, "depth requested: rendered from the decoded frame");
+  if (req.want_depth) return std::string("depth requested: rendered from the decoded frame");
   if (std::min({x.block[0], x.block[1], x.block[2]}) < kKeyImageApron) {
-    return RenderRegular(req, "blocks thinner than the KeyImage apron: rendered from the decoded frame");
+    return std::string("blocks thinner than the KeyImage apron: rendered from the decoded frame");
   }
-  KeyImageOps* ops = backend_.keyimage_ops();
-  if (!ops) return RenderRegular(req, absl::StrCat("backend ", backend_.name(), " has no KeyImage rendering"));
+  if (!backend_.keyimage_ops()) return absl::StrCat("backend ", backend_.name(), " has no KeyImage rendering");
   if (!(req.early_termination > 0) || req.early_termination > 1) {
     return absl::InvalidArgumentError(absl::StrCat("early termination ", req.early_termination, " outside (0, 1]"));
   }
-  VOXCAST_ASSIGN_OR_RETURN(ViewSetup view, MakeView(geometry_, req));
-  VOXCAST_ASSIGN_OR_RETURN(auto range, Range());
-  auto lut = std::make_shared<const TransferLut>(BakeForRendering(req, reader_.metadata(), range));
+  return std::nullopt;
+}
 
-  // Rule 2: a changed view or transfer function invalidates every KeyImage.
-  if (ops != ops_ || !SameSetup(req, *lut)) {
-    ReleaseAll();
-    ops_ = ops;
-    KeyImageSetup s;
-    s.request = req;
-    s.view = view;
-    s.lut = lut;
-    s.block = {x.block[0], x.block[1], x.block[2]};
-    CompleteKeyImageSetup(s);
-    VOXCAST_RETURN_IF_ERROR(ops->Reset(s));
-    setup_ = std::move(s);
-    have_setup_ = true;
-  }
-  const KeyImageSetup& s = setup_;
-  const TransferLut& table = *s.lut;
+absl::Status KeyImageRenderer::ApplyRule2(const RenderRequest& req, const ViewSetup& view,
+                                          std::shared_ptr<const TransferLut> lut, KeyImageOps* ops) {
+  if (ops == ops_ && SameSetup(req, *lut)) return absl::OkStatus();
+  ReleaseAll();
+  ops_ = ops;
+  const keyblock::KeyBlockIndex& x = reader_.index();
+  KeyImageSetup s;
+  s.request = req;
+  s.view = view;
+  s.lut = std::move(lut);
+  s.block = {x.block[0], x.block[1], x.block[2]};
+  CompleteKeyImageSetup(s);
+  VOXCAST_RETURN_IF_ERROR(ops->Reset(s));
+  setup_ = std::move(s);
+  have_setup_ = true;
+  return absl::OkStatus();
+}
 
-  // Step 1: KeyBlocks of another group, or past their last volume, go with their KeyImages.
+void KeyImageRenderer::ApplyStep1(int64_t t) {
   const size_t group = reader_.GroupOf(t);
   if (group != group_) {
     ReleaseAll();
@@ -226,7 +241,7 @@ absl::StatusOr<RenderImage> KeyImageRenderer::Render(const RenderRequest& req) {
   }
   for (auto it = slot_of_.begin(); it != slot_of_.end();) {
     if (slots_[it->second]->lvn < t) {
-      ops->Release(it->second);
+      ops_->Release(it->second);
       slots_[it->second].reset();
       free_slots_.push_back(it->second);
       it = slot_of_.erase(it);
@@ -235,21 +250,15 @@ absl::StatusOr<RenderImage> KeyImageRenderer::Render(const RenderRequest& req) {
     }
   }
   for (auto it = keyblocks_.begin(); it != keyblocks_.end();) it = it->second.lvn < t ? keyblocks_.erase(it) : std::next(it);
+}
 
-  // Steps 2 and 3: visit the blocks front to back; note the KeyImages to render and where
-  // each block's goes.
-  VOXCAST_ASSIGN_OR_RETURN(std::vector<uint32_t> table_q, reader_.FrameTable(t));
-  const auto grid = keyblock::BlockGrid(x);
-  const int m[3] = {x.block[0], x.block[1], x.block[2]};
-  std::vector<KeyImageJob> jobs;
-  struct Source {
-    std::array<const char*, 27> around;  // the KeyBlocks around the job's first place
-    std::array<int64_t, 3> block;
-  };
-  std::vector<Source> sources;  // per job
-  std::vector<KeyImagePlacement> placements;
-  std::vector<uint8_t> used(slots_.size(), 0);
-  int64_t transparent = 0, outside = 0;
+absl::StatusOr<KeyImageRenderer::FramePlan> KeyImageRenderer::PlanFrame(int64_t t) {
+  const KeyImageSetup& s = setup_;
+  FramePlan plan;
+  plan.group = group_;
+  VOXCAST_ASSIGN_OR_RETURN(plan.table, reader_.FrameTable(t));
+  plan.used.assign(slots_.size(), 0);
+  const auto grid = keyblock::BlockGrid(reader_.index());
   int64_t first[3], last[3], inc[3];
   for (int a = 0; a < 3; ++a) {
     const bool up = s.dir[a] >= 0;
@@ -259,180 +268,221 @@ absl::StatusOr<RenderImage> KeyImageRenderer::Render(const RenderRequest& req) {
   }
   for (int64_t bz = first[2]; bz != last[2]; bz += inc[2])
     for (int64_t by = first[1]; by != last[1]; by += inc[1])
-      for (int64_t bx = first[0]; bx != last[0]; bx += inc[0]) {
-        const int64_t b[3] = {bx, by, bz};
-        const std::array<double, 3> origin = {static_cast<double>(bx * m[0]), static_cast<double>(by * m[1]),
-                                              static_cast<double>(bz * m[2])};
-        // The block's box in local coordinates, cut by the volume (padding is not drawn)
-        // and the crop box (view.box_lo/hi hold whichever is smaller).
-        ImageKey key;
-        std::array<double, 3> lo, hi;
-        bool empty = false;
-        for (int a = 0; a < 3; ++a) {
-          lo[a] = std::max(-0.5, s.view.box_lo[a] - origin[a]);
-          hi[a] = std::min(m[a] - 0.5, s.view.box_hi[a] - origin[a]);
-          if (!(hi[a] > lo[a])) empty = true;
-          key.clip2[a] = static_cast<int16_t>(std::lround(2 * lo[a]));
-          key.clip2[a + 3] = static_cast<int16_t>(std::lround(2 * hi[a]));
-        }
-        if (!empty) {
-          // Unseen: the block's projection lies wholly outside the image (zoomed views).
-          double u0 = std::numeric_limits<double>::infinity(), u1 = -u0, v0 = u0, v1 = -u0;
-          for (int c = 0; c < 8; ++c) {
-            const std::array<double, 3> p = {origin[0] + (c & 1 ? hi[0] : lo[0]), origin[1] + (c & 2 ? hi[1] : lo[1]),
-                                             origin[2] + (c & 4 ? hi[2] : lo[2])};
-            const double px = s.image_x0 + Dot(s.proj_x, p), py = s.image_y0 + Dot(s.proj_y, p);
-            u0 = std::min(u0, px), u1 = std::max(u1, px), v0 = std::min(v0, py), v1 = std::max(v1, py);
-          }
-          empty = u1 < -1 || u0 > req.width || v1 < -1 || v0 > req.height;
-        }
-        if (empty) {
-          ++outside;
-          continue;
-        }
-        const int64_t bi = (b[2] * grid[1] + b[1]) * grid[0] + b[0];
-        key.keyblock = table_q[bi];
-        VOXCAST_ASSIGN_OR_RETURN(const KeyBlockData* data, Data(group, key.keyblock));
-        // Samples near a face interpolate into the neighbours: the block is transparent only
-        // if they all are over the range of the 27 KeyBlocks.
-        float vmin = data->min, vmax = data->max;
-        uint32_t lvn = data->lvn;
-        int ni = 0;
-        for (int dz = -1; dz <= 1; ++dz)
-          for (int dy = -1; dy <= 1; ++dy)
-            for (int dx = -1; dx <= 1; ++dx) {
-              if (dx == 0 && dy == 0 && dz == 0) continue;
-              const int64_t q[3] = {b[0] + dx, b[1] + dy, b[2] + dz};
-              uint32_t id = kNoBlock;
-              if (q[0] >= 0 && q[0] < grid[0] && q[1] >= 0 && q[1] < grid[1] && q[2] >= 0 && q[2] < grid[2]) {
-                id = table_q[(q[2] * grid[1] + q[1]) * grid[0] + q[0]];
-                VOXCAST_ASSIGN_OR_RETURN(const KeyBlockData* nd, Data(group, id));
-                vmin = std::min(vmin, nd->min);
-                vmax = std::max(vmax, nd->max);
-                lvn = std::min(lvn, nd->lvn);
-              }
-              key.neighbours[ni++] = id;
-            }
-        if (table.MaxOpacity(vmin, vmax) <= 0.0f) {
-          ++transparent;
-          continue;
-        }
-        if (options_.reuse == KeyImageReuse::kKeyBlock) {
-          key.neighbours.fill(kNoBlock);
-          lvn = data->lvn;
-        }
-        int slot;
-        if (auto it = slot_of_.find(key); it != slot_of_.end()) {
-          slot = it->second;
-        } else {
-          if (!free_slots_.empty()) {
-            slot = free_slots_.back();
-            free_slots_.pop_back();
-          } else {
-            slot = static_cast<int>(slots_.size());
-            slots_.emplace_back();
-            used.push_back(0);
-          }
-          slots_[slot] = Slot{key, lvn};  // valid while all 27 KeyBlocks are
-          slot_of_.emplace(key, slot);
-          // The rect covers the projection of the clip box's corners.
-          double xmin = std::numeric_limits<double>::infinity(), xmax = -xmin, ymin = xmin, ymax = -xmin;
-          for (int c = 0; c < 8; ++c) {
-            const std::array<double, 3> p = {c & 1 ? hi[0] : lo[0], c & 2 ? hi[1] : lo[1], c & 4 ? hi[2] : lo[2]};
-            const double px = Dot(s.proj_x, p), py = Dot(s.proj_y, p);
-            xmin = std::min(xmin, px);
-            xmax = std::max(xmax, px);
-            ymin = std::min(ymin, py);
-            ymax = std::max(ymax, py);
-          }
-          // The KeyImage takes this place's rays (the final image's pixel centres lie at
-          // local -dx + integers); other places resample it.
-          const double dx = s.image_x0 + Dot(s.proj_x, origin), dy = s.image_y0 + Dot(s.proj_y, origin);
-          // The KeyBlock's voxels with an apron from the blocks around this place are
-          // gathered below, a batch at a time.
-          std::array<const char*, 27> around;
-          for (int dz = -1; dz <= 1; ++dz)
-            for (int dy = -1; dy <= 1; ++dy)
-              for (int dx = -1; dx <= 1; ++dx) {
-                const int64_t q[3] = {b[0] + dx, b[1] + dy, b[2] + dz};
-                const char*& p = around[(dz + 1) * 9 + (dy + 1) * 3 + (dx + 1)];
-                p = nullptr;
-                if (q[0] < 0 || q[0] >= grid[0] || q[1] < 0 || q[1] >= grid[1] || q[2] < 0 || q[2] >= grid[2]) continue;
-                VOXCAST_ASSIGN_OR_RETURN(const KeyBlockData* nd,
-                                         Data(group, table_q[(q[2] * grid[1] + q[1]) * grid[0] + q[0]]));
-                p = nd->voxels;
-              }
-          sources.push_back({around, {b[0], b[1], b[2]}});
-          KeyImageJob job;
-          job.slot = slot;
-          job.clip_lo = lo;
-          job.clip_hi = hi;
-          job.phase_x = -dx - std::floor(-dx);
-          job.phase_y = -dy - std::floor(-dy);
-          job.x0 = static_cast<int>(std::floor(xmin - job.phase_x));
-          job.y0 = static_cast<int>(std::floor(ymin - job.phase_y));
-          job.w = static_cast<int>(std::ceil(xmax - job.phase_x)) - job.x0 + 1;
-          job.h = static_cast<int>(std::ceil(ymax - job.phase_y)) - job.y0 + 1;
-          job.px0 = static_cast<int>(std::lround(dx + job.x0 + job.phase_x));
-          job.py0 = static_cast<int>(std::lround(dy + job.y0 + job.phase_y));
-          job.origin = origin;
-          jobs.push_back(job);
-          used[slot] = 2;  // rendered this frame
-        }
-        if (!used[slot]) used[slot] = 1;
-        placements.push_back({slot, s.image_x0 + Dot(s.proj_x, origin), s.image_y0 + Dot(s.proj_y, origin)});
-      }
-  const auto prepared = std::chrono::steady_clock::now();
-  // Gather and render the new KeyImages a batch at a time: the padded voxels live in one
-  // scratch buffer the renderer keeps, sized for a batch, not for the frame.
-  {
-    const int A = kKeyImageApron;
-    const int pm[3] = {m[0] + 2 * A, m[1] + 2 * A, m[2] + 2 * A};
-    const size_t padded = static_cast<size_t>(pm[0]) * pm[1] * pm[2];
-    const size_t batch = std::max<size_t>(1, std::min<size_t>(kGatherBatch, (size_t{8} << 20) / (padded * sizeof(float))));
-    if (scratch_.size() < std::min(batch, jobs.size()) * padded) scratch_.resize(std::min(batch, jobs.size()) * padded);
-    const int64_t nv[3] = {x.dims.x, x.dims.y, x.dims.z};
-    constexpr size_t kMaxEdge = 256 + 2 * kKeyImageApron;  // the format's largest block edge
-    std::array<std::array<int, kMaxEdge>, 3> side, local;
-    std::vector<KeyImageJob> part;
-    for (size_t first_job = 0; first_job < jobs.size(); first_job += batch) {
-      const size_t n = std::min(batch, jobs.size() - first_job);
-      part.assign(jobs.begin() + first_job, jobs.begin() + first_job + n);
-      for (size_t i = 0; i < n; ++i) {
-        const Source& src = sources[first_job + i];
-        for (int a = 0; a < 3; ++a) {
-          for (int p = 0; p < pm[a]; ++p) {
-            const int64_t g = std::clamp<int64_t>(src.block[a] * m[a] + p - A, 0, nv[a] - 1);
-            side[a][p] = static_cast<int>(g / m[a] - src.block[a]) + 1;
-            local[a][p] = static_cast<int>(g - (g / m[a]) * m[a]);
-          }
-        }
-        const bool inside_x = (src.block[0] + 1) * m[0] <= nv[0];
-        float* out_v = scratch_.data() + i * padded;
-        switch (x.type) {
-          case VoxelType::kU8: Gather<uint8_t>(src.around, m, pm, side, local, inside_x, out_v); break;
-          case VoxelType::kI16: Gather<int16_t>(src.around, m, pm, side, local, inside_x, out_v); break;
-          case VoxelType::kU16: Gather<uint16_t>(src.around, m, pm, side, local, inside_x, out_v); break;
-          case VoxelType::kF32: Gather<float>(src.around, m, pm, side, local, inside_x, out_v); break;
-        }
-        part[i].voxels = out_v;
-      }
-      VOXCAST_RETURN_IF_ERROR(ops->RenderKeyImages(part));
-    }
+      for (int64_t bx = first[0]; bx != last[0]; bx += inc[0]) VOXCAST_RETURN_IF_ERROR(PlanBlock({bx, by, bz}, plan));
+  return plan;
+}
+
+absl::Status KeyImageRenderer::PlanBlock(const std::array<int64_t, 3>& b, FramePlan& plan) {
+  const KeyImageSetup& s = setup_;
+  const keyblock::KeyBlockIndex& x = reader_.index();
+  const auto grid = keyblock::BlockGrid(x);
+  const int m[3] = {x.block[0], x.block[1], x.block[2]};
+  const std::array<double, 3> origin = {static_cast<double>(b[0] * m[0]), static_cast<double>(b[1] * m[1]),
+                                        static_cast<double>(b[2] * m[2])};
+  // The block's box in local coordinates, cut by the volume (padding is not drawn) and the
+  // crop box (view.box_lo/hi hold whichever is smaller).
+  ImageKey key;
+  std::array<double, 3> lo, hi;
+  bool empty = false;
+  for (int a = 0; a < 3; ++a) {
+    lo[a] = std::max(-0.5, s.view.box_lo[a] - origin[a]);
+    hi[a] = std::min(m[a] - 0.5, s.view.box_hi[a] - origin[a]);
+    if (!(hi[a] > lo[a])) empty = true;
+    key.clip2[a] = static_cast<int16_t>(std::lround(2 * lo[a]));
+    key.clip2[a + 3] = static_cast<int16_t>(std::lround(2 * hi[a]));
   }
+  if (!empty) {
+    // Unseen: the block's projection lies wholly outside the image (zoomed views).
+    double u0 = std::numeric_limits<double>::infinity(), u1 = -u0, v0 = u0, v1 = -u0;
+    for (int c = 0; c < 8; ++c) {
+      const std::array<double, 3> p = {origin[0] + (c & 1 ? hi[0] : lo[0]), origin[1] + (c & 2 ? hi[1] : lo[1]),
+                                       origin[2] + (c & 4 ? hi[2] : lo[2])};
+      const double px = s.image_x0 + Dot(s.proj_x, p), py = s.image_y0 + Dot(s.proj_y, p);
+      u0 = std::min(u0, px), u1 = std::max(u1, px), v0 = std::min(v0, py), v1 = std::max(v1, py);
+    }
+    empty = u1 < -1 || u0 > s.request.width || v1 < -1 || v0 > s.request.height;
+  }
+  if (empty) {
+    ++plan.outside;
+    return absl::OkStatus();
+  }
+  const int64_t bi = (b[2] * grid[1] + b[1]) * grid[0] + b[0];
+  key.keyblock = plan.table[bi];
+  VOXCAST_ASSIGN_OR_RETURN(const KeyBlockData* data, Data(plan.group, key.keyblock));
+  // Samples near a face interpolate into the neighbours: the block is transparent only if
+  // they all are over the range of the 27 KeyBlocks.
+  float vmin = data->min, vmax = data->max;
+  uint32_t lvn = data->lvn;
+  int ni = 0;
+  for (int dz = -1; dz <= 1; ++dz)
+    for (int dy = -1; dy <= 1; ++dy)
+      for (int dx = -1; dx <= 1; ++dx) {
+        if (dx == 0 && dy == 0 && dz == 0) continue;
+        const int64_t q[3] = {b[0] + dx, b[1] + dy, b[2] + dz};
+        uint32_t id = kNoBlock;
+        if (q[0] >= 0 && q[0] < grid[0] && q[1] >= 0 && q[1] < grid[1] && q[2] >= 0 && q[2] < grid[2]) {
+          id = plan.table[(q[2] * grid[1] + q[1]) * grid[0] + q[0]];
+          VOXCAST_ASSIGN_OR_RETURN(const KeyBlockData* nd, Data(plan.group, id));
+          vmin = std::min(vmin, nd->min);
+          vmax = std::max(vmax, nd->max);
+          lvn = std::min(lvn, nd->lvn);
+        }
+        key.neighbours[ni++] = id;
+      }
+  if (s.lut->MaxOpacity(vmin, vmax) <= 0.0f) {
+    ++plan.transparent;
+    return absl::OkStatus();
+  }
+  if (options_.reuse == KeyImageReuse::kKeyBlock) {
+    key.neighbours.fill(kNoBlock);
+    lvn = data->lvn;
+  }
+  int slot;
+  if (auto it = slot_of_.find(key); it != slot_of_.end()) {
+    slot = it->second;
+  } else {
+    if (!free_slots_.empty()) {
+      slot = free_slots_.back();
+      free_slots_.pop_back();
+    } else {
+      slot = static_cast<int>(slots_.size());
+      slots_.emplace_back();
+      plan.used.push_back(0);
+    }
+    slots_[slot] = Slot{key, lvn};  // valid while all 27 KeyBlocks are
+    slot_of_.emplace(key, slot);
+    VOXCAST_RETURN_IF_ERROR(PlanKeyImage(b, origin, lo, hi, slot, plan));
+  }
+  if (!plan.used[slot]) plan.used[slot] = 1;
+  plan.placements.push_back({slot, s.image_x0 + Dot(s.proj_x, origin), s.image_y0 + Dot(s.proj_y, origin)});
+  return absl::OkStatus();
+}
+
+// A KeyImage to render (Rule 1: its KeyBlock among these neighbours has none yet): its
+// pixel rect and phase (keyimage_ops.h) and the KeyBlocks its apron comes from.
+absl::Status KeyImageRenderer::PlanKeyImage(const std::array<int64_t, 3>& b, const std::array<double, 3>& origin,
+                                            const std::array<double, 3>& lo, const std::array<double, 3>& hi,
+                                            int slot, FramePlan& plan) {
+  const KeyImageSetup& s = setup_;
+  const auto grid = keyblock::BlockGrid(reader_.index());
+  // The rect covers the projection of the clip box's corners.
+  double xmin = std::numeric_limits<double>::infinity(), xmax = -xmin, ymin = xmin, ymax = -xmin;
+  for (int c = 0; c < 8; ++c) {
+    const std::array<double, 3> p = {c & 1 ? hi[0] : lo[0], c & 2 ? hi[1] : lo[1], c & 4 ? hi[2] : lo[2]};
+    const double px = Dot(s.proj_x, p), py = Dot(s.proj_y, p);
+    xmin = std::min(xmin, px);
+    xmax = std::max(xmax, px);
+    ymin = std::min(ymin, py);
+    ymax = std::max(ymax, py);
+  }
+  // The KeyImage takes this place's rays (the final image's pixel centres lie at local -dx
+  // + integers); other places resample it.
+  const double dx = s.image_x0 + Dot(s.proj_x, origin), dy = s.image_y0 + Dot(s.proj_y, origin);
+  // The KeyBlock's voxels with an apron from the blocks around this place are gathered in
+  // GatherAndRender, a batch at a time.
+  std::array<const char*, 27> around;
+  for (int dz = -1; dz <= 1; ++dz)
+    for (int dy = -1; dy <= 1; ++dy)
+      for (int dx = -1; dx <= 1; ++dx) {
+        const int64_t q[3] = {b[0] + dx, b[1] + dy, b[2] + dz};
+        const char*& p = around[(dz + 1) * 9 + (dy + 1) * 3 + (dx + 1)];
+        p = nullptr;
+        if (q[0] < 0 || q[0] >= grid[0] || q[1] < 0 || q[1] >= grid[1] || q[2] < 0 || q[2] >= grid[2]) continue;
+        VOXCAST_ASSIGN_OR_RETURN(const KeyBlockData* nd,
+                                 Data(plan.group, plan.table[(q[2] * grid[1] + q[1]) * grid[0] + q[0]]));
+        p = nd->voxels;
+      }
+  plan.sources.push_back({around, {b[0], b[1], b[2]}});
+  KeyImageJob job;
+  job.slot = slot;
+  job.clip_lo = lo;
+  job.clip_hi = hi;
+  job.phase_x = -dx - std::floor(-dx);
+  job.phase_y = -dy - std::floor(-dy);
+  job.x0 = static_cast<int>(std::floor(xmin - job.phase_x));
+  job.y0 = static_cast<int>(std::floor(ymin - job.phase_y));
+  job.w = static_cast<int>(std::ceil(xmax - job.phase_x)) - job.x0 + 1;
+  job.h = static_cast<int>(std::ceil(ymax - job.phase_y)) - job.y0 + 1;
+  job.px0 = static_cast<int>(std::lround(dx + job.x0 + job.phase_x));
+  job.py0 = static_cast<int>(std::lround(dy + job.y0 + job.phase_y));
+  job.origin = origin;
+  plan.jobs.push_back(job);
+  plan.used[slot] = 2;  // rendered this frame
+  return absl::OkStatus();
+}
+
+// The padded voxels of the new KeyImages live in one scratch buffer the renderer keeps,
+// sized for a batch, not for the frame.
+absl::Status KeyImageRenderer::GatherAndRender(const FramePlan& plan) {
+  const keyblock::KeyBlockIndex& x = reader_.index();
+  const int m[3] = {x.block[0], x.block[1], x.block[2]};
+  const std::vector<KeyImageJob>& jobs = plan.jobs;
+  const int A = kKeyImageApron;
+  const int pm[3] = {m[0] + 2 * A, m[1] + 2 * A, m[2] + 2 * A};
+  const size_t padded = static_cast<size_t>(pm[0]) * pm[1] * pm[2];
+  const size_t batch = std::max<size_t>(1, std::min<size_t>(kGatherBatch, (size_t{8} << 20) / (padded * sizeof(float))));
+  if (scratch_.size() < std::min(batch, jobs.size()) * padded) scratch_.resize(std::min(batch, jobs.size()) * padded);
+  const int64_t nv[3] = {x.dims.x, x.dims.y, x.dims.z};
+  constexpr size_t kMaxEdge = 256 + 2 * kKeyImageApron;  // the format's largest block edge
+  std::array<std::array<int, kMaxEdge>, 3> side, local;
+  std::vector<KeyImageJob> part;
+  for (size_t first_job = 0; first_job < jobs.size(); first_job += batch) {
+    const size_t n = std::min(batch, jobs.size() - first_job);
+    part.assign(jobs.begin() + first_job, jobs.begin() + first_job + n);
+    for (size_t i = 0; i < n; ++i) {
+      const FramePlan::Source& src = plan.sources[first_job + i];
+      for (int a = 0; a < 3; ++a) {
+        for (int p = 0; p < pm[a]; ++p) {
+          const int64_t g = std::clamp<int64_t>(src.block[a] * m[a] + p - A, 0, nv[a] - 1);
+          side[a][p] = static_cast<int>(g / m[a] - src.block[a]) + 1;
+          local[a][p] = static_cast<int>(g - (g / m[a]) * m[a]);
+        }
+      }
+      const bool inside_x = (src.block[0] + 1) * m[0] <= nv[0];
+      float* out_v = scratch_.data() + i * padded;
+      switch (x.type) {
+        case VoxelType::kU8: Gather<uint8_t>(src.around, m, pm, side, local, inside_x, out_v); break;
+        case VoxelType::kI16: Gather<int16_t>(src.around, m, pm, side, local, inside_x, out_v); break;
+        case VoxelType::kU16: Gather<uint16_t>(src.around, m, pm, side, local, inside_x, out_v); break;
+        case VoxelType::kF32: Gather<float>(src.around, m, pm, side, local, inside_x, out_v); break;
+      }
+      part[i].voxels = out_v;
+    }
+    VOXCAST_RETURN_IF_ERROR(ops_->RenderKeyImages(part));
+  }
+  return absl::OkStatus();
+}
+
+absl::StatusOr<RenderImage> KeyImageRenderer::Render(const RenderRequest& req) {
+  const auto start = std::chrono::steady_clock::now();
+  VOXCAST_ASSIGN_OR_RETURN(std::optional<std::string> regular, RegularReason(req));
+  if (regular) return RenderRegular(req, *std::move(regular));
+  VOXCAST_ASSIGN_OR_RETURN(ViewSetup view, MakeView(geometry_, req));
+  VOXCAST_ASSIGN_OR_RETURN(auto range, Range());
+  auto lut = std::make_shared<const TransferLut>(BakeForRendering(req, reader_.metadata(), range));
+
+  // Rule 2: a changed view or transfer function invalidates every KeyImage.
+  VOXCAST_RETURN_IF_ERROR(ApplyRule2(req, view, std::move(lut), backend_.keyimage_ops()));
+  // Step 1: KeyBlocks of another group, or past their last volume, go with their KeyImages.
+  ApplyStep1(req.frame);
+  // Steps 2 and 3: visit the blocks front to back; note the KeyImages to render (Rule 1:
+  // only those not held) and where each block's goes.
+  VOXCAST_ASSIGN_OR_RETURN(const FramePlan plan, PlanFrame(req.frame));
+  const auto prepared = std::chrono::steady_clock::now();
+  VOXCAST_RETURN_IF_ERROR(GatherAndRender(plan));
   const auto rendered = std::chrono::steady_clock::now();
   int64_t reused = 0;
-  for (uint8_t u : used) reused += u == 1;
+  for (uint8_t u : plan.used) reused += u == 1;
   std::vector<KeyImagePlacement> visible;
-  visible.reserve(placements.size());
-  for (const auto& p : placements)
-    if (!ops->Empty(p.slot)) visible.push_back(p);
+  visible.reserve(plan.placements.size());
+  for (const auto& p : plan.placements)
+    if (!ops_->Empty(p.slot)) visible.push_back(p);
 
   RenderImage out;
   out.width = req.width;
   out.height = req.height;
   out.rgba.assign(static_cast<size_t>(req.width) * req.height * 4, 0.0f);
-  VOXCAST_RETURN_IF_ERROR(ops->Compose(visible, out));
+  VOXCAST_RETURN_IF_ERROR(ops_->Compose(visible, out));
   const auto composed = std::chrono::steady_clock::now();
   using Ms = std::chrono::duration<double, std::milli>;
   out.stats.prepare_ms = Ms(prepared - start).count();
@@ -440,9 +490,10 @@ absl::StatusOr<RenderImage> KeyImageRenderer::Render(const RenderRequest& req) {
   out.stats.compose_ms = Ms(composed - rendered).count();
   out.stats.backend = backend_.name();
   out.stats.method = "keyimage";
-  out.stats.bricks_total = keyblock::BlocksPerFrame(x);
-  out.stats.bricks_skipped = transparent + outside + static_cast<int64_t>(placements.size() - visible.size());
-  out.stats.keyimages_rendered = static_cast<int64_t>(jobs.size());
+  out.stats.bricks_total = keyblock::BlocksPerFrame(reader_.index());
+  out.stats.bricks_skipped =
+      plan.transparent + plan.outside + static_cast<int64_t>(plan.placements.size() - visible.size());
+  out.stats.keyimages_rendered = static_cast<int64_t>(plan.jobs.size());
   out.stats.keyimages_reused = reused;
   out.stats.blocks_composed = static_cast<int64_t>(visible.size());
   out.stats.ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();

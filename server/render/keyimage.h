@@ -26,6 +26,7 @@
 #include <map>
 #include <memory>
 #include <optional>
+#include <string>
 #include <unordered_map>
 #include <utility>
 #include <vector>
@@ -95,7 +96,25 @@ class KeyImageRenderer {
     uint32_t lvn;
   };
 
+  struct FramePlan;  // keyimage.cc
+
   absl::StatusOr<RenderImage> RenderRegular(const RenderRequest& request, std::string note);
+  // Render's stages. Why the request is rendered from the decoded frame instead (nullopt:
+  // it is not), or why it cannot be rendered at all.
+  absl::StatusOr<std::optional<std::string>> RegularReason(const RenderRequest& request) const;
+  // Rule 2 (§2.2.2): a new view, transfer function or backend releases every KeyImage.
+  absl::Status ApplyRule2(const RenderRequest& request, const ViewSetup& view, std::shared_ptr<const TransferLut> lut,
+                          KeyImageOps* ops);
+  // Step 1: KeyImages of another group's KeyBlocks, or past their LVN, are released.
+  void ApplyStep1(int64_t frame);
+  // Steps 2 and 3: the blocks front to back; Rule 1 (render only KeyImages not held).
+  absl::StatusOr<FramePlan> PlanFrame(int64_t frame);
+  absl::Status PlanBlock(const std::array<int64_t, 3>& block, FramePlan& plan);
+  absl::Status PlanKeyImage(const std::array<int64_t, 3>& block, const std::array<double, 3>& origin,
+                            const std::array<double, 3>& lo, const std::array<double, 3>& hi, int slot,
+                            FramePlan& plan);
+  // The new KeyImages' voxels with their aprons, a batch at a time, rendered by ops_.
+  absl::Status GatherAndRender(const FramePlan& plan);
   absl::StatusOr<std::pair<double, double>> Range();
   // KeyBlock k of the group with its range; kept for the group (keep) or only until the
   // next call.
