@@ -9,6 +9,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "common/base/status_macros.h"
+#include "server/render/ray_box.h"
 #include "server/render/view.h"
 
 namespace voxcast {
@@ -125,7 +126,8 @@ struct Caster {
     const double o[3] = {o3[0], o3[1], o3[2]}, d[3] = {d3[0], d3[1], d3[2]};
     const double inv_d[3] = {1 / d[0], 1 / d[1], 1 / d[2]};
     const double step = view.step_mm;
-    const int64_t count = static_cast<int64_t>(std::floor((t1 - t0) / step)) + 1;
+    // Samples t0 + k * step before the exit t1: the segment is [t0, t1) (ray_box.h).
+    const int64_t count = SampleAtOrAfter(t0, t1, step);
     const bool dvr = req.mode == RenderMode::kDvr;
     float acc_r = 0, acc_g = 0, acc_b = 0, acc_a = 0;
     double extreme = req.mode == RenderMode::kMinIp ? std::numeric_limits<double>::infinity()
@@ -139,7 +141,7 @@ struct Caster {
     // regions jump there, sampled regions run up to it. The same formula either way, so
     // skipping changes no sample.
     auto next_k = [&](int64_t k, double exit) {
-      return std::min(count, std::max(k + 1, static_cast<int64_t>(std::ceil((exit - t0) / step - 1e-9))));
+      return std::min(count, std::max(k + 1, SampleAtOrAfter(t0, exit, step)));
     };
     bool done = false;
     for (int64_t k = 0; k < count && !done;) {

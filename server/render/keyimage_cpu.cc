@@ -8,6 +8,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "server/render/keyimage_ops.h"
+#include "server/render/ray_box.h"
 #include "server/render/render_backend.h"
 
 namespace voxcast {
@@ -21,27 +22,6 @@ struct CpuKeyImage {
   std::vector<uint8_t> hit;  // w * h: the pixel's ray passes through the clip box
   bool empty = true;
 };
-
-// Parameter interval of the line o + t d inside [lo, hi]; false when it misses or only
-// grazes (length below 1e-7 mm). A line parallel to a face (an axis-aligned view) that lies
-// on the plane between two blocks must belong to exactly one of them, however its position
-// was rounded: along such an axis the box is half-open, [lo - e, hi - e) with e = 1e-6 voxel.
-bool Segment(const Vec3d& o, const Vec3d& d, const std::array<double, 3>& lo, const std::array<double, 3>& hi,
-             double& t0, double& t1) {
-  t0 = -std::numeric_limits<double>::infinity();
-  t1 = std::numeric_limits<double>::infinity();
-  for (int a = 0; a < 3; ++a) {
-    if (std::abs(d[a]) < 1e-12) {
-      if (o[a] < lo[a] - 1e-6 || o[a] >= hi[a] - 1e-6) return false;
-      continue;
-    }
-    double u = (lo[a] - o[a]) / d[a], v = (hi[a] - o[a]) / d[a];
-    if (u > v) std::swap(u, v);
-    t0 = std::max(t0, u);
-    t1 = std::min(t1, v);
-  }
-  return t1 - t0 > 1e-7;
-}
 
 // Trilinear reads of one KeyBlock with its apron, at local index coordinates (the
 // KeyBlock's voxel (0, 0, 0) at 0), as the regular renderer reads a brick.
@@ -298,7 +278,7 @@ class CpuKeyImageOps final : public KeyImageOps {
         const Vec3d o = {u * s.pixel_x[0] + v * s.pixel_y[0], u * s.pixel_x[1] + v * s.pixel_y[1],
                          u * s.pixel_x[2] + v * s.pixel_y[2]};
         double t0, t1;
-        if (!Segment(o, s.dir, j.clip_lo, j.clip_hi, t0, t1)) continue;
+        if (!IntersectBox(o, s.dir, j.clip_lo, j.clip_hi, t0, t1)) continue;
         const size_t at = static_cast<size_t>(jy) * j.w + ix;
         k.hit[at] = 1;
         if (u < cells.u0 || u > cells.u1 || v < cells.v0 || v > cells.v1) continue;  // only transparent cells
@@ -311,9 +291,9 @@ class CpuKeyImageOps final : public KeyImageOps {
         const Vec3d lo_origin = {go[0] - j.origin[0], go[1] - j.origin[1], go[2] - j.origin[2]};
         // Local segment of that ray through the clip box, as sample indices.
         double l0, l1;
-        if (!Segment(lo_origin, gd, j.clip_lo, j.clip_hi, l0, l1)) continue;
-        const int64_t k_first = std::max<int64_t>(0, static_cast<int64_t>(std::ceil((std::max(l0, g0) - g0) / step - 1e-9)));
-        const int64_t k_end = static_cast<int64_t>(std::floor((std::min(l1, g1) - g0) / step - 1e-9)) + 1;
+        if (!IntersectBox(lo_origin, gd, j.clip_lo, j.clip_hi, l0, l1)) continue;
+        const int64_t k_first = std::max<int64_t>(0, SampleAtOrAfter(g0, std::max(l0, g0), step));
+        const int64_t k_end = SampleAtOrAfter(g0, std::min(l1, g1), step);
         // Cells along the ray: a transparent one is jumped to its exit, the sample index
         // where the ray leaves it (the same formula the regular renderer uses for its cells).
         auto exit_k = [&](int64_t kk, const int c[3]) {
@@ -322,7 +302,7 @@ class CpuKeyImageOps final : public KeyImageOps {
             if (gd[a] > 1e-300) te = std::min(te, ((c[a] + 1) * kCell - 0.5 - lo_origin[a]) / gd[a]);
             else if (gd[a] < -1e-300) te = std::min(te, (c[a] * kCell - 0.5 - lo_origin[a]) / gd[a]);
           }
-          return std::min(k_end, std::max(kk + 1, static_cast<int64_t>(std::ceil((te - g0) / step - 1e-9))));
+          return std::min(k_end, std::max(kk + 1, SampleAtOrAfter(g0, te, step)));
         };
         float ar = 0, ag = 0, ab = 0, aa = 0;
         for (int64_t kk = k_first; kk < k_end;) {
@@ -426,7 +406,7 @@ class CpuKeyImageOps final : public KeyImageOps {
           const Vec3d o = {ux * s.pixel_x[0] + uy * s.pixel_y[0], ux * s.pixel_x[1] + uy * s.pixel_y[1],
                            ux * s.pixel_x[2] + uy * s.pixel_y[2]};
           double t0, t1;
-          if (!Segment(o, s.dir, k.lo, k.hi, t0, t1)) continue;
+          if (!IntersectBox(o, s.dir, k.lo, k.hi, t0, t1)) continue;
         }
         const float inv = 1.0f / sum;
         float src[4];

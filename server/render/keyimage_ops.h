@@ -21,7 +21,8 @@
 //   renderer takes on
 //   that ray at the KeyImage's first place: pixel (i, j) coincides there with final-image
 //   pixel (px0 + i, py0 + j), whose ray (ViewSetup::Ray) enters the view box (box_lo..box_hi,
-//   IntersectBox) at t_near; samples lie at t = max(t_near, 0) + k * step_mm, k = 0, 1, ...,
+//   IntersectBox of ray_box.h, half-open) at t_near; samples lie at
+//   t = max(t_near, 0) + k * step_mm, k = 0, 1, ..., before its exit t_far,
 //   and those whose position minus the block's `origin` (index coordinates) falls inside
 //   the clip box are taken, front to back, with the table's opacity as it is. So wherever
 //   the block recurs at that place (one place over time), the KeyImage is exactly the

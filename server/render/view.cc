@@ -40,23 +40,6 @@ Vec3d Apply(const std::array<double, 9>& m, const Vec3d& v) {
 
 }  // namespace
 
-bool IntersectBox(const Vec3d& o, const Vec3d& d, const std::array<double, 3>& lo, const std::array<double, 3>& hi,
-                  double& t_near, double& t_far) {
-  t_near = -std::numeric_limits<double>::infinity();
-  t_far = std::numeric_limits<double>::infinity();
-  for (int a = 0; a < 3; ++a) {
-    if (std::abs(d[a]) < 1e-300) {
-      if (o[a] < lo[a] || o[a] > hi[a]) return false;
-      continue;
-    }
-    double t0 = (lo[a] - o[a]) / d[a], t1 = (hi[a] - o[a]) / d[a];
-    if (t0 > t1) std::swap(t0, t1);
-    t_near = std::max(t_near, t0);
-    t_far = std::min(t_far, t1);
-  }
-  return t_near <= t_far;
-}
-
 VolumeGeometry GeometryOf(const Study& s) { return VolumeGeometry{s.dims(), s.spacing, s.direction, s.origin}; }
 
 absl::StatusOr<ViewSetup> MakeView(const Study& study, const RenderRequest& r) { return MakeView(GeometryOf(study), r); }

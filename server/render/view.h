@@ -9,6 +9,7 @@
 
 #include "absl/status/statusor.h"
 #include "common/volume/study.h"
+#include "server/render/ray_box.h"  // IntersectBox: every backend's ray/box rule
 #include "server/render/render_types.h"
 
 namespace voxcast {
@@ -51,10 +52,6 @@ VolumeGeometry GeometryOf(const Study& study);
 // InvalidArgument for a crop box outside the volume or a degenerate camera.
 absl::StatusOr<ViewSetup> MakeView(const VolumeGeometry& geometry, const RenderRequest& request);
 absl::StatusOr<ViewSetup> MakeView(const Study& study, const RenderRequest& request);
-
-// Ray against the box [lo, hi] (slab method); false when it misses.
-bool IntersectBox(const Vec3d& o, const Vec3d& d, const std::array<double, 3>& lo, const std::array<double, 3>& hi,
-                  double& t_near, double& t_far);
 
 }  // namespace voxcast
 

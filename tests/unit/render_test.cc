@@ -1,6 +1,7 @@
 // Renderer: transfer functions, bricks, the CPU reference on phantoms with known answers,
 // stability cases, and the GL backends against the CPU reference on the real chest CT.
 #include <cmath>
+#include <iostream>
 #include <random>
 
 #include <gtest/gtest.h>
@@ -13,6 +14,7 @@
 #include "server/render/cpu_raycaster.h"
 #include "server/render/gl_backend_loader.h"
 #include "server/render/image_io.h"
+#include "server/render/ray_box.h"
 #include "tests/testing/test_data.h"
 
 namespace voxcast {
@@ -370,6 +372,158 @@ TEST(ImageIo, PngRoundTripsAndExrCarriesDepth) {
   EXPECT_EQ(static_cast<unsigned char>(jpg[0]), 0xFF);
   EXPECT_EQ(static_cast<unsigned char>(jpg[1]), 0xD8);
   EXPECT_TRUE(absl::IsInvalidArgument(WriteImage(*img, dir + "/a.bmp")));
+}
+
+// --- The ray/box rule (server/render/ray_box.h) -----------------------------------------
+
+using Box3 = std::array<double, 3>;
+constexpr Box3 kLo = {0, 0, 0}, kHi = {4, 4, 4};
+
+TEST(RayBox, ParallelRaysOnTheLowerFaceAreInsideOnTheUpperOutside) {
+  double t0, t1;
+  ASSERT_TRUE(IntersectBox({-1, 0, 2}, {1, 0, 0}, kLo, kHi, t0, t1));  // along y = lo
+  EXPECT_EQ(t0, 1);
+  EXPECT_EQ(t1, 5);
+  EXPECT_FALSE(IntersectBox({-1, 4, 2}, {1, 0, 0}, kLo, kHi, t0, t1));  // along y = hi
+  EXPECT_FALSE(IntersectBox({-1, 2, 4}, {1, 0, -0.0}, kLo, kHi, t0, t1));  // -0 is 0
+  // Two zero components: a line along an edge belongs to the box only at (lo, lo).
+  EXPECT_TRUE(IntersectBox({0, 0, -2}, {0, 0, 1}, kLo, kHi, t0, t1));
+  EXPECT_EQ(t0, 2);
+  EXPECT_EQ(t1, 6);
+  EXPECT_FALSE(IntersectBox({4, 0, -2}, {0, 0, 1}, kLo, kHi, t0, t1));
+  EXPECT_FALSE(IntersectBox({0, 4, -2}, {0, 0, 1}, kLo, kHi, t0, t1));
+  EXPECT_FALSE(IntersectBox({-1e-3, 0, -2}, {0, 0, 1}, kLo, kHi, t0, t1));  // beside the box
+  // A face position rounded by far less than kRayFaceSlack decides as the exact face, and a
+  // component a 90-degree rotation leaves (cos(pi/2) = 6e-17) counts as zero.
+  EXPECT_TRUE(IntersectBox({-1, -1e-12, 2}, {1, 0, 0}, kLo, kHi, t0, t1));
+  EXPECT_FALSE(IntersectBox({-1, 4 - 1e-12, 2}, {1, 0, 0}, kLo, kHi, t0, t1));
+  EXPECT_FALSE(IntersectBox({-1, 4, 2}, {1, std::cos(M_PI / 2), 0}, kLo, kHi, t0, t1));
+  EXPECT_TRUE(IntersectBox({-1, 0, 2}, {1, -std::cos(M_PI / 2), 0}, kLo, kHi, t0, t1));
+  // Two boxes sharing the face y = 4 hold a ray along it exactly once.
+  const Box3 lo2 = {0, 4, 0}, hi2 = {4, 8, 4};
+  for (double y : {4.0, 4 + 1e-13, 4 - 1e-13}) {
+    const bool a = IntersectBox({-1, y, 2}, {1, 0, 0}, kLo, kHi, t0, t1);
+    const bool b = IntersectBox({-1, y, 2}, {1, 0, 0}, lo2, hi2, t0, t1);
+    EXPECT_NE(a, b) << y;
+    EXPECT_TRUE(b) << y;
+  }
+}
+
+TEST(RayBox, CrossingRaysNegativeDirectionsAndCorners) {
+  double t0, t1;
+  ASSERT_TRUE(IntersectBox({5, 2, 2}, {-1, 0, 0}, kLo, kHi, t0, t1));  // enters at hi
+  EXPECT_EQ(t0, 1);
+  EXPECT_EQ(t1, 5);
+  ASSERT_TRUE(IntersectBox({-1, -1, -1}, {1, 1, 1}, kLo, kHi, t0, t1));  // corner to corner
+  EXPECT_EQ(t0, 1);
+  EXPECT_EQ(t1, 5);
+  ASSERT_TRUE(IntersectBox({5, 5, 5}, {-2, -2, -2}, kLo, kHi, t0, t1));
+  EXPECT_EQ(t0, 0.5);
+  EXPECT_EQ(t1, 2.5);
+  ASSERT_TRUE(IntersectBox({2, 2, 2}, {0, 0, -2}, kLo, kHi, t0, t1));  // starts inside
+  EXPECT_EQ(t0, -1);
+  EXPECT_EQ(t1, 1);
+  // Touching only an edge or a corner: no length inside, a miss.
+  EXPECT_FALSE(IntersectBox({-1, 1, 2}, {1, -1, 0}, kLo, kHi, t0, t1));  // edge (0, 0)
+  EXPECT_FALSE(IntersectBox({5, 3, 2}, {-1, 1, 0}, kLo, kHi, t0, t1));   // edge (4, 4)
+  EXPECT_FALSE(IntersectBox({-1, 1, 5}, {1, -1, -1}, kLo, kHi, t0, t1));  // corner (0, 0, 4)
+  EXPECT_FALSE(IntersectBox({-1, 5, 2}, {1, 1, 0}, kLo, kHi, t0, t1));   // passes by
+  // Samples from t0 lie in [t0, t1): the one on the exit face belongs to the next box.
+  EXPECT_EQ(SampleAtOrAfter(0, 4, 0.5), 8);
+  EXPECT_EQ(SampleAtOrAfter(0, 4 - 1e-12, 0.5), 8);
+  EXPECT_EQ(SampleAtOrAfter(0, 4 + 1e-6, 0.5), 9);
+  EXPECT_EQ(SampleAtOrAfter(1, 1, 0.5), 0);
+}
+
+TEST(RayBox, TheGlslIsTheSameText) {
+  const std::string glsl = kRayBoxGlsl;
+  EXPECT_TRUE(absl::StrContains(glsl, "bool IntersectBox(dvec3 o, dvec3 d, dvec3 lo, dvec3 hi"));
+  EXPECT_TRUE(absl::StrContains(glsl, "if (abs(d[a]) < kRayParallel)"));
+  EXPECT_TRUE(absl::StrContains(glsl, "lo[a] - kRayFaceSlack <= o[a] && o[a] < hi[a] - kRayFaceSlack"));
+  EXPECT_TRUE(absl::StrContains(glsl, "return t_near < t_far;"));
+  EXPECT_TRUE(absl::StrContains(glsl, "return ceil((t - t0) / step - kRaySampleSlack);"));
+}
+
+// Rays exactly along faces, on every backend that loads here. An orthographic view along +y
+// (azimuth 0, elevation 0) at zoom 1.5 of a grid whose half extents form a Pythagorean
+// quadruple, so the bounding sphere's radius, the image plane and every pixel ray are exact
+// in binary: the GL shaders and the CPU see the same coordinates.
+struct FaceCase {
+  const char* what;
+  Dims dims;
+  int size;             // square image
+  int16_t (*value)(int64_t x);
+  int on_face;          // pixel column whose rays lie in the face
+  double face_x;        // the plane it lies in (index x)
+  double want_gray;     // its MIP, window 0..200; < 0: a miss (alpha 0)
+};
+
+// 32 x 64 x 64 (half extents 16, 32, 32; radius 48), 6 x 6 pixels of 32 voxels: columns 1
+// and 4 lie in x = -0.5 and x = 31.5, the volume's lower and upper faces. Slab x = 0 holds
+// 100, slab x = 31 200, the rest 50.
+int16_t EdgeSlabs(int64_t x) { return x == 0 ? 100 : x == 31 ? 200 : 50; }
+// 64 x 64 x 32 (half extents 32, 32, 16; radius 48), 64 x 64 pixels of one voxel: column 32
+// lies in x = 32, the face between bricks 0 and 1 (32 voxels each); 50 below it, 200 from it.
+int16_t HalfBright(int64_t x) { return x >= 32 ? 200 : 50; }
+
+const FaceCase kFaceCases[] = {
+    {"lower volume face", {32, 64, 64, 1}, 6, EdgeSlabs, 1, -0.5, 0.5},   // inside: slab 0's 100
+    {"upper volume face", {32, 64, 64, 1}, 6, EdgeSlabs, 4, 31.5, -1},    // outside: no sample
+    {"brick face", {64, 64, 32, 1}, 64, HalfBright, 32, 32.0, 1.0},        // brick 1's voxel 32
+};
+
+TEST(RayBoxFaces, RaysAlongFacesSeeTheHalfOpenSideOnEveryBackend) {
+  std::vector<std::pair<std::string, std::unique_ptr<RenderBackend>>> backends;
+  backends.emplace_back("cpu", std::make_unique<CpuRayCaster>());
+  for (const char* name : {"egl", "osmesa"}) {
+    auto b = LoadGlBackend(name);
+    if (b.ok()) backends.emplace_back(name, *std::move(b));
+    else std::cerr << name << " unavailable here: " << b.status().message() << "\n";
+  }
+  for (const FaceCase& c : kFaceCases) {
+    Study s = Phantom(c.dims);
+    auto f = s.Frame<int16_t>(0);
+    for (int64_t z = 0; z < c.dims.z; ++z)
+      for (int64_t y = 0; y < c.dims.y; ++y)
+        for (int64_t x = 0; x < c.dims.x; ++x) f[s.Index(x, y, z)] = c.value(x);
+    RenderRequest r = Request(c.size, RenderMode::kMip, Ramp(0, 200));
+    r.camera.zoom = 1.5;
+    r.window = 200;
+    r.level = 100;
+    // The face ray is where the test says, exactly.
+    auto view = MakeView(s, r);
+    ASSERT_TRUE(view.ok()) << view.status();
+    Vec3d o, d;
+    view->Ray(c.on_face, c.size / 2, c.size, c.size, o, d);
+    ASSERT_EQ(o[0], c.face_x) << c.what;
+    ASSERT_EQ(d[0], 0) << c.what;
+    std::vector<float> reference;
+    for (auto& [name, backend] : backends) {
+      StudyBrickSource bricks(s);
+      auto img = backend->Render(s, bricks, r);
+      ASSERT_TRUE(img.ok()) << name << ": " << img.status();
+      for (int py = 0; py < c.size; ++py) {
+        view->Ray(c.on_face, py, c.size, c.size, o, d);
+        if (!(o[2] > view->box_lo[2] + 0.5 && o[2] < view->box_hi[2] - 0.5)) continue;  // above or below the grid
+        const float* px = &img->rgba[(static_cast<size_t>(py) * c.size + c.on_face) * 4];
+        if (c.want_gray < 0) {
+          EXPECT_EQ(px[3], 0) << name << ", " << c.what << ", row " << py;
+        } else {
+          EXPECT_EQ(px[3], 1) << name << ", " << c.what << ", row " << py;
+          EXPECT_NEAR(px[0], c.want_gray, 1.0 / 255) << name << ", " << c.what << ", row " << py;
+        }
+      }
+      if (reference.empty()) {
+        reference = img->rgba;
+        continue;
+      }
+      // Every pixel as the CPU's (8-bit quantization of the GL read-back aside).
+      ASSERT_EQ(img->rgba.size(), reference.size());
+      double worst = 0;
+      for (size_t i = 0; i < reference.size(); ++i) worst = std::max<double>(worst, std::abs(img->rgba[i] - reference[i]));
+      EXPECT_LE(worst, 1.0 / 255) << name << " against cpu, " << c.what;
+    }
+  }
 }
 
 // --- GL backends against the CPU reference ---------------------------------------------

@@ -36,6 +36,7 @@
 #include "absl/strings/str_cat.h"
 #include "common/base/status_macros.h"
 #include "server/render/gl/gl_raycaster.h"
+#include "server/render/ray_box.h"
 #include "server/render/render_backend.h"
 
 namespace voxcast {
@@ -80,22 +81,6 @@ void LoadSetup() {
   u_step = Dbl(27);
 }
 
-// Segment() of keyimage_cpu.cc: the parameter interval of o + t d inside [lo, hi]; false
-// when the line misses the box or only grazes it.
-bool Segment(dvec3 o, dvec3 d, dvec3 lo, dvec3 hi, out double t0, out double t1) {
-  t0 = -1e300lf;
-  t1 = 1e300lf;
-  for (int a = 0; a < 3; ++a) {
-    if (abs(d[a]) < 1e-300lf) {
-      if (o[a] < lo[a] || o[a] > hi[a]) return false;
-      continue;
-    }
-    double u = (lo[a] - o[a]) / d[a], v = (hi[a] - o[a]) / d[a];
-    t0 = max(t0, min(u, v));
-    t1 = min(t1, max(u, v));
-  }
-  return t1 - t0 > 1e-7lf;
-}
 )";
 
 constexpr char kRenderVertex[] = R"(
@@ -132,22 +117,6 @@ flat in int v_job;
 layout(location = 0) out vec4 o_color;
 
 int g_base;
-
-// IntersectBox of view.cc (slab method); false when the line misses.
-bool IntersectBox(dvec3 o, dvec3 d, dvec3 lo, dvec3 hi, out double t0, out double t1) {
-  t0 = -1e300lf;
-  t1 = 1e300lf;
-  for (int a = 0; a < 3; ++a) {
-    if (abs(d[a]) < 1e-300lf) {
-      if (o[a] < lo[a] || o[a] > hi[a]) return false;
-      continue;
-    }
-    double u = (lo[a] - o[a]) / d[a], v = (hi[a] - o[a]) / d[a];
-    t0 = max(t0, min(u, v));
-    t1 = min(t1, max(u, v));
-  }
-  return t0 <= t1;
-}
 
 // BlockSampler::At: trilinear in the KeyBlock with its apron (u_n voxels per axis, the
 // KeyBlock's voxel (0, 0, 0) at (A, A, A)), as the regular renderer reads a brick.
@@ -190,7 +159,7 @@ void main() {
   double u = double(ja.z + ij.x) + Dbl(d0), v = double(ja.w + ij.y) + Dbl(d0 + 1);
   dvec3 o = u * u_pixel_x + v * u_pixel_y;
   double t0, t1;
-  if (!Segment(o, u_dir, lo, hi, t0, t1)) {
+  if (!IntersectBox(o, u_dir, lo, hi, t0, t1)) {
     o_color = vec4(0.0, 0.0, 0.0, -1.0);  // the ray misses the clip box
     return;
   }
@@ -204,10 +173,10 @@ void main() {
   g0 = max(g0, 0.0lf);
   dvec3 lo_origin = go - origin;
   double l0, l1;
-  if (!Segment(lo_origin, gd, lo, hi, l0, l1)) return;
+  if (!IntersectBox(lo_origin, gd, lo, hi, l0, l1)) return;
   double step = u_step;
-  int k_first = max(0, int(ceil((max(l0, g0) - g0) / step - 1e-9lf)));
-  int k_end = int(floor((min(l1, g1) - g0) / step - 1e-9lf)) + 1;
+  int k_first = max(0, int(SampleAtOrAfter(g0, max(l0, g0), step)));
+  int k_end = int(SampleAtOrAfter(g0, min(l1, g1), step));
   vec3 p0 = vec3(lo_origin + (g0 + double(k_first) * step) * gd);
   vec3 dp = vec3(step * gd);
   int n = k_end - k_first;
@@ -295,7 +264,7 @@ void main() {
       double ux = double(pix.x) - Dbl(d0 + 2), uy = double(pix.y) - Dbl(d0 + 3);
       dvec3 o = ux * u_pixel_x + uy * u_pixel_y;
       double t0, t1;
-      if (!Segment(o, u_dir, Dbl3(d0 + 4), Dbl3(d0 + 7), t0, t1)) continue;
+      if (!IntersectBox(o, u_dir, Dbl3(d0 + 4), Dbl3(d0 + 7), t0, t1)) continue;
     }
     vec4 src = vec4(0.0);
     if (h00 > 0.0) src += h00 * t00;
@@ -461,10 +430,11 @@ class GlKeyImageOps final : public KeyImageOps {
       return absl::UnimplementedError("GL KeyImage ops need GL_ARB_gpu_shader_fp64");
     }
     const std::string prelude = "#version 330 core\n#extension GL_ARB_gpu_shader_fp64 : require\n";
+    // kRayBoxGlsl: IntersectBox and SampleAtOrAfter, the text of ray_box.h's C++ ones.
     VOXCAST_ASSIGN_OR_RETURN(render_program_, Link("KeyImage render", prelude + kRenderVertex,
-                                                   prelude + kCommon + kRenderFragment));
+                                                   prelude + kRayBoxGlsl + kCommon + kRenderFragment));
     VOXCAST_ASSIGN_OR_RETURN(compose_program_, Link("KeyImage compose", prelude + kComposeVertex,
-                                                    prelude + kCommon + kComposeFragment));
+                                                    prelude + kRayBoxGlsl + kCommon + kComposeFragment));
     GLint v = 0;
     glGetIntegerv(GL_MAX_TEXTURE_BUFFER_SIZE, &v);
     max_buffer_texels_ = v;

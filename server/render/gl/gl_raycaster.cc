@@ -14,6 +14,7 @@
 #include "common/base/status_macros.h"
 #include "server/render/gl/gl_keyimage.h"
 #include "server/render/keyimage_ops.h"
+#include "server/render/ray_box.h"
 #include "server/render/view.h"
 
 namespace voxcast {
@@ -28,7 +29,10 @@ void main() {
 )";
 
 // Mirrors CpuRayCaster::Pixel step for step; see cpu_raycaster.cc for the why of each line.
-constexpr char kFragmentShader[] = R"(#version 330 core
+// The ray's segment through the view box is ray_box.h's, in double precision as on the CPU
+// (kRayBoxGlsl is pasted in after this prelude).
+constexpr char kFragmentPrelude[] = "#version 330 core\n#extension GL_ARB_gpu_shader_fp64 : require\n";
+constexpr char kFragmentShader[] = R"(
 uniform sampler3D u_volume;
 uniform usampler3D u_needed;
 uniform sampler3D u_brick_min;
@@ -93,20 +97,6 @@ vec4 Classified(vec3 p) {
   return vec4(c.rgb / c.a, 1.0 - pow(1.0 - min(c.a, 1.0), u_opacity_step));
 }
 
-bool Box(vec3 o, vec3 d, out float t0, out float t1) {
-  t0 = -1e30; t1 = 1e30;
-  for (int a = 0; a < 3; ++a) {
-    if (abs(d[a]) < 1e-30) {
-      if (o[a] < u_box_lo[a] || o[a] > u_box_hi[a]) return false;
-      continue;
-    }
-    float n = (u_box_lo[a] - o[a]) / d[a], f = (u_box_hi[a] - o[a]) / d[a];
-    t0 = max(t0, min(n, f));
-    t1 = min(t1, max(n, f));
-  }
-  return t0 <= t1;
-}
-
 float CubeExit(vec3 o, vec3 d, ivec3 c, float size) {
   float t = 1e30;
   for (int a = 0; a < 3; ++a) {
@@ -132,10 +122,11 @@ void main() {
   vec3 d = u_inv_axes * dw;
   o_color = vec4(0.0);
   o_depth = 1e30;
-  float t0, t1;
-  if (!Box(o, d, t0, t1) || t1 < 0.0) return;
-  t0 = max(t0, 0.0);
-  int count = int(floor((t1 - t0) / u_step)) + 1;
+  double t_near, t_far;
+  if (!IntersectBox(dvec3(o), dvec3(d), dvec3(u_box_lo), dvec3(u_box_hi), t_near, t_far) || t_far < 0.0) return;
+  t_near = max(t_near, 0.0lf);
+  int count = int(SampleAtOrAfter(t_near, t_far, double(u_step)));  // samples in [t_near, t_far)
+  float t0 = float(t_near);
   vec4 acc = vec4(0.0);
   float extreme = u_mode == 2 ? 1e30 : -1e30;
   float sum = 0.0;
@@ -293,7 +284,8 @@ class GlRayCaster final : public RenderBackend {
       *error = "cannot make the GL context current";
       return false;
     }
-    program_ = LinkProgram(kVertexShader, kFragmentShader, error);
+    const std::string fragment = std::string(kFragmentPrelude) + kRayBoxGlsl + kFragmentShader;
+    program_ = LinkProgram(kVertexShader, fragment.c_str(), error);
     if (!program_) return false;
     glGenVertexArrays(1, &vao_);
     glGenTextures(1, &lut_tex_);
