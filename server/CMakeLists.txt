@@ -103,7 +103,7 @@ target_link_libraries(voxcast_render_service PUBLIC voxcast_proto voxcast_engine
 
 # `tf auto` and cluster transfer functions for `render --tf tf.json` (common/tf/auto_tf.h).
 add_library(voxcast_tf_cli tf/tf_cli.cc)
-target_link_libraries(voxcast_tf_cli PUBLIC voxcast_tf_auto voxcast_base PRIVATE voxcast_render voxcast_volume nlohmann_json::nlohmann_json)
+target_link_libraries(voxcast_tf_cli PUBLIC voxcast_tf_auto voxcast_base PRIVATE voxcast_api voxcast_render voxcast_volume nlohmann_json::nlohmann_json)
 
 # `vessels` and `flow` (thesis ch. 5): modelling, tree.json, contrast filling, trails.
 add_library(voxcast_vessel_cli vessel/vessel_cli.cc)

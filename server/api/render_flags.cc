@@ -25,12 +25,22 @@ absl::Status Number(const CliArgs& args, const std::string& name, double& out) {
 
 // ValidateRenderCall names a request's fields ("step 1e-09 outside ..."); on the command
 // line they are flags.
-absl::Status AsFlagError(const absl::Status& s) {
+absl::Status FieldAsFlag(const absl::Status& s, const std::map<std::string, std::string>& flags) {
   if (s.ok()) return s;
   const std::string message(s.message());
-  const std::string first = message.substr(0, message.find_first_of(" :"));
-  if (!RenderValuedOptions().count(first)) return s;
-  return absl::Status(s.code(), absl::StrCat("--", message));
+  const size_t end = message.find_first_of(" :");
+  auto it = flags.find(message.substr(0, end));
+  if (it == flags.end()) return s;
+  return absl::Status(s.code(), absl::StrCat("--", it->second, end == std::string::npos ? "" : message.substr(end)));
+}
+
+absl::Status AsFlagError(const absl::Status& s) {
+  static const auto* flags = [] {
+    auto* m = new std::map<std::string, std::string>;
+    for (const std::string& f : RenderValuedOptions()) (*m)[f] = f;
+    return m;
+  }();
+  return FieldAsFlag(s, *flags);
 }
 
 absl::StatusOr<RenderCall> RenderCallFromFlags(const CliArgs& args) {

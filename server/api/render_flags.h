@@ -5,6 +5,7 @@
 #define VOXCAST_SERVER_API_RENDER_FLAGS_H_
 
 #include <cstdint>
+#include <map>
 #include <string>
 
 #include "absl/status/statusor.h"
@@ -21,6 +22,9 @@ absl::StatusOr<RenderCall> RenderCallFromFlags(const CliArgs& args);
 
 // A request's check with the offending field named as its flag ("--step 1e-09 outside ...").
 absl::Status AsFlagError(const absl::Status& s);
+// The same for any check whose message starts with a field's name: `flags` maps the field
+// names to their flags (without the dashes).
+absl::Status FieldAsFlag(const absl::Status& s, const std::map<std::string, std::string>& flags);
 
 // RenderCallFromFlags, then ValidateRenderCall (a --tf may name a file): the view a local
 // render takes. Errors name the flag (--step ...).

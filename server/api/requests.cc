@@ -353,16 +353,27 @@ AutoTfOptions DesignTfCall::Options() const {
   return o;
 }
 
-absl::Status ValidateDesignTfCall(const DesignTfCall& c, const StudyFacts& study) {
-  VOXCAST_RETURN_IF_ERROR(CheckFrame(c.frame, study, "frame"));
-  if (c.clusters < 1 || c.clusters > 65535) return absl::InvalidArgumentError("clusters outside 1..65535");
-  if (!(c.bandwidth_lh_percent > 0 && c.bandwidth_lh_percent <= 100)) {
-    return absl::InvalidArgumentError("bandwidth_lh_percent outside (0, 100]");
+absl::Status ValidateAutoTfOptions(const AutoTfOptions& o) {
+  if (o.clusters < 1 || o.clusters > 65535) {
+    return absl::InvalidArgumentError(absl::StrCat("clusters ", o.clusters, ": a count from 1 to 65535"));
   }
-  if (!(c.bandwidth_xyz_mm > 0 && c.bandwidth_xyz_mm < 1e4)) {
-    return absl::InvalidArgumentError("bandwidth_xyz_mm must be a positive length");
+  if (!(o.bandwidth_lh > 0 && o.bandwidth_lh <= 1)) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("bandwidth_lh ", o.bandwidth_lh * 100, "%: a percentage of max_LH in (0, 100]"));
+  }
+  if (!(o.bandwidth_xyz_mm > 0 && o.bandwidth_xyz_mm < 1e4)) {
+    return absl::InvalidArgumentError(absl::StrCat("bandwidth_xyz ", o.bandwidth_xyz_mm, ": a spatial bandwidth in mm"));
+  }
+  if (o.bins < 8 || o.bins > 4096) return absl::InvalidArgumentError(absl::StrCat("bins ", o.bins, ": a histogram size from 8 to 4096"));
+  if (!(o.lh.gradient_fraction >= 0 && o.lh.gradient_fraction < 1)) {
+    return absl::InvalidArgumentError(absl::StrCat("gradient_fraction ", o.lh.gradient_fraction, ": a fraction in [0, 1)"));
   }
   return absl::OkStatus();
+}
+
+absl::Status ValidateDesignTfCall(const DesignTfCall& c, const StudyFacts& study) {
+  VOXCAST_RETURN_IF_ERROR(CheckFrame(c.frame, study, "frame"));
+  return ValidateAutoTfOptions(c.Options());
 }
 
 // ---- Vessel modelling -----------------------------------------------------------------------
@@ -418,13 +429,38 @@ v1::ModelVesselsRequest ToProto(const ModelVesselsCall& c) {
   return r;
 }
 
-absl::Status ValidateModelVesselsCall(const ModelVesselsCall& c, const StudyFacts& study) {
-  VOXCAST_RETURN_IF_ERROR(CheckFrame(c.frame, study, "frame"));
-  if (c.options.grow.min_voxels < 0) return absl::InvalidArgumentError("min_voxels is negative");
-  if (c.options.closing_radius < 0 || c.options.closing_radius > 8) {
-    return absl::InvalidArgumentError("closing outside 0..8 voxels");
+absl::Status ValidateVesselModelOptions(const vessel::VesselModelOptions& o) {
+  const vessel::RegionGrowOptions& g = o.grow;
+  for (auto [name, v] : {std::pair<const char*, double>{"seed_range", g.seed_lo}, {"seed_range", g.seed_hi},
+                         {"allowed", g.allowed_lo}, {"allowed", g.allowed_hi}, {"max_diff", g.max_difference}}) {
+    if (!std::isfinite(v)) return absl::InvalidArgumentError(absl::StrCat(name, ": not a finite number"));
+  }
+  if (g.min_voxels < 1 || g.min_voxels > int64_t{1000000000000}) {
+    return absl::InvalidArgumentError(absl::StrCat("min_voxels ", g.min_voxels, ": 1 or more"));
+  }
+  if (g.connectivity != 6 && g.connectivity != 18 && g.connectivity != 26) {
+    return absl::InvalidArgumentError(absl::StrCat("connectivity ", g.connectivity, ": 6, 18 or 26"));
+  }
+  if (o.closing_radius < 0 || o.closing_radius > 8) {
+    return absl::InvalidArgumentError(absl::StrCat("closing ", o.closing_radius, ": 0..8 voxels"));
+  }
+  if (o.tree.control_spacing < 1 || o.tree.control_spacing > 1000) {
+    return absl::InvalidArgumentError(absl::StrCat("control_spacing ", o.tree.control_spacing, ": 1..1000 skeleton voxels"));
+  }
+  if (!(o.tree.samples_per_voxel > 0) || o.tree.samples_per_voxel > 100) {
+    return absl::InvalidArgumentError(absl::StrCat("density ", o.tree.samples_per_voxel, ": samples per voxel in (0, 100]"));
+  }
+  if (o.root) {
+    for (double v : *o.root) {
+      if (!std::isfinite(v)) return absl::InvalidArgumentError("root: not a finite point");
+    }
   }
   return absl::OkStatus();
+}
+
+absl::Status ValidateModelVesselsCall(const ModelVesselsCall& c, const StudyFacts& study) {
+  VOXCAST_RETURN_IF_ERROR(CheckFrame(c.frame, study, "frame"));
+  return ValidateVesselModelOptions(c.options);
 }
 
 // ---- Encode jobs ----------------------------------------------------------------------------

@@ -123,6 +123,12 @@ struct DesignTfCall {
 
   AutoTfOptions Options() const;  // the design's options (B_LH as a fraction)
 };
+// The bounds of a design's options, for every front end (`tf auto`'s flags, the service's
+// DesignTfCall): N_C 1..65535, B_LH in (0, 1], B_XYZ a positive length, 8..4096 bins, a
+// gradient fraction in [0, 1). InvalidArgument naming the field (clusters, bandwidth_lh,
+// bandwidth_xyz, bins, gradient_fraction).
+absl::Status ValidateAutoTfOptions(const AutoTfOptions& o);
+
 absl::StatusOr<DesignTfCall> DesignTfCallFromProto(const v1::DesignTfRequest& r);
 v1::DesignTfRequest ToProto(const DesignTfCall& c);
 absl::Status ValidateDesignTfCall(const DesignTfCall& c, const StudyFacts& study);
@@ -133,6 +139,12 @@ struct ModelVesselsCall {
   int64_t frame = 0;
   vessel::VesselModelOptions options;
 };
+// The bounds of a vessel model's options, for every front end (`vessels`' flags, the
+// service's ModelVesselsCall): finite ranges, min_voxels >= 1, connectivity 6, 18 or 26,
+// closing 0..8 voxels, control spacing 1..1000, density in (0, 100]. InvalidArgument naming
+// the field (min_voxels, connectivity, closing, control_spacing, density, ...).
+absl::Status ValidateVesselModelOptions(const vessel::VesselModelOptions& o);
+
 absl::StatusOr<ModelVesselsCall> ModelVesselsCallFromProto(const v1::ModelVesselsRequest& r);
 v1::ModelVesselsRequest ToProto(const ModelVesselsCall& c);
 absl::Status ValidateModelVesselsCall(const ModelVesselsCall& c, const StudyFacts& study);

@@ -16,6 +16,8 @@
 #include "common/tf/lh.h"
 #include "common/volume/nrrd.h"
 #include "common/volume/volume_io.h"
+#include "server/api/render_flags.h"
+#include "server/api/requests.h"
 #include "server/render/image_io.h"
 
 namespace voxcast {
@@ -49,30 +51,28 @@ const std::set<std::string>& TfFlagOptions() {
 
 absl::StatusOr<AutoTfOptions> AutoTfOptionsFromArgs(const CliArgs& args) {
   AutoTfOptions o;
-  if (args.Has("clusters") && (!absl::SimpleAtoi(args.Get("clusters"), &o.clusters) || o.clusters < 1 ||
-                               o.clusters > 65535)) {
+  if (args.Has("clusters") && !absl::SimpleAtoi(args.Get("clusters"), &o.clusters)) {
     return BadFlag("clusters", "a count from 1 to 65535");
   }
   if (args.Has("bandwidth-lh")) {
     double pct = 0;
-    if (!absl::SimpleAtod(args.Get("bandwidth-lh"), &pct) || !(pct > 0 && pct <= 100)) {
-      return BadFlag("bandwidth-lh", "a percentage of max_LH in (0, 100]");
-    }
+    if (!absl::SimpleAtod(args.Get("bandwidth-lh"), &pct)) return BadFlag("bandwidth-lh", "a percentage of max_LH in (0, 100]");
     o.bandwidth_lh = pct / 100;
   }
-  if (args.Has("bins") && (!absl::SimpleAtoi(args.Get("bins"), &o.bins) || o.bins < 8 || o.bins > 4096)) {
-    return BadFlag("bins", "a histogram size from 8 to 4096");
-  }
-  if (args.Has("gradient-fraction") &&
-      (!absl::SimpleAtod(args.Get("gradient-fraction"), &o.lh.gradient_fraction) ||
-       !(o.lh.gradient_fraction >= 0 && o.lh.gradient_fraction < 1))) {
+  if (args.Has("bins") && !absl::SimpleAtoi(args.Get("bins"), &o.bins)) return BadFlag("bins", "a histogram size from 8 to 4096");
+  if (args.Has("gradient-fraction") && !absl::SimpleAtod(args.Get("gradient-fraction"), &o.lh.gradient_fraction)) {
     return BadFlag("gradient-fraction", "a fraction in [0, 1)");
   }
   o.three_step = args.Has("three-step");
-  if (args.Has("bandwidth-xyz") && (!absl::SimpleAtod(args.Get("bandwidth-xyz"), &o.bandwidth_xyz_mm) ||
-                                    !(o.bandwidth_xyz_mm > 0 && o.bandwidth_xyz_mm < 1e4))) {
+  if (args.Has("bandwidth-xyz") && !absl::SimpleAtod(args.Get("bandwidth-xyz"), &o.bandwidth_xyz_mm)) {
     return BadFlag("bandwidth-xyz", "a spatial bandwidth in mm");
   }
+  // The bounds are the service's (server/api/requests.h), named here by their flags.
+  VOXCAST_RETURN_IF_ERROR(FieldAsFlag(ValidateAutoTfOptions(o), {{"clusters", "clusters"},
+                                                                 {"bandwidth_lh", "bandwidth-lh"},
+                                                                 {"bandwidth_xyz", "bandwidth-xyz"},
+                                                                 {"bins", "bins"},
+                                                                 {"gradient_fraction", "gradient-fraction"}}));
   return o;
 }
 

@@ -1,6 +1,7 @@
 #include "server/vessel/vessel_cli.h"
 
 #include <chrono>
+#include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -16,6 +17,7 @@
 #include "common/volume/nrrd.h"
 #include "server/render/image_io.h"
 #include "server/api/render_flags.h"
+#include "server/api/requests.h"
 #include "server/render/render_cli.h"
 
 namespace voxcast {
@@ -179,17 +181,19 @@ absl::StatusOr<vessel::VesselModelOptions> VesselOptionsFromArgs(const CliArgs& 
   VOXCAST_RETURN_IF_ERROR(Number(args, "connectivity", connectivity));
   VOXCAST_RETURN_IF_ERROR(Number(args, "control-spacing", spacing));
   VOXCAST_RETURN_IF_ERROR(Number(args, "density", density));
-  if (min_voxels < 1 || min_voxels > 1e12) return absl::InvalidArgumentError("--min-voxels: 1 or more");
-  if (spacing < 1 || spacing > 1000) return absl::InvalidArgumentError("--control-spacing: 1..1000 skeleton voxels");
-  if (!(density > 0) || density > 100) return absl::InvalidArgumentError("--density: samples per voxel in (0, 100]");
-  o.grow.min_voxels = static_cast<int64_t>(min_voxels);
-  o.grow.connectivity = static_cast<int>(connectivity);
-  o.tree.control_spacing = static_cast<int>(spacing);
-  o.tree.samples_per_voxel = density;
   double closing = o.closing_radius;
   VOXCAST_RETURN_IF_ERROR(Number(args, "closing", closing));
-  if (closing < 0 || closing > 8 || closing != std::floor(closing)) return absl::InvalidArgumentError("--closing: 0..8 voxels");
-  o.closing_radius = static_cast<int>(closing);
+  for (auto [flag, v] : {std::pair<const char*, double>{"min-voxels", min_voxels}, {"connectivity", connectivity},
+                         {"control-spacing", spacing}, {"closing", closing}}) {
+    // Whole numbers in a range the casts below can hold; the bounds themselves are checked
+    // by ValidateVesselModelOptions, as for the service.
+    if (v != std::floor(v) || std::abs(v) > 1e15) return absl::InvalidArgumentError(absl::StrCat("--", flag, ": a whole number"));
+  }
+  o.grow.min_voxels = static_cast<int64_t>(min_voxels);
+  o.grow.connectivity = static_cast<int>(std::clamp(connectivity, -1.0, 1e6));
+  o.tree.control_spacing = static_cast<int>(std::clamp(spacing, -1.0, 1e6));
+  o.tree.samples_per_voxel = density;
+  o.closing_radius = static_cast<int>(std::clamp(closing, -1.0, 1e6));
   if (args.Has("crop")) {
     VOXCAST_RETURN_IF_ERROR(Numbers(args, "crop", 6, v));
     std::array<int64_t, 6> box;
@@ -203,6 +207,15 @@ absl::StatusOr<vessel::VesselModelOptions> VesselOptionsFromArgs(const CliArgs& 
     VOXCAST_RETURN_IF_ERROR(Numbers(args, "root", 3, v));
     o.root = vessel::Point3{v[0], v[1], v[2]};
   }
+  VOXCAST_RETURN_IF_ERROR(FieldAsFlag(ValidateVesselModelOptions(o), {{"seed_range", "seed-range"},
+                                                                      {"allowed", "allowed"},
+                                                                      {"max_diff", "max-diff"},
+                                                                      {"min_voxels", "min-voxels"},
+                                                                      {"connectivity", "connectivity"},
+                                                                      {"closing", "closing"},
+                                                                      {"control_spacing", "control-spacing"},
+                                                                      {"density", "density"},
+                                                                      {"root", "root"}}));
   return o;
 }
 
