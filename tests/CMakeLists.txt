@@ -118,6 +118,13 @@ add_executable(voxcast_esw_format_test unit/esw_format_test.cc)
 target_link_libraries(voxcast_esw_format_test PRIVATE voxcast_esw_encoder voxcast_metrics voxcast_testing GTest::gtest_main)
 gtest_discover_tests(voxcast_esw_format_test DISCOVERY_TIMEOUT 60)
 
+# Golden files of both container formats (tests/golden/): the encoders still write them byte
+# for byte, and they still decode and plan.
+add_executable(voxcast_container_golden_test unit/container_golden_test.cc)
+target_link_libraries(voxcast_container_golden_test PRIVATE voxcast_esw_encoder voxcast_keyblock_encoder voxcast_testing
+  GTest::gtest_main)
+gtest_discover_tests(voxcast_container_golden_test DISCOVERY_TIMEOUT 60)
+
 add_executable(voxcast_keyimage_test unit/keyimage_test.cc)
 target_link_libraries(voxcast_keyimage_test PRIVATE voxcast_keyimage voxcast_keyblock_encoder GTest::gtest_main)
 gtest_discover_tests(voxcast_keyimage_test DISCOVERY_TIMEOUT 60)
