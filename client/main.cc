@@ -17,6 +17,7 @@
 #include "common/base/cli_args.h"
 #include "common/base/heap.h"
 #include "common/metrics/metrics.h"
+#include "common/volume/box.h"
 #include "common/volume/nrrd.h"
 #include "common/volume/study_json.h"
 #include "common/volume/volume_io.h"
@@ -100,19 +101,19 @@ int Info(const CliArgs& args) {
 }
 
 // --frame T and --region x0,y0,z0,x1,y1,z1 against a study's dims; frame -1: every frame.
-absl::Status FrameAndRegion(const CliArgs& args, const Dims& d, int64_t& frame, esw::Box& box) {
+absl::Status FrameAndRegion(const CliArgs& args, const Dims& d, int64_t& frame, Box& box) {
   frame = -1;
   if (args.Has("frame") && (!absl::SimpleAtoi(args.Get("frame"), &frame) || frame < 0 || frame >= d.t)) {
     return absl::InvalidArgumentError(absl::StrCat("--frame must be 0..", d.t - 1));
   }
-  box = esw::WholeFrame(d);
+  box = WholeFrame(d);
   if (args.Has("region")) {
     std::vector<std::string> parts = absl::StrSplit(args.Get("region"), ',');
     int64_t v[6];
     bool ok = parts.size() == 6;
     for (size_t i = 0; ok && i < 6; ++i) ok = absl::SimpleAtoi(parts[i], &v[i]);
     if (!ok) return absl::InvalidArgumentError("--region must be x0,y0,z0,x1,y1,z1");
-    box = esw::Box{{v[0], v[1], v[2]}, {v[3], v[4], v[5]}};
+    box = Box{{v[0], v[1], v[2]}, {v[3], v[4], v[5]}};
     if (frame < 0) frame = 0;
   }
   return absl::OkStatus();
@@ -123,7 +124,7 @@ int Decode(const CliArgs& args) {
   const std::string& in = args.positional[1];
   const std::string& out = args.positional[2];
   int64_t frame;
-  esw::Box box;
+  Box box;
   nlohmann::json j;
   absl::StatusOr<Study> study;
   if (keyblock::IsKeyBlockFile(in)) {

@@ -24,6 +24,7 @@
 #include "absl/strings/str_split.h"
 #include "client/lib/client.h"
 #include "client/lib/fetch.h"
+#include "common/volume/box.h"
 #include "common/volume/nrrd.h"
 
 namespace voxcast {
@@ -673,14 +674,14 @@ int Fetch(VoxcastClient& c, const Args& a) {
   if (a.options.count("frame") && !absl::SimpleAtoi(a.Get("frame"), &frame)) {
     return Fail(absl::InvalidArgumentError("--frame must be an integer"));
   }
-  std::optional<esw::Box> region;
+  std::optional<Box> region;
   if (a.options.count("region")) {
     std::vector<std::string> v = absl::StrSplit(a.Get("region"), ',');
     int64_t x[6];
     bool ok = v.size() == 6;
     for (size_t i = 0; ok && i < 6; ++i) ok = absl::SimpleAtoi(v[i], &x[i]);
     if (!ok) return Fail(absl::InvalidArgumentError("--region must be x0,y0,z0,x1,y1,z1 (voxels [x0,x1) ...)"));
-    region = esw::Box{{x[0], x[1], x[2]}, {x[3], x[4], x[5]}};
+    region = Box{{x[0], x[1], x[2]}, {x[3], x[4], x[5]}};
   }
   FetchStats st;
   auto study = FetchFrame(c.blocks(), a.positional[1], *codec, frame, region, std::chrono::minutes(5), &st,

@@ -14,6 +14,7 @@ add_library(voxcast_volume
   volume/volume_io.cc
   volume/read_policy.cc
   volume/study_json.cc
+  volume/box.cc
   volume/internal/raw_samples.cc
   volume/internal/text_header.cc
   volume/internal/siemens_csa.cc
@@ -52,17 +53,25 @@ target_link_libraries(voxcast_flow PUBLIC absl::status absl::statusor absl::stri
 add_library(voxcast_vessel vessel/region_growing.cc vessel/thinning.cc vessel/tree.cc vessel/model.cc)
 target_link_libraries(voxcast_vessel PUBLIC voxcast_volume PRIVATE absl::str_format)
 
+# The container both codecs write (docs/formats/container.md): header and footer, units and
+# their CRC-32C (zstd optional), byte sources (files, memory, sparse copies), the metadata
+# unit. Below both codecs and the store; the codecs depend on it, never on each other.
+add_library(voxcast_container codec/container/crc32c.cc codec/container/byte_source.cc
+  codec/container/sparse_source.cc codec/container/container.cc codec/container/metadata.cc
+  codec/container/unit_reader.cc codec/container/unit_writer.cc)
+target_link_libraries(voxcast_container PUBLIC voxcast_volume PRIVATE PkgConfig::ZSTD nlohmann_json::nlohmann_json)
+
 # ESW codec (thesis ch. 3). The decoder is what the thin client links; the encoder adds
 # codebook training and motion estimation on top of it.
-add_library(voxcast_esw_decoder codec/esw/cube.cc codec/esw/crc32c.cc codec/esw/format.cc
-  codec/esw/brick_codec.cc codec/esw/decoder.cc codec/esw/sparse_source.cc codec/esw/unit_plan.cc)
-target_link_libraries(voxcast_esw_decoder PUBLIC voxcast_volume PRIVATE PkgConfig::ZSTD nlohmann_json::nlohmann_json)
+add_library(voxcast_esw_decoder codec/esw/cube.cc codec/esw/format.cc codec/esw/brick_codec.cc codec/esw/decoder.cc
+  codec/esw/unit_plan.cc)
+target_link_libraries(voxcast_esw_decoder PUBLIC voxcast_container voxcast_volume PRIVATE nlohmann_json::nlohmann_json)
 add_library(voxcast_esw_encoder codec/esw/codebook.cc codec/esw/motion.cc codec/esw/encoder.cc)
-target_link_libraries(voxcast_esw_encoder PUBLIC voxcast_esw_decoder PRIVATE PkgConfig::ZSTD)
+target_link_libraries(voxcast_esw_encoder PUBLIC voxcast_esw_decoder)
 
 # KeyBlock codec (thesis ch. 2): the decoder (what the client links) and the encoder with
-# BIRCH clustering. Units, CRC-32C and byte sources come from the ESW decoder library.
+# BIRCH clustering. Both sit on the container, not on ESW.
 add_library(voxcast_keyblock_decoder codec/keyblock/format.cc codec/keyblock/decoder.cc codec/keyblock/unit_plan.cc)
-target_link_libraries(voxcast_keyblock_decoder PUBLIC voxcast_esw_decoder voxcast_volume PRIVATE nlohmann_json::nlohmann_json)
+target_link_libraries(voxcast_keyblock_decoder PUBLIC voxcast_container voxcast_volume PRIVATE nlohmann_json::nlohmann_json)
 add_library(voxcast_keyblock_encoder codec/keyblock/birch.cc codec/keyblock/encoder.cc)
 target_link_libraries(voxcast_keyblock_encoder PUBLIC voxcast_keyblock_decoder voxcast_base)

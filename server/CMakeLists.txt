@@ -15,7 +15,7 @@ target_link_libraries(voxcast_codec_cli PUBLIC voxcast_esw_encoder voxcast_keybl
 # The storage interface (store/object_store.h): files on a volume, or an S3-compatible object
 # store over libcurl (SigV4 signing) with libxml2 for its listings.
 add_library(voxcast_objects store/file_object_store.cc store/s3_object_store.cc store/s3_xml.cc store/random_id.cc)
-target_link_libraries(voxcast_objects PUBLIC voxcast_esw_decoder absl::status absl::statusor absl::strings
+target_link_libraries(voxcast_objects PUBLIC voxcast_container absl::status absl::statusor absl::strings
   PRIVATE CURL::libcurl LibXml2::LibXml2 OpenSSL::Crypto absl::time Threads::Threads)
 
 # The study store: objects per study and their catalog (store/study_store.h): SQLite by
@@ -74,7 +74,7 @@ target_link_libraries(voxcast_observability PUBLIC voxcast_base prometheus-cpp::
 
 # Brick range tables of encodings (derived/): written by encode jobs, read by the render path.
 add_library(voxcast_brick_ranges cache/brick_ranges.cc)
-target_link_libraries(voxcast_brick_ranges PUBLIC voxcast_render voxcast_store PRIVATE voxcast_esw_decoder)
+target_link_libraries(voxcast_brick_ranges PUBLIC voxcast_render voxcast_store PRIVATE voxcast_container)
 
 # The decoded-brick cache and RenderService (one-shot frames and streamed sessions).
 add_library(voxcast_render_service cache/brick_cache.cc service/render_service.cc service/render_params.cc

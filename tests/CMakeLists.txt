@@ -81,7 +81,7 @@ target_link_libraries(make_keyblock_seeds PRIVATE voxcast_keyblock_encoder)
 # Render request validation (the flags the CLI and the RenderService share) and the fetch
 # path's unit planners over sparse copies (seeded from both codecs' corpora).
 voxcast_fuzz_target(voxcast_render_args fuzz/render_args_fuzzer.cc voxcast_render render_args)
-voxcast_fuzz_target(voxcast_unit_plan fuzz/unit_plan_fuzzer.cc voxcast_keyblock_decoder esw)
+voxcast_fuzz_target(voxcast_unit_plan fuzz/unit_plan_fuzzer.cc "voxcast_esw_decoder;voxcast_keyblock_decoder" esw)
 voxcast_fuzz_target(voxcast_pacs fuzz/pacs_fuzzer.cc voxcast_pacs pacs)
 voxcast_fuzz_target(voxcast_tokens fuzz/tokens_fuzzer.cc voxcast_auth tokens)
 voxcast_fuzz_target(voxcast_range_table fuzz/range_table_fuzzer.cc voxcast_render_service range_table)

@@ -6,10 +6,12 @@
 #include "absl/strings/str_cat.h"
 #include "client/lib/client.h"
 #include "common/base/status_macros.h"
-#include "common/codec/esw/crc32c.h"
+#include "common/codec/container/container.h"
+#include "common/codec/container/crc32c.h"
+#include "common/codec/container/sparse_source.h"
 #include "common/codec/esw/decoder.h"
-#include "common/codec/esw/sparse_source.h"
 #include "common/codec/keyblock/decoder.h"
+#include "common/volume/box.h"
 
 namespace voxcast {
 namespace {
@@ -18,7 +20,7 @@ namespace {
 // sent in pieces, checks every unit's CRC-32C before placing it.
 class UnitSink {
  public:
-  UnitSink(esw::SparseSource& source, FetchStats& stats) : source_(source), stats_(stats) {}
+  UnitSink(container::SparseSource& source, FetchStats& stats) : source_(source), stats_(stats) {}
 
   absl::Status Take(const v1::Unit& u) {
     stats_.bytes_received += u.data().size();
@@ -58,11 +60,11 @@ class UnitSink {
   }
 
   absl::Status Place(uint64_t offset, const std::string& data, uint32_t crc, const std::string& what) {
-    const uint32_t got = esw::Crc32c(data.data(), data.size());
+    const uint32_t got = container::Crc32c(data.data(), data.size());
     // block.proto: crc32c is 0 only for the header and the footer (they carry their magic).
-    const bool header = offset == 0 && data.size() == esw::kHeaderBytes;
-    const bool footer = source_.size() >= esw::kFooterBytes && offset == source_.size() - esw::kFooterBytes &&
-                        data.size() == esw::kFooterBytes;
+    const bool header = offset == 0 && data.size() == container::kHeaderBytes;
+    const bool footer = source_.size() >= container::kFooterBytes &&
+                        offset == source_.size() - container::kFooterBytes && data.size() == container::kFooterBytes;
     if (got != crc && !(crc == 0 && (header || footer))) {
       return absl::DataLossError(absl::StrCat(source_.name(), ": ", what, " (", data.size(), " bytes at ", offset,
                                               "): CRC32C mismatch (sent ", crc, ", computed ", got, ")"));
@@ -72,7 +74,7 @@ class UnitSink {
     return absl::OkStatus();
   }
 
-  esw::SparseSource& source_;
+  container::SparseSource& source_;
   FetchStats& stats_;
   bool pending_ = false;
   uint64_t offset_ = 0, total_ = 0;
@@ -87,7 +89,7 @@ absl::Status Call(const char* what, const grpc::Status& s) {
 }
 
 absl::StatusOr<Study> Fetch(v1::BlockService::StubInterface& stub, const std::string& study_id, v1::Codec codec,
-                            int64_t frame, const std::optional<esw::Box>& region,
+                            int64_t frame, const std::optional<Box>& region,
                             std::chrono::system_clock::time_point until, FetchStats& stats,
                             const std::function<void(grpc::ClientContext&)>& prepare) {
   v1::Layout layout;
@@ -106,7 +108,7 @@ absl::StatusOr<Study> Fetch(v1::BlockService::StubInterface& stub, const std::st
     return absl::DataLossError(absl::StrCat("study ", study_id, ": the server's layout names codec ",
                                             v1::Codec_Name(layout.codec()), ", which has no units"));
   }
-  auto source = std::make_unique<esw::SparseSource>(
+  auto source = std::make_unique<container::SparseSource>(
       layout.file_bytes(),
       absl::StrCat("study ", study_id, " (", layout.codec() == v1::CODEC_ESW ? "esw" : "keyblock", ", fetched)"));
   UnitSink sink(*source, stats);
@@ -168,7 +170,7 @@ absl::StatusOr<Study> Fetch(v1::BlockService::StubInterface& stub, const std::st
 }  // namespace
 
 absl::StatusOr<Study> FetchFrame(v1::BlockService::StubInterface& stub, const std::string& study_id, v1::Codec codec,
-                                 int64_t frame, std::optional<esw::Box> region, std::chrono::milliseconds deadline,
+                                 int64_t frame, std::optional<Box> region, std::chrono::milliseconds deadline,
                                  FetchStats* stats, const std::function<void(grpc::ClientContext&)>& prepare) {
   const auto start = std::chrono::steady_clock::now();
   FetchStats local;

@@ -14,7 +14,7 @@
 #include <string>
 
 #include "absl/status/statusor.h"
-#include "common/codec/esw/brick_codec.h"
+#include "common/volume/box.h"
 #include "common/volume/study.h"
 #include "voxcast/v1/block.grpc.pb.h"
 
@@ -46,7 +46,7 @@ struct FetchStats {
 // `prepare` (may be empty) is called on the context of each of the three calls before it
 // starts, e.g. VoxcastClient::PrepareContext to add the bearer token.
 absl::StatusOr<Study> FetchFrame(v1::BlockService::StubInterface& stub, const std::string& study_id, v1::Codec codec,
-                                 int64_t frame, std::optional<esw::Box> region, std::chrono::milliseconds deadline,
+                                 int64_t frame, std::optional<Box> region, std::chrono::milliseconds deadline,
                                  FetchStats* stats = nullptr,
                                  const std::function<void(grpc::ClientContext&)>& prepare = nullptr);
 

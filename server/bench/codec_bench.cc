@@ -13,9 +13,11 @@
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "common/base/status_macros.h"
+#include "common/codec/container/byte_source.h"
 #include "common/codec/esw/decoder.h"
 #include "common/codec/esw/encoder.h"
 #include "common/metrics/metrics.h"
+#include "common/volume/box.h"
 #include "common/volume/volume_io.h"
 #include "server/bench/codec_peers.h"
 #include "server/codec/esw_cli.h"
@@ -61,13 +63,13 @@ absl::StatusOr<json> RunEsw(const Dataset& d, const std::string& codec, const es
                             const json& extra = json::object()) {
   std::string bytes;
   VOXCAST_ASSIGN_OR_RETURN(esw::EswEncodeStats st, esw::EncodeEsw(d.study, o, bytes));
-  VOXCAST_ASSIGN_OR_RETURN(auto reader, esw::EswReader::Open(esw::MemorySource(bytes, d.name + ".esw")));
+  VOXCAST_ASSIGN_OR_RETURN(auto reader, esw::EswReader::Open(container::MemorySource(bytes, d.name + ".esw")));
   // Decoded into a buffer allocated (and touched) before the clock starts, as the peers do.
   VOXCAST_ASSIGN_OR_RETURN(Study decoded, Study::Create(d.study.dims(), d.study.type()));
   decoded.bits_stored = d.study.bits_stored;
   auto t0 = Clock::now();
   for (int64_t t = 0; t < d.study.dims().t; ++t) {
-    VOXCAST_RETURN_IF_ERROR(reader->DecodeInto(t, esw::WholeFrame(d.study.dims()), decoded, t));
+    VOXCAST_RETURN_IF_ERROR(reader->DecodeInto(t, WholeFrame(d.study.dims()), decoded, t));
   }
   const double decode_s = Since(t0);
   json j = Base(d, codec);
@@ -125,7 +127,7 @@ absl::StatusOr<json> RunEsw(const Dataset& d, const std::string& codec, const es
     j["true_vector_fraction"] = tested ? static_cast<double>(found) / tested : 0;
   }
   // Random access on a fresh reader: 32 bricks of the last frame, then cubes in them.
-  VOXCAST_ASSIGN_OR_RETURN(auto fresh, esw::EswReader::Open(esw::MemorySource(bytes, d.name + ".esw")));
+  VOXCAST_ASSIGN_OR_RETURN(auto fresh, esw::EswReader::Open(container::MemorySource(bytes, d.name + ".esw")));
   const esw::BrickGrid bg(d.study.dims());
   const int64_t t_last = d.study.dims().t - 1;
   std::mt19937 rng(7);

@@ -12,6 +12,7 @@
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_split.h"
 #include "common/base/status_macros.h"
+#include "common/codec/container/byte_source.h"
 #include "common/codec/keyblock/decoder.h"
 #include "common/codec/keyblock/encoder.h"
 #include "common/metrics/metrics.h"
@@ -214,7 +215,7 @@ void Run(const std::string& name, const Study& s, std::array<int, 3> block, cons
                 << std::endl;
       continue;
     }
-    auto reader = keyblock::KeyBlockReader::Open(esw::MemorySource(bytes, name + ".kbk")).value();
+    auto reader = keyblock::KeyBlockReader::Open(container::MemorySource(bytes, name + ".kbk")).value();
     const auto t0 = Clock::now();
     keyblock::KeyBlockPlayer player(*reader);
     Study decoded = Study::Create(s.dims(), s.type()).value();

@@ -9,8 +9,8 @@
 
 #include "absl/strings/str_cat.h"
 #include "common/base/status_macros.h"
-#include "common/codec/esw/crc32c.h"
-#include "common/codec/esw/format.h"
+#include "common/codec/container/crc32c.h"
+#include "common/volume/box.h"
 
 namespace voxcast {
 namespace {
@@ -19,7 +19,7 @@ namespace {
 // StudyBrickSource cuts them) from a decoded box that covers the brick and its apron
 // clamped to the volume.
 template <typename T>
-void CutBrick(const Study& box_study, const esw::Box& box, const Dims& d, int64_t x0, int64_t y0, int64_t z0,
+void CutBrick(const Study& box_study, const Box& box, const Dims& d, int64_t x0, int64_t y0, int64_t z0,
               float* out) {
   const T* v = box_study.Frame<T>(0).data();
   const int64_t bx = box.size(0), by = box.size(1);
@@ -177,7 +177,7 @@ absl::Status DecodingBrickSource::EnsureRanges() {
   auto table = std::make_unique<BrickRangeTable>();
   table->dims = dims_;
   for (int64_t t = 0; t < dims_.t; ++t) {
-    VOXCAST_ASSIGN_OR_RETURN(Study frame, decode_region_(t, esw::WholeFrame(dims_)));
+    VOXCAST_ASSIGN_OR_RETURN(Study frame, decode_region_(t, WholeFrame(dims_)));
     StudyBrickSource cut(frame, range_);
     VOXCAST_ASSIGN_OR_RETURN(auto r, cut.Ranges(0));
     table->frames.push_back(std::move(r));
@@ -201,7 +201,7 @@ absl::StatusOr<BrickSamples> DecodingBrickSource::Decode(int64_t t, int64_t bric
   const int64_t b[3] = {brick % layout_.bricks[0], (brick / layout_.bricks[0]) % layout_.bricks[1],
                         brick / (layout_.bricks[0] * layout_.bricks[1])};
   const int64_t n[3] = {dims_.x, dims_.y, dims_.z};
-  esw::Box box;
+  Box box;
   for (int a = 0; a < 3; ++a) {
     box.lo[a] = std::clamp<int64_t>(b[a] * kBrickSize - kApron, 0, n[a] - 1);
     box.hi[a] = std::clamp<int64_t>((b[a] + 1) * kBrickSize + kApron, 1, n[a]);

@@ -24,7 +24,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
-#include "common/codec/esw/brick_codec.h"
+#include "common/volume/box.h"
 #include "common/volume/study.h"
 #include "server/cache/brick_ranges.h"
 #include "server/render/bricks.h"
@@ -98,7 +98,7 @@ class BrickCache {
 // it in memory only). Thread-safe.
 class DecodingBrickSource final : public BrickSource {
  public:
-  using DecodeRegion = std::function<absl::StatusOr<Study>(int64_t t, const esw::Box& box)>;
+  using DecodeRegion = std::function<absl::StatusOr<Study>(int64_t t, const Box& box)>;
   DecodingBrickSource(Dims dims, std::pair<double, double> study_range, DecodeRegion decode_region, BrickCache& cache,
                       ObjectStore* ranges_store, std::string ranges_key, std::string name);
   ~DecodingBrickSource() override;

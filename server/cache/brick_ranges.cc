@@ -5,8 +5,7 @@
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "common/base/status_macros.h"
-#include "common/codec/esw/crc32c.h"
-#include "common/codec/esw/format.h"
+#include "common/codec/container/crc32c.h"
 
 namespace voxcast {
 namespace {
@@ -28,7 +27,7 @@ std::string BrickRangeTable::Serialize() const {
       Put<float>(out, r.min);
       Put<float>(out, r.max);
     }
-  Put<uint32_t>(out, esw::Crc32c(out.data(), out.size()));
+  Put<uint32_t>(out, container::Crc32c(out.data(), out.size()));
   return out;
 }
 
@@ -43,7 +42,7 @@ absl::StatusOr<BrickRangeTable> BrickRangeTable::Parse(const std::string& bytes,
   }
   uint32_t crc;
   std::memcpy(&crc, bytes.data() + bytes.size() - sizeof(crc), sizeof(crc));
-  if (crc != esw::Crc32c(bytes.data(), bytes.size() - sizeof(crc))) {
+  if (crc != container::Crc32c(bytes.data(), bytes.size() - sizeof(crc))) {
     return absl::DataLossError(absl::StrCat(name, ": brick range table fails its CRC-32C"));
   }
   BrickRangeTable t;

@@ -8,10 +8,13 @@
 
 #include "absl/strings/str_cat.h"
 #include "common/base/status_macros.h"
+#include "common/codec/container/byte_source.h"
+#include "common/codec/container/unit.h"
 #include "common/codec/esw/decoder.h"
 #include "common/codec/esw/unit_plan.h"
 #include "common/codec/keyblock/decoder.h"
 #include "common/codec/keyblock/unit_plan.h"
+#include "common/volume/box.h"
 #include "server/service/auth.h"
 #include "server/service/grpc_status.h"
 
@@ -29,25 +32,25 @@ struct BlockServiceImpl::OpenFile {
   int64_t mtime_ns = 0;
   v1::Codec codec = v1::CODEC_UNSPECIFIED;
   Dims dims;
-  std::unique_ptr<esw::ByteSource> source;
+  std::unique_ptr<container::ByteSource> source;
   esw::EswIndex esw;            // codec ESW
   keyblock::KeyBlockIndex kbk;  // codec KEYBLOCK
-  std::vector<esw::PlannedUnit> layout;
+  std::vector<container::PlannedUnit> layout;
 };
 
 namespace {
 
 // A non-owning view of a source, for a reader that only parses the index during Open (and
 // is dropped before the source): one open object, one HEAD on S3, not two.
-class BorrowedSource final : public esw::ByteSource {
+class BorrowedSource final : public container::ByteSource {
  public:
-  explicit BorrowedSource(const esw::ByteSource& source) : source_(source) {}
+  explicit BorrowedSource(const container::ByteSource& source) : source_(source) {}
   uint64_t size() const override { return source_.size(); }
   absl::Status Read(uint64_t offset, size_t n, void* dst) const override { return source_.Read(offset, n, dst); }
   std::string name() const override { return source_.name(); }
 
  private:
-  const esw::ByteSource& source_;
+  const container::ByteSource& source_;
 };
 
 absl::Status WithStudy(const std::string& id, const absl::Status& s) {
@@ -84,13 +87,13 @@ int64_t MtimeNs(const struct stat& st) {
 }
 
 // The request's box: empty bounds are the whole frame.
-absl::StatusOr<esw::Box> RequestBox(const v1::GetBricksRequest& r, const Dims& d) {
-  if (r.region_lo_size() == 0 && r.region_hi_size() == 0) return esw::WholeFrame(d);
+absl::StatusOr<Box> RequestBox(const v1::GetBricksRequest& r, const Dims& d) {
+  if (r.region_lo_size() == 0 && r.region_hi_size() == 0) return WholeFrame(d);
   if (r.region_lo_size() != 3 || r.region_hi_size() != 3) {
     return absl::InvalidArgumentError(absl::StrCat("a region needs 3 lower and 3 upper bounds (x, y, z), got ",
                                                    r.region_lo_size(), " and ", r.region_hi_size()));
   }
-  esw::Box box;
+  Box box;
   const int64_t n[3] = {d.x, d.y, d.z};
   constexpr absl::string_view kAxis[3] = {"x", "y", "z"};
   for (int a = 0; a < 3; ++a) {
@@ -110,27 +113,22 @@ absl::StatusOr<esw::Box> RequestBox(const v1::GetBricksRequest& r, const Dims& d
   return box;
 }
 
-absl::Status CheckFrame(const Dims& d, int64_t t) {
-  if (t < 0 || t >= d.t) return absl::OutOfRangeError(absl::StrCat("frame ", t, " outside 0..", d.t - 1));
-  return absl::OkStatus();
-}
-
-void FillUnit(const esw::PlannedUnit& p, std::string data, v1::Unit* u) {
+void FillUnit(const container::PlannedUnit& p, std::string data, v1::Unit* u) {
   u->set_offset(p.offset);
   u->set_data(std::move(data));
   u->set_crc32c(p.crc32c);
   u->set_what(p.what);
 }
 
-absl::StatusOr<std::string> ReadBytes(const esw::ByteSource& source, uint64_t offset, size_t n) {
+absl::StatusOr<std::string> ReadBytes(const container::ByteSource& source, uint64_t offset, size_t n) {
   std::string b(n, '\0');
   VOXCAST_RETURN_IF_ERROR(source.Read(offset, n, b.data()));
   return b;
 }
 
-absl::Status AddUnits(const esw::ByteSource& source, const std::vector<esw::PlannedUnit>& plan,
+absl::Status AddUnits(const container::ByteSource& source, const std::vector<container::PlannedUnit>& plan,
                       google::protobuf::RepeatedPtrField<v1::Unit>* out) {
-  for (const esw::PlannedUnit& p : plan) {
+  for (const container::PlannedUnit& p : plan) {
     VOXCAST_ASSIGN_OR_RETURN(std::string b, ReadBytes(source, p.offset, p.bytes));
     FillUnit(p, std::move(b), out->Add());
   }
@@ -226,7 +224,7 @@ grpc::Status BlockServiceImpl::GetCodebooks(grpc::ServerContext* context, const 
     VOXCAST_ASSIGN_OR_RETURN(auto f, Open(id, request->codec()));
     VOXCAST_RETURN_IF_ERROR(CheckFrame(f->dims, request->frame()));
     VOXCAST_RETURN_IF_ERROR(RequestBox(*request, f->dims).status());
-    std::vector<esw::PlannedUnit> plan;
+    std::vector<container::PlannedUnit> plan;
     if (f->codec == v1::CODEC_ESW) {
       VOXCAST_ASSIGN_OR_RETURN(plan, esw::PlanEswCodebooks(f->esw, request->frame()));
     } else {
@@ -252,8 +250,8 @@ grpc::Status BlockServiceImpl::DoGetBricks(grpc::ServerContext* context, const v
     VOXCAST_ASSIGN_OR_RETURN(auto f, Open(id, request->codec()));
     const int64_t t = request->frame();
     VOXCAST_RETURN_IF_ERROR(CheckFrame(f->dims, t));
-    VOXCAST_ASSIGN_OR_RETURN(const esw::Box box, RequestBox(*request, f->dims));
-    std::vector<esw::PlannedUnit> plan;
+    VOXCAST_ASSIGN_OR_RETURN(const Box box, RequestBox(*request, f->dims));
+    std::vector<container::PlannedUnit> plan;
     if (f->codec == v1::CODEC_ESW) {
       VOXCAST_ASSIGN_OR_RETURN(plan, esw::PlanEswBricks(f->esw, t, box));
     } else {
@@ -271,7 +269,7 @@ grpc::Status BlockServiceImpl::DoGetBricks(grpc::ServerContext* context, const v
       message_bytes = 0;
       return absl::OkStatus();
     };
-    for (const esw::PlannedUnit& p : plan) {
+    for (const container::PlannedUnit& p : plan) {
       if (context->IsCancelled()) return absl::CancelledError("cancelled");
       if (p.bytes <= budget) {
         if (message_bytes + p.bytes > budget) VOXCAST_RETURN_IF_ERROR(flush());

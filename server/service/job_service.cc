@@ -12,15 +12,16 @@
 #include "common/base/cli_args.h"
 #include "common/base/heap.h"
 #include "common/base/status_macros.h"
+#include "common/codec/container/byte_source.h"
 #include "common/codec/esw/decoder.h"
 #include "common/codec/esw/encoder.h"
 #include "common/codec/keyblock/decoder.h"
 #include "common/codec/keyblock/encoder.h"
 #include "common/metrics/metrics.h"
+#include "server/cache/brick_ranges.h"
 #include "server/codec/esw_cli.h"
 #include "server/codec/keyblock_cli.h"
 #include "server/service/auth.h"
-#include "server/cache/brick_ranges.h"
 #include "server/service/grpc_status.h"
 #include "server/service/study_service.h"
 #include "server/store/random_id.h"
@@ -291,7 +292,7 @@ absl::StatusOr<StoredEncoding> JobServiceImpl::Execute(JobRecord& r) {
     absl::Status s = esw::EncodeEsw(original, o, bytes).status();
     if (!s.ok()) return encode_error(s, "ESW");
     if (r.cancel) return cancelled("after encoding");
-    VOXCAST_ASSIGN_OR_RETURN(auto reader, esw::EswReader::Open(esw::MemorySource(bytes, r.study_id + ".esw")));
+    VOXCAST_ASSIGN_OR_RETURN(auto reader, esw::EswReader::Open(container::MemorySource(bytes, r.study_id + ".esw")));
     decoded = reader->DecodeAll();
   } else {
     e.codec = StoredCodec::kKeyBlock;
@@ -304,7 +305,7 @@ absl::StatusOr<StoredEncoding> JobServiceImpl::Execute(JobRecord& r) {
     if (!s.ok()) return encode_error(s, "KeyBlock");
     if (r.cancel) return cancelled("after encoding");
     VOXCAST_ASSIGN_OR_RETURN(auto reader,
-                             keyblock::KeyBlockReader::Open(esw::MemorySource(bytes, r.study_id + ".kbk")));
+                             keyblock::KeyBlockReader::Open(container::MemorySource(bytes, r.study_id + ".kbk")));
     decoded = reader->DecodeAll();
   }
   if (!decoded.ok()) {

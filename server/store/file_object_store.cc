@@ -14,6 +14,7 @@
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
 #include "common/base/status_macros.h"
+#include "common/codec/container/byte_source.h"
 #include "server/store/catalog.h"
 #include "server/store/object_store.h"
 #include "server/store/random_id.h"
@@ -168,15 +169,15 @@ class FileObjectStore final : public ObjectStore {
   }
 
   absl::StatusOr<std::string> Get(const std::string& key) const override {
-    VOXCAST_ASSIGN_OR_RETURN(std::unique_ptr<esw::ByteSource> src, Open(key));
+    VOXCAST_ASSIGN_OR_RETURN(std::unique_ptr<container::ByteSource> src, Open(key));
     std::string out(src->size(), '\0');
     VOXCAST_RETURN_IF_ERROR(src->Read(0, out.size(), out.data()));
     return out;
   }
 
-  absl::StatusOr<std::unique_ptr<esw::ByteSource>> Open(const std::string& key) const override {
+  absl::StatusOr<std::unique_ptr<container::ByteSource>> Open(const std::string& key) const override {
     VOXCAST_RETURN_IF_ERROR(CheckObjectKey(key));
-    return esw::OpenFileSource(LocalPath(key));
+    return container::OpenFileSource(LocalPath(key));
   }
 
   absl::StatusOr<std::vector<ObjectInfo>> List(const std::string& prefix) const override {

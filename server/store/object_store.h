@@ -20,7 +20,7 @@
 
 #include "absl/status/status.h"
 #include "absl/status/statusor.h"
-#include "common/codec/esw/format.h"
+#include "common/codec/container/byte_source.h"
 
 namespace voxcast {
 
@@ -47,7 +47,7 @@ class ObjectStore {
   // Random access to the object as it is now. Reads of an object replaced after Open fail
   // (DataLoss) rather than mix two versions' bytes where the store can tell (S3: If-Match);
   // a file stays readable as it was (the open descriptor keeps the old file).
-  virtual absl::StatusOr<std::unique_ptr<esw::ByteSource>> Open(const std::string& key) const = 0;
+  virtual absl::StatusOr<std::unique_ptr<container::ByteSource>> Open(const std::string& key) const = 0;
   // The objects whose keys start with `prefix`, in key order.
   virtual absl::StatusOr<std::vector<ObjectInfo>> List(const std::string& prefix) const = 0;
   // Removes `key`; OK when there is none.

@@ -34,6 +34,7 @@
 #include "absl/strings/str_split.h"
 #include "absl/time/time.h"
 #include "common/base/status_macros.h"
+#include "common/codec/container/byte_source.h"
 #include "server/store/object_store.h"
 #include "server/store/s3_xml.h"
 
@@ -126,7 +127,7 @@ class S3ObjectStore;
 // to the store, so small reads go through a cache of aligned chunks: the chunks a read
 // misses are fetched in one GET, and neighbouring units come from memory. Reads of more
 // than kDirectChunks chunks bypass the cache.
-class S3Source final : public esw::ByteSource {
+class S3Source final : public container::ByteSource {
  public:
   static constexpr uint64_t kChunk = 256 << 10;
   static constexpr size_t kCachedChunks = 64;  // 16 MiB per open object at most
@@ -225,12 +226,12 @@ class S3ObjectStore final : public ObjectStore {
     return std::move(r.body);
   }
 
-  absl::StatusOr<std::unique_ptr<esw::ByteSource>> Open(const std::string& key) const override {
+  absl::StatusOr<std::unique_ptr<container::ByteSource>> Open(const std::string& key) const override {
     VOXCAST_RETURN_IF_ERROR(CheckObjectKey(key));
     VOXCAST_ASSIGN_OR_RETURN(Response r, Send("HEAD", ObjectPath(key), "", {}));
     VOXCAST_RETURN_IF_ERROR(Check(r, key, "opening"));
     if (!r.has_content_length) return absl::DataLossError(absl::StrCat(Name(key), ": HEAD gave no Content-Length"));
-    return std::unique_ptr<esw::ByteSource>(new S3Source(this, key, r.content_length, r.etag, Name(key)));
+    return std::unique_ptr<container::ByteSource>(new S3Source(this, key, r.content_length, r.etag, Name(key)));
   }
 
   absl::StatusOr<std::vector<ObjectInfo>> List(const std::string& prefix) const override {

@@ -44,6 +44,7 @@
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "common/base/status_macros.h"
+#include "common/codec/container/byte_source.h"
 #include "common/volume/nrrd.h"
 #include "common/volume/volume_io.h"
 #include "server/store/catalog.h"
@@ -350,7 +351,7 @@ class ObjectStudyStore final : public StudyStore {
         } else if (it->second->size != e.bytes) {
           why = absl::StrCat("its object ", e.key, " holds ", it->second->size, " bytes; the catalog describes ", e.bytes);
         } else if (options_.verify_encoding && e.codec != StoredCodec::kOriginal && !objects_->LocalPath(e.key).empty()) {
-          absl::StatusOr<std::unique_ptr<esw::ByteSource>> src = objects_->Open(e.key);
+          absl::StatusOr<std::unique_ptr<container::ByteSource>> src = objects_->Open(e.key);
           absl::Status v = src.ok() ? options_.verify_encoding(e.codec, *std::move(src)) : src.status();
           if (absl::IsDataLoss(v) || absl::IsInvalidArgument(v) || absl::IsUnimplemented(v)) {
             why = absl::StrCat("its object ", e.key, " does not read: ", v.message());
@@ -510,7 +511,7 @@ class ObjectStudyStore final : public StudyStore {
     // A remote object: streamed in 8 MiB ranged reads of one version (a replaced object is
     // DataLoss, never two versions mixed) into the local scratch folder for the NRRD reader,
     // so memory stays at one buffer whatever the study's size.
-    absl::StatusOr<std::unique_ptr<esw::ByteSource>> source = objects_->Open(o->key);
+    absl::StatusOr<std::unique_ptr<container::ByteSource>> source = objects_->Open(o->key);
     if (!source.ok()) return Annotate(source.status(), what);
     VOXCAST_ASSIGN_OR_RETURN(const std::string staged, StagePath("load", ".nrrd"));
     std::ofstream out(staged, std::ios::binary);

@@ -45,6 +45,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "common/codec/container/byte_source.h"
 #include "common/volume/study.h"
 #include "server/store/object_store.h"
 
@@ -138,7 +139,7 @@ struct StoreOptions {
   // Checks that an encoding's object is what its codec reads (its header and index and their
   // CRCs), for the check of every row at Open; local files only (a remote object is checked
   // for presence and size). Unset: sizes only.
-  std::function<absl::Status(StoredCodec, std::unique_ptr<esw::ByteSource>)> verify_encoding;
+  std::function<absl::Status(StoredCodec, std::unique_ptr<container::ByteSource>)> verify_encoding;
 };
 
 // The object key of a study's derived artefact `name` ("studies/ID/derived/NAME"), and the

@@ -17,13 +17,16 @@
 #include <vector>
 
 #include "absl/status/status.h"
-#include "common/codec/esw/crc32c.h"
+#include "common/codec/container/byte_source.h"
+#include "common/codec/container/container.h"
+#include "common/codec/container/crc32c.h"
+#include "common/codec/container/unit.h"
 #include "common/codec/esw/decoder.h"
 #include "common/codec/esw/format.h"
 
 namespace {
 
-using voxcast::esw::Box;
+using voxcast::Box;
 using voxcast::esw::EswReader;
 using voxcast::esw::Region;
 
@@ -82,44 +85,45 @@ void CheckRange(const std::vector<int32_t>& v, int32_t lo, int32_t hi) {
 // when the footer or the index is beyond repair (or nothing needed repairing).
 std::string RepairChecksums(const std::string& file) {
   namespace esw = voxcast::esw;
-  if (file.size() < esw::kHeaderBytes + esw::kFooterBytes) return "";
-  const char* footer = file.data() + file.size() - esw::kFooterBytes;
+  namespace container = voxcast::container;
+  if (file.size() < container::kHeaderBytes + container::kFooterBytes) return "";
+  const char* footer = file.data() + file.size() - container::kFooterBytes;
   uint64_t index_offset;
   uint32_t index_bytes;
   std::memcpy(&index_offset, footer, 8);
   std::memcpy(&index_bytes, footer + 8, 4);
-  if (index_offset < esw::kHeaderBytes || index_offset > file.size() - esw::kFooterBytes ||
-      index_bytes != file.size() - esw::kFooterBytes - index_offset) {
+  if (index_offset < container::kHeaderBytes || index_offset > file.size() - container::kFooterBytes ||
+      index_bytes != file.size() - container::kFooterBytes - index_offset) {
     return "";
   }
   auto index = esw::ParseIndex(absl::string_view(file).substr(index_offset, index_bytes),
-                               index_offset + esw::kFooterBytes);
+                               index_offset + container::kFooterBytes);
   if (!index.ok()) {
     // Only the footer's CRC can be fixed; the parser has seen the index either way.
     std::string out = file;
-    const uint32_t crc = esw::Crc32c(file.data() + index_offset, index_bytes);
-    std::memcpy(out.data() + out.size() - esw::kFooterBytes + 12, &crc, 4);
+    const uint32_t crc = container::Crc32c(file.data() + index_offset, index_bytes);
+    std::memcpy(out.data() + out.size() - container::kFooterBytes + 12, &crc, 4);
     return out == file ? "" : out;
   }
-  auto fix = [&](esw::UnitRef& u) {
+  auto fix = [&](container::UnitRef& u) {
     if (u.offset <= index_offset && u.stored_bytes <= index_offset - u.offset) {
-      u.crc32c = esw::Crc32c(file.data() + u.offset, u.stored_bytes);
+      u.crc32c = container::Crc32c(file.data() + u.offset, u.stored_bytes);
     }
   };
   fix(index->metadata);
   for (esw::FrameCoding& f : index->frames) {
     fix(f.codebooks);
-    for (esw::UnitRef& b : f.bricks) fix(b);
+    for (container::UnitRef& b : f.bricks) fix(b);
   }
   const std::string ix = esw::SerializeIndex(*index);
   std::string out = file.substr(0, index_offset) + ix +
-                    esw::SerializeFooter(index_offset, static_cast<uint32_t>(ix.size()),
-                                         esw::Crc32c(ix.data(), ix.size()));
+                    container::SerializeFooter(esw::kEswFormat, index_offset, static_cast<uint32_t>(ix.size()),
+                                               container::Crc32c(ix.data(), ix.size()));
   return out == file ? "" : out;
 }
 
 void Exercise(const std::string& file) {
-  auto opened = EswReader::Open(voxcast::esw::MemorySource(file, "fuzz.esw"));
+  auto opened = EswReader::Open(voxcast::container::MemorySource(file, "fuzz.esw"));
   if (!opened.ok()) {
     CheckRefusal(opened.status());
     return;

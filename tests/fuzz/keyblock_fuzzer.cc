@@ -6,12 +6,14 @@
 #include <cstdlib>
 #include <string>
 
+#include "common/codec/container/byte_source.h"
 #include "common/codec/keyblock/decoder.h"
+#include "common/volume/box.h"
 
 extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   using namespace voxcast;
   auto reader = keyblock::KeyBlockReader::Open(
-      esw::MemorySource(std::string(reinterpret_cast<const char*>(data), size), "fuzz.kbk"));
+      container::MemorySource(std::string(reinterpret_cast<const char*>(data), size), "fuzz.kbk"));
   if (!reader.ok()) {
     if (reader.status().message().empty()) std::abort();
     return 0;
@@ -24,7 +26,7 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
       if (f.status().message().empty()) std::abort();
       continue;
     }
-    const esw::Box box{{d.x / 3, d.y / 3, d.z / 3}, {d.x, d.y, d.z}};
+    const voxcast::Box box{{d.x / 3, d.y / 3, d.z / 3}, {d.x, d.y, d.z}};
     auto r = (*reader)->DecodeRegion(t, box);
     if (!r.ok()) std::abort();  // the frame decoded, so its every block is readable
     const size_t vs = VoxelSize(f->type());

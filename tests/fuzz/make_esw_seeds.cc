@@ -21,7 +21,10 @@
 #include <string>
 
 #include "absl/strings/str_cat.h"
-#include "common/codec/esw/crc32c.h"
+#include "common/codec/container/byte_source.h"
+#include "common/codec/container/container.h"
+#include "common/codec/container/crc32c.h"
+#include "common/codec/container/unit.h"
 #include "common/codec/esw/decoder.h"
 #include "common/codec/esw/encoder.h"
 #include "common/codec/esw/format.h"
@@ -32,6 +35,7 @@ using voxcast::Dims;
 using voxcast::Study;
 using voxcast::VoxelType;
 namespace esw = voxcast::esw;
+namespace container = voxcast::container;
 
 // Smooth blob plus a ripple plus seeded noise in [lo, hi]; frame t is shifted by t * step.
 template <typename T>
@@ -89,8 +93,8 @@ struct Parts {
 
 Parts Split(const std::string& file) {
   uint64_t index_offset;
-  std::memcpy(&index_offset, file.data() + file.size() - esw::kFooterBytes, 8);
-  auto r = esw::EswReader::Open(esw::MemorySource(file, "seed.esw"));
+  std::memcpy(&index_offset, file.data() + file.size() - container::kFooterBytes, 8);
+  auto r = esw::EswReader::Open(container::MemorySource(file, "seed.esw"));
   if (!r.ok()) {
     std::fprintf(stderr, "a freshly encoded file does not open: %s\n",
                  r.status().ToString().c_str());
@@ -103,18 +107,18 @@ Parts Split(const std::string& file) {
 std::string Join(const std::string& body, const esw::EswIndex& index) {
   const std::string ix = esw::SerializeIndex(index);
   return body + ix +
-         esw::SerializeFooter(body.size(), static_cast<uint32_t>(ix.size()),
-                              esw::Crc32c(ix.data(), ix.size()));
+         container::SerializeFooter(esw::kEswFormat, body.size(), static_cast<uint32_t>(ix.size()),
+                                    container::Crc32c(ix.data(), ix.size()));
 }
 
 // Flips one bit of the unit `unit` picks and fixes its CRC32C in the index.
-std::string FlipUnit(const Parts& good, const std::function<esw::UnitRef&(esw::EswIndex&)>& unit,
+std::string FlipUnit(const Parts& good, const std::function<container::UnitRef&(esw::EswIndex&)>& unit,
                      std::mt19937& rng) {
   Parts p = good;
-  esw::UnitRef& ref = unit(p.index);
+  container::UnitRef& ref = unit(p.index);
   const size_t at = ref.offset + rng() % ref.stored_bytes;
   p.body[at] = static_cast<char>(p.body[at] ^ (1 << (rng() % 8)));
-  ref.crc32c = esw::Crc32c(p.body.data() + ref.offset, ref.stored_bytes);
+  ref.crc32c = container::Crc32c(p.body.data() + ref.offset, ref.stored_bytes);
   return Join(p.body, p.index);
 }
 
@@ -133,7 +137,7 @@ void EmitFamily(Corpus& c, const std::string& name, const std::string& file, boo
     c.Emit(name + "_cut_body", Join(good.body.substr(0, good.body.size() / 2), good.index));
     {
       std::string b = file;
-      const size_t at = 8 + rng() % (esw::kHeaderBytes - 8);  // version and flags
+      const size_t at = 8 + rng() % (container::kHeaderBytes - 8);  // version and flags
       b[at] = static_cast<char>(b[at] ^ (1 << (rng() % 8)));
       c.Emit(name + "_flip_header", b);
     }
@@ -145,19 +149,19 @@ void EmitFamily(Corpus& c, const std::string& name, const std::string& file, boo
       ix[at] = static_cast<char>(ix[at] ^ (1 << (rng() % 8)));
       c.Emit(name + "_flip_index",
              good.body + ix +
-                 esw::SerializeFooter(good.body.size(), static_cast<uint32_t>(ix.size()),
-                                      esw::Crc32c(ix.data(), ix.size())));
+                 container::SerializeFooter(esw::kEswFormat, good.body.size(), static_cast<uint32_t>(ix.size()),
+                                            container::Crc32c(ix.data(), ix.size())));
     }
   }
   const int64_t last = static_cast<int64_t>(good.index.frames.size()) - 1;
   c.Emit(
       name + "_flip_codebooks",
       FlipUnit(
-          good, [&](esw::EswIndex& x) -> esw::UnitRef& { return x.frames[last].codebooks; }, rng));
+          good, [&](esw::EswIndex& x) -> container::UnitRef& { return x.frames[last].codebooks; }, rng));
   c.Emit(name + "_flip_brick",
          FlipUnit(
              good,
-             [&](esw::EswIndex& x) -> esw::UnitRef& {
+             [&](esw::EswIndex& x) -> container::UnitRef& {
                return x.frames[last].bricks[rng() % x.frames[last].bricks.size()];
              },
              rng));

@@ -12,17 +12,20 @@
 #include <string>
 #include <vector>
 
+#include "common/codec/container/byte_source.h"
+#include "common/codec/container/sparse_source.h"
+#include "common/codec/container/unit.h"
 #include "common/codec/esw/decoder.h"
-#include "common/codec/esw/sparse_source.h"
 #include "common/codec/esw/unit_plan.h"
 #include "common/codec/keyblock/decoder.h"
 #include "common/codec/keyblock/format.h"
 #include "common/codec/keyblock/unit_plan.h"
+#include "common/volume/box.h"
 
 namespace {
 
 using voxcast::Study;
-using voxcast::esw::PlannedUnit;
+using voxcast::container::PlannedUnit;
 
 constexpr int64_t kMaxFrameVoxels = int64_t{1} << 20;
 constexpr int64_t kMaxFrames = 6;
@@ -33,8 +36,9 @@ bool Inside(const std::vector<PlannedUnit>& units, uint64_t size) {
   return true;
 }
 
-std::unique_ptr<voxcast::esw::SparseSource> Sparse(const std::string& file, const std::vector<PlannedUnit>& units) {
-  auto s = std::make_unique<voxcast::esw::SparseSource>(file.size(), "sparse");
+std::unique_ptr<voxcast::container::SparseSource> Sparse(const std::string& file,
+                                                         const std::vector<PlannedUnit>& units) {
+  auto s = std::make_unique<voxcast::container::SparseSource>(file.size(), "sparse");
   for (const auto& u : units) {
     if (!s->Add(u.offset, file.substr(u.offset, u.bytes)).ok()) std::abort();  // bytes of one file never conflict
   }
@@ -52,15 +56,15 @@ void Agree(const absl::StatusOr<Study>& full, const absl::StatusOr<Study>& spars
 }
 
 void Esw(const std::string& file) {
-  auto full = voxcast::esw::EswReader::Open(voxcast::esw::MemorySource(file, "full"));
-  auto layout = voxcast::esw::PlanEswLayout(*voxcast::esw::MemorySource(file, "full"));
+  auto full = voxcast::esw::EswReader::Open(voxcast::container::MemorySource(file, "full"));
+  auto layout = voxcast::esw::PlanEswLayout(*voxcast::container::MemorySource(file, "full"));
   if (!full.ok() || !layout.ok()) return;
   if (!Inside(*layout, file.size())) std::abort();
   const voxcast::Dims d = (*full)->dims();
   if (d.x * d.y * d.z > kMaxFrameVoxels) return;
   for (int64_t t = 0; t < std::min(d.t, kMaxFrames); ++t) {
     auto books = voxcast::esw::PlanEswCodebooks((*full)->index(), t);
-    auto bricks = voxcast::esw::PlanEswBricks((*full)->index(), t, voxcast::esw::WholeFrame(d));
+    auto bricks = voxcast::esw::PlanEswBricks((*full)->index(), t, voxcast::WholeFrame(d));
     if (!books.ok() || !bricks.ok()) continue;
     if (!Inside(*books, file.size()) || !Inside(*bricks, file.size())) std::abort();
     std::vector<PlannedUnit> all = *layout;
@@ -73,18 +77,18 @@ void Esw(const std::string& file) {
 }
 
 void KeyBlock(const std::string& file) {
-  auto full = voxcast::keyblock::KeyBlockReader::Open(voxcast::esw::MemorySource(file, "full"));
-  auto layout = voxcast::keyblock::PlanKeyBlockLayout(*voxcast::esw::MemorySource(file, "full"));
+  auto full = voxcast::keyblock::KeyBlockReader::Open(voxcast::container::MemorySource(file, "full"));
+  auto layout = voxcast::keyblock::PlanKeyBlockLayout(*voxcast::container::MemorySource(file, "full"));
   if (!full.ok() || !layout.ok()) return;
   if (!Inside(*layout, file.size())) std::abort();
   const auto& x = (*full)->index();
   if (x.dims.x * x.dims.y * x.dims.z > kMaxFrameVoxels) return;
-  const auto source = voxcast::esw::MemorySource(file, "full");
+  const auto source = voxcast::container::MemorySource(file, "full");
   for (int64_t t = 0; t < std::min(x.dims.t, kMaxFrames); ++t) {
     auto table_units = voxcast::keyblock::PlanKeyBlockTable(x, t);
     auto table = voxcast::keyblock::ReadKeyBlockTable(x, t, *source);
     if (!table_units.ok() || !table.ok()) continue;
-    auto chunks = voxcast::keyblock::PlanKeyBlockChunks(x, t, voxcast::esw::WholeFrame(x.dims), *table);
+    auto chunks = voxcast::keyblock::PlanKeyBlockChunks(x, t, voxcast::WholeFrame(x.dims), *table);
     if (!chunks.ok()) continue;
     if (!Inside(*table_units, file.size()) || !Inside(*chunks, file.size())) std::abort();
     std::vector<PlannedUnit> all = *layout;

@@ -4,6 +4,8 @@
 // bit, a region costs fewer bytes than the file, the errors have the proto's codes, streamed
 // messages keep their budget (large units in pieces), damaged units and deadlines are
 // reported, never hang.
+#include "common/codec/container/byte_source.h"
+#include "common/codec/container/unit.h"
 #include "server/service/block_service.h"
 
 #include <grpcpp/grpcpp.h>
@@ -25,7 +27,7 @@
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "client/lib/fetch.h"
-#include "common/codec/esw/crc32c.h"
+#include "common/codec/container/crc32c.h"
 #include "common/codec/esw/decoder.h"
 #include "common/codec/esw/encoder.h"
 #include "common/codec/esw/unit_plan.h"
@@ -38,7 +40,6 @@
 namespace voxcast {
 namespace {
 
-using esw::Box;
 using std::chrono::milliseconds;
 using std::chrono::seconds;
 
@@ -93,7 +94,7 @@ class MemoryStore final : public StudyStore {
     e.path = objects_->LocalPath(e.key);
     e.bytes = file_bytes.size();
     e.created_unix_ms = ++clock_;
-    if (auto st = esw::WriteFileAtomically(e.path, file_bytes); !st.ok()) return st;
+    if (auto st = container::WriteFileAtomically(e.path, file_bytes); !st.ok()) return st;
     std::erase_if(s.encodings, [&](const StoredEncoding& x) { return x.codec == e.codec; });
     s.encodings.push_back(e);
     return e;
@@ -358,7 +359,7 @@ TEST_F(BlockServiceTest, LayoutIsWhatTheReaderOpens) {
   for (const v1::Unit& u : layout.units()) {
     EXPECT_EQ(u.data(), file.substr(u.offset(), u.data().size())) << u.what();  // byte for byte
     if (u.what() != "header" && u.what() != "footer") {
-      EXPECT_EQ(u.crc32c(), esw::Crc32c(u.data().data(), u.data().size())) << u.what();
+      EXPECT_EQ(u.crc32c(), container::Crc32c(u.data().data(), u.data().size())) << u.what();
     }
   }
 }
@@ -418,7 +419,7 @@ TEST_F(BlockServiceTest, ADamagedStoredUnitIsDataLossOnTheClient) {
   const std::string path = PathOf(both_, StoredCodec::kEsw);
   std::string file = testing::ReadBytes(path);
   auto reader = esw::EswReader::OpenFile(path).value();
-  const esw::UnitRef brick = reader->index().frames[2].bricks[5];
+  const container::UnitRef brick = reader->index().frames[2].bricks[5];
   file[brick.offset + brick.stored_bytes / 2] ^= 0x04;
   const std::string id = store_->Add(Study::Create({1, 1, 1, 1}, VoxelType::kU16).value(), "damaged").value().id;
   ASSERT_TRUE(store_->AddEncoding(id, Encoding(StoredCodec::kEsw), file).ok());
@@ -442,7 +443,7 @@ TEST_F(BlockServiceTest, AReplacedEncodingIsServedFresh) {
     std::string bytes;
     ASSERT_TRUE(esw::EncodeEsw(s, o, bytes).ok());
     ASSERT_TRUE(store_->AddEncoding(id, Encoding(StoredCodec::kEsw), bytes).ok());
-    auto server = esw::EswReader::Open(esw::MemorySource(bytes)).value();
+    auto server = esw::EswReader::Open(container::MemorySource(bytes)).value();
     for (int64_t t = 0; t < 3; ++t) {
       auto got = FetchFrame(*stub, id, v1::CODEC_ESW, t, std::nullopt, seconds(30));
       ASSERT_TRUE(got.ok()) << "gop " << gop << " frame " << t << ": " << got.status();

@@ -1,3 +1,5 @@
+#include "common/codec/container/byte_source.h"
+#include "common/volume/box.h"
 #include "server/cache/brick_cache.h"
 
 #include <atomic>
@@ -100,7 +102,7 @@ Study Phantom() {
 
 // A "decoder" that cuts boxes from the study in memory, counting its calls.
 DecodingBrickSource::DecodeRegion CutFrom(const Study& s, std::atomic<int>* calls) {
-  return [&s, calls](int64_t t, const esw::Box& box) -> absl::StatusOr<Study> {
+  return [&s, calls](int64_t t, const Box& box) -> absl::StatusOr<Study> {
     if (calls) ++*calls;
     Study out = Study::Create({box.size(0), box.size(1), box.size(2), 1}, s.type()).value();
     auto dst = out.Frame<int16_t>(0);
@@ -155,7 +157,7 @@ TEST(DecodingBrickSource, RangeTableIsKeptOnDiskAndADamagedOneIsRecomputed) {
   EXPECT_EQ(calls.load(), 2);  // one full decode per frame
   {
     // The table comes from the file: no decode at all.
-    auto failing = [](int64_t, const esw::Box&) -> absl::StatusOr<Study> { return absl::DataLossError("no"); };
+    auto failing = [](int64_t, const Box&) -> absl::StatusOr<Study> { return absl::DataLossError("no"); };
     DecodingBrickSource source(s.dims(), {-1000, 1500}, failing, cache, objects.get(), key, "phantom");
     const auto again = source.Ranges(1).value();
     ASSERT_EQ(again.size(), first.size());
@@ -218,11 +220,11 @@ TEST(DecodingBrickSource, EswDecodedBricksRenderAsTheDecodedFrame) {
   esw::EswOptions o;
   std::string bytes;
   ASSERT_TRUE(esw::EncodeEsw(s, o, bytes).ok());
-  auto reader = esw::EswReader::Open(esw::MemorySource(bytes, "phantom.esw")).value();
+  auto reader = esw::EswReader::Open(container::MemorySource(bytes, "phantom.esw")).value();
   BrickCache cache(64 << 20);
   StudyBrickSource raw(s);
   DecodingBrickSource source(
-      s.dims(), raw.StudyRange(), [&](int64_t t, const esw::Box& box) { return reader->DecodeRegion(t, box); }, cache,
+      s.dims(), raw.StudyRange(), [&](int64_t t, const Box& box) { return reader->DecodeRegion(t, box); }, cache,
       nullptr, "", "phantom.esw");
   const Study shell = Study::Shell(reader->metadata(), reader->dims(), reader->type());
   EXPECT_FALSE(shell.has_voxels());

@@ -24,9 +24,9 @@
 #include <gtest/gtest.h>
 
 #include "absl/strings/str_cat.h"
+#include "common/codec/container/sparse_source.h"
 #include "common/codec/esw/decoder.h"
 #include "common/codec/esw/encoder.h"
-#include "common/codec/esw/sparse_source.h"
 #include "common/codec/esw/unit_plan.h"
 #include "common/codec/keyblock/decoder.h"
 #include "common/codec/keyblock/encoder.h"
@@ -37,9 +37,9 @@ namespace voxcast {
 namespace {
 
 using esw::Box;
-using esw::MemorySource;
-using esw::PlannedUnit;
-using esw::SparseSource;
+using container::MemorySource;
+using container::PlannedUnit;
+using container::SparseSource;
 using esw::WholeFrame;
 
 // ---- Phantoms ---------------------------------------------------------------------------

@@ -11,12 +11,15 @@
 
 #include <gtest/gtest.h>
 
+#include "common/codec/container/byte_source.h"
+#include "common/codec/container/sparse_source.h"
+#include "common/codec/container/unit.h"
 #include "common/codec/esw/decoder.h"
 #include "common/codec/esw/encoder.h"
-#include "common/codec/esw/sparse_source.h"
 #include "common/codec/esw/unit_plan.h"
 #include "common/codec/keyblock/decoder.h"
 #include "common/codec/keyblock/encoder.h"
+#include "common/volume/box.h"
 #include "common/volume/volume_io.h"
 #include "tests/testing/test_data.h"
 
@@ -83,15 +86,15 @@ TEST_F(CorruptionSweep, EswFileOfTheRealFmriSeries) {
   o.motion = true;
   std::string bytes;
   ASSERT_TRUE(esw::EncodeEsw(study_, o, bytes).ok());
-  auto clean = esw::EswReader::Open(esw::MemorySource(bytes, "fmri.esw")).value();
+  auto clean = esw::EswReader::Open(container::MemorySource(bytes, "fmri.esw")).value();
   std::vector<Study> truth;
   for (int64_t t = 0; t < study_.dims().t; ++t) truth.push_back(clean->DecodeFrame(t).value());
   Outcome flips;
   for (size_t i : Positions(bytes.size(), 600, 3000)) {
     std::string b = bytes;
     b[i] ^= static_cast<char>(1 << (i % 8));
-    Judge(esw::EswReader::Open(esw::MemorySource(std::move(b), "flipped.esw")), truth, "flip at " + std::to_string(i),
-          flips);
+    Judge(esw::EswReader::Open(container::MemorySource(std::move(b), "flipped.esw")), truth,
+          "flip at " + std::to_string(i), flips);
   }
   EXPECT_GT(flips.refused_at_open, 0);
   EXPECT_GT(flips.refused_at_decode, 0);
@@ -100,21 +103,21 @@ TEST_F(CorruptionSweep, EswFileOfTheRealFmriSeries) {
   Outcome cuts;
   for (size_t k = 0; k < 64; ++k) {
     const size_t n = bytes.size() * k / 64;
-    Judge(esw::EswReader::Open(esw::MemorySource(bytes.substr(0, n), "cut.esw")), truth, "cut at " + std::to_string(n),
-          cuts);
+    Judge(esw::EswReader::Open(container::MemorySource(bytes.substr(0, n), "cut.esw")), truth,
+          "cut at " + std::to_string(n), cuts);
   }
   EXPECT_EQ(cuts.decoded_exactly, 0) << "a truncated file must never open and decode";
   // Through the client's path: a sparse copy with the planned units of one predicted frame,
   // one of them damaged, must refuse that frame.
   const int64_t t = 5;
-  auto layout = esw::PlanEswLayout(*esw::MemorySource(bytes, "fmri.esw")).value();
+  auto layout = esw::PlanEswLayout(*container::MemorySource(bytes, "fmri.esw")).value();
   auto books = esw::PlanEswCodebooks(clean->index(), t).value();
-  auto bricks = esw::PlanEswBricks(clean->index(), t, esw::WholeFrame(study_.dims())).value();
-  std::vector<esw::PlannedUnit> units = books;
+  auto bricks = esw::PlanEswBricks(clean->index(), t, WholeFrame(study_.dims())).value();
+  std::vector<container::PlannedUnit> units = books;
   units.insert(units.end(), bricks.begin(), bricks.end());
   ASSERT_FALSE(units.empty());
   for (size_t victim = 0; victim < units.size(); victim += std::max<size_t>(1, units.size() / 12)) {
-    auto sparse = std::make_unique<esw::SparseSource>(bytes.size(), "sparse.esw");
+    auto sparse = std::make_unique<container::SparseSource>(bytes.size(), "sparse.esw");
     for (const auto& u : layout) ASSERT_TRUE(sparse->Add(u.offset, bytes.substr(u.offset, u.bytes)).ok());
     for (size_t k = 0; k < units.size(); ++k) {
       std::string piece = bytes.substr(units[k].offset, units[k].bytes);
@@ -136,14 +139,14 @@ TEST_F(CorruptionSweep, KeyBlockFileOfTheRealFmriSeries) {
   o.gof = 8;  // two groups of frames
   std::string bytes;
   ASSERT_TRUE(keyblock::EncodeKeyBlock(study_, o, bytes).ok());
-  auto clean = keyblock::KeyBlockReader::Open(esw::MemorySource(bytes, "fmri.kbk")).value();
+  auto clean = keyblock::KeyBlockReader::Open(container::MemorySource(bytes, "fmri.kbk")).value();
   std::vector<Study> truth;
   for (int64_t t = 0; t < study_.dims().t; ++t) truth.push_back(clean->DecodeFrame(t).value());
   Outcome flips;
   for (size_t i : Positions(bytes.size(), 600, 3000)) {
     std::string b = bytes;
     b[i] ^= static_cast<char>(1 << (i % 8));
-    Judge(keyblock::KeyBlockReader::Open(esw::MemorySource(std::move(b), "flipped.kbk")), truth,
+    Judge(keyblock::KeyBlockReader::Open(container::MemorySource(std::move(b), "flipped.kbk")), truth,
           "flip at " + std::to_string(i), flips);
   }
   EXPECT_GT(flips.refused_at_open, 0);
@@ -153,7 +156,7 @@ TEST_F(CorruptionSweep, KeyBlockFileOfTheRealFmriSeries) {
   Outcome cuts;
   for (size_t k = 0; k < 64; ++k) {
     const size_t n = bytes.size() * k / 64;
-    Judge(keyblock::KeyBlockReader::Open(esw::MemorySource(bytes.substr(0, n), "cut.kbk")), truth,
+    Judge(keyblock::KeyBlockReader::Open(container::MemorySource(bytes.substr(0, n), "cut.kbk")), truth,
           "cut at " + std::to_string(n), cuts);
   }
   EXPECT_EQ(cuts.decoded_exactly, 0) << "a truncated file must never open and decode";

@@ -8,7 +8,7 @@
 
 #include <gtest/gtest.h>
 
-#include "common/codec/esw/crc32c.h"
+#include "common/codec/container/crc32c.h"
 #include "common/codec/esw/decoder.h"
 #include "common/codec/esw/encoder.h"
 #include "common/metrics/metrics.h"
@@ -18,6 +18,8 @@
 
 namespace voxcast::esw {
 namespace {
+
+using container::Crc32c;
 
 // Smooth blobs plus seeded noise, `frames` frames moving by `step` voxels per frame.
 template <typename T>

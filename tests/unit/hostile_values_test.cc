@@ -12,8 +12,8 @@
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "common/base/cli_args.h"
+#include "common/codec/container/metadata.h"
 #include "common/codec/esw/encoder.h"
-#include "common/codec/esw/format.h"
 #include "common/codec/keyblock/encoder.h"
 #include "common/metrics/metrics.h"
 #include "common/tf/auto_tf.h"
@@ -123,17 +123,17 @@ TEST(HostileValues, NonFiniteRescaleIsRefusedAtIngestAndNamedInFiles) {
             absl::StatusCode::kInvalidArgument);
   Study meta = Study::Create({1, 1, 1, 1}, VoxelType::kI16).value();
   s.rescale_slope = 1;
-  std::string json = esw::MetadataJson(s);
+  std::string json = container::MetadataJson(s);
   const size_t at = json.find("\"rescale_slope\":1");
   ASSERT_NE(at, std::string::npos) << json;
   json.replace(at, 17, "\"rescale_slope\":null");
-  absl::Status a = esw::ApplyMetadataJson(json, meta, "study.kbk");
+  absl::Status a = container::ApplyMetadataJson(json, meta, "study.kbk");
   EXPECT_EQ(a.code(), absl::StatusCode::kDataLoss);
   EXPECT_TRUE(absl::StrContains(a.message(), "study.kbk: metadata")) << a;
   EXPECT_FALSE(absl::StrContains(a.message(), "ESW")) << a;
-  json = esw::MetadataJson(s);
+  json = container::MetadataJson(s);
   json.replace(json.find("\"rescale_slope\":1"), 17, "\"rescale_slope\":0");
-  a = esw::ApplyMetadataJson(json, meta, "study.esw");
+  a = container::ApplyMetadataJson(json, meta, "study.esw");
   EXPECT_TRUE(absl::StrContains(a.message(), "study.esw: metadata: rescale slope")) << a;
 }
 

@@ -1,7 +1,10 @@
 // KeyBlock codec (thesis ch. 2): BIRCH clustering against known answers.
+#include "common/codec/container/byte_source.h"
+#include "common/codec/container/unit.h"
 #include "common/codec/keyblock/birch.h"
 #include "common/codec/keyblock/decoder.h"
 #include "common/codec/keyblock/encoder.h"
+#include "common/volume/box.h"
 
 #include <algorithm>
 #include <cmath>
@@ -195,7 +198,7 @@ TEST(KeyBlockCodec, EveryDecodedBlockLiesWithinDThresOfItsOriginal) {
   std::string bytes;
   auto st = EncodeKeyBlock(s, o, bytes);
   ASSERT_TRUE(st.ok()) << st.status();
-  auto r = KeyBlockReader::Open(esw::MemorySource(bytes, "t.kbk")).value();
+  auto r = KeyBlockReader::Open(container::MemorySource(bytes, "t.kbk")).value();
   const auto [lo, hi] = s.StoredRange();
   const double scale = 255.0 / (hi - lo);
   // Rounding the KeyBlock back to stored units moves each voxel by at most 0.5.
@@ -220,9 +223,9 @@ TEST(KeyBlockCodec, EveryDecodedBlockLiesWithinDThresOfItsOriginal) {
   }
   EXPECT_GT(st->space_savings, 0.5);
   // A region equals the same box of the frame.
-  EXPECT_EQ(r->DecodeRegion(0, esw::Box{{0, 0, 0}, {1 << 30, 1 << 30, 1 << 30}}).status().code(),
+  EXPECT_EQ(r->DecodeRegion(0, Box{{0, 0, 0}, {1 << 30, 1 << 30, 1 << 30}}).status().code(),
             absl::StatusCode::kOutOfRange);
-  const esw::Box box{{3, 4, 5}, {30, 20, 17}};
+  const Box box{{3, 4, 5}, {30, 20, 17}};
   const Study reg = r->DecodeRegion(2, box).value();
   const Study full = r->DecodeFrame(2).value();
   for (int64_t z = box.lo[2]; z < box.hi[2]; ++z)
@@ -240,7 +243,7 @@ TEST(KeyBlockCodec, IdenticalFramesShareAllKeyBlocksAndLvnsMarkTheLastUse) {
   std::string bytes;
   auto st = EncodeKeyBlock(s, o, bytes);
   ASSERT_TRUE(st.ok()) << st.status();
-  auto r = KeyBlockReader::Open(esw::MemorySource(bytes)).value();
+  auto r = KeyBlockReader::Open(container::MemorySource(bytes)).value();
   const KeyBlockIndex& x = r->index();
   ASSERT_EQ(x.groups.size(), 1u);
   // Frames 1 and 2 repeat frame 0: no new KeyBlocks, the same table; frame 3 adds the corner.
@@ -252,7 +255,7 @@ TEST(KeyBlockCodec, IdenticalFramesShareAllKeyBlocksAndLvnsMarkTheLastUse) {
   EXPECT_EQ(f3.Frame<uint16_t>(0)[0], 4000);
   // Every KeyBlock's LVN is the last frame whose table uses it; KeyBlocks are numbered in
   // order of first use; frame 3's corner adds exactly one new KeyBlock (a constant 4000 block).
-  auto unit = [&](const esw::UnitRef& u) { return bytes.substr(u.offset, u.stored_bytes); };
+  auto unit = [&](const container::UnitRef& u) { return bytes.substr(u.offset, u.stored_bytes); };
   const std::string chunk = unit(x.groups[0].chunks[0]);
   const size_t rec = KeyBlockRecordBytes(x);
   const uint32_t n = x.groups[0].keyblocks;
@@ -295,8 +298,8 @@ TEST(KeyBlockCodec, PlaybackLoadsEachKeyBlockOnceAndReleasesItAfterItsLvn) {
   std::string bytes;
   auto st = EncodeKeyBlock(s, {.block = {8, 8, 8}, .dthres = 0.05, .gof = 4}, bytes);
   ASSERT_TRUE(st.ok()) << st.status();
-  auto reader = KeyBlockReader::Open(esw::MemorySource(bytes)).value();
-  auto random = KeyBlockReader::Open(esw::MemorySource(bytes)).value();
+  auto reader = KeyBlockReader::Open(container::MemorySource(bytes)).value();
+  auto random = KeyBlockReader::Open(container::MemorySource(bytes)).value();
   KeyBlockPlayer player(*reader);
   for (int64_t t = 0; t < d.t; ++t) {
     auto f = player.Next();
@@ -317,14 +320,14 @@ TEST(KeyBlockCodec, CorruptOrTruncatedFilesAreDataLoss) {
   std::string bytes;
   ASSERT_TRUE(EncodeKeyBlock(s, {.block = {8, 8, 8}}, bytes).ok());
   for (size_t cut : {size_t{0}, size_t{20}, bytes.size() / 2, bytes.size() - 1}) {
-    EXPECT_EQ(KeyBlockReader::Open(esw::MemorySource(bytes.substr(0, cut))).status().code(),
+    EXPECT_EQ(KeyBlockReader::Open(container::MemorySource(bytes.substr(0, cut))).status().code(),
               absl::StatusCode::kDataLoss);
   }
-  auto good = KeyBlockReader::Open(esw::MemorySource(bytes)).value();
-  const esw::UnitRef chunk = good->index().groups[0].chunks[0];
+  auto good = KeyBlockReader::Open(container::MemorySource(bytes)).value();
+  const container::UnitRef chunk = good->index().groups[0].chunks[0];
   std::string bad = bytes;
   bad[chunk.offset + 3] ^= 0x10;
-  auto r = KeyBlockReader::Open(esw::MemorySource(bad)).value();
+  auto r = KeyBlockReader::Open(container::MemorySource(bad)).value();
   auto f = r->DecodeFrame(1);
   ASSERT_FALSE(f.ok());
   EXPECT_EQ(f.status().code(), absl::StatusCode::kDataLoss);
@@ -333,7 +336,7 @@ TEST(KeyBlockCodec, CorruptOrTruncatedFilesAreDataLoss) {
   for (size_t i = 0; i < bytes.size(); i += 5) {
     std::string b = bytes;
     b[i] ^= 0x41;
-    auto rr = KeyBlockReader::Open(esw::MemorySource(b));
+    auto rr = KeyBlockReader::Open(container::MemorySource(b));
     if (!rr.ok()) {
       ++failures;
       continue;

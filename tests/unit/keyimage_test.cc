@@ -1,6 +1,7 @@
 // KeyImage rendering (thesis §2.2.2) against the regular CPU ray caster on seeded phantoms:
 // the composed image matches a regular render of the same decoded frame, Rules 1 and 2
 // decide what is rendered again, and what KeyImages cannot do falls back and says so.
+#include "common/codec/container/byte_source.h"
 #include "server/render/keyimage.h"
 
 #include <algorithm>
@@ -62,7 +63,7 @@ Encoded Encode(const Study& s, double dthres, std::array<int, 3> block) {
   o.dthres = dthres;
   std::string bytes;
   EXPECT_TRUE(keyblock::EncodeKeyBlock(s, o, bytes).ok());
-  return {s, keyblock::KeyBlockReader::Open(esw::MemorySource(std::move(bytes), "phantom.kbk")).value()};
+  return {s, keyblock::KeyBlockReader::Open(container::MemorySource(std::move(bytes), "phantom.kbk")).value()};
 }
 
 RenderRequest Request(double azimuth, double elevation) {
@@ -312,7 +313,7 @@ TEST(KeyImage, GroupsOfFramesStartAfreshAndLeaveOnlyTheirOwnChunksResident) {
   o.gof = 1;  // one group per frame
   std::string bytes;
   ASSERT_TRUE(keyblock::EncodeKeyBlock(s, o, bytes).ok());
-  auto reader = keyblock::KeyBlockReader::Open(esw::MemorySource(std::move(bytes), "groups.kbk")).value();
+  auto reader = keyblock::KeyBlockReader::Open(container::MemorySource(std::move(bytes), "groups.kbk")).value();
   ASSERT_EQ(reader->index().groups.size(), 3u);
   StudyBrickSource raw(s);
   CpuRayCaster cpu(2);
@@ -359,10 +360,10 @@ TEST(KeyImage, CorruptKeyBlockChunkIsRefusedNotRendered) {
   o.dthres = 0;
   std::string bytes;
   ASSERT_TRUE(keyblock::EncodeKeyBlock(s, o, bytes).ok());
-  auto clean = keyblock::KeyBlockReader::Open(esw::MemorySource(bytes, "clean.kbk")).value();
+  auto clean = keyblock::KeyBlockReader::Open(container::MemorySource(bytes, "clean.kbk")).value();
   const auto& chunk = clean->index().groups[0].chunks[0];
   bytes[chunk.offset + chunk.stored_bytes / 2] ^= 0x40;
-  auto reader = keyblock::KeyBlockReader::Open(esw::MemorySource(bytes, "corrupt.kbk")).value();
+  auto reader = keyblock::KeyBlockReader::Open(container::MemorySource(bytes, "corrupt.kbk")).value();
   CpuRayCaster cpu(1);
   KeyImageRenderer renderer(*reader, cpu, KeyImageOptions{std::make_pair(0.0, 3000.0)});
   auto image = renderer.Render(Request(30, 20));

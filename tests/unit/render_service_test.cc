@@ -1,4 +1,5 @@
 // RenderService over a real StudyStore, on an in-process server on 127.0.0.1.
+#include "common/codec/container/byte_source.h"
 #include "server/service/render_service.h"
 
 #include <chrono>
@@ -95,7 +96,7 @@ class RenderServiceTest : public ::testing::Test {
   // What Params(CODEC_ESW, t) must show: frame `t` of the ESW file `esw`, decoded and
   // rendered here on the CPU with the same view and transfer function.
   std::vector<uint8_t> ReferencePixels(const std::string& esw, int64_t t) const {
-    auto reader = esw::EswReader::Open(esw::MemorySource(esw, "reference.esw")).value();
+    auto reader = esw::EswReader::Open(container::MemorySource(esw, "reference.esw")).value();
     const Study frame = reader->DecodeFrame(t).value();
     StudyBrickSource source(frame, study_.StoredRange());
     RenderRequest req;

@@ -20,6 +20,7 @@
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "common/base/cli_args.h"
+#include "common/codec/container/byte_source.h"
 #include "common/codec/esw/decoder.h"
 #include "common/codec/esw/encoder.h"
 #include "common/codec/keyblock/decoder.h"
@@ -583,7 +584,7 @@ class EncodeJobTest : public ServiceTest {
       ASSERT_TRUE(o->motion);  // 4-D: motion compensation, as `encode --codec esw` does
       ASSERT_TRUE(esw::EncodeEsw(*original, *o, direct).ok());
       auto r1 = esw::EswReader::OpenFile(se->path);
-      auto r2 = esw::EswReader::Open(esw::MemorySource(direct));
+      auto r2 = esw::EswReader::Open(container::MemorySource(direct));
       ASSERT_TRUE(r1.ok() && r2.ok());
       EXPECT_EQ((*r1)->index().frames[1].kind, esw::FrameKind::kPredicted);
       from_file = (*r1)->DecodeAll();
@@ -593,7 +594,7 @@ class EncodeJobTest : public ServiceTest {
       ASSERT_TRUE(o.ok());
       ASSERT_TRUE(keyblock::EncodeKeyBlock(*original, *o, direct).ok());
       auto r1 = keyblock::KeyBlockReader::OpenFile(se->path);
-      auto r2 = keyblock::KeyBlockReader::Open(esw::MemorySource(direct));
+      auto r2 = keyblock::KeyBlockReader::Open(container::MemorySource(direct));
       ASSERT_TRUE(r1.ok() && r2.ok());
       from_file = (*r1)->DecodeAll();
       from_direct = (*r2)->DecodeAll();

@@ -23,8 +23,9 @@
 #include <gtest/gtest.h>
 
 #include "absl/strings/match.h"
-#include "common/base/status_macros.h"
 #include "absl/strings/str_cat.h"
+#include "common/base/status_macros.h"
+#include "common/codec/container/byte_source.h"
 #include "tests/testing/test_data.h"
 #include "tests/unit/pg_test_server.h"
 
@@ -501,7 +502,7 @@ TEST_P(StudyStoreTest, OpenMarksRowsWhoseObjectsDisagreeUnavailable) {
   // is overwritten with as many bytes of something else.
   fs::resize_file(esw.path, 50);
   testing::WriteBytes(kbk.path, "XXXX" + std::string(60, 'k'));
-  options_.verify_encoding = [](StoredCodec, std::unique_ptr<esw::ByteSource> src) -> absl::Status {
+  options_.verify_encoding = [](StoredCodec, std::unique_ptr<container::ByteSource> src) -> absl::Status {
     char head[4];
     VOXCAST_RETURN_IF_ERROR(src->Read(0, 4, head));
     if (std::string(head, 4) == "XXXX") return absl::DataLossError(absl::StrCat(src->name(), ": bad magic"));

@@ -14,21 +14,23 @@
 #include <gtest/gtest.h>
 
 #include "absl/strings/match.h"
+#include "common/codec/container/byte_source.h"
+#include "common/codec/container/sparse_source.h"
+#include "common/codec/container/unit.h"
 #include "common/codec/esw/decoder.h"
 #include "common/codec/esw/encoder.h"
-#include "common/codec/esw/sparse_source.h"
 #include "common/codec/esw/unit_plan.h"
 #include "common/codec/keyblock/decoder.h"
 #include "common/codec/keyblock/encoder.h"
 #include "common/codec/keyblock/unit_plan.h"
+#include "common/volume/box.h"
 #include "tests/testing/phantoms.h"
 
 namespace voxcast {
 namespace {
 
-using esw::Box;
-using esw::PlannedUnit;
-using esw::SparseSource;
+using container::PlannedUnit;
+using container::SparseSource;
 
 // Smooth blobs, a texture and seeded noise, moving by `step` voxels per frame (the ESW
 // format tests' phantom): predicted frames find real motion.
@@ -82,7 +84,7 @@ bool SameVoxels(const Study& a, const Study& b) {
 // The whole frame, random boxes, and small boxes beside brick edges (where a predicted
 // frame's references reach into neighbouring bricks).
 std::vector<Box> TestBoxes(const Dims& d, uint32_t seed, int random) {
-  std::vector<Box> boxes = {esw::WholeFrame(d)};
+  std::vector<Box> boxes = {WholeFrame(d)};
   std::mt19937 rng(seed);
   const int64_t n[3] = {d.x, d.y, d.z};
   for (int i = 0; i < random; ++i) {
@@ -161,9 +163,9 @@ struct EswCase {
 // Every frame, several boxes: layout + planned units decode what the full reader decodes;
 // each unit left out fails with "not fetched".
 void CheckEswPlans(const std::string& file, uint32_t seed, int random_boxes, bool leave_each_out) {
-  auto full = esw::EswReader::Open(esw::MemorySource(file, "full.esw")).value();
+  auto full = esw::EswReader::Open(container::MemorySource(file, "full.esw")).value();
   const esw::EswIndex& x = full->index();
-  const auto layout = esw::PlanEswLayout(*esw::MemorySource(file)).value();
+  const auto layout = esw::PlanEswLayout(*container::MemorySource(file)).value();
   ASSERT_EQ(layout.size(), 4u);
   for (int64_t t = 0; t < x.dims.t; ++t) {
     for (const Box& box : TestBoxes(x.dims, seed + static_cast<uint32_t>(t), random_boxes)) {
@@ -180,8 +182,8 @@ void CheckEswPlans(const std::string& file, uint32_t seed, int random_boxes, boo
       EXPECT_EQ(got->origin, want.origin);
       // The reader read exactly the planned units: all of them, each once.
       EXPECT_EQ((*sparse)->stats().units_read, 1 + codebooks.size() + bricks.size());
-      if (!(box == esw::WholeFrame(x.dims))) {
-        EXPECT_LT(esw::PlannedBytes(plan), file.size());
+      if (!(box == WholeFrame(x.dims))) {
+        EXPECT_LT(container::PlannedBytes(plan), file.size());
       }
       if (!leave_each_out) continue;
       const std::vector<PlannedUnit> units = Concat(codebooks, bricks);
@@ -209,7 +211,7 @@ TEST(EswUnitPlan, MotionCompensatedFramesDecodeFromPlannedUnitsAlone) {
   o.gop = 4;
   o.codebook_bits = 8;
   const std::string file = EncodeEswBytes(s, o);
-  auto r = esw::EswReader::Open(esw::MemorySource(file)).value();
+  auto r = esw::EswReader::Open(container::MemorySource(file)).value();
   ASSERT_EQ(r->index().frames[3].kind, esw::FrameKind::kPredicted);
   ASSERT_EQ(r->index().frames[4].kind, esw::FrameKind::kKey);
   CheckEswPlans(file, 100, 3, /*leave_each_out=*/true);
@@ -222,8 +224,8 @@ TEST(EswUnitPlan, SharedCodebooksAreFetchedOncePerKeyFrameInterval) {
   own.codebook_bits = shared.codebook_bits = 8;
   shared.share_codebooks = true;
   const std::string a = EncodeEswBytes(s, own), b = EncodeEswBytes(s, shared);
-  auto ra = esw::EswReader::Open(esw::MemorySource(a)).value();
-  auto rb = esw::EswReader::Open(esw::MemorySource(b)).value();
+  auto ra = esw::EswReader::Open(container::MemorySource(a)).value();
+  auto rb = esw::EswReader::Open(container::MemorySource(b)).value();
   for (int64_t t = 0; t < 6; ++t) {
     // Own codebooks: one unit per frame on the chain (t % 3 + 1); shared: the key frame's.
     EXPECT_EQ(esw::PlanEswCodebooks(ra->index(), t)->size(), static_cast<size_t>(t % 3 + 1)) << t;
@@ -251,7 +253,7 @@ TEST(EswUnitPlan, PredictedFramesPlanTheirReferencesGrownByTheSearchWindow) {
   o.gop = 3;
   o.codebook_bits = 8;
   const std::string file = EncodeEswBytes(s, o);
-  auto r = esw::EswReader::Open(esw::MemorySource(file)).value();
+  auto r = esw::EswReader::Open(container::MemorySource(file)).value();
   const esw::EswIndex& x = r->index();
   ASSERT_EQ(x.frames[1].window, 7);
   // Voxels x 29..30 lie in brick x 0; their cubes (28..31) grown by 7 reach x 21..38 of frame
@@ -280,15 +282,15 @@ TEST(EswUnitPlan, PredictedFramesPlanTheirReferencesGrownByTheSearchWindow) {
 TEST(EswUnitPlan, RefusesFramesAndBoxesOutsideTheStudy) {
   const Study s = Phantom<uint16_t>({20, 20, 9, 2}, VoxelType::kU16, 12, 0, 4095, 1, {0, 0, 0});
   const std::string file = EncodeEswBytes(s, esw::EswOptions{});
-  auto r = esw::EswReader::Open(esw::MemorySource(file)).value();
+  auto r = esw::EswReader::Open(container::MemorySource(file)).value();
   const esw::EswIndex& x = r->index();
   EXPECT_EQ(esw::PlanEswCodebooks(x, 2).status().code(), absl::StatusCode::kOutOfRange);
   EXPECT_EQ(esw::PlanEswCodebooks(x, -1).status().code(), absl::StatusCode::kOutOfRange);
-  EXPECT_EQ(esw::PlanEswBricks(x, 2, esw::WholeFrame(x.dims)).status().code(), absl::StatusCode::kOutOfRange);
+  EXPECT_EQ(esw::PlanEswBricks(x, 2, WholeFrame(x.dims)).status().code(), absl::StatusCode::kOutOfRange);
   EXPECT_EQ(esw::PlanEswBricks(x, 0, Box{{0, 0, 0}, {21, 5, 5}}).status().code(), absl::StatusCode::kOutOfRange);
   EXPECT_EQ(esw::PlanEswBricks(x, 0, Box{{-1, 0, 0}, {5, 5, 5}}).status().code(), absl::StatusCode::kOutOfRange);
   EXPECT_EQ(esw::PlanEswBricks(x, 0, Box{{3, 0, 0}, {3, 5, 5}}).status().code(), absl::StatusCode::kOutOfRange);
-  EXPECT_EQ(esw::PlanEswLayout(*esw::MemorySource(file.substr(0, file.size() - 1))).status().code(),
+  EXPECT_EQ(esw::PlanEswLayout(*container::MemorySource(file.substr(0, file.size() - 1))).status().code(),
             absl::StatusCode::kDataLoss);
 }
 
@@ -298,11 +300,11 @@ TEST(EswUnitPlan, ADamagedByteInAnyFetchedUnitIsDataLoss) {
   o.gop = 4;
   o.codebook_bits = 8;
   const std::string file = EncodeEswBytes(s, o);
-  auto full = esw::EswReader::Open(esw::MemorySource(file)).value();
-  const auto layout = esw::PlanEswLayout(*esw::MemorySource(file)).value();
+  auto full = esw::EswReader::Open(container::MemorySource(file)).value();
+  const auto layout = esw::PlanEswLayout(*container::MemorySource(file)).value();
   const int64_t t = 3;
   const auto units = Concat(esw::PlanEswCodebooks(full->index(), t).value(),
-                            esw::PlanEswBricks(full->index(), t, esw::WholeFrame(full->dims())).value());
+                            esw::PlanEswBricks(full->index(), t, WholeFrame(full->dims())).value());
   const auto plan = Concat(layout, units);
   for (int i = 0; i < static_cast<int>(plan.size()); ++i) {
     if (plan[i].what == "header" || plan[i].what == "footer") continue;  // checked by their magic
@@ -317,9 +319,9 @@ TEST(EswUnitPlan, ADamagedByteInAnyFetchedUnitIsDataLoss) {
 // ---- KeyBlock -------------------------------------------------------------------------
 
 void CheckKeyBlockPlans(const std::string& file, uint32_t seed, int random_boxes, bool leave_each_out) {
-  auto full = keyblock::KeyBlockReader::Open(esw::MemorySource(file, "full.kbk")).value();
+  auto full = keyblock::KeyBlockReader::Open(container::MemorySource(file, "full.kbk")).value();
   const keyblock::KeyBlockIndex& x = full->index();
-  auto file_source = esw::MemorySource(file);
+  auto file_source = container::MemorySource(file);
   const auto layout = keyblock::PlanKeyBlockLayout(*file_source).value();
   ASSERT_EQ(layout.size(), 4u);
   for (int64_t t = 0; t < x.dims.t; ++t) {
@@ -337,8 +339,8 @@ void CheckKeyBlockPlans(const std::string& file, uint32_t seed, int random_boxes
       ASSERT_TRUE(got.ok()) << got.status();
       ASSERT_TRUE(SameVoxels(*got, want));
       EXPECT_EQ(got->origin, want.origin);
-      if (!(box == esw::WholeFrame(x.dims))) {
-        EXPECT_LT(esw::PlannedBytes(plan), file.size());
+      if (!(box == WholeFrame(x.dims))) {
+        EXPECT_LT(container::PlannedBytes(plan), file.size());
       }
       if (!leave_each_out) continue;
       for (int i = 0; i < static_cast<int>(units.size()); ++i) {
@@ -365,12 +367,12 @@ TEST(KeyBlockUnitPlan, GroupsOfFramesWithSeveralChunksDecodeFromPlannedUnitsAlon
   o.dthres = 0.02;
   o.gof = 3;
   const std::string file = EncodeKeyBlockBytes(s, o);
-  auto r = keyblock::KeyBlockReader::Open(esw::MemorySource(file)).value();
+  auto r = keyblock::KeyBlockReader::Open(container::MemorySource(file)).value();
   const auto& x = r->index();
   ASSERT_EQ(x.groups.size(), 3u);
   ASSERT_GE(x.groups[0].chunks.size(), 2u) << x.groups[0].keyblocks << " KeyBlocks";
   // A box at the first blocks of frame 0 uses KeyBlocks of first use: chunk 0 only.
-  const auto table = keyblock::ReadKeyBlockTable(x, 0, *esw::MemorySource(file)).value();
+  const auto table = keyblock::ReadKeyBlockTable(x, 0, *container::MemorySource(file)).value();
   const auto first = keyblock::PlanKeyBlockChunks(x, 0, Box{{0, 0, 0}, {8, 8, 3}}, table).value();
   ASSERT_EQ(first.size(), 1u);
   EXPECT_EQ(first[0].offset, x.groups[0].chunks[0].offset);
@@ -391,9 +393,9 @@ TEST(KeyBlockUnitPlan, RefusesBadRequestsAndDamagedUnits) {
   o.block = {8, 8, 8};
   o.gof = 2;
   std::string file = EncodeKeyBlockBytes(s, o);
-  auto r = keyblock::KeyBlockReader::Open(esw::MemorySource(file)).value();
+  auto r = keyblock::KeyBlockReader::Open(container::MemorySource(file)).value();
   const auto& x = r->index();
-  auto src = esw::MemorySource(file);
+  auto src = container::MemorySource(file);
   const auto table = keyblock::ReadKeyBlockTable(x, 1, *src).value();
   EXPECT_EQ(keyblock::PlanKeyBlockTable(x, 3).status().code(), absl::StatusCode::kOutOfRange);
   EXPECT_EQ(keyblock::ReadKeyBlockTable(x, -1, *src).status().code(), absl::StatusCode::kOutOfRange);
@@ -409,7 +411,7 @@ TEST(KeyBlockUnitPlan, RefusesBadRequestsAndDamagedUnits) {
   // A damaged table is DataLoss for the planner and for the reader; so is a damaged chunk.
   const auto layout = keyblock::PlanKeyBlockLayout(*src).value();
   const auto units = Concat(keyblock::PlanKeyBlockTable(x, 1).value(),
-                            keyblock::PlanKeyBlockChunks(x, 1, esw::WholeFrame(x.dims), table).value());
+                            keyblock::PlanKeyBlockChunks(x, 1, WholeFrame(x.dims), table).value());
   const auto plan = Concat(layout, units);
   for (int i = 0; i < static_cast<int>(plan.size()); ++i) {
     if (plan[i].what == "header" || plan[i].what == "footer") continue;

@@ -21,17 +21,6 @@ int8_t SignExtend4(uint32_t nibble) { return static_cast<int8_t>((nibble & 8) ? 
 
 }  // namespace
 
-Box Intersect(const Box& a, const Box& b) {
-  Box r;
-  for (int i = 0; i < 3; ++i) {
-    r.lo[i] = std::max(a.lo[i], b.lo[i]);
-    r.hi[i] = std::max(r.lo[i], std::min(a.hi[i], b.hi[i]));
-  }
-  return r;
-}
-
-Box WholeFrame(const Dims& d) { return Box{{0, 0, 0}, {d.x, d.y, d.z}}; }
-
 Box ReferenceBox(const Box& cubes, const Dims& dims, int window) {
   const std::array<int64_t, 3> n = {dims.x, dims.y, dims.z};
   Box r;

@@ -15,24 +15,14 @@
 
 #include "absl/status/statusor.h"
 #include "common/codec/esw/format.h"
+#include "common/volume/box.h"
 
 namespace voxcast::esw {
 
-// A box of voxels [lo, hi) per axis.
-struct Box {
-  std::array<int64_t, 3> lo = {0, 0, 0}, hi = {0, 0, 0};
-  int64_t size(int a) const { return hi[a] - lo[a]; }
-  int64_t voxels() const { return size(0) * size(1) * size(2); }
-  bool empty() const { return size(0) <= 0 || size(1) <= 0 || size(2) <= 0; }
-  bool Contains(const Box& o) const {
-    for (int a = 0; a < 3; ++a)
-      if (o.lo[a] < lo[a] || o.hi[a] > hi[a]) return false;
-    return true;
-  }
-  bool operator==(const Box&) const = default;
-};
-Box Intersect(const Box& a, const Box& b);
-Box WholeFrame(const Dims& d);
+// The voxel box (common/volume/box.h), under the names ESW's callers have used.
+using ::voxcast::Box;
+using ::voxcast::Intersect;
+using ::voxcast::WholeFrame;
 
 // Dense int32 voxels of a box of a frame, x fastest. What predicted frames read their
 // reference blocks from.

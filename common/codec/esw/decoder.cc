@@ -1,14 +1,12 @@
 #include "common/codec/esw/decoder.h"
 
-#include <zstd.h>
-
 #include <algorithm>
 
 #include <nlohmann/json.hpp>
 
 #include "absl/strings/str_cat.h"
 #include "common/base/status_macros.h"
-#include "common/codec/esw/crc32c.h"
+#include "common/codec/container/container.h"
 
 namespace voxcast::esw {
 namespace {
@@ -37,93 +35,26 @@ absl::StatusOr<std::unique_ptr<EswReader>> EswReader::Open(std::unique_ptr<ByteS
   std::unique_ptr<EswReader> r(new EswReader());
   r->name_ = source->name();
   r->options_ = options;
-  const uint64_t size = source->size();
-  const std::string& name = r->name_;
-  if (size < kHeaderBytes + kFooterBytes) {
-    return absl::DataLossError(absl::StrCat(name, ": ", size, " bytes is too short for an ESW file"));
+  VOXCAST_ASSIGN_OR_RETURN(container::OpenedContainer opened, container::OpenContainer(*source, kEswFormat));
+  r->stats_.bytes_read += opened.bytes_read();
+  VOXCAST_ASSIGN_OR_RETURN(r->index_, container::ParseIndexOf(opened, *source, ParseIndex));
+  if (r->index_.flags != opened.flags) {
+    return absl::DataLossError(absl::StrCat(r->name_, ": header and index flags disagree"));
   }
-  uint8_t header[kHeaderBytes];
-  VOXCAST_RETURN_IF_ERROR(source->Read(0, kHeaderBytes, header));
-  if (!std::equal(kMagic.begin(), kMagic.end(), header)) {
-    return absl::DataLossError(absl::StrCat(name, ": not an ESW file (bad magic)"));
-  }
-  uint16_t major, minor;
-  uint32_t flags;
-  std::memcpy(&major, header + 8, 2);
-  std::memcpy(&minor, header + 10, 2);
-  std::memcpy(&flags, header + 12, 4);
-  if (major != kVersionMajor) {
-    return absl::UnimplementedError(absl::StrCat(name, ": ESW format version ", major, ".", minor,
-                                                 " (this decoder reads version ", kVersionMajor, ")"));
-  }
-  uint8_t footer[kFooterBytes];
-  VOXCAST_RETURN_IF_ERROR(source->Read(size - kFooterBytes, kFooterBytes, footer));
-  if (!std::equal(kFooterMagic.begin(), kFooterMagic.end(), footer + 16)) {
-    return absl::DataLossError(absl::StrCat(name, ": footer missing (file truncated?)"));
-  }
-  uint64_t index_offset;
-  uint32_t index_bytes, index_crc;
-  std::memcpy(&index_offset, footer, 8);
-  std::memcpy(&index_bytes, footer + 8, 4);
-  std::memcpy(&index_crc, footer + 12, 4);
-  if (index_offset < kHeaderBytes || index_offset > size - kFooterBytes ||
-      index_bytes != size - kFooterBytes - index_offset) {
-    return absl::DataLossError(absl::StrCat(name, ": footer points at an index outside the file"));
-  }
-  std::string index(index_bytes, '\0');
-  VOXCAST_RETURN_IF_ERROR(source->Read(index_offset, index_bytes, index.data()));
-  r->stats_.bytes_read += kHeaderBytes + kFooterBytes + index_bytes;
-  if (Crc32c(index.data(), index.size()) != index_crc) {
-    return absl::DataLossError(absl::StrCat(name, ": index CRC32C mismatch"));
-  }
-  auto parsed = ParseIndex(index, index_offset + kFooterBytes);
-  if (!parsed.ok()) return absl::DataLossError(absl::StrCat(name, ": ", parsed.status().message()));
-  r->index_ = std::move(*parsed);
-  if (r->index_.flags != flags) return absl::DataLossError(absl::StrCat(name, ": header and index flags disagree"));
   r->source_ = std::move(source);
+  r->units_ = container::UnitReader((r->index_.flags & kFlagZstd) != 0, kPayloadSlack);
   VOXCAST_ASSIGN_OR_RETURN(std::string meta, r->ReadUnit(r->index_.metadata, "metadata"));
   VOXCAST_ASSIGN_OR_RETURN(r->meta_, Study::Create({1, 1, 1, 1}, r->index_.type));
-  VOXCAST_RETURN_IF_ERROR(ApplyMetadataJson(meta, r->meta_, name));
+  VOXCAST_RETURN_IF_ERROR(ApplyMetadataJson(meta, r->meta_, r->name_));
   r->meta_.bits_stored = r->index_.bits_stored;
   r->codebooks_.resize(r->index_.dims.t);
   return r;
 }
 
 absl::StatusOr<std::string> EswReader::ReadUnit(const UnitRef& ref, absl::string_view what) {
-  const bool zstd = (index_.flags & kFlagZstd) != 0;
-  std::string local;
-  std::string& stored = zstd ? scratch_ : local;  // compressed bytes only live until inflated
-  if (!zstd) stored.reserve(ref.stored_bytes + kPayloadSlack);
-  stored.resize(ref.stored_bytes);
-  VOXCAST_RETURN_IF_ERROR(source_->Read(ref.offset, ref.stored_bytes, stored.data()));
   stats_.bytes_read += ref.stored_bytes;
   ++stats_.units_read;
-  const uint32_t crc = Crc32c(stored.data(), stored.size());
-  if (crc != ref.crc32c) {
-    return absl::DataLossError(absl::StrCat(name_, ": ", what, ": CRC32C mismatch (stored ", ref.crc32c,
-                                            ", computed ", crc, ")"));
-  }
-  if (!zstd) return local;
-  const unsigned long long content = ZSTD_getFrameContentSize(stored.data(), stored.size());
-  if (content != ref.raw_bytes) {
-    return absl::DataLossError(absl::StrCat(name_, ": ", what, ": zstd frame holds ", content, " bytes, the index says ",
-                                            ref.raw_bytes));
-  }
-  std::string raw;
-  raw.reserve(ref.raw_bytes + kPayloadSlack);  // brick payloads get their slack in place
-  raw.resize(ref.raw_bytes);
-  if (!dctx_) {
-    dctx_ = std::unique_ptr<void, void (*)(void*)>(ZSTD_createDCtx(),
-                                                   [](void* p) { ZSTD_freeDCtx(static_cast<ZSTD_DCtx*>(p)); });
-    if (!dctx_) return absl::ResourceExhaustedError("zstd: cannot create a decompression context");
-  }
-  const size_t got = ZSTD_decompressDCtx(static_cast<ZSTD_DCtx*>(dctx_.get()), raw.data(), raw.size(), stored.data(),
-                                         stored.size());
-  if (ZSTD_isError(got) || got != ref.raw_bytes) {
-    return absl::DataLossError(absl::StrCat(name_, ": ", what, ": zstd: ",
-                                            ZSTD_isError(got) ? ZSTD_getErrorName(got) : "short frame"));
-  }
-  return raw;
+  return units_.Read(*source_, ref, what);
 }
 
 std::string EswReader::Where(int64_t t, int64_t b) const {
@@ -262,9 +193,7 @@ absl::StatusOr<std::shared_ptr<const Region>> EswReader::Values(int64_t t, const
 
 absl::StatusOr<Study> EswReader::DecodeRegion(int64_t t, const Box& box) {
   // Checked before allocating: a box outside the frame must not size the output.
-  if (box.empty() || !WholeFrame(index_.dims).Contains(box)) {
-    return absl::OutOfRangeError(absl::StrCat(name_, ": region is empty or outside the frame"));
-  }
+  VOXCAST_RETURN_IF_ERROR(CheckBoxInFrame(box, index_.dims, name_));
   VOXCAST_ASSIGN_OR_RETURN(Study out, Study::Create({box.size(0), box.size(1), box.size(2), 1}, index_.type));
   CopyStudyMetadata(meta_, box.lo, t, 1, out);
   VOXCAST_RETURN_IF_ERROR(DecodeInto(t, box, out, 0));
@@ -274,12 +203,8 @@ absl::StatusOr<Study> EswReader::DecodeRegion(int64_t t, const Box& box) {
 absl::Status EswReader::DecodeInto(int64_t t, const Box& box, Study& out, int64_t t_out) {
   std::lock_guard<std::mutex> lock(mu_);
   const Dims& d = index_.dims;
-  if (t < 0 || t >= d.t) return absl::OutOfRangeError(absl::StrCat(name_, ": frame ", t, " outside 0..", d.t - 1));
-  if (box.empty() || !WholeFrame(d).Contains(box)) {
-    return absl::OutOfRangeError(absl::StrCat(name_, ": region ", box.lo[0], ",", box.lo[1], ",", box.lo[2], " - ",
-                                              box.hi[0], ",", box.hi[1], ",", box.hi[2], " is empty or outside the ",
-                                              d.x, "x", d.y, "x", d.z, " frame"));
-  }
+  VOXCAST_RETURN_IF_ERROR(CheckFrame(d, t, name_));
+  VOXCAST_RETURN_IF_ERROR(CheckBoxInFrame(box, d, name_));
   if (out.type() != index_.type || out.dims().x != box.size(0) || out.dims().y != box.size(1) ||
       out.dims().z != box.size(2) || t_out < 0 || t_out >= out.dims().t) {
     return absl::InvalidArgumentError(absl::StrCat(name_, ": output does not match the requested region"));

@@ -18,6 +18,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "common/codec/container/unit_io.h"
 #include "common/codec/esw/brick_codec.h"
 #include "common/codec/esw/format.h"
 #include "common/volume/study.h"
@@ -88,9 +89,9 @@ class EswReader {
   Study meta_;
   EswReaderOptions options_;
   std::mutex mu_;  // one request at a time
-  // One zstd context for every unit (creating one per call costs more than a brick).
-  std::unique_ptr<void, void (*)(void*)> dctx_{nullptr, nullptr};
-  std::string scratch_;  // stored bytes of the unit being read
+  // CRC check and zstd, one context for every unit (creating one per call costs more than a
+  // brick).
+  container::UnitReader units_;
   // Per frame; frames that share one codebook unit (the shared-codebook mode) share one entry.
   std::vector<std::shared_ptr<const FrameCodebooks>> codebooks_;
   // LRU caches: most recent at the front.

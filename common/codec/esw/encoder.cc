@@ -1,7 +1,5 @@
 #include "common/codec/esw/encoder.h"
 
-#include <zstd.h>
-
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -9,9 +7,10 @@
 
 #include "absl/strings/str_cat.h"
 #include "common/base/status_macros.h"
+#include "common/codec/container/container.h"
+#include "common/codec/container/unit_io.h"
 #include "common/codec/esw/brick_codec.h"
 #include "common/codec/esw/codebook.h"
-#include "common/codec/esw/crc32c.h"
 
 namespace voxcast::esw {
 namespace {
@@ -96,34 +95,6 @@ std::string SerializeBrick(const FrameCoding& f, const BrickCubes& bc, const Cub
   return std::move(out.bytes());
 }
 
-class UnitWriter {
- public:
-  UnitWriter(std::string& out, bool zstd, int level) : out_(out), zstd_(zstd), level_(level) {}
-  absl::StatusOr<UnitRef> Write(const std::string& raw) {
-    UnitRef r;
-    r.offset = out_.size();
-    r.raw_bytes = static_cast<uint32_t>(raw.size());
-    if (zstd_) {
-      scratch_.resize(ZSTD_compressBound(raw.size()));
-      const size_t n = ZSTD_compress(scratch_.data(), scratch_.size(), raw.data(), raw.size(), level_);
-      if (ZSTD_isError(n)) return absl::InternalError(absl::StrCat("zstd: ", ZSTD_getErrorName(n)));
-      out_.append(scratch_.data(), n);
-      r.stored_bytes = static_cast<uint32_t>(n);
-    } else {
-      out_.append(raw);
-      r.stored_bytes = r.raw_bytes;
-    }
-    r.crc32c = Crc32c(out_.data() + r.offset, r.stored_bytes);
-    return r;
-  }
-
- private:
-  std::string& out_;
-  bool zstd_;
-  int level_;
-  std::string scratch_;
-};
-
 absl::Status CheckOptions(const Study& s, const EswOptions& o) {
   if (s.type() == VoxelType::kF32) {
     return absl::InvalidArgumentError("ESW codes 8- to 16-bit integer voxels; this study holds float32");
@@ -195,8 +166,8 @@ absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& o
   }
 
   out.clear();
-  out += SerializeHeader(index.flags);
-  UnitWriter units(out, o.zstd, o.zstd_level);
+  out += container::SerializeHeader(kEswFormat, index.flags);
+  container::UnitWriter units(out, o.zstd, o.zstd_level);
   VOXCAST_ASSIGN_OR_RETURN(index.metadata, units.Write(MetadataJson(study)));
 
   // The reconstructed previous frame: as a Study for motion search and as int32 for the
@@ -576,9 +547,7 @@ absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& o
   }
 
   const std::string idx = SerializeIndex(index);
-  const uint64_t index_offset = out.size();
-  out += idx;
-  out += SerializeFooter(index_offset, static_cast<uint32_t>(idx.size()), Crc32c(idx.data(), idx.size()));
+  container::AppendIndexAndFooter(kEswFormat, idx, out);
   stats.bytes = out.size();
   stats.raw_bytes = kHeaderBytes + index.metadata.raw_bytes + idx.size() + kFooterBytes;
   for (const auto& f : stats.frames) stats.raw_bytes += f.raw_bytes;

@@ -1,18 +1,9 @@
 #include "common/codec/esw/format.h"
 
-#include <fcntl.h>
-#include <sys/stat.h>
-#include <unistd.h>
-
 #include <algorithm>
-#include <cerrno>
-#include <cstdio>
-#include <fstream>
 #include <cstring>
-#include <limits>
 
 #include "absl/strings/str_cat.h"
-#include "nlohmann/json.hpp"
 
 namespace voxcast::esw {
 
@@ -111,25 +102,7 @@ absl::StatusOr<FrameCodebooks> ParseCodebooks(const FrameCoding& f, absl::string
   return cb;
 }
 
-// ---- Header, index, footer ----------------------------------------------------------
-
-std::string SerializeHeader(uint32_t flags) {
-  Writer w;
-  w.PutBytes(kMagic.data(), kMagic.size());
-  w.Put<uint16_t>(kVersionMajor);
-  w.Put<uint16_t>(kVersionMinor);
-  w.Put<uint32_t>(flags);
-  return std::move(w.str());
-}
-
-std::string SerializeFooter(uint64_t index_offset, uint32_t index_bytes, uint32_t index_crc) {
-  Writer w;
-  w.Put<uint64_t>(index_offset);
-  w.Put<uint32_t>(index_bytes);
-  w.Put<uint32_t>(index_crc);
-  w.PutBytes(kFooterMagic.data(), kFooterMagic.size());
-  return std::move(w.str());
-}
+// ---- Index --------------------------------------------------------------------------
 
 std::string SerializeIndex(const EswIndex& x) {
   Writer w;
@@ -279,178 +252,6 @@ absl::StatusOr<EswIndex> ParseIndex(absl::string_view bytes, uint64_t file_size)
   }
   if (r.remaining() != 0) return absl::DataLossError("ESW index: trailing bytes");
   return x;
-}
-
-// ---- Metadata -----------------------------------------------------------------------
-
-std::string MetadataJson(const Study& s) {
-  nlohmann::json j;
-  j["bits_stored"] = s.bits_stored;
-  j["rescale_slope"] = s.rescale_slope;
-  j["rescale_intercept"] = s.rescale_intercept;
-  j["spacing"] = s.spacing;
-  j["origin"] = s.origin;
-  j["direction"] = s.direction;
-  j["acquisition"] = {{"slices", s.acquisition.slices},
-                      {"min_gap_mm", s.acquisition.min_gap_mm},
-                      {"max_gap_mm", s.acquisition.max_gap_mm},
-                      {"gantry_tilt_deg", s.acquisition.gantry_tilt_deg},
-                      {"regular", s.acquisition.regular},
-                      {"resampled", s.acquisition.resampled}};
-  j["modality"] = s.modality;
-  j["patient_id"] = s.patient_id;
-  j["study_uid"] = s.study_uid;
-  j["series_uid"] = s.series_uid;
-  j["series_description"] = s.series_description;
-  j["source_format"] = s.source_format;
-  j["frame_times_s"] = s.frame_times_s;
-  return j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
-}
-
-absl::Status ApplyMetadataJson(absl::string_view text, Study& s, absl::string_view what) {
-  const nlohmann::json j = nlohmann::json::parse(text.begin(), text.end(), nullptr, /*allow_exceptions=*/false);
-  if (!j.is_object()) return absl::DataLossError(absl::StrCat(what, ": metadata: not a JSON object"));
-  try {
-    s.bits_stored = j.at("bits_stored").get<int>();
-    s.rescale_slope = j.at("rescale_slope").get<double>();
-    s.rescale_intercept = j.at("rescale_intercept").get<double>();
-    s.spacing = j.at("spacing").get<std::array<double, 3>>();
-    s.origin = j.at("origin").get<std::array<double, 3>>();
-    s.direction = j.at("direction").get<std::array<double, 9>>();
-    const auto& a = j.at("acquisition");
-    s.acquisition.slices = a.at("slices").get<int64_t>();
-    s.acquisition.min_gap_mm = a.at("min_gap_mm").get<double>();
-    s.acquisition.max_gap_mm = a.at("max_gap_mm").get<double>();
-    s.acquisition.gantry_tilt_deg = a.at("gantry_tilt_deg").get<double>();
-    s.acquisition.regular = a.at("regular").get<bool>();
-    s.acquisition.resampled = a.at("resampled").get<bool>();
-    s.modality = j.at("modality").get<std::string>();
-    s.patient_id = j.at("patient_id").get<std::string>();
-    s.study_uid = j.at("study_uid").get<std::string>();
-    s.series_uid = j.at("series_uid").get<std::string>();
-    s.series_description = j.at("series_description").get<std::string>();
-    s.source_format = j.at("source_format").get<std::string>();
-    s.frame_times_s = j.at("frame_times_s").get<std::vector<double>>();
-  } catch (const nlohmann::json::exception& e) {
-    return absl::DataLossError(absl::StrCat(what, ": metadata: ", e.what()));
-  }
-  if (absl::Status v = ValidateGeometry(s, absl::StrCat(what, ": metadata")); !v.ok()) {
-    return absl::DataLossError(v.message());
-  }
-  return absl::OkStatus();
-}
-
-void CopyStudyMetadata(const Study& meta, const std::array<int64_t, 3>& lo, int64_t t0, int64_t frames, Study& out) {
-  out.bits_stored = meta.bits_stored;
-  out.rescale_slope = meta.rescale_slope;
-  out.rescale_intercept = meta.rescale_intercept;
-  out.spacing = meta.spacing;
-  out.direction = meta.direction;
-  out.origin = meta.origin;
-  for (int r = 0; r < 3; ++r)
-    for (int a = 0; a < 3; ++a) out.origin[r] += meta.direction[3 * a + r] * meta.spacing[a] * static_cast<double>(lo[a]);
-  out.acquisition = meta.acquisition;
-  out.modality = meta.modality;
-  out.patient_id = meta.patient_id;
-  out.study_uid = meta.study_uid;
-  out.series_uid = meta.series_uid;
-  out.series_description = meta.series_description;
-  out.source_format = meta.source_format;
-  out.frame_times_s.clear();
-  for (int64_t t = t0; t < t0 + frames && t < static_cast<int64_t>(meta.frame_times_s.size()); ++t) {
-    out.frame_times_s.push_back(meta.frame_times_s[t]);
-  }
-}
-
-absl::Status WriteFileAtomically(const std::string& path, const std::string& bytes) {
-  const std::string tmp = path + ".tmp";
-  {
-    std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
-    if (!f) return absl::PermissionDeniedError(absl::StrCat(path, ": cannot open for writing"));
-    f.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
-    if (!f) return absl::DataLossError(absl::StrCat(path, ": write failed"));
-  }
-  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
-    return absl::PermissionDeniedError(absl::StrCat(path, ": cannot rename ", tmp));
-  }
-  return absl::OkStatus();
-}
-
-bool FileStartsWith(const std::string& path, const std::array<uint8_t, 8>& magic) {
-  std::ifstream f(path, std::ios::binary);
-  char m[8];
-  if (!f.read(m, 8)) return false;
-  return std::equal(magic.begin(), magic.end(), reinterpret_cast<const uint8_t*>(m));
-}
-
-// ---- Byte sources -------------------------------------------------------------------
-
-namespace {
-
-class FileSource final : public ByteSource {
- public:
-  FileSource(int fd, uint64_t size, std::string path) : fd_(fd), size_(size), path_(std::move(path)) {}
-  ~FileSource() override { ::close(fd_); }
-  uint64_t size() const override { return size_; }
-  std::string name() const override { return path_; }
-  absl::Status Read(uint64_t offset, size_t n, void* dst) const override {
-    if (offset > size_ || n > size_ - offset) {
-      return absl::DataLossError(absl::StrCat(path_, ": read of ", n, " bytes at ", offset, " past the end"));
-    }
-    auto* p = static_cast<char*>(dst);
-    while (n > 0) {
-      const ssize_t got = ::pread(fd_, p, n, static_cast<off_t>(offset));
-      if (got < 0 && errno == EINTR) continue;
-      if (got <= 0) {
-        return absl::DataLossError(absl::StrCat(path_, ": short read at ", offset, ": ",
-                                                got < 0 ? std::strerror(errno) : "end of file"));
-      }
-      p += got;
-      n -= static_cast<size_t>(got);
-      offset += static_cast<uint64_t>(got);
-    }
-    return absl::OkStatus();
-  }
-
- private:
-  int fd_;
-  uint64_t size_;
-  std::string path_;
-};
-
-class MemoryBytes final : public ByteSource {
- public:
-  MemoryBytes(std::string bytes, std::string name) : bytes_(std::move(bytes)), name_(std::move(name)) {}
-  uint64_t size() const override { return bytes_.size(); }
-  std::string name() const override { return name_; }
-  absl::Status Read(uint64_t offset, size_t n, void* dst) const override {
-    if (offset > bytes_.size() || n > bytes_.size() - offset) {
-      return absl::DataLossError(absl::StrCat(name_, ": read of ", n, " bytes at ", offset, " past the end"));
-    }
-    std::memcpy(dst, bytes_.data() + offset, n);
-    return absl::OkStatus();
-  }
-
- private:
-  std::string bytes_;
-  std::string name_;
-};
-
-}  // namespace
-
-absl::StatusOr<std::unique_ptr<ByteSource>> OpenFileSource(const std::string& path) {
-  const int fd = ::open(path.c_str(), O_RDONLY | O_CLOEXEC);
-  if (fd < 0) return absl::NotFoundError(absl::StrCat(path, ": ", std::strerror(errno)));
-  struct stat st;
-  if (::fstat(fd, &st) != 0 || !S_ISREG(st.st_mode)) {
-    ::close(fd);
-    return absl::InvalidArgumentError(absl::StrCat(path, ": not a regular file"));
-  }
-  return std::unique_ptr<ByteSource>(new FileSource(fd, static_cast<uint64_t>(st.st_size), path));
-}
-
-std::unique_ptr<ByteSource> MemorySource(std::string bytes, std::string name) {
-  return std::make_unique<MemoryBytes>(std::move(bytes), std::move(name));
 }
 
 }  // namespace voxcast::esw

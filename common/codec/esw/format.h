@@ -1,7 +1,8 @@
 // The ESW file format, version 1 (docs/formats/esw.md is the written spec; keep the two in
 // step). Shared by the encoder and the decoder: constants, the index that a reader loads
 // first (footer -> index -> metadata), the layout of a brick's payload, and the fixed-point
-// codebooks.
+// codebooks. The container around them (header, footer, units and their CRC-32C, byte
+// sources, the metadata unit) is common/codec/container, shared with KeyBlock.
 //
 //   header (16 B) | metadata unit | per frame: codebook unit, brick units | index | footer (24 B)
 //
@@ -13,15 +14,16 @@
 #include <array>
 #include <cstdint>
 #include <cstring>
-#include <memory>
 #include <string>
-#include <type_traits>
 #include <vector>
 
-#include "absl/status/status.h"
 #include "absl/status/statusor.h"
-#include "absl/strings/str_cat.h"
 #include "absl/strings/string_view.h"
+#include "common/codec/container/byte_source.h"
+#include "common/codec/container/container.h"
+#include "common/codec/container/little_endian.h"
+#include "common/codec/container/metadata.h"
+#include "common/codec/container/unit.h"
 #include "common/codec/esw/cube.h"
 #include "common/volume/study.h"
 
@@ -31,8 +33,6 @@ inline constexpr std::array<uint8_t, 8> kMagic = {0x89, 'E', 'S', 'W', '\r', '\n
 inline constexpr std::array<uint8_t, 8> kFooterMagic = {'E', 'S', 'W', 'I', 'N', 'D', 'E', 'X'};
 inline constexpr uint16_t kVersionMajor = 1;
 inline constexpr uint16_t kVersionMinor = 0;
-inline constexpr size_t kHeaderBytes = 16;
-inline constexpr size_t kFooterBytes = 24;
 inline constexpr int kBrickCubes = 8;                     // cubes per brick edge
 inline constexpr int kBrickEdge = kBrickCubes * kCubeEdge;  // 32 voxels
 inline constexpr int kMaxBrickCubes = kBrickCubes * kBrickCubes * kBrickCubes;
@@ -42,6 +42,25 @@ inline constexpr uint32_t kMaxChain = 255;  // predicted frames after a key fram
 
 // File flags (header and index agree).
 inline constexpr uint32_t kFlagZstd = 1u << 0;  // every unit is one zstd frame
+
+// ESW in the shared container.
+inline constexpr container::ContainerFormat kEswFormat = {
+    kMagic, kFooterMagic, kVersionMajor, kVersionMinor, kFlagZstd, "ESW", "an"};
+
+// The container's names, for ESW's own code (other code names container:: directly).
+using container::ApplyMetadataJson;
+using container::ByteSource;
+using container::CopyStudyMetadata;
+using container::FileStartsWith;
+using container::kFooterBytes;
+using container::kHeaderBytes;
+using container::LeReader;
+using container::LeWriter;
+using container::MemorySource;
+using container::MetadataJson;
+using container::OpenFileSource;
+using container::UnitRef;
+using container::WriteFileAtomically;
 
 // Kind of one cube, 2 bits in the brick payload.
 enum class CubeKind : uint8_t {
@@ -54,14 +73,6 @@ enum class CubeKind : uint8_t {
 };
 
 enum class FrameKind : uint8_t { kKey = 0, kPredicted = 1 };
-
-// Where a unit lies and how to check it.
-struct UnitRef {
-  uint64_t offset = 0;
-  uint32_t stored_bytes = 0;  // in the file
-  uint32_t raw_bytes = 0;     // after zstd (== stored_bytes without it)
-  uint32_t crc32c = 0;        // of the stored bytes
-};
 
 // How one frame is coded: everything a decoder needs besides the units themselves.
 struct FrameCoding {
@@ -142,82 +153,10 @@ struct FrameCodebooks {
 std::string SerializeCodebooks(const FrameCoding& f, const FrameCodebooks& cb);
 absl::StatusOr<FrameCodebooks> ParseCodebooks(const FrameCoding& f, absl::string_view raw, absl::string_view what);
 
-// Index and footer (de)serialization. ParseIndex validates every count, size and offset
+// Index (de)serialization. ParseIndex validates every count, size and offset
 // against `file_size`; errors are DataLoss naming the field.
 std::string SerializeIndex(const EswIndex& index);
 absl::StatusOr<EswIndex> ParseIndex(absl::string_view bytes, uint64_t file_size);
-std::string SerializeFooter(uint64_t index_offset, uint32_t index_bytes, uint32_t index_crc);
-std::string SerializeHeader(uint32_t flags);
-
-// Study metadata (everything but the voxels) as the JSON of the metadata unit (shared by the
-// ESW and KeyBlock formats). Applying it checks the values too (ValidateGeometry: a NaN
-// rescale, a zero spacing); DataLoss naming `what` (the file) for anything wrong.
-std::string MetadataJson(const Study& study);
-absl::Status ApplyMetadataJson(absl::string_view json, Study& study, absl::string_view what);
-
-// The study's metadata onto `out`, whose first voxel is `lo` of the original grid (origin
-// moved accordingly) and whose frames are frames t0 .. t0 + frames - 1 of the original.
-void CopyStudyMetadata(const Study& meta, const std::array<int64_t, 3>& lo, int64_t t0, int64_t frames, Study& out);
-
-// Writes `bytes` to `path` through a temporary file renamed into place.
-absl::Status WriteFileAtomically(const std::string& path, const std::string& bytes);
-// Whether the file at `path` starts with `magic`.
-bool FileStartsWith(const std::string& path, const std::array<uint8_t, 8>& magic);
-
-// Little-endian fields of headers and indices (x86-64 and aarch64 hosts are little-endian).
-class LeWriter {
- public:
-  template <typename T>
-  void Put(T v) {
-    static_assert(std::is_trivially_copyable_v<T>);
-    char b[sizeof(T)];
-    std::memcpy(b, &v, sizeof(T));
-    out_.append(b, sizeof(T));
-  }
-  void PutRef(const UnitRef& r) {
-    Put<uint64_t>(r.offset);
-    Put<uint32_t>(r.stored_bytes);
-    Put<uint32_t>(r.raw_bytes);
-    Put<uint32_t>(r.crc32c);
-  }
-  void PutBytes(const void* p, size_t n) { out_.append(static_cast<const char*>(p), n); }
-  std::string& str() { return out_; }
-
- private:
-  std::string out_;
-};
-
-class LeReader {
- public:
-  LeReader(absl::string_view b, absl::string_view what) : b_(b), what_(what) {}
-  template <typename T>
-  bool Get(T& v) {
-    if (b_.size() - pos_ < sizeof(T)) return false;
-    std::memcpy(&v, b_.data() + pos_, sizeof(T));
-    pos_ += sizeof(T);
-    return true;
-  }
-  bool GetRef(UnitRef& r) { return Get(r.offset) && Get(r.stored_bytes) && Get(r.raw_bytes) && Get(r.crc32c); }
-  size_t remaining() const { return b_.size() - pos_; }
-  absl::Status Truncated() const { return absl::DataLossError(absl::StrCat(what_, ": truncated")); }
-
- private:
-  absl::string_view b_;
-  absl::string_view what_;
-  size_t pos_ = 0;
-};
-
-// Random-access input: a file read with pread, or bytes in memory.
-class ByteSource {
- public:
-  virtual ~ByteSource() = default;
-  virtual uint64_t size() const = 0;
-  // Exactly `n` bytes at `offset` or an error (DataLoss for a short read).
-  virtual absl::Status Read(uint64_t offset, size_t n, void* dst) const = 0;
-  virtual std::string name() const = 0;
-};
-absl::StatusOr<std::unique_ptr<ByteSource>> OpenFileSource(const std::string& path);
-std::unique_ptr<ByteSource> MemorySource(std::string bytes, std::string name = "<memory>");
 
 // LSB-first bit packing for brick payloads.
 class BitWriter {

@@ -7,65 +7,33 @@
 
 #include "absl/strings/str_cat.h"
 #include "common/base/status_macros.h"
-#include "common/codec/esw/crc32c.h"
+#include "common/codec/container/container.h"
+#include "common/codec/container/metadata.h"
 
 namespace voxcast::keyblock {
 
 absl::StatusOr<std::unique_ptr<KeyBlockReader>> KeyBlockReader::OpenFile(const std::string& path) {
-  VOXCAST_ASSIGN_OR_RETURN(auto source, esw::OpenFileSource(path));
+  VOXCAST_ASSIGN_OR_RETURN(auto source, container::OpenFileSource(path));
   return Open(std::move(source));
 }
 
-absl::StatusOr<std::unique_ptr<KeyBlockReader>> KeyBlockReader::Open(std::unique_ptr<esw::ByteSource> source) {
+absl::StatusOr<std::unique_ptr<KeyBlockReader>> KeyBlockReader::Open(std::unique_ptr<container::ByteSource> source) {
   std::unique_ptr<KeyBlockReader> r(new KeyBlockReader());
   r->name_ = source->name();
-  const std::string& name = r->name_;
-  const uint64_t size = source->size();
-  if (size < kHeaderBytes + kFooterBytes) return absl::DataLossError(absl::StrCat(name, ": too short for a KeyBlock file"));
-  uint8_t header[kHeaderBytes], footer[kFooterBytes];
-  VOXCAST_RETURN_IF_ERROR(source->Read(0, kHeaderBytes, header));
-  if (!std::equal(kMagic.begin(), kMagic.end(), header)) return absl::DataLossError(absl::StrCat(name, ": not a KeyBlock file"));
-  uint16_t major;
-  std::memcpy(&major, header + 8, 2);
-  if (major != kVersionMajor) {
-    return absl::UnimplementedError(absl::StrCat(name, ": KeyBlock format version ", major, " (this decoder reads ",
-                                                 kVersionMajor, ")"));
-  }
-  VOXCAST_RETURN_IF_ERROR(source->Read(size - kFooterBytes, kFooterBytes, footer));
-  if (!std::equal(kFooterMagic.begin(), kFooterMagic.end(), footer + 16)) {
-    return absl::DataLossError(absl::StrCat(name, ": footer missing (file truncated?)"));
-  }
-  uint64_t at;
-  uint32_t bytes, crc;
-  std::memcpy(&at, footer, 8);
-  std::memcpy(&bytes, footer + 8, 4);
-  std::memcpy(&crc, footer + 12, 4);
-  if (at < kHeaderBytes || at > size - kFooterBytes || bytes != size - kFooterBytes - at) {
-    return absl::DataLossError(absl::StrCat(name, ": footer points outside the file"));
-  }
-  std::string index(bytes, '\0');
-  VOXCAST_RETURN_IF_ERROR(source->Read(at, bytes, index.data()));
-  if (esw::Crc32c(index.data(), index.size()) != crc) return absl::DataLossError(absl::StrCat(name, ": index CRC32C mismatch"));
-  auto x = ParseKeyBlockIndex(index, at + kFooterBytes);
-  if (!x.ok()) return absl::DataLossError(absl::StrCat(name, ": ", x.status().message()));
-  r->index_ = std::move(*x);
+  VOXCAST_ASSIGN_OR_RETURN(container::OpenedContainer opened, container::OpenContainer(*source, kKeyBlockFormat));
+  VOXCAST_ASSIGN_OR_RETURN(r->index_, container::ParseIndexOf(opened, *source, ParseKeyBlockIndex));
   r->source_ = std::move(source);
-  r->bytes_read_ = kHeaderBytes + kFooterBytes + bytes;
+  r->bytes_read_ = opened.bytes_read();
   VOXCAST_ASSIGN_OR_RETURN(std::string meta, r->ReadUnit(r->index_.metadata, "metadata"));
   VOXCAST_ASSIGN_OR_RETURN(r->meta_, Study::Create({1, 1, 1, 1}, r->index_.type));
-  VOXCAST_RETURN_IF_ERROR(esw::ApplyMetadataJson(meta, r->meta_, name));
+  VOXCAST_RETURN_IF_ERROR(container::ApplyMetadataJson(meta, r->meta_, r->name_));
   r->meta_.bits_stored = r->index_.bits_stored;
   return r;
 }
 
-absl::StatusOr<std::string> KeyBlockReader::ReadUnit(const esw::UnitRef& ref, const std::string& what) {
-  std::string b(ref.stored_bytes, '\0');
-  VOXCAST_RETURN_IF_ERROR(source_->Read(ref.offset, ref.stored_bytes, b.data()));
+absl::StatusOr<std::string> KeyBlockReader::ReadUnit(const container::UnitRef& ref, const std::string& what) {
   bytes_read_ += ref.stored_bytes;
-  if (esw::Crc32c(b.data(), b.size()) != ref.crc32c) {
-    return absl::DataLossError(absl::StrCat(name_, ": ", what, ": CRC32C mismatch"));
-  }
-  return b;
+  return units_.Read(*source_, ref, what);
 }
 
 absl::StatusOr<const std::string*> KeyBlockReader::Chunk(size_t group, uint32_t chunk) {
@@ -135,23 +103,19 @@ absl::StatusOr<KeyBlockReader::KeyBlockRef> KeyBlockReader::KeyBlock(size_t grou
   return ref;
 }
 
-absl::StatusOr<Study> KeyBlockReader::DecodeRegion(int64_t t, const esw::Box& box) {
+absl::StatusOr<Study> KeyBlockReader::DecodeRegion(int64_t t, const Box& box) {
   // Checked before allocating: a box outside the frame must not size the output.
-  if (box.empty() || !esw::WholeFrame(index_.dims).Contains(box)) {
-    return absl::OutOfRangeError(absl::StrCat(name_, ": region is empty or outside the frame"));
-  }
+  VOXCAST_RETURN_IF_ERROR(CheckBoxInFrame(box, index_.dims, name_));
   VOXCAST_ASSIGN_OR_RETURN(Study out, Study::Create({box.size(0), box.size(1), box.size(2), 1}, index_.type));
-  esw::CopyStudyMetadata(meta_, box.lo, t, 1, out);
+  container::CopyStudyMetadata(meta_, box.lo, t, 1, out);
   VOXCAST_RETURN_IF_ERROR(DecodeInto(t, box, out, 0));
   return out;
 }
 
-absl::Status KeyBlockReader::DecodeInto(int64_t t, const esw::Box& box, Study& out, int64_t t_out) {
+absl::Status KeyBlockReader::DecodeInto(int64_t t, const Box& box, Study& out, int64_t t_out) {
   const Dims& d = index_.dims;
-  if (t < 0 || t >= d.t) return absl::OutOfRangeError(absl::StrCat(name_, ": frame ", t, " outside 0..", d.t - 1));
-  if (box.empty() || !esw::WholeFrame(d).Contains(box)) {
-    return absl::OutOfRangeError(absl::StrCat(name_, ": region is empty or outside the ", d.x, "x", d.y, "x", d.z, " frame"));
-  }
+  VOXCAST_RETURN_IF_ERROR(CheckFrame(d, t, name_));
+  VOXCAST_RETURN_IF_ERROR(CheckBoxInFrame(box, d, name_));
   size_t group = 0;
   while (!(t >= index_.groups[group].first_frame && t < index_.groups[group].first_frame + index_.groups[group].frames)) ++group;
   const GroupOfFrames& g = index_.groups[group];
@@ -183,8 +147,8 @@ absl::Status KeyBlockReader::DecodeInto(int64_t t, const esw::Box& box, Study& o
           return absl::DataLossError(absl::StrCat(name_, ": frame ", t, " block ", b, " uses KeyBlock ", k,
                                                   " whose last-volume number is ", lvn));
         }
-        const esw::Box blk{{bx * bs[0], by * bs[1], bz * bs[2]}, {(bx + 1) * bs[0], (by + 1) * bs[1], (bz + 1) * bs[2]}};
-        const esw::Box w = esw::Intersect(blk, box);
+        const Box blk{{bx * bs[0], by * bs[1], bz * bs[2]}, {(bx + 1) * bs[0], (by + 1) * bs[1], (bz + 1) * bs[2]}};
+        const Box w = Intersect(blk, box);
         for (int64_t z = w.lo[2]; z < w.hi[2]; ++z)
           for (int64_t y = w.lo[1]; y < w.hi[1]; ++y) {
             const char* src = rec + (((z - blk.lo[2]) * bs[1] + (y - blk.lo[1])) * bs[0] + (w.lo[0] - blk.lo[0])) * vs;
@@ -196,12 +160,12 @@ absl::Status KeyBlockReader::DecodeInto(int64_t t, const esw::Box& box, Study& o
   return absl::OkStatus();
 }
 
-absl::StatusOr<Study> KeyBlockReader::DecodeFrame(int64_t t) { return DecodeRegion(t, esw::WholeFrame(index_.dims)); }
+absl::StatusOr<Study> KeyBlockReader::DecodeFrame(int64_t t) { return DecodeRegion(t, WholeFrame(index_.dims)); }
 
 absl::StatusOr<Study> KeyBlockReader::DecodeAll() {
   VOXCAST_ASSIGN_OR_RETURN(Study out, Study::Create(index_.dims, index_.type));
-  esw::CopyStudyMetadata(meta_, {0, 0, 0}, 0, index_.dims.t, out);
-  for (int64_t t = 0; t < index_.dims.t; ++t) VOXCAST_RETURN_IF_ERROR(DecodeInto(t, esw::WholeFrame(index_.dims), out, t));
+  container::CopyStudyMetadata(meta_, {0, 0, 0}, 0, index_.dims.t, out);
+  for (int64_t t = 0; t < index_.dims.t; ++t) VOXCAST_RETURN_IF_ERROR(DecodeInto(t, WholeFrame(index_.dims), out, t));
   return out;
 }
 
@@ -246,7 +210,7 @@ absl::StatusOr<Study> KeyBlockPlayer::Next() {
   }
   peak_ = std::max(peak_, static_cast<int64_t>(live_.size()));
   VOXCAST_ASSIGN_OR_RETURN(Study out, Study::Create({d.x, d.y, d.z, 1}, x.type));
-  esw::CopyStudyMetadata(reader_.meta_, {0, 0, 0}, t, 1, out);
+  container::CopyStudyMetadata(reader_.meta_, {0, 0, 0}, t, 1, out);
   const auto grid = BlockGrid(x);
   const auto& bs = x.block;
   const size_t vs = VoxelSize(x.type);
@@ -312,6 +276,6 @@ std::string KeyBlockSummaryJson(const KeyBlockReader& r, const std::string& path
   return j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
 }
 
-bool IsKeyBlockFile(const std::string& path) { return esw::FileStartsWith(path, kMagic); }
+bool IsKeyBlockFile(const std::string& path) { return container::FileStartsWith(path, kMagic); }
 
 }  // namespace voxcast::keyblock

@@ -10,15 +10,18 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
-#include "common/codec/esw/brick_codec.h"
+#include "common/codec/container/byte_source.h"
+#include "common/codec/container/unit.h"
+#include "common/codec/container/unit_io.h"
 #include "common/codec/keyblock/format.h"
+#include "common/volume/box.h"
 #include "common/volume/study.h"
 
 namespace voxcast::keyblock {
 
 class KeyBlockReader {
  public:
-  static absl::StatusOr<std::unique_ptr<KeyBlockReader>> Open(std::unique_ptr<esw::ByteSource> source);
+  static absl::StatusOr<std::unique_ptr<KeyBlockReader>> Open(std::unique_ptr<container::ByteSource> source);
   static absl::StatusOr<std::unique_ptr<KeyBlockReader>> OpenFile(const std::string& path);
 
   const KeyBlockIndex& index() const { return index_; }
@@ -27,11 +30,11 @@ class KeyBlockReader {
   uint64_t bytes_read() const { return bytes_read_; }
 
   // Frame `t`, or a box of it (dims.t = 1), with the study's metadata.
-  absl::StatusOr<Study> DecodeRegion(int64_t t, const esw::Box& box);
+  absl::StatusOr<Study> DecodeRegion(int64_t t, const Box& box);
   absl::StatusOr<Study> DecodeFrame(int64_t t);
   absl::StatusOr<Study> DecodeAll();
   // A box of frame `t` into frame `t_out` of `out` (dims and type must match the box).
-  absl::Status DecodeInto(int64_t t, const esw::Box& box, Study& out, int64_t t_out);
+  absl::Status DecodeInto(int64_t t, const Box& box, Study& out, int64_t t_out);
 
   // The pieces KeyImage rendering reads directly. The group of frames holding frame `t`
   // (0 <= t < dims.t).
@@ -56,14 +59,15 @@ class KeyBlockReader {
  private:
   KeyBlockReader() = default;
   friend class KeyBlockPlayer;
-  absl::StatusOr<std::string> ReadUnit(const esw::UnitRef& ref, const std::string& what);
+  absl::StatusOr<std::string> ReadUnit(const container::UnitRef& ref, const std::string& what);
   absl::StatusOr<const std::string*> Chunk(size_t group, uint32_t chunk);
 
-  std::unique_ptr<esw::ByteSource> source_;
+  std::unique_ptr<container::ByteSource> source_;
   std::string name_;
   KeyBlockIndex index_;
   Study meta_;
   std::map<std::pair<size_t, uint32_t>, std::string> chunks_;  // parsed chunks, kept
+  container::UnitReader units_;  // CRC check (KeyBlock units are never zstd frames)
   uint64_t bytes_read_ = 0;
 };
 

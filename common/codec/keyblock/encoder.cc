@@ -8,21 +8,15 @@
 
 #include "absl/strings/str_cat.h"
 #include "common/base/status_macros.h"
-#include "common/codec/esw/crc32c.h"
+#include "common/codec/container/byte_source.h"
+#include "common/codec/container/container.h"
+#include "common/codec/container/metadata.h"
+#include "common/codec/container/unit_io.h"
 #include "common/codec/keyblock/birch.h"
 #include "common/codec/keyblock/format.h"
 
 namespace voxcast::keyblock {
 namespace {
-
-esw::UnitRef WriteUnit(std::string& out, const std::string& raw) {
-  esw::UnitRef r;
-  r.offset = out.size();
-  r.stored_bytes = r.raw_bytes = static_cast<uint32_t>(raw.size());
-  out += raw;
-  r.crc32c = esw::Crc32c(raw.data(), raw.size());
-  return r;
-}
 
 template <typename T>
 void PutValue(std::string& out, double v) {
@@ -54,8 +48,9 @@ absl::StatusOr<KeyBlockStats> EncodeKeyBlock(const Study& s, const KeyBlockOptio
   const auto [lo, hi] = s.StoredRange();
   const double scale = hi > lo ? 255.0 / (hi - lo) : 1.0;  // distances on the 0..255 scale
 
-  out = SerializeKeyBlockHeader();
-  x.metadata = WriteUnit(out, esw::MetadataJson(s));
+  out = container::SerializeHeader(kKeyBlockFormat, 0);
+  container::UnitWriter units(out);  // stored as they are: KeyBlock units are never zstd frames
+  VOXCAST_ASSIGN_OR_RETURN(x.metadata, units.Write(container::MetadataJson(s)));
   KeyBlockStats st;
   const int64_t gof = o.gof > 0 ? o.gof : d.t;
   std::vector<float> block(m);
@@ -141,16 +136,17 @@ absl::StatusOr<KeyBlockStats> EncodeKeyBlock(const Study& s, const KeyBlockOptio
         }
         chunk.append(reinterpret_cast<const char*>(&lvn[k]), sizeof(uint32_t));
       }
-      g.chunks.push_back(WriteUnit(out, chunk));
+      VOXCAST_ASSIGN_OR_RETURN(container::UnitRef ref, units.Write(chunk));
+      g.chunks.push_back(ref);
     }
     st.keyblocks += g.keyblocks;
     x.groups.push_back(std::move(g));
   }
-  for (int64_t t = 0; t < d.t; ++t) x.tables.push_back(WriteUnit(out, tables[t]));
-  const std::string idx = SerializeKeyBlockIndex(x);
-  const uint64_t at = out.size();
-  out += idx;
-  out += SerializeKeyBlockFooter(at, static_cast<uint32_t>(idx.size()), esw::Crc32c(idx.data(), idx.size()));
+  for (int64_t t = 0; t < d.t; ++t) {
+    VOXCAST_ASSIGN_OR_RETURN(container::UnitRef ref, units.Write(tables[t]));
+    x.tables.push_back(ref);
+  }
+  container::AppendIndexAndFooter(kKeyBlockFormat, SerializeKeyBlockIndex(x), out);
   if (o.progress && !report(1.0)) return cancelled();
   st.bytes = out.size();
   st.blocks = per_frame * d.t;
@@ -163,7 +159,7 @@ absl::StatusOr<KeyBlockStats> EncodeKeyBlockFile(const Study& study, const KeyBl
                                                  const std::string& path) {
   std::string bytes;
   VOXCAST_ASSIGN_OR_RETURN(KeyBlockStats st, EncodeKeyBlock(study, options, bytes));
-  VOXCAST_RETURN_IF_ERROR(esw::WriteFileAtomically(path, bytes));
+  VOXCAST_RETURN_IF_ERROR(container::WriteFileAtomically(path, bytes));
   return st;
 }
 

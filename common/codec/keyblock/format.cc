@@ -3,11 +3,14 @@
 #include <cstring>
 
 #include "absl/strings/str_cat.h"
+#include "common/codec/container/little_endian.h"
 
 namespace voxcast::keyblock {
 namespace {
 
-using Writer = esw::LeWriter;
+using container::kFooterBytes;
+using container::kHeaderBytes;
+using Writer = container::LeWriter;
 
 absl::Status Loss(absl::string_view what) { return absl::DataLossError(absl::StrCat("KeyBlock index: ", what)); }
 
@@ -27,24 +30,6 @@ size_t KeyBlockRecordBytes(const KeyBlockIndex& x) {
   return static_cast<size_t>(x.block[0]) * x.block[1] * x.block[2] * VoxelSize(x.type) + sizeof(uint32_t);
 }
 
-std::string SerializeKeyBlockHeader() {
-  Writer w;
-  w.PutBytes(kMagic.data(), kMagic.size());
-  w.Put<uint16_t>(kVersionMajor);
-  w.Put<uint16_t>(kVersionMinor);
-  w.Put<uint32_t>(0);
-  return std::move(w.str());
-}
-
-std::string SerializeKeyBlockFooter(uint64_t index_offset, uint32_t index_bytes, uint32_t index_crc) {
-  Writer w;
-  w.Put<uint64_t>(index_offset);
-  w.Put<uint32_t>(index_bytes);
-  w.Put<uint32_t>(index_crc);
-  w.PutBytes(kFooterMagic.data(), kFooterMagic.size());
-  return std::move(w.str());
-}
-
 std::string SerializeKeyBlockIndex(const KeyBlockIndex& x) {
   Writer w;
   w.Put<uint64_t>(x.dims.x);
@@ -62,14 +47,14 @@ std::string SerializeKeyBlockIndex(const KeyBlockIndex& x) {
     w.Put<uint32_t>(g.first_frame);
     w.Put<uint32_t>(g.frames);
     w.Put<uint32_t>(g.keyblocks);
-    for (const esw::UnitRef& r : g.chunks) w.PutRef(r);
+    for (const container::UnitRef& r : g.chunks) w.PutRef(r);
   }
-  for (const esw::UnitRef& r : x.tables) w.PutRef(r);
+  for (const container::UnitRef& r : x.tables) w.PutRef(r);
   return std::move(w.str());
 }
 
 absl::StatusOr<KeyBlockIndex> ParseKeyBlockIndex(absl::string_view bytes, uint64_t file_size) {
-  esw::LeReader r(bytes, "KeyBlock index");
+  container::LeReader r(bytes, "KeyBlock index");
   KeyBlockIndex x;
   uint64_t d[4];
   uint8_t type;
@@ -90,7 +75,7 @@ absl::StatusOr<KeyBlockIndex> ParseKeyBlockIndex(absl::string_view bytes, uint64
   for (uint16_t b : x.block)
     if (b == 0 || b > 256) return Loss(absl::StrCat("block edge ", b));
   const uint64_t data_end = file_size >= kFooterBytes ? file_size - kFooterBytes : 0;
-  auto check = [&](const esw::UnitRef& u, uint64_t exact, const std::string& what) -> absl::Status {
+  auto check = [&](const container::UnitRef& u, uint64_t exact, const std::string& what) -> absl::Status {
     if (u.offset < kHeaderBytes || u.offset > data_end || u.stored_bytes > data_end - u.offset) {
       return Loss(absl::StrCat(what, " lies outside the file"));
     }

@@ -4,8 +4,8 @@
 // Volume-KeyBlock table; then an index and a footer. Every chunk and table is a unit with a
 // CRC-32C in the index, so any block of any frame is read through one table and one chunk.
 //
-// Units, CRC-32C, byte sources and the metadata JSON are shared with the ESW format
-// (common/codec/esw/format.h).
+// The container (header, footer, units and their CRC-32C, byte sources, the metadata JSON)
+// is common/codec/container, shared with the ESW format.
 #ifndef VOXCAST_COMMON_CODEC_KEYBLOCK_FORMAT_H_
 #define VOXCAST_COMMON_CODEC_KEYBLOCK_FORMAT_H_
 
@@ -16,7 +16,8 @@
 
 #include "absl/status/statusor.h"
 #include "absl/strings/string_view.h"
-#include "common/codec/esw/format.h"
+#include "common/codec/container/container.h"
+#include "common/codec/container/unit.h"
 #include "common/volume/study.h"
 
 namespace voxcast::keyblock {
@@ -25,14 +26,16 @@ inline constexpr std::array<uint8_t, 8> kMagic = {0x89, 'K', 'B', 'K', '\r', '\n
 inline constexpr std::array<uint8_t, 8> kFooterMagic = {'K', 'B', 'K', 'I', 'N', 'D', 'E', 'X'};
 inline constexpr uint16_t kVersionMajor = 1;
 inline constexpr uint16_t kVersionMinor = 0;
-inline constexpr size_t kHeaderBytes = 16;
-inline constexpr size_t kFooterBytes = 24;
 inline constexpr uint32_t kChunkKeyBlocks = 1024;  // KeyBlocks per chunk unit
+
+// KeyBlock in the shared container; the format defines no header flags.
+inline constexpr container::ContainerFormat kKeyBlockFormat = {
+    kMagic, kFooterMagic, kVersionMajor, kVersionMinor, 0, "KeyBlock", "a"};
 
 struct GroupOfFrames {
   uint32_t first_frame = 0, frames = 0;
   uint32_t keyblocks = 0;                 // in order of first use within the group
-  std::vector<esw::UnitRef> chunks;       // ceil(keyblocks / kChunkKeyBlocks) units
+  std::vector<container::UnitRef> chunks;  // ceil(keyblocks / kChunkKeyBlocks) units
 };
 
 struct KeyBlockIndex {
@@ -42,9 +45,9 @@ struct KeyBlockIndex {
   std::array<uint16_t, 3> block = {16, 16, 16};  // voxels per block edge (anisotropic allowed)
   double dthres = 0;                              // informative: D_thres on the 0-255 scale
   uint16_t branching = 0;                         // informative: F
-  esw::UnitRef metadata;
+  container::UnitRef metadata;
   std::vector<GroupOfFrames> groups;
-  std::vector<esw::UnitRef> tables;  // one per frame: u32 KeyBlock index per block
+  std::vector<container::UnitRef> tables;  // one per frame: u32 KeyBlock index per block
 };
 
 // Blocks per axis: ceil(dims / block).
@@ -54,10 +57,8 @@ int64_t BlocksPerFrame(const KeyBlockIndex& x);
 // followed by its u32 LVN.
 size_t KeyBlockRecordBytes(const KeyBlockIndex& x);
 
-std::string SerializeKeyBlockHeader();
 std::string SerializeKeyBlockIndex(const KeyBlockIndex& x);
 absl::StatusOr<KeyBlockIndex> ParseKeyBlockIndex(absl::string_view bytes, uint64_t file_size);
-std::string SerializeKeyBlockFooter(uint64_t index_offset, uint32_t index_bytes, uint32_t index_crc);
 
 }  // namespace voxcast::keyblock
 

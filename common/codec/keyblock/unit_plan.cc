@@ -6,17 +6,11 @@
 
 #include "absl/strings/str_cat.h"
 #include "common/base/status_macros.h"
-#include "common/codec/esw/crc32c.h"
+#include "common/codec/container/container.h"
+#include "common/codec/container/unit_io.h"
 
 namespace voxcast::keyblock {
 namespace {
-
-absl::Status CheckFrame(const KeyBlockIndex& index, int64_t t) {
-  if (t < 0 || t >= index.dims.t) {
-    return absl::OutOfRangeError(absl::StrCat("frame ", t, " outside 0..", index.dims.t - 1));
-  }
-  return absl::OkStatus();
-}
 
 // The group of frames holding frame t (DecodeInto's search).
 size_t GroupOfFrame(const KeyBlockIndex& x, int64_t t) {
@@ -27,47 +21,35 @@ size_t GroupOfFrame(const KeyBlockIndex& x, int64_t t) {
 
 }  // namespace
 
-absl::StatusOr<std::vector<PlannedUnit>> PlanKeyBlockLayout(const esw::ByteSource& source) {
-  VOXCAST_ASSIGN_OR_RETURN(esw::IndexThroughFooter tail, esw::ReadIndexThroughFooter(source, kFooterMagic));
-  auto index = ParseKeyBlockIndex(tail.index, tail.index_offset + kFooterBytes);
-  if (!index.ok()) return absl::DataLossError(absl::StrCat(source.name(), ": ", index.status().message()));
-  return esw::LayoutUnits(source.size(), tail, index->metadata);
+absl::StatusOr<std::vector<PlannedUnit>> PlanKeyBlockLayout(const container::ByteSource& source) {
+  return container::PlanLayout(source, kKeyBlockFormat, ParseKeyBlockIndex);
 }
 
 absl::StatusOr<std::vector<PlannedUnit>> PlanKeyBlockTable(const KeyBlockIndex& index, int64_t t) {
-  VOXCAST_RETURN_IF_ERROR(CheckFrame(index, t));
-  const esw::UnitRef& r = index.tables[t];
-  return std::vector<PlannedUnit>{{r.offset, r.stored_bytes, r.crc32c, absl::StrCat("frame ", t, " table")}};
+  VOXCAST_RETURN_IF_ERROR(CheckFrame(index.dims, t));
+  return std::vector<PlannedUnit>{container::PlanUnit(index.tables[t], absl::StrCat("frame ", t, " table"))};
 }
 
 absl::StatusOr<std::vector<uint32_t>> ReadKeyBlockTable(const KeyBlockIndex& index, int64_t t,
-                                                        const esw::ByteSource& source) {
-  VOXCAST_RETURN_IF_ERROR(CheckFrame(index, t));
-  const esw::UnitRef& r = index.tables[t];
+                                                        const container::ByteSource& source) {
+  VOXCAST_RETURN_IF_ERROR(CheckFrame(index.dims, t));
+  const container::UnitRef& r = index.tables[t];
   const uint64_t blocks = static_cast<uint64_t>(BlocksPerFrame(index));
   if (r.stored_bytes != blocks * sizeof(uint32_t)) {
     return absl::DataLossError(absl::StrCat(source.name(), ": frame ", t, " table holds ", r.stored_bytes,
                                             " bytes for ", blocks, " blocks"));
   }
-  std::string bytes(r.stored_bytes, '\0');
-  VOXCAST_RETURN_IF_ERROR(source.Read(r.offset, r.stored_bytes, bytes.data()));
-  if (esw::Crc32c(bytes.data(), bytes.size()) != r.crc32c) {
-    return absl::DataLossError(absl::StrCat(source.name(), ": frame ", t, " table: CRC32C mismatch"));
-  }
+  VOXCAST_ASSIGN_OR_RETURN(std::string bytes,
+                           container::UnitReader().Read(source, r, absl::StrCat("frame ", t, " table")));
   std::vector<uint32_t> table(blocks);
   std::memcpy(table.data(), bytes.data(), bytes.size());
   return table;
 }
 
-absl::StatusOr<std::vector<PlannedUnit>> PlanKeyBlockChunks(const KeyBlockIndex& index, int64_t t, const esw::Box& box,
+absl::StatusOr<std::vector<PlannedUnit>> PlanKeyBlockChunks(const KeyBlockIndex& index, int64_t t, const Box& box,
                                                             const std::vector<uint32_t>& table) {
-  VOXCAST_RETURN_IF_ERROR(CheckFrame(index, t));
-  const Dims& d = index.dims;
-  if (box.empty() || !esw::WholeFrame(d).Contains(box)) {
-    return absl::OutOfRangeError(absl::StrCat("region ", box.lo[0], ",", box.lo[1], ",", box.lo[2], " - ", box.hi[0],
-                                              ",", box.hi[1], ",", box.hi[2], " is empty or outside the ", d.x, "x",
-                                              d.y, "x", d.z, " frame"));
-  }
+  VOXCAST_RETURN_IF_ERROR(CheckFrame(index.dims, t));
+  VOXCAST_RETURN_IF_ERROR(CheckBoxInFrame(box, index.dims));
   if (table.size() != static_cast<size_t>(BlocksPerFrame(index))) {
     return absl::InvalidArgumentError(absl::StrCat("frame ", t, " table of ", table.size(), " entries for ",
                                                    BlocksPerFrame(index), " blocks"));
@@ -90,10 +72,10 @@ absl::StatusOr<std::vector<PlannedUnit>> PlanKeyBlockChunks(const KeyBlockIndex&
       }
   std::vector<PlannedUnit> units;
   for (uint32_t c : chunks) {
-    const esw::UnitRef& r = g.chunks[c];
-    units.push_back({r.offset, r.stored_bytes, r.crc32c, absl::StrCat("group ", group, " KeyBlock chunk ", c)});
+    const container::UnitRef& r = g.chunks[c];
+    units.push_back(container::PlanUnit(g.chunks[c], absl::StrCat("group ", group, " KeyBlock chunk ", c)));
   }
-  std::sort(units.begin(), units.end(), [](const PlannedUnit& a, const PlannedUnit& b) { return a.offset < b.offset; });
+  container::SortByOffset(units);
   return units;
 }
 

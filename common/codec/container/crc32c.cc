@@ -1,4 +1,4 @@
-#include "common/codec/esw/crc32c.h"
+#include "common/codec/container/crc32c.h"
 
 #include <array>
 #include <cstring>
@@ -8,7 +8,7 @@
 #include <nmmintrin.h>
 #endif
 
-namespace voxcast::esw {
+namespace voxcast::container {
 namespace {
 
 constexpr uint32_t kPoly = 0x82F63B78u;
@@ -77,4 +77,4 @@ uint32_t Crc32c(const void* data, size_t n, uint32_t crc) {
   return ~crc;
 }
 
-}  // namespace voxcast::esw
+}  // namespace voxcast::container

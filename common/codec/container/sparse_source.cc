@@ -1,4 +1,4 @@
-#include "common/codec/esw/sparse_source.h"
+#include "common/codec/container/sparse_source.h"
 
 #include <algorithm>
 #include <cstring>
@@ -7,7 +7,7 @@
 
 #include "absl/strings/str_cat.h"
 
-namespace voxcast::esw {
+namespace voxcast::container {
 
 SparseSource::SparseSource(uint64_t file_bytes, std::string name) : size_(file_bytes), name_(std::move(name)) {}
 
@@ -74,4 +74,4 @@ absl::Status SparseSource::Read(uint64_t offset, size_t n, void* dst) const {
   return absl::OkStatus();
 }
 
-}  // namespace voxcast::esw
+}  // namespace voxcast::container

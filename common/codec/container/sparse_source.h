@@ -2,8 +2,8 @@
 // each at its offset in a file of known size. The readers (EswReader, KeyBlockReader) run
 // on it unchanged, so a client's decode of fetched units equals the server's decode of the
 // whole file bit for bit, and a unit the planner forgot is an error, never zeros.
-#ifndef VOXCAST_COMMON_CODEC_ESW_SPARSE_SOURCE_H_
-#define VOXCAST_COMMON_CODEC_ESW_SPARSE_SOURCE_H_
+#ifndef VOXCAST_COMMON_CODEC_CONTAINER_SPARSE_SOURCE_H_
+#define VOXCAST_COMMON_CODEC_CONTAINER_SPARSE_SOURCE_H_
 
 #include <cstdint>
 #include <map>
@@ -11,9 +11,9 @@
 
 #include "absl/status/status.h"
 #include "absl/strings/string_view.h"
-#include "common/codec/esw/format.h"
+#include "common/codec/container/byte_source.h"
 
-namespace voxcast::esw {
+namespace voxcast::container {
 
 class SparseSource final : public ByteSource {
  public:
@@ -45,6 +45,6 @@ class SparseSource final : public ByteSource {
   uint64_t held_ = 0;
 };
 
-}  // namespace voxcast::esw
+}  // namespace voxcast::container
 
-#endif  // VOXCAST_COMMON_CODEC_ESW_SPARSE_SOURCE_H_
+#endif  // VOXCAST_COMMON_CODEC_CONTAINER_SPARSE_SOURCE_H_
