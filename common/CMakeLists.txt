@@ -15,6 +15,7 @@ add_library(voxcast_volume
   volume/read_policy.cc
   volume/study_json.cc
   volume/box.cc
+  volume/bricks.cc
   volume/internal/raw_samples.cc
   volume/internal/text_header.cc
   volume/internal/siemens_csa.cc

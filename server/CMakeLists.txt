@@ -41,11 +41,11 @@ add_library(voxcast_block_service service/block_service.cc)
 target_link_libraries(voxcast_block_service PUBLIC voxcast_proto voxcast_store voxcast_auth
   PRIVATE voxcast_esw_decoder voxcast_keyblock_decoder)
 
-# Renderers: the interface, the CPU reference, bricks, image files. No GL here; the GL
-# backends live in their own libraries (one per GL provider).
+# Renderers: the interface, the CPU reference, image files. No GL here; the GL backends live
+# in their own libraries (one per GL provider). Bricks (common/volume/bricks.h) come from
+# voxcast_volume, below both the renderers and the brick cache.
 add_library(voxcast_render
   render/render_backend.cc
-  render/bricks.cc
   render/view.cc
   render/trails.cc
   render/cpu_raycaster.cc
@@ -74,7 +74,7 @@ target_link_libraries(voxcast_observability PUBLIC voxcast_base prometheus-cpp::
 
 # Brick range tables of encodings (derived/): written by encode jobs, read by the render path.
 add_library(voxcast_brick_ranges cache/brick_ranges.cc)
-target_link_libraries(voxcast_brick_ranges PUBLIC voxcast_render voxcast_store PRIVATE voxcast_container)
+target_link_libraries(voxcast_brick_ranges PUBLIC voxcast_volume voxcast_store PRIVATE voxcast_container)
 
 # The decoded-brick cache and RenderService (one-shot frames and streamed sessions).
 add_library(voxcast_render_service cache/brick_cache.cc service/render_service.cc service/render_params.cc

@@ -39,7 +39,7 @@
 #include "server/bench/service_bench.h"
 #include "server/codec/esw_cli.h"
 #include "server/codec/keyblock_cli.h"
-#include "server/render/bricks.h"
+#include "common/volume/bricks.h"
 #include "server/render/image_io.h"
 #include "server/render/keyimage.h"
 #include "server/render/render_cli.h"

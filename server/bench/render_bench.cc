@@ -15,8 +15,8 @@
 #include "absl/strings/str_split.h"
 #include "common/base/status_macros.h"
 #include "common/metrics/metrics.h"
+#include "common/volume/bricks.h"
 #include "common/volume/volume_io.h"
-#include "server/render/bricks.h"
 #include "server/render/cpu_raycaster.h"
 #include "server/render/render_cli.h"
 

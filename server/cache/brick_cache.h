@@ -25,9 +25,9 @@
 
 #include "absl/status/statusor.h"
 #include "common/volume/box.h"
+#include "common/volume/bricks.h"
 #include "common/volume/study.h"
 #include "server/cache/brick_ranges.h"
-#include "server/render/bricks.h"
 
 namespace voxcast {
 

@@ -10,8 +10,8 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "common/volume/bricks.h"
 #include "common/volume/study.h"
-#include "server/render/bricks.h"
 #include "server/store/study_store.h"
 
 namespace voxcast {

@@ -9,7 +9,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "common/base/status_macros.h"
-#include "server/render/bricks.h"
+#include "common/volume/bricks.h"
 
 namespace voxcast {
 namespace {

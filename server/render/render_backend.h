@@ -12,8 +12,8 @@
 
 #include "absl/status/statusor.h"
 #include "common/tf/transfer_function.h"
+#include "common/volume/bricks.h"
 #include "common/volume/study.h"
-#include "server/render/bricks.h"
 #include "server/render/render_types.h"
 #include "server/render/trails.h"
 #include "server/render/view.h"

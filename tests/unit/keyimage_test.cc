@@ -11,7 +11,7 @@
 #include <gtest/gtest.h>
 
 #include "common/codec/keyblock/encoder.h"
-#include "server/render/bricks.h"
+#include "common/volume/bricks.h"
 #include "server/render/cpu_raycaster.h"
 
 namespace voxcast {

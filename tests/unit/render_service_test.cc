@@ -14,7 +14,7 @@
 #include "common/codec/esw/decoder.h"
 #include "common/codec/esw/encoder.h"
 #include "common/codec/keyblock/encoder.h"
-#include "server/render/bricks.h"
+#include "common/volume/bricks.h"
 #include "server/render/cpu_raycaster.h"
 #include "server/render/image_io.h"
 #include "tests/testing/phantoms.h"

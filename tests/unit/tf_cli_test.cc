@@ -12,9 +12,9 @@
 
 #include "absl/strings/match.h"
 #include "common/tf/auto_tf.h"
+#include "common/volume/bricks.h"
 #include "common/volume/nrrd.h"
 #include "common/volume/volume_io.h"
-#include "server/render/bricks.h"
 #include "server/render/cpu_raycaster.h"
 #include "server/render/render_cli.h"
 #include "tests/testing/phantoms.h"

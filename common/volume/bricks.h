@@ -3,8 +3,10 @@
 // side (replicated at the volume's edges), so trilinear samples and central-difference
 // gradients anywhere inside a brick read that brick alone. Bricks come through a
 // BrickSource, so a codec can decode them on demand instead of loading whole volumes.
-#ifndef VOXCAST_SERVER_RENDER_BRICKS_H_
-#define VOXCAST_SERVER_RENDER_BRICKS_H_
+// Geometry and the source interface only (no renderer, no codec): the decoded-brick cache
+// (server/cache) and the renderers (server/render) both sit on it.
+#ifndef VOXCAST_COMMON_VOLUME_BRICKS_H_
+#define VOXCAST_COMMON_VOLUME_BRICKS_H_
 
 #include <array>
 #include <cstdint>
@@ -95,4 +97,4 @@ class StudyBrickSource final : public BrickSource {
 
 }  // namespace voxcast
 
-#endif  // VOXCAST_SERVER_RENDER_BRICKS_H_
+#endif  // VOXCAST_COMMON_VOLUME_BRICKS_H_

@@ -1,4 +1,4 @@
-#include "server/render/bricks.h"
+#include "common/volume/bricks.h"
 
 #include <algorithm>
 #include <atomic>
