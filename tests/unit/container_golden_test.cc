@@ -19,28 +19,31 @@
 #include <random>
 #include <sstream>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include <gtest/gtest.h>
 
 #include "absl/strings/str_cat.h"
-#include "common/codec/container/sparse_source.h"
+#include "common/base/status_macros.h"
 #include "common/codec/esw/decoder.h"
 #include "common/codec/esw/encoder.h"
 #include "common/codec/esw/unit_plan.h"
 #include "common/codec/keyblock/decoder.h"
 #include "common/codec/keyblock/encoder.h"
 #include "common/codec/keyblock/unit_plan.h"
+#include "common/volume/box.h"
 #include "common/volume/study.h"
+#include "tests/testing/sparse_copy.h"
 
 namespace voxcast {
 namespace {
 
-using esw::Box;
 using container::MemorySource;
 using container::PlannedUnit;
-using container::SparseSource;
-using esw::WholeFrame;
+using testing::Concat;
+using testing::SameVoxels;
+using testing::Sparse;
 
 // ---- Phantoms ---------------------------------------------------------------------------
 
@@ -161,6 +164,21 @@ bool ReadFile(const std::string& path, std::string& out) {
   return true;
 }
 
+// The committed file of every case of `codec`, with its case (a missing file fails the test).
+std::vector<std::pair<GoldenCase, std::string>> Goldens(Codec codec) {
+  std::vector<std::pair<GoldenCase, std::string>> out;
+  for (const GoldenCase& g : Cases()) {
+    if (g.codec != codec) continue;
+    std::string bytes;
+    if (!ReadFile(GoldenPath(g.file), bytes)) {
+      ADD_FAILURE() << "cannot read " << GoldenPath(g.file);
+      continue;
+    }
+    out.emplace_back(g, std::move(bytes));
+  }
+  return out;
+}
+
 // Generator mode: VOXCAST_WRITE_GOLDEN=DIR writes every case's file to DIR.
 const char* WriteDir() { return std::getenv("VOXCAST_WRITE_GOLDEN"); }
 
@@ -196,20 +214,27 @@ Error Compare(const Study& want, const Study& got) {
   return e;
 }
 
-std::unique_ptr<SparseSource> Sparse(const std::string& file, const std::vector<PlannedUnit>& units) {
-  auto s = std::make_unique<SparseSource>(file.size(), "golden (sparse)");
-  for (const PlannedUnit& u : units) EXPECT_TRUE(s->Add(u.offset, file.substr(u.offset, u.bytes)).ok()) << u.what;
-  return s;
-}
-
-std::vector<PlannedUnit> Concat(std::vector<PlannedUnit> a, const std::vector<PlannedUnit>& b) {
-  a.insert(a.end(), b.begin(), b.end());
-  return a;
-}
-
-bool SameVoxels(const Study& a, const Study& b) {
-  return a.dims() == b.dims() && a.type() == b.type() &&
-         std::equal(a.FrameBytesView(0).begin(), a.FrameBytesView(0).end(), b.FrameBytesView(0).begin());
+// A committed file opened by `Reader` and every frame it decodes, checked to have the
+// phantom's grid and metadata; an error where the reader fails or the grid differs.
+template <typename Reader>
+struct Decoded {
+  std::unique_ptr<Reader> reader;
+  Study study;
+};
+template <typename Reader>
+absl::StatusOr<Decoded<Reader>> OpenAndDecode(const std::string& bytes, const std::string& name, const Study& want) {
+  Decoded<Reader> d;
+  VOXCAST_ASSIGN_OR_RETURN(d.reader, Reader::Open(MemorySource(bytes, name)));
+  VOXCAST_ASSIGN_OR_RETURN(d.study, d.reader->DecodeAll());
+  if (!(d.study.dims() == want.dims()) || d.study.type() != want.type()) {
+    return absl::InternalError("decoded grid or voxel type differs from the phantom's");
+  }
+  EXPECT_EQ(d.study.spacing, want.spacing);
+  EXPECT_EQ(d.study.origin, want.origin);
+  EXPECT_EQ(d.study.patient_id, want.patient_id);
+  EXPECT_EQ(d.study.series_description, want.series_description);
+  EXPECT_EQ(d.study.frame_times_s, want.frame_times_s);
+  return d;
 }
 
 // A box inside the frame that crosses block and brick edges and does not start at 0.
@@ -252,24 +277,14 @@ TEST(ContainerGolden, EncodingThePhantomsGivesTheGoldenBytes) {
 
 TEST(ContainerGolden, GoldenEswFilesDecodeToThePhantom) {
   if (WriteDir()) GTEST_SKIP() << "writing golden files";
-  for (const GoldenCase& g : Cases()) {
-    if (g.codec != Codec::kEsw) continue;
+  for (const auto& [g, golden] : Goldens(Codec::kEsw)) {
     SCOPED_TRACE(g.file);
-    std::string golden;
-    ASSERT_TRUE(ReadFile(GoldenPath(g.file), golden)) << GoldenPath(g.file);
-    auto reader = esw::EswReader::Open(MemorySource(golden, g.file));
-    ASSERT_TRUE(reader.ok()) << reader.status();
     const Study want = g.phantom();
-    auto got = (*reader)->DecodeAll();
-    ASSERT_TRUE(got.ok()) << got.status();
-    ASSERT_EQ(got->dims(), want.dims());
-    ASSERT_EQ(got->type(), want.type());
-    EXPECT_EQ(got->spacing, want.spacing);
-    EXPECT_EQ(got->origin, want.origin);
-    EXPECT_EQ(got->patient_id, want.patient_id);
-    EXPECT_EQ(got->series_description, want.series_description);
-    EXPECT_EQ(got->frame_times_s, want.frame_times_s);
-    EXPECT_EQ(((*reader)->index().flags & esw::kFlagZstd) != 0, g.esw.zstd);
+    auto decoded = OpenAndDecode<esw::EswReader>(golden, g.file, want);
+    ASSERT_TRUE(decoded.ok()) << decoded.status();
+    auto& reader = decoded->reader;
+    const Study& got = decoded->study;
+    EXPECT_EQ((reader->index().flags & esw::kFlagZstd) != 0, g.esw.zstd);
     // The decoder reconstructs exactly what the closed-loop encoder did: its reported error
     // is the error of the committed file.
     esw::EncodeProgress last;
@@ -281,49 +296,43 @@ TEST(ContainerGolden, GoldenEswFilesDecodeToThePhantom) {
     std::string again;
     auto stats = esw::EncodeEsw(want, o, again);
     ASSERT_TRUE(stats.ok()) << stats.status();
-    const Error e = Compare(want, *got);
+    const Error e = Compare(want, got);
     EXPECT_EQ(static_cast<double>(e.max_abs), last.max_abs_err);
     EXPECT_GT(e.psnr_db, 30) << "max abs error " << e.max_abs;
     if (g.esw.max_error >= 0) {
       EXPECT_LE(e.max_abs, g.esw.max_error);
       EXPECT_GT(stats->frames[0].corrected, 0) << "the bound needed no residual correction";
-      EXPECT_GT((*reader)->index().frames[0].correction_step, 0);
+      EXPECT_GT(reader->index().frames[0].correction_step, 0);
     }
     if (g.esw.motion && want.dims().t > 1) {
-      EXPECT_EQ((*reader)->index().frames[1].kind, esw::FrameKind::kPredicted);
+      EXPECT_EQ(reader->index().frames[1].kind, esw::FrameKind::kPredicted);
     }
   }
 }
 
 TEST(ContainerGolden, GoldenKeyBlockFileDecodesToThePhantom) {
   if (WriteDir()) GTEST_SKIP() << "writing golden files";
-  for (const GoldenCase& g : Cases()) {
-    if (g.codec != Codec::kKeyBlock) continue;
+  for (const auto& [g, golden] : Goldens(Codec::kKeyBlock)) {
     SCOPED_TRACE(g.file);
-    std::string golden;
-    ASSERT_TRUE(ReadFile(GoldenPath(g.file), golden)) << GoldenPath(g.file);
-    auto reader = keyblock::KeyBlockReader::Open(MemorySource(golden, g.file));
-    ASSERT_TRUE(reader.ok()) << reader.status();
     const Study want = g.phantom();
-    auto got = (*reader)->DecodeAll();
-    ASSERT_TRUE(got.ok()) << got.status();
-    ASSERT_EQ(got->dims(), want.dims());
-    EXPECT_EQ(got->origin, want.origin);
-    EXPECT_EQ(got->frame_times_s, want.frame_times_s);
-    const keyblock::KeyBlockIndex& x = (*reader)->index();
+    auto decoded = OpenAndDecode<keyblock::KeyBlockReader>(golden, g.file, want);
+    ASSERT_TRUE(decoded.ok()) << decoded.status();
+    auto& reader = decoded->reader;
+    const Study& got = decoded->study;
+    const keyblock::KeyBlockIndex& x = reader->index();
     EXPECT_EQ(x.groups.size(), 2u);
     int64_t keyblocks = 0;
     for (const auto& gof : x.groups) keyblocks += gof.keyblocks;
     EXPECT_LT(keyblocks, keyblock::BlocksPerFrame(x) * x.dims.t) << "no KeyBlock is shared";
     // A KeyBlock is a cluster centroid within D_thres (on the 0..255 scale) of its blocks.
-    const Error e = Compare(want, *got);
+    const Error e = Compare(want, got);
     EXPECT_GT(e.psnr_db, 35) << "max abs error " << e.max_abs;
     // The player (the LVN scheme) yields the same frames as random access.
-    keyblock::KeyBlockPlayer player(**reader);
+    keyblock::KeyBlockPlayer player(*reader);
     for (int64_t t = 0; t < x.dims.t; ++t) {
       auto frame = player.Next();
       ASSERT_TRUE(frame.ok()) << frame.status();
-      auto random = (*reader)->DecodeFrame(t);
+      auto random = reader->DecodeFrame(t);
       ASSERT_TRUE(random.ok()) << random.status();
       EXPECT_TRUE(SameVoxels(*frame, *random)) << "frame " << t;
     }
@@ -334,11 +343,8 @@ TEST(ContainerGolden, GoldenKeyBlockFileDecodesToThePhantom) {
 
 TEST(ContainerGolden, GoldenEswPlansRead) {
   if (WriteDir()) GTEST_SKIP() << "writing golden files";
-  for (const GoldenCase& g : Cases()) {
-    if (g.codec != Codec::kEsw) continue;
+  for (const auto& [g, golden] : Goldens(Codec::kEsw)) {
     SCOPED_TRACE(g.file);
-    std::string golden;
-    ASSERT_TRUE(ReadFile(GoldenPath(g.file), golden)) << GoldenPath(g.file);
     auto full = esw::EswReader::Open(MemorySource(golden, g.file)).value();
     const esw::EswIndex& x = full->index();
     auto layout = esw::PlanEswLayout(*MemorySource(golden, g.file));
@@ -366,11 +372,8 @@ TEST(ContainerGolden, GoldenEswPlansRead) {
 
 TEST(ContainerGolden, GoldenKeyBlockPlansRead) {
   if (WriteDir()) GTEST_SKIP() << "writing golden files";
-  for (const GoldenCase& g : Cases()) {
-    if (g.codec != Codec::kKeyBlock) continue;
+  for (const auto& [g, golden] : Goldens(Codec::kKeyBlock)) {
     SCOPED_TRACE(g.file);
-    std::string golden;
-    ASSERT_TRUE(ReadFile(GoldenPath(g.file), golden)) << GoldenPath(g.file);
     auto full = keyblock::KeyBlockReader::Open(MemorySource(golden, g.file)).value();
     const keyblock::KeyBlockIndex& x = full->index();
     auto source = MemorySource(golden, g.file);

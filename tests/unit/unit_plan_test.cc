@@ -25,12 +25,16 @@
 #include "common/codec/keyblock/unit_plan.h"
 #include "common/volume/box.h"
 #include "tests/testing/phantoms.h"
+#include "tests/testing/sparse_copy.h"
 
 namespace voxcast {
 namespace {
 
 using container::PlannedUnit;
 using container::SparseSource;
+using testing::Concat;
+using testing::SameVoxels;
+using testing::Sparse;
 
 // Smooth blobs, a texture and seeded noise, moving by `step` voxels per frame (the ESW
 // format tests' phantom): predicted frames find real motion.
@@ -55,30 +59,6 @@ std::string EncodeKeyBlockBytes(const Study& s, const keyblock::KeyBlockOptions&
   auto st = keyblock::EncodeKeyBlock(s, o, bytes);
   EXPECT_TRUE(st.ok()) << st.status();
   return bytes;
-}
-
-// A sparse copy of `file` holding `units`, but not units[skip]; units[corrupt] with one
-// byte flipped.
-std::unique_ptr<SparseSource> Sparse(const std::string& file, const std::vector<PlannedUnit>& units, int skip = -1,
-                                     int corrupt = -1) {
-  auto s = std::make_unique<SparseSource>(file.size(), "sparse.test");
-  for (int i = 0; i < static_cast<int>(units.size()); ++i) {
-    if (i == skip) continue;
-    std::string b = file.substr(units[i].offset, units[i].bytes);
-    if (i == corrupt) b[b.size() / 2] ^= 0x10;
-    EXPECT_TRUE(s->Add(units[i].offset, b).ok()) << units[i].what;
-  }
-  return s;
-}
-
-std::vector<PlannedUnit> Concat(std::vector<PlannedUnit> a, const std::vector<PlannedUnit>& b) {
-  a.insert(a.end(), b.begin(), b.end());
-  return a;
-}
-
-bool SameVoxels(const Study& a, const Study& b) {
-  return a.dims() == b.dims() && a.type() == b.type() &&
-         std::memcmp(a.FrameBytesView(0).data(), b.FrameBytesView(0).data(), a.FrameBytes()) == 0;
 }
 
 // The whole frame, random boxes, and small boxes beside brick edges (where a predicted
