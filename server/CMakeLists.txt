@@ -15,7 +15,7 @@ target_link_libraries(voxcast_codec_cli PUBLIC voxcast_esw_encoder voxcast_keybl
 # The storage interface (store/object_store.h): files on a volume, or an S3-compatible object
 # store over libcurl (SigV4 signing) with libxml2 for its listings.
 add_library(voxcast_objects store/file_object_store.cc store/s3_object_store.cc store/s3_xml.cc store/random_id.cc)
-target_link_libraries(voxcast_objects PUBLIC voxcast_esw_decoder absl::status absl::statusor absl::strings
+target_link_libraries(voxcast_objects PUBLIC voxcast_container absl::status absl::statusor absl::strings
   PRIVATE CURL::libcurl LibXml2::LibXml2 OpenSSL::Crypto absl::time Threads::Threads)
 
 # The study store: objects per study and their catalog (store/study_store.h): SQLite by
@@ -49,11 +49,11 @@ target_link_libraries(voxcast_unit_fetch PUBLIC voxcast_api voxcast_store voxcas
 add_library(voxcast_block_service service/block_service.cc)
 target_link_libraries(voxcast_block_service PUBLIC voxcast_proto voxcast_store voxcast_auth voxcast_unit_fetch)
 
-# Renderers: the interface, the CPU reference, bricks, image files. No GL here; the GL
-# backends live in their own libraries (one per GL provider).
+# Renderers: the interface, the CPU reference, image files. No GL here; the GL backends live
+# in their own libraries (one per GL provider). Bricks (common/volume/bricks.h) come from
+# voxcast_volume, below both the renderers and the brick cache.
 add_library(voxcast_render
   render/render_backend.cc
-  render/bricks.cc
   render/view.cc
   render/trails.cc
   render/cpu_raycaster.cc
@@ -82,7 +82,7 @@ target_link_libraries(voxcast_observability PUBLIC voxcast_base prometheus-cpp::
 
 # Brick range tables of encodings (derived/): written by encode jobs, read by the render path.
 add_library(voxcast_brick_ranges cache/brick_ranges.cc)
-target_link_libraries(voxcast_brick_ranges PUBLIC voxcast_render voxcast_store PRIVATE voxcast_esw_decoder)
+target_link_libraries(voxcast_brick_ranges PUBLIC voxcast_volume voxcast_store PRIVATE voxcast_container)
 
 # The decoded-brick cache and RenderService (one-shot frames and streamed sessions).
 # Typed requests and results: the one conversion between each request's proto and its

@@ -85,7 +85,7 @@ target_link_libraries(make_keyblock_seeds PRIVATE voxcast_keyblock_encoder)
 # Render request validation (the flags the CLI and the RenderService share) and the fetch
 # path's unit planners over sparse copies (seeded from both codecs' corpora).
 voxcast_fuzz_target(voxcast_render_args fuzz/render_args_fuzzer.cc voxcast_api render_args)
-voxcast_fuzz_target(voxcast_unit_plan fuzz/unit_plan_fuzzer.cc voxcast_keyblock_decoder esw)
+voxcast_fuzz_target(voxcast_unit_plan fuzz/unit_plan_fuzzer.cc "voxcast_esw_decoder;voxcast_keyblock_decoder" esw)
 voxcast_fuzz_target(voxcast_pacs fuzz/pacs_fuzzer.cc voxcast_pacs pacs)
 voxcast_fuzz_target(voxcast_tokens fuzz/tokens_fuzzer.cc voxcast_auth tokens)
 voxcast_fuzz_target(voxcast_range_table fuzz/range_table_fuzzer.cc voxcast_render_service range_table)
@@ -121,6 +121,13 @@ gtest_discover_tests(voxcast_codec_peers_test DISCOVERY_TIMEOUT 60)
 add_executable(voxcast_esw_format_test unit/esw_format_test.cc)
 target_link_libraries(voxcast_esw_format_test PRIVATE voxcast_esw_encoder voxcast_metrics voxcast_testing GTest::gtest_main)
 gtest_discover_tests(voxcast_esw_format_test DISCOVERY_TIMEOUT 60)
+
+# Golden files of both container formats (tests/golden/): the encoders still write them byte
+# for byte, and they still decode and plan.
+add_executable(voxcast_container_golden_test unit/container_golden_test.cc)
+target_link_libraries(voxcast_container_golden_test PRIVATE voxcast_esw_encoder voxcast_keyblock_encoder voxcast_testing
+  GTest::gtest_main)
+gtest_discover_tests(voxcast_container_golden_test DISCOVERY_TIMEOUT 60)
 
 add_executable(voxcast_keyimage_test unit/keyimage_test.cc)
 target_link_libraries(voxcast_keyimage_test PRIVATE voxcast_keyimage voxcast_keyblock_encoder GTest::gtest_main)

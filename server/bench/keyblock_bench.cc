@@ -13,11 +13,12 @@
 #include "absl/strings/str_split.h"
 #include "common/base/cli.h"
 #include "common/base/status_macros.h"
+#include "common/codec/container/byte_source.h"
 #include "common/codec/keyblock/decoder.h"
 #include "common/codec/keyblock/encoder.h"
 #include "common/metrics/metrics.h"
+#include "common/volume/bricks.h"
 #include "common/volume/volume_io.h"
-#include "server/render/bricks.h"
 #include "server/render/cpu_raycaster.h"
 #include "server/render/keyimage.h"
 #include "server/render/render_cli.h"
@@ -215,7 +216,7 @@ void Run(const std::string& name, const Study& s, std::array<int, 3> block, cons
                 << std::endl;
       continue;
     }
-    auto reader = keyblock::KeyBlockReader::Open(esw::MemorySource(bytes, name + ".kbk")).value();
+    auto reader = keyblock::KeyBlockReader::Open(container::MemorySource(bytes, name + ".kbk")).value();
     const auto t0 = Clock::now();
     keyblock::KeyBlockPlayer player(*reader);
     Study decoded = Study::Create(s.dims(), s.type()).value();

@@ -14,15 +14,15 @@ namespace {
 
 // A non-owning view of a source, for a reader that only parses the index during Open (and
 // is dropped before the source): one open object, one HEAD on S3, not two.
-class BorrowedSource final : public esw::ByteSource {
+class BorrowedSource final : public container::ByteSource {
  public:
-  explicit BorrowedSource(const esw::ByteSource& source) : source_(source) {}
+  explicit BorrowedSource(const container::ByteSource& source) : source_(source) {}
   uint64_t size() const override { return source_.size(); }
   absl::Status Read(uint64_t offset, size_t n, void* dst) const override { return source_.Read(offset, n, dst); }
   std::string name() const override { return source_.name(); }
 
  private:
-  const esw::ByteSource& source_;
+  const container::ByteSource& source_;
 };
 
 absl::StatusOr<const StoredEncoding*> SelectEncoding(const StoredStudy& s, EncodingChoice codec) {
@@ -52,9 +52,9 @@ int64_t MtimeNs(const struct stat& st) {
   return static_cast<int64_t>(st.st_mtim.tv_sec) * 1000000000 + st.st_mtim.tv_nsec;
 }
 
-esw::Box BoxOf(const FetchCall& c, const Dims& d) {
-  if (!c.region) return esw::WholeFrame(d);
-  esw::Box box;
+Box BoxOf(const FetchCall& c, const Dims& d) {
+  if (!c.region) return WholeFrame(d);
+  Box box;
   for (int a = 0; a < 3; ++a) box.lo[a] = (*c.region)[a], box.hi[a] = (*c.region)[3 + a];
   return box;
 }
@@ -118,15 +118,15 @@ absl::StatusOr<std::shared_ptr<const OpenEncoding>> UnitFetch::Open(const std::s
   return std::shared_ptr<const OpenEncoding>(std::move(f));
 }
 
-absl::StatusOr<std::vector<esw::PlannedUnit>> UnitFetch::CodebookPlan(const OpenEncoding& f, const FetchCall& call) {
+absl::StatusOr<std::vector<container::PlannedUnit>> UnitFetch::CodebookPlan(const OpenEncoding& f, const FetchCall& call) {
   VOXCAST_RETURN_IF_ERROR(ValidateFetchCall(call, f.dims));
   if (f.codec == EncodingChoice::kEsw) return esw::PlanEswCodebooks(f.esw, call.frame);
   return keyblock::PlanKeyBlockTable(f.kbk, call.frame);
 }
 
-absl::StatusOr<std::vector<esw::PlannedUnit>> UnitFetch::BrickPlan(const OpenEncoding& f, const FetchCall& call) {
+absl::StatusOr<std::vector<container::PlannedUnit>> UnitFetch::BrickPlan(const OpenEncoding& f, const FetchCall& call) {
   VOXCAST_RETURN_IF_ERROR(ValidateFetchCall(call, f.dims));
-  const esw::Box box = BoxOf(call, f.dims);
+  const Box box = BoxOf(call, f.dims);
   if (f.codec == EncodingChoice::kEsw) return esw::PlanEswBricks(f.esw, call.frame, box);
   VOXCAST_ASSIGN_OR_RETURN(const std::vector<uint32_t> table, keyblock::ReadKeyBlockTable(f.kbk, call.frame, *f.source));
   return keyblock::PlanKeyBlockChunks(f.kbk, call.frame, box, table);

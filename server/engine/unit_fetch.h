@@ -22,6 +22,8 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "common/codec/container/byte_source.h"
+#include "common/codec/container/unit.h"
 #include "common/codec/esw/format.h"
 #include "common/codec/esw/unit_plan.h"
 #include "common/codec/keyblock/format.h"
@@ -41,10 +43,10 @@ struct OpenEncoding {
   int64_t mtime_ns = 0;
   EncodingChoice codec = EncodingChoice::kEsw;  // kEsw or kKeyBlock
   Dims dims;
-  std::unique_ptr<esw::ByteSource> source;
+  std::unique_ptr<container::ByteSource> source;
   esw::EswIndex esw;            // codec ESW
   keyblock::KeyBlockIndex kbk;  // codec KEYBLOCK
-  std::vector<esw::PlannedUnit> layout;
+  std::vector<container::PlannedUnit> layout;
 };
 
 
@@ -59,8 +61,8 @@ class UnitFetch {
   // The codebook units decoding `call`'s frame reads (ESW: its reference chain's; KeyBlock:
   // the frame's table), and the brick units decoding its region reads. The call is checked
   // against the encoding's dims (ValidateFetchCall).
-  static absl::StatusOr<std::vector<esw::PlannedUnit>> CodebookPlan(const OpenEncoding& e, const FetchCall& call);
-  static absl::StatusOr<std::vector<esw::PlannedUnit>> BrickPlan(const OpenEncoding& e, const FetchCall& call);
+  static absl::StatusOr<std::vector<container::PlannedUnit>> CodebookPlan(const OpenEncoding& e, const FetchCall& call);
+  static absl::StatusOr<std::vector<container::PlannedUnit>> BrickPlan(const OpenEncoding& e, const FetchCall& call);
   // `n` stored bytes at `offset` of the encoding.
   static absl::StatusOr<std::string> ReadBytes(const OpenEncoding& e, uint64_t offset, size_t n);
 

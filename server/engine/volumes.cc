@@ -94,7 +94,7 @@ absl::StatusOr<std::shared_ptr<Volume>> VolumeSet::Open(const std::string& study
       v->shell = Study::Shell(v->esw->metadata(), v->esw->dims(), v->esw->type());
       esw::EswReader* r = v->esw.get();
       auto source = std::make_unique<DecodingBrickSource>(
-          v->esw->dims(), range, [r](int64_t t, const esw::Box& box) { return r->DecodeRegion(t, box); }, cache_,
+          v->esw->dims(), range, [r](int64_t t, const Box& box) { return r->DecodeRegion(t, box); }, cache_,
           &objects, ranges_key, name);
       v->decoding = source.get();
       v->source = std::move(source);
@@ -108,7 +108,7 @@ absl::StatusOr<std::shared_ptr<Volume>> VolumeSet::Open(const std::string& study
       Volume* raw = v.get();
       auto source = std::make_unique<DecodingBrickSource>(
           v->kbk->index().dims, range,
-          [r, raw](int64_t t, const esw::Box& box) {
+          [r, raw](int64_t t, const Box& box) {
             std::lock_guard<std::mutex> lock(raw->reader_mu);
             return r->DecodeRegion(t, box);
           },

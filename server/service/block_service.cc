@@ -17,16 +17,16 @@ absl::Status WithStudy(const std::string& id, const absl::Status& s) {
   return absl::Status(s.code(), absl::StrCat("study ", id, ": ", s.message()));
 }
 
-void FillUnit(const esw::PlannedUnit& p, std::string data, v1::Unit* u) {
+void FillUnit(const container::PlannedUnit& p, std::string data, v1::Unit* u) {
   u->set_offset(p.offset);
   u->set_data(std::move(data));
   u->set_crc32c(p.crc32c);
   u->set_what(p.what);
 }
 
-absl::Status AddUnits(const OpenEncoding& e, const std::vector<esw::PlannedUnit>& plan,
+absl::Status AddUnits(const OpenEncoding& e, const std::vector<container::PlannedUnit>& plan,
                       google::protobuf::RepeatedPtrField<v1::Unit>* out) {
-  for (const esw::PlannedUnit& p : plan) {
+  for (const container::PlannedUnit& p : plan) {
     VOXCAST_ASSIGN_OR_RETURN(std::string b, UnitFetch::ReadBytes(e, p.offset, p.bytes));
     FillUnit(p, std::move(b), out->Add());
   }
@@ -63,7 +63,7 @@ grpc::Status BlockServiceImpl::GetCodebooks(grpc::ServerContext* context, const 
   auto run = [&]() -> absl::Status {
     VOXCAST_ASSIGN_OR_RETURN(const FetchCall call, FetchCallFromProto(*request));
     VOXCAST_ASSIGN_OR_RETURN(auto f, fetch_.Open(id, call.codec));
-    VOXCAST_ASSIGN_OR_RETURN(const std::vector<esw::PlannedUnit> plan, UnitFetch::CodebookPlan(*f, call));
+    VOXCAST_ASSIGN_OR_RETURN(const std::vector<container::PlannedUnit> plan, UnitFetch::CodebookPlan(*f, call));
     if (context->IsCancelled()) return absl::CancelledError("cancelled");
     return AddUnits(*f, plan, response->mutable_units());
   };
@@ -82,7 +82,7 @@ absl::Status BlockServiceImpl::DoGetBricks(grpc::ServerContext* context, const v
                                            grpc::ServerWriter<v1::Units>* writer) {
   VOXCAST_ASSIGN_OR_RETURN(const FetchCall call, FetchCallFromProto(*request));
   VOXCAST_ASSIGN_OR_RETURN(auto f, fetch_.Open(call.study_id, call.codec));
-  VOXCAST_ASSIGN_OR_RETURN(const std::vector<esw::PlannedUnit> plan, UnitFetch::BrickPlan(*f, call));
+  VOXCAST_ASSIGN_OR_RETURN(const std::vector<container::PlannedUnit> plan, UnitFetch::BrickPlan(*f, call));
   const size_t budget = options_.message_bytes;
   v1::Units message;
   size_t message_bytes = 0;
@@ -94,7 +94,7 @@ absl::Status BlockServiceImpl::DoGetBricks(grpc::ServerContext* context, const v
     message_bytes = 0;
     return absl::OkStatus();
   };
-  for (const esw::PlannedUnit& p : plan) {
+  for (const container::PlannedUnit& p : plan) {
     if (context->IsCancelled()) return absl::CancelledError("cancelled");
     if (p.bytes <= budget) {
       if (message_bytes + p.bytes > budget) VOXCAST_RETURN_IF_ERROR(flush());

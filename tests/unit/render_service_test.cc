@@ -1,4 +1,5 @@
 // RenderService over a real StudyStore, on an in-process server on 127.0.0.1.
+#include "common/codec/container/byte_source.h"
 #include "server/service/render_service.h"
 
 #include <chrono>
@@ -13,9 +14,9 @@
 #include "common/codec/esw/decoder.h"
 #include "common/codec/esw/encoder.h"
 #include "common/codec/keyblock/encoder.h"
+#include "common/volume/bricks.h"
 #include "server/api/render_flags.h"
 #include "server/api/requests.h"
-#include "server/render/bricks.h"
 #include "server/render/cpu_raycaster.h"
 #include "server/render/image_io.h"
 #include "tests/testing/phantoms.h"
@@ -97,7 +98,7 @@ class RenderServiceTest : public ::testing::Test {
   // What Params(CODEC_ESW, t) must show: frame `t` of the ESW file `esw`, decoded and
   // rendered here on the CPU with the same view and transfer function.
   std::vector<uint8_t> ReferencePixels(const std::string& esw, int64_t t) const {
-    auto reader = esw::EswReader::Open(esw::MemorySource(esw, "reference.esw")).value();
+    auto reader = esw::EswReader::Open(container::MemorySource(esw, "reference.esw")).value();
     const Study frame = reader->DecodeFrame(t).value();
     StudyBrickSource source(frame, study_.StoredRange());
     RenderRequest req;

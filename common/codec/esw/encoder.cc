@@ -1,7 +1,5 @@
 #include "common/codec/esw/encoder.h"
 
-#include <zstd.h>
-
 #include <algorithm>
 #include <chrono>
 #include <cmath>
@@ -10,9 +8,10 @@
 
 #include "absl/strings/str_cat.h"
 #include "common/base/status_macros.h"
+#include "common/codec/container/container.h"
+#include "common/codec/container/unit_io.h"
 #include "common/codec/esw/brick_codec.h"
 #include "common/codec/esw/codebook.h"
-#include "common/codec/esw/crc32c.h"
 
 namespace voxcast::esw {
 namespace {
@@ -97,34 +96,6 @@ std::string SerializeBrick(const FrameCoding& f, const BrickCubes& bc, const Cub
   return std::move(out.bytes());
 }
 
-class UnitWriter {
- public:
-  UnitWriter(std::string& out, bool zstd, int level) : out_(out), zstd_(zstd), level_(level) {}
-  absl::StatusOr<UnitRef> Write(const std::string& raw) {
-    UnitRef r;
-    r.offset = out_.size();
-    r.raw_bytes = static_cast<uint32_t>(raw.size());
-    if (zstd_) {
-      scratch_.resize(ZSTD_compressBound(raw.size()));
-      const size_t n = ZSTD_compress(scratch_.data(), scratch_.size(), raw.data(), raw.size(), level_);
-      if (ZSTD_isError(n)) return absl::InternalError(absl::StrCat("zstd: ", ZSTD_getErrorName(n)));
-      out_.append(scratch_.data(), n);
-      r.stored_bytes = static_cast<uint32_t>(n);
-    } else {
-      out_.append(raw);
-      r.stored_bytes = r.raw_bytes;
-    }
-    r.crc32c = Crc32c(out_.data() + r.offset, r.stored_bytes);
-    return r;
-  }
-
- private:
-  std::string& out_;
-  bool zstd_;
-  int level_;
-  std::string scratch_;
-};
-
 absl::Status CheckOptions(const Study& s, const EswOptions& o) {
   if (s.type() == VoxelType::kF32) {
     return absl::InvalidArgumentError("ESW codes 8- to 16-bit integer voxels; this study holds float32");
@@ -207,7 +178,7 @@ class EswEncoder {
   const CubeGrid grid_;
   const BrickGrid bgrid_;
   std::string& out_;
-  UnitWriter units_;
+  container::UnitWriter units_;
   EswIndex index_;
   double vmin_ = 0, vmax_ = 0;
   int mean_bits_ = 16;
@@ -239,7 +210,7 @@ absl::Status EswEncoder::Start() {
   ChooseMeanField();
 
   out_.clear();
-  out_ += SerializeHeader(index_.flags);
+  out_ += container::SerializeHeader(kEswFormat, index_.flags);
   VOXCAST_ASSIGN_OR_RETURN(index_.metadata, units_.Write(MetadataJson(study_)));
   Dims frame_dims = dims_;
   frame_dims.t = 1;
@@ -703,9 +674,7 @@ absl::Status EswEncoder::EncodeFrame(int64_t t) {
 // The index and the footer, whose magic comes last (docs/formats/esw.md).
 EswEncodeStats EswEncoder::Finish(Clock::time_point t_start) {
   const std::string idx = SerializeIndex(index_);
-  const uint64_t index_offset = out_.size();
-  out_ += idx;
-  out_ += SerializeFooter(index_offset, static_cast<uint32_t>(idx.size()), Crc32c(idx.data(), idx.size()));
+  container::AppendIndexAndFooter(kEswFormat, idx, out_);
   stats_.bytes = out_.size();
   stats_.raw_bytes = kHeaderBytes + index_.metadata.raw_bytes + idx.size() + kFooterBytes;
   for (const auto& f : stats_.frames) stats_.raw_bytes += f.raw_bytes;
