@@ -64,7 +64,7 @@ target_link_libraries(voxcast_vessel PUBLIC voxcast_volume PRIVATE absl::str_for
 add_library(voxcast_container codec/container/crc32c.cc codec/container/byte_source.cc
   codec/container/sparse_source.cc codec/container/container.cc codec/container/metadata.cc
   codec/container/unit_reader.cc codec/container/unit_writer.cc)
-target_link_libraries(voxcast_container PUBLIC voxcast_volume PRIVATE PkgConfig::ZSTD nlohmann_json::nlohmann_json)
+target_link_libraries(voxcast_container PUBLIC voxcast_volume nlohmann_json::nlohmann_json PRIVATE PkgConfig::ZSTD)
 
 # ESW codec (thesis ch. 3). The decoder is what the thin client links; the encoder adds
 # codebook training and motion estimation on top of it.

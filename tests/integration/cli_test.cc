@@ -618,8 +618,10 @@ TEST(VoxcastServer, LargeFramesAreBoundedAndGiveTheirMemoryBack) {
   // Hostile values the client refuses, or the server answers with their name (not silently).
   const std::string render = vc + "render " + id + " --size 64x64 --out " + ShellQuote(dir + "/x.png");
   ExpectUsageError(RunCommand(render + " --zoom 0"), "--zoom", "render");
-  ExpectOneLineError(RunCommand(render + " --step 1e-9"), "--step");
-  ExpectOneLineError(RunCommand(render + " --elevation 1e308"), "elevation");
+  // The client checks the view with the service's own validation (ValidateRenderView)
+  // before it sends anything, so these are usage errors naming the flag.
+  ExpectUsageError(RunCommand(render + " --step 1e-9"), "--step", "render");
+  ExpectUsageError(RunCommand(render + " --elevation 1e308"), "--elevation", "render");
   testing::WriteBytes(dir + "/notes.json", "patient notes, not a transfer function");
   RunResult tf = RunCommand(render + " --tf " + ShellQuote(dir + "/notes.json"));
   ExpectOneLineError(tf, "not a transfer-function file");

@@ -87,4 +87,48 @@ void CopyStudyMetadata(const Study& meta, const std::array<int64_t, 3>& lo, int6
   }
 }
 
+void PutVoxelGrid(LeWriter& w, const Dims& d, VoxelType type, uint8_t bits_stored) {
+  w.Put<uint64_t>(d.x);
+  w.Put<uint64_t>(d.y);
+  w.Put<uint64_t>(d.z);
+  w.Put<uint64_t>(d.t);
+  w.Put<uint8_t>(static_cast<uint8_t>(type));
+  w.Put<uint8_t>(bits_stored);
+}
+
+absl::Status GetVoxelGrid(LeReader& r, absl::string_view what, Dims& dims, VoxelType& type, uint8_t& bits_stored) {
+  uint64_t d[4];
+  uint8_t t;
+  if (!(r.Get(d[0]) && r.Get(d[1]) && r.Get(d[2]) && r.Get(d[3]) && r.Get(t) && r.Get(bits_stored))) return r.Truncated();
+  constexpr uint64_t kMaxAxis = 1 << 20;
+  if (d[0] == 0 || d[1] == 0 || d[2] == 0 || d[3] == 0 || d[0] > kMaxAxis || d[1] > kMaxAxis || d[2] > kMaxAxis ||
+      d[3] > 65536 || d[0] * d[1] * d[2] > (uint64_t{1} << 36)) {
+    return absl::DataLossError(absl::StrCat(what, ": implausible dimensions ", d[0], "x", d[1], "x", d[2], "x", d[3]));
+  }
+  dims = {static_cast<int64_t>(d[0]), static_cast<int64_t>(d[1]), static_cast<int64_t>(d[2]), static_cast<int64_t>(d[3])};
+  if (t > static_cast<uint8_t>(VoxelType::kU16)) {
+    return absl::DataLossError(absl::StrCat(what, ": voxel type ", t, " is not an integer type"));
+  }
+  type = static_cast<VoxelType>(t);
+  if (bits_stored == 0 || bits_stored > 8 * VoxelSize(type)) {
+    return absl::DataLossError(absl::StrCat(what, ": bits_stored ", bits_stored, " does not fit the voxel type"));
+  }
+  return absl::OkStatus();
+}
+
+nlohmann::json SummaryJsonHead(const std::string& path, const char* format, uint16_t version_major,
+                               uint16_t version_minor, const Study& m, const Dims& d, VoxelType type, int bits_stored) {
+  nlohmann::json j;
+  j["path"] = path;
+  j["format"] = format;
+  j["codec_version"] = absl::StrCat(version_major, ".", version_minor);
+  j["dims"] = {d.x, d.y, d.z, d.t};
+  j["spacing"] = {m.spacing[0], m.spacing[1], m.spacing[2]};
+  j["dtype"] = std::string(VoxelTypeName(type));
+  j["bits_stored"] = bits_stored;
+  j["modality"] = m.modality;
+  j["frame_times_s"] = m.frame_times_s;
+  return j;
+}
+
 }  // namespace voxcast::container

@@ -7,6 +7,7 @@
 #include "absl/strings/str_cat.h"
 #include "common/base/status_macros.h"
 #include "common/codec/container/container.h"
+#include "common/codec/container/metadata.h"
 
 namespace voxcast::esw {
 namespace {
@@ -317,23 +318,14 @@ std::string EswSummaryJson(const EswReader& r, const std::string& path) {
   const Study& m = r.metadata();
   const EswIndex& x = r.index();
   const Dims& d = x.dims;
-  nlohmann::json j;
-  j["path"] = path;
-  j["format"] = "esw";
-  j["codec_version"] = absl::StrCat(kVersionMajor, ".", kVersionMinor);
+  nlohmann::json j = container::SummaryJsonHead(path, "esw", kVersionMajor, kVersionMinor, m, d, x.type, x.bits_stored);
   j["source_format"] = m.source_format;
-  j["dims"] = {d.x, d.y, d.z, d.t};
-  j["spacing"] = {m.spacing[0], m.spacing[1], m.spacing[2]};
-  j["dtype"] = std::string(VoxelTypeName(x.type));
-  j["bits_stored"] = x.bits_stored;
   j["min"] = x.clamp_lo;
   j["max"] = x.clamp_hi;
   j["rescale_slope"] = m.rescale_slope;
   j["rescale_intercept"] = m.rescale_intercept;
-  j["modality"] = m.modality;
   j["origin"] = {m.origin[0], m.origin[1], m.origin[2]};
   j["direction"] = m.direction;
-  j["frame_times_s"] = m.frame_times_s;
   const uint64_t raw = static_cast<uint64_t>(d.VoxelsPerFrame()) * d.t * VoxelSize(x.type);
   j["bytes"] = raw;
   j["file_bytes"] = r.file_bytes();

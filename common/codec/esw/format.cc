@@ -4,6 +4,8 @@
 #include <cstring>
 
 #include "absl/strings/str_cat.h"
+#include "common/base/status_macros.h"
+#include "common/codec/container/metadata.h"
 
 namespace voxcast::esw {
 
@@ -107,12 +109,7 @@ absl::StatusOr<FrameCodebooks> ParseCodebooks(const FrameCoding& f, absl::string
 std::string SerializeIndex(const EswIndex& x) {
   Writer w;
   w.Put<uint32_t>(x.flags);
-  w.Put<uint64_t>(x.dims.x);
-  w.Put<uint64_t>(x.dims.y);
-  w.Put<uint64_t>(x.dims.z);
-  w.Put<uint64_t>(x.dims.t);
-  w.Put<uint8_t>(static_cast<uint8_t>(x.type));
-  w.Put<uint8_t>(x.bits_stored);
+  container::PutVoxelGrid(w, x.dims, x.type, x.bits_stored);
   w.Put<uint16_t>(0);
   w.Put<int32_t>(x.clamp_lo);
   w.Put<int32_t>(x.clamp_hi);
@@ -144,30 +141,14 @@ std::string SerializeIndex(const EswIndex& x) {
 absl::StatusOr<EswIndex> ParseIndex(absl::string_view bytes, uint64_t file_size) {
   Reader r(bytes, "ESW index");
   EswIndex x;
-  uint64_t dx, dy, dz, dt;
-  uint8_t type, bits;
   uint16_t reserved;
   uint32_t frames, bricks;
-  if (!(r.Get(x.flags) && r.Get(dx) && r.Get(dy) && r.Get(dz) && r.Get(dt) && r.Get(type) && r.Get(bits) &&
-        r.Get(reserved) && r.Get(x.clamp_lo) && r.Get(x.clamp_hi) && r.GetRef(x.metadata) && r.Get(frames) &&
-        r.Get(bricks))) {
+  if (!r.Get(x.flags)) return r.Truncated();
+  VOXCAST_RETURN_IF_ERROR(container::GetVoxelGrid(r, "ESW index", x.dims, x.type, x.bits_stored));
+  if (!(r.Get(reserved) && r.Get(x.clamp_lo) && r.Get(x.clamp_hi) && r.GetRef(x.metadata) && r.Get(frames) && r.Get(bricks))) {
     return r.Truncated();
   }
   if ((x.flags & ~kFlagZstd) != 0) return absl::DataLossError(absl::StrCat("ESW index: unknown flags ", x.flags));
-  constexpr uint64_t kMaxAxis = 1 << 20;
-  if (dx == 0 || dy == 0 || dz == 0 || dt == 0 || dx > kMaxAxis || dy > kMaxAxis || dz > kMaxAxis || dt > 65536 ||
-      dx * dy * dz > (uint64_t{1} << 36)) {
-    return absl::DataLossError(absl::StrCat("ESW index: implausible dimensions ", dx, "x", dy, "x", dz, "x", dt));
-  }
-  x.dims = {static_cast<int64_t>(dx), static_cast<int64_t>(dy), static_cast<int64_t>(dz), static_cast<int64_t>(dt)};
-  if (type > static_cast<uint8_t>(VoxelType::kU16)) {
-    return absl::DataLossError(absl::StrCat("ESW index: voxel type ", type, " is not an integer type ESW codes"));
-  }
-  x.type = static_cast<VoxelType>(type);
-  if (bits == 0 || bits > 8 * VoxelSize(x.type)) {
-    return absl::DataLossError(absl::StrCat("ESW index: bits_stored ", bits, " does not fit the voxel type"));
-  }
-  x.bits_stored = bits;
   if (x.clamp_lo > x.clamp_hi) return absl::DataLossError("ESW index: value range is empty");
   {
     const int64_t type_lo = x.type == VoxelType::kI16 ? -32768 : 0;
@@ -178,9 +159,9 @@ absl::StatusOr<EswIndex> ParseIndex(absl::string_view bytes, uint64_t file_size)
     }
   }
   const BrickGrid grid(x.dims);
-  if (frames != dt || bricks != static_cast<uint64_t>(grid.count())) {
+  if (frames != static_cast<uint64_t>(x.dims.t) || bricks != static_cast<uint64_t>(grid.count())) {
     return absl::DataLossError(absl::StrCat("ESW index: ", frames, " frames of ", bricks, " bricks, the dimensions need ",
-                                            dt, " of ", grid.count()));
+                                            static_cast<uint64_t>(x.dims.t), " of ", grid.count()));
   }
   const uint64_t data_end = file_size - std::min<uint64_t>(file_size, kFooterBytes);
   const bool zstd = (x.flags & kFlagZstd) != 0;

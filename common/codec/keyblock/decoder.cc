@@ -251,15 +251,8 @@ std::string KeyBlockSummaryJson(const KeyBlockReader& r, const std::string& path
   const Study& m = r.metadata();
   const KeyBlockIndex& x = r.index();
   const Dims& d = x.dims;
-  nlohmann::json j;
-  j["path"] = path;
-  j["format"] = "keyblock";
-  j["codec_version"] = absl::StrCat(kVersionMajor, ".", kVersionMinor);
-  j["dims"] = {d.x, d.y, d.z, d.t};
-  j["spacing"] = {m.spacing[0], m.spacing[1], m.spacing[2]};
-  j["dtype"] = std::string(VoxelTypeName(x.type));
-  j["bits_stored"] = x.bits_stored;
-  j["modality"] = m.modality;
+  nlohmann::json j =
+      container::SummaryJsonHead(path, "keyblock", kVersionMajor, kVersionMinor, m, d, x.type, x.bits_stored);
   j["block"] = {x.block[0], x.block[1], x.block[2]};
   j["dthres"] = x.dthres;
   j["branching"] = x.branching;
@@ -272,7 +265,6 @@ std::string KeyBlockSummaryJson(const KeyBlockReader& r, const std::string& path
   j["bytes"] = raw;
   j["file_bytes"] = r.file_bytes();
   j["space_savings"] = 1.0 - static_cast<double>(r.file_bytes()) / raw;
-  j["frame_times_s"] = m.frame_times_s;
   return j.dump(-1, ' ', false, nlohmann::json::error_handler_t::replace);
 }
 

@@ -3,7 +3,9 @@
 #include <cstring>
 
 #include "absl/strings/str_cat.h"
+#include "common/base/status_macros.h"
 #include "common/codec/container/little_endian.h"
+#include "common/codec/container/metadata.h"
 
 namespace voxcast::keyblock {
 namespace {
@@ -32,12 +34,7 @@ size_t KeyBlockRecordBytes(const KeyBlockIndex& x) {
 
 std::string SerializeKeyBlockIndex(const KeyBlockIndex& x) {
   Writer w;
-  w.Put<uint64_t>(x.dims.x);
-  w.Put<uint64_t>(x.dims.y);
-  w.Put<uint64_t>(x.dims.z);
-  w.Put<uint64_t>(x.dims.t);
-  w.Put<uint8_t>(static_cast<uint8_t>(x.type));
-  w.Put<uint8_t>(x.bits_stored);
+  container::PutVoxelGrid(w, x.dims, x.type, x.bits_stored);
   for (uint16_t b : x.block) w.Put<uint16_t>(b);
   w.Put<double>(x.dthres);
   w.Put<uint16_t>(x.branching);
@@ -56,22 +53,12 @@ std::string SerializeKeyBlockIndex(const KeyBlockIndex& x) {
 absl::StatusOr<KeyBlockIndex> ParseKeyBlockIndex(absl::string_view bytes, uint64_t file_size) {
   container::LeReader r(bytes, "KeyBlock index");
   KeyBlockIndex x;
-  uint64_t d[4];
-  uint8_t type;
   uint32_t groups;
-  if (!(r.Get(d[0]) && r.Get(d[1]) && r.Get(d[2]) && r.Get(d[3]) && r.Get(type) && r.Get(x.bits_stored) &&
-        r.Get(x.block[0]) && r.Get(x.block[1]) && r.Get(x.block[2]) && r.Get(x.dthres) && r.Get(x.branching) &&
+  VOXCAST_RETURN_IF_ERROR(container::GetVoxelGrid(r, "KeyBlock index", x.dims, x.type, x.bits_stored));
+  if (!(r.Get(x.block[0]) && r.Get(x.block[1]) && r.Get(x.block[2]) && r.Get(x.dthres) && r.Get(x.branching) &&
         r.GetRef(x.metadata) && r.Get(groups))) {
     return Loss("truncated");
   }
-  constexpr uint64_t kMaxAxis = 1 << 20;
-  for (int a = 0; a < 3; ++a)
-    if (d[a] == 0 || d[a] > kMaxAxis) return Loss(absl::StrCat("implausible dimension ", d[a]));
-  if (d[3] == 0 || d[3] > 65536 || d[0] * d[1] * d[2] > (uint64_t{1} << 36)) return Loss("implausible dimensions");
-  x.dims = {static_cast<int64_t>(d[0]), static_cast<int64_t>(d[1]), static_cast<int64_t>(d[2]), static_cast<int64_t>(d[3])};
-  if (type > static_cast<uint8_t>(VoxelType::kU16)) return Loss(absl::StrCat("voxel type ", type));
-  x.type = static_cast<VoxelType>(type);
-  if (x.bits_stored == 0 || x.bits_stored > 8 * VoxelSize(x.type)) return Loss("bits_stored does not fit the type");
   for (uint16_t b : x.block)
     if (b == 0 || b > 256) return Loss(absl::StrCat("block edge ", b));
   const uint64_t data_end = file_size >= kFooterBytes ? file_size - kFooterBytes : 0;
