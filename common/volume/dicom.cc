@@ -198,8 +198,6 @@ absl::StatusOr<PixelLayout> ReadLayout(DcmItem* ds, const std::string& file) {
   return l;
 }
 
-// Reads the non-pixel attributes of one file into slice records (one per 2-D image).
-// `parsed` (when given) tells whether DCMTK read the file as DICOM at all.
 // The pixel data a file declares (rows x columns x frames at BitsAllocated) checked before a
 // record per frame is made or a voxel allocated: against the policy's size bound, against
 // the element's length for native pixel data, and against the fragment count for
@@ -232,21 +230,11 @@ absl::Status CheckDeclaredPixels(DcmDataset* ds, const PixelLayout& layout, long
   return absl::OkStatus();
 }
 
-absl::Status ScanFile(const std::string& path, int file_index, std::vector<SliceRecord>& out,
-                      const ReadPolicy& policy, bool* parsed = nullptr) {
-  DcmFileFormat ff;
-  // Elements longer than 4 KiB (pixel data) are left on disk.
-  OFCondition c = ff.loadFile(path.c_str(), EXS_Unknown, EGL_noChange, 4096, ERM_autoDetect);
-  if (parsed) *parsed = c.good();
-  if (c.bad()) {
-    return absl::DataLossError(absl::StrCat(path, ": not a readable DICOM file (", c.text(), ")"));
-  }
-  DcmDataset* ds = ff.getDataset();
-  if (!ds->tagExists(DCM_PixelData)) {
-    // NotFound marks DICOM objects that are not images (SR, PR, KO): a folder skips them.
-    return absl::NotFoundError(absl::StrCat(path, ": DICOM file has no pixel data"));
-  }
-  VOXCAST_ASSIGN_OR_RETURN(PixelLayout layout, ReadLayout(ds, path));
+// The attributes every 2-D image of a file shares: identification, plane geometry (a
+// non-positive PixelSpacing refused), rescale, the slice-spacing hint, and the sort keys
+// and acquisition time that order a series in time.
+absl::StatusOr<SliceRecord> ReadFileRecord(DcmDataset* ds, const PixelLayout& layout, int file_index,
+                                           const std::string& path) {
   SliceRecord base;
   base.file = file_index;
   base.layout = base.file_layout = layout;
@@ -285,119 +273,172 @@ absl::Status ScanFile(const std::string& path, int file_index, std::vector<Slice
   }
   base.time_s = !std::isnan(base.keys[K::kAcquisitionTime]) ? base.keys[K::kAcquisitionTime]
                                                              : base.keys[K::kContentTime];
+  return base;
+}
 
-  // Siemens mosaic: one stored frame holds N tiles on a ceil(sqrt(N)) grid.
-  const std::string image_type = absl::AsciiStrToUpper(Str(ds, DCM_ImageType));
-  base.localizer = absl::StrContains(image_type, "LOCALIZER");
-  std::optional<double> mosaic_n = Num(ds, DcmTagKey(0x0019, 0x100a));
+// Siemens mosaic: the tile count (0x0019,0x100a, else the CSA header's) and the CSA header's
+// slice normal.
+struct MosaicHeader {
+  std::optional<double> tiles;
   SiemensCsa csa;
-  {
-    const Uint8* csa_bytes = nullptr;
-    unsigned long csa_len = 0;
-    if (ds->findAndGetUint8Array(DcmTagKey(0x0029, 0x1010), csa_bytes, &csa_len).good() && csa_bytes) {
-      csa = ParseSiemensCsa(csa_bytes, csa_len);
-    }
-  }
-  if (!mosaic_n && csa.number_of_images_in_mosaic > 0) mosaic_n = csa.number_of_images_in_mosaic;
-  if (absl::StrContains(image_type, "MOSAIC") && mosaic_n && *mosaic_n > 1) {
-    VOXCAST_RETURN_IF_ERROR(CheckDeclaredPixels(ds, layout, 1, policy, path));
-    if (!(*mosaic_n <= 4096)) return absl::InvalidArgumentError(absl::StrCat(path, ": mosaic of ", *mosaic_n, " tiles"));
-    const int n = static_cast<int>(*mosaic_n);
-    const int side = static_cast<int>(std::ceil(std::sqrt(static_cast<double>(n)) - 1e-9));
-    if (side <= 0 || layout.rows % side != 0 || layout.cols % side != 0) {
-      return absl::InvalidArgumentError(absl::StrCat(path, ": mosaic of ", n, " tiles does not divide ",
-                                                     layout.rows, "x", layout.cols));
-    }
-    if (!base.position || !base.have_orientation) {
-      return absl::InvalidArgumentError(absl::StrCat(path, ": mosaic without position/orientation"));
-    }
-    PixelLayout tile = layout;
-    tile.rows = layout.rows / side;
-    tile.cols = layout.cols / side;
-    const Vec3 r = {base.orientation[0], base.orientation[1], base.orientation[2]};
-    const Vec3 cdir = {base.orientation[3], base.orientation[4], base.orientation[5]};
-    Vec3 normal = Cross(r, cdir);
-    if (csa.have_slice_normal && Norm(csa.slice_normal) > 0.5) normal = csa.slice_normal;
-    normal = {normal[0] / Norm(normal), normal[1] / Norm(normal), normal[2] / Norm(normal)};
-    // The stored position is that of the whole mosaic's top-left pixel; the first tile's
-    // lies half the mosaic-minus-tile extent further along rows and columns.
-    Vec3 p0 = Add(*base.position, r, base.col_spacing * (layout.cols - tile.cols) / 2.0);
-    p0 = Add(p0, cdir, base.row_spacing * (layout.rows - tile.rows) / 2.0);
-    const double gap = base.slice_spacing_hint > 0 ? base.slice_spacing_hint : 1.0;
-    for (int k = 0; k < n; ++k) {
-      SliceRecord s = base;
-      s.layout = tile;
-      s.tile = k;
-      s.tiles_per_side = side;
-      s.position = Add(p0, normal, gap * k);
-      out.push_back(std::move(s));
-    }
-    return absl::OkStatus();
-  }
+};
 
-  // Multi-frame: per-frame functional groups (enhanced objects) or a legacy stack.
-  long frames = 1;
-  {
-    Sint32 nf = 1;
-    if (ds->findAndGetSint32(DCM_NumberOfFrames, nf).good() && nf > 1) frames = nf;
+MosaicHeader ReadMosaicHeader(DcmDataset* ds) {
+  MosaicHeader m;
+  m.tiles = Num(ds, DcmTagKey(0x0019, 0x100a));
+  const Uint8* csa_bytes = nullptr;
+  unsigned long csa_len = 0;
+  if (ds->findAndGetUint8Array(DcmTagKey(0x0029, 0x1010), csa_bytes, &csa_len).good() && csa_bytes) {
+    m.csa = ParseSiemensCsa(csa_bytes, csa_len);
   }
-  VOXCAST_RETURN_IF_ERROR(CheckDeclaredPixels(ds, layout, frames, policy, path));
-  if (frames == 1) {
-    base.keys[K::kFrameIndex] = 0;
-    out.push_back(std::move(base));
-    return absl::OkStatus();
+  if (!m.tiles && m.csa.number_of_images_in_mosaic > 0) m.tiles = m.csa.number_of_images_in_mosaic;
+  return m;
+}
+
+// One stored frame holds N tiles on a ceil(sqrt(N)) grid: a record per tile, stacked along
+// the slice normal from the first tile's position.
+absl::Status SplitMosaic(DcmDataset* ds, const SliceRecord& base, const MosaicHeader& m,
+                         const ReadPolicy& policy, const std::string& path, std::vector<SliceRecord>& out) {
+  const PixelLayout& layout = base.layout;
+  VOXCAST_RETURN_IF_ERROR(CheckDeclaredPixels(ds, layout, 1, policy, path));
+  if (!(*m.tiles <= 4096)) return absl::InvalidArgumentError(absl::StrCat(path, ": mosaic of ", *m.tiles, " tiles"));
+  const int n = static_cast<int>(*m.tiles);
+  const int side = static_cast<int>(std::ceil(std::sqrt(static_cast<double>(n)) - 1e-9));
+  if (side <= 0 || layout.rows % side != 0 || layout.cols % side != 0) {
+    return absl::InvalidArgumentError(absl::StrCat(path, ": mosaic of ", n, " tiles does not divide ",
+                                                   layout.rows, "x", layout.cols));
   }
-  DcmItem* shared = nullptr;
-  ds->findAndGetSequenceItem(DCM_SharedFunctionalGroupsSequence, shared, 0);
+  if (!base.position || !base.have_orientation) {
+    return absl::InvalidArgumentError(absl::StrCat(path, ": mosaic without position/orientation"));
+  }
+  PixelLayout tile = layout;
+  tile.rows = layout.rows / side;
+  tile.cols = layout.cols / side;
+  const Vec3 r = {base.orientation[0], base.orientation[1], base.orientation[2]};
+  const Vec3 cdir = {base.orientation[3], base.orientation[4], base.orientation[5]};
+  Vec3 normal = Cross(r, cdir);
+  if (m.csa.have_slice_normal && Norm(m.csa.slice_normal) > 0.5) normal = m.csa.slice_normal;
+  normal = {normal[0] / Norm(normal), normal[1] / Norm(normal), normal[2] / Norm(normal)};
+  // The stored position is that of the whole mosaic's top-left pixel; the first tile's
+  // lies half the mosaic-minus-tile extent further along rows and columns.
+  Vec3 p0 = Add(*base.position, r, base.col_spacing * (layout.cols - tile.cols) / 2.0);
+  p0 = Add(p0, cdir, base.row_spacing * (layout.rows - tile.rows) / 2.0);
+  const double gap = base.slice_spacing_hint > 0 ? base.slice_spacing_hint : 1.0;
+  for (int k = 0; k < n; ++k) {
+    SliceRecord s = base;
+    s.layout = tile;
+    s.tile = k;
+    s.tiles_per_side = side;
+    s.position = Add(p0, normal, gap * k);
+    out.push_back(std::move(s));
+  }
+  return absl::OkStatus();
+}
+
+// Frame f of a multi-frame file: the file's record overridden by the frame's functional
+// groups (its own, else the shared ones); a legacy stack without them is placed along the
+// normal from the file's position.
+absl::StatusOr<SliceRecord> ReadFrameRecord(DcmDataset* ds, const SliceRecord& base, DcmItem* shared, long f,
+                                            const std::string& path) {
+  using K = SliceRecord;
   auto group_item = [](DcmItem* g, const DcmTagKey& seq) -> DcmItem* {
     DcmItem* it = nullptr;
     if (g && g->findAndGetSequenceItem(seq, it, 0).good()) return it;
     return nullptr;
   };
+  SliceRecord s = base;
+  s.frame = f;
+  s.keys[K::kFrameIndex] = static_cast<double>(f);
+  DcmItem* per = nullptr;
+  ds->findAndGetSequenceItem(DCM_PerFrameFunctionalGroupsSequence, per, f);
+  auto pick = [&](const DcmTagKey& seq) {
+    DcmItem* it = group_item(per, seq);
+    return it ? it : group_item(shared, seq);
+  };
+  if (DcmItem* pp = pick(DCM_PlanePositionSequence)) s.position = Vec(pp, DCM_ImagePositionPatient);
+  else if (base.position) {
+    // Legacy multi-frame: frames stacked along the normal from the file's position.
+    double offset = base.slice_spacing_hint * f;
+    if (auto g = Num(ds, DCM_GridFrameOffsetVector, f)) offset = *g;
+    Vec3 n = Cross({base.orientation[0], base.orientation[1], base.orientation[2]},
+                   {base.orientation[3], base.orientation[4], base.orientation[5]});
+    s.position = Add(*base.position, n, offset);
+  }
+  if (DcmItem* po = pick(DCM_PlaneOrientationSequence)) s.have_orientation = Orientation(po, s.orientation) || s.have_orientation;
+  if (DcmItem* pm = pick(DCM_PixelMeasuresSequence)) {
+    if (auto v = Num(pm, DCM_PixelSpacing, 0)) s.row_spacing = *v;
+    if (auto v = Num(pm, DCM_PixelSpacing, 1)) s.col_spacing = *v;
+    if (!(s.row_spacing > 0) || !(s.col_spacing > 0)) {
+      return absl::InvalidArgumentError(absl::StrCat(path, ": frame ", f, " PixelSpacing is not positive"));
+    }
+    if (auto v = Num(pm, DCM_SpacingBetweenSlices)) s.slice_spacing_hint = std::abs(*v);
+    else if (auto v = Num(pm, DCM_SliceThickness)) s.slice_spacing_hint = std::abs(*v);
+  }
+  if (DcmItem* pv = pick(DCM_PixelValueTransformationSequence)) {
+    if (auto v = Num(pv, DCM_RescaleSlope)) s.slope = *v == 0 ? 1 : *v;
+    if (auto v = Num(pv, DCM_RescaleIntercept)) s.intercept = *v;
+  }
+  if (DcmItem* fc = group_item(per, DCM_FrameContentSequence)) {
+    if (auto v = Num(fc, DCM_TemporalPositionIndex)) s.keys[K::kTemporalPosition] = *v;
+    const std::string fdt = Str(fc, DCM_FrameAcquisitionDateTime);
+    if (!fdt.empty()) {
+      s.keys[K::kAcquisitionTime] = ParseDateTime(fdt);
+      s.time_s = s.keys[K::kAcquisitionTime];
+    }
+  }
+  return s;
+}
+
+// Multi-frame: per-frame functional groups (enhanced objects) or a legacy stack; a single
+// frame is the file's record itself.
+absl::Status SplitFrames(DcmDataset* ds, SliceRecord base, const ReadPolicy& policy, const std::string& path,
+                         std::vector<SliceRecord>& out) {
+  long frames = 1;
+  {
+    Sint32 nf = 1;
+    if (ds->findAndGetSint32(DCM_NumberOfFrames, nf).good() && nf > 1) frames = nf;
+  }
+  VOXCAST_RETURN_IF_ERROR(CheckDeclaredPixels(ds, base.layout, frames, policy, path));
+  if (frames == 1) {
+    base.keys[SliceRecord::kFrameIndex] = 0;
+    out.push_back(std::move(base));
+    return absl::OkStatus();
+  }
+  DcmItem* shared = nullptr;
+  ds->findAndGetSequenceItem(DCM_SharedFunctionalGroupsSequence, shared, 0);
   for (long f = 0; f < frames; ++f) {
-    SliceRecord s = base;
-    s.frame = f;
-    s.keys[K::kFrameIndex] = static_cast<double>(f);
-    DcmItem* per = nullptr;
-    ds->findAndGetSequenceItem(DCM_PerFrameFunctionalGroupsSequence, per, f);
-    auto pick = [&](const DcmTagKey& seq) {
-      DcmItem* it = group_item(per, seq);
-      return it ? it : group_item(shared, seq);
-    };
-    if (DcmItem* pp = pick(DCM_PlanePositionSequence)) s.position = Vec(pp, DCM_ImagePositionPatient);
-    else if (base.position) {
-      // Legacy multi-frame: frames stacked along the normal from the file's position.
-      double offset = base.slice_spacing_hint * f;
-      if (auto g = Num(ds, DCM_GridFrameOffsetVector, f)) offset = *g;
-      Vec3 n = Cross({base.orientation[0], base.orientation[1], base.orientation[2]},
-                     {base.orientation[3], base.orientation[4], base.orientation[5]});
-      s.position = Add(*base.position, n, offset);
-    }
-    if (DcmItem* po = pick(DCM_PlaneOrientationSequence)) s.have_orientation = Orientation(po, s.orientation) || s.have_orientation;
-    if (DcmItem* pm = pick(DCM_PixelMeasuresSequence)) {
-      if (auto v = Num(pm, DCM_PixelSpacing, 0)) s.row_spacing = *v;
-      if (auto v = Num(pm, DCM_PixelSpacing, 1)) s.col_spacing = *v;
-      if (!(s.row_spacing > 0) || !(s.col_spacing > 0)) {
-        return absl::InvalidArgumentError(absl::StrCat(path, ": frame ", f, " PixelSpacing is not positive"));
-      }
-      if (auto v = Num(pm, DCM_SpacingBetweenSlices)) s.slice_spacing_hint = std::abs(*v);
-      else if (auto v = Num(pm, DCM_SliceThickness)) s.slice_spacing_hint = std::abs(*v);
-    }
-    if (DcmItem* pv = pick(DCM_PixelValueTransformationSequence)) {
-      if (auto v = Num(pv, DCM_RescaleSlope)) s.slope = *v == 0 ? 1 : *v;
-      if (auto v = Num(pv, DCM_RescaleIntercept)) s.intercept = *v;
-    }
-    if (DcmItem* fc = group_item(per, DCM_FrameContentSequence)) {
-      if (auto v = Num(fc, DCM_TemporalPositionIndex)) s.keys[K::kTemporalPosition] = *v;
-      const std::string fdt = Str(fc, DCM_FrameAcquisitionDateTime);
-      if (!fdt.empty()) {
-        s.keys[K::kAcquisitionTime] = ParseDateTime(fdt);
-        s.time_s = s.keys[K::kAcquisitionTime];
-      }
-    }
+    VOXCAST_ASSIGN_OR_RETURN(SliceRecord s, ReadFrameRecord(ds, base, shared, f, path));
     out.push_back(std::move(s));
   }
   return absl::OkStatus();
+}
+
+// Reads one file's non-pixel attributes into slice records (one per 2-D image: per tile of a
+// Siemens mosaic, per frame of a multi-frame object).
+// `parsed` (when given) tells whether DCMTK read the file as DICOM at all.
+absl::Status ScanFile(const std::string& path, int file_index, std::vector<SliceRecord>& out,
+                      const ReadPolicy& policy, bool* parsed = nullptr) {
+  DcmFileFormat ff;
+  // Elements longer than 4 KiB (pixel data) are left on disk.
+  OFCondition c = ff.loadFile(path.c_str(), EXS_Unknown, EGL_noChange, 4096, ERM_autoDetect);
+  if (parsed) *parsed = c.good();
+  if (c.bad()) {
+    return absl::DataLossError(absl::StrCat(path, ": not a readable DICOM file (", c.text(), ")"));
+  }
+  DcmDataset* ds = ff.getDataset();
+  if (!ds->tagExists(DCM_PixelData)) {
+    // NotFound marks DICOM objects that are not images (SR, PR, KO): a folder skips them.
+    return absl::NotFoundError(absl::StrCat(path, ": DICOM file has no pixel data"));
+  }
+  VOXCAST_ASSIGN_OR_RETURN(PixelLayout layout, ReadLayout(ds, path));
+  VOXCAST_ASSIGN_OR_RETURN(SliceRecord base, ReadFileRecord(ds, layout, file_index, path));
+  const std::string image_type = absl::AsciiStrToUpper(Str(ds, DCM_ImageType));
+  base.localizer = absl::StrContains(image_type, "LOCALIZER");
+  const MosaicHeader mosaic = ReadMosaicHeader(ds);
+  if (absl::StrContains(image_type, "MOSAIC") && mosaic.tiles && *mosaic.tiles > 1) {
+    return SplitMosaic(ds, base, mosaic, policy, path, out);
+  }
+  return SplitFrames(ds, std::move(base), policy, path, out);
 }
 
 // Converts pixel words to voxel values, honouring BitsStored/HighBit/PixelRepresentation.
