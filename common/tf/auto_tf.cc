@@ -180,15 +180,28 @@ std::vector<int> MeanShiftHistogram(const std::vector<uint32_t>& counts, int n, 
   return out;
 }
 
-absl::StatusOr<std::vector<int>> MeanShiftPositions(const std::vector<std::array<float, 3>>& points, double bandwidth,
-                                                    double rho, int threads) {
-  std::vector<int> out(points.size(), 0);
-  if (points.empty() || !(bandwidth > 0)) return out;
-  // Points binned into cells of bandwidth / 4: the mean shift runs over the occupied cells,
-  // each weighted by its points, with a spherical flat kernel (row prefix sums along x), as
-  // the LH step runs over histogram bins (§4.3.3: "the same algorithm ... with the
-  // appropriate change of feature domain and bandwidth").
-  const double cell = bandwidth / 4;
+namespace {
+
+// §4.3.3: the spatial step runs "the same algorithm ... with the appropriate change of feature
+// domain and bandwidth" as the LH step. Points are binned into cells of bandwidth / 4, and the
+// mean shift runs over the occupied cells, each weighted by its points, as the LH step runs
+// over histogram bins; per (z, y) row, prefix sums of the weights and of weight times x let
+// the flat spherical kernel sum a row's span in O(1).
+struct PositionCells {
+  double cell = 0;                // mm per cell
+  std::array<float, 3> lo{};      // the points' lower corner
+  int64_t n[3] = {0, 0, 0};       // cells along x, y, z
+  std::vector<int64_t> point_cell;  // each point's cell
+  std::vector<double> pw, px;     // per row: prefix sums of w and w * x over x (cell coordinates)
+  std::vector<int64_t> occupied;  // cells holding a point, in index order
+  std::vector<int64_t> index_of;  // a cell's place in `occupied`, -1 when empty
+};
+
+// The points' bounding box, refused (InvalidArgument, naming the smallest bandwidth that
+// fits) when the grid over it would be dense beyond kMaxMeanShiftCells.
+absl::StatusOr<PositionCells> BinPositions(const std::vector<std::array<float, 3>>& points, double bandwidth) {
+  PositionCells g;
+  const double cell = g.cell = bandwidth / 4;
   std::array<float, 3> lo = points[0], hi = points[0];
   for (const auto& p : points) {
     for (int a = 0; a < 3; ++a) {
@@ -196,7 +209,7 @@ absl::StatusOr<std::vector<int>> MeanShiftPositions(const std::vector<std::array
       hi[a] = std::max(hi[a], p[a]);
     }
   }
-  int64_t n[3];
+  g.lo = lo;
   double cells_wanted = 1;
   for (int a = 0; a < 3; ++a) cells_wanted *= std::floor((hi[a] - lo[a]) / cell) + 1;
   if (!(cells_wanted <= static_cast<double>(kMaxMeanShiftCells))) {
@@ -213,6 +226,7 @@ absl::StatusOr<std::vector<int>> MeanShiftPositions(const std::vector<std::array
                                                    cells_wanted, " cells of B_XYZ/4); use at least ",
                                                    std::ceil(smallest * 100) / 100, " mm"));
   }
+  int64_t* n = g.n;
   for (int a = 0; a < 3; ++a) n[a] = static_cast<int64_t>(std::floor((hi[a] - lo[a]) / cell)) + 1;
   auto cell_of = [&](const std::array<float, 3>& p) {
     int64_t c[3];
@@ -221,67 +235,69 @@ absl::StatusOr<std::vector<int>> MeanShiftPositions(const std::vector<std::array
   };
   const int64_t cells = n[0] * n[1] * n[2];
   std::vector<double> w(cells, 0);
-  std::vector<int64_t> point_cell(points.size());
+  g.point_cell.resize(points.size());
   for (size_t k = 0; k < points.size(); ++k) {
-    point_cell[k] = cell_of(points[k]);
-    w[point_cell[k]] += 1;
+    g.point_cell[k] = cell_of(points[k]);
+    w[g.point_cell[k]] += 1;
   }
-  // Per (z, y) row: prefix sums of w and w * x over x (cell coordinates).
   const int64_t rows = n[1] * n[2];
-  std::vector<double> pw(rows * (n[0] + 1), 0), px(pw.size(), 0);
-  std::vector<int64_t> occupied;
+  g.pw.assign(rows * (n[0] + 1), 0);
+  g.px.assign(g.pw.size(), 0);
   for (int64_t r = 0; r < rows; ++r) {
     for (int64_t x = 0; x < n[0]; ++x) {
       const double v = w[r * n[0] + x];
-      pw[r * (n[0] + 1) + x + 1] = pw[r * (n[0] + 1) + x] + v;
-      px[r * (n[0] + 1) + x + 1] = px[r * (n[0] + 1) + x] + v * x;
-      if (v > 0) occupied.push_back(r * n[0] + x);
+      g.pw[r * (n[0] + 1) + x + 1] = g.pw[r * (n[0] + 1) + x] + v;
+      g.px[r * (n[0] + 1) + x + 1] = g.px[r * (n[0] + 1) + x] + v * x;
+      if (v > 0) g.occupied.push_back(r * n[0] + x);
     }
   }
-  const double radius = bandwidth / cell;  // 4 cells
-  std::vector<std::array<double, 3>> modes(occupied.size());
-  std::vector<int64_t> index_of(cells, -1);
-  for (size_t k = 0; k < occupied.size(); ++k) index_of[occupied[k]] = static_cast<int64_t>(k);
-  ParallelFor(0, static_cast<int64_t>(occupied.size()), threads, 64, [&](int64_t b, int64_t e, int) {
-    for (int64_t k = b; k < e; ++k) {
-      double c[3] = {static_cast<double>(occupied[k] % n[0]), static_cast<double>((occupied[k] / n[0]) % n[1]),
-                     static_cast<double>(occupied[k] / (n[0] * n[1]))};
-      for (int it = 0; it < 300; ++it) {
-        double sw = 0, sx = 0, sy = 0, sz = 0;
-        const int64_t z0 = std::max<int64_t>(0, static_cast<int64_t>(std::ceil(c[2] - radius)));
-        const int64_t z1 = std::min<int64_t>(n[2] - 1, static_cast<int64_t>(std::floor(c[2] + radius)));
-        for (int64_t z = z0; z <= z1; ++z) {
-          const double rz2 = radius * radius - (z - c[2]) * (z - c[2]);
-          const double ry = std::sqrt(std::max(0.0, rz2));
-          const int64_t y0 = std::max<int64_t>(0, static_cast<int64_t>(std::ceil(c[1] - ry)));
-          const int64_t y1 = std::min<int64_t>(n[1] - 1, static_cast<int64_t>(std::floor(c[1] + ry)));
-          for (int64_t y = y0; y <= y1; ++y) {
-            const double rx = std::sqrt(std::max(0.0, rz2 - (y - c[1]) * (y - c[1])));
-            const int64_t x0 = std::max<int64_t>(0, static_cast<int64_t>(std::ceil(c[0] - rx)));
-            const int64_t x1 = std::min<int64_t>(n[0] - 1, static_cast<int64_t>(std::floor(c[0] + rx)));
-            if (x0 > x1) continue;
-            const int64_t row = (z * n[1] + y) * (n[0] + 1);
-            const double ww = pw[row + x1 + 1] - pw[row + x0];
-            sw += ww;
-            sx += px[row + x1 + 1] - px[row + x0];
-            sy += ww * y;
-            sz += ww * z;
-          }
-        }
-        if (sw <= 0) break;
-        const double nx = sx / sw, ny = sy / sw, nz = sz / sw;
-        const double shift = std::sqrt((nx - c[0]) * (nx - c[0]) + (ny - c[1]) * (ny - c[1]) + (nz - c[2]) * (nz - c[2]));
-        c[0] = nx;
-        c[1] = ny;
-        c[2] = nz;
-        if (shift < rho * radius) break;
+  g.index_of.assign(cells, -1);
+  for (size_t k = 0; k < g.occupied.size(); ++k) g.index_of[g.occupied[k]] = static_cast<int64_t>(k);
+  return g;
+}
+
+// The mean shift from one occupied cell with a flat spherical kernel of `radius` cells: the
+// weighted mean of the cells within it, up to 300 steps, until a step is below rho * radius.
+std::array<double, 3> ShiftToMode(const PositionCells& g, int64_t start, double radius, double rho) {
+  const int64_t* n = g.n;
+  double c[3] = {static_cast<double>(start % n[0]), static_cast<double>((start / n[0]) % n[1]),
+                 static_cast<double>(start / (n[0] * n[1]))};
+  for (int it = 0; it < 300; ++it) {
+    double sw = 0, sx = 0, sy = 0, sz = 0;
+    const int64_t z0 = std::max<int64_t>(0, static_cast<int64_t>(std::ceil(c[2] - radius)));
+    const int64_t z1 = std::min<int64_t>(n[2] - 1, static_cast<int64_t>(std::floor(c[2] + radius)));
+    for (int64_t z = z0; z <= z1; ++z) {
+      const double rz2 = radius * radius - (z - c[2]) * (z - c[2]);
+      const double ry = std::sqrt(std::max(0.0, rz2));
+      const int64_t y0 = std::max<int64_t>(0, static_cast<int64_t>(std::ceil(c[1] - ry)));
+      const int64_t y1 = std::min<int64_t>(n[1] - 1, static_cast<int64_t>(std::floor(c[1] + ry)));
+      for (int64_t y = y0; y <= y1; ++y) {
+        const double rx = std::sqrt(std::max(0.0, rz2 - (y - c[1]) * (y - c[1])));
+        const int64_t x0 = std::max<int64_t>(0, static_cast<int64_t>(std::ceil(c[0] - rx)));
+        const int64_t x1 = std::min<int64_t>(n[0] - 1, static_cast<int64_t>(std::floor(c[0] + rx)));
+        if (x0 > x1) continue;
+        const int64_t row = (z * n[1] + y) * (n[0] + 1);
+        const double ww = g.pw[row + x1 + 1] - g.pw[row + x0];
+        sw += ww;
+        sx += g.px[row + x1 + 1] - g.px[row + x0];
+        sy += ww * y;
+        sz += ww * z;
       }
-      modes[k] = {c[0], c[1], c[2]};
     }
-  });
-  // Modes within bandwidth / 2 (2 cells) are one cluster.
-  const double link = radius / 2;
-  Dsu dsu(static_cast<int>(modes.size()));
+    if (sw <= 0) break;
+    const double nx = sx / sw, ny = sy / sw, nz = sz / sw;
+    const double shift = std::sqrt((nx - c[0]) * (nx - c[0]) + (ny - c[1]) * (ny - c[1]) + (nz - c[2]) * (nz - c[2]));
+    c[0] = nx;
+    c[1] = ny;
+    c[2] = nz;
+    if (shift < rho * radius) break;
+  }
+  return {c[0], c[1], c[2]};
+}
+
+// Modes within `link` of each other are joined into one cluster (a grid of link-sized cells
+// finds the candidates).
+void LinkModes(const std::vector<std::array<double, 3>>& modes, double link, Dsu& dsu) {
   std::unordered_map<int64_t, std::vector<int>> grid;
   auto key = [&](const std::array<double, 3>& m, int dx, int dy, int dz) {
     const int64_t gx = static_cast<int64_t>(std::floor(m[0] / link)) + dx;
@@ -303,9 +319,28 @@ absl::StatusOr<std::vector<int>> MeanShiftPositions(const std::vector<std::array
           }
         }
   }
+}
+
+}  // namespace
+
+// §4.3.3 spatial mean shift: bin the points, shift each occupied cell to its mode, join
+// modes within bandwidth / 2, and number the clusters in the order of the points.
+absl::StatusOr<std::vector<int>> MeanShiftPositions(const std::vector<std::array<float, 3>>& points, double bandwidth,
+                                                    double rho, int threads) {
+  std::vector<int> out(points.size(), 0);
+  if (points.empty() || !(bandwidth > 0)) return out;
+  VOXCAST_ASSIGN_OR_RETURN(const PositionCells g, BinPositions(points, bandwidth));
+  const double radius = bandwidth / g.cell;  // 4 cells
+  std::vector<std::array<double, 3>> modes(g.occupied.size());
+  ParallelFor(0, static_cast<int64_t>(g.occupied.size()), threads, 64, [&](int64_t b, int64_t e, int) {
+    for (int64_t k = b; k < e; ++k) modes[k] = ShiftToMode(g, g.occupied[k], radius, rho);
+  });
+  // Modes within bandwidth / 2 (2 cells) are one cluster.
+  Dsu dsu(static_cast<int>(modes.size()));
+  LinkModes(modes, radius / 2, dsu);
   std::unordered_map<int, int> number;
   for (size_t k = 0; k < points.size(); ++k) {
-    const int root = dsu.Find(static_cast<int>(index_of[point_cell[k]]));
+    const int root = dsu.Find(static_cast<int>(g.index_of[g.point_cell[k]]));
     auto [it, fresh] = number.emplace(root, static_cast<int>(number.size()));
     out[k] = it->second;
   }
