@@ -317,6 +317,191 @@ absl::StatusOr<ThinningStats> ThinPalagyiKuba(std::vector<uint8_t>& object, cons
   return stats;
 }
 
+namespace {
+
+// §5.1.2, unit width: the steps below follow the post-processing after thinning (degree,
+// crowded joint voxels, crowded regions, entry voxels, the target voxel, shortest paths,
+// removal of crowded voxels off every path).
+
+// Crowded joint voxels: of degree above 2 with a neighbour of degree above 2.
+void CrowdedVoxels(const Padded& g, const std::vector<int64_t>& voxels, std::vector<int64_t>& out) {
+  out.clear();
+  for (int64_t i : voxels) {
+    if (!g.v[i] || g.Degree(i) <= 2) continue;
+    for (int p = 0; p < 27; ++p) {
+      if (p != kCentre && g.v[i + g.offset[p]] && g.Degree(i + g.offset[p]) > 2) {
+        out.push_back(i);
+        break;
+      }
+    }
+  }
+}
+
+// The crowded region of `start`: the 26-connected crowded joint voxels around it, each
+// marked in `seen`.
+std::vector<int64_t> CrowdedRegion(const Padded& g, int64_t start, const std::unordered_set<int64_t>& is_crowded,
+                                   std::unordered_set<int64_t>& seen) {
+  std::vector<int64_t> region = {start};
+  seen.insert(start);
+  for (size_t h = 0; h < region.size(); ++h) {
+    for (int p = 0; p < 27; ++p) {
+      const int64_t q = region[h] + g.offset[p];
+      if (p != kCentre && is_crowded.count(q) && seen.insert(q).second) region.push_back(q);
+    }
+  }
+  return region;
+}
+
+std::array<double, 3> PaddedCoord(const Padded& g, int64_t i) {
+  return std::array<double, 3>{static_cast<double>(i % g.px), static_cast<double>((i / g.px) % g.py),
+                               static_cast<double>(i / (g.px * g.py))};
+}
+
+// Entry voxels: skeleton voxels outside the region next to one of its voxels, in the order
+// the region meets them.
+std::vector<int64_t> EntryVoxels(const Padded& g, const std::vector<int64_t>& region,
+                                 const std::unordered_set<int64_t>& in_region) {
+  std::vector<int64_t> entries;
+  std::unordered_set<int64_t> entry_set;
+  for (int64_t r : region) {
+    for (int p = 0; p < 27; ++p) {
+      const int64_t q = r + g.offset[p];
+      if (p != kCentre && g.v[q] && !in_region.count(q) && entry_set.insert(q).second) entries.push_back(q);
+    }
+  }
+  return entries;
+}
+
+// The target voxel: the region's voxel nearest its centroid (the first of them on a tie).
+int64_t TargetVoxel(const Padded& g, const std::vector<int64_t>& region) {
+  std::array<double, 3> centroid = {0, 0, 0};
+  for (int64_t r : region) {
+    const auto c = PaddedCoord(g, r);
+    for (int a = 0; a < 3; ++a) centroid[a] += c[a] / region.size();
+  }
+  int64_t target = region[0];
+  double best = std::numeric_limits<double>::infinity();
+  for (int64_t r : region) {
+    const auto c = PaddedCoord(g, r);
+    const double dd = (c[0] - centroid[0]) * (c[0] - centroid[0]) + (c[1] - centroid[1]) * (c[1] - centroid[1]) +
+                      (c[2] - centroid[2]) * (c[2] - centroid[2]);
+    if (dd < best) {
+      best = dd;
+      target = r;
+    }
+  }
+  return target;
+}
+
+// The length of the step to neighbour p: 1, sqrt 2 or sqrt 3.
+double StepLength(int p) {
+  const Offset o = PosOffset(p);
+  return std::sqrt(static_cast<double>(o[0] * o[0] + o[1] * o[1] + o[2] * o[2]));
+}
+
+// Dijkstra from the target over the region: one search gives every entry's shortest path
+// (paths are symmetric).
+struct RegionPaths {
+  std::unordered_map<int64_t, double> dist;
+  std::unordered_map<int64_t, int64_t> prev;
+};
+
+RegionPaths ShortestPaths(const Padded& g, int64_t target, const std::unordered_set<int64_t>& in_region) {
+  RegionPaths s;
+  using Item = std::pair<double, int64_t>;
+  std::priority_queue<Item, std::vector<Item>, std::greater<>> pq;
+  s.dist[target] = 0;
+  pq.push({0, target});
+  while (!pq.empty()) {
+    const auto [dv, v] = pq.top();
+    pq.pop();
+    if (dv > s.dist[v]) continue;
+    for (int p = 0; p < 27; ++p) {
+      if (p == kCentre) continue;
+      const int64_t q = v + g.offset[p];
+      if (!in_region.count(q)) continue;
+      const double w = StepLength(p);
+      auto it = s.dist.find(q);
+      if (it == s.dist.end() || dv + w < it->second) {
+        s.dist[q] = dv + w;
+        s.prev[q] = v;
+        pq.push({dv + w, q});
+      }
+    }
+  }
+  return s;
+}
+
+// The voxels on some entry's shortest path to the target (the target included), each entry
+// joining through its nearest region voxel.
+std::unordered_set<int64_t> PathVoxels(const Padded& g, int64_t target, const std::vector<int64_t>& entries,
+                                       const std::unordered_set<int64_t>& in_region, const RegionPaths& paths) {
+  std::unordered_set<int64_t> keep = {target};
+  for (int64_t e : entries) {
+    // The region voxel next to the entry on its shortest path to the target.
+    int64_t join = -1;
+    double jd = std::numeric_limits<double>::infinity();
+    for (int p = 0; p < 27; ++p) {
+      const int64_t q = e + g.offset[p];
+      if (p == kCentre || !in_region.count(q)) continue;
+      const double w = StepLength(p);
+      const auto it = paths.dist.find(q);
+      if (it != paths.dist.end() && it->second + w < jd) {
+        jd = it->second + w;
+        join = q;
+      }
+    }
+    for (int64_t v = join; v >= 0 && keep.insert(v).second;) {
+      const auto it = paths.prev.find(v);
+      v = it == paths.prev.end() ? -1 : it->second;
+    }
+  }
+  return keep;
+}
+
+// Off-path voxels go one at a time, farthest from the target first, each only while it is
+// simple: on a curve skeleton that is all of them; where thinning left a surface (around a
+// cavity) or a loop, the voxels that hold it stay. Returns how many went.
+int64_t RemoveOffPath(Padded& g, const std::vector<int64_t>& region, const std::unordered_set<int64_t>& keep,
+                      const RegionPaths& paths) {
+  std::vector<int64_t> off_path;
+  for (int64_t r : region) {
+    if (!keep.count(r)) off_path.push_back(r);
+  }
+  auto dist = [&](int64_t v) {
+    const auto it = paths.dist.find(v);
+    return it == paths.dist.end() ? 0.0 : it->second;
+  };
+  std::sort(off_path.begin(), off_path.end(), [&](int64_t a, int64_t b) {
+    const double da = dist(a), db = dist(b);
+    return da != db ? da > db : a < b;
+  });
+  int64_t removed = 0;
+  for (bool again = true; again;) {
+    again = false;
+    for (int64_t r : off_path) {
+      if (g.v[r] && IsSimple(g.Nb(r))) {
+        g.v[r] = 0;
+        ++removed;
+        again = true;
+      }
+    }
+  }
+  return removed;
+}
+
+// One crowded region reduced to the shortest paths from its entries to its target.
+int64_t ReduceCrowdedRegion(Padded& g, const std::vector<int64_t>& region) {
+  const std::unordered_set<int64_t> in_region(region.begin(), region.end());
+  const std::vector<int64_t> entries = EntryVoxels(g, region, in_region);
+  const int64_t target = TargetVoxel(g, region);
+  const RegionPaths paths = ShortestPaths(g, target, in_region);
+  const std::unordered_set<int64_t> keep = PathVoxels(g, target, entries, in_region, paths);
+  return RemoveOffPath(g, region, keep, paths);
+}
+
+}  // namespace
+
 absl::Status MakeUnitWidth(std::vector<uint8_t>& skeleton, const Dims& d, ThinningStats* stats) {
   if (absl::Status s = CheckSize(skeleton, d); !s.ok()) return s;
   ThinningStats local;
@@ -326,133 +511,19 @@ absl::Status MakeUnitWidth(std::vector<uint8_t>& skeleton, const Dims& d, Thinni
   for (int64_t i = 0; i < static_cast<int64_t>(g.v.size()); ++i) {
     if (g.v[i]) voxels.push_back(i);
   }
-  const std::array<int64_t, 27>& off = g.offset;
-  auto coord = [&](int64_t i) {
-    return std::array<double, 3>{static_cast<double>(i % g.px), static_cast<double>((i / g.px) % g.py),
-                                 static_cast<double>(i / (g.px * g.py))};
-  };
-  auto crowded_voxels = [&](std::vector<int64_t>& out) {
-    out.clear();
-    for (int64_t i : voxels) {
-      if (!g.v[i] || g.Degree(i) <= 2) continue;
-      for (int p = 0; p < 27; ++p) {
-        if (p != kCentre && g.v[i + off[p]] && g.Degree(i + off[p]) > 2) {
-          out.push_back(i);
-          break;
-        }
-      }
-    }
-  };
+  // Up to 8 rounds: the crowded regions found, each reduced to its paths.
   std::vector<int64_t> crowded;
   for (int round = 0; round < 8; ++round) {
-    crowded_voxels(crowded);
+    CrowdedVoxels(g, voxels, crowded);
     if (crowded.empty()) break;
     const std::unordered_set<int64_t> is_crowded(crowded.begin(), crowded.end());
     std::unordered_set<int64_t> seen;
     int64_t removed = 0;
     for (int64_t start : crowded) {
       if (seen.count(start)) continue;
-      // The crowded region of `start` (26-connected crowded joint voxels).
-      std::vector<int64_t> region = {start};
-      seen.insert(start);
-      for (size_t h = 0; h < region.size(); ++h) {
-        for (int p = 0; p < 27; ++p) {
-          const int64_t q = region[h] + off[p];
-          if (p != kCentre && is_crowded.count(q) && seen.insert(q).second) region.push_back(q);
-        }
-      }
+      const std::vector<int64_t> region = CrowdedRegion(g, start, is_crowded, seen);
       ++st.crowded_regions;
-      const std::unordered_set<int64_t> in_region(region.begin(), region.end());
-      std::vector<int64_t> entries;
-      std::unordered_set<int64_t> entry_set;
-      std::array<double, 3> centroid = {0, 0, 0};
-      for (int64_t r : region) {
-        const auto c = coord(r);
-        for (int a = 0; a < 3; ++a) centroid[a] += c[a] / region.size();
-        for (int p = 0; p < 27; ++p) {
-          const int64_t q = r + off[p];
-          if (p != kCentre && g.v[q] && !in_region.count(q) && entry_set.insert(q).second) entries.push_back(q);
-        }
-      }
-      int64_t target = region[0];
-      double best = std::numeric_limits<double>::infinity();
-      for (int64_t r : region) {
-        const auto c = coord(r);
-        const double dd = (c[0] - centroid[0]) * (c[0] - centroid[0]) + (c[1] - centroid[1]) * (c[1] - centroid[1]) +
-                          (c[2] - centroid[2]) * (c[2] - centroid[2]);
-        if (dd < best) {
-          best = dd;
-          target = r;
-        }
-      }
-      // Dijkstra from the target over the region: one search gives every entry's shortest
-      // path (paths are symmetric), each entry joining through its nearest region voxel.
-      std::unordered_map<int64_t, double> dist;
-      std::unordered_map<int64_t, int64_t> prev;
-      using Item = std::pair<double, int64_t>;
-      std::priority_queue<Item, std::vector<Item>, std::greater<>> pq;
-      dist[target] = 0;
-      pq.push({0, target});
-      while (!pq.empty()) {
-        const auto [dv, v] = pq.top();
-        pq.pop();
-        if (dv > dist[v]) continue;
-        for (int p = 0; p < 27; ++p) {
-          if (p == kCentre) continue;
-          const int64_t q = v + off[p];
-          if (!in_region.count(q)) continue;
-          const Offset o = PosOffset(p);
-          const double w = std::sqrt(static_cast<double>(o[0] * o[0] + o[1] * o[1] + o[2] * o[2]));
-          auto it = dist.find(q);
-          if (it == dist.end() || dv + w < it->second) {
-            dist[q] = dv + w;
-            prev[q] = v;
-            pq.push({dv + w, q});
-          }
-        }
-      }
-      std::unordered_set<int64_t> keep = {target};
-      for (int64_t e : entries) {
-        // The region voxel next to the entry on its shortest path to the target.
-        int64_t join = -1;
-        double jd = std::numeric_limits<double>::infinity();
-        for (int p = 0; p < 27; ++p) {
-          const int64_t q = e + off[p];
-          if (p == kCentre || !in_region.count(q)) continue;
-          const Offset o = PosOffset(p);
-          const double w = std::sqrt(static_cast<double>(o[0] * o[0] + o[1] * o[1] + o[2] * o[2]));
-          const auto it = dist.find(q);
-          if (it != dist.end() && it->second + w < jd) {
-            jd = it->second + w;
-            join = q;
-          }
-        }
-        for (int64_t v = join; v >= 0 && keep.insert(v).second;) {
-          const auto it = prev.find(v);
-          v = it == prev.end() ? -1 : it->second;
-        }
-      }
-      // Off-path voxels go one at a time, farthest from the target first, each only while
-      // it is simple: on a curve skeleton that is all of them; where thinning left a surface
-      // (around a cavity) or a loop, the voxels that hold it stay.
-      std::vector<int64_t> off_path;
-      for (int64_t r : region) {
-        if (!keep.count(r)) off_path.push_back(r);
-      }
-      std::sort(off_path.begin(), off_path.end(), [&](int64_t a, int64_t b) {
-        const double da = dist.count(a) ? dist[a] : 0, db = dist.count(b) ? dist[b] : 0;
-        return da != db ? da > db : a < b;
-      });
-      for (bool again = true; again;) {
-        again = false;
-        for (int64_t r : off_path) {
-          if (g.v[r] && IsSimple(g.Nb(r))) {
-            g.v[r] = 0;
-            ++removed;
-            again = true;
-          }
-        }
-      }
+      removed += ReduceCrowdedRegion(g, region);
     }
     st.crowded_removed += removed;
     if (removed == 0) break;
@@ -461,7 +532,7 @@ absl::Status MakeUnitWidth(std::vector<uint8_t>& skeleton, const Dims& d, Thinni
   // and not end points are redundant; removed one at a time, each re-judged after the last.
   for (bool changed = true; changed;) {
     changed = false;
-    crowded_voxels(crowded);
+    CrowdedVoxels(g, voxels, crowded);
     for (int64_t i : crowded) {
       if (g.v[i] && g.Degree(i) > 1 && IsSimple(g.Nb(i))) {
         g.v[i] = 0;
