@@ -8,6 +8,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_format.h"
+#include "common/base/status_macros.h"
 
 namespace voxcast::vessel {
 namespace {
@@ -203,6 +204,168 @@ std::vector<int64_t> WidestSpanningTree(const std::vector<uint8_t>& skeleton, co
   return parent;
 }
 
+Point3 VoxelPoint(const Dims& d, int64_t i) {
+  return Point3{static_cast<double>(i % d.x), static_cast<double>((i / d.x) % d.y), static_cast<double>(i / (d.x * d.y))};
+}
+
+absl::Status CheckTreeInputs(const std::vector<uint8_t>& skeleton, const std::vector<uint8_t>& region, const Dims& d,
+                             const Point3& root_hint, const TreeOptions& options) {
+  const int64_t n = d.x * d.y * d.z;
+  if (static_cast<int64_t>(skeleton.size()) != n || static_cast<int64_t>(region.size()) != n) {
+    return absl::InvalidArgumentError("the skeleton and the region must cover the volume's grid");
+  }
+  if (options.control_spacing < 1 || !(options.samples_per_voxel > 0) || !(options.radius_step > 0) ||
+      options.circle_points < 3 || options.min_branch_voxels < 0 || !(options.min_branch_ratio >= 0)) {
+    return absl::InvalidArgumentError(
+        "tree options: control spacing >= 1, positive density and step, >= 3 circle points, spur limits >= 0");
+  }
+  if (!std::isfinite(root_hint[0]) || !std::isfinite(root_hint[1]) || !std::isfinite(root_hint[2])) {
+    return absl::InvalidArgumentError("the root hint must be finite voxel coordinates");
+  }
+  return absl::OkStatus();
+}
+
+// The root: the end point (one neighbour) nearest the hint, else the voxel nearest it.
+int64_t RootVoxel(const std::vector<uint8_t>& skeleton, const Dims& d, const Point3& root_hint) {
+  const int64_t n = static_cast<int64_t>(skeleton.size());
+  std::vector<int64_t> nb;
+  int64_t root = -1;
+  double best = std::numeric_limits<double>::infinity();
+  for (bool ends_only : {true, false}) {
+    for (int64_t v = 0; v < n; ++v) {
+      if (!skeleton[v]) continue;
+      SkeletonNeighbours(skeleton, d, v, nb);
+      if (ends_only && nb.size() != 1) continue;
+      const Point3 c = VoxelPoint(d, v);
+      const double dist = Dot(Sub(c, root_hint), Sub(c, root_hint));
+      if (root < 0 || dist < best) {  // the first candidate even when every distance overflows
+        best = dist;
+        root = v;
+      }
+    }
+    if (root >= 0) break;
+  }
+  return root;
+}
+
+// Spurs: a terminal branch that does not leave its parent vessel (shorter than
+// min_branch_ratio times the vessel's inscribed radius at the bifurcation, or than
+// min_branch_voxels) comes from a bump of the region's surface, not from a vessel. Its voxels
+// past the bifurcation leave the skeleton; returns whether any did.
+bool PruneSpurs(const std::vector<TreeBranch>& branches, const std::vector<uint8_t>& region, const Dims& d,
+                const TreeOptions& options, std::vector<uint8_t>& skeleton) {
+  std::vector<int> children(branches.size(), 0);
+  for (const TreeBranch& b : branches) {
+    if (b.parent >= 0) ++children[b.parent];
+  }
+  bool pruned = false;
+  for (const TreeBranch& b : branches) {
+    if (b.parent < 0 || children[b.id] > 0) continue;
+    const double length = static_cast<double>(b.voxels.size()) - 1;
+    const double limit = std::max<double>(options.min_branch_voxels,
+                                          options.min_branch_ratio * InscribedRadius(region, d, b.voxels.front()));
+    if (length < limit) {
+      for (size_t k = 1; k < b.voxels.size(); ++k) skeleton[b.voxels[k]] = 0;
+      pruned = true;
+    }
+  }
+  return pruned;
+}
+
+// §5.1.3: the centreline, a cubic B-spline through every k-th skeleton voxel, and the radius
+// of the cross-section at each of its samples.
+void CentrelineAndRadii(TreeBranch& b, const std::vector<uint8_t>& region, const Dims& d,
+                        const std::vector<double>& radius_cache, const TreeOptions& options) {
+  // Control points every k skeleton voxels; in a wide vessel the skeleton wanders within
+  // the lumen, so k grows to the vessel's (median inscribed) radius there.
+  size_t k = static_cast<size_t>(options.control_spacing);
+  if (options.spacing_follows_radius && b.voxels.size() > 2) {
+    std::vector<double> r;
+    for (int64_t v : b.voxels) r.push_back(radius_cache[v] >= 0 ? radius_cache[v] : InscribedRadius(region, d, v));
+    std::nth_element(r.begin(), r.begin() + r.size() / 2, r.end());
+    k = std::max(k, static_cast<size_t>(std::lround(r[r.size() / 2])));
+  }
+  std::vector<Point3> control;
+  for (size_t i = 0; i < b.voxels.size(); i += k) control.push_back(VoxelPoint(d, b.voxels[i]));
+  if ((b.voxels.size() - 1) % k != 0) control.push_back(VoxelPoint(d, b.voxels.back()));
+  b.points = CubicBSpline(control, options.samples_per_voxel);
+  b.radii.resize(b.points.size());
+  for (size_t i = 0; i < b.points.size(); ++i) {
+    b.radii[i] = CrossSectionRadius(region, d, b.points[i], Tangent(b.points, i), options.radius_step,
+                                    options.circle_points);
+  }
+}
+
+// Near its bifurcation a child's cross-section planes cut the parent: samples closer to the
+// bifurcation than the parent's radius there take the first radius beyond.
+void SkipTheParent(TreeBranch& b, const TreeBranch& parent) {
+  const double reach = parent.radii.back();
+  size_t first = 0;
+  while (first + 1 < b.points.size() && std::sqrt(Dot(Sub(b.points[first], b.points.front()),
+                                                      Sub(b.points[first], b.points.front()))) < reach) {
+    ++first;
+  }
+  for (size_t i = 0; i < first; ++i) b.radii[i] = b.radii[first];
+}
+
+// A running median of the positive radii within `radius_median` samples: removes the
+// single-sample dips where a plane grazes a wall irregularity.
+std::vector<double> RunningMedian(const std::vector<double>& radii, int radius_median) {
+  const int half = std::max(0, radius_median / 2);
+  std::vector<double> smoothed(radii.size()), window;
+  for (size_t i = 0; i < radii.size(); ++i) {
+    window.clear();
+    for (int k = -half; k <= half; ++k) {
+      const int64_t j = static_cast<int64_t>(i) + k;
+      if (j >= 0 && j < static_cast<int64_t>(radii.size()) && radii[j] > 0) window.push_back(radii[j]);
+    }
+    std::sort(window.begin(), window.end());
+    smoothed[i] = window.empty() ? 0 : window[window.size() / 2];
+  }
+  return smoothed;
+}
+
+// Dips shorter than the vessel's diameter are not stenoses (a real narrowing is longer than
+// the vessel is wide) but planes grazing a wall or a corner the spline cut: a grey-scale
+// closing of the profile (running max, then running min) over a window of one diameter
+// removes them and keeps longer narrowings.
+std::vector<double> CloseDips(const std::vector<double>& radii, double samples_per_voxel) {
+  std::vector<double> sorted = radii;
+  std::sort(sorted.begin(), sorted.end());
+  const double typical = sorted.empty() ? 0 : sorted[sorted.size() / 2];
+  const int w = std::max(1, static_cast<int>(std::lround(typical * samples_per_voxel)));
+  const int64_t n = static_cast<int64_t>(radii.size());
+  std::vector<double> dilated(n), closed(n);
+  for (int64_t i = 0; i < n; ++i) {
+    double m = 0;
+    for (int64_t j = std::max<int64_t>(0, i - w); j <= std::min(n - 1, i + w); ++j) m = std::max(m, radii[j]);
+    dilated[i] = m;
+  }
+  for (int64_t i = 0; i < n; ++i) {
+    double m = dilated[i];
+    for (int64_t j = std::max<int64_t>(0, i - w); j <= std::min(n - 1, i + w); ++j) m = std::min(m, dilated[j]);
+    closed[i] = m;
+  }
+  return closed;
+}
+
+// Samples that fell outside the region (radius 0) take their branch's nearest positive one.
+void FillZeroRadii(std::vector<double>& radii) {
+  for (size_t i = 0; i < radii.size(); ++i) {
+    if (radii[i] > 0) continue;
+    for (size_t k = 1; k < radii.size(); ++k) {
+      if (i >= k && radii[i - k] > 0) {
+        radii[i] = radii[i - k];
+        break;
+      }
+      if (i + k < radii.size() && radii[i + k] > 0) {
+        radii[i] = radii[i + k];
+        break;
+      }
+    }
+  }
+}
+
 }  // namespace
 
 double InscribedRadius(const std::vector<uint8_t>& region, const Dims& d, int64_t i, bool faces_are_outside) {
@@ -226,43 +389,15 @@ double InscribedRadius(const std::vector<uint8_t>& region, const Dims& d, int64_
 
 absl::StatusOr<std::vector<TreeBranch>> BuildTree(const std::vector<uint8_t>& skeleton_in, const std::vector<uint8_t>& region,
                                                   const Dims& d, const Point3& root_hint, const TreeOptions& options) {
+  VOXCAST_RETURN_IF_ERROR(CheckTreeInputs(skeleton_in, region, d, root_hint, options));
   const int64_t n = d.x * d.y * d.z;
-  if (static_cast<int64_t>(skeleton_in.size()) != n || static_cast<int64_t>(region.size()) != n) {
-    return absl::InvalidArgumentError("the skeleton and the region must cover the volume's grid");
-  }
-  if (options.control_spacing < 1 || !(options.samples_per_voxel > 0) || !(options.radius_step > 0) ||
-      options.circle_points < 3 || options.min_branch_voxels < 0 || !(options.min_branch_ratio >= 0)) {
-    return absl::InvalidArgumentError(
-        "tree options: control spacing >= 1, positive density and step, >= 3 circle points, spur limits >= 0");
-  }
-  if (!std::isfinite(root_hint[0]) || !std::isfinite(root_hint[1]) || !std::isfinite(root_hint[2])) {
-    return absl::InvalidArgumentError("the root hint must be finite voxel coordinates");
-  }
   std::vector<uint8_t> skeleton(n);
   for (int64_t i = 0; i < n; ++i) skeleton[i] = skeleton_in[i] ? 1 : 0;
-  auto coords = [&](int64_t i) { return Point3{static_cast<double>(i % d.x), static_cast<double>((i / d.x) % d.y),
-                                               static_cast<double>(i / (d.x * d.y))}; };
   int64_t total = 0;
   for (int64_t i = 0; i < n; ++i) total += skeleton[i];
   if (total == 0) return absl::InvalidArgumentError("the skeleton is empty");
-  // The root: the end point (one neighbour) nearest the hint, else the voxel nearest it.
-  std::vector<int64_t> nb;
-  int64_t root = -1;
-  double best = std::numeric_limits<double>::infinity();
-  for (bool ends_only : {true, false}) {
-    for (int64_t v = 0; v < n; ++v) {
-      if (!skeleton[v]) continue;
-      SkeletonNeighbours(skeleton, d, v, nb);
-      if (ends_only && nb.size() != 1) continue;
-      const Point3 c = coords(v);
-      const double dist = Dot(Sub(c, root_hint), Sub(c, root_hint));
-      if (root < 0 || dist < best) {  // the first candidate even when every distance overflows
-        best = dist;
-        root = v;
-      }
-    }
-    if (root >= 0) break;
-  }
+  // §5.1.3: branches and bifurcations by traversal from the root end.
+  const int64_t root = RootVoxel(skeleton, d, root_hint);
   int64_t reached = 0;
   std::vector<double> radius_cache;
   std::vector<int64_t> parent = WidestSpanningTree(skeleton, region, d, root, radius_cache);
@@ -271,115 +406,23 @@ absl::StatusOr<std::vector<TreeBranch>> BuildTree(const std::vector<uint8_t>& sk
     return absl::InvalidArgumentError(absl::StrCat("the skeleton is not one 26-connected piece (", reached, " of ",
                                                    total, " voxels reached from the root)"));
   }
-  // Spurs: a terminal branch that does not leave its parent vessel (shorter than
-  // min_branch_ratio times the vessel's inscribed radius at the bifurcation, or than
-  // min_branch_voxels) comes from a bump of the region's surface, not from a vessel. Pruned
-  // and traced again until none is left (the parent and its one remaining child then join).
+  // Spurs pruned and the skeleton traced again until none is left (the parent and its one
+  // remaining child then join).
   for (int round = 0; round < 64; ++round) {
-    std::vector<int> children(out.size(), 0);
-    for (const TreeBranch& b : out) {
-      if (b.parent >= 0) ++children[b.parent];
-    }
-    bool pruned = false;
-    for (const TreeBranch& b : out) {
-      if (b.parent < 0 || children[b.id] > 0) continue;
-      const double length = static_cast<double>(b.voxels.size()) - 1;
-      const double limit = std::max<double>(options.min_branch_voxels,
-                                            options.min_branch_ratio * InscribedRadius(region, d, b.voxels.front()));
-      if (length < limit) {
-        for (size_t k = 1; k < b.voxels.size(); ++k) skeleton[b.voxels[k]] = 0;
-        pruned = true;
-      }
-    }
-    if (!pruned) break;
+    if (!PruneSpurs(out, region, d, options, skeleton)) break;
     parent = WidestSpanningTree(skeleton, region, d, root, radius_cache);
     out = Trace(skeleton, d, root, parent, &reached);
   }
-  // Centrelines and radii.
-  for (TreeBranch& b : out) {
-    // Control points every k skeleton voxels; in a wide vessel the skeleton wanders within
-    // the lumen, so k grows to the vessel's (median inscribed) radius there.
-    size_t k = static_cast<size_t>(options.control_spacing);
-    if (options.spacing_follows_radius && b.voxels.size() > 2) {
-      std::vector<double> r;
-      for (int64_t v : b.voxels) r.push_back(radius_cache[v] >= 0 ? radius_cache[v] : InscribedRadius(region, d, v));
-      std::nth_element(r.begin(), r.begin() + r.size() / 2, r.end());
-      k = std::max(k, static_cast<size_t>(std::lround(r[r.size() / 2])));
-    }
-    std::vector<Point3> control;
-    for (size_t i = 0; i < b.voxels.size(); i += k) control.push_back(coords(b.voxels[i]));
-    if ((b.voxels.size() - 1) % k != 0) control.push_back(coords(b.voxels.back()));
-    b.points = CubicBSpline(control, options.samples_per_voxel);
-    b.radii.resize(b.points.size());
-    for (size_t i = 0; i < b.points.size(); ++i) {
-      b.radii[i] = CrossSectionRadius(region, d, b.points[i], Tangent(b.points, i), options.radius_step,
-                                      options.circle_points);
-    }
-  }
+  for (TreeBranch& b : out) CentrelineAndRadii(b, region, d, radius_cache, options);
   // Radius profiles made robust for the flow model, whose splits follow each branch's
-  // narrowest cross-section (eq. 5.11): near its bifurcation a child's cross-section planes
-  // cut the parent, so samples closer to the bifurcation than the parent's radius there take
-  // the first radius beyond; then a running median of `radius_median` samples removes the
-  // single-sample dips where a plane grazes a wall irregularity, and samples that fell
-  // outside the region (radius 0) take their branch's nearest positive one.
+  // narrowest cross-section (eq. 5.11). A parent comes before its children, so each child
+  // sees its parent's cleaned profile.
   for (TreeBranch& b : out) {
-    if (b.parent >= 0 && !out[b.parent].radii.empty()) {
-      const double reach = out[b.parent].radii.back();
-      size_t first = 0;
-      while (first + 1 < b.points.size() && std::sqrt(Dot(Sub(b.points[first], b.points.front()),
-                                                          Sub(b.points[first], b.points.front()))) < reach) {
-        ++first;
-      }
-      for (size_t i = 0; i < first; ++i) b.radii[i] = b.radii[first];
-    }
-    const int half = std::max(0, options.radius_median / 2);
-    std::vector<double> smoothed(b.radii.size()), window;
-    for (size_t i = 0; i < b.radii.size(); ++i) {
-      window.clear();
-      for (int k = -half; k <= half; ++k) {
-        const int64_t j = static_cast<int64_t>(i) + k;
-        if (j >= 0 && j < static_cast<int64_t>(b.radii.size()) && b.radii[j] > 0) window.push_back(b.radii[j]);
-      }
-      std::sort(window.begin(), window.end());
-      smoothed[i] = window.empty() ? 0 : window[window.size() / 2];
-    }
-    b.radii = smoothed;
-    // Dips shorter than the vessel's diameter are not stenoses (a real narrowing is longer
-    // than the vessel is wide) but planes grazing a wall or a corner the spline cut: a
-    // grey-scale closing of the profile (running max, then running min) over a window of
-    // one diameter removes them and keeps longer narrowings.
-    {
-      std::vector<double> sorted = b.radii;
-      std::sort(sorted.begin(), sorted.end());
-      const double typical = sorted.empty() ? 0 : sorted[sorted.size() / 2];
-      const int w = std::max(1, static_cast<int>(std::lround(typical * options.samples_per_voxel)));
-      const int64_t n = static_cast<int64_t>(b.radii.size());
-      std::vector<double> dilated(n), closed(n);
-      for (int64_t i = 0; i < n; ++i) {
-        double m = 0;
-        for (int64_t j = std::max<int64_t>(0, i - w); j <= std::min(n - 1, i + w); ++j) m = std::max(m, b.radii[j]);
-        dilated[i] = m;
-      }
-      for (int64_t i = 0; i < n; ++i) {
-        double m = dilated[i];
-        for (int64_t j = std::max<int64_t>(0, i - w); j <= std::min(n - 1, i + w); ++j) m = std::min(m, dilated[j]);
-        closed[i] = m;
-      }
-      if (options.close_dips) b.radii = closed;
-    }
-    for (size_t i = 0; i < b.radii.size(); ++i) {
-      if (b.radii[i] > 0) continue;
-      for (size_t k = 1; k < b.radii.size(); ++k) {
-        if (i >= k && b.radii[i - k] > 0) {
-          b.radii[i] = b.radii[i - k];
-          break;
-        }
-        if (i + k < b.radii.size() && b.radii[i + k] > 0) {
-          b.radii[i] = b.radii[i + k];
-          break;
-        }
-      }
-    }
+    if (b.parent >= 0 && !out[b.parent].radii.empty()) SkipTheParent(b, out[b.parent]);
+    b.radii = RunningMedian(b.radii, options.radius_median);
+    std::vector<double> closed = CloseDips(b.radii, options.samples_per_voxel);
+    if (options.close_dips) b.radii = std::move(closed);
+    FillZeroRadii(b.radii);
   }
   return out;
 }
