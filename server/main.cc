@@ -208,6 +208,119 @@ absl::Status VerifyEncodingObject(StoredCodec codec, std::unique_ptr<esw::ByteSo
   return absl::OkStatus();
 }
 
+// The serve flags that size the server, checked before anything is opened (each error is a
+// usage error).
+struct ServeLimits {
+  int64_t cache_mb = 1024, jobs = 1, workers = 0;
+  int64_t max_pixels = 0;
+  uint64_t max_study_bytes = 0;
+  int64_t ingest_slots = 0;
+};
+
+absl::StatusOr<ServeLimits> ParseServeLimits(const CliArgs& args) {
+  ServeLimits l;
+  l.workers = AvailableCores();
+  if ((args.Has("cache-mb") && (!absl::SimpleAtoi(args.Get("cache-mb"), &l.cache_mb) || l.cache_mb < 1)) ||
+      (args.Has("jobs") && (!absl::SimpleAtoi(args.Get("jobs"), &l.jobs) || l.jobs < 1 || l.jobs > 64)) ||
+      (args.Has("render-workers") && (!absl::SimpleAtoi(args.Get("render-workers"), &l.workers) || l.workers < 1 || l.workers > 64))) {
+    return absl::InvalidArgumentError("--cache-mb, --jobs and --render-workers take positive integers (--jobs and --render-workers up to 64)");
+  }
+  l.max_pixels = RenderServiceOptions().max_pixels;
+  if (args.Has("max-pixels") && (!absl::SimpleAtoi(args.Get("max-pixels"), &l.max_pixels) || l.max_pixels < 64 * 64 ||
+                                 l.max_pixels > int64_t{8192} * 8192)) {
+    return absl::InvalidArgumentError("--max-pixels takes a pixel count 4096..67108864 (8192x8192)");
+  }
+  l.max_study_bytes = DefaultMaxStudyBytes();
+  if (args.Has("max-study-bytes")) {
+    auto v = ParseByteSize(args.Get("max-study-bytes"), "--max-study-bytes");
+    if (!v.ok()) return v.status();
+    l.max_study_bytes = *v;
+  }
+  l.ingest_slots = kDefaultIngestSlots;
+  if (args.Has("ingest-slots") && (!absl::SimpleAtoi(args.Get("ingest-slots"), &l.ingest_slots) || l.ingest_slots < 1 ||
+                                   l.ingest_slots > 64)) {
+    return absl::InvalidArgumentError("--ingest-slots takes an integer 1..64");
+  }
+  return l;
+}
+
+// Beyond loopback, a server without tokens gives every host on the network full access,
+// server-path ingest and deletes included: only on request.
+absl::Status CheckExposure(const CliArgs& args, const std::string& listen) {
+  if (args.Has("metrics-listen") && !IsLoopbackListen(args.Get("metrics-listen")) && !args.Has("auth-tokens") &&
+      !args.Has("insecure")) {
+    return absl::FailedPreconditionError(
+        absl::StrCat("--metrics-listen ", args.Get("metrics-listen"),
+                     " reaches beyond this machine: give --auth-tokens FILE (a metrics token scrapes), or --insecure"));
+  }
+  if (!IsLoopbackListen(listen) && !args.Has("auth-tokens") && !args.Has("insecure")) {
+    return absl::FailedPreconditionError(
+        absl::StrCat("--listen ", listen, " reaches beyond this machine: give --auth-tokens FILE (and --tls-cert/--tls-key), "
+                     "or --insecure to serve every client with full access"));
+  }
+  return absl::OkStatus();
+}
+
+// --log: JSON lines to stdout ("-") or a file; null without the flag.
+absl::StatusOr<std::unique_ptr<StructuredLog>> OpenStructuredLog(const CliArgs& args) {
+  if (!args.Has("log")) return nullptr;
+  if (args.Get("log") == "-") return std::make_unique<StructuredLog>();
+  return StructuredLog::Open(args.Get("log"));
+}
+
+// --metrics-listen: Prometheus /metrics; null without the flag. With tokens, /metrics answers
+// only a metrics or admin token, given as the password of HTTP basic auth (Prometheus:
+// basic_auth with password_file); anyone else gets 401.
+absl::StatusOr<std::unique_ptr<prometheus::Exposer>> OpenMetricsPort(const CliArgs& args, const Authorizer* a,
+                                                                     ServiceMetrics& metrics) {
+  std::unique_ptr<prometheus::Exposer> exposer;
+  if (!args.Has("metrics-listen")) return exposer;
+  try {
+    exposer = std::make_unique<prometheus::Exposer>(args.Get("metrics-listen"));
+  } catch (const std::exception& e) {
+    return absl::UnavailableError(absl::StrCat("--metrics-listen ", args.Get("metrics-listen"), ": ", e.what()));
+  }
+  if (a && a->enforcing()) {
+    exposer->RegisterAuth([a](const std::string&, const std::string& password) { return a->MayScrapeMetrics(password); },
+                          "voxcast metrics");
+  }
+  metrics.RegisterWith(*exposer);
+  return exposer;
+}
+
+// The gRPC server on `listen`, every RPC through the metrics interceptor; null (or port 0)
+// when it cannot listen.
+std::unique_ptr<grpc::Server> StartGrpcServer(const std::string& listen,
+                                              const std::shared_ptr<grpc::ServerCredentials>& credentials,
+                                              ServiceMetrics& metrics, std::initializer_list<grpc::Service*> services,
+                                              int* port) {
+  grpc::ServerBuilder builder;
+  builder.AddListeningPort(listen, credentials, port);
+  {
+    std::vector<std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface>> creators;
+    creators.push_back(metrics.InterceptorFactory());
+    builder.experimental().SetInterceptorCreators(std::move(creators));
+  }
+  for (grpc::Service* s : services) builder.RegisterService(s);
+  // Frames and brick streams exceed gRPC's 4 MB default; 256 MiB bounds one message.
+  builder.SetMaxReceiveMessageSize(256 << 20);
+  builder.SetMaxSendMessageSize(256 << 20);
+  return builder.BuildAndStart();
+}
+
+// Until SIGINT or SIGTERM; a SIGHUP (logrotate moved the logs) reopens them.
+void ServeUntilStopped(StructuredLog* log, const Authorizer* a) {
+  while (!g_stop) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    if (g_reopen.exchange(false)) {  // logrotate moved the logs: write to new files
+      if (log) (void)log->Reopen();
+      if (a && a->audit_log()) (void)a->audit_log()->Reopen();
+      if (log) log->Write("info", "logs_reopened", "");
+    }
+  }
+}
+
+// serve: flag checks, the store and catalog, the services, listening, then shutdown.
 int Serve(const CliArgs& args) {
   // Everything the server writes (the store's objects and directories, the catalog, scratch,
   // logs) is its own: files 0600, directories 0700.
@@ -218,41 +331,10 @@ int Serve(const CliArgs& args) {
   store_options.catalog_url = args.Get("catalog");  // "": ROOT/catalog.sqlite
   store_options.objects_url = args.Get("objects");  // "": files under ROOT/studies
   store_options.verify_encoding = VerifyEncodingObject;
-  int64_t cache_mb = 1024, jobs = 1, workers = AvailableCores();
-  if ((args.Has("cache-mb") && (!absl::SimpleAtoi(args.Get("cache-mb"), &cache_mb) || cache_mb < 1)) ||
-      (args.Has("jobs") && (!absl::SimpleAtoi(args.Get("jobs"), &jobs) || jobs < 1 || jobs > 64)) ||
-      (args.Has("render-workers") && (!absl::SimpleAtoi(args.Get("render-workers"), &workers) || workers < 1 || workers > 64))) {
-    return Usage(args, absl::InvalidArgumentError("--cache-mb, --jobs and --render-workers take positive integers (--jobs and --render-workers up to 64)"));
-  }
-  int64_t max_pixels = RenderServiceOptions().max_pixels;
-  if (args.Has("max-pixels") && (!absl::SimpleAtoi(args.Get("max-pixels"), &max_pixels) || max_pixels < 64 * 64 ||
-                                 max_pixels > int64_t{8192} * 8192)) {
-    return Usage(args, absl::InvalidArgumentError("--max-pixels takes a pixel count 4096..67108864 (8192x8192)"));
-  }
-  uint64_t max_study_bytes = DefaultMaxStudyBytes();
-  if (args.Has("max-study-bytes")) {
-    auto v = ParseByteSize(args.Get("max-study-bytes"), "--max-study-bytes");
-    if (!v.ok()) return Usage(args, v.status());
-    max_study_bytes = *v;
-  }
-  int64_t ingest_slots = kDefaultIngestSlots;
-  if (args.Has("ingest-slots") && (!absl::SimpleAtoi(args.Get("ingest-slots"), &ingest_slots) || ingest_slots < 1 ||
-                                   ingest_slots > 64)) {
-    return Usage(args, absl::InvalidArgumentError("--ingest-slots takes an integer 1..64"));
-  }
-  // Beyond loopback, a server without tokens gives every host on the network full access,
-  // server-path ingest and deletes included: only on request.
-  if (args.Has("metrics-listen") && !IsLoopbackListen(args.Get("metrics-listen")) && !args.Has("auth-tokens") &&
-      !args.Has("insecure")) {
-    return Fail(absl::FailedPreconditionError(
-        absl::StrCat("--metrics-listen ", args.Get("metrics-listen"),
-                     " reaches beyond this machine: give --auth-tokens FILE (a metrics token scrapes), or --insecure")));
-  }
-  if (!IsLoopbackListen(listen) && !args.Has("auth-tokens") && !args.Has("insecure")) {
-    return Fail(absl::FailedPreconditionError(
-        absl::StrCat("--listen ", listen, " reaches beyond this machine: give --auth-tokens FILE (and --tls-cert/--tls-key), "
-                     "or --insecure to serve every client with full access")));
-  }
+  const absl::StatusOr<ServeLimits> limits = ParseServeLimits(args);
+  if (!limits.ok()) return Usage(args, limits.status());
+  const uint64_t max_study_bytes = limits->max_study_bytes;
+  if (absl::Status s = CheckExposure(args, listen); !s.ok()) return Fail(s);
   auto credentials = ServerCredentialsFrom(args);
   if (!credentials.ok()) return Fail(credentials.status());
   auto auth = AuthorizerFrom(args);
@@ -273,14 +355,14 @@ int Serve(const CliArgs& args) {
   if (args.Has("pacs-allow")) studies.set_pacs_allowlist(absl::StrSplit(args.Get("pacs-allow"), ',', absl::SkipEmpty()));
   studies.set_ingest_roots(*ingest_roots);
   studies.set_max_study_bytes(max_study_bytes);
-  studies.set_max_concurrent_loads(static_cast<int>(ingest_slots));
-  JobServiceImpl job_service(**store, static_cast<int>(jobs), a);
+  studies.set_max_concurrent_loads(static_cast<int>(limits->ingest_slots));
+  JobServiceImpl job_service(**store, static_cast<int>(limits->jobs), a);
   BlockServiceImpl blocks(**store, {}, a);
   RenderServiceOptions ro;
-  ro.cache_bytes = static_cast<uint64_t>(cache_mb) << 20;
+  ro.cache_bytes = static_cast<uint64_t>(limits->cache_mb) << 20;
   ro.backend = args.Get("backend");
-  ro.workers = static_cast<int>(workers);
-  ro.max_pixels = max_pixels;
+  ro.workers = static_cast<int>(limits->workers);
+  ro.max_pixels = limits->max_pixels;
   RenderServiceImpl render(**store, ro, a);
   info.set_details([&render, &ro, max_study_bytes](v1::ServerInfo& out) {
     const BrickCacheStats c = render.cache_stats();
@@ -293,49 +375,15 @@ int Serve(const CliArgs& args) {
   });
   // Metrics and structured logs: every RPC through one interceptor; the brick cache and the
   // encode jobs read at scrape time.
-  std::unique_ptr<StructuredLog> log;
-  if (args.Has("log")) {
-    if (args.Get("log") == "-") {
-      log = std::make_unique<StructuredLog>();
-    } else {
-      auto opened = StructuredLog::Open(args.Get("log"));
-      if (!opened.ok()) return Fail(opened.status());
-      log = *std::move(opened);
-    }
-  }
-  ServiceMetrics metrics(log.get());
+  absl::StatusOr<std::unique_ptr<StructuredLog>> log = OpenStructuredLog(args);
+  if (!log.ok()) return Fail(log.status());
+  ServiceMetrics metrics(log->get());
   metrics.AddCollector([&render, &job_service] { return ServiceCollectors(render.cache_stats(), job_service.Snapshot()); });
-  std::unique_ptr<prometheus::Exposer> exposer;
-  if (args.Has("metrics-listen")) {
-    try {
-      exposer = std::make_unique<prometheus::Exposer>(args.Get("metrics-listen"));
-    } catch (const std::exception& e) {
-      return Fail(absl::UnavailableError(absl::StrCat("--metrics-listen ", args.Get("metrics-listen"), ": ", e.what())));
-    }
-    // With tokens, /metrics answers only a metrics or admin token, given as the password of
-    // HTTP basic auth (Prometheus: basic_auth with password_file); anyone else gets 401.
-    if (a && a->enforcing()) {
-      exposer->RegisterAuth([a](const std::string&, const std::string& password) { return a->MayScrapeMetrics(password); },
-                            "voxcast metrics");
-    }
-    metrics.RegisterWith(*exposer);
-  }
-  grpc::ServerBuilder builder;
+  absl::StatusOr<std::unique_ptr<prometheus::Exposer>> exposer = OpenMetricsPort(args, a, metrics);
+  if (!exposer.ok()) return Fail(exposer.status());
   int port = 0;
-  builder.AddListeningPort(listen, *credentials, &port);
-  {
-    std::vector<std::unique_ptr<grpc::experimental::ServerInterceptorFactoryInterface>> creators;
-    creators.push_back(metrics.InterceptorFactory());
-    builder.experimental().SetInterceptorCreators(std::move(creators));
-  }
-  for (grpc::Service* s :
-       std::initializer_list<grpc::Service*>{&info, &health, &studies, &job_service, &blocks, &render}) {
-    builder.RegisterService(s);
-  }
-  // Frames and brick streams exceed gRPC's 4 MB default; 256 MiB bounds one message.
-  builder.SetMaxReceiveMessageSize(256 << 20);
-  builder.SetMaxSendMessageSize(256 << 20);
-  std::unique_ptr<grpc::Server> server = builder.BuildAndStart();
+  std::unique_ptr<grpc::Server> server =
+      StartGrpcServer(listen, *credentials, metrics, {&info, &health, &studies, &job_service, &blocks, &render}, &port);
   if (!server || port == 0) {
     return Fail(absl::UnavailableError(
         absl::StrCat("cannot listen on ", listen,
@@ -347,6 +395,7 @@ int Serve(const CliArgs& args) {
   std::signal(SIGTERM, OnSignal);
   std::signal(SIGHUP, OnHangup);
   const std::string host = listen.substr(0, listen.rfind(':'));
+  const std::unique_ptr<prometheus::Exposer>& metrics_port = *exposer;
   std::cout << nlohmann::json{{"listening", absl::StrCat(host, ":", port)},
                               {"port", port},
                               {"store", store_dir},
@@ -355,20 +404,13 @@ int Serve(const CliArgs& args) {
                               {"access_control", args.Has("auth-tokens")},
                               {"ingest_roots", *ingest_roots},
                               {"max_study_bytes", max_study_bytes},
-                              {"render_workers", workers},
-                              {"metrics_port", exposer && !exposer->GetListeningPorts().empty()
-                                                   ? nlohmann::json(exposer->GetListeningPorts().front())
+                              {"render_workers", limits->workers},
+                              {"metrics_port", metrics_port && !metrics_port->GetListeningPorts().empty()
+                                                   ? nlohmann::json(metrics_port->GetListeningPorts().front())
                                                    : nlohmann::json(nullptr)}}
                    .dump()
             << std::endl;
-  while (!g_stop) {
-    std::this_thread::sleep_for(std::chrono::milliseconds(50));
-    if (g_reopen.exchange(false)) {  // logrotate moved the logs: write to new files
-      if (log) (void)log->Reopen();
-      if (a && a->audit_log()) (void)a->audit_log()->Reopen();
-      if (log) log->Write("info", "logs_reopened", "");
-    }
-  }
+  ServeUntilStopped(log->get(), a);
   job_service.Shutdown();  // cancels running jobs and ends their watch streams first
   server->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(2));
   return 0;
