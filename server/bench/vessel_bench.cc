@@ -90,20 +90,10 @@ struct Case {
   vessel::VesselModelOptions options;
 };
 
-}  // namespace
-
-int RunVesselBench(const CliArgs& args) {
-  const std::string data = args.Get("data", "../shared/data");
-  auto cta = LoadStudy(data + "/cta_aorta_stent/stent.nhdr");
-  if (!cta.ok()) return Fail(cta.status());
-  auto chest = LoadStudy(data + "/ct_chest_lidc0314/dicom");
-  if (!chest.ok()) return Fail(chest.status());
-  // The chest's right lung: x 0..255, y 128..383, z 4..123 is a 256x256x120 part.
-  auto part = SubVolume(*chest, {0, 128, 4}, {256, 256, 120, 1});
-  if (!part.ok()) return Fail(part.status());
-
-  auto cta256 = Upsampled(*cta, 68, 120);
-  if (!cta256.ok()) return Fail(cta256.status());
+// The four modelling cases (the command lines of docs/results/vessels.md): the CTA's lumen
+// inside the stent graft, the same at the thesis's 256x256x120, the chest's right-lung
+// vessels, and those in a 256x256x120 part of the chest.
+std::vector<Case> VesselCases(const Study& cta, const Study& cta256, const Study& chest, const Study& part) {
   vessel::VesselModelOptions aorta;  // the lumen inside the stent graft
   aorta.grow.seed_lo = 375;
   aorta.grow.seed_hi = 700;
@@ -125,53 +115,54 @@ int RunVesselBench(const CliArgs& args) {
   vessel::VesselModelOptions aorta256 = aorta;
   aorta256.grow.min_voxels = 2000;
   aorta256.root = vessel::Point3{144, 132, 119};  // where the aorta crosses the top slice
-  const std::vector<Case> cases = {{"cta_aorta_stent", &*cta, aorta},
-                                   {"cta_aorta_stent 2x in x, y, slices 68..187 (256x256x120)", &*cta256, aorta256},
-                                   {"ct_chest_lidc0314 (right lung box)", &*chest, lung},
-                                   {"ct_chest_lidc0314 256x256x120 part", &*part, lung_part}};
-  std::optional<vessel::VesselModel> cta_model;
-  for (const Case& c : cases) {
-    std::vector<double> grow, thin, tree, total;
-    vessel::VesselModel m;
-    for (int run = 0; run < 3; ++run) {
-      auto model = vessel::ModelVessels(*c.study, 0, c.options);
-      if (!model.ok()) return Fail(model.status());
-      m = *std::move(model);
-      grow.push_back(m.grow_ms);
-      thin.push_back(m.thin_ms);
-      tree.push_back(m.tree_ms);
-      total.push_back(m.total_ms);
-    }
-    const Dims& d = c.study->dims();
-    int64_t samples = 0;
-    for (const auto& b : m.branches) samples += static_cast<int64_t>(b.points.size());
-    std::cout << nlohmann::json{{"kind", "vessels"},
-                                {"dataset", c.dataset},
-                                {"dims", {d.x, d.y, d.z}},
-                                {"region_voxels", m.region_voxels},
-                                {"skeleton_voxels", m.skeleton_voxels},
-                                {"branches", m.branches.size()},
-                                {"centreline_samples", samples},
-                                {"thinning_iterations", m.thinning.iterations},
-                                {"grow_ms", Median(grow)},
-                                {"thin_ms", Median(thin)},
-                                {"tree_ms", Median(tree)},
-                                {"model_ms", Median(total)},
-                                {"model_ms_first_run", total.front()},
-                                {"runs", 3},
-                                {"target_model_ms_256x256x120", 1000}}
-                     .dump()
-              << std::endl;
-    if (c.study == &*cta) cta_model = m;
-  }
+  return {{"cta_aorta_stent", &cta, aorta},
+          {"cta_aorta_stent 2x in x, y, slices 68..187 (256x256x120)", &cta256, aorta256},
+          {"ct_chest_lidc0314 (right lung box)", &chest, lung},
+          {"ct_chest_lidc0314 256x256x120 part", &part, lung_part}};
+}
 
-  // Flow frames: the CTA's tree sampled to about 400 segments.
-  VesselTreeFile tree = TreeFileOf(*cta_model);
+// §5.1 on one case, three runs: a JSON line of the model and the median stage times; returns
+// the last run's model.
+absl::StatusOr<vessel::VesselModel> BenchModel(const Case& c) {
+  std::vector<double> grow, thin, tree, total;
+  vessel::VesselModel m;
+  for (int run = 0; run < 3; ++run) {
+    VOXCAST_ASSIGN_OR_RETURN(m, vessel::ModelVessels(*c.study, 0, c.options));
+    grow.push_back(m.grow_ms);
+    thin.push_back(m.thin_ms);
+    tree.push_back(m.tree_ms);
+    total.push_back(m.total_ms);
+  }
+  const Dims& d = c.study->dims();
+  int64_t samples = 0;
+  for (const auto& b : m.branches) samples += static_cast<int64_t>(b.points.size());
+  std::cout << nlohmann::json{{"kind", "vessels"},
+                              {"dataset", c.dataset},
+                              {"dims", {d.x, d.y, d.z}},
+                              {"region_voxels", m.region_voxels},
+                              {"skeleton_voxels", m.skeleton_voxels},
+                              {"branches", m.branches.size()},
+                              {"centreline_samples", samples},
+                              {"thinning_iterations", m.thinning.iterations},
+                              {"grow_ms", Median(grow)},
+                              {"thin_ms", Median(thin)},
+                              {"tree_ms", Median(tree)},
+                              {"model_ms", Median(total)},
+                              {"model_ms_first_run", total.front()},
+                              {"runs", 3},
+                              {"target_model_ms_256x256x120", 1000}}
+                   .dump()
+            << std::endl;
+  return m;
+}
+
+// Every k-th centreline sample of each branch (ends kept): about 400 conical segments over
+// the whole tree.
+void ThinToAbout400Segments(VesselTreeFile& tree) {
   int64_t samples = 0;
   for (const auto& b : tree.branches) samples += static_cast<int64_t>(b.points.size()) - 1;
   const double keep = std::min(1.0, 400.0 / std::max<int64_t>(1, samples));
   for (auto& b : tree.branches) {
-    // Every k-th sample (ends kept): ~400 conical segments over the whole tree.
     const size_t n = b.points.size();
     const size_t want = std::max<size_t>(2, static_cast<size_t>(std::lround((n - 1) * keep)) + 1);
     std::vector<vessel::Point3> p;
@@ -184,19 +175,12 @@ int RunVesselBench(const CliArgs& args) {
     b.points = p;
     b.radii = r;
   }
-  constexpr int kSteps = 64;
-  // Three times the tree's volume at 5 mL/s: the tree fills and stays full to the end.
-  auto network = FlowNetworkOf(tree);
-  if (!network.ok()) return Fail(network.status());
-  const double v0_ml = 3 * network->TotalVolume() / 1000;
-  auto t0 = std::chrono::steady_clock::now();
-  auto scene = FlowScene::Create(tree, 5, v0_ml, kSteps);
-  if (!scene.ok()) return Fail(scene.status());
-  const double simulate_ms = MsSince(t0);
-  // The whole tree as trails (the worst case: every segment opacified).
+}
+
+// The whole tree as trails (the worst case: every segment opacified), in voxels.
+std::vector<TrailSegment> AllSegmentTrails(const FlowScene& scene, const std::array<double, 3>& sp) {
   std::vector<TrailSegment> all;
-  const std::array<double, 3>& sp = tree.geometry.spacing;
-  for (const flow::Segment& g : scene->network().segments()) {
+  for (const flow::Segment& g : scene.network().segments()) {
     TrailSegment t;
     for (int a = 0; a < 3; ++a) {
       t.a[a] = g.start[a] / sp[a];
@@ -206,8 +190,126 @@ int RunVesselBench(const CliArgs& args) {
     t.rb = g.r2;
     all.push_back(t);
   }
-  std::vector<std::string> backends = {"cpu", "egl", "osmesa"};
-  for (const std::string& name : backends) {
+  return all;
+}
+
+// The flow scene of the CTA's tree, drawn by one backend (§5.3 hybrid rendering).
+struct FlowBench {
+  static constexpr int kSteps = 64;
+  const Study& cta;
+  const FlowScene& scene;
+  std::vector<TrailSegment> all;  // every segment, for the worst case
+  size_t branches = 0;
+  double v0_ml = 0, simulate_ms = 0;
+
+  // kSteps frames over a blank image or the CTA's MIP: a JSON line of frame times.
+  absl::Status Run(RenderBackend& backend, bool with_mip) const {
+    RenderRequest req;
+    req.mode = RenderMode::kMip;
+    req.width = req.height = 512;
+    RenderImage base;
+    double mip_ms = 0;
+    if (with_mip) {
+      StudyBrickSource bricks(cta);
+      const auto t0 = std::chrono::steady_clock::now();
+      absl::StatusOr<RenderImage> mip = backend.Render(cta, bricks, req);
+      if (!mip.ok()) return mip.status();
+      mip_ms = MsSince(t0);
+      base = *std::move(mip);
+    } else {
+      base.width = base.height = 512;
+      base.rgba.assign(512 * 512 * 4, 0.0f);
+    }
+    // Each frame: the view turns a degree (the quads' orientation is recomputed) and the
+    // fluid advances a step; and, on the same view, the worst case of every segment drawn.
+    // The image copy is the frame's clear (or its background).
+    std::vector<double> frame_ms, all_ms;
+    int64_t quads = 0, quads_sum = 0;
+    for (int k = 0; k < kSteps; ++k) {
+      req.camera.azimuth_deg = k;
+      VOXCAST_ASSIGN_OR_RETURN(const auto view, MakeView(GeometryOf(cta), req));
+      auto t0 = std::chrono::steady_clock::now();
+      RenderImage image = base;
+      VOXCAST_RETURN_IF_ERROR(DrawFlowStep(backend, scene, k, view, TrailStyle{}, image));
+      frame_ms.push_back(MsSince(t0));
+      t0 = std::chrono::steady_clock::now();
+      image = base;
+      const std::vector<TrailQuad> q = ProjectTrails(GeometryOf(cta), view, 512, 512, all, TrailStyle{});
+      VOXCAST_RETURN_IF_ERROR(backend.DrawTrails(q, image));
+      all_ms.push_back(MsSince(t0));
+      quads = static_cast<int64_t>(scene.Trails(k).size());
+      quads_sum += quads;
+    }
+    std::sort(all_ms.begin(), all_ms.end());
+    std::vector<double> sorted = frame_ms;
+    std::sort(sorted.begin(), sorted.end());
+    double mean = 0;
+    for (double v : frame_ms) mean += v / frame_ms.size();
+    std::cout << nlohmann::json{{"kind", "flow"},
+                                {"dataset", "cta_aorta_stent tree"},
+                                {"backend", backend.name()},
+                                {"size", 512},
+                                {"segments", scene.network().segments().size()},
+                                {"branches", branches},
+                                {"steps", kSteps},
+                                {"quads_last_frame", quads},
+                                {"quads_mean", static_cast<double>(quads_sum) / kSteps},
+                                {"v0_ml", v0_ml},
+                                {"background", with_mip ? "mip" : "none"},
+                                {"mip_ms", mip_ms},
+                                {"simulate_ms", simulate_ms},
+                                {"frame_ms_mean", mean},
+                                {"frame_ms_p50", sorted[sorted.size() / 2]},
+                                {"frame_ms_max", sorted.back()},
+                                {"all_segments_frame_ms_p50", all_ms[all_ms.size() / 2]},
+                                {"all_segments_frame_ms_max", all_ms.back()},
+                                {"target_frame_ms", 5}}
+                     .dump()
+              << std::endl;
+    return absl::OkStatus();
+  }
+};
+
+}  // namespace
+
+// Modelling times (§5.1) on the four cases, then flow frames (§5.3) of the CTA's tree on
+// every backend that loads.
+int RunVesselBench(const CliArgs& args) {
+  const std::string data = args.Get("data", "../shared/data");
+  auto cta = LoadStudy(data + "/cta_aorta_stent/stent.nhdr");
+  if (!cta.ok()) return Fail(cta.status());
+  auto chest = LoadStudy(data + "/ct_chest_lidc0314/dicom");
+  if (!chest.ok()) return Fail(chest.status());
+  // The chest's right lung: x 0..255, y 128..383, z 4..123 is a 256x256x120 part.
+  auto part = SubVolume(*chest, {0, 128, 4}, {256, 256, 120, 1});
+  if (!part.ok()) return Fail(part.status());
+  auto cta256 = Upsampled(*cta, 68, 120);
+  if (!cta256.ok()) return Fail(cta256.status());
+  std::optional<vessel::VesselModel> cta_model;
+  for (const Case& c : VesselCases(*cta, *cta256, *chest, *part)) {
+    auto m = BenchModel(c);
+    if (!m.ok()) return Fail(m.status());
+    if (c.study == &*cta) cta_model = *std::move(m);
+  }
+
+  // Flow frames: the CTA's tree sampled to about 400 segments.
+  VesselTreeFile tree = TreeFileOf(*cta_model);
+  ThinToAbout400Segments(tree);
+  // Three times the tree's volume at 5 mL/s: the tree fills and stays full to the end.
+  auto network = FlowNetworkOf(tree);
+  if (!network.ok()) return Fail(network.status());
+  const double v0_ml = 3 * network->TotalVolume() / 1000;
+  const auto t0 = std::chrono::steady_clock::now();
+  auto scene = FlowScene::Create(tree, 5, v0_ml, FlowBench::kSteps);
+  if (!scene.ok()) return Fail(scene.status());
+  const double simulate_ms = MsSince(t0);
+  const FlowBench bench{.cta = *cta,
+                        .scene = *scene,
+                        .all = AllSegmentTrails(*scene, tree.geometry.spacing),
+                        .branches = tree.branches.size(),
+                        .v0_ml = v0_ml,
+                        .simulate_ms = simulate_ms};
+  for (const std::string name : {"cpu", "egl", "osmesa"}) {
     std::string why;
     auto backend = MakeRenderBackend(name, &why);
     if (!backend.ok()) {
@@ -215,69 +317,7 @@ int RunVesselBench(const CliArgs& args) {
       continue;
     }
     for (bool with_mip : {false, true}) {
-      RenderRequest req;
-      req.mode = RenderMode::kMip;
-      req.width = req.height = 512;
-      RenderImage base;
-      double mip_ms = 0;
-      if (with_mip) {
-        StudyBrickSource bricks(*cta);
-        t0 = std::chrono::steady_clock::now();
-        auto mip = (*backend)->Render(*cta, bricks, req);
-        if (!mip.ok()) return Fail(mip.status());
-        mip_ms = MsSince(t0);
-        base = *std::move(mip);
-      } else {
-        base.width = base.height = 512;
-        base.rgba.assign(512 * 512 * 4, 0.0f);
-      }
-      // Each frame: the view turns a degree (the quads' orientation is recomputed) and the
-      // fluid advances a step; and, on the same view, the worst case of every segment drawn.
-      // The image copy is the frame's clear (or its background).
-      std::vector<double> frame_ms, all_ms;
-      int64_t quads = 0, quads_sum = 0;
-      for (int k = 0; k < kSteps; ++k) {
-        req.camera.azimuth_deg = k;
-        auto view = MakeView(GeometryOf(*cta), req);
-        if (!view.ok()) return Fail(view.status());
-        t0 = std::chrono::steady_clock::now();
-        RenderImage image = base;
-        if (auto s = DrawFlowStep(**backend, *scene, k, *view, TrailStyle{}, image); !s.ok()) return Fail(s);
-        frame_ms.push_back(MsSince(t0));
-        t0 = std::chrono::steady_clock::now();
-        image = base;
-        const std::vector<TrailQuad> q = ProjectTrails(GeometryOf(*cta), *view, 512, 512, all, TrailStyle{});
-        if (auto s = (*backend)->DrawTrails(q, image); !s.ok()) return Fail(s);
-        all_ms.push_back(MsSince(t0));
-        quads = static_cast<int64_t>(scene->Trails(k).size());
-        quads_sum += quads;
-      }
-      std::sort(all_ms.begin(), all_ms.end());
-      std::vector<double> sorted = frame_ms;
-      std::sort(sorted.begin(), sorted.end());
-      double mean = 0;
-      for (double v : frame_ms) mean += v / frame_ms.size();
-      std::cout << nlohmann::json{{"kind", "flow"},
-                                  {"dataset", "cta_aorta_stent tree"},
-                                  {"backend", (*backend)->name()},
-                                  {"size", 512},
-                                  {"segments", scene->network().segments().size()},
-                                  {"branches", tree.branches.size()},
-                                  {"steps", kSteps},
-                                  {"quads_last_frame", quads},
-                                  {"quads_mean", static_cast<double>(quads_sum) / kSteps},
-                                  {"v0_ml", v0_ml},
-                                  {"background", with_mip ? "mip" : "none"},
-                                  {"mip_ms", mip_ms},
-                                  {"simulate_ms", simulate_ms},
-                                  {"frame_ms_mean", mean},
-                                  {"frame_ms_p50", sorted[sorted.size() / 2]},
-                                  {"frame_ms_max", sorted.back()},
-                                  {"all_segments_frame_ms_p50", all_ms[all_ms.size() / 2]},
-                                  {"all_segments_frame_ms_max", all_ms.back()},
-                                  {"target_frame_ms", 5}}
-                       .dump()
-                << std::endl;
+      if (absl::Status s = bench.Run(**backend, with_mip); !s.ok()) return Fail(s);
     }
   }
   return 0;
