@@ -44,7 +44,7 @@ add_executable(voxcast_auto_tf_test unit/auto_tf_test.cc)
 target_link_libraries(voxcast_auto_tf_test PRIVATE voxcast_tf_auto GTest::gtest_main)
 gtest_discover_tests(voxcast_auto_tf_test DISCOVERY_TIMEOUT 60)
 add_executable(voxcast_tf_cli_test unit/tf_cli_test.cc)
-target_link_libraries(voxcast_tf_cli_test PRIVATE voxcast_tf_cli voxcast_render voxcast_testing nlohmann_json::nlohmann_json GTest::gtest_main)
+target_link_libraries(voxcast_tf_cli_test PRIVATE voxcast_tf_cli voxcast_cli voxcast_render voxcast_testing nlohmann_json::nlohmann_json GTest::gtest_main)
 gtest_discover_tests(voxcast_tf_cli_test DISCOVERY_TIMEOUT 60)
 
 # Integration: the real binaries, the real server on 127.0.0.1.
@@ -84,7 +84,7 @@ add_executable(make_keyblock_seeds fuzz/make_keyblock_seeds.cc)
 target_link_libraries(make_keyblock_seeds PRIVATE voxcast_keyblock_encoder)
 # Render request validation (the flags the CLI and the RenderService share) and the fetch
 # path's unit planners over sparse copies (seeded from both codecs' corpora).
-voxcast_fuzz_target(voxcast_render_args fuzz/render_args_fuzzer.cc voxcast_api render_args)
+voxcast_fuzz_target(voxcast_render_args fuzz/render_args_fuzzer.cc "voxcast_api;voxcast_cli" render_args)
 voxcast_fuzz_target(voxcast_unit_plan fuzz/unit_plan_fuzzer.cc "voxcast_esw_decoder;voxcast_keyblock_decoder" esw)
 voxcast_fuzz_target(voxcast_pacs fuzz/pacs_fuzzer.cc voxcast_pacs pacs)
 voxcast_fuzz_target(voxcast_tokens fuzz/tokens_fuzzer.cc voxcast_auth tokens)

@@ -10,7 +10,7 @@
 #include <vector>
 
 #include "absl/strings/str_split.h"
-#include "common/base/cli_args.h"
+#include "common/base/cli.h"
 #include "server/api/render_flags.h"
 #include "server/render/render_cli.h"
 
@@ -18,7 +18,13 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   if (size > 4096) return 0;
   const std::string text(reinterpret_cast<const char*>(data), size);
   std::vector<std::string> argv = absl::StrSplit(text, '\n');
-  auto args = voxcast::ParseCliArgs(argv, voxcast::RenderValuedOptions(), voxcast::RenderFlagOptions());
+  // The render flags as the strict parser of both binaries takes them (common/base/cli.h).
+  static const voxcast::CommandSpec* spec = [] {
+    auto* c = new voxcast::CommandSpec("render", "");
+    c->Text(voxcast::RenderValuedOptions()).Switches(voxcast::RenderFlagOptions());
+    return c;
+  }();
+  auto args = spec->Parse(argv);
   if (!args.ok()) {
     if (args.status().message().empty()) std::abort();
     return 0;

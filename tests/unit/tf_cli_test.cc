@@ -11,6 +11,7 @@
 #include <nlohmann/json.hpp>
 
 #include "absl/strings/match.h"
+#include "common/base/cli.h"
 #include "common/tf/auto_tf.h"
 #include "common/volume/bricks.h"
 #include "common/volume/nrrd.h"
@@ -25,10 +26,13 @@ namespace {
 
 namespace fs = std::filesystem;
 
+// `tf auto`'s flags through the strict parser of both binaries (common/base/cli.h).
 CliArgs Args(const std::vector<std::string>& raw) {
-  std::set<std::string> valued = TfValuedOptions(), flags = TfFlagOptions();
+  std::set<std::string> valued = TfValuedOptions();
   valued.insert({"out", "frame"});
-  return ParseCliArgs(raw, valued, flags).value();
+  CommandSpec spec("tf auto", "");
+  spec.Text(valued).Switches(TfFlagOptions());
+  return spec.Parse(raw).value();
 }
 
 std::string Slurp(const std::string& path) { return testing::ReadBytes(path); }
