@@ -289,16 +289,6 @@ float FloatAtLeast(double x) {
 
 int RoundUp(int v, int to) { return (v + to - 1) / to * to; }
 
-bool HasExtension(const char* name) {
-  GLint n = 0;
-  glGetIntegerv(GL_NUM_EXTENSIONS, &n);
-  for (GLint i = 0; i < n; ++i) {
-    const char* e = reinterpret_cast<const char*>(glGetStringi(GL_EXTENSIONS, static_cast<GLuint>(i)));
-    if (e && std::strcmp(e, name) == 0) return true;
-  }
-  return false;
-}
-
 std::string GlError(GLenum e) { return absl::StrCat("GL error 0x", absl::Hex(e)); }
 
 // Tiles of the atlas: shelves of one rounded height per layer, tiles left to right on a
@@ -426,7 +416,7 @@ class GlKeyImageOps final : public KeyImageOps {
   // Compiles the programs and creates the objects; the status says what is missing.
   absl::Status Init() {
     if (!context_->MakeCurrent()) return absl::UnavailableError("GL KeyImage ops: cannot make the context current");
-    if (!HasExtension("GL_ARB_gpu_shader_fp64")) {
+    if (!HasGlExtension("GL_ARB_gpu_shader_fp64")) {
       return absl::UnimplementedError("GL KeyImage ops need GL_ARB_gpu_shader_fp64");
     }
     const std::string prelude = "#version 330 core\n#extension GL_ARB_gpu_shader_fp64 : require\n";
@@ -978,6 +968,16 @@ class FailedKeyImageOps final : public KeyImageOps {
 };
 
 }  // namespace
+
+bool HasGlExtension(const char* name) {
+  GLint n = 0;
+  glGetIntegerv(GL_NUM_EXTENSIONS, &n);
+  for (GLint i = 0; i < n; ++i) {
+    const char* e = reinterpret_cast<const char*>(glGetStringi(GL_EXTENSIONS, static_cast<GLuint>(i)));
+    if (e && std::strcmp(e, name) == 0) return true;
+  }
+  return false;
+}
 
 std::unique_ptr<KeyImageOps> CreateGlKeyImageOps(GlContext* context) {
   if (!context) return nullptr;

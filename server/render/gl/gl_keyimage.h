@@ -17,6 +17,10 @@ class GlContext;
 // reason, from every call that returns a status.
 std::unique_ptr<KeyImageOps> CreateGlKeyImageOps(GlContext* context);
 
+// Whether the current context lists the extension `name` (both GL programs need
+// GL_ARB_gpu_shader_fp64: the ray/box rule runs in double precision, ray_box.h).
+bool HasGlExtension(const char* name);
+
 }  // namespace voxcast
 
 #endif  // VOXCAST_SERVER_RENDER_GL_GL_KEYIMAGE_H_

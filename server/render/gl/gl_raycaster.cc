@@ -284,6 +284,12 @@ class GlRayCaster final : public RenderBackend {
       *error = "cannot make the GL context current";
       return false;
     }
+    // The ray/box rule is computed in double precision, as on the CPU (ray_box.h).
+    if (!HasGlExtension("GL_ARB_gpu_shader_fp64")) {
+      *error = "the GL driver has no double-precision shaders (GL_ARB_gpu_shader_fp64), which the ray/box rule "
+               "shared with the CPU needs; use --backend cpu";
+      return false;
+    }
     const std::string fragment = std::string(kFragmentPrelude) + kRayBoxGlsl + kFragmentShader;
     program_ = LinkProgram(kVertexShader, fragment.c_str(), error);
     if (!program_) return false;
