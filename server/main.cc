@@ -472,6 +472,13 @@ int RenderKeyImages(const CliArgs& args, const std::string& path) {
 }
 
 int Render(const CliArgs& args) {
+  // The view's flags are checked before any input is read (a malformed --size or an
+  // absurd --step is a usage error); what needs the study (frame, crop, tf) comes after.
+  {
+    auto call = RenderCallFromFlags(args);
+    if (!call.ok()) return Usage(args, call.status());
+    if (absl::Status s = AsFlagError(ValidateRenderView(*call)); !s.ok()) return Usage(args, s);
+  }
   // A cluster transfer function (tf auto's tf.json): a per-voxel classification.
   const bool cluster_tf = args.Has("tf") && IsClusterTfFile(args.Get("tf"));
   if (args.positional.size() == 2 && !args.Has("no-keyimage") && !cluster_tf &&

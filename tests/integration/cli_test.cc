@@ -243,6 +243,10 @@ TEST(VoxcastServerRender, BadFlagsAreOneLineErrors) {
                      "crop box");
   ExpectUsageError(RunCommand(bin + ShellQuote(data + "/cta_aorta_stent/stent.nhdr") + " --backend vulkan" + out), "vulkan",
                    "render");
+  // The view is checked before the input is read: a missing input is not what is reported.
+  ExpectUsageError(RunCommand(bin + "/no/such/input.nrrd --size 512" + out), "--size", "render");
+  ExpectUsageError(RunCommand(bin + "/no/such/input.nrrd --step 1e-9" + out), "--step", "render");
+  ExpectUsageError(RunCommand(bin + "/no/such/input.nrrd --crop 9,0,0,1,5,5" + out), "--crop", "render");
 }
 
 using testing::ServerProcess;
