@@ -302,6 +302,7 @@ nlohmann::json FrameJson(const v1::RenderedFrame& f) {
   if (!f.method().empty()) j["method"] = f.method();
   if (!f.note().empty()) j["note"] = f.note();
   if (!f.server().empty()) j["server"] = f.server();
+  if (!f.renderer().empty()) j["renderer"] = f.renderer();
   return j;
 }
 

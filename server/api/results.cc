@@ -18,6 +18,7 @@ void ToProto(FrameResult r, v1::RenderedFrame& out) {
   out.set_render_ms(r.render_ms);
   out.set_encode_ms(r.encode_ms);
   out.set_backend(r.backend);
+  out.set_renderer(r.renderer);
   out.set_method(r.method);
   out.set_note(r.note);
   out.set_server(r.server);

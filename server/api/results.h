@@ -21,7 +21,7 @@ struct FrameResult {
   std::string image;                       // the file's bytes
   bool coarse = false;                     // a quick half-size frame; the full one follows
   double render_ms = 0, encode_ms = 0;
-  std::string backend, method, note, server;
+  std::string backend, renderer, method, note, server;  // renderer: GL_RENDERER or the CPU ray caster
   int64_t bricks_total = 0, bricks_skipped = 0;
   uint64_t cache_hits = 0, cache_misses = 0;
 };

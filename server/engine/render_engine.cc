@@ -98,7 +98,7 @@ absl::StatusOr<FrameResult> RenderEngine::Render(RenderCall call, bool coarse, b
   }
   const BrickCacheStats before = cache_.stats();
   RenderImage image;
-  std::string backend_name;
+  std::string backend_name, renderer;
   const bool keyimages = vol->kbk && call.keyimages && !call.cluster_tf && !call.flow;
   const bool prefetch = prefetch_next && vol->decoding && !keyimages && req.frame + 1 < vol->info.dims.t;
   RenderScheduler::Task task;
@@ -108,7 +108,7 @@ absl::StatusOr<FrameResult> RenderEngine::Render(RenderCall call, bool coarse, b
   task.affinity = absl::StrCat(vol->encoding.key, "/", vol->encoding.created_unix_ms);
   if (keyimages) task.pinned_worker = static_cast<int>(vol->worker);
   task.run = [&](int worker) {
-    return RenderOnWorker(worker, *vol, call, req, coarse, prefetch, image, backend_name);
+    return RenderOnWorker(worker, *vol, call, req, coarse, prefetch, image, backend_name, renderer);
   };
   VOXCAST_RETURN_IF_ERROR(scheduler_->Run(std::move(task)));
   const BrickCacheStats after = cache_.stats();
@@ -128,6 +128,7 @@ absl::StatusOr<FrameResult> RenderEngine::Render(RenderCall call, bool coarse, b
   out.coarse = coarse;
   out.render_ms = image.stats.ms;
   out.backend = backend_name;
+  out.renderer = renderer;
   out.server = instance_;
   out.method = image.stats.method;
   out.note = image.stats.note;
@@ -144,11 +145,13 @@ absl::StatusOr<FrameResult> RenderEngine::Render(RenderCall call, bool coarse, b
 }
 
 absl::Status RenderEngine::RenderOnWorker(int worker, Volume& vol, const RenderCall& call, const RenderRequest& req,
-                                          bool coarse, bool prefetch, RenderImage& image, std::string& backend_name) {
+                                          bool coarse, bool prefetch, RenderImage& image, std::string& backend_name,
+                                          std::string& renderer) {
   Worker& w = *workers_[worker];
   absl::Status s = [&]() -> absl::Status {
     VOXCAST_ASSIGN_OR_RETURN(RenderBackend * backend, w.Backend(call.backend));
     backend_name = backend->name();
+    renderer = backend->renderer();
     if (call.flow) return RenderFlow(*backend, vol, call, req, coarse, image);
     if (vol.kbk && call.keyimages && !call.cluster_tf) {
       auto& kir = vol.keyimages[backend->name()];

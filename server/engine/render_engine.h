@@ -3,7 +3,8 @@
 // (server/api/results.h), no transport in between.
 //
 // Rendering runs on render workers (by default one per core), each with its own backends (one
-// GL context per worker thread: EGL, else OSMesa, else the CPU ray caster), fed by one
+// GL context per worker thread: a hardware GL device through EGL or OSMesa, else the CPU ray
+// caster, which on the CPU is faster than a software rasterizer), fed by one
 // RenderScheduler (render_scheduler.h): coarse frames of moving sessions first, then
 // interactive frames, then large ones, in arrival order within each, so sessions share the
 // workers fairly and any worker renders any study. A study's encoding is opened once
@@ -34,7 +35,7 @@ namespace voxcast {
 
 struct RenderEngineOptions {
   uint64_t cache_bytes = uint64_t{1} << 30;  // decoded bricks, all studies together
-  std::string backend;                        // default backend: "" = EGL, else OSMesa, else CPU
+  std::string backend;                        // default backend: "" = a hardware GL device, else CPU
   int workers = 0;                            // render workers (GL contexts); 0: the cores available
   int max_open_volumes = 8;                   // opened encodings kept (least recently used go)
   int max_designed_tfs = 4;                   // automatic transfer functions kept (LRU)
@@ -70,7 +71,7 @@ class RenderEngine {
  private:
   // Renders the validated `call` on a worker into `image`.
   absl::Status RenderOnWorker(int worker, Volume& vol, const RenderCall& call, const RenderRequest& req, bool coarse,
-                              bool prefetch, RenderImage& image, std::string& backend_name);
+                              bool prefetch, RenderImage& image, std::string& backend_name, std::string& renderer);
   absl::Status RenderFlow(RenderBackend& backend, Volume& vol, const RenderCall& call, const RenderRequest& req,
                           bool coarse, RenderImage& image);
 

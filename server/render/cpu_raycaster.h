@@ -24,6 +24,7 @@ class CpuRayCaster final : public RenderBackend {
   // threads <= 0: one per hardware thread.
   explicit CpuRayCaster(int threads = 0) : threads_(threads) {}
   std::string name() const override { return "cpu"; }
+  std::string renderer() const override { return "voxcast CPU ray caster"; }
   absl::StatusOr<RenderImage> Render(const Study& study, BrickSource& bricks, const RenderRequest& request) override;
   KeyImageOps* keyimage_ops() override {
     if (!keyimage_) keyimage_ = CreateCpuKeyImageOps(threads_);

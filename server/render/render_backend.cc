@@ -3,10 +3,20 @@
 #include <algorithm>
 #include <cmath>
 
+#include "absl/strings/ascii.h"
+#include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "server/render/view.h"
 
 namespace voxcast {
+
+bool IsSoftwareRasterizer(absl::string_view renderer) {
+  const std::string r = absl::AsciiStrToLower(renderer);
+  for (const char* soft : {"llvmpipe", "softpipe", "swrast", "software rasterizer", "swiftshader"}) {
+    if (absl::StrContains(r, soft)) return true;
+  }
+  return false;
+}
 
 absl::StatusOr<RenderMode> ParseRenderMode(absl::string_view name) {
   if (name == "dvr") return RenderMode::kDvr;

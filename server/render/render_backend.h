@@ -48,10 +48,18 @@ inline void ShadeSample(const std::array<double, 9>& m, float gx, float gy, floa
 
 class KeyImageOps;  // server/render/keyimage_ops.h
 
+// Whether `renderer` (GL_RENDERER) is a software rasterizer (Mesa's llvmpipe, softpipe,
+// swrast): on the CPU, where the CPU ray caster, which skips what the scene does not need
+// brick by brick, is faster.
+bool IsSoftwareRasterizer(absl::string_view renderer);
+
 class RenderBackend {
  public:
   virtual ~RenderBackend() = default;
   virtual std::string name() const = 0;
+  // What draws: GL_RENDERER for the GL backends ("llvmpipe (LLVM 15.0.6, 256 bits)", "NVIDIA
+  // H100 PCIe/PCIe/SSE2"), the CPU ray caster's own name otherwise.
+  virtual std::string renderer() const { return name(); }
   // `study` gives geometry and value range; voxels are read through `bricks` only, and only
   // for the bricks the scene needs.
   virtual absl::StatusOr<RenderImage> Render(const Study& study, BrickSource& bricks,

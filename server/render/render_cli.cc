@@ -30,10 +30,18 @@ absl::StatusOr<std::unique_ptr<RenderBackend>> MakeRenderBackend(const std::stri
   if (!name.empty() && name != "auto") {
     return absl::InvalidArgumentError(absl::StrCat("--backend '", name, "': use cpu, egl or osmesa"));
   }
+  // By speed, not by order: a GL device is preferred, but a software rasterizer (what EGL and
+  // OSMesa give without a GPU) is slower here than the CPU ray caster, which skips what the
+  // scene does not need brick by brick (238 vs 90 ms at 512^2 on the chest CT, 2 cores), so
+  // it is used only when named.
   for (const char* gl : {"egl", "osmesa"}) {
     auto b = LoadGlBackend(gl);
-    if (b.ok()) return b;
-    if (why) absl::StrAppend(why, why->empty() ? "" : "; ", gl, ": ", b.status().message());
+    if (b.ok() && !IsSoftwareRasterizer((*b)->renderer())) return b;
+    if (why) {
+      absl::StrAppend(why, why->empty() ? "" : "; ", gl, ": ",
+                      b.ok() ? absl::StrCat((*b)->renderer(), " is a software rasterizer, slower than the CPU ray caster")
+                             : std::string(b.status().message()));
+    }
   }
   return std::unique_ptr<RenderBackend>(new CpuRayCaster());
 }

@@ -1,5 +1,6 @@
 // `voxcast-server render` and `bench render`: the render flags' names, and the
-// backend choice (cpu | egl | osmesa; default: EGL, then OSMesa, then CPU).
+// backend choice (cpu | egl | osmesa; default: a hardware GL device through EGL or OSMesa,
+// else the CPU ray caster: a software rasterizer such as llvmpipe only when named).
 #ifndef VOXCAST_SERVER_RENDER_RENDER_CLI_H_
 #define VOXCAST_SERVER_RENDER_RENDER_CLI_H_
 

@@ -129,6 +129,7 @@ TEST_F(RenderServiceTest, FrameOfAnEswEncodingIsTheRenderOfItsDecodedFrame) {
   auto f = client_->Render(Params(v1::CODEC_ESW, 2));
   ASSERT_TRUE(f.ok()) << f.status();
   EXPECT_EQ(f->backend(), "cpu");
+  EXPECT_EQ(f->renderer(), "voxcast CPU ray caster");
   EXPECT_EQ(f->width(), 96);
   EXPECT_EQ(f->frame(), 2);
   EXPECT_GT(f->bricks_skipped(), 0) << "the transparent background's bricks are not decoded";

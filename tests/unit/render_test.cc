@@ -15,6 +15,7 @@
 #include "server/render/gl_backend_loader.h"
 #include "server/render/image_io.h"
 #include "server/render/ray_box.h"
+#include "server/render/render_cli.h"
 #include "tests/testing/test_data.h"
 
 namespace voxcast {
@@ -646,6 +647,43 @@ TEST_P(GlBackend, ChestCtAgreesWithTheCpuReference) {
 }
 
 INSTANTIATE_TEST_SUITE_P(Plugins, GlBackend, ::testing::Values("egl", "osmesa"));
+
+}  // namespace
+}  // namespace voxcast
+
+namespace voxcast {
+namespace {
+
+// Backend choice by speed, not by order (issue 19 item 2): a software rasterizer is never
+// the default; named, it is used.
+TEST(BackendChoice, SoftwareRasterizersAreRecognised) {
+  EXPECT_TRUE(IsSoftwareRasterizer("llvmpipe (LLVM 15.0.6, 256 bits)"));
+  EXPECT_TRUE(IsSoftwareRasterizer("Mesa softpipe"));
+  EXPECT_TRUE(IsSoftwareRasterizer("Software Rasterizer"));
+  EXPECT_TRUE(IsSoftwareRasterizer("swrast"));
+  EXPECT_FALSE(IsSoftwareRasterizer("NVIDIA H100 PCIe/PCIe/SSE2"));
+  EXPECT_FALSE(IsSoftwareRasterizer("AMD Radeon RX 7900 XTX (radeonsi, navi31, LLVM 15.0.6, DRM 3.54)"));
+  EXPECT_FALSE(IsSoftwareRasterizer("voxcast CPU ray caster"));
+}
+
+TEST(BackendChoice, TheDefaultIsNeverASoftwareRasterizer) {
+  std::string why;
+  auto b = MakeRenderBackend("", &why);
+  ASSERT_TRUE(b.ok()) << b.status();
+  EXPECT_FALSE(IsSoftwareRasterizer((*b)->renderer())) << (*b)->renderer();
+  auto egl = LoadGlBackend("egl");
+  if (egl.ok() && IsSoftwareRasterizer((*egl)->renderer())) {
+    // This machine's EGL is Mesa's llvmpipe: passed over, saying why, for the CPU ray caster.
+    EXPECT_EQ((*b)->name(), "cpu");
+    EXPECT_TRUE(absl::StrContains(why, "egl: " + (*egl)->renderer() + " is a software rasterizer")) << why;
+    // Named, it is what renders.
+    auto named = MakeRenderBackend("egl", nullptr);
+    ASSERT_TRUE(named.ok()) << named.status();
+    EXPECT_EQ((*named)->name(), "egl");
+    EXPECT_EQ((*named)->renderer(), (*egl)->renderer());
+  }
+  EXPECT_EQ(MakeRenderBackend("cpu", nullptr).value()->renderer(), "voxcast CPU ray caster");
+}
 
 }  // namespace
 }  // namespace voxcast

@@ -299,6 +299,7 @@ class GlRayCaster final : public RenderBackend {
   }
 
   std::string name() const override { return context_->name(); }
+  std::string renderer() const override { return context_->renderer(); }
 
   // Created on first use, over the same context (thesis §2.2.2).
   uint64_t resident_bytes() const override {
