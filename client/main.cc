@@ -204,6 +204,8 @@ int ServerInfo(const CliArgs& args) {
   j["resident_mb"] = info->resident_bytes() / 1048576.0;
   j["max_pixels"] = info->max_pixels();
   j["max_study_bytes"] = info->max_study_bytes();
+  j["render_backend"] = info->render_backend();
+  j["renderer"] = info->renderer();
   std::cout << j.dump() << std::endl;
   return 0;
 }

@@ -372,6 +372,10 @@ int Serve(const CliArgs& args) {
     out.set_cache_budget_bytes(c.budget);
     out.set_max_pixels(ro.max_pixels);
     out.set_max_study_bytes(max_study_bytes);
+    if (auto b = render.engine().DefaultBackend(); b.ok()) {
+      out.set_render_backend(b->first);
+      out.set_renderer(b->second);
+    }
   });
   // Metrics and structured logs: every RPC through one interceptor; the brick cache and the
   // encode jobs read at scrape time.

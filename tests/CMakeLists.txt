@@ -53,7 +53,7 @@ target_link_libraries(voxcast_cli_parser_test PRIVATE voxcast_cli GTest::gtest_m
 gtest_discover_tests(voxcast_cli_parser_test DISCOVERY_TIMEOUT 60)
 
 add_executable(voxcast_cli_test integration/cli_test.cc)
-target_link_libraries(voxcast_cli_test PRIVATE voxcast_testing nlohmann_json::nlohmann_json ZLIB::ZLIB GTest::gtest_main)
+target_link_libraries(voxcast_cli_test PRIVATE voxcast_testing voxcast_render nlohmann_json::nlohmann_json ZLIB::ZLIB GTest::gtest_main)
 add_dependencies(voxcast_cli_test voxcast voxcast-server)
 gtest_discover_tests(voxcast_cli_test DISCOVERY_TIMEOUT 60)
 

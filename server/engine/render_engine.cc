@@ -219,6 +219,24 @@ absl::Status RenderEngine::RenderFlow(RenderBackend& backend, Volume& vol, const
   return absl::OkStatus();
 }
 
+absl::StatusOr<std::pair<std::string, std::string>> RenderEngine::DefaultBackend() {
+  {
+    std::lock_guard<std::mutex> lock(default_mu_);
+    if (default_backend_) return *default_backend_;
+  }
+  std::pair<std::string, std::string> found;
+  RenderScheduler::Task task;
+  task.run = [&](int worker) -> absl::Status {
+    VOXCAST_ASSIGN_OR_RETURN(RenderBackend * backend, workers_[worker]->Backend(""));
+    found = {backend->name(), backend->renderer()};
+    return absl::OkStatus();
+  };
+  VOXCAST_RETURN_IF_ERROR(scheduler_->Run(std::move(task)));
+  std::lock_guard<std::mutex> lock(default_mu_);
+  default_backend_ = found;
+  return found;
+}
+
 absl::StatusOr<DesignedTfResult> RenderEngine::DesignTf(const DesignTfCall& call) {
   VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<Volume> vol, volumes_->Open(call.study_id, call.codec));
   VOXCAST_RETURN_IF_ERROR(ValidateDesignTfCall(call, vol->facts()));

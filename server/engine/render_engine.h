@@ -19,6 +19,9 @@
 
 #include <cstdint>
 #include <memory>
+#include <mutex>
+#include <optional>
+#include <utility>
 #include <string>
 #include <vector>
 
@@ -60,6 +63,10 @@ class RenderEngine {
   // Thesis §5.1 on a frame decoded whole; the tree is kept for FlowSpec renders.
   absl::StatusOr<VesselTreeResult> ModelVessels(const ModelVesselsCall& call);
 
+  // The default backend's name and renderer ("cpu", "voxcast CPU ray caster"; "egl", a GPU's
+  // GL_RENDERER), made on a worker as a render would make it (server-info reports it).
+  absl::StatusOr<std::pair<std::string, std::string>> DefaultBackend();
+
   // Forgets an opened study (after it was deleted or re-encoded).
   void Forget(const std::string& study_id) { volumes_->Forget(study_id); }
   BrickCacheStats cache_stats() const { return cache_.stats(); }
@@ -84,6 +91,8 @@ class RenderEngine {
   std::unique_ptr<VolumeSet> volumes_;
   TfDesigns tfs_;
   VesselTrees trees_;
+  std::mutex default_mu_;
+  std::optional<std::pair<std::string, std::string>> default_backend_;  // once known
 };
 
 }  // namespace voxcast

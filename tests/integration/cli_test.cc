@@ -21,6 +21,7 @@
 #include "absl/strings/str_split.h"
 #include "common/base/version.h"
 #include "common/volume/nrrd.h"
+#include "server/render/render_backend.h"
 #include "tests/testing/dicom_writer.h"
 #include "tests/testing/fake_s3.h"
 #include "tests/testing/phantoms.h"
@@ -260,6 +261,11 @@ TEST(VoxcastServer, ServesServerInfoOnLoopbackAndStopsCleanly) {
   auto j = nlohmann::json::parse(r.out);
   EXPECT_EQ(j["version"], "0.1.0");
   EXPECT_NE(std::find(j["input_formats"].begin(), j["input_formats"].end(), "dicom"), j["input_formats"].end());
+  // Which backend a render gets by default and what draws for it; never a software
+  // rasterizer unless named (on this machine: the CPU ray caster over Mesa's llvmpipe).
+  ASSERT_TRUE(j["render_backend"].is_string() && j["renderer"].is_string()) << r.out;
+  EXPECT_FALSE(j["render_backend"].get<std::string>().empty()) << r.out;
+  EXPECT_FALSE(IsSoftwareRasterizer(j["renderer"].get<std::string>())) << r.out;
   EXPECT_EQ(server.Stop(), 0);
 }
 
