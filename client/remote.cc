@@ -284,12 +284,7 @@ absl::StatusOr<v1::RenderParams> ParamsFrom(const Args& a, const std::string& st
   else if (absl::EndsWithIgnoreCase(out, ".exr")) call.format = FrameFormat::kExr;
   else call.format = FrameFormat::kPng;
   // What can be refused before anything is sent, named by its flag.
-  if (absl::Status s = AsFlagError(ValidateRenderView(call)); !s.ok()) {
-    if (s.message() == absl::StrCat("jpeg_quality ", call.jpeg_quality, " outside 1..100")) {
-      return absl::InvalidArgumentError(absl::StrCat("--quality ", call.jpeg_quality, " outside 1..100"));
-    }
-    return s;
-  }
+  if (absl::Status s = AsFlagError(ValidateRenderView(call)); !s.ok()) return s;
   return ToProto(call);
 }
 

@@ -38,6 +38,7 @@ absl::Status AsFlagError(const absl::Status& s) {
   static const auto* flags = [] {
     auto* m = new std::map<std::string, std::string>;
     for (const std::string& f : RenderValuedOptions()) (*m)[f] = f;
+    (*m)["jpeg_quality"] = "quality";  // the client's flag
     return m;
   }();
   return FieldAsFlag(s, *flags);

@@ -83,14 +83,16 @@ RenderEngine::~RenderEngine() {
 }
 
 absl::StatusOr<FrameResult> RenderEngine::Render(RenderCall call, bool coarse, bool prefetch_next) {
-  VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<Volume> vol, volumes_->Open(call.study_id, call.codec));
   RenderRequest& req = call.view;
+  // What needs no study is refused before the store is asked or an encoding opened.
+  VOXCAST_RETURN_IF_ERROR(ValidateRenderView(call));
   if (static_cast<int64_t>(req.width) * req.height > options_.max_pixels) {
     return absl::ResourceExhaustedError(absl::StrCat("size ", req.width, "x", req.height, " is ",
                                                      static_cast<int64_t>(req.width) * req.height,
                                                      " pixels; this server renders at most ", options_.max_pixels,
                                                      " (serve --max-pixels)"));
   }
+  VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<Volume> vol, volumes_->Open(call.study_id, call.codec));
   VOXCAST_RETURN_IF_ERROR(ValidateRenderCall(call, vol->facts(), TfSources::kPresetOrJson));
   if (coarse) req.width = std::max(1, req.width / 2), req.height = std::max(1, req.height / 2);
   if (call.cluster_tf) {

@@ -4,6 +4,7 @@
 
 #include "absl/strings/str_cat.h"
 #include "common/base/status_macros.h"
+#include "common/codec/container/metadata.h"
 #include "server/cache/brick_ranges.h"
 
 namespace voxcast {
@@ -140,13 +141,8 @@ absl::StatusOr<Study> VolumeSet::DecodeWholeFrame(Volume& vol, int64_t t) {
     std::lock_guard<std::mutex> lock(vol.reader_mu);
     VOXCAST_ASSIGN_OR_RETURN(frame, vol.kbk->DecodeFrame(t));
   }
-  const Study& s = vol.study();
-  frame.spacing = s.spacing;
-  frame.direction = s.direction;
-  frame.origin = s.origin;
-  frame.rescale_slope = s.rescale_slope;
-  frame.rescale_intercept = s.rescale_intercept;
-  frame.modality = s.modality;
+  // The study's geometry and rescale (the readers copy them too; the original's frame has none).
+  container::CopyStudyMetadata(vol.study(), {0, 0, 0}, t, 1, frame);
   return frame;
 }
 

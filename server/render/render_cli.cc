@@ -32,7 +32,8 @@ absl::StatusOr<std::unique_ptr<RenderBackend>> MakeRenderBackend(const std::stri
   }
   // By speed, not by order: a GL device is preferred, but a software rasterizer (what EGL and
   // OSMesa give without a GPU) is slower here than the CPU ray caster, which skips what the
-  // scene does not need brick by brick (238 vs 90 ms at 512^2 on the chest CT, 2 cores), so
+  // scene does not need brick by brick (median 225 vs 98 ms, llvmpipe vs CPU, 512^2 DVR of
+  // the chest CT on 2 cores: `bench render --backends cpu,egl --sizes 512 --modes dvr`), so
   // it is used only when named.
   for (const char* gl : {"egl", "osmesa"}) {
     auto b = LoadGlBackend(gl);

@@ -178,6 +178,30 @@ TEST_F(RenderServiceTest, FullPrecisionViewRendersTheSameLocallyAndThroughTheSer
   EXPECT_NE(frame->image(), local(rounded));
 }
 
+// A view the service must refuse is refused before the store is asked: the answer names the
+// field, whether or not the study exists.
+TEST_F(RenderServiceTest, ABadViewIsRefusedBeforeTheStudyIsOpened) {
+  v1::RenderParams p = Params(v1::CODEC_ESW);
+  p.set_step(1e-9);
+  for (const std::string study : {id_, std::string("no-such-study")}) {
+    p.set_study_id(study);
+    auto f = client_->Render(p);
+    ASSERT_FALSE(f.ok()) << study;
+    EXPECT_EQ(f.status().code(), absl::StatusCode::kInvalidArgument) << f.status();
+    EXPECT_TRUE(absl::StrContains(f.status().message(), "step")) << f.status();
+  }
+  p.set_step(0.5);
+  p.set_width(8192);
+  p.set_height(8192);
+  auto big = client_->Render(p);
+  EXPECT_EQ(big.status().code(), absl::StatusCode::kResourceExhausted) << big.status();
+  // A good view of a missing study is what it always was: not found.
+  EXPECT_EQ(client_->Render(Params(v1::CODEC_ESW)).status().code(), absl::StatusCode::kOk);
+  v1::RenderParams missing = Params(v1::CODEC_ESW);
+  missing.set_study_id("no-such-study");
+  EXPECT_EQ(client_->Render(missing).status().code(), absl::StatusCode::kNotFound);
+}
+
 TEST_F(RenderServiceTest, AReEncodeIsRenderedFromItsOwnBrickRanges) {
   ASSERT_TRUE(client_->Render(Params(v1::CODEC_ESW, 0)).ok());  // computes and keeps frame ranges
   // The same study encoded again from other voxels (the blob moved to the far side): the
