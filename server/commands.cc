@@ -226,10 +226,12 @@ CommandLine Build() {
   }
   {
     CommandSpec c("bench service",
-                  "bench service [--input PATH] --json [--codec esw|keyblock|original] [--sessions 1,4,8,16]\n"
-                  "       [--seconds 10] [--size WxH] [--cache-mb MB] [--backend cpu|egl|osmesa] [--still]\n"
-                  "                                               a real server on loopback under 1..N render sessions\n"
-                  "                                               turning the view: fps, latency, fairness, memory\n");
+                  "bench service [--input PATH] --json [--codecs original,esw,keyblock] [--sessions 1,4,8]\n"
+                  "       [--modes moving,still] [--seconds 10] [--size WxH] [--formats jpeg,png] [--fetches 5]\n"
+                  "       [--cache-mb MB] [--backend cpu|egl|osmesa]\n"
+                  "                                               a real server on loopback: cold first frame, 1..N\n"
+                  "                                               sessions turning the view (fps, latency, stages,\n"
+                  "                                               memory), bytes per image format, fetch+decode\n");
     c.Positionals("no arguments", 0, 0)
         .Text({"input", "size"})
         .Text(ServiceBenchValuedOptions())

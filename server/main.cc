@@ -364,6 +364,7 @@ int Serve(const CliArgs& args) {
   ro.workers = static_cast<int>(limits->workers);
   ro.max_pixels = limits->max_pixels;
   RenderServiceImpl render(**store, ro, a);
+  render.engine().WarmUp();  // the backends, before the first frame asks for one
   info.set_details([&render, &ro, max_study_bytes](v1::ServerInfo& out) {
     const BrickCacheStats c = render.cache_stats();
     out.set_render_workers(render.workers());

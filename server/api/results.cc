@@ -26,6 +26,16 @@ void ToProto(FrameResult r, v1::RenderedFrame& out) {
   out.set_bricks_skipped(r.bricks_skipped);
   out.set_cache_hits(r.cache_hits);
   out.set_cache_misses(r.cache_misses);
+  v1::FrameTimings& t = *out.mutable_timings();
+  t.set_open_ms(r.timings.open_ms);
+  t.set_wait_ms(r.timings.wait_ms);
+  t.set_plan_ms(r.timings.plan_ms);
+  t.set_bricks_ms(r.timings.bricks_ms);
+  t.set_cast_ms(r.timings.cast_ms);
+  t.set_encode_ms(r.timings.encode_ms);
+  t.set_total_ms(r.timings.total_ms);
+  t.set_previous_send_ms(r.timings.previous_send_ms);
+  out.set_more_follows(r.more_follows);
 }
 
 void ToProto(DesignedTfResult r, v1::DesignedTf& out) {

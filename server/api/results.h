@@ -14,6 +14,12 @@
 namespace voxcast {
 
 // One rendered frame, encoded as an image file.
+// Where a frame's time went (RenderedFrame.timings), milliseconds of wall time.
+struct FrameTimings {
+  double open_ms = 0, wait_ms = 0, plan_ms = 0, bricks_ms = 0, cast_ms = 0, encode_ms = 0, total_ms = 0;
+  double previous_send_ms = 0;
+};
+
 struct FrameResult {
   int64_t frame = 0;  // time step
   int width = 0, height = 0;
@@ -24,6 +30,8 @@ struct FrameResult {
   std::string backend, renderer, method, note, server;  // renderer: GL_RENDERER or the CPU ray caster
   int64_t bricks_total = 0, bricks_skipped = 0;
   uint64_t cache_hits = 0, cache_misses = 0;
+  FrameTimings timings;
+  bool more_follows = false;  // a preview: another frame for the same control follows
 };
 // Fills the frame's fields of `out` (the session's ids, queue time and drop count are the
 // session's to set).

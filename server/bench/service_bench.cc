@@ -5,22 +5,34 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
+#include <csetjmp>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <random>
 #include <sstream>
 #include <thread>
 
+#include <grpcpp/grpcpp.h>
+// jpeglib.h needs FILE and size_t declared first.
+#include <cstdio>
+#include <jpeglib.h>
 #include <nlohmann/json.hpp>
 
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
+#include "absl/strings/str_join.h"
 #include "absl/strings/str_split.h"
 #include "client/lib/client.h"
+#include "client/lib/fetch.h"
+#include "common/base/status_macros.h"
 #include "common/base/proc_status.h"
+#include "common/metrics/metrics.h"
 #include "server/bench/service_load.h"
+#include "server/render/image_io.h"
 
 namespace voxcast {
 namespace {
@@ -91,124 +103,435 @@ class ServerChild {
 }  // namespace
 
 const std::set<std::string>& ServiceBenchValuedOptions() {
-  static const auto* s = new std::set<std::string>{"sessions", "seconds"};
+  static const auto* s = new std::set<std::string>{"sessions", "seconds", "codecs", "modes", "formats", "fetches"};
   return *s;
 }
 
-int RunServiceBench(const CliArgs& args) {
-  const std::string input = args.Get("input", "../shared/data/ct_chest_lidc0314/dicom");
-  std::error_code ec;
-  const std::string abs_input = fs::canonical(input, ec).string();
-  if (ec) return Fail(absl::StrCat(input, ": not found"));
-  const std::string codec = args.Get("codec", "esw");
-  if (codec != "esw" && codec != "keyblock" && codec != "original") return Fail("--codec is esw, keyblock or original");
+namespace {
+
+struct BenchSetup {
+  std::string input, abs_input, dir;
   std::vector<int> counts;
-  for (absl::string_view c : absl::StrSplit(args.Get("sessions", "1,4,8,16"), ',', absl::SkipEmpty())) {
-    int n;
-    if (!absl::SimpleAtoi(c, &n) || n < 1 || n > 64) return Fail("--sessions takes counts 1..64, e.g. 1,4,8,16");
-    counts.push_back(n);
-  }
+  std::vector<std::string> codecs, modes, formats;
   double seconds = 10;
-  if (args.Has("seconds") && (!absl::SimpleAtod(args.Get("seconds"), &seconds) || !(seconds > 0 && seconds <= 600))) {
+  int width = 512, height = 512, fetches = 5;
+  std::vector<std::string> serve_args;
+};
+
+absl::StatusOr<std::vector<std::string>> ParseList(const std::string& text, const std::set<std::string>& allowed,
+                                                   const char* flag) {
+  std::vector<std::string> out;
+  for (absl::string_view part : absl::StrSplit(text, ',', absl::SkipEmpty())) {
+    if (!allowed.count(std::string(part))) {
+      return absl::InvalidArgumentError(absl::StrCat("--", flag, ": '", part, "' is not one of ",
+                                                     absl::StrJoin(allowed, ", ")));
+    }
+    out.emplace_back(part);
+  }
+  if (out.empty()) return absl::InvalidArgumentError(absl::StrCat("--", flag, " is empty"));
+  return out;
+}
+
+v1::Codec WireCodec(const std::string& codec) {
+  return codec == "esw" ? v1::CODEC_ESW : codec == "keyblock" ? v1::CODEC_KEYBLOCK : v1::CODEC_ORIGINAL;
+}
+
+v1::ImageFormat WireFormat(const std::string& f) {
+  return f == "png" ? v1::IMAGE_PNG : f == "exr" ? v1::IMAGE_EXR : v1::IMAGE_JPEG;
+}
+
+nlohmann::json TimingsJson(const v1::FrameTimings& t) {
+  return {{"open_ms", t.open_ms()},   {"wait_ms", t.wait_ms()},     {"plan_ms", t.plan_ms()},
+          {"bricks_ms", t.bricks_ms()}, {"cast_ms", t.cast_ms()},   {"encode_ms", t.encode_ms()},
+          {"total_ms", t.total_ms()}, {"previous_send_ms", t.previous_send_ms()}};
+}
+
+double Median(std::vector<double> v) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  return v[v.size() / 2];
+}
+
+// What one codec's run measured before and beside the rotations.
+struct CodecFacts {
+  uint64_t study_bytes = 0, input_bytes = 0;
+  double ingest_s = 0, encode_s = 0;
+  double first_frame_ms = -1, first_full_frame_ms = -1;
+  nlohmann::json first_timings, first_preview_timings;
+  nlohmann::json formats = nlohmann::json::object();  // per image format: bytes, encode_ms
+  nlohmann::json fetch = nullptr;                       // fetch_decode_ms against render_ms
+  int64_t frames_t = 1;
+};
+
+struct Rgb {
+  int width = 0, height = 0;
+  std::vector<uint8_t> rgb;
+};
+
+// A frame's image as 8-bit RGB (JPEG through libjpeg-turbo; PNG through libpng, composited
+// over black as it was rendered).
+absl::StatusOr<Rgb> DecodeFrameImage(const v1::RenderedFrame& f, const std::string& scratch) {
+  Rgb out;
+  if (f.format() == v1::IMAGE_JPEG) {
+    struct Err {
+      jpeg_error_mgr mgr;
+      std::jmp_buf jump;
+    } err;
+    jpeg_decompress_struct cinfo;
+    cinfo.err = jpeg_std_error(&err.mgr);
+    err.mgr.error_exit = [](j_common_ptr c) { std::longjmp(reinterpret_cast<Err*>(c->err)->jump, 1); };
+    if (setjmp(err.jump)) {
+      jpeg_destroy_decompress(&cinfo);
+      return absl::DataLossError("a corrupt JPEG frame");
+    }
+    jpeg_create_decompress(&cinfo);
+    jpeg_mem_src(&cinfo, reinterpret_cast<const unsigned char*>(f.image().data()), f.image().size());
+    jpeg_read_header(&cinfo, TRUE);
+    cinfo.out_color_space = JCS_RGB;
+    jpeg_start_decompress(&cinfo);
+    out.width = static_cast<int>(cinfo.output_width);
+    out.height = static_cast<int>(cinfo.output_height);
+    out.rgb.resize(static_cast<size_t>(out.width) * out.height * 3);
+    while (cinfo.output_scanline < cinfo.output_height) {
+      JSAMPROW row = &out.rgb[static_cast<size_t>(cinfo.output_scanline) * out.width * 3];
+      jpeg_read_scanlines(&cinfo, &row, 1);
+    }
+    jpeg_finish_decompress(&cinfo);
+    jpeg_destroy_decompress(&cinfo);
+    return out;
+  }
+  if (f.format() != v1::IMAGE_PNG) return absl::InvalidArgumentError("only JPEG and PNG frames are compared");
+  std::ofstream(scratch, std::ios::binary).write(f.image().data(), static_cast<std::streamsize>(f.image().size()));
+  VOXCAST_ASSIGN_OR_RETURN(Rgba8Image png, ReadPng(scratch));
+  out.width = png.width;
+  out.height = png.height;
+  out.rgb.resize(static_cast<size_t>(png.width) * png.height * 3);
+  for (size_t i = 0; i < static_cast<size_t>(png.width) * png.height; ++i) {
+    for (int c = 0; c < 3; ++c) out.rgb[i * 3 + c] = png.rgba[i * 4 + c];
+  }
+  return out;
+}
+
+// PSNR (dB, peak 255, RGB) of `small` scaled bilinearly to `full`'s size against `full`.
+double UpscaledPsnr(const Rgb& small, const Rgb& full) {
+  double se = 0;
+  const double sx = static_cast<double>(small.width) / full.width, sy = static_cast<double>(small.height) / full.height;
+  for (int y = 0; y < full.height; ++y) {
+    const double fy = std::clamp((y + 0.5) * sy - 0.5, 0.0, small.height - 1.0);
+    const int y0 = static_cast<int>(fy), y1 = std::min(y0 + 1, small.height - 1);
+    const double wy = fy - y0;
+    for (int x = 0; x < full.width; ++x) {
+      const double fx = std::clamp((x + 0.5) * sx - 0.5, 0.0, small.width - 1.0);
+      const int x0 = static_cast<int>(fx), x1 = std::min(x0 + 1, small.width - 1);
+      const double wx = fx - x0;
+      for (int c = 0; c < 3; ++c) {
+        auto at = [&](int xx, int yy) { return static_cast<double>(small.rgb[(static_cast<size_t>(yy) * small.width + xx) * 3 + c]); };
+        const double v = (1 - wy) * ((1 - wx) * at(x0, y0) + wx * at(x1, y0)) + wy * ((1 - wx) * at(x0, y1) + wx * at(x1, y1));
+        const double d = v - full.rgb[(static_cast<size_t>(y) * full.width + x) * 3 + c];
+        se += d * d;
+      }
+    }
+  }
+  return Psnr(se / (3.0 * full.width * full.height), 255);
+}
+
+// The cold first frame: one still control on a fresh server process, its previews counted.
+absl::Status ColdFirstFrame(const std::string& address, v1::RenderParams params, const std::string& scratch,
+                            CodecFacts& facts) {
+  params.set_format(v1::IMAGE_FORMAT_UNSPECIFIED);  // what a viewer at rest gets: PNG
+  grpc::ChannelArguments args;
+  args.SetInt(GRPC_ARG_ENABLE_HTTP_PROXY, 0);
+  args.SetMaxReceiveMessageSize(256 << 20);
+  auto stub = v1::RenderService::NewStub(grpc::CreateCustomChannel(address, grpc::InsecureChannelCredentials(), args));
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::minutes(5));
+  const auto opened = std::chrono::steady_clock::now();
+  auto stream = stub->Session(&ctx);
+  v1::RenderControl control;
+  control.set_control_id(1);
+  control.set_accept_preview(true);
+  *control.mutable_params() = params;
+  if (!stream->Write(control)) return absl::UnavailableError("the cold session broke on its first control");
+  v1::RenderedFrame f, preview;
+  while (stream->Read(&f)) {
+    if (f.error_code() != 0) return absl::InternalError(absl::StrCat("cold first frame: ", f.error()));
+    const double ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - opened).count();
+    if (facts.first_frame_ms < 0) facts.first_frame_ms = ms;
+    if (f.more_follows()) {
+      preview = f;
+      facts.first_preview_timings = TimingsJson(f.timings());
+      facts.first_preview_timings["width"] = f.width();
+      facts.first_preview_timings["height"] = f.height();
+      facts.first_preview_timings["render_ms"] = f.render_ms();
+      facts.first_preview_timings["bytes"] = f.image().size();
+      facts.first_preview_timings["method"] = f.method();
+      continue;
+    }
+    facts.first_full_frame_ms = ms;
+    facts.first_timings = TimingsJson(f.timings());
+    facts.first_timings["render_ms"] = f.render_ms();
+    break;
+  }
+  if (!preview.image().empty() && !f.image().empty()) {
+    // How far the preview is from the full frame it stood in for (both as sent: a JPEG
+    // preview against the PNG full frame).
+    absl::StatusOr<Rgb> small = DecodeFrameImage(preview, scratch);
+    absl::StatusOr<Rgb> full = DecodeFrameImage(f, scratch);
+    if (small.ok() && full.ok()) facts.first_preview_timings["psnr_vs_full_db"] = UpscaledPsnr(*small, *full);
+  }
+  stream->WritesDone();
+  const grpc::Status st = stream->Finish();
+  if (!st.ok()) return absl::UnavailableError(absl::StrCat("cold session: ", st.error_message()));
+  if (facts.first_full_frame_ms < 0) return absl::InternalError("the cold session sent no full frame");
+  return absl::OkStatus();
+}
+
+// Full frames at rest in each image format: bytes and encode time (one-shot renders, warm).
+absl::Status FormatsAtRest(VoxcastClient& client, v1::RenderParams params, const std::vector<std::string>& formats,
+                           CodecFacts& facts) {
+  for (const std::string& name : formats) {
+    std::vector<double> bytes, encode_ms, render_ms;
+    for (int i = 0; i < 5; ++i) {
+      params.set_format(WireFormat(name));
+      params.set_azimuth_deg(15.0 * i);
+      VOXCAST_ASSIGN_OR_RETURN(v1::RenderedFrame f, client.Render(params));
+      bytes.push_back(static_cast<double>(f.image().size()));
+      encode_ms.push_back(f.encode_ms());
+      render_ms.push_back(f.render_ms());
+    }
+    facts.formats[name] = {{"bytes_per_frame", Median(bytes)},
+                           {"encode_ms", Median(encode_ms)},
+                           {"render_ms", Median(render_ms)}};
+  }
+  return absl::OkStatus();
+}
+
+// A random frame fetched as units and decoded locally (a fresh fetch each time, over the
+// warm connection), against the server rendering that frame in full.
+absl::Status FetchAgainstRender(VoxcastClient& client, v1::RenderParams params, int fetches, CodecFacts& facts) {
+  std::mt19937_64 rng(19);
+  std::vector<double> fetch_ms, render_ms, bytes;
+  for (int i = 0; i < fetches; ++i) {
+    const int64_t t = static_cast<int64_t>(rng() % static_cast<uint64_t>(facts.frames_t));
+    FetchStats stats;
+    const auto t0 = std::chrono::steady_clock::now();
+    absl::StatusOr<Study> frame = FetchFrame(client.blocks(), params.study_id(), params.codec(), t, std::nullopt,
+                                             std::chrono::seconds(120), &stats);
+    if (!frame.ok()) return frame.status();
+    fetch_ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+    bytes.push_back(static_cast<double>(stats.bytes_received));
+    params.set_frame(t);
+    params.set_format(v1::IMAGE_JPEG);
+    VOXCAST_ASSIGN_OR_RETURN(v1::RenderedFrame f, client.Render(params));
+    render_ms.push_back(f.timings().total_ms());
+  }
+  facts.fetch = {{"fetch_decode_ms", Median(fetch_ms)},
+                 {"fetch_decode_max_ms", *std::max_element(fetch_ms.begin(), fetch_ms.end())},
+                 {"fetch_bytes", Median(bytes)},
+                 {"render_ms", Median(render_ms)},
+                 {"fetches", fetches}};
+  return absl::OkStatus();
+}
+
+uint64_t PathBytes(const std::string& path) {
+  std::error_code ec;
+  if (!fs::is_directory(path, ec)) return fs::file_size(path, ec);
+  uint64_t total = 0;
+  for (const auto& e : fs::recursive_directory_iterator(path, ec)) {
+    if (e.is_regular_file(ec)) total += e.file_size(ec);
+  }
+  return total;
+}
+
+using Clock = std::chrono::steady_clock;
+double SecondsSince(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
+
+// One codec: a fresh store, ingest and encode, then a fresh server process for the cold
+// first frame, the rotations, the formats and the fetches. Prints its lines.
+absl::Status BenchCodec(const BenchSetup& b, const std::string& codec) {
+  const std::string dir = absl::StrCat(b.dir, "/", codec);
+  std::error_code ec;
+  fs::create_directories(dir, ec);
+  CodecFacts facts;
+  facts.input_bytes = PathBytes(b.abs_input);
+  std::string study_id;
+  const v1::Codec wire = WireCodec(codec);
+  {
+    ServerChild server;
+    VOXCAST_RETURN_IF_ERROR(server.Start(b.serve_args, dir));
+    VoxcastClient client(server.address());
+    const auto t0 = Clock::now();
+    absl::StatusOr<v1::StudyInfo> study = client.Ingest(b.abs_input);
+    if (!study.ok()) return absl::Status(study.status().code(), absl::StrCat("ingest: ", study.status().message()));
+    facts.ingest_s = SecondsSince(t0);
+    study_id = study->study_id();
+    facts.study_bytes = study->encodings(0).bytes();
+    facts.frames_t = std::max<int64_t>(1, study->dims_size() >= 4 ? study->dims(3) : 1);
+    if (wire != v1::CODEC_ORIGINAL) {
+      std::map<std::string, std::string> params;
+      if (codec == "keyblock") params = {{"block", "8x8x4"}, {"dthres", "0.15"}};
+      const auto t1 = Clock::now();
+      VOXCAST_ASSIGN_OR_RETURN(v1::Job job, client.SubmitEncode(study_id, wire, params));
+      absl::StatusOr<v1::Job> done = client.WatchJob(job.job_id(), [](const v1::Job&) {}, std::chrono::hours(2));
+      if (!done.ok() || done->state() != v1::JOB_SUCCEEDED) {
+        return absl::InternalError(absl::StrCat("encode: ", done.ok() ? done->error() : std::string(done.status().message())));
+      }
+      facts.encode_s = SecondsSince(t1);
+      facts.study_bytes = done->result().bytes();
+    }
+  }  // the server exits: what follows starts cold
+  ServerChild server;
+  VOXCAST_RETURN_IF_ERROR(server.Start(b.serve_args, dir));
+  VoxcastClient client(server.address());
+  // A server that has started: it answers server-info, whose render backend is made (as
+  // each worker's is at start). Its caches are empty: the study has not been opened.
+  VOXCAST_RETURN_IF_ERROR(client.GetServerInfo().status());
+  v1::RenderParams params;
+  params.set_study_id(study_id);
+  params.set_codec(wire);
+  params.set_width(b.width);
+  params.set_height(b.height);
+  params.set_elevation_deg(20);
+  params.set_format(v1::IMAGE_JPEG);
+  VOXCAST_RETURN_IF_ERROR(ColdFirstFrame(server.address(), params, dir + "/scratch.png", facts));
+  const int64_t cold_rss_kb = ProcStatusKb(server.pid(), "VmHWM");
+
+  auto line = [&](const std::string& mode, int sessions) {
+    nlohmann::json j = {{"kind", "service"},
+                        {"dataset", b.input},
+                        {"codec", codec},
+                        {"mode", mode},
+                        {"width", b.width},
+                        {"height", b.height},
+                        {"study_bytes", facts.study_bytes},
+                        {"input_bytes", facts.input_bytes},
+                        {"frames_t", facts.frames_t},
+                        {"ingest_s", facts.ingest_s},
+                        {"ingest_mb_per_s", facts.ingest_s > 0 ? facts.input_bytes / 1048576.0 / facts.ingest_s : 0.0},
+                        {"first_frame_ms", facts.first_frame_ms},
+                        {"first_full_frame_ms", facts.first_full_frame_ms},
+                        {"first_frame_timings", facts.first_timings},
+                        {"cold_server_rss_mb", cold_rss_kb / 1024.0}};
+    if (wire != v1::CODEC_ORIGINAL) {
+      j["encode_s"] = facts.encode_s;
+      j["encode_mb_per_s"] = facts.encode_s > 0 ? facts.input_bytes / 1048576.0 / facts.encode_s : 0.0;
+    }
+    if (!facts.first_preview_timings.is_null()) j["first_preview"] = facts.first_preview_timings;
+    if (sessions > 0) j["sessions"] = sessions;
+    return j;
+  };
+
+  double one_fps = 0;
+  for (const std::string& mode : b.modes) {
+    for (int n : b.counts) {
+      SessionLoadOptions o;
+      o.address = server.address();
+      o.seconds = b.seconds;
+      o.moving = mode == "moving";
+      o.params = params;
+      o.sessions = n;
+      {
+        std::ofstream clear(absl::StrCat("/proc/", server.pid(), "/clear_refs"));
+        clear << "5";  // VmHWM := VmRSS, so the peak below is this run's
+      }
+      VOXCAST_ASSIGN_OR_RETURN(SessionLoadResult r, RunSessionLoad(o));
+      const int64_t peak_kb = ProcStatusKb(server.pid(), "VmHWM");
+      if (n == b.counts.front()) one_fps = r.fps();
+      double slowest = 1e300, fastest = 0;
+      for (size_t k = 0; k < r.session_frames.size(); ++k) {
+        slowest = std::min(slowest, r.session_fps(k));
+        fastest = std::max(fastest, r.session_fps(k));
+      }
+      nlohmann::json j = line(mode, n);
+      j.update({{"view", "rotate"},
+                {"seconds", r.seconds},
+                {"fps", r.fps()},
+                {"p50_ms", r.latency_percentile(0.5)},
+                {"p99_ms", r.latency_percentile(0.99)},
+                {"bytes_per_frame", r.frames > 0 ? static_cast<double>(r.image_bytes) / r.frames : 0.0},
+                {"errors", r.errors},
+                {"frames", r.frames},
+                {"stage_means", TimingsJson(r.mean_timings)},
+                {"render_ms", r.mean_render_ms},
+                {"slowest_session_fps", slowest},
+                {"fastest_session_fps", fastest},
+                {"slowest_over_fastest", r.slowest_over_fastest()},
+                {"aggregate_over_first", one_fps > 0 ? nlohmann::json(r.fps() / one_fps) : nlohmann::json(nullptr)},
+                {"server_rss_mb", peak_kb / 1024.0}});
+      if (auto info = client.GetServerInfo(); info.ok()) {
+        j["cache_mb"] = (info->cache_bytes() + info->cache_external_bytes()) / 1048576.0;
+        j["cache_budget_mb"] = info->cache_budget_bytes() / 1048576.0;
+        j["render_workers"] = info->render_workers();
+        j["backend"] = info->render_backend();
+        j["renderer"] = info->renderer();
+      }
+      if (!r.first_errors.empty()) j["first_errors"] = r.first_errors;
+      std::cout << j.dump() << std::endl;
+    }
+  }
+  VOXCAST_RETURN_IF_ERROR(FormatsAtRest(client, params, b.formats, facts));
+  if (wire != v1::CODEC_ORIGINAL && b.fetches > 0) VOXCAST_RETURN_IF_ERROR(FetchAgainstRender(client, params, b.fetches, facts));
+  nlohmann::json j = line("rest", 0);
+  j["view"] = "formats_and_fetch";
+  j["formats"] = facts.formats;
+  if (!facts.fetch.is_null()) j.update(facts.fetch);
+  j["server_rss_mb"] = ProcStatusKb(server.pid(), "VmHWM") / 1024.0;
+  std::cout << j.dump() << std::endl;
+  return absl::OkStatus();
+}
+
+}  // namespace
+
+int RunServiceBench(const CliArgs& args) {
+  BenchSetup b;
+  b.input = args.Get("input", "../shared/data/ct_chest_lidc0314/dicom");
+  std::error_code ec;
+  b.abs_input = fs::canonical(b.input, ec).string();
+  if (ec) return Fail(absl::StrCat(b.input, ": not found"));
+  // --codec (one) is the older spelling of --codecs.
+  auto codecs = ParseList(args.Get("codecs", args.Get("codec", "original,esw,keyblock")), {"original", "esw", "keyblock"},
+                          "codecs");
+  auto modes = ParseList(args.Get("modes", args.Has("still") ? "still" : "moving,still"), {"moving", "still"}, "modes");
+  auto formats = ParseList(args.Get("formats", "jpeg,png"), {"jpeg", "png", "exr"}, "formats");
+  for (const auto* l : {&codecs, &modes, &formats}) {
+    if (!l->ok()) return Fail(std::string(l->status().message()));
+  }
+  b.codecs = *codecs;
+  b.modes = *modes;
+  b.formats = *formats;
+  for (absl::string_view c : absl::StrSplit(args.Get("sessions", "1,4,8"), ',', absl::SkipEmpty())) {
+    int n;
+    if (!absl::SimpleAtoi(c, &n) || n < 1 || n > 64) return Fail("--sessions takes counts 1..64, e.g. 1,4,8");
+    b.counts.push_back(n);
+  }
+  if (b.counts.empty()) return Fail("--sessions is empty");
+  if (args.Has("seconds") && (!absl::SimpleAtod(args.Get("seconds"), &b.seconds) || !(b.seconds > 0 && b.seconds <= 600))) {
     return Fail("--seconds takes 0..600");
   }
-  int w = 512, h = 512;
+  if (args.Has("fetches") && (!absl::SimpleAtoi(args.Get("fetches"), &b.fetches) || b.fetches < 0 || b.fetches > 1000)) {
+    return Fail("--fetches takes 0..1000");
+  }
   if (args.Has("size")) {
     std::vector<std::string> wh = absl::StrSplit(args.Get("size"), 'x');
-    if (wh.size() != 2 || !absl::SimpleAtoi(wh[0], &w) || !absl::SimpleAtoi(wh[1], &h) || w < 16 || h < 16) {
+    if (wh.size() != 2 || !absl::SimpleAtoi(wh[0], &b.width) || !absl::SimpleAtoi(wh[1], &b.height) || b.width < 16 ||
+        b.height < 16) {
       return Fail("--size takes WxH");
     }
   }
-  const std::string dir = (fs::temp_directory_path() / absl::StrCat("voxcast-bench-service-", getpid())).string();
-  fs::create_directories(dir, ec);
+  b.dir = (fs::temp_directory_path() / absl::StrCat("voxcast-bench-service-", getpid())).string();
+  fs::create_directories(b.dir, ec);
   struct Cleanup {
     std::string dir;
     ~Cleanup() {
       std::error_code e;
       fs::remove_all(dir, e);
     }
-  } cleanup{dir};
+  } cleanup{b.dir};
   // The server may read the input's folder (a DICOM series' parent, a file's directory).
-  std::vector<std::string> serve = {"--ingest-root", fs::path(abs_input).parent_path().string(), "--cache-mb",
-                                    args.Get("cache-mb", "1024")};
-  if (args.Has("backend")) serve.insert(serve.end(), {"--backend", args.Get("backend")});
-  ServerChild server;
-  if (absl::Status s = server.Start(serve, dir); !s.ok()) return Fail(std::string(s.message()));
-  VoxcastClient client(server.address());
-  absl::StatusOr<v1::StudyInfo> study = client.Ingest(abs_input);
-  if (!study.ok()) return Fail(absl::StrCat("ingest: ", study.status().message()));
-  uint64_t study_bytes = study->encodings(0).bytes();
-  v1::Codec wire = v1::CODEC_ORIGINAL;
-  if (codec != "original") {
-    wire = codec == "esw" ? v1::CODEC_ESW : v1::CODEC_KEYBLOCK;
-    std::map<std::string, std::string> params;
-    if (codec == "keyblock") params = {{"block", "8x8x4"}, {"dthres", "0.15"}};
-    auto job = client.SubmitEncode(study->study_id(), wire, params);
-    if (!job.ok()) return Fail(absl::StrCat("encode: ", job.status().message()));
-    auto done = client.WatchJob(job->job_id(), [](const v1::Job&) {});
-    if (!done.ok() || done->state() != v1::JOB_SUCCEEDED) {
-      return Fail(absl::StrCat("encode: ", done.ok() ? done->error() : std::string(done.status().message())));
-    }
-    study_bytes = done->result().bytes();
-  }
-  SessionLoadOptions o;
-  o.address = server.address();
-  o.seconds = seconds;
-  o.moving = !args.Has("still");
-  o.params.set_study_id(study->study_id());
-  o.params.set_codec(wire);
-  o.params.set_width(w);
-  o.params.set_height(h);
-  o.params.set_elevation_deg(20);
-  o.params.set_format(v1::IMAGE_JPEG);
-  double one_fps = 0;
-  for (size_t i = 0; i < counts.size(); ++i) {
-    o.sessions = counts[i];
-    const int64_t before_kb = ProcStatusKb(server.pid(), "VmRSS");
-    {
-      std::ofstream clear(absl::StrCat("/proc/", server.pid(), "/clear_refs"));
-      clear << "5";  // VmHWM := VmRSS, so the peak below is this run's
-    }
-    absl::StatusOr<SessionLoadResult> r = RunSessionLoad(o);
-    if (!r.ok()) return Fail(std::string(r.status().message()));
-    const int64_t peak_kb = ProcStatusKb(server.pid(), "VmHWM");
-    auto info = client.GetServerInfo();
-    if (counts[i] == 1) one_fps = r->fps();
-    double slowest = 1e300, fastest = 0;
-    for (size_t k = 0; k < r->session_frames.size(); ++k) {
-      slowest = std::min(slowest, r->session_fps(k));
-      fastest = std::max(fastest, r->session_fps(k));
-    }
-    nlohmann::json j = {{"kind", "service"},
-                        {"dataset", input},
-                        {"codec", codec},
-                        {"view", "rotate"},
-                        {"sessions", counts[i]},
-                        {"seconds", r->seconds},
-                        {"width", w},
-                        {"height", h},
-                        {"moving", o.moving},
-                        {"fps", r->fps()},
-                        {"p50_ms", r->latency_percentile(0.5)},
-                        {"p99_ms", r->latency_percentile(0.99)},
-                        {"bytes_per_frame", r->frames > 0 ? static_cast<double>(r->image_bytes) / r->frames : 0.0},
-                        {"errors", r->errors},
-                        {"frames", r->frames},
-                        {"slowest_session_fps", slowest},
-                        {"fastest_session_fps", fastest},
-                        {"slowest_over_fastest", r->slowest_over_fastest()},
-                        {"aggregate_over_one", one_fps > 0 ? nlohmann::json(r->fps() / one_fps) : nlohmann::json(nullptr)},
-                        {"server_rss_mb", peak_kb / 1024.0},
-                        {"server_rss_before_mb", before_kb / 1024.0},
-                        {"study_bytes", study_bytes}};
-    if (info.ok()) {
-      j["cache_mb"] = (info->cache_bytes() + info->cache_external_bytes()) / 1048576.0;
-      j["cache_budget_mb"] = info->cache_budget_bytes() / 1048576.0;
-      j["render_workers"] = info->render_workers();
-    }
-    if (i == 0 && r->first_frame_ms >= 0) j["first_frame_ms"] = r->first_frame_ms;
-    if (!r->first_errors.empty()) j["first_errors"] = r->first_errors;
-    std::cout << j.dump() << std::endl;
+  b.serve_args = {"--ingest-root", fs::path(b.abs_input).parent_path().string(), "--cache-mb", args.Get("cache-mb", "1024")};
+  if (args.Has("backend")) b.serve_args.insert(b.serve_args.end(), {"--backend", args.Get("backend")});
+  for (const std::string& codec : b.codecs) {
+    if (absl::Status s = BenchCodec(b, codec); !s.ok()) return Fail(absl::StrCat(codec, ": ", s.message()));
   }
   return 0;
 }

@@ -35,7 +35,13 @@ struct SessionLoadResult {
   std::vector<int64_t> session_frames;
   std::vector<double> latency_ms;  // every good frame's, in arrival order per session
   uint64_t image_bytes = 0;
-  double first_frame_ms = -1;      // session 0's first frame after its stream opened
+  double first_frame_ms = -1;      // session 0's first frame (of any quality) after its stream opened
+  double first_full_frame_ms = -1; // session 0's first frame that is not a preview or coarse
+  // Means over every good frame of the server's stage timings (RenderedFrame.timings) and
+  // of render_ms; previews (more_follows) count apart.
+  v1::FrameTimings mean_timings;
+  double mean_render_ms = 0;
+  int64_t previews = 0;
   std::vector<std::string> first_errors;  // a few, for messages
 
   double fps() const { return seconds > 0 ? static_cast<double>(frames) / seconds : 0; }

@@ -78,11 +78,13 @@ RenderEngine::RenderEngine(StudyStore& store, RenderEngineOptions options)
 }
 
 RenderEngine::~RenderEngine() {
+  if (warm_up_.joinable()) warm_up_.join();
   volumes_.reset();
   scheduler_.reset();  // finishes running renders, joins the workers
 }
 
 absl::StatusOr<FrameResult> RenderEngine::Render(RenderCall call, bool coarse, bool prefetch_next) {
+  const auto t_call = Clock::now();
   RenderRequest& req = call.view;
   // What needs no study is refused before the store is asked or an encoding opened.
   VOXCAST_RETURN_IF_ERROR(ValidateRenderView(call));
@@ -93,6 +95,7 @@ absl::StatusOr<FrameResult> RenderEngine::Render(RenderCall call, bool coarse, b
                                                      " (serve --max-pixels)"));
   }
   VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<Volume> vol, volumes_->Open(call.study_id, call.codec));
+  const double open_ms = MsSince(t_call);
   VOXCAST_RETURN_IF_ERROR(ValidateRenderCall(call, vol->facts(), TfSources::kPresetOrJson));
   if (coarse) req.width = std::max(1, req.width / 2), req.height = std::max(1, req.height / 2);
   if (call.cluster_tf) {
@@ -109,11 +112,18 @@ absl::StatusOr<FrameResult> RenderEngine::Render(RenderCall call, bool coarse, b
                                                                                      : RenderScheduler::kInteractive;
   task.affinity = absl::StrCat(vol->encoding.key, "/", vol->encoding.created_unix_ms);
   if (keyimages) task.pinned_worker = static_cast<int>(vol->worker);
+  Clock::time_point t_start;
+  const auto t_queued = Clock::now();
   task.run = [&](int worker) {
+    t_start = Clock::now();
     return RenderOnWorker(worker, *vol, call, req, coarse, prefetch, image, backend_name, renderer);
   };
   VOXCAST_RETURN_IF_ERROR(scheduler_->Run(std::move(task)));
   const BrickCacheStats after = cache_.stats();
+  {
+    std::lock_guard<std::mutex> lock(vol->coarse_mu);
+    vol->full_frames.insert(req.frame);
+  }
 
   FrameResult out;
   const auto t_encode = Clock::now();
@@ -138,11 +148,95 @@ absl::StatusOr<FrameResult> RenderEngine::Render(RenderCall call, bool coarse, b
   out.bricks_skipped = image.stats.bricks_skipped;
   out.cache_hits = after.hits - before.hits;
   out.cache_misses = after.misses - before.misses;
+  out.timings.open_ms = open_ms;
+  out.timings.wait_ms = std::chrono::duration<double, std::milli>(t_start - t_queued).count();
+  out.timings.plan_ms = image.stats.plan_ms;
+  out.timings.bricks_ms = image.stats.bricks_ms;
+  out.timings.cast_ms = image.stats.cast_ms;
+  out.timings.encode_ms = out.encode_ms;
+  out.timings.total_ms = MsSince(t_call);
   // A frame far above interactive sizes leaves its buffers' pages to the kernel.
   if (static_cast<int64_t>(image.width) * image.height > kLargeFramePixels) {
     image = RenderImage();
     ReturnFreedMemory();
   }
+  return out;
+}
+
+absl::StatusOr<std::optional<FrameResult>> RenderEngine::Preview(RenderCall call) {
+  const auto t_call = Clock::now();
+  if (call.cluster_tf || call.flow) return std::nullopt;
+  VOXCAST_RETURN_IF_ERROR(ValidateRenderView(call));
+  if (static_cast<int64_t>(call.view.width) * call.view.height > options_.max_pixels) return std::nullopt;  // Render says why
+  VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<Volume> vol, volumes_->Open(call.study_id, call.codec));
+  const double open_ms = MsSince(t_call);
+  if (!vol->esw) return std::nullopt;
+  if (vol->kbk && call.keyimages) return std::nullopt;
+  VOXCAST_RETURN_IF_ERROR(ValidateRenderCall(call, vol->facts(), TfSources::kPresetOrJson));
+  {
+    std::lock_guard<std::mutex> lock(vol->coarse_mu);
+    if (!vol->full_frames.empty()) return std::nullopt;  // not cold: its bricks are (being) decoded
+  }
+  RenderRequest req = call.view;
+  req.width = std::max(1, req.width / 2);
+  req.height = std::max(1, req.height / 2);
+  // Steps are in units of the smallest spacing, four times the frame's on the coarse grid:
+  // the same step takes a quarter of the samples along each ray, each one standing for
+  // four times the frame's distance in the opacity correction.
+  req.opacity_step = req.step * esw::kCubeEdge;
+  if (req.crop) {
+    for (int a = 0; a < 3; ++a) {
+      req.crop->lo[a] /= esw::kCubeEdge;
+      req.crop->hi[a] /= esw::kCubeEdge;
+    }
+  }
+  req.frame = 0;  // the coarse level holds one frame
+  std::shared_ptr<const CoarseLevel> level;
+  RenderImage image;
+  std::string backend_name, renderer;
+  RenderScheduler::Task task;
+  task.priority = RenderScheduler::kCoarse;
+  task.affinity = absl::StrCat(vol->encoding.key, "/", vol->encoding.created_unix_ms);
+  Clock::time_point t_start;
+  const auto t_queued = Clock::now();
+  double level_ms = 0;
+  task.run = [&](int worker) -> absl::Status {
+    t_start = Clock::now();
+    const auto t_level = Clock::now();
+    VOXCAST_ASSIGN_OR_RETURN(level, VolumeSet::Coarse(*vol, call.view.frame));
+    level_ms = MsSince(t_level);
+    VOXCAST_ASSIGN_OR_RETURN(RenderBackend * backend, workers_[worker]->Backend(call.backend));
+    backend_name = backend->name();
+    renderer = backend->renderer();
+    VOXCAST_ASSIGN_OR_RETURN(image, backend->Render(level->study, *level->source, req));
+    return absl::OkStatus();
+  };
+  VOXCAST_RETURN_IF_ERROR(scheduler_->Run(std::move(task)));
+  FrameResult out;
+  const auto t_encode = Clock::now();
+  out.format = FrameFormat::kJpeg;
+  VOXCAST_ASSIGN_OR_RETURN(out.image, EncodeJpeg(image, call.jpeg_quality));
+  out.encode_ms = MsSince(t_encode);
+  out.frame = call.view.frame;
+  out.width = image.width;
+  out.height = image.height;
+  out.coarse = true;
+  out.more_follows = true;
+  out.render_ms = image.stats.ms;
+  out.backend = backend_name;
+  out.renderer = renderer;
+  out.server = instance_;
+  out.method = "preview";
+  out.note = "preview from the ESW cube means (a quarter of the resolution per axis); the full frame follows";
+  out.bricks_total = image.stats.bricks_total;
+  out.bricks_skipped = image.stats.bricks_skipped;
+  out.timings.open_ms = open_ms;
+  out.timings.wait_ms = std::chrono::duration<double, std::milli>(t_start - t_queued).count();
+  out.timings.plan_ms = image.stats.plan_ms;
+  out.timings.bricks_ms = level_ms + image.stats.bricks_ms;  // the coarse level read (or found) and cut
+  out.timings.cast_ms = image.stats.cast_ms;
+  out.timings.encode_ms = out.encode_ms;
+  out.timings.total_ms = MsSince(t_call);
   return out;
 }
 
@@ -237,6 +331,24 @@ absl::StatusOr<std::pair<std::string, std::string>> RenderEngine::DefaultBackend
   std::lock_guard<std::mutex> lock(default_mu_);
   default_backend_ = found;
   return found;
+}
+
+void RenderEngine::WarmUp() {
+  std::lock_guard<std::mutex> lock(default_mu_);
+  if (warm_up_.joinable()) return;
+  warm_up_ = std::thread([this] {
+    std::vector<std::thread> each;
+    for (int w = 0; w < workers(); ++w) {
+      each.emplace_back([this, w] {
+        RenderScheduler::Task task;
+        task.priority = RenderScheduler::kCoarse;
+        task.pinned_worker = w;
+        task.run = [this](int worker) { return workers_[worker]->Backend("").status(); };
+        (void)scheduler_->Run(std::move(task));  // a failure is the first render's to report
+      });
+    }
+    for (std::thread& t : each) t.join();
+  });
 }
 
 absl::StatusOr<DesignedTfResult> RenderEngine::DesignTf(const DesignTfCall& call) {

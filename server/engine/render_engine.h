@@ -21,8 +21,9 @@
 #include <memory>
 #include <mutex>
 #include <optional>
-#include <utility>
 #include <string>
+#include <thread>
+#include <utility>
 #include <vector>
 
 #include "absl/status/statusor.h"
@@ -58,6 +59,16 @@ class RenderEngine {
   // `coarse`: at half width and height as JPEG (a moving view). `prefetch_next`: in 4-D
   // playback, decode the bricks the same view needs in the next frame while this one travels.
   absl::StatusOr<FrameResult> Render(RenderCall call, bool coarse, bool prefetch_next);
+
+  // A preview of `call` from the encoding's coarse level, for a study no frame has been
+  // rendered from since it opened (a cold first frame; 4-D playback after it is kept warm by
+  // prefetching and gets none): rendered at half width and
+  // height from ESW's cube means (VolumeSet::Coarse), a quarter of the samples along each
+  // ray with the opacity corrected to match the full frame's per millimetre; JPEG. nullopt where there is
+  // nothing to preview: a frame was rendered before, the encoding has no coarse level
+  // (original, KeyBlock), or the call draws what a coarse level cannot (per-voxel cluster
+  // classification, flow, KeyImages). The full frame is Render's.
+  absl::StatusOr<std::optional<FrameResult>> Preview(RenderCall call);
   // Thesis ch. 4 on a frame decoded whole; the design is kept for ClusterTfSpec renders.
   absl::StatusOr<DesignedTfResult> DesignTf(const DesignTfCall& call);
   // Thesis §5.1 on a frame decoded whole; the tree is kept for FlowSpec renders.
@@ -66,6 +77,11 @@ class RenderEngine {
   // The default backend's name and renderer ("cpu", "voxcast CPU ray caster"; "egl", a GPU's
   // GL_RENDERER), made on a worker as a render would make it (server-info reports it).
   absl::StatusOr<std::pair<std::string, std::string>> DefaultBackend();
+
+  // Makes every worker's default backend now, in the background (an EGL display and
+  // context take a few hundred milliseconds to make, which a first frame should not wait
+  // for). A render that comes first waits for its worker's as it would have made it.
+  void WarmUp();
 
   // Forgets an opened study (after it was deleted or re-encoded).
   void Forget(const std::string& study_id) { volumes_->Forget(study_id); }
@@ -93,6 +109,7 @@ class RenderEngine {
   VesselTrees trees_;
   std::mutex default_mu_;
   std::optional<std::pair<std::string, std::string>> default_backend_;  // once known
+  std::thread warm_up_;  // WarmUp's
 };
 
 }  // namespace voxcast

@@ -27,6 +27,7 @@ bool RenderSession::closed() {
 bool RenderSession::Run(const std::function<absl::Status(const std::string&)>& authorize,
                         const std::function<bool(Answer&)>& send, const std::function<bool()>& cancelled) {
   uint64_t frame_id = 0;
+  double previous_send_ms = 0;
   for (;;) {
     Control control;
     Clock::time_point arrived;
@@ -57,12 +58,29 @@ bool RenderSession::Run(const std::function<absl::Status(const std::string&)>& a
     } else if (absl::Status s = authorize(control.call->study_id); !s.ok()) {
       answer.result = s;
     } else {
+      // A cold frame at rest first gets a preview from the codec's coarse level, sent
+      // before the fine bricks decode (more_follows).
+      if (!control.moving && control.accept_preview) {
+        absl::StatusOr<std::optional<FrameResult>> preview = engine_.Preview(*control.call);
+        if (preview.ok() && preview->has_value()) {
+          Answer first = answer;
+          first.result = std::move(**preview);
+          first.result->timings.previous_send_ms = previous_send_ms;
+          const auto t_send = Clock::now();
+          if (!send(first)) return false;
+          previous_send_ms = std::chrono::duration<double, std::milli>(Clock::now() - t_send).count();
+          answer.frame_id = ++frame_id;
+        }
+      }
       // Sessions prefetch the next frame's bricks (4-D playback); a view that stays on one
       // frame pays for that once, as the prefetch skips bricks already cached.
       answer.result = engine_.Render(*std::move(control.call), control.moving, /*prefetch_next=*/true);
       if (answer.result.ok()) ++rendered_;
     }
+    if (answer.result.ok()) answer.result->timings.previous_send_ms = previous_send_ms;
+    const auto t_send = Clock::now();
     if (!send(answer)) return false;
+    previous_send_ms = std::chrono::duration<double, std::milli>(Clock::now() - t_send).count();
   }
 }
 

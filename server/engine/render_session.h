@@ -29,6 +29,7 @@ class RenderSession {
   struct Control {
     uint64_t id = 0;
     bool moving = false;
+    bool accept_preview = false;      // a cold study may get a preview first (RenderEngine::Preview)
     int64_t frame = 0;                // what an error frame names
     absl::StatusOr<RenderCall> call;  // a control that did not convert is answered with its error
   };

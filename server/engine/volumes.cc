@@ -1,11 +1,13 @@
 #include "server/engine/volumes.h"
 
 #include <algorithm>
+#include <chrono>
 
 #include "absl/strings/str_cat.h"
 #include "common/base/status_macros.h"
 #include "common/codec/container/metadata.h"
 #include "server/cache/brick_ranges.h"
+#include "server/engine/render_scheduler.h"
 
 namespace voxcast {
 namespace {
@@ -21,6 +23,30 @@ std::optional<StoredCodec> StoredCodecOf(EncodingChoice c) {
 }
 
 }  // namespace
+
+EswReaderPool::EswReaderPool(esw::EswReader* first, std::vector<std::unique_ptr<esw::EswReader>> more)
+    : owned_(std::move(more)) {
+  all_.push_back(first);
+  for (const auto& r : owned_) all_.push_back(r.get());
+  idle_ = all_;
+}
+
+absl::StatusOr<Study> EswReaderPool::DecodeRegion(int64_t t, const Box& box) {
+  esw::EswReader* r;
+  {
+    std::unique_lock<std::mutex> lock(mu_);
+    cv_.wait(lock, [&] { return !idle_.empty(); });
+    r = idle_.back();
+    idle_.pop_back();
+  }
+  absl::StatusOr<Study> out = r->DecodeRegion(t, box);
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    idle_.push_back(r);
+  }
+  cv_.notify_one();
+  return out;
+}
 
 Volume::~Volume() {
   if (cache && !holder.empty()) cache->SetExternal(holder, 0);
@@ -93,9 +119,16 @@ absl::StatusOr<std::shared_ptr<Volume>> VolumeSet::Open(const std::string& study
       VOXCAST_ASSIGN_OR_RETURN(auto bytes, objects.Open(e->key));
       VOXCAST_ASSIGN_OR_RETURN(v->esw, esw::EswReader::Open(std::move(bytes)));
       v->shell = Study::Shell(v->esw->metadata(), v->esw->dims(), v->esw->type());
-      esw::EswReader* r = v->esw.get();
+      std::vector<std::unique_ptr<esw::EswReader>> more;
+      for (int i = 1; i < AvailableCores(); ++i) {
+        VOXCAST_ASSIGN_OR_RETURN(auto more_bytes, objects.Open(e->key));
+        VOXCAST_ASSIGN_OR_RETURN(auto reader, esw::EswReader::Open(std::move(more_bytes)));
+        more.push_back(std::move(reader));
+      }
+      v->esw_pool = std::make_unique<EswReaderPool>(v->esw.get(), std::move(more));
+      EswReaderPool* pool = v->esw_pool.get();
       auto source = std::make_unique<DecodingBrickSource>(
-          v->esw->dims(), range, [r](int64_t t, const Box& box) { return r->DecodeRegion(t, box); }, cache_,
+          v->esw->dims(), range, [pool](int64_t t, const Box& box) { return pool->DecodeRegion(t, box); }, cache_,
           &objects, ranges_key, name);
       v->decoding = source.get();
       v->source = std::move(source);
@@ -144,6 +177,42 @@ absl::StatusOr<Study> VolumeSet::DecodeWholeFrame(Volume& vol, int64_t t) {
   // The study's geometry and rescale (the readers copy them too; the original's frame has none).
   container::CopyStudyMetadata(vol.study(), {0, 0, 0}, t, 1, frame);
   return frame;
+}
+
+absl::StatusOr<std::shared_ptr<const CoarseLevel>> VolumeSet::Coarse(Volume& vol, int64_t t) {
+  if (!vol.esw) {
+    return absl::UnimplementedError(absl::StrCat("study ", vol.study_id, ": its ", StoredCodecName(vol.encoding.codec),
+                                                 " encoding has no coarse level"));
+  }
+  std::lock_guard<std::mutex> lock(vol.coarse_mu);
+  for (const auto& [frame, level] : vol.coarse) {
+    if (frame == t) return level;
+  }
+  const auto t0 = std::chrono::steady_clock::now();
+  VOXCAST_ASSIGN_OR_RETURN(esw::Region means, vol.esw->DecodeCubeMeans(t));
+  const Dims d{means.box.size(0), means.box.size(1), means.box.size(2), 1};
+  auto level = std::make_shared<CoarseLevel>();
+  VOXCAST_ASSIGN_OR_RETURN(level->study, Study::Create(d, vol.esw->type()));
+  const Study& meta = vol.esw->metadata();
+  container::CopyStudyMetadata(meta, {0, 0, 0}, t, 1, level->study);
+  // Cube (i, j, k) covers voxels 4i .. 4i + 3: its centre is voxel 4i + 1.5 of the frame.
+  for (int a = 0; a < 3; ++a) level->study.spacing[a] = meta.spacing[a] * esw::kCubeEdge;
+  for (int r = 0; r < 3; ++r) {
+    for (int a = 0; a < 3; ++a) level->study.origin[r] += meta.direction[3 * a + r] * meta.spacing[a] * 1.5;
+  }
+  Study& s = level->study;
+  const size_t n = means.voxels.size();
+  switch (s.type()) {
+    case VoxelType::kU8: for (size_t i = 0; i < n; ++i) s.Frame<uint8_t>(0)[i] = static_cast<uint8_t>(means.voxels[i]); break;
+    case VoxelType::kI16: for (size_t i = 0; i < n; ++i) s.Frame<int16_t>(0)[i] = static_cast<int16_t>(means.voxels[i]); break;
+    case VoxelType::kU16: for (size_t i = 0; i < n; ++i) s.Frame<uint16_t>(0)[i] = static_cast<uint16_t>(means.voxels[i]); break;
+    case VoxelType::kF32: for (size_t i = 0; i < n; ++i) s.Frame<float>(0)[i] = static_cast<float>(means.voxels[i]); break;
+  }
+  level->source = std::make_unique<StudyBrickSource>(level->study, std::make_pair(vol.info.min, vol.info.max));
+  level->decode_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+  vol.coarse.emplace_front(t, level);
+  if (vol.coarse.size() > 4) vol.coarse.pop_back();
+  return std::shared_ptr<const CoarseLevel>(level);
 }
 
 }  // namespace voxcast

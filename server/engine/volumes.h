@@ -5,11 +5,14 @@
 #ifndef VOXCAST_SERVER_ENGINE_VOLUMES_H_
 #define VOXCAST_SERVER_ENGINE_VOLUMES_H_
 
+#include <condition_variable>
 #include <deque>
 #include <map>
 #include <memory>
 #include <mutex>
+#include <set>
 #include <string>
+#include <vector>
 
 #include "absl/status/statusor.h"
 #include "common/codec/esw/decoder.h"
@@ -21,6 +24,33 @@
 
 namespace voxcast {
 
+// A frame's coarse level: ESW's cube means (§3.3's mean pyramid, first level) as a volume
+// a quarter the size per axis, on the same patient grid (spacing x4, origin at the first
+// cube's centre), for a first frame drawn before the fine bricks decode.
+struct CoarseLevel {
+  Study study;
+  std::unique_ptr<StudyBrickSource> source;  // over `study`, with the whole study's range
+  double decode_ms = 0;                      // reading the units and taking the means
+};
+
+// Readers of one ESW file that decode at once: EswReader serves one request at a time, so
+// the bricks of a cold frame, which the renderer's threads load in parallel, decode on as
+// many readers as there are cores. Each has its own caches.
+class EswReaderPool {
+ public:
+  // `readers` are this pool's to lend; `first` (not owned) is lent too.
+  EswReaderPool(esw::EswReader* first, std::vector<std::unique_ptr<esw::EswReader>> more);
+  absl::StatusOr<Study> DecodeRegion(int64_t t, const Box& box);
+  size_t size() const { return all_.size(); }
+
+ private:
+  std::vector<std::unique_ptr<esw::EswReader>> owned_;
+  std::vector<esw::EswReader*> all_;
+  std::mutex mu_;
+  std::condition_variable cv_;
+  std::vector<esw::EswReader*> idle_;
+};
+
 // An opened encoding of a study.
 struct Volume {
   std::string study_id;
@@ -29,6 +59,7 @@ struct Volume {
   Study shell;                       // geometry for the backends (no voxels) ...
   std::unique_ptr<Study> original;   // ... or the original voxels
   std::unique_ptr<esw::EswReader> esw;
+  std::unique_ptr<EswReaderPool> esw_pool;  // `esw` and more readers of its file, for bricks
   std::unique_ptr<keyblock::KeyBlockReader> kbk;
   std::mutex reader_mu;              // the KeyBlock reader serves one caller at a time
   std::unique_ptr<BrickSource> source;
@@ -37,6 +68,11 @@ struct Volume {
   size_t worker = 0;  // where its KeyImages live (KeyBlock renders by KeyImages run there)
   BrickCache* cache = nullptr;  // counts `original`'s voxels in the budget while it lives
   std::string holder;
+  // Frames rendered since the volume opened (their bricks decoded at least once), and the
+  // coarse levels made so far (a few recent frames).
+  std::mutex coarse_mu;
+  std::set<int64_t> full_frames;
+  std::deque<std::pair<int64_t, std::shared_ptr<const CoarseLevel>>> coarse;
 
   const Study& study() const { return original ? *original : shell; }
   StudyFacts facts() const { return StudyFacts{info.dims.t, info.modality}; }
@@ -57,6 +93,9 @@ class VolumeSet {
 
   // Frame `t` of a volume decoded whole, with the study's geometry (t checked by the caller).
   static absl::StatusOr<Study> DecodeWholeFrame(Volume& vol, int64_t t);
+  // Frame `t`'s coarse level (made once and kept for the few most recent frames);
+  // Unimplemented for encodings without one (the original, KeyBlock).
+  static absl::StatusOr<std::shared_ptr<const CoarseLevel>> Coarse(Volume& vol, int64_t t);
 
  private:
   StudyStore& store_;

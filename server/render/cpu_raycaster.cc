@@ -103,9 +103,8 @@ struct Caster {
     // Per step, as TransferLut does: 1 - (1 - a)^step; the default half-voxel step is a square
     // root, far cheaper than pow and as exact.
     const float keep = 1 - std::min(a, 1.0f);
-    out.a = req.step == 0.5 ? 1 - std::sqrt(keep)
-            : req.step == 1 ? 1 - keep
-                            : static_cast<float>(1 - std::pow(keep, req.step));
+    const double e = req.OpacityStep();
+    out.a = e == 0.5 ? 1 - std::sqrt(keep) : e == 1 ? 1 - keep : static_cast<float>(1 - std::pow(keep, e));
     return out;
   }
 
@@ -251,6 +250,7 @@ uint64_t CpuRayCaster::resident_bytes() const {
 absl::StatusOr<RenderImage> CpuRayCaster::Render(const Study& study, BrickSource& source, const RenderRequest& req) {
   const auto start = std::chrono::steady_clock::now();
   VOXCAST_ASSIGN_OR_RETURN(RenderPlan plan, PlanRender(study, source, req));
+  const auto planned = std::chrono::steady_clock::now();
   const ViewSetup& view = plan.view;
   const TransferLut& lut = plan.lut;
   const std::vector<uint8_t>& needed = plan.needed;
@@ -310,6 +310,7 @@ absl::StatusOr<RenderImage> CpuRayCaster::Render(const Study& study, BrickSource
     ++loaded;
   }
 
+  const auto loaded_at = std::chrono::steady_clock::now();
   RenderImage out;
   out.width = req.width;
   out.height = req.height;
@@ -330,7 +331,12 @@ absl::StatusOr<RenderImage> CpuRayCaster::Render(const Study& study, BrickSource
   out.stats.bricks_total = layout.count();
   out.stats.bricks_skipped = layout.count() - loaded;
   out.stats.samples = caster.samples;
-  out.stats.ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+  const auto end = std::chrono::steady_clock::now();
+  using Ms = std::chrono::duration<double, std::milli>;
+  out.stats.plan_ms = Ms(planned - start).count();
+  out.stats.bricks_ms = Ms(loaded_at - planned).count();
+  out.stats.cast_ms = Ms(end - loaded_at).count();
+  out.stats.ms = Ms(end - start).count();
   return out;
 }
 

@@ -57,7 +57,7 @@ absl::Status RenderBackend::DrawTrails(const std::vector<TrailQuad>& quads, Rend
 TransferLut BakeForRendering(const RenderRequest& request, const Study& study, std::pair<double, double> range) {
   // Opacity is given per smallest-spacing step; samples lie `step` of those apart.
   return TransferLut(request.tf, range.first, range.second, study.rescale_slope, study.rescale_intercept, 4096,
-                     request.step);
+                     request.OpacityStep());
 }
 
 std::vector<uint8_t> NeededBricks(const RenderRequest& r, const Study& study, const BrickLayout& layout,

@@ -78,6 +78,13 @@ struct RenderRequest {
   std::optional<double> window, level;
   // Distance between samples along a ray, in units of the smallest voxel spacing.
   double step = 0.5;
+  // The opacity correction's exponent (1 - (1 - a)^opacity_step per sample): the distance
+  // between samples in the units the transfer function's opacity is given in, which are
+  // smallest spacings of the study the TF was made for. Unset: `step`. A coarse level drawn
+  // in place of its study (spacing x4) sets 4 x step, so its opacity per millimetre is the
+  // full frame's.
+  std::optional<double> opacity_step;
+  double OpacityStep() const { return opacity_step.value_or(step); }
   // DVR stops a ray once its accumulated opacity reaches this.
   double early_termination = 0.99;
   bool shading = true;
@@ -104,6 +111,10 @@ struct RenderStats {
   // Where a KeyImage frame's time went: visiting the table and gathering the new KeyImages'
   // voxels, ray casting them, composing.
   double prepare_ms = 0, keyimage_ms = 0, compose_ms = 0;
+  // Where a ray-cast frame's time went (wall time; `ms` is their sum and the rest): the
+  // plan (view, transfer-function table, brick ranges and which bricks are needed), the
+  // bricks (fetched and decoded through the source, or found cached), the casting.
+  double plan_ms = 0, bricks_ms = 0, cast_ms = 0;
 };
 
 // Premultiplied RGBA in 0..1, row-major from the top-left, composited over black.

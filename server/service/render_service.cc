@@ -72,7 +72,8 @@ grpc::Status RenderServiceImpl::DoSession(grpc::ServerContext* context,
   std::thread reader([&] {
     v1::RenderControl c;
     while (stream->Read(&c)) {
-      session.Offer(RenderSession::Control{c.control_id(), c.moving(), c.params().frame(), RenderCallFromProto(c.params())});
+      session.Offer(RenderSession::Control{c.control_id(), c.moving(), c.accept_preview(), c.params().frame(),
+                                           RenderCallFromProto(c.params())});
     }
     session.Close();
   });

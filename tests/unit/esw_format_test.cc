@@ -9,6 +9,7 @@
 #include <gtest/gtest.h>
 
 #include "common/codec/container/crc32c.h"
+#include "common/codec/esw/cube.h"
 #include "common/codec/esw/decoder.h"
 #include "common/codec/esw/encoder.h"
 #include "common/metrics/metrics.h"
@@ -499,6 +500,50 @@ TEST(EswEncoder, ProgressMovesInsideAFrameAndCancelStopsIt) {
   const absl::Status c = EncodeEsw(s, o, out).status();
   EXPECT_EQ(c.code(), absl::StatusCode::kCancelled) << c;
   EXPECT_EQ(calls, 4);
+}
+
+}  // namespace
+}  // namespace voxcast::esw
+
+namespace voxcast::esw {
+namespace {
+
+// The coarse level (EswReader::DecodeCubeMeans): every cube's stored mean, which the encoder
+// takes as lrint(Σ/64) of the cube as ExtractCube cuts it (edges replicated), in key frames
+// and predicted frames alike, and over Type 1, Type 2 and raw cubes (a max-error bound makes
+// the encoder store some raw). Sizes are not multiples of four; values are signed.
+TEST(EswCoarseLevel, CubeMeansAreTheEncodersMeansInKeyAndPredictedFrames) {
+  Study s = testing::BlobPhantom<int16_t>({45, 38, 23, 3}, VoxelType::kI16, 12, -1024, 2000, 7, {2, 1, 0}, 40);
+  for (int64_t t = 0; t < 3; ++t) s.Frame<int16_t>(t)[s.Index(10, 10, 10)] = 1999;  // a spike: a raw cube
+  EswOptions o;
+  o.gop = 3;
+  o.max_error = 60;
+  std::string bytes;
+  ASSERT_TRUE(EncodeEsw(s, o, bytes).ok());
+  auto reader = EswReader::Open(MemorySource(bytes, "coarse.esw")).value();
+  ASSERT_EQ(reader->index().frames[1].kind, FrameKind::kPredicted);
+  const CubeGrid g(s.dims());
+  for (int64_t t = 0; t < 3; ++t) {
+    absl::StatusOr<Region> means = reader->DecodeCubeMeans(t);
+    ASSERT_TRUE(means.ok()) << means.status();
+    ASSERT_EQ(means->box.size(0), g.nx);
+    ASSERT_EQ(means->box.size(1), g.ny);
+    ASSERT_EQ(means->box.size(2), g.nz);
+    int64_t wrong = 0;
+    for (int64_t cz = 0; cz < g.nz; ++cz)
+      for (int64_t cy = 0; cy < g.ny; ++cy)
+        for (int64_t cx = 0; cx < g.nx; ++cx) {
+          const Cube c = ExtractCube(s, t, cx, cy, cz);
+          double sum = 0;
+          for (int v = 0; v < kCubeVoxels; ++v) sum += c[v];
+          const int32_t want = static_cast<int32_t>(std::lrint(sum / kCubeVoxels));
+          if (means->at(cx, cy, cz) != want) ++wrong;
+        }
+    EXPECT_EQ(wrong, 0) << "frame " << t;
+  }
+  EXPECT_EQ(reader->stats().cubes_decoded, 0u);  // no cube was reconstructed
+  EXPECT_FALSE(reader->DecodeCubeMeans(3).ok());
+  EXPECT_FALSE(reader->DecodeCubeMeans(-1).ok());
 }
 
 }  // namespace

@@ -347,6 +347,64 @@ TEST_F(RenderServiceTest, MovingViewGetsHalfSizeJpegThenTheFullFrameAtRest) {
   EXPECT_TRUE(stream->Finish().ok());
 }
 
+// A cold study's first frame at rest comes first as a preview from ESW's cube means (half
+// the size, JPEG, more_follows), then in full; once a frame has been drawn, no more
+// previews; the original and KeyBlock have no coarse level; a viewer that does not say it
+// takes previews gets none.
+TEST_F(RenderServiceTest, ColdStudyGetsAPreviewFromTheCubeMeansThenTheFullFrame) {
+  auto session = [&](v1::Codec codec, bool accept, int controls) {
+    grpc::ClientContext ctx;
+    ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
+    auto stream = client_->renderer().Session(&ctx);
+    std::vector<v1::RenderedFrame> got;
+    for (int i = 0; i < controls; ++i) {
+      v1::RenderControl c;
+      c.set_control_id(static_cast<uint64_t>(i + 1));
+      c.set_accept_preview(accept);
+      *c.mutable_params() = Params(codec, i);
+      EXPECT_TRUE(stream->Write(c));
+      v1::RenderedFrame f;
+      do {
+        if (!stream->Read(&f)) {
+          ADD_FAILURE() << "the session broke";
+          return got;
+        }
+        got.push_back(f);
+      } while (f.more_follows());
+    }
+    stream->WritesDone();
+    EXPECT_TRUE(stream->Finish().ok());
+    return got;
+  };
+  std::vector<v1::RenderedFrame> f = session(v1::CODEC_ESW, true, 2);
+  ASSERT_EQ(f.size(), 3u);
+  EXPECT_EQ(f[0].error(), "");
+  EXPECT_TRUE(f[0].more_follows());
+  EXPECT_TRUE(f[0].coarse());
+  EXPECT_EQ(f[0].method(), "preview");
+  EXPECT_EQ(f[0].format(), v1::IMAGE_JPEG);
+  EXPECT_EQ(f[0].width(), 48);
+  EXPECT_EQ(f[0].height(), 40);
+  EXPECT_EQ(f[0].control_id(), 1u);
+  EXPECT_FALSE(f[1].more_follows());
+  EXPECT_FALSE(f[1].coarse());
+  EXPECT_EQ(f[1].control_id(), 1u);
+  EXPECT_EQ(f[1].width(), 96);
+  EXPECT_EQ(f[1].format(), v1::IMAGE_PNG);
+  EXPECT_GT(f[1].frame_id(), f[0].frame_id());
+  // The full frame is the one a session without previews gets.
+  EXPECT_EQ(f[1].image(), client_->Render(Params(v1::CODEC_ESW)).value().image());
+  EXPECT_FALSE(f[2].more_follows());  // frame 1 of a study already drawn from
+  EXPECT_EQ(f[2].control_id(), 2u);
+  EXPECT_GT(f[1].timings().total_ms(), 0);
+  EXPECT_GE(f[1].timings().total_ms(), f[1].timings().cast_ms());
+  EXPECT_EQ(session(v1::CODEC_ORIGINAL, true, 1).size(), 1u);
+  EXPECT_EQ(session(v1::CODEC_KEYBLOCK, true, 1).size(), 1u);
+  service_->engine().Forget(id_);  // cold again
+  EXPECT_EQ(session(v1::CODEC_ESW, false, 1).size(), 1u);
+  EXPECT_EQ(session(v1::CODEC_ESW, true, 1).size(), 1u);  // the one just drawn warmed it
+}
+
 TEST_F(RenderServiceTest, PlaybackPrefetchesTheNextFramesBricks) {
   grpc::ClientContext ctx;
   ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));

@@ -1,6 +1,7 @@
 #include "common/codec/esw/brick_codec.h"
 
 #include <algorithm>
+#include <cmath>
 
 #if defined(__x86_64__)
 #include <immintrin.h>
@@ -227,6 +228,20 @@ VOXCAST_ESW_CLONES void DecodeCubeBase(const DecodeContext& ctx, const ParsedBri
 }
 
 }  // namespace
+
+int32_t CubeMean(const FrameCoding& f, const ParsedBrick& b, int i, int32_t lo, int32_t hi) {
+  const uint8_t* data = b.data();
+  if (static_cast<CubeKind>(b.kinds[i]) == CubeKind::kRaw) {
+    int64_t sum = 0;
+    for (int v = 0; v < kCubeVoxels; ++v) {
+      sum += std::clamp(static_cast<int32_t>(GetBits(data, b.record_bit[i] + uint64_t{f.mean_bits} * v, f.mean_bits)) +
+                            f.mean_offset,
+                        lo, hi);
+    }
+    return static_cast<int32_t>(std::lrint(static_cast<double>(sum) / kCubeVoxels));  // as the encoder's mean
+  }
+  return std::clamp(static_cast<int32_t>(GetBits(data, b.record_bit[i], f.mean_bits)) + f.mean_offset, lo, hi);
+}
 
 void DecodeCube(const DecodeContext& ctx, const ParsedBrick& b, int i, int32_t* out) {
   const CubeKind kind = static_cast<CubeKind>(b.kinds[i]);

@@ -64,6 +64,12 @@ struct DecodeContext {
   int32_t lo = 0, hi = 0;  // clamp range of decoded voxels
 };
 
+// The mean of cube `i` as stored, clamped to [lo, hi]: the first level of the mean pyramid
+// (§3.3, Fig. 3.2) with no codebook and no reference frame. A Type 1 or Type 2 cube's mean
+// field (in predicted frames, too: it is the cube's own mean, §3.4), a raw cube's 64 voxels
+// averaged (lrint of Σ/64, as the encoder takes a mean).
+int32_t CubeMean(const FrameCoding& f, const ParsedBrick& b, int i, int32_t lo, int32_t hi);
+
 // Reconstructs cube `i` of the brick into `out` (64 values, x fastest).
 void DecodeCube(const DecodeContext& ctx, const ParsedBrick& b, int i, int32_t* out);
 

@@ -277,6 +277,28 @@ absl::StatusOr<Region> EswReader::DecodeBrick(int64_t t, int64_t bx, int64_t by,
   return DecodeRegionValues(t, box);
 }
 
+absl::StatusOr<Region> EswReader::DecodeCubeMeans(int64_t t) {
+  std::lock_guard<std::mutex> lock(mu_);
+  const Dims& d = index_.dims;
+  if (t < 0 || t >= d.t) return absl::OutOfRangeError(absl::StrCat(name_, ": frame ", t, " outside 0..", d.t - 1));
+  const CubeGrid cg(d);
+  const BrickGrid g(d);
+  const FrameCoding& f = index_.frames[t];
+  const DecodeContext ctx = Context(t, nullptr);
+  Region out;
+  out.box = Box{{0, 0, 0}, {cg.nx, cg.ny, cg.nz}};
+  out.voxels.assign(static_cast<size_t>(cg.nx * cg.ny * cg.nz), 0);
+  for (int64_t b = 0; b < g.nx * g.ny * g.nz; ++b) {
+    VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<const ParsedBrick> brick, Brick(t, b));
+    const BrickCubes& c = brick->cubes;
+    for (int i = 0; i < c.count(); ++i) {
+      const int64_t x = c.cx0 + i % c.nx, y = c.cy0 + (i / c.nx) % c.ny, z = c.cz0 + i / (c.nx * c.ny);
+      out.voxels[static_cast<size_t>((z * cg.ny + y) * cg.nx + x)] = CubeMean(f, *brick, i, ctx.lo, ctx.hi);
+    }
+  }
+  return out;
+}
+
 absl::Status EswReader::DecodeCubeValues(int64_t t, int64_t cx, int64_t cy, int64_t cz, int32_t out[kCubeVoxels]) {
   std::lock_guard<std::mutex> lock(mu_);
   const Dims& d = index_.dims;

@@ -69,6 +69,12 @@ class EswReader {
   // One 4x4x4 cube (voxels beyond the frame's edge are the decoder's padding).
   absl::Status DecodeCubeValues(int64_t t, int64_t cx, int64_t cy, int64_t cz, int32_t out[kCubeVoxels]);
 
+  // The cube means of frame `t` (CubeMean): a volume of ceil(dims / 4) values per axis,
+  // `box` in cube units, that reads each brick's unit and none of the codebooks, reference
+  // frames or VQ indices. The coarse level a first frame is drawn from before the bricks
+  // decode (docs/formats/esw.md, "Coarse level").
+  absl::StatusOr<Region> DecodeCubeMeans(int64_t t);
+
   EswReaderStats stats() const;
   void DropCaches();
 

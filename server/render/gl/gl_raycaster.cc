@@ -403,11 +403,13 @@ class GlRayCaster final : public RenderBackend {
     const auto start = std::chrono::steady_clock::now();
     if (!context_->MakeCurrent()) return absl::UnavailableError(absl::StrCat(name(), ": cannot make context current"));
     VOXCAST_ASSIGN_OR_RETURN(const RenderPlan plan, PlanRender(study, source, req));
+    const auto planned = std::chrono::steady_clock::now();
     const ViewSetup& view = plan.view;
     const TransferLut& lut = plan.lut;
     const BrickLayout& layout = source.layout();
     VOXCAST_RETURN_IF_ERROR(PrepareVolume(study, source, req.frame, layout, plan.ranges, plan.needed,
                                           req.mode == RenderMode::kDvr ? &lut : nullptr, req.classification.get()));
+    const auto uploaded_at = std::chrono::steady_clock::now();
     VOXCAST_RETURN_IF_ERROR(PrepareClassification(req.classification));
     VOXCAST_RETURN_IF_ERROR(PrepareTarget(req.width, req.height));
 
@@ -433,7 +435,7 @@ class GlRayCaster final : public RenderBackend {
     glUniform1i(loc("u_cell_max"), 7);
     glUniform1i(loc("u_classified"), 8);
     glUniform1i(loc("u_use_classified"), req.classification ? 1 : 0);
-    glUniform1f(loc("u_opacity_step"), static_cast<float>(req.step));
+    glUniform1f(loc("u_opacity_step"), static_cast<float>(req.OpacityStep()));
     const Dims& d = study.dims();
     glUniform3f(loc("u_dims"), static_cast<float>(d.x), static_cast<float>(d.y), static_cast<float>(d.z));
     glUniform3i(loc("u_nbricks"), static_cast<GLint>(layout.bricks[0]), static_cast<GLint>(layout.bricks[1]),
@@ -517,7 +519,12 @@ class GlRayCaster final : public RenderBackend {
     out.stats.backend = name();
     out.stats.bricks_total = layout.count();
     out.stats.bricks_skipped = layout.count() - uploaded;
-    out.stats.ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
+    using Ms = std::chrono::duration<double, std::milli>;
+    const auto end = std::chrono::steady_clock::now();
+    out.stats.plan_ms = Ms(planned - start).count();
+    out.stats.bricks_ms = Ms(uploaded_at - planned).count();  // fetched, decoded and uploaded
+    out.stats.cast_ms = Ms(end - uploaded_at).count();        // drawn and read back
+    out.stats.ms = Ms(end - start).count();
     return out;
   }
 
