@@ -640,6 +640,8 @@ CommandSpec Remote(std::string name, std::string usage) {
 // The flags ParamsFrom reads; `mode`: whether --mode is the caller's (flow draws over a MIP).
 CommandSpec& WithViewOptions(CommandSpec& c, bool mode) {
   c.Text({"size", "crop", "tf", "cluster-tf", "cluster-opacity"})
+      .Choices("view", {"anterior", "posterior", "left", "right", "superior", "inferior"})
+      .Choices("fit", {"visible", "tight", "box"})
       .Numbers({"azimuth", "elevation", "zoom", "fov", "window", "level", "step", "quality", "bandwidth-lh"})
       .Integers({"frame", "clusters"})
       .Switches({"perspective", "no-shading", "no-keyimage"})
@@ -684,7 +686,8 @@ std::vector<CommandSpec> RemoteCommands() {
   {
     CommandSpec c = Remote("render",
                            "--server ADDR render STUDY --out FILE.png|.jpg|.jpeg|.exr [--mode dvr|mip|minip|avg] [--size WxH]\n"
-                           "      [--azimuth DEG --elevation DEG --zoom Z] [--perspective [--fov DEG]] [--tf PRESET|FILE.json]\n"
+                           "      [--view anterior|posterior|left|right|superior|inferior] [--azimuth DEG --elevation DEG]\n"
+                           "      [--zoom Z] [--fit visible|tight|box] [--perspective [--fov DEG]] [--tf PRESET|FILE.json]\n"
                            "      [--backend cpu|egl|osmesa] [--frame T] [--crop x0,y0,z0,x1,y1,z1] [--window W --level L]\n"
                            "      [--step S] [--no-shading] [--no-keyimage] [--codec esw|keyblock|original] [--quality Q]\n"
                            "      [--cluster-tf ID [--clusters N] [--bandwidth-lh PERCENT] [--cluster-opacity ID=A,...]]\n"

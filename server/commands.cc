@@ -38,6 +38,8 @@ CommandSpec& WithRenderOptions(CommandSpec& c, const std::set<std::string>& drop
   if (!drop.count("frame")) c.Integers({"frame"});
   if (!drop.count("mode")) c.Choices("mode", {"dvr", "mip", "minip", "avg", "average"});
   c.Choices("backend", kBackends);
+  if (!drop.count("view")) c.Choices("view", {"anterior", "posterior", "left", "right", "superior", "inferior"});
+  if (!drop.count("fit")) c.Choices("fit", {"visible", "tight", "box"});
   return c;
 }
 
@@ -87,7 +89,8 @@ CommandLine Build() {
   {
     CommandSpec c("render",
                   "render INPUT... --out FILE.png|.jpg|.jpeg|.exr [--mode dvr|mip|minip|avg] [--size WxH]\n"
-                  "       [--azimuth DEG --elevation DEG --zoom Z] [--perspective [--fov DEG]] [--tf PRESET|FILE]\n"
+                  "       [--view anterior|posterior|left|right|superior|inferior] [--azimuth DEG --elevation DEG]\n"
+                  "       [--zoom Z] [--fit visible|tight|box] [--perspective [--fov DEG]] [--tf PRESET|FILE]\n"
                   "       [--backend cpu|egl|osmesa] [--frame T] [--crop x0,y0,z0,x1,y1,z1] [--window W --level L]\n"
                   "       [--step S] [--ert A] [--no-shading] [--no-skip] [--depth] [--no-keyimage]\n"
                   "       [--series UID] [--geometry resample|acquired|refuse]\n"

@@ -101,6 +101,11 @@ target_link_libraries(voxcast_render_test PRIVATE voxcast_render voxcast_metrics
 add_dependencies(voxcast_render_test voxcast_gl_egl voxcast_gl_osmesa)
 gtest_discover_tests(voxcast_render_test DISCOVERY_TIMEOUT 60)
 
+# Framing (fit of the visible part, the box fit) and named views on phantoms with known answers.
+add_executable(voxcast_view_framing_test unit/view_framing_test.cc)
+target_link_libraries(voxcast_view_framing_test PRIVATE voxcast_render voxcast_api GTest::gtest_main)
+gtest_discover_tests(voxcast_view_framing_test DISCOVERY_TIMEOUT 60)
+
 add_executable(voxcast_keyimage_gl_test unit/keyimage_gl_test.cc)
 target_link_libraries(voxcast_keyimage_gl_test PRIVATE voxcast_render voxcast_testing GTest::gtest_main)
 add_dependencies(voxcast_keyimage_gl_test voxcast_gl_egl voxcast_gl_osmesa)

@@ -61,6 +61,16 @@ absl::StatusOr<RenderCall> RenderCallFromFlags(const CliArgs& args) {
   VOXCAST_RETURN_IF_ERROR(Number(args, "step", r.step));
   VOXCAST_RETURN_IF_ERROR(Number(args, "ert", r.early_termination));
   r.camera.perspective = args.Has("perspective");
+  if (args.options.count("view")) {
+    const absl::StatusOr<NamedView> view = ParseNamedView(args.Get("view"));
+    if (!view.ok()) return AsFlagError(view.status());
+    r.camera.view = *view;
+  }
+  if (args.options.count("fit")) {
+    const absl::StatusOr<CameraFit> fit = ParseCameraFit(args.Get("fit"));
+    if (!fit.ok()) return AsFlagError(fit.status());
+    r.camera.fit = *fit;
+  }
   r.shading = !args.Has("no-shading");
   r.skip_bricks = !args.Has("no-skip");
   r.want_depth = args.Has("depth");

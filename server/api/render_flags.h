@@ -15,9 +15,10 @@
 
 namespace voxcast {
 
-// --mode --size --azimuth --elevation --zoom --perspective --fov --tf --backend --frame --crop
-// --window --level --step --ert --no-shading --no-skip --depth --no-keyimage. Syntax only
-// (a number that is not one, WxH, six crop entries); the bounds are ValidateRenderCall's.
+// --mode --size --view --azimuth --elevation --zoom --fit --perspective --fov --tf --backend
+// --frame --crop --window --level --step --ert --no-shading --no-skip --depth --no-keyimage.
+// Syntax only (a number that is not one, WxH, six crop entries, a view or fit by name); the
+// bounds are ValidateRenderCall's.
 absl::StatusOr<RenderCall> RenderCallFromFlags(const CliArgs& args);
 
 // A request's check with the offending field named as its flag ("--step 1e-09 outside ...").

@@ -133,6 +133,12 @@ absl::StatusOr<RenderCall> RenderCallFromProto(const v1::RenderParams& p) {
   v.camera.zoom = p.zoom() != 0 ? p.zoom() : 1;
   v.camera.perspective = p.perspective();
   v.camera.fov_deg = p.fov_deg() != 0 ? p.fov_deg() : 30;
+  if (!p.view().empty()) {
+    VOXCAST_ASSIGN_OR_RETURN(v.camera.view, ParseNamedView(p.view()));
+  }
+  if (!p.fit().empty()) {
+    VOXCAST_ASSIGN_OR_RETURN(v.camera.fit, ParseCameraFit(p.fit()));
+  }
   if (p.window() != 0 || p.level() != 0) {
     v.window = p.window();
     v.level = p.level();
@@ -214,6 +220,8 @@ v1::RenderParams ToProto(const RenderCall& c) {
   p.set_zoom(v.camera.zoom);
   p.set_perspective(v.camera.perspective);
   p.set_fov_deg(v.camera.fov_deg);
+  p.set_view(std::string(NamedViewName(v.camera.view)));
+  p.set_fit(std::string(CameraFitName(v.camera.fit)));
   p.set_tf(c.tf);
   if (v.window) p.set_window(*v.window);
   if (v.level) p.set_level(*v.level);

@@ -114,6 +114,10 @@ void RenderPlayback(const Study& s, keyblock::KeyBlockReader& reader, const Rend
   req.width = req.height = ro.size;
   req.camera.azimuth_deg = ro.azimuth;
   req.camera.elevation_deg = ro.elevation;
+  // The three renders compare pixel by pixel, and the render of one decoded frame could
+  // see only that frame's visible part: one fixed framing, the one Tables 2.5-2.6 were
+  // measured with.
+  req.camera.fit = CameraFit::kBox;
   const std::string tf_name = !ro.tf.empty() ? ro.tf : (s.modality == "CT" ? "ct-bone" : "mr-default");
   auto tf = TransferFunction::Load(tf_name);
   if (!tf.ok()) {

@@ -131,7 +131,8 @@ bool KeyImageRenderer::SameSetup(const RenderRequest& r, const TransferLut& lut)
   const RenderRequest& p = setup_.request;
   const Camera &a = r.camera, &b = p.camera;
   if (r.width != p.width || r.height != p.height || a.azimuth_deg != b.azimuth_deg ||
-      a.elevation_deg != b.elevation_deg || a.zoom != b.zoom || a.perspective != b.perspective ||
+      a.elevation_deg != b.elevation_deg || a.zoom != b.zoom || a.perspective != b.perspective || a.view != b.view ||
+      a.fit != b.fit || a.visible != b.visible ||
       r.step != p.step || r.early_termination != p.early_termination || r.shading != p.shading ||
       r.crop.has_value() != p.crop.has_value()) {
     return false;
@@ -453,9 +454,34 @@ absl::Status KeyImageRenderer::GatherAndRender(const FramePlan& plan) {
   return absl::OkStatus();
 }
 
-absl::StatusOr<RenderImage> KeyImageRenderer::Render(const RenderRequest& req) {
+absl::StatusOr<std::optional<IndexBox>> KeyImageRenderer::VisibleBox(const RenderRequest& req) {
+  if (!FitsVisibleBricks(req)) return std::nullopt;
+  VOXCAST_ASSIGN_OR_RETURN(auto range, Range());
+  const BrickLayout layout(geometry_.dims);
+  if (frame_ranges_.empty()) {
+    // The exact brick ranges of every decoded frame, as a BrickSource over the series would
+    // give them: decoded once, kept for the file's life.
+    for (int64_t t = 0; t < geometry_.dims.t; ++t) {
+      VOXCAST_ASSIGN_OR_RETURN(Study frame, reader_.DecodeFrame(t));
+      StudyBrickSource source(frame, range);
+      VOXCAST_ASSIGN_OR_RETURN(std::vector<BrickRange> r, source.Ranges(0));
+      frame_ranges_.push_back(std::move(r));
+    }
+  }
+  std::vector<const std::vector<BrickRange>*> frames;
+  for (const auto& f : frame_ranges_) frames.push_back(&f);
+  return VisibleBoxOfFrames(req, layout, frames, BakeForRendering(req, reader_.metadata(), range));
+}
+
+absl::StatusOr<RenderImage> KeyImageRenderer::Render(const RenderRequest& request) {
   const auto start = std::chrono::steady_clock::now();
-  VOXCAST_ASSIGN_OR_RETURN(std::optional<std::string> regular, RegularReason(req));
+  VOXCAST_ASSIGN_OR_RETURN(std::optional<std::string> regular, RegularReason(request));
+  // Both paths frame the visible part of every frame of the file (Camera::fit); the
+  // regular render of one decoded frame could see that frame only.
+  RenderRequest req = request;
+  if (!req.camera.visible) {
+    VOXCAST_ASSIGN_OR_RETURN(req.camera.visible, VisibleBox(req));
+  }
   if (regular) return RenderRegular(req, *std::move(regular));
   VOXCAST_ASSIGN_OR_RETURN(ViewSetup view, MakeView(geometry_, req));
   VOXCAST_ASSIGN_OR_RETURN(auto range, Range());

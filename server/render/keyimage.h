@@ -116,6 +116,8 @@ class KeyImageRenderer {
   // The new KeyImages' voxels with their aprons, a batch at a time, rendered by ops_.
   absl::Status GatherAndRender(const FramePlan& plan);
   absl::StatusOr<std::pair<double, double>> Range();
+  // Camera::visible over every frame of the file (render_backend.h: VisibleBoxOfFrames).
+  absl::StatusOr<std::optional<IndexBox>> VisibleBox(const RenderRequest& request);
   // KeyBlock k of the group with its range; kept for the group (keep) or only until the
   // next call.
   absl::StatusOr<const KeyBlockData*> Data(size_t group, uint32_t k, bool keep = true);
@@ -127,6 +129,7 @@ class KeyImageRenderer {
   KeyImageOptions options_;
   VolumeGeometry geometry_;
   std::optional<std::pair<double, double>> range_;
+  std::vector<std::vector<BrickRange>> frame_ranges_;  // per frame; empty until a fit needs them
 
   KeyImageOps* ops_ = nullptr;  // the ops the held KeyImages live in
   bool have_setup_ = false;

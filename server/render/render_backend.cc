@@ -6,6 +6,7 @@
 #include "absl/strings/ascii.h"
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
+#include "common/base/status_macros.h"
 #include "server/render/view.h"
 
 namespace voxcast {
@@ -60,39 +61,103 @@ TransferLut BakeForRendering(const RenderRequest& request, const Study& study, s
                      request.step);
 }
 
-std::vector<uint8_t> NeededBricks(const RenderRequest& r, const Study& study, const BrickLayout& layout,
-                                  const std::vector<BrickRange>& ranges, const TransferLut& lut) {
-  std::vector<uint8_t> needed(layout.count(), 1);
-  if (!r.skip_bricks) return needed;
-  const Dims& d = study.dims();
+namespace {
+
+// Whether brick b (per-axis indices) has samples inside the crop box. Samples in the brick
+// lie in [b*B, (b+1)*B) (the first brick from -0.5, the last to n - 0.5); the crop box spans
+// [lo - 0.5, hi + 0.5].
+bool InsideCrop(const RenderRequest& r, const int64_t n[3], const int64_t b[3]) {
+  if (!r.crop) return true;
+  for (int a = 0; a < 3; ++a) {
+    const double lo = b[a] == 0 ? -0.5 : static_cast<double>(b[a] * kBrickSize);
+    const double hi = std::min<double>((b[a] + 1) * kBrickSize, n[a] - 0.5);
+    if (hi < r.crop->lo[a] - 0.5 || lo > r.crop->hi[a] + 0.5) return false;
+  }
+  return true;
+}
+
+// OR-s into `visible` the bricks of one frame inside the crop box and, for DVR, not
+// transparent under the transfer function or the classification.
+void MarkVisible(const RenderRequest& r, const BrickLayout& layout, const std::vector<BrickRange>& ranges,
+                 const TransferLut& lut, std::vector<uint8_t>& visible) {
+  const Dims& d = layout.dims;
   const int64_t n[3] = {d.x, d.y, d.z};
   for (int64_t bz = 0; bz < layout.bricks[2]; ++bz)
     for (int64_t by = 0; by < layout.bricks[1]; ++by)
       for (int64_t bx = 0; bx < layout.bricks[0]; ++bx) {
         const int64_t b[3] = {bx, by, bz};
         const int64_t i = layout.Index(bx, by, bz);
-        bool inside = true;
-        if (r.crop) {
-          for (int a = 0; a < 3; ++a) {
-            // Samples in the brick lie in [b*B, (b+1)*B) (the first brick from -0.5, the
-            // last to n - 0.5); the crop box spans [lo - 0.5, hi + 0.5].
-            const double lo = b[a] == 0 ? -0.5 : static_cast<double>(b[a] * kBrickSize);
-            const double hi = std::min<double>((b[a] + 1) * kBrickSize, n[a] - 0.5);
-            if (hi < r.crop->lo[a] - 0.5 || lo > r.crop->hi[a] + 0.5) inside = false;
-          }
-        }
-        if (!inside) {
-          needed[i] = 0;
-          continue;
-        }
+        if (visible[i] || !InsideCrop(r, n, b)) continue;
         if (r.mode == RenderMode::kDvr) {
           if (r.classification ? !r.classification->brick_visible[i]
                                : lut.MaxOpacity(ranges[i].min, ranges[i].max) <= 0.0f) {
-            needed[i] = 0;
+            continue;
           }
         }
+        visible[i] = 1;
       }
+}
+
+}  // namespace
+
+std::vector<uint8_t> NeededBricks(const RenderRequest& r, const Study& study, const BrickLayout& layout,
+                                  const std::vector<BrickRange>& ranges, const TransferLut& lut) {
+  std::vector<uint8_t> needed(layout.count(), r.skip_bricks ? 0 : 1);
+  if (r.skip_bricks) MarkVisible(r, layout, ranges, lut, needed);
   return needed;
+}
+
+bool FitsVisibleBricks(const RenderRequest& r) {
+  return r.mode == RenderMode::kDvr && r.camera.fit != CameraFit::kBox;
+}
+
+std::optional<IndexBox> BoxOfBricks(const BrickLayout& layout, const std::vector<uint8_t>& bricks) {
+  const Dims& d = layout.dims;
+  const int64_t n[3] = {d.x, d.y, d.z};
+  int64_t lo[3] = {layout.bricks[0], layout.bricks[1], layout.bricks[2]}, hi[3] = {-1, -1, -1};
+  for (int64_t bz = 0; bz < layout.bricks[2]; ++bz)
+    for (int64_t by = 0; by < layout.bricks[1]; ++by)
+      for (int64_t bx = 0; bx < layout.bricks[0]; ++bx) {
+        if (!bricks[layout.Index(bx, by, bz)]) continue;
+        const int64_t b[3] = {bx, by, bz};
+        for (int a = 0; a < 3; ++a) lo[a] = std::min(lo[a], b[a]), hi[a] = std::max(hi[a], b[a]);
+      }
+  if (hi[0] < 0) return std::nullopt;
+  IndexBox box;
+  for (int a = 0; a < 3; ++a) {
+    box.lo[a] = lo[a] == 0 ? -0.5 : static_cast<double>(lo[a] * kBrickSize);
+    box.hi[a] = std::min<double>((hi[a] + 1) * kBrickSize, n[a] - 0.5);
+  }
+  return box;
+}
+
+std::optional<IndexBox> VisibleBoxOfFrames(const RenderRequest& r, const BrickLayout& layout,
+                                           const std::vector<const std::vector<BrickRange>*>& frames,
+                                           const TransferLut& lut) {
+  if (!FitsVisibleBricks(r)) return std::nullopt;
+  std::vector<uint8_t> visible(layout.count(), 0);
+  for (const std::vector<BrickRange>* ranges : frames) {
+    if (static_cast<int64_t>(ranges->size()) != layout.count()) continue;
+    MarkVisible(r, layout, *ranges, lut, visible);
+    if (r.classification) break;  // one classification for every frame
+  }
+  return BoxOfBricks(layout, visible);
+}
+
+absl::StatusOr<std::optional<IndexBox>> VisibleBox(const RenderRequest& r, BrickSource& source, const TransferLut& lut) {
+  if (r.camera.visible) return r.camera.visible;
+  if (!FitsVisibleBricks(r)) return std::nullopt;
+  const BrickLayout& layout = source.layout();
+  const int64_t frames = r.classification ? 1 : std::max<int64_t>(1, layout.dims.t);
+  std::vector<std::vector<BrickRange>> ranges;
+  ranges.reserve(frames);
+  for (int64_t t = 0; t < frames; ++t) {
+    VOXCAST_ASSIGN_OR_RETURN(std::vector<BrickRange> f, source.Ranges(t));
+    ranges.push_back(std::move(f));
+  }
+  std::vector<const std::vector<BrickRange>*> pointers;
+  for (const auto& f : ranges) pointers.push_back(&f);
+  return VisibleBoxOfFrames(r, layout, pointers, lut);
 }
 
 namespace {
@@ -220,6 +285,14 @@ absl::StatusOr<RenderPlan> PlanRender(const Study& study, BrickSource& source, c
   if (!ranges.ok()) return ranges.status();
   const std::pair<double, double> range = source.StudyRange();
   TransferLut lut = BakeForRendering(req, study, range);
+  // The camera frames what is visible (Camera::fit): known only now, from the ranges.
+  VOXCAST_ASSIGN_OR_RETURN(const std::optional<IndexBox> visible, VisibleBox(req, source, lut));
+  if (visible && !req.camera.visible) {
+    RenderRequest framed = req;
+    framed.camera.visible = visible;
+    view = MakeView(study, framed);
+    if (!view.ok()) return view.status();
+  }
   std::vector<uint8_t> needed = NeededBricks(req, study, layout, *ranges, lut);
   if (req.skip_bricks) DropUnseenBricks(*view, req, layout, needed);
   double wlo, whi;

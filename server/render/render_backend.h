@@ -7,6 +7,7 @@
 #include <array>
 #include <cmath>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -90,8 +91,29 @@ TransferLut BakeForRendering(const RenderRequest& request, const Study& study, s
 std::vector<uint8_t> NeededBricks(const RenderRequest& request, const Study& study, const BrickLayout& layout,
                                   const std::vector<BrickRange>& ranges, const TransferLut& lut);
 
+// Camera::visible, the part of the volume CameraFit::kVisible and kTight frame. Only DVR
+// fits the bricks (FitsVisibleBricks): the other modes frame the crop box, which needs no
+// ranges, so a trail overlay or a window change frames alike. The box is over every frame,
+// so 4-D playback keeps one view (and KeyImages their reuse).
+bool FitsVisibleBricks(const RenderRequest& request);
+// The extent of the samples of the marked bricks (one flag per brick) in index space: brick
+// b's samples lie in [b*B, (b+1)*B), the first from -0.5, the last to n - 0.5. Unset when no
+// brick is marked.
+std::optional<IndexBox> BoxOfBricks(const BrickLayout& layout, const std::vector<uint8_t>& bricks);
+// The box of the bricks that are inside the crop box and not transparent under `lut` (or the
+// classification) in any of `frames` (brick ranges, one table per frame), whatever
+// skip_bricks says. Unset where FitsVisibleBricks is false or nothing is visible (MakeView
+// then frames the crop box).
+std::optional<IndexBox> VisibleBoxOfFrames(const RenderRequest& request, const BrickLayout& layout,
+                                           const std::vector<const std::vector<BrickRange>*>& frames,
+                                           const TransferLut& lut);
+// The same over every frame of `source`; `request.camera.visible` where already set.
+absl::StatusOr<std::optional<IndexBox>> VisibleBox(const RenderRequest& request, BrickSource& source,
+                                                   const TransferLut& lut);
+
 // What every backend works out before casting a ray: validated request, view, brick
-// ranges of the frame, the classification table and the bricks the scene needs.
+// ranges of the frame, the classification table and the bricks the scene needs. The view
+// frames VisibleBox (unless the request says where) under CameraFit::kVisible and kTight.
 struct RenderPlan {
   ViewSetup view;
   std::pair<double, double> range;  // the study's stored range

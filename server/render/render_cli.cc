@@ -12,9 +12,9 @@
 namespace voxcast {
 
 const std::set<std::string>& RenderValuedOptions() {
-  static const auto* s = new std::set<std::string>{"mode", "out", "size", "azimuth", "elevation", "zoom", "fov",
-                                                   "tf", "backend", "frame", "crop", "window", "level", "step",
-                                                   "ert", "threads"};
+  static const auto* s = new std::set<std::string>{"mode", "out", "size", "view", "azimuth", "elevation", "zoom",
+                                                   "fit", "fov", "tf", "backend", "frame", "crop", "window",
+                                                   "level", "step", "ert", "threads"};
   return *s;
 }
 

@@ -21,15 +21,68 @@ enum class RenderMode { kDvr, kMip, kMinIp, kAverage };
 absl::StatusOr<RenderMode> ParseRenderMode(absl::string_view name);
 absl::string_view RenderModeName(RenderMode mode);
 
-// An orbit camera around the centre of the volume (or of the crop box). Azimuth 0 and
-// elevation 0 look from the patient's front (anterior) towards the back with superior up,
-// so the patient's left is on the image's right, as radiologists read.
+// Where the camera looks from, by patient direction (DICOM patient coordinates, LPS: +x
+// the patient's left, +y posterior, +z superior), before azimuth and elevation turn it.
+// The viewer stands on that side of the patient; the image is what they see, never
+// mirrored:
+//   anterior   looks towards posterior, superior up: the patient's left on the image right
+//              (as radiologists read a frontal view);
+//   posterior  looks towards anterior, superior up: the patient's left on the image left;
+//   left       looks towards the patient's right, superior up: anterior on the image left;
+//   right      looks towards the patient's left, superior up: anterior on the image right;
+//   superior   looks towards the feet, anterior up: the patient's left on the image left;
+//   inferior   looks towards the head, anterior up: the patient's left on the image right
+//              (the radiological display of axial slices).
+enum class NamedView { kAnterior, kPosterior, kLeft, kRight, kSuperior, kInferior };
+// "anterior", "posterior", "left", "right", "superior", "inferior"; InvalidArgument naming
+// the choices otherwise.
+absl::StatusOr<NamedView> ParseNamedView(absl::string_view name);
+absl::string_view NamedViewName(NamedView view);
+
+// What a zoom of 1 frames.
+enum class CameraFit {
+  // The visible part: DVR, the bricks inside the crop box that are not transparent under
+  // the transfer function (or the voxel classification) in any frame; MIP, MinIP and
+  // average, the crop box. Its centre is the pivot and its bounding sphere fills the
+  // smaller image side, so the object keeps its place and size while the camera turns.
+  kVisible,
+  // The visible part's projection for this view direction, with a 5 % margin, fills the
+  // image (orthographic; perspective frames as kVisible): the tightest still, but the scale
+  // changes with the direction.
+  kTight,
+  // The crop box (the whole volume without one): its bounding sphere fills the image
+  // height, as before the fit existed (for reproducing earlier frames).
+  kBox,
+};
+// "visible", "tight", "box".
+absl::StatusOr<CameraFit> ParseCameraFit(absl::string_view name);
+absl::string_view CameraFitName(CameraFit fit);
+
+// A box in continuous voxel-index space (voxel centres at integers): [lo, hi] per axis.
+struct IndexBox {
+  std::array<double, 3> lo = {0, 0, 0}, hi = {0, 0, 0};
+  bool operator==(const IndexBox&) const = default;
+};
+
+// An orbit camera around the centre of what it frames (`fit`). Azimuth and elevation add to
+// `view` (0 and 0: `view` itself). Azimuth turns the direction of view about the view's up
+// axis (superior for the anterior, posterior, left and right views; anterior for the
+// superior and inferior views), positive towards the image's right: azimuth 90 from
+// anterior is the right view, as it always was. Elevation moves the eye towards the image's
+// top: for the side views, positive looks from above.
 struct Camera {
-  double azimuth_deg = 0;    // about the patient's superior axis
-  double elevation_deg = 0;  // positive: from above
-  double zoom = 1;           // 1: the volume's bounding sphere fills the image height
+  NamedView view = NamedView::kAnterior;
+  double azimuth_deg = 0;    // about the view's up axis
+  double elevation_deg = 0;  // positive: the eye towards the image's top
+  double zoom = 1;           // 1: what `fit` says fills the image
   bool perspective = false;
   double fov_deg = 30;       // vertical field of view, perspective only
+  CameraFit fit = CameraFit::kVisible;
+  // Worked out by the renderer, not by the caller (no proto field): the visible part that
+  // kVisible and kTight frame, in voxel-index space. PlanRender sets it from the brick
+  // ranges when unset; the KeyImage renderer sets it so its KeyImages and its regular
+  // fallback frame alike. Unset at MakeView: the crop box.
+  std::optional<IndexBox> visible;
 };
 
 // Crop box in voxel indices, inclusive; empty optional: the whole volume.

@@ -40,6 +40,43 @@ Vec3d Apply(const std::array<double, 9>& m, const Vec3d& v) {
 
 }  // namespace
 
+absl::StatusOr<NamedView> ParseNamedView(absl::string_view name) {
+  for (NamedView v : {NamedView::kAnterior, NamedView::kPosterior, NamedView::kLeft, NamedView::kRight,
+                      NamedView::kSuperior, NamedView::kInferior}) {
+    if (name == NamedViewName(v)) return v;
+  }
+  return absl::InvalidArgumentError(
+      absl::StrCat("view '", name, "': use anterior, posterior, left, right, superior or inferior"));
+}
+
+absl::string_view NamedViewName(NamedView view) {
+  switch (view) {
+    case NamedView::kAnterior: return "anterior";
+    case NamedView::kPosterior: return "posterior";
+    case NamedView::kLeft: return "left";
+    case NamedView::kRight: return "right";
+    case NamedView::kSuperior: return "superior";
+    case NamedView::kInferior: return "inferior";
+  }
+  return "?";
+}
+
+absl::StatusOr<CameraFit> ParseCameraFit(absl::string_view name) {
+  for (CameraFit f : {CameraFit::kVisible, CameraFit::kTight, CameraFit::kBox}) {
+    if (name == CameraFitName(f)) return f;
+  }
+  return absl::InvalidArgumentError(absl::StrCat("fit '", name, "': use visible, tight or box"));
+}
+
+absl::string_view CameraFitName(CameraFit fit) {
+  switch (fit) {
+    case CameraFit::kVisible: return "visible";
+    case CameraFit::kTight: return "tight";
+    case CameraFit::kBox: return "box";
+  }
+  return "?";
+}
+
 VolumeGeometry GeometryOf(const Study& s) { return VolumeGeometry{s.dims(), s.spacing, s.direction, s.origin}; }
 
 absl::StatusOr<ViewSetup> MakeView(const Study& study, const RenderRequest& r) { return MakeView(GeometryOf(study), r); }
@@ -90,41 +127,97 @@ absl::StatusOr<ViewSetup> MakeView(const VolumeGeometry& study, const RenderRequ
     const Vec3d w = Apply(axes, i);
     return Vec3d{study.origin[0] + w[0], study.origin[1] + w[1], study.origin[2] + w[2]};
   };
-  const Vec3d c_index = {(v.box_lo[0] + v.box_hi[0]) / 2, (v.box_lo[1] + v.box_hi[1]) / 2,
-                         (v.box_lo[2] + v.box_hi[2]) / 2};
-  const Vec3d center = to_world(c_index);
-  // Bounding-sphere radius of the (cropped) box, at least half a voxel.
-  double radius = 0;
-  for (int corner = 0; corner < 8; ++corner) {
-    const Vec3d ci = {corner & 1 ? v.box_hi[0] : v.box_lo[0], corner & 2 ? v.box_hi[1] : v.box_lo[1],
-                      corner & 4 ? v.box_hi[2] : v.box_lo[2]};
-    const Vec3d w = to_world(ci);
-    radius = std::max(radius, std::sqrt(Dot({w[0] - center[0], w[1] - center[1], w[2] - center[2]},
-                                            {w[0] - center[0], w[1] - center[1], w[2] - center[2]})));
+  // Bounding sphere (centre, radius) of an index box in the world.
+  auto sphere = [&](const std::array<double, 3>& lo, const std::array<double, 3>& hi, Vec3d& center) {
+    center = to_world({(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, (lo[2] + hi[2]) / 2});
+    double radius = 0;
+    for (int corner = 0; corner < 8; ++corner) {
+      const Vec3d w = to_world({corner & 1 ? hi[0] : lo[0], corner & 2 ? hi[1] : lo[1], corner & 4 ? hi[2] : lo[2]});
+      const Vec3d e = {w[0] - center[0], w[1] - center[1], w[2] - center[2]};
+      radius = std::max(radius, std::sqrt(Dot(e, e)));
+    }
+    return radius;
+  };
+  Vec3d box_center;
+  const double box_radius = sphere(v.box_lo, v.box_hi, box_center);  // > 0: a box is a voxel thick at least
+  // What the fit frames: the visible part inside the crop box, else the crop box.
+  std::array<double, 3> fit_lo = v.box_lo, fit_hi = v.box_hi;
+  if (r.camera.fit != CameraFit::kBox && r.camera.visible) {
+    std::array<double, 3> lo, hi;
+    bool empty = false;
+    for (int a = 0; a < 3; ++a) {
+      lo[a] = std::max(v.box_lo[a], r.camera.visible->lo[a]);
+      hi[a] = std::min(v.box_hi[a], r.camera.visible->hi[a]);
+      if (!(lo[a] < hi[a])) empty = true;  // NaN too
+    }
+    if (!empty) fit_lo = lo, fit_hi = hi;
   }
-  // Orbit: forward is +y (anterior -> posterior) at azimuth 0, turned about +z (superior).
+  Vec3d center;
+  const double radius = sphere(fit_lo, fit_hi, center);
+  // The view's own frame (forward0, right0, up0; patient LPS), then azimuth about up0 and
+  // elevation towards up0. For the anterior view this is the orbit the camera always had:
+  // forward +y turned about +z.
+  Vec3d forward0, right0, up0;
+  switch (r.camera.view) {
+    case NamedView::kAnterior: forward0 = {0, 1, 0}, right0 = {1, 0, 0}, up0 = {0, 0, 1}; break;
+    case NamedView::kPosterior: forward0 = {0, -1, 0}, right0 = {-1, 0, 0}, up0 = {0, 0, 1}; break;
+    case NamedView::kLeft: forward0 = {-1, 0, 0}, right0 = {0, 1, 0}, up0 = {0, 0, 1}; break;
+    case NamedView::kRight: forward0 = {1, 0, 0}, right0 = {0, -1, 0}, up0 = {0, 0, 1}; break;
+    case NamedView::kSuperior: forward0 = {0, 0, -1}, right0 = {-1, 0, 0}, up0 = {0, -1, 0}; break;
+    case NamedView::kInferior: forward0 = {0, 0, 1}, right0 = {1, 0, 0}, up0 = {0, -1, 0}; break;
+  }
+  auto combine = [](double a, const Vec3d& x, double b, const Vec3d& y, double c, const Vec3d& z) {
+    return Vec3d{a * x[0] + b * y[0] + c * z[0], a * x[1] + b * y[1] + c * z[1], a * x[2] + b * y[2] + c * z[2]};
+  };
   const double az = r.camera.azimuth_deg * M_PI / 180, el = r.camera.elevation_deg * M_PI / 180;
-  const Vec3d horizontal = {std::sin(az), std::cos(az), 0};
-  v.forward = Normalized({std::cos(el) * horizontal[0], std::cos(el) * horizontal[1], -std::sin(el)});
-  Vec3d right = Cross(v.forward, {0, 0, 1});
-  if (std::sqrt(Dot(right, right)) < 1e-9) right = {std::cos(az), -std::sin(az), 0};  // looking straight down/up
+  v.forward = Normalized(combine(std::cos(el) * std::sin(az), right0, std::cos(el) * std::cos(az), forward0,
+                                 -std::sin(el), up0));
+  Vec3d right = Cross(v.forward, up0);
+  // Looking along the up axis: the right the turn by azimuth gives.
+  if (std::sqrt(Dot(right, right)) < 1e-9) right = combine(std::cos(az), right0, -std::sin(az), forward0, 0, up0);
   v.right = Normalized(right);
   v.up = Cross(v.right, v.forward);
   const double aspect = static_cast<double>(r.width) / r.height;
   v.perspective = r.camera.perspective;
-  double distance = 2 * radius;
-  if (v.perspective) {
-    v.tan_half_fov = std::tan(r.camera.fov_deg * M_PI / 360);
-    distance = radius / std::sin(r.camera.fov_deg * M_PI / 360) / r.camera.zoom;
+  if (v.perspective) v.tan_half_fov = std::tan(r.camera.fov_deg * M_PI / 360);
+  double distance;
+  if (r.camera.fit == CameraFit::kBox) {
+    // As before the fit existed: the crop box's sphere fills the image height.
+    distance = v.perspective ? radius / std::sin(r.camera.fov_deg * M_PI / 360) / r.camera.zoom : 2 * radius;
+    v.half_height = radius / r.camera.zoom;
+  } else if (v.perspective) {
+    // The sphere inside the narrower of the two fields of view.
+    const double tan_half = v.tan_half_fov * std::min(1.0, aspect);
+    distance = radius / std::sin(std::atan(tan_half)) / r.camera.zoom;
+    v.half_height = radius / r.camera.zoom;  // unused by perspective rays
+  } else {
+    // Half the extent to show across the image's height and across its width.
+    double need_h = radius, need_w = radius;
+    if (r.camera.fit == CameraFit::kTight) {
+      // A box's projection is symmetric about its centre's: the corners' largest offsets.
+      need_h = need_w = 0;
+      for (int corner = 0; corner < 8; ++corner) {
+        const Vec3d w = to_world({corner & 1 ? fit_hi[0] : fit_lo[0], corner & 2 ? fit_hi[1] : fit_lo[1],
+                                  corner & 4 ? fit_hi[2] : fit_lo[2]});
+        const Vec3d e = {w[0] - center[0], w[1] - center[1], w[2] - center[2]};
+        need_w = std::max(need_w, std::abs(Dot(e, v.right)));
+        need_h = std::max(need_h, std::abs(Dot(e, v.up)));
+      }
+      need_w *= kTightMargin;
+      need_h *= kTightMargin;
+    }
+    v.half_height = std::max(need_h, need_w / aspect) / r.camera.zoom;
+    // The image plane outside the crop box's sphere (rays start there).
+    const Vec3d off = {center[0] - box_center[0], center[1] - box_center[1], center[2] - box_center[2]};
+    distance = std::sqrt(Dot(off, off)) + 2 * box_radius;
   }
-  v.half_height = radius / r.camera.zoom;
   v.half_width = v.half_height * aspect;
   v.eye = {center[0] - distance * v.forward[0], center[1] - distance * v.forward[1], center[2] - distance * v.forward[2]};
   const double min_spacing = std::min({study.spacing[0], study.spacing[1], study.spacing[2]});
   v.reference_mm = min_spacing;
   v.step_mm = r.step * min_spacing;
-  // No ray crosses more than the box's bounding sphere.
-  const double samples = static_cast<double>(r.width) * r.height * std::ceil(2 * radius / v.step_mm + 1);
+  // No ray crosses more than the crop box's bounding sphere.
+  const double samples = static_cast<double>(r.width) * r.height * std::ceil(2 * box_radius / v.step_mm + 1);
   if (!(samples <= kMaxRenderSamples)) {
     return absl::InvalidArgumentError(absl::StrCat("the view asks for about ", samples, " samples (", r.width, "x", r.height,
                                                    " rays at step ", r.step, "); at most ", kMaxRenderSamples,

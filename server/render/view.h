@@ -49,6 +49,14 @@ struct VolumeGeometry {
 };
 VolumeGeometry GeometryOf(const Study& study);
 
+// CameraFit::kTight: the projection's extent times this fills the image.
+inline constexpr double kTightMargin = 1.05;
+
+// The camera of `request` (render_types.h: Camera): its pivot is the centre of what
+// `camera.fit` frames (`camera.visible` inside the crop box, else the crop box), oriented by
+// `camera.view` turned by azimuth and elevation. Orthographic: the image plane lies beyond
+// the crop box's bounding sphere, half_height by the fit; perspective: the eye at the
+// distance where the fitted sphere fills the narrower field of view (kBox: the vertical).
 // InvalidArgument for a crop box outside the volume or a degenerate camera.
 absl::StatusOr<ViewSetup> MakeView(const VolumeGeometry& geometry, const RenderRequest& request);
 absl::StatusOr<ViewSetup> MakeView(const Study& study, const RenderRequest& request);

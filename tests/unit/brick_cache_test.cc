@@ -237,6 +237,9 @@ TEST(DecodingBrickSource, EswDecodedBricksRenderAsTheDecodedFrame) {
     req.tf = TransferFunction::Preset("ct-bone").value();
     RenderRequest r0 = req;
     r0.frame = 0;
+    // The decoded frame alone cannot know the series' visible part (Camera::fit); it is
+    // told, as a frame cut from a series is told the series' range.
+    r0.camera.visible = VisibleBox(req, source, BakeForRendering(req, shell, raw.StudyRange())).value();
     req.frame = t;
     CpuRayCaster a(2), b(2);
     EXPECT_EQ(a.Render(shell, source, req).value().rgba, b.Render(frame, decoded, r0).value().rgba) << "frame " << t;

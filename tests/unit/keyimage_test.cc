@@ -6,7 +6,9 @@
 
 #include <algorithm>
 #include <cmath>
+#include <optional>
 #include <string>
+#include <vector>
 
 #include <gtest/gtest.h>
 
@@ -76,13 +78,31 @@ RenderRequest Request(double azimuth, double elevation) {
   return r;
 }
 
-// Regular CPU render of frame `t` as the KeyBlock file decodes it.
+// What the default fit frames for the whole file (Camera::visible): the visible bricks of
+// every decoded frame. A source over one decoded frame sees that frame alone, so the regular
+// render below is told the series' box, as the KeyImage renderer's own fallback is.
+std::optional<IndexBox> SeriesVisibleBox(keyblock::KeyBlockReader& reader, const RenderRequest& req,
+                                         std::pair<double, double> range) {
+  std::vector<std::vector<BrickRange>> frames;
+  for (int64_t t = 0; t < reader.index().dims.t; ++t) {
+    const Study f = reader.DecodeFrame(t).value();
+    StudyBrickSource source(f, range);
+    frames.push_back(source.Ranges(0).value());
+  }
+  std::vector<const std::vector<BrickRange>*> pointers;
+  for (const auto& f : frames) pointers.push_back(&f);
+  return VisibleBoxOfFrames(req, BrickLayout(reader.index().dims), pointers,
+                            BakeForRendering(req, reader.metadata(), range));
+}
+
+// Regular CPU render of frame `t` as the KeyBlock file decodes it, framed as the file.
 RenderImage RegularOfDecoded(keyblock::KeyBlockReader& reader, const RenderRequest& req, std::pair<double, double> range) {
   Study frame = reader.DecodeFrame(req.frame).value();
   StudyBrickSource source(frame, range);
   CpuRayCaster cpu;
   RenderRequest r = req;
   r.frame = 0;
+  if (!r.camera.visible) r.camera.visible = SeriesVisibleBox(reader, req, range);
   return cpu.Render(frame, source, r).value();
 }
 
@@ -156,6 +176,30 @@ TEST(KeyImage, BackToFrontWouldBeVisiblyWrong) {
   // Relative to the image's coverage, the difference is large (the tolerance above is a
   // tenth of it).
   EXPECT_GT(Compare(front, mirrored).mean / Coverage(front), 0.04);
+}
+
+TEST(KeyImage, FramesTheVisiblePartOfEveryFrameAsTheSeriesRenders) {
+  // Frames 0 and 1 show nothing in the upper brick along x; frame 2 does. The default fit
+  // frames the visible part of the whole series, so every frame - by KeyImages or by the
+  // fallback - has the view a regular render of the series itself has.
+  const Study s = Phantom();
+  auto e = Encode(s, 0.0, {8, 8, 4});
+  StudyBrickSource raw(s);
+  CpuRayCaster cpu(2);
+  KeyImageRenderer renderer(*e.reader, cpu, {raw.StudyRange(), KeyImageReuse::kNeighbourhood});
+  for (bool perspective : {false, true}) {
+    RenderRequest req = Request(30, 20);
+    req.camera.perspective = perspective;
+    req.camera.fit = CameraFit::kTight;
+    const RenderImage k = renderer.Render(req).value();
+    EXPECT_EQ(k.stats.method, perspective ? "regular" : "keyimage");
+    const RenderImage series = cpu.Render(s, raw, req).value();
+    EXPECT_LT(Compare(k, series).mean, 2e-4) << (perspective ? "perspective" : "orthographic");
+    // A source over frame 0 alone fits less of the volume: a different view.
+    Study first = e.reader->DecodeFrame(0).value();
+    StudyBrickSource alone(first, raw.StudyRange());
+    EXPECT_GT(Compare(k, cpu.Render(first, alone, req).value()).mean, 1e-3);
+  }
 }
 
 TEST(KeyImage, ReuseByKeyBlockRendersEachKeyBlockOnceAndStaysClose) {

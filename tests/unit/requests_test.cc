@@ -70,6 +70,8 @@ v1::RenderParams FullRenderParams(bool flow) {
   p.set_jpeg_quality(77);
   p.set_no_keyimage(true);
   p.set_backend("cpu");
+  p.set_view("left");
+  p.set_fit("tight");
   v1::ClusterTfParams* c = p.mutable_cluster_tf();
   c->set_tf_id("feedfacefeedface");
   c->set_clusters(5);
@@ -139,7 +141,8 @@ TEST(Requests, RenderFlagsAndProtoGiveTheSameCall) {
   CliArgs args;
   args.options = {{"azimuth", "30.123456789"}, {"elevation", "-12.5e-1"}, {"zoom", "1.75"}, {"size", "300x200"},
                   {"step", "0.25"},           {"window", "400"},          {"level", "40.000000001"},
-                  {"mode", "mip"},            {"frame", "2"},             {"crop", "1,2,3,10,20,30"}};
+                  {"mode", "mip"},            {"frame", "2"},             {"crop", "1,2,3,10,20,30"},
+                  {"view", "inferior"},       {"fit", "box"}};
   args.switches = {"perspective", "no-shading"};
   auto c = RenderCallFromFlags(args);
   ASSERT_TRUE(c.ok()) << c.status();
@@ -149,6 +152,8 @@ TEST(Requests, RenderFlagsAndProtoGiveTheSameCall) {
   ExpectSame(ToProto(*back), ToProto(*c));
   EXPECT_EQ(back->view.camera.azimuth_deg, 30.123456789);
   EXPECT_EQ(*back->view.level, 40.000000001);
+  EXPECT_EQ(back->view.camera.view, NamedView::kInferior);
+  EXPECT_EQ(back->view.camera.fit, CameraFit::kBox);
   // The defaults of a bare command line are the service's defaults: azimuth and elevation 0.
   auto bare = RenderCallFromFlags(CliArgs());
   ASSERT_TRUE(bare.ok());
@@ -171,6 +176,10 @@ TEST(Requests, ValidateRefusesWhatEveryFrontEndMust) {
   v1::RenderParams q = p;
   q.set_frame(4);
   refused(q, "frame 4 outside 0..3");
+  q = p, q.set_view("frontal");
+  refused(q, "view 'frontal': use anterior, posterior, left, right, superior or inferior");
+  q = p, q.set_fit("sphere");
+  refused(q, "fit 'sphere': use visible, tight or box");
   q = p, q.set_width(-1);
   refused(q, "size");
   q = p, q.set_width(kMaxImageEdge + 1);
