@@ -46,6 +46,8 @@ pkg_check_modules(ZSTD REQUIRED IMPORTED_TARGET libzstd)
 pkg_check_modules(LIBZIP REQUIRED IMPORTED_TARGET libzip)
 pkg_check_modules(OPENJP2 REQUIRED IMPORTED_TARGET libopenjp2)
 pkg_check_modules(LIBPQ REQUIRED IMPORTED_TARGET libpq)
+# WebP frames (server/render/image_io.h).
+pkg_check_modules(WEBP REQUIRED IMPORTED_TARGET libwebp)
 # Peer codecs for the codec benchmark (server/bench/codec_peers.h): JPEG-LS and zfp.
 find_package(charls CONFIG REQUIRED)
 find_package(zfp CONFIG REQUIRED)

@@ -234,9 +234,6 @@ absl::StatusOr<v1::RenderParams> ParamsFrom(const Args& a, const std::string& st
   auto choice = EncodingChoiceFromProto(*codec);
   if (!choice.ok()) return choice.status();
   call.codec = *choice;
-  if (a.options.count("quality") && !absl::SimpleAtoi(a.Get("quality"), &call.jpeg_quality)) {
-    return absl::InvalidArgumentError(absl::StrCat("--quality '", a.Get("quality"), "' is not an integer"));
-  }
   if (a.options.count("tf")) {
     // A preset name goes as it is; a local JSON file goes as its contents.
     const std::string tf = a.Get("tf");
@@ -279,13 +276,19 @@ absl::StatusOr<v1::RenderParams> ParamsFrom(const Args& a, const std::string& st
     }
     call.cluster_tf = std::move(ct);
   }
-  const std::string out = a.Get("out");
-  if (absl::EndsWithIgnoreCase(out, ".jpg") || absl::EndsWithIgnoreCase(out, ".jpeg")) call.format = FrameFormat::kJpeg;
-  else if (absl::EndsWithIgnoreCase(out, ".exr")) call.format = FrameFormat::kExr;
-  else call.format = FrameFormat::kPng;
   // What can be refused before anything is sent, named by its flag.
   if (absl::Status s = AsFlagError(ValidateRenderView(call)); !s.ok()) return s;
   return ToProto(call);
+}
+
+// The file type of a frame's format, for the files --out-dir keeps.
+const char* FrameExtension(v1::ImageFormat format) {
+  switch (format) {
+    case v1::IMAGE_JPEG: return "jpg";
+    case v1::IMAGE_WEBP: return "webp";
+    case v1::IMAGE_EXR: return "exr";
+    default: return "png";
+  }
 }
 
 nlohmann::json FrameJson(const v1::RenderedFrame& f) {
@@ -454,7 +457,7 @@ int FlowCmd(VoxcastClient& c, const Args& a) {
   f->set_q0_ml_per_s(q0);
   f->set_v0_ml(v0);
   f->set_steps(frames);
-  if (!a.options.count("out-dir") || a.Has("png")) p->set_format(v1::IMAGE_PNG);
+  if (!a.options.count("format") && (!a.options.count("out-dir") || a.Has("png"))) p->set_format(v1::IMAGE_PNG);
   grpc::ClientContext ctx;
   ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::minutes(30));
   c.PrepareContext(ctx);
@@ -482,7 +485,7 @@ int FlowCmd(VoxcastClient& c, const Args& a) {
     reused += fr.note().rfind("MIP reused", 0) == 0;
     if (!out_dir.empty()) {
       std::filesystem::create_directories(out_dir);
-      const char* ext = fr.format() == v1::IMAGE_JPEG ? "jpg" : fr.format() == v1::IMAGE_EXR ? "exr" : "png";
+      const char* ext = FrameExtension(fr.format());
       std::ofstream(absl::StrFormat("%s/frame_%04d.%s", out_dir, k, ext), std::ios::binary)
           .write(fr.image().data(), static_cast<std::streamsize>(fr.image().size()));
     }
@@ -506,7 +509,7 @@ int FlowCmd(VoxcastClient& c, const Args& a) {
 int Play(VoxcastClient& c, const Args& a) {
   auto p = ParamsFrom(a, a.positional[1]);
   if (!p.ok()) return ParamsFail(a, p.status());
-  if (!a.options.count("out")) p->set_format(a.Has("png") ? v1::IMAGE_PNG : v1::IMAGE_JPEG);
+  if (!a.options.count("out") && !a.options.count("format")) p->set_format(a.Has("png") ? v1::IMAGE_PNG : v1::IMAGE_JPEG);
   double loops = 1;
   if (a.options.count("loops") && (!absl::SimpleAtod(a.Get("loops"), &loops) || loops < 1 || loops > 1000)) {
     return Usage(a, absl::InvalidArgumentError("--loops must be 1..1000"));
@@ -566,7 +569,7 @@ int Play(VoxcastClient& c, const Args& a) {
     ++shown;
     if (!out_dir.empty()) {
       std::filesystem::create_directories(out_dir);
-      const char* ext = f.format() == v1::IMAGE_JPEG ? "jpg" : f.format() == v1::IMAGE_EXR ? "exr" : "png";
+      const char* ext = FrameExtension(f.format());
       std::ofstream(absl::StrCat(out_dir, "/frame_", i, ".", ext), std::ios::binary)
           .write(f.image().data(), static_cast<std::streamsize>(f.image().size()));
     }
@@ -628,7 +631,7 @@ int Fetch(VoxcastClient& c, const Args& a) {
   return 0;
 }
 
-const std::vector<std::string> kImages = {".png", ".jpg", ".jpeg", ".exr"};  // the formats a frame comes in
+const std::vector<std::string> kImages = {".png", ".jpg", ".jpeg", ".webp", ".exr"};  // the formats a frame comes in
 
 // --server ADDR (required: every command here asks a server), --tls-ca and --token.
 CommandSpec Remote(std::string name, std::string usage) {
@@ -639,10 +642,11 @@ CommandSpec Remote(std::string name, std::string usage) {
 
 // The flags ParamsFrom reads; `mode`: whether --mode is the caller's (flow draws over a MIP).
 CommandSpec& WithViewOptions(CommandSpec& c, bool mode) {
-  c.Text({"size", "crop", "tf", "cluster-tf", "cluster-opacity"})
-      .Numbers({"azimuth", "elevation", "zoom", "fov", "window", "level", "step", "quality", "bandwidth-lh"})
-      .Integers({"frame", "clusters"})
-      .Switches({"perspective", "no-shading", "no-keyimage"})
+  c.Text({"size", "crop", "tf", "cluster-tf", "cluster-opacity", "background"})
+      .Numbers({"azimuth", "elevation", "zoom", "fov", "window", "level", "step", "bandwidth-lh"})
+      .Integers({"frame", "clusters", "quality"})
+      .Switches({"perspective", "no-shading", "no-keyimage", "lossless"})
+      .Choices("format", {"jpeg", "png", "webp", "exr"})
       .Choices("backend", {"cpu", "egl", "osmesa", "auto"})
       .Choices("codec", {"esw", "keyblock", "original", "auto"});
   if (mode) c.Choices("mode", {"dvr", "mip", "minip", "avg"});
@@ -683,14 +687,16 @@ std::vector<CommandSpec> RemoteCommands() {
   }
   {
     CommandSpec c = Remote("render",
-                           "--server ADDR render STUDY --out FILE.png|.jpg|.jpeg|.exr [--mode dvr|mip|minip|avg] [--size WxH]\n"
+                           "--server ADDR render STUDY --out FILE.png|.jpg|.jpeg|.webp|.exr [--mode dvr|mip|minip|avg] [--size WxH]\n"
                            "      [--azimuth DEG --elevation DEG --zoom Z] [--perspective [--fov DEG]] [--tf PRESET|FILE.json]\n"
                            "      [--backend cpu|egl|osmesa] [--frame T] [--crop x0,y0,z0,x1,y1,z1] [--window W --level L]\n"
-                           "      [--step S] [--no-shading] [--no-keyimage] [--codec esw|keyblock|original] [--quality Q]\n"
+                           "      [--step S] [--no-shading] [--no-keyimage] [--codec esw|keyblock|original]\n"
+                           "      [--format jpeg|png|webp|exr (default: --out's type)] [--quality 1..100 (JPEG, WebP; 85)]\n"
+                           "      [--lossless (WebP)] [--background #RRGGBB|transparent (default #000000)]\n"
                            "      [--cluster-tf ID [--clusters N] [--bandwidth-lh PERCENT] [--cluster-opacity ID=A,...]]\n"
                            "      one frame rendered by the server; --cluster-tf: an automatic TF (tf), re-cut,\n"
                            "      re-clustered or edited\n");
-    WithViewOptions(c.Positionals("a STUDY id", 1, 1), true).Extensions("out", kImages).Required("out", "--out FILE.png|.jpg|.jpeg|.exr");
+    WithViewOptions(c.Positionals("a STUDY id", 1, 1), true).Extensions("out", kImages).Required("out", "--out FILE.png|.jpg|.jpeg|.webp|.exr");
     out.push_back(std::move(c));
   }
   {
@@ -741,10 +747,10 @@ std::vector<CommandSpec> RemoteCommands() {
   }
   {
     CommandSpec c = Remote("play",
-                           "--server ADDR play STUDY [view flags of render] [--out FORMAT.png|.jpg|.exr | --png]\n"
+                           "--server ADDR play STUDY [view flags of render] [--format jpeg|png|webp|exr | --out FORMAT.png|.jpg|.webp|.exr | --png]\n"
                            "      [--loops N] [--out-dir DIR] [--quiet]\n"
                            "      4-D playback through a render session: frames per second, latency, bytes per frame;\n"
-                           "      frames are JPEG unless --png or --out names another type; --out-dir DIR keeps them\n");
+                           "      frames are JPEG unless --format, --png or --out names another type; --out-dir DIR keeps them\n");
     WithViewOptions(c.Positionals("a STUDY id", 1, 1), true)
         .Extensions("out", kImages)
         .Numbers({"loops"})

@@ -10,6 +10,7 @@ PACKAGES=(
   libgrpc++-dev protobuf-compiler-grpc libprotobuf-dev protobuf-compiler libabsl-dev libssl-dev
   # medical formats and images
   libdcmtk-dev dcmtk libnifti2-dev libniftiio-dev libopenexr-dev libpng-dev libjpeg62-turbo-dev zlib1g-dev
+  libwebp-dev  # WebP frames (server/render/image_io.h)
   # lossless entropy and peers measured in benchmarks
   libzstd-dev libcharls-dev libopenjp2-7-dev libzfp-dev
   # headless rendering

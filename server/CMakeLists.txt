@@ -63,7 +63,7 @@ add_library(voxcast_render
   render/render_cli.cc
   render/gl_backend_loader.cc)
 target_link_libraries(voxcast_render PUBLIC voxcast_tf voxcast_volume
-  PRIVATE PNG::PNG JPEG::JPEG OpenEXR::OpenEXR Threads::Threads ${CMAKE_DL_LIBS})
+  PRIVATE PNG::PNG JPEG::JPEG PkgConfig::WEBP ZLIB::ZLIB OpenEXR::OpenEXR Threads::Threads ${CMAKE_DL_LIBS})
 
 # KeyImage rendering of KeyBlock files (thesis §2.2.2) over any backend with KeyImageOps.
 add_library(voxcast_keyimage render/keyimage.cc)
@@ -118,10 +118,11 @@ target_link_libraries(voxcast_serve_config PUBLIC voxcast_volume voxcast_base)
 add_library(voxcast_service_load bench/service_load.cc)
 target_link_libraries(voxcast_service_load PUBLIC voxcast_proto voxcast_base gRPC::grpc++)
 
-add_executable(voxcast-server main.cc commands.cc bench/service_bench.cc bench/render_bench.cc bench/codec_bench.cc bench/keyblock_bench.cc bench/tf_bench.cc bench/vessel_bench.cc)
+add_executable(voxcast-server main.cc commands.cc bench/service_bench.cc bench/render_bench.cc bench/codec_bench.cc bench/keyblock_bench.cc bench/tf_bench.cc bench/vessel_bench.cc
+  bench/frame_codec_bench.cc)
 target_link_libraries(voxcast-server PRIVATE voxcast_cli voxcast_serve_config voxcast_service_load voxcast_client voxcast_vessel_cli voxcast_tf_cli voxcast_observability voxcast_service voxcast_codec_cli voxcast_study_service voxcast_block_service
   voxcast_render_service voxcast_auth voxcast_volume voxcast_render voxcast_keyimage voxcast_metrics voxcast_esw_encoder voxcast_keyblock_encoder voxcast_codec_peers
-  nlohmann_json::nlohmann_json gRPC::grpc++)
+  nlohmann_json::nlohmann_json gRPC::grpc++ PNG::PNG JPEG::JPEG)  # PNG, JPEG: bench frame-codec's old frame path
 
 # GL backends as plugins, one per GL provider (see render/gl_backend_loader.h). Each links
 # the CPU-side render library statically and exports one C entry point.

@@ -14,7 +14,7 @@ namespace voxcast {
 namespace {
 
 const std::vector<std::string> kBackends = {"cpu", "egl", "osmesa", "auto"};
-const std::vector<std::string> kImages = {".png", ".jpg", ".jpeg", ".exr"};  // WriteImage
+const std::vector<std::string> kImages = {".png", ".jpg", ".jpeg", ".webp", ".exr"};  // WriteImage
 // WriteNrrd writes an attached NRRD; a name ending in .gz gzip-encodes its data.
 const std::vector<std::string> kNrrd = {".nrrd", ".nrrd.gz"};
 
@@ -86,14 +86,22 @@ CommandLine Build() {
   }
   {
     CommandSpec c("render",
-                  "render INPUT... --out FILE.png|.jpg|.jpeg|.exr [--mode dvr|mip|minip|avg] [--size WxH]\n"
+                  "render INPUT... --out FILE.png|.jpg|.jpeg|.webp|.exr [--mode dvr|mip|minip|avg] [--size WxH]\n"
                   "       [--azimuth DEG --elevation DEG --zoom Z] [--perspective [--fov DEG]] [--tf PRESET|FILE]\n"
                   "       [--backend cpu|egl|osmesa] [--frame T] [--crop x0,y0,z0,x1,y1,z1] [--window W --level L]\n"
                   "       [--step S] [--ert A] [--no-shading] [--no-skip] [--depth] [--no-keyimage]\n"
+                  "       [--format jpeg|png|webp|exr (must match --out)] [--quality 1..100 (JPEG, WebP; 85)]\n"
+                  "       [--lossless (WebP)] [--background #RRGGBB|transparent (default #000000)]\n"
                   "       [--series UID] [--geometry resample|acquired|refuse]\n"
                   "       (a .kbk INPUT renders by KeyImages, thesis §2.2.2, unless --no-keyimage)\n");
     c.Positionals("an INPUT", 1, CommandSpec::kAny);
-    WithRenderOptions(c, {"threads"}).Extensions("out", kImages).Required("out", "--out FILE.png|.jpg|.jpeg|.exr");
+    WithRenderOptions(c, {"threads"})
+        .Extensions("out", kImages)
+        .Required("out", "--out FILE.png|.jpg|.jpeg|.webp|.exr")
+        .Choices("format", {"jpeg", "png", "webp", "exr"})
+        .Integers({"quality"})
+        .Text({"background"})
+        .Switches({"lossless"});
     cl.Add(std::move(WithLoadOptions(c)));
   }
   {
@@ -249,6 +257,17 @@ CommandLine Build() {
     WithRenderOptions(c, {"threads", "mode", "size", "out"})
         .Text({"input", "backends", "sizes", "modes"})
         .Integers({"frames"})
+        .Switches({"json"});
+    cl.Add(std::move(c));
+  }
+  {
+    CommandSpec c("bench frame-codec",
+                  "bench frame-codec [--input PATH] --json [--size 512] [--runs 15] [--frames chest,synthetic]\n"
+                  "       encode ms (median), bytes and PSNR of JPEG, PNG and WebP settings on a CPU DVR frame\n"
+                  "       of the chest CT and a synthetic one, beside the settings used before\n");
+    c.Positionals("no arguments", 0, 0)
+        .Text({"input", "frames"})
+        .Integers({"size", "runs"})
         .Switches({"json"});
     cl.Add(std::move(c));
   }

@@ -36,6 +36,7 @@
 #include "common/codec/keyblock/encoder.h"
 #include "absl/strings/str_split.h"
 #include "server/bench/codec_bench.h"
+#include "server/bench/frame_codec_bench.h"
 #include "server/bench/keyblock_bench.h"
 #include "server/bench/render_bench.h"
 #include "server/bench/service_bench.h"
@@ -467,7 +468,9 @@ int RenderKeyImages(const CliArgs& args, const std::string& path) {
   KeyImageRenderer renderer(**reader, **backend);
   auto image = renderer.Render(*request);
   if (!image.ok()) return Fail(image.status());
-  if (auto s = WriteImage(*image, args.Get("out")); !s.ok()) return Fail(s);
+  auto encoding = ImageEncodingFromFlags(args);
+  if (!encoding.ok()) return Usage(args, encoding.status());
+  if (auto s = WriteImage(*image, args.Get("out"), *encoding); !s.ok()) return Fail(s);
   std::cerr << "voxcast-server: render backend " << (*backend)->name()
             << (why.empty() ? std::string() : " (" + why + ")") << "\n";
   if (!image->stats.note.empty()) std::cerr << "voxcast-server: " << image->stats.note << "\n";
@@ -511,7 +514,9 @@ int Render(const CliArgs& args) {
   StudyBrickSource bricks(*study);
   auto image = (*backend)->Render(*study, bricks, *request);
   if (!image.ok()) return Fail(image.status());
-  if (auto s = WriteImage(*image, args.Get("out")); !s.ok()) return Fail(s);
+  auto encoding = ImageEncodingFromFlags(args);
+  if (!encoding.ok()) return Usage(args, encoding.status());
+  if (auto s = WriteImage(*image, args.Get("out"), *encoding); !s.ok()) return Fail(s);
   // Which backend drew the image, and why any before it in the EGL -> OSMesa -> CPU order
   // were passed over (after success, so an error stays one line).
   std::cerr << "voxcast-server: render backend " << (*backend)->name()
@@ -699,6 +704,7 @@ int Main(int argc, char** argv) {
   if (cmd == "bench vessels") return RunVesselBench(args);
   if (cmd == "bench service") return RunServiceBench(args);
   if (cmd == "bench render") return RunRenderBench(args);
+  if (cmd == "bench frame-codec") return RunFrameCodecBench(args);
   std::cerr << "voxcast-server: '" << cmd << "' has no handler\n";  // a spec without a branch here
   return kExitFailure;
 }

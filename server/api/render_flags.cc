@@ -1,7 +1,10 @@
 #include "server/api/render_flags.h"
 
 #include <cmath>
+#include <optional>
+#include <utility>
 
+#include "absl/strings/match.h"
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
@@ -18,6 +21,43 @@ absl::Status Number(const CliArgs& args, const std::string& name, double& out) {
     return absl::InvalidArgumentError(absl::StrCat("--", name, " '", args.Get(name), "' is not a number"));
   }
   out = v;
+  return absl::OkStatus();
+}
+
+std::optional<FrameFormat> FormatOfPath(const std::string& path) {
+  for (auto [ext, format] : {std::pair<const char*, FrameFormat>{".png", FrameFormat::kPng},
+                             {".jpg", FrameFormat::kJpeg},
+                             {".jpeg", FrameFormat::kJpeg},
+                             {".webp", FrameFormat::kWebp},
+                             {".exr", FrameFormat::kExr}}) {
+    if (absl::EndsWithIgnoreCase(path, ext)) return format;
+  }
+  return std::nullopt;
+}
+
+// --format (or the image type --out names), --quality, --lossless, --background.
+absl::Status FrameEncodingFromFlags(const CliArgs& args, RenderCall& c) {
+  std::optional<FrameFormat> format;
+  if (args.options.count("format")) {
+    VOXCAST_ASSIGN_OR_RETURN(format, ParseFrameFormat(args.Get("format")));
+  }
+  // --out names the format by its type (commands whose --out is no image, tree.json say,
+  // leave it to --format).
+  const std::optional<FrameFormat> of_out = FormatOfPath(args.Get("out"));
+  if (format && of_out && *format != *of_out) {
+    return absl::InvalidArgumentError(
+        absl::StrCat("--format ", args.Get("format"), " does not match --out ", args.Get("out")));
+  }
+  if (format || of_out) c.format = format ? *format : *of_out;
+  if (args.options.count("quality") && !absl::SimpleAtoi(args.Get("quality"), &c.jpeg_quality)) {
+    return absl::InvalidArgumentError(absl::StrCat("--quality '", args.Get("quality"), "' is not an integer"));
+  }
+  c.lossless = args.Has("lossless");
+  if (args.options.count("background")) {
+    absl::StatusOr<FrameBackground> bg = ParseFrameBackground(args.Get("background"));
+    if (!bg.ok()) return AsFlagError(bg.status());
+    c.background = *bg;
+  }
   return absl::OkStatus();
 }
 
@@ -38,7 +78,8 @@ absl::Status AsFlagError(const absl::Status& s) {
   static const auto* flags = [] {
     auto* m = new std::map<std::string, std::string>;
     for (const std::string& f : RenderValuedOptions()) (*m)[f] = f;
-    (*m)["jpeg_quality"] = "quality";  // the client's flag
+    (*m)["jpeg_quality"] = "quality";
+    for (const char* f : {"format", "lossless", "background"}) (*m)[f] = f;
     return m;
   }();
   return FieldAsFlag(s, *flags);
@@ -81,6 +122,7 @@ absl::StatusOr<RenderCall> RenderCallFromFlags(const CliArgs& args) {
     }
     r.crop = box;
   }
+  VOXCAST_RETURN_IF_ERROR(FrameEncodingFromFlags(args, c));
   if (args.options.count("window") != args.options.count("level")) {
     return absl::InvalidArgumentError("--window and --level go together");
   }
@@ -92,6 +134,12 @@ absl::StatusOr<RenderCall> RenderCallFromFlags(const CliArgs& args) {
     r.level = level;
   }
   return c;
+}
+
+absl::StatusOr<ImageEncoding> ImageEncodingFromFlags(const CliArgs& args) {
+  VOXCAST_ASSIGN_OR_RETURN(RenderCall c, RenderCallFromFlags(args));
+  VOXCAST_RETURN_IF_ERROR(AsFlagError(ValidateRenderView(c)));
+  return ImageEncoding{.quality = c.jpeg_quality, .lossless = c.lossless, .background = c.background};
 }
 
 absl::StatusOr<RenderRequest> RenderRequestFromArgs(const CliArgs& args, const Study& study) {

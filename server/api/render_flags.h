@@ -16,9 +16,15 @@
 namespace voxcast {
 
 // --mode --size --azimuth --elevation --zoom --perspective --fov --tf --backend --frame --crop
-// --window --level --step --ert --no-shading --no-skip --depth --no-keyimage. Syntax only
-// (a number that is not one, WxH, six crop entries); the bounds are ValidateRenderCall's.
+// --window --level --step --ert --no-shading --no-skip --depth --no-keyimage, and the frame's
+// encoding: --format jpeg|png|webp|exr (or the type of an image --out names; both must
+// agree), --quality Q, --lossless, --background #RRGGBB|transparent. Syntax only (a number
+// that is not one, WxH, six crop entries, a colour); the bounds are ValidateRenderCall's.
 absl::StatusOr<RenderCall> RenderCallFromFlags(const CliArgs& args);
+
+// How `render --out FILE` encodes its image: the --quality, --lossless and --background of
+// RenderCallFromFlags, checked as ValidateRenderView checks them. Errors name the flag.
+absl::StatusOr<ImageEncoding> ImageEncodingFromFlags(const CliArgs& args);
 
 // A request's check with the offending field named as its flag ("--step 1e-09 outside ...").
 absl::Status AsFlagError(const absl::Status& s);

@@ -4,6 +4,7 @@
 #include <cctype>
 #include <cmath>
 
+#include "absl/strings/escaping.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_join.h"
 #include "common/base/cli_args.h"
@@ -112,6 +113,15 @@ absl::Status ValidateFlow(const FlowSpec& f, RenderMode mode) {
 
 // ---- Render ---------------------------------------------------------------------------------
 
+absl::StatusOr<FrameFormat> ParseFrameFormat(absl::string_view name) {
+  if (name == "jpeg" || name == "jpg") return FrameFormat::kJpeg;
+  if (name == "png") return FrameFormat::kPng;
+  if (name == "webp") return FrameFormat::kWebp;
+  if (name == "exr") return FrameFormat::kExr;
+  return absl::InvalidArgumentError(
+      absl::StrCat("format '", absl::CEscape(name.substr(0, 32)), "': use jpeg, png, webp or exr"));
+}
+
 absl::StatusOr<RenderCall> RenderCallFromProto(const v1::RenderParams& p) {
   RenderCall c;
   c.study_id = p.study_id();
@@ -150,10 +160,15 @@ absl::StatusOr<RenderCall> RenderCallFromProto(const v1::RenderParams& p) {
     case v1::IMAGE_FORMAT_UNSPECIFIED: c.format = FrameFormat::kAuto; break;
     case v1::IMAGE_JPEG: c.format = FrameFormat::kJpeg; break;
     case v1::IMAGE_PNG: c.format = FrameFormat::kPng; break;
+    case v1::IMAGE_WEBP: c.format = FrameFormat::kWebp; break;
     case v1::IMAGE_EXR: c.format = FrameFormat::kExr; break;
-    default: return absl::InvalidArgumentError(absl::StrCat("unknown image format ", static_cast<int>(p.format())));
+    default:
+      return absl::InvalidArgumentError(absl::StrCat(
+          "format ", static_cast<int>(p.format()), ": unknown image format (IMAGE_JPEG, IMAGE_PNG, IMAGE_WEBP or IMAGE_EXR)"));
   }
   c.jpeg_quality = p.jpeg_quality() != 0 ? p.jpeg_quality() : 85;
+  c.lossless = p.lossless();
+  VOXCAST_ASSIGN_OR_RETURN(c.background, ParseFrameBackground(p.background()));
   c.keyimages = !p.no_keyimage();
   c.backend = p.backend();
   if (p.has_cluster_tf() && !p.cluster_tf().tf_id().empty()) {
@@ -227,9 +242,12 @@ v1::RenderParams ToProto(const RenderCall& c) {
     case FrameFormat::kAuto: p.set_format(v1::IMAGE_FORMAT_UNSPECIFIED); break;
     case FrameFormat::kJpeg: p.set_format(v1::IMAGE_JPEG); break;
     case FrameFormat::kPng: p.set_format(v1::IMAGE_PNG); break;
+    case FrameFormat::kWebp: p.set_format(v1::IMAGE_WEBP); break;
     case FrameFormat::kExr: p.set_format(v1::IMAGE_EXR); break;
   }
   p.set_jpeg_quality(c.jpeg_quality);
+  p.set_lossless(c.lossless);
+  p.set_background(FrameBackgroundName(c.background));
   p.set_no_keyimage(!c.keyimages);
   p.set_backend(c.backend);
   if (c.cluster_tf) {
@@ -303,6 +321,9 @@ absl::Status ValidateRenderView(const RenderCall& call) {
   if (r.level && !std::isfinite(*r.level)) return absl::InvalidArgumentError("level must be finite");
   if (call.jpeg_quality < 1 || call.jpeg_quality > 100) {
     return absl::InvalidArgumentError(absl::StrCat("jpeg_quality ", call.jpeg_quality, " outside 1..100"));
+  }
+  if (call.lossless && call.format != FrameFormat::kWebp) {
+    return absl::InvalidArgumentError("lossless: only the WebP format has a lossless option (PNG is lossless)");
   }
   if (call.cluster_tf) VOXCAST_RETURN_IF_ERROR(ValidateClusterTf(*call.cluster_tf, r.mode));
   if (call.flow) VOXCAST_RETURN_IF_ERROR(ValidateFlow(*call.flow, r.mode));

@@ -22,6 +22,7 @@
 #include "common/codec/keyblock/encoder.h"
 #include "common/tf/auto_tf.h"
 #include "common/vessel/model.h"
+#include "server/render/image_io.h"
 #include "server/render/render_types.h"
 #include "voxcast/v1/block.pb.h"
 #include "voxcast/v1/job.pb.h"
@@ -35,8 +36,12 @@ absl::StatusOr<EncodingChoice> EncodingChoiceFromProto(int codec);
 v1::Codec ToProto(EncodingChoice c);
 const char* EncodingChoiceName(EncodingChoice c);  // "newest", "original", "esw", "keyblock"
 
-// The image file a frame travels as. kAuto: JPEG while the view moves, PNG when it rests.
-enum class FrameFormat { kAuto, kJpeg, kPng, kExr };
+// The image file a frame travels as. kAuto: JPEG while the view moves, PNG when it rests;
+// kWebp: lossy WebP while it moves.
+enum class FrameFormat { kAuto, kJpeg, kPng, kWebp, kExr };
+// "jpeg", "png", "webp", "exr" (the --format flag's values); InvalidArgument naming `format`
+// for anything else.
+absl::StatusOr<FrameFormat> ParseFrameFormat(absl::string_view name);
 
 // ---- Render -------------------------------------------------------------------------------
 
@@ -81,7 +86,10 @@ struct RenderCall {
   // the command line only (TfSources::kPresetJsonOrFile), a file.
   std::string tf;
   FrameFormat format = FrameFormat::kAuto;
-  int jpeg_quality = 85;  // 1..100
+  int jpeg_quality = 85;  // JPEG and lossy WebP, 1..100
+  bool lossless = false;  // kWebp only: lossless WebP
+  // What JPEG, PNG and WebP frames are composited over; one for every format of a session.
+  FrameBackground background;
   bool keyimages = true;  // KeyBlock studies: render by KeyImages (§2.2.2)
   std::string backend;    // "cpu", "egl", "osmesa"; "": the default
   std::optional<ClusterTfSpec> cluster_tf;
@@ -101,7 +109,8 @@ struct StudyFacts {
 enum class TfSources { kPresetOrJson, kPresetJsonOrFile };
 
 // The one check of a render request (the CLI, the gRPC service and any later front end):
-// bounds of the size, camera, step, crop, window, quality and frame; the flow and cluster
+// bounds of the size, camera, step, crop, window, quality (and lossless only with WebP) and
+// frame; the flow and cluster
 // transfer-function parameters; and `tf` resolved into `view.tf`. InvalidArgument (or
 // OutOfRange for a frame) naming the field.
 absl::Status ValidateRenderCall(RenderCall& call, const StudyFacts& study, TfSources sources);

@@ -10,6 +10,7 @@ void ToProto(FrameResult r, v1::RenderedFrame& out) {
   out.set_height(r.height);
   switch (r.format) {
     case FrameFormat::kJpeg: out.set_format(v1::IMAGE_JPEG); break;
+    case FrameFormat::kWebp: out.set_format(v1::IMAGE_WEBP); break;
     case FrameFormat::kExr: out.set_format(v1::IMAGE_EXR); break;
     default: out.set_format(v1::IMAGE_PNG); break;
   }

@@ -117,10 +117,17 @@ absl::StatusOr<FrameResult> RenderEngine::Render(RenderCall call, bool coarse, b
 
   FrameResult out;
   const auto t_encode = Clock::now();
-  out.format = coarse ? FrameFormat::kJpeg : call.format == FrameFormat::kAuto ? FrameFormat::kPng : call.format;
-  absl::StatusOr<std::string> file = out.format == FrameFormat::kJpeg ? EncodeJpeg(image, call.jpeg_quality)
-                                     : out.format == FrameFormat::kExr  ? EncodeExr(image)
-                                                                        : EncodePng(image);
+  // Coarse frames are lossy: WebP when the session asked for WebP, JPEG otherwise. Every
+  // format of a call goes over the one background it names.
+  out.format = coarse ? (call.format == FrameFormat::kWebp ? FrameFormat::kWebp : FrameFormat::kJpeg)
+               : call.format == FrameFormat::kAuto ? FrameFormat::kPng
+                                                   : call.format;
+  absl::StatusOr<std::string> file =
+      out.format == FrameFormat::kJpeg   ? EncodeJpeg(image, call.jpeg_quality, call.background)
+      : out.format == FrameFormat::kWebp ? EncodeWebp(image, WebpSettingsFor(call.jpeg_quality, call.lossless && !coarse),
+                                                      call.background)
+      : out.format == FrameFormat::kExr  ? EncodeExr(image)
+                                         : EncodePng(image, call.background);
   if (!file.ok()) return file.status();
   out.image = *std::move(file);
   out.encode_ms = MsSince(t_encode);

@@ -1,6 +1,7 @@
 #include "server/render/render_backend.h"
 
 #include <algorithm>
+#include <cfloat>
 #include <cmath>
 
 #include "absl/strings/ascii.h"
@@ -37,10 +38,16 @@ absl::string_view RenderModeName(RenderMode mode) {
 }
 
 std::vector<uint8_t> RenderImage::ToRgba8() const {
+  // One pass without a libm call per value: lround and isfinite made this ~4 ms for a 512^2
+  // frame, a third of a JPEG encode. A comparison with NaN is false, so NaN falls to 0;
+  // +infinity is caught by the FLT_MAX test, as before.
   std::vector<uint8_t> out(rgba.size());
-  for (size_t i = 0; i < rgba.size(); ++i) {
-    const float v = rgba[i];
-    out[i] = static_cast<uint8_t>(std::lround(std::clamp(std::isfinite(v) ? v : 0.0f, 0.0f, 1.0f) * 255.0f));
+  const float* in = rgba.data();
+  uint8_t* o = out.data();
+  for (size_t i = 0, n = rgba.size(); i < n; ++i) {
+    const float v = in[i];
+    const float u = v > 0.0f ? (v < 1.0f ? v : (v <= FLT_MAX ? 1.0f : 0.0f)) : 0.0f;
+    o[i] = static_cast<uint8_t>(u * 255.0f + 0.5f);
   }
   return out;
 }

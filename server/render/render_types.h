@@ -106,7 +106,8 @@ struct RenderStats {
   double prepare_ms = 0, keyimage_ms = 0, compose_ms = 0;
 };
 
-// Premultiplied RGBA in 0..1, row-major from the top-left, composited over black.
+// Premultiplied RGBA in 0..1, row-major from the top-left, composited over black. The
+// encoders (image_io.h) turn it into straight alpha or composite it over a background.
 struct RenderImage {
   int width = 0;
   int height = 0;
@@ -114,7 +115,9 @@ struct RenderImage {
   std::vector<float> depth;  // 1 per pixel when asked for
   RenderStats stats;
 
-  // 8-bit RGBA (colour premultiplied, i.e. over black; alpha = coverage).
+  // 8-bit RGBA (colour premultiplied, i.e. over black; alpha = coverage), each value
+  // rounded to the nearest level, NaN and infinities as 0; one pass. For files with alpha
+  // use ToStraightRgba8 (image_io.h): PNG and WebP store straight alpha.
   std::vector<uint8_t> ToRgba8() const;
 };
 
