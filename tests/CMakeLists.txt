@@ -101,6 +101,11 @@ target_link_libraries(voxcast_render_test PRIVATE voxcast_render voxcast_metrics
 add_dependencies(voxcast_render_test voxcast_gl_egl voxcast_gl_osmesa)
 gtest_discover_tests(voxcast_render_test DISCOVERY_TIMEOUT 60)
 
+# Frame codecs: straight alpha, backgrounds, JPEG/PNG/WebP decoded by their own libraries.
+add_executable(voxcast_image_codec_test unit/image_codec_test.cc)
+target_link_libraries(voxcast_image_codec_test PRIVATE voxcast_render voxcast_metrics GTest::gtest_main)
+gtest_discover_tests(voxcast_image_codec_test DISCOVERY_TIMEOUT 60)
+
 add_executable(voxcast_keyimage_gl_test unit/keyimage_gl_test.cc)
 target_link_libraries(voxcast_keyimage_gl_test PRIVATE voxcast_render voxcast_testing GTest::gtest_main)
 add_dependencies(voxcast_keyimage_gl_test voxcast_gl_egl voxcast_gl_osmesa)

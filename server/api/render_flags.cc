@@ -39,7 +39,9 @@ std::optional<FrameFormat> FormatOfPath(const std::string& path) {
 absl::Status FrameEncodingFromFlags(const CliArgs& args, RenderCall& c) {
   std::optional<FrameFormat> format;
   if (args.options.count("format")) {
-    VOXCAST_ASSIGN_OR_RETURN(format, ParseFrameFormat(args.Get("format")));
+    absl::StatusOr<FrameFormat> f = ParseFrameFormat(args.Get("format"));
+    if (!f.ok()) return AsFlagError(f.status());
+    format = *f;
   }
   // --out names the format by its type (commands whose --out is no image, tree.json say,
   // leave it to --format).

@@ -179,6 +179,16 @@ Frame MakeFrame(std::string name, std::string dataset, RenderImage image) {
   return f;
 }
 
+// 8-bit RGBA of straight (or opaque) colour, shown over black: C * A / 255, rounded.
+std::vector<uint8_t> OverBlack(const std::vector<uint8_t>& rgba) {
+  std::vector<uint8_t> out(rgba.size());
+  for (size_t i = 0; i < rgba.size(); i += 4) {
+    for (int k = 0; k < 3; ++k) out[i + k] = static_cast<uint8_t>((rgba[i + k] * rgba[i + 3] + 127) / 255);
+    out[i + 3] = 255;
+  }
+  return out;
+}
+
 class Bench {
  public:
   explicit Bench(int runs) : runs_(runs) {}
@@ -193,15 +203,19 @@ class Bench {
     if (back.width != f.image.width || back.height != f.image.height) {
       return absl::InternalError(absl::StrCat(fields.dump(), ": decoded ", back.width, "x", back.height));
     }
-    ImageView ref{f.image.width, f.image.height, 4, source};
-    ImageView test{back.width, back.height, 4, back.rgba};
-    VOXCAST_ASSIGN_OR_RETURN(ImageError err, CompareImages(ref, test));
-    bool alpha_exact = true;
+    bool alpha_exact = true, exact = source == back.rgba;
     for (size_t i = 3; i < source.size(); i += 4) alpha_exact &= source[i] == back.rgba[i];
+    // Colour as it shows over black (straight colour x alpha, rounded): where alpha is small
+    // its colour hardly shows, and an unweighted PSNR of straight colour would count it full.
+    const std::vector<uint8_t> a = OverBlack(source), b = OverBlack(back.rgba);
+    ImageView ref{f.image.width, f.image.height, 4, a};
+    ImageView test{back.width, back.height, 4, b};
+    VOXCAST_ASSIGN_OR_RETURN(ImageError err, CompareImages(ref, test));
     nlohmann::json j = {{"kind", "frame_codec"},  {"frame", f.name},      {"dataset", f.dataset},
                         {"width", f.image.width}, {"height", f.image.height}, {"runs", runs_},
                         {"ms", t.ms_median},      {"ms_min", t.ms_min},   {"bytes", t.bytes.size()},
-                        {"psnr_db", Db(err.psnr_db)}, {"max_abs_err", err.max_abs_err}, {"alpha_exact", alpha_exact}};
+                        {"psnr_db", Db(err.psnr_db)}, {"max_abs_err", err.max_abs_err}, {"alpha_exact", alpha_exact},
+                        {"exact", exact}};
     j.update(fields);
     std::cout << j.dump() << std::endl;
     return absl::OkStatus();
@@ -278,19 +292,26 @@ absl::Status BenchFrame(Bench& b, const Frame& f) {
           f.over_black, [&] { return EncodePng(img, s, black); }, DecodePng));
     }
   }
-  for (int filter : {0, 1, 2}) {
+  // zlib's RLE strategy (distance-1 matches only; the level then changes nothing but 0).
+  for (int filter : {0, 1, 2, 4, kPngFilterAdaptive}) {
     const PngSettings s{.level = 1, .filter = filter, .rle = true};
-    VOXCAST_RETURN_IF_ERROR(b.Case(f, {{"codec", "png"}, {"setting", "candidate"}, {"level", 1}, {"filter", filters[filter]},
-                                       {"strategy", "rle"}, {"background", "#000000"}},
+    const bool chosen = 1 == chosen_png.level && filter == chosen_png.filter && chosen_png.rle;
+    VOXCAST_RETURN_IF_ERROR(b.Case(f, {{"codec", "png"}, {"setting", chosen ? "after" : "candidate"}, {"level", 1},
+                                       {"filter", filter < 0 ? "adaptive" : filters[filter]}, {"strategy", "rle"},
+                                       {"background", "#000000"}},
                                    f.over_black, [&] { return EncodePng(img, s, black); }, DecodePng));
   }
-  // PNG with straight alpha (background transparent), the chosen settings and the filters.
-  for (int filter : {0, 1, 2, kPngFilterAdaptive}) {
-    const PngSettings s{.level = chosen_png.level, .filter = filter, .rle = false};
-    VOXCAST_RETURN_IF_ERROR(b.Case(
-        f, {{"codec", "png"}, {"setting", filter == chosen_png.filter ? "after" : "candidate"}, {"level", s.level},
-            {"filter", filter < 0 ? "adaptive" : filters[filter]}, {"strategy", "default"}, {"background", "transparent"}},
-        f.straight, [&] { return EncodePng(img, s, transparent); }, DecodePng));
+  // PNG with straight alpha (background transparent): the filters at level 1, both strategies.
+  for (bool rle : {false, true}) {
+    for (int filter : {0, 1, 2, kPngFilterAdaptive}) {
+      const PngSettings s{.level = 1, .filter = filter, .rle = rle};
+      const bool chosen = 1 == chosen_png.level && filter == chosen_png.filter && rle == chosen_png.rle;
+      VOXCAST_RETURN_IF_ERROR(b.Case(
+          f, {{"codec", "png"}, {"setting", chosen ? "after" : "candidate"}, {"level", 1},
+              {"filter", filter < 0 ? "adaptive" : filters[filter]}, {"strategy", rle ? "rle" : "default"},
+              {"background", "transparent"}},
+          f.straight, [&] { return EncodePng(img, s, transparent); }, DecodePng));
+    }
   }
   // WebP: lossy quality x method; lossless at levels 0, 1, 3; both over black and transparent.
   const WebpSettings chosen_lossy = WebpSettingsFor(85, false), chosen_lossless = WebpSettingsFor(85, true);

@@ -73,10 +73,11 @@ absl::Status CheckPixels(const RenderImage& image, const char* codec) {
                                                  image.rgba.size(), " values has no pixels or a wrong size"));
 }
 
-// 0..1, with NaN and +-infinity as 0 (as RenderImage::ToRgba8).
-inline float Unit(float v) { return v > 0.0f ? (v < 1.0f ? v : (v <= FLT_MAX ? 1.0f : 0.0f)) : 0.0f; }
-// 0..255 to the nearest level, halves up.
-inline uint8_t Level(float v255) { return static_cast<uint8_t>(std::min(std::max(v255, 0.0f), 255.0f) + 0.5f); }
+// 0..1, with NaN as 0, without a branch (std::max(0, v) is `0 < v ? v : 0`, false for NaN).
+// Unlike RenderImage::ToRgba8, +infinity saturates to 1.
+inline float Unit(float v) { return std::min(1.0f, std::max(0.0f, v)); }
+// 0..255 (a sum that may pass 255 where colour exceeds coverage) to the nearest level, halves up.
+inline uint8_t Level(float v255) { return static_cast<uint8_t>(std::min(v255, 255.0f) + 0.5f); }
 
 // Rows [y0, y1) of the image, RGB over (r, g, b), into `out` (3 bytes a pixel).
 void RowsRgbOver(const RenderImage& image, int y0, int y1, const float bg[3], uint8_t* out) {
@@ -179,7 +180,7 @@ bool CompressJpeg(jpeg_compress_struct& c, JpegError& err, const RenderImage& im
 JpegSettings JpegSettingsFor(int quality) {
   JpegSettings s;
   s.quality = quality;
-  s.fast_dct = quality < 90;
+  s.fast_dct = false;
   s.subsample = quality < 90;
   return s;
 }
@@ -387,8 +388,9 @@ absl::StatusOr<std::string> EncodeWebp(const RenderImage& image, const WebpSetti
     config.quality = static_cast<float>(std::clamp(settings.quality, 1, 100));
     config.method = std::clamp(settings.effort, 0, 6);
   }
-  // Colour under fully transparent pixels is 0 already (ToStraightRgba8): nothing to keep.
-  config.exact = 0;
+  // Lossless means what it says: without `exact` libwebp rewrites the colour of pixels whose
+  // alpha is 0 to pack them better. Lossy frames need no such care.
+  config.exact = settings.lossless ? 1 : 0;
   const bool alpha = background.transparent;
   const int channels = alpha ? 4 : 3;
   std::unique_ptr<uint8_t[]> pixels(new uint8_t[static_cast<size_t>(image.width) * image.height * channels]);

@@ -42,17 +42,19 @@ void ToStraightRgba8(const RenderImage& image, uint8_t* out);
 // Each refuses an image with no pixels, or pixels that do not match its size, with
 // InvalidArgument; a codec's failure is Internal with the library's message.
 
-// JPEG through libjpeg's API of libjpeg-turbo (its SIMD paths; the TurboJPEG wrapper runs the
-// same code, see docs/service.md).
+// JPEG through libjpeg's API of libjpeg-turbo (its SIMD paths; the TurboJPEG wrapper,
+// libturbojpeg, drives the same compressor, see docs/service.md).
 struct JpegSettings {
   int quality = 85;         // 1..100
-  bool fast_dct = true;     // JDCT_IFAST instead of JDCT_ISLOW
+  bool fast_dct = false;    // JDCT_IFAST instead of JDCT_ISLOW
   bool subsample = true;    // 4:2:0 chroma instead of 4:4:4
   bool optimize = false;    // optimised Huffman tables (a second pass)
 };
-// What a frame at `quality` is encoded with: the fast integer DCT and 4:2:0 below 90, where
-// the frame is for interaction; the accurate DCT and 4:4:4 from 90 up, where the colour
-// edges of a rendering must survive.
+// What a frame at `quality` is encoded with: the accurate integer DCT (with libjpeg-turbo's
+// SIMD it is as fast as JDCT_IFAST on a 512^2 frame, within 0.02 ms, and up to 0.6 dB
+// better), Huffman tables as they come (optimising them costs 40% more time for 8% fewer
+// bytes), 4:2:0 below quality 90, where the frame is for interaction, and 4:4:4 from 90 up
+// (+0.3 ms, +20% bytes, +0.5 dB on the chest CT), where colour edges must survive.
 JpegSettings JpegSettingsFor(int quality);
 absl::StatusOr<std::string> EncodeJpeg(const RenderImage& image, const JpegSettings& settings,
                                        const FrameBackground& background = {});
@@ -64,12 +66,15 @@ absl::StatusOr<std::string> EncodeJpeg(const RenderImage& image, int quality = 8
 inline constexpr int kPngFilterAdaptive = -1;  // libpng's per-row choice among all five
 struct PngSettings {
   int level = 1;       // zlib 0..9; -1: zlib's default (6)
-  int filter = 1;      // one PNG filter for every row (0 none, 1 sub, 2 up, 3 average, 4 Paeth) or kPngFilterAdaptive
-  bool rle = false;    // zlib's Z_RLE strategy instead of the default
+  int filter = 2;      // one PNG filter for every row (0 none, 1 sub, 2 up, 3 average, 4 Paeth) or kPngFilterAdaptive
+  bool rle = true;     // zlib's Z_RLE strategy (runs only) instead of the default
 };
 absl::StatusOr<std::string> EncodePng(const RenderImage& image, const PngSettings& settings,
                                       const FrameBackground& background);
-// The frame settings (PngSettings{}): zlib level 1, the Sub filter.
+// The frame settings (PngSettings{}): the Up filter on every row, then zlib's RLE strategy at
+// level 1. Of the filters and levels 1..3 measured (docs/service.md) it is the fastest that
+// filters at all, and smaller than level 1's default strategy: 3.3 ms and 95 KB for the
+// chest CT's 512^2 DVR frame, where libpng's defaults took 35-52 ms for 113 KB.
 absl::StatusOr<std::string> EncodePng(const RenderImage& image, const FrameBackground& background = {});
 
 // WebP through libwebp: lossy (VP8 at `quality`, alpha losslessly beside it when the

@@ -38,9 +38,10 @@ absl::string_view RenderModeName(RenderMode mode) {
 }
 
 std::vector<uint8_t> RenderImage::ToRgba8() const {
-  // One pass without a libm call per value: lround and isfinite made this ~4 ms for a 512^2
-  // frame, a third of a JPEG encode. A comparison with NaN is false, so NaN falls to 0;
-  // +infinity is caught by the FLT_MAX test, as before.
+  // One pass without a libm call per value: with std::lround and std::isfinite a 512^2 frame
+  // took 2.8 ms, twice the JPEG encode after it; this takes 0.5 ms (bench frame-codec). A
+  // comparison with NaN is false, so NaN falls to 0; +infinity fails the FLT_MAX test and
+  // falls to 0 too, as before.
   std::vector<uint8_t> out(rgba.size());
   const float* in = rgba.data();
   uint8_t* o = out.data();

@@ -21,6 +21,7 @@
 #include "absl/strings/str_split.h"
 #include "common/base/version.h"
 #include "common/volume/nrrd.h"
+#include "server/render/image_io.h"
 #include "server/render/render_backend.h"
 #include "tests/testing/dicom_writer.h"
 #include "tests/testing/fake_s3.h"
@@ -233,6 +234,36 @@ TEST(VoxcastServerRender, WritesAnImageAndReportsBricks) {
   EXPECT_EQ(png.substr(1, 3), "PNG");
 }
 
+// --format, --quality, --lossless and --background: WebP and a background colour on the
+// local command line; a --format that contradicts --out, or a bad colour, is a usage error.
+TEST(VoxcastServerRender, WebpAndABackgroundColour) {
+  VOXCAST_REQUIRE_SHARED_DATA(data);
+  const std::string dir = MakeTempDir("cli_webp");
+  const std::string bin = ShellQuote(BinaryPath("voxcast-server")) + " render " +
+                          ShellQuote(data + "/cta_aorta_stent/stent.nhdr") + " --backend cpu --mode mip --size 64x64";
+  RunResult r = RunCommand(bin + " --quality 70 --out " + ShellQuote(dir + "/a.webp"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  std::string webp = ReadBytes(dir + "/a.webp");
+  ASSERT_GT(webp.size(), 12u);
+  EXPECT_EQ(webp.substr(0, 4), "RIFF");
+  EXPECT_EQ(webp.substr(8, 4), "WEBP");
+  r = RunCommand(bin + " --format webp --lossless --background transparent --out " + ShellQuote(dir + "/b.webp"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_EQ(ReadBytes(dir + "/b.webp").substr(12, 4), "VP8L") << "lossless";
+  r = RunCommand(bin + " --background '#FFFFFF' --out " + ShellQuote(dir + "/c.png"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  auto png = ReadPng(dir + "/c.png");
+  ASSERT_TRUE(png.ok()) << png.status();
+  EXPECT_EQ(png->rgba[0], 255) << "the corner shows the white background";
+  EXPECT_EQ(png->rgba[3], 255);
+  ExpectUsageError(RunCommand(bin + " --format png --out " + ShellQuote(dir + "/d.jpg")), "--format png does not match",
+                   "render");
+  ExpectUsageError(RunCommand(bin + " --background teal --out " + ShellQuote(dir + "/d.png")), "--background", "render");
+  ExpectUsageError(RunCommand(bin + " --lossless --out " + ShellQuote(dir + "/d.png")), "--lossless", "render");
+  ExpectUsageError(RunCommand(bin + " --quality 0 --out " + ShellQuote(dir + "/d.jpg")), "--quality", "render");
+  EXPECT_FALSE(std::filesystem::exists(dir + "/d.png"));
+}
+
 TEST(VoxcastServerRender, BadFlagsAreOneLineErrors) {
   VOXCAST_REQUIRE_SHARED_DATA(data);
   const std::string bin = ShellQuote(BinaryPath("voxcast-server")) + " render ";
@@ -349,6 +380,15 @@ TEST(VoxcastClient, IngestEncodeFetchRenderPlayDelete) {
   r = RunCommand(vc + "render " + id + " --codec esw --mode mip --size 32x32 --out " + ShellQuote(dir + "/e.exr"));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_EQ(ReadBytes(dir + "/e.exr").substr(0, 4), std::string("\x76\x2f\x31\x01", 4)) << "EXR magic";
+  // The client asks for the codec and its quality.
+  r = RunCommand(vc + "render " + id + " --codec esw --mode mip --size 32x32 --quality 60 --out " + ShellQuote(dir + "/w.webp"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_EQ(ReadBytes(dir + "/w.webp").substr(8, 4), "WEBP");
+  ExpectUsageError(RunCommand(vc + "render " + id + " --quality 101 --out " + ShellQuote(dir + "/x.jpg")), "--quality", "render");
+  ExpectUsageError(RunCommand(vc + "render " + id + " --format tiff --out " + ShellQuote(dir + "/x.png")), "tiff", "render");
+  r = RunCommand(vc + "play " + id + " --codec esw --size 32x32 --format webp --out-dir " + ShellQuote(dir + "/webp") + " --quiet");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_TRUE(std::filesystem::exists(dir + "/webp/frame_0.webp"));
   ExpectUsageError(RunCommand(vc + "render " + id + " --mode sideways --out " + ShellQuote(dir + "/x.png")), "mode", "render");
   ExpectOneLineError(RunCommand(vc + "render " + id + " --frame 9 --out " + ShellQuote(dir + "/x.png")), "frame");
 

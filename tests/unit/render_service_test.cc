@@ -4,6 +4,7 @@
 
 #include <chrono>
 #include <filesystem>
+#include <functional>
 #include <thread>
 
 #include <grpcpp/grpcpp.h>
@@ -96,7 +97,8 @@ class RenderServiceTest : public ::testing::Test {
   }
 
   // What Params(CODEC_ESW, t) must show: frame `t` of the ESW file `esw`, decoded and
-  // rendered here on the CPU with the same view and transfer function.
+  // rendered here on the CPU with the same view and transfer function, as a PNG frame over
+  // the default black background shows it (opaque: the premultiplied colour).
   std::vector<uint8_t> ReferencePixels(const std::string& esw, int64_t t) const {
     auto reader = esw::EswReader::Open(container::MemorySource(esw, "reference.esw")).value();
     const Study frame = reader->DecodeFrame(t).value();
@@ -108,7 +110,9 @@ class RenderServiceTest : public ::testing::Test {
     req.camera.elevation_deg = 20;
     req.tf = TransferFunction::Preset("ct-bone").value();
     CpuRayCaster cpu;
-    return cpu.Render(frame, source, req).value().ToRgba8();
+    std::vector<uint8_t> rgba = cpu.Render(frame, source, req).value().ToRgba8();
+    for (size_t i = 3; i < rgba.size(); i += 4) rgba[i] = 255;
+    return rgba;
   }
 
   std::vector<uint8_t> Pixels(const v1::RenderedFrame& f) const {
@@ -278,6 +282,80 @@ TEST_F(RenderServiceTest, FormatsAndErrors) {
   EXPECT_EQ(client_->Render(bad).status().code(), absl::StatusCode::kFailedPrecondition);
 }
 
+// WebP in one-shot Render and in sessions (coarse frames lossy WebP too), and one background
+// for every format of a call: the corner, outside the volume, shows exactly it.
+TEST_F(RenderServiceTest, WebpFramesAndOneBackgroundForEveryFormat) {
+  v1::RenderParams p = Params(v1::CODEC_ORIGINAL);
+  p.set_background("#204080");
+  const std::array<int, 4> bg = {0x20, 0x40, 0x80, 255};
+  auto corner = [](const Rgba8Image& img) {
+    return std::array<int, 4>{img.rgba[0], img.rgba[1], img.rgba[2], img.rgba[3]};
+  };
+  for (v1::ImageFormat format : {v1::IMAGE_PNG, v1::IMAGE_WEBP, v1::IMAGE_JPEG}) {
+    p.set_format(format);
+    for (bool lossless : {false, true}) {
+      if (lossless && format != v1::IMAGE_WEBP) continue;
+      p.set_lossless(lossless);
+      auto f = client_->Render(p);
+      ASSERT_TRUE(f.ok()) << f.status();
+      EXPECT_EQ(f->format(), format);
+      auto img = format == v1::IMAGE_PNG ? DecodePng(f->image()) : format == v1::IMAGE_WEBP ? DecodeWebp(f->image())
+                                                                                          : DecodeJpeg(f->image());
+      ASSERT_TRUE(img.ok()) << img.status();
+      EXPECT_EQ(img->width, 96);
+      EXPECT_EQ(img->height, 80);
+      const bool exact = format == v1::IMAGE_PNG || lossless;
+      for (int k = 0; k < 4; ++k) EXPECT_NEAR(corner(*img)[k], bg[k], exact ? 0 : 3) << format << " channel " << k;
+    }
+  }
+  // Transparent: PNG and WebP keep straight alpha.
+  p.set_background("transparent");
+  p.set_format(v1::IMAGE_PNG);
+  p.set_lossless(false);
+  auto png = client_->Render(p);
+  ASSERT_TRUE(png.ok()) << png.status();
+  EXPECT_EQ(corner(*DecodePng(png->image())), (std::array<int, 4>{0, 0, 0, 0}));
+  // Refused, naming the field.
+  for (auto [edit, field] : std::vector<std::pair<std::function<void(v1::RenderParams&)>, std::string>>{
+           {[](v1::RenderParams& q) { q.set_background("#zz0000"); }, "background"},
+           {[](v1::RenderParams& q) { q.set_format(static_cast<v1::ImageFormat>(9)); }, "format"},
+           {[](v1::RenderParams& q) { q.set_lossless(true); }, "lossless"},
+           {[](v1::RenderParams& q) { q.set_jpeg_quality(101); }, "jpeg_quality"}}) {
+    v1::RenderParams q = Params(v1::CODEC_ORIGINAL);
+    edit(q);
+    auto f = client_->Render(q);
+    ASSERT_FALSE(f.ok()) << field;
+    EXPECT_EQ(f.status().code(), absl::StatusCode::kInvalidArgument) << f.status();
+    EXPECT_TRUE(absl::StartsWith(f.status().message(), "render: " + field)) << f.status();
+  }
+  // A WebP session: coarse frames while moving are lossy WebP as well.
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
+  auto stream = client_->renderer().Session(&ctx);
+  v1::RenderControl c;
+  c.set_control_id(1);
+  *c.mutable_params() = Params(v1::CODEC_ORIGINAL);
+  c.mutable_params()->set_format(v1::IMAGE_WEBP);
+  c.mutable_params()->set_lossless(true);
+  c.set_moving(true);
+  ASSERT_TRUE(stream->Write(c));
+  v1::RenderedFrame coarse, full;
+  ASSERT_TRUE(stream->Read(&coarse));
+  EXPECT_TRUE(coarse.coarse());
+  EXPECT_EQ(coarse.format(), v1::IMAGE_WEBP);
+  EXPECT_EQ(DecodeWebp(coarse.image())->width, 48);
+  c.set_control_id(2);
+  c.set_moving(false);
+  ASSERT_TRUE(stream->Write(c));
+  ASSERT_TRUE(stream->Read(&full));
+  EXPECT_FALSE(full.coarse());
+  EXPECT_EQ(full.format(), v1::IMAGE_WEBP);
+  EXPECT_EQ(corner(*DecodeWebp(full.image())), (std::array<int, 4>{0, 0, 0, 255}));  // default black, lossless
+  stream->WritesDone();
+  EXPECT_FALSE(stream->Read(&full));
+  EXPECT_TRUE(stream->Finish().ok());
+}
+
 TEST_F(RenderServiceTest, SessionKeepsOnlyTheLatestControlAndSendsCoarseFramesWhileMoving) {
   grpc::ClientContext ctx;
   ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
@@ -424,6 +502,7 @@ TEST_F(RenderServiceTest, AutomaticTransferFunctionIsDesignedRenderedAndEditedIn
   p.set_width(64);
   p.set_height(64);
   p.set_format(v1::IMAGE_PNG);
+  p.set_background("transparent");  // PNG alpha: the coverage
   p.mutable_cluster_tf()->set_tf_id(tf.tf_id());
   auto alpha = [&](const v1::RenderedFrame& f) {
     double a = 0;

@@ -359,10 +359,20 @@ TEST(ImageIo, PngRoundTripsAndExrCarriesDepth) {
   auto img = RenderCpu(s, r);
   ASSERT_TRUE(img.ok());
   const std::string dir = testing::MakeTempDir("img");
-  ASSERT_TRUE(WriteImage(*img, dir + "/a.png").ok());
+  // PNG keeps straight alpha over no background, and is the premultiplied colour, opaque,
+  // over the default black.
+  ASSERT_TRUE(WriteImage(*img, dir + "/a.png", ImageEncoding{.background = {.transparent = true}}).ok());
   auto back = ReadPng(dir + "/a.png");
   ASSERT_TRUE(back.ok()) << back.status();
-  EXPECT_EQ(back->rgba, img->ToRgba8());
+  std::vector<uint8_t> straight(img->rgba.size());
+  ToStraightRgba8(*img, straight.data());
+  EXPECT_EQ(back->rgba, straight);
+  ASSERT_TRUE(WriteImage(*img, dir + "/a.png").ok());
+  back = ReadPng(dir + "/a.png");
+  ASSERT_TRUE(back.ok()) << back.status();
+  std::vector<uint8_t> over_black = img->ToRgba8();
+  for (size_t i = 3; i < over_black.size(); i += 4) over_black[i] = 255;
+  EXPECT_EQ(back->rgba, over_black);
   ASSERT_TRUE(WriteImage(*img, dir + "/a.exr").ok());
   const std::string exr = testing::ReadBytes(dir + "/a.exr");
   ASSERT_GT(exr.size(), 100u);

@@ -66,8 +66,10 @@ v1::RenderParams FullRenderParams(bool flow) {
   for (int64_t v : {40, 50, 60}) p.add_crop_hi(v);
   p.set_step(0.30000000000000004);
   p.set_no_shading(true);
-  p.set_format(v1::IMAGE_EXR);
+  p.set_format(v1::IMAGE_WEBP);
   p.set_jpeg_quality(77);
+  p.set_lossless(true);
+  p.set_background("#1A2B3C");
   p.set_no_keyimage(true);
   p.set_backend("cpu");
   v1::ClusterTfParams* c = p.mutable_cluster_tf();
@@ -122,6 +124,8 @@ TEST(Requests, RenderParamsZerosAreTheDefaults) {
   EXPECT_EQ(c->jpeg_quality, 85);
   EXPECT_FALSE(c->view.window.has_value());
   EXPECT_EQ(c->format, FrameFormat::kAuto);
+  EXPECT_FALSE(c->lossless);
+  EXPECT_EQ(c->background, FrameBackground{});  // black
   EXPECT_EQ(c->codec, EncodingChoice::kNewest);
   EXPECT_FALSE(c->cluster_tf || c->flow);
   // Converted back, the defaults are explicit and convert to the same struct again.
@@ -199,11 +203,66 @@ TEST(Requests, ValidateRefusesWhatEveryFrontEndMust) {
   refused(q, "colour needs r, g, b");
   q = p, q.set_mode(static_cast<v1::RenderMode>(99));
   refused(q, "unknown render mode 99");
+  q = p, q.set_format(static_cast<v1::ImageFormat>(7));
+  refused(q, "format 7: unknown image format");
+  q = p, q.set_jpeg_quality(-3);
+  refused(q, "jpeg_quality -3 outside 1..100");
+  q = p, q.set_background("blue");
+  refused(q, "background 'blue'");
+  q = p, q.set_format(v1::IMAGE_PNG), q.set_lossless(true);
+  refused(q, "lossless: only the WebP format");
   // A valid request resolves the modality's default transfer function.
   auto ok = RenderCallFromProto(p);
   ASSERT_TRUE(ok.ok());
   ASSERT_TRUE(ValidateRenderCall(*ok, study, TfSources::kPresetOrJson).ok());
   EXPECT_EQ(ok->view.tf.ToJson(), TransferFunction::Preset("ct-bone")->ToJson());
+}
+
+// The frame's encoding on both command lines: --format (or the type of an image --out names),
+// --quality, --lossless, --background; errors name the flag.
+TEST(Requests, FrameEncodingFlags) {
+  CliArgs args;
+  args.options = {{"format", "webp"}, {"quality", "70"}, {"background", "#102030"}};
+  args.switches = {"lossless"};
+  auto c = RenderCallFromFlags(args);
+  ASSERT_TRUE(c.ok()) << c.status();
+  EXPECT_EQ(c->format, FrameFormat::kWebp);
+  EXPECT_EQ(c->jpeg_quality, 70);
+  EXPECT_TRUE(c->lossless);
+  EXPECT_EQ(c->background, (FrameBackground{.transparent = false, .r = 0x10, .g = 0x20, .b = 0x30}));
+  EXPECT_TRUE(ValidateRenderView(*c).ok());
+  auto back = RenderCallFromProto(ToProto(*c));
+  ASSERT_TRUE(back.ok());
+  EXPECT_EQ(back->format, FrameFormat::kWebp);
+  EXPECT_EQ(back->background, c->background);
+  EXPECT_TRUE(back->lossless);
+  // --out's type names the format; --format must agree with it; --out that is no image
+  // (tree.json) names none.
+  for (auto [out, format] : {std::pair<const char*, FrameFormat>{"a.jpg", FrameFormat::kJpeg}, {"a.JPEG", FrameFormat::kJpeg},
+                             {"a.png", FrameFormat::kPng}, {"a.webp", FrameFormat::kWebp}, {"a.exr", FrameFormat::kExr},
+                             {"tree.json", FrameFormat::kAuto}}) {
+    CliArgs o;
+    o.options = {{"out", out}};
+    EXPECT_EQ(RenderCallFromFlags(o)->format, format) << out;
+  }
+  auto refused = [](std::map<std::string, std::string> options, std::set<std::string> switches, const std::string& mention) {
+    CliArgs a;
+    a.options = std::move(options);
+    a.switches = std::move(switches);
+    auto call = RenderCallFromFlags(a);
+    const absl::Status s = call.ok() ? AsFlagError(ValidateRenderView(*call)) : call.status();
+    EXPECT_TRUE(absl::IsInvalidArgument(s)) << mention << ": " << s;
+    EXPECT_TRUE(absl::StartsWith(s.message(), mention)) << s;
+  };
+  refused({{"format", "png"}, {"out", "a.jpg"}}, {}, "--format png does not match --out a.jpg");
+  refused({{"format", "gif"}}, {}, "--format 'gif'");
+  refused({{"quality", "high"}}, {}, "--quality 'high' is not an integer");
+  refused({{"quality", "0"}}, {}, "--quality 0 outside 1..100");
+  refused({{"quality", "101"}, {"format", "webp"}}, {}, "--quality 101 outside 1..100");
+  refused({{"background", "#12"}}, {}, "--background '#12'");
+  refused({{"format", "png"}}, {"lossless"}, "--lossless: only the WebP format");
+  EXPECT_TRUE(ParseFrameFormat("exr").ok());
+  EXPECT_TRUE(absl::IsInvalidArgument(ParseFrameFormat("").status()));
 }
 
 TEST(Requests, DesignTfRoundTripAndDefaults) {
