@@ -642,7 +642,7 @@ CommandSpec Remote(std::string name, std::string usage) {
 
 // The flags ParamsFrom reads; `mode`: whether --mode is the caller's (flow draws over a MIP).
 CommandSpec& WithViewOptions(CommandSpec& c, bool mode) {
-  c.Text({"size", "crop", "tf", "cluster-tf", "cluster-opacity", "background"})
+  c.Text({"size", "crop", "tf", "cluster-tf", "cluster-opacity", "background-colour"})
       .Numbers({"azimuth", "elevation", "zoom", "fov", "window", "level", "step", "bandwidth-lh"})
       .Integers({"frame", "clusters", "quality"})
       .Switches({"perspective", "no-shading", "no-keyimage", "lossless"})
@@ -692,7 +692,7 @@ std::vector<CommandSpec> RemoteCommands() {
                            "      [--backend cpu|egl|osmesa] [--frame T] [--crop x0,y0,z0,x1,y1,z1] [--window W --level L]\n"
                            "      [--step S] [--no-shading] [--no-keyimage] [--codec esw|keyblock|original]\n"
                            "      [--format jpeg|png|webp|exr (default: --out's type)] [--quality 1..100 (JPEG, WebP; 85)]\n"
-                           "      [--lossless (WebP)] [--background #RRGGBB|transparent (default #000000)]\n"
+                           "      [--lossless (WebP)] [--background-colour #RRGGBB|transparent (default #000000)]\n"
                            "      [--cluster-tf ID [--clusters N] [--bandwidth-lh PERCENT] [--cluster-opacity ID=A,...]]\n"
                            "      one frame rendered by the server; --cluster-tf: an automatic TF (tf), re-cut,\n"
                            "      re-clustered or edited\n");

@@ -91,7 +91,7 @@ CommandLine Build() {
                   "       [--backend cpu|egl|osmesa] [--frame T] [--crop x0,y0,z0,x1,y1,z1] [--window W --level L]\n"
                   "       [--step S] [--ert A] [--no-shading] [--no-skip] [--depth] [--no-keyimage]\n"
                   "       [--format jpeg|png|webp|exr (must match --out)] [--quality 1..100 (JPEG, WebP; 85)]\n"
-                  "       [--lossless (WebP)] [--background #RRGGBB|transparent (default #000000)]\n"
+                  "       [--lossless (WebP)] [--background-colour #RRGGBB|transparent (default #000000)]\n"
                   "       [--series UID] [--geometry resample|acquired|refuse]\n"
                   "       (a .kbk INPUT renders by KeyImages, thesis §2.2.2, unless --no-keyimage)\n");
     c.Positionals("an INPUT", 1, CommandSpec::kAny);
@@ -100,7 +100,7 @@ CommandLine Build() {
         .Required("out", "--out FILE.png|.jpg|.jpeg|.webp|.exr")
         .Choices("format", {"jpeg", "png", "webp", "exr"})
         .Integers({"quality"})
-        .Text({"background"})
+        .Text({"background-colour"})
         .Switches({"lossless"});
     cl.Add(std::move(WithLoadOptions(c)));
   }

@@ -35,7 +35,8 @@ std::optional<FrameFormat> FormatOfPath(const std::string& path) {
   return std::nullopt;
 }
 
-// --format (or the image type --out names), --quality, --lossless, --background.
+// --format (or the image type --out names), --quality, --lossless, --background-colour (not
+// --background: `flow` names its MIP's input so).
 absl::Status FrameEncodingFromFlags(const CliArgs& args, RenderCall& c) {
   std::optional<FrameFormat> format;
   if (args.options.count("format")) {
@@ -55,8 +56,8 @@ absl::Status FrameEncodingFromFlags(const CliArgs& args, RenderCall& c) {
     return absl::InvalidArgumentError(absl::StrCat("--quality '", args.Get("quality"), "' is not an integer"));
   }
   c.lossless = args.Has("lossless");
-  if (args.options.count("background")) {
-    absl::StatusOr<FrameBackground> bg = ParseFrameBackground(args.Get("background"));
+  if (args.options.count("background-colour")) {
+    absl::StatusOr<FrameBackground> bg = ParseFrameBackground(args.Get("background-colour"));
     if (!bg.ok()) return AsFlagError(bg.status());
     c.background = *bg;
   }
@@ -81,7 +82,8 @@ absl::Status AsFlagError(const absl::Status& s) {
     auto* m = new std::map<std::string, std::string>;
     for (const std::string& f : RenderValuedOptions()) (*m)[f] = f;
     (*m)["jpeg_quality"] = "quality";
-    for (const char* f : {"format", "lossless", "background"}) (*m)[f] = f;
+    for (const char* f : {"format", "lossless"}) (*m)[f] = f;
+    (*m)["background"] = "background-colour";
     return m;
   }();
   return FieldAsFlag(s, *flags);

@@ -18,11 +18,11 @@ namespace voxcast {
 // --mode --size --azimuth --elevation --zoom --perspective --fov --tf --backend --frame --crop
 // --window --level --step --ert --no-shading --no-skip --depth --no-keyimage, and the frame's
 // encoding: --format jpeg|png|webp|exr (or the type of an image --out names; both must
-// agree), --quality Q, --lossless, --background #RRGGBB|transparent. Syntax only (a number
+// agree), --quality Q, --lossless, --background-colour #RRGGBB|transparent. Syntax only (a number
 // that is not one, WxH, six crop entries, a colour); the bounds are ValidateRenderCall's.
 absl::StatusOr<RenderCall> RenderCallFromFlags(const CliArgs& args);
 
-// How `render --out FILE` encodes its image: the --quality, --lossless and --background of
+// How `render --out FILE` encodes its image: the --quality, --lossless and --background-colour of
 // RenderCallFromFlags, checked as ValidateRenderView checks them. Errors name the flag.
 absl::StatusOr<ImageEncoding> ImageEncodingFromFlags(const CliArgs& args);
 

@@ -234,7 +234,7 @@ TEST(VoxcastServerRender, WritesAnImageAndReportsBricks) {
   EXPECT_EQ(png.substr(1, 3), "PNG");
 }
 
-// --format, --quality, --lossless and --background: WebP and a background colour on the
+// --format, --quality, --lossless and --background-colour: WebP and a background colour on the
 // local command line; a --format that contradicts --out, or a bad colour, is a usage error.
 TEST(VoxcastServerRender, WebpAndABackgroundColour) {
   VOXCAST_REQUIRE_SHARED_DATA(data);
@@ -247,10 +247,10 @@ TEST(VoxcastServerRender, WebpAndABackgroundColour) {
   ASSERT_GT(webp.size(), 12u);
   EXPECT_EQ(webp.substr(0, 4), "RIFF");
   EXPECT_EQ(webp.substr(8, 4), "WEBP");
-  r = RunCommand(bin + " --format webp --lossless --background transparent --out " + ShellQuote(dir + "/b.webp"));
+  r = RunCommand(bin + " --format webp --lossless --background-colour transparent --out " + ShellQuote(dir + "/b.webp"));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_EQ(ReadBytes(dir + "/b.webp").substr(12, 4), "VP8L") << "lossless";
-  r = RunCommand(bin + " --background '#FFFFFF' --out " + ShellQuote(dir + "/c.png"));
+  r = RunCommand(bin + " --background-colour '#FFFFFF' --out " + ShellQuote(dir + "/c.png"));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   auto png = ReadPng(dir + "/c.png");
   ASSERT_TRUE(png.ok()) << png.status();
@@ -259,6 +259,8 @@ TEST(VoxcastServerRender, WebpAndABackgroundColour) {
   ExpectUsageError(RunCommand(bin + " --format png --out " + ShellQuote(dir + "/d.jpg")), "--format png does not match",
                    "render");
   ExpectUsageError(RunCommand(bin + " --background teal --out " + ShellQuote(dir + "/d.png")), "--background", "render");
+  ExpectUsageError(RunCommand(bin + " --background-colour teal --out " + ShellQuote(dir + "/d.png")), "--background-colour",
+                   "render");
   ExpectUsageError(RunCommand(bin + " --lossless --out " + ShellQuote(dir + "/d.png")), "--lossless", "render");
   ExpectUsageError(RunCommand(bin + " --quality 0 --out " + ShellQuote(dir + "/d.jpg")), "--quality", "render");
   EXPECT_FALSE(std::filesystem::exists(dir + "/d.png"));

@@ -219,10 +219,10 @@ TEST(Requests, ValidateRefusesWhatEveryFrontEndMust) {
 }
 
 // The frame's encoding on both command lines: --format (or the type of an image --out names),
-// --quality, --lossless, --background; errors name the flag.
+// --quality, --lossless, --background-colour; errors name the flag.
 TEST(Requests, FrameEncodingFlags) {
   CliArgs args;
-  args.options = {{"format", "webp"}, {"quality", "70"}, {"background", "#102030"}};
+  args.options = {{"format", "webp"}, {"quality", "70"}, {"background-colour", "#102030"}};
   args.switches = {"lossless"};
   auto c = RenderCallFromFlags(args);
   ASSERT_TRUE(c.ok()) << c.status();
@@ -259,7 +259,7 @@ TEST(Requests, FrameEncodingFlags) {
   refused({{"quality", "high"}}, {}, "--quality 'high' is not an integer");
   refused({{"quality", "0"}}, {}, "--quality 0 outside 1..100");
   refused({{"quality", "101"}, {"format", "webp"}}, {}, "--quality 101 outside 1..100");
-  refused({{"background", "#12"}}, {}, "--background '#12'");
+  refused({{"background-colour", "#12"}}, {}, "--background-colour '#12'");
   refused({{"format", "png"}}, {"lossless"}, "--lossless: only the WebP format");
   EXPECT_TRUE(ParseFrameFormat("exr").ok());
   EXPECT_TRUE(absl::IsInvalidArgument(ParseFrameFormat("").status()));
