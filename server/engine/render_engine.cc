@@ -31,6 +31,20 @@ std::string InstanceName() {
   return absl::StrCat(host, "/", getpid());
 }
 
+// Coarse frames (moving views, previews) are lossy: WebP when the session asked for WebP,
+// JPEG otherwise. Every format of a call goes over the one background it names.
+absl::StatusOr<std::string> EncodeFrame(const RenderImage& image, const RenderCall& call, bool coarse,
+                                        FrameFormat& format) {
+  format = coarse ? (call.format == FrameFormat::kWebp ? FrameFormat::kWebp : FrameFormat::kJpeg)
+           : call.format == FrameFormat::kAuto ? FrameFormat::kPng
+                                               : call.format;
+  return format == FrameFormat::kJpeg   ? EncodeJpeg(image, call.jpeg_quality, call.background)
+         : format == FrameFormat::kWebp ? EncodeWebp(image, WebpSettingsFor(call.jpeg_quality, call.lossless && !coarse),
+                                                     call.background)
+         : format == FrameFormat::kExr  ? EncodeExr(image)
+                                        : EncodePng(image, call.background);
+}
+
 }  // namespace
 
 // What one render worker keeps: its backends (GL contexts live on the thread that made them;
@@ -127,10 +141,7 @@ absl::StatusOr<FrameResult> RenderEngine::Render(RenderCall call, bool coarse, b
 
   FrameResult out;
   const auto t_encode = Clock::now();
-  out.format = coarse ? FrameFormat::kJpeg : call.format == FrameFormat::kAuto ? FrameFormat::kPng : call.format;
-  absl::StatusOr<std::string> file = out.format == FrameFormat::kJpeg ? EncodeJpeg(image, call.jpeg_quality)
-                                     : out.format == FrameFormat::kExr  ? EncodeExr(image)
-                                                                        : EncodePng(image);
+  absl::StatusOr<std::string> file = EncodeFrame(image, call, coarse, out.format);
   if (!file.ok()) return file.status();
   out.image = *std::move(file);
   out.encode_ms = MsSince(t_encode);
@@ -191,6 +202,20 @@ absl::StatusOr<std::optional<FrameResult>> RenderEngine::Preview(RenderCall call
     }
   }
   req.frame = 0;  // the coarse level holds one frame
+  // The camera frames what the full frame frames: the visible part of the study's own
+  // bricks (over every frame, from the range tables), moved onto the coarse grid, whose
+  // voxel i is the full grid's 4i + 1.5.
+  {
+    const TransferLut lut = BakeForRendering(call.view, vol->study(), vol->source->StudyRange());
+    VOXCAST_ASSIGN_OR_RETURN(std::optional<IndexBox> visible, VisibleBox(call.view, *vol->source, lut));
+    if (visible) {
+      for (int a = 0; a < 3; ++a) {
+        visible->lo[a] = (visible->lo[a] - 1.5) / esw::kCubeEdge;
+        visible->hi[a] = (visible->hi[a] - 1.5) / esw::kCubeEdge;
+      }
+      req.camera.visible = visible;
+    }
+  }
   std::shared_ptr<const CoarseLevel> level;
   RenderImage image;
   std::string backend_name, renderer;
@@ -214,8 +239,7 @@ absl::StatusOr<std::optional<FrameResult>> RenderEngine::Preview(RenderCall call
   VOXCAST_RETURN_IF_ERROR(scheduler_->Run(std::move(task)));
   FrameResult out;
   const auto t_encode = Clock::now();
-  out.format = FrameFormat::kJpeg;
-  VOXCAST_ASSIGN_OR_RETURN(out.image, EncodeJpeg(image, call.jpeg_quality));
+  VOXCAST_ASSIGN_OR_RETURN(out.image, EncodeFrame(image, call, /*coarse=*/true, out.format));
   out.encode_ms = MsSince(t_encode);
   out.frame = call.view.frame;
   out.width = image.width;

@@ -64,7 +64,8 @@ class RenderEngine {
   // rendered from since it opened (a cold first frame; 4-D playback after it is kept warm by
   // prefetching and gets none): rendered at half width and
   // height from ESW's cube means (VolumeSet::Coarse), a quarter of the samples along each
-  // ray with the opacity corrected to match the full frame's per millimetre; JPEG. nullopt where there is
+  // ray with the opacity corrected to match the full frame's per millimetre; JPEG (WebP in
+  // a WebP session). nullopt where there is
   // nothing to preview: a frame was rendered before, the encoding has no coarse level
   // (original, KeyBlock), or the call draws what a coarse level cannot (per-voxel cluster
   // classification, flow, KeyImages). The full frame is Render's.
