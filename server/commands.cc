@@ -238,8 +238,8 @@ CommandLine Build() {
   {
     CommandSpec c("bench service",
                   "bench service [--input PATH] --json [--codecs original,esw,keyblock] [--sessions 1,4,8]\n"
-                  "       [--modes moving,still] [--seconds 10] [--size WxH] [--formats jpeg,png] [--fetches 5]\n"
-                  "       [--cache-mb MB] [--backend cpu|egl|osmesa]\n"
+                  "       [--modes moving,still] [--seconds 10] [--size WxH] [--formats jpeg,png,webp] [--fetches 5]\n"
+                  "       [--synthetic mirror,motion [--synthetic-codecs esw]] [--cache-mb MB] [--backend cpu|egl|osmesa]\n"
                   "                                               a real server on loopback: cold first frame, 1..N\n"
                   "                                               sessions turning the view (fps, latency, stages,\n"
                   "                                               memory), bytes per image format, fetch+decode\n");

@@ -6,6 +6,8 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <array>
+#include <cmath>
 #include <chrono>
 #include <csetjmp>
 #include <cstdio>
@@ -29,8 +31,11 @@
 #include "client/lib/client.h"
 #include "client/lib/fetch.h"
 #include "common/base/status_macros.h"
+#include "common/codec/container/metadata.h"
 #include "common/base/proc_status.h"
 #include "common/metrics/metrics.h"
+#include "common/volume/nrrd.h"
+#include "common/volume/volume_io.h"
 #include "server/bench/service_load.h"
 #include "server/render/image_io.h"
 
@@ -103,7 +108,8 @@ class ServerChild {
 }  // namespace
 
 const std::set<std::string>& ServiceBenchValuedOptions() {
-  static const auto* s = new std::set<std::string>{"sessions", "seconds", "codecs", "modes", "formats", "fetches"};
+  static const auto* s = new std::set<std::string>{"sessions", "seconds",   "codecs",    "modes",
+                                                   "formats",  "fetches",   "synthetic", "synthetic-codecs"};
   return *s;
 }
 
@@ -116,7 +122,70 @@ struct BenchSetup {
   double seconds = 10;
   int width = 512, height = 512, fetches = 5;
   std::vector<std::string> serve_args;
+  std::vector<std::string> synthetic;       // "mirror", "motion": 1 GiB studies made from the input
+  std::vector<std::string> synthetic_codecs;
 };
+
+// Index `i` of an axis of `k` copies of `n` voxels, every other copy mirrored (so the
+// copies meet without a seam).
+int64_t Mirrored(int64_t i, int64_t n) {
+  const int64_t copy = i / n, j = i % n;
+  return copy % 2 ? n - 1 - j : j;
+}
+
+// The known smooth motion of the "motion" series: frame t is the input moved by this many
+// voxels (a closed loop over 16 frames, at most 6 voxels in x and 4 in y).
+std::array<int64_t, 3> MotionOf(int64_t t) {
+  const double phase = 2 * M_PI * static_cast<double>(t) / 16;
+  return {std::lround(6 * std::sin(phase)), std::lround(4 * std::sin(phase + 1)), 0};
+}
+
+// A 1 GiB study made from `in` (16-bit, one frame): "mirror", the input mirrored into twice
+// its width and height and four times its depth (1024 x 1024 x 512 from the chest CT);
+// "motion", 16 frames of it moved by MotionOf (edges replicated). Written as raw NRRD.
+template <typename T>
+void FillSynthetic(const Study& in, const std::string& kind, Study& out) {
+  const Dims d = in.dims(), o = out.dims();
+  auto src = in.Frame<T>(0);
+  for (int64_t t = 0; t < o.t; ++t) {
+    auto dst = out.Frame<T>(t);
+    const std::array<int64_t, 3> m = kind == "motion" ? MotionOf(t) : std::array<int64_t, 3>{0, 0, 0};
+    for (int64_t z = 0; z < o.z; ++z)
+      for (int64_t y = 0; y < o.y; ++y)
+        for (int64_t x = 0; x < o.x; ++x) {
+          int64_t sx, sy, sz;
+          if (kind == "mirror") {
+            sx = Mirrored(x, d.x), sy = Mirrored(y, d.y), sz = Mirrored(z, d.z);
+          } else {
+            sx = std::clamp<int64_t>(x - m[0], 0, d.x - 1), sy = std::clamp<int64_t>(y - m[1], 0, d.y - 1), sz = z;
+          }
+          dst[out.Index(x, y, z)] = src[in.Index(sx, sy, sz)];
+        }
+  }
+}
+
+absl::StatusOr<std::string> WriteSynthetic(const std::string& input, const std::string& kind, const std::string& dir) {
+  VOXCAST_ASSIGN_OR_RETURN(Study in, LoadStudy(input));
+  if (in.dims().t != 1 || VoxelSize(in.type()) != 2) {
+    return absl::InvalidArgumentError(absl::StrCat("--synthetic needs a 16-bit 3-D input; ", input, " is not"));
+  }
+  const Dims d = in.dims();
+  const Dims o = kind == "mirror" ? Dims{2 * d.x, 2 * d.y, 4 * d.z, 1} : Dims{d.x, d.y, d.z, 16};
+  VOXCAST_ASSIGN_OR_RETURN(Study out, Study::CreateUninitialized(o, in.type()));
+  container::CopyStudyMetadata(in, {0, 0, 0}, 0, 1, out);
+  out.frame_times_s.clear();
+  if (kind == "motion") {
+    for (int64_t t = 0; t < o.t; ++t) out.frame_times_s.push_back(static_cast<double>(t));
+  }
+  out.series_uid = absl::StrCat(in.series_uid, ".", kind);
+  out.series_description = absl::StrCat("synthetic: ", in.series_description, " ",
+                                        kind == "mirror" ? "mirrored into 2x2x4 copies" : "over 16 frames, moving");
+  if (in.type() == VoxelType::kI16) FillSynthetic<int16_t>(in, kind, out);
+  else FillSynthetic<uint16_t>(in, kind, out);
+  const std::string path = absl::StrCat(dir, "/", kind, ".nrrd");
+  VOXCAST_RETURN_IF_ERROR(WriteNrrd(out, path));
+  return path;
+}
 
 absl::StatusOr<std::vector<std::string>> ParseList(const std::string& text, const std::set<std::string>& allowed,
                                                    const char* flag) {
@@ -137,7 +206,7 @@ v1::Codec WireCodec(const std::string& codec) {
 }
 
 v1::ImageFormat WireFormat(const std::string& f) {
-  return f == "png" ? v1::IMAGE_PNG : f == "exr" ? v1::IMAGE_EXR : v1::IMAGE_JPEG;
+  return f == "png" ? v1::IMAGE_PNG : f == "exr" ? v1::IMAGE_EXR : f == "webp" ? v1::IMAGE_WEBP : v1::IMAGE_JPEG;
 }
 
 nlohmann::json TimingsJson(const v1::FrameTimings& t) {
@@ -492,11 +561,19 @@ int RunServiceBench(const CliArgs& args) {
   auto codecs = ParseList(args.Get("codecs", args.Get("codec", "original,esw,keyblock")), {"original", "esw", "keyblock"},
                           "codecs");
   auto modes = ParseList(args.Get("modes", args.Has("still") ? "still" : "moving,still"), {"moving", "still"}, "modes");
-  auto formats = ParseList(args.Get("formats", "jpeg,png"), {"jpeg", "png", "exr"}, "formats");
+  auto formats = ParseList(args.Get("formats", "jpeg,png,webp"), {"jpeg", "png", "webp", "exr"}, "formats");
   for (const auto* l : {&codecs, &modes, &formats}) {
     if (!l->ok()) return Fail(std::string(l->status().message()));
   }
   b.codecs = *codecs;
+  if (args.Has("synthetic")) {
+    auto synthetic = ParseList(args.Get("synthetic"), {"mirror", "motion"}, "synthetic");
+    auto synthetic_codecs = ParseList(args.Get("synthetic-codecs", "esw"), {"original", "esw", "keyblock"}, "synthetic-codecs");
+    if (!synthetic.ok()) return Fail(std::string(synthetic.status().message()));
+    if (!synthetic_codecs.ok()) return Fail(std::string(synthetic_codecs.status().message()));
+    b.synthetic = *synthetic;
+    b.synthetic_codecs = *synthetic_codecs;
+  }
   b.modes = *modes;
   b.formats = *formats;
   for (absl::string_view c : absl::StrSplit(args.Get("sessions", "1,4,8"), ',', absl::SkipEmpty())) {
@@ -532,6 +609,22 @@ int RunServiceBench(const CliArgs& args) {
   if (args.Has("backend")) b.serve_args.insert(b.serve_args.end(), {"--backend", args.Get("backend")});
   for (const std::string& codec : b.codecs) {
     if (absl::Status s = BenchCodec(b, codec); !s.ok()) return Fail(absl::StrCat(codec, ": ", s.message()));
+  }
+  // The 1 GiB studies: cost should follow what is seen, not the study's size.
+  const std::string inputs = b.dir + "/input";
+  for (const std::string& kind : b.synthetic) {
+    fs::create_directories(inputs, ec);
+    absl::StatusOr<std::string> path = WriteSynthetic(b.abs_input, kind, inputs);
+    if (!path.ok()) return Fail(absl::StrCat("--synthetic ", kind, ": ", path.status().message()));
+    BenchSetup big = b;
+    big.input = absl::StrCat("synthetic:", kind, ":", b.input);
+    big.abs_input = *path;
+    big.serve_args = {"--ingest-root", inputs, "--cache-mb", args.Get("cache-mb", "1024")};
+    if (args.Has("backend")) big.serve_args.insert(big.serve_args.end(), {"--backend", args.Get("backend")});
+    for (const std::string& codec : b.synthetic_codecs) {
+      if (absl::Status s = BenchCodec(big, codec); !s.ok()) return Fail(absl::StrCat(kind, " ", codec, ": ", s.message()));
+    }
+    fs::remove(*path, ec);
   }
   return 0;
 }

@@ -14,7 +14,10 @@
 //     frame fetched as units and decoded by the client library, median of --fetches) against
 //     render_ms (the server rendering that frame in full).
 // Every line carries study_bytes (the encoding rendered from), input_bytes, ingest and
-// encode MB/s.
+// encode MB/s. --synthetic mirror,motion then runs the same on 1 GiB studies made from the
+// input (a 16-bit 3-D series): "mirror", mirrored into 2 x 2 x 4 copies (1024 x 1024 x 512
+// from the chest CT), and "motion", 16 frames of it moved by a known smooth motion (a
+// closed loop of up to 6 voxels in x and 4 in y), with --synthetic-codecs (esw).
 #ifndef VOXCAST_SERVER_BENCH_SERVICE_BENCH_H_
 #define VOXCAST_SERVER_BENCH_SERVICE_BENCH_H_
 
@@ -23,7 +26,8 @@
 namespace voxcast {
 
 // Options: --input PATH (default: the chest CT), --codecs (or one --codec), --sessions,
-// --modes, --seconds, --size WxH (512x512), --formats, --fetches, --cache-mb MB (1024),
+// --modes, --seconds, --size WxH (512x512), --formats, --fetches, --synthetic,
+// --synthetic-codecs, --cache-mb MB (1024),
 // --backend cpu|egl|osmesa (the server's default when absent), --still (= --modes still).
 int RunServiceBench(const CliArgs& args);
 
