@@ -243,13 +243,14 @@ CommandLine Build() {
   {
     CommandSpec c("bench render",
                   "bench render [--input PATH] --json [--backends cpu,egl,osmesa] [--sizes 256,512,1024]\n"
-                  "       [--modes dvr,mip] [--frames 5] [render flags]  frame times and error against the CPU\n");
+                  "       [--modes dvr,mip] [--frames 5] [--no-jitter] [render flags]  frame times, error against\n"
+                  "       the CPU and against the CPU at a quarter step (--no-jitter: DVR rays start unjittered)\n");
     c.Positionals("no arguments", 0, 0);
     // --modes and --sizes replace --mode and --size; no image is written.
     WithRenderOptions(c, {"threads", "mode", "size", "out"})
         .Text({"input", "backends", "sizes", "modes"})
         .Integers({"frames"})
-        .Switches({"json"});
+        .Switches({"json", "no-jitter"});
     cl.Add(std::move(c));
   }
   return cl;

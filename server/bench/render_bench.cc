@@ -28,7 +28,21 @@ struct Case {
   int size;
   RenderMode mode;
   std::vector<uint8_t> reference;  // CPU image, 8-bit RGBA
+  // The same view by the CPU ray caster at a quarter of the step (ray-start jitter on, so
+  // its own residual error is noise, correlated with neither a jittered nor a fixed-start
+  // image): what "accurate" means for the psnr_vs_oversampled_db column. Empty when a
+  // quarter step is below kMinRenderStep or the render failed (`oversampled_error` says).
+  std::vector<uint8_t> oversampled;
+  std::string oversampled_error;
 };
+
+// PSNR of `rgba` against `ref`, "inf" when identical, null when there is no reference.
+nlohmann::json PsnrJson(int width, int height, const std::vector<uint8_t>& ref, const std::vector<uint8_t>& rgba) {
+  if (ref.empty()) return nullptr;
+  auto err = CompareImages({width, height, 4, ref}, {width, height, 4, rgba});
+  if (!err.ok()) return nullptr;
+  return std::isfinite(err->psnr_db) ? nlohmann::json(err->psnr_db) : nlohmann::json("inf");
+}
 
 absl::StatusOr<std::vector<int>> ParseInts(const std::string& text, const char* flag) {
   std::vector<int> out;
@@ -77,7 +91,11 @@ absl::Status BenchOne(RenderBackend& backend, const Study& study, const std::str
                       {"psnr_vs_reference_db", std::isfinite(err.psnr_db) ? nlohmann::json(err.psnr_db) : nlohmann::json("inf")},
                       {"e_a", err.e_a},
                       {"e_t", err.e_t},
-                      {"step", req.step}};
+                      {"step", req.step},
+                      {"jitter", req.mode == RenderMode::kDvr && req.jitter},
+                      {"psnr_vs_oversampled_db", PsnrJson(req.width, req.height, c.oversampled, rgba)},
+                      {"oversampled_step", req.step / 4}};
+  if (!c.oversampled_error.empty()) j["oversampled_error"] = c.oversampled_error;
   std::cout << j.dump() << std::endl;
   return absl::OkStatus();
 }
@@ -107,6 +125,8 @@ int RunRenderBench(const CliArgs& args) {
   std::vector<std::string> backends = absl::StrSplit(args.Get("backends", "cpu,egl,osmesa"), ',', absl::SkipEmpty());
   auto base = RenderRequestFromArgs(args, *study);
   if (!base.ok()) return fail(base.status());
+  // DVR ray-start jitter is on unless --no-jitter (the fixed-start images of before).
+  base->jitter = !args.Has("no-jitter");
 
   // CPU references, skipping on (it changes no sample; the skip-off lines show that).
   std::vector<Case> cases;
@@ -119,7 +139,18 @@ int RunRenderBench(const CliArgs& args) {
       StudyBrickSource bricks(*study);
       auto img = reference.Render(*study, bricks, req);
       if (!img.ok()) return fail(img.status());
-      cases.push_back({size, mode, img->ToRgba8()});
+      Case c{size, mode, img->ToRgba8(), {}, ""};
+      RenderRequest fine = req;
+      fine.step = req.step / 4;
+      fine.jitter = true;
+      if (fine.step < kMinRenderStep) {
+        c.oversampled_error = absl::StrCat("a quarter step (", fine.step, ") is below the smallest, ", kMinRenderStep);
+      } else if (auto ref = reference.Render(*study, bricks, fine); ref.ok()) {
+        c.oversampled = ref->ToRgba8();
+      } else {
+        c.oversampled_error = std::string(ref.status().message());
+      }
+      cases.push_back(std::move(c));
     }
   }
   // Each backend in a child process: a GL provider's state must not meet another's.

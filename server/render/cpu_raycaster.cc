@@ -1,29 +1,86 @@
 #include "server/render/cpu_raycaster.h"
 
 #include <algorithm>
+#include <array>
 #include <atomic>
 #include <chrono>
 #include <cmath>
+#include <functional>
 #include <limits>
+#include <memory>
+#include <mutex>
 #include <thread>
 
 #include "absl/strings/str_cat.h"
 #include "common/base/status_macros.h"
 #include "server/render/ray_box.h"
+#include "server/render/ray_jitter.h"
 #include "server/render/view.h"
 
 namespace voxcast {
 namespace {
 
-// The bricks of one frame as the rays see them.
+// A decoded brick as the rays read it: its samples (apron included) and its cells' ranges.
+struct LoadedBrick {
+  const float* samples = nullptr;
+  const BrickRange* cells = nullptr;  // kCellsPerBrick3
+};
+
+// The bricks of one frame as the rays see them. A brick is decoded the first time anything
+// asks for it (Get): before the rays for DVR and for skipping off (every needed brick, in
+// parallel), during them for MIP and MinIP with skipping on, where most bricks are never
+// asked for. Get is thread-safe; what it returns stays valid for the render.
 struct BrickStore {
   const BrickLayout* layout;
-  std::vector<const float*> data;  // null: not loaded (skipped)
+  std::vector<uint8_t> needed;           // the plan's: inside the crop box, visible, in view
   std::vector<BrickRange> ranges;
-  std::vector<const BrickRange*> cells;  // kCellsPerBrick3 per loaded brick
   std::vector<uint8_t> cell_needed;      // DVR: per brick * kCellsPerBrick3, 0 = transparent
   int64_t nb[3];
+  // Decodes brick i (or finds it cached) into `out`; called once per brick, under its lock.
+  std::function<absl::Status(int64_t, LoadedBrick&)> load;
 
+  void Init(int64_t count) {
+    slots = std::make_unique<std::atomic<const LoadedBrick*>[]>(count);
+    for (int64_t i = 0; i < count; ++i) slots[i].store(nullptr, std::memory_order_relaxed);
+    storage.assign(count, LoadedBrick{});
+  }
+
+  // Brick i, decoding it on first use; null after a failed load (error() says why).
+  const LoadedBrick* Get(int64_t i) {
+    const LoadedBrick* p = slots[i].load(std::memory_order_acquire);
+    return p ? p : LoadSlow(i);
+  }
+  // Whether brick i was asked for in this render (only after the rays are done).
+  bool used(int64_t i) const { return slots[i].load(std::memory_order_relaxed) != nullptr; }
+  absl::Status error() {
+    std::lock_guard<std::mutex> lock(error_mu);
+    return first_error;
+  }
+
+ private:
+  static constexpr int kStripes = 64;
+  std::unique_ptr<std::atomic<const LoadedBrick*>[]> slots;
+  std::vector<LoadedBrick> storage;  // slots point here: sized once, never moves
+  std::array<std::mutex, kStripes> mu;
+  std::atomic<bool> failed{false};
+  std::mutex error_mu;
+  absl::Status first_error;
+
+  const LoadedBrick* LoadSlow(int64_t i) {
+    std::lock_guard<std::mutex> lock(mu[i % kStripes]);
+    if (const LoadedBrick* p = slots[i].load(std::memory_order_relaxed)) return p;
+    if (failed.load(std::memory_order_relaxed)) return nullptr;
+    if (absl::Status s = load(i, storage[i]); !s.ok()) {
+      std::lock_guard<std::mutex> e(error_mu);
+      if (first_error.ok()) first_error = s;
+      failed = true;
+      return nullptr;
+    }
+    slots[i].store(&storage[i], std::memory_order_release);
+    return &storage[i];
+  }
+
+ public:
   int64_t BrickOf(const double p[3], int64_t b[3]) const {
     // Samples lie in [-0.5, n - 0.5]: truncation equals floor after the clamp.
     for (int a = 0; a < 3; ++a) {
@@ -67,7 +124,7 @@ double CubeExit(const double o[3], const double d[3], const double inv_d[3], con
 struct Caster {
   const ViewSetup& view;
   const RenderRequest& req;
-  const BrickStore& store;
+  BrickStore& store;
   const TransferLut& lut;
   double wlo, whi;  // window in stored units
   int width, height;
@@ -109,14 +166,22 @@ struct Caster {
     return out;
   }
 
+  // One brick a ray crosses: its samples [k0, k1) and the value that decides its order.
+  struct Segment {
+    int64_t k0, k1, brick;
+    int64_t b[3];
+    float key;  // MIP: the brick's maximum; MinIP: its minimum
+  };
+
   void Row(int py) {
     int64_t row_samples = 0;
-    for (int px = 0; px < width; ++px) row_samples += Pixel(px, py);
+    std::vector<Segment> segments;
+    for (int px = 0; px < width; ++px) row_samples += Pixel(px, py, segments);
     samples += row_samples;
   }
 
-  // Returns the number of samples taken.
-  int64_t Pixel(int px, int py) {
+  // Returns the number of samples taken. `segments`: scratch space.
+  int64_t Pixel(int px, int py, std::vector<Segment>& segments) {
     Vec3d o3, d3, light;
     view.Ray(px, py, width, height, o3, d3, &light);
     float* rgba = &out.rgba[(static_cast<size_t>(py) * width + px) * 4];
@@ -126,12 +191,16 @@ struct Caster {
     const double o[3] = {o3[0], o3[1], o3[2]}, d[3] = {d3[0], d3[1], d3[2]};
     const double inv_d[3] = {1 / d[0], 1 / d[1], 1 / d[2]};
     const double step = view.step_mm;
+    const bool dvr = req.mode == RenderMode::kDvr;
+    // Ray-start jitter (ray_jitter.h): DVR samples from a per-pixel fraction of a step past
+    // the entry, so slab sampling leaves noise, not rings. Everything below counts samples
+    // from this t0, so skipping still changes no sample.
+    if (dvr && req.jitter) t0 += RayJitter(static_cast<uint32_t>(px), static_cast<uint32_t>(py), req.jitter_seed) * step;
     // Samples t0 + k * step before the exit t1: the segment is [t0, t1) (ray_box.h).
     const int64_t count = SampleAtOrAfter(t0, t1, step);
-    const bool dvr = req.mode == RenderMode::kDvr;
+    const bool mip = req.mode == RenderMode::kMip, minip = req.mode == RenderMode::kMinIp;
     float acc_r = 0, acc_g = 0, acc_b = 0, acc_a = 0;
-    double extreme = req.mode == RenderMode::kMinIp ? std::numeric_limits<double>::infinity()
-                                                    : -std::numeric_limits<double>::infinity();
+    double extreme = minip ? std::numeric_limits<double>::infinity() : -std::numeric_limits<double>::infinity();
     double sum = 0;
     int64_t taken = 0, hits = 0;
     float depth = std::numeric_limits<float>::infinity();
@@ -144,25 +213,12 @@ struct Caster {
       return std::min(count, std::max(k + 1, SampleAtOrAfter(t0, exit, step)));
     };
     bool done = false;
-    for (int64_t k = 0; k < count && !done;) {
-      const double t = t0 + k * step;
-      const double p[3] = {o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]};
-      int64_t b[3];
-      const int64_t bi = store.BrickOf(p, b);
-      const float* brick = store.data[bi];
-      const int64_t k_brick = next_k(k, CubeExit(o, d, inv_d, b, kBrickSize));
-      bool skip = brick == nullptr;
-      if (!skip && req.skip_bricks) {
-        // A brick cannot change a MIP whose maximum it does not exceed (MinIP likewise).
-        if (req.mode == RenderMode::kMip && store.ranges[bi].max <= extreme) skip = true;
-        if (req.mode == RenderMode::kMinIp && store.ranges[bi].min >= extreme) skip = true;
-      }
-      if (skip) {
-        k = k_brick;
-        continue;
-      }
-      const BrickRange* cells = store.cells[bi];
-      const uint8_t* cell_needed = dvr && req.skip_bricks ? &store.cell_needed[bi * kCellsPerBrick3] : nullptr;
+    // Samples k .. k_brick - 1, all in brick `b`: cell by cell, skipping the cells that
+    // cannot change the pixel.
+    auto walk_brick = [&](int64_t k, int64_t k_brick, const int64_t b[3], const LoadedBrick& lb,
+                          const uint8_t* cell_needed) {
+      const float* brick = lb.samples;
+      const BrickRange* cells = lb.cells;
       while (k < k_brick && !done) {
         // Cells: the same skipping, at a finer grain, inside a brick.
         const double tc = t0 + k * step;
@@ -178,8 +234,8 @@ struct Caster {
         bool skip_cell = false;
         if (req.skip_bricks) {
           if (cell_needed) skip_cell = cell_needed[ci] == 0;
-          else if (req.mode == RenderMode::kMip) skip_cell = cells[ci].max <= extreme;
-          else if (req.mode == RenderMode::kMinIp) skip_cell = cells[ci].min >= extreme;
+          else if (mip) skip_cell = cells[ci].max <= extreme;
+          else if (minip) skip_cell = cells[ci].min >= extreme;
         }
         if (skip_cell) {
           k = k_cell;
@@ -192,8 +248,8 @@ struct Caster {
           const float v = BrickStore::Trilinear(brick, b, x, y, z);
           if (!dvr) {
             ++hits;
-            if (req.mode == RenderMode::kMip) extreme = std::max<double>(extreme, v);
-            else if (req.mode == RenderMode::kMinIp) extreme = std::min<double>(extreme, v);
+            if (mip) extreme = std::max<double>(extreme, v);
+            else if (minip) extreme = std::min<double>(extreme, v);
             else sum += v;
             continue;
           }
@@ -218,6 +274,54 @@ struct Caster {
             break;
           }
         }
+      }
+    };
+    if (req.skip_bricks && (mip || minip)) {
+      // Value-ordered traversal (issue 19 item 5; an engine optimisation, not the thesis's):
+      // the ray's bricks, cut exactly where the front-to-back walk below cuts them, are
+      // visited by descending maximum (MIP; ascending minimum for MinIP), so the running
+      // maximum rises at once and every later brick whose maximum does not exceed it - a
+      // bound on every trilinear sample inside it (BrickRange's footprint) - is passed over
+      // unread, most of them never decoded. The samples taken lie on the same grid, and a
+      // maximum does not depend on the order it is taken in, so the image is bit-identical.
+      segments.clear();
+      for (int64_t k = 0; k < count;) {
+        const double t = t0 + k * step;
+        const double p[3] = {o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]};
+        Segment s;
+        s.brick = store.BrickOf(p, s.b);
+        s.k0 = k;
+        s.k1 = next_k(k, CubeExit(o, d, inv_d, s.b, kBrickSize));
+        s.key = mip ? store.ranges[s.brick].max : store.ranges[s.brick].min;
+        if (store.needed[s.brick]) segments.push_back(s);
+        k = s.k1;
+      }
+      if (mip) {
+        std::sort(segments.begin(), segments.end(), [](const Segment& a, const Segment& b) { return a.key > b.key; });
+      } else {
+        std::sort(segments.begin(), segments.end(), [](const Segment& a, const Segment& b) { return a.key < b.key; });
+      }
+      for (const Segment& s : segments) {
+        // Sorted: once one brick cannot change the extreme, none after it can.
+        if (mip ? s.key <= extreme : s.key >= extreme) break;
+        const LoadedBrick* lb = store.Get(s.brick);
+        if (!lb) return taken;  // a failed load: Render reports it
+        walk_brick(s.k0, s.k1, s.b, *lb, nullptr);
+      }
+    } else {
+      for (int64_t k = 0; k < count && !done;) {
+        const double t = t0 + k * step;
+        const double p[3] = {o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]};
+        int64_t b[3];
+        const int64_t bi = store.BrickOf(p, b);
+        const int64_t k_brick = next_k(k, CubeExit(o, d, inv_d, b, kBrickSize));
+        // Every needed brick was loaded before the rays (Render), so Get only reads.
+        const LoadedBrick* lb = store.needed[bi] ? store.Get(bi) : nullptr;
+        if (lb) {
+          const uint8_t* cell_needed = dvr && req.skip_bricks ? &store.cell_needed[bi * kCellsPerBrick3] : nullptr;
+          walk_brick(k, k_brick, b, *lb, cell_needed);
+        }
+        k = k_brick;
       }
     }
     if (dvr) {
@@ -253,14 +357,14 @@ absl::StatusOr<RenderImage> CpuRayCaster::Render(const Study& study, BrickSource
   VOXCAST_ASSIGN_OR_RETURN(RenderPlan plan, PlanRender(study, source, req));
   const ViewSetup& view = plan.view;
   const TransferLut& lut = plan.lut;
-  const std::vector<uint8_t>& needed = plan.needed;
   const BrickLayout& layout = source.layout();
 
   BrickStore store;
   store.layout = &layout;
   store.ranges = std::move(plan.ranges);
+  store.needed = std::move(plan.needed);
   for (int a = 0; a < 3; ++a) store.nb[a] = layout.bricks[a];
-  store.data.assign(layout.count(), nullptr);
+  store.Init(layout.count());
   if (cached_source_ != source.id() || cached_frame_ != req.frame ||
       static_cast<int64_t>(cache_.size()) != layout.count()) {
     cache_.clear();
@@ -268,38 +372,22 @@ absl::StatusOr<RenderImage> CpuRayCaster::Render(const Study& study, BrickSource
     cached_source_ = source.id();
     cached_frame_ = req.frame;
   }
-  const int threads = threads_ > 0 ? threads_ : std::max(1u, std::thread::hardware_concurrency());
-  {
-    std::atomic<int64_t> next{0};
-    std::vector<absl::Status> errors(threads);
-    std::vector<std::thread> pool;
-    for (int w = 0; w < threads; ++w) {
-      pool.emplace_back([&, w] {
-        for (int64_t i = next++; i < layout.count(); i = next++) {
-          if (!needed[i] || cache_[i]) continue;
-          auto brick = source.Load(req.frame, i);
-          if (!brick.ok()) {
-            errors[w] = brick.status();
-            return;
-          }
-          auto entry = std::make_unique<CachedBrick>();
-          entry->cells = CellRanges(**brick, layout, i);
-          entry->samples = *std::move(brick);
-          cache_[i] = std::move(entry);
-        }
-      });
+  const bool dvr = req.mode == RenderMode::kDvr;
+  if (dvr) store.cell_needed.assign(layout.count() * kCellsPerBrick3, 0);
+  // Called once per brick under the store's lock for it, so cache_[i] is touched by one
+  // thread at a time.
+  store.load = [&](int64_t i, LoadedBrick& out) -> absl::Status {
+    if (!cache_[i]) {
+      auto brick = source.Load(req.frame, i);
+      if (!brick.ok()) return brick.status();
+      auto entry = std::make_unique<CachedBrick>();
+      entry->cells = CellRanges(**brick, layout, i);
+      entry->samples = *std::move(brick);
+      cache_[i] = std::move(entry);
     }
-    for (auto& t : pool) t.join();
-    for (const auto& e : errors) VOXCAST_RETURN_IF_ERROR(e);
-  }
-  int64_t loaded = 0;
-  store.cells.assign(layout.count(), nullptr);
-  if (req.mode == RenderMode::kDvr) store.cell_needed.assign(layout.count() * kCellsPerBrick3, 0);
-  for (int64_t i = 0; i < layout.count(); ++i) {
-    if (!cache_[i] || !needed[i]) continue;  // cached bricks this request does not need stay unsampled
-    store.data[i] = cache_[i]->samples->data();
-    store.cells[i] = cache_[i]->cells.data();
-    if (req.mode == RenderMode::kDvr) {
+    out.samples = cache_[i]->samples->data();
+    out.cells = cache_[i]->cells.data();
+    if (dvr) {
       for (int c = 0; c < kCellsPerBrick3; ++c) {
         const BrickRange& r = cache_[i]->cells[c];
         store.cell_needed[i * kCellsPerBrick3 + c] =
@@ -307,7 +395,24 @@ absl::StatusOr<RenderImage> CpuRayCaster::Render(const Study& study, BrickSource
                                : lut.MaxOpacity(r.min, r.max) > 0.0f;
       }
     }
-    ++loaded;
+    return absl::OkStatus();
+  };
+  const int threads = threads_ > 0 ? threads_ : std::max(1u, std::thread::hardware_concurrency());
+  // MIP and MinIP with skipping load a brick when a ray first needs it (most never are);
+  // everything else decodes the needed bricks up front, in parallel.
+  const bool lazy = req.skip_bricks && (req.mode == RenderMode::kMip || req.mode == RenderMode::kMinIp);
+  if (!lazy) {
+    std::atomic<int64_t> next{0};
+    std::vector<std::thread> pool;
+    for (int w = 0; w < threads; ++w) {
+      pool.emplace_back([&] {
+        for (int64_t i = next++; i < layout.count(); i = next++) {
+          if (store.needed[i] && !store.Get(i)) return;
+        }
+      });
+    }
+    for (auto& t : pool) t.join();
+    VOXCAST_RETURN_IF_ERROR(store.error());
   }
 
   RenderImage out;
@@ -326,9 +431,12 @@ absl::StatusOr<RenderImage> CpuRayCaster::Render(const Study& study, BrickSource
     }
     for (auto& t : pool) t.join();
   }
+  VOXCAST_RETURN_IF_ERROR(store.error());
+  int64_t used = 0;  // bricks decoded or sampled (or found cached) in this render
+  for (int64_t i = 0; i < layout.count(); ++i) used += store.used(i);
   out.stats.backend = name();
   out.stats.bricks_total = layout.count();
-  out.stats.bricks_skipped = layout.count() - loaded;
+  out.stats.bricks_skipped = layout.count() - used;
   out.stats.samples = caster.samples;
   out.stats.ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - start).count();
   return out;

@@ -6,7 +6,10 @@
 // transfer table, Blinn-Phong shading with a headlight from central-difference gradients,
 // front-to-back "over" compositing, early termination; MIP / MinIP / average with
 // window and level. Bricks the scene does not need are neither loaded nor sampled: a ray
-// jumps over them to its next sample beyond, so skipping changes no sample.
+// jumps over them to its next sample beyond, so skipping changes no sample. MIP and MinIP
+// visit each ray's bricks by descending maximum (ascending minimum) and pass over those
+// that cannot change the running extreme; a brick no ray reads is never decoded. DVR rays
+// start at a per-pixel jittered fraction of a step (ray_jitter.h) unless asked not to.
 #ifndef VOXCAST_SERVER_RENDER_CPU_RAYCASTER_H_
 #define VOXCAST_SERVER_RENDER_CPU_RAYCASTER_H_
 

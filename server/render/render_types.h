@@ -82,7 +82,17 @@ struct RenderRequest {
   double early_termination = 0.99;
   bool shading = true;
   // Skip bricks the scene does not need (transparent, cropped, or unable to change a MIP).
+  // MIP and MinIP visit a ray's bricks by descending brick maximum (ascending minimum), so
+  // the running extreme rises early and most bricks are passed over - and those no ray
+  // samples are never decoded. The image is the same either way.
   bool skip_bricks = true;
+  // DVR: start each ray's samples a per-pixel fraction of a step late (server/render/
+  // ray_jitter.h), a deterministic hash of the pixel and `jitter_seed`, so slab sampling
+  // leaves no concentric rings. Off: every ray samples from where it enters the box (the
+  // old behaviour, for tests that need samples on a known grid). MIP, MinIP and average
+  // never jitter: their images stay exact projections of the same samples.
+  bool jitter = true;
+  uint32_t jitter_seed = 0;
   // Also produce the depth (distance from the image plane, mm) where accumulated opacity
   // first reaches 0.5; +infinity where it never does.
   bool want_depth = false;

@@ -15,6 +15,7 @@
 #include "server/render/gl/gl_keyimage.h"
 #include "server/render/keyimage_ops.h"
 #include "server/render/ray_box.h"
+#include "server/render/ray_jitter.h"
 #include "server/render/view.h"
 
 namespace voxcast {
@@ -30,7 +31,8 @@ void main() {
 
 // Mirrors CpuRayCaster::Pixel step for step; see cpu_raycaster.cc for the why of each line.
 // The ray's segment through the view box is ray_box.h's, in double precision as on the CPU
-// (kRayBoxGlsl is pasted in after this prelude).
+// (kRayBoxGlsl is pasted in after this prelude), and so is its ray-start jitter (kRayJitterGlsl,
+// the same hash of the same pixel).
 constexpr char kFragmentPrelude[] = "#version 330 core\n#extension GL_ARB_gpu_shader_fp64 : require\n";
 constexpr char kFragmentShader[] = R"(
 uniform sampler3D u_volume;
@@ -67,6 +69,8 @@ uniform float u_step;
 uniform int u_mode;      // 0 dvr, 1 mip, 2 minip, 3 average
 uniform int u_shading;
 uniform int u_skip;
+uniform int u_jitter;        // DVR: start each ray a hashed fraction of a step late (ray_jitter.h)
+uniform uint u_jitter_seed;
 uniform float u_ert;
 uniform float u_wlo;
 uniform float u_whi;
@@ -125,6 +129,10 @@ void main() {
   double t_near, t_far;
   if (!IntersectBox(dvec3(o), dvec3(d), dvec3(u_box_lo), dvec3(u_box_hi), t_near, t_far) || t_far < 0.0) return;
   t_near = max(t_near, 0.0lf);
+  // The CPU's pixel (px, py from the top-left): gl_FragCoord is the pixel centre, rows bottom-up.
+  if (u_jitter != 0) {
+    t_near += double(RayJitter(uint(gl_FragCoord.x), uint(u_size.y - gl_FragCoord.y), u_jitter_seed)) * double(u_step);
+  }
   int count = int(SampleAtOrAfter(t_near, t_far, double(u_step)));  // samples in [t_near, t_far)
   float t0 = float(t_near);
   vec4 acc = vec4(0.0);
@@ -290,7 +298,7 @@ class GlRayCaster final : public RenderBackend {
                "shared with the CPU needs; use --backend cpu";
       return false;
     }
-    const std::string fragment = std::string(kFragmentPrelude) + kRayBoxGlsl + kFragmentShader;
+    const std::string fragment = std::string(kFragmentPrelude) + kRayBoxGlsl + kRayJitterGlsl + kFragmentShader;
     program_ = LinkProgram(kVertexShader, fragment.c_str(), error);
     if (!program_) return false;
     glGenVertexArrays(1, &vao_);
@@ -467,6 +475,8 @@ class GlRayCaster final : public RenderBackend {
     glUniform1i(loc("u_mode"), static_cast<int>(req.mode));
     glUniform1i(loc("u_shading"), req.shading ? 1 : 0);
     glUniform1i(loc("u_skip"), req.skip_bricks ? 1 : 0);
+    glUniform1i(loc("u_jitter"), req.mode == RenderMode::kDvr && req.jitter ? 1 : 0);
+    glUniform1ui(loc("u_jitter_seed"), req.jitter_seed);
     glUniform1f(loc("u_ert"), static_cast<float>(req.early_termination));
     glUniform1f(loc("u_wlo"), static_cast<float>(plan.window_lo));
     glUniform1f(loc("u_whi"), static_cast<float>(plan.window_hi));
