@@ -96,7 +96,7 @@ voxcast_fuzz_target(voxcast_tree_json fuzz/tree_json_fuzzer.cc voxcast_vessel_cl
 add_test(NAME voxcast_unit_plan_keyblock_corpus_replay
   COMMAND voxcast_unit_plan_replay ${CMAKE_CURRENT_SOURCE_DIR}/fuzz/corpus/keyblock)
 
-add_executable(voxcast_render_test unit/render_test.cc)
+add_executable(voxcast_render_test unit/render_test.cc unit/render_skip_test.cc unit/render_jitter_test.cc)
 target_link_libraries(voxcast_render_test PRIVATE voxcast_render voxcast_metrics voxcast_testing GTest::gtest_main)
 add_dependencies(voxcast_render_test voxcast_gl_egl voxcast_gl_osmesa)
 gtest_discover_tests(voxcast_render_test DISCOVERY_TIMEOUT 60)

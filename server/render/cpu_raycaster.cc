@@ -173,15 +173,23 @@ struct Caster {
     float key;  // MIP: the brick's maximum; MinIP: its minimum
   };
 
+  static constexpr bool kOrderCells = true;
+  // Per-row scratch space of the value-ordered traversal: a ray's bricks, a brick's cells.
+  struct Scratch {
+    std::vector<Segment> segments, cell_runs;
+  };
+
   void Row(int py) {
     int64_t row_samples = 0;
-    std::vector<Segment> segments;
-    for (int px = 0; px < width; ++px) row_samples += Pixel(px, py, segments);
+    Scratch scratch;
+    for (int px = 0; px < width; ++px) row_samples += Pixel(px, py, scratch);
     samples += row_samples;
   }
 
-  // Returns the number of samples taken. `segments`: scratch space.
-  int64_t Pixel(int px, int py, std::vector<Segment>& segments) {
+  // Returns the number of samples taken.
+  int64_t Pixel(int px, int py, Scratch& scratch) {
+    std::vector<Segment>& segments = scratch.segments;
+    std::vector<Segment>& cell_runs = scratch.cell_runs;
     Vec3d o3, d3, light;
     view.Ray(px, py, width, height, o3, d3, &light);
     float* rgba = &out.rgba[(static_cast<size_t>(py) * width + px) * 4];
@@ -213,6 +221,20 @@ struct Caster {
       return std::min(count, std::max(k + 1, SampleAtOrAfter(t0, exit, step)));
     };
     bool done = false;
+    // The cell of brick `b` holding sample k (its index in the brick, `ci`) and the first
+    // sample past it, at most k_brick.
+    auto cell_of = [&](int64_t k, int64_t k_brick, const int64_t b[3], int64_t& ci) {
+      const double tc = t0 + k * step;
+      int64_t c[3];
+      for (int a = 0; a < 3; ++a) {
+        const double q = o[a] + tc * d[a];
+        c[a] = std::clamp<int64_t>(static_cast<int64_t>(q * (1.0 / kCellSize)), b[a] * kCellsPerBrick,
+                                   b[a] * kCellsPerBrick + kCellsPerBrick - 1);
+      }
+      ci = ((c[2] - b[2] * kCellsPerBrick) * kCellsPerBrick + (c[1] - b[1] * kCellsPerBrick)) * kCellsPerBrick +
+           (c[0] - b[0] * kCellsPerBrick);
+      return std::min(k_brick, next_k(k, CubeExit(o, d, inv_d, c, kCellSize)));
+    };
     // Samples k .. k_brick - 1, all in brick `b`: cell by cell, skipping the cells that
     // cannot change the pixel.
     auto walk_brick = [&](int64_t k, int64_t k_brick, const int64_t b[3], const LoadedBrick& lb,
@@ -221,16 +243,8 @@ struct Caster {
       const BrickRange* cells = lb.cells;
       while (k < k_brick && !done) {
         // Cells: the same skipping, at a finer grain, inside a brick.
-        const double tc = t0 + k * step;
-        int64_t c[3], ci = 0;
-        for (int a = 0; a < 3; ++a) {
-          const double q = o[a] + tc * d[a];
-          c[a] = std::clamp<int64_t>(static_cast<int64_t>(q * (1.0 / kCellSize)), b[a] * kCellsPerBrick,
-                                     b[a] * kCellsPerBrick + kCellsPerBrick - 1);
-        }
-        ci = ((c[2] - b[2] * kCellsPerBrick) * kCellsPerBrick + (c[1] - b[1] * kCellsPerBrick)) * kCellsPerBrick +
-             (c[0] - b[0] * kCellsPerBrick);
-        const int64_t k_cell = std::min(k_brick, next_k(k, CubeExit(o, d, inv_d, c, kCellSize)));
+        int64_t ci;
+        const int64_t k_cell = cell_of(k, k_brick, b, ci);
         bool skip_cell = false;
         if (req.skip_bricks) {
           if (cell_needed) skip_cell = cell_needed[ci] == 0;
@@ -306,7 +320,33 @@ struct Caster {
         if (mip ? s.key <= extreme : s.key >= extreme) break;
         const LoadedBrick* lb = store.Get(s.brick);
         if (!lb) return taken;  // a failed load: Render reports it
-        walk_brick(s.k0, s.k1, s.b, *lb, nullptr);
+        if (!kOrderCells) {
+          walk_brick(s.k0, s.k1, s.b, *lb, nullptr);
+          continue;
+        }
+        // The brick's cells along the ray, by value too (their ranges came with the brick).
+        cell_runs.clear();
+        for (int64_t k = s.k0; k < s.k1;) {
+          int64_t ci;
+          const int64_t k_cell = cell_of(k, s.k1, s.b, ci);
+          cell_runs.push_back({k, k_cell, ci, {0, 0, 0}, mip ? lb->cells[ci].max : lb->cells[ci].min});
+          k = k_cell;
+        }
+        if (mip) {
+          std::sort(cell_runs.begin(), cell_runs.end(), [](const Segment& a, const Segment& b) { return a.key > b.key; });
+        } else {
+          std::sort(cell_runs.begin(), cell_runs.end(), [](const Segment& a, const Segment& b) { return a.key < b.key; });
+        }
+        for (const Segment& c : cell_runs) {
+          if (mip ? c.key <= extreme : c.key >= extreme) break;
+          for (int64_t k = c.k0; k < c.k1; ++k) {
+            const double ts = t0 + k * step;
+            const float v = BrickStore::Trilinear(lb->samples, s.b, o[0] + ts * d[0], o[1] + ts * d[1], o[2] + ts * d[2]);
+            extreme = mip ? std::max<double>(extreme, v) : std::min<double>(extreme, v);
+          }
+          taken += c.k1 - c.k0;
+          hits += c.k1 - c.k0;
+        }
       }
     } else {
       for (int64_t k = 0; k < count && !done;) {

@@ -545,7 +545,7 @@ ImageError Compare(const RenderImage& ref, const RenderImage& test) {
 }
 
 // Renders `r` on the backend under test and on the CPU reference; the GL image must match
-// (PSNR >= 40 dB, E_T <= 1) and skip the same bricks. Returns the reference's statistics
+// (PSNR >= 40 dB, E_T <= 1) and skip the same bricks (MIP and MinIP: no more than the CPU). Returns the reference's statistics
 // (bricks_total -1 when a render failed).
 RenderStats ExpectMatchesCpu(RenderBackend& backend, const Study& s, const RenderRequest& r) {
   auto ref = RenderCpu(s, r);
@@ -559,7 +559,13 @@ RenderStats ExpectMatchesCpu(RenderBackend& backend, const Study& s, const Rende
   const ImageError e = Compare(*ref, *gl);
   EXPECT_GE(e.psnr_db, 40) << RenderModeName(r.mode);
   EXPECT_LE(e.e_t, 1.0) << RenderModeName(r.mode);
-  EXPECT_EQ(gl->stats.bricks_skipped, ref->stats.bricks_skipped) << RenderModeName(r.mode);
+  if (r.skip_bricks && (r.mode == RenderMode::kMip || r.mode == RenderMode::kMinIp)) {
+    // The CPU visits a ray's bricks by value and decodes only those some ray reads; GL
+    // uploads every brick the plan keeps.
+    EXPECT_GE(ref->stats.bricks_skipped, gl->stats.bricks_skipped) << RenderModeName(r.mode);
+  } else {
+    EXPECT_EQ(gl->stats.bricks_skipped, ref->stats.bricks_skipped) << RenderModeName(r.mode);
+  }
   return ref->stats;
 }
 
