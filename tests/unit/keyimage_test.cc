@@ -83,6 +83,7 @@ RenderImage RegularOfDecoded(keyblock::KeyBlockReader& reader, const RenderReque
   CpuRayCaster cpu;
   RenderRequest r = req;
   r.frame = 0;
+  r.jitter = false;  // KeyImages sample from each ray's entry; the regular render must too
   return cpu.Render(frame, source, r).value();
 }
 

@@ -15,6 +15,7 @@
 #include "common/tf/transfer_function.h"
 #include "common/volume/bricks.h"
 #include "server/render/cpu_raycaster.h"
+#include "server/render/gl_backend_loader.h"
 #include "server/render/ray_jitter.h"
 #include "server/render/image_io.h"
 #include <cstdlib>
@@ -181,6 +182,36 @@ TEST(RayJitter, OnASmoothShellTheJitteredImageIsCloserToTheOversampledReference)
             << " dB; after a 7x7 box filter: jittered " << s_jit << " dB, fixed start " << s_fix << " dB\n";
   EXPECT_GT(p_jit, p_fix);
   EXPECT_GT(s_jit, s_fix + 3) << "the fixed start's error is structured (rings); the jittered one averages out";
+}
+
+// The GL ray caster pastes in the same hash (kRayJitterGlsl): its jittered image is the
+// CPU's jittered one, much closer to it than to the CPU's fixed-start image.
+TEST(RayJitter, GlBackendsJitterLikeTheCpu) {
+  const Study s = SmoothShell(8);
+  RenderRequest r = ShellView(true);
+  r.width = r.height = 96;
+  r.camera.azimuth_deg = 20;
+  r.camera.elevation_deg = 10;
+  const RenderImage cpu_jittered = Render(s, r).value();
+  r.jitter = false;
+  const RenderImage cpu_fixed = Render(s, r).value();
+  r.jitter = true;
+  int tried = 0;
+  for (const char* name : {"egl", "osmesa"}) {
+    auto backend = LoadGlBackend(name);
+    if (!backend.ok()) {
+      std::cout << name << " unavailable here: " << backend.status().message() << "\n";
+      continue;
+    }
+    ++tried;
+    StudyBrickSource bricks(s);
+    const RenderImage gl = (*backend)->Render(s, bricks, r).value();
+    const double same = Psnr(cpu_jittered, gl), other = Psnr(cpu_fixed, gl);
+    std::cout << name << ": PSNR against the CPU jittered " << same << " dB, fixed start " << other << " dB\n";
+    EXPECT_GE(same, 40) << name;
+    EXPECT_GT(same, other + 5) << name << ": the same per-pixel offsets";
+  }
+  if (tried == 0) GTEST_SKIP() << "no GL backend here";
 }
 
 }  // namespace
