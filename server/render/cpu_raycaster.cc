@@ -173,10 +173,15 @@ struct Caster {
     float key;  // MIP: the brick's maximum; MinIP: its minimum
   };
 
-  static constexpr bool kOrderCells = true;
+  // One cell of a visited brick along the ray: samples [k0, k1) and the cell's bound.
+  struct Run {
+    int64_t k0, k1;
+    float key;
+  };
   // Per-row scratch space of the value-ordered traversal: a ray's bricks, a brick's cells.
   struct Scratch {
-    std::vector<Segment> segments, cell_runs;
+    std::vector<Segment> segments;
+    std::vector<Run> cell_runs;
   };
 
   void Row(int py) {
@@ -189,7 +194,7 @@ struct Caster {
   // Returns the number of samples taken.
   int64_t Pixel(int px, int py, Scratch& scratch) {
     std::vector<Segment>& segments = scratch.segments;
-    std::vector<Segment>& cell_runs = scratch.cell_runs;
+    std::vector<Run>& cell_runs = scratch.cell_runs;
     Vec3d o3, d3, light;
     view.Ray(px, py, width, height, o3, d3, &light);
     float* rgba = &out.rgba[(static_cast<size_t>(py) * width + px) * 4];
@@ -320,24 +325,22 @@ struct Caster {
         if (mip ? s.key <= extreme : s.key >= extreme) break;
         const LoadedBrick* lb = store.Get(s.brick);
         if (!lb) return taken;  // a failed load: Render reports it
-        if (!kOrderCells) {
-          walk_brick(s.k0, s.k1, s.b, *lb, nullptr);
-          continue;
-        }
         // The brick's cells along the ray, by value too (their ranges came with the brick).
+        // On the chest CT's MIP at 512² this takes 3.77 M samples where bricks alone, cells
+        // front to back, take 4.55 M (docs/results/render.md).
         cell_runs.clear();
         for (int64_t k = s.k0; k < s.k1;) {
           int64_t ci;
           const int64_t k_cell = cell_of(k, s.k1, s.b, ci);
-          cell_runs.push_back({k, k_cell, ci, {0, 0, 0}, mip ? lb->cells[ci].max : lb->cells[ci].min});
+          cell_runs.push_back({k, k_cell, mip ? lb->cells[ci].max : lb->cells[ci].min});
           k = k_cell;
         }
         if (mip) {
-          std::sort(cell_runs.begin(), cell_runs.end(), [](const Segment& a, const Segment& b) { return a.key > b.key; });
+          std::sort(cell_runs.begin(), cell_runs.end(), [](const Run& a, const Run& b) { return a.key > b.key; });
         } else {
-          std::sort(cell_runs.begin(), cell_runs.end(), [](const Segment& a, const Segment& b) { return a.key < b.key; });
+          std::sort(cell_runs.begin(), cell_runs.end(), [](const Run& a, const Run& b) { return a.key < b.key; });
         }
-        for (const Segment& c : cell_runs) {
+        for (const Run& c : cell_runs) {
           if (mip ? c.key <= extreme : c.key >= extreme) break;
           for (int64_t k = c.k0; k < c.k1; ++k) {
             const double ts = t0 + k * step;
@@ -427,7 +430,7 @@ absl::StatusOr<RenderImage> CpuRayCaster::Render(const Study& study, BrickSource
     }
     out.samples = cache_[i]->samples->data();
     out.cells = cache_[i]->cells.data();
-    if (dvr) {
+    if (dvr) {  // DVR loads before the rays (not lazily), so no ray reads this meanwhile
       for (int c = 0; c < kCellsPerBrick3; ++c) {
         const BrickRange& r = cache_[i]->cells[c];
         store.cell_needed[i * kCellsPerBrick3 + c] =
