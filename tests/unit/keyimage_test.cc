@@ -103,6 +103,7 @@ RenderImage RegularOfDecoded(keyblock::KeyBlockReader& reader, const RenderReque
   RenderRequest r = req;
   r.frame = 0;
   if (!r.camera.visible) r.camera.visible = SeriesVisibleBox(reader, req, range);
+  r.jitter = false;  // KeyImages sample from each ray's entry; the regular render must too
   return cpu.Render(frame, source, r).value();
 }
 
