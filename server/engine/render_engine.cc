@@ -161,9 +161,16 @@ absl::StatusOr<FrameResult> RenderEngine::Render(RenderCall call, bool coarse, b
   out.cache_misses = after.misses - before.misses;
   out.timings.open_ms = open_ms;
   out.timings.wait_ms = std::chrono::duration<double, std::milli>(t_start - t_queued).count();
-  out.timings.plan_ms = image.stats.plan_ms;
-  out.timings.bricks_ms = image.stats.bricks_ms;
-  out.timings.cast_ms = image.stats.cast_ms;
+  if (image.stats.method == "keyimage") {
+    // KeyImages (§2.2.2): visiting the table and gathering voxels is the plan and the
+    // bricks; ray casting the new KeyImages and composing them, the cast.
+    out.timings.bricks_ms = image.stats.prepare_ms;
+    out.timings.cast_ms = image.stats.keyimage_ms + image.stats.compose_ms;
+  } else {
+    out.timings.plan_ms = image.stats.plan_ms;
+    out.timings.bricks_ms = image.stats.bricks_ms;
+    out.timings.cast_ms = image.stats.cast_ms;
+  }
   out.timings.encode_ms = out.encode_ms;
   out.timings.total_ms = MsSince(t_call);
   // A frame far above interactive sizes leaves its buffers' pages to the kernel.
