@@ -188,42 +188,48 @@ absl::StatusOr<std::optional<FrameResult>> RenderEngine::Preview(RenderCall call
   if (static_cast<int64_t>(call.view.width) * call.view.height > options_.max_pixels) return std::nullopt;  // Render says why
   VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<Volume> vol, volumes_->Open(call.study_id, call.codec));
   const double open_ms = MsSince(t_call);
-  if (!vol->esw) return std::nullopt;
-  if (vol->kbk && call.keyimages) return std::nullopt;
+  if (!vol->esw && !vol->kbk) return std::nullopt;
   VOXCAST_RETURN_IF_ERROR(ValidateRenderCall(call, vol->facts(), TfSources::kPresetOrJson));
   {
     std::lock_guard<std::mutex> lock(vol->coarse_mu);
     if (!vol->full_frames.empty()) return std::nullopt;  // not cold: its bricks are (being) decoded
   }
+  const auto t_level = Clock::now();
+  VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<const CoarseLevel> level, VolumeSet::Coarse(*vol, call.view.frame));
+  const double level_ms = MsSince(t_level);
+  const std::array<int, 3>& f = level->factor;
   RenderRequest req = call.view;
   req.width = std::max(1, req.width / 2);
   req.height = std::max(1, req.height / 2);
-  // Steps are in units of the smallest spacing, four times the frame's on the coarse grid:
-  // the same step takes a quarter of the samples along each ray, each one standing for
-  // four times the frame's distance in the opacity correction.
-  req.opacity_step = req.step * esw::kCubeEdge;
+  // Steps are in units of the smallest spacing, `f` times the frame's on the coarse grid:
+  // the same step takes fewer samples along each ray, each one standing for as much more
+  // of the frame's distance in the opacity correction.
+  const Study& full = vol->study();
+  const double full_min = std::min({full.spacing[0], full.spacing[1], full.spacing[2]});
+  const double coarse_min =
+      std::min({level->study.spacing[0], level->study.spacing[1], level->study.spacing[2]});
+  req.opacity_step = req.step * coarse_min / full_min;
   if (req.crop) {
     for (int a = 0; a < 3; ++a) {
-      req.crop->lo[a] /= esw::kCubeEdge;
-      req.crop->hi[a] /= esw::kCubeEdge;
+      req.crop->lo[a] /= f[a];
+      req.crop->hi[a] /= f[a];
     }
   }
   req.frame = 0;  // the coarse level holds one frame
   // The camera frames what the full frame frames: the visible part of the study's own
   // bricks (over every frame, from the range tables), moved onto the coarse grid, whose
-  // voxel i is the full grid's 4i + 1.5.
+  // voxel i is the full grid's f i + (f - 1) / 2.
   {
-    const TransferLut lut = BakeForRendering(call.view, vol->study(), vol->source->StudyRange());
+    const TransferLut lut = BakeForRendering(call.view, full, vol->source->StudyRange());
     VOXCAST_ASSIGN_OR_RETURN(std::optional<IndexBox> visible, VisibleBox(call.view, *vol->source, lut));
     if (visible) {
       for (int a = 0; a < 3; ++a) {
-        visible->lo[a] = (visible->lo[a] - 1.5) / esw::kCubeEdge;
-        visible->hi[a] = (visible->hi[a] - 1.5) / esw::kCubeEdge;
+        visible->lo[a] = (visible->lo[a] - (f[a] - 1) / 2.0) / f[a];
+        visible->hi[a] = (visible->hi[a] - (f[a] - 1) / 2.0) / f[a];
       }
       req.camera.visible = visible;
     }
   }
-  std::shared_ptr<const CoarseLevel> level;
   RenderImage image;
   std::string backend_name, renderer;
   RenderScheduler::Task task;
@@ -231,12 +237,8 @@ absl::StatusOr<std::optional<FrameResult>> RenderEngine::Preview(RenderCall call
   task.affinity = absl::StrCat(vol->encoding.key, "/", vol->encoding.created_unix_ms);
   Clock::time_point t_start;
   const auto t_queued = Clock::now();
-  double level_ms = 0;
   task.run = [&](int worker) -> absl::Status {
     t_start = Clock::now();
-    const auto t_level = Clock::now();
-    VOXCAST_ASSIGN_OR_RETURN(level, VolumeSet::Coarse(*vol, call.view.frame));
-    level_ms = MsSince(t_level);
     VOXCAST_ASSIGN_OR_RETURN(RenderBackend * backend, workers_[worker]->Backend(call.backend));
     backend_name = backend->name();
     renderer = backend->renderer();
@@ -258,7 +260,7 @@ absl::StatusOr<std::optional<FrameResult>> RenderEngine::Preview(RenderCall call
   out.renderer = renderer;
   out.server = instance_;
   out.method = "preview";
-  out.note = "preview from the ESW cube means (a quarter of the resolution per axis); the full frame follows";
+  out.note = level->what;
   out.bricks_total = image.stats.bricks_total;
   out.bricks_skipped = image.stats.bricks_skipped;
   out.timings.open_ms = open_ms;

@@ -2,6 +2,9 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
+#include <cstring>
+#include <map>
 
 #include "absl/strings/str_cat.h"
 #include "common/base/status_macros.h"
@@ -179,8 +182,57 @@ absl::StatusOr<Study> VolumeSet::DecodeWholeFrame(Volume& vol, int64_t t) {
   return frame;
 }
 
+namespace {
+
+template <typename T>
+void StoreValues(const std::vector<int32_t>& values, Study& s) {
+  auto f = s.Frame<T>(0);
+  for (size_t i = 0; i < values.size(); ++i) f[i] = static_cast<T>(values[i]);
+}
+
+// The mean of each KeyBlock record `voxels` (count values of the file's type) as lrint.
+template <typename T>
+int32_t RecordMean(const char* voxels, size_t count) {
+  double sum = 0;
+  for (size_t i = 0; i < count; ++i) {
+    T v;
+    std::memcpy(&v, voxels + i * sizeof(T), sizeof(T));
+    sum += static_cast<double>(v);
+  }
+  return static_cast<int32_t>(std::lrint(sum / static_cast<double>(count)));
+}
+
+// KeyBlock frame `t` as one value per block: the mean of the KeyBlock the block refers to
+// (thesis §2.2.1: every block of a frame is represented by a KeyBlock of its group).
+absl::StatusOr<std::vector<int32_t>> KeyBlockMeans(keyblock::KeyBlockReader& r, int64_t t) {
+  const keyblock::KeyBlockIndex& x = r.index();
+  VOXCAST_ASSIGN_OR_RETURN(std::vector<uint32_t> table, r.FrameTable(t));
+  const size_t group = r.GroupOf(t);
+  const size_t count = static_cast<size_t>(x.block[0]) * x.block[1] * x.block[2];
+  std::map<uint32_t, int32_t> means;  // KeyBlocks are shared by many blocks
+  std::vector<int32_t> out(table.size());
+  for (size_t i = 0; i < table.size(); ++i) {
+    auto it = means.find(table[i]);
+    if (it == means.end()) {
+      VOXCAST_ASSIGN_OR_RETURN(keyblock::KeyBlockReader::KeyBlockRef k, r.KeyBlock(group, table[i]));
+      int32_t m = 0;
+      switch (x.type) {
+        case VoxelType::kU8: m = RecordMean<uint8_t>(k.voxels, count); break;
+        case VoxelType::kI16: m = RecordMean<int16_t>(k.voxels, count); break;
+        case VoxelType::kU16: m = RecordMean<uint16_t>(k.voxels, count); break;
+        case VoxelType::kF32: m = static_cast<int32_t>(std::lrint(RecordMean<float>(k.voxels, count))); break;
+      }
+      it = means.emplace(table[i], m).first;
+    }
+    out[i] = it->second;
+  }
+  return out;
+}
+
+}  // namespace
+
 absl::StatusOr<std::shared_ptr<const CoarseLevel>> VolumeSet::Coarse(Volume& vol, int64_t t) {
-  if (!vol.esw) {
+  if (!vol.esw && !vol.kbk) {
     return absl::UnimplementedError(absl::StrCat("study ", vol.study_id, ": its ", StoredCodecName(vol.encoding.codec),
                                                  " encoding has no coarse level"));
   }
@@ -189,24 +241,46 @@ absl::StatusOr<std::shared_ptr<const CoarseLevel>> VolumeSet::Coarse(Volume& vol
     if (frame == t) return level;
   }
   const auto t0 = std::chrono::steady_clock::now();
-  VOXCAST_ASSIGN_OR_RETURN(esw::Region means, vol.esw->DecodeCubeMeans(t));
-  const Dims d{means.box.size(0), means.box.size(1), means.box.size(2), 1};
   auto level = std::make_shared<CoarseLevel>();
-  VOXCAST_ASSIGN_OR_RETURN(level->study, Study::Create(d, vol.esw->type()));
-  const Study& meta = vol.esw->metadata();
-  container::CopyStudyMetadata(meta, {0, 0, 0}, t, 1, level->study);
-  // Cube (i, j, k) covers voxels 4i .. 4i + 3: its centre is voxel 4i + 1.5 of the frame.
-  for (int a = 0; a < 3; ++a) level->study.spacing[a] = meta.spacing[a] * esw::kCubeEdge;
-  for (int r = 0; r < 3; ++r) {
-    for (int a = 0; a < 3; ++a) level->study.origin[r] += meta.direction[3 * a + r] * meta.spacing[a] * 1.5;
+  std::vector<int32_t> values;
+  Dims d;
+  VoxelType type;
+  const Study* meta;
+  if (vol.esw) {
+    VOXCAST_ASSIGN_OR_RETURN(esw::Region means, vol.esw->DecodeCubeMeans(t));
+    d = Dims{means.box.size(0), means.box.size(1), means.box.size(2), 1};
+    values = std::move(means.voxels);
+    type = vol.esw->type();
+    meta = &vol.esw->metadata();
+    level->factor = {esw::kCubeEdge, esw::kCubeEdge, esw::kCubeEdge};
+    level->what = "preview from the ESW cube means (a quarter of the resolution per axis); the full frame follows";
+  } else {
+    std::lock_guard<std::mutex> reader_lock(vol.reader_mu);
+    const keyblock::KeyBlockIndex& x = vol.kbk->index();
+    if (t < 0 || t >= x.dims.t) return absl::OutOfRangeError(absl::StrCat("frame ", t, " outside 0..", x.dims.t - 1));
+    VOXCAST_ASSIGN_OR_RETURN(values, KeyBlockMeans(*vol.kbk, t));
+    const std::array<int64_t, 3> g = keyblock::BlockGrid(x);
+    d = Dims{g[0], g[1], g[2], 1};
+    type = x.type;
+    meta = &vol.kbk->metadata();
+    level->factor = {x.block[0], x.block[1], x.block[2]};
+    level->what = absl::StrCat("preview from the KeyBlock means (one value per ", x.block[0], "x", x.block[1], "x",
+                               x.block[2], " block); the full frame follows");
   }
-  Study& s = level->study;
-  const size_t n = means.voxels.size();
-  switch (s.type()) {
-    case VoxelType::kU8: for (size_t i = 0; i < n; ++i) s.Frame<uint8_t>(0)[i] = static_cast<uint8_t>(means.voxels[i]); break;
-    case VoxelType::kI16: for (size_t i = 0; i < n; ++i) s.Frame<int16_t>(0)[i] = static_cast<int16_t>(means.voxels[i]); break;
-    case VoxelType::kU16: for (size_t i = 0; i < n; ++i) s.Frame<uint16_t>(0)[i] = static_cast<uint16_t>(means.voxels[i]); break;
-    case VoxelType::kF32: for (size_t i = 0; i < n; ++i) s.Frame<float>(0)[i] = static_cast<float>(means.voxels[i]); break;
+  VOXCAST_ASSIGN_OR_RETURN(level->study, Study::Create(d, type));
+  container::CopyStudyMetadata(*meta, {0, 0, 0}, t, 1, level->study);
+  // Coarse voxel i covers frame voxels f i .. f i + f - 1: its centre is voxel f i + (f - 1) / 2.
+  for (int a = 0; a < 3; ++a) level->study.spacing[a] = meta->spacing[a] * level->factor[a];
+  for (int r = 0; r < 3; ++r) {
+    for (int a = 0; a < 3; ++a) {
+      level->study.origin[r] += meta->direction[3 * a + r] * meta->spacing[a] * (level->factor[a] - 1) / 2.0;
+    }
+  }
+  switch (type) {
+    case VoxelType::kU8: StoreValues<uint8_t>(values, level->study); break;
+    case VoxelType::kI16: StoreValues<int16_t>(values, level->study); break;
+    case VoxelType::kU16: StoreValues<uint16_t>(values, level->study); break;
+    case VoxelType::kF32: StoreValues<float>(values, level->study); break;
   }
   level->source = std::make_unique<StudyBrickSource>(level->study, std::make_pair(vol.info.min, vol.info.max));
   level->decode_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();

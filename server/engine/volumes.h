@@ -5,6 +5,7 @@
 #ifndef VOXCAST_SERVER_ENGINE_VOLUMES_H_
 #define VOXCAST_SERVER_ENGINE_VOLUMES_H_
 
+#include <array>
 #include <condition_variable>
 #include <deque>
 #include <map>
@@ -24,12 +25,15 @@
 
 namespace voxcast {
 
-// A frame's coarse level: ESW's cube means (§3.3's mean pyramid, first level) as a volume
-// a quarter the size per axis, on the same patient grid (spacing x4, origin at the first
-// cube's centre), for a first frame drawn before the fine bricks decode.
+// A frame's coarse level, on the same patient grid as the frame (spacing times `factor`,
+// the origin at the first cell's centre), for a first frame drawn before the fine bricks
+// decode: ESW's cube means (§3.3's mean pyramid, its first level; factor 4), or the means
+// of the KeyBlocks a KeyBlock frame's blocks refer to (one value per block).
 struct CoarseLevel {
   Study study;
   std::unique_ptr<StudyBrickSource> source;  // over `study`, with the whole study's range
+  std::array<int, 3> factor = {1, 1, 1};     // frame voxels per coarse voxel, per axis
+  std::string what;                          // for the frame's note
   double decode_ms = 0;                      // reading the units and taking the means
 };
 
@@ -94,7 +98,7 @@ class VolumeSet {
   // Frame `t` of a volume decoded whole, with the study's geometry (t checked by the caller).
   static absl::StatusOr<Study> DecodeWholeFrame(Volume& vol, int64_t t);
   // Frame `t`'s coarse level (made once and kept for the few most recent frames);
-  // Unimplemented for encodings without one (the original, KeyBlock).
+  // Unimplemented for the original, which has none.
   static absl::StatusOr<std::shared_ptr<const CoarseLevel>> Coarse(Volume& vol, int64_t t);
 
  private:

@@ -427,8 +427,8 @@ TEST_F(RenderServiceTest, MovingViewGetsHalfSizeJpegThenTheFullFrameAtRest) {
 
 // A cold study's first frame at rest comes first as a preview from ESW's cube means (half
 // the size, JPEG, more_follows), then in full; once a frame has been drawn, no more
-// previews; the original and KeyBlock have no coarse level; a viewer that does not say it
-// takes previews gets none.
+// previews; KeyBlock previews from its KeyBlocks' means; the original has no coarse level;
+// a viewer that does not say it takes previews gets none.
 TEST_F(RenderServiceTest, ColdStudyGetsAPreviewFromTheCubeMeansThenTheFullFrame) {
   auto session = [&](v1::Codec codec, bool accept, int controls) {
     grpc::ClientContext ctx;
@@ -477,7 +477,15 @@ TEST_F(RenderServiceTest, ColdStudyGetsAPreviewFromTheCubeMeansThenTheFullFrame)
   EXPECT_GT(f[1].timings().total_ms(), 0);
   EXPECT_GE(f[1].timings().total_ms(), f[1].timings().cast_ms());
   EXPECT_EQ(session(v1::CODEC_ORIGINAL, true, 1).size(), 1u);
-  EXPECT_EQ(session(v1::CODEC_KEYBLOCK, true, 1).size(), 1u);
+  // KeyBlock: one value per 8x8x8 block, the mean of the KeyBlock it refers to.
+  std::vector<v1::RenderedFrame> k = session(v1::CODEC_KEYBLOCK, true, 1);
+  ASSERT_EQ(k.size(), 2u);
+  EXPECT_TRUE(k[0].more_follows());
+  EXPECT_EQ(k[0].method(), "preview");
+  EXPECT_TRUE(absl::StrContains(k[0].note(), "KeyBlock means")) << k[0].note();
+  EXPECT_EQ(k[0].width(), 48);
+  EXPECT_FALSE(k[1].more_follows());
+  EXPECT_EQ(k[1].image(), client_->Render(Params(v1::CODEC_KEYBLOCK)).value().image());
   service_->engine().Forget(id_);  // cold again
   EXPECT_EQ(session(v1::CODEC_ESW, false, 1).size(), 1u);
   EXPECT_EQ(session(v1::CODEC_ESW, true, 1).size(), 1u);  // the one just drawn warmed it
