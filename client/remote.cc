@@ -647,7 +647,7 @@ CommandSpec& WithViewOptions(CommandSpec& c, bool mode) {
       .Choices("fit", {"visible", "tight", "box"})
       .Numbers({"azimuth", "elevation", "zoom", "fov", "window", "level", "step", "bandwidth-lh"})
       .Integers({"frame", "clusters", "quality"})
-      .Switches({"perspective", "no-shading", "no-keyimage", "lossless"})
+      .Switches({"perspective", "no-shading", "no-keyimage", "no-jitter", "lossless"})
       .Choices("format", {"jpeg", "png", "webp", "exr"})
       .Choices("backend", {"cpu", "egl", "osmesa", "auto"})
       .Choices("codec", {"esw", "keyblock", "original", "auto"});
@@ -693,7 +693,7 @@ std::vector<CommandSpec> RemoteCommands() {
                            "      [--view anterior|posterior|left|right|superior|inferior] [--azimuth DEG --elevation DEG]\n"
                            "      [--zoom Z] [--fit visible|tight|box] [--perspective [--fov DEG]] [--tf PRESET|FILE.json]\n"
                            "      [--backend cpu|egl|osmesa] [--frame T] [--crop x0,y0,z0,x1,y1,z1] [--window W --level L]\n"
-                           "      [--step S] [--no-shading] [--no-keyimage] [--codec esw|keyblock|original]\n"
+                           "      [--step S] [--no-shading] [--no-jitter] [--no-keyimage] [--codec esw|keyblock|original]\n"
                            "      [--format jpeg|png|webp|exr (default: --out's type)] [--quality 1..100 (JPEG, WebP; 85)]\n"
                            "      [--lossless (WebP)] [--background-colour #RRGGBB|transparent (default #000000)]\n"
                            "      [--cluster-tf ID [--clusters N] [--bandwidth-lh PERCENT] [--cluster-opacity ID=A,...]]\n"

@@ -92,7 +92,7 @@ CommandLine Build() {
                   "       [--view anterior|posterior|left|right|superior|inferior] [--azimuth DEG --elevation DEG]\n"
                   "       [--zoom Z] [--fit visible|tight|box] [--perspective [--fov DEG]] [--tf PRESET|FILE]\n"
                   "       [--backend cpu|egl|osmesa] [--frame T] [--crop x0,y0,z0,x1,y1,z1] [--window W --level L]\n"
-                  "       [--step S] [--ert A] [--no-shading] [--no-skip] [--depth] [--no-keyimage]\n"
+                  "       [--step S] [--ert A] [--no-shading] [--no-jitter] [--no-skip] [--depth] [--no-keyimage]\n"
                   "       [--format jpeg|png|webp|exr (must match --out)] [--quality 1..100 (JPEG, WebP; 85)]\n"
                   "       [--lossless (WebP)] [--background-colour #RRGGBB|transparent (default #000000)]\n"
                   "       [--series UID] [--geometry resample|acquired|refuse]\n"
@@ -263,7 +263,7 @@ CommandLine Build() {
     WithRenderOptions(c, {"threads", "mode", "size", "out"})
         .Text({"input", "backends", "sizes", "modes"})
         .Integers({"frames"})
-        .Switches({"json", "no-jitter"});
+        .Switches({"json"});  // --no-jitter comes with the render flags
     cl.Add(std::move(c));
   }
   {

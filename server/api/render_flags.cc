@@ -117,6 +117,7 @@ absl::StatusOr<RenderCall> RenderCallFromFlags(const CliArgs& args) {
     r.camera.fit = *fit;
   }
   r.shading = !args.Has("no-shading");
+  r.jitter = !args.Has("no-jitter");
   r.skip_bricks = !args.Has("no-skip");
   r.want_depth = args.Has("depth");
   c.keyimages = !args.Has("no-keyimage");

@@ -16,7 +16,7 @@
 namespace voxcast {
 
 // --mode --size --view --azimuth --elevation --zoom --fit --perspective --fov --tf --backend
-// --frame --crop --window --level --step --ert --no-shading --no-skip --depth --no-keyimage,
+// --frame --crop --window --level --step --ert --no-shading --no-jitter --no-skip --depth --no-keyimage,
 // and the frame's encoding: --format jpeg|png|webp|exr (or the type of an image --out names;
 // both must agree), --quality Q, --lossless, --background-colour #RRGGBB|transparent. Syntax
 // only (a number that is not one, WxH, six crop entries, a view or fit by name, a colour);

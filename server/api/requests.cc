@@ -161,6 +161,7 @@ absl::StatusOr<RenderCall> RenderCallFromProto(const v1::RenderParams& p) {
   }
   v.step = p.step() != 0 ? p.step() : 0.5;
   v.shading = !p.no_shading();
+  v.jitter = !p.no_jitter();
   c.tf = p.tf();
   switch (p.format()) {
     case v1::IMAGE_FORMAT_UNSPECIFIED: c.format = FrameFormat::kAuto; break;
@@ -246,6 +247,7 @@ v1::RenderParams ToProto(const RenderCall& c) {
   }
   p.set_step(v.step);
   p.set_no_shading(!v.shading);
+  p.set_no_jitter(!v.jitter);
   switch (c.format) {
     case FrameFormat::kAuto: p.set_format(v1::IMAGE_FORMAT_UNSPECIFIED); break;
     case FrameFormat::kJpeg: p.set_format(v1::IMAGE_JPEG); break;

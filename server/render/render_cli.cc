@@ -20,7 +20,7 @@ const std::set<std::string>& RenderValuedOptions() {
 
 const std::set<std::string>& RenderFlagOptions() {
   static const auto* s = new std::set<std::string>{"perspective", "no-shading", "no-skip", "depth",
-                                                   "no-keyimage"};
+                                                   "no-keyimage", "no-jitter"};
   return *s;
 }
 

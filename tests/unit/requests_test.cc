@@ -66,6 +66,7 @@ v1::RenderParams FullRenderParams(bool flow) {
   for (int64_t v : {40, 50, 60}) p.add_crop_hi(v);
   p.set_step(0.30000000000000004);
   p.set_no_shading(true);
+  p.set_no_jitter(true);
   p.set_format(v1::IMAGE_WEBP);
   p.set_jpeg_quality(77);
   p.set_lossless(true);
@@ -147,7 +148,7 @@ TEST(Requests, RenderFlagsAndProtoGiveTheSameCall) {
                   {"step", "0.25"},           {"window", "400"},          {"level", "40.000000001"},
                   {"mode", "mip"},            {"frame", "2"},             {"crop", "1,2,3,10,20,30"},
                   {"view", "inferior"},       {"fit", "box"}};
-  args.switches = {"perspective", "no-shading"};
+  args.switches = {"perspective", "no-shading", "no-jitter"};
   auto c = RenderCallFromFlags(args);
   ASSERT_TRUE(c.ok()) << c.status();
   EXPECT_EQ(c->view.camera.azimuth_deg, 30.123456789);
@@ -158,6 +159,7 @@ TEST(Requests, RenderFlagsAndProtoGiveTheSameCall) {
   EXPECT_EQ(*back->view.level, 40.000000001);
   EXPECT_EQ(back->view.camera.view, NamedView::kInferior);
   EXPECT_EQ(back->view.camera.fit, CameraFit::kBox);
+  EXPECT_FALSE(back->view.jitter);
   // The defaults of a bare command line are the service's defaults: azimuth and elevation 0.
   auto bare = RenderCallFromFlags(CliArgs());
   ASSERT_TRUE(bare.ok());
