@@ -31,6 +31,18 @@ std::string InstanceName() {
   return absl::StrCat(host, "/", getpid());
 }
 
+// Whether the volume's coarse level (ESW cube means, KeyBlock means) has at least as many
+// voxels along its longest axis as a `width` x `height` frame has pixels along its longest.
+bool CoarseLevelCovers(const Volume& vol, int width, int height) {
+  const Dims& d = vol.study().dims();
+  std::array<int64_t, 3> f;
+  if (vol.esw) f = {esw::kCubeEdge, esw::kCubeEdge, esw::kCubeEdge};
+  else if (vol.kbk) f = {vol.kbk->index().block[0], vol.kbk->index().block[1], vol.kbk->index().block[2]};
+  else return false;
+  const int64_t longest = std::max({(d.x + f[0] - 1) / f[0], (d.y + f[1] - 1) / f[1], (d.z + f[2] - 1) / f[2]});
+  return longest >= std::max(width, height);
+}
+
 // Coarse frames (moving views, previews) are lossy: WebP when the session asked for WebP,
 // JPEG otherwise. Every format of a call goes over the one background it names.
 absl::StatusOr<std::string> EncodeFrame(const RenderImage& image, const RenderCall& call, bool coarse,
@@ -111,6 +123,14 @@ absl::StatusOr<FrameResult> RenderEngine::Render(RenderCall call, bool coarse, b
   VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<Volume> vol, volumes_->Open(call.study_id, call.codec));
   const double open_ms = MsSince(t_call);
   VOXCAST_RETURN_IF_ERROR(ValidateRenderCall(call, vol->facts(), TfSources::kPresetOrJson));
+  // Level of detail: a moving view of a study with more coarse-level voxels across than the
+  // coarse frame has pixels is drawn from the coarse level; the full frame at rest from the
+  // bricks. Cost then follows what the frame can show, not the study's size.
+  if (coarse && !call.cluster_tf && !call.flow && CoarseLevelCovers(*vol, req.width / 2, req.height / 2)) {
+    VOXCAST_ASSIGN_OR_RETURN(FrameResult out, RenderFromCoarse(call, *vol, t_call, open_ms));
+    out.method = "coarse level";
+    return out;
+  }
   if (coarse) req.width = std::max(1, req.width / 2), req.height = std::max(1, req.height / 2);
   if (call.cluster_tf) {
     VOXCAST_ASSIGN_OR_RETURN(req.classification, tfs_.Classification(*call.cluster_tf, call.study_id, req.frame));
@@ -194,6 +214,15 @@ absl::StatusOr<std::optional<FrameResult>> RenderEngine::Preview(RenderCall call
     std::lock_guard<std::mutex> lock(vol->coarse_mu);
     if (!vol->full_frames.empty()) return std::nullopt;  // not cold: its bricks are (being) decoded
   }
+  VOXCAST_ASSIGN_OR_RETURN(FrameResult out, RenderFromCoarse(call, *vol, t_call, open_ms));
+  out.more_follows = true;
+  return out;
+}
+
+// The frame `call` asks for, at half its width and height, from the volume's coarse level.
+absl::StatusOr<FrameResult> RenderEngine::RenderFromCoarse(const RenderCall& call, Volume& volume,
+                                                           Clock::time_point t_call, double open_ms) {
+  Volume* vol = &volume;
   const auto t_level = Clock::now();
   VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<const CoarseLevel> level, VolumeSet::Coarse(*vol, call.view.frame));
   const double level_ms = MsSince(t_level);
@@ -254,7 +283,6 @@ absl::StatusOr<std::optional<FrameResult>> RenderEngine::Preview(RenderCall call
   out.width = image.width;
   out.height = image.height;
   out.coarse = true;
-  out.more_follows = true;
   out.render_ms = image.stats.ms;
   out.backend = backend_name;
   out.renderer = renderer;

@@ -17,6 +17,7 @@
 #ifndef VOXCAST_SERVER_ENGINE_RENDER_ENGINE_H_
 #define VOXCAST_SERVER_ENGINE_RENDER_ENGINE_H_
 
+#include <chrono>
 #include <cstdint>
 #include <memory>
 #include <mutex>
@@ -56,8 +57,10 @@ class RenderEngine {
   RenderEngine& operator=(const RenderEngine&) = delete;
 
   // Validates `call` (ValidateRenderCall, and the server's --max-pixels) and renders it.
-  // `coarse`: at half width and height as JPEG (a moving view). `prefetch_next`: in 4-D
-  // playback, decode the bricks the same view needs in the next frame while this one travels.
+  // `coarse`: at half width and height as JPEG (a moving view); from the coarse level
+  // (method "coarse level") where that has as many voxels across as the frame pixels.
+  // `prefetch_next`: in 4-D playback, decode the bricks the same view needs in the next
+  // frame while this one travels.
   absl::StatusOr<FrameResult> Render(RenderCall call, bool coarse, bool prefetch_next);
 
   // A preview of `call` from the encoding's coarse level, for a study no frame has been
@@ -94,6 +97,8 @@ class RenderEngine {
 
  private:
   // Renders the validated `call` on a worker into `image`.
+  absl::StatusOr<FrameResult> RenderFromCoarse(const RenderCall& call, Volume& vol,
+                                               std::chrono::steady_clock::time_point t_call, double open_ms);
   absl::Status RenderOnWorker(int worker, Volume& vol, const RenderCall& call, const RenderRequest& req, bool coarse,
                               bool prefetch, RenderImage& image, std::string& backend_name, std::string& renderer);
   absl::Status RenderFlow(RenderBackend& backend, Volume& vol, const RenderCall& call, const RenderRequest& req,

@@ -491,6 +491,37 @@ TEST_F(RenderServiceTest, ColdStudyGetsAPreviewFromTheCubeMeansThenTheFullFrame)
   EXPECT_EQ(session(v1::CODEC_ESW, true, 1).size(), 1u);  // the one just drawn warmed it
 }
 
+// Level of detail: a moving view whose coarse frame has no more pixels across than the
+// coarse level has voxels is drawn from the coarse level (ESW's cube means: 18 across this
+// 70x45x37 phantom); a larger one, and the frame at rest, from the bricks.
+TEST_F(RenderServiceTest, MovingViewOfAStudyLargerThanItsFrameIsDrawnFromTheCoarseLevel) {
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
+  auto stream = client_->renderer().Session(&ctx);
+  auto send = [&](uint64_t id, int width, int height, bool moving) {
+    v1::RenderControl c;
+    c.set_control_id(id);
+    *c.mutable_params() = Params(v1::CODEC_ESW);
+    c.mutable_params()->set_width(width);
+    c.mutable_params()->set_height(height);
+    c.set_moving(moving);
+    EXPECT_TRUE(stream->Write(c));
+    v1::RenderedFrame f;
+    EXPECT_TRUE(stream->Read(&f));
+    EXPECT_EQ(f.error(), "");
+    return f;
+  };
+  const v1::RenderedFrame small = send(1, 32, 24, true);
+  EXPECT_EQ(small.method(), "coarse level");
+  EXPECT_TRUE(small.coarse());
+  EXPECT_EQ(small.width(), 16);
+  EXPECT_EQ(small.height(), 12);
+  EXPECT_EQ(send(2, 40, 36, true).method(), "");  // 20 pixels across: more than 18 voxels
+  EXPECT_EQ(send(3, 32, 24, false).method(), "");  // at rest: the bricks
+  stream->WritesDone();
+  EXPECT_TRUE(stream->Finish().ok());
+}
+
 TEST_F(RenderServiceTest, PlaybackPrefetchesTheNextFramesBricks) {
   grpc::ClientContext ctx;
   ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
