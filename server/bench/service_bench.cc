@@ -9,7 +9,6 @@
 #include <array>
 #include <cmath>
 #include <chrono>
-#include <csetjmp>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -19,9 +18,6 @@
 #include <thread>
 
 #include <grpcpp/grpcpp.h>
-// jpeglib.h needs FILE and size_t declared first.
-#include <cstdio>
-#include <jpeglib.h>
 #include <nlohmann/json.hpp>
 
 #include "absl/strings/numbers.h"
@@ -237,46 +233,20 @@ struct Rgb {
   std::vector<uint8_t> rgb;
 };
 
-// A frame's image as 8-bit RGB (JPEG through libjpeg-turbo; PNG through libpng, composited
-// over black as it was rendered).
-absl::StatusOr<Rgb> DecodeFrameImage(const v1::RenderedFrame& f, const std::string& scratch) {
+// A frame's image as 8-bit RGB (JPEG, PNG or WebP, through their libraries; a PNG is
+// opaque over the session's background, as it was sent).
+absl::StatusOr<Rgb> DecodeFrameImage(const v1::RenderedFrame& f) {
+  absl::StatusOr<Rgba8Image> rgba = f.format() == v1::IMAGE_JPEG   ? DecodeJpeg(f.image())
+                                    : f.format() == v1::IMAGE_PNG  ? DecodePng(f.image())
+                                    : f.format() == v1::IMAGE_WEBP ? DecodeWebp(f.image())
+                                                                   : absl::InvalidArgumentError("an EXR frame");
+  if (!rgba.ok()) return rgba.status();
   Rgb out;
-  if (f.format() == v1::IMAGE_JPEG) {
-    struct Err {
-      jpeg_error_mgr mgr;
-      std::jmp_buf jump;
-    } err;
-    jpeg_decompress_struct cinfo;
-    cinfo.err = jpeg_std_error(&err.mgr);
-    err.mgr.error_exit = [](j_common_ptr c) { std::longjmp(reinterpret_cast<Err*>(c->err)->jump, 1); };
-    if (setjmp(err.jump)) {
-      jpeg_destroy_decompress(&cinfo);
-      return absl::DataLossError("a corrupt JPEG frame");
-    }
-    jpeg_create_decompress(&cinfo);
-    jpeg_mem_src(&cinfo, reinterpret_cast<const unsigned char*>(f.image().data()), f.image().size());
-    jpeg_read_header(&cinfo, TRUE);
-    cinfo.out_color_space = JCS_RGB;
-    jpeg_start_decompress(&cinfo);
-    out.width = static_cast<int>(cinfo.output_width);
-    out.height = static_cast<int>(cinfo.output_height);
-    out.rgb.resize(static_cast<size_t>(out.width) * out.height * 3);
-    while (cinfo.output_scanline < cinfo.output_height) {
-      JSAMPROW row = &out.rgb[static_cast<size_t>(cinfo.output_scanline) * out.width * 3];
-      jpeg_read_scanlines(&cinfo, &row, 1);
-    }
-    jpeg_finish_decompress(&cinfo);
-    jpeg_destroy_decompress(&cinfo);
-    return out;
-  }
-  if (f.format() != v1::IMAGE_PNG) return absl::InvalidArgumentError("only JPEG and PNG frames are compared");
-  std::ofstream(scratch, std::ios::binary).write(f.image().data(), static_cast<std::streamsize>(f.image().size()));
-  VOXCAST_ASSIGN_OR_RETURN(Rgba8Image png, ReadPng(scratch));
-  out.width = png.width;
-  out.height = png.height;
-  out.rgb.resize(static_cast<size_t>(png.width) * png.height * 3);
-  for (size_t i = 0; i < static_cast<size_t>(png.width) * png.height; ++i) {
-    for (int c = 0; c < 3; ++c) out.rgb[i * 3 + c] = png.rgba[i * 4 + c];
+  out.width = rgba->width;
+  out.height = rgba->height;
+  out.rgb.resize(static_cast<size_t>(out.width) * out.height * 3);
+  for (size_t i = 0; i < static_cast<size_t>(out.width) * out.height; ++i) {
+    for (int c = 0; c < 3; ++c) out.rgb[i * 3 + c] = rgba->rgba[i * 4 + c];
   }
   return out;
 }
@@ -305,8 +275,7 @@ double UpscaledPsnr(const Rgb& small, const Rgb& full) {
 }
 
 // The cold first frame: one still control on a fresh server process, its previews counted.
-absl::Status ColdFirstFrame(const std::string& address, v1::RenderParams params, const std::string& scratch,
-                            CodecFacts& facts) {
+absl::Status ColdFirstFrame(const std::string& address, v1::RenderParams params, CodecFacts& facts) {
   params.set_format(v1::IMAGE_FORMAT_UNSPECIFIED);  // what a viewer at rest gets: PNG
   grpc::ChannelArguments args;
   args.SetInt(GRPC_ARG_ENABLE_HTTP_PROXY, 0);
@@ -344,8 +313,8 @@ absl::Status ColdFirstFrame(const std::string& address, v1::RenderParams params,
   if (!preview.image().empty() && !f.image().empty()) {
     // How far the preview is from the full frame it stood in for (both as sent: a JPEG
     // preview against the PNG full frame).
-    absl::StatusOr<Rgb> small = DecodeFrameImage(preview, scratch);
-    absl::StatusOr<Rgb> full = DecodeFrameImage(f, scratch);
+    absl::StatusOr<Rgb> small = DecodeFrameImage(preview);
+    absl::StatusOr<Rgb> full = DecodeFrameImage(f);
     if (small.ok() && full.ok()) facts.first_preview_timings["psnr_vs_full_db"] = UpscaledPsnr(*small, *full);
   }
   stream->WritesDone();
@@ -462,7 +431,7 @@ absl::Status BenchCodec(const BenchSetup& b, const std::string& codec) {
   params.set_height(b.height);
   params.set_elevation_deg(20);
   params.set_format(v1::IMAGE_JPEG);
-  VOXCAST_RETURN_IF_ERROR(ColdFirstFrame(server.address(), params, dir + "/scratch.png", facts));
+  VOXCAST_RETURN_IF_ERROR(ColdFirstFrame(server.address(), params, facts));
   const int64_t cold_rss_kb = ProcStatusKb(server.pid(), "VmHWM");
 
   auto line = [&](const std::string& mode, int sessions) {

@@ -166,17 +166,10 @@ absl::StatusOr<FrameResult> RenderEngine::Render(RenderCall call, bool coarse, b
   out.image = *std::move(file);
   out.encode_ms = MsSince(t_encode);
   out.frame = req.frame;
-  out.width = image.width;
-  out.height = image.height;
+  FillFrame(image, backend_name, renderer, out);
   out.coarse = coarse;
-  out.render_ms = image.stats.ms;
-  out.backend = backend_name;
-  out.renderer = renderer;
-  out.server = instance_;
   out.method = image.stats.method;
   out.note = image.stats.note;
-  out.bricks_total = image.stats.bricks_total;
-  out.bricks_skipped = image.stats.bricks_skipped;
   out.cache_hits = after.hits - before.hits;
   out.cache_misses = after.misses - before.misses;
   out.timings.open_ms = open_ms;
@@ -220,6 +213,19 @@ absl::StatusOr<std::optional<FrameResult>> RenderEngine::Preview(RenderCall call
 }
 
 // The frame `call` asks for, at half its width and height, from the volume's coarse level.
+// What every frame says of its image and of what drew it.
+void RenderEngine::FillFrame(const RenderImage& image, const std::string& backend, const std::string& renderer,
+                             FrameResult& out) const {
+  out.width = image.width;
+  out.height = image.height;
+  out.render_ms = image.stats.ms;
+  out.backend = backend;
+  out.renderer = renderer;
+  out.server = instance_;
+  out.bricks_total = image.stats.bricks_total;
+  out.bricks_skipped = image.stats.bricks_skipped;
+}
+
 absl::StatusOr<FrameResult> RenderEngine::RenderFromCoarse(const RenderCall& call, Volume& volume,
                                                            Clock::time_point t_call, double open_ms) {
   Volume* vol = &volume;
@@ -280,17 +286,10 @@ absl::StatusOr<FrameResult> RenderEngine::RenderFromCoarse(const RenderCall& cal
   VOXCAST_ASSIGN_OR_RETURN(out.image, EncodeFrame(image, call, /*coarse=*/true, out.format));
   out.encode_ms = MsSince(t_encode);
   out.frame = call.view.frame;
-  out.width = image.width;
-  out.height = image.height;
+  FillFrame(image, backend_name, renderer, out);
   out.coarse = true;
-  out.render_ms = image.stats.ms;
-  out.backend = backend_name;
-  out.renderer = renderer;
-  out.server = instance_;
   out.method = "preview";
   out.note = level->what;
-  out.bricks_total = image.stats.bricks_total;
-  out.bricks_skipped = image.stats.bricks_skipped;
   out.timings.open_ms = open_ms;
   out.timings.wait_ms = std::chrono::duration<double, std::milli>(t_start - t_queued).count();
   out.timings.plan_ms = image.stats.plan_ms;

@@ -97,6 +97,8 @@ class RenderEngine {
 
  private:
   // Renders the validated `call` on a worker into `image`.
+  void FillFrame(const RenderImage& image, const std::string& backend, const std::string& renderer,
+                 FrameResult& out) const;
   absl::StatusOr<FrameResult> RenderFromCoarse(const RenderCall& call, Volume& vol,
                                                std::chrono::steady_clock::time_point t_call, double open_ms);
   absl::Status RenderOnWorker(int worker, Volume& vol, const RenderCall& call, const RenderRequest& req, bool coarse,
