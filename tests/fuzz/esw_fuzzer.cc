@@ -173,8 +173,19 @@ void Exercise(const std::string& file) {
   }
   r.DropCaches();
 
+  // The coarse level (cube means): refused as the bricks are, or the cube grid's size with
+  // every mean inside the clamp range.
+  if (auto means = r.DecodeCubeMeans(last); means.ok()) {
+    if (means->box.size(0) != cg.nx || means->box.size(1) != cg.ny || means->box.size(2) != cg.nz) {
+      Fail("cube means have the wrong grid");
+    }
+    CheckRange(means->voxels, lo, hi);
+  } else {
+    CheckRefusal(means.status());
+  }
+
   // Out-of-range requests are refused, never served.
-  if (r.DecodeRegion(d.t, region).ok() || r.DecodeBrick(last, bg.nx, 0, 0).ok() ||
+  if (r.DecodeCubeMeans(d.t).ok() || r.DecodeRegion(d.t, region).ok() || r.DecodeBrick(last, bg.nx, 0, 0).ok() ||
       r.DecodeCubeValues(last, 0, 0, cg.nz, cube).ok()) {
     Fail("served a request outside the study");
   }
