@@ -275,16 +275,13 @@ double UpscaledPsnr(const Rgb& small, const Rgb& full) {
 }
 
 // The cold first frame: one still control on a fresh server process, its previews counted.
-absl::Status ColdFirstFrame(const std::string& address, v1::RenderParams params, CodecFacts& facts) {
+absl::Status ColdFirstFrame(VoxcastClient& client, v1::RenderParams params, CodecFacts& facts) {
   params.set_format(v1::IMAGE_FORMAT_UNSPECIFIED);  // what a viewer at rest gets: PNG
-  grpc::ChannelArguments args;
-  args.SetInt(GRPC_ARG_ENABLE_HTTP_PROXY, 0);
-  args.SetMaxReceiveMessageSize(256 << 20);
-  auto stub = v1::RenderService::NewStub(grpc::CreateCustomChannel(address, grpc::InsecureChannelCredentials(), args));
   grpc::ClientContext ctx;
   ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::minutes(5));
+  client.PrepareContext(ctx);
   const auto opened = std::chrono::steady_clock::now();
-  auto stream = stub->Session(&ctx);
+  auto stream = client.renderer().Session(&ctx);
   v1::RenderControl control;
   control.set_control_id(1);
   control.set_accept_preview(true);
@@ -431,7 +428,7 @@ absl::Status BenchCodec(const BenchSetup& b, const std::string& codec) {
   params.set_height(b.height);
   params.set_elevation_deg(20);
   params.set_format(v1::IMAGE_JPEG);
-  VOXCAST_RETURN_IF_ERROR(ColdFirstFrame(server.address(), params, facts));
+  VOXCAST_RETURN_IF_ERROR(ColdFirstFrame(client, params, facts));
   const int64_t cold_rss_kb = ProcStatusKb(server.pid(), "VmHWM");
 
   auto line = [&](const std::string& mode, int sessions) {

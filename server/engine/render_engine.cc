@@ -156,7 +156,7 @@ absl::StatusOr<FrameResult> RenderEngine::Render(RenderCall call, bool coarse, b
   const BrickCacheStats after = cache_.stats();
   {
     std::lock_guard<std::mutex> lock(vol->coarse_mu);
-    vol->full_frames.insert(req.frame);
+    vol->drawn = true;
   }
 
   FrameResult out;
@@ -205,7 +205,7 @@ absl::StatusOr<std::optional<FrameResult>> RenderEngine::Preview(RenderCall call
   VOXCAST_RETURN_IF_ERROR(ValidateRenderCall(call, vol->facts(), TfSources::kPresetOrJson));
   {
     std::lock_guard<std::mutex> lock(vol->coarse_mu);
-    if (!vol->full_frames.empty()) return std::nullopt;  // not cold: its bricks are (being) decoded
+    if (vol->drawn) return std::nullopt;  // not cold: its bricks are (being) decoded
   }
   VOXCAST_ASSIGN_OR_RETURN(FrameResult out, RenderFromCoarse(call, *vol, t_call, open_ms));
   out.more_follows = true;

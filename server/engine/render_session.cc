@@ -28,6 +28,14 @@ bool RenderSession::Run(const std::function<absl::Status(const std::string&)>& a
                         const std::function<bool(Answer&)>& send, const std::function<bool()>& cancelled) {
   uint64_t frame_id = 0;
   double previous_send_ms = 0;
+  // Sends `a`, saying how long the frame before it took to write.
+  auto send_timed = [&](Answer& a) {
+    if (a.result.ok()) a.result->timings.previous_send_ms = previous_send_ms;
+    const auto t_send = Clock::now();
+    if (!send(a)) return false;
+    previous_send_ms = std::chrono::duration<double, std::milli>(Clock::now() - t_send).count();
+    return true;
+  };
   for (;;) {
     Control control;
     Clock::time_point arrived;
@@ -65,10 +73,7 @@ bool RenderSession::Run(const std::function<absl::Status(const std::string&)>& a
         if (preview.ok() && preview->has_value()) {
           Answer first = answer;
           first.result = std::move(**preview);
-          first.result->timings.previous_send_ms = previous_send_ms;
-          const auto t_send = Clock::now();
-          if (!send(first)) return false;
-          previous_send_ms = std::chrono::duration<double, std::milli>(Clock::now() - t_send).count();
+          if (!send_timed(first)) return false;
           answer.frame_id = ++frame_id;
         }
       }
@@ -77,10 +82,7 @@ bool RenderSession::Run(const std::function<absl::Status(const std::string&)>& a
       answer.result = engine_.Render(*std::move(control.call), control.moving, /*prefetch_next=*/true);
       if (answer.result.ok()) ++rendered_;
     }
-    if (answer.result.ok()) answer.result->timings.previous_send_ms = previous_send_ms;
-    const auto t_send = Clock::now();
-    if (!send(answer)) return false;
-    previous_send_ms = std::chrono::duration<double, std::milli>(Clock::now() - t_send).count();
+    if (!send_timed(answer)) return false;
   }
 }
 

@@ -120,12 +120,17 @@ absl::StatusOr<std::shared_ptr<Volume>> VolumeSet::Open(const std::string& study
     }
     case StoredCodec::kEsw: {
       VOXCAST_ASSIGN_OR_RETURN(auto bytes, objects.Open(e->key));
-      VOXCAST_ASSIGN_OR_RETURN(v->esw, esw::EswReader::Open(std::move(bytes)));
+      // The readers share the one reader's cache bounds of before between them.
+      const int readers = std::max(1, AvailableCores());
+      esw::EswReaderOptions ro;
+      ro.region_cache_bytes /= static_cast<size_t>(readers);
+      ro.brick_cache_bytes /= static_cast<size_t>(readers);
+      VOXCAST_ASSIGN_OR_RETURN(v->esw, esw::EswReader::Open(std::move(bytes), ro));
       v->shell = Study::Shell(v->esw->metadata(), v->esw->dims(), v->esw->type());
       std::vector<std::unique_ptr<esw::EswReader>> more;
-      for (int i = 1; i < AvailableCores(); ++i) {
+      for (int i = 1; i < readers; ++i) {
         VOXCAST_ASSIGN_OR_RETURN(auto more_bytes, objects.Open(e->key));
-        VOXCAST_ASSIGN_OR_RETURN(auto reader, esw::EswReader::Open(std::move(more_bytes)));
+        VOXCAST_ASSIGN_OR_RETURN(auto reader, esw::EswReader::Open(std::move(more_bytes), ro));
         more.push_back(std::move(reader));
       }
       v->esw_pool = std::make_unique<EswReaderPool>(v->esw.get(), std::move(more));
@@ -236,10 +241,16 @@ absl::StatusOr<std::shared_ptr<const CoarseLevel>> VolumeSet::Coarse(Volume& vol
     return absl::UnimplementedError(absl::StrCat("study ", vol.study_id, ": its ", StoredCodecName(vol.encoding.codec),
                                                  " encoding has no coarse level"));
   }
-  std::lock_guard<std::mutex> lock(vol.coarse_mu);
-  for (const auto& [frame, level] : vol.coarse) {
-    if (frame == t) return level;
-  }
+  auto kept = [&]() -> std::shared_ptr<const CoarseLevel> {
+    std::lock_guard<std::mutex> lock(vol.coarse_mu);
+    for (const auto& [frame, level] : vol.coarse) {
+      if (frame == t) return level;
+    }
+    return nullptr;
+  };
+  if (auto level = kept()) return level;
+  std::lock_guard<std::mutex> build(vol.coarse_build_mu);
+  if (auto level = kept()) return level;  // made while this waited
   const auto t0 = std::chrono::steady_clock::now();
   auto level = std::make_shared<CoarseLevel>();
   std::vector<int32_t> values;
@@ -284,6 +295,7 @@ absl::StatusOr<std::shared_ptr<const CoarseLevel>> VolumeSet::Coarse(Volume& vol
   }
   level->source = std::make_unique<StudyBrickSource>(level->study, std::make_pair(vol.info.min, vol.info.max));
   level->decode_ms = std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
+  std::lock_guard<std::mutex> lock(vol.coarse_mu);
   vol.coarse.emplace_front(t, level);
   if (vol.coarse.size() > 4) vol.coarse.pop_back();
   return std::shared_ptr<const CoarseLevel>(level);

@@ -11,7 +11,6 @@
 #include <map>
 #include <memory>
 #include <mutex>
-#include <set>
 #include <string>
 #include <vector>
 
@@ -39,7 +38,7 @@ struct CoarseLevel {
 
 // Readers of one ESW file that decode at once: EswReader serves one request at a time, so
 // the bricks of a cold frame, which the renderer's threads load in parallel, decode on as
-// many readers as there are cores. Each has its own caches.
+// many readers as there are cores. Each has its own caches, a share of one reader's.
 class EswReaderPool {
  public:
   // `readers` are this pool's to lend; `first` (not owned) is lent too.
@@ -72,10 +71,12 @@ struct Volume {
   size_t worker = 0;  // where its KeyImages live (KeyBlock renders by KeyImages run there)
   BrickCache* cache = nullptr;  // counts `original`'s voxels in the budget while it lives
   std::string holder;
-  // Frames rendered since the volume opened (their bricks decoded at least once), and the
-  // coarse levels made so far (a few recent frames).
-  std::mutex coarse_mu;
-  std::set<int64_t> full_frames;
+  // Whether a frame has been rendered from the bricks since the volume opened (then it is
+  // not cold: no preview), and the coarse levels made so far (a few recent frames).
+  // `coarse_mu` guards both and is never held while decoding; `coarse_build_mu` makes one
+  // coarse level at a time.
+  std::mutex coarse_mu, coarse_build_mu;
+  bool drawn = false;
   std::deque<std::pair<int64_t, std::shared_ptr<const CoarseLevel>>> coarse;
 
   const Study& study() const { return original ? *original : shell; }
