@@ -30,6 +30,11 @@ target_link_libraries(voxcast_volume
   PRIVATE DCMTK::dcmdata DCMTK::dcmjpeg DCMTK::dcmjpls DCMTK::oflog DCMTK::ofstd
           voxcast_nifticlib PkgConfig::LIBZIP PkgConfig::OPENJP2 ZLIB::ZLIB nlohmann_json::nlohmann_json absl::str_format)
 
+# Multiplanar reading (slices, windows, orientation, measurement): geometry and sampling
+# through a BrickSource, no renderer and no codec.
+add_library(voxcast_mpr mpr/orientation.cc mpr/window.cc)
+target_link_libraries(voxcast_mpr PUBLIC voxcast_volume)
+
 add_library(voxcast_metrics metrics/metrics.cc)
 target_link_libraries(voxcast_metrics PUBLIC voxcast_volume)
 

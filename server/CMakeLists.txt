@@ -88,7 +88,7 @@ target_link_libraries(voxcast_brick_ranges PUBLIC voxcast_volume voxcast_store P
 # Typed requests and results: the one conversion between each request's proto and its
 # struct, the one validation of each, and the render flags of both command lines.
 add_library(voxcast_api api/requests.cc api/results.cc api/render_flags.cc)
-target_link_libraries(voxcast_api PUBLIC voxcast_proto voxcast_store voxcast_render voxcast_tf_auto voxcast_vessel
+target_link_libraries(voxcast_api PUBLIC voxcast_proto voxcast_store voxcast_render voxcast_tf_auto voxcast_vessel voxcast_mpr
   voxcast_esw_encoder voxcast_keyblock_encoder PRIVATE voxcast_codec_cli)
 
 # The engine every front end calls: opened encodings, the brick cache, render workers and

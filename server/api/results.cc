@@ -37,6 +37,43 @@ void ToProto(FrameResult r, v1::RenderedFrame& out) {
   t.set_total_ms(r.timings.total_ms);
   t.set_previous_send_ms(r.timings.previous_send_ms);
   out.set_more_follows(r.more_follows);
+  ToProto(r.source, *out.mutable_source());
+  v1::EdgeLabels& e = *out.mutable_edges();
+  e.set_left(r.edges.left);
+  e.set_right(r.edges.right);
+  e.set_top(r.edges.top);
+  e.set_bottom(r.edges.bottom);
+  out.set_mm_per_pixel(r.mm_per_pixel);
+  if (r.slice) {
+    v1::SliceGeometry& g = *out.mutable_slice();
+    for (int a = 0; a < 3; ++a) {
+      g.add_centre(r.slice->centre[a]);
+      g.add_right(r.slice->right[a]);
+      g.add_down(r.slice->down[a]);
+      g.add_normal(r.slice->normal[a]);
+    }
+    g.set_column_mm(r.slice->column_mm);
+    g.set_row_mm(r.slice->row_mm);
+    g.set_slab_mm(r.slice->slab_mm);
+  }
+  out.set_view_id(std::move(r.view_id));
+  if (r.crosshair_px) {
+    out.add_crosshair_px((*r.crosshair_px)[0]);
+    out.add_crosshair_px((*r.crosshair_px)[1]);
+  }
+  if (r.window) {
+    out.set_window((*r.window)[0]);
+    out.set_level((*r.window)[1]);
+  }
+}
+
+void ToProto(const SourceFacts& s, v1::SourceInfo& out) {
+  out.set_codec(ToProtoCodec(s.codec));
+  for (const auto& [k, v] : s.params) (*out.mutable_params())[k] = v;
+  out.set_lossy(s.lossy);
+  out.set_max_abs_err(s.max_abs_err);
+  out.set_psnr_range_db(s.psnr_range_db);
+  out.set_label(s.label);
 }
 
 void ToProto(DesignedTfResult r, v1::DesignedTf& out) {

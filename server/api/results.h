@@ -3,8 +3,14 @@
 #ifndef VOXCAST_SERVER_API_RESULTS_H_
 #define VOXCAST_SERVER_API_RESULTS_H_
 
+#include <array>
 #include <cstdint>
+#include <map>
+#include <optional>
 #include <string>
+#include <vector>
+
+#include "common/mpr/orientation.h"
 
 #include "server/api/requests.h"
 #include "server/store/study_store.h"
@@ -20,6 +26,24 @@ struct FrameTimings {
   double previous_send_ms = 0;
 };
 
+// Where a frame's (or a fetched unit stream's) voxels came from, and how far they may be
+// from the original: the encoding's own measurements from the catalog.
+struct SourceFacts {
+  StoredCodec codec = StoredCodec::kOriginal;
+  std::map<std::string, std::string> params;
+  bool lossy = false;
+  double max_abs_err = 0;  // stored units
+  double psnr_range_db = 0;
+  std::string label;  // what a burned-in label says
+};
+
+// A slice frame's plane: pixel (i, j)'s centre is centre + (i - (w-1)/2) * column_mm * right
+// + (j - (h-1)/2) * row_mm * down (patient mm, LPS).
+struct SliceFrameGeometry {
+  std::array<double, 3> centre = {0, 0, 0}, right = {1, 0, 0}, down = {0, 1, 0}, normal = {0, 0, 1};
+  double column_mm = 1, row_mm = 1, slab_mm = 0;
+};
+
 struct FrameResult {
   int64_t frame = 0;  // time step
   int width = 0, height = 0;
@@ -32,10 +56,18 @@ struct FrameResult {
   uint64_t cache_hits = 0, cache_misses = 0;
   FrameTimings timings;
   bool more_follows = false;  // a preview: another frame for the same control follows
+  SourceFacts source;
+  mpr::EdgeLabels edges;       // patient directions of the image's edges
+  double mm_per_pixel = 0;     // at the focal plane (slices: along a row)
+  std::optional<SliceFrameGeometry> slice;
+  std::string view_id;         // sessions with several views
+  std::optional<std::array<double, 2>> crosshair_px;
+  std::optional<std::array<double, 2>> window;  // width, centre applied (slices, projections)
 };
 // Fills the frame's fields of `out` (the session's ids, queue time and drop count are the
 // session's to set).
 void ToProto(FrameResult result, v1::RenderedFrame& out);
+void ToProto(const SourceFacts& s, v1::SourceInfo& out);
 
 // A transfer function designed for one frame (thesis ch. 4).
 struct DesignedTfResult {
