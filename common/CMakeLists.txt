@@ -32,7 +32,7 @@ target_link_libraries(voxcast_volume
 
 # Multiplanar reading (slices, windows, orientation, measurement): geometry and sampling
 # through a BrickSource, no renderer and no codec.
-add_library(voxcast_mpr mpr/orientation.cc mpr/window.cc)
+add_library(voxcast_mpr mpr/orientation.cc mpr/window.cc mpr/slice.cc)
 target_link_libraries(voxcast_mpr PUBLIC voxcast_volume)
 
 add_library(voxcast_metrics metrics/metrics.cc)

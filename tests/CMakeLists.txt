@@ -239,3 +239,7 @@ gtest_discover_tests(voxcast_requests_test DISCOVERY_TIMEOUT 60)
 # The include graph follows the layers of docs/architecture.md (issue 18): no codec includes
 # the other, the store and the cache know no codec or renderer, the engine no transport.
 add_test(NAME architecture_layers COMMAND /usr/bin/python3 ${PROJECT_SOURCE_DIR}/tools/check_layers.py ${PROJECT_SOURCE_DIR})
+
+add_executable(voxcast_mpr_test unit/mpr_test.cc)
+target_link_libraries(voxcast_mpr_test PRIVATE voxcast_mpr GTest::gtest_main)
+gtest_discover_tests(voxcast_mpr_test DISCOVERY_TIMEOUT 60)

@@ -68,7 +68,7 @@ std::optional<Window> PercentileWindow(std::vector<float> values, double lo_pct,
   std::nth_element(values.begin(), values.begin() + r_hi, values.end());
   const double hi = values[r_hi];
   // VoiLinear8 maps [c - 0.5 - (w-1)/2, c - 0.5 + (w-1)/2] onto 0..255: centre and width
-  // chosen so lo is the first level above black and hi reaches white.
+  // chosen so that interval is [lo, hi]: lo is black, hi white.
   const double w = std::max(1.0, hi - lo + 1);
   return Window{w, lo + 0.5 + (w - 1) / 2};
 }
