@@ -94,8 +94,8 @@ target_link_libraries(voxcast_api PUBLIC voxcast_proto voxcast_store voxcast_ren
 # The engine every front end calls: opened encodings, the brick cache, render workers and
 # their scheduler, render sessions, transfer-function designs and vessel trees.
 add_library(voxcast_engine cache/brick_cache.cc engine/volumes.cc engine/analysis.cc engine/render_engine.cc
-  engine/render_session.cc engine/render_scheduler.cc)
-target_link_libraries(voxcast_engine PUBLIC voxcast_api voxcast_store voxcast_render voxcast_keyimage voxcast_brick_ranges
+  engine/render_session.cc engine/render_scheduler.cc engine/frame_encoding.cc engine/slice_render.cc)
+target_link_libraries(voxcast_engine PUBLIC voxcast_api voxcast_mpr voxcast_store voxcast_render voxcast_keyimage voxcast_brick_ranges
   voxcast_vessel_cli PRIVATE voxcast_tf_cli voxcast_esw_decoder voxcast_keyblock_decoder Threads::Threads)
 
 add_library(voxcast_render_service service/render_service.cc)

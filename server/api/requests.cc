@@ -9,6 +9,7 @@
 #include "absl/strings/str_join.h"
 #include "common/base/cli_args.h"
 #include "common/base/status_macros.h"
+#include "common/mpr/window.h"
 #include "server/codec/esw_cli.h"
 #include "server/codec/keyblock_cli.h"
 
@@ -122,6 +123,56 @@ absl::StatusOr<FrameFormat> ParseFrameFormat(absl::string_view name) {
       absl::StrCat("format '", absl::CEscape(name.substr(0, 32)), "': use jpeg, png, webp or exr"));
 }
 
+namespace {
+
+// Three coordinates, or none.
+absl::StatusOr<std::optional<mpr::Vec3>> Vec3FromProto(const google::protobuf::RepeatedField<double>& v,
+                                                       absl::string_view what) {
+  if (v.empty()) return std::nullopt;
+  if (v.size() != 3) return absl::InvalidArgumentError(absl::StrCat("slice ", what, " needs x, y, z"));
+  const mpr::Vec3 out = {v[0], v[1], v[2]};
+  for (double x : out)
+    if (!std::isfinite(x)) return absl::InvalidArgumentError(absl::StrCat("slice ", what, " must be finite"));
+  return out;
+}
+
+// The slice of `p`; sets `v.mode` to how its slab combines (unspecified: average).
+absl::StatusOr<mpr::PlaneSpec> SliceFromProto(const v1::RenderParams& p, RenderRequest& v) {
+  const v1::SliceParams& q = p.slice();
+  mpr::PlaneSpec s;
+  if (!q.plane().empty()) {
+    VOXCAST_ASSIGN_OR_RETURN(mpr::NamedPlane named, mpr::ParseNamedPlane(q.plane()));
+    s.named = named;
+    s.index = q.index();
+  }
+  VOXCAST_ASSIGN_OR_RETURN(s.centre, Vec3FromProto(q.centre(), "centre"));
+  VOXCAST_ASSIGN_OR_RETURN(std::optional<mpr::Vec3> normal, Vec3FromProto(q.normal(), "normal"));
+  VOXCAST_ASSIGN_OR_RETURN(std::optional<mpr::Vec3> up, Vec3FromProto(q.up(), "up"));
+  if (!s.named) {
+    if (!normal || !up) {
+      return absl::InvalidArgumentError("slice needs a plane (axial, coronal, sagittal) or a normal and an up vector");
+    }
+    s.normal = *normal;
+    s.up = *up;
+  } else if (normal || up) {
+    return absl::InvalidArgumentError("slice: a named plane takes no normal or up vector");
+  }
+  s.pixel_mm = q.pixel_mm();
+  s.slab_mm = q.slab_mm();
+  s.width = p.width();
+  s.height = p.height();
+  switch (p.mode()) {
+    case v1::RENDER_MODE_UNSPECIFIED:
+    case v1::RENDER_AVERAGE: s.mode = mpr::SlabMode::kAverage, v.mode = RenderMode::kAverage; break;
+    case v1::RENDER_MIP: s.mode = mpr::SlabMode::kMip; break;
+    case v1::RENDER_MINIP: s.mode = mpr::SlabMode::kMinIp; break;
+    default: return absl::InvalidArgumentError("slice: a slab combines by MIP, MINIP or AVERAGE, not DVR");
+  }
+  return s;
+}
+
+}  // namespace
+
 absl::StatusOr<RenderCall> RenderCallFromProto(const v1::RenderParams& p) {
   RenderCall c;
   c.study_id = p.study_id();
@@ -200,6 +251,10 @@ absl::StatusOr<RenderCall> RenderCallFromProto(const v1::RenderParams& p) {
     }
     c.cluster_tf = std::move(s);
   }
+  if (p.has_slice()) {
+    VOXCAST_ASSIGN_OR_RETURN(c.slice, SliceFromProto(p, v));
+  }
+  c.window_preset = p.window_preset();
   if (p.has_flow() && !p.flow().tree_id().empty()) {
     const v1::FlowParams& f = p.flow();
     FlowSpec s;
@@ -277,6 +332,25 @@ v1::RenderParams ToProto(const RenderCall& c) {
       }
     }
   }
+  if (c.slice) {
+    const mpr::PlaneSpec& s = *c.slice;
+    v1::SliceParams* q = p.mutable_slice();
+    if (s.named) {
+      q->set_plane(std::string(mpr::NamedPlaneName(*s.named)));
+      q->set_index(s.index);
+    } else {
+      for (double x : s.normal) q->add_normal(x);
+      for (double x : s.up) q->add_up(x);
+    }
+    if (s.centre) {
+      for (double x : *s.centre) q->add_centre(x);
+    }
+    q->set_pixel_mm(s.pixel_mm);
+    q->set_slab_mm(s.slab_mm);
+    p.set_width(s.width);
+    p.set_height(s.height);
+  }
+  p.set_window_preset(c.window_preset);
   if (c.flow) {
     const FlowSpec& s = *c.flow;
     v1::FlowParams* f = p.mutable_flow();
@@ -326,6 +400,16 @@ absl::Status ValidateRenderView(const RenderCall& call) {
       }
     }
   }
+  if (call.slice && r.mode == RenderMode::kDvr) {
+    return absl::InvalidArgumentError("slice: a slab combines by MIP, MinIP or average, not DVR");
+  }
+  if (call.slice && (call.flow || call.cluster_tf)) {
+    return absl::InvalidArgumentError("slice: no flow or cluster transfer function on a slice");
+  }
+  if (!call.window_preset.empty()) {
+    // The name only (every preset applies to CT); the modality is ValidateRenderCall's.
+    VOXCAST_RETURN_IF_ERROR(mpr::FindWindowPreset(call.window_preset, "CT").status());
+  }
   if (r.window.has_value() != r.level.has_value()) return absl::InvalidArgumentError("window and level go together");
   if (r.window && !(*r.window > 0 && std::isfinite(*r.window))) return absl::InvalidArgumentError("window must be positive");
   if (r.level && !std::isfinite(*r.level)) return absl::InvalidArgumentError("level must be finite");
@@ -344,6 +428,56 @@ absl::Status ValidateRenderCall(RenderCall& call, const StudyFacts& study, TfSou
   VOXCAST_RETURN_IF_ERROR(ValidateRenderView(call));
   VOXCAST_RETURN_IF_ERROR(CheckFrame(call.view.frame, study, "frame"));
   VOXCAST_ASSIGN_OR_RETURN(call.view.tf, ResolveTf(call.tf, study.modality, sources));
+  if (!call.window_preset.empty()) {
+    // A CT preset is in Hounsfield units: refused on a study of another modality.
+    VOXCAST_RETURN_IF_ERROR(mpr::FindWindowPreset(call.window_preset, study.modality).status());
+  }
+  return absl::OkStatus();
+}
+
+// ---- Measurement --------------------------------------------------------------------------
+
+absl::StatusOr<MeasureCall> MeasureCallFromProto(const v1::MeasureRequest& r) {
+  MeasureCall c;
+  c.study_id = r.study_id();
+  VOXCAST_ASSIGN_OR_RETURN(c.codec, EncodingChoiceFromProto(r.codec()));
+  c.frame = r.frame();
+  c.polygon = r.polygon();
+  if (r.pixels_size() % 2 != 0) return absl::InvalidArgumentError("pixels: x, y pairs");
+  if (r.patient_points_size() % 3 != 0) return absl::InvalidArgumentError("patient_points: x, y, z triples");
+  if (r.pixels_size() / 2 > kMaxMeasurePoints || r.patient_points_size() / 3 > kMaxMeasurePoints) {
+    return absl::InvalidArgumentError(absl::StrCat("at most ", kMaxMeasurePoints, " points"));
+  }
+  for (int i = 0; i + 1 < r.pixels_size(); i += 2) c.pixels.push_back({r.pixels(i), r.pixels(i + 1)});
+  for (int i = 0; i + 2 < r.patient_points_size(); i += 3) {
+    c.patient_points.push_back({r.patient_points(i), r.patient_points(i + 1), r.patient_points(i + 2)});
+  }
+  if (r.has_on()) {
+    v1::RenderParams on = r.on();
+    on.set_study_id(r.study_id());
+    on.set_codec(r.codec());
+    on.set_frame(r.frame());
+    VOXCAST_ASSIGN_OR_RETURN(c.on, RenderCallFromProto(on));
+  }
+  return c;
+}
+
+absl::Status ValidateMeasureCall(const MeasureCall& c) {
+  if (!c.pixels.empty() && !c.patient_points.empty()) {
+    return absl::InvalidArgumentError("measure: pixels or patient_points, not both");
+  }
+  const size_t n = c.pixels.size() + c.patient_points.size();
+  if (n == 0) return absl::InvalidArgumentError("measure: no points");
+  if (c.polygon && n < 3) return absl::InvalidArgumentError("measure: a polygon needs at least three points");
+  if (!c.pixels.empty() && !(c.on && c.on->slice)) {
+    return absl::InvalidArgumentError("measure: pixels need the slice they lie on (`on` with a slice)");
+  }
+  for (const auto& p : c.pixels)
+    if (!std::isfinite(p[0]) || !std::isfinite(p[1])) return absl::InvalidArgumentError("measure: pixels must be finite");
+  for (const auto& p : c.patient_points)
+    for (double x : p)
+      if (!std::isfinite(x)) return absl::InvalidArgumentError("measure: patient_points must be finite");
+  if (c.frame < 0) return absl::OutOfRangeError(absl::StrCat("frame ", c.frame, " is negative"));
   return absl::OkStatus();
 }
 

@@ -20,6 +20,7 @@
 #include "absl/status/statusor.h"
 #include "common/codec/esw/encoder.h"
 #include "common/codec/keyblock/encoder.h"
+#include "common/mpr/slice.h"
 #include "common/tf/auto_tf.h"
 #include "common/vessel/model.h"
 #include "server/render/image_io.h"
@@ -94,6 +95,14 @@ struct RenderCall {
   std::string backend;    // "cpu", "egl", "osmesa"; "": the default
   std::optional<ClusterTfSpec> cluster_tf;
   std::optional<FlowSpec> flow;
+  // A multiplanar slice instead of a volume rendering; `view.mode` says how a slab's
+  // samples combine (kAverage, kMip, kMinIp), `view.frame` which time step, `view.window`
+  // and `view.level` (or `window_preset`) the grey.
+  std::optional<mpr::PlaneSpec> slice;
+  // A named grey window (common/mpr/window.h) for slices and projections; "" none.
+  std::string window_preset;
+  // Sessions: the crosshair (patient mm); frames say where it falls.
+  std::optional<std::array<double, 3>> crosshair;
 };
 
 absl::StatusOr<RenderCall> RenderCallFromProto(const v1::RenderParams& p);
@@ -117,6 +126,26 @@ absl::Status ValidateRenderCall(RenderCall& call, const StudyFacts& study, TfSou
 // The checks that need no study (all but the frame's upper bound and `tf`): what a client
 // can refuse before it sends anything.
 absl::Status ValidateRenderView(const RenderCall& call);
+
+// ---- Measurement on a slice -----------------------------------------------------------------
+
+// Values at points and lengths between them: points in the pixels of the slice `on` asks
+// for (`on` a slice call), or in patient mm.
+struct MeasureCall {
+  std::string study_id;
+  EncodingChoice codec = EncodingChoice::kNewest;
+  int64_t frame = 0;
+  std::optional<RenderCall> on;                 // with `slice` set, when `pixels` are given
+  std::vector<std::array<double, 2>> pixels;    // x, y in the slice's pixels
+  std::vector<std::array<double, 3>> patient_points;
+  bool polygon = false;                         // the points close a polygon: its area
+};
+// At most this many points a measurement.
+inline constexpr int kMaxMeasurePoints = 4096;
+absl::StatusOr<MeasureCall> MeasureCallFromProto(const v1::MeasureRequest& r);
+// Either pixels on a slice or patient points (finite, at most kMaxMeasurePoints), at least
+// one; a polygon at least three. InvalidArgument naming the field.
+absl::Status ValidateMeasureCall(const MeasureCall& c);
 
 // ---- Transfer-function design (ch. 4) and vessel modelling (ch. 5) -------------------------
 

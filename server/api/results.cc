@@ -67,6 +67,17 @@ void ToProto(FrameResult r, v1::RenderedFrame& out) {
   }
 }
 
+void ToProto(const MeasureResult& r, v1::MeasureResult& out) {
+  for (const auto& p : r.patient_points)
+    for (double x : p) out.add_patient_points(x);
+  for (double v : r.stored_values) out.add_stored_values(v);
+  for (double v : r.values) out.add_values(v);
+  out.set_unit(r.unit);
+  out.set_distance_mm(r.distance_mm);
+  if (r.area_mm2) out.set_area_mm2(*r.area_mm2);
+  ToProto(r.source, *out.mutable_source());
+}
+
 void ToProto(const SourceFacts& s, v1::SourceInfo& out) {
   out.set_codec(ToProtoCodec(s.codec));
   for (const auto& [k, v] : s.params) (*out.mutable_params())[k] = v;

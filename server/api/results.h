@@ -69,6 +69,17 @@ struct FrameResult {
 void ToProto(FrameResult result, v1::RenderedFrame& out);
 void ToProto(const SourceFacts& s, v1::SourceInfo& out);
 
+// Values at points on a slice and lengths between them.
+struct MeasureResult {
+  std::vector<std::array<double, 3>> patient_points;  // mm, LPS
+  std::vector<double> stored_values, values;          // trilinear; real = stored * slope + intercept
+  std::string unit;                                   // "HU" for CT
+  double distance_mm = 0;                             // along the points
+  std::optional<double> area_mm2;                     // polygons
+  SourceFacts source;
+};
+void ToProto(const MeasureResult& r, v1::MeasureResult& out);
+
 // A transfer function designed for one frame (thesis ch. 4).
 struct DesignedTfResult {
   std::string tf_id, study_id;

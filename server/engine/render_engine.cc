@@ -9,6 +9,7 @@
 #include "absl/strings/str_cat.h"
 #include "common/base/heap.h"
 #include "common/base/status_macros.h"
+#include "server/engine/frame_encoding.h"
 #include "server/render/image_io.h"
 #include "server/render/keyimage.h"
 #include "server/render/render_backend.h"
@@ -41,20 +42,6 @@ bool CoarseLevelCovers(const Volume& vol, int width, int height) {
   else return false;
   const int64_t longest = std::max({(d.x + f[0] - 1) / f[0], (d.y + f[1] - 1) / f[1], (d.z + f[2] - 1) / f[2]});
   return longest >= std::max(width, height);
-}
-
-// Coarse frames (moving views, previews) are lossy: WebP when the session asked for WebP,
-// JPEG otherwise. Every format of a call goes over the one background it names.
-absl::StatusOr<std::string> EncodeFrame(const RenderImage& image, const RenderCall& call, bool coarse,
-                                        FrameFormat& format) {
-  format = coarse ? (call.format == FrameFormat::kWebp ? FrameFormat::kWebp : FrameFormat::kJpeg)
-           : call.format == FrameFormat::kAuto ? FrameFormat::kPng
-                                               : call.format;
-  return format == FrameFormat::kJpeg   ? EncodeJpeg(image, call.jpeg_quality, call.background)
-         : format == FrameFormat::kWebp ? EncodeWebp(image, WebpSettingsFor(call.jpeg_quality, call.lossless && !coarse),
-                                                     call.background)
-         : format == FrameFormat::kExr  ? EncodeExr(image)
-                                        : EncodePng(image, call.background);
 }
 
 }  // namespace
@@ -109,7 +96,39 @@ RenderEngine::~RenderEngine() {
   scheduler_.reset();  // finishes running renders, joins the workers
 }
 
+namespace {
+
+// MIP, MinIP and average show values through a grey window (DVR and flow trails do not).
+bool IsProjection(const RenderCall& call) { return call.view.mode != RenderMode::kDvr && !call.flow; }
+
+// Projections: the window the call names goes into the request; without one, the image is
+// windowed after it renders by its own percentiles (`auto_window`).
+void ApplyNamedWindow(RenderCall& call, bool& auto_window) {
+  auto_window = false;
+  if (!IsProjection(call)) return;
+  if (std::optional<mpr::Window> w = NamedWindow(call)) {
+    call.view.window = w->width;
+    call.view.level = w->centre;
+  } else {
+    auto_window = true;
+  }
+}
+
+// The window a projection frame was drawn with, after AutoWindowProjection where it applies.
+void WindowProjection(const RenderCall& call, bool auto_window, RenderImage& image, std::pair<double, double> range,
+                      const Study& study, FrameResult& out) {
+  if (!IsProjection(call)) return;
+  if (auto_window) {
+    if (std::optional<mpr::Window> w = AutoWindowProjection(image, range, study)) out.window = {{w->width, w->centre}};
+  } else if (call.view.window && call.view.level) {
+    out.window = {{*call.view.window, *call.view.level}};
+  }
+}
+
+}  // namespace
+
 absl::StatusOr<FrameResult> RenderEngine::Render(RenderCall call, bool coarse, bool prefetch_next) {
+  if (call.slice) return RenderSlice(std::move(call), coarse);
   const auto t_call = Clock::now();
   RenderRequest& req = call.view;
   // What needs no study is refused before the store is asked or an encoding opened.
@@ -123,6 +142,8 @@ absl::StatusOr<FrameResult> RenderEngine::Render(RenderCall call, bool coarse, b
   VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<Volume> vol, volumes_->Open(call.study_id, call.codec));
   const double open_ms = MsSince(t_call);
   VOXCAST_RETURN_IF_ERROR(ValidateRenderCall(call, vol->facts(), TfSources::kPresetOrJson));
+  bool auto_window = false;
+  ApplyNamedWindow(call, auto_window);
   // Level of detail: a moving view of a study with more coarse-level voxels across than the
   // coarse frame has pixels is drawn from the coarse level; the full frame at rest from the
   // bricks. Cost then follows what the frame can show, not the study's size.
@@ -160,6 +181,7 @@ absl::StatusOr<FrameResult> RenderEngine::Render(RenderCall call, bool coarse, b
   }
 
   FrameResult out;
+  WindowProjection(call, auto_window, image, vol->source->StudyRange(), vol->study(), out);
   const auto t_encode = Clock::now();
   absl::StatusOr<std::string> file = EncodeFrame(image, call, coarse, out.format);
   if (!file.ok()) return file.status();
@@ -203,6 +225,7 @@ absl::StatusOr<std::optional<FrameResult>> RenderEngine::Preview(RenderCall call
   const double open_ms = MsSince(t_call);
   if (!vol->esw && !vol->kbk) return std::nullopt;
   VOXCAST_RETURN_IF_ERROR(ValidateRenderCall(call, vol->facts(), TfSources::kPresetOrJson));
+  if (call.slice) return std::nullopt;  // a slice reads few bricks: no preview needed
   {
     std::lock_guard<std::mutex> lock(vol->coarse_mu);
     if (vol->drawn) return std::nullopt;  // not cold: its bricks are (being) decoded
@@ -233,7 +256,10 @@ absl::StatusOr<FrameResult> RenderEngine::RenderFromCoarse(const RenderCall& cal
   VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<const CoarseLevel> level, VolumeSet::Coarse(*vol, call.view.frame));
   const double level_ms = MsSince(t_level);
   const std::array<int, 3>& f = level->factor;
-  RenderRequest req = call.view;
+  bool auto_window = false;
+  RenderCall windowed = call;
+  ApplyNamedWindow(windowed, auto_window);
+  RenderRequest req = windowed.view;
   req.width = std::max(1, req.width / 2);
   req.height = std::max(1, req.height / 2);
   // Steps are in units of the smallest spacing, `f` times the frame's on the coarse grid:
@@ -282,6 +308,7 @@ absl::StatusOr<FrameResult> RenderEngine::RenderFromCoarse(const RenderCall& cal
   };
   VOXCAST_RETURN_IF_ERROR(scheduler_->Run(std::move(task)));
   FrameResult out;
+  WindowProjection(windowed, auto_window, image, level->source->StudyRange(), full, out);
   const auto t_encode = Clock::now();
   VOXCAST_ASSIGN_OR_RETURN(out.image, EncodeFrame(image, call, /*coarse=*/true, out.format));
   out.encode_ms = MsSince(t_encode);

@@ -73,6 +73,9 @@ class RenderEngine {
   // (original, KeyBlock), or the call draws what a coarse level cannot (per-voxel cluster
   // classification, flow, KeyImages). The full frame is Render's.
   absl::StatusOr<std::optional<FrameResult>> Preview(RenderCall call);
+  // Values at points of a study and the distance and area they span (MeasureCall): from the
+  // bricks the points fall in only, trilinear, in real units (HU for CT).
+  absl::StatusOr<MeasureResult> Measure(const MeasureCall& call);
   // Thesis ch. 4 on a frame decoded whole; the design is kept for ClusterTfSpec renders.
   absl::StatusOr<DesignedTfResult> DesignTf(const DesignTfCall& call);
   // Thesis §5.1 on a frame decoded whole; the tree is kept for FlowSpec renders.
@@ -99,6 +102,9 @@ class RenderEngine {
   // Renders the validated `call` on a worker into `image`.
   void FillFrame(const RenderImage& image, const std::string& backend, const std::string& renderer,
                  FrameResult& out) const;
+  // A slice (call.slice): from the original's voxels, or from the bricks the slab crosses
+  // (decoded on demand through the cache); on the calling thread, the bricks in parallel.
+  absl::StatusOr<FrameResult> RenderSlice(RenderCall call, bool coarse);
   absl::StatusOr<FrameResult> RenderFromCoarse(const RenderCall& call, Volume& vol,
                                                std::chrono::steady_clock::time_point t_call, double open_ms);
   absl::Status RenderOnWorker(int worker, Volume& vol, const RenderCall& call, const RenderRequest& req, bool coarse,

@@ -1,5 +1,7 @@
 #include "server/service/render_service.h"
 
+#include <cmath>
+#include <set>
 #include <thread>
 
 #include "common/base/status_macros.h"
@@ -58,6 +60,66 @@ grpc::Status RenderServiceImpl::ModelVessels(grpc::ServerContext* context, const
   });
 }
 
+grpc::Status RenderServiceImpl::Measure(grpc::ServerContext* context, const v1::MeasureRequest* request,
+                                        v1::MeasureResult* response) {
+  return Guarded(auth_, context, "voxcast.v1.RenderService/Measure", Action::kReadStudy, request->study_id(),
+                 [&](RpcCall&) -> grpc::Status {
+    absl::StatusOr<MeasureResult> result = [&]() -> absl::StatusOr<MeasureResult> {
+      VOXCAST_ASSIGN_OR_RETURN(MeasureCall call, MeasureCallFromProto(*request));
+      return engine_.Measure(call);
+    }();
+    if (!result.ok()) return ToGrpc(result.status());
+    ToProto(*result, *response);
+    return grpc::Status::OK;
+  });
+}
+
+namespace {
+
+// A session control: its main params, or its views (each id non-empty and unique), and the
+// crosshair.
+RenderSession::Control SessionControlFromProto(const v1::RenderControl& c) {
+  RenderSession::Control out;
+  out.id = c.control_id();
+  out.moving = c.moving();
+  out.accept_preview = c.accept_preview();
+  out.frame = c.params().frame();
+  out.call = RenderCallFromProto(c.params());
+  if (c.crosshair_size() != 0) {
+    // A bad crosshair answers the whole control with its error.
+    if (c.crosshair_size() != 3) {
+      out.call = absl::InvalidArgumentError("crosshair needs x, y, z (patient mm)");
+      return out;
+    }
+    out.crosshair = std::array<double, 3>{c.crosshair(0), c.crosshair(1), c.crosshair(2)};
+    for (double x : *out.crosshair) {
+      if (!std::isfinite(x)) {
+        out.call = absl::InvalidArgumentError("crosshair must be finite");
+        out.crosshair.reset();
+        return out;
+      }
+    }
+  }
+  if (c.views_size() == 0) return out;
+  // The main params are a view too when they name a study.
+  if (!c.params().study_id().empty()) {
+    out.views.push_back(RenderSession::View{"", out.frame, out.call, c.params().SerializeAsString(), false});
+  }
+  std::set<std::string> ids;
+  for (const v1::SessionView& v : c.views()) {
+    RenderSession::View view{v.view_id(), v.params().frame(), RenderCallFromProto(v.params()),
+                             v.params().SerializeAsString(), v.follow_crosshair()};
+    if (v.view_id().empty()) view.call = absl::InvalidArgumentError("views: a view_id is needed");
+    else if (!ids.insert(v.view_id()).second) {
+      view.call = absl::InvalidArgumentError(absl::StrCat("views: view_id '", v.view_id(), "' given twice"));
+    }
+    out.views.push_back(std::move(view));
+  }
+  return out;
+}
+
+}  // namespace
+
 grpc::Status RenderServiceImpl::Session(grpc::ServerContext* context,
                                         grpc::ServerReaderWriter<v1::RenderedFrame, v1::RenderControl>* stream) {
   // The token is checked before any control is read; each control's study when it comes.
@@ -71,10 +133,7 @@ grpc::Status RenderServiceImpl::DoSession(grpc::ServerContext* context,
   RenderSession session(engine_);
   std::thread reader([&] {
     v1::RenderControl c;
-    while (stream->Read(&c)) {
-      session.Offer(RenderSession::Control{c.control_id(), c.moving(), c.accept_preview(), c.params().frame(),
-                                           RenderCallFromProto(c.params())});
-    }
+    while (stream->Read(&c)) session.Offer(SessionControlFromProto(c));
     session.Close();
   });
   const bool cancelled = session.Run(
@@ -90,6 +149,7 @@ grpc::Status RenderServiceImpl::DoSession(grpc::ServerContext* context,
           frame.set_error_code(static_cast<int32_t>(a.result.status().code()));
           frame.set_error(std::string(a.result.status().message()));
         }
+        frame.set_view_id(a.view_id);
         frame.set_frame_id(a.frame_id);
         frame.set_control_id(a.control_id);
         frame.set_queue_ms(a.queue_ms);

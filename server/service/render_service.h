@@ -31,6 +31,8 @@ class RenderServiceImpl final : public v1::RenderService::Service {
                                       v1::DesignedTf* response) override;
   grpc::Status Session(grpc::ServerContext* context,
                        grpc::ServerReaderWriter<v1::RenderedFrame, v1::RenderControl>* stream) override;
+  grpc::Status Measure(grpc::ServerContext* context, const v1::MeasureRequest* request,
+                       v1::MeasureResult* response) override;
   grpc::Status ModelVessels(grpc::ServerContext* context, const v1::ModelVesselsRequest* request,
                             v1::VesselTree* response) override;
 
