@@ -12,6 +12,7 @@
 #include "absl/strings/str_split.h"
 #include "client/lib/client.h"
 #include "client/remote.h"
+#include "client/slice.h"
 #include "common/codec/esw/decoder.h"
 #include "common/codec/keyblock/decoder.h"
 #include "common/base/cli.h"
@@ -57,6 +58,7 @@ CommandLine ClientCommandLine() {
              .Text({"tls-ca", "token"})
              .Required("server", "--server ADDR (the server to ask)"));
   for (CommandSpec& c : RemoteCommands()) cl.Add(std::move(c));
+  for (CommandSpec& c : SliceCommands()) cl.Add(std::move(c));
   return cl;
 }
 
@@ -220,6 +222,7 @@ int Main(int argc, char** argv) {
   if (cmd == "decode") return Decode(args);
   if (cmd == "compare") return Compare(args);
   if (cmd == "server-info") return ServerInfo(args);
+  if (int rc = RunSliceCommand(args); rc != -1) return rc;
   return RunRemote(args);
 }
 

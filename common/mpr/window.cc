@@ -81,4 +81,22 @@ std::optional<Window> DefaultSliceWindow(absl::string_view modality, std::vector
   return PercentileWindow(std::move(shown));
 }
 
+Window ChooseSliceWindow(const std::optional<Window>& given, absl::string_view preset, absl::string_view modality,
+                         std::span<const float> stored, double slope, double intercept) {
+  if (given) return *given;
+  std::vector<float> real;
+  real.reserve(stored.size());
+  for (float v : stored)
+    if (!std::isnan(v)) real.push_back(static_cast<float>(v * slope + intercept));
+  const std::optional<Window> w =
+      preset == "auto" ? PercentileWindow(std::move(real)) : DefaultSliceWindow(modality, std::move(real));
+  return w.value_or(Window{1, 0});
+}
+
+std::vector<uint8_t> GreyPixels(std::span<const float> stored, const Window& w, double slope, double intercept) {
+  std::vector<uint8_t> out(stored.size());
+  for (size_t i = 0; i < stored.size(); ++i) out[i] = std::isnan(stored[i]) ? 0 : VoiLinear8(stored[i] * slope + intercept, w);
+  return out;
+}
+
 }  // namespace voxcast::mpr

@@ -61,6 +61,16 @@ std::optional<Window> PercentileWindow(std::vector<float> values, double lo_pct 
 // values), as MR intensities have no absolute scale.
 std::optional<Window> DefaultSliceWindow(absl::string_view modality, std::vector<float> shown);
 
+// The window a slice is shown with: `given` (a request's window/level, or a named preset's)
+// when set; "auto" the 1st-99th percentiles of the slice's real values; otherwise the
+// modality's default (DefaultSliceWindow). `stored` are the slice's stored values (NaN
+// outside the volume), real = stored * slope + intercept.
+Window ChooseSliceWindow(const std::optional<Window>& given, absl::string_view preset, absl::string_view modality,
+                         std::span<const float> stored, double slope, double intercept);
+// The 8-bit grey of each stored value through `w` (VoiLinear8 of the real value); NaN, outside
+// the volume, is black.
+std::vector<uint8_t> GreyPixels(std::span<const float> stored, const Window& w, double slope, double intercept);
+
 }  // namespace voxcast::mpr
 
 #endif  // VOXCAST_COMMON_MPR_WINDOW_H_

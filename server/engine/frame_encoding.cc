@@ -19,6 +19,19 @@ absl::StatusOr<std::string> EncodeFrame(const RenderImage& image, const RenderCa
                                         : EncodePng(image, call.background);
 }
 
+RenderImage GreyImage(int width, int height, const std::vector<uint8_t>& grey) {
+  RenderImage image;
+  image.width = width;
+  image.height = height;
+  image.rgba.resize(grey.size() * 4);
+  for (size_t i = 0; i < grey.size(); ++i) {
+    float* px = &image.rgba[4 * i];
+    px[0] = px[1] = px[2] = grey[i] / 255.0f;
+    px[3] = 1;
+  }
+  return image;
+}
+
 std::optional<mpr::Window> NamedWindow(const RenderCall& call) {
   if (call.view.window && call.view.level) return mpr::Window{*call.view.window, *call.view.level};
   if (call.window_preset.empty() || call.window_preset == "auto") return std::nullopt;

@@ -6,6 +6,7 @@
 #include <optional>
 #include <string>
 #include <utility>
+#include <vector>
 
 #include "absl/status/statusor.h"
 #include "common/mpr/window.h"
@@ -19,6 +20,9 @@ namespace voxcast {
 // the one background it names. Sets `format` to the one used.
 absl::StatusOr<std::string> EncodeFrame(const RenderImage& image, const RenderCall& call, bool coarse,
                                         FrameFormat& format);
+
+// An opaque grey image of `grey` (row-major, width x height), for the frame encoders.
+RenderImage GreyImage(int width, int height, const std::vector<uint8_t>& grey);
 
 // The window a call names for a projection before it renders: window/level as given, else
 // a named preset's (not "auto"). nullopt: the projection is windowed after it renders

@@ -23,19 +23,6 @@ absl::StatusOr<mpr::SliceSamples> Samples(Volume& vol, const mpr::SlicePlane& pl
   return mpr::SampleSlice(plane, *vol.source, t);
 }
 
-// The window of a slice: window/level as given, a named preset, "auto" (the slice's own
-// percentiles), else the modality's default (CT abdomen, else auto).
-mpr::Window SliceWindow(const RenderCall& call, const Study& study, const mpr::SliceSamples& samples) {
-  if (std::optional<mpr::Window> w = NamedWindow(call)) return *w;
-  std::vector<float> real;
-  real.reserve(samples.stored.size());
-  for (float v : samples.stored)
-    if (!std::isnan(v)) real.push_back(static_cast<float>(v * study.rescale_slope + study.rescale_intercept));
-  const std::optional<mpr::Window> w = call.window_preset == "auto" ? mpr::PercentileWindow(std::move(real))
-                                                                     : mpr::DefaultSliceWindow(study.modality, std::move(real));
-  return w.value_or(mpr::Window{1, 0});
-}
-
 }  // namespace
 
 absl::StatusOr<FrameResult> RenderEngine::RenderSlice(RenderCall call, bool coarse) {
@@ -60,19 +47,10 @@ absl::StatusOr<FrameResult> RenderEngine::RenderSlice(RenderCall call, bool coar
   const BrickCacheStats after = cache_.stats();
 
   const auto t_grey = Clock::now();
-  const mpr::Window window = SliceWindow(call, study, samples);
-  RenderImage image;
-  image.width = plane.width;
-  image.height = plane.height;
-  image.rgba.assign(static_cast<size_t>(plane.width) * plane.height * 4, 0.0f);
-  for (size_t i = 0; i < samples.stored.size(); ++i) {
-    const float v = samples.stored[i];
-    const float g = std::isnan(v) ? 0.0f
-                                  : mpr::VoiLinear8(v * study.rescale_slope + study.rescale_intercept, window) / 255.0f;
-    float* px = &image.rgba[4 * i];
-    px[0] = px[1] = px[2] = g;
-    px[3] = 1;
-  }
+  const mpr::Window window = mpr::ChooseSliceWindow(NamedWindow(call), call.window_preset, study.modality,
+                                                    samples.stored, study.rescale_slope, study.rescale_intercept);
+  const RenderImage image = GreyImage(plane.width, plane.height,
+                                      mpr::GreyPixels(samples.stored, window, study.rescale_slope, study.rescale_intercept));
   const double grey_ms = MsSince(t_grey);
 
   FrameResult out;
