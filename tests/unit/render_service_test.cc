@@ -5,6 +5,7 @@
 #include <chrono>
 #include <filesystem>
 #include <functional>
+#include <map>
 #include <thread>
 
 #include <grpcpp/grpcpp.h>
@@ -15,6 +16,8 @@
 #include "common/codec/esw/decoder.h"
 #include "common/codec/esw/encoder.h"
 #include "common/codec/keyblock/encoder.h"
+#include "common/mpr/slice.h"
+#include "common/mpr/window.h"
 #include "common/volume/bricks.h"
 #include "server/api/render_flags.h"
 #include "server/api/requests.h"
@@ -806,5 +809,218 @@ TEST_F(RenderServiceTest, VesselTreeIsModelledAndFilledInASimulationSession) {
   EXPECT_EQ(client_->renderer().ModelVessels(&c3, q, &tree).error_code(), grpc::StatusCode::OUT_OF_RANGE);
 }
 
+
+// ---- Slices (issue 20) -------------------------------------------------------------------------
+
+v1::RenderParams SliceParams(const std::string& id, v1::Codec codec, const std::string& plane, int64_t index) {
+  v1::RenderParams p;
+  p.set_study_id(id);
+  p.set_codec(codec);
+  p.mutable_slice()->set_plane(plane);
+  p.mutable_slice()->set_index(index);
+  p.set_window(400);
+  p.set_level(40);
+  p.set_format(v1::IMAGE_PNG);
+  return p;
+}
+
+// The grey of each stored voxel of axial slice k of `s`'s frame t through DICOM's linear VOI.
+std::vector<uint8_t> WindowedAxial(const Study& s, int64_t t, int64_t k, const mpr::Window& w) {
+  std::vector<uint8_t> out;
+  for (int64_t y = 0; y < s.dims().y; ++y)
+    for (int64_t x = 0; x < s.dims().x; ++x)
+      out.push_back(mpr::VoiLinear8(s.StoredValue(x, y, k, t) * s.rescale_slope + s.rescale_intercept, w));
+  return out;
+}
+
+std::vector<uint8_t> GreyOf(const v1::RenderedFrame& f) {
+  const Rgba8Image img = DecodePng(f.image()).value();
+  std::vector<uint8_t> g;
+  for (size_t i = 0; i < img.rgba.size(); i += 4) g.push_back(img.rgba[i]);
+  return g;
+}
+
+TEST_F(RenderServiceTest, AxialSliceAtNativeSpacingIsTheStoredVoxelsWindowedPixelForPixel) {
+  const mpr::Window w{400, 40};
+  // The original: its stored voxels. The ESW encoding: its decoded voxels, from the bricks
+  // the slice crosses only.
+  const Study esw = esw::EswReader::Open(container::MemorySource(esw_bytes_, "x.esw")).value()->DecodeFrame(2).value();
+  for (v1::Codec codec : {v1::CODEC_ORIGINAL, v1::CODEC_ESW}) {
+    v1::RenderParams p = SliceParams(id_, codec, "axial", 18);
+    p.set_frame(2);
+    auto f = client_->Render(p);
+    ASSERT_TRUE(f.ok()) << f.status();
+    EXPECT_EQ(f->width(), 70);
+    EXPECT_EQ(f->height(), 45);
+    EXPECT_EQ(f->method(), "slice");
+    EXPECT_EQ(f->edges().left(), "R");
+    EXPECT_EQ(f->edges().right(), "L");
+    EXPECT_EQ(f->edges().top(), "A");
+    EXPECT_EQ(f->edges().bottom(), "P");
+    EXPECT_DOUBLE_EQ(f->window(), 400);
+    EXPECT_DOUBLE_EQ(f->level(), 40);
+    EXPECT_DOUBLE_EQ(f->slice().column_mm(), 1);
+    const std::vector<uint8_t> want =
+        codec == v1::CODEC_ORIGINAL ? WindowedAxial(study_, 2, 18, w) : WindowedAxial(esw, 0, 18, w);
+    EXPECT_EQ(GreyOf(*f), want) << v1::Codec_Name(codec);
+    if (codec == v1::CODEC_ESW) {
+      // 70 x 45 x 37 is 3 x 2 x 2 bricks; z = 18 lies in the lower layer.
+      EXPECT_EQ(f->bricks_total(), 12);
+      EXPECT_EQ(f->bricks_skipped(), 6);
+    }
+  }
+}
+
+TEST_F(RenderServiceTest, SlicePresetsAndDefaultsByModality) {
+  v1::RenderParams p = SliceParams(id_, v1::CODEC_ORIGINAL, "coronal", 22);
+  p.clear_window();
+  p.clear_level();
+  auto f = client_->Render(p);  // CT: the abdomen preset
+  ASSERT_TRUE(f.ok()) << f.status();
+  EXPECT_DOUBLE_EQ(f->window(), 400);
+  EXPECT_DOUBLE_EQ(f->level(), 50);
+  EXPECT_EQ(f->height(), 37);
+  EXPECT_EQ(f->edges().top(), "S");
+  p.set_window_preset("lung");
+  f = client_->Render(p);
+  ASSERT_TRUE(f.ok()) << f.status();
+  EXPECT_DOUBLE_EQ(f->window(), 1500);
+  EXPECT_DOUBLE_EQ(f->level(), -600);
+  p.set_window_preset("lungs");
+  f = client_->Render(p);
+  ASSERT_FALSE(f.ok());
+  EXPECT_NE(f.status().message().find("mediastinum"), std::string::npos) << f.status();
+  // A slab of DVR is refused; an index outside the volume names it.
+  p.set_window_preset("");
+  p.set_mode(v1::RENDER_DVR);
+  EXPECT_EQ(client_->Render(p).status().code(), absl::StatusCode::kInvalidArgument);
+  p.set_mode(v1::RENDER_MIP);
+  p.mutable_slice()->set_index(45);
+  f = client_->Render(p);
+  ASSERT_FALSE(f.ok());
+  EXPECT_NE(f.status().message().find("index 45"), std::string::npos) << f.status();
+}
+
+TEST_F(RenderServiceTest, ProjectionsWithoutAWindowAreWindowedByTheirPercentiles) {
+  v1::RenderParams p = Params(v1::CODEC_ORIGINAL);
+  p.set_mode(v1::RENDER_MIP);
+  p.set_tf("");
+  auto f = client_->Render(p);
+  ASSERT_TRUE(f.ok()) << f.status();
+  // The MIP's own values: background 1000..1039 stored (0..39 HU) and the blob (1400 HU).
+  EXPECT_GT(f->window(), 1);
+  EXPECT_LT(f->window(), 1500);
+  EXPECT_GT(f->level(), 0);
+  const Rgba8Image img = DecodePng(f->image()).value();
+  int white = 0;
+  for (size_t i = 0; i < img.rgba.size(); i += 4) white += img.rgba[i] == 255;
+  EXPECT_GT(white, 0) << "the blob reaches the top of the window";
+  // A named window is used as given.
+  p.set_window_preset("bone");
+  f = client_->Render(p);
+  ASSERT_TRUE(f.ok()) << f.status();
+  EXPECT_DOUBLE_EQ(f->window(), 2000);
+}
+
+TEST_F(RenderServiceTest, MeasureGivesHuDistanceAndAreaOnASlice) {
+  v1::MeasureRequest q;
+  q.set_study_id(id_);
+  q.set_codec(v1::CODEC_ORIGINAL);
+  *q.mutable_on() = SliceParams(id_, v1::CODEC_ORIGINAL, "axial", 18);
+  // The blob's centre (20, 22, 18) and 3, 4 voxels away (spacing 1 mm).
+  for (double v : {20.0, 22.0, 23.0, 26.0}) q.add_pixels(v);
+  grpc::ClientContext ctx;
+  v1::MeasureResult r;
+  grpc::Status s = client_->renderer().Measure(&ctx, q, &r);
+  ASSERT_TRUE(s.ok()) << s.error_message();
+  ASSERT_EQ(r.values_size(), 2);
+  EXPECT_DOUBLE_EQ(r.stored_values(0), 2400);
+  EXPECT_DOUBLE_EQ(r.values(0), 1400);
+  EXPECT_EQ(r.unit(), "HU");
+  EXPECT_DOUBLE_EQ(r.distance_mm(), 5);
+  // A 4 x 3 mm rectangle.
+  q.clear_pixels();
+  for (double v : {10.0, 10.0, 14.0, 10.0, 14.0, 13.0, 10.0, 13.0}) q.add_pixels(v);
+  q.set_polygon(true);
+  grpc::ClientContext ctx2;
+  s = client_->renderer().Measure(&ctx2, q, &r);
+  ASSERT_TRUE(s.ok()) << s.error_message();
+  EXPECT_DOUBLE_EQ(r.area_mm2(), 12);
+  EXPECT_DOUBLE_EQ(r.distance_mm(), 14);  // the perimeter
+  // Outside the volume: refused, naming the point.
+  q.clear_pixels();
+  for (double v : {10.0, 10.0, 500.0, 10.0}) q.add_pixels(v);
+  q.set_polygon(false);
+  grpc::ClientContext ctx3;
+  s = client_->renderer().Measure(&ctx3, q, &r);
+  EXPECT_EQ(s.error_code(), grpc::StatusCode::INVALID_ARGUMENT);
+  EXPECT_NE(s.error_message().find("point 1"), std::string::npos) << s.error_message();
+}
+
+TEST_F(RenderServiceTest, OneSessionDrivesThreeLinkedPlanesAndA3dViewAroundACrosshair) {
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
+  auto stream = client_->renderer().Session(&ctx);
+  const mpr::Vec3 cross = mpr::IndexToPatient(study_, {20, 22, 18});
+  auto control = [&](uint64_t id, double azimuth, const mpr::Vec3& at) {
+    v1::RenderControl c;
+    c.set_control_id(id);
+    for (double x : at) c.add_crosshair(x);
+    for (const char* plane : {"axial", "coronal", "sagittal"}) {
+      v1::SessionView* v = c.add_views();
+      v->set_view_id(plane);
+      *v->mutable_params() = SliceParams(id_, v1::CODEC_ORIGINAL, plane, 0);
+      v->set_follow_crosshair(true);
+    }
+    v1::SessionView* v = c.add_views();
+    v->set_view_id("3d");
+    *v->mutable_params() = Params(v1::CODEC_ORIGINAL);
+    v->mutable_params()->set_azimuth_deg(azimuth);
+    return c;
+  };
+  auto read = [&](size_t n) {
+    std::map<std::string, v1::RenderedFrame> got;
+    v1::RenderedFrame f;
+    for (size_t i = 0; i < n && stream->Read(&f); ++i) {
+      EXPECT_EQ(f.error(), "") << f.view_id();
+      got[f.view_id()] = f;
+    }
+    return got;
+  };
+  ASSERT_TRUE(stream->Write(control(1, 30, cross)));
+  std::map<std::string, v1::RenderedFrame> got = read(4);
+  ASSERT_EQ(got.size(), 4u);
+  // Each plane cuts through the crosshair, which falls on its voxel in every slice.
+  ASSERT_EQ(got["axial"].crosshair_px_size(), 2);
+  EXPECT_DOUBLE_EQ(got["axial"].crosshair_px(0), 20);
+  EXPECT_DOUBLE_EQ(got["axial"].crosshair_px(1), 22);
+  ASSERT_EQ(got["coronal"].crosshair_px_size(), 2);
+  EXPECT_DOUBLE_EQ(got["coronal"].crosshair_px(0), 20);
+  EXPECT_DOUBLE_EQ(got["coronal"].crosshair_px(1), 36 - 18);  // superior up
+  ASSERT_EQ(got["sagittal"].crosshair_px_size(), 2);
+  EXPECT_DOUBLE_EQ(got["sagittal"].crosshair_px(0), 22);
+  // The blob's centre is at the crosshair: white in every plane there.
+  const std::vector<uint8_t> ax = GreyOf(got["axial"]);
+  EXPECT_EQ(ax[22 * 70 + 20], 255);
+  EXPECT_EQ(got["3d"].method(), "");
+  // Only the 3-D view turns: only it is drawn again.
+  ASSERT_TRUE(stream->Write(control(2, 60, cross)));
+  got = read(1);
+  ASSERT_EQ(got.size(), 1u);
+  EXPECT_EQ(got.begin()->first, "3d");
+  // The crosshair moves: the planes follow; the 3-D view did not change.
+  ASSERT_TRUE(stream->Write(control(3, 60, mpr::IndexToPatient(study_, {5, 6, 7}))));
+  got = read(3);
+  ASSERT_EQ(got.size(), 3u);
+  EXPECT_EQ(got.count("3d"), 0u);
+  EXPECT_DOUBLE_EQ(got["axial"].crosshair_px(0), 5);
+  EXPECT_DOUBLE_EQ(got["axial"].crosshair_px(1), 6);
+  // The axial plane now cuts at k = 7: its pixels are that slice's voxels.
+  EXPECT_EQ(GreyOf(got["axial"]), WindowedAxial(study_, 0, 7, mpr::Window{400, 40}));
+  stream->WritesDone();
+  v1::RenderedFrame rest;
+  EXPECT_FALSE(stream->Read(&rest));
+  EXPECT_TRUE(stream->Finish().ok());
+}
 }  // namespace
 }  // namespace voxcast
