@@ -3,6 +3,8 @@
 // refuses what every front end must refuse.
 #include "server/api/requests.h"
 
+#include <set>
+
 #include <gtest/gtest.h>
 #include <google/protobuf/util/message_differencer.h>
 
@@ -19,12 +21,14 @@ using google::protobuf::util::MessageDifferencer;
 // Every field of `m` (and of its sub-messages) holds a non-default value, so a round trip
 // that drops or rounds any field shows. A field added to the proto without a value here (and
 // so, likely, without a conversion) fails this check.
-void ExpectEveryFieldSet(const Message& m, const std::string& path) {
+// `skip`: fields (by path) another test covers, where they exclude fields set here.
+void ExpectEveryFieldSet(const Message& m, const std::string& path, const std::set<std::string>& skip = {}) {
   const auto* d = m.GetDescriptor();
   const auto* r = m.GetReflection();
   for (int i = 0; i < d->field_count(); ++i) {
     const auto* f = d->field(i);
     const std::string name = path + "." + f->name();
+    if (skip.count(name)) continue;
     if (f->is_repeated()) {
       EXPECT_GT(r->FieldSize(m, f), 0) << name << " is empty";
       if (f->cpp_type() == google::protobuf::FieldDescriptor::CPPTYPE_MESSAGE) {
@@ -94,12 +98,14 @@ v1::RenderParams FullRenderParams(bool flow) {
   f->set_step(39);
   f->set_wash_steps(6.5);
   f->set_opacity(0.5f);
+  p.set_window_preset("lung");
   return p;
 }
 
 TEST(Requests, RenderParamsRoundTripEveryField) {
   const v1::RenderParams p = FullRenderParams(false);
-  ExpectEveryFieldSet(p, "RenderParams");
+  // A slice excludes DVR, flow and cluster transfer functions: RenderParamsSliceRoundTrips.
+  ExpectEveryFieldSet(p, "RenderParams", {"RenderParams.slice", "RenderParams.burn_in"});
   auto c = RenderCallFromProto(p);
   ASSERT_TRUE(c.ok()) << c.status();
   EXPECT_EQ(c->view.camera.azimuth_deg, 30.123456789012345);  // not 6 significant digits
@@ -112,6 +118,53 @@ TEST(Requests, RenderParamsRoundTripEveryField) {
   auto cq = RenderCallFromProto(q);
   ASSERT_TRUE(cq.ok()) << cq.status();
   ExpectSame(ToProto(*cq), q);
+}
+
+TEST(Requests, RenderParamsSliceRoundTrips) {
+  // An oblique plane: every field but the named plane's.
+  v1::RenderParams p;
+  p.set_study_id("s");
+  p.set_codec(v1::CODEC_ESW);
+  p.set_mode(v1::RENDER_MINIP);
+  p.set_frame(2);
+  p.set_width(300);
+  p.set_height(200);
+  p.set_window_preset("bone");
+  v1::SliceParams* q = p.mutable_slice();
+  for (double v : {1.0000000000000002, -2.5, 3.25}) q->add_centre(v);
+  for (double v : {0.1, 0.2, 0.9}) q->add_normal(v);
+  for (double v : {0.0, -1.0, 0.30000000000000004}) q->add_up(v);
+  q->set_pixel_mm(0.7000000000000001);
+  q->set_slab_mm(5.5);
+  ExpectEveryFieldSet(p.slice(), "SliceParams", {"SliceParams.plane", "SliceParams.index"});
+  auto c = RenderCallFromProto(p);
+  ASSERT_TRUE(c.ok()) << c.status();
+  ASSERT_TRUE(c->slice.has_value());
+  EXPECT_EQ(c->slice->mode, mpr::SlabMode::kMinIp);
+  EXPECT_EQ(c->slice->width, 300);
+  v1::RenderParams back = ToProto(*c);
+  ExpectSame(back.slice(), p.slice());
+  EXPECT_EQ(RenderCallFromProto(back)->slice, c->slice);
+  // A named plane.
+  p.clear_slice();
+  p.set_mode(v1::RENDER_MODE_UNSPECIFIED);
+  p.mutable_slice()->set_plane("coronal");
+  p.mutable_slice()->set_index(17);
+  c = RenderCallFromProto(p);
+  ASSERT_TRUE(c.ok()) << c.status();
+  EXPECT_EQ(c->view.mode, RenderMode::kAverage);
+  ExpectSame(ToProto(*c).slice(), p.slice());
+  // Refused: a named plane with a normal, an oblique one without up, DVR, a short vector.
+  p.mutable_slice()->add_normal(1);
+  EXPECT_FALSE(RenderCallFromProto(p).ok());
+  p.clear_slice();
+  for (double v : {0.0, 0.0, 1.0}) p.mutable_slice()->add_normal(v);
+  EXPECT_NE(RenderCallFromProto(p).status().message().find("up"), std::string::npos);
+  for (double v : {0.0, 1.0}) p.mutable_slice()->add_up(v);
+  EXPECT_NE(RenderCallFromProto(p).status().message().find("x, y, z"), std::string::npos);
+  p.mutable_slice()->add_up(0);
+  p.set_mode(v1::RENDER_DVR);
+  EXPECT_NE(RenderCallFromProto(p).status().message().find("DVR"), std::string::npos);
 }
 
 TEST(Requests, RenderParamsZerosAreTheDefaults) {
