@@ -383,6 +383,70 @@ double SecondsSince(Clock::time_point t0) { return std::chrono::duration<double>
 
 // One codec: a fresh store, ingest and encode, then a fresh server process for the cold
 // first frame, the rotations, the formats and the fetches. Prints its lines.
+// The `slice` line: axial slices at native spacing as a reading page pages through them, on
+// a server started again (cold: the study not open, no brick decoded): the first slice
+// (cold_ms), the same slice again (warm_ms, median of 9), and paging through 32 consecutive
+// slices from the middle (page_ms median and p99: a new brick layer every 32 slices).
+absl::Status SliceLine(const BenchSetup& b, const std::string& dir, const std::string& study_id,
+                       const std::string& codec, v1::Codec wire, const CodecFacts& facts) {
+  ServerChild server;
+  VOXCAST_RETURN_IF_ERROR(server.Start(b.serve_args, dir));
+  VoxcastClient client(server.address());
+  VOXCAST_ASSIGN_OR_RETURN(v1::StudyInfo info, client.GetStudy(study_id));
+  const int64_t mid = info.dims(2) / 2;
+  v1::RenderParams p;
+  p.set_study_id(study_id);
+  p.set_codec(wire);
+  p.mutable_slice()->set_plane("axial");
+  p.mutable_slice()->set_index(mid);
+  p.set_format(v1::IMAGE_PNG);
+  auto timed = [&](v1::RenderedFrame* out) -> absl::StatusOr<double> {
+    const auto t0 = Clock::now();
+    VOXCAST_ASSIGN_OR_RETURN(*out, client.Render(p));
+    return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+  };
+  v1::RenderedFrame f;
+  VOXCAST_ASSIGN_OR_RETURN(const double cold_ms, timed(&f));
+  const nlohmann::json cold_timings = {{"open_ms", f.timings().open_ms()},
+                                       {"bricks_ms", f.timings().bricks_ms()},
+                                       {"encode_ms", f.timings().encode_ms()},
+                                       {"total_ms", f.timings().total_ms()}};
+  std::vector<double> warm, page;
+  for (int i = 0; i < 9; ++i) {
+    VOXCAST_ASSIGN_OR_RETURN(double ms, timed(&f));
+    warm.push_back(ms);
+  }
+  for (int64_t k = mid; k < std::min<int64_t>(info.dims(2), mid + 32); ++k) {
+    p.mutable_slice()->set_index(k);
+    VOXCAST_ASSIGN_OR_RETURN(double ms, timed(&f));
+    page.push_back(ms);
+  }
+  auto pct = [](std::vector<double> v, double q) {
+    std::sort(v.begin(), v.end());
+    return v.empty() ? 0.0 : v[static_cast<size_t>(q * (v.size() - 1))];
+  };
+  nlohmann::json j = {{"kind", "service"},
+                      {"view", "slice"},
+                      {"dataset", b.input},
+                      {"codec", codec},
+                      {"study_bytes", facts.study_bytes},
+                      {"plane", "axial"},
+                      {"width", f.width()},
+                      {"height", f.height()},
+                      {"cold_ms", cold_ms},
+                      {"cold_timings", cold_timings},
+                      {"warm_ms", pct(warm, 0.5)},
+                      {"page_ms", pct(page, 0.5)},
+                      {"page_p99_ms", pct(page, 0.99)},
+                      {"bytes_per_frame", f.image().size()},
+                      {"bricks_total", f.bricks_total()},
+                      {"bricks_skipped", f.bricks_skipped()},
+                      {"lossy", f.source().lossy()},
+                      {"server_rss_mb", ProcStatusKb(server.pid(), "VmHWM") / 1024.0}};
+  std::cout << j.dump() << std::endl;
+  return absl::OkStatus();
+}
+
 absl::Status BenchCodec(const BenchSetup& b, const std::string& codec) {
   const std::string dir = absl::StrCat(b.dir, "/", codec);
   std::error_code ec;
@@ -512,7 +576,7 @@ absl::Status BenchCodec(const BenchSetup& b, const std::string& codec) {
   if (!facts.fetch.is_null()) j.update(facts.fetch);
   j["server_rss_mb"] = ProcStatusKb(server.pid(), "VmHWM") / 1024.0;
   std::cout << j.dump() << std::endl;
-  return absl::OkStatus();
+  return SliceLine(b, dir, study_id, codec, wire, facts);
 }
 
 }  // namespace
