@@ -1035,5 +1035,121 @@ TEST(VoxcastCommandLine, HelpVersionAndTheOverview) {
   ExpectUsageError(RunCommand(vc + " help nosuch"), "unknown command 'nosuch'");
 }
 
+
+// ---- voxcast slice (issue 20) ------------------------------------------------------------------
+
+// Grey pixels of a PNG file (the red channel of an RGB or grey image).
+std::vector<uint8_t> PngGrey(const std::string& path) {
+  const Rgba8Image img = ReadPng(path).value();
+  std::vector<uint8_t> g;
+  for (size_t i = 0; i < img.rgba.size(); i += 4) g.push_back(img.rgba[i]);
+  return g;
+}
+
+// Axial slice k of `s` windowed 400/40 by DICOM's linear VOI, as uint8.
+std::vector<uint8_t> Windowed(const Study& s, int64_t k) {
+  std::vector<uint8_t> g;
+  const double w = 400, c = 40;
+  for (int64_t y = 0; y < s.dims().y; ++y)
+    for (int64_t x = 0; x < s.dims().x; ++x) {
+      const double v = s.StoredValue(x, y, k, 0) * s.rescale_slope + s.rescale_intercept;
+      g.push_back(v <= c - 0.5 - (w - 1) / 2   ? 0
+                  : v > c - 0.5 + (w - 1) / 2 ? 255
+                                              : static_cast<uint8_t>(std::lround(((v - (c - 0.5)) / (w - 1) + 0.5) * 255)));
+    }
+  return g;
+}
+
+TEST(VoxcastSlice, LocallyFromFilesAndThroughTheServerTheSliceIsTheStoredVoxels) {
+  const std::string dir = MakeTempDir("slice");
+  Study s = Study::Create({48, 40, 20, 1}, VoxelType::kU16).value();
+  s.modality = "CT";
+  s.rescale_intercept = -1000;
+  std::mt19937 rng(11);
+  auto f = s.Frame<uint16_t>(0);
+  for (int64_t z = 0; z < 20; ++z)
+    for (int64_t y = 0; y < 40; ++y)
+      for (int64_t x = 0; x < 48; ++x) {
+        const double d2 = (x - 16) * (x - 16) + (y - 20) * (y - 20) + (z - 10) * (z - 10);
+        f[s.Index(x, y, z)] = static_cast<uint16_t>((d2 < 64 ? 1300 : 900) + rng() % 200);
+      }
+  ASSERT_TRUE(WriteNrrd(s, dir + "/p.nrrd").ok());
+  const std::string vc = ShellQuote(BinaryPath("voxcast")) + " ";
+  const std::string flags = " --plane axial --index 9 --window 400 --level 40 ";
+  // A local file in an input format: its stored voxels.
+  RunResult r = RunCommand(vc + "slice " + ShellQuote(dir + "/p.nrrd") + flags + "--out " + ShellQuote(dir + "/a.png"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  auto j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["source"], "original");
+  EXPECT_EQ(j["lossy"], false);
+  EXPECT_EQ(j["backend"], "cpu");
+  EXPECT_EQ(j["edges"]["left"], "R");
+  EXPECT_EQ(PngGrey(dir + "/a.png"), Windowed(s, 9));
+  // The values as NRRD: the stored voxels on the plane's grid.
+  r = RunCommand(vc + "slice " + ShellQuote(dir + "/p.nrrd") + flags + "--out " + ShellQuote(dir + "/a.nrrd"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const Study back = ReadNrrd(dir + "/a.nrrd").value();
+  ASSERT_EQ(back.dims(), (Dims{48, 40, 1, 1}));
+  for (int64_t y = 0; y < 40; ++y)
+    for (int64_t x = 0; x < 48; ++x) ASSERT_EQ(back.StoredValue(x, y, 0, 0), s.StoredValue(x, y, 9, 0));
+  // An ESW file, decoded here for the box the slice crosses: its decoded voxels.
+  r = RunCommand(ShellQuote(BinaryPath("voxcast-server")) + " encode --codec esw " + ShellQuote(dir + "/p.nrrd") + " " +
+                 ShellQuote(dir + "/p.esw"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  r = RunCommand(vc + "decode " + ShellQuote(dir + "/p.esw") + " " + ShellQuote(dir + "/d.nrrd"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const Study decoded = ReadNrrd(dir + "/d.nrrd").value();
+  r = RunCommand(vc + "slice " + ShellQuote(dir + "/p.esw") + flags + "--out " + ShellQuote(dir + "/e.png"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["source"], "esw");
+  EXPECT_EQ(j["lossy"], true);
+  EXPECT_EQ(j["region"], nlohmann::json({0, 0, 9, 48, 40, 10}));
+  EXPECT_EQ(PngGrey(dir + "/e.png"), Windowed(decoded, 9));
+
+  // Through a server: the units the slice crosses, fetched and decoded here, and the server's
+  // own render, equal the same decoded voxels.
+  ServerProcess server({"--ingest-root", dir});
+  ASSERT_GT(server.port(), 0);
+  const std::string remote = vc + "--server " + server.address() + " ";
+  r = RunCommand(remote + "ingest " + ShellQuote(dir + "/p.nrrd"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const std::string id = nlohmann::json::parse(r.out)["study_id"];
+  // Only the original stored: the server draws it (from the original, exactly).
+  r = RunCommand(remote + "slice " + id + flags + "--out " + ShellQuote(dir + "/o.png"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_EQ(nlohmann::json::parse(r.out)["path"], "server");
+  EXPECT_EQ(PngGrey(dir + "/o.png"), Windowed(s, 9));
+  r = RunCommand(remote + "encode " + id + " --codec esw --quiet");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  r = RunCommand(remote + "fetch " + id + " --out " + ShellQuote(dir + "/f.nrrd"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const Study fetched = ReadNrrd(dir + "/f.nrrd").value();
+  r = RunCommand(remote + "slice " + id + flags + "--out " + ShellQuote(dir + "/r.png"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["path"], "local decode of fetched units");
+  EXPECT_EQ(j["source"], "esw");
+  EXPECT_TRUE(j.contains("max_abs_err"));
+  EXPECT_GT(j["bytes_received"].get<int64_t>(), 0);
+  EXPECT_EQ(PngGrey(dir + "/r.png"), Windowed(fetched, 9));
+  r = RunCommand(remote + "slice " + id + flags + "--codec esw --on-server --out " + ShellQuote(dir + "/s.png"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_EQ(nlohmann::json::parse(r.out)["path"], "server");
+  EXPECT_EQ(PngGrey(dir + "/s.png"), Windowed(fetched, 9));
+  // Measurement on the server: 3-4-5 voxels on a 1 mm grid.
+  r = RunCommand(remote + "measure " + id + " --codec original --plane axial --index 10 --pixels 16,20,19,24");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  j = nlohmann::json::parse(r.out);
+  EXPECT_DOUBLE_EQ(j["distance_mm"].get<double>(), 5);
+  EXPECT_EQ(j["unit"], "HU");
+  EXPECT_DOUBLE_EQ(j["points"][0]["value"].get<double>(), s.StoredValue(16, 20, 10, 0) - 1000);
+  // Bad planes: one line naming the cause.
+  ExpectOneLineError(RunCommand(remote + "slice " + id + " --plane axial --index 20 --out " + ShellQuote(dir + "/x.png")),
+                     "index 20");
+  ExpectUsageError(RunCommand(vc + "slice " + ShellQuote(dir + "/p.nrrd") + " --plane axial --out x.png"), "--index",
+                   "slice");
+  std::filesystem::remove_all(dir);
+}
 }  // namespace
 }  // namespace voxcast
