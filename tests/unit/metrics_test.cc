@@ -167,6 +167,118 @@ TEST(MetricsStudies, LargeVolumeSumIsAccurate) {
   EXPECT_EQ(e->total.max_abs_err, 1.0);
 }
 
+// --- Percentiles of |error| -------------------------------------------------------------
+
+// Nearest rank: the p-th percentile of n errors is the ceil(p n)-th smallest.
+TEST(MetricsPercentiles, HandComputedRanks) {
+  // 2000 voxels, original 1000: 1979 exact, 20 off by 3 (alternating signs), one off by -7.
+  // Sorted |errors|: ranks 1..1979 are 0, 1980..1999 are 3, 2000 is 7.
+  // p99: rank ceil(0.99 * 2000) = 1980 -> 3. p99.9: rank 1998 -> 3. max 7.
+  Study a = Make({50, 40, 1, 1}, VoxelType::kU16);
+  Study b = Make({50, 40, 1, 1}, VoxelType::kU16);
+  for (auto& v : a.Frame<uint16_t>(0)) v = 1000;
+  for (auto& v : b.Frame<uint16_t>(0)) v = 1000;
+  for (int i = 0; i < 20; ++i) b.Frame<uint16_t>(0)[37 + 91 * i] = i % 2 ? 1003 : 997;
+  b.Frame<uint16_t>(0)[1999] = 993;
+  auto e = CompareStudies(a, b);
+  ASSERT_TRUE(e.ok()) << e.status();
+  EXPECT_EQ(e->total.abs_err_p99, 3);
+  EXPECT_EQ(e->total.abs_err_p999, 3);
+  EXPECT_EQ(e->total.max_abs_err, 7);
+  EXPECT_EQ(e->frames[0].abs_err_p99, 3);
+
+  // Nineteen of the 3s made exact: 1998 zeros, then one 3 and the 7. Ranks 1980 and 1998
+  // are now 0, the maximum still 7.
+  for (int i = 1; i < 20; ++i) b.Frame<uint16_t>(0)[37 + 91 * i] = 1000;
+  e = CompareStudies(a, b);
+  ASSERT_TRUE(e.ok()) << e.status();
+  EXPECT_EQ(e->total.abs_err_p99, 0);
+  EXPECT_EQ(e->total.abs_err_p999, 0);
+  EXPECT_EQ(e->total.max_abs_err, 7);
+}
+
+TEST(MetricsPercentiles, SmallSetsAndTheSpanFunction) {
+  // |errors| 0..9 (n = 10): p99 is rank ceil(9.9) = 10 -> 9; p99.9 rank 10 -> 9; p50 rank 5 -> 4.
+  const std::vector<double> ten = {-9, 8, -7, 6, -5, 4, -3, 2, -1, 0};
+  EXPECT_EQ(AbsPercentile(ten, 0.99), 9);
+  EXPECT_EQ(AbsPercentile(ten, 0.999), 9);
+  EXPECT_EQ(AbsPercentile(ten, 0.5), 4);
+  EXPECT_EQ(AbsPercentile(ten, 0.1), 0);
+  EXPECT_EQ(AbsPercentile(ten, 1.0), 9);
+  // 1000 values: 990 zeros, 9 ones, one 5 -> p99 rank 990 = 0, p99.9 rank 999 = 1.
+  std::vector<double> k(1000, 0.0);
+  for (int i = 0; i < 9; ++i) k[100 + i] = i % 2 ? 1 : -1;
+  k[500] = 5;
+  EXPECT_EQ(AbsPercentile(k, 0.99), 0);
+  EXPECT_EQ(AbsPercentile(k, 0.999), 1);
+  // Values that are not integers, across the float bit patterns' high buckets.
+  EXPECT_EQ(AbsPercentile(std::vector<double>{0.25, 0.5, 1.5, 2.75, 1e6}, 0.8), 2.75);
+  EXPECT_EQ(AbsPercentile(std::vector<double>{}, 0.99), 0);
+  EXPECT_EQ(AbsPercentile(std::vector<double>{kInf, 1}, 0.99), kInf);
+}
+
+TEST(MetricsPercentiles, PerFrameTotalRescaleAndNonFinite) {
+  // Frame 0: |errors| 0, 0, 0, 4; frame 1: 10, 0, 0, 0 (n = 4 each, 8 in total).
+  // Per frame p99 = rank 4 = the largest; in total rank ceil(7.92) = 8 -> 10, p99.9 -> 10.
+  Study a = Make({4, 1, 1, 2}, VoxelType::kI16);
+  Study b = Make({4, 1, 1, 2}, VoxelType::kI16);
+  b.Frame<int16_t>(0)[3] = -4;
+  b.Frame<int16_t>(1)[0] = 10;
+  auto e = CompareStudies(a, b);
+  ASSERT_TRUE(e.ok()) << e.status();
+  EXPECT_EQ(e->frames[0].abs_err_p99, 4);
+  EXPECT_EQ(e->frames[1].abs_err_p99, 10);
+  EXPECT_EQ(e->total.abs_err_p99, 10);
+  EXPECT_EQ(e->total.abs_err_p999, 10);
+  EXPECT_EQ(CompareFrames(a, b, 0)->abs_err_p999, 4);
+
+  // A reconstruction stored with another rescale: compared in the original's stored units.
+  // Original 100 (slope 1); reconstruction 51 with slope 2 is 102: error 2, p99 2.
+  Study c = Make({1, 1, 1, 1}, VoxelType::kU16);
+  Study r = Make({1, 1, 1, 1}, VoxelType::kU16);
+  c.Frame<uint16_t>(0)[0] = 100;
+  r.Frame<uint16_t>(0)[0] = 51;
+  r.rescale_slope = 2;
+  EXPECT_EQ(CompareStudies(c, r)->total.abs_err_p99, 2);
+
+  // A NaN voxel is an infinite error: at the top rank, so in p99 of 2 voxels.
+  Study f = Make({2, 1, 1, 1}, VoxelType::kF32);
+  Study g = Make({2, 1, 1, 1}, VoxelType::kF32);
+  g.Frame<float>(0)[1] = std::numeric_limits<float>::quiet_NaN();
+  e = CompareStudies(f, g);
+  ASSERT_TRUE(e.ok()) << e.status();
+  EXPECT_EQ(e->total.abs_err_p99, kInf);
+}
+
+// --- Blocks (ESW's cubes) ----------------------------------------------------------------
+
+TEST(MetricsBlocks, CountsOverTheBoundAndListsTheWorst) {
+  // 6x5x4 voxels in 4^3 blocks: 2 x 2 x 1 blocks, the last ones cropped (2 and 1 voxels).
+  Study a = Make({6, 5, 4, 1}, VoxelType::kU16);
+  Study b = Make({6, 5, 4, 1}, VoxelType::kU16);
+  for (auto& v : a.Frame<uint16_t>(0)) v = 100;
+  b = a;
+  b.Frame<uint16_t>(0)[a.Index(1, 1, 1)] = 130;  // block (0,0,0): 30
+  b.Frame<uint16_t>(0)[a.Index(5, 0, 2)] = 90;   // block (1,0,0): 10
+  b.Frame<uint16_t>(0)[a.Index(5, 4, 3)] = 150;  // block (1,1,0): 50
+  auto s = CompareBlocks(a, b, 4, 20, 2);
+  ASSERT_TRUE(s.ok()) << s.status();
+  EXPECT_EQ(s->blocks, 4);
+  EXPECT_EQ(s->over_bound, 2);
+  ASSERT_EQ(s->worst.size(), 2u);
+  EXPECT_EQ(s->worst[0].max_abs_err, 50);
+  EXPECT_EQ(s->worst[0].block, (std::array<int64_t, 3>{1, 1, 0}));
+  EXPECT_EQ(s->worst[0].size, (std::array<int64_t, 3>{2, 1, 4}));
+  EXPECT_EQ(s->worst[0].worst_voxel, (std::array<int64_t, 3>{5, 4, 3}));
+  ASSERT_EQ(s->worst[0].original.size(), 8u);
+  EXPECT_EQ(s->worst[0].original[7], 100);
+  EXPECT_EQ(s->worst[0].reconstruction[7], 150);  // (5,4,3) is the block's last voxel
+  EXPECT_EQ(s->worst[1].max_abs_err, 30);
+  EXPECT_EQ(s->worst[1].block, (std::array<int64_t, 3>{0, 0, 0}));
+  EXPECT_EQ(CompareBlocks(a, b, 4, 60, 0)->over_bound, 0);
+  EXPECT_TRUE(absl::IsInvalidArgument(CompareBlocks(a, b, 0, 1, 1).status()));
+}
+
 // --- Images (thesis eqs. 2.9-2.10) ---------------------------------------------------
 
 ImageView View(int w, int h, int c, const std::vector<uint8_t>& px) { return {w, h, c, px}; }
