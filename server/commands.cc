@@ -170,8 +170,10 @@ CommandLine Build() {
     CommandSpec c("encode",
                   "encode --codec esw INPUT OUTPUT.esw [--codebook-bits 8..16] [--theta1 T] [--theta2 T]\n"
                   "       [--search fs|ntss|hexbs|os|ccs] [--measure vor|mse] [--gop N] [--refine N]\n"
-                  "       [--entropy none|zstd] [--stages 1..3] [--compact] [--max-error E] [--share-codebooks]\n"
-                  "       [--no-motion] [--window 0..7]           offline encode (thesis ch. 3 defaults)\n"
+                  "       [--entropy none|zstd] [--stages 1..3] [--compact] [--max-error E|auto|none]\n"
+                  "       [--share-codebooks] [--no-motion] [--window 0..7]\n"
+                  "                                               offline encode (thesis ch. 3 defaults; every\n"
+                  "                                               voxel within 1/16 of the range unless --max-error)\n"
                   "encode --codec keyblock INPUT OUTPUT.kbk [--block XxYxZ] [--dthres D] [--branching F] [--gof N]\n"
                   "       [--max-keyblocks K]\n"
                   "                                               BIRCH KeyBlocks (thesis ch. 2)\n");
@@ -189,13 +191,14 @@ CommandLine Build() {
   {
     CommandSpec c("bench codec",
                   "bench codec [--input PATH] --json [--suite all|faithful|sweeps|motion|peers] [--max-frames N]\n"
-                  "       [ESW flags of encode]                   ESW and its peers: ratio, error, times\n");
+                  "       [--worst-cubes N] [ESW flags of encode] ESW and its peers: ratio, error (PSNR, p99,\n"
+                  "                                               p99.9, max, 4^3 cubes over the bound), times\n");
     c.Positionals("no arguments", 0, 0)
         .Text({"input"})
         .Switches({"json"})
         .Choices("suite", {"all", "faithful", "sweeps", "motion", "peers"})
         .Text(CodecBenchValuedOptions())
-        .Integers({"max-frames"})
+        .Integers({"max-frames", "worst-cubes"})
         .Text(EswValuedOptionNames())
         .Switches(EswFlagOptionNames());
     cl.Add(std::move(c));

@@ -666,6 +666,7 @@ int Encode(const CliArgs& args) {
                       {"type2", f.type2},
                       {"raw", f.raw},
                       {"recoded", f.recoded},
+                      {"corrected", f.corrected},
                       {"search_points_per_block", f.search_points},
                       {"level1_size", f.level1_size},
                       {"bytes", f.bytes},
@@ -675,6 +676,8 @@ int Encode(const CliArgs& args) {
                               {"input", args.positional[1]},
                               {"output", args.positional[2]},
                               {"params", nlohmann::json::parse(EswOptionsJson(*esw_options))},
+                              {"max_error_bound", stats->max_error >= 0 ? nlohmann::json(stats->max_error)
+                                                                        : nlohmann::json(nullptr)},
                               {"bytes_in", study->TotalBytes()},
                               {"bytes_out", stats->bytes},
                               {"cr", static_cast<double>(study->TotalBytes()) / stats->bytes},

@@ -50,7 +50,16 @@ absl::StatusOr<esw::EswOptions> ParseEswOptions(const CliArgs& a) {
   if (!(s = Int(a, "stages", 1, esw::kMaxStages, o.stages)).ok()) return s;
   if (!(s = Int(a, "window", 0, esw::kMaxWindow, o.window)).ok()) return s;
   if (!(s = Int(a, "zstd-level", 1, 22, o.zstd_level)).ok()) return s;
-  if (!(s = Real(a, "max-error", 0, o.max_error)).ok()) return s;
+  // --max-error E in stored units, `auto` (the default: 1/16 of the study's range) or `none`
+  // (the thesis's scheme, no bound).
+  if (a.options.count("max-error") && a.Get("max-error") == "none") {
+    o.max_error = -1;
+    o.max_error_of_range = 0;
+  } else if (a.options.count("max-error") && a.Get("max-error") != "auto") {
+    if (!(s = Real(a, "max-error", 0, o.max_error)).ok()) {
+      return absl::InvalidArgumentError(absl::StrCat(s.message(), " (or auto, none)"));
+    }
+  }
   if (a.options.count("search")) {
     auto v = esw::ParseSearchAlgorithm(a.Get("search"));
     if (!v.ok()) return v.status();
@@ -86,7 +95,12 @@ std::string EswOptionsJson(const esw::EswOptions& o) {
                       {"stages", o.stages},
                       {"compact", o.compact},
                       {"share_codebooks", o.share_codebooks}};
-  if (o.max_error >= 0) j["max_error"] = o.max_error;
+  // Unbounded (the thesis's scheme) has neither key, as before the bound existed.
+  if (o.max_error >= 0) {
+    j["max_error"] = o.max_error;
+  } else if (o.max_error_of_range > 0) {
+    j["max_error_of_range"] = o.max_error_of_range;
+  }
   return j.dump();
 }
 

@@ -16,7 +16,7 @@ const std::set<std::string>& EswValuedOptions();  // --codebook-bits --theta1 ..
 const std::set<std::string>& EswFlagOptions();    // --compact --no-motion
 
 // Options from the flags; unset flags keep the defaults of esw::EswOptions (the thesis's
-// best settings). `frames` > 1 turns motion compensation on unless --no-motion or --gop 1.
+// best settings and the default error bound, --max-error auto). `frames` > 1 turns motion compensation on unless --no-motion or --gop 1.
 absl::StatusOr<esw::EswOptions> ParseEswOptions(const CliArgs& args);
 
 // The options as JSON (the `params` of bench lines and the encode summary).

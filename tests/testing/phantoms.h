@@ -38,6 +38,54 @@ Study BlobPhantom(Dims d, VoxelType type, int bits, double lo, double hi, uint32
   return s;
 }
 
+// Thin bright structures in air, the pattern behind the ESW speckle (issue 20): a lung-like
+// background (stored 100, seeded noise of `noise`) crossed by `vessels` one-voxel-wide
+// straight segments of soft tissue (stored 1100, a blurred edge of 600 on the six
+// neighbours), at seeded random positions and directions, 8 to 40 voxels long, and `frames`
+// frames moving by `step` voxels per frame. u16, 12 bits stored, spacing 1.
+inline Study ThinVesselsPhantom(Dims d, uint32_t seed, int vessels = 60, double noise = 20,
+                                std::array<int, 3> step = {0, 0, 0}) {
+  Study s = Study::Create(d, VoxelType::kU16).value();
+  s.bits_stored = 12;
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<double> u(0, 1);
+  std::normal_distribution<double> n(0, noise);
+  // The vessels once, in the coordinates of frame 0.
+  Study lines = Study::Create({d.x, d.y, d.z, 1}, VoxelType::kU16).value();
+  auto l = lines.Frame<uint16_t>(0);
+  for (int k = 0; k < vessels; ++k) {
+    double p[3] = {u(rng) * d.x, u(rng) * d.y, u(rng) * d.z};
+    double dir[3] = {n(rng), n(rng), n(rng)};
+    const double norm = std::sqrt(dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2]) + 1e-9;
+    const double length = 8 + 32 * u(rng);
+    for (double w = 0; w < length; w += 0.25) {
+      const int64_t x = std::lround(p[0] + w * dir[0] / norm), y = std::lround(p[1] + w * dir[1] / norm),
+                    z = std::lround(p[2] + w * dir[2] / norm);
+      if (x < 0 || y < 0 || z < 0 || x >= d.x || y >= d.y || z >= d.z) break;
+      l[lines.Index(x, y, z)] = 1100;
+      const int64_t nb[6][3] = {{x - 1, y, z}, {x + 1, y, z}, {x, y - 1, z}, {x, y + 1, z}, {x, y, z - 1}, {x, y, z + 1}};
+      for (const auto& q : nb) {
+        if (q[0] < 0 || q[1] < 0 || q[2] < 0 || q[0] >= d.x || q[1] >= d.y || q[2] >= d.z) continue;
+        uint16_t& v = l[lines.Index(q[0], q[1], q[2])];
+        v = std::max<uint16_t>(v, 600);
+      }
+    }
+  }
+  for (int64_t t = 0; t < d.t; ++t) {
+    auto f = s.Frame<uint16_t>(t);
+    for (int64_t z = 0; z < d.z; ++z)
+      for (int64_t y = 0; y < d.y; ++y)
+        for (int64_t x = 0; x < d.x; ++x) {
+          const int64_t sx = std::clamp<int64_t>(x - step[0] * t, 0, d.x - 1);
+          const int64_t sy = std::clamp<int64_t>(y - step[1] * t, 0, d.y - 1);
+          const int64_t sz = std::clamp<int64_t>(z - step[2] * t, 0, d.z - 1);
+          const double base = std::max<double>(100, l[lines.Index(sx, sy, sz)]);
+          f[s.Index(x, y, z)] = static_cast<uint16_t>(std::clamp(std::round(base + n(rng)), 0.0, 4095.0));
+        }
+  }
+  return s;
+}
+
 // Nested spheres of three materials in a background (automatic transfer functions, thesis
 // ch. 4): background kNestedValue[0], then A, B and C inside out, boundary k at radius
 // kNestedRadius[k], each step blurred by a unit Gaussian (a scanner's point spread) plus

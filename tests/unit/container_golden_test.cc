@@ -112,22 +112,31 @@ GoldenCase Case(std::string file, Codec codec, std::function<Study()> phantom) {
   return g;
 }
 
+// The ESW goldens were written by the thesis's scheme, before the encoder's default error
+// bound (issue 20): their cases keep it off. The bound changes which cubes are corrected, not
+// the format; esw_max_error.esw holds corrected cubes.
+GoldenCase Esw(std::string file, std::function<Study()> phantom) {
+  GoldenCase g = Case(std::move(file), Codec::kEsw, std::move(phantom));
+  g.esw.max_error_of_range = 0;
+  return g;
+}
+
 std::vector<GoldenCase> Cases() {
   std::vector<GoldenCase> c;
-  // EswOptions{}: the thesis's defaults, zstd on.
-  c.push_back(Case("esw_default_zstd.esw", Codec::kEsw, [] {
+  // The thesis's defaults, zstd on.
+  c.push_back(Esw("esw_default_zstd.esw", [] {
     return GoldenPhantom({45, 38, 21, 1}, VoxelType::kI16, 12, -1024, 1400, 11, {0, 0, 0}, 6);
   }));
-  c.push_back(Case("esw_entropy_none.esw", Codec::kEsw, [] {
+  c.push_back(Esw("esw_entropy_none.esw", [] {
     return GoldenPhantom({35, 27, 13, 1}, VoxelType::kI16, 12, -800, 900, 12, {0, 0, 0}, 6);
   }));
   c.back().esw.zstd = false;
-  c.push_back(Case("esw_motion_4d.esw", Codec::kEsw, [] {
+  c.push_back(Esw("esw_motion_4d.esw", [] {
     return GoldenPhantom({37, 29, 19, 4}, VoxelType::kI16, 12, -500, 1500, 13, {1, 0, 1}, 4);
   }));
   c.back().esw.motion = true;
   c.back().esw.gop = 8;
-  c.push_back(Case("esw_max_error.esw", Codec::kEsw, [] {
+  c.push_back(Esw("esw_max_error.esw", [] {
     return GoldenPhantom({33, 30, 17, 1}, VoxelType::kI16, 12, -1000, 1000, 14, {0, 0, 0}, 12);
   }));
   c.back().esw.max_error = 3;

@@ -163,10 +163,12 @@ TEST(EswFormat, ConstantAndAllTypeOneVolumes) {
   ASSERT_TRUE(r);
   EXPECT_EQ(st.frames[0].type2, 0);
   EXPECT_EQ(FrameError(c, r->DecodeFrame(0).value(), 0).max_abs_err, 0);
-  // θ1 above every cube's variance: each cube decodes to its rounded mean.
+  // θ1 above every cube's variance: each cube decodes to its rounded mean (the thesis's
+  // scheme alone; the default error bound would re-code the cubes the mean misses).
   const Study s = Chestlike({20, 12, 8, 1});
   EswOptions o;
   o.theta1 = 1e12;
+  o.max_error_of_range = 0;
   r = Encode(s, o, nullptr, &st);
   ASSERT_TRUE(r);
   EXPECT_EQ(st.frames[0].type2, 0);
@@ -245,6 +247,107 @@ TEST(EswFormat, MaxErrorBoundHoldsEverywhereAndZeroIsLossless) {
       EXPECT_LT(f0.raw * 20, f0.type1 + f0.type2 + f0.raw) << f0.raw;
     }
   }
+}
+
+// Cubes of the decoded frame t whose brightest voxel passes the brightest voxel of the
+// original anywhere within 2 voxels of the cube by more than `by`: isolated bright cubes that
+// are not in the original, what a MIP shows as specks (issue 20).
+int64_t BrightCubes(const Study& original, const Study& decoded, int64_t t, int64_t t_decoded, double by) {
+  const Dims& d = original.dims();
+  const CubeGrid g(d);
+  const auto a = original.Frame<uint16_t>(t);
+  const auto b = decoded.Frame<uint16_t>(t_decoded);
+  int64_t bright = 0;
+  for (int64_t cz = 0; cz < g.nz; ++cz)
+    for (int64_t cy = 0; cy < g.ny; ++cy)
+      for (int64_t cx = 0; cx < g.nx; ++cx) {
+        double around = 0, got = 0;
+        const std::array<int64_t, 3> c = {cx, cy, cz}, n = {d.x, d.y, d.z};
+        std::array<int64_t, 3> lo{}, hi{}, in_lo{}, in_hi{};
+        for (int k = 0; k < 3; ++k) {
+          in_lo[k] = c[k] * kCubeEdge;
+          in_hi[k] = std::min(n[k], in_lo[k] + kCubeEdge);
+          lo[k] = std::max<int64_t>(0, in_lo[k] - 2);
+          hi[k] = std::min(n[k], in_hi[k] + 2);
+        }
+        for (int64_t z = lo[2]; z < hi[2]; ++z)
+          for (int64_t y = lo[1]; y < hi[1]; ++y)
+            for (int64_t x = lo[0]; x < hi[0]; ++x) {
+              around = std::max<double>(around, a[original.Index(x, y, z)]);
+              const bool inside = x >= in_lo[0] && x < in_hi[0] && y >= in_lo[1] && y < in_hi[1] &&
+                                  z >= in_lo[2] && z < in_hi[2];
+              if (inside) got = std::max<double>(got, b[original.Index(x, y, z)]);
+            }
+        bright += got - around > by;
+      }
+  return bright;
+}
+
+// Issue 20, the speckle: on thin bright vessels in air the thesis's scheme gives some cubes a
+// codeword trained on other cubes, with a vessel where the cube has none or twice as bright
+// as it is. The default bound (1/16 of the range) re-codes every such cube: no voxel is
+// further than the bound from the original, so no cube is brighter than the original around
+// it by more, in key frames and in frames predicted from the corrected reconstruction.
+TEST(EswSpeckle, ThinVesselsInAirGiveNoBrightCubesUnderTheDefaultBound) {
+  const Study s = testing::ThinVesselsPhantom({64, 64, 48, 3}, 20, 60, 20, {1, 0, 1});
+  const auto [lo, hi] = s.StoredRange();
+  const double bound = std::floor((hi - lo) / 16);
+  EXPECT_EQ(MaxErrorBound(s, EswOptions{}), bound);
+
+  EswOptions thesis;  // the thesis's scheme alone reproduces the speckle
+  thesis.max_error_of_range = 0;
+  EswEncodeStats st;
+  auto r = Encode(s, thesis, nullptr, &st);
+  ASSERT_TRUE(r);
+  EXPECT_EQ(st.max_error, -1);
+  int64_t before = 0;
+  double max_before = 0;
+  for (int64_t t = 0; t < 3; ++t) {
+    const Study f = r->DecodeFrame(t).value();
+    before += BrightCubes(s, f, t, 0, bound);
+    max_before = std::max(max_before, FrameError(s, f, t).max_abs_err);
+  }
+  EXPECT_GT(before, 0) << "the phantom no longer shows the speckle";
+  EXPECT_GT(max_before, 2 * bound);
+
+  std::string bytes;
+  r = Encode(s, EswOptions{}, &bytes, &st);  // the default
+  ASSERT_TRUE(r);
+  EXPECT_EQ(st.max_error, bound);
+  int64_t corrected = 0;
+  for (int64_t t = 0; t < 3; ++t) {
+    const Study f = r->DecodeFrame(t).value();
+    EXPECT_EQ(BrightCubes(s, f, t, 0, bound), 0) << "frame " << t;
+    EXPECT_LE(FrameError(s, f, t).max_abs_err, bound) << "frame " << t;
+    corrected += st.frames[t].corrected;
+  }
+  EXPECT_EQ(st.frames[1].kind, FrameKind::kPredicted);
+  EXPECT_GT(corrected, 0);
+  // The bound is paid in a few corrected cubes, not in raw ones.
+  int64_t raw = 0, cubes = 0;
+  for (const auto& f : st.frames) raw += f.raw, cubes += f.type1 + f.type2 + f.raw;
+  EXPECT_LT(raw * 100, cubes);
+  std::cerr << "thin vessels: " << before << " bright cubes and max error " << max_before
+            << " without the bound; bound " << bound << ", " << corrected << " corrected cubes, " << raw
+            << " raw of " << cubes << "\n";
+}
+
+TEST(EswSpeckle, ABoundThatNeverBitesStoresTheUnboundedFile) {
+  // Every cube within the bound already: the frames record no correction step, and the file
+  // is the thesis scheme's byte for byte.
+  const Study s = Chestlike({40, 36, 20, 1}, 4);
+  EswOptions none;
+  none.max_error_of_range = 0;
+  EswOptions loose;
+  loose.max_error = 4095;
+  std::string a, b;
+  EswEncodeStats st;
+  ASSERT_TRUE(Encode(s, none, &a));
+  auto r = Encode(s, loose, &b, &st);
+  ASSERT_TRUE(r);
+  EXPECT_EQ(st.frames[0].recoded, 0);
+  EXPECT_EQ(r->index().frames[0].correction_step, 0);
+  EXPECT_EQ(a, b);
 }
 
 TEST(EswFormat, ResidualStagesLowerTheError) {

@@ -19,6 +19,13 @@ namespace {
 using Clock = std::chrono::steady_clock;
 double Since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
 
+// MaxErrorBound for a study whose stored values span lo..hi.
+double BoundForRange(const EswOptions& o, double lo, double hi) {
+  if (o.max_error >= 0) return o.max_error;
+  if (!(o.max_error_of_range > 0)) return -1;
+  return std::max(1.0, std::floor(o.max_error_of_range * (hi - lo)));
+}
+
 int WidthFor(int64_t span) {  // 8, 12 or 16 bits for values 0..span
   if (span < (1 << 8)) return 8;
   if (span < (1 << 12)) return 12;
@@ -112,6 +119,9 @@ absl::Status CheckOptions(const Study& s, const EswOptions& o) {
   if (o.stages < 1 || o.stages > kMaxStages) return absl::InvalidArgumentError("--stages must be 1..3");
   if (!(o.cubes_per_codeword >= 1)) return absl::InvalidArgumentError("cubes_per_codeword must be >= 1");
   if (!std::isfinite(o.max_error)) return absl::InvalidArgumentError("--max-error must be a finite number");
+  if (!(o.max_error_of_range >= 0 && o.max_error_of_range <= 1)) {
+    return absl::InvalidArgumentError("max_error_of_range must be in 0..1");
+  }
   return ValidateGeometry(s, "ESW encode");
 }
 
@@ -181,6 +191,7 @@ class EswEncoder {
   container::UnitWriter units_;
   EswIndex index_;
   double vmin_ = 0, vmax_ = 0;
+  double max_error_ = -1;  // MaxErrorBound: -1 for none
   int mean_bits_ = 16;
   int32_t mean_offset_ = 0;
   // The reconstructed previous frame: as a Study for motion search and as int32 for the
@@ -205,6 +216,8 @@ absl::Status EswEncoder::Start() {
   const int container_bits = static_cast<int>(8 * VoxelSize(study_.type()));
   index_.bits_stored = static_cast<uint8_t>(std::clamp(study_.bits_stored, 1, container_bits));
   std::tie(vmin_, vmax_) = study_.StoredRange();
+  max_error_ = BoundForRange(o_, vmin_, vmax_);
+  stats_.max_error = max_error_;
   index_.clamp_lo = static_cast<int32_t>(vmin_);
   index_.clamp_hi = static_cast<int32_t>(vmax_);
   ChooseMeanField();
@@ -279,8 +292,8 @@ FrameState EswEncoder::BeginFrame(int64_t t) {
   f.theta = static_cast<float>(fr.predicted ? o_.theta2 : o_.theta1);
   f.search = static_cast<uint8_t>(o_.search);
   f.measure = static_cast<uint8_t>(o_.measure);
-  if (o_.max_error >= 0) {
-    f.correction_step = static_cast<uint16_t>(std::min(65535.0, 2 * std::floor(o_.max_error) + 1));
+  if (max_error_ >= 0) {
+    f.correction_step = static_cast<uint16_t>(std::min(65535.0, 2 * std::floor(max_error_) + 1));
   }
   fr.fs.kind = f.kind;
   if (fr.predicted) {
@@ -509,7 +522,7 @@ absl::Status EswEncoder::CodeBrick(FrameState& fr, const DecodeContext& ctx, int
   const std::string what = absl::StrCat("frame ", fr.t, " brick ", b);
   std::string raw = SerializeBrick(f, bc, grid_, fr.w, study_, fr.t, *fr.cb);
   VOXCAST_ASSIGN_OR_RETURN(ParsedBrick parsed, ParseBrick(f, dims_, bx, by, bz, raw, what));
-  if (o_.max_error >= 0) {
+  if (max_error_ >= 0) {
     for (int round = 0; round < 4; ++round) {
       if (!CorrectMaxError(fr, ctx, bc, parsed)) break;
       raw = SerializeBrick(f, bc, grid_, fr.w, study_, fr.t, *fr.cb);
@@ -528,7 +541,7 @@ absl::Status EswEncoder::CodeBrick(FrameState& fr, const DecodeContext& ctx, int
 }
 
 // Maximum-error bound (beyond the thesis): decodes each cube of the brick and re-codes the
-// ones further than max_error from the source anywhere inside the volume. True if any was.
+// ones further than the bound from the source anywhere inside the volume. True if any was.
 bool EswEncoder::CorrectMaxError(FrameState& fr, const DecodeContext& ctx, const BrickCubes& bc,
                                  const ParsedBrick& parsed) {
   bool changed = false;
@@ -547,7 +560,7 @@ bool EswEncoder::CorrectMaxError(FrameState& fr, const DecodeContext& ctx, const
           const int v = (z * kCubeEdge + y) * kCubeEdge + x;
           worst = std::max(worst, std::abs(static_cast<double>(got[v]) - want[v]));
         }
-    if (worst <= o_.max_error) continue;
+    if (worst <= max_error_) continue;
     changed = true;
     ++fr.fs.recoded;
     RecodeCube(fr, cx, cy, cz, want, got);
@@ -605,6 +618,9 @@ void EswEncoder::EndFrame(FrameState& fr, Clock::time_point t_frame) {
     case VoxelType::kF32: break;
   }
   fr.fs.total_s = Since(t_frame);
+  // A frame the bound left without corrections is stored as the unbounded scheme stores it
+  // (the step is only read with corrected cubes), so a bound that never bites costs nothing.
+  if (fr.fs.corrected == 0) fr.f.correction_step = 0;
   index_.frames.push_back(std::move(fr.f));
   stats_.frames.push_back(fr.fs);
 }
@@ -683,6 +699,12 @@ EswEncodeStats EswEncoder::Finish(Clock::time_point t_start) {
 }
 
 }  // namespace
+
+double MaxErrorBound(const Study& study, const EswOptions& o) {
+  if (o.max_error >= 0 || !(o.max_error_of_range > 0)) return BoundForRange(o, 0, 0);
+  const auto [lo, hi] = study.StoredRange();
+  return BoundForRange(o, lo, hi);
+}
 
 absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& o, std::string& out) {
   VOXCAST_RETURN_IF_ERROR(CheckOptions(study, o));

@@ -7,9 +7,14 @@
 // reconstruct it: every frame is decoded back through brick_codec.h before the next one is
 // predicted from it.
 //
-// The faithful scheme is the default. Two named modes go beyond the thesis and are measured
-// against it: residual stages (`stages` > 1, with `compact` means) and a maximum-error bound
-// (`max_error`).
+// The thesis's scheme with one addition by default: a per-voxel error bound of 1/16 of the
+// study's stored range (`max_error_of_range`; `max_error_of_range = 0` is the thesis's scheme
+// alone). Without it, the VQ's rare worst cubes (high-variance cubes at air-tissue-bone
+// edges, thin vessels in the lung) take codewords trained on other cubes and come back with
+// octant offsets or voxel peaks the source does not have: isolated bright specks in a MIP,
+// up to 890 stored units (HU) off on the chest CT (docs/results/esw.md, "Speckle"). The other
+// named modes go beyond the thesis and are measured against it: residual stages (`stages` >
+// 1, with `compact` means), a fixed maximum-error bound (`max_error`) and shared codebooks.
 #ifndef VOXCAST_COMMON_CODEC_ESW_ENCODER_H_
 #define VOXCAST_COMMON_CODEC_ESW_ENCODER_H_
 
@@ -38,6 +43,13 @@ struct EncodeProgress {
   double max_abs_err = 0;
 };
 
+// The default bound, as a fraction of the study's stored range: 1/16 (172 HU on the 12-bit
+// chest CT). Measured on the chest CT (docs/results/esw.md, "Speckle"): it takes the worst
+// voxel from 890 to 172 for 11 % of the ratio (CR 28.7 -> 25.4), where JPEG 2000's worst at
+// that ratio is 152; 1/8 keeps 345-unit specks for 2 %; 1/32 costs 25 %. On the 4-D MR series
+// with motion compensation it costs 1-3 % of the ratio.
+inline constexpr double kDefaultMaxErrorOfRange = 1.0 / 16;
+
 struct EswOptions {
   // Level-1 and level-2 codebooks of up to 2^codebook_bits entries (8..12 in the thesis; up
   // to 16 accepted), capped at one codeword per `cubes_per_codeword` Type 2 cubes so a small
@@ -63,9 +75,15 @@ struct EswOptions {
   // Means and raw voxels at the width of the data's actual range, records not padded to a
   // byte (the thesis stores them at 8, 12 or 16 bits by the data's bit depth, byte-aligned).
   bool compact = false;
-  // When >= 0: cubes whose reconstruction is further than this from the source anywhere are
-  // re-coded (Type 1 -> Type 2 -> raw) until every voxel is within the bound.
+  // Maximum-error bound (beyond the thesis): cubes whose reconstruction is further than the
+  // bound from the source anywhere are re-coded (Type 1 -> Type 2 -> Type 2 with a residual
+  // correction -> raw) until every voxel is within it. The bound is
+  //   max_error, in stored units, when max_error >= 0;
+  //   otherwise floor(max_error_of_range x (max - min of the study's stored values)), at
+  //   least 1, when max_error_of_range > 0 (the default, 1/16: see MaxErrorBound);
+  //   none when both are off (max_error < 0, max_error_of_range = 0): the thesis's scheme.
   double max_error = -1;
+  double max_error_of_range = kDefaultMaxErrorOfRange;
   // Beyond the thesis: one codebook set per key-frame interval instead of one per frame,
   // trained on the key frame and on the (open-loop) residuals of the frames it predicts;
   // predicted frames store no codebooks and use the key frame's unit.
@@ -92,11 +110,16 @@ struct EswFrameStats {
 };
 
 struct EswEncodeStats {
+  double max_error = -1;   // the bound the encode kept (MaxErrorBound), -1 for none
   uint64_t bytes = 0;      // the whole file
   uint64_t raw_bytes = 0;  // the whole file had every unit been stored without zstd
   std::vector<EswFrameStats> frames;
   double encode_s = 0;
 };
+
+// The maximum-error bound `options` give for `study` in stored units (EswOptions::max_error,
+// max_error_of_range), or -1 for none.
+double MaxErrorBound(const Study& study, const EswOptions& options);
 
 // Encodes every frame of `study` (8- to 16-bit integer voxels) into `out`.
 absl::StatusOr<EswEncodeStats> EncodeEsw(const Study& study, const EswOptions& options, std::string& out);
