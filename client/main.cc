@@ -50,7 +50,7 @@ CommandLine ClientCommandLine() {
              .Text({"region"}));
   cl.Add(CommandSpec("compare",
                      "compare ORIGINAL RECONSTRUCTION   error of a reconstruction (any input format, .esw or .kbk):\n"
-                     "      psnr_range_db, psnr_bits_db, max_abs_err, mse, per frame and in total\n")
+                     "      psnr_range_db, psnr_bits_db, max_abs_err, abs_err_p99, abs_err_p999, mse, per frame and in total\n")
              .Positionals("ORIGINAL and RECONSTRUCTION", 2, 2));
   cl.Add(CommandSpec("server-info", "--server ADDR server-info                 version and capabilities of a running server\n")
              .Positionals("no arguments", 0, 0)
@@ -179,6 +179,8 @@ int Compare(const CliArgs& args) {
     return nlohmann::json{{"psnr_range_db", number(v.psnr_range_db)},
                           {"psnr_bits_db", number(v.psnr_bits_db)},
                           {"max_abs_err", number(v.max_abs_err)},
+                          {"abs_err_p99", number(v.abs_err_p99)},
+                          {"abs_err_p999", number(v.abs_err_p999)},
                           {"mse", number(v.mse)},
                           {"nonfinite_voxels", v.nonfinite}};
   };

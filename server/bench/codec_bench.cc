@@ -36,23 +36,55 @@ double Median(std::vector<double> v) {
   return v[v.size() / 2];
 }
 
+// What every line reports about its error. The 4^3 cubes are counted against one threshold
+// per dataset, the ESW encoder's default bound (1/16 of the range), for every codec alike:
+// the cubes a MIP would show as specks (docs/results/esw.md, "Speckle").
+struct ErrorReport {
+  double cube_bound = 0;
+  int worst_cubes = 0;  // --worst-cubes N: list the N worst cubes with their voxels
+};
+
 struct Dataset {
   std::string name;
   Study study;
   // Synthetic series: the true motion vector of every cube of frame t (index t; [0] unused).
   std::vector<std::array<int, 3>> true_vectors;
   bool has_motion_truth = false;
+  ErrorReport report;
 };
 
 void Emit(const json& j) { std::cout << j.dump() << std::endl; }
 
-json ErrorKeys(const Study& original, const Study& decoded) {
+json Finite(double v) { return std::isfinite(v) ? json(v) : json(nullptr); }
+
+json ErrorKeys(const Study& original, const Study& decoded, const ErrorReport& r) {
   auto e = CompareStudies(original, decoded);
   if (!e.ok()) return {{"error", std::string(e.status().message())}};
-  return {{"psnr_range_db", std::isinf(e->total.psnr_range_db) ? json(nullptr) : json(e->total.psnr_range_db)},
-          {"psnr_bits_db", std::isinf(e->total.psnr_bits_db) ? json(nullptr) : json(e->total.psnr_bits_db)},
-          {"lossless", e->total.mse == 0},
-          {"max_abs_err", e->total.max_abs_err}};
+  json j = {{"psnr_range_db", Finite(e->total.psnr_range_db)},
+            {"psnr_bits_db", Finite(e->total.psnr_bits_db)},
+            {"lossless", e->total.mse == 0},
+            {"max_abs_err", Finite(e->total.max_abs_err)},
+            {"abs_err_p99", Finite(e->total.abs_err_p99)},
+            {"abs_err_p999", Finite(e->total.abs_err_p999)}};
+  auto b = CompareBlocks(original, decoded, esw::kCubeEdge, r.cube_bound, r.worst_cubes);
+  if (!b.ok()) return {{"error", std::string(b.status().message())}};
+  j["cube_bound"] = r.cube_bound;
+  j["cubes_over_bound"] = b->over_bound;
+  j["cubes_over_bound_fraction"] = static_cast<double>(b->over_bound) / static_cast<double>(std::max<int64_t>(1, b->blocks));
+  if (r.worst_cubes > 0) {
+    json worst = json::array();
+    for (const BlockError& c : b->worst) {
+      worst.push_back({{"frame", c.t},
+                       {"cube", c.block},
+                       {"max_abs_err", Finite(c.max_abs_err)},
+                       {"voxel", c.worst_voxel},
+                       {"size", c.size},
+                       {"original", c.original},
+                       {"decoded", c.reconstruction}});
+    }
+    j["worst_cubes"] = std::move(worst);
+  }
+  return j;
 }
 
 json Base(const Dataset& d, const std::string& codec) {
@@ -80,16 +112,17 @@ absl::StatusOr<json> RunEsw(const Dataset& d, const std::string& codec, const es
   j["cr"] = static_cast<double>(d.study.TotalBytes()) / bytes.size();
   j["bytes_no_entropy"] = st.raw_bytes;
   j["cr_no_entropy"] = static_cast<double>(d.study.TotalBytes()) / st.raw_bytes;
-  j.update(ErrorKeys(d.study, decoded));
+  j.update(ErrorKeys(d.study, decoded, d.report));
+  j["max_error_bound"] = st.max_error >= 0 ? json(st.max_error) : json(nullptr);
   j["encode_s"] = st.encode_s;
   j["encode_mb_s"] = d.study.TotalBytes() / 1e6 / st.encode_s;
   j["decode_s"] = decode_s;
   j["decode_mb_s"] = d.study.TotalBytes() / 1e6 / decode_s;
-  int64_t t1 = 0, t2 = 0, raw = 0, corrected = 0, predicted = 0, cubes_pred = 0;
+  int64_t t1 = 0, t2 = 0, raw = 0, corrected = 0, recoded = 0, predicted = 0, cubes_pred = 0;
   double points = 0, search_s = 0, train_s = 0;
   uint64_t codebook_bytes = 0;
   for (const auto& f : st.frames) {
-    t1 += f.type1, t2 += f.type2, raw += f.raw, corrected += f.corrected;
+    t1 += f.type1, t2 += f.type2, raw += f.raw, corrected += f.corrected, recoded += f.recoded;
     search_s += f.search_s;
     train_s += f.train_s;
     codebook_bytes += f.codebook_bytes;
@@ -102,6 +135,7 @@ absl::StatusOr<json> RunEsw(const Dataset& d, const std::string& codec, const es
   j["type1_fraction"] = static_cast<double>(t1) / (t1 + t2 + raw);
   j["raw_fraction"] = static_cast<double>(raw) / (t1 + t2 + raw);
   j["corrected_fraction"] = static_cast<double>(corrected) / (t1 + t2 + raw);
+  j["recoded"] = recoded;  // re-codings the bound made (a cube may take several)
   j["codebook_bytes"] = codebook_bytes;
   j["predicted_frames"] = predicted;
   j["search_points_per_block"] = cubes_pred ? points / cubes_pred : 0;
@@ -172,7 +206,7 @@ json PeerRow(const Dataset& d, const bench::PeerResult& r) {
   j["params"] = r.params;
   j["bytes_out"] = r.bytes_out;
   j["cr"] = static_cast<double>(d.study.TotalBytes()) / r.bytes_out;
-  j.update(ErrorKeys(d.study, r.decoded));
+  j.update(ErrorKeys(d.study, r.decoded, d.report));
   j["encode_s"] = r.encode_s;
   j["encode_mb_s"] = d.study.TotalBytes() / 1e6 / r.encode_s;
   j["decode_s"] = r.decode_s;
@@ -296,6 +330,14 @@ void Faithful(const Dataset& d, const esw::EswOptions& base, bool peers) {
     o.compact = true;
     Report(RunEsw(d, "esw+maxerr", o, {{"bound_fraction_of_range", frac}}), d, "esw+maxerr");
   }
+  // The shipped default: the faithful scheme at θ1 100 with every voxel within 1/16 of the
+  // range (the speckle bound), and the fractions either side of it it was chosen among.
+  for (double frac : {1.0 / 32, esw::kDefaultMaxErrorOfRange, 1.0 / 8}) {
+    esw::EswOptions o = base;
+    o.max_error = -1;
+    o.max_error_of_range = frac;
+    Report(RunEsw(d, "esw+bound", o), d, "esw+bound");
+  }
   if (peers) Peers(d, cr_ref, bounds);
 }
 
@@ -343,6 +385,10 @@ void Motion(const Dataset& d, const esw::EswOptions& base, bool with_fs) {
   def.keep_vectors = d.has_motion_truth;
   auto j = RunEsw(d, "esw", def, {{"experiment", "defaults"}});
   Report(j, d, "esw");
+  esw::EswOptions bounded = def;  // what `encode` does: the same with the speckle bound
+  bounded.max_error = -1;
+  bounded.max_error_of_range = esw::kDefaultMaxErrorOfRange;
+  Report(RunEsw(d, "esw+bound", bounded, {{"experiment", "defaults"}}), d, "esw+bound");
   // Beyond the thesis: one codebook set per key-frame interval; and with residual stages.
   esw::EswOptions sh = def;
   sh.share_codebooks = true;
@@ -365,7 +411,7 @@ void Motion(const Dataset& d, const esw::EswOptions& base, bool with_fs) {
 }  // namespace
 
 const std::set<std::string>& CodecBenchValuedOptions() {
-  static const auto* s = new std::set<std::string>{"suite", "max-frames"};
+  static const auto* s = new std::set<std::string>{"suite", "max-frames", "worst-cubes"};
   return *s;
 }
 
@@ -374,15 +420,34 @@ int RunCodecBench(const CliArgs& args) {
   if (!parsed.ok()) {
     return ReportUsageError("voxcast-server", "bench codec", parsed.status());
   }
-  const esw::EswOptions base = *parsed;
+  // The `esw` rows are the thesis's scheme, unbounded, unless --max-error says otherwise; the
+  // `esw+bound` rows add the default bound.
+  esw::EswOptions base = *parsed;
+  if (!args.Has("max-error")) {
+    base.max_error = -1;
+    base.max_error_of_range = 0;
+  }
   const std::string suite = args.Get("suite", "all");
   int max_frames = 8;
   if (args.Has("max-frames") && !absl::SimpleAtoi(args.Get("max-frames"), &max_frames)) max_frames = 8;
+  int worst_cubes = 0;
+  if (args.Has("worst-cubes") && (!absl::SimpleAtoi(args.Get("worst-cubes"), &worst_cubes) || worst_cubes < 0 ||
+                                  worst_cubes > 10000)) {
+    return ReportUsageError("voxcast-server", "bench codec",
+                            absl::InvalidArgumentError(absl::StrCat("--worst-cubes must be an integer in 0..10000, not '",
+                                                                    args.Get("worst-cubes"), "'")));
+  }
   const bool all = suite == "all";
+  // Every dataset's cubes are counted against the encoder's default bound for it.
+  auto with_report = [worst_cubes](Dataset d) {
+    d.report.cube_bound = esw::MaxErrorBound(d.study, esw::EswOptions{});
+    d.report.worst_cubes = worst_cubes;
+    return d;
+  };
   auto load = [&](const std::string& path, const std::string& name) -> absl::StatusOr<Dataset> {
     VOXCAST_ASSIGN_OR_RETURN(Study s, LoadStudy(path));
     VOXCAST_ASSIGN_OR_RETURN(s, FirstFrames(std::move(s), max_frames));
-    return Dataset{name, std::move(s), {}, false};
+    return with_report(Dataset{name, std::move(s), {}, false});
   };
   if (args.Has("input")) {
     auto d = load(args.Get("input"), args.Get("input"));
@@ -422,7 +487,7 @@ int RunCodecBench(const CliArgs& args) {
     for (const auto& [name, position] : {std::pair{"ct_chest_drift_2_-1_1", drift}, std::pair{"ct_chest_breathing", breathing}}) {
       auto moving = MovingSeries(chest->study, {160, 140, 16}, {192, 192, 96}, position);
       if (!moving.ok()) continue;
-      Dataset d{name, std::move(*moving), {}, true};
+      Dataset d = with_report(Dataset{name, std::move(*moving), {}, true});
       d.true_vectors.push_back({0, 0, 0});
       for (size_t t = 1; t < position.size(); ++t) {
         d.true_vectors.push_back({position[t - 1][0] - position[t][0], position[t - 1][1] - position[t][1],

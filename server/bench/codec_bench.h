@@ -15,7 +15,12 @@ namespace voxcast {
 
 // --input PATH (one dataset; default: the chest CT, a 4-D series made from it with known
 // motion, and the shared 4-D MR series), --suite all|faithful|sweeps|motion|peers,
-// --max-frames N (4-D inputs), ESW flags as for `encode` (applied to the `esw` rows).
+// --max-frames N (4-D inputs), --worst-cubes N (every line lists its N worst 4^3 cubes with
+// their original and decoded voxels: the speckle diagnostic), ESW flags as for `encode`
+// (applied to the `esw` rows, which are unbounded unless --max-error is given; the
+// `esw+bound` rows carry the default bound). Every line has PSNR, max_abs_err, abs_err_p99,
+// abs_err_p999 and cubes_over_bound (4^3 cubes off by more than the dataset's default
+// bound, cube_bound) for ESW and the peers alike.
 int RunCodecBench(const CliArgs& args);
 const std::set<std::string>& CodecBenchValuedOptions();
 
