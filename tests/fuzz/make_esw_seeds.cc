@@ -212,6 +212,9 @@ int main(int argc, char** argv) {
   esw::EswOptions small;
   small.codebook_bits = 8;
   small.theta1 = 50;
+  // The thesis's scheme, as the corpus was written before the encoder's default error bound
+  // (issue 20); the maxerr families below hold bounded files with corrected cubes.
+  small.max_error_of_range = 0;
 
   const Study u16 = Phantom<uint16_t>({19, 13, 7, 1}, VoxelType::kU16, 12, 0, 4095, 1);
   EmitFamily(c, "u16_19x13x7_zstd", Encode(u16, small));
