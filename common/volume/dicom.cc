@@ -30,6 +30,7 @@
 #include "dcmtk/dcmdata/dcpxitem.h"
 #include "dcmtk/dcmdata/dcrledrg.h"
 #include "dcmtk/dcmdata/dcsequen.h"
+#include "dcmtk/dcmdata/dcspchrs.h"
 #include "dcmtk/dcmdata/dcxfer.h"
 #include "dcmtk/dcmjpeg/djdecode.h"
 #include "dcmtk/dcmjpls/djdecode.h"
@@ -84,7 +85,9 @@ struct SliceRecord {
   double row_spacing = 1.0;  // PixelSpacing[0]: between rows (y)
   double col_spacing = 1.0;  // PixelSpacing[1]: between columns (x)
   double slope = 1.0, intercept = 0.0;
-  std::string series_uid, study_uid, patient_id, modality, series_description;
+  // The identity attributes (common/volume/study.h, IdentityFields).
+  std::string modality, patient_id, patient_name, study_uid, series_uid, study_date, study_time, study_description,
+      series_description, body_part_examined, accession_number;
   double slice_spacing_hint = 0;  // SpacingBetweenSlices or SliceThickness
   // Candidate keys that order time points sharing a position (NaN where absent).
   enum TimeKey { kTemporalPosition, kLabel, kAcquisitionNumber, kTriggerTime, kAcquisitionTime,
@@ -230,6 +233,33 @@ absl::Status CheckDeclaredPixels(DcmDataset* ds, const PixelLayout& layout, long
   return absl::OkStatus();
 }
 
+// The identity attributes of a file (in IdentityFields order) as UTF-8. Text in the file's
+// Specific Character Set (0008,0005) is converted by DCMTK; what it cannot convert (an
+// unknown or wrongly declared set) stays as it is, for CleanIdentityText to make valid.
+void ReadIdentity(DcmDataset* ds, SliceRecord& r) {
+  static const std::array<DcmTagKey, 11> kTags = {
+      DCM_Modality,     DCM_PatientID, DCM_PatientName,        DCM_StudyInstanceUID,
+      DCM_SeriesInstanceUID, DCM_StudyDate, DCM_StudyTime, DCM_StudyDescription,
+      DCM_SeriesDescription, DCM_BodyPartExamined, DCM_AccessionNumber};
+  const auto fields = IdentityFields(r);
+  std::optional<DcmSpecificCharacterSet> charset;  // selected at the first non-ASCII text
+  for (size_t i = 0; i < kTags.size(); ++i) {
+    std::string& f = *fields[i];
+    f = Str(ds, kTags[i]);
+    if (std::all_of(f.begin(), f.end(), [](char c) { return static_cast<unsigned char>(c) < 0x80; })) continue;
+    if (!charset) {
+      charset.emplace();
+      (void)charset->selectCharacterSet(*ds);  // a set it does not know leaves it unselected
+    }
+    if (!*charset) continue;
+    // PN's component and group delimiters switch ISO 2022 sets back to the default.
+    OFString utf8;
+    if (charset->convertString(f.c_str(), f.size(), utf8, kTags[i] == DCM_PatientName ? "\\^=" : "\\").good()) {
+      f.assign(utf8.c_str(), utf8.size());
+    }
+  }
+}
+
 // The attributes every 2-D image of a file shares: identification, plane geometry (a
 // non-positive PixelSpacing refused), rescale, the slice-spacing hint, and the sort keys
 // and acquisition time that order a series in time.
@@ -238,11 +268,7 @@ absl::StatusOr<SliceRecord> ReadFileRecord(DcmDataset* ds, const PixelLayout& la
   SliceRecord base;
   base.file = file_index;
   base.layout = base.file_layout = layout;
-  base.series_uid = Str(ds, DCM_SeriesInstanceUID);
-  base.study_uid = Str(ds, DCM_StudyInstanceUID);
-  base.patient_id = Str(ds, DCM_PatientID);
-  base.modality = Str(ds, DCM_Modality);
-  base.series_description = Str(ds, DCM_SeriesDescription);
+  ReadIdentity(ds, base);
   base.position = Vec(ds, DCM_ImagePositionPatient);
   base.have_orientation = Orientation(ds, base.orientation);
   if (auto v = Num(ds, DCM_PixelSpacing, 0)) base.row_spacing = *v;
@@ -958,11 +984,7 @@ absl::StatusOr<Study> CreateStudy(const Assembly& a, StackGeometry& sg, const Di
   study.bits_stored = a.rescale_varies ? 32 : l0.bits_stored;
   study.rescale_slope = a.rescale_varies ? 1.0 : s0.slope;
   study.rescale_intercept = a.rescale_varies ? 0.0 : s0.intercept;
-  study.modality = s0.modality;
-  study.patient_id = s0.patient_id;
-  study.study_uid = s0.study_uid;
-  study.series_uid = s0.series_uid;
-  study.series_description = s0.series_description;
+  CopyIdentity(s0, study);
   study.source_format = "dicom";
   study.origin = sg.origins.front();
   // Distances computed from positions carry the DS strings' rounding (0.99999999999994 for
@@ -1019,11 +1041,7 @@ absl::StatusOr<Study> Assemble(std::vector<std::string> files, std::vector<Slice
   if (!geo.regular && options.irregular == IrregularGeometry::kResample) {
     const double step = std::max(geo.min_gap_mm, 0.5 * sg.median_gap);
     VOXCAST_ASSIGN_OR_RETURN(Study resampled, ResampleRegular(study, a, sg.origins, step));
-    resampled.modality = study.modality;
-    resampled.patient_id = study.patient_id;
-    resampled.study_uid = study.study_uid;
-    resampled.series_uid = study.series_uid;
-    resampled.series_description = study.series_description;
+    CopyIdentity(study, resampled);
     resampled.source_format = study.source_format;
     resampled.frame_times_s = study.frame_times_s;
     resampled.acquisition = geo;

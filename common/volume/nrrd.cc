@@ -118,7 +118,7 @@ struct NrrdHeader {
     if (it == fields.end() && !b.empty()) it = fields.find(b);
     return it == fields.end() ? nullptr : &it->second;
   }
-  const std::string* KeyValue(const char* key) const {
+  const std::string* KeyValue(const std::string& key) const {
     auto it = keyvalues.find(key);
     return it == keyvalues.end() ? nullptr : &it->second;
   }
@@ -383,10 +383,10 @@ void ApplyVoxcastKeys(const NrrdHeader& h, Study& study) {
       study.bits_stored = b;
     }
   }
-  if (auto* v = h.KeyValue("voxcast_modality")) study.modality = *v;
-  if (auto* v = h.KeyValue("voxcast_patient_id")) study.patient_id = *v;
-  if (auto* v = h.KeyValue("voxcast_study_uid")) study.study_uid = *v;
-  if (auto* v = h.KeyValue("voxcast_series_uid")) study.series_uid = *v;
+  const auto identity = IdentityFields(study);
+  for (size_t i = 0; i < identity.size(); ++i) {
+    if (auto* v = h.KeyValue(absl::StrCat("voxcast_", kIdentityFieldNames[i]))) *identity[i] = *v;
+  }
   if (auto* v = h.KeyValue("voxcast_frame_times_s")) {
     auto times = internal::ParseNumbers(*v, "voxcast_frame_times_s");
     if (times.ok() && static_cast<int64_t>(times->size()) == study.dims().t) study.frame_times_s = *times;
@@ -516,10 +516,10 @@ absl::Status WriteNrrd(const Study& study, const std::string& path, const NrrdWr
     std::replace(o.begin(), o.end(), '\n', ' ');
     return o;
   };
-  if (!study.modality.empty()) absl::StrAppend(&h, "voxcast_modality:=", clean(study.modality), "\n");
-  if (!study.patient_id.empty()) absl::StrAppend(&h, "voxcast_patient_id:=", clean(study.patient_id), "\n");
-  if (!study.study_uid.empty()) absl::StrAppend(&h, "voxcast_study_uid:=", clean(study.study_uid), "\n");
-  if (!study.series_uid.empty()) absl::StrAppend(&h, "voxcast_series_uid:=", clean(study.series_uid), "\n");
+  const auto identity = IdentityFields(study);
+  for (size_t i = 0; i < identity.size(); ++i) {
+    if (!identity[i]->empty()) absl::StrAppend(&h, "voxcast_", kIdentityFieldNames[i], ":=", clean(*identity[i]), "\n");
+  }
   if (four_d && static_cast<int64_t>(study.frame_times_s.size()) == d.t) {
     std::string times;
     for (double t : study.frame_times_s) absl::StrAppendFormat(&times, "%s%.17g", times.empty() ? "" : " ", t);

@@ -1,8 +1,10 @@
 #include "common/volume/study.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <limits>
+#include <utility>
 
 #include "absl/strings/str_cat.h"
 
@@ -26,6 +28,94 @@ absl::string_view VoxelTypeName(VoxelType type) {
     case VoxelType::kF32: return "f32";
   }
   return "?";
+}
+
+namespace {
+
+// The code point of the valid UTF-8 sequence at `s[i]` and its length; length 0 when none
+// starts there (overlong forms, surrogates and code points past U+10FFFF are invalid).
+std::pair<uint32_t, size_t> DecodeUtf8(absl::string_view s, size_t i) {
+  const auto b = [&](size_t k) { return static_cast<uint8_t>(s[k]); };
+  const uint8_t c = b(i);
+  if (c < 0x80) return {c, 1};
+  size_t n = 0;
+  uint32_t cp = 0, min = 0;
+  if ((c & 0xE0) == 0xC0) n = 2, cp = c & 0x1F, min = 0x80;
+  else if ((c & 0xF0) == 0xE0) n = 3, cp = c & 0x0F, min = 0x800;
+  else if ((c & 0xF8) == 0xF0) n = 4, cp = c & 0x07, min = 0x10000;
+  else return {0, 0};
+  if (i + n > s.size()) return {0, 0};
+  for (size_t k = 1; k < n; ++k) {
+    if ((b(i + k) & 0xC0) != 0x80) return {0, 0};
+    cp = (cp << 6) | (b(i + k) & 0x3F);
+  }
+  if (cp < min || cp > 0x10FFFF || (cp >= 0xD800 && cp <= 0xDFFF)) return {0, 0};
+  return {cp, n};
+}
+
+void AppendUtf8(uint32_t cp, std::string& out) {
+  if (cp < 0x80) {
+    out += static_cast<char>(cp);
+  } else if (cp < 0x800) {
+    out += static_cast<char>(0xC0 | (cp >> 6));
+    out += static_cast<char>(0x80 | (cp & 0x3F));
+  } else if (cp < 0x10000) {
+    out += static_cast<char>(0xE0 | (cp >> 12));
+    out += static_cast<char>(0x80 | ((cp >> 6) & 0x3F));
+    out += static_cast<char>(0x80 | (cp & 0x3F));
+  } else {
+    out += static_cast<char>(0xF0 | (cp >> 18));
+    out += static_cast<char>(0x80 | ((cp >> 12) & 0x3F));
+    out += static_cast<char>(0x80 | ((cp >> 6) & 0x3F));
+    out += static_cast<char>(0x80 | (cp & 0x3F));
+  }
+}
+
+bool AllDigits(absl::string_view s) {
+  for (char c : s) {
+    if (c < '0' || c > '9') return false;
+  }
+  return true;
+}
+
+}  // namespace
+
+std::string CleanIdentityText(absl::string_view raw) {
+  std::string out;
+  out.reserve(std::min(raw.size(), kMaxIdentityBytes));
+  size_t keep = 0;  // bytes of `out` that end a whole character within the bound
+  for (size_t i = 0; i < raw.size() && out.size() <= kMaxIdentityBytes;) {
+    auto [cp, n] = DecodeUtf8(raw, i);
+    if (n == 0) {  // not UTF-8 here: the byte as ISO 8859-1
+      cp = static_cast<uint8_t>(raw[i]);
+      n = 1;
+    }
+    i += n;
+    if (cp < 0x20 || (cp >= 0x7F && cp < 0xA0)) cp = ' ';
+    AppendUtf8(cp, out);
+    if (out.size() <= kMaxIdentityBytes) keep = out.size();
+  }
+  out.resize(keep);
+  const size_t first = out.find_first_not_of(' ');
+  if (first == std::string::npos) return "";
+  return out.substr(first, out.find_last_not_of(' ') - first + 1);
+}
+
+bool IsDicomDate(absl::string_view date) {
+  if (date.size() != 8 || !AllDigits(date)) return false;
+  const int year = std::stoi(std::string(date.substr(0, 4)));
+  const int month = std::stoi(std::string(date.substr(4, 2)));
+  const int day = std::stoi(std::string(date.substr(6, 2)));
+  if (year < 1 || month < 1 || month > 12 || day < 1) return false;
+  static constexpr int kDays[] = {31, 28, 31, 30, 31, 30, 31, 31, 30, 31, 30, 31};
+  const bool leap = (year % 4 == 0 && year % 100 != 0) || year % 400 == 0;
+  return day <= kDays[month - 1] + (month == 2 && leap ? 1 : 0);
+}
+
+std::string NormalizeDicomDate(absl::string_view raw) {
+  std::string d(raw);
+  if (d.size() == 10 && d[4] == '.' && d[7] == '.') d = d.substr(0, 4) + d.substr(5, 2) + d.substr(8, 2);
+  return IsDicomDate(d) ? d : "";
 }
 
 absl::StatusOr<VoxelType> ParseVoxelType(absl::string_view name) {

@@ -131,12 +131,19 @@ class Study {
   std::array<double, 9> direction = {1, 0, 0, 0, 1, 0, 0, 0, 1};
   AcquisitionGeometry acquisition;
 
-  // --- Identity --------------------------------------------------------------------------
-  std::string modality;  // DICOM Modality ("CT", "MR"); empty where the format has none
-  std::string patient_id;
-  std::string study_uid;
-  std::string series_uid;
-  std::string series_description;
+  // --- Identity (kIdentityFieldNames) ---------------------------------------------------
+  // The DICOM attributes of the series, as text; each empty where the format has none.
+  std::string modality;            // Modality (0008,0060): "CT", "MR"
+  std::string patient_id;          // PatientID (0010,0020)
+  std::string patient_name;        // PatientName (0010,0010), PN: "FAMILY^GIVEN"
+  std::string study_uid;           // StudyInstanceUID (0020,000D)
+  std::string series_uid;          // SeriesInstanceUID (0020,000E)
+  std::string study_date;          // StudyDate (0008,0020): DA, YYYYMMDD (NormalizeDicomDate)
+  std::string study_time;          // StudyTime (0008,0030): TM, HHMMSS.FFFFFF or a prefix
+  std::string study_description;   // StudyDescription (0008,1030)
+  std::string series_description;  // SeriesDescription (0008,103E)
+  std::string body_part_examined;  // BodyPartExamined (0018,0015)
+  std::string accession_number;    // AccessionNumber (0008,0050)
   std::string source_format;  // "dicom", "nifti", "nrrd", "metaimage"
   // Acquisition time of each frame in seconds, relative to frame 0 (size dims.t).
   std::vector<double> frame_times_s;
@@ -165,6 +172,49 @@ absl::Status ValidateGeometry(const Study& s, absl::string_view what);
 // naming how many there are and the first one's frame and position (a single infinite voxel
 // would make every range, lookup table and histogram infinite).
 absl::Status ValidateStudy(const Study& s, absl::string_view what);
+
+// The identity fields by name, in the order IdentityFields gives them: the keys NRRD files
+// (voxcast_NAME), JSON summaries and the store's catalog columns use.
+inline constexpr std::array<const char*, 11> kIdentityFieldNames = {
+    "modality",          "patient_id",         "patient_name",      "study_uid",
+    "series_uid",        "study_date",         "study_time",        "study_description",
+    "series_description", "body_part_examined", "accession_number"};
+// Pointers to the identity fields of `s` (a Study, or anything with members of the same
+// names), in kIdentityFieldNames order, for code that treats them alike.
+template <typename T>
+auto IdentityFields(T& s) {
+  return std::array{&s.modality,   &s.patient_id, &s.patient_name,      &s.study_uid,
+                    &s.series_uid, &s.study_date, &s.study_time,        &s.study_description,
+                    &s.series_description, &s.body_part_examined, &s.accession_number};
+}
+template <typename From, typename To>
+void CopyIdentity(const From& from, To& to) {
+  const auto src = IdentityFields(from);
+  const auto dst = IdentityFields(to);
+  for (size_t i = 0; i < src.size(); ++i) *dst[i] = *src[i];
+}
+
+// Identity text is bounded by this many bytes (DICOM's longest, a PN of three 64-character
+// groups of up to 4 UTF-8 bytes each, fits).
+inline constexpr size_t kMaxIdentityBytes = 1024;
+// `raw` as identity text: valid UTF-8 (a byte that does not start a valid sequence is read
+// as ISO 8859-1, the commonest DICOM character set after ASCII), control characters
+// (newlines, NUL) turned into spaces, outer spaces trimmed, at most kMaxIdentityBytes (cut
+// at a character boundary). What comes from a file is hostile: every reader's study passes
+// through this (LoadStudy), and so does what the store keeps.
+std::string CleanIdentityText(absl::string_view raw);
+// A DICOM date as YYYYMMDD: the DA form, or the ACR-NEMA "YYYY.MM.DD" the standard still
+// asks readers to take, when it is a calendar date; "" for anything else (a date that does
+// not compare as one would make date ranges wrong).
+std::string NormalizeDicomDate(absl::string_view raw);
+// Whether `date` is exactly YYYYMMDD and a calendar date (proleptic Gregorian, year >= 1).
+bool IsDicomDate(absl::string_view date);
+// CleanIdentityText on every identity field, NormalizeDicomDate on study_date.
+template <typename T>
+void CleanIdentity(T& s) {
+  for (std::string* f : IdentityFields(s)) *f = CleanIdentityText(*f);
+  s.study_date = NormalizeDicomDate(s.study_date);
+}
 
 // Converts stored values of `frame` to double, in index order.
 std::vector<double> FrameAsDouble(const Study& study, int64_t t);

@@ -28,10 +28,11 @@ std::string StudySummaryJson(const Study& study, const std::string& path) {
   j["direction"] = direction;
   j["frame_times_s"] = study.frame_times_s;
   j["bytes"] = study.TotalBytes();
-  if (!study.patient_id.empty()) j["patient_id"] = study.patient_id;
-  if (!study.study_uid.empty()) j["study_uid"] = study.study_uid;
-  if (!study.series_uid.empty()) j["series_uid"] = study.series_uid;
-  if (!study.series_description.empty()) j["series_description"] = study.series_description;
+  // The other identity fields where the input has them (modality always, above).
+  const auto identity = IdentityFields(study);
+  for (size_t i = 1; i < identity.size(); ++i) {
+    if (!identity[i]->empty()) j[kIdentityFieldNames[i]] = *identity[i];
+  }
   const AcquisitionGeometry& g = study.acquisition;
   if (g.slices > 0) {
     j["acquisition"] = {{"slices", g.slices},       {"min_gap_mm", g.min_gap_mm},

@@ -56,7 +56,9 @@ absl::StatusOr<std::string> DetectFormat(const std::string& path) {
 namespace {
 
 absl::StatusOr<Study> Validated(absl::StatusOr<Study> s, const std::string& what) {
-  if (s.ok()) VOXCAST_RETURN_IF_ERROR(ValidateStudy(*s, what));
+  if (!s.ok()) return s;
+  CleanIdentity(*s);
+  VOXCAST_RETURN_IF_ERROR(ValidateStudy(*s, what));
   return s;
 }
 
