@@ -19,9 +19,11 @@ target_link_libraries(voxcast_objects PUBLIC voxcast_container absl::status absl
   PRIVATE CURL::libcurl LibXml2::LibXml2 OpenSSL::Crypto absl::time Threads::Threads)
 
 # The study store: objects per study and their catalog (store/study_store.h): SQLite by
-# default, PostgreSQL (libpq) for replicas on several machines (store/catalog.h).
+# default, PostgreSQL (libpq) for replicas on several machines (store/catalog.h); libcrypto for
+# the voxels' content hash (a re-ingest of a stored series is found by it).
 add_library(voxcast_store store/study_store.cc store/sqlite_catalog.cc store/postgres_catalog.cc)
-target_link_libraries(voxcast_store PUBLIC voxcast_volume voxcast_objects PRIVATE SQLite::SQLite3 PkgConfig::LIBPQ nlohmann_json::nlohmann_json Threads::Threads)
+target_link_libraries(voxcast_store PUBLIC voxcast_volume voxcast_objects PRIVATE SQLite::SQLite3 PkgConfig::LIBPQ OpenSSL::Crypto
+  nlohmann_json::nlohmann_json Threads::Threads)
 
 # StudyService and JobService: ingest, list, get, delete; batch encode jobs.
 add_library(voxcast_encode_jobs engine/encode_jobs.cc)

@@ -45,6 +45,31 @@ int64_t NowUnixMs();
 std::string ParamsToJson(const std::map<std::string, std::string>& params);
 absl::Status ParamsFromJson(const std::string& json, absl::string_view what, std::map<std::string, std::string>& out);
 
+// The columns both catalogs select of `studies` and of `encodings`, in the order
+// StudyFromRow and EncodingFromRow read them; the identity columns are in
+// kIdentityFieldNames order.
+inline constexpr char kStudyColumns[] =
+    "id, name, dim_x, dim_y, dim_z, dim_t, spacing_x, spacing_y, spacing_z, voxel_type, bits_stored, min_value, "
+    "max_value, original_bytes, created_unix_ms, owner, content_hash, modality, patient_id, patient_name, study_uid, "
+    "series_uid, study_date, study_time, study_description, series_description, body_part_examined, accession_number";
+inline constexpr int kFirstIdentityColumn = 17;
+inline constexpr char kEncodingColumns[] =
+    "study_id, codec, params, file, bytes, compression_ratio, psnr_range_db, max_abs_err, created_unix_ms, unavailable";
+
+// One row of a query's result, column by column, as each catalog's client library gives it.
+class Row {
+ public:
+  virtual ~Row() = default;
+  virtual std::string Text(int column) const = 0;
+  virtual int64_t Int(int column) const = 0;
+  virtual double Real(int column) const = 0;
+};
+// A row of kStudyColumns (no encodings); DataLoss naming `catalog` for a value no server
+// writes.
+absl::StatusOr<StoredStudy> StudyFromRow(const Row& row, absl::string_view catalog);
+// A row of kEncodingColumns of study `study_id`; DataLoss naming `catalog` and the study.
+absl::StatusOr<StoredEncoding> EncodingFromRow(const Row& row, const std::string& study_id, absl::string_view catalog);
+
 class Catalog {
  public:
   virtual ~Catalog() = default;
@@ -55,14 +80,24 @@ class Catalog {
   // s.created_unix_ms (and the encodings') inside that transaction to a time after every
   // study's in the catalog, so creation times strictly increase across all writers. With a
   // limited `quota`, RESOURCE_EXHAUSTED when s.owner's studies, with this one, would pass it
-  // (counted in the same transaction, so concurrent adds cannot both slip under).
-  virtual absl::Status InsertStudy(StoredStudy& s, const StudyQuota& quota) = 0;
+  // (counted in the same transaction, so concurrent adds cannot both slip under). With
+  // `reuse_same_series` and a content hash, a study FindSame would find (looked for in the
+  // same transaction, before the quota) is returned by id and nothing is inserted; "" when
+  // `s` was inserted.
+  virtual absl::StatusOr<std::string> InsertStudy(StoredStudy& s, const StudyQuota& quota,
+                                                  bool reuse_same_series) = 0;
+  // The oldest study of `owner` with `series_uid` and `content_hash` whose original is
+  // available; "" when there is none.
+  virtual absl::StatusOr<std::string> FindSame(const std::string& owner, const std::string& series_uid,
+                                               const std::string& content_hash) const = 0;
   // What `owner`'s studies hold.
   virtual absl::StatusOr<OwnerUsage> Usage(const std::string& owner) const = 0;
-  // Studies with their encodings, one (`id`) or all (""), oldest first; each encoding the
-  // original first, then by creation. Encoding keys are "studies/ID/FILE"; the store fills
-  // in dir and path.
+  // Study `id` with its encodings (none found: empty), the original first, then by
+  // creation. Encoding keys are "studies/ID/FILE"; the store fills in dir and path.
   virtual absl::StatusOr<std::vector<StoredStudy>> Query(const std::string& id) const = 0;
+  // The same for every study `filter` matches, oldest first; its values are bound as
+  // parameters of one fixed statement.
+  virtual absl::StatusOr<std::vector<StoredStudy>> Find(const StudyFilter& filter) const = 0;
   // Removes the study's rows (NOT_FOUND when there are none).
   virtual absl::Status DeleteStudy(const std::string& id) = 0;
   // Replaces study `id`'s row of e.codec by `e`, whose object (e.FileName()) is already in

@@ -44,9 +44,11 @@ namespace store_internal {
 namespace {
 
 // Version 1: tables voxcast_schema, studies, encodings. Version 2: studies.owner (quotas),
-// encodings.unavailable (rows whose object failed the check at open); a version 1 database
-// is upgraded in place.
-constexpr int kSchemaVersion = 2;
+// encodings.unavailable (rows whose object failed the check at open). Version 3: the
+// series' identity and the voxels' content hash on studies. An older database is upgraded
+// in place, one version after the other; a new one is created at version 2 and upgraded
+// like any other.
+constexpr int kSchemaVersion = 3;
 constexpr int kAttempts = 4;
 // Advisory lock keys: "voxc" in the high half, one number per purpose.
 constexpr int64_t kLockBase = int64_t{0x766f7863} << 32;
@@ -54,9 +56,10 @@ constexpr int64_t kSchemaLock = kLockBase | 1;
 constexpr int64_t kAddLock = kLockBase | 2;
 constexpr int64_t kSweepLock = kLockBase | 3;
 
-// Run in order inside the schema transaction when voxcast_schema is absent.
-const char* const kSchema[] = {
+// Run in order inside the schema transaction when voxcast_schema is absent: version 2.
+const char* const kSchemaVersion2[] = {
     "CREATE TABLE voxcast_schema (version INTEGER NOT NULL)",
+    "INSERT INTO voxcast_schema (version) VALUES (2)",
     R"sql(CREATE TABLE studies (
   seq BIGSERIAL PRIMARY KEY,
   id TEXT NOT NULL UNIQUE,
@@ -86,12 +89,38 @@ const char* const kSchema[] = {
     "CREATE INDEX studies_by_owner ON studies (owner)",
 };
 
-const char* const kUpgradeFrom1[] = {
-    "ALTER TABLE studies ADD COLUMN IF NOT EXISTS owner TEXT NOT NULL DEFAULT ''",
-    "ALTER TABLE encodings ADD COLUMN IF NOT EXISTS unavailable TEXT NOT NULL DEFAULT ''",
-    "CREATE INDEX IF NOT EXISTS studies_by_owner ON studies (owner)",
-    "UPDATE voxcast_schema SET version = 2",
+// kUpgrades[v - 1] takes a database from version v to v + 1 (each ends by saying so).
+const std::vector<std::vector<const char*>> kUpgrades = {
+    {
+        "ALTER TABLE studies ADD COLUMN IF NOT EXISTS owner TEXT NOT NULL DEFAULT ''",
+        "ALTER TABLE encodings ADD COLUMN IF NOT EXISTS unavailable TEXT NOT NULL DEFAULT ''",
+        "CREATE INDEX IF NOT EXISTS studies_by_owner ON studies (owner)",
+        "UPDATE voxcast_schema SET version = 2",
+    },
+    {
+        "ALTER TABLE studies ADD COLUMN IF NOT EXISTS content_hash TEXT NOT NULL DEFAULT '', "
+        "ADD COLUMN IF NOT EXISTS patient_id TEXT NOT NULL DEFAULT '', "
+        "ADD COLUMN IF NOT EXISTS patient_name TEXT NOT NULL DEFAULT '', "
+        "ADD COLUMN IF NOT EXISTS study_uid TEXT NOT NULL DEFAULT '', "
+        "ADD COLUMN IF NOT EXISTS series_uid TEXT NOT NULL DEFAULT '', "
+        "ADD COLUMN IF NOT EXISTS study_date TEXT NOT NULL DEFAULT '', "
+        "ADD COLUMN IF NOT EXISTS study_time TEXT NOT NULL DEFAULT '', "
+        "ADD COLUMN IF NOT EXISTS study_description TEXT NOT NULL DEFAULT '', "
+        "ADD COLUMN IF NOT EXISTS series_description TEXT NOT NULL DEFAULT '', "
+        "ADD COLUMN IF NOT EXISTS body_part_examined TEXT NOT NULL DEFAULT '', "
+        "ADD COLUMN IF NOT EXISTS accession_number TEXT NOT NULL DEFAULT ''",
+        // What a re-ingest looks up (FindSame).
+        "CREATE INDEX IF NOT EXISTS studies_by_series ON studies (series_uid)",
+        "UPDATE voxcast_schema SET version = 3",
+    },
 };
+
+// StudyFilter as one fixed condition on `studies`: $1 patient_id, $2 study_uid, $3 modality,
+// $4 and $5 the date bounds, $6 created after; an empty value matches every study.
+constexpr char kFilter[] =
+    "($1::text = '' OR patient_id = $1) AND ($2::text = '' OR study_uid = $2) AND ($3::text = '' OR modality = $3) "
+    "AND ($4::text = '' OR (study_date <> '' AND study_date >= $4)) "
+    "AND ($5::text = '' OR (study_date <> '' AND study_date <= $5)) AND created_unix_ms > $6::bigint";
 
 // The password of `conninfo` (URI or keywords), "" if none or unparsable.
 std::string PasswordOf(const std::string& conninfo) {
@@ -175,6 +204,19 @@ class PgResult {
 
  private:
   PGresult* r_;
+};
+
+// Row `row` of a result, for StudyFromRow and EncodingFromRow.
+class PgRow final : public Row {
+ public:
+  PgRow(const PgResult& r, int row) : r_(r), row_(row) {}
+  std::string Text(int column) const override { return r_.Text(row_, column); }
+  int64_t Int(int column) const override { return r_.Int(row_, column); }
+  double Real(int column) const override { return r_.Real(row_, column); }
+
+ private:
+  const PgResult& r_;
+  int row_;
 };
 
 // One attempt's statements on a connection; remembers whether a failure was transient.
@@ -301,9 +343,7 @@ class PostgresCatalog final : public Catalog {
       VOXCAST_RETURN_IF_ERROR(tx.Exec("SELECT pg_advisory_xact_lock($1::bigint)", {absl::StrCat(kSchemaLock)}).status());
       VOXCAST_ASSIGN_OR_RETURN(PgResult r, tx.Exec("SELECT to_regclass('voxcast_schema') IS NOT NULL"));
       if (!r.Bool(0, 0)) {
-        for (const char* sql : kSchema) VOXCAST_RETURN_IF_ERROR(tx.Exec(sql).status());
-        return tx.Exec("INSERT INTO voxcast_schema (version) VALUES ($1::integer)", {absl::StrCat(kSchemaVersion)})
-            .status();
+        for (const char* sql : kSchemaVersion2) VOXCAST_RETURN_IF_ERROR(tx.Exec(sql).status());
       }
       VOXCAST_ASSIGN_OR_RETURN(PgResult v, tx.Exec("SELECT COALESCE(MAX(version), 0) FROM voxcast_schema"));
       const int64_t version = v.Int(0, 0);
@@ -311,8 +351,8 @@ class PostgresCatalog final : public Catalog {
         return absl::FailedPreconditionError(absl::StrCat(shown_, ": schema version ", version,
                                                           " is newer than this server's (", kSchemaVersion, ")"));
       }
-      if (version == 1) {
-        for (const char* sql : kUpgradeFrom1) VOXCAST_RETURN_IF_ERROR(tx.Exec(sql).status());
+      for (int64_t from = std::max<int64_t>(version, 1); from < kSchemaVersion; ++from) {
+        for (const char* sql : kUpgrades[from - 1]) VOXCAST_RETURN_IF_ERROR(tx.Exec(sql).status());
       }
       return absl::OkStatus();
     });
@@ -337,18 +377,25 @@ class PostgresCatalog final : public Catalog {
     return used;
   }
 
-  absl::Status InsertStudy(StoredStudy& out, const StudyQuota& quota) override {
+  absl::StatusOr<std::string> InsertStudy(StoredStudy& out, const StudyQuota& quota, bool reuse_same_series) override {
     int64_t created = 0;
+    std::string same;
     VOXCAST_RETURN_IF_ERROR(main_.Run(
         kWrite, absl::StrCat("adding study ", out.id, " ('", out.name, "')"), [&](PgTx& tx) -> absl::Status {
           // This call drew the id and made its directory: a row with it is this call's own,
           // committed by an attempt whose COMMIT lost its answer.
+          same.clear();
           VOXCAST_ASSIGN_OR_RETURN(PgResult mine, tx.Exec("SELECT created_unix_ms FROM studies WHERE id = $1", {out.id}));
           if (mine.rows() > 0) {
             created = mine.Int(0, 0);
             return absl::OkStatus();
           }
           VOXCAST_RETURN_IF_ERROR(tx.Exec("SELECT pg_advisory_xact_lock($1::bigint)", {absl::StrCat(kAddLock)}).status());
+          // Under the add lock, so of two replicas adding one series the second finds the first.
+          if (reuse_same_series && !out.content_hash.empty()) {
+            VOXCAST_ASSIGN_OR_RETURN(same, FindSameIn(tx, out.owner, out.series_uid, out.content_hash));
+            if (!same.empty()) return absl::OkStatus();  // commits nothing
+          }
           if (quota.limited()) {  // under the add lock: every replica's adds in turn
             uint64_t adding = 0;
             for (const StoredEncoding& e : out.encodings) adding += e.bytes;
@@ -359,35 +406,57 @@ class PostgresCatalog final : public Catalog {
           last_created_ms_ = std::max(last_created_ms_, newest.Int(0, 0));
           created = std::max(NowUnixMs(), last_created_ms_ + 1);
           last_created_ms_ = created;  // also if this attempt rolls back: only ever later
-          VOXCAST_RETURN_IF_ERROR(
-              tx.Exec("INSERT INTO studies (id, name, dim_x, dim_y, dim_z, dim_t, spacing_x, spacing_y, spacing_z, "
-                      "voxel_type, bits_stored, modality, min_value, max_value, original_bytes, created_unix_ms, owner) "
-                      "VALUES ($1, $2, $3::bigint, $4::bigint, $5::bigint, $6::bigint, $7::float8, $8::float8, "
-                      "$9::float8, $10, $11::integer, $12, $13::float8, $14::float8, $15::bigint, $16::bigint, $17)",
-                      {out.id, out.name, absl::StrCat(out.dims.x), absl::StrCat(out.dims.y), absl::StrCat(out.dims.z),
-                       absl::StrCat(out.dims.t), Float(out.spacing[0]), Float(out.spacing[1]), Float(out.spacing[2]),
-                       std::string(VoxelTypeName(out.type)), absl::StrCat(out.bits_stored), out.modality, Float(out.min),
-                       Float(out.max), absl::StrCat(out.original_bytes), absl::StrCat(created), out.owner})
-                  .status());
+          static const std::string kInsert = absl::StrCat(
+              "INSERT INTO studies (", kStudyColumns,
+              ") VALUES ($1, $2, $3::bigint, $4::bigint, $5::bigint, $6::bigint, $7::float8, $8::float8, $9::float8, "
+              "$10, $11::integer, $12::float8, $13::float8, $14::bigint, $15::bigint, $16, $17, $18, $19, $20, $21, "
+              "$22, $23, $24, $25, $26, $27, $28)");
+          std::vector<std::string> values = {
+              out.id, out.name, absl::StrCat(out.dims.x), absl::StrCat(out.dims.y), absl::StrCat(out.dims.z),
+              absl::StrCat(out.dims.t), Float(out.spacing[0]), Float(out.spacing[1]), Float(out.spacing[2]),
+              std::string(VoxelTypeName(out.type)), absl::StrCat(out.bits_stored), Float(out.min), Float(out.max),
+              absl::StrCat(out.original_bytes), absl::StrCat(created), out.owner, out.content_hash};
+          for (const std::string* f : IdentityFields(out)) values.push_back(*f);
+          VOXCAST_RETURN_IF_ERROR(tx.Exec(kInsert.c_str(), values).status());
           for (StoredEncoding e : out.encodings) {
             e.created_unix_ms = created;
             VOXCAST_RETURN_IF_ERROR(InsertEncoding(tx, out.id, e));
           }
           return absl::OkStatus();
         }));
+    if (!same.empty()) return same;
     out.created_unix_ms = created;
     for (StoredEncoding& e : out.encodings) e.created_unix_ms = created;
-    return absl::OkStatus();
+    return std::string();
+  }
+
+  absl::StatusOr<std::string> FindSame(const std::string& owner, const std::string& series_uid,
+                                       const std::string& content_hash) const override {
+    std::string same;
+    VOXCAST_RETURN_IF_ERROR(
+        main_.Run(kReadOnly, absl::StrCat("looking for series ", series_uid), [&](PgTx& tx) -> absl::Status {
+          VOXCAST_ASSIGN_OR_RETURN(same, FindSameIn(tx, owner, series_uid, content_hash));
+          return absl::OkStatus();
+        }));
+    return same;
   }
 
   absl::StatusOr<std::vector<StoredStudy>> Query(const std::string& id) const override {
-    std::vector<StoredStudy> out;
-    VOXCAST_RETURN_IF_ERROR(main_.Run(kReadOnly, id.empty() ? "reading studies" : absl::StrCat("reading study ", id),
-                                      [&](PgTx& tx) -> absl::Status {
-                                        out.clear();
-                                        return QueryIn(tx, id, out);
-                                      }));
-    return out;
+    static const std::string kStudy = absl::StrCat("SELECT ", kStudyColumns, " FROM studies WHERE id = $1");
+    static const std::string kEncodings = absl::StrCat(
+        "SELECT ", kEncodingColumns, " FROM encodings WHERE study_id = $1 ORDER BY codec <> 'original', seq");
+    return Read(absl::StrCat("reading study ", id), kStudy, kEncodings, {id});
+  }
+
+  absl::StatusOr<std::vector<StoredStudy>> Find(const StudyFilter& filter) const override {
+    static const std::string kStudies =
+        absl::StrCat("SELECT ", kStudyColumns, " FROM studies WHERE ", kFilter, " ORDER BY created_unix_ms, seq");
+    static const std::string kEncodings =
+        absl::StrCat("SELECT ", kEncodingColumns, " FROM encodings WHERE study_id IN (SELECT id FROM studies WHERE ",
+                     kFilter, ") ORDER BY codec <> 'original', seq");
+    return Read("reading studies", kStudies, kEncodings,
+                {filter.patient_id, filter.study_uid, filter.modality, filter.study_date_from, filter.study_date_to,
+                 absl::StrCat(filter.created_after_unix_ms)});
   }
 
   absl::Status DeleteStudy(const std::string& id) override {
@@ -483,65 +552,44 @@ class PostgresCatalog final : public Catalog {
     return OwnerUsage{r.Int(0, 0), static_cast<uint64_t>(r.Int(0, 1))};
   }
 
-  absl::Status QueryIn(PgTx& tx, const std::string& id, std::vector<StoredStudy>& out) const {
-    std::vector<std::string> params;
-    if (!id.empty()) params.push_back(id);
+  static absl::StatusOr<std::string> FindSameIn(PgTx& tx, const std::string& owner, const std::string& series_uid,
+                                                const std::string& content_hash) {
     VOXCAST_ASSIGN_OR_RETURN(
-        PgResult st, tx.Exec(absl::StrCat("SELECT id, name, dim_x, dim_y, dim_z, dim_t, spacing_x, spacing_y, "
-                                          "spacing_z, voxel_type, bits_stored, modality, min_value, max_value, "
-                                          "original_bytes, created_unix_ms, owner FROM studies",
-                                          id.empty() ? "" : " WHERE id = $1", " ORDER BY created_unix_ms, seq")
-                                 .c_str(),
-                             params));
-    std::map<std::string, size_t> at;
-    for (int i = 0; i < st.rows(); ++i) {
-      StoredStudy s;
-      s.id = st.Text(i, 0);
-      s.name = st.Text(i, 1);
-      s.dims = {st.Int(i, 2), st.Int(i, 3), st.Int(i, 4), st.Int(i, 5)};
-      s.spacing = {st.Real(i, 6), st.Real(i, 7), st.Real(i, 8)};
-      auto type = ParseVoxelType(st.Text(i, 9));
-      if (!type.ok()) return absl::DataLossError(absl::StrCat(shown_, ": study ", s.id, ": ", type.status().message()));
-      s.type = *type;
-      s.bits_stored = static_cast<int>(st.Int(i, 10));
-      s.modality = st.Text(i, 11);
-      s.min = st.Real(i, 12);
-      s.max = st.Real(i, 13);
-      s.original_bytes = static_cast<uint64_t>(st.Int(i, 14));
-      s.created_unix_ms = st.Int(i, 15);
-      s.owner = st.Text(i, 16);
-      at[s.id] = out.size();
-      out.push_back(std::move(s));
-    }
-    if (out.empty()) return absl::OkStatus();
-    // The original first, then by creation (row) order.
-    VOXCAST_ASSIGN_OR_RETURN(
-        PgResult se, tx.Exec(absl::StrCat("SELECT study_id, codec, params, file, bytes, compression_ratio, "
-                                          "psnr_range_db, max_abs_err, created_unix_ms, unavailable FROM encodings",
-                                          id.empty() ? "" : " WHERE study_id = $1", " ORDER BY codec <> 'original', seq")
-                                 .c_str(),
-                             params));
-    for (int i = 0; i < se.rows(); ++i) {
-      auto it = at.find(se.Text(i, 0));
-      if (it == at.end()) continue;
-      StoredStudy& s = out[it->second];
-      StoredEncoding e;
-      if (!ParseCodec(se.Text(i, 1), e.codec)) {
-        return absl::DataLossError(absl::StrCat(shown_, ": study ", s.id, ": unknown codec '", se.Text(i, 1), "'"));
+        PgResult r, tx.Exec("SELECT s.id FROM studies s WHERE s.owner = $1 AND s.series_uid = $2 AND s.content_hash = $3 "
+                            "AND NOT EXISTS (SELECT 1 FROM encodings e WHERE e.study_id = s.id AND "
+                            "e.codec = 'original' AND e.unavailable <> '') ORDER BY s.created_unix_ms, s.seq LIMIT 1",
+                            {owner, series_uid, content_hash}));
+    return r.rows() > 0 ? r.Text(0, 0) : std::string();
+  }
+
+  // The studies `studies` selects (kStudyColumns) with the encodings `encodings` selects
+  // (kEncodingColumns; rows of other studies are skipped), both with `params`, in one
+  // read-only snapshot.
+  absl::StatusOr<std::vector<StoredStudy>> Read(const std::string& what, const std::string& studies,
+                                                const std::string& encodings,
+                                                const std::vector<std::string>& params) const {
+    std::vector<StoredStudy> out;
+    VOXCAST_RETURN_IF_ERROR(main_.Run(kReadOnly, what, [&](PgTx& tx) -> absl::Status {
+      out.clear();
+      VOXCAST_ASSIGN_OR_RETURN(PgResult st, tx.Exec(studies.c_str(), params));
+      std::map<std::string, size_t> at;
+      for (int i = 0; i < st.rows(); ++i) {
+        VOXCAST_ASSIGN_OR_RETURN(StoredStudy s, StudyFromRow(PgRow(st, i), shown_));
+        at[s.id] = out.size();
+        out.push_back(std::move(s));
       }
-      VOXCAST_RETURN_IF_ERROR(ParamsFromJson(
-          se.Text(i, 2), absl::StrCat(shown_, ": study ", s.id, ": params of its ", se.Text(i, 1), " encoding"),
-          e.params));
-      e.key = absl::StrCat("studies/", s.id, "/", se.Text(i, 3));
-      e.bytes = static_cast<uint64_t>(se.Int(i, 4));
-      e.compression_ratio = se.Real(i, 5);
-      e.psnr_range_db = se.Real(i, 6);
-      e.max_abs_err = se.Real(i, 7);
-      e.created_unix_ms = se.Int(i, 8);
-      e.unavailable = se.Text(i, 9);
-      s.encodings.push_back(std::move(e));
-    }
-    return absl::OkStatus();
+      if (out.empty()) return absl::OkStatus();
+      VOXCAST_ASSIGN_OR_RETURN(PgResult se, tx.Exec(encodings.c_str(), params));
+      for (int i = 0; i < se.rows(); ++i) {
+        auto it = at.find(se.Text(i, 0));
+        if (it == at.end()) continue;
+        StoredStudy& s = out[it->second];
+        VOXCAST_ASSIGN_OR_RETURN(StoredEncoding e, EncodingFromRow(PgRow(se, i), s.id, shown_));
+        s.encodings.push_back(std::move(e));
+      }
+      return absl::OkStatus();
+    }));
+    return out;
   }
 
   const std::string shown_;  // the URL without its password

@@ -6,6 +6,7 @@
 #include <sqlite3.h>
 
 #include <algorithm>
+#include <iterator>
 #include <map>
 #include <mutex>
 #include <set>
@@ -21,11 +22,14 @@ namespace {
 
 // Catalog schema, kept in PRAGMA user_version. Version 1: tables `studies` and `encodings`.
 // Version 2: studies.owner (quotas), encodings.unavailable (rows whose object failed the
-// check at open); encodings are named STEM-GENERATION.EXT. A version 1 catalog is upgraded
-// in place (its rows keep their STEM.EXT names, which still read).
-constexpr int kSchemaVersion = 2;
+// check at open); encodings are named STEM-GENERATION.EXT. Version 3: the series' identity
+// (patient, study and series attributes) and the voxels' content hash on studies. An older
+// catalog is upgraded in place, one version after the other (version 1 rows keep their
+// STEM.EXT names, which still read; rows from before 3 have empty identities and no hash);
+// a new one is created at version 2 and upgraded like any other.
+constexpr int kSchemaVersion = 3;
 
-const char kSchema[] = R"sql(
+const char kSchemaVersion2[] = R"sql(
 CREATE TABLE studies (
   seq INTEGER PRIMARY KEY AUTOINCREMENT,  -- insertion order = creation order
   id TEXT NOT NULL UNIQUE,
@@ -61,11 +65,38 @@ ALTER TABLE encodings ADD COLUMN unavailable TEXT NOT NULL DEFAULT '';
 CREATE INDEX studies_by_owner ON studies (owner);
 )sql";
 
-// One prepared statement; finalized when it goes out of scope.
-class Statement {
+// studies_by_series: what a re-ingest looks up (FindSame).
+const char kUpgradeFrom2[] = R"sql(
+ALTER TABLE studies ADD COLUMN content_hash TEXT NOT NULL DEFAULT '';
+ALTER TABLE studies ADD COLUMN patient_id TEXT NOT NULL DEFAULT '';
+ALTER TABLE studies ADD COLUMN patient_name TEXT NOT NULL DEFAULT '';
+ALTER TABLE studies ADD COLUMN study_uid TEXT NOT NULL DEFAULT '';
+ALTER TABLE studies ADD COLUMN series_uid TEXT NOT NULL DEFAULT '';
+ALTER TABLE studies ADD COLUMN study_date TEXT NOT NULL DEFAULT '';
+ALTER TABLE studies ADD COLUMN study_time TEXT NOT NULL DEFAULT '';
+ALTER TABLE studies ADD COLUMN study_description TEXT NOT NULL DEFAULT '';
+ALTER TABLE studies ADD COLUMN series_description TEXT NOT NULL DEFAULT '';
+ALTER TABLE studies ADD COLUMN body_part_examined TEXT NOT NULL DEFAULT '';
+ALTER TABLE studies ADD COLUMN accession_number TEXT NOT NULL DEFAULT '';
+CREATE INDEX studies_by_series ON studies (series_uid);
+)sql";
+
+// kUpgrades[v - 1] takes a catalog from version v to v + 1.
+const char* const kUpgrades[] = {kUpgradeFrom1, kUpgradeFrom2};
+static_assert(std::size(kUpgrades) == kSchemaVersion - 1);
+
+// StudyFilter as one fixed condition on `studies`: ?1 patient_id, ?2 study_uid, ?3 modality,
+// ?4 and ?5 the date bounds, ?6 created after; an empty value matches every study.
+const char kFilter[] =
+    "(?1 = '' OR patient_id = ?1) AND (?2 = '' OR study_uid = ?2) AND (?3 = '' OR modality = ?3) AND "
+    "(?4 = '' OR (study_date <> '' AND study_date >= ?4)) AND (?5 = '' OR (study_date <> '' AND study_date <= ?5)) "
+    "AND created_unix_ms > ?6";
+
+// One prepared statement; finalized when it goes out of scope. Its current row is a Row.
+class Statement final : public Row {
  public:
   Statement(sqlite3* db, const char* sql) { rc_ = sqlite3_prepare_v2(db, sql, -1, &s_, nullptr); }
-  ~Statement() { sqlite3_finalize(s_); }
+  ~Statement() override { sqlite3_finalize(s_); }
   Statement(const Statement&) = delete;
   Statement& operator=(const Statement&) = delete;
 
@@ -87,12 +118,12 @@ class Statement {
     if (!ok()) return rc_;
     return sqlite3_step(s_);
   }
-  std::string Text(int i) const {
+  std::string Text(int i) const override {
     const unsigned char* t = sqlite3_column_text(s_, i);
     return t ? std::string(reinterpret_cast<const char*>(t), sqlite3_column_bytes(s_, i)) : std::string();
   }
-  int64_t Int(int i) const { return sqlite3_column_int64(s_, i); }
-  double Real(int i) const { return sqlite3_column_double(s_, i); }
+  int64_t Int(int i) const override { return sqlite3_column_int64(s_, i); }
+  double Real(int i) const override { return sqlite3_column_double(s_, i); }
 
  private:
   sqlite3_stmt* s_ = nullptr;
@@ -125,30 +156,34 @@ class SqliteCatalog final : public Catalog {
       if (st.Step() != SQLITE_ROW) return SqlError("reading the newest creation time");
       last_created_ms_ = st.Int(0);
     }
-    if (version == 1) {
-      VOXCAST_RETURN_IF_ERROR(Exec("BEGIN IMMEDIATE"));
-      // Another process sharing the file may have upgraded it meanwhile.
-      Statement again(db_, "PRAGMA user_version");
-      const bool still_1 = again.Step() == SQLITE_ROW && again.Int(0) == 1;
-      absl::Status s = still_1 ? Exec(kUpgradeFrom1) : absl::OkStatus();
-      if (s.ok() && still_1) s = Exec(absl::StrCat("PRAGMA user_version=", kSchemaVersion).c_str());
-      if (s.ok()) s = Exec("COMMIT");
-      if (!s.ok()) {
-        Exec("ROLLBACK").IgnoreError();
-        return s;
-      }
-    }
-    if (version == 0) {
-      VOXCAST_RETURN_IF_ERROR(Exec("BEGIN IMMEDIATE"));
-      absl::Status s = Exec(kSchema);
-      if (s.ok()) s = Exec(absl::StrCat("PRAGMA user_version=", kSchemaVersion).c_str());
-      if (s.ok()) s = Exec("COMMIT");
-      if (!s.ok()) {
-        Exec("ROLLBACK").IgnoreError();
-        return s;
-      }
+    if (version == kSchemaVersion) return absl::OkStatus();
+    VOXCAST_RETURN_IF_ERROR(Exec("BEGIN IMMEDIATE"));
+    absl::Status s = UpgradeLocked();
+    if (s.ok()) s = Exec("COMMIT");
+    if (!s.ok()) {
+      Exec("ROLLBACK").IgnoreError();
+      return s;
     }
     return absl::OkStatus();
+  }
+
+  // Creates (version 0) or upgrades the schema to kSchemaVersion. Requires db_mu_ and the
+  // write transaction: the version is read again inside it, since another process sharing
+  // the file may have upgraded it meanwhile.
+  absl::Status UpgradeLocked() {
+    int version = 0;
+    {
+      Statement st(db_, "PRAGMA user_version");
+      if (st.Step() != SQLITE_ROW) return SqlError("reading the schema version");
+      version = static_cast<int>(st.Int(0));
+    }
+    if (version >= kSchemaVersion) return absl::OkStatus();
+    if (version == 0) {
+      VOXCAST_RETURN_IF_ERROR(Exec(kSchemaVersion2));
+      version = 2;
+    }
+    for (; version < kSchemaVersion; ++version) VOXCAST_RETURN_IF_ERROR(Exec(kUpgrades[version - 1]));
+    return Exec(absl::StrCat("PRAGMA user_version=", kSchemaVersion).c_str());
   }
 
   absl::StatusOr<bool> HasStudy(const std::string& id) const override {
@@ -166,7 +201,7 @@ class SqliteCatalog final : public Catalog {
     return UsageLocked(owner);
   }
 
-  absl::Status InsertStudy(StoredStudy& out, const StudyQuota& quota) override {
+  absl::StatusOr<std::string> InsertStudy(StoredStudy& out, const StudyQuota& quota, bool reuse_same_series) override {
     const std::string what = absl::StrCat("study ", out.id, " ('", out.name, "')");
     std::lock_guard<std::mutex> lock(db_mu_);
     // Taken under the catalog lock and made strictly increasing (a millisecond on from the
@@ -177,6 +212,15 @@ class SqliteCatalog final : public Catalog {
     if (s.ok()) {
       Statement newest(db_, "SELECT COALESCE(MAX(created_unix_ms), 0) FROM studies");
       if (newest.Step() == SQLITE_ROW) last_created_ms_ = std::max(last_created_ms_, newest.Int(0));
+    }
+    // Inside the write transaction, so of two adds of one series the second finds the first.
+    if (s.ok() && reuse_same_series && !out.content_hash.empty()) {
+      absl::StatusOr<std::string> same = FindSameLocked(out.owner, out.series_uid, out.content_hash);
+      if (!same.ok()) s = same.status();
+      else if (!same->empty()) {
+        Exec("ROLLBACK").IgnoreError();  // nothing was written
+        return same;
+      }
     }
     if (s.ok() && quota.limited()) {
       uint64_t adding = 0;
@@ -189,15 +233,17 @@ class SqliteCatalog final : public Catalog {
     out.created_unix_ms = created;
     for (StoredEncoding& e : out.encodings) e.created_unix_ms = created;
     if (s.ok()) {
-      Statement st(db_,
-                   "INSERT INTO studies (id, name, dim_x, dim_y, dim_z, dim_t, spacing_x, spacing_y, spacing_z, "
-                   "voxel_type, bits_stored, modality, min_value, max_value, original_bytes, created_unix_ms, owner) "
-                   "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)");
+      static const std::string kInsert = absl::StrCat(
+          "INSERT INTO studies (", kStudyColumns,
+          ") VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)");
+      Statement st(db_, kInsert.c_str());
       st.Bind(1, out.id).Bind(2, out.name).Bind(3, out.dims.x).Bind(4, out.dims.y).Bind(5, out.dims.z);
       st.Bind(6, out.dims.t).Bind(7, out.spacing[0]).Bind(8, out.spacing[1]).Bind(9, out.spacing[2]);
       st.Bind(10, std::string(VoxelTypeName(out.type))).Bind(11, static_cast<int64_t>(out.bits_stored));
-      st.Bind(12, out.modality).Bind(13, out.min).Bind(14, out.max);
-      st.Bind(15, static_cast<int64_t>(out.original_bytes)).Bind(16, out.created_unix_ms).Bind(17, out.owner);
+      st.Bind(12, out.min).Bind(13, out.max).Bind(14, static_cast<int64_t>(out.original_bytes));
+      st.Bind(15, out.created_unix_ms).Bind(16, out.owner).Bind(17, out.content_hash);
+      const auto identity = IdentityFields(out);
+      for (size_t i = 0; i < identity.size(); ++i) st.Bind(kFirstIdentityColumn + 1 + static_cast<int>(i), *identity[i]);
       if (st.Step() != SQLITE_DONE) s = SqlError(absl::StrCat("adding ", what));
     }
     for (const StoredEncoding& e : out.encodings) {
@@ -209,12 +255,38 @@ class SqliteCatalog final : public Catalog {
       return s;
     }
     last_created_ms_ = created;
-    return absl::OkStatus();
+    return std::string();
+  }
+
+  absl::StatusOr<std::string> FindSame(const std::string& owner, const std::string& series_uid,
+                                       const std::string& content_hash) const override {
+    std::lock_guard<std::mutex> lock(db_mu_);
+    return FindSameLocked(owner, series_uid, content_hash);
   }
 
   absl::StatusOr<std::vector<StoredStudy>> Query(const std::string& id) const override {
+    static const std::string kStudy = absl::StrCat("SELECT ", kStudyColumns, " FROM studies WHERE id = ?1");
+    static const std::string kEncodings = absl::StrCat("SELECT ", kEncodingColumns,
+                                                       " FROM encodings WHERE study_id = ?1 ORDER BY codec != 'original', seq");
     std::lock_guard<std::mutex> lock(db_mu_);
-    return QueryLocked(id);
+    Statement st(db_, kStudy.c_str()), se(db_, kEncodings.c_str());
+    st.Bind(1, id);
+    se.Bind(1, id);
+    return ReadLocked(st, se);
+  }
+
+  absl::StatusOr<std::vector<StoredStudy>> Find(const StudyFilter& filter) const override {
+    static const std::string kStudies = absl::StrCat("SELECT ", kStudyColumns, " FROM studies WHERE ", kFilter, " ORDER BY seq");
+    static const std::string kEncodings =
+        absl::StrCat("SELECT ", kEncodingColumns, " FROM encodings WHERE study_id IN (SELECT id FROM studies WHERE ",
+                     kFilter, ") ORDER BY codec != 'original', seq");
+    std::lock_guard<std::mutex> lock(db_mu_);
+    Statement st(db_, kStudies.c_str()), se(db_, kEncodings.c_str());
+    for (Statement* s : {&st, &se}) {
+      s->Bind(1, filter.patient_id).Bind(2, filter.study_uid).Bind(3, filter.modality);
+      s->Bind(4, filter.study_date_from).Bind(5, filter.study_date_to).Bind(6, filter.created_after_unix_ms);
+    }
+    return ReadLocked(st, se);
   }
 
   absl::Status DeleteStudy(const std::string& id) override {
@@ -343,61 +415,37 @@ class SqliteCatalog final : public Catalog {
   }
 
   // Requires db_mu_.
-  absl::StatusOr<std::vector<StoredStudy>> QueryLocked(const std::string& id) const {
-    const char* where = id.empty() ? "" : " WHERE id = ?";
-    Statement st(db_, absl::StrCat("SELECT id, name, dim_x, dim_y, dim_z, dim_t, spacing_x, spacing_y, spacing_z, "
-                                   "voxel_type, bits_stored, modality, min_value, max_value, original_bytes, "
-                                   "created_unix_ms, owner FROM studies",
-                                   where, " ORDER BY seq")
-                          .c_str());
-    if (!id.empty()) st.Bind(1, id);
+  absl::StatusOr<std::string> FindSameLocked(const std::string& owner, const std::string& series_uid,
+                                             const std::string& content_hash) const {
+    Statement st(db_,
+                 "SELECT s.id FROM studies s WHERE s.owner = ?1 AND s.series_uid = ?2 AND s.content_hash = ?3 AND "
+                 "NOT EXISTS (SELECT 1 FROM encodings e WHERE e.study_id = s.id AND e.codec = 'original' AND "
+                 "e.unavailable <> '') ORDER BY s.seq LIMIT 1");
+    st.Bind(1, owner).Bind(2, series_uid).Bind(3, content_hash);
+    const int rc = st.Step();
+    if (rc == SQLITE_ROW) return st.Text(0);
+    if (rc == SQLITE_DONE) return std::string();
+    return SqlError(absl::StrCat("looking for series ", series_uid));
+  }
+
+  // The studies `st` selects (kStudyColumns) with the encodings `se` selects
+  // (kEncodingColumns; rows of other studies are skipped). Requires db_mu_.
+  absl::StatusOr<std::vector<StoredStudy>> ReadLocked(Statement& st, Statement& se) const {
     std::vector<StoredStudy> out;
     std::map<std::string, size_t> at;
     int rc;
     while ((rc = st.Step()) == SQLITE_ROW) {
-      StoredStudy s;
-      s.id = st.Text(0);
-      s.name = st.Text(1);
-      s.dims = {st.Int(2), st.Int(3), st.Int(4), st.Int(5)};
-      s.spacing = {st.Real(6), st.Real(7), st.Real(8)};
-      auto type = ParseVoxelType(st.Text(9));
-      if (!type.ok()) return absl::DataLossError(absl::StrCat(catalog_, ": study ", s.id, ": ", type.status().message()));
-      s.type = *type;
-      s.bits_stored = static_cast<int>(st.Int(10));
-      s.modality = st.Text(11);
-      s.min = st.Real(12);
-      s.max = st.Real(13);
-      s.original_bytes = static_cast<uint64_t>(st.Int(14));
-      s.created_unix_ms = st.Int(15);
-      s.owner = st.Text(16);
+      VOXCAST_ASSIGN_OR_RETURN(StoredStudy s, StudyFromRow(st, catalog_));
       at[s.id] = out.size();
       out.push_back(std::move(s));
     }
     if (rc != SQLITE_DONE) return SqlError("reading studies");
     if (out.empty()) return out;
-    // The original first, then by creation (row) order.
-    Statement se(db_, absl::StrCat("SELECT study_id, codec, params, file, bytes, compression_ratio, psnr_range_db, "
-                                   "max_abs_err, created_unix_ms, unavailable FROM encodings",
-                                   id.empty() ? "" : " WHERE study_id = ?", " ORDER BY codec != 'original', seq")
-                          .c_str());
-    if (!id.empty()) se.Bind(1, id);
     while ((rc = se.Step()) == SQLITE_ROW) {
       auto it = at.find(se.Text(0));
       if (it == at.end()) continue;
       StoredStudy& s = out[it->second];
-      StoredEncoding e;
-      if (!ParseCodec(se.Text(1), e.codec)) {
-        return absl::DataLossError(absl::StrCat(catalog_, ": study ", s.id, ": unknown codec '", se.Text(1), "'"));
-      }
-      VOXCAST_RETURN_IF_ERROR(ParamsFromJson(
-          se.Text(2), absl::StrCat(catalog_, ": study ", s.id, ": params of its ", se.Text(1), " encoding"), e.params));
-      e.key = absl::StrCat("studies/", s.id, "/", se.Text(3));
-      e.bytes = static_cast<uint64_t>(se.Int(4));
-      e.compression_ratio = se.Real(5);
-      e.psnr_range_db = se.Real(6);
-      e.max_abs_err = se.Real(7);
-      e.created_unix_ms = se.Int(8);
-      e.unavailable = se.Text(9);
+      VOXCAST_ASSIGN_OR_RETURN(StoredEncoding e, EncodingFromRow(se, s.id, catalog_));
       s.encodings.push_back(std::move(e));
     }
     if (rc != SQLITE_DONE) return SqlError("reading encodings");

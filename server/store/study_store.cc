@@ -40,6 +40,7 @@
 #include <utility>
 
 #include <nlohmann/json.hpp>
+#include <openssl/evp.h>
 
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
@@ -168,9 +169,79 @@ absl::Status ParamsFromJson(const std::string& json, absl::string_view what, std
   return absl::OkStatus();
 }
 
+absl::StatusOr<StoredStudy> StudyFromRow(const Row& row, absl::string_view catalog) {
+  StoredStudy s;
+  s.id = row.Text(0);
+  s.name = row.Text(1);
+  s.dims = {row.Int(2), row.Int(3), row.Int(4), row.Int(5)};
+  s.spacing = {row.Real(6), row.Real(7), row.Real(8)};
+  absl::StatusOr<VoxelType> type = ParseVoxelType(row.Text(9));
+  if (!type.ok()) return absl::DataLossError(absl::StrCat(catalog, ": study ", s.id, ": ", type.status().message()));
+  s.type = *type;
+  s.bits_stored = static_cast<int>(row.Int(10));
+  s.min = row.Real(11);
+  s.max = row.Real(12);
+  s.original_bytes = static_cast<uint64_t>(row.Int(13));
+  s.created_unix_ms = row.Int(14);
+  s.owner = row.Text(15);
+  s.content_hash = row.Text(16);
+  const auto identity = IdentityFields(s);
+  for (size_t i = 0; i < identity.size(); ++i) *identity[i] = row.Text(kFirstIdentityColumn + static_cast<int>(i));
+  return s;
+}
+
+absl::StatusOr<StoredEncoding> EncodingFromRow(const Row& row, const std::string& study_id, absl::string_view catalog) {
+  StoredEncoding e;
+  const std::string codec = row.Text(1);
+  if (!ParseCodec(codec, e.codec)) {
+    return absl::DataLossError(absl::StrCat(catalog, ": study ", study_id, ": unknown codec '", codec, "'"));
+  }
+  VOXCAST_RETURN_IF_ERROR(ParamsFromJson(
+      row.Text(2), absl::StrCat(catalog, ": study ", study_id, ": params of its ", codec, " encoding"), e.params));
+  e.key = absl::StrCat("studies/", study_id, "/", row.Text(3));
+  e.bytes = static_cast<uint64_t>(row.Int(4));
+  e.compression_ratio = row.Real(5);
+  e.psnr_range_db = row.Real(6);
+  e.max_abs_err = row.Real(7);
+  e.created_unix_ms = row.Int(8);
+  e.unavailable = row.Text(9);
+  return e;
+}
+
 }  // namespace store_internal
 
 namespace {
+
+// SHA-256, as 64 hex digits, of the dims (x, y, z, t as 64-bit little-endian), the voxel
+// type's name and every frame's bytes: equal for two studies exactly when their voxels are
+// (SHA-256 has no known collisions). OpenSSL's SHA-256 uses the CPU's SHA extensions where
+// there are some.
+std::string ContentHash(const Study& study) {
+  EVP_MD_CTX* ctx = EVP_MD_CTX_new();
+  EVP_DigestInit_ex(ctx, EVP_sha256(), nullptr);
+  for (int64_t d : {study.dims().x, study.dims().y, study.dims().z, study.dims().t}) {
+    unsigned char le[8];
+    for (int i = 0; i < 8; ++i) le[i] = static_cast<unsigned char>(static_cast<uint64_t>(d) >> (8 * i));
+    EVP_DigestUpdate(ctx, le, sizeof(le));
+  }
+  const absl::string_view type = VoxelTypeName(study.type());
+  EVP_DigestUpdate(ctx, type.data(), type.size());
+  for (int64_t t = 0; t < study.dims().t; ++t) {
+    const std::span<const std::byte> frame = study.FrameBytesView(t);
+    EVP_DigestUpdate(ctx, frame.data(), frame.size());
+  }
+  unsigned char md[EVP_MAX_MD_SIZE];
+  unsigned int len = 0;
+  EVP_DigestFinal_ex(ctx, md, &len);
+  EVP_MD_CTX_free(ctx);
+  static constexpr char kHex[] = "0123456789abcdef";
+  std::string hex;
+  for (unsigned int i = 0; i < len; ++i) {
+    hex += kHex[md[i] >> 4];
+    hex += kHex[md[i] & 15];
+  }
+  return hex;
+}
 
 // Names of files being written; the sweep removes whatever still carries it.
 constexpr char kTmpPrefix[] = ".tmp-";
@@ -253,7 +324,7 @@ class ObjectStudyStore final : public StudyStore {
   absl::Status Clean(std::chrono::milliseconds min_age) {
     // The rows first, then the objects: every row seen has its object in place before the
     // listing starts (a row commits after its object is put).
-    VOXCAST_ASSIGN_OR_RETURN(std::vector<StoredStudy> rows, catalog_->Query(""));
+    VOXCAST_ASSIGN_OR_RETURN(std::vector<StoredStudy> rows, catalog_->Find(StudyFilter()));
     std::map<std::string, std::set<std::string>> files;  // study -> files its rows name
     for (const StoredStudy& st : rows) {
       auto& f = files[st.id];
@@ -376,6 +447,32 @@ class ObjectStudyStore final : public StudyStore {
     }
     // What is stored reads back and renders: finite values, a usable geometry.
     VOXCAST_RETURN_IF_ERROR(ValidateStudy(study, absl::StrCat("cannot store '", name, "'")));
+    StoredStudy out;
+    out.name = name;
+    out.owner = options.owner;
+    out.dims = study.dims();
+    out.spacing = study.spacing;
+    out.type = study.type();
+    out.bits_stored = study.bits_stored > 0 ? study.bits_stored : static_cast<int>(8 * VoxelSize(study.type()));
+    CopyIdentity(study, out);
+    CleanIdentity(out);
+    std::tie(out.min, out.max) = study.StoredRange();
+    out.original_bytes = study.TotalBytes();
+    // Only a series UID makes two studies candidates for being one; without one the hash
+    // would never be compared.
+    if (!out.series_uid.empty()) out.content_hash = ContentHash(study);
+    const bool reuse = options.reuse_same_series && !out.content_hash.empty();
+    if (reuse) {
+      // Looked up before anything is written, so a re-ingest costs no write; the catalog
+      // looks again inside its transaction (InsertStudy) for an add that raced this one.
+      VOXCAST_ASSIGN_OR_RETURN(const std::string same,
+                               Annotate(catalog_->FindSame(out.owner, out.series_uid, out.content_hash),
+                                        absl::StrCat("looking for series ", out.series_uid)));
+      if (!same.empty()) {
+        absl::StatusOr<StoredStudy> existing = Existing(same);
+        if (!absl::IsNotFound(existing.status())) return existing;  // else deleted meanwhile: store this one
+      }
+    }
     // A fresh id (64 random bits: another writer drawing the same one meanwhile is not a
     // practical concern; the catalog's primary key would refuse the second row).
     std::string id;
@@ -386,6 +483,7 @@ class ObjectStudyStore final : public StudyStore {
       if (!taken.ok()) return Annotate(taken.status(), "checking a new study id");
       if (!*taken) break;
     }
+    out.id = id;
     const std::string prefix = absl::StrCat("studies/", id, "/");
     auto fail = [&](const absl::Status& s) {
       objects_->DeletePrefix(prefix).IgnoreError();
@@ -410,27 +508,31 @@ class ObjectStudyStore final : public StudyStore {
       std::remove(staged.c_str());
       return fail(Annotate(s, what));
     }
+    for (const auto& [artefact, bytes] : options.derived) {
+      if (auto s = objects_->Put(DerivedKey(id, artefact), bytes); !s.ok()) return fail(Annotate(s, what));
+    }
 
-    StoredStudy out;
-    out.id = id;
-    out.name = name;
-    out.owner = options.owner;
-    out.dims = study.dims();
-    out.spacing = study.spacing;
-    out.type = study.type();
-    out.bits_stored = study.bits_stored > 0 ? study.bits_stored : static_cast<int>(8 * VoxelSize(study.type()));
-    out.modality = study.modality;
-    std::tie(out.min, out.max) = study.StoredRange();
-    out.original_bytes = study.TotalBytes();
     StoredEncoding original;
     original.codec = StoredCodec::kOriginal;
     original.key = key;
     original.bytes = file_bytes;
     original.compression_ratio = file_bytes ? static_cast<double>(out.original_bytes) / file_bytes : 1.0;
     out.encodings.push_back(std::move(original));
-    // The creation time is taken inside the catalog's write transaction (catalog.h).
-    if (auto s = catalog_->InsertStudy(out, options.quota); !s.ok()) {
-      return fail(absl::IsResourceExhausted(s) ? s : AboutStudy(s, id, absl::StrCat("adding ", what)));
+    // The creation time is taken inside the catalog's write transaction (catalog.h). A
+    // study found there instead is returned, and what this call wrote goes; should that
+    // study be deleted before it is read, this one is added after all.
+    for (int attempt = 0;; ++attempt) {
+      absl::StatusOr<std::string> same = catalog_->InsertStudy(out, options.quota, reuse && attempt == 0);
+      if (!same.ok()) {
+        return fail(absl::IsResourceExhausted(same.status()) ? same.status()
+                                                             : AboutStudy(same.status(), id, absl::StrCat("adding ", what)));
+      }
+      if (same->empty()) break;
+      absl::StatusOr<StoredStudy> existing = Existing(*same);
+      if (!absl::IsNotFound(existing.status())) {
+        objects_->DeletePrefix(prefix).IgnoreError();
+        return existing;
+      }
     }
     Localize(out);
     return out;
@@ -445,8 +547,8 @@ class ObjectStudyStore final : public StudyStore {
     return std::move((*v)[0]);
   }
 
-  absl::StatusOr<std::vector<StoredStudy>> List() const override {
-    absl::StatusOr<std::vector<StoredStudy>> v = catalog_->Query("");
+  absl::StatusOr<std::vector<StoredStudy>> List(const StudyFilter& filter) const override {
+    absl::StatusOr<std::vector<StoredStudy>> v = catalog_->Find(filter);
     if (!v.ok()) return Annotate(v.status(), "listing studies");
     for (StoredStudy& s : *v) Localize(s);
     return v;
@@ -538,6 +640,13 @@ class ObjectStudyStore final : public StudyStore {
   }
 
  private:
+  // Study `id`, found already stored by an Add, flagged as such.
+  absl::StatusOr<StoredStudy> Existing(const std::string& id) const {
+    VOXCAST_ASSIGN_OR_RETURN(StoredStudy s, Get(id));
+    s.existing = true;
+    return s;
+  }
+
   // The local directory and file fields of `s`, where the objects are files.
   void Localize(StoredStudy& s) const {
     s.dir = objects_->LocalPath(absl::StrCat("studies/", s.id));

@@ -94,6 +94,24 @@ absl::Status CheckQuota(const OwnerUsage& used, uint64_t adding, const StudyQuot
 struct AddOptions {
   std::string owner;  // who created it (a principal's stable id); "" without access control
   StudyQuota quota;   // the owner's limits (unchecked when !quota.limited())
+  // Return a study already stored instead of a new one when it has the same owner, the same
+  // (non-empty) series UID and the same voxels (StoredStudy::content_hash), and its original
+  // is available; it comes back with `existing` set and nothing is written. Decided inside
+  // the catalog's write transaction, so two concurrent adds of one series store it once.
+  bool reuse_same_series = false;
+  // Artefacts of the new study (name -> bytes), put as derived/NAME (DerivedKey) with the
+  // original, before its row commits: the study never appears without them.
+  std::map<std::string, std::string> derived;
+};
+
+// Which studies List returns: each non-empty field must match exactly (dates: inclusive
+// bounds on study_date, DICOM DA, YYYYMMDD; a study without a date matches no bound).
+struct StudyFilter {
+  std::string patient_id;
+  std::string study_uid;
+  std::string modality;
+  std::string study_date_from, study_date_to;
+  int64_t created_after_unix_ms = 0;  // only studies created after this (a page token)
 };
 
 struct StoredStudy {
@@ -103,7 +121,18 @@ struct StoredStudy {
   std::array<double, 3> spacing = {1, 1, 1};
   VoxelType type = VoxelType::kU16;
   int bits_stored = 16;
-  std::string modality;
+  // The series' identity (common/volume/study.h, kIdentityFieldNames), as CleanIdentity
+  // leaves it: columns of the catalog (schema 3), so they survive a restart whatever the
+  // original's format keeps.
+  std::string modality, patient_id, patient_name, study_uid, series_uid, study_date, study_time, study_description,
+      series_description, body_part_examined, accession_number;
+  // SHA-256 (64 hex digits) of the dims, the voxel type and every voxel, taken at Add for a
+  // study with a series UID ("" otherwise, and for studies stored before schema 3): what
+  // AddOptions::reuse_same_series compares.
+  std::string content_hash;
+  // Set by an Add that returned this study, already stored, instead of a new one; not a
+  // catalog column.
+  bool existing = false;
   double min = 0, max = 0;
   uint64_t original_bytes = 0;
   // Strictly increasing from one Add to the next (never equal for two studies of a store).
@@ -161,8 +190,9 @@ class StudyStore {
   // derived artefacts written and read under DerivedKey.
   virtual ObjectStore& objects() const = 0;
 
-  // Stores `study` as a new study (original.nrrd + catalog row) and returns it.
-  // RESOURCE_EXHAUSTED naming the limit when it would take the owner past `options.quota`.
+  // Stores `study` as a new study (original.nrrd, options.derived, catalog row) and returns
+  // it, or the equal study already stored (options.reuse_same_series). RESOURCE_EXHAUSTED
+  // naming the limit when it would take the owner past `options.quota`.
   virtual absl::StatusOr<StoredStudy> Add(const Study& study, const std::string& name,
                                           const AddOptions& options) = 0;
   absl::StatusOr<StoredStudy> Add(const Study& study, const std::string& name) { return Add(study, name, AddOptions()); }
@@ -170,8 +200,10 @@ class StudyStore {
   virtual absl::StatusOr<OwnerUsage> Usage(const std::string& owner) const = 0;
   // NOT_FOUND for an unknown id.
   virtual absl::StatusOr<StoredStudy> Get(const std::string& id) const = 0;
-  // By creation time, oldest first.
-  virtual absl::StatusOr<std::vector<StoredStudy>> List() const = 0;
+  // By creation time, oldest first; those `filter` matches (the values are bound as SQL
+  // parameters; a caller validates them: StudyFilterFromProto in server/api/requests.h).
+  virtual absl::StatusOr<std::vector<StoredStudy>> List(const StudyFilter& filter) const = 0;
+  absl::StatusOr<std::vector<StoredStudy>> List() const { return List(StudyFilter()); }
   virtual absl::Status Delete(const std::string& id) = 0;
   // Stores an encoded file's bytes as the study's encoding of `e.codec` (e.key and e.path
   // are set by the store), replacing an earlier one of that codec: the new object under a new

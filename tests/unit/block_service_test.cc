@@ -74,7 +74,9 @@ class MemoryStore final : public StudyStore {
     if (it == studies_.end()) return absl::NotFoundError(absl::StrCat("no study ", id));
     return it->second;
   }
-  absl::StatusOr<std::vector<StoredStudy>> List() const override {
+  using StudyStore::List;
+  // Every study: BlockService lists none, so no filter is needed here.
+  absl::StatusOr<std::vector<StoredStudy>> List(const StudyFilter&) const override {
     std::lock_guard<std::mutex> lock(mu_);
     std::vector<StoredStudy> v;
     for (const auto& [id, s] : studies_) v.push_back(s);
