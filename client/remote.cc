@@ -83,7 +83,17 @@ nlohmann::json StudyJson(const v1::StudyInfo& s) {
                       {"modality", s.modality()},
                       {"min", s.min()},
                       {"max", s.max()},
-                      {"original_bytes", s.original_bytes()}};
+                      {"original_bytes", s.original_bytes()},
+                      {"patient_id", s.patient_id()},
+                      {"patient_name", s.patient_name()},
+                      {"study_uid", s.study_uid()},
+                      {"series_uid", s.series_uid()},
+                      {"study_date", s.study_date()},
+                      {"study_time", s.study_time()},
+                      {"study_description", s.study_description()},
+                      {"series_description", s.series_description()},
+                      {"body_part_examined", s.body_part_examined()},
+                      {"accession_number", s.accession_number()}};
   j["encodings"] = nlohmann::json::array();
   for (const auto& e : s.encodings()) {
     nlohmann::json p = nlohmann::json::object();
@@ -98,12 +108,46 @@ nlohmann::json StudyJson(const v1::StudyInfo& s) {
   return j;
 }
 
-int Studies(VoxcastClient& c) {
-  auto list = c.ListStudies();
+// studies [--patient ID] [--study-uid UID] [--modality M] [--date-from D] [--date-to D]
+// [--thumbnails DIR]: the filters are checked here as the server checks them.
+int Studies(VoxcastClient& c, const Args& a) {
+  v1::ListStudiesRequest filter;
+  filter.set_patient_id(a.Get("patient"));
+  filter.set_study_uid(a.Get("study-uid"));
+  filter.set_modality(a.Get("modality"));
+  filter.set_study_date_from(a.Get("date-from"));
+  filter.set_study_date_to(a.Get("date-to"));
+  if (absl::Status s = StudyFilterFromProto(filter).status(); !s.ok()) return Usage(a, s);
+  const std::string dir = a.Get("thumbnails");
+  if (!dir.empty()) {
+    std::error_code ec;
+    std::filesystem::create_directories(dir, ec);
+    if (ec) return Fail(absl::PermissionDeniedError(absl::StrCat("--thumbnails ", dir, ": ", ec.message())));
+  }
+  auto list = c.ListStudies(filter);
   if (!list.ok()) return Fail(list.status());
-  for (const auto& s : *list) std::cout << StudyJson(s).dump() << "\n";
+  for (const auto& s : *list) {
+    nlohmann::json j = StudyJson(s);
+    if (!dir.empty()) {
+      absl::StatusOr<v1::StudyInfo> t = c.GetStudyWithThumbnail(s.study_id());
+      if (!t.ok()) return Fail(t.status());
+      const std::string path = (std::filesystem::path(dir) / (s.study_id() + ".png")).string();
+      std::ofstream f(path, std::ios::binary | std::ios::trunc);
+      f.write(t->thumbnail_png().data(), static_cast<std::streamsize>(t->thumbnail_png().size()));
+      if (!f) return Fail(absl::PermissionDeniedError(absl::StrCat(path, ": cannot write")));
+      j["thumbnail"] = path;
+    }
+    std::cout << j.dump() << "\n";
+  }
   std::cout.flush();
   return 0;
+}
+
+// An ingest's answer: the study, and whether it was stored already.
+void PrintIngested(const v1::StudyInfo& s) {
+  nlohmann::json j = StudyJson(s);
+  j["existing"] = s.existing();
+  std::cout << j.dump() << std::endl;
 }
 
 int StudyCmd(VoxcastClient& c, const Args& a) {
@@ -124,7 +168,7 @@ int Ingest(VoxcastClient& c, const Args& a) {
     }
     absl::StatusOr<v1::StudyInfo> s = c.IngestFromPacs(a.Get("pacs"), a.Get("study"), a.Get("series"));
     if (!s.ok()) return Fail(s.status());
-    std::cout << StudyJson(*s).dump() << std::endl;
+    PrintIngested(*s);
     return 0;
   }
   if (a.positional.size() < 2) return Usage(a, absl::InvalidArgumentError("ingest needs a PATH (or --pacs URL --study UID)"));
@@ -142,7 +186,7 @@ int Ingest(VoxcastClient& c, const Args& a) {
     s = c.Ingest(path, a.Get("series"));
   }
   if (!s.ok()) return Fail(s.status());
-  std::cout << StudyJson(*s).dump() << std::endl;
+  PrintIngested(*s);
   return 0;
 }
 
@@ -661,14 +705,20 @@ std::vector<CommandSpec> RemoteCommands() {
   std::vector<CommandSpec> out;
   out.push_back(Remote("health", "--server ADDR health                      grpc.health.v1 check: {\"serving\": true}\n")
                     .Positionals("no arguments", 0, 0));
-  out.push_back(Remote("studies", "--server ADDR studies                     the server's studies, one JSON line each\n")
-                    .Positionals("no arguments", 0, 0));
+  out.push_back(Remote("studies",
+                       "--server ADDR studies [--patient ID] [--study-uid UID] [--modality M] [--date-from YYYYMMDD]\n"
+                       "      [--date-to YYYYMMDD] [--thumbnails DIR]\n"
+                       "      the server's studies (those matching every filter given; dates inclusive), one JSON\n"
+                       "      line each; --thumbnails writes each one's thumbnail as DIR/STUDY_ID.png\n")
+                    .Positionals("no arguments", 0, 0)
+                    .Text({"patient", "study-uid", "modality", "date-from", "date-to", "thumbnails"}));
   out.push_back(Remote("study", "--server ADDR study STUDY                 one study's JSON line\n").Positionals("a STUDY id", 1, 1));
   out.push_back(Remote("delete", "--server ADDR delete STUDY                remove a study and its encodings\n")
                     .Positionals("a STUDY id", 1, 1));
   out.push_back(Remote("ingest",
                        "--server ADDR ingest PATH [--upload] [--series UID]\n"
-                       "      PATH on the server (default) or streamed from here (--upload); prints study_id\n"
+                       "      PATH on the server (default) or streamed from here (--upload); prints study_id, and\n"
+                       "      \"existing\": true when the series was stored already (that study; nothing new stored)\n"
                        "--server ADDR ingest --pacs http://HOST:PORT/dicom-web|dicom://AET@HOST:PORT --study UID [--series UID]\n"
                        "      from a PACS over DICOMweb (QIDO-RS, WADO-RS) or DIMSE C-GET\n")
                     .Positionals("a PATH", 0, 1)
@@ -781,7 +831,7 @@ int RunRemote(const CliArgs& a) {
   VoxcastClient c(a.Get("server"), ClientOptions{a.Get("tls-ca"), TokenFromFlagOrEnvironment(a.Get("token"))});
   if (!c.status().ok()) return Fail(c.status());
   const std::string& cmd = a.positional[0];
-  if (cmd == "studies") return Studies(c);
+  if (cmd == "studies") return Studies(c, a);
   if (cmd == "health") {
     auto serving = c.Serving();
     if (!serving.ok()) return Fail(serving.status());

@@ -30,8 +30,9 @@ add_library(voxcast_encode_jobs engine/encode_jobs.cc)
 target_link_libraries(voxcast_encode_jobs PUBLIC voxcast_api voxcast_store
   PRIVATE voxcast_esw_decoder voxcast_keyblock_decoder voxcast_metrics voxcast_brick_ranges Threads::Threads)
 
-add_library(voxcast_ingest engine/ingest.cc)
-target_link_libraries(voxcast_ingest PUBLIC voxcast_store voxcast_volume PRIVATE voxcast_pacs Threads::Threads)
+# Ingest (path, upload, PACS) and the studies' thumbnails, PNG through the renderers' image files.
+add_library(voxcast_ingest engine/ingest.cc engine/thumbnail.cc)
+target_link_libraries(voxcast_ingest PUBLIC voxcast_store voxcast_volume PRIVATE voxcast_pacs voxcast_render Threads::Threads)
 
 add_library(voxcast_study_service service/study_service.cc service/job_service.cc)
 target_link_libraries(voxcast_study_service PUBLIC voxcast_proto voxcast_store voxcast_auth voxcast_api voxcast_encode_jobs

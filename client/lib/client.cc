@@ -108,9 +108,13 @@ absl::StatusOr<bool> VoxcastClient::Serving(Deadline deadline) {
 }
 
 absl::StatusOr<std::vector<v1::StudyInfo>> VoxcastClient::ListStudies(Deadline deadline) {
+  return ListStudies(v1::ListStudiesRequest(), deadline);
+}
+
+absl::StatusOr<std::vector<v1::StudyInfo>> VoxcastClient::ListStudies(v1::ListStudiesRequest req, Deadline deadline) {
   std::vector<v1::StudyInfo> out;
-  v1::ListStudiesRequest req;
   req.set_page_size(100);
+  req.clear_page_token();
   for (;;) {
     grpc::ClientContext ctx;
     if (absl::Status p = Prepare(ctx, deadline); !p.ok()) return p;
@@ -124,15 +128,31 @@ absl::StatusOr<std::vector<v1::StudyInfo>> VoxcastClient::ListStudies(Deadline d
   return out;
 }
 
+namespace {
+absl::StatusOr<v1::StudyInfo> CallGetStudy(v1::StudyService::Stub& stub, grpc::ClientContext& ctx,
+                                           const v1::GetStudyRequest& req) {
+  v1::StudyInfo resp;
+  absl::Status s = Named(stub.GetStudy(&ctx, req, &resp), "get study");
+  if (!s.ok()) return s;
+  return resp;
+}
+}  // namespace
+
 absl::StatusOr<v1::StudyInfo> VoxcastClient::GetStudy(const std::string& study_id, Deadline deadline) {
   grpc::ClientContext ctx;
   if (absl::Status p = Prepare(ctx, deadline); !p.ok()) return p;
   v1::GetStudyRequest req;
   req.set_study_id(study_id);
-  v1::StudyInfo resp;
-  absl::Status s = Named(studies_->GetStudy(&ctx, req, &resp), "get study");
-  if (!s.ok()) return s;
-  return resp;
+  return CallGetStudy(*studies_, ctx, req);
+}
+
+absl::StatusOr<v1::StudyInfo> VoxcastClient::GetStudyWithThumbnail(const std::string& study_id, Deadline deadline) {
+  grpc::ClientContext ctx;
+  if (absl::Status p = Prepare(ctx, deadline); !p.ok()) return p;
+  v1::GetStudyRequest req;
+  req.set_study_id(study_id);
+  req.set_want_thumbnail(true);
+  return CallGetStudy(*studies_, ctx, req);
 }
 
 absl::Status VoxcastClient::DeleteStudy(const std::string& study_id, Deadline deadline) {

@@ -65,7 +65,14 @@ class VoxcastClient {
   absl::StatusOr<bool> Serving(Deadline deadline = std::chrono::seconds(5));
 
   absl::StatusOr<std::vector<v1::StudyInfo>> ListStudies(Deadline deadline = std::chrono::seconds(30));
+  // Every study `filter` matches (its filter fields; the pages are this call's), page after page.
+  absl::StatusOr<std::vector<v1::StudyInfo>> ListStudies(v1::ListStudiesRequest filter,
+                                                         Deadline deadline = std::chrono::seconds(30));
   absl::StatusOr<v1::StudyInfo> GetStudy(const std::string& study_id, Deadline deadline = std::chrono::seconds(30));
+  // With its thumbnail (StudyInfo.thumbnail_png): a study stored before thumbnails were made
+  // at ingest may need its original loaded on the server, hence the longer deadline.
+  absl::StatusOr<v1::StudyInfo> GetStudyWithThumbnail(const std::string& study_id,
+                                                      Deadline deadline = std::chrono::minutes(2));
   absl::Status DeleteStudy(const std::string& study_id, Deadline deadline = std::chrono::seconds(60));
   // Asks the server to load `server_path` (on the server's file system).
   absl::StatusOr<v1::StudyInfo> Ingest(const std::string& server_path, const std::string& series_uid = "",

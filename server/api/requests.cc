@@ -494,6 +494,59 @@ absl::Status ValidateModelVesselsCall(const ModelVesselsCall& c, const StudyFact
   return ValidateVesselModelOptions(c.options);
 }
 
+// ---- Listing studies ------------------------------------------------------------------------
+
+namespace {
+
+// A client's value in a message: quoted when short and printable, else only its size.
+std::string Shown(absl::string_view v) {
+  const bool printable = std::all_of(v.begin(), v.end(), [](char c) { return c >= 0x20 && c < 0x7F; });
+  if (printable && v.size() <= 64) return absl::StrCat("'", v, "'");
+  return absl::StrCat("(", v.size(), " bytes)");
+}
+
+// Whether every character of `v` is in `allowed` or a digit.
+bool DigitsOr(absl::string_view v, absl::string_view allowed, bool upper_case_letters) {
+  return std::all_of(v.begin(), v.end(), [&](char c) {
+    return (c >= '0' && c <= '9') || (upper_case_letters && c >= 'A' && c <= 'Z') ||
+           allowed.find(c) != absl::string_view::npos;
+  });
+}
+
+}  // namespace
+
+absl::StatusOr<StudyFilter> StudyFilterFromProto(const v1::ListStudiesRequest& r) {
+  StudyFilter f;
+  f.patient_id = r.patient_id();
+  f.study_uid = r.study_uid();
+  f.modality = r.modality();
+  f.study_date_from = r.study_date_from();
+  f.study_date_to = r.study_date_to();
+  auto bad = [](absl::string_view field, absl::string_view value, absl::string_view why) {
+    return absl::InvalidArgumentError(absl::StrCat("ListStudies: ", field, " ", Shown(value), " ", why));
+  };
+  // Stored text is cleaned (CleanIdentityText): a value it would change matches nothing.
+  if (CleanIdentityText(f.patient_id) != f.patient_id) {
+    return bad("patient_id", f.patient_id,
+               absl::StrCat("holds control characters or outer spaces, or passes ", kMaxIdentityBytes, " bytes"));
+  }
+  if (f.study_uid.size() > 64 || !DigitsOr(f.study_uid, ".", false)) {
+    return bad("study_uid", f.study_uid, "is not a DICOM UID (digits and dots, at most 64)");
+  }
+  if (f.modality.size() > 16 || !DigitsOr(f.modality, " _", true)) {
+    return bad("modality", f.modality, "is not a DICOM modality (A-Z, 0-9, space and _, at most 16)");
+  }
+  for (const auto& [field, value] : {std::pair<const char*, const std::string&>{"study_date_from", f.study_date_from},
+                                     {"study_date_to", f.study_date_to}}) {
+    if (!value.empty() && !IsDicomDate(value)) return bad(field, value, "is not a DICOM date (YYYYMMDD)");
+  }
+  if (!f.study_date_from.empty() && !f.study_date_to.empty() && f.study_date_from > f.study_date_to) {
+    return absl::InvalidArgumentError(absl::StrCat("ListStudies: study_date_from ", f.study_date_from,
+                                                   " is after study_date_to ", f.study_date_to));
+  }
+  return f;
+}
+
 // ---- Encode jobs ----------------------------------------------------------------------------
 
 namespace {

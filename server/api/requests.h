@@ -24,9 +24,11 @@
 #include "common/vessel/model.h"
 #include "server/render/image_io.h"
 #include "server/render/render_types.h"
+#include "server/store/study_store.h"
 #include "voxcast/v1/block.pb.h"
 #include "voxcast/v1/job.pb.h"
 #include "voxcast/v1/render.pb.h"
+#include "voxcast/v1/study.pb.h"
 
 namespace voxcast {
 
@@ -157,6 +159,16 @@ absl::Status ValidateVesselModelOptions(const vessel::VesselModelOptions& o);
 absl::StatusOr<ModelVesselsCall> ModelVesselsCallFromProto(const v1::ModelVesselsRequest& r);
 v1::ModelVesselsRequest ToProto(const ModelVesselsCall& c);
 absl::Status ValidateModelVesselsCall(const ModelVesselsCall& c, const StudyFacts& study);
+
+// ---- Listing studies ------------------------------------------------------------------------
+
+// The filters of a ListStudies request (its paging stays with the service), each checked:
+// patient_id as identity text is stored (no control characters or outer spaces, at most
+// kMaxIdentityBytes), study_uid as a DICOM UID (digits and dots, at most 64), modality as
+// a DICOM code string (A-Z, 0-9, space, _, at most 16), the dates as DICOM DA (YYYYMMDD,
+// a calendar date) with from <= to. INVALID_ARGUMENT naming the field otherwise. The
+// command line calls it too, so a bad flag is refused before anything is sent.
+absl::StatusOr<StudyFilter> StudyFilterFromProto(const v1::ListStudiesRequest& r);
 
 // ---- Encode jobs (chs. 2 and 3) ------------------------------------------------------------
 

@@ -107,6 +107,17 @@ void ToProto(const StoredStudy& s, v1::StudyInfo* out) {
   out->set_original_bytes(s.original_bytes);
   out->set_created_unix_ms(s.created_unix_ms);
   for (const StoredEncoding& e : s.encodings) ToProto(e, out->add_encodings());
+  out->set_patient_id(s.patient_id);
+  out->set_patient_name(s.patient_name);
+  out->set_study_uid(s.study_uid);
+  out->set_series_uid(s.series_uid);
+  out->set_study_date(s.study_date);
+  out->set_study_time(s.study_time);
+  out->set_study_description(s.study_description);
+  out->set_series_description(s.series_description);
+  out->set_body_part_examined(s.body_part_examined);
+  out->set_accession_number(s.accession_number);
+  out->set_existing(s.existing);
 }
 
 }  // namespace voxcast

@@ -20,6 +20,7 @@
 #include "absl/strings/str_split.h"
 #include "common/base/status_macros.h"
 #include "common/volume/volume_io.h"
+#include "server/engine/thumbnail.h"
 #include "server/pacs/pacs.h"
 #include "server/store/random_id.h"
 
@@ -214,7 +215,7 @@ absl::StatusOr<StoredStudy> StudyIngest::Ingest(const IngestCall& call, const Ad
   if (!call.pacs_url.empty()) {
     VOXCAST_ASSIGN_OR_RETURN(Study study, LoadInSlot(life, [&] { return RetrieveFromPacs(call, life); }));
     if (life.cancelled()) return absl::CancelledError("Ingest cancelled by the client");
-    return store_.Add(study, call.name.empty() ? call.study_uid : call.name, owner);
+    return Store(study, call.name.empty() ? call.study_uid : call.name, owner);
   }
   if (path.empty()) return absl::InvalidArgumentError("Ingest: path is empty");
   if (ingest_roots_.empty()) {
@@ -229,7 +230,33 @@ absl::StatusOr<StoredStudy> StudyIngest::Ingest(const IngestCall& call, const Ad
   absl::StatusOr<Study> study = LoadInSlot(life, [&] { return LoadStudy(path, options); });
   if (!study.ok()) return AsInputError(study.status(), path);
   if (life.cancelled()) return absl::CancelledError("Ingest cancelled by the client");
-  return store_.Add(*study, call.name.empty() ? path : call.name, owner);
+  return Store(*study, call.name.empty() ? path : call.name, owner);
+}
+
+absl::StatusOr<StoredStudy> StudyIngest::Store(const Study& study, const std::string& name, const AddOptions& owner) {
+  AddOptions options = owner;
+  // Only within one owner's studies: another owner's copy may be deleted by them, and counts
+  // against their quota, not this caller's. A series UID names an acquisition, not its
+  // voxels (a reconstruction run again, another subset of its files, another resampling),
+  // so the same UID with other voxels is another study, stored as such.
+  options.reuse_same_series = true;
+  // A thumbnail that cannot be made (it never fails for a study that loaded) is made on
+  // first request instead; the study is stored all the same.
+  if (absl::StatusOr<std::string> png = MakeThumbnailPng(study); png.ok()) options.derived[kThumbnailName] = *png;
+  return store_.Add(study, name, options);
+}
+
+absl::StatusOr<std::string> StudyIngest::Thumbnail(const StoredStudy& s, const CallLife& life) {
+  const std::string key = DerivedKey(s.id, kThumbnailName);
+  absl::StatusOr<std::string> kept = store_.objects().Get(key);
+  if (!absl::IsNotFound(kept.status())) return kept;
+  VOXCAST_ASSIGN_OR_RETURN(const Study study, LoadInSlot(life, [&] { return store_.LoadOriginal(s.id); }));
+  VOXCAST_ASSIGN_OR_RETURN(std::string png, MakeThumbnailPng(study));
+  VOXCAST_RETURN_IF_ERROR(store_.objects().Put(key, png));
+  // A study deleted meanwhile must not keep an object without a row (its delete may have
+  // removed its objects before this one arrived).
+  if (absl::IsNotFound(store_.Get(s.id).status())) store_.objects().Delete(key).IgnoreError();
+  return png;
 }
 
 // ---- Uploads ----------------------------------------------------------------------------------
@@ -354,7 +381,7 @@ absl::StatusOr<StoredStudy> StudyIngest::Upload::Finish(std::string name, const 
   }
   if (life.cancelled()) return absl::CancelledError("Upload cancelled by the client");
   if (name.empty()) name = files.size() == 1 ? files[0] : absl::StrCat("upload of ", files.size(), " files");
-  return ingest_.store_.Add(*study, name, owner);
+  return ingest_.Store(*study, name, owner);
 }
 
 }  // namespace voxcast

@@ -3,7 +3,9 @@
 // by file in a scratch folder under the store. Every input is hostile until checked
 // (common/volume/read_policy.h): paths stay inside their roots, sizes are checked before
 // allocation, at most `load slots` studies load at once, and a failure leaves the store as
-// it was (the scratch folder goes however the call ends).
+// it was (the scratch folder goes however the call ends). Every path stores the same way:
+// with its thumbnail (thumbnail.h), and a series the caller has stored already (same series
+// UID, same voxels) is answered with that study, flagged `existing`, storing nothing.
 #ifndef VOXCAST_SERVER_ENGINE_INGEST_H_
 #define VOXCAST_SERVER_ENGINE_INGEST_H_
 
@@ -83,11 +85,18 @@ class StudyIngest {
   // A new upload in its own scratch folder (refused at once when `owner` has no room).
   absl::StatusOr<std::unique_ptr<Upload>> BeginUpload(const AddOptions& owner);
 
+  // Study `s`'s thumbnail PNG: the one made at ingest, or, for a study stored before
+  // thumbnails were (or whose thumbnail write was lost), one made now from its original (in
+  // a load slot) and kept.
+  absl::StatusOr<std::string> Thumbnail(const StoredStudy& s, const CallLife& life);
+
  private:
   // Runs `load` once a load slot is free (waiting while the call lives).
   absl::StatusOr<Study> LoadInSlot(const CallLife& life, const std::function<absl::StatusOr<Study>()>& load);
   ReadPolicy Policy(std::vector<std::string> roots, bool plain_data_file_names) const;
   absl::StatusOr<Study> RetrieveFromPacs(const IngestCall& call, const CallLife& life);
+  // Adds a loaded study for `owner` with its thumbnail, or finds it stored already.
+  absl::StatusOr<StoredStudy> Store(const Study& study, const std::string& name, const AddOptions& owner);
 
   StudyStore& store_;
   std::vector<std::string> pacs_allow_;

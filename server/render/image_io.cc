@@ -524,4 +524,42 @@ absl::Status WriteImage(const RenderImage& image, const std::string& path, const
   return absl::OkStatus();
 }
 
+// ---- Greyscale ------------------------------------------------------------------------------
+
+namespace {
+bool CompressGreyPng(png_structp png, png_infop info, const uint8_t* pixels, int width, int height) {
+  if (setjmp(png_jmpbuf(png))) return false;
+  const PngSettings s;
+  png_set_write_fn(png, nullptr, PngToString, PngFlush);
+  png_set_IHDR(png, info, static_cast<png_uint_32>(width), static_cast<png_uint_32>(height), 8, PNG_COLOR_TYPE_GRAY,
+               PNG_INTERLACE_NONE, PNG_COMPRESSION_TYPE_DEFAULT, PNG_FILTER_TYPE_DEFAULT);
+  png_set_compression_level(png, s.level);
+  if (s.rle) png_set_compression_strategy(png, Z_RLE);
+  png_set_filter(png, PNG_FILTER_TYPE_BASE, PngFilterMask(s.filter));
+  png_write_info(png, info);
+  for (int y = 0; y < height; ++y) png_write_row(png, pixels + static_cast<size_t>(y) * width);
+  png_write_end(png, nullptr);
+  return true;
+}
+}  // namespace
+
+absl::StatusOr<std::string> EncodeGreyPng(const uint8_t* pixels, int width, int height) {
+  if (width <= 0 || height <= 0 || pixels == nullptr) {
+    return absl::InvalidArgumentError(absl::StrCat("grey PNG: no pixels (", width, "x", height, ")"));
+  }
+  std::string out;
+  PngWrite w{&out, {}};
+  png_structp png = png_create_write_struct(PNG_LIBPNG_VER_STRING, &w, OnPngError, OnPngWarning);
+  if (!png) return absl::InternalError("PNG encoding failed: no memory for libpng");
+  png_infop info = png_create_info_struct(png);
+  if (!info) {
+    png_destroy_write_struct(&png, nullptr);
+    return absl::InternalError("PNG encoding failed: no memory for libpng");
+  }
+  const bool ok = CompressGreyPng(png, info, pixels, width, height);
+  png_destroy_write_struct(&png, &info);
+  if (!ok) return absl::InternalError(absl::StrCat("PNG encoding failed: ", w.message));
+  return out;
+}
+
 }  // namespace voxcast

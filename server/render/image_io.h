@@ -118,6 +118,12 @@ absl::StatusOr<Rgba8Image> DecodePng(absl::string_view bytes);
 absl::StatusOr<Rgba8Image> DecodeJpeg(absl::string_view bytes);
 absl::StatusOr<Rgba8Image> DecodeWebp(absl::string_view bytes);
 
+// ---- Greyscale ------------------------------------------------------------------------------
+
+// An 8-bit greyscale PNG of `width` x `height` pixels, row-major from the top (thumbnails,
+// slices), at the frame settings (PngSettings{}). InvalidArgument without pixels.
+absl::StatusOr<std::string> EncodeGreyPng(const uint8_t* pixels, int width, int height);
+
 }  // namespace voxcast
 
 #endif  // VOXCAST_SERVER_RENDER_IMAGE_IO_H_

@@ -8,6 +8,7 @@
 #include "absl/strings/str_cat.h"
 #include "common/base/heap.h"
 #include "common/base/status_macros.h"
+#include "server/api/requests.h"
 #include "server/service/auth.h"
 #include "server/service/grpc_status.h"
 
@@ -90,7 +91,8 @@ absl::StatusOr<StoredStudy> StudyServiceImpl::DoUpload(grpc::ServerContext* cont
 
 // A page token is the created_unix_ms of the last study returned; the store makes those
 // strictly increasing, so the next page starts at the first study created after it, whether
-// or not that study still exists.
+// or not that study still exists. The filters narrow the catalog's query, the page token
+// included, so pages of a filtered list are as consistent as those of the whole.
 grpc::Status StudyServiceImpl::ListStudies(grpc::ServerContext* context, const v1::ListStudiesRequest* request,
                                            v1::ListStudiesResponse* response) {
   return Guarded(auth_, context, "voxcast.v1.StudyService/ListStudies", Action::kListStudies, std::nullopt,
@@ -98,12 +100,14 @@ grpc::Status StudyServiceImpl::ListStudies(grpc::ServerContext* context, const v
     if (request->page_size() < 0) {
       return ToGrpc(absl::InvalidArgumentError(absl::StrCat("ListStudies: page_size ", request->page_size(), " < 0")));
     }
-    int64_t after = 0;
-    if (!request->page_token().empty() && !absl::SimpleAtoi(request->page_token(), &after)) {
+    absl::StatusOr<StudyFilter> filter = StudyFilterFromProto(*request);
+    if (!filter.ok()) return ToGrpc(filter.status());
+    if (!request->page_token().empty() &&
+        (!absl::SimpleAtoi(request->page_token(), &filter->created_after_unix_ms) || filter->created_after_unix_ms < 0)) {
       return ToGrpc(absl::InvalidArgumentError(
           absl::StrCat("ListStudies: page_token '", request->page_token(), "' is not one this server gave")));
     }
-    absl::StatusOr<std::vector<StoredStudy>> listed = store_.List();
+    absl::StatusOr<std::vector<StoredStudy>> listed = store_.List(*filter);
     if (!listed.ok()) return ToGrpc(listed.status());
     // Only the studies the caller may see, before paging (a page token is a creation time,
     // so pages of the filtered list stay consistent).
@@ -111,15 +115,10 @@ grpc::Status StudyServiceImpl::ListStudies(grpc::ServerContext* context, const v
     for (StoredStudy& s : *listed) {
       if (call.CanSee(s.id)) all.push_back(std::move(s));
     }
-    size_t start = 0;
-    if (!request->page_token().empty()) {
-      auto it = std::find_if(all.begin(), all.end(), [&](const StoredStudy& s) { return s.created_unix_ms > after; });
-      start = static_cast<size_t>(it - all.begin());
-    }
     const size_t n = all.size();
-    const size_t end = request->page_size() == 0 ? n : std::min(n, start + static_cast<size_t>(request->page_size()));
-    for (size_t i = start; i < end; ++i) ToProto(all[i], response->add_studies());
-    if (end < n && end > start) {
+    const size_t end = request->page_size() == 0 ? n : std::min(n, static_cast<size_t>(request->page_size()));
+    for (size_t i = 0; i < end; ++i) ToProto(all[i], response->add_studies());
+    if (end < n && end > 0) {
       response->set_next_page_token(absl::StrCat(all[end - 1].created_unix_ms));
     }
     return grpc::Status::OK;
@@ -134,6 +133,12 @@ grpc::Status StudyServiceImpl::GetStudy(grpc::ServerContext* context, const v1::
     absl::StatusOr<StoredStudy> s = store_.Get(request->study_id());
     if (!s.ok()) return ToGrpc(s.status());
     ToProto(*s, response);
+    if (request->want_thumbnail()) {
+      absl::StatusOr<std::string> png = ingest_.Thumbnail(*s, LifeOf(context));
+      ReturnFreedMemory();  // an original loaded to make the thumbnail is gone
+      if (!png.ok()) return ToGrpc(png.status());
+      response->set_thumbnail_png(*std::move(png));
+    }
     return grpc::Status::OK;
   });
 }
