@@ -210,9 +210,14 @@ absl::Status WriteSlice(const std::string& out, const RenderCall& call, const mp
     s.origin = plane.PixelToPatient(0, 0);
     return WriteNrrd(s, out, {.gzip = out.ends_with(".gz")});
   }
-  const RenderImage image = GreyImage(plane.width, plane.height, grey);
-  FrameFormat format;
-  VOXCAST_ASSIGN_OR_RETURN(std::string bytes, EncodeFrame(image, call, false, format));
+  // PNG: 8-bit grey, the windowed values themselves; JPEG through the frame encoder.
+  std::string bytes;
+  if (call.format == FrameFormat::kPng) {
+    VOXCAST_ASSIGN_OR_RETURN(bytes, EncodeGreyPng(grey.data(), plane.width, plane.height));
+  } else {
+    FrameFormat format;
+    VOXCAST_ASSIGN_OR_RETURN(bytes, EncodeFrame(GreyImage(plane.width, plane.height, grey), call, false, format));
+  }
   std::ofstream file(out, std::ios::binary | std::ios::trunc);
   file.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
   if (!file) return absl::PermissionDeniedError(absl::StrCat(out, ": cannot write"));

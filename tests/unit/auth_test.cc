@@ -560,6 +560,15 @@ class SecuredServerTest : public ::testing::Test {
     v1::VesselTree resp;
     return render_stub_->ModelVessels(&ctx, req, &resp);
   }
+  grpc::Status Measure(const std::string& token) {
+    grpc::ClientContext ctx;
+    Prepare(ctx, token);
+    v1::MeasureRequest req;
+    req.set_study_id(a_);
+    for (double v : {0.0, 0.0, 0.0}) req.add_patient_points(v);
+    v1::MeasureResult resp;
+    return render_stub_->Measure(&ctx, req, &resp);
+  }
   // The stream's status when it failed; else the first frame's error as a status.
   grpc::Status Session(const std::string& token, const std::vector<std::string>& studies = {""},
                        std::vector<v1::RenderedFrame>* frames = nullptr) {
@@ -627,6 +636,7 @@ class SecuredServerTest : public ::testing::Test {
         {"voxcast.v1.RenderService/DesignTransferFunction", f(&SecuredServerTest::DesignTransferFunction),
          C::PERMISSION_DENIED, C::OK},
         {"voxcast.v1.RenderService/ModelVessels", f(&SecuredServerTest::ModelVessels), C::PERMISSION_DENIED, C::OK},
+        {"voxcast.v1.RenderService/Measure", f(&SecuredServerTest::Measure), C::PERMISSION_DENIED, C::OK},
     };
   }
 
