@@ -4,6 +4,8 @@
 #   ingest a real sample study (the chest CT in ../shared/data, or the study given as $1),
 #   encode it on the server with ESW (thesis ch. 3) and, for a 4-D study, KeyBlock (ch. 2),
 #   render frames through the client into out/ (DVR and MIP, PNG, JPEG and EXR),
+#   read slices (axial, coronal from fetched units decoded here, an oblique MIP slab) and
+#   measure on one,
 #   fetch one frame's compressed units and decode them here, checked bit for bit against
 #   the server-side decode,
 #   play the 4-D MR series through a render session (frames per second, latency, bytes),
@@ -53,6 +55,12 @@ echo "== render through the client (DVR ct-bone PNG, MIP JPEG, DVR EXR) from the
 vc render "$study" --codec esw --tf ct-bone --azimuth 30 --elevation 15 --zoom 1.7 --out out/main_dvr.png
 vc render "$study" --codec esw --mode mip --azimuth 30 --elevation 15 --zoom 1.7 --out out/main_mip.jpg
 vc render "$study" --codec esw --tf ct-bone --azimuth 120 --elevation 10 --zoom 1.7 --size 256x256 --out out/main_dvr.exr
+
+echo "== read it as slices: axial (lung window) from the original, coronal from the ESW units fetched and decoded here, a 10 mm oblique MIP slab"
+vc slice "$study" --codec original --plane axial --index 64 --preset lung --out out/main_axial_lung.png
+vc slice "$study" --plane coronal --index 256 --preset mediastinum --out out/main_coronal.png
+vc slice "$study" --codec esw --on-server --normal 0.3,0.2,1 --up 0,-1,0 --slab 10 --mode mip --preset lung --out out/main_oblique_mip.png
+vc measure "$study" --codec original --plane axial --index 64 --pixels 256,256,300,256
 
 echo "== fetch frame 0 as compressed units, decode it here, and compare with the server's decode"
 vc fetch "$study" --codec esw --frame 0 --region 128,128,32,384,384,96 --out "$work/fetched.nrrd"
