@@ -7,6 +7,7 @@
 #include <cstring>
 #include <memory>
 #include <mutex>
+#include <utility>
 
 #include "absl/status/statusor.h"
 #include "absl/strings/str_cat.h"
@@ -77,8 +78,13 @@ absl::Status PutCommon(DcmDataset* ds, const SyntheticSlice& s, const char* sop_
   ds->putAndInsertString(DCM_StudyInstanceUID, s.study_uid.c_str());
   ds->putAndInsertString(DCM_SeriesInstanceUID, s.series_uid.c_str());
   ds->putAndInsertString(DCM_Modality, s.modality.c_str());
-  ds->putAndInsertString(DCM_PatientID, "SYNTHETIC");
-  ds->putAndInsertString(DCM_SeriesDescription, "voxcast synthetic phantom");
+  for (const auto& [tag, value] :
+       {std::pair<DcmTagKey, const std::string&>{DCM_SpecificCharacterSet, s.character_set}, {DCM_PatientID, s.patient_id},
+        {DCM_PatientName, s.patient_name}, {DCM_StudyDate, s.study_date}, {DCM_StudyTime, s.study_time},
+        {DCM_StudyDescription, s.study_description}, {DCM_SeriesDescription, s.series_description},
+        {DCM_BodyPartExamined, s.body_part}, {DCM_AccessionNumber, s.accession_number}}) {
+    if (!value.empty()) ds->putAndInsertString(tag, value.c_str());
+  }
   ds->putAndInsertString(DCM_ImageType, s.image_type.c_str());
   ds->putAndInsertUint16(DCM_Rows, static_cast<Uint16>(s.rows));
   ds->putAndInsertUint16(DCM_Columns, static_cast<Uint16>(s.cols));

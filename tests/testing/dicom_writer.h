@@ -45,6 +45,12 @@ struct SyntheticSlice {
   std::string series_uid = "1.2.826.0.1.3680043.10.1072.1";
   std::string study_uid = "1.2.826.0.1.3680043.10.1072.2";
   std::string modality = "CT";
+  // The identity attributes (written when not empty), as bytes in `character_set`
+  // (SpecificCharacterSet; "" the default repertoire).
+  std::string patient_id = "SYNTHETIC";
+  std::string patient_name, study_date, study_time, study_description, body_part, accession_number;
+  std::string series_description = "voxcast synthetic phantom";
+  std::string character_set;
   TransferSyntax syntax = TransferSyntax::kExplicitLE;
 };
 

@@ -72,6 +72,39 @@ TEST(DicomSeries, SortsByPositionNotFileName) {
   ExpectPhantom(*s);
 }
 
+// The identity attributes the catalog keeps, in the file's character set (here ISO 8859-1)
+// read as UTF-8; the legacy date form normalized.
+TEST(DicomSeries, IdentityIsReadAsUtf8) {
+  const std::string dir = MakeTempDir("dicom_identity");
+  for (int k = 0; k < 3; ++k) {
+    SyntheticSlice s = PhantomSlice(4, 5, k, 2.0 * k);
+    s.character_set = "ISO_IR 100";
+    s.patient_id = "PAT-7";
+    s.patient_name = "M\xfcller^J\xf6rg";
+    s.study_date = "2019.03.07";
+    s.study_time = "101530.25";
+    s.study_description = "Thorax \xe0 contraste";
+    s.series_description = "Axial 1.0";
+    s.body_part = "CHEST";
+    s.accession_number = "ACC123";
+    s.modality = "CT";
+    ASSERT_TRUE(WriteDicomSlice(s, absl::StrCat(dir, "/IM", k, ".dcm")).ok());
+  }
+  auto s = LoadStudy(dir);
+  ASSERT_TRUE(s.ok()) << s.status();
+  EXPECT_EQ(s->patient_id, "PAT-7");
+  EXPECT_EQ(s->patient_name, "M\xc3\xbcller^J\xc3\xb6rg");
+  EXPECT_EQ(s->study_date, "20190307");
+  EXPECT_EQ(s->study_time, "101530.25");
+  EXPECT_EQ(s->study_description, "Thorax \xc3\xa0 contraste");
+  EXPECT_EQ(s->series_description, "Axial 1.0");
+  EXPECT_EQ(s->body_part_examined, "CHEST");
+  EXPECT_EQ(s->accession_number, "ACC123");
+  EXPECT_EQ(s->study_uid, SyntheticSlice().study_uid);
+  EXPECT_EQ(s->series_uid, SyntheticSlice().series_uid);
+  EXPECT_EQ(s->modality, "CT");
+}
+
 TEST(DicomSeries, ObliqueDescendingStackSortsAlongNormal) {
   const std::string dir = MakeTempDir("dicom");
   // Rows along (cos a, sin a, 0), columns along z; the normal is (sin a, -cos a, 0).

@@ -19,6 +19,7 @@
 #include "absl/strings/match.h"
 #include "absl/strings/str_cat.h"
 #include "common/volume/study.h"
+#include "common/volume/volume_io.h"
 #include "tests/testing/test_data.h"
 
 namespace voxcast {
@@ -190,6 +191,25 @@ INSTANTIATE_TEST_SUITE_P(
                                          VoxelType::kF32),
                        ::testing::Bool(), ::testing::Bool()),
     RoundTripName);
+
+// Every identity field is kept in voxcast_NAME key/values, a newline in one included.
+TEST(NrrdWrite, IdentityRoundTrips) {
+  const std::string dir = testing::MakeTempDir("nrrd_identity");
+  Study in = MakeStudy({3, 2, 2, 1}, VoxelType::kI16);
+  const auto fields = IdentityFields(in);
+  for (size_t i = 0; i < fields.size(); ++i) *fields[i] = absl::StrCat(kIdentityFieldNames[i], " \xc3\xa9");
+  in.study_date = "20240131";
+  in.series_description = "two\nlines";
+  ASSERT_TRUE(WriteNrrd(in, dir + "/v.nrrd").ok());
+  auto out = LoadStudy(dir + "/v.nrrd");
+  ASSERT_TRUE(out.ok()) << out.status();
+  const auto read = IdentityFields(*out);
+  for (size_t i = 0; i < fields.size(); ++i) {
+    if (fields[i] == &in.series_description) continue;
+    EXPECT_EQ(*read[i], *fields[i]) << kIdentityFieldNames[i];
+  }
+  EXPECT_EQ(out->series_description, "two lines");
+}
 
 TEST(NrrdWrite, FourDHeaderHasTimeAxis) {
   const std::string dir = testing::MakeTempDir("nrrd_4d");

@@ -7,6 +7,7 @@
 #include <gtest/gtest.h>
 
 #include "absl/strings/match.h"
+#include "absl/strings/str_cat.h"
 
 namespace voxcast {
 namespace {
@@ -226,6 +227,55 @@ TEST(StudyGridAxes, NonFiniteIsInvalid) {
   const double inf = std::numeric_limits<double>::infinity();
   st = SetGridAxes(s, {{{1, 0, 0}, {0, inf, 0}, {0, 0, 1}}}, "inf");
   EXPECT_TRUE(absl::IsInvalidArgument(st)) << st;
+}
+
+// Identity text comes from files: whatever the bytes, it leaves as bounded, valid UTF-8
+// without control characters, and text that is all of that already is kept as it is.
+TEST(StudyIdentity, CleanIdentityTextMakesValidBoundedUtf8) {
+  EXPECT_EQ(CleanIdentityText("Doe^Jane"), "Doe^Jane");
+  EXPECT_EQ(CleanIdentityText("  CHEST \0\0"), "CHEST");
+  EXPECT_EQ(CleanIdentityText("M\xc3\xbcller^J\xc3\xb6rg"), "M\xc3\xbcller^J\xc3\xb6rg") << "UTF-8 stays";
+  EXPECT_EQ(CleanIdentityText("M\xfcller"), "M\xc3\xbcller") << "an ISO 8859-1 byte becomes its character";
+  EXPECT_EQ(CleanIdentityText("a\nb\tc\x7f" "d"), "a b c d");
+  EXPECT_EQ(CleanIdentityText(std::string("x\0y", 3)), "x y");
+  // A surrogate is not UTF-8: its bytes read as 8859-1, the C1 control as a space (then trimmed).
+  EXPECT_EQ(CleanIdentityText("\xed\xa0\x80"), "\xc3\xad\xc2\xa0");
+  const std::string long_text(2000, 'a');
+  EXPECT_EQ(CleanIdentityText(long_text).size(), kMaxIdentityBytes);
+  // Cut at a character boundary: 1023 ASCII bytes, then a two-byte character that does not fit.
+  const std::string cut = CleanIdentityText(std::string(kMaxIdentityBytes - 1, 'a') + "\xc3\xbc");
+  EXPECT_EQ(cut, std::string(kMaxIdentityBytes - 1, 'a'));
+}
+
+TEST(StudyIdentity, DatesAreDicomDaOrNothing) {
+  EXPECT_TRUE(IsDicomDate("20000101"));
+  EXPECT_TRUE(IsDicomDate("20240229"));
+  EXPECT_FALSE(IsDicomDate("20230229"));
+  EXPECT_FALSE(IsDicomDate("19000229")) << "not a leap year";
+  EXPECT_TRUE(IsDicomDate("20000229"));
+  for (const char* bad : {"", "2024011", "202401011", "20241301", "20240100", "20240431", "2024-01-01", "00000101",
+                          "2024010a"}) {
+    EXPECT_FALSE(IsDicomDate(bad)) << bad;
+  }
+  EXPECT_EQ(NormalizeDicomDate("20210804"), "20210804");
+  EXPECT_EQ(NormalizeDicomDate("2021.08.04"), "20210804") << "the ACR-NEMA form";
+  EXPECT_EQ(NormalizeDicomDate("2021-08-04"), "");
+  EXPECT_EQ(NormalizeDicomDate("20211304"), "");
+}
+
+TEST(StudyIdentity, FieldsAreNamedCopiedAndCleanedAlike) {
+  Study a;
+  const auto fields = IdentityFields(a);
+  ASSERT_EQ(fields.size(), kIdentityFieldNames.size());
+  for (size_t i = 0; i < fields.size(); ++i) *fields[i] = absl::StrCat(" ", kIdentityFieldNames[i], "\n");
+  a.study_date = "2001.02.03";
+  Study b;
+  CopyIdentity(a, b);
+  EXPECT_EQ(b.accession_number, " accession_number\n");
+  CleanIdentity(b);
+  EXPECT_EQ(b.patient_name, "patient_name");
+  EXPECT_EQ(b.body_part_examined, "body_part_examined");
+  EXPECT_EQ(b.study_date, "20010203");
 }
 
 }  // namespace
