@@ -152,7 +152,7 @@ add_executable(voxcast_store_test unit/study_store_test.cc unit/study_store_pg_t
   unit/ingest_confinement_test.cc unit/serve_config_test.cc)
 target_link_libraries(voxcast_store_test PRIVATE voxcast_brick_ranges voxcast_study_service voxcast_store voxcast_codec_cli
   voxcast_esw_encoder voxcast_keyblock_encoder voxcast_metrics voxcast_serve_config voxcast_testing SQLite::SQLite3 PkgConfig::LIBPQ
-  gRPC::grpc++ GTest::gtest_main)
+  DCMTK::dcmdata DCMTK::oflog DCMTK::ofstd gRPC::grpc++ GTest::gtest_main)
 gtest_discover_tests(voxcast_store_test DISCOVERY_TIMEOUT 60)
 
 # deploy/k8s without a cluster: manifests parse, the S3 overlay's patches apply to the base.

@@ -9,7 +9,9 @@
 #include <chrono>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <iterator>
+#include <map>
 #include <random>
 #include <string>
 #include <thread>
@@ -27,6 +29,10 @@
 #include "common/codec/keyblock/encoder.h"
 #include "common/metrics/metrics.h"
 #include "common/volume/nrrd.h"
+#include "dcmtk/config/osconfig.h"
+#include "dcmtk/dcmdata/dcdeftag.h"
+#include "dcmtk/dcmdata/dcfilefo.h"
+#include "server/render/image_io.h"
 #include "server/cache/brick_ranges.h"
 #include "server/codec/esw_cli.h"
 #include "server/codec/keyblock_cli.h"
@@ -101,6 +107,12 @@ class ServiceTest : public ::testing::Test {
     job_stub_ = v1::JobService::NewStub(channel);
   }
 
+  // The server stops and its store closes; both start again over the same root.
+  void Restart() {
+    TearDown();
+    SetUp();
+  }
+
   void TearDown() override {
     if (jobs_) jobs_->Shutdown();
     if (server_) server_->Shutdown(std::chrono::system_clock::now() + seconds(5));
@@ -123,12 +135,36 @@ class ServiceTest : public ::testing::Test {
     return study_stub_->Ingest(&ctx, req, out);
   }
 
-  grpc::Status GetStudy(const std::string& id, v1::StudyInfo* out) {
+  grpc::Status GetStudy(const std::string& id, v1::StudyInfo* out, bool want_thumbnail = false) {
     grpc::ClientContext ctx;
     SetDeadline(ctx);
     v1::GetStudyRequest req;
     req.set_study_id(id);
+    req.set_want_thumbnail(want_thumbnail);
     return study_stub_->GetStudy(&ctx, req, out);
+  }
+
+  grpc::Status List(const v1::ListStudiesRequest& req, v1::ListStudiesResponse* out) {
+    grpc::ClientContext ctx;
+    SetDeadline(ctx);
+    return study_stub_->ListStudies(&ctx, req, out);
+  }
+
+  // Every page of `req` at `page_size`: the ids in order.
+  std::vector<std::string> ListAllPages(v1::ListStudiesRequest req, int page_size) {
+    std::vector<std::string> ids;
+    req.set_page_size(page_size);
+    for (int pages = 0; pages < 100; ++pages) {
+      v1::ListStudiesResponse resp;
+      const grpc::Status st = List(req, &resp);
+      EXPECT_TRUE(st.ok()) << st.error_message();
+      if (!st.ok()) break;
+      EXPECT_LE(resp.studies_size(), page_size);
+      for (const auto& x : resp.studies()) ids.push_back(x.study_id());
+      if (resp.next_page_token().empty()) break;
+      req.set_page_token(resp.next_page_token());
+    }
+    return ids;
   }
 
   // Streams `chunks` as they are and returns the call's status.
@@ -739,6 +775,332 @@ TEST_F(ServiceTest, CancelAndDeadlines) {
   Watched ws = Watch(j.job_id(), seconds(60));
   ASSERT_TRUE(ws.status.ok()) << ws.status.error_message();
   EXPECT_EQ(ws.jobs.back().state(), v1::JOB_SUCCEEDED) << ws.jobs.back().error();
+}
+
+// ---- Identity, filters, re-ingest, thumbnails ------------------------------------------------
+
+// An attribute of a DICOM file as DCMTK reads it (the expectation, independent of the
+// loader), outer spaces trimmed.
+std::string DicomText(const std::string& file, const DcmTagKey& tag) {
+  DcmFileFormat ff;
+  EXPECT_TRUE(ff.loadFile(file.c_str()).good()) << file;
+  OFString v;
+  ff.getDataset()->findAndGetOFStringArray(tag, v);
+  const std::string s = v.c_str();
+  const size_t a = s.find_first_not_of(' '), b = s.find_last_not_of(' ');
+  return a == std::string::npos ? "" : s.substr(a, b - a + 1);
+}
+
+// The identity of a real series comes back from Ingest, Get and List as its files say, and
+// after the server and its store restart; ingesting it again answers with the same study.
+TEST_F(ServiceTest, RealSeriesIdentityRoundTripsThroughARestart) {
+  VOXCAST_REQUIRE_SHARED_DATA(data);
+  const std::string path = data + "/mr_epi4d_ge_brain/dicom";
+  if (!fs::is_directory(path)) GTEST_SKIP() << path << " is absent from the shared data";
+  std::string first_file;
+  for (const auto& e : fs::directory_iterator(path)) {
+    if (first_file.empty() || e.path().string() < first_file) first_file = e.path().string();
+  }
+  const std::map<std::string, std::string> want = {
+      {"patient_id", DicomText(first_file, DCM_PatientID)},
+      {"patient_name", DicomText(first_file, DCM_PatientName)},
+      {"study_uid", DicomText(first_file, DCM_StudyInstanceUID)},
+      {"series_uid", DicomText(first_file, DCM_SeriesInstanceUID)},
+      {"study_date", DicomText(first_file, DCM_StudyDate)},
+      {"study_time", DicomText(first_file, DCM_StudyTime)},
+      {"study_description", DicomText(first_file, DCM_StudyDescription)},
+      {"series_description", DicomText(first_file, DCM_SeriesDescription)},
+      {"body_part_examined", DicomText(first_file, DCM_BodyPartExamined)},
+      {"accession_number", DicomText(first_file, DCM_AccessionNumber)},
+      {"modality", DicomText(first_file, DCM_Modality)}};
+  ASSERT_FALSE(want.at("series_uid").empty());
+  ASSERT_FALSE(want.at("patient_name").empty());
+  ASSERT_EQ(want.at("study_date").size(), 8u);
+  auto identity = [](const v1::StudyInfo& i) {
+    return std::map<std::string, std::string>{
+        {"patient_id", i.patient_id()},     {"patient_name", i.patient_name()},
+        {"study_uid", i.study_uid()},       {"series_uid", i.series_uid()},
+        {"study_date", i.study_date()},     {"study_time", i.study_time()},
+        {"study_description", i.study_description()}, {"series_description", i.series_description()},
+        {"body_part_examined", i.body_part_examined()}, {"accession_number", i.accession_number()},
+        {"modality", i.modality()}};
+  };
+  v1::StudyInfo ingested;
+  grpc::Status st = Ingest(path, &ingested);
+  ASSERT_TRUE(st.ok()) << st.error_message();
+  EXPECT_EQ(identity(ingested), want);
+  EXPECT_FALSE(ingested.existing());
+  v1::StudyInfo got;
+  ASSERT_TRUE(GetStudy(ingested.study_id(), &got).ok());
+  EXPECT_EQ(identity(got), want);
+
+  Restart();
+  v1::StudyInfo after;
+  ASSERT_TRUE(GetStudy(ingested.study_id(), &after).ok());
+  EXPECT_EQ(identity(after), want);
+  v1::ListStudiesRequest by_series;
+  by_series.set_patient_id(want.at("patient_id"));
+  by_series.set_study_uid(want.at("study_uid"));
+  by_series.set_modality(want.at("modality"));
+  by_series.set_study_date_from(want.at("study_date"));
+  by_series.set_study_date_to(want.at("study_date"));
+  v1::ListStudiesResponse listed;
+  ASSERT_TRUE(List(by_series, &listed).ok());
+  ASSERT_EQ(listed.studies_size(), 1);
+  EXPECT_EQ(identity(listed.studies(0)), want);
+  EXPECT_TRUE(google::protobuf::util::MessageDifferencer::Equals(listed.studies(0), after));
+
+  v1::StudyInfo again;
+  ASSERT_TRUE(Ingest(path, &again, "again").ok());
+  EXPECT_TRUE(again.existing());
+  EXPECT_EQ(again.study_id(), ingested.study_id());
+  EXPECT_EQ(store_->List()->size(), 1u);
+}
+
+// The files of a series stored already, ingested from a path or uploaded, are answered with
+// that study, flagged, and leave nothing behind; the same series UID over other pixels is a
+// study of its own.
+TEST_F(ServiceTest, ReingestOfAStoredSeriesIsFlaggedAndStoresNothing) {
+  auto write_series = [&](const std::string& dir, int salt) {
+    fs::create_directories(dir);
+    std::vector<std::pair<std::string, std::string>> files;
+    for (int k = 0; k < 4; ++k) {
+      testing::SyntheticSlice sl;
+      sl.rows = 10;
+      sl.cols = 14;
+      sl.modality = "MR";
+      sl.patient_name = "Re^Ingest";
+      sl.study_date = "20240115";
+      sl.position = {0, 0, 3.0 * k};
+      sl.instance_number = k + 1;
+      for (int i = 0; i < sl.rows * sl.cols; ++i) sl.pixels.push_back((i * 13 + k * 7 + salt) % 900);
+      const std::string p = absl::StrCat(dir, "/IM", k + 1, ".dcm");
+      EXPECT_TRUE(testing::WriteDicomSlice(sl, p).ok());
+      files.push_back({absl::StrCat("s/IM", k + 1, ".dcm"), testing::ReadBytes(p)});
+    }
+    return files;
+  };
+  const auto files = write_series(tmp_.path() + "/series", 0);
+  const std::string studies = store_->root() + "/studies";
+  auto entries = [&] {
+    size_t n = 0;
+    for (auto it = fs::recursive_directory_iterator(studies); it != fs::recursive_directory_iterator(); ++it) ++n;
+    return n;
+  };
+  v1::StudyInfo first, by_path, by_upload;
+  ASSERT_TRUE(Ingest(tmp_.path() + "/series", &first).ok());
+  EXPECT_FALSE(first.existing());
+  EXPECT_EQ(first.patient_name(), "Re^Ingest");
+  const size_t stored = entries();
+  EXPECT_TRUE(fs::exists(studies + "/" + first.study_id() + "/derived/thumbnail.png"));
+
+  grpc::Status st = Ingest(tmp_.path() + "/series", &by_path, "by path");
+  ASSERT_TRUE(st.ok()) << st.error_message();
+  EXPECT_TRUE(by_path.existing());
+  EXPECT_EQ(by_path.study_id(), first.study_id());
+  EXPECT_EQ(by_path.name(), first.name());
+  st = UploadChunks(AsChunks(files, 500, "by upload"), &by_upload);
+  ASSERT_TRUE(st.ok()) << st.error_message();
+  EXPECT_TRUE(by_upload.existing());
+  EXPECT_EQ(by_upload.study_id(), first.study_id());
+  // The answer is the stored study's record, flagged.
+  by_upload.clear_existing();
+  EXPECT_TRUE(google::protobuf::util::MessageDifferencer::Equals(by_upload, first)) << by_upload.DebugString();
+  EXPECT_EQ(store_->List()->size(), 1u);
+  EXPECT_EQ(entries(), stored) << "no file was added under studies/";
+  EXPECT_TRUE(!fs::exists(store_->root() + "/uploads") || fs::is_empty(store_->root() + "/uploads"));
+
+  // Same SeriesInstanceUID, other pixels (a reconstruction run again): another study.
+  const auto other = write_series(tmp_.path() + "/rerun", 1);
+  v1::StudyInfo rerun;
+  ASSERT_TRUE(UploadChunks(AsChunks(other, 500), &rerun).ok());
+  EXPECT_FALSE(rerun.existing());
+  EXPECT_NE(rerun.study_id(), first.study_id());
+  EXPECT_EQ(rerun.series_uid(), first.series_uid());
+  EXPECT_EQ(store_->List()->size(), 2u);
+}
+
+// ListStudies' filters over gRPC: each checked, combined, and with pages of a filtered list.
+TEST_F(ServiceTest, ListStudiesFiltersAndPagesTogether) {
+  std::vector<std::string> p1_ct;
+  for (int i = 0; i < 9; ++i) {
+    Study s = Phantom({4, 4, 2, 1}, 70 + i);
+    s.patient_id = i % 3 == 2 ? "P2" : "P1";
+    s.modality = i % 2 ? "MR" : "CT";
+    s.study_uid = i < 5 ? "1.2.5" : "1.2.9";
+    s.study_date = absl::StrCat("202401", 10 + i);  // 20240110 .. 20240118
+    auto added = store_->Add(s, absl::StrCat("s", i));
+    ASSERT_TRUE(added.ok()) << added.status();
+    if (s.patient_id == "P1" && s.modality == "CT") p1_ct.push_back(added->id);
+  }
+  ASSERT_EQ(p1_ct.size(), 3u);  // i = 0, 4, 6
+  v1::ListStudiesRequest f;
+  f.set_patient_id("P1");
+  f.set_modality("CT");
+  for (int page : {1, 2, 3, 10}) EXPECT_EQ(ListAllPages(f, page), p1_ct) << "pages of " << page;
+  // An inclusive date range and a study UID on top: i = 4 (20240114) and 6 (20240116).
+  f.set_study_date_from("20240114");
+  f.set_study_date_to("20240116");
+  EXPECT_EQ(ListAllPages(f, 1), (std::vector<std::string>{p1_ct[1], p1_ct[2]}));
+  f.set_study_uid("1.2.9");
+  EXPECT_EQ(ListAllPages(f, 1), (std::vector<std::string>{p1_ct[2]}));
+  f.set_study_uid("1.2.7");
+  EXPECT_TRUE(ListAllPages(f, 5).empty());
+
+  struct Bad {
+    std::string field;
+    std::function<void(v1::ListStudiesRequest&)> set;
+  };
+  const std::vector<Bad> bad = {
+      {"study_date_from", [](auto& r) { r.set_study_date_from("2024-01-14"); }},
+      {"study_date_to", [](auto& r) { r.set_study_date_to("20240230"); }},
+      {"study_date_from", [](auto& r) {
+         r.set_study_date_from("20240120");
+         r.set_study_date_to("20240110");
+       }},
+      {"modality", [](auto& r) { r.set_modality("CT' OR 1=1 --"); }},
+      {"modality", [](auto& r) { r.set_modality("ct"); }},
+      {"study_uid", [](auto& r) { r.set_study_uid("1.2.x"); }},
+      {"study_uid", [](auto& r) { r.set_study_uid(std::string(65, '1')); }},
+      {"patient_id", [](auto& r) { r.set_patient_id("P1\n"); }},
+      {"patient_id", [](auto& r) { r.set_patient_id(std::string(2000, 'p')); }},
+  };
+  for (const Bad& b : bad) {
+    v1::ListStudiesRequest r;
+    b.set(r);
+    v1::ListStudiesResponse resp;
+    const grpc::Status st = List(r, &resp);
+    EXPECT_EQ(st.error_code(), grpc::StatusCode::INVALID_ARGUMENT) << b.field << ": " << st.error_message();
+    EXPECT_TRUE(absl::StrContains(st.error_message(), b.field)) << st.error_message();
+    EXPECT_LT(st.error_message().size(), 300u) << "a long value is not echoed";
+  }
+}
+
+// The thumbnail as an independent reading of the contract (thumbnail.h) computes it from the
+// stored original: slice z/2 of frame 0, the VOI LUT, the box filter. What comes from ingest
+// is what a study without one gets made on request.
+std::vector<uint8_t> ExpectedThumbnail(const Study& s, int* width, int* height) {
+  const int64_t X = s.dims().x, Y = s.dims().y, z = s.dims().z / 2;
+  std::vector<double> hu(static_cast<size_t>(X * Y));
+  for (int64_t y = 0; y < Y; ++y)
+    for (int64_t x = 0; x < X; ++x) hu[y * X + x] = s.StoredValue(x, y, z, 0) * s.rescale_slope + s.rescale_intercept;
+  double centre = 40, window = 400;
+  if (s.modality != "CT") {
+    std::vector<double> sorted = hu;
+    std::sort(sorted.begin(), sorted.end());
+    const auto rank = [&](double q) { return static_cast<size_t>(std::ceil(q * sorted.size() - 1e-9)) - 1; };
+    const double p1 = sorted[rank(0.01)], p99 = sorted[rank(0.99)];
+    centre = (p1 + p99) / 2 + 0.5;
+    window = p99 - p1 + 1;
+  }
+  std::vector<int> level(hu.size());
+  for (size_t i = 0; i < hu.size(); ++i) {
+    const double v = hu[i];
+    if (v <= centre - 0.5 - (window - 1) / 2) level[i] = 0;
+    else if (v > centre - 0.5 + (window - 1) / 2) level[i] = 255;
+    else level[i] = static_cast<int>(std::floor(((v - (centre - 0.5)) / (window - 1) + 0.5) * 255 + 0.5));
+  }
+  const double scale = std::max(X, Y) > 128 ? 128.0 / std::max(X, Y) : 1.0;
+  *width = std::max(1, static_cast<int>(std::lround(X * scale)));
+  *height = std::max(1, static_cast<int>(std::lround(Y * scale)));
+  std::vector<uint8_t> out;
+  for (int j = 0; j < *height; ++j) {
+    for (int i = 0; i < *width; ++i) {
+      double sum = 0;
+      int n = 0;
+      for (int64_t y = j * Y / *height; y < (j + 1) * Y / *height; ++y) {
+        for (int64_t x = i * X / *width; x < (i + 1) * X / *width; ++x, ++n) sum += level[y * X + x];
+      }
+      out.push_back(static_cast<uint8_t>(std::floor(sum / n + 0.5)));
+    }
+  }
+  return out;
+}
+
+void ExpectThumbnailOf(const Study& s, const std::string& png, const std::string& what) {
+  int w = 0, h = 0;
+  const std::vector<uint8_t> want = ExpectedThumbnail(s, &w, &h);
+  absl::StatusOr<Rgba8Image> got = DecodePng(png);
+  ASSERT_TRUE(got.ok()) << what << ": " << got.status();
+  ASSERT_EQ(got->width, w) << what;
+  ASSERT_EQ(got->height, h) << what;
+  EXPECT_LE(std::max(w, h), 128) << what;
+  int differ = 0;
+  for (size_t i = 0; i < want.size(); ++i) {
+    const uint8_t* p = &got->rgba[4 * i];
+    ASSERT_TRUE(p[0] == p[1] && p[1] == p[2] && p[3] == 255) << what << ": grey, opaque";
+    differ += p[0] != want[i];
+  }
+  EXPECT_EQ(differ, 0) << what << ": pixels that differ from the windowed, box-filtered middle slice";
+  // Not a blank picture: the window shows the slice.
+  EXPECT_GT(*std::max_element(want.begin(), want.end()) - *std::min_element(want.begin(), want.end()), 50) << what;
+}
+
+TEST_F(ServiceTest, ThumbnailIsTheWindowedMiddleSliceBoxFiltered) {
+  std::vector<std::pair<std::string, std::string>> inputs;  // what, path
+  // Synthetic, of sizes that do not divide: CT through a rescale, MR by percentiles.
+  for (const std::string modality : {"CT", "MR"}) {
+    Study s = Study::Create({300, 190, 5, 2}, VoxelType::kI16).value();
+    s.modality = modality;
+    s.rescale_slope = 2;
+    s.rescale_intercept = -1024;
+    std::mt19937 rng(5);
+    for (int64_t t = 0; t < 2; ++t) {
+      auto f = s.Frame<int16_t>(t);
+      for (int64_t z = 0; z < 5; ++z)
+        for (int64_t y = 0; y < 190; ++y)
+          for (int64_t x = 0; x < 300; ++x) {
+            f[s.Index(x, y, z)] = static_cast<int16_t>(400 + 2 * x + y + 37 * z + 100 * t + rng() % 60);
+          }
+    }
+    const std::string path = absl::StrCat(tmp_.path(), "/", modality, ".nrrd");
+    ASSERT_TRUE(WriteNrrd(s, path).ok());
+    inputs.push_back({modality + " 300x190", path});
+  }
+  if (auto data = testing::SharedDataDir()) {
+    for (const char* name : {"ct_chest_lidc0314", "mr_asl4d_philips_3dpcasl"}) {
+      const std::string path = *data + "/" + name + "/dicom";
+      if (fs::is_directory(path)) inputs.push_back({name, path});
+    }
+  }
+  for (const auto& [what, path] : inputs) {
+    v1::StudyInfo info;
+    grpc::Status st = Ingest(path, &info);
+    ASSERT_TRUE(st.ok()) << what << ": " << st.error_message();
+    EXPECT_TRUE(info.thumbnail_png().empty()) << "only when asked";
+    v1::StudyInfo with;
+    st = GetStudy(info.study_id(), &with, /*want_thumbnail=*/true);
+    ASSERT_TRUE(st.ok()) << what << ": " << st.error_message();
+    EXPECT_EQ(with.thumbnail_png(),
+              testing::ReadBytes(store_->root() + "/studies/" + info.study_id() + "/derived/thumbnail.png"))
+        << what << ": the one made at ingest";
+    auto original = store_->LoadOriginal(info.study_id());
+    ASSERT_TRUE(original.ok()) << original.status();
+    ExpectThumbnailOf(*original, with.thumbnail_png(), what);
+  }
+  if (inputs.size() < 4) GTEST_SKIP() << "checked the synthetic studies only: no shared data";
+}
+
+// A study stored without a thumbnail (before they were made at ingest) gets one on its first
+// request, kept for the next.
+TEST_F(ServiceTest, MissingThumbnailIsMadeOnFirstRequestAndKept) {
+  Study s = Phantom({40, 30, 6, 1}, 12);
+  const std::string id = store_->Add(s, "old").value().id;
+  const std::string kept = store_->root() + "/studies/" + id + "/derived/thumbnail.png";
+  ASSERT_FALSE(fs::exists(kept));
+  v1::StudyInfo plain, with;
+  ASSERT_TRUE(GetStudy(id, &plain).ok());
+  EXPECT_TRUE(plain.thumbnail_png().empty());
+  ASSERT_FALSE(fs::exists(kept)) << "not made unless asked";
+  grpc::Status st = GetStudy(id, &with, true);
+  ASSERT_TRUE(st.ok()) << st.error_message();
+  ASSERT_TRUE(fs::exists(kept));
+  EXPECT_EQ(testing::ReadBytes(kept), with.thumbnail_png());
+  ExpectThumbnailOf(s, with.thumbnail_png(), "made on request");
+  v1::StudyInfo again;
+  ASSERT_TRUE(GetStudy(id, &again, true).ok());
+  EXPECT_EQ(again.thumbnail_png(), with.thumbnail_png());
+  EXPECT_EQ(GetStudy("0123456789abcdef", &again, true).error_code(), grpc::StatusCode::NOT_FOUND);
 }
 
 TEST(GrpcStatus, CodesAndMessagesCarryOver) {

@@ -58,6 +58,41 @@ Study Phantom(Dims d, uint32_t seed) {
 
 
 
+// A phantom of one patient's series: identity as a DICOM series carries it.
+Study Identified(uint32_t seed, const std::string& patient, const std::string& study_uid, const std::string& modality,
+                 const std::string& date) {
+  Study s = Phantom({6, 5, 4, 1}, seed);
+  s.patient_id = patient;
+  s.patient_name = patient + "^Name";
+  s.study_uid = study_uid;
+  s.series_uid = absl::StrCat(study_uid, ".", seed);
+  s.modality = modality;
+  s.study_date = date;
+  s.study_time = "093000";
+  s.study_description = "study of " + patient;
+  s.series_description = absl::StrCat("series ", seed);
+  s.body_part_examined = "CHEST";
+  s.accession_number = absl::StrCat("A", seed);
+  return s;
+}
+
+// The studies under the store's objects: their directories.
+size_t StudyDirectories(const std::string& root) {
+  size_t n = 0;
+  for (const auto& d : fs::directory_iterator(root + "/studies")) n += d.is_directory();
+  return n;
+}
+
+// What the catalogs of schema 3 add to a schema 2 one, dropped again (SQLite and PostgreSQL
+// both take this): a catalog as the previous server left it.
+constexpr char kDowngradeTo2[] =
+    "DROP INDEX studies_by_series; ALTER TABLE studies DROP COLUMN content_hash; ALTER TABLE studies DROP COLUMN "
+    "patient_id; ALTER TABLE studies DROP COLUMN patient_name; ALTER TABLE studies DROP COLUMN study_uid; ALTER TABLE "
+    "studies DROP COLUMN series_uid; ALTER TABLE studies DROP COLUMN study_date; ALTER TABLE studies DROP COLUMN "
+    "study_time; ALTER TABLE studies DROP COLUMN study_description; ALTER TABLE studies DROP COLUMN "
+    "series_description; ALTER TABLE studies DROP COLUMN body_part_examined; ALTER TABLE studies DROP COLUMN "
+    "accession_number;";
+
 std::unique_ptr<StudyStore> OpenSqliteStore(const std::string& root) {
   auto s = StudyStore::Open(root);
   EXPECT_TRUE(s.ok()) << s.status();
@@ -580,6 +615,294 @@ TEST_P(StudyStoreTest, QuotasBoundWhatAnOwnerAdds) {
   EXPECT_EQ(dirs, store->List()->size());
 }
 
+// Every identity field and the content hash are catalog columns: they come back from Get
+// and List, and after the store is opened again, whatever the original's file keeps.
+TEST_P(StudyStoreTest, IdentitySurvivesReopen) {
+  testing::ScopedTempDir dir;
+  Study in = Identified(1, "PAT-1", "1.2.3", "CT", "20200102");
+  in.patient_name = "M\xfcller^J\xf6rg";  // ISO 8859-1 bytes, as a careless writer leaves them
+  in.study_description = "line\nbreak";
+  std::string id, hash;
+  {
+    auto store = OpenStore(dir.path());
+    ASSERT_TRUE(store);
+    auto added = store->Add(in, "identified");
+    ASSERT_TRUE(added.ok()) << added.status();
+    id = added->id;
+    hash = added->content_hash;
+    EXPECT_EQ(hash.size(), 64u);
+    EXPECT_EQ(hash.find_first_not_of("0123456789abcdef"), std::string::npos) << hash;
+    EXPECT_FALSE(added->existing);
+    // No series UID, no hash: nothing would ever be compared with it.
+    Study plain = Phantom({6, 5, 4, 1}, 1);
+    EXPECT_EQ(store->Add(plain, "plain")->content_hash, "");
+  }
+  auto store = OpenStore(dir.path());
+  ASSERT_TRUE(store);
+  for (const StoredStudy& s : {store->Get(id).value(), store->List().value().at(0)}) {
+    EXPECT_EQ(s.id, id);
+    EXPECT_EQ(s.modality, "CT");
+    EXPECT_EQ(s.patient_id, "PAT-1");
+    EXPECT_EQ(s.patient_name, "M\xc3\xbcller^J\xc3\xb6rg") << "stored as UTF-8";
+    EXPECT_EQ(s.study_uid, "1.2.3");
+    EXPECT_EQ(s.series_uid, "1.2.3.1");
+    EXPECT_EQ(s.study_date, "20200102");
+    EXPECT_EQ(s.study_time, "093000");
+    EXPECT_EQ(s.study_description, "line break");
+    EXPECT_EQ(s.series_description, "series 1");
+    EXPECT_EQ(s.body_part_examined, "CHEST");
+    EXPECT_EQ(s.accession_number, "A1");
+    EXPECT_EQ(s.content_hash, hash);
+    EXPECT_FALSE(s.existing);
+  }
+}
+
+// List's filters, each alone and combined, with the page token's "created after"; date
+// bounds are inclusive, and a study without a date is outside every range.
+TEST_P(StudyStoreTest, ListFiltersByPatientStudyModalityAndDates) {
+  testing::ScopedTempDir dir;
+  auto store = OpenStore(dir.path());
+  ASSERT_TRUE(store);
+  std::vector<std::string> ids;
+  for (const Study& s : {Identified(1, "P1", "1.1", "CT", "20200101"), Identified(2, "P1", "1.1", "MR", "20200101"),
+                         Identified(3, "P1", "1.2", "CT", "20200315"), Identified(4, "P2", "2.1", "CT", "20201231"),
+                         Identified(5, "P2", "2.1", "MR", ""), Identified(6, "P3", "3.1", "CT", "20210101")}) {
+    ids.push_back(store->Add(s, s.series_description).value().id);
+  }
+  auto list = [&](const StudyFilter& f) {
+    std::vector<std::string> got;
+    auto v = store->List(f);
+    EXPECT_TRUE(v.ok()) << v.status();
+    if (v.ok()) {
+      for (const StoredStudy& s : *v) got.push_back(s.id);
+    }
+    return got;
+  };
+  auto pick = [&](std::initializer_list<int> which) {
+    std::vector<std::string> out;
+    for (int i : which) out.push_back(ids[i]);
+    return out;
+  };
+  EXPECT_EQ(list({}), ids);
+  EXPECT_EQ(list({.patient_id = "P1"}), pick({0, 1, 2}));
+  EXPECT_EQ(list({.patient_id = "P"}), pick({})) << "exact, not a prefix";
+  EXPECT_EQ(list({.study_uid = "2.1"}), pick({3, 4}));
+  EXPECT_EQ(list({.modality = "MR"}), pick({1, 4}));
+  EXPECT_EQ(list({.study_date_from = "20200101", .study_date_to = "20200101"}), pick({0, 1})) << "one day, both ends";
+  EXPECT_EQ(list({.study_date_from = "20200316"}), pick({3, 5}));
+  EXPECT_EQ(list({.study_date_to = "20200315"}), pick({0, 1, 2})) << "the undated study is outside";
+  EXPECT_EQ(list({.study_date_from = "20200315", .study_date_to = "20201231"}), pick({2, 3}));
+  EXPECT_EQ(list({.patient_id = "P1", .modality = "CT"}), pick({0, 2}));
+  EXPECT_EQ(list({.patient_id = "P2", .study_uid = "2.1", .modality = "CT", .study_date_to = "20211231"}), pick({3}));
+  EXPECT_EQ(list({.patient_id = "P2", .modality = "PT"}), pick({}));
+  // After a creation time, as a page token says.
+  const int64_t second = store->Get(ids[1])->created_unix_ms;
+  EXPECT_EQ(list({.modality = "CT", .created_after_unix_ms = second}), pick({2, 3, 5}));
+  // A value is data, never SQL.
+  EXPECT_EQ(list({.patient_id = "P1' OR '1'='1"}), pick({}));
+  EXPECT_EQ(list({.modality = "CT') OR ('1'='1"}), pick({}));
+}
+
+// A series stored again for the same owner, with the same voxels, is the stored study:
+// flagged `existing`, and nothing new is written. Other voxels under the same series UID,
+// another owner, or an add that does not ask, store a new study.
+TEST_P(StudyStoreTest, ReuseSameSeriesReturnsTheStoredStudy) {
+  testing::ScopedTempDir dir;
+  auto store = OpenStore(dir.path());
+  ASSERT_TRUE(store);
+  const Study series = Identified(7, "P7", "7.7", "CT", "20220202");
+  AddOptions reuse{"owner-a", StudyQuota{}, true, {{"note.txt", "first"}}};
+  auto first = store->Add(series, "first", reuse);
+  ASSERT_TRUE(first.ok()) << first.status();
+  EXPECT_FALSE(first->existing);
+  reuse.derived = {{"note.txt", "second"}};
+  auto again = store->Add(series, "again", reuse);
+  ASSERT_TRUE(again.ok()) << again.status();
+  EXPECT_TRUE(again->existing);
+  EXPECT_EQ(again->id, first->id);
+  EXPECT_EQ(again->name, "first") << "the stored study, as stored";
+  EXPECT_EQ(again->encodings.size(), 1u);
+  EXPECT_EQ(store->List()->size(), 1u);
+  EXPECT_EQ(StudyDirectories(dir.path()), 1u);
+  EXPECT_EQ(store->objects().Get(DerivedKey(first->id, "note.txt")).value(), "first") << "nothing was written";
+  EXPECT_TRUE(!fs::exists(dir.path() + "/uploads") || fs::is_empty(dir.path() + "/uploads"));
+  EXPECT_FALSE(store->Get(first->id)->existing) << "a flag of the answer, not of the row";
+
+  // The same series UID over other voxels: another study.
+  Study edited = series;
+  edited.Frame<uint16_t>(0)[5] ^= 1;
+  auto other = store->Add(edited, "edited", reuse);
+  ASSERT_TRUE(other.ok()) << other.status();
+  EXPECT_FALSE(other->existing);
+  EXPECT_NE(other->id, first->id);
+  EXPECT_NE(other->content_hash, first->content_hash);
+  // Another owner stores its own copy; an add that does not ask for reuse stores anyway.
+  auto theirs = store->Add(series, "theirs", AddOptions{"owner-b", StudyQuota{}, true});
+  ASSERT_TRUE(theirs.ok());
+  EXPECT_FALSE(theirs->existing);
+  auto plain = store->Add(series, "plain", AddOptions{"owner-a"});
+  ASSERT_TRUE(plain.ok());
+  EXPECT_FALSE(plain->existing);
+  EXPECT_EQ(plain->content_hash, first->content_hash);
+  // The oldest equal one is what a later reuse finds.
+  EXPECT_EQ(store->Add(series, "third", reuse)->id, first->id);
+  // A quota that is full does not refuse what stores nothing.
+  EXPECT_EQ(store->Add(series, "full", AddOptions{"owner-b", StudyQuota{1, 0}, true})->id, theirs->id);
+  EXPECT_EQ(store->List()->size(), 4u);
+  EXPECT_EQ(StudyDirectories(dir.path()), 4u);
+}
+
+// A stored copy whose original cannot be read is no answer: the series is stored anew.
+TEST_P(StudyStoreTest, ReuseSkipsAStudyWhoseOriginalIsUnavailable) {
+  testing::ScopedTempDir dir;
+  const Study series = Identified(8, "P8", "8.8", "MR", "");
+  const AddOptions reuse{"", StudyQuota{}, true};
+  std::string broken;
+  {
+    auto store = OpenStore(dir.path());
+    ASSERT_TRUE(store);
+    broken = store->Add(series, "broken", reuse).value().id;
+  }
+  fs::resize_file(dir.path() + "/studies/" + broken + "/original.nrrd", 10);
+  auto store = OpenStore(dir.path());
+  ASSERT_TRUE(store);
+  ASSERT_FALSE(store->Get(broken)->Find(StoredCodec::kOriginal)->unavailable.empty());
+  auto fresh = store->Add(series, "fresh", reuse);
+  ASSERT_TRUE(fresh.ok()) << fresh.status();
+  EXPECT_FALSE(fresh->existing);
+  EXPECT_NE(fresh->id, broken);
+  EXPECT_EQ(store->Add(series, "again", reuse)->id, fresh->id);
+}
+
+// Adds of one series racing each other store it once (the catalog decides inside its write
+// transaction); every caller gets that study, and the losers' files are gone.
+TEST_P(StudyStoreTest, ConcurrentAddsOfOneSeriesStoreItOnce) {
+  testing::ScopedTempDir dir;
+  auto store = OpenStore(dir.path());
+  ASSERT_TRUE(store);
+  const Study series = Identified(9, "P9", "9.9", "CT", "20230303");
+  constexpr int kThreads = 6;
+  std::vector<std::string> ids(kThreads);
+  std::vector<int> existing(kThreads, -1);
+  std::vector<std::thread> threads;
+  for (int t = 0; t < kThreads; ++t) {
+    threads.emplace_back([&, t] {
+      auto s = store->Add(series, absl::StrCat("t", t), AddOptions{"", StudyQuota{}, true});
+      if (!s.ok()) return;
+      ids[t] = s->id;
+      existing[t] = s->existing;
+    });
+  }
+  for (auto& th : threads) th.join();
+  ASSERT_EQ(store->List()->size(), 1u);
+  const std::string id = store->List()->at(0).id;
+  int stored = 0;
+  for (int t = 0; t < kThreads; ++t) {
+    EXPECT_EQ(ids[t], id) << t;
+    stored += existing[t] == 0;
+  }
+  EXPECT_EQ(stored, 1);
+  EXPECT_EQ(StudyDirectories(dir.path()), 1u);
+}
+
+// Derived artefacts go in with the original, before the row, and stay: the sweep at open
+// keeps what is not an encoding's.
+TEST_P(StudyStoreTest, DerivedArtefactsArePutWithTheOriginal) {
+  testing::ScopedTempDir dir;
+  std::string id;
+  {
+    auto store = OpenStore(dir.path());
+    ASSERT_TRUE(store);
+    id = store->Add(Phantom({5, 5, 3, 1}, 11), "with", AddOptions{"", StudyQuota{}, false, {{"a.png", "PNG!"}}})
+             .value()
+             .id;
+    EXPECT_EQ(store->objects().Get(DerivedKey(id, "a.png")).value(), "PNG!");
+    // A name that is not a key is refused, and leaves nothing.
+    auto bad = store->Add(Phantom({5, 5, 3, 1}, 12), "bad", AddOptions{"", StudyQuota{}, false, {{"../x", "no"}}});
+    EXPECT_EQ(bad.status().code(), absl::StatusCode::kInvalidArgument) << bad.status();
+    EXPECT_EQ(StudyDirectories(dir.path()), 1u);
+  }
+  auto store = OpenStore(dir.path());
+  ASSERT_TRUE(store);
+  EXPECT_EQ(store->objects().Get(DerivedKey(id, "a.png")).value(), "PNG!");
+}
+
+// A version 2 catalog (the previous server's) is upgraded in place: its rows read, with
+// empty identities and no hash (so never reused), and new rows keep theirs.
+TEST(StudyStoreSqlite, VersionTwoCatalogIsUpgradedAndItsRowsStillRead) {
+  testing::ScopedTempDir dir;
+  std::string old_id;
+  {
+    auto store = OpenSqliteStore(dir.path());
+    old_id = store->Add(Identified(1, "P1", "1.1", "CT", "20200101"), "old").value().id;
+  }
+  {
+    sqlite3* db = nullptr;
+    ASSERT_EQ(sqlite3_open((dir.path() + "/catalog.sqlite").c_str(), &db), SQLITE_OK);
+    char* err = nullptr;
+    ASSERT_EQ(sqlite3_exec(db, (std::string(kDowngradeTo2) + "PRAGMA user_version=2;").c_str(), nullptr, nullptr, &err),
+              SQLITE_OK)
+        << (err ? err : "");
+    sqlite3_close(db);
+  }
+  auto store = OpenSqliteStore(dir.path());
+  ASSERT_TRUE(store);
+  auto old = store->Get(old_id);
+  ASSERT_TRUE(old.ok()) << old.status();
+  EXPECT_EQ(old->name, "old");
+  EXPECT_EQ(old->modality, "CT") << "a column since version 1";
+  EXPECT_EQ(old->patient_id, "");
+  EXPECT_EQ(old->content_hash, "");
+  EXPECT_TRUE(store->LoadOriginal(old_id).ok());
+  const AddOptions reuse{"", StudyQuota{}, true};
+  auto added = store->Add(Identified(1, "P1", "1.1", "CT", "20200101"), "new", reuse);
+  ASSERT_TRUE(added.ok()) << added.status();
+  EXPECT_FALSE(added->existing) << "a row without a hash is never reused";
+  EXPECT_EQ(store->List(StudyFilter{.patient_id = "P1"})->size(), 1u);
+  EXPECT_EQ(store->Add(Identified(1, "P1", "1.1", "CT", "20200101"), "again", reuse)->id, added->id);
+}
+
+// The same for PostgreSQL, from version 2 and from version 1 (the upgrades run one after
+// the other in the schema transaction).
+TEST(StudyStorePgUpgrade, OlderDatabasesAreUpgradedAndTheirRowsStillRead) {
+  for (const int from : {2, 1}) {
+    SCOPED_TRACE(absl::StrCat("from version ", from));
+    std::string why;
+    StoreOptions options;
+    options.catalog_url = pg_test::NewDatabase(&why);
+    if (options.catalog_url.empty()) GTEST_SKIP() << "PostgreSQL tests skipped: " << why;
+    testing::ScopedTempDir dir;
+    std::string old_id;
+    {
+      auto store = StudyStore::Open(dir.path(), options);
+      ASSERT_TRUE(store.ok()) << store.status();
+      old_id = (*store)->Add(Identified(1, "P1", "1.1", "CT", "20200101"), "old").value().id;
+    }
+    std::string downgrade = absl::StrCat(kDowngradeTo2, "UPDATE voxcast_schema SET version = 2;");
+    if (from == 1) {
+      absl::StrAppend(&downgrade, "DROP INDEX studies_by_owner; ALTER TABLE studies DROP COLUMN owner; ",
+                      "ALTER TABLE encodings DROP COLUMN unavailable; UPDATE voxcast_schema SET version = 1;");
+    }
+    ASSERT_EQ(pg_test::Exec(options.catalog_url, downgrade), "");
+    auto store = StudyStore::Open(dir.path(), options);
+    ASSERT_TRUE(store.ok()) << store.status();
+    auto old = (*store)->Get(old_id);
+    ASSERT_TRUE(old.ok()) << old.status();
+    EXPECT_EQ(old->name, "old");
+    EXPECT_EQ(old->patient_id, "");
+    EXPECT_EQ(old->owner, "");
+    const AddOptions reuse{"", StudyQuota{}, true};
+    auto added = (*store)->Add(Identified(1, "P1", "1.1", "CT", "20200101"), "new", reuse);
+    ASSERT_TRUE(added.ok()) << added.status();
+    EXPECT_FALSE(added->existing);
+    EXPECT_EQ((*store)->Add(Identified(1, "P1", "1.1", "CT", "20200101"), "again", reuse)->id, added->id);
+    EXPECT_EQ((*store)->List(StudyFilter{.patient_id = "P1"})->size(), 1u);
+    ASSERT_EQ(pg_test::Exec(options.catalog_url, "DO $$ BEGIN IF (SELECT MAX(version) FROM voxcast_schema) <> 3 THEN "
+                                                 "RAISE EXCEPTION 'not version 3'; END IF; END $$"),
+              "");
+  }
+}
+
 // A version 1 catalog (fixed file names, no owners) is upgraded in place and reads on.
 TEST(StudyStoreSqlite, VersionOneCatalogIsUpgradedAndItsFilesStillRead) {
   testing::ScopedTempDir dir;
@@ -596,12 +919,12 @@ TEST(StudyStoreSqlite, VersionOneCatalogIsUpgradedAndItsFilesStillRead) {
   {
     sqlite3* db = nullptr;
     ASSERT_EQ(sqlite3_open((dir.path() + "/catalog.sqlite").c_str(), &db), SQLITE_OK);
-    const char* downgrade =
+    const std::string downgrade = absl::StrCat(kDowngradeTo2,
         "UPDATE encodings SET file = 'esw.esw' WHERE codec = 'esw';"
         "DROP INDEX studies_by_owner; ALTER TABLE studies DROP COLUMN owner;"
-        "ALTER TABLE encodings DROP COLUMN unavailable; PRAGMA user_version=1;";
+        "ALTER TABLE encodings DROP COLUMN unavailable; PRAGMA user_version=1;");
     char* err = nullptr;
-    ASSERT_EQ(sqlite3_exec(db, downgrade, nullptr, nullptr, &err), SQLITE_OK) << (err ? err : "");
+    ASSERT_EQ(sqlite3_exec(db, downgrade.c_str(), nullptr, nullptr, &err), SQLITE_OK) << (err ? err : "");
     sqlite3_close(db);
   }
   auto store = OpenSqliteStore(dir.path());
@@ -635,7 +958,7 @@ TEST(StudyStoreSqlite, CatalogOfANewerSchemaIsRefused) {
           return 0;
         },
         &version, nullptr);
-    EXPECT_EQ(version, 2);
+    EXPECT_EQ(version, 3);
     ASSERT_EQ(sqlite3_exec(db, "PRAGMA user_version=99", nullptr, nullptr, nullptr), SQLITE_OK);
     sqlite3_close(db);
   }
