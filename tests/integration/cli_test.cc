@@ -441,6 +441,90 @@ TEST(VoxcastClient, IngestEncodeFetchRenderPlayDelete) {
   EXPECT_EQ(server.Stop(), 0);
 }
 
+// `voxcast studies` as docs/design.md promises it: one JSON line per study with its identity,
+// the filters, thumbnails into a folder; a re-ingest of a stored series says "existing".
+TEST(VoxcastClient, StudiesShowIdentityFilterAndWriteThumbnails) {
+  const std::string dir = MakeTempDir("studies_cli");
+  auto write_series = [&](const std::string& name, const std::string& patient, const std::string& modality,
+                          const std::string& date) {
+    const std::string folder = dir + "/" + name;
+    std::filesystem::create_directories(folder);
+    for (int k = 0; k < 3; ++k) {
+      testing::SyntheticSlice sl;
+      sl.rows = 20;
+      sl.cols = 24;
+      sl.modality = modality;
+      sl.patient_id = patient;
+      sl.patient_name = patient + "^Test";
+      sl.study_date = date;
+      sl.series_description = name;
+      sl.series_uid = "1.2.826.0.1.3680043.10.1072.7." + std::to_string(name.size());
+      sl.position = {0, 0, 2.0 * k};
+      for (int i = 0; i < sl.rows * sl.cols; ++i) sl.pixels.push_back((i * 31 + k * 17) % 1500);
+      EXPECT_TRUE(testing::WriteDicomSlice(sl, folder + "/IM" + std::to_string(k) + ".dcm").ok());
+    }
+    return folder;
+  };
+  const std::string a = write_series("chest", "PA", "CT", "20230105");
+  const std::string b = write_series("brains", "PB", "MR", "20230720");
+  ServerProcess server({"--ingest-root", dir});
+  ASSERT_GT(server.port(), 0);
+  const std::string vc = ShellQuote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(server.port()) + " ";
+
+  RunResult r = RunCommand(vc + "ingest " + ShellQuote(a));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  auto first = nlohmann::json::parse(r.out);
+  EXPECT_EQ(first["existing"], false);
+  r = RunCommand(vc + "ingest --upload " + ShellQuote(a));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  auto again = nlohmann::json::parse(r.out);
+  EXPECT_EQ(again["existing"], true);
+  EXPECT_EQ(again["study_id"], first["study_id"]);
+  r = RunCommand(vc + "ingest " + ShellQuote(b));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  const std::string id_b = nlohmann::json::parse(r.out)["study_id"];
+
+  r = RunCommand(vc + "studies");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  ASSERT_EQ(Lines(r.out), 2) << r.out;
+  const auto line = nlohmann::json::parse(r.out.substr(0, r.out.find('\n')));
+  EXPECT_EQ(line["study_id"], first["study_id"]);
+  EXPECT_EQ(line["patient_id"], "PA");
+  EXPECT_EQ(line["patient_name"], "PA^Test");
+  EXPECT_EQ(line["study_uid"], testing::SyntheticSlice().study_uid);
+  EXPECT_EQ(line["series_uid"], "1.2.826.0.1.3680043.10.1072.7.5");
+  EXPECT_EQ(line["modality"], "CT");
+  EXPECT_EQ(line["series_description"], "chest");
+  EXPECT_EQ(line["study_date"], "20230105");
+
+  r = RunCommand(vc + "studies --patient PB");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  ASSERT_EQ(Lines(r.out), 1) << r.out;
+  EXPECT_EQ(nlohmann::json::parse(r.out)["study_id"], id_b);
+  r = RunCommand(vc + "studies --modality CT --date-from 20230105 --date-to 20230105");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  ASSERT_EQ(Lines(r.out), 1) << r.out;
+  EXPECT_EQ(nlohmann::json::parse(r.out)["study_id"], first["study_id"]);
+  r = RunCommand(vc + "studies --study-uid " + testing::SyntheticSlice().study_uid + " --date-from 20230106");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_EQ(Lines(r.out), 1) << r.out;
+  ExpectUsageError(RunCommand(vc + "studies --date-from 2023-01-05"), "study_date_from", "studies");
+  ExpectUsageError(RunCommand(vc + "studies --modality 'CT;'"), "modality", "studies");
+
+  r = RunCommand(vc + "studies --thumbnails " + ShellQuote(dir + "/thumbs"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  for (const absl::string_view l : absl::StrSplit(r.out, '\n', absl::SkipEmpty())) {
+    const auto j = nlohmann::json::parse(l);
+    const std::string png = dir + "/thumbs/" + j["study_id"].get<std::string>() + ".png";
+    EXPECT_EQ(j["thumbnail"], png);
+    auto image = DecodePng(ReadBytes(png));
+    ASSERT_TRUE(image.ok()) << png << ": " << image.status();
+    EXPECT_EQ(image->width, 24);
+    EXPECT_EQ(image->height, 20);
+  }
+  EXPECT_EQ(server.Stop(), 0);
+}
+
 // Vessels and contrast flow from the binaries (thesis ch. 5): `voxcast-server vessels` and
 // `flow` on a phantom fork, and the same through a server: `voxcast vessels` and a `flow`
 // simulation session.
