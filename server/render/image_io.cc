@@ -279,18 +279,43 @@ int PngFilterMask(int filter) {
   }
 }
 
-bool CompressPng(png_structp png, png_infop info, const RenderImage& image, const PngSettings& s,
-                 const FrameBackground& background, uint8_t* row) {
-  if (setjmp(png_jmpbuf(png))) return false;
-  const bool alpha = background.transparent;
+// Output to the string, the 8-bit header of `color_type` and the settings, then the header
+// written: what every PNG encoder here starts with (inside its own setjmp).
+void StartPng(png_structp png, png_infop info, int width, int height, int color_type, const PngSettings& s) {
   png_set_write_fn(png, nullptr, PngToString, PngFlush);
-  png_set_IHDR(png, info, static_cast<png_uint_32>(image.width), static_cast<png_uint_32>(image.height), 8,
-               alpha ? PNG_COLOR_TYPE_RGB_ALPHA : PNG_COLOR_TYPE_RGB, PNG_INTERLACE_NONE, PNG_COMPRESSION_TYPE_DEFAULT,
-               PNG_FILTER_TYPE_DEFAULT);
+  png_set_IHDR(png, info, static_cast<png_uint_32>(width), static_cast<png_uint_32>(height), 8, color_type,
+               PNG_INTERLACE_NONE, PNG_COMPRESSION_TYPE_DEFAULT, PNG_FILTER_TYPE_DEFAULT);
   png_set_compression_level(png, s.level < 0 ? Z_DEFAULT_COMPRESSION : std::min(s.level, 9));
   if (s.rle) png_set_compression_strategy(png, Z_RLE);
   png_set_filter(png, PNG_FILTER_TYPE_BASE, PngFilterMask(s.filter));
   png_write_info(png, info);
+}
+
+// The bytes `compress` writes (its own setjmp and rows; false after a libpng error) on a
+// fresh write struct, `reserve` bytes reserved.
+template <typename Compress>
+absl::StatusOr<std::string> PngBytes(size_t reserve, Compress compress) {
+  std::string out;
+  PngWrite w{&out, {}};
+  png_structp png = png_create_write_struct(PNG_LIBPNG_VER_STRING, &w, OnPngError, OnPngWarning);
+  if (!png) return absl::InternalError("PNG encoding failed: no memory for libpng");
+  png_infop info = png_create_info_struct(png);
+  if (!info) {
+    png_destroy_write_struct(&png, nullptr);
+    return absl::InternalError("PNG encoding failed: no memory for libpng");
+  }
+  out.reserve(reserve);
+  const bool ok = compress(png, info);
+  png_destroy_write_struct(&png, &info);
+  if (!ok) return absl::InternalError(absl::StrCat("PNG encoding failed: ", w.message));
+  return out;
+}
+
+bool CompressPng(png_structp png, png_infop info, const RenderImage& image, const PngSettings& s,
+                 const FrameBackground& background, uint8_t* row) {
+  if (setjmp(png_jmpbuf(png))) return false;
+  const bool alpha = background.transparent;
+  StartPng(png, info, image.width, image.height, alpha ? PNG_COLOR_TYPE_RGB_ALPHA : PNG_COLOR_TYPE_RGB, s);
   float bg[3];
   BackgroundLevels(background, bg);
   for (int y = 0; y < image.height; ++y) {
@@ -307,21 +332,10 @@ bool CompressPng(png_structp png, png_infop info, const RenderImage& image, cons
 absl::StatusOr<std::string> EncodePng(const RenderImage& image, const PngSettings& settings,
                                       const FrameBackground& background) {
   if (absl::Status s = CheckPixels(image, "PNG"); !s.ok()) return s;
-  std::string out;
-  PngWrite w{&out, {}};
-  png_structp png = png_create_write_struct(PNG_LIBPNG_VER_STRING, &w, OnPngError, OnPngWarning);
-  if (!png) return absl::InternalError("PNG encoding failed: no memory for libpng");
-  png_infop info = png_create_info_struct(png);
-  if (!info) {
-    png_destroy_write_struct(&png, nullptr);
-    return absl::InternalError("PNG encoding failed: no memory for libpng");
-  }
-  out.reserve(static_cast<size_t>(image.width) * image.height);
   std::unique_ptr<uint8_t[]> row(new uint8_t[static_cast<size_t>(image.width) * 4]);
-  const bool ok = CompressPng(png, info, image, settings, background, row.get());
-  png_destroy_write_struct(&png, &info);
-  if (!ok) return absl::InternalError(absl::StrCat("PNG encoding failed: ", w.message));
-  return out;
+  return PngBytes(static_cast<size_t>(image.width) * image.height, [&](png_structp png, png_infop info) {
+    return CompressPng(png, info, image, settings, background, row.get());
+  });
 }
 
 absl::StatusOr<std::string> EncodePng(const RenderImage& image, const FrameBackground& background) {
@@ -529,14 +543,7 @@ absl::Status WriteImage(const RenderImage& image, const std::string& path, const
 namespace {
 bool CompressGreyPng(png_structp png, png_infop info, const uint8_t* pixels, int width, int height) {
   if (setjmp(png_jmpbuf(png))) return false;
-  const PngSettings s;
-  png_set_write_fn(png, nullptr, PngToString, PngFlush);
-  png_set_IHDR(png, info, static_cast<png_uint_32>(width), static_cast<png_uint_32>(height), 8, PNG_COLOR_TYPE_GRAY,
-               PNG_INTERLACE_NONE, PNG_COMPRESSION_TYPE_DEFAULT, PNG_FILTER_TYPE_DEFAULT);
-  png_set_compression_level(png, s.level);
-  if (s.rle) png_set_compression_strategy(png, Z_RLE);
-  png_set_filter(png, PNG_FILTER_TYPE_BASE, PngFilterMask(s.filter));
-  png_write_info(png, info);
+  StartPng(png, info, width, height, PNG_COLOR_TYPE_GRAY, PngSettings{});
   for (int y = 0; y < height; ++y) png_write_row(png, pixels + static_cast<size_t>(y) * width);
   png_write_end(png, nullptr);
   return true;
@@ -547,19 +554,9 @@ absl::StatusOr<std::string> EncodeGreyPng(const uint8_t* pixels, int width, int 
   if (width <= 0 || height <= 0 || pixels == nullptr) {
     return absl::InvalidArgumentError(absl::StrCat("grey PNG: no pixels (", width, "x", height, ")"));
   }
-  std::string out;
-  PngWrite w{&out, {}};
-  png_structp png = png_create_write_struct(PNG_LIBPNG_VER_STRING, &w, OnPngError, OnPngWarning);
-  if (!png) return absl::InternalError("PNG encoding failed: no memory for libpng");
-  png_infop info = png_create_info_struct(png);
-  if (!info) {
-    png_destroy_write_struct(&png, nullptr);
-    return absl::InternalError("PNG encoding failed: no memory for libpng");
-  }
-  const bool ok = CompressGreyPng(png, info, pixels, width, height);
-  png_destroy_write_struct(&png, &info);
-  if (!ok) return absl::InternalError(absl::StrCat("PNG encoding failed: ", w.message));
-  return out;
+  return PngBytes(static_cast<size_t>(width) * height / 2, [&](png_structp png, png_infop info) {
+    return CompressGreyPng(png, info, pixels, width, height);
+  });
 }
 
 }  // namespace voxcast
