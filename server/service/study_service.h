@@ -50,8 +50,10 @@ class StudyServiceImpl final : public v1::StudyService::Service {
   void set_max_concurrent_loads(int n) { ingest_.set_max_concurrent_loads(n); }
 
   // Access (server/service/auth.h): Ingest and Upload need a writer token for every study
-  // (glob `*`); ListStudies lists only the studies the token covers; GetStudy needs a reader
-  // and DeleteStudy a writer token covering the study.
+  // (glob `*`); ListStudies lists only the studies the token covers (after its filters);
+  // GetStudy needs a reader (also when it makes a missing thumbnail, which is kept as a
+  // derived artefact) and DeleteStudy a writer token covering the study. A re-ingest is
+  // answered with a study of the caller's own (its owner), never another token's.
   grpc::Status Ingest(grpc::ServerContext* context, const v1::IngestRequest* request,
                       v1::StudyInfo* response) override;
   grpc::Status Upload(grpc::ServerContext* context, grpc::ServerReader<v1::UploadChunk>* reader,

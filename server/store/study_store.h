@@ -11,7 +11,8 @@
 //                                      switches to it, and only then is the old one removed
 //   studies/ID/derived/NAME            artefacts computed from the study; an encoding's own
 //                                      are named after its file (derived/esw-G....ranges)
-//                                      and go with it
+//                                      and go with it; the study's own (its thumbnail,
+//                                      derived/thumbnail.png) stay with the study
 //
 // and on the local disk, always:
 //

@@ -267,34 +267,47 @@ void IngestFromOrthancInsideNamespace(const std::string& series_dir) {
     nlohmann::json info;
     double seconds = 0;
   };
+  // Each front end stores its own copy: the one before is deleted first, since a series
+  // stored already would be answered with that study (`existing`) and stored once.
   std::vector<Ingested> ingested;
+  std::vector<Study> originals;
   for (const auto& [how, args] : std::vector<std::pair<std::string, std::string>>{
            {"files", "ingest " + ShellQuote(series_dir)},
            {"DICOMweb", "ingest --pacs " + web + " --study " + study_uid},
            {"DIMSE C-GET", "ingest --pacs " + dimse + " --study " + study_uid}}) {
+    if (!ingested.empty()) ASSERT_EQ(RunCommand(vc + "delete " + ingested.back().id).exit_code, 0);
     const auto t0 = Clock::now();
     const RunResult r = RunCommand(vc + args);
     ASSERT_EQ(r.exit_code, 0) << how << ": " << r.err << "\nserver: " << Tail(server.Err())
                               << "\nOrthanc: " << Tail(orthanc.Err());
     Ingested i{how, "", nlohmann::json::parse(r.out), std::chrono::duration<double>(Clock::now() - t0).count()};
     i.id = i.info["study_id"];
+    EXPECT_EQ(i.info["existing"], false) << how;
+    auto s = LoadStudy(store + "/studies/" + i.id + "/original.nrrd");
+    ASSERT_TRUE(s.ok()) << i.how << ": " << s.status();
+    originals.push_back(std::move(*s));
     ingested.push_back(i);
   }
   EXPECT_EQ(ingested[1].info["name"], study_uid);
   EXPECT_EQ(ingested[0].info["dims"], nlohmann::json({64, 64, 15, 3}));
 
   // The three stored originals: the same voxels and geometry.
-  std::vector<Study> originals;
   for (const Ingested& i : ingested) {
-    auto s = LoadStudy(store + "/studies/" + i.id + "/original.nrrd");
-    ASSERT_TRUE(s.ok()) << i.how << ": " << s.status();
-    originals.push_back(std::move(*s));
-    for (const char* key : {"dims", "spacing", "dtype", "bits_stored", "modality", "min", "max", "original_bytes"}) {
+    for (const char* key : {"dims", "spacing", "dtype", "bits_stored", "modality", "min", "max", "original_bytes",
+                            "patient_id", "study_uid", "series_uid", "study_date", "series_description"}) {
       EXPECT_EQ(i.info[key], ingested[0].info[key]) << i.how << ": " << key;
     }
   }
   ExpectSameStudy(originals[0], originals[1], "DICOMweb against files");
   ExpectSameStudy(originals[0], originals[2], "DIMSE against files");
+  // The series stored (by C-GET), it is found whatever front end brings it again.
+  for (const std::string& args : {"ingest --pacs " + web + " --study " + study_uid, "ingest " + ShellQuote(series_dir)}) {
+    const RunResult r = RunCommand(vc + args);
+    ASSERT_EQ(r.exit_code, 0) << args << ": " << r.err;
+    const nlohmann::json again = nlohmann::json::parse(r.out);
+    EXPECT_EQ(again["existing"], true) << args;
+    EXPECT_EQ(again["study_id"], ingested[2].id) << args;
+  }
 
   // Errors are one line naming the PACS and the cause; no scratch directory is left.
   std::string error_timings;
