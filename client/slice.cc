@@ -216,7 +216,7 @@ absl::Status WriteSlice(const std::string& out, const RenderCall& call, const mp
     VOXCAST_ASSIGN_OR_RETURN(bytes, EncodeGreyPng(grey.data(), plane.width, plane.height));
   } else {
     FrameFormat format;
-    VOXCAST_ASSIGN_OR_RETURN(bytes, EncodeFrame(GreyImage(plane.width, plane.height, grey), call, false, format));
+    VOXCAST_ASSIGN_OR_RETURN(bytes, EncodeFrame(GreyRenderImage(plane.width, plane.height, grey), call, false, format));
   }
   std::ofstream file(out, std::ios::binary | std::ios::trunc);
   file.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));

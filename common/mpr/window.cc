@@ -58,9 +58,10 @@ absl::StatusOr<WindowPreset> FindWindowPreset(absl::string_view name, absl::stri
 std::optional<Window> PercentileWindow(std::vector<float> values, double lo_pct, double hi_pct) {
   values.erase(std::remove_if(values.begin(), values.end(), [](float v) { return !std::isfinite(v); }), values.end());
   if (values.empty()) return std::nullopt;
+  // Nearest rank: the value of rank ceil(p / 100 * n) in ascending order (1-based).
   const auto rank = [&](double pct) {
-    const double r = std::clamp(pct, 0.0, 100.0) / 100.0 * static_cast<double>(values.size() - 1);
-    return static_cast<size_t>(std::floor(r));
+    const double r = std::ceil(std::clamp(pct, 0.0, 100.0) / 100.0 * static_cast<double>(values.size()) - 1e-9);
+    return static_cast<size_t>(std::clamp(r, 1.0, static_cast<double>(values.size()))) - 1;
   };
   const size_t r_lo = rank(lo_pct), r_hi = rank(hi_pct);
   std::nth_element(values.begin(), values.begin() + r_lo, values.end());

@@ -51,8 +51,8 @@ absl::StatusOr<WindowPreset> FindWindowPreset(absl::string_view name, absl::stri
 
 // The window spanning the `lo_pct`..`hi_pct` percentiles of `values` (real units; NaNs are
 // skipped): MR's default, and every projection's. Width at least 1; nullopt when there is
-// no finite value. Exact order statistics (nth_element), not a binned estimate:
-// percentile p is the value of rank floor(p / 100 * (n - 1)).
+// no finite value. Exact order statistics (nth_element), not a binned estimate: percentile
+// p is the value of nearest rank ceil(p / 100 * n) (1-based, ascending).
 std::optional<Window> PercentileWindow(std::vector<float> values, double lo_pct = 1, double hi_pct = 99);
 
 // The window a slice of a study of `modality` gets when the request names none: CT the

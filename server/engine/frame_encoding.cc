@@ -19,7 +19,7 @@ absl::StatusOr<std::string> EncodeFrame(const RenderImage& image, const RenderCa
                                         : EncodePng(image, call.background);
 }
 
-RenderImage GreyImage(int width, int height, const std::vector<uint8_t>& grey) {
+RenderImage GreyRenderImage(int width, int height, const std::vector<uint8_t>& grey) {
   RenderImage image;
   image.width = width;
   image.height = height;

@@ -22,7 +22,7 @@ absl::StatusOr<std::string> EncodeFrame(const RenderImage& image, const RenderCa
                                         FrameFormat& format);
 
 // An opaque grey image of `grey` (row-major, width x height), for the frame encoders.
-RenderImage GreyImage(int width, int height, const std::vector<uint8_t>& grey);
+RenderImage GreyRenderImage(int width, int height, const std::vector<uint8_t>& grey);
 
 // The window a call names for a projection before it renders: window/level as given, else
 // a named preset's (not "auto"). nullopt: the projection is windowed after it renders

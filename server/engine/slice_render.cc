@@ -49,7 +49,7 @@ absl::StatusOr<FrameResult> RenderEngine::RenderSlice(RenderCall call, bool coar
   const auto t_grey = Clock::now();
   const mpr::Window window = mpr::ChooseSliceWindow(NamedWindow(call), call.window_preset, study.modality,
                                                     samples.stored, study.rescale_slope, study.rescale_intercept);
-  const RenderImage image = GreyImage(plane.width, plane.height,
+  const RenderImage image = GreyRenderImage(plane.width, plane.height,
                                       mpr::GreyPixels(samples.stored, window, study.rescale_slope, study.rescale_intercept));
   const double grey_ms = MsSince(t_grey);
 

@@ -3,8 +3,9 @@
 //
 //   slice     k = z / 2 of frame 0: the volume's own slice axis, rows from the top
 //   window    DICOM's linear VOI function (PS3.3 C.11.2.1.2.1) on the real values
-//             (stored * rescale slope + intercept) to 0..255, rounded: CT at width 400,
-//             centre 40 (soft tissue, in HU); any other modality from the 1st to the 99th
+//             (stored * rescale slope + intercept) to 0..255, rounded: the window a slice
+//             opens with (common/mpr/window.h): CT the abdomen preset, width 400, centre 50
+//             (soft tissue, in HU); any other modality from the 1st to the 99th
 //             percentile of the slice's values (nearest rank), i.e. centre
 //             (p1 + p99) / 2 + 0.5 and width p99 - p1 + 1
 //   size      the longest side kThumbnailSide pixels (a smaller slice keeps its size), the

@@ -63,7 +63,8 @@ TEST(Window, PresetsAndPercentiles) {
   for (const char* name : {"mediastinum", "bone", "brain", "abdomen", "liver"}) {
     EXPECT_TRUE(FindWindowPreset(name, "ct").ok()) << name;
   }
-  // 0..100: the 1st percentile has rank floor(0.01 * 100) = 1, the 99th rank 99.
+  // 0..100 (n = 101): the 1st percentile has nearest rank ceil(1.01) = 2 (the value 1), the
+  // 99th ceil(99.99) = 100 (the value 99).
   std::vector<float> v;
   for (int i = 100; i >= 0; --i) v.push_back(static_cast<float>(i));
   v.push_back(NAN);

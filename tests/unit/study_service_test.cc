@@ -984,7 +984,7 @@ std::vector<uint8_t> ExpectedThumbnail(const Study& s, int* width, int* height) 
   std::vector<double> hu(static_cast<size_t>(X * Y));
   for (int64_t y = 0; y < Y; ++y)
     for (int64_t x = 0; x < X; ++x) hu[y * X + x] = s.StoredValue(x, y, z, 0) * s.rescale_slope + s.rescale_intercept;
-  double centre = 40, window = 400;
+  double centre = 50, window = 400;  // CT: the abdomen preset
   if (s.modality != "CT") {
     std::vector<double> sorted = hu;
     std::sort(sorted.begin(), sorted.end());
