@@ -48,6 +48,8 @@ pkg_check_modules(OPENJP2 REQUIRED IMPORTED_TARGET libopenjp2)
 pkg_check_modules(LIBPQ REQUIRED IMPORTED_TARGET libpq)
 # WebP frames (server/render/image_io.h).
 pkg_check_modules(WEBP REQUIRED IMPORTED_TARGET libwebp)
+# Text burned into frames (server/render/overlay.h): orientation letters, scale bar, LOSSY.
+find_package(Freetype REQUIRED)
 # Peer codecs for the codec benchmark (server/bench/codec_peers.h): JPEG-LS and zfp.
 find_package(charls CONFIG REQUIRED)
 find_package(zfp CONFIG REQUIRED)

@@ -206,6 +206,7 @@ int ServerInfo(const CliArgs& args) {
   j["max_study_bytes"] = info->max_study_bytes();
   j["render_backend"] = info->render_backend();
   j["renderer"] = info->renderer();
+  j["full_quality_source"] = info->full_quality_source();
   std::cout << j.dump() << std::endl;
   return 0;
 }

@@ -291,6 +291,20 @@ const char* FrameExtension(v1::ImageFormat format) {
   }
 }
 
+// What a frame or a fetched unit stream was read from (docs/design.md): `source` ("original",
+// "esw", "keyblock"), `lossy`, and for a lossy source the encoding's measured `max_abs_err`
+// (stored units) and `psnr_range_db`; its parameters and label where there are any.
+void AddSource(const v1::SourceInfo& s, nlohmann::json& j) {
+  j["source"] = CodecName(s.codec());
+  j["lossy"] = s.lossy();
+  if (s.lossy()) {
+    j["max_abs_err"] = s.max_abs_err();
+    j["psnr_range_db"] = s.psnr_range_db();
+  }
+  if (!s.params().empty()) j["source_params"] = std::map<std::string, std::string>(s.params().begin(), s.params().end());
+  if (!s.label().empty()) j["source_label"] = s.label();
+}
+
 nlohmann::json FrameJson(const v1::RenderedFrame& f) {
   nlohmann::json j = {{"frame", f.frame()},       {"width", f.width()},           {"height", f.height()},
                       {"bytes", f.image().size()}, {"render_ms", f.render_ms()},   {"encode_ms", f.encode_ms()},
@@ -301,6 +315,10 @@ nlohmann::json FrameJson(const v1::RenderedFrame& f) {
   if (!f.note().empty()) j["note"] = f.note();
   if (!f.server().empty()) j["server"] = f.server();
   if (!f.renderer().empty()) j["renderer"] = f.renderer();
+  AddSource(f.source(), j);
+  const v1::EdgeLabels& e = f.edges();
+  j["edges"] = {{"left", e.left()}, {"right", e.right()}, {"top", e.top()}, {"bottom", e.bottom()}};
+  j["mm_per_pixel"] = f.mm_per_pixel();
   return j;
 }
 
@@ -617,17 +635,17 @@ int Fetch(VoxcastClient& c, const Args& a) {
   if (!study.ok()) return Fail(study.status());
   const std::string out = a.Get("out");
   if (auto s = WriteNrrd(*study, out, {.gzip = out.ends_with(".gz")}); !s.ok()) return Fail(s);
-  std::cout << nlohmann::json{{"study_id", a.positional[1]},
-                              {"codec", CodecName(st.codec)},
-                              {"frame", frame},
-                              {"dims", {study->dims().x, study->dims().y, study->dims().z}},
-                              {"bytes_received", st.bytes_received},
-                              {"file_bytes", st.file_bytes},
-                              {"units", st.units},
-                              {"wall_s", st.wall_s},
-                              {"out", out}}
-                   .dump()
-            << std::endl;
+  nlohmann::json j = {{"study_id", a.positional[1]},
+                     {"codec", CodecName(st.codec)},
+                     {"frame", frame},
+                     {"dims", {study->dims().x, study->dims().y, study->dims().z}},
+                     {"bytes_received", st.bytes_received},
+                     {"file_bytes", st.file_bytes},
+                     {"units", st.units},
+                     {"wall_s", st.wall_s},
+                     {"out", out}};
+  AddSource(st.source, j);
+  std::cout << j.dump() << std::endl;
   return 0;
 }
 
@@ -647,7 +665,8 @@ CommandSpec& WithViewOptions(CommandSpec& c, bool mode) {
       .Choices("fit", {"visible", "tight", "box"})
       .Numbers({"azimuth", "elevation", "zoom", "fov", "window", "level", "step", "bandwidth-lh"})
       .Integers({"frame", "clusters", "quality"})
-      .Switches({"perspective", "no-shading", "no-keyimage", "no-jitter", "lossless"})
+      .Switches({"perspective", "no-shading", "no-keyimage", "no-jitter", "lossless", "no-lossy-label",
+                 "burn-orientation", "burn-scale", "burn-source"})
       .Choices("format", {"jpeg", "png", "webp", "exr"})
       .Choices("backend", {"cpu", "egl", "osmesa", "auto"})
       .Choices("codec", {"esw", "keyblock", "original", "auto"});
@@ -697,8 +716,10 @@ std::vector<CommandSpec> RemoteCommands() {
                            "      [--format jpeg|png|webp|exr (default: --out's type)] [--quality 1..100 (JPEG, WebP; 85)]\n"
                            "      [--lossless (WebP)] [--background-colour #RRGGBB|transparent (default #000000)]\n"
                            "      [--cluster-tf ID [--clusters N] [--bandwidth-lh PERCENT] [--cluster-opacity ID=A,...]]\n"
+                           "      [--no-lossy-label] [--burn-orientation] [--burn-scale] [--burn-source]\n"
                            "      one frame rendered by the server; --cluster-tf: an automatic TF (tf), re-cut,\n"
-                           "      re-clustered or edited\n");
+                           "      re-clustered or edited; a frame from a lossy encoding carries an amber LOSSY label\n"
+                           "      unless --no-lossy-label; the --burn-* flags burn in edge letters, a scale bar, the source\n");
     WithViewOptions(c.Positionals("a STUDY id", 1, 1), true).Extensions("out", kImages).Required("out", "--out FILE.png|.jpg|.jpeg|.webp|.exr");
     out.push_back(std::move(c));
   }

@@ -65,6 +65,11 @@ add_library(voxcast_render
 target_link_libraries(voxcast_render PUBLIC voxcast_tf voxcast_volume
   PRIVATE PNG::PNG JPEG::JPEG PkgConfig::WEBP ZLIB::ZLIB OpenEXR::OpenEXR Threads::Threads ${CMAKE_DL_LIBS})
 
+# Annotations burned into frames (orientation letters, scale bar, source label) through
+# FreeType; apart from voxcast_render so the GL plugins link no font code.
+add_library(voxcast_overlay render/overlay.cc)
+target_link_libraries(voxcast_overlay PUBLIC voxcast_render voxcast_mpr PRIVATE Freetype::Freetype)
+
 # KeyImage rendering of KeyBlock files (thesis §2.2.2) over any backend with KeyImageOps.
 add_library(voxcast_keyimage render/keyimage.cc)
 target_link_libraries(voxcast_keyimage PUBLIC voxcast_render voxcast_keyblock_decoder PRIVATE Threads::Threads)
@@ -87,7 +92,7 @@ target_link_libraries(voxcast_brick_ranges PUBLIC voxcast_volume voxcast_store P
 # The decoded-brick cache and RenderService (one-shot frames and streamed sessions).
 # Typed requests and results: the one conversion between each request's proto and its
 # struct, the one validation of each, and the render flags of both command lines.
-add_library(voxcast_api api/requests.cc api/results.cc api/render_flags.cc)
+add_library(voxcast_api api/requests.cc api/results.cc api/render_flags.cc api/source_facts.cc)
 target_link_libraries(voxcast_api PUBLIC voxcast_proto voxcast_store voxcast_render voxcast_tf_auto voxcast_vessel voxcast_mpr
   voxcast_esw_encoder voxcast_keyblock_encoder PRIVATE voxcast_codec_cli)
 
@@ -96,7 +101,7 @@ target_link_libraries(voxcast_api PUBLIC voxcast_proto voxcast_store voxcast_ren
 add_library(voxcast_engine cache/brick_cache.cc engine/volumes.cc engine/analysis.cc engine/render_engine.cc
   engine/render_session.cc engine/render_scheduler.cc)
 target_link_libraries(voxcast_engine PUBLIC voxcast_api voxcast_store voxcast_render voxcast_keyimage voxcast_brick_ranges
-  voxcast_vessel_cli PRIVATE voxcast_tf_cli voxcast_esw_decoder voxcast_keyblock_decoder Threads::Threads)
+  voxcast_vessel_cli PRIVATE voxcast_overlay voxcast_tf_cli voxcast_esw_decoder voxcast_keyblock_decoder Threads::Threads)
 
 add_library(voxcast_render_service service/render_service.cc)
 target_link_libraries(voxcast_render_service PUBLIC voxcast_proto voxcast_engine voxcast_auth PRIVATE Threads::Threads)
@@ -121,7 +126,7 @@ target_link_libraries(voxcast_service_load PUBLIC voxcast_proto voxcast_base gRP
 add_executable(voxcast-server main.cc commands.cc bench/service_bench.cc bench/render_bench.cc bench/codec_bench.cc bench/keyblock_bench.cc bench/tf_bench.cc bench/vessel_bench.cc
   bench/frame_codec_bench.cc)
 target_link_libraries(voxcast-server PRIVATE voxcast_cli voxcast_serve_config voxcast_service_load voxcast_client voxcast_vessel_cli voxcast_tf_cli voxcast_observability voxcast_service voxcast_codec_cli voxcast_study_service voxcast_block_service
-  voxcast_render_service voxcast_auth voxcast_volume voxcast_render voxcast_keyimage voxcast_metrics voxcast_esw_encoder voxcast_keyblock_encoder voxcast_codec_peers
+  voxcast_render_service voxcast_auth voxcast_volume voxcast_render voxcast_overlay voxcast_keyimage voxcast_metrics voxcast_esw_encoder voxcast_keyblock_encoder voxcast_codec_peers
   nlohmann_json::nlohmann_json gRPC::grpc++ PNG::PNG JPEG::JPEG)  # PNG, JPEG: bench frame-codec's old frame path
 
 # GL backends as plugins, one per GL provider (see render/gl_backend_loader.h). Each links

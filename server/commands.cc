@@ -30,6 +30,14 @@ CommandSpec& WithLoadOptions(CommandSpec& c) {
 
 // The view flags of `render` (RenderRequestFromArgs), typed. `threads` is listed by
 // RenderValuedOptions but read by nothing, so no command accepts it.
+// What a frame's image gets burned in: `render` writes it; `flow` and `bench render` do not.
+const std::set<std::string> kBurnIn = {"no-lossy-label", "burn-orientation", "burn-scale", "burn-source"};
+
+std::set<std::string> With(std::set<std::string> s, const std::set<std::string>& more) {
+  s.insert(more.begin(), more.end());
+  return s;
+}
+
 CommandSpec& WithRenderOptions(CommandSpec& c, const std::set<std::string>& drop) {
   c.Text(Without(RenderValuedOptions(), drop)).Switches(Without(RenderFlagOptions(), drop));
   for (const char* n : {"azimuth", "elevation", "zoom", "fov", "window", "level", "step", "ert"}) {
@@ -64,6 +72,10 @@ CommandLine Build() {
                   "       [--max-study-bytes N[K|M|G|T]]  largest decoded study an ingest may allocate\n"
                   "                             (default: a quarter of the memory); [--ingest-slots N] loads at once (2)\n"
                   "       [--max-pixels N]      largest frame a render may ask for, width x height (default 4096x4096)\n"
+                  "       [--full-quality-source original|best-encoding]  what a full-quality frame at rest that\n"
+                  "                             names no codec is drawn from: the original where it is stored\n"
+                  "                             (default; moving frames and previews from the newest encoding),\n"
+                  "                             or the newest encoding for every frame\n"
                   "       [--insecure]          allow a --listen beyond loopback without --auth-tokens\n"
                   "       [--auth-tokens FILE]  bearer tokens, lines TOKEN reader|writer|admin STUDY-GLOB (mode 600);\n"
                   "                             without it every client has full access (keep --listen on 127.0.0.1)\n"
@@ -74,7 +86,8 @@ CommandLine Build() {
         .Integers({"cache-mb", "jobs", "render-workers", "ingest-slots", "max-pixels"})
         .Repeatable("ingest-root")
         .Switches({"insecure"})
-        .Choices("backend", kBackends);
+        .Choices("backend", kBackends)
+        .Choices("full-quality-source", {"original", "best-encoding"});
     cl.Add(std::move(c));
   }
   {
@@ -95,8 +108,10 @@ CommandLine Build() {
                   "       [--step S] [--ert A] [--no-shading] [--no-jitter] [--no-skip] [--depth] [--no-keyimage]\n"
                   "       [--format jpeg|png|webp|exr (must match --out)] [--quality 1..100 (JPEG, WebP; 85)]\n"
                   "       [--lossless (WebP)] [--background-colour #RRGGBB|transparent (default #000000)]\n"
+                  "       [--no-lossy-label] [--burn-orientation] [--burn-scale] [--burn-source]\n"
                   "       [--series UID] [--geometry resample|acquired|refuse]\n"
-                  "       (a .kbk INPUT renders by KeyImages, thesis §2.2.2, unless --no-keyimage)\n");
+                  "       (a .kbk INPUT renders by KeyImages, thesis §2.2.2, unless --no-keyimage; an .esw or\n"
+                  "       .kbk INPUT is lossy: its frame carries an amber LOSSY label unless --no-lossy-label)\n");
     c.Positionals("an INPUT", 1, CommandSpec::kAny);
     WithRenderOptions(c, {"threads"})
         .Extensions("out", kImages)
@@ -155,7 +170,7 @@ CommandLine Build() {
                   "                                               over a MIP (§5.3): DIR/frame_NNNN.png, flow.json\n");
     c.Positionals("a tree.json (from vessels)", 1, 1);
     // The trails go over a MIP, and --out is a directory: no --mode, no image --out.
-    WithRenderOptions(c, {"threads", "mode", "out"})
+    WithRenderOptions(c, With({"threads", "mode", "out"}, kBurnIn))
         .Text(FlowValuedOptions())
         .Text({"out"})
         .Numbers({"q0", "v0", "trail-opacity"})
@@ -260,7 +275,7 @@ CommandLine Build() {
                   "       the CPU and against the CPU at a quarter step (--no-jitter: DVR rays start unjittered)\n");
     c.Positionals("no arguments", 0, 0);
     // --modes and --sizes replace --mode and --size; no image is written.
-    WithRenderOptions(c, {"threads", "mode", "size", "out"})
+    WithRenderOptions(c, With({"threads", "mode", "size", "out"}, kBurnIn))
         .Text({"input", "backends", "sizes", "modes"})
         .Integers({"frames"})
         .Switches({"json"});  // --no-jitter comes with the render flags

@@ -47,6 +47,8 @@
 #include "server/render/image_io.h"
 #include "server/render/keyimage.h"
 #include "server/api/render_flags.h"
+#include "server/api/source_facts.h"
+#include "server/render/overlay.h"
 #include "server/render/render_cli.h"
 #include "server/serve_config.h"
 #include "server/service/auth.h"
@@ -216,6 +218,7 @@ struct ServeLimits {
   int64_t max_pixels = 0;
   uint64_t max_study_bytes = 0;
   int64_t ingest_slots = 0;
+  FullQualitySource full_quality_source = FullQualitySource::kOriginal;
 };
 
 absl::StatusOr<ServeLimits> ParseServeLimits(const CliArgs& args) {
@@ -241,6 +244,11 @@ absl::StatusOr<ServeLimits> ParseServeLimits(const CliArgs& args) {
   if (args.Has("ingest-slots") && (!absl::SimpleAtoi(args.Get("ingest-slots"), &l.ingest_slots) || l.ingest_slots < 1 ||
                                    l.ingest_slots > 64)) {
     return absl::InvalidArgumentError("--ingest-slots takes an integer 1..64");
+  }
+  if (args.Has("full-quality-source")) {
+    auto s = ParseFullQualitySource(args.Get("full-quality-source"));
+    if (!s.ok()) return absl::InvalidArgumentError(absl::StrCat("--", s.status().message()));
+    l.full_quality_source = *s;
   }
   return l;
 }
@@ -364,6 +372,7 @@ int Serve(const CliArgs& args) {
   ro.backend = args.Get("backend");
   ro.workers = static_cast<int>(limits->workers);
   ro.max_pixels = limits->max_pixels;
+  ro.full_quality_source = limits->full_quality_source;
   RenderServiceImpl render(**store, ro, a);
   render.engine().WarmUp();  // the backends, before the first frame asks for one
   info.set_details([&render, &ro, max_study_bytes](v1::ServerInfo& out) {
@@ -374,6 +383,7 @@ int Serve(const CliArgs& args) {
     out.set_cache_budget_bytes(c.budget);
     out.set_max_pixels(ro.max_pixels);
     out.set_max_study_bytes(max_study_bytes);
+    out.set_full_quality_source(FullQualitySourceName(ro.full_quality_source));
     if (auto b = render.engine().DefaultBackend(); b.ok()) {
       out.set_render_backend(b->first);
       out.set_renderer(b->second);
@@ -411,6 +421,7 @@ int Serve(const CliArgs& args) {
                               {"ingest_roots", *ingest_roots},
                               {"max_study_bytes", max_study_bytes},
                               {"render_workers", limits->workers},
+                              {"full_quality_source", FullQualitySourceName(limits->full_quality_source)},
                               {"metrics_port", metrics_port && !metrics_port->GetListeningPorts().empty()
                                                    ? nlohmann::json(metrics_port->GetListeningPorts().front())
                                                    : nlohmann::json(nullptr)}}
@@ -435,7 +446,31 @@ int Ingest(const CliArgs& args) {
   return 0;
 }
 
-void PrintRenderStats(const RenderImage& image, const RenderRequest& request, const std::string& out) {
+// What a local render's INPUT is (FileSourceFacts): an .esw file (lossy but where its coding
+// bounds the error at 0), a .kbk file (lossy), or an original.
+SourceFacts InputSource(const std::vector<std::string>& inputs, const Study& metadata) {
+  if (inputs.size() == 1 && esw::IsEswFile(inputs[0])) {
+    auto reader = esw::EswReader::OpenFile(inputs[0]);  // the index again; LoadInput read it
+    const std::optional<double> bound = reader.ok() ? esw::MaxErrorBound((*reader)->index()) : std::nullopt;
+    return FileSourceFacts(StoredCodec::kEsw, bound, metadata.rescale_slope, metadata.modality);
+  }
+  const StoredCodec codec =
+      inputs.size() == 1 && keyblock::IsKeyBlockFile(inputs[0]) ? StoredCodec::kKeyBlock : StoredCodec::kOriginal;
+  return FileSourceFacts(codec, std::nullopt, metadata.rescale_slope, metadata.modality);
+}
+
+// The burn-in the flags ask for (the LOSSY label of an .esw or .kbk INPUT unless
+// --no-lossy-label), in `image` before it is written. A burn-in that cannot be drawn leaves
+// the image as rendered: the note it returns says so.
+std::string BurnInFlags(const CliArgs& args, const SourceFacts& source, RenderImage& image) {
+  absl::StatusOr<RenderCall> call = RenderCallFromFlags(args);  // checked before the render
+  const absl::Status s =
+      call.ok() ? BurnInAnnotations(image, AnnotationsOf(source, image.placement), call->burn_in) : call.status();
+  return s.ok() ? std::string() : absl::StrCat("written without its burn-in: ", s.message());
+}
+
+void PrintRenderStats(const RenderImage& image, const RenderRequest& request, const std::string& out,
+                      const SourceFacts& source, const std::string& burn_note) {
   const RenderStats& st = image.stats;
   nlohmann::json j = {{"backend", st.backend},
                       {"mode", std::string(RenderModeName(request.mode))},
@@ -447,7 +482,18 @@ void PrintRenderStats(const RenderImage& image, const RenderRequest& request, co
                       {"samples", st.samples >= 0 ? nlohmann::json(st.samples) : nlohmann::json(nullptr)},
                       {"out", out}};
   if (!st.method.empty()) j["method"] = st.method;
-  if (!st.note.empty()) j["note"] = st.note;
+  if (!st.note.empty() || !burn_note.empty()) {
+    j["note"] = st.note.empty() ? burn_note : burn_note.empty() ? st.note : absl::StrCat(st.note, "; ", burn_note);
+  }
+  // What was read (docs/design.md): the source, whether it is lossy, and what bounds its
+  // error where the file says (ESW's --max-error); a local file has no measured error.
+  j["source"] = StoredCodecName(source.codec);
+  j["lossy"] = source.lossy;
+  if (source.lossy && source.max_abs_err > 0) j["max_abs_err_bound"] = source.max_abs_err;
+  j["source_label"] = source.label;
+  const FrameAnnotations a = AnnotationsOf(source, image.placement);
+  j["edges"] = {{"left", a.edges.left}, {"right", a.edges.right}, {"top", a.edges.top}, {"bottom", a.edges.bottom}};
+  j["mm_per_pixel"] = a.mm_per_pixel;
   if (st.keyimages_rendered >= 0) {
     j["keyimages_rendered"] = st.keyimages_rendered;
     j["keyimages_reused"] = st.keyimages_reused;
@@ -471,11 +517,14 @@ int RenderKeyImages(const CliArgs& args, const std::string& path) {
   if (!image.ok()) return Fail(image.status());
   auto encoding = ImageEncodingFromFlags(args);
   if (!encoding.ok()) return Usage(args, encoding.status());
+  const SourceFacts source = InputSource({path}, (*reader)->metadata());
+  const std::string burn_note = BurnInFlags(args, source, *image);
   if (auto s = WriteImage(*image, args.Get("out"), *encoding); !s.ok()) return Fail(s);
   std::cerr << "voxcast-server: render backend " << (*backend)->name()
             << (why.empty() ? std::string() : " (" + why + ")") << "\n";
   if (!image->stats.note.empty()) std::cerr << "voxcast-server: " << image->stats.note << "\n";
-  PrintRenderStats(*image, *request, args.Get("out"));
+  if (!burn_note.empty()) std::cerr << "voxcast-server: " << burn_note << "\n";
+  PrintRenderStats(*image, *request, args.Get("out"), source, burn_note);
   return 0;
 }
 
@@ -517,12 +566,15 @@ int Render(const CliArgs& args) {
   if (!image.ok()) return Fail(image.status());
   auto encoding = ImageEncodingFromFlags(args);
   if (!encoding.ok()) return Usage(args, encoding.status());
+  const SourceFacts source = InputSource(inputs, *study);
+  const std::string burn_note = BurnInFlags(args, source, *image);
   if (auto s = WriteImage(*image, args.Get("out"), *encoding); !s.ok()) return Fail(s);
   // Which backend drew the image, and why any before it in the EGL -> OSMesa -> CPU order
   // were passed over (after success, so an error stays one line).
   std::cerr << "voxcast-server: render backend " << (*backend)->name()
             << (why.empty() ? std::string() : " (" + why + ")") << "\n";
-  PrintRenderStats(*image, *request, args.Get("out"));
+  if (!burn_note.empty()) std::cerr << "voxcast-server: " << burn_note << "\n";
+  PrintRenderStats(*image, *request, args.Get("out"), source, burn_note);
   return 0;
 }
 

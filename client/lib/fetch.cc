@@ -103,6 +103,7 @@ absl::StatusOr<Study> Fetch(v1::BlockService::StubInterface& stub, const std::st
     VOXCAST_RETURN_IF_ERROR(Call("GetLayout", stub.GetLayout(&ctx, req, &layout)));
   }
   stats.codec = layout.codec();
+  stats.source = layout.source();
   stats.file_bytes = layout.file_bytes();
   if (layout.codec() != v1::CODEC_ESW && layout.codec() != v1::CODEC_KEYBLOCK) {
     return absl::DataLossError(absl::StrCat("study ", study_id, ": the server's layout names codec ",

@@ -22,6 +22,9 @@ namespace voxcast {
 
 struct FetchStats {
   v1::Codec codec = v1::CODEC_UNSPECIFIED;  // the encoding fetched (the layout's)
+  // What the server says of that encoding: its parameters, lossy or not, its measured maximum
+  // error (stored units) and PSNR.
+  v1::SourceInfo source;
   uint64_t file_bytes = 0;       // size of the whole encoded file on the server
   uint64_t bytes_received = 0;   // unit bytes received: layout, codebooks and bricks
   uint64_t units = 0;            // units received (a unit sent in pieces counts once)

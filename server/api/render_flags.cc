@@ -121,6 +121,10 @@ absl::StatusOr<RenderCall> RenderCallFromFlags(const CliArgs& args) {
   r.skip_bricks = !args.Has("no-skip");
   r.want_depth = args.Has("depth");
   c.keyimages = !args.Has("no-keyimage");
+  c.burn_in.lossy_label = !args.Has("no-lossy-label");
+  c.burn_in.orientation = args.Has("burn-orientation");
+  c.burn_in.scale_bar = args.Has("burn-scale");
+  c.burn_in.source_label = args.Has("burn-source");
   c.backend = args.Get("backend");
   c.tf = args.Get("tf");
   if (args.options.count("frame") && !absl::SimpleAtoi(args.Get("frame"), &r.frame)) {

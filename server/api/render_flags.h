@@ -17,6 +17,7 @@ namespace voxcast {
 
 // --mode --size --view --azimuth --elevation --zoom --fit --perspective --fov --tf --backend
 // --frame --crop --window --level --step --ert --no-shading --no-jitter --no-skip --depth --no-keyimage,
+// what is burned in (--no-lossy-label --burn-orientation --burn-scale --burn-source),
 // and the frame's encoding: --format jpeg|png|webp|exr (or the type of an image --out names;
 // both must agree), --quality Q, --lossless, --background-colour #RRGGBB|transparent. Syntax
 // only (a number that is not one, WxH, six crop entries, a view or fit by name, a colour);

@@ -176,6 +176,10 @@ absl::StatusOr<RenderCall> RenderCallFromProto(const v1::RenderParams& p) {
   c.jpeg_quality = p.jpeg_quality() != 0 ? p.jpeg_quality() : 85;
   c.lossless = p.lossless();
   VOXCAST_ASSIGN_OR_RETURN(c.background, ParseFrameBackground(p.background()));
+  c.burn_in.lossy_label = !p.burn_in().no_lossy_label();
+  c.burn_in.orientation = p.burn_in().orientation();
+  c.burn_in.scale_bar = p.burn_in().scale_bar();
+  c.burn_in.source_label = p.burn_in().source_label();
   c.keyimages = !p.no_keyimage();
   c.backend = p.backend();
   if (p.has_cluster_tf() && !p.cluster_tf().tf_id().empty()) {
@@ -258,6 +262,13 @@ v1::RenderParams ToProto(const RenderCall& c) {
   p.set_jpeg_quality(c.jpeg_quality);
   p.set_lossless(c.lossless);
   p.set_background(FrameBackgroundName(c.background));
+  if (c.burn_in != BurnIn{}) {  // unset stays unset: proto -> struct -> proto keeps the message
+    v1::BurnInParams& b = *p.mutable_burn_in();
+    b.set_no_lossy_label(!c.burn_in.lossy_label);
+    b.set_orientation(c.burn_in.orientation);
+    b.set_scale_bar(c.burn_in.scale_bar);
+    b.set_source_label(c.burn_in.source_label);
+  }
   p.set_no_keyimage(!c.keyimages);
   p.set_backend(c.backend);
   if (c.cluster_tf) {

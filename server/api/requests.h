@@ -23,6 +23,7 @@
 #include "common/tf/auto_tf.h"
 #include "common/vessel/model.h"
 #include "server/render/image_io.h"
+#include "server/render/overlay.h"
 #include "server/render/render_types.h"
 #include "voxcast/v1/block.pb.h"
 #include "voxcast/v1/job.pb.h"
@@ -90,6 +91,7 @@ struct RenderCall {
   bool lossless = false;  // kWebp only: lossless WebP
   // What JPEG, PNG and WebP frames are composited over; one for every format of a session.
   FrameBackground background;
+  BurnIn burn_in;  // burned into the image (server/render/overlay.h): the LOSSY label by default
   bool keyimages = true;  // KeyBlock studies: render by KeyImages (§2.2.2)
   std::string backend;    // "cpu", "egl", "osmesa"; "": the default
   std::optional<ClusterTfSpec> cluster_tf;

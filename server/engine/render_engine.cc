@@ -6,11 +6,14 @@
 #include <chrono>
 #include <map>
 
+#include "absl/strings/escaping.h"
 #include "absl/strings/str_cat.h"
 #include "common/base/heap.h"
 #include "common/base/status_macros.h"
+#include "server/api/source_facts.h"
 #include "server/render/image_io.h"
 #include "server/render/keyimage.h"
+#include "server/render/overlay.h"
 #include "server/render/render_backend.h"
 #include "server/render/render_cli.h"
 #include "server/render/trails.h"
@@ -57,7 +60,29 @@ absl::StatusOr<std::string> EncodeFrame(const RenderImage& image, const RenderCa
                                         : EncodePng(image, call.background);
 }
 
+// The facts of the encoding `vol` reads.
+SourceFacts SourceOf(const Volume& vol) {
+  return SourceFactsOf(vol.encoding, vol.study().rescale_slope, vol.info.modality);
+}
+
+// `note` with `more` after it.
+std::string WithNote(std::string note, const std::string& more) {
+  if (more.empty()) return note;
+  return note.empty() ? more : absl::StrCat(note, "; ", more);
+}
+
 }  // namespace
+
+absl::StatusOr<FullQualitySource> ParseFullQualitySource(absl::string_view name) {
+  if (name == "original") return FullQualitySource::kOriginal;
+  if (name == "best-encoding") return FullQualitySource::kBestEncoding;
+  return absl::InvalidArgumentError(
+      absl::StrCat("full-quality-source '", absl::CEscape(name.substr(0, 32)), "': use original or best-encoding"));
+}
+
+const char* FullQualitySourceName(FullQualitySource s) {
+  return s == FullQualitySource::kOriginal ? "original" : "best-encoding";
+}
 
 // What one render worker keeps: its backends (GL contexts live on the thread that made them;
 // only that worker's thread touches them).
@@ -120,7 +145,8 @@ absl::StatusOr<FrameResult> RenderEngine::Render(RenderCall call, bool coarse, b
                                                      " pixels; this server renders at most ", options_.max_pixels,
                                                      " (serve --max-pixels)"));
   }
-  VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<Volume> vol, volumes_->Open(call.study_id, call.codec));
+  VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<Volume> vol,
+                           volumes_->Open(call.study_id, call.codec, OriginalAtRest(call, coarse)));
   const double open_ms = MsSince(t_call);
   VOXCAST_RETURN_IF_ERROR(ValidateRenderCall(call, vol->facts(), TfSources::kPresetOrJson));
   // Level of detail: a moving view of a study with more coarse-level voxels across than the
@@ -160,16 +186,16 @@ absl::StatusOr<FrameResult> RenderEngine::Render(RenderCall call, bool coarse, b
   }
 
   FrameResult out;
+  const std::string burn_note = FillFrame(image, call, SourceOf(*vol), backend_name, renderer, out);
   const auto t_encode = Clock::now();
   absl::StatusOr<std::string> file = EncodeFrame(image, call, coarse, out.format);
   if (!file.ok()) return file.status();
   out.image = *std::move(file);
   out.encode_ms = MsSince(t_encode);
   out.frame = req.frame;
-  FillFrame(image, backend_name, renderer, out);
   out.coarse = coarse;
   out.method = image.stats.method;
-  out.note = image.stats.note;
+  out.note = WithNote(image.stats.note, burn_note);
   out.cache_hits = after.hits - before.hits;
   out.cache_misses = after.misses - before.misses;
   out.timings.open_ms = open_ms;
@@ -199,23 +225,29 @@ absl::StatusOr<std::optional<FrameResult>> RenderEngine::Preview(RenderCall call
   if (call.cluster_tf || call.flow) return std::nullopt;
   VOXCAST_RETURN_IF_ERROR(ValidateRenderView(call));
   if (static_cast<int64_t>(call.view.width) * call.view.height > options_.max_pixels) return std::nullopt;  // Render says why
+  // The preview's from the newest encoding's coarse level; the full frame after it may read
+  // the original (OriginalAtRest).
   VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<Volume> vol, volumes_->Open(call.study_id, call.codec));
   const double open_ms = MsSince(t_call);
   if (!vol->esw && !vol->kbk) return std::nullopt;
   VOXCAST_RETURN_IF_ERROR(ValidateRenderCall(call, vol->facts(), TfSources::kPresetOrJson));
-  {
-    std::lock_guard<std::mutex> lock(vol->coarse_mu);
-    if (vol->drawn) return std::nullopt;  // not cold: its bricks are (being) decoded
-  }
+  // Not cold: what the full frame reads has drawn before (its bricks are (being) decoded, or
+  // the original is loaded).
+  VOXCAST_ASSIGN_OR_RETURN(const bool drawn,
+                           volumes_->OpenAndDrawn(call.study_id, call.codec, OriginalAtRest(call, /*coarse=*/false)));
+  if (drawn) return std::nullopt;
   VOXCAST_ASSIGN_OR_RETURN(FrameResult out, RenderFromCoarse(call, *vol, t_call, open_ms));
   out.more_follows = true;
   return out;
 }
 
-// The frame `call` asks for, at half its width and height, from the volume's coarse level.
-// What every frame says of its image and of what drew it.
-void RenderEngine::FillFrame(const RenderImage& image, const std::string& backend, const std::string& renderer,
-                             FrameResult& out) const {
+bool RenderEngine::OriginalAtRest(const RenderCall& call, bool coarse) const {
+  return !coarse && call.codec == EncodingChoice::kNewest &&
+         options_.full_quality_source == FullQualitySource::kOriginal;
+}
+
+std::string RenderEngine::FillFrame(RenderImage& image, const RenderCall& call, SourceFacts source,
+                                    const std::string& backend, const std::string& renderer, FrameResult& out) const {
   out.width = image.width;
   out.height = image.height;
   out.render_ms = image.stats.ms;
@@ -224,7 +256,15 @@ void RenderEngine::FillFrame(const RenderImage& image, const std::string& backen
   out.server = instance_;
   out.bricks_total = image.stats.bricks_total;
   out.bricks_skipped = image.stats.bricks_skipped;
+  const FrameAnnotations a = AnnotationsOf(source, image.placement);
+  out.source = std::move(source);
+  out.edges = a.edges;
+  out.mm_per_pixel = a.mm_per_pixel;
+  const absl::Status burned = BurnInAnnotations(image, a, call.burn_in);
+  return burned.ok() ? std::string() : absl::StrCat("served without its burn-in: ", burned.message());
 }
+
+// The frame `call` asks for, at half its width and height, from the volume's coarse level.
 
 absl::StatusOr<FrameResult> RenderEngine::RenderFromCoarse(const RenderCall& call, Volume& volume,
                                                            Clock::time_point t_call, double open_ms) {
@@ -282,14 +322,16 @@ absl::StatusOr<FrameResult> RenderEngine::RenderFromCoarse(const RenderCall& cal
   };
   VOXCAST_RETURN_IF_ERROR(scheduler_->Run(std::move(task)));
   FrameResult out;
+  // Lossy by construction, whatever the encoding's own error.
+  const std::string burn_note =
+      FillFrame(image, call, CoarseLevelFacts(SourceOf(*vol), level->what), backend_name, renderer, out);
   const auto t_encode = Clock::now();
   VOXCAST_ASSIGN_OR_RETURN(out.image, EncodeFrame(image, call, /*coarse=*/true, out.format));
   out.encode_ms = MsSince(t_encode);
   out.frame = call.view.frame;
-  FillFrame(image, backend_name, renderer, out);
   out.coarse = true;
   out.method = "preview";
-  out.note = level->what;
+  out.note = WithNote(level->what, burn_note);
   out.timings.open_ms = open_ms;
   out.timings.wait_ms = std::chrono::duration<double, std::milli>(t_start - t_queued).count();
   out.timings.plan_ms = image.stats.plan_ms;

@@ -28,6 +28,7 @@
 #include <vector>
 
 #include "absl/status/statusor.h"
+#include "absl/strings/string_view.h"
 #include "server/api/requests.h"
 #include "server/api/results.h"
 #include "server/cache/brick_cache.h"
@@ -38,6 +39,20 @@
 
 namespace voxcast {
 
+// What a full-quality frame at rest that names no encoding (EncodingChoice::kNewest) is drawn
+// from (serve --full-quality-source).
+enum class FullQualitySource {
+  // The original where it is stored (lossless, what is read for a diagnosis); moving and
+  // coarse frames and previews keep the newest encoding, whose bricks decode faster than an
+  // original loads.
+  kOriginal,
+  // The newest encoding for every frame (what voxcast did before the policy existed).
+  kBestEncoding,
+};
+// "original", "best-encoding"; InvalidArgument naming both otherwise.
+absl::StatusOr<FullQualitySource> ParseFullQualitySource(absl::string_view name);
+const char* FullQualitySourceName(FullQualitySource s);
+
 struct RenderEngineOptions {
   uint64_t cache_bytes = uint64_t{1} << 30;  // decoded bricks, all studies together
   std::string backend;                        // default backend: "" = a hardware GL device, else CPU
@@ -46,6 +61,7 @@ struct RenderEngineOptions {
   int max_designed_tfs = 4;                   // automatic transfer functions kept (LRU)
   int max_vessel_trees = 4;                   // modelled vessel trees kept (LRU)
   int64_t max_pixels = int64_t{4096} * 4096;  // largest frame (width x height) a request may ask for
+  FullQualitySource full_quality_source = FullQualitySource::kOriginal;
 };
 
 class RenderEngine {
@@ -59,6 +75,10 @@ class RenderEngine {
   // Validates `call` (ValidateRenderCall, and the server's --max-pixels) and renders it.
   // `coarse`: at half width and height as JPEG (a moving view); from the coarse level
   // (method "coarse level") where that has as many voxels across as the frame pixels.
+  // A call naming no codec reads what options().full_quality_source says. The frame says
+  // what it was drawn from (FrameResult::source), its edges' patient directions and its
+  // pixel size, and has what `call.burn_in` asks for burned in (a burn-in that cannot be
+  // drawn, for want of the font, leaves the frame as rendered and its note says so).
   // `prefetch_next`: in 4-D playback, decode the bricks the same view needs in the next
   // frame while this one travels.
   absl::StatusOr<FrameResult> Render(RenderCall call, bool coarse, bool prefetch_next);
@@ -96,11 +116,16 @@ class RenderEngine {
   struct Worker;
 
  private:
-  // Renders the validated `call` on a worker into `image`.
-  void FillFrame(const RenderImage& image, const std::string& backend, const std::string& renderer,
-                 FrameResult& out) const;
+  // What every frame says of its image, of what drew it and of its source (`source`);
+  // the burn-in is applied to `image` before it is encoded. Returns what the note adds.
+  std::string FillFrame(RenderImage& image, const RenderCall& call, SourceFacts source, const std::string& backend,
+                        const std::string& renderer, FrameResult& out) const;
+  // Whether a full frame of `call` at rest (not `coarse`) reads the original in place of the
+  // newest encoding (FullQualitySource::kOriginal).
+  bool OriginalAtRest(const RenderCall& call, bool coarse) const;
   absl::StatusOr<FrameResult> RenderFromCoarse(const RenderCall& call, Volume& vol,
                                                std::chrono::steady_clock::time_point t_call, double open_ms);
+  // Renders the validated `call` on a worker into `image`.
   absl::Status RenderOnWorker(int worker, Volume& vol, const RenderCall& call, const RenderRequest& req, bool coarse,
                               bool prefetch, RenderImage& image, std::string& backend_name, std::string& renderer);
   absl::Status RenderFlow(RenderBackend& backend, Volume& vol, const RenderCall& call, const RenderRequest& req,

@@ -8,6 +8,7 @@
 #include "common/codec/esw/decoder.h"
 #include "common/codec/keyblock/decoder.h"
 #include "common/codec/keyblock/unit_plan.h"
+#include "server/api/source_facts.h"
 
 namespace voxcast {
 namespace {
@@ -97,6 +98,7 @@ absl::StatusOr<std::shared_ptr<const OpenEncoding>> UnitFetch::Open(const std::s
   }
   ObjectStore& objects = store_.objects();
   VOXCAST_ASSIGN_OR_RETURN(f->source, objects.Open(e->key));
+  double slope = 1;  // the study's rescale, which the source's errors are given in
   // The reader's Open checks everything a client's Open will check (magic, version, footer,
   // index, metadata); the service keeps the index it parsed.
   if (e->codec == StoredCodec::kEsw) {
@@ -104,14 +106,17 @@ absl::StatusOr<std::shared_ptr<const OpenEncoding>> UnitFetch::Open(const std::s
     f->codec = EncodingChoice::kEsw;
     f->esw = reader->index();
     f->dims = f->esw.dims;
+    slope = reader->metadata().rescale_slope;
     VOXCAST_ASSIGN_OR_RETURN(f->layout, esw::PlanEswLayout(*f->source));
   } else {
     VOXCAST_ASSIGN_OR_RETURN(auto reader, keyblock::KeyBlockReader::Open(std::make_unique<BorrowedSource>(*f->source)));
     f->codec = EncodingChoice::kKeyBlock;
     f->kbk = reader->index();
     f->dims = f->kbk.dims;
+    slope = reader->metadata().rescale_slope;
     VOXCAST_ASSIGN_OR_RETURN(f->layout, keyblock::PlanKeyBlockLayout(*f->source));
   }
+  f->source_facts = SourceFactsOf(*e, slope, study.modality);
   std::lock_guard<std::mutex> lock(mu_);
   files_.push_front(f);
   while (files_.size() > open_files_) files_.pop_back();

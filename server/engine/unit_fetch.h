@@ -28,6 +28,7 @@
 #include "common/codec/esw/unit_plan.h"
 #include "common/codec/keyblock/format.h"
 #include "server/api/requests.h"
+#include "server/api/results.h"
 #include "server/store/study_store.h"
 
 namespace voxcast {
@@ -47,6 +48,7 @@ struct OpenEncoding {
   esw::EswIndex esw;            // codec ESW
   keyblock::KeyBlockIndex kbk;  // codec KEYBLOCK
   std::vector<container::PlannedUnit> layout;
+  SourceFacts source_facts;  // what every answer names of the encoding (server/api/source_facts.h)
 };
 
 

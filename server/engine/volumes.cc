@@ -70,28 +70,59 @@ void VolumeSet::Forget(const std::string& study_id) {
                  volumes_.end());
 }
 
-absl::StatusOr<std::shared_ptr<Volume>> VolumeSet::Open(const std::string& study_id, EncodingChoice codec) {
-  if (study_id.empty()) return absl::InvalidArgumentError("study_id is empty");
-  VOXCAST_ASSIGN_OR_RETURN(StoredStudy info, store_.Get(study_id));
+absl::StatusOr<const StoredEncoding*> VolumeSet::Choose(const StoredStudy& info, EncodingChoice codec,
+                                                       bool prefer_original) {
   const std::optional<StoredCodec> wanted = StoredCodecOf(codec);
-  const StoredEncoding* e = wanted ? info.Find(*wanted) : info.Newest(false);
+  const StoredEncoding* e = wanted ? info.Find(*wanted) : nullptr;
+  if (!wanted && prefer_original) {
+    const StoredEncoding* original = info.Find(StoredCodec::kOriginal);
+    if (original && original->unavailable.empty()) e = original;
+  }
+  if (!wanted && !e) e = info.Newest(false);
   if (!e) {
-    return absl::FailedPreconditionError(absl::StrCat("study ", study_id, " has no ",
+    return absl::FailedPreconditionError(absl::StrCat("study ", info.id, " has no ",
                                                       StoredCodecName(wanted.value_or(StoredCodec::kOriginal)),
                                                       " encoding (submit an encode job first)"));
   }
-  VOXCAST_RETURN_IF_ERROR(CheckAvailable(study_id, *e));
+  VOXCAST_RETURN_IF_ERROR(CheckAvailable(info.id, *e));
+  return e;
+}
+
+std::shared_ptr<Volume> VolumeSet::FindLocked(const std::string& study_id, const StoredEncoding& e) {
+  for (auto it = volumes_.begin(); it != volumes_.end(); ++it) {
+    if ((*it)->study_id == study_id && (*it)->encoding.key == e.key &&
+        (*it)->encoding.created_unix_ms == e.created_unix_ms) {
+      auto v = *it;
+      volumes_.erase(it);
+      volumes_.push_front(v);
+      return v;
+    }
+  }
+  return nullptr;
+}
+
+absl::StatusOr<bool> VolumeSet::OpenAndDrawn(const std::string& study_id, EncodingChoice codec, bool prefer_original) {
+  if (study_id.empty()) return absl::InvalidArgumentError("study_id is empty");
+  VOXCAST_ASSIGN_OR_RETURN(StoredStudy info, store_.Get(study_id));
+  VOXCAST_ASSIGN_OR_RETURN(const StoredEncoding* e, Choose(info, codec, prefer_original));
+  std::shared_ptr<Volume> v;
   {
     std::lock_guard<std::mutex> lock(mu_);
-    for (auto it = volumes_.begin(); it != volumes_.end(); ++it) {
-      if ((*it)->study_id == study_id && (*it)->encoding.key == e->key &&
-          (*it)->encoding.created_unix_ms == e->created_unix_ms) {
-        auto v = *it;
-        volumes_.erase(it);
-        volumes_.push_front(v);
-        return v;
-      }
-    }
+    v = FindLocked(study_id, *e);
+  }
+  if (!v) return false;
+  std::lock_guard<std::mutex> lock(v->coarse_mu);
+  return v->drawn;
+}
+
+absl::StatusOr<std::shared_ptr<Volume>> VolumeSet::Open(const std::string& study_id, EncodingChoice codec,
+                                                        bool prefer_original) {
+  if (study_id.empty()) return absl::InvalidArgumentError("study_id is empty");
+  VOXCAST_ASSIGN_OR_RETURN(StoredStudy info, store_.Get(study_id));
+  VOXCAST_ASSIGN_OR_RETURN(const StoredEncoding* e, Choose(info, codec, prefer_original));
+  {
+    std::lock_guard<std::mutex> lock(mu_);
+    if (std::shared_ptr<Volume> v = FindLocked(study_id, *e)) return v;
   }
   auto v = std::make_shared<Volume>();
   v->study_id = study_id;

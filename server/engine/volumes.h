@@ -90,9 +90,14 @@ class VolumeSet {
   VolumeSet(StudyStore& store, BrickCache& cache, int workers, int max_open);
   ~VolumeSet();
 
-  // The study's encoding `codec` (kNewest: its newest), opened once and shared.
+  // The study's encoding `codec` (kNewest: its newest; with `prefer_original`, the original
+  // where it is stored and available, else the newest), opened once and shared.
   // FailedPrecondition when the study has no such encoding or it is unavailable.
-  absl::StatusOr<std::shared_ptr<Volume>> Open(const std::string& study_id, EncodingChoice codec);
+  absl::StatusOr<std::shared_ptr<Volume>> Open(const std::string& study_id, EncodingChoice codec,
+                                               bool prefer_original = false);
+  // Whether the volume Open would give for the same arguments is open already and has drawn a
+  // frame from its bricks (Volume::drawn). Opens nothing.
+  absl::StatusOr<bool> OpenAndDrawn(const std::string& study_id, EncodingChoice codec, bool prefer_original);
   // Forgets a study's volumes (after it was deleted or re-encoded).
   void Forget(const std::string& study_id);
 
@@ -103,6 +108,12 @@ class VolumeSet {
   static absl::StatusOr<std::shared_ptr<const CoarseLevel>> Coarse(Volume& vol, int64_t t);
 
  private:
+  // The encoding of `info` Open reads for these arguments, checked to be available.
+  static absl::StatusOr<const StoredEncoding*> Choose(const StoredStudy& info, EncodingChoice codec,
+                                                      bool prefer_original);
+  // The open volume of `e`, made the most recently used; null when it is not open.
+  std::shared_ptr<Volume> FindLocked(const std::string& study_id, const StoredEncoding& e);
+
   StudyStore& store_;
   BrickCache& cache_;
   const int workers_;

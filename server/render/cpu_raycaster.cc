@@ -478,6 +478,7 @@ absl::StatusOr<RenderImage> CpuRayCaster::Render(const Study& study, BrickSource
   VOXCAST_RETURN_IF_ERROR(store.error());
   int64_t used = 0;  // bricks decoded or sampled (or found cached) in this render
   for (int64_t i = 0; i < layout.count(); ++i) used += store.used(i);
+  out.placement = PlacementOf(view, req.width, req.height);
   out.stats.backend = name();
   out.stats.bricks_total = layout.count();
   out.stats.bricks_skipped = layout.count() - used;

@@ -514,6 +514,7 @@ absl::StatusOr<RenderImage> KeyImageRenderer::Render(const RenderRequest& reques
   out.stats.prepare_ms = Ms(prepared - start).count();
   out.stats.keyimage_ms = Ms(rendered - prepared).count();
   out.stats.compose_ms = Ms(composed - rendered).count();
+  out.placement = PlacementOf(view, req.width, req.height);
   out.stats.backend = backend_.name();
   out.stats.method = "keyimage";
   out.stats.bricks_total = keyblock::BlocksPerFrame(reader_.index());

@@ -19,8 +19,10 @@ const std::set<std::string>& RenderValuedOptions() {
 }
 
 const std::set<std::string>& RenderFlagOptions() {
-  static const auto* s = new std::set<std::string>{"perspective", "no-shading", "no-skip", "depth",
-                                                   "no-keyimage", "no-jitter"};
+  static const auto* s = new std::set<std::string>{"perspective",      "no-shading",       "no-skip",
+                                                   "depth",            "no-keyimage",      "no-jitter",
+                                                   "no-lossy-label",   "burn-orientation", "burn-scale",
+                                                   "burn-source"};
   return *s;
 }
 

@@ -181,6 +181,17 @@ struct RenderStats {
   double plan_ms = 0, bricks_ms = 0, cast_ms = 0;
 };
 
+// Where an image lies in the patient's frame (DICOM LPS): what its edge letters and a scale
+// bar are made from. Set by every backend from the view it cast the image with (which, for
+// CameraFit::kVisible and kTight, is known only once the brick ranges are).
+struct ImagePlacement {
+  std::array<double, 3> right = {0, 0, 0};  // unit: the patient direction of +column
+  std::array<double, 3> up = {0, 0, 0};     // unit: of -row (the image's top)
+  // Millimetres one pixel spans at the focal plane: anywhere for an orthographic view, at the
+  // pivot (the centre of what the camera frames) for a perspective one. 0: unknown.
+  double mm_per_pixel = 0;
+};
+
 // Premultiplied RGBA in 0..1, row-major from the top-left, composited over black. The
 // encoders (image_io.h) turn it into straight alpha or composite it over a background.
 struct RenderImage {
@@ -189,6 +200,7 @@ struct RenderImage {
   std::vector<float> rgba;   // 4 per pixel
   std::vector<float> depth;  // 1 per pixel when asked for
   RenderStats stats;
+  ImagePlacement placement;
 
   // 8-bit RGBA (colour premultiplied, i.e. over black; alpha = coverage), each value
   // rounded to the nearest level, NaN and infinities as 0; one pass. For files with alpha

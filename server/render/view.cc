@@ -212,6 +212,7 @@ absl::StatusOr<ViewSetup> MakeView(const VolumeGeometry& study, const RenderRequ
     distance = std::sqrt(Dot(off, off)) + 2 * box_radius;
   }
   v.half_width = v.half_height * aspect;
+  v.pivot_distance = distance;
   v.eye = {center[0] - distance * v.forward[0], center[1] - distance * v.forward[1], center[2] - distance * v.forward[2]};
   const double min_spacing = std::min({study.spacing[0], study.spacing[1], study.spacing[2]});
   v.reference_mm = min_spacing;
@@ -224,6 +225,16 @@ absl::StatusOr<ViewSetup> MakeView(const VolumeGeometry& study, const RenderRequ
                                                    ": take a larger step or a smaller frame"));
   }
   return v;
+}
+
+ImagePlacement PlacementOf(const ViewSetup& v, int width, int height) {
+  ImagePlacement p;
+  p.right = v.right;
+  p.up = v.up;
+  if (width > 0 && height > 0) {
+    p.mm_per_pixel = v.perspective ? 2 * v.pivot_distance * v.tan_half_fov / height : 2 * v.half_width / width;
+  }
+  return p;
 }
 
 void ViewSetup::Ray(int px, int py, int width, int height, Vec3d& o_index, Vec3d& d_index, Vec3d* dir_world) const {

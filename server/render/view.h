@@ -22,6 +22,7 @@ struct ViewSetup {
   double half_width = 1, half_height = 1;  // orthographic: of the image plane, mm
   double tan_half_fov = 0;                 // perspective: tan(fov / 2); 0 for orthographic
   bool perspective = false;
+  double pivot_distance = 0;               // from the eye to the pivot along `forward`, mm
   // World (mm) -> voxel index: index = inv_axes * (p - origin).
   std::array<double, 9> inv_axes;
   // Index -> world for gradients: world gradient = inv_axes^T * index gradient.
@@ -60,6 +61,11 @@ inline constexpr double kTightMargin = 1.05;
 // InvalidArgument for a crop box outside the volume or a degenerate camera.
 absl::StatusOr<ViewSetup> MakeView(const VolumeGeometry& geometry, const RenderRequest& request);
 absl::StatusOr<ViewSetup> MakeView(const Study& study, const RenderRequest& request);
+
+// Where a `width` x `height` image cast with `view` lies (RenderImage::placement): its right
+// and up, and the pixel size at the focal plane (orthographic: 2 half_width / width;
+// perspective: 2 d tan(fov / 2) / height at the pivot's distance d, square pixels).
+ImagePlacement PlacementOf(const ViewSetup& view, int width, int height);
 
 }  // namespace voxcast
 

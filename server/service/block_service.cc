@@ -51,6 +51,7 @@ grpc::Status BlockServiceImpl::GetLayout(grpc::ServerContext* context, const v1:
     if (context->IsCancelled()) return absl::CancelledError("cancelled");
     response->set_codec(ToProto(f->codec));
     response->set_file_bytes(f->source->size());
+    ToProto(f->source_facts, *response->mutable_source());
     return AddUnits(*f, f->layout, response->mutable_units());
   };
   return Guarded(auth_, context, "voxcast.v1.BlockService/GetLayout", Action::kReadStudy, id,
@@ -65,6 +66,7 @@ grpc::Status BlockServiceImpl::GetCodebooks(grpc::ServerContext* context, const 
     VOXCAST_ASSIGN_OR_RETURN(auto f, fetch_.Open(id, call.codec));
     VOXCAST_ASSIGN_OR_RETURN(const std::vector<container::PlannedUnit> plan, UnitFetch::CodebookPlan(*f, call));
     if (context->IsCancelled()) return absl::CancelledError("cancelled");
+    ToProto(f->source_facts, *response->mutable_source());
     return AddUnits(*f, plan, response->mutable_units());
   };
   return Guarded(auth_, context, "voxcast.v1.BlockService/GetCodebooks", Action::kReadStudy, id,
@@ -89,6 +91,7 @@ absl::Status BlockServiceImpl::DoGetBricks(grpc::ServerContext* context, const v
   auto flush = [&]() -> absl::Status {
     if (message.units_size() == 0) return absl::OkStatus();
     if (context->IsCancelled()) return absl::CancelledError("cancelled");
+    ToProto(f->source_facts, *message.mutable_source());
     if (!writer->Write(message)) return absl::CancelledError("the client went away");
     message.Clear();
     message_bytes = 0;

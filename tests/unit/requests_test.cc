@@ -71,6 +71,11 @@ v1::RenderParams FullRenderParams(bool flow) {
   p.set_jpeg_quality(77);
   p.set_lossless(true);
   p.set_background("#1A2B3C");
+  v1::BurnInParams* burn = p.mutable_burn_in();
+  burn->set_no_lossy_label(true);
+  burn->set_orientation(true);
+  burn->set_scale_bar(true);
+  burn->set_source_label(true);
   p.set_no_keyimage(true);
   p.set_backend("cpu");
   p.set_view("left");

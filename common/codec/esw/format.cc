@@ -138,6 +138,16 @@ std::string SerializeIndex(const EswIndex& x) {
   return std::move(w.str());
 }
 
+std::optional<double> MaxErrorBound(const EswIndex& index) {
+  if (index.frames.empty()) return std::nullopt;
+  double bound = 0;
+  for (const FrameCoding& f : index.frames) {
+    if (f.correction_step == 0) return std::nullopt;
+    bound = std::max(bound, (f.correction_step - 1) / 2.0);
+  }
+  return bound;
+}
+
 absl::StatusOr<EswIndex> ParseIndex(absl::string_view bytes, uint64_t file_size) {
   Reader r(bytes, "ESW index");
   EswIndex x;

@@ -14,6 +14,7 @@
 #include <array>
 #include <cstdint>
 #include <cstring>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -157,6 +158,12 @@ absl::StatusOr<FrameCodebooks> ParseCodebooks(const FrameCoding& f, absl::string
 // against `file_size`; errors are DataLoss naming the field.
 std::string SerializeIndex(const EswIndex& index);
 absl::StatusOr<EswIndex> ParseIndex(absl::string_view bytes, uint64_t file_size);
+
+// The largest error (stored units) every frame's coding guarantees: an encode under
+// --max-error E codes each frame with correction_step 2 floor(E) + 1 and leaves no voxel
+// further than floor(E) = (step - 1) / 2 from the source (§13, max_error). nullopt when a
+// frame has no bound (step 0): nothing in the file says how far it may be.
+std::optional<double> MaxErrorBound(const EswIndex& index);
 
 // LSB-first bit packing for brick payloads.
 class BitWriter {

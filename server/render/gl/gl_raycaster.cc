@@ -526,6 +526,7 @@ class GlRayCaster final : public RenderBackend {
     }
     int64_t uploaded = 0;
     for (uint8_t u : uploaded_) uploaded += u;
+    out.placement = PlacementOf(view, req.width, req.height);
     out.stats.backend = name();
     out.stats.bricks_total = layout.count();
     out.stats.bricks_skipped = layout.count() - uploaded;
