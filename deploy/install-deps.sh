@@ -11,6 +11,7 @@ PACKAGES=(
   # medical formats and images
   libdcmtk-dev dcmtk libnifti2-dev libniftiio-dev libopenexr-dev libpng-dev libjpeg62-turbo-dev zlib1g-dev
   libwebp-dev  # WebP frames (server/render/image_io.h)
+  libfreetype-dev fonts-dejavu-core  # text burned into frames (server/render/overlay.h): FreeType, DejaVu Sans Bold
   # lossless entropy and peers measured in benchmarks
   libzstd-dev libcharls-dev libopenjp2-7-dev libzfp-dev
   # headless rendering

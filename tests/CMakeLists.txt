@@ -105,6 +105,13 @@ gtest_discover_tests(voxcast_render_test DISCOVERY_TIMEOUT 60)
 add_executable(voxcast_view_framing_test unit/view_framing_test.cc)
 target_link_libraries(voxcast_view_framing_test PRIVATE voxcast_render voxcast_api GTest::gtest_main)
 gtest_discover_tests(voxcast_view_framing_test DISCOVERY_TIMEOUT 60)
+# Orientation and scale of frames (issue 20 item 4) and what is burned into them: direction
+# letters, the named views' edges on straight, flipped and oblique acquisitions, mm per pixel,
+# the LOSSY label, edge letters and scale bar (FreeType).
+add_executable(voxcast_annotation_test unit/annotation_test.cc)
+target_link_libraries(voxcast_annotation_test PRIVATE voxcast_overlay voxcast_api voxcast_render voxcast_testing
+  GTest::gtest_main)
+gtest_discover_tests(voxcast_annotation_test DISCOVERY_TIMEOUT 60)
 # Frame codecs: straight alpha, backgrounds, JPEG/PNG/WebP decoded by their own libraries.
 add_executable(voxcast_image_codec_test unit/image_codec_test.cc)
 target_link_libraries(voxcast_image_codec_test PRIVATE voxcast_render voxcast_metrics GTest::gtest_main)
@@ -174,9 +181,9 @@ target_link_libraries(voxcast_block_service_test PRIVATE voxcast_block_service v
 gtest_discover_tests(voxcast_block_service_test DISCOVERY_TIMEOUT 60)
 
 add_executable(voxcast_render_service_test unit/brick_cache_test.cc unit/render_service_test.cc
-  unit/render_scheduler_test.cc)
+  unit/render_scheduler_test.cc unit/frame_source_test.cc)
 target_link_libraries(voxcast_render_service_test PRIVATE voxcast_render_service voxcast_client voxcast_store
-  voxcast_esw_encoder voxcast_keyblock_encoder voxcast_testing GTest::gtest_main)
+  voxcast_esw_encoder voxcast_keyblock_encoder voxcast_metrics voxcast_testing GTest::gtest_main)
 gtest_discover_tests(voxcast_render_service_test DISCOVERY_TIMEOUT 60)
 
 # Byte-flip and truncation sweeps over real encoded files (issue 7).

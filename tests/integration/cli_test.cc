@@ -283,6 +283,66 @@ TEST(VoxcastServerRender, BadFlagsAreOneLineErrors) {
   ExpectUsageError(RunCommand(bin + "/no/such/input.nrrd --crop 9,0,0,1,5,5" + out), "--crop", "render");
 }
 
+// A local render says what it read (docs/design.md): an original, or an .esw or .kbk file,
+// which is lossy (an ESW coded under --max-error E says its bound; nothing measured) and gets
+// the amber LOSSY label unless --no-lossy-label; the edges' patient directions and the pixel
+// size come with every frame, and the --burn-* flags burn them in.
+TEST(VoxcastServerRender, AnEncodedInputIsLossyAndLabelled) {
+  const std::string dir = MakeTempDir("cli_lossy");
+  Study s = testing::BlobPhantom<uint16_t>({40, 36, 24, 1}, VoxelType::kU16, 12, 0, 3000, 5);
+  s.modality = "CT";
+  s.rescale_intercept = -1000;
+  ASSERT_TRUE(WriteNrrd(s, dir + "/p.nrrd").ok());
+  const std::string server = ShellQuote(BinaryPath("voxcast-server"));
+  for (const std::string& enc : {std::string(" --codec esw ") + ShellQuote(dir + "/p.nrrd") + " " + ShellQuote(dir + "/p.esw"),
+                                 " --codec esw " + ShellQuote(dir + "/p.nrrd") + " " + ShellQuote(dir + "/bound.esw") +
+                                     " --max-error 3",
+                                 " --codec keyblock " + ShellQuote(dir + "/p.nrrd") + " " + ShellQuote(dir + "/p.kbk")}) {
+    RunResult r = RunCommand(server + " encode" + enc);
+    ASSERT_EQ(r.exit_code, 0) << r.err;
+  }
+  auto render = [&](const std::string& input, const std::string& flags, const std::string& out) {
+    RunResult r = RunCommand(server + " render " + ShellQuote(dir + "/" + input) + " --backend cpu --mode mip --size 128x96" +
+                             flags + " --out " + ShellQuote(dir + "/" + out));
+    EXPECT_EQ(r.exit_code, 0) << r.err;
+    return r.exit_code == 0 ? nlohmann::json::parse(r.out) : nlohmann::json::object();
+  };
+  nlohmann::json j = render("p.nrrd", "", "o.png");
+  EXPECT_EQ(j["source"], "original");
+  EXPECT_EQ(j["lossy"], false);
+  EXPECT_EQ(j["source_label"], "ORIGINAL");
+  EXPECT_EQ(j["edges"], nlohmann::json({{"left", "R"}, {"right", "L"}, {"top", "S"}, {"bottom", "I"}}));
+  EXPECT_GT(j["mm_per_pixel"].get<double>(), 0);
+  j = render("p.esw", "", "e.png");
+  EXPECT_EQ(j["source"], "esw");
+  EXPECT_EQ(j["lossy"], true);
+  EXPECT_EQ(j["source_label"], "LOSSY ESW");
+  EXPECT_FALSE(j.contains("max_abs_err")) << "a file holds no measured error";
+  EXPECT_FALSE(j.contains("max_abs_err_bound"));
+  j = render("bound.esw", "", "b.png");
+  EXPECT_EQ(j["lossy"], true);
+  EXPECT_EQ(j["max_abs_err_bound"], 3);
+  EXPECT_EQ(j["source_label"], "LOSSY ESW max err <= 3 HU");
+  j = render("p.kbk", "", "k.png");
+  EXPECT_EQ(j["source"], "keyblock");
+  EXPECT_EQ(j["lossy"], true);
+  // The label is burned into the top of the frame; switched off, the frame is as rendered.
+  render("p.esw", " --no-lossy-label", "e_plain.png");
+  const Rgba8Image labelled = ReadPng(dir + "/e.png").value(), plain = ReadPng(dir + "/e_plain.png").value();
+  int changed = 0, below = 0;
+  for (size_t i = 0; i < plain.rgba.size(); ++i) {
+    if (plain.rgba[i] == labelled.rgba[i]) continue;
+    ++changed;
+    below += i / 4 / 128 >= 96 / 4;
+  }
+  EXPECT_GT(changed, 50);
+  EXPECT_EQ(below, 0) << "pixels below the label's line changed";
+  render("p.nrrd", " --burn-orientation --burn-scale --burn-source", "o_all.png");
+  EXPECT_NE(ReadPng(dir + "/o_all.png")->rgba, ReadPng(dir + "/o.png")->rgba);
+  // Commands that write no frame of their own take no burn-in flags.
+  ExpectUsageError(RunCommand(server + " bench render --json --burn-scale"), "--burn-scale", "bench render");
+}
+
 using testing::ServerProcess;
 
 TEST(VoxcastServer, ServesServerInfoOnLoopbackAndStopsCleanly) {
@@ -299,7 +359,15 @@ TEST(VoxcastServer, ServesServerInfoOnLoopbackAndStopsCleanly) {
   ASSERT_TRUE(j["render_backend"].is_string() && j["renderer"].is_string()) << r.out;
   EXPECT_FALSE(j["render_backend"].get<std::string>().empty()) << r.out;
   EXPECT_FALSE(IsSoftwareRasterizer(j["renderer"].get<std::string>())) << r.out;
+  // What a frame at rest that names no codec is drawn from (serve --full-quality-source).
+  EXPECT_EQ(j["full_quality_source"], "original") << r.out;
   EXPECT_EQ(server.Stop(), 0);
+  ServerProcess best({"--full-quality-source", "best-encoding"});
+  ASSERT_GT(best.port(), 0);
+  r = RunCommand(ShellQuote(BinaryPath("voxcast")) + " --server 127.0.0.1:" + std::to_string(best.port()) + " server-info");
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  EXPECT_EQ(nlohmann::json::parse(r.out)["full_quality_source"], "best-encoding") << r.out;
+  EXPECT_EQ(best.Stop(), 0);
 }
 
 // The thin client against the real server: ingest, encode jobs, fetch with local decode,
@@ -365,8 +433,12 @@ TEST(VoxcastClient, IngestEncodeFetchRenderPlayDelete) {
   for (const std::string region : {"", " --region 5,3,2,40,37,19"}) {
     r = RunCommand(vc + "fetch " + id + " --codec esw --frame 2" + region + " --out " + ShellQuote(dir + "/fetched.nrrd"));
     ASSERT_EQ(r.exit_code, 0) << r.err;
-    EXPECT_LE(nlohmann::json::parse(r.out)["bytes_received"].get<uint64_t>(),
-              nlohmann::json::parse(r.out)["file_bytes"].get<uint64_t>());
+    j = nlohmann::json::parse(r.out);
+    EXPECT_LE(j["bytes_received"].get<uint64_t>(), j["file_bytes"].get<uint64_t>());
+    // The units name their source: the encode job measured its error.
+    EXPECT_EQ(j["source"], "esw") << r.out;
+    EXPECT_EQ(j["lossy"], true) << r.out;
+    EXPECT_GT(j["max_abs_err"].get<double>(), 0) << r.out;
     RunResult d = RunCommand(ShellQuote(BinaryPath("voxcast")) + " decode " + ShellQuote(store_file) + " " +
                              ShellQuote(dir + "/local.nrrd") + " --frame 2" + region);
     ASSERT_EQ(d.exit_code, 0) << d.err;
@@ -381,6 +453,20 @@ TEST(VoxcastClient, IngestEncodeFetchRenderPlayDelete) {
   EXPECT_GT(std::filesystem::file_size(dir + "/k.png"), 100u);
   r = RunCommand(vc + "render " + id + " --codec esw --mode mip --size 32x32 --out " + ShellQuote(dir + "/e.exr"));
   ASSERT_EQ(r.exit_code, 0) << r.err;
+  // Every frame's JSON line names its source (docs/design.md); a lossy one its measured error.
+  j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["source"], "esw") << r.out;
+  EXPECT_EQ(j["lossy"], true) << r.out;
+  EXPECT_GT(j["max_abs_err"].get<double>(), 0) << r.out;
+  EXPECT_TRUE(absl::StartsWith(j["source_label"].get<std::string>(), "LOSSY ESW max err ")) << r.out;
+  EXPECT_EQ(j["edges"]["right"], "L") << r.out;
+  // Naming no codec, a frame at rest is drawn from the original (serve's default policy).
+  r = RunCommand(vc + "render " + id + " --mode mip --size 32x32 --burn-orientation --out " + ShellQuote(dir + "/o.png"));
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  j = nlohmann::json::parse(r.out);
+  EXPECT_EQ(j["source"], "original") << r.out;
+  EXPECT_EQ(j["lossy"], false) << r.out;
+  EXPECT_FALSE(j.contains("max_abs_err")) << r.out;
   EXPECT_EQ(ReadBytes(dir + "/e.exr").substr(0, 4), std::string("\x76\x2f\x31\x01", 4)) << "EXR magic";
   // The client asks for the codec and its quality.
   r = RunCommand(vc + "render " + id + " --codec esw --mode mip --size 32x32 --quality 60 --out " + ShellQuote(dir + "/w.webp"));
@@ -388,9 +474,19 @@ TEST(VoxcastClient, IngestEncodeFetchRenderPlayDelete) {
   EXPECT_EQ(ReadBytes(dir + "/w.webp").substr(8, 4), "WEBP");
   ExpectUsageError(RunCommand(vc + "render " + id + " --quality 101 --out " + ShellQuote(dir + "/x.jpg")), "--quality", "render");
   ExpectUsageError(RunCommand(vc + "render " + id + " --format tiff --out " + ShellQuote(dir + "/x.png")), "tiff", "render");
-  r = RunCommand(vc + "play " + id + " --codec esw --size 32x32 --format webp --out-dir " + ShellQuote(dir + "/webp") + " --quiet");
+  r = RunCommand(vc + "play " + id + " --codec esw --size 32x32 --format webp --out-dir " + ShellQuote(dir + "/webp"));
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_TRUE(std::filesystem::exists(dir + "/webp/frame_0.webp"));
+  {
+    const std::vector<std::string> lines = absl::StrSplit(r.out, '\n', absl::SkipEmpty());
+    ASSERT_EQ(lines.size(), 5u) << r.out;  // four frames, then the summary
+    for (int i = 0; i < 4; ++i) {
+      const auto frame = nlohmann::json::parse(lines[i]);
+      EXPECT_EQ(frame["source"], "esw") << lines[i];
+      EXPECT_EQ(frame["lossy"], true) << lines[i];
+      EXPECT_GT(frame["max_abs_err"].get<double>(), 0) << lines[i];
+    }
+  }
   ExpectUsageError(RunCommand(vc + "render " + id + " --mode sideways --out " + ShellQuote(dir + "/x.png")), "mode", "render");
   ExpectOneLineError(RunCommand(vc + "render " + id + " --frame 9 --out " + ShellQuote(dir + "/x.png")), "frame");
 

@@ -78,6 +78,16 @@ ScopedTempDir::~ScopedTempDir() {
   if (!path_.empty()) std::filesystem::remove_all(path_, ec);
 }
 
+ScopedEnv::ScopedEnv(std::string name, const std::string& value) : name_(std::move(name)) {
+  if (const char* old = std::getenv(name_.c_str())) old_ = old;
+  setenv(name_.c_str(), value.c_str(), 1);
+}
+
+ScopedEnv::~ScopedEnv() {
+  if (old_) setenv(name_.c_str(), old_->c_str(), 1);
+  else unsetenv(name_.c_str());
+}
+
 void ExpectSameVoxels(const Study& a, const Study& b) {
   ASSERT_EQ(a.dims(), b.dims());
   ASSERT_EQ(a.type(), b.type());

@@ -76,6 +76,19 @@ class ScopedTempDir {
   std::string path_;
 };
 
+// An environment variable set to `value` while the object lives, then as it was.
+class ScopedEnv {
+ public:
+  ScopedEnv(std::string name, const std::string& value);
+  ~ScopedEnv();
+  ScopedEnv(const ScopedEnv&) = delete;
+  ScopedEnv& operator=(const ScopedEnv&) = delete;
+
+ private:
+  std::string name_;
+  std::optional<std::string> old_;
+};
+
 // Same dims, type and voxels, frame by frame (GoogleTest failures naming the frame).
 void ExpectSameVoxels(const Study& a, const Study& b);
 

@@ -364,6 +364,56 @@ TEST_F(BlockServiceTest, LayoutIsWhatTheReaderOpens) {
   }
 }
 
+// Every answer names the encoding its units are of (issue 20 item 5): the codec and its
+// parameters, lossy or not, the catalog's measured maximum error and PSNR; the client's
+// FetchStats carries what the layout said.
+TEST_F(BlockServiceTest, EveryAnswerNamesItsSource) {
+  const std::string id = store_->Add(Study::Create({70, 45, 37, 6}, VoxelType::kU16).value(), "measured").value().id;
+  StoredEncoding e = Encoding(StoredCodec::kEsw);
+  e.params = {{"gop", "4"}, {"codebook_bits", "8"}};
+  e.max_abs_err = 37;
+  e.psnr_range_db = 51.5;
+  ASSERT_TRUE(store_->AddEncoding(id, e, testing::ReadBytes(PathOf(both_, StoredCodec::kEsw))).ok());
+  auto expect_source = [](const v1::SourceInfo& s, const std::string& what) {
+    EXPECT_EQ(s.codec(), v1::CODEC_ESW) << what;
+    EXPECT_TRUE(s.lossy()) << what;
+    EXPECT_EQ(s.max_abs_err(), 37) << what;
+    EXPECT_EQ(s.psnr_range_db(), 51.5) << what;
+    EXPECT_EQ(s.params_size(), 2) << what;
+    EXPECT_EQ(s.params().at("gop"), "4") << what;
+    EXPECT_EQ(s.label(), "LOSSY ESW max err 37") << what;
+  };
+  auto stub = Stub(/*small=*/true);  // several GetBricks messages
+  {
+    grpc::ClientContext ctx;
+    v1::GetLayoutRequest req;
+    req.set_study_id(id);
+    v1::Layout layout;
+    ASSERT_TRUE(stub->GetLayout(&ctx, req, &layout).ok());
+    expect_source(layout.source(), "layout");
+  }
+  v1::GetBricksRequest req;
+  req.set_study_id(id);
+  req.set_codec(v1::CODEC_ESW);
+  req.set_frame(1);
+  {
+    grpc::ClientContext ctx;
+    v1::Units units;
+    ASSERT_TRUE(stub->GetCodebooks(&ctx, req, &units).ok());
+    expect_source(units.source(), "codebooks");
+  }
+  grpc::ClientContext ctx;
+  auto reader = stub->GetBricks(&ctx, req);
+  v1::Units units;
+  int messages = 0;
+  while (reader->Read(&units)) expect_source(units.source(), absl::StrCat("bricks message ", ++messages));
+  ASSERT_TRUE(reader->Finish().ok());
+  EXPECT_GT(messages, 1);
+  FetchStats stats;
+  ASSERT_TRUE(FetchFrame(*stub, id, v1::CODEC_UNSPECIFIED, 1, std::nullopt, seconds(30), &stats).ok());
+  expect_source(stats.source, "the client's stats");
+}
+
 TEST_F(BlockServiceTest, MessagesKeepTheirBudgetAndLargeUnitsComeInPieces) {
   // The small server's budget is 4 KiB: KeyBlock chunks (8x8x6 u16 records, 772 bytes
   // each) are larger and come in pieces; the decode is still the server's.
