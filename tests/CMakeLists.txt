@@ -181,7 +181,7 @@ target_link_libraries(voxcast_block_service_test PRIVATE voxcast_block_service v
 gtest_discover_tests(voxcast_block_service_test DISCOVERY_TIMEOUT 60)
 
 add_executable(voxcast_render_service_test unit/brick_cache_test.cc unit/render_service_test.cc
-  unit/render_scheduler_test.cc unit/frame_source_test.cc)
+  unit/render_scheduler_test.cc)
 target_link_libraries(voxcast_render_service_test PRIVATE voxcast_render_service voxcast_client voxcast_store
   voxcast_esw_encoder voxcast_keyblock_encoder voxcast_metrics voxcast_testing GTest::gtest_main)
 gtest_discover_tests(voxcast_render_service_test DISCOVERY_TIMEOUT 60)

@@ -265,7 +265,6 @@ std::string RenderEngine::FillFrame(RenderImage& image, const RenderCall& call, 
 }
 
 // The frame `call` asks for, at half its width and height, from the volume's coarse level.
-
 absl::StatusOr<FrameResult> RenderEngine::RenderFromCoarse(const RenderCall& call, Volume& volume,
                                                            Clock::time_point t_call, double open_ms) {
   Volume* vol = &volume;
