@@ -55,9 +55,12 @@ class Font {
         if (FT_Get_Kerning(face_, previous, index, FT_KERNING_DEFAULT, &k) == 0) pen += static_cast<int>(k.x >> 6);
       }
       previous = index;
-      if (FT_Load_Glyph(face_, index, FT_LOAD_RENDER) != 0) continue;  // a character the font lacks: a gap
+      // Outlines only: an embedded bitmap strike may be 1 bit a pixel, which the copy below
+      // does not read. A glyph that does not render is a gap.
+      if (FT_Load_Glyph(face_, index, FT_LOAD_RENDER | FT_LOAD_NO_BITMAP) != 0) continue;
       const FT_GlyphSlot g = face_->glyph;
       const FT_Bitmap& b = g->bitmap;
+      if (b.pixel_mode != FT_PIXEL_MODE_GRAY || b.pitch < static_cast<int>(b.width)) continue;
       Glyph out{pen + g->bitmap_left, ascent - g->bitmap_top, static_cast<int>(b.width), static_cast<int>(b.rows), {}};
       out.gray.resize(static_cast<size_t>(out.w) * out.h);
       for (int y = 0; y < out.h; ++y) {
