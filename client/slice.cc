@@ -15,6 +15,7 @@
 #include "client/lib/fetch.h"
 #include "common/base/status_macros.h"
 #include "common/codec/esw/decoder.h"
+#include "common/codec/esw/format.h"
 #include "common/codec/keyblock/decoder.h"
 #include "common/mpr/slice.h"
 #include "common/mpr/window.h"
@@ -22,8 +23,10 @@
 #include "common/volume/volume_io.h"
 #include "server/api/requests.h"
 #include "server/api/results.h"
+#include "server/api/source_facts.h"
 #include "server/engine/frame_encoding.h"
 #include "server/render/image_io.h"
+#include "server/render/overlay.h"
 
 namespace voxcast {
 namespace {
@@ -90,6 +93,10 @@ absl::StatusOr<RenderCall> SliceCallFromFlags(const CliArgs& a, const std::strin
     call.view.level = l;
   }
   call.window_preset = a.Get("preset");
+  call.burn_in.lossy_label = !a.Has("no-lossy-label");
+  call.burn_in.orientation = a.Has("burn-orientation");
+  call.burn_in.scale_bar = a.Has("burn-scale");
+  call.burn_in.source_label = a.Has("burn-source");
   if (a.Has("quality") && !absl::SimpleAtoi(a.Get("quality"), &call.jpeg_quality)) return absl::InvalidArgumentError("--quality");
   const std::string out = a.Get("out");
   call.format = out.ends_with(".jpg") || out.ends_with(".jpeg") ? FrameFormat::kJpeg : FrameFormat::kPng;
@@ -108,9 +115,7 @@ absl::StatusOr<std::optional<mpr::Window>> GivenWindow(const RenderCall& call, c
 // crosses decoded from compressed units (a local .esw / .kbk, or units fetched from a server).
 struct SliceSource {
   Study geometry;  // the whole frame's grid (no voxels needed)
-  std::string codec = "original";
-  bool lossy = false;
-  std::optional<double> max_abs_err, psnr_range_db;
+  SourceFacts facts;  // what the voxels are (the catalog's measured error, or a file's bound)
   // Decodes the box of frame t the plane reads.
   std::function<absl::StatusOr<Study>(int64_t t, const Box& box)> decode;
   uint64_t bytes_received = 0;
@@ -121,16 +126,15 @@ absl::StatusOr<SliceSource> LocalSource(const std::string& path, const std::stri
   if (esw::IsEswFile(path)) {
     VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<esw::EswReader> r, esw::EswReader::OpenFile(path));
     src.geometry = Study::Shell(r->metadata(), r->dims(), r->type());
-    src.codec = "esw";
-    src.lossy = true;
+    src.facts = FileSourceFacts(StoredCodec::kEsw, esw::MaxErrorBound(r->index()), src.geometry.rescale_slope,
+                                src.geometry.modality);
     src.decode = [r](int64_t t, const Box& b) { return r->DecodeRegion(t, b); };
     return src;
   }
   if (keyblock::IsKeyBlockFile(path)) {
     VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<keyblock::KeyBlockReader> r, keyblock::KeyBlockReader::OpenFile(path));
     src.geometry = Study::Shell(r->metadata(), r->index().dims, r->index().type);
-    src.codec = "keyblock";
-    src.lossy = true;
+    src.facts = FileSourceFacts(StoredCodec::kKeyBlock, std::nullopt, src.geometry.rescale_slope, src.geometry.modality);
     src.decode = [r](int64_t t, const Box& b) { return r->DecodeRegion(t, b); };
     return src;
   }
@@ -139,6 +143,7 @@ absl::StatusOr<SliceSource> LocalSource(const std::string& path, const std::stri
   VOXCAST_ASSIGN_OR_RETURN(Study study, LoadStudy(path, o));
   auto whole = std::make_shared<Study>(std::move(study));
   src.geometry = *whole;
+  src.facts = FileSourceFacts(StoredCodec::kOriginal, std::nullopt, whole->rescale_slope, whole->modality);
   src.decode = [whole](int64_t t, const Box& b) -> absl::StatusOr<Study> {
     if (b != WholeFrame(whole->dims())) {
       // The study is in memory: cut the box out of it.
@@ -172,11 +177,16 @@ absl::StatusOr<SliceSource> RemoteSource(VoxcastClient& c, const std::string& st
   *received += st.bytes_received;
   SliceSource src;
   src.geometry = Study::Shell(corner, Dims{info.dims(0), info.dims(1), info.dims(2), info.dims(3)}, corner.type());
-  src.codec = st.codec == v1::CODEC_KEYBLOCK ? "keyblock" : "esw";
-  src.lossy = true;
+  // The encoding fetched, with the error the server measured when it encoded it.
+  StoredEncoding fetched_encoding;
+  fetched_encoding.codec = st.codec == v1::CODEC_KEYBLOCK ? StoredCodec::kKeyBlock : StoredCodec::kEsw;
   for (const v1::Encoding& e : info.encodings()) {
-    if (e.codec() == st.codec) src.max_abs_err = e.max_abs_err(), src.psnr_range_db = e.psnr_range_db();
+    if (e.codec() != st.codec) continue;
+    fetched_encoding.params = {e.params().begin(), e.params().end()};
+    fetched_encoding.max_abs_err = e.max_abs_err();
+    fetched_encoding.psnr_range_db = e.psnr_range_db();
   }
+  src.facts = SourceFactsOf(fetched_encoding, src.geometry.rescale_slope, src.geometry.modality);
   VoxcastClient* client = &c;
   const v1::Codec fetched = st.codec;
   src.decode = [client, study_id, fetched, received](int64_t t, const Box& b) -> absl::StatusOr<Study> {
@@ -192,7 +202,8 @@ absl::StatusOr<SliceSource> RemoteSource(VoxcastClient& c, const std::string& st
 // The slice image file (grey PNG or JPEG) or its values (NRRD: float stored values on the
 // plane's own grid, the rescale kept; pixels outside the volume get the slice's minimum).
 absl::Status WriteSlice(const std::string& out, const RenderCall& call, const mpr::SlicePlane& plane,
-                        const mpr::SliceSamples& samples, const Study& geometry, const std::vector<uint8_t>& grey) {
+                        const mpr::SliceSamples& samples, const Study& geometry, const std::vector<uint8_t>& grey,
+                        const SourceFacts& facts) {
   if (out.ends_with(".nrrd") || out.ends_with(".nrrd.gz")) {
     VOXCAST_ASSIGN_OR_RETURN(Study s, Study::Create(Dims{plane.width, plane.height, 1, 1}, VoxelType::kF32));
     float lowest = std::numeric_limits<float>::max();
@@ -210,13 +221,20 @@ absl::Status WriteSlice(const std::string& out, const RenderCall& call, const mp
     s.origin = plane.PixelToPatient(0, 0);
     return WriteNrrd(s, out, {.gzip = out.ends_with(".gz")});
   }
-  // PNG: 8-bit grey, the windowed values themselves; JPEG through the frame encoder.
+  // PNG: 8-bit grey, the windowed values themselves, unless something is burned in (the
+  // LOSSY label is amber): then RGB; JPEG through the frame encoder.
+  RenderImage image = GreyRenderImage(plane.width, plane.height, grey);
+  const FrameAnnotations annotations =
+      AnnotationsOf(facts, ImagePlacement{plane.right, {-plane.down[0], -plane.down[1], -plane.down[2]}, plane.column_mm});
+  const BurnIn& b = call.burn_in;
+  const bool burns = (b.lossy_label && facts.lossy) || b.orientation || b.scale_bar || b.source_label;
+  if (burns) VOXCAST_RETURN_IF_ERROR(BurnInAnnotations(image, annotations, b));
   std::string bytes;
-  if (call.format == FrameFormat::kPng) {
+  if (call.format == FrameFormat::kPng && !burns) {
     VOXCAST_ASSIGN_OR_RETURN(bytes, EncodeGreyPng(grey.data(), plane.width, plane.height));
   } else {
     FrameFormat format;
-    VOXCAST_ASSIGN_OR_RETURN(bytes, EncodeFrame(GreyRenderImage(plane.width, plane.height, grey), call, false, format));
+    VOXCAST_ASSIGN_OR_RETURN(bytes, EncodeFrame(image, call, false, format));
   }
   std::ofstream file(out, std::ios::binary | std::ios::trunc);
   file.write(bytes.data(), static_cast<std::streamsize>(bytes.size()));
@@ -255,13 +273,14 @@ int LocalSlice(const CliArgs& a, RenderCall call, SliceSource src, const std::st
       mpr::ChooseSliceWindow(*given, call.window_preset, g.modality, samples->stored, g.rescale_slope, g.rescale_intercept);
   const std::vector<uint8_t> grey = mpr::GreyPixels(samples->stored, w, g.rescale_slope, g.rescale_intercept);
   const std::string out = a.Get("out");
-  if (absl::Status s = WriteSlice(out, call, *plane, *samples, g, grey); !s.ok()) return Fail(s);
+  if (absl::Status s = WriteSlice(out, call, *plane, *samples, g, grey, src.facts); !s.ok()) return Fail(s);
   nlohmann::json j = {{"input", name},
                       {"path", a.Has("server") ? "local decode of fetched units" : "local"},
                       {"backend", "cpu"},
                       {"renderer", "voxcast MPR sampler"},
-                      {"source", src.codec},
-                      {"lossy", src.lossy},
+                      {"source", StoredCodecName(src.facts.codec)},
+                      {"lossy", src.facts.lossy},
+                      {"source_label", src.facts.label},
                       {"frame", call.view.frame},
                       {"width", plane->width},
                       {"height", plane->height},
@@ -274,8 +293,8 @@ int LocalSlice(const CliArgs& a, RenderCall call, SliceSource src, const std::st
                       {"region", {box.lo[0], box.lo[1], box.lo[2], box.hi[0], box.hi[1], box.hi[2]}},
                       {"ms", MsSince(t0)},
                       {"out", out}};
-  if (src.max_abs_err) j["max_abs_err"] = *src.max_abs_err;
-  if (src.psnr_range_db) j["psnr_range_db"] = *src.psnr_range_db;
+  if (src.facts.lossy && src.facts.max_abs_err > 0) j["max_abs_err"] = src.facts.max_abs_err;
+  if (src.facts.psnr_range_db > 0) j["psnr_range_db"] = src.facts.psnr_range_db;
   if (received) j["bytes_received"] = *received;
   std::cout << j.dump() << std::endl;
   return 0;
@@ -413,10 +432,12 @@ std::vector<CommandSpec> SliceCommands() {
                   "      [--centre X,Y,Z (mm)] [--pixel-mm MM (default native)] [--size WxH] [--slab MM --mode avg|mip|minip]\n"
                   "      [--window W --level L | --preset lung|mediastinum|bone|brain|abdomen|liver|auto] [--frame T]\n"
                   "      [--codec esw|keyblock|original] [--on-server] --out FILE.png|.jpg|.nrrd\n"
+                  "      [--no-lossy-label] [--burn-orientation] [--burn-scale] [--burn-source]\n"
                   "      a slice at native spacing: of a local FILE (any input format, .esw/.kbk decoded region by\n"
                   "      region), or of a stored STUDY from the compressed units the slab crosses, decoded here\n"
                   "      (--on-server: rendered by the server)\n");
-    WithSliceFlags(c).Positionals("a STUDY id or FILE", 1, 1).Switches({"on-server"})
+    WithSliceFlags(c).Positionals("a STUDY id or FILE", 1, 1)
+        .Switches({"on-server", "no-lossy-label", "burn-orientation", "burn-scale", "burn-source"})
         .Extensions("out", {".png", ".jpg", ".jpeg", ".nrrd", ".nrrd.gz"})
         .Required("out", "--out FILE.png|.jpg|.nrrd");
     out.push_back(std::move(c));

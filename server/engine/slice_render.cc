@@ -8,6 +8,7 @@
 #include "common/base/status_macros.h"
 #include "common/mpr/slice.h"
 #include "common/mpr/window.h"
+#include "server/api/source_facts.h"
 #include "server/engine/frame_encoding.h"
 #include "server/engine/render_engine.h"
 
@@ -28,7 +29,9 @@ absl::StatusOr<mpr::SliceSamples> Samples(Volume& vol, const mpr::SlicePlane& pl
 absl::StatusOr<FrameResult> RenderEngine::RenderSlice(RenderCall call, bool coarse) {
   const auto t_call = Clock::now();
   VOXCAST_RETURN_IF_ERROR(ValidateRenderView(call));
-  VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<Volume> vol, volumes_->Open(call.study_id, call.codec));
+  // At rest and naming no codec: the original where the policy says so (OriginalAtRest).
+  VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<Volume> vol,
+                           volumes_->Open(call.study_id, call.codec, OriginalAtRest(call, coarse)));
   const double open_ms = MsSince(t_call);
   VOXCAST_RETURN_IF_ERROR(ValidateRenderCall(call, vol->facts(), TfSources::kPresetOrJson));
   const auto t_plan = Clock::now();
@@ -49,29 +52,28 @@ absl::StatusOr<FrameResult> RenderEngine::RenderSlice(RenderCall call, bool coar
   const auto t_grey = Clock::now();
   const mpr::Window window = mpr::ChooseSliceWindow(NamedWindow(call), call.window_preset, study.modality,
                                                     samples.stored, study.rescale_slope, study.rescale_intercept);
-  const RenderImage image = GreyRenderImage(plane.width, plane.height,
+  RenderImage image = GreyRenderImage(plane.width, plane.height,
                                       mpr::GreyPixels(samples.stored, window, study.rescale_slope, study.rescale_intercept));
   const double grey_ms = MsSince(t_grey);
+  image.stats.ms = plan_ms + bricks_ms + grey_ms;
+  image.stats.bricks_total = vol->original ? 0 : samples.bricks_total;
+  image.stats.bricks_skipped = vol->original ? 0 : samples.bricks_total - samples.bricks_needed;
+  image.placement = ImagePlacement{plane.right, {-plane.down[0], -plane.down[1], -plane.down[2]}, plane.column_mm};
 
   FrameResult out;
+  // The frame's facts and the burn-in (the LOSSY label of a lossy source, and what the call asks).
+  const std::string burn_note = FillFrame(image, call,
+                                          SourceFactsOf(vol->encoding, study.rescale_slope, vol->info.modality),
+                                          "cpu", "voxcast MPR sampler", out);
   const auto t_encode = Clock::now();
   VOXCAST_ASSIGN_OR_RETURN(out.image, EncodeFrame(image, call, coarse, out.format));
   out.encode_ms = MsSince(t_encode);
   out.frame = call.view.frame;
-  out.width = plane.width;
-  out.height = plane.height;
-  out.backend = "cpu";
-  out.renderer = "voxcast MPR sampler";
+  out.note = burn_note;
   out.method = "slice";
-  out.server = instance_;
   out.coarse = coarse;
-  out.bricks_total = vol->original ? 0 : samples.bricks_total;
-  out.bricks_skipped = vol->original ? 0 : samples.bricks_total - samples.bricks_needed;
   out.cache_hits = after.hits - before.hits;
   out.cache_misses = after.misses - before.misses;
-  out.render_ms = plan_ms + bricks_ms + grey_ms;
-  out.edges = plane.edges();
-  out.mm_per_pixel = plane.column_mm;
   out.slice = SliceFrameGeometry{plane.centre, plane.right, plane.down, plane.normal, plane.column_mm, plane.row_mm,
                                  plane.slab_mm};
   out.window = {{window.width, window.centre}};
@@ -96,7 +98,10 @@ absl::StatusOr<FrameResult> RenderEngine::RenderSlice(RenderCall call, bool coar
 
 absl::StatusOr<MeasureResult> RenderEngine::Measure(const MeasureCall& call) {
   VOXCAST_RETURN_IF_ERROR(ValidateMeasureCall(call));
-  VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<Volume> vol, volumes_->Open(call.study_id, call.codec));
+  // Values at rest, naming no codec: from the original where the policy says so.
+  const bool original = call.codec == EncodingChoice::kNewest &&
+                        options_.full_quality_source == FullQualitySource::kOriginal;
+  VOXCAST_ASSIGN_OR_RETURN(std::shared_ptr<Volume> vol, volumes_->Open(call.study_id, call.codec, original));
   VOXCAST_RETURN_IF_ERROR(CheckFrame(vol->study().dims(), call.frame));
   const Study& study = vol->study();
   MeasureResult out;
@@ -125,6 +130,7 @@ absl::StatusOr<MeasureResult> RenderEngine::Measure(const MeasureCall& call) {
     out.values.push_back(stored * study.rescale_slope + study.rescale_intercept);
   }
   out.unit = absl::EqualsIgnoreCase(study.modality, "CT") ? "HU" : "";
+  out.source = SourceFactsOf(vol->encoding, study.rescale_slope, vol->info.modality);
   std::vector<mpr::Vec3> path = out.patient_points;
   if (call.polygon) {
     VOXCAST_ASSIGN_OR_RETURN(out.area_mm2, mpr::PolygonAreaMm2(path));

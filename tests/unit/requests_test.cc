@@ -75,6 +75,11 @@ v1::RenderParams FullRenderParams(bool flow) {
   p.set_jpeg_quality(77);
   p.set_lossless(true);
   p.set_background("#1A2B3C");
+  v1::BurnInParams* burn = p.mutable_burn_in();
+  burn->set_no_lossy_label(true);
+  burn->set_orientation(true);
+  burn->set_scale_bar(true);
+  burn->set_source_label(true);
   p.set_no_keyimage(true);
   p.set_backend("cpu");
   p.set_view("left");
@@ -105,7 +110,7 @@ v1::RenderParams FullRenderParams(bool flow) {
 TEST(Requests, RenderParamsRoundTripEveryField) {
   const v1::RenderParams p = FullRenderParams(false);
   // A slice excludes DVR, flow and cluster transfer functions: RenderParamsSliceRoundTrips.
-  ExpectEveryFieldSet(p, "RenderParams", {"RenderParams.slice", "RenderParams.burn_in"});
+  ExpectEveryFieldSet(p, "RenderParams", {"RenderParams.slice"});
   auto c = RenderCallFromProto(p);
   ASSERT_TRUE(c.ok()) << c.status();
   EXPECT_EQ(c->view.camera.azimuth_deg, 30.123456789012345);  // not 6 significant digits
