@@ -704,7 +704,7 @@ CommandSpec Remote(std::string name, std::string usage) {
 
 // The flags ParamsFrom reads; `mode`: whether --mode is the caller's (flow draws over a MIP).
 CommandSpec& WithViewOptions(CommandSpec& c, bool mode) {
-  c.Text({"size", "crop", "tf", "cluster-tf", "cluster-opacity", "background-colour"})
+  c.Text({"size", "crop", "tf", "cluster-tf", "cluster-opacity", "background-colour", "window-preset"})
       .Choices("view", {"anterior", "posterior", "left", "right", "superior", "inferior"})
       .Choices("fit", {"visible", "tight", "box"})
       .Numbers({"azimuth", "elevation", "zoom", "fov", "window", "level", "step", "bandwidth-lh"})
@@ -762,6 +762,7 @@ std::vector<CommandSpec> RemoteCommands() {
                            "      [--view anterior|posterior|left|right|superior|inferior] [--azimuth DEG --elevation DEG]\n"
                            "      [--zoom Z] [--fit visible|tight|box] [--perspective [--fov DEG]] [--tf PRESET|FILE.json]\n"
                            "      [--backend cpu|egl|osmesa] [--frame T] [--crop x0,y0,z0,x1,y1,z1] [--window W --level L]\n"
+                           "      [--window-preset lung|mediastinum|bone|brain|abdomen|liver|auto (MIP default: auto)]\n"
                            "      [--step S] [--no-shading] [--no-jitter] [--no-keyimage] [--codec esw|keyblock|original]\n"
                            "      [--format jpeg|png|webp|exr (default: --out's type)] [--quality 1..100 (JPEG, WebP; 85)]\n"
                            "      [--lossless (WebP)] [--background-colour #RRGGBB|transparent (default #000000)]\n"

@@ -8,6 +8,7 @@
 #include "absl/strings/numbers.h"
 #include "absl/strings/str_cat.h"
 #include "absl/strings/str_split.h"
+#include "common/mpr/window.h"
 #include "common/base/status_macros.h"
 #include "server/render/render_cli.h"
 
@@ -127,6 +128,7 @@ absl::StatusOr<RenderCall> RenderCallFromFlags(const CliArgs& args) {
   c.burn_in.source_label = args.Has("burn-source");
   c.backend = args.Get("backend");
   c.tf = args.Get("tf");
+  c.window_preset = args.Get("window-preset");
   if (args.options.count("frame") && !absl::SimpleAtoi(args.Get("frame"), &r.frame)) {
     return absl::InvalidArgumentError(absl::StrCat("--frame '", args.Get("frame"), "' is not an integer"));
   }
@@ -168,6 +170,12 @@ absl::StatusOr<RenderRequest> RenderRequestFromArgs(const CliArgs& args, const S
 absl::StatusOr<RenderRequest> RenderRequestFromArgs(const CliArgs& args, int64_t frames, const std::string& modality) {
   VOXCAST_ASSIGN_OR_RETURN(RenderCall c, RenderCallFromFlags(args));
   VOXCAST_RETURN_IF_ERROR(AsFlagError(ValidateRenderCall(c, StudyFacts{frames, modality}, TfSources::kPresetJsonOrFile)));
+  // A named window preset is a window/level here ("auto" is the engine's post-pass).
+  if (!c.window_preset.empty() && c.window_preset != "auto" && !c.view.window) {
+    VOXCAST_ASSIGN_OR_RETURN(const mpr::WindowPreset p, mpr::FindWindowPreset(c.window_preset, modality));
+    c.view.window = p.width;
+    c.view.level = p.centre;
+  }
   return c.view;
 }
 

@@ -14,7 +14,7 @@ namespace voxcast {
 const std::set<std::string>& RenderValuedOptions() {
   static const auto* s = new std::set<std::string>{"mode", "out", "size", "view", "azimuth", "elevation", "zoom",
                                                    "fit", "fov", "tf", "backend", "frame", "crop", "window",
-                                                   "level", "step", "ert", "threads"};
+                                                   "level", "window-preset", "step", "ert", "threads"};
   return *s;
 }
 

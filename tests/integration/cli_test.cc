@@ -316,9 +316,10 @@ TEST(VoxcastServerRender, AnEncodedInputIsLossyAndLabelled) {
   j = render("p.esw", "", "e.png");
   EXPECT_EQ(j["source"], "esw");
   EXPECT_EQ(j["lossy"], true);
-  EXPECT_EQ(j["source_label"], "LOSSY ESW");
+  // The default coding bounds every voxel's error (1/16 of the range): the file says so.
+  EXPECT_TRUE(absl::StartsWith(j["source_label"].get<std::string>(), "LOSSY ESW max err <= ")) << j;
   EXPECT_FALSE(j.contains("max_abs_err")) << "a file holds no measured error";
-  EXPECT_FALSE(j.contains("max_abs_err_bound"));
+  EXPECT_GT(j.value("max_abs_err_bound", 0.0), 0) << j;
   j = render("bound.esw", "", "b.png");
   EXPECT_EQ(j["lossy"], true);
   EXPECT_EQ(j["max_abs_err_bound"], 3);
