@@ -190,13 +190,14 @@ CommandLine Build() {
   }
   {
     CommandSpec c("bench codec",
-                  "bench codec [--input PATH] --json [--suite all|faithful|sweeps|motion|peers] [--max-frames N]\n"
-                  "       [--worst-cubes N] [ESW flags of encode] ESW and its peers: ratio, error (PSNR, p99,\n"
+                  "bench codec [--input PATH] --json [--suite all|faithful|sweeps|motion|peers|speckle]\n"
+                  "       [--max-frames N] [--worst-cubes N] [ESW flags of encode]\n"
+                  "                                               ESW and its peers: ratio, error (PSNR, p99,\n"
                   "                                               p99.9, max, 4^3 cubes over the bound), times\n");
     c.Positionals("no arguments", 0, 0)
         .Text({"input"})
         .Switches({"json"})
-        .Choices("suite", {"all", "faithful", "sweeps", "motion", "peers"})
+        .Choices("suite", {"all", "faithful", "sweeps", "motion", "peers", "speckle"})
         .Text(CodecBenchValuedOptions())
         .Integers({"max-frames", "worst-cubes"})
         .Text(EswValuedOptionNames())

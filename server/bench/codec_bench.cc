@@ -15,6 +15,7 @@
 #include "common/base/cli.h"
 #include "common/base/status_macros.h"
 #include "common/codec/container/byte_source.h"
+#include "common/codec/container/metadata.h"
 #include "common/codec/esw/decoder.h"
 #include "common/codec/esw/encoder.h"
 #include "common/metrics/metrics.h"
@@ -98,8 +99,10 @@ absl::StatusOr<json> RunEsw(const Dataset& d, const std::string& codec, const es
   VOXCAST_ASSIGN_OR_RETURN(esw::EswEncodeStats st, esw::EncodeEsw(d.study, o, bytes));
   VOXCAST_ASSIGN_OR_RETURN(auto reader, esw::EswReader::Open(container::MemorySource(bytes, d.name + ".esw")));
   // Decoded into a buffer allocated (and touched) before the clock starts, as the peers do.
+  // With the file's metadata, as the reader's own studies have it: its rescale is what the
+  // error compares in (a bare study's identity rescale put the chest CT's HU 1000 off).
   VOXCAST_ASSIGN_OR_RETURN(Study decoded, Study::Create(d.study.dims(), d.study.type()));
-  decoded.bits_stored = d.study.bits_stored;
+  container::CopyStudyMetadata(reader->metadata(), {0, 0, 0}, 0, d.study.dims().t, decoded);
   auto t0 = Clock::now();
   for (int64_t t = 0; t < d.study.dims().t; ++t) {
     VOXCAST_RETURN_IF_ERROR(reader->DecodeInto(t, WholeFrame(d.study.dims()), decoded, t));
@@ -408,6 +411,33 @@ void Motion(const Dataset& d, const esw::EswOptions& base, bool with_fs) {
   }
 }
 
+// The speckle of issue 20 (docs/results/esw.md, "Speckle"): the thesis's scheme at the
+// shipped settings (motion-compensated on 4-D data) against the same with the error bound
+// at 1/32, 1/16 (the default) and 1/8 of the range, and JPEG 2000 at the default's ratio.
+// With --worst-cubes N every line lists where its worst cubes are.
+void Speckle(const Dataset& d, const esw::EswOptions& base) {
+  Report(RunEsw(d, "esw", base, {{"experiment", "speckle"}}), d, "esw");
+  double cr = 0;
+  for (double frac : {1.0 / 32, esw::kDefaultMaxErrorOfRange, 1.0 / 8}) {
+    esw::EswOptions o = base;
+    o.max_error = -1;
+    o.max_error_of_range = frac;
+    auto j = RunEsw(d, "esw+bound", o, {{"experiment", "speckle"}});
+    if (j.ok() && frac == esw::kDefaultMaxErrorOfRange) cr = (*j)["cr"].get<double>();
+    Report(j, d, "esw+bound");
+  }
+  if (cr > 1) {
+    auto jp = bench::RunOpenJpeg(d.study, cr);
+    if (jp.ok()) {
+      json j = PeerRow(d, *jp);
+      j["experiment"] = "speckle";
+      Emit(j);
+    } else {
+      Report(jp.status(), d, "openjpeg");
+    }
+  }
+}
+
 }  // namespace
 
 const std::set<std::string>& CodecBenchValuedOptions() {
@@ -455,6 +485,10 @@ int RunCodecBench(const CliArgs& args) {
       std::cerr << "voxcast-server: " << d.status().message() << "\n";
       return 1;
     }
+    if (suite == "speckle") {
+      Speckle(*d, base);
+      return 0;
+    }
     if (d->study.dims().t > 1) {
       Motion(*d, base, suite == "all" || suite == "motion");
     }
@@ -471,6 +505,14 @@ int RunCodecBench(const CliArgs& args) {
   if (!chest.ok()) {
     std::cerr << "voxcast-server: " << chest.status().message() << "\n";
     return 1;
+  }
+  if (suite == "speckle") {  // the chest CT and the 4-D MR series, motion-compensated
+    Speckle(*chest, base);
+    for (const char* name : {"mr_asl4d_philips_3dpcasl", "mr_fmri4d_ge_epi"}) {
+      auto d = load(data + "/" + name + "/dicom", name);
+      if (d.ok()) Speckle(*d, base);
+    }
+    return 0;
   }
   if (all || suite == "faithful" || suite == "peers") Faithful(*chest, base, all || suite == "peers");
   if (all || suite == "sweeps") Sweeps(*chest, base);

@@ -14,7 +14,9 @@
 namespace voxcast {
 
 // --input PATH (one dataset; default: the chest CT, a 4-D series made from it with known
-// motion, and the shared 4-D MR series), --suite all|faithful|sweeps|motion|peers,
+// motion, and the shared 4-D MR series), --suite all|faithful|sweeps|motion|peers|speckle
+// (speckle, not in all: the thesis's scheme against the error bound, on the chest CT and
+// the 4-D MR series),
 // --max-frames N (4-D inputs), --worst-cubes N (every line lists its N worst 4^3 cubes with
 // their original and decoded voxels: the speckle diagnostic), ESW flags as for `encode`
 // (applied to the `esw` rows, which are unbounded unless --max-error is given; the
