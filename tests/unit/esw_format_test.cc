@@ -300,11 +300,12 @@ TEST(EswSpeckle, ThinVesselsInAirGiveNoBrightCubesUnderTheDefaultBound) {
   auto r = Encode(s, thesis, nullptr, &st);
   ASSERT_TRUE(r);
   EXPECT_EQ(st.max_error, -1);
-  int64_t before = 0;
+  int64_t before = 0, half_before = 0;
   double max_before = 0;
   for (int64_t t = 0; t < 3; ++t) {
     const Study f = r->DecodeFrame(t).value();
     before += BrightCubes(s, f, t, 0, bound);
+    half_before += BrightCubes(s, f, t, 0, bound / 2);
     max_before = std::max(max_before, FrameError(s, f, t).max_abs_err);
   }
   EXPECT_GT(before, 0) << "the phantom no longer shows the speckle";
@@ -314,22 +315,34 @@ TEST(EswSpeckle, ThinVesselsInAirGiveNoBrightCubesUnderTheDefaultBound) {
   r = Encode(s, EswOptions{}, &bytes, &st);  // the default
   ASSERT_TRUE(r);
   EXPECT_EQ(st.max_error, bound);
-  int64_t corrected = 0;
+  int64_t corrected = 0, half_after = 0;
   for (int64_t t = 0; t < 3; ++t) {
     const Study f = r->DecodeFrame(t).value();
     EXPECT_EQ(BrightCubes(s, f, t, 0, bound), 0) << "frame " << t;
     EXPECT_LE(FrameError(s, f, t).max_abs_err, bound) << "frame " << t;
+    half_after += BrightCubes(s, f, t, 0, bound / 2);
     corrected += st.frames[t].corrected;
   }
+  // Corrected cubes land within half the bound, so the corrections add no moderately bright
+  // cubes either (coarse corrections, within the whole bound, would).
+  EXPECT_LE(half_after, half_before);
+  EswOptions coarse;
+  coarse.fine_corrections = false;
+  auto rc = Encode(s, coarse);
+  ASSERT_TRUE(rc);
+  int64_t half_coarse = 0;
+  for (int64_t t = 0; t < 3; ++t) half_coarse += BrightCubes(s, rc->DecodeFrame(t).value(), t, 0, bound / 2);
+  EXPECT_GT(half_coarse, half_after);
   EXPECT_EQ(st.frames[1].kind, FrameKind::kPredicted);
   EXPECT_GT(corrected, 0);
   // The bound is paid in a few corrected cubes, not in raw ones.
   int64_t raw = 0, cubes = 0;
   for (const auto& f : st.frames) raw += f.raw, cubes += f.type1 + f.type2 + f.raw;
   EXPECT_LT(raw * 100, cubes);
-  std::cerr << "thin vessels: " << before << " bright cubes and max error " << max_before
-            << " without the bound; bound " << bound << ", " << corrected << " corrected cubes, " << raw
-            << " raw of " << cubes << "\n";
+  std::cerr << "thin vessels: " << before << " bright cubes (" << half_before << " by half the bound) and max error "
+            << max_before << " without the bound; bound " << bound << ": " << corrected << " corrected cubes, " << raw
+            << " raw of " << cubes << ", " << half_after << " cubes bright by half the bound (" << half_coarse
+            << " with coarse corrections)\n";
 }
 
 TEST(EswSpeckle, ABoundThatNeverBitesStoresTheUnboundedFile) {
@@ -469,6 +482,7 @@ TEST(EswRealData, ChestCtCropRoundTripsWithinTheExpectedError) {
   ASSERT_TRUE(chest.ok()) << chest.status();
   const Study s = Crop(*chest, {128, 128, 32}, {256, 256, 48});
   EswOptions o;  // the thesis's defaults: 12-bit codebooks, θ1 100, one LBG iteration
+  o.max_error_of_range = 0;
   EswEncodeStats st;
   std::string bytes;
   auto r = Encode(s, o, &bytes, &st);
@@ -480,6 +494,15 @@ TEST(EswRealData, ChestCtCropRoundTripsWithinTheExpectedError) {
   EXPECT_GT(e.psnr_range_db, 36.5);
   EXPECT_GT(cr, 7.5);
   EXPECT_LT(e.max_abs_err, 1500);
+  // The shipped default adds the bound (1/16 of the crop's range): every voxel within it,
+  // a higher PSNR, a few per cent of the ratio (measured CR 7.49).
+  r = Encode(s, EswOptions{}, &bytes, &st);
+  ASSERT_TRUE(r);
+  const VolumeError b = FrameError(s, r->DecodeFrame(0).value(), 0);
+  EXPECT_GT(st.max_error, 0);
+  EXPECT_LE(b.max_abs_err, st.max_error);
+  EXPECT_GT(b.psnr_range_db, e.psnr_range_db);
+  EXPECT_GT(static_cast<double>(s.TotalBytes()) / bytes.size(), 0.85 * cr);
 }
 
 TEST(EswRealData, FourDMrSeriesWithMotionCompensation) {

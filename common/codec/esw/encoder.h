@@ -84,6 +84,13 @@ struct EswOptions {
   //   none when both are off (max_error < 0, max_error_of_range = 0): the thesis's scheme.
   double max_error = -1;
   double max_error_of_range = kDefaultMaxErrorOfRange;
+  // How corrected cubes land: within half the bound E (step floor(E) + 1, the default) or
+  // anywhere within it (step 2 floor(E) + 1, the fewest bytes, as files before issue 20).
+  // The coarse step turns a voxel too dark by more than E into one too bright by up to E, so
+  // it adds moderately bright cubes while removing the worst (chest CT, bound 172: cubes
+  // brighter than the original around them by > 100 go from 1290 to 3083, against 157 with
+  // the half step; docs/results/esw.md, "Speckle").
+  bool fine_corrections = true;
   // Beyond the thesis: one codebook set per key-frame interval instead of one per frame,
   // trained on the key frame and on the (open-loop) residuals of the frames it predicts;
   // predicted frames store no codebooks and use the key frame's unit.
