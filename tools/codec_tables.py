@@ -2,6 +2,9 @@
 """Markdown tables from `voxcast-server bench codec --json` lines (docs/results/esw.md).
 
   tools/codec_tables.py BENCH.jsonl
+
+Every table carries the error's tail beside PSNR and the maximum: p99, p99.9 and the 4^3
+cubes off by more than the dataset's default ESW bound (docs/results/esw.md, "Speckle").
 """
 import json
 import sys
@@ -36,6 +39,8 @@ def setting(r):
             s += f", {p['stages']} stages"
         if "max_error" in p:
             s += f", max error {p['max_error']:g}"
+        elif "max_error_of_range" in p:
+            s += f", bound 1/{round(1 / p['max_error_of_range'])} of range ({r.get('max_error_bound', 0):g})"
         if p.get("entropy") == "none":
             s += ", no zstd"
         return s
@@ -73,6 +78,25 @@ COMMON = [
 ]
 
 
+# The tail under the maximum (stored units), the 4^3 cubes off by more than the dataset's
+# default ESW bound (cube_bound), and the cubes brighter than the original in and around them
+# by more than the bound or half of it: the speckle of issue 20.
+TAIL = [
+    ("p99", lambda r: fmt(r.get("abs_err_p99"), 0) if "abs_err_p99" in r else "–"),
+    ("p99.9", lambda r: fmt(r.get("abs_err_p999"), 0) if "abs_err_p999" in r else "–"),
+    ("cubes > bound", lambda r: f"{r['cubes_over_bound']} ({100 * r['cubes_over_bound_fraction']:.2f} %)"
+     if "cubes_over_bound" in r else "–"),
+    ("bright > bound, > bound/2", lambda r: f"{r['bright_cubes_over_bound']}, {r['bright_cubes_over_half_bound']}"
+     if "bright_cubes_over_bound" in r else "–"),
+]
+
+
+def with_tail(cols):
+    """cols with TAIL after the "max err" column."""
+    i = next(k for k, c in enumerate(cols) if c[0] == "max err") + 1
+    return cols[:i] + TAIL + cols[i:]
+
+
 def main():
     rs = rows(sys.argv[1])
     datasets = []
@@ -83,13 +107,15 @@ def main():
         ds = [r for r in rs if r["dataset"] == d]
         main_rows = [r for r in ds if "experiment" not in r]
         if main_rows:
-            table(f"{d}: ESW, its modes and the peers", main_rows,
-                  COMMON + [("CR before zstd", lambda r: fmt(r.get("cr_no_entropy")) if "cr_no_entropy" in r else "–"),
+            bound = main_rows[0].get("cube_bound")
+            table(f"{d}: ESW, its modes and the peers" + (f" (cube bound {bound:g})" if bound else ""), main_rows,
+                  with_tail(COMMON) + [("CR before zstd", lambda r: fmt(r.get("cr_no_entropy")) if "cr_no_entropy" in r else "–"),
                             ("Type 1", lambda r: fmt(r.get("type1_fraction"), 3) if "type1_fraction" in r else "–")])
         for exp, title in [("theta1", "Experiment 4: the θ1 sweep"), ("refine", "Experiment 5: LBG refinement")]:
             er = [r for r in ds if r.get("experiment") == exp]
             if er:
-                table(f"{d}: {title}", er, COMMON[:3] + [COMMON[3], ("Type 1", lambda r: fmt(r["type1_fraction"], 3)),
+                table(f"{d}: {title}", er, COMMON[:3] + [COMMON[3], COMMON[5], TAIL[1], TAIL[3],
+                                                          ("Type 1", lambda r: fmt(r["type1_fraction"], 3)),
                                                           COMMON[6], COMMON[7]])
         t32 = [r for r in ds if r.get("experiment") == "table3.2"]
         if t32:
@@ -113,7 +139,14 @@ def main():
         dr = [r for r in ds if r.get("experiment") == "defaults" or (r["codec"] != "esw" and "experiment" not in r
                                                                       and d not in ("ct_chest_lidc0314",))]
         if dr and d != "ct_chest_lidc0314":
-            table(f"{d}: shipped defaults (CCS, θ1 100, θ2 300, key frame every 8) and peers per frame", dr, COMMON)
+            table(f"{d}: the thesis's defaults (CCS, θ1 100, θ2 300, key frame every 8), the shipped default "
+                  "(esw+bound) and peers per frame", dr, with_tail(COMMON))
+        sp = [r for r in ds if r.get("experiment") == "speckle"]
+        if sp:
+            table(f"{d}: speckle (cube bound {sp[0].get('cube_bound', 0):g})", sp,
+                  with_tail(COMMON[:6]) + [("corrected", lambda r: fmt(r.get("corrected_fraction"), 4)
+                                             if "corrected_fraction" in r else "–"),
+                                            COMMON[7], COMMON[9]])
 
 
 if __name__ == "__main__":

@@ -68,11 +68,16 @@ struct HighCounts {
   }
 };
 
+// A reconstructed voxel in the original's stored units.
+template <typename B>
+double Mapped(B b, const Mapping& m) {
+  return m.identity ? static_cast<double>(b) : static_cast<double>(b) * m.scale + m.shift;
+}
+
 // Original minus reconstruction of one voxel, in the original's stored units.
 template <typename A, typename B>
 double Difference(A a, B b, const Mapping& m) {
-  const double bv = m.identity ? static_cast<double>(b) : static_cast<double>(b) * m.scale + m.shift;
-  return static_cast<double>(a) - bv;
+  return static_cast<double>(a) - Mapped(b, m);
 }
 
 // The sums, and the high counts of the percentiles' first pass.
@@ -283,27 +288,48 @@ absl::StatusOr<BlockErrorSummary> CompareBlocks(const Study& original, const Stu
   };
   auto lighter = [](const Candidate& x, const Candidate& y) { return x.err > y.err; };
   std::vector<Candidate> heap;
-  std::vector<double> block_max(static_cast<size_t>(nx * ny * nz));
-  std::vector<int64_t> block_voxel(block_max.size());
+  const size_t nb = static_cast<size_t>(nx * ny * nz);
+  constexpr double kLowest = -std::numeric_limits<double>::infinity();
+  std::vector<double> block_max(nb), brightest_a(nb), brightest_b(nb);
+  std::vector<int64_t> block_voxel(nb);
   for (int64_t t = 0; t < d.t; ++t) {
     std::fill(block_max.begin(), block_max.end(), -1.0);
+    std::fill(brightest_a.begin(), brightest_a.end(), kLowest);
+    std::fill(brightest_b.begin(), brightest_b.end(), kLowest);
     WithFrames(original, reconstruction, t, [&](auto av, auto bv) {
       int64_t i = 0;
       for (int64_t z = 0; z < d.z; ++z)
         for (int64_t y = 0; y < d.y; ++y) {
           const int64_t row = ((z / edge) * ny + y / edge) * nx;
           for (int64_t x = 0; x < d.x; ++x, ++i) {
-            double e = std::abs(Difference(av[i], bv[i], m));
+            const double a = static_cast<double>(av[i]);
+            const double b = Mapped(bv[i], m);
+            double e = std::abs(a - b);
             if (!std::isfinite(e)) e = std::numeric_limits<double>::infinity();
             const int64_t bi = row + x / edge;
             if (e > block_max[bi]) {
               block_max[bi] = e;
               block_voxel[bi] = i;
             }
+            brightest_a[bi] = std::max(brightest_a[bi], a);
+            if (!std::isnan(b)) brightest_b[bi] = std::max(brightest_b[bi], b);
           }
         }
     });
-    for (int64_t bi = 0; bi < static_cast<int64_t>(block_max.size()); ++bi) {
+    for (int64_t bz = 0; bz < nz; ++bz)
+      for (int64_t by = 0; by < ny; ++by)
+        for (int64_t bx = 0; bx < nx; ++bx) {
+          double around = kLowest;
+          for (int64_t z = std::max<int64_t>(0, bz - 1); z <= std::min(nz - 1, bz + 1); ++z)
+            for (int64_t y = std::max<int64_t>(0, by - 1); y <= std::min(ny - 1, by + 1); ++y)
+              for (int64_t x = std::max<int64_t>(0, bx - 1); x <= std::min(nx - 1, bx + 1); ++x) {
+                around = std::max(around, brightest_a[(z * ny + y) * nx + x]);
+              }
+          const double above = brightest_b[(bz * ny + by) * nx + bx] - around;
+          out.bright_over_bound += above > bound;
+          out.bright_over_half_bound += above > bound / 2;
+        }
+    for (int64_t bi = 0; bi < static_cast<int64_t>(nb); ++bi) {
       ++out.blocks;
       out.over_bound += block_max[bi] > bound;
       if (worst <= 0) continue;
@@ -333,9 +359,8 @@ absl::StatusOr<BlockErrorSummary> CompareBlocks(const Study& original, const Stu
       for (int64_t y = lo[1]; y < lo[1] + b.size[1]; ++y)
         for (int64_t x = lo[0]; x < lo[0] + b.size[0]; ++x) {
           const int64_t i = (z * d.y + y) * d.x + x;
-          const double r = ValueAt(reconstruction, c.t, i);
           b.original.push_back(ValueAt(original, c.t, i));
-          b.reconstruction.push_back(m.identity ? r : r * m.scale + m.shift);
+          b.reconstruction.push_back(Mapped(ValueAt(reconstruction, c.t, i), m));
         }
     out.worst.push_back(std::move(b));
   }

@@ -75,6 +75,11 @@ struct BlockErrorSummary {
   double bound = 0;
   int64_t blocks = 0;      // over every frame
   int64_t over_bound = 0;  // blocks whose max_abs_err > bound
+  // Isolated bright blocks that are not in the original, what a MIP shows as specks: blocks
+  // whose reconstruction's brightest voxel passes the original's brightest voxel in the
+  // block and its 26 neighbours (4 voxels around it for edge 4) by more than bound, or than
+  // bound / 2.
+  int64_t bright_over_bound = 0, bright_over_half_bound = 0;
   std::vector<BlockError> worst;  // the largest max_abs_err first, at most `worst` of them
 };
 

@@ -72,6 +72,9 @@ json ErrorKeys(const Study& original, const Study& decoded, const ErrorReport& r
   j["cube_bound"] = r.cube_bound;
   j["cubes_over_bound"] = b->over_bound;
   j["cubes_over_bound_fraction"] = static_cast<double>(b->over_bound) / static_cast<double>(std::max<int64_t>(1, b->blocks));
+  // Cubes brighter than the original in and around them: the specks themselves.
+  j["bright_cubes_over_bound"] = b->bright_over_bound;
+  j["bright_cubes_over_half_bound"] = b->bright_over_half_bound;
   if (r.worst_cubes > 0) {
     json worst = json::array();
     for (const BlockError& c : b->worst) {

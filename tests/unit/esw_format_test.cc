@@ -249,40 +249,6 @@ TEST(EswFormat, MaxErrorBoundHoldsEverywhereAndZeroIsLossless) {
   }
 }
 
-// Cubes of the decoded frame t whose brightest voxel passes the brightest voxel of the
-// original anywhere within 2 voxels of the cube by more than `by`: isolated bright cubes that
-// are not in the original, what a MIP shows as specks (issue 20).
-int64_t BrightCubes(const Study& original, const Study& decoded, int64_t t, int64_t t_decoded, double by) {
-  const Dims& d = original.dims();
-  const CubeGrid g(d);
-  const auto a = original.Frame<uint16_t>(t);
-  const auto b = decoded.Frame<uint16_t>(t_decoded);
-  int64_t bright = 0;
-  for (int64_t cz = 0; cz < g.nz; ++cz)
-    for (int64_t cy = 0; cy < g.ny; ++cy)
-      for (int64_t cx = 0; cx < g.nx; ++cx) {
-        double around = 0, got = 0;
-        const std::array<int64_t, 3> c = {cx, cy, cz}, n = {d.x, d.y, d.z};
-        std::array<int64_t, 3> lo{}, hi{}, in_lo{}, in_hi{};
-        for (int k = 0; k < 3; ++k) {
-          in_lo[k] = c[k] * kCubeEdge;
-          in_hi[k] = std::min(n[k], in_lo[k] + kCubeEdge);
-          lo[k] = std::max<int64_t>(0, in_lo[k] - 2);
-          hi[k] = std::min(n[k], in_hi[k] + 2);
-        }
-        for (int64_t z = lo[2]; z < hi[2]; ++z)
-          for (int64_t y = lo[1]; y < hi[1]; ++y)
-            for (int64_t x = lo[0]; x < hi[0]; ++x) {
-              around = std::max<double>(around, a[original.Index(x, y, z)]);
-              const bool inside = x >= in_lo[0] && x < in_hi[0] && y >= in_lo[1] && y < in_hi[1] &&
-                                  z >= in_lo[2] && z < in_hi[2];
-              if (inside) got = std::max<double>(got, b[original.Index(x, y, z)]);
-            }
-        bright += got - around > by;
-      }
-  return bright;
-}
-
 // Issue 20, the speckle: on thin bright vessels in air the thesis's scheme gives some cubes a
 // codeword trained on other cubes, with a vessel where the cube has none or twice as bright
 // as it is. The default bound (1/16 of the range) re-codes every such cube: no voxel is
@@ -293,6 +259,9 @@ TEST(EswSpeckle, ThinVesselsInAirGiveNoBrightCubesUnderTheDefaultBound) {
   const auto [lo, hi] = s.StoredRange();
   const double bound = std::floor((hi - lo) / 16);
   EXPECT_EQ(MaxErrorBound(s, EswOptions{}), bound);
+  // Cubes off by more than the bound, and cubes brighter than the original in and around
+  // them (metrics.h, CompareBlocks) by more than the bound or half of it.
+  auto blocks = [&](EswReader& r) { return CompareBlocks(s, r.DecodeAll().value(), kCubeEdge, bound, 0).value(); };
 
   EswOptions thesis;  // the thesis's scheme alone reproduces the speckle
   thesis.max_error_of_range = 0;
@@ -300,48 +269,37 @@ TEST(EswSpeckle, ThinVesselsInAirGiveNoBrightCubesUnderTheDefaultBound) {
   auto r = Encode(s, thesis, nullptr, &st);
   ASSERT_TRUE(r);
   EXPECT_EQ(st.max_error, -1);
-  int64_t before = 0, half_before = 0;
-  double max_before = 0;
-  for (int64_t t = 0; t < 3; ++t) {
-    const Study f = r->DecodeFrame(t).value();
-    before += BrightCubes(s, f, t, 0, bound);
-    half_before += BrightCubes(s, f, t, 0, bound / 2);
-    max_before = std::max(max_before, FrameError(s, f, t).max_abs_err);
-  }
-  EXPECT_GT(before, 0) << "the phantom no longer shows the speckle";
-  EXPECT_GT(max_before, 2 * bound);
+  const BlockErrorSummary before = blocks(*r);
+  EXPECT_GT(before.bright_over_bound, 0) << "the phantom no longer shows the speckle";
+  EXPECT_GT(before.over_bound, 0);
 
-  std::string bytes;
-  r = Encode(s, EswOptions{}, &bytes, &st);  // the default
+  r = Encode(s, EswOptions{}, nullptr, &st);  // the default
   ASSERT_TRUE(r);
   EXPECT_EQ(st.max_error, bound);
-  int64_t corrected = 0, half_after = 0;
-  for (int64_t t = 0; t < 3; ++t) {
-    const Study f = r->DecodeFrame(t).value();
-    EXPECT_EQ(BrightCubes(s, f, t, 0, bound), 0) << "frame " << t;
-    EXPECT_LE(FrameError(s, f, t).max_abs_err, bound) << "frame " << t;
-    half_after += BrightCubes(s, f, t, 0, bound / 2);
-    corrected += st.frames[t].corrected;
-  }
+  EXPECT_EQ(st.frames[1].kind, FrameKind::kPredicted);
+  const BlockErrorSummary after = blocks(*r);
+  EXPECT_EQ(after.over_bound, 0);
+  EXPECT_EQ(after.bright_over_bound, 0);
+  for (int64_t t = 0; t < 3; ++t) EXPECT_LE(FrameError(s, r->DecodeFrame(t).value(), t).max_abs_err, bound) << t;
   // Corrected cubes land within half the bound, so the corrections add no moderately bright
-  // cubes either (coarse corrections, within the whole bound, would).
-  EXPECT_LE(half_after, half_before);
+  // cubes either; coarse corrections, anywhere within the bound, do.
+  EXPECT_LE(after.bright_over_half_bound, before.bright_over_half_bound);
   EswOptions coarse;
   coarse.fine_corrections = false;
   auto rc = Encode(s, coarse);
   ASSERT_TRUE(rc);
-  int64_t half_coarse = 0;
-  for (int64_t t = 0; t < 3; ++t) half_coarse += BrightCubes(s, rc->DecodeFrame(t).value(), t, 0, bound / 2);
-  EXPECT_GT(half_coarse, half_after);
-  EXPECT_EQ(st.frames[1].kind, FrameKind::kPredicted);
-  EXPECT_GT(corrected, 0);
+  const BlockErrorSummary with_coarse = blocks(*rc);
+  EXPECT_EQ(with_coarse.over_bound, 0);
+  EXPECT_GT(with_coarse.bright_over_half_bound, after.bright_over_half_bound);
   // The bound is paid in a few corrected cubes, not in raw ones.
-  int64_t raw = 0, cubes = 0;
-  for (const auto& f : st.frames) raw += f.raw, cubes += f.type1 + f.type2 + f.raw;
+  int64_t raw = 0, corrected = 0, cubes = 0;
+  for (const auto& f : st.frames) raw += f.raw, corrected += f.corrected, cubes += f.type1 + f.type2 + f.raw;
+  EXPECT_GT(corrected, 0);
   EXPECT_LT(raw * 100, cubes);
-  std::cerr << "thin vessels: " << before << " bright cubes (" << half_before << " by half the bound) and max error "
-            << max_before << " without the bound; bound " << bound << ": " << corrected << " corrected cubes, " << raw
-            << " raw of " << cubes << ", " << half_after << " cubes bright by half the bound (" << half_coarse
+  std::cerr << "thin vessels, bound " << bound << ": without it " << before.over_bound << " cubes over it, "
+            << before.bright_over_bound << " bright by more (" << before.bright_over_half_bound
+            << " by half); with it " << corrected << " corrected, " << raw << " raw of " << cubes << " cubes, "
+            << after.bright_over_half_bound << " bright by half the bound (" << with_coarse.bright_over_half_bound
             << " with coarse corrections)\n";
 }
 

@@ -275,6 +275,17 @@ TEST(MetricsBlocks, CountsOverTheBoundAndListsTheWorst) {
   EXPECT_EQ(s->worst[0].reconstruction[7], 150);  // (5,4,3) is the block's last voxel
   EXPECT_EQ(s->worst[1].max_abs_err, 30);
   EXPECT_EQ(s->worst[1].block, (std::array<int64_t, 3>{0, 0, 0}));
+  // Bright blocks: (1,1,0)'s 150 passes the original's brightest around it (100) by 50,
+  // over 20 and over 10; (0,0,0)'s 130 by 30, over 20 and 10; (1,0,0) is darker.
+  EXPECT_EQ(s->bright_over_bound, 2);
+  EXPECT_EQ(s->bright_over_half_bound, 2);
+  s = CompareBlocks(a, b, 4, 40, 0);
+  EXPECT_EQ(s->bright_over_bound, 1);       // only the 50
+  EXPECT_EQ(s->bright_over_half_bound, 2);  // 50 and 30 over 20
+  // An original as bright as the reconstruction one block away is no speck.
+  a.Frame<uint16_t>(0)[a.Index(1, 1, 1)] = 160;
+  s = CompareBlocks(a, b, 4, 20, 0);
+  EXPECT_EQ(s->bright_over_bound, 0);
   EXPECT_EQ(CompareBlocks(a, b, 4, 60, 0)->over_bound, 0);
   EXPECT_TRUE(absl::IsInvalidArgument(CompareBlocks(a, b, 0, 1, 1).status()));
 }

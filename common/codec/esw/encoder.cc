@@ -293,8 +293,9 @@ FrameState EswEncoder::BeginFrame(int64_t t) {
   f.search = static_cast<uint8_t>(o_.search);
   f.measure = static_cast<uint8_t>(o_.measure);
   if (max_error_ >= 0) {
-    // Rounding to a multiple of the step leaves at most step / 2: floor(E) + 1 keeps a
-    // corrected voxel within E / 2 (E >= 1; exact for E < 1), 2 floor(E) + 1 within E.
+    // Rounding to a multiple of the step leaves at most step / 2 (integer data): floor(E) + 1
+    // keeps a corrected voxel within (floor(E) + 1) / 2, about half the bound (exact for
+    // E < 1), 2 floor(E) + 1 within E.
     const double e = std::floor(max_error_);
     f.correction_step = static_cast<uint16_t>(std::min(65535.0, o_.fine_corrections ? e + 1 : 2 * e + 1));
   }
@@ -577,7 +578,7 @@ void EswEncoder::RecodeCube(FrameState& fr, int64_t cx, int64_t cy, int64_t cz, 
   CubeCode& c = fr.w.cubes[(cz * grid_.ny + cy) * grid_.nx + cx];
   if (c.kind == CubeKind::kVq) {
     // Residual correction: what is left, rounded to a multiple of the frame's step, so every
-    // voxel lands within half a step: E / 2 or E (integer data; BeginFrame).
+    // voxel lands within half a step: about E / 2, or E (integer data; BeginFrame).
     int peak = 0;
     for (int v = 0; v < kCubeVoxels; ++v) {
       const int z = v / 16, y = (v / 4) % 4, x = v % 4;
