@@ -266,7 +266,6 @@ int main(int argc, char** argv) {
   EmitFamily(c, "u16_14x10x9x3_shared_raw", Encode(series, shared), /*all=*/false);
   esw::EswOptions bounded = raw;
   bounded.max_error = 20;
-  bounded.fine_corrections = false;  // step 41, as the corpus was written
   EmitFamily(c, "u16_19x13x7_maxerr20_raw", Encode(u16, bounded), /*all=*/false);
 
   std::printf("%d files in %s\n", c.files(), argv[1]);

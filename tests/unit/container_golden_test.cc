@@ -140,7 +140,6 @@ std::vector<GoldenCase> Cases() {
     return GoldenPhantom({33, 30, 17, 1}, VoxelType::kI16, 12, -1000, 1000, 14, {0, 0, 0}, 12);
   }));
   c.back().esw.max_error = 3;
-  c.back().esw.fine_corrections = false;  // written with step 2E + 1, before issue 20
   // Static texture, no fresh noise: background blocks repeat from frame to frame, so
   // KeyBlocks are shared; two groups of frames.
   c.push_back(Case("keyblock_4d.kbk", Codec::kKeyBlock, [] {

@@ -285,7 +285,7 @@ TEST(EswSpeckle, ThinVesselsInAirGiveNoBrightCubesUnderTheDefaultBound) {
   // cubes either; coarse corrections, anywhere within the bound, do.
   EXPECT_LE(after.bright_over_half_bound, before.bright_over_half_bound);
   EswOptions coarse;
-  coarse.fine_corrections = false;
+  coarse.corrections = EswOptions::Corrections::kWholeBound;
   auto rc = Encode(s, coarse);
   ASSERT_TRUE(rc);
   const BlockErrorSummary with_coarse = blocks(*rc);

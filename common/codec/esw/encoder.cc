@@ -297,7 +297,9 @@ FrameState EswEncoder::BeginFrame(int64_t t) {
     // keeps a corrected voxel within (floor(E) + 1) / 2, about half the bound (exact for
     // E < 1), 2 floor(E) + 1 within E.
     const double e = std::floor(max_error_);
-    f.correction_step = static_cast<uint16_t>(std::min(65535.0, o_.fine_corrections ? e + 1 : 2 * e + 1));
+    const bool half = o_.corrections == EswOptions::Corrections::kHalfBound ||
+                      (o_.corrections == EswOptions::Corrections::kAuto && o_.max_error < 0);
+    f.correction_step = static_cast<uint16_t>(std::min(65535.0, half ? e + 1 : 2 * e + 1));
   }
   fr.fs.kind = f.kind;
   if (fr.predicted) {

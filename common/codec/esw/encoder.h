@@ -84,13 +84,19 @@ struct EswOptions {
   //   none when both are off (max_error < 0, max_error_of_range = 0): the thesis's scheme.
   double max_error = -1;
   double max_error_of_range = kDefaultMaxErrorOfRange;
-  // How corrected cubes land: within half the bound E (step floor(E) + 1, the default) or
-  // anywhere within it (step 2 floor(E) + 1, the fewest bytes, as files before issue 20).
-  // The coarse step turns a voxel too dark by more than E into one too bright by up to E, so
-  // it adds moderately bright cubes while removing the worst (chest CT, bound 172: cubes
-  // brighter than the original around them by > 100 go from 1290 to 3083, against 157 with
-  // the half step; docs/results/esw.md, "Speckle").
-  bool fine_corrections = true;
+  // How corrected cubes land: within about half the bound E (step floor(E) + 1) or anywhere
+  // within it (step 2 floor(E) + 1, the fewest bytes). The whole-bound step turns a voxel
+  // too dark by more than E into one too bright by up to E, so under the default bound it
+  // adds moderately bright cubes while it removes the worst (chest CT, bound 172: cubes
+  // brighter than the original around them by more than 86 go from 1274 to 2464, against
+  // 193 with the half step, for 10 % of the ratio, CR 25.3 -> 22.7; docs/results/esw.md,
+  // "Speckle").
+  // Under a tight bound set for its own sake most cubes are corrected and the half step only
+  // costs bytes (bound 13: CR 5.5 -> 4.3). kAuto: the half step for the default bound
+  // (max_error_of_range), the whole one for a bound in stored units (max_error, the
+  // near-lossless mode, as before issue 20).
+  enum class Corrections { kAuto, kHalfBound, kWholeBound };
+  Corrections corrections = Corrections::kAuto;
   // Beyond the thesis: one codebook set per key-frame interval instead of one per frame,
   // trained on the key frame and on the (open-loop) residuals of the frames it predicts;
   // predicted frames store no codebooks and use the key frame's unit.

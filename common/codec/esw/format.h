@@ -90,8 +90,8 @@ struct FrameCoding {
   // Informational (what the encoder used); a decoder does not need them.
   float theta = 0;
   uint8_t search = 0, measure = 0;
-  // Quantization step of kCorrected cubes (the encoder writes floor(E) + 1 for a bound E,
-  // or 2 floor(E) + 1 with coarse corrections; the decoder only multiplies); 0: none allowed.
+  // Quantization step of kCorrected cubes (the encoder writes floor(E) + 1 for the default
+  // bound E, 2 floor(E) + 1 for --max-error E; the decoder only multiplies); 0: none allowed.
   uint16_t correction_step = 0;
   UnitRef codebooks;
   std::vector<UnitRef> bricks;  // brick order: x fastest, then y, then z
