@@ -367,6 +367,9 @@ std::string EswSummaryJson(const EswReader& r, const std::string& path) {
                       {"index_bits", f.index_bits},
                       {"mean_bits", f.mean_bits},
                       {"theta", f.theta},
+                      {"frac_bits", f.frac_bits},
+                      // Non-zero where cubes carry residual corrections (an error bound).
+                      {"correction_step", f.correction_step},
                       {"bytes", bytes}});
   }
   j["frames"] = frames;

@@ -45,9 +45,10 @@ struct EncodeProgress {
 
 // The default bound, as a fraction of the study's stored range: 1/16 (172 HU on the 12-bit
 // chest CT). Measured on the chest CT (docs/results/esw.md, "Speckle"): it takes the worst
-// voxel from 890 to 172 for 11 % of the ratio (CR 28.7 -> 25.4), where JPEG 2000's worst at
-// that ratio is 152; 1/8 keeps 345-unit specks for 2 %; 1/32 costs 25 %. On the 4-D MR series
-// with motion compensation it costs 1-3 % of the ratio.
+// voxel from 890 to 172 and p99.9 from 298 to 132 for 21 % of the ratio (CR 28.7 -> 22.7,
+// 38.2 -> 41.3 dB), where JPEG 2000's worst at that ratio is 138; 1/8 keeps 32 130 cubes off
+// by more than 172 for 5 %; 1/32 costs 43 %. On the 4-D MR series with motion compensation
+// it costs 1-4 % of the ratio for 2.4-6.4 dB.
 inline constexpr double kDefaultMaxErrorOfRange = 1.0 / 16;
 
 struct EswOptions {
