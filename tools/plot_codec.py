@@ -11,7 +11,8 @@ import json
 import math
 import sys
 
-COLOURS = {"esw": "#d62728", "esw+stages": "#ff7f0e", "esw+maxerr": "#9467bd", "openjpeg": "#1f77b4",
+COLOURS = {"esw": "#d62728", "esw+bound": "#e377c2", "esw+stages": "#ff7f0e", "esw+maxerr": "#9467bd",
+           "esw+shared": "#bcbd22", "esw+shared+stages": "#17becf", "openjpeg": "#1f77b4",
            "zfp": "#2ca02c", "charls": "#8c564b", "zstd": "#7f7f7f"}
 
 
