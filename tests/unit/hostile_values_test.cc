@@ -6,6 +6,8 @@
 #include <limits>
 #include <random>
 #include <string>
+#include <tuple>
+#include <vector>
 
 #include <gtest/gtest.h>
 
@@ -327,6 +329,23 @@ TEST(HostileValues, EncoderFlagsOutsideTheirDocumentedRangesAreRefused) {
   a.options["codebook-bits"] = "8";
   a.options["max-error"] = "0";
   EXPECT_TRUE(ParseEswOptions(a).ok());
+  // --max-error E, auto (the default bound, 1/16 of the range) or none (the thesis's scheme).
+  for (const auto& [value, fixed, of_range] : std::vector<std::tuple<std::string, double, double>>{
+           {"12.5", 12.5, esw::kDefaultMaxErrorOfRange}, {"auto", -1, esw::kDefaultMaxErrorOfRange}, {"none", -1, 0}}) {
+    CliArgs m;
+    m.options["max-error"] = value;
+    auto o = ParseEswOptions(m);
+    ASSERT_TRUE(o.ok()) << value << ": " << o.status();
+    EXPECT_EQ(o->max_error, fixed) << value;
+    EXPECT_EQ(o->max_error_of_range, of_range) << value;
+  }
+  CliArgs bad;
+  bad.options["max-error"] = "loose";
+  auto o_bad = ParseEswOptions(bad);
+  ASSERT_FALSE(o_bad.ok());
+  EXPECT_TRUE(absl::StrContains(o_bad.status().message(), "--max-error")) << o_bad.status();
+  EXPECT_TRUE(absl::StrContains(o_bad.status().message(), "auto, none")) << o_bad.status();
+  EXPECT_EQ(ParseEswOptions(CliArgs{})->max_error_of_range, esw::kDefaultMaxErrorOfRange);
   // The library refuses what the flags cannot express either.
   esw::EswOptions o;
   o.theta1 = std::numeric_limits<double>::infinity();
