@@ -262,6 +262,8 @@ void Run(const std::string& name, const Study& s, std::array<int, 3> block, cons
       if (e.ok()) {
         j["psnr_range_db"] = e->total.psnr_range_db;
         j["max_abs_err"] = e->total.max_abs_err;
+        j["abs_err_p99"] = e->total.abs_err_p99;  // the tail under the maximum, as bench codec
+        j["abs_err_p999"] = e->total.abs_err_p999;
       }
     } else {
       j["error"] = "playback failed";
