@@ -45,9 +45,10 @@ struct EncodeProgress {
 
 // The default bound, as a fraction of the study's stored range: 1/16 (172 HU on the 12-bit
 // chest CT). Measured on the chest CT (docs/results/esw.md, "Speckle"): it takes the worst
-// voxel from 890 to 172 for 11 % of the ratio (CR 28.7 -> 25.4), where JPEG 2000's worst at
-// that ratio is 152; 1/8 keeps 345-unit specks for 2 %; 1/32 costs 25 %. On the 4-D MR series
-// with motion compensation it costs 1-3 % of the ratio.
+// voxel from 890 to 172 and p99.9 from 298 to 132 for 21 % of the ratio (CR 28.7 -> 22.7,
+// 38.2 -> 41.3 dB), where JPEG 2000's worst at that ratio is 138; 1/8 keeps 32 130 cubes off
+// by more than 172 for 5 %; 1/32 costs 43 %. On the 4-D MR series with motion compensation
+// it costs 1-4 % of the ratio for 2.4-6.4 dB.
 inline constexpr double kDefaultMaxErrorOfRange = 1.0 / 16;
 
 struct EswOptions {
@@ -84,6 +85,19 @@ struct EswOptions {
   //   none when both are off (max_error < 0, max_error_of_range = 0): the thesis's scheme.
   double max_error = -1;
   double max_error_of_range = kDefaultMaxErrorOfRange;
+  // How corrected cubes land: within about half the bound E (step floor(E) + 1) or anywhere
+  // within it (step 2 floor(E) + 1, the fewest bytes). The whole-bound step turns a voxel
+  // too dark by more than E into one too bright by up to E, so under the default bound it
+  // adds moderately bright cubes while it removes the worst (chest CT, bound 172: cubes
+  // brighter than the original around them by more than 86 go from 1274 to 2464, against
+  // 193 with the half step, for 10 % of the ratio, CR 25.3 -> 22.7; docs/results/esw.md,
+  // "Speckle").
+  // Under a tight bound set for its own sake most cubes are corrected and the half step only
+  // costs bytes (bound 13: CR 5.5 -> 4.3). kAuto: the half step for the default bound
+  // (max_error_of_range), the whole one for a bound in stored units (max_error, the
+  // near-lossless mode, as before issue 20).
+  enum class Corrections { kAuto, kHalfBound, kWholeBound };
+  Corrections corrections = Corrections::kAuto;
   // Beyond the thesis: one codebook set per key-frame interval instead of one per frame,
   // trained on the key frame and on the (open-loop) residuals of the frames it predicts;
   // predicted frames store no codebooks and use the key frame's unit.
