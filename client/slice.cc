@@ -116,7 +116,9 @@ absl::StatusOr<std::optional<mpr::Window>> GivenWindow(const RenderCall& call, c
 struct SliceSource {
   Study geometry;  // the whole frame's grid (no voxels needed)
   SourceFacts facts;  // what the voxels are (the catalog's measured error, or a file's bound)
-  // Decodes the box of frame t the plane reads.
+  // Every frame's voxels in memory (a file read whole), or else `decode`: the box of frame t
+  // the plane reads, decoded from compressed units.
+  std::shared_ptr<const Study> voxels;
   std::function<absl::StatusOr<Study>(int64_t t, const Box& box)> decode;
   uint64_t bytes_received = 0;
 };
@@ -141,27 +143,11 @@ absl::StatusOr<SliceSource> LocalSource(const std::string& path, const std::stri
   LoadOptions o;
   o.dicom.series_uid = series;
   VOXCAST_ASSIGN_OR_RETURN(Study study, LoadStudy(path, o));
-  auto whole = std::make_shared<Study>(std::move(study));
-  src.geometry = *whole;
+  // In memory already: sampled where it lies, neither copied nor cut.
+  auto whole = std::make_shared<const Study>(std::move(study));
+  src.geometry = Study::Shell(*whole, whole->dims(), whole->type());
   src.facts = FileSourceFacts(StoredCodec::kOriginal, std::nullopt, whole->rescale_slope, whole->modality);
-  src.decode = [whole](int64_t t, const Box& b) -> absl::StatusOr<Study> {
-    if (b != WholeFrame(whole->dims())) {
-      // The study is in memory: cut the box out of it.
-      VOXCAST_ASSIGN_OR_RETURN(Study cut, Study::Create(Dims{b.size(0), b.size(1), b.size(2), 1}, whole->type()));
-      const size_t vs = VoxelSize(whole->type());
-      for (int64_t z = b.lo[2]; z < b.hi[2]; ++z)
-        for (int64_t y = b.lo[1]; y < b.hi[1]; ++y) {
-          const std::byte* from = whole->FrameBytesView(t).data() + whole->Index(b.lo[0], y, z) * vs;
-          std::byte* to = cut.FrameBytesMutable(0).data() + cut.Index(0, y - b.lo[1], z - b.lo[2]) * vs;
-          std::copy(from, from + b.size(0) * vs, to);
-        }
-      return cut;
-    }
-    VOXCAST_ASSIGN_OR_RETURN(Study one, Study::Create(Dims{b.size(0), b.size(1), b.size(2), 1}, whole->type()));
-    const auto f = whole->FrameBytesView(t);
-    std::copy(f.begin(), f.end(), one.FrameBytesMutable(0).begin());
-    return one;
-  };
+  src.voxels = std::move(whole);
   return src;
 }
 
@@ -260,7 +246,9 @@ int LocalSlice(const CliArgs& a, RenderCall call, SliceSource src, const std::st
   Dims whole = g.dims();
   whole.t = 1;
   absl::StatusOr<mpr::SliceSamples> samples;
-  if (box.empty()) {
+  if (src.voxels) {
+    samples = mpr::SampleSlice(*plane, *src.voxels, call.view.frame, WholeFrame(whole), whole);
+  } else if (box.empty()) {
     samples = mpr::SliceSamples{plane->width, plane->height,
                                 std::vector<float>(static_cast<size_t>(plane->width) * plane->height, NAN)};
   } else {
